@@ -1,0 +1,3 @@
+//! fleetloc: precise leader–follower multi-robot localization by multisensor fusion.
+
+pub mod model;

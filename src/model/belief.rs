@@ -1,0 +1,96 @@
+//! A Gaussian belief over a robot's pose `X = [x, y, θ]ᵀ`: mean and covariance, plus the
+//! covariance checks every filter step relies on.
+
+use nalgebra::{Matrix3, SMatrix, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::angle::wrap_angle;
+use super::pose::Pose2;
+
+/// Mean and covariance of a pose estimate (the EKF state of §III.C).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Belief {
+    pub mean: Vector3<f64>,
+    pub cov: Matrix3<f64>,
+}
+
+impl Belief {
+    pub fn new(pose: Pose2, cov: Matrix3<f64>) -> Self {
+        Self {
+            mean: pose.to_vector(),
+            cov: symmetrize(&cov),
+        }
+    }
+
+    pub fn pose(&self) -> Pose2 {
+        Pose2::from_vector(&self.mean)
+    }
+
+    /// The 2×2 position block of the covariance (what the dashboard draws as an ellipse).
+    pub fn position_cov(&self) -> nalgebra::Matrix2<f64> {
+        self.cov.fixed_view::<2, 2>(0, 0).into_owned()
+    }
+
+    /// Normalized estimation error squared against a true pose (heading difference wrapped).
+    /// `None` if the covariance is not invertible.
+    pub fn nees(&self, truth: &Pose2) -> Option<f64> {
+        let mut e = self.mean - truth.to_vector();
+        e.z = wrap_angle(e.z);
+        let inv = self.cov.cholesky()?.inverse();
+        Some((e.transpose() * inv * e)[(0, 0)])
+    }
+
+    /// NEES of the position only (2 degrees of freedom), for estimators whose heading is not scored.
+    pub fn position_nees(&self, truth: &Pose2) -> Option<f64> {
+        let e = self.mean.xy() - truth.to_vector().xy();
+        let inv = self.position_cov().cholesky()?.inverse();
+        Some((e.transpose() * inv * e)[(0, 0)])
+    }
+}
+
+/// `(M + Mᵀ)/2`: removes the asymmetry that rounding leaves after products.
+pub fn symmetrize<const N: usize>(m: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
+    (m + m.transpose()) * 0.5
+}
+
+/// True when `m` is symmetric (to a relative 1e-9) and positive semi-definite (smallest eigenvalue
+/// not below −1e-12 relative to the largest): the check used for configured covariances and in tests.
+pub fn is_symmetric_psd<const N: usize>(m: &SMatrix<f64, N, N>) -> bool {
+    if !m.iter().all(|v| v.is_finite()) {
+        return false;
+    }
+    let scale = m.abs().max().max(f64::MIN_POSITIVE);
+    if (m - m.transpose()).abs().max() > 1e-9 * scale {
+        return false;
+    }
+    // Dynamic storage: the eigen decomposition of a generic fixed size needs bounds we cannot name.
+    let dynamic = nalgebra::DMatrix::from_column_slice(N, N, symmetrize(m).as_slice());
+    let eig = nalgebra::SymmetricEigen::new(dynamic);
+    eig.eigenvalues.iter().all(|&l| l >= -1e-12 * scale)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_abs_diff_eq;
+
+    #[test]
+    fn nees_by_hand() {
+        let b = Belief::new(Pose2::new(1.0, 2.0, 0.1), Matrix3::from_diagonal(&Vector3::new(0.04, 0.01, 0.0025)));
+        // errors 0.2, 0.1, 0.05 -> 1 + 1 + 1
+        let nees = b.nees(&Pose2::new(0.8, 1.9, 0.05)).unwrap();
+        assert_abs_diff_eq!(nees, 3.0, epsilon = 1e-9);
+        assert_abs_diff_eq!(b.position_nees(&Pose2::new(0.8, 1.9, 0.05)).unwrap(), 2.0, epsilon = 1e-9);
+        let singular = Belief::new(Pose2::identity(), Matrix3::zeros());
+        assert!(singular.nees(&Pose2::identity()).is_none());
+    }
+
+    #[test]
+    fn psd_check() {
+        assert!(is_symmetric_psd(&Matrix3::<f64>::identity()));
+        assert!(is_symmetric_psd(&Matrix3::<f64>::zeros()));
+        assert!(!is_symmetric_psd(&Matrix3::new(1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0)));
+        assert!(!is_symmetric_psd(&Matrix3::new(1.0, 0.5, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)));
+        assert!(!is_symmetric_psd(&Matrix3::from_diagonal(&Vector3::new(1.0, f64::NAN, 1.0))));
+    }
+}

@@ -1,0 +1,11 @@
+//! The estimation model: the paper's math as plain data and pure functions.
+//!
+//! No async runtime, actors, HTTP, OpenCV, I/O or clock reads live here; a test enforces it.
+//! Each item cites the section or equation of the paper it implements.
+
+pub mod angle;
+pub mod belief;
+pub mod chi2;
+pub mod motion;
+pub mod observation;
+pub mod pose;

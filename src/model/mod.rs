@@ -5,7 +5,11 @@
 
 pub mod angle;
 pub mod belief;
+pub mod camera;
 pub mod chi2;
+pub mod laser;
 pub mod motion;
 pub mod observation;
 pub mod pose;
+pub mod proprio;
+pub mod sonar;

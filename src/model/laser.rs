@@ -1,0 +1,270 @@
+//! The laser scanner model of §III.A.1, eq. (1): a Leuze ROD4 (190° view, 0.36° step, 529 beams,
+//! 50 m), polar ↔ Cartesian conversion, and the range of a target at a camera bearing (§II, §IV.A).
+
+use nalgebra::Point2;
+use serde::{Deserialize, Serialize};
+
+use super::angle::wrap_angle;
+
+/// Geometry and noise of a planar scanner. Beam `i` points at `first_beam_rad + i·step_rad` in the
+/// scanner frame (counter-clockwise, 0 = straight ahead).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LaserSpec {
+    pub fov_rad: f64,
+    pub step_rad: f64,
+    pub beams: usize,
+    pub min_range_m: f64,
+    pub max_range_m: f64,
+    pub range_sigma_m: f64,
+}
+
+impl LaserSpec {
+    /// The paper's Leuze ROD4: 190°, 0.36°, 529 points, 50 m; range noise ≈ 10 mm.
+    pub fn leuze_rod4() -> Self {
+        Self {
+            fov_rad: 190f64.to_radians(),
+            step_rad: 0.36f64.to_radians(),
+            beams: 529,
+            min_range_m: 0.05,
+            max_range_m: 50.0,
+            range_sigma_m: 0.01,
+        }
+    }
+
+    /// Angle of the first beam (the rightmost), so that the fan is centred on the scanner's axis N.
+    pub fn first_beam_rad(&self) -> f64 {
+        -0.5 * (self.beams.saturating_sub(1)) as f64 * self.step_rad
+    }
+
+    pub fn beam_angle_rad(&self, index: usize) -> f64 {
+        self.first_beam_rad() + index as f64 * self.step_rad
+    }
+
+    /// The beam nearest a bearing in the scanner frame, if the bearing is inside the fan.
+    pub fn beam_index(&self, bearing_rad: f64) -> Option<usize> {
+        let i = ((wrap_angle(bearing_rad) - self.first_beam_rad()) / self.step_rad).round();
+        (i >= 0.0 && i < self.beams as f64).then_some(i as usize)
+    }
+
+    /// A valid return: finite and within the scanner's range limits.
+    pub fn is_valid_range(&self, range_m: f64) -> bool {
+        range_m.is_finite() && range_m >= self.min_range_m && range_m <= self.max_range_m
+    }
+}
+
+/// Eq. (1): `u_k = (d_k cos θ_k, d_k sin θ_k)`.
+pub fn polar_to_cartesian(range_m: f64, angle_rad: f64) -> Point2<f64> {
+    Point2::new(range_m * angle_rad.cos(), range_m * angle_rad.sin())
+}
+
+/// The inverse of eq. (1): `(d_k, θ_k)`.
+pub fn cartesian_to_polar(p: &Point2<f64>) -> (f64, f64) {
+    (p.coords.norm(), p.y.atan2(p.x))
+}
+
+/// One scan: a range per beam, `None` where there was no return.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LaserScan {
+    pub ranges_m: Vec<Option<f64>>,
+}
+
+impl LaserScan {
+    /// The scan's returns as points in the scanner frame.
+    pub fn points(&self, spec: &LaserSpec) -> Vec<Point2<f64>> {
+        self.ranges_m
+            .iter()
+            .enumerate()
+            .filter_map(|(i, r)| r.filter(|r| spec.is_valid_range(*r)).map(|r| polar_to_cartesian(r, spec.beam_angle_rad(i))))
+            .collect()
+    }
+}
+
+/// The range of a target read from a scan at a bearing.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TargetRange {
+    /// Range to the target's centre.
+    pub range_m: f64,
+    /// Beams that hit the target and were used.
+    pub beams_used: usize,
+    /// Half of the target's angular width at that range: `atan((width/2)/D)`.
+    pub half_width_rad: f64,
+}
+
+/// Why no range could be read at a bearing.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum RangeAtBearingError {
+    #[error("bearing {0:.3} rad is outside the scanner's field of view")]
+    OutsideFov(f64),
+    #[error("scan has {got} beams, the scanner has {expected}")]
+    WrongLength { got: usize, expected: usize },
+    #[error("no valid return within the target's angular width")]
+    NoReturn,
+    #[error("target width must be positive")]
+    BadWidth,
+}
+
+/// The range of a round target of `width_m` (its diameter) whose centre is at `bearing_rad`.
+///
+/// The paper reads the laser at the camera's bearing (§II); a single beam is fragile, so we use every
+/// beam within the target's angular half-width `atan((w/2)/D)`, keep the nearest cluster (beams past
+/// the target's edge see the background, beams nearer than `expected_range_m − w` hit an occluder),
+/// and take the median of the centre ranges the beams imply.
+pub fn range_at_bearing(
+    spec: &LaserSpec,
+    scan: &LaserScan,
+    bearing_rad: f64,
+    width_m: f64,
+    expected_range_m: Option<f64>,
+) -> Result<TargetRange, RangeAtBearingError> {
+    if !(width_m > 0.0 && width_m.is_finite()) {
+        return Err(RangeAtBearingError::BadWidth);
+    }
+    if scan.ranges_m.len() != spec.beams {
+        return Err(RangeAtBearingError::WrongLength {
+            got: scan.ranges_m.len(),
+            expected: spec.beams,
+        });
+    }
+    let centre = spec.beam_index(bearing_rad).ok_or(RangeAtBearingError::OutsideFov(bearing_rad))?;
+    let radius = 0.5 * width_m;
+    let valid = |i: usize| scan.ranges_m[i].filter(|r| spec.is_valid_range(*r));
+    // The angular half-width depends on the range: take it from the prior or from the centre beams.
+    let rough = expected_range_m
+        .or_else(|| {
+            let lo = centre.saturating_sub(1);
+            let hi = (centre + 1).min(spec.beams - 1);
+            (lo..=hi).filter_map(valid).reduce(f64::min).map(|r| r + radius)
+        })
+        .ok_or(RangeAtBearingError::NoReturn)?;
+    let half_width_rad = (radius / rough.max(radius)).atan();
+    let span = (half_width_rad / spec.step_rad).floor() as usize;
+    let lo = centre.saturating_sub(span);
+    let hi = (centre + span).min(spec.beams - 1);
+    // Each beam at offset φ from the bearing that hits a disc of radius ρ at surface range s puts the
+    // centre at D = s·cos φ + √(ρ² − s²·sin² φ); the median of those is robust to a few bad beams.
+    let mut centres: Vec<f64> = (lo..=hi)
+        .filter_map(|i| {
+            let s = valid(i)?;
+            let phi = spec.beam_angle_rad(i) - bearing_rad;
+            let disc = radius * radius - (s * phi.sin()).powi(2);
+            (disc >= 0.0).then(|| s * phi.cos() + disc.sqrt())
+        })
+        .collect();
+    if let Some(expected) = expected_range_m {
+        // Occluders in front and background behind are not the target.
+        centres.retain(|d| (d - expected).abs() <= width_m);
+    }
+    let nearest = centres.iter().copied().reduce(f64::min).ok_or(RangeAtBearingError::NoReturn)?;
+    centres.retain(|d| *d <= nearest + width_m);
+    centres.sort_by(f64::total_cmp);
+    let median = centres[centres.len() / 2];
+    Ok(TargetRange {
+        range_m: median,
+        beams_used: centres.len(),
+        half_width_rad,
+    })
+}
+
+/// §IV.A: the worst-case bearing deviation `atan(v·t/D)` of a target moving at `speed_mps` during a
+/// detection that took `delay_s`, seen at range `range_m`.
+pub fn detection_deviation_rad(speed_mps: f64, delay_s: f64, range_m: f64) -> f64 {
+    (speed_mps * delay_s / range_m).atan()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_abs_diff_eq;
+    use proptest::prelude::*;
+
+    /// A scan of a single disc of `radius` at `(d, bearing)` in front of a far wall.
+    fn scan_of_disc(spec: &LaserSpec, d: f64, bearing: f64, radius: f64, wall_m: f64) -> LaserScan {
+        let ranges_m = (0..spec.beams)
+            .map(|i| {
+                let phi = spec.beam_angle_rad(i) - bearing;
+                let s = d * phi.sin();
+                if phi.cos() > 0.0 && s.abs() < radius {
+                    Some(d * phi.cos() - (radius * radius - s * s).sqrt())
+                } else {
+                    Some(wall_m)
+                }
+            })
+            .collect();
+        LaserScan { ranges_m }
+    }
+
+    #[test]
+    fn rod4_geometry() {
+        let spec = LaserSpec::leuze_rod4();
+        assert_abs_diff_eq!(spec.beam_angle_rad(0), -95.04f64.to_radians(), epsilon = 1e-12);
+        assert_abs_diff_eq!(spec.beam_angle_rad(264), 0.0, epsilon = 1e-12);
+        assert_abs_diff_eq!(spec.beam_angle_rad(528), 95.04f64.to_radians(), epsilon = 1e-12);
+        assert_eq!(spec.beam_index(0.0), Some(264));
+        assert_eq!(spec.beam_index(0.36f64.to_radians()), Some(265));
+        assert_eq!(spec.beam_index(100f64.to_radians()), None);
+        assert_eq!(spec.beam_index(180f64.to_radians()), None);
+    }
+
+    #[test]
+    fn eq1_by_hand() {
+        let p = polar_to_cartesian(2.0, std::f64::consts::FRAC_PI_6);
+        assert_abs_diff_eq!(p, Point2::new(3f64.sqrt(), 1.0), epsilon = 1e-12);
+    }
+
+    #[test]
+    fn reads_the_centre_range_of_a_disc() {
+        let spec = LaserSpec::leuze_rod4();
+        let scan = scan_of_disc(&spec, 4.0, 0.3, 0.15, 10.0);
+        let r = range_at_bearing(&spec, &scan, 0.3, 0.3, None).unwrap();
+        // The median beam hits the near surface almost head-on: within a few mm of the centre range.
+        assert_abs_diff_eq!(r.range_m, 4.0, epsilon = 0.005);
+        assert!(r.beams_used >= 3);
+        assert_abs_diff_eq!(r.half_width_rad, (0.15f64 / 4.0).atan(), epsilon = 1e-3);
+    }
+
+    #[test]
+    fn ignores_an_occluder_in_front_when_the_range_is_expected() {
+        let spec = LaserSpec::leuze_rod4();
+        let mut scan = scan_of_disc(&spec, 4.0, 0.0, 0.15, 10.0);
+        let c = spec.beam_index(0.0).unwrap();
+        scan.ranges_m[c] = Some(1.0); // a thin pole in front of the target
+        scan.ranges_m[c + 1] = None; // and a dropout
+        let r = range_at_bearing(&spec, &scan, 0.0, 0.3, Some(4.0)).unwrap();
+        assert_abs_diff_eq!(r.range_m, 4.0, epsilon = 0.01);
+    }
+
+    #[test]
+    fn errors_are_typed() {
+        let spec = LaserSpec::leuze_rod4();
+        let empty = LaserScan { ranges_m: vec![None; spec.beams] };
+        assert_eq!(range_at_bearing(&spec, &empty, 0.0, 0.3, None), Err(RangeAtBearingError::NoReturn));
+        assert!(matches!(range_at_bearing(&spec, &empty, 3.0, 0.3, None), Err(RangeAtBearingError::OutsideFov(_))));
+        let short = LaserScan { ranges_m: vec![Some(1.0); 10] };
+        assert_eq!(range_at_bearing(&spec, &short, 0.0, 0.3, None), Err(RangeAtBearingError::WrongLength { got: 10, expected: 529 }));
+        assert_eq!(range_at_bearing(&spec, &empty, 0.0, f64::NAN, None), Err(RangeAtBearingError::BadWidth));
+        let nan = LaserScan { ranges_m: vec![Some(f64::NAN); spec.beams] };
+        assert_eq!(range_at_bearing(&spec, &nan, 0.0, 0.3, None), Err(RangeAtBearingError::NoReturn));
+    }
+
+    #[test]
+    fn paper_deviation_example() {
+        // §IV.A: 600 mm/s for 40 ms at 3 m -> atan(24/3000).
+        assert_abs_diff_eq!(detection_deviation_rad(0.6, 0.04, 3.0), (0.024f64 / 3.0).atan(), epsilon = 1e-15);
+    }
+
+    proptest! {
+        #[test]
+        fn polar_round_trip(r in 0.01..50.0f64, a in -3.1..3.1f64) {
+            let (r2, a2) = cartesian_to_polar(&polar_to_cartesian(r, a));
+            prop_assert!((r - r2).abs() < 1e-9 && wrap_angle(a - a2).abs() < 1e-9);
+        }
+
+        #[test]
+        fn disc_range_within_a_centimetre(d in 0.5..20.0f64, b in -1.5..1.5f64) {
+            let spec = LaserSpec::leuze_rod4();
+            let scan = scan_of_disc(&spec, d, b, 0.15, 40.0);
+            let r = range_at_bearing(&spec, &scan, b, 0.3, None).unwrap();
+            prop_assert!((r.range_m - d).abs() < 0.01, "{} vs {}", r.range_m, d);
+        }
+    }
+}

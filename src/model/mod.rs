@@ -5,11 +5,15 @@
 
 pub mod angle;
 pub mod belief;
+pub mod blockage;
 pub mod camera;
 pub mod chi2;
+pub mod clock;
+pub mod history;
 pub mod laser;
 pub mod motion;
 pub mod observation;
 pub mod pose;
 pub mod proprio;
+pub mod relation;
 pub mod sonar;

@@ -1,0 +1,42 @@
+//! Keeps `src/model` pure (DESIGN.md): no runtime, actor, HTTP or vision crates, no I/O, no clock
+//! reads, and no reaching up into the layers above it.
+
+use std::fs;
+use std::path::Path;
+
+const FORBIDDEN: &[&str] = &[
+    "tokio", "ractor", "axum", "opencv", "tower", "hyper", "std::fs", "std::net", "std::io", "std::thread",
+    "std::time", "SystemTime", "Instant::now", "crate::actors", "crate::drivers", "crate::api", "crate::vision",
+    "crate::eval", "crate::config", "println!", "eprintln!",
+];
+
+fn rust_files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
+    for entry in fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_dir() {
+            rust_files(&path, out);
+        } else if path.extension().is_some_and(|e| e == "rs") {
+            out.push(path);
+        }
+    }
+}
+
+#[test]
+fn model_imports_nothing_it_must_not() {
+    let mut files = Vec::new();
+    rust_files(&Path::new(env!("CARGO_MANIFEST_DIR")).join("src/model"), &mut files);
+    assert!(files.len() >= 10, "expected the model's files, found {files:?}");
+    let mut offences = Vec::new();
+    for file in &files {
+        let text = fs::read_to_string(file).unwrap();
+        for (n, line) in text.lines().enumerate() {
+            let code = line.split("//").next().unwrap_or("");
+            for word in FORBIDDEN {
+                if code.contains(word) {
+                    offences.push(format!("{}:{}: `{}` in: {}", file.display(), n + 1, word, line.trim()));
+                }
+            }
+        }
+    }
+    assert!(offences.is_empty(), "src/model must stay pure:\n{}", offences.join("\n"));
+}

@@ -1,0 +1,484 @@
+//! Configuration: one TOML schema for a fleet and a scenario (robots, sensors and their noise,
+//! landmarks, course, link, clocks, filter, API), loaded strictly and validated before use.
+//!
+//! Units are in the key names; degrees and milliseconds appear only here, at the edge, and are
+//! converted to radians and seconds by the accessors that build model types.
+
+mod validate;
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Matrix3, Point2};
+use serde::{Deserialize, Serialize};
+
+use crate::model::camera::{CameraIntrinsics, PanUnit};
+use crate::model::laser::LaserSpec;
+use crate::model::pose::Pose2;
+use crate::model::proprio::ProprioParams;
+use crate::model::sonar::SonarArraySpec;
+
+pub use validate::Problem;
+
+/// The paper's experiment (`config/paper.toml`), compiled in: what `fleetloc run` uses by default.
+pub const EMBEDDED_DEFAULT: &str = include_str!("../../config/paper.toml");
+/// The name the embedded default is reported under.
+pub const EMBEDDED_DEFAULT_NAME: &str = "<embedded config/paper.toml>";
+
+/// A whole scenario: who is in the fleet, what they carry, where they drive.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub scenario: ScenarioConfig,
+    #[serde(default)]
+    pub api: ApiConfig,
+    pub world: WorldConfig,
+    pub landmarks: Vec<LandmarkConfig>,
+    pub course: CourseConfig,
+    pub filter: FilterConfig,
+    pub link: LinkConfig,
+    pub clock_sync: ClockSyncConfig,
+    pub robots: Vec<RobotConfig>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioConfig {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub duration_s: f64,
+    pub seed: u64,
+    /// Fixed step of the simulated physics.
+    pub physics_step_s: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ApiConfig {
+    /// Address the HTTP API and dashboard listen on.
+    pub bind: String,
+    /// Bearer token for mutating requests; when absent it comes from `FLEETLOC_TOKEN` or is generated.
+    #[serde(default)]
+    pub token: Option<String>,
+    /// Whether read-only endpoints need no token.
+    #[serde(default = "yes")]
+    pub open_reads: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Default for ApiConfig {
+    fn default() -> Self {
+        Self {
+            bind: "127.0.0.1:8080".into(),
+            token: None,
+            open_reads: true,
+        }
+    }
+}
+
+/// The arena (walls the laser sees) and which two landmarks define the world frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorldConfig {
+    pub min_x_m: f64,
+    pub min_y_m: f64,
+    pub max_x_m: f64,
+    pub max_y_m: f64,
+    /// Landmark ids of LM_A (origin) and LM_B (on the +x axis), §III.C.2b condition 1.
+    #[serde(default = "default_frame")]
+    pub frame_landmarks: [String; 2],
+}
+
+fn default_frame() -> [String; 2] {
+    ["A".into(), "B".into()]
+}
+
+/// A fixed landmark: a column of known radius, height and colour, at surveyed coordinates.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LandmarkConfig {
+    pub id: String,
+    pub x_m: f64,
+    pub y_m: f64,
+    pub radius_m: f64,
+    pub height_m: f64,
+    /// Colour of the column for the camera, `[r, g, b]`.
+    pub color_rgb: [u8; 3],
+}
+
+impl LandmarkConfig {
+    pub fn position(&self) -> Point2<f64> {
+        Point2::new(self.x_m, self.y_m)
+    }
+}
+
+/// The designated course line of the experiment (§V.A): straight lines, circular arcs and curves,
+/// driven by the leader; members keep their formation offsets along it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CourseConfig {
+    pub start: PoseConfig,
+    pub speed_mps: f64,
+    /// Start over from the first segment after the last one (the course is closed).
+    #[serde(default)]
+    pub repeat: bool,
+    pub segments: Vec<SegmentConfig>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum SegmentConfig {
+    /// A straight line.
+    Line { length_m: f64 },
+    /// A circular arc; positive sweep turns left (counter-clockwise).
+    Arc { radius_m: f64, sweep_deg: f64 },
+    /// A smooth curve whose curvature goes linearly from `start` to `end` (a clothoid piece).
+    Curve {
+        length_m: f64,
+        start_curvature_per_m: f64,
+        end_curvature_per_m: f64,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseConfig {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub heading_deg: f64,
+}
+
+impl PoseConfig {
+    pub fn pose(&self) -> Pose2 {
+        Pose2::new(self.x_m, self.y_m, self.heading_deg.to_radians())
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FilterConfig {
+    /// Probability mass inside the χ² gate (e.g. 0.997); innovations outside are rejected.
+    pub gate_probability: f64,
+    /// Steps kept in the state history for delayed observations (§IV.B).
+    pub history_depth: usize,
+    /// Additive EKF process noise per second of motion, `[x, y, θ]` (m², m², rad² per s).
+    pub ekf_process_noise_per_s: [[f64; 3]; 3],
+    /// Random walk of the wheel speeds in the proprioceptive KF (m/s per √s).
+    pub wheel_speed_walk: f64,
+    /// Random walk of the yaw rate beyond the wheels' prediction (rad/s per √s).
+    pub yaw_rate_walk: f64,
+    /// Observations whose stamp is older than this are rejected as stale.
+    pub max_observation_age_s: f64,
+}
+
+impl FilterConfig {
+    pub fn ekf_process_noise(&self) -> Matrix3<f64> {
+        let q = &self.ekf_process_noise_per_s;
+        Matrix3::from_fn(|r, c| q[r][c])
+    }
+}
+
+/// The ad-hoc network between leader and members (802.11b in the paper).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkConfig {
+    pub latency_mean_ms: f64,
+    pub latency_jitter_ms: f64,
+    /// Probability that a message is lost.
+    pub loss: f64,
+    /// Probability that a message overtakes the one before it.
+    pub reorder: f64,
+}
+
+/// NTP-style synchronization of member clocks to the leader's (§IV.B).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClockSyncConfig {
+    /// Exchanges at initialization.
+    pub initial_burst: usize,
+    /// Period of the exchanges during the run.
+    pub interval_s: f64,
+    /// Exchanges kept by the filter.
+    pub window: usize,
+    /// Fraction of the window, lowest delay first, that the estimate uses.
+    pub keep_fraction: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    Leader,
+    Member,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Platform {
+    #[serde(rename = "pioneer-3at")]
+    Pioneer3At,
+    #[serde(rename = "amigobot")]
+    AmigoBot,
+    #[serde(rename = "generic")]
+    Generic,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    pub id: String,
+    pub role: Role,
+    pub platform: Platform,
+    /// Radius of the body (for line-of-sight and the laser's view of it).
+    pub body_radius_m: f64,
+    /// D_RL of §III.B.
+    pub wheel_base_m: f64,
+    /// β of §III.B.
+    pub beta: f64,
+    pub max_speed_mps: f64,
+    /// Where the robot starts in the simulator (truth; estimators never read it). When absent: the
+    /// course start for the leader, the formation offset from it for a member.
+    #[serde(default)]
+    pub start: Option<PoseConfig>,
+    /// Offset from the leader along the course: metres ahead (negative: behind) and to the left.
+    #[serde(default)]
+    pub formation: FormationConfig,
+    pub odometer: OdometerConfig,
+    pub gyro: GyroConfig,
+    #[serde(default)]
+    pub laser: Option<LaserConfig>,
+    #[serde(default)]
+    pub camera: Option<CameraConfig>,
+    #[serde(default)]
+    pub ptz: Option<PtzConfig>,
+    #[serde(default)]
+    pub sonar: Option<SonarConfig>,
+    /// The coloured column on top of a member that the leader's camera looks for (§IV.A).
+    #[serde(default)]
+    pub target: Option<TargetConfig>,
+    /// Errors the simulator gives this robot's sensors: truth, never told to the estimators.
+    #[serde(default)]
+    pub sim: SimErrorsConfig,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FormationConfig {
+    pub ahead_m: f64,
+    pub left_m: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OdometerConfig {
+    pub rate_hz: f64,
+    pub wheel_speed_sigma_mps: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GyroConfig {
+    pub rate_hz: f64,
+    pub sigma_rad_s: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LaserConfig {
+    pub rate_hz: f64,
+    pub fov_deg: f64,
+    pub step_deg: f64,
+    pub beams: usize,
+    pub min_range_m: f64,
+    pub max_range_m: f64,
+    pub range_sigma_m: f64,
+    pub mount: PoseConfig,
+}
+
+impl LaserConfig {
+    pub fn spec(&self) -> LaserSpec {
+        LaserSpec {
+            fov_rad: self.fov_deg.to_radians(),
+            step_rad: self.step_deg.to_radians(),
+            beams: self.beams,
+            min_range_m: self.min_range_m,
+            max_range_m: self.max_range_m,
+            range_sigma_m: self.range_sigma_m,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    pub rate_hz: f64,
+    pub intrinsics: CameraIntrinsics,
+    /// Position of the optical centre on the robot; its heading is the pan zero.
+    pub mount: PoseConfig,
+    pub height_m: f64,
+    /// σ of the bearing the detector reports.
+    pub bearing_sigma_deg: f64,
+    /// Time the detector takes for a frame (stage 1 + stage 2, §IV.A).
+    pub detection_delay_ms: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PtzConfig {
+    pub min_pan_deg: f64,
+    pub max_pan_deg: f64,
+    pub max_pan_rate_deg_s: f64,
+    /// σ of the pan angle η_k the unit reports.
+    pub pan_sigma_deg: f64,
+}
+
+impl PtzConfig {
+    pub fn pan_unit(&self) -> PanUnit {
+        PanUnit {
+            min_pan_rad: self.min_pan_deg.to_radians(),
+            max_pan_rad: self.max_pan_deg.to_radians(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SonarConfig {
+    pub rate_hz: f64,
+    pub cone_half_angle_deg: f64,
+    pub min_range_m: f64,
+    pub max_range_m: f64,
+    pub range_sigma_fraction: f64,
+    /// Sonar poses on the robot; when absent, the paper's ring of 8 head and 2 tail sonars.
+    #[serde(default)]
+    pub sonars: Option<Vec<PoseConfig>>,
+}
+
+impl SonarConfig {
+    pub fn spec(&self, body_radius_m: f64) -> SonarArraySpec {
+        let sonars = match &self.sonars {
+            Some(list) => list.iter().map(PoseConfig::pose).collect(),
+            None => SonarArraySpec::paper_ring(body_radius_m).sonars,
+        };
+        SonarArraySpec {
+            sonars,
+            cone_half_angle_rad: self.cone_half_angle_deg.to_radians(),
+            min_range_m: self.min_range_m,
+            max_range_m: self.max_range_m,
+            range_sigma_fraction: self.range_sigma_fraction,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TargetConfig {
+    pub color_rgb: [u8; 3],
+    pub column_radius_m: f64,
+    pub column_height_m: f64,
+}
+
+/// The simulator's hidden errors for one robot (what makes dead reckoning drift, the paper's "BR").
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimErrorsConfig {
+    /// Scale error of the left and right wheel odometry (0.01 = reads 1 % long).
+    #[serde(default)]
+    pub wheel_scale_error: [f64; 2],
+    #[serde(default)]
+    pub gyro_initial_bias_rad_s: f64,
+    /// Random walk of the gyro bias (rad/s per √s).
+    #[serde(default)]
+    pub gyro_bias_walk: f64,
+    /// Offset of this robot's clock from the leader's, and its drift.
+    #[serde(default)]
+    pub clock_offset_ms: f64,
+    #[serde(default)]
+    pub clock_drift_ppm: f64,
+}
+
+impl RobotConfig {
+    /// Parameters of this robot's proprioceptive Kalman filter (§III.B).
+    pub fn proprio_params(&self, filter: &FilterConfig) -> ProprioParams {
+        ProprioParams {
+            wheel_base_m: self.wheel_base_m,
+            beta: self.beta,
+            wheel_speed_walk: filter.wheel_speed_walk,
+            yaw_rate_walk: filter.yaw_rate_walk,
+            wheel_speed_sigma_mps: self.odometer.wheel_speed_sigma_mps,
+            gyro_sigma_rad_s: self.gyro.sigma_rad_s,
+        }
+    }
+}
+
+/// Why a configuration could not be used. Every message names the source and what to change.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{}: cannot read: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{origin}: {message}")]
+    Parse { origin: String, message: String },
+    #[error("{origin}: {} problem(s):\n{}", problems.len(), problems.iter().map(|p| format!("  - {p}")).collect::<Vec<_>>().join("\n"))]
+    Invalid { origin: String, problems: Vec<Problem> },
+}
+
+impl Config {
+    /// The compiled-in paper scenario.
+    pub fn embedded_default() -> Result<Self, ConfigError> {
+        Self::from_toml_str(EMBEDDED_DEFAULT, EMBEDDED_DEFAULT_NAME)
+    }
+
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// Parses and validates; `origin` names the source in error messages.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let config: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.to_owned(),
+            message: e.to_string().trim_end().to_owned(),
+        })?;
+        let problems = config.problems();
+        if problems.is_empty() {
+            Ok(config)
+        } else {
+            Err(ConfigError::Invalid {
+                origin: origin.to_owned(),
+                problems,
+            })
+        }
+    }
+
+    /// Every semantic problem of this configuration (empty when it is usable).
+    pub fn problems(&self) -> Vec<Problem> {
+        validate::check(self)
+    }
+
+    /// The leader (validation guarantees exactly one).
+    pub fn leader(&self) -> Option<&RobotConfig> {
+        self.robots.iter().find(|r| r.role == Role::Leader)
+    }
+
+    /// Members sorted by id.
+    pub fn members(&self) -> Vec<&RobotConfig> {
+        let mut m: Vec<_> = self.robots.iter().filter(|r| r.role == Role::Member).collect();
+        m.sort_by(|a, b| a.id.cmp(&b.id));
+        m
+    }
+
+    pub fn landmark(&self, id: &str) -> Option<&LandmarkConfig> {
+        self.landmarks.iter().find(|l| l.id == id)
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,209 @@
+//! Loading and rejection tests: every shipped file loads, and each kind of mistake is reported with
+//! the source, the field and what to change.
+
+use super::*;
+
+fn paper() -> Config {
+    Config::embedded_default().unwrap()
+}
+
+fn expect_problem(config: &Config, field: &str, words: &str) {
+    let problems = config.problems();
+    assert!(
+        problems.iter().any(|p| p.field == field && p.message.contains(words)),
+        "expected a problem at {field} mentioning {words:?}, got {problems:#?}"
+    );
+}
+
+/// The text of the embedded default with one substring replaced (which must be there).
+fn edited(from: &str, to: &str) -> String {
+    assert!(EMBEDDED_DEFAULT.contains(from), "{from:?} not in paper.toml");
+    EMBEDDED_DEFAULT.replacen(from, to, 1)
+}
+
+#[test]
+fn every_shipped_config_loads() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+    let mut loaded = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let config = Config::load(&path).unwrap_or_else(|e| panic!("{e}"));
+            assert!(config.leader().is_some());
+            loaded += 1;
+        }
+    }
+    assert!(loaded >= 1);
+}
+
+#[test]
+fn embedded_default_is_the_paper_experiment() {
+    let c = paper();
+    let from_file = Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/paper.toml")).unwrap();
+    assert_eq!(c, from_file);
+    let leader = c.leader().unwrap();
+    assert_eq!(leader.platform, Platform::Pioneer3At);
+    assert!(leader.laser.is_some() && leader.camera.is_some() && leader.ptz.is_some());
+    let members = c.members();
+    assert_eq!(members.len(), 3);
+    assert!(members.iter().all(|m| m.platform == Platform::AmigoBot && m.sonar.is_some()));
+    assert!(c.course.speed_mps <= 0.6);
+    assert_eq!(c.landmarks.len(), 2);
+    let spec = leader.laser.as_ref().unwrap().spec();
+    assert_eq!(spec, crate::model::laser::LaserSpec { min_range_m: 0.05, ..crate::model::laser::LaserSpec::leuze_rod4() });
+    assert_eq!(members[0].sonar.as_ref().unwrap().spec(0.18).sonars.len(), 10);
+    // member ids come sorted
+    assert_eq!(members.iter().map(|m| m.id.as_str()).collect::<Vec<_>>(), ["amigo-1", "amigo-2", "amigo-3"]);
+}
+
+#[test]
+fn unknown_key_names_the_key_and_the_line() {
+    let text = edited("seed = 7", "seed = 7\nsede = 8");
+    let err = Config::from_toml_str(&text, "my.toml").unwrap_err().to_string();
+    assert!(err.starts_with("my.toml: "), "{err}");
+    assert!(err.contains("sede") && err.contains("line"), "{err}");
+}
+
+#[test]
+fn unknown_key_in_a_nested_table_is_rejected() {
+    let text = edited("bearing_sigma_deg = 0.05", "bearing_sigma_deg = 0.05\nbearing_sigma_rad = 0.001");
+    let err = Config::from_toml_str(&text, "my.toml").unwrap_err().to_string();
+    assert!(err.contains("bearing_sigma_rad"), "{err}");
+    let text = edited(r#"{ kind = "line", length_m = 1.0 }"#, r#"{ kind = "line", length_m = 1.0, lenght = 2 }"#);
+    let err = Config::from_toml_str(&text, "my.toml").unwrap_err().to_string();
+    assert!(err.contains("lenght"), "{err}");
+    let text = edited(r#"kind = "line""#, r#"kind = "spiral""#);
+    let err = Config::from_toml_str(&text, "my.toml").unwrap_err().to_string();
+    assert!(err.contains("spiral"), "{err}");
+}
+
+#[test]
+fn wrong_types_and_missing_sections_are_parse_errors() {
+    let err = Config::from_toml_str(&edited("seed = 7", "seed = \"seven\""), "x").unwrap_err();
+    assert!(matches!(err, ConfigError::Parse { .. }), "{err}");
+    let err = Config::from_toml_str(&edited("[link]", "[links]"), "x").unwrap_err().to_string();
+    assert!(err.contains("links") || err.contains("link"), "{err}");
+    let err = Config::load(Path::new("/nonexistent/fleet.toml")).unwrap_err().to_string();
+    assert!(err.contains("/nonexistent/fleet.toml") && err.contains("cannot read"), "{err}");
+}
+
+#[test]
+fn negative_noise_is_rejected() {
+    let mut c = paper();
+    c.robots[1].odometer.wheel_speed_sigma_mps = -0.1;
+    expect_problem(&c, "robots[1].odometer.wheel_speed_sigma_mps", "≥ 0");
+    let mut c = paper();
+    c.robots[0].laser.as_mut().unwrap().range_sigma_m = f64::NAN;
+    expect_problem(&c, "robots[0].laser.range_sigma_m", "finite");
+    let mut c = paper();
+    c.robots[0].odometer.wheel_speed_sigma_mps = 0.0;
+    c.robots[0].gyro.sigma_rad_s = 0.0;
+    expect_problem(&c, "robots[0].odometer.wheel_speed_sigma_mps", "both be noiseless");
+}
+
+#[test]
+fn missing_landmark_is_rejected() {
+    let mut c = paper();
+    c.landmarks.retain(|l| l.id != "B");
+    expect_problem(&c, "world.frame_landmarks", "\"B\" is not defined");
+    let mut c = paper();
+    c.landmarks[1].x_m = 0.01;
+    expect_problem(&c, "world.frame_landmarks", "at least");
+    let mut c = paper();
+    c.world.frame_landmarks = ["A".into(), "A".into()];
+    expect_problem(&c, "world.frame_landmarks", "two different");
+}
+
+#[test]
+fn duplicate_ids_are_rejected() {
+    let mut c = paper();
+    c.robots[3].id = "amigo-1".into();
+    expect_problem(&c, "robots[3].id", "duplicate robot id \"amigo-1\" (also robots[1])");
+    let mut c = paper();
+    c.landmarks[1].id = "A".into();
+    expect_problem(&c, "landmarks[1].id", "duplicate landmark id");
+    let mut c = paper();
+    c.robots[2].id = "bad id!".into();
+    expect_problem(&c, "robots[2].id", "not a valid id");
+}
+
+#[test]
+fn non_psd_covariance_is_rejected() {
+    let mut c = paper();
+    c.filter.ekf_process_noise_per_s = [[1e-6, 1.0, 0.0], [1.0, 1e-6, 0.0], [0.0, 0.0, 1e-6]];
+    expect_problem(&c, "filter.ekf_process_noise_per_s", "positive semi-definite");
+    let mut c = paper();
+    c.filter.ekf_process_noise_per_s[0][1] = 1e-7; // asymmetric
+    expect_problem(&c, "filter.ekf_process_noise_per_s", "symmetric");
+}
+
+#[test]
+fn roles_and_sensors_are_checked() {
+    let mut c = paper();
+    c.robots[1].role = Role::Leader;
+    expect_problem(&c, "robots", "exactly one robot");
+    let mut c = paper();
+    c.robots[0].laser = None;
+    expect_problem(&c, "robots[0].laser", "the leader needs");
+    let mut c = paper();
+    c.robots[2].target = None;
+    expect_problem(&c, "robots[2].target", "coloured column");
+    let mut c = paper();
+    c.robots[0].laser.as_mut().unwrap().beams = 100;
+    expect_problem(&c, "robots[0].laser.beams", "span");
+    let mut c = paper();
+    c.robots[0].camera.as_mut().unwrap().intrinsics.cx_px = 1000.0;
+    expect_problem(&c, "robots[0].camera.intrinsics.cx_px", "between");
+}
+
+#[test]
+fn course_link_clock_and_api_are_checked() {
+    let mut c = paper();
+    c.course.speed_mps = 0.9;
+    expect_problem(&c, "course.speed_mps", "faster than robots[0]");
+    let mut c = paper();
+    c.course.segments.push(SegmentConfig::Arc { radius_m: -1.0, sweep_deg: 0.0 });
+    let n = c.course.segments.len() - 1;
+    expect_problem(&c, &format!("course.segments[{n}].radius_m"), "> 0");
+    expect_problem(&c, &format!("course.segments[{n}].sweep_deg"), "use a line");
+    let mut c = paper();
+    c.course.segments.clear();
+    expect_problem(&c, "course.segments", "at least one");
+    let mut c = paper();
+    c.link.loss = 1.0;
+    expect_problem(&c, "link.loss", "probability");
+    let mut c = paper();
+    c.clock_sync.keep_fraction = 0.0;
+    expect_problem(&c, "clock_sync.keep_fraction", "(0, 1]");
+    let mut c = paper();
+    c.api.bind = "localhost".into();
+    expect_problem(&c, "api.bind", "address:port");
+    let mut c = paper();
+    c.api.token = Some("short".into());
+    expect_problem(&c, "api.token", "16 characters");
+    let mut c = paper();
+    c.filter.gate_probability = 1.0;
+    expect_problem(&c, "filter.gate_probability", "probability");
+}
+
+#[test]
+fn all_problems_are_reported_at_once() {
+    let text = edited("duration_s = 120.0", "duration_s = -1.0").replacen("loss = 0.02", "loss = 2.0", 1);
+    let err = Config::from_toml_str(&text, "fleet.toml").unwrap_err();
+    let ConfigError::Invalid { origin, problems } = &err else { panic!("{err}") };
+    assert_eq!(origin, "fleet.toml");
+    assert_eq!(problems.len(), 2, "{problems:#?}");
+    let msg = err.to_string();
+    assert!(msg.contains("scenario.duration_s: must be > 0, got -1") && msg.contains("link.loss"), "{msg}");
+}
+
+#[test]
+fn conversions_to_model_types() {
+    let c = paper();
+    let leader = c.leader().unwrap();
+    let p = leader.proprio_params(&c.filter);
+    assert_eq!((p.wheel_base_m, p.beta, p.gyro_sigma_rad_s), (0.4, 1.5, 0.005));
+    assert!((leader.ptz.as_ref().unwrap().pan_unit().max_pan_rad - 170f64.to_radians()).abs() < 1e-12);
+    assert_eq!(c.filter.ekf_process_noise()[(2, 2)], 1e-6);
+    assert_eq!(c.course.start.pose(), Pose2::new(2.0, -1.25, 0.0));
+}

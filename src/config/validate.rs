@@ -1,0 +1,328 @@
+//! Semantic checks of a parsed configuration: every problem is reported with the field it is in and
+//! what to change, all at once, so that a user fixes a file in one pass.
+
+use std::collections::BTreeMap;
+
+use crate::model::belief::is_symmetric_psd;
+use crate::model::pose::LandmarkFrame;
+
+use super::{Config, RobotConfig, Role, SegmentConfig};
+
+/// One thing wrong with a configuration.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Problem {
+    /// Dotted path of the field, e.g. `robots[1].odometer.wheel_speed_sigma_mps`.
+    pub field: String,
+    pub message: String,
+}
+
+impl std::fmt::Display for Problem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: {}", self.field, self.message)
+    }
+}
+
+#[derive(Default)]
+struct Checker {
+    problems: Vec<Problem>,
+}
+
+impl Checker {
+    fn report(&mut self, field: impl Into<String>, message: impl Into<String>) {
+        self.problems.push(Problem {
+            field: field.into(),
+            message: message.into(),
+        });
+    }
+
+    fn finite(&mut self, field: &str, v: f64) -> bool {
+        if v.is_finite() {
+            true
+        } else {
+            self.report(field, format!("must be a finite number, got {v}"));
+            false
+        }
+    }
+
+    fn positive(&mut self, field: &str, v: f64) {
+        if self.finite(field, v) && v <= 0.0 {
+            self.report(field, format!("must be > 0, got {v}"));
+        }
+    }
+
+    fn non_negative(&mut self, field: &str, v: f64) {
+        if self.finite(field, v) && v < 0.0 {
+            self.report(field, format!("must be ≥ 0 (a noise σ or variance cannot be negative), got {v}"));
+        }
+    }
+
+    fn probability(&mut self, field: &str, v: f64, open_top: bool) {
+        let ok = v.is_finite() && v >= 0.0 && if open_top { v < 1.0 } else { v <= 1.0 };
+        if !ok {
+            let range = if open_top { "[0, 1)" } else { "[0, 1]" };
+            self.report(field, format!("must be a probability in {range}, got {v}"));
+        }
+    }
+
+    fn within(&mut self, field: &str, v: f64, lo: f64, hi: f64) {
+        if self.finite(field, v) && !(lo..=hi).contains(&v) {
+            self.report(field, format!("must be between {lo} and {hi}, got {v}"));
+        }
+    }
+}
+
+fn valid_id(id: &str) -> bool {
+    !id.is_empty()
+        && id.len() <= 64
+        && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+}
+
+pub(super) fn check(config: &Config) -> Vec<Problem> {
+    let mut c = Checker::default();
+    let s = &config.scenario;
+    if s.name.trim().is_empty() {
+        c.report("scenario.name", "must not be empty");
+    }
+    c.positive("scenario.duration_s", s.duration_s);
+    c.within("scenario.physics_step_s", s.physics_step_s, 1e-4, 0.1);
+    if config.api.bind.parse::<std::net::SocketAddr>().is_err() {
+        c.report("api.bind", format!("must be an address:port such as 127.0.0.1:8080, got {:?}", config.api.bind));
+    }
+    if config.api.token.as_deref().is_some_and(|t| t.len() < 16) {
+        c.report("api.token", "must be at least 16 characters (or leave it out to have one generated)");
+    }
+
+    let w = &config.world;
+    for (f, v) in [("world.min_x_m", w.min_x_m), ("world.min_y_m", w.min_y_m), ("world.max_x_m", w.max_x_m), ("world.max_y_m", w.max_y_m)] {
+        c.finite(f, v);
+    }
+    if !(w.max_x_m > w.min_x_m && w.max_y_m > w.min_y_m) {
+        c.report("world", "max_x_m/max_y_m must be greater than min_x_m/min_y_m");
+    }
+    check_landmarks(&mut c, config);
+    check_course(&mut c, config);
+
+    let f = &config.filter;
+    c.probability("filter.gate_probability", f.gate_probability, true);
+    if f.gate_probability <= 0.5 {
+        c.report("filter.gate_probability", "a gate below 0.5 rejects most good observations; use e.g. 0.997");
+    }
+    if !(2..=100_000).contains(&f.history_depth) {
+        c.report("filter.history_depth", format!("must be between 2 and 100000 steps, got {}", f.history_depth));
+    }
+    if !is_symmetric_psd(&f.ekf_process_noise()) {
+        c.report("filter.ekf_process_noise_per_s", "must be a symmetric positive semi-definite 3×3 matrix");
+    }
+    c.non_negative("filter.wheel_speed_walk", f.wheel_speed_walk);
+    c.non_negative("filter.yaw_rate_walk", f.yaw_rate_walk);
+    c.positive("filter.max_observation_age_s", f.max_observation_age_s);
+
+    let l = &config.link;
+    c.non_negative("link.latency_mean_ms", l.latency_mean_ms);
+    c.non_negative("link.latency_jitter_ms", l.latency_jitter_ms);
+    c.probability("link.loss", l.loss, true);
+    c.probability("link.reorder", l.reorder, false);
+
+    let k = &config.clock_sync;
+    if k.initial_burst == 0 {
+        c.report("clock_sync.initial_burst", "must be at least 1 exchange");
+    }
+    c.positive("clock_sync.interval_s", k.interval_s);
+    if k.window == 0 {
+        c.report("clock_sync.window", "must be at least 1 exchange");
+    }
+    if !(k.keep_fraction > 0.0 && k.keep_fraction <= 1.0) {
+        c.report("clock_sync.keep_fraction", format!("must be in (0, 1], got {}", k.keep_fraction));
+    }
+
+    check_robots(&mut c, config);
+    c.problems
+}
+
+fn check_landmarks(c: &mut Checker, config: &Config) {
+    let mut seen: BTreeMap<&str, usize> = BTreeMap::new();
+    for (i, lm) in config.landmarks.iter().enumerate() {
+        let p = format!("landmarks[{i}]");
+        if !valid_id(&lm.id) {
+            c.report(format!("{p}.id"), format!("{:?} is not a valid id (letters, digits, - and _)", lm.id));
+        }
+        if let Some(first) = seen.insert(&lm.id, i) {
+            c.report(format!("{p}.id"), format!("duplicate landmark id {:?} (also landmarks[{first}])", lm.id));
+        }
+        c.finite(&format!("{p}.x_m"), lm.x_m);
+        c.finite(&format!("{p}.y_m"), lm.y_m);
+        c.positive(&format!("{p}.radius_m"), lm.radius_m);
+        c.positive(&format!("{p}.height_m"), lm.height_m);
+    }
+    let [a, b] = &config.world.frame_landmarks;
+    let (la, lb) = (config.landmark(a), config.landmark(b));
+    for (id, found) in [(a, la.is_some()), (b, lb.is_some())] {
+        if !found {
+            c.report("world.frame_landmarks", format!("landmark {id:?} is not defined in [[landmarks]]; the landmark frame needs both LM_A and LM_B"));
+        }
+    }
+    if a == b {
+        c.report("world.frame_landmarks", "LM_A and LM_B must be two different landmarks");
+    } else if let (Some(la), Some(lb)) = (la, lb) {
+        if let Err(e) = LandmarkFrame::from_landmarks(la.position(), lb.position()) {
+            c.report("world.frame_landmarks", e.to_string());
+        }
+    }
+}
+
+fn check_course(c: &mut Checker, config: &Config) {
+    let course = &config.course;
+    c.finite("course.start.x_m", course.start.x_m);
+    c.finite("course.start.y_m", course.start.y_m);
+    c.finite("course.start.heading_deg", course.start.heading_deg);
+    c.positive("course.speed_mps", course.speed_mps);
+    if course.segments.is_empty() {
+        c.report("course.segments", "needs at least one segment (line, arc or curve)");
+    }
+    for (i, seg) in course.segments.iter().enumerate() {
+        let p = format!("course.segments[{i}]");
+        match seg {
+            SegmentConfig::Line { length_m } => c.positive(&format!("{p}.length_m"), *length_m),
+            SegmentConfig::Arc { radius_m, sweep_deg } => {
+                c.positive(&format!("{p}.radius_m"), *radius_m);
+                if c.finite(&format!("{p}.sweep_deg"), *sweep_deg) && *sweep_deg == 0.0 {
+                    c.report(format!("{p}.sweep_deg"), "must not be 0 (use a line)");
+                }
+            }
+            SegmentConfig::Curve { length_m, start_curvature_per_m, end_curvature_per_m } => {
+                c.positive(&format!("{p}.length_m"), *length_m);
+                c.within(&format!("{p}.start_curvature_per_m"), *start_curvature_per_m, -10.0, 10.0);
+                c.within(&format!("{p}.end_curvature_per_m"), *end_curvature_per_m, -10.0, 10.0);
+            }
+        }
+    }
+    for (i, r) in config.robots.iter().enumerate() {
+        if course.speed_mps > r.max_speed_mps {
+            c.report(
+                "course.speed_mps",
+                format!("{} m/s is faster than robots[{i}] ({:?}) can drive (max_speed_mps = {})", course.speed_mps, r.id, r.max_speed_mps),
+            );
+        }
+    }
+}
+
+fn check_robots(c: &mut Checker, config: &Config) {
+    if config.robots.is_empty() {
+        c.report("robots", "the fleet needs at least a leader");
+    }
+    let leaders = config.robots.iter().filter(|r| r.role == Role::Leader).count();
+    if leaders != 1 {
+        c.report("robots", format!("exactly one robot must have role = \"leader\", found {leaders}"));
+    }
+    let mut seen: BTreeMap<&str, usize> = BTreeMap::new();
+    for (i, r) in config.robots.iter().enumerate() {
+        let p = format!("robots[{i}]");
+        if !valid_id(&r.id) {
+            c.report(format!("{p}.id"), format!("{:?} is not a valid id (letters, digits, - and _)", r.id));
+        }
+        if let Some(first) = seen.insert(&r.id, i) {
+            c.report(format!("{p}.id"), format!("duplicate robot id {:?} (also robots[{first}])", r.id));
+        }
+        check_robot(c, &p, r);
+    }
+}
+
+fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
+    c.positive(&format!("{p}.body_radius_m"), r.body_radius_m);
+    c.positive(&format!("{p}.wheel_base_m"), r.wheel_base_m);
+    c.within(&format!("{p}.beta"), r.beta, 0.2, 10.0);
+    c.within(&format!("{p}.max_speed_mps"), r.max_speed_mps, 0.01, 5.0);
+    if let Some(start) = &r.start {
+        c.finite(&format!("{p}.start.x_m"), start.x_m);
+        c.finite(&format!("{p}.start.y_m"), start.y_m);
+        c.finite(&format!("{p}.start.heading_deg"), start.heading_deg);
+    }
+    c.finite(&format!("{p}.formation.ahead_m"), r.formation.ahead_m);
+    c.finite(&format!("{p}.formation.left_m"), r.formation.left_m);
+    c.positive(&format!("{p}.odometer.rate_hz"), r.odometer.rate_hz);
+    c.non_negative(&format!("{p}.odometer.wheel_speed_sigma_mps"), r.odometer.wheel_speed_sigma_mps);
+    c.positive(&format!("{p}.gyro.rate_hz"), r.gyro.rate_hz);
+    c.non_negative(&format!("{p}.gyro.sigma_rad_s"), r.gyro.sigma_rad_s);
+    if r.odometer.wheel_speed_sigma_mps == 0.0 && r.gyro.sigma_rad_s == 0.0 {
+        c.report(format!("{p}.odometer.wheel_speed_sigma_mps"), "odometer and gyro cannot both be noiseless: the Kalman filter needs a positive noise on one of them");
+    }
+
+    if r.role == Role::Leader {
+        for (name, present) in [("laser", r.laser.is_some()), ("camera", r.camera.is_some()), ("ptz", r.ptz.is_some())] {
+            if !present {
+                c.report(format!("{p}.{name}"), format!("the leader needs a [robots.{name}] section: it observes landmarks and members with laser, camera and PTZ (§III.C.2)"));
+            }
+        }
+    } else if r.target.is_none() {
+        c.report(format!("{p}.target"), "a member needs a [robots.target] (its coloured column) so that the leader's camera can find it");
+    }
+    if let Some(l) = &r.laser {
+        let q = format!("{p}.laser");
+        c.positive(&format!("{q}.rate_hz"), l.rate_hz);
+        c.within(&format!("{q}.fov_deg"), l.fov_deg, 1.0, 360.0);
+        c.within(&format!("{q}.step_deg"), l.step_deg, 0.01, 10.0);
+        if l.beams < 2 {
+            c.report(format!("{q}.beams"), "a scan needs at least 2 beams");
+        } else if l.fov_deg.is_finite() && l.step_deg > 0.0 && ((l.beams - 1) as f64 * l.step_deg - l.fov_deg).abs() > l.step_deg {
+            c.report(format!("{q}.beams"), format!("{} beams of {}° span {:.2}°, not the {}° view: fix beams, step_deg or fov_deg", l.beams, l.step_deg, (l.beams - 1) as f64 * l.step_deg, l.fov_deg));
+        }
+        c.non_negative(&format!("{q}.min_range_m"), l.min_range_m);
+        c.positive(&format!("{q}.max_range_m"), l.max_range_m);
+        if l.max_range_m <= l.min_range_m {
+            c.report(format!("{q}.max_range_m"), "must be greater than min_range_m");
+        }
+        c.non_negative(&format!("{q}.range_sigma_m"), l.range_sigma_m);
+    }
+    if let Some(cam) = &r.camera {
+        let q = format!("{p}.camera");
+        c.positive(&format!("{q}.rate_hz"), cam.rate_hz);
+        let k = &cam.intrinsics;
+        c.positive(&format!("{q}.intrinsics.fx_px"), k.fx_px);
+        c.positive(&format!("{q}.intrinsics.fy_px"), k.fy_px);
+        if k.width_px == 0 || k.height_px == 0 || k.width_px > 16384 || k.height_px > 16384 {
+            c.report(format!("{q}.intrinsics"), "width_px and height_px must be between 1 and 16384");
+        }
+        c.within(&format!("{q}.intrinsics.cx_px"), k.cx_px, 0.0, k.width_px as f64);
+        c.within(&format!("{q}.intrinsics.cy_px"), k.cy_px, 0.0, k.height_px as f64);
+        for (name, v) in [("k1", k.k1), ("k2", k.k2), ("k3", k.k3)] {
+            c.within(&format!("{q}.intrinsics.{name}"), v, -5.0, 5.0);
+        }
+        c.positive(&format!("{q}.height_m"), cam.height_m);
+        c.non_negative(&format!("{q}.bearing_sigma_deg"), cam.bearing_sigma_deg);
+        c.non_negative(&format!("{q}.detection_delay_ms"), cam.detection_delay_ms);
+    }
+    if let Some(ptz) = &r.ptz {
+        let q = format!("{p}.ptz");
+        c.within(&format!("{q}.min_pan_deg"), ptz.min_pan_deg, -180.0, 180.0);
+        c.within(&format!("{q}.max_pan_deg"), ptz.max_pan_deg, -180.0, 180.0);
+        if ptz.max_pan_deg <= ptz.min_pan_deg {
+            c.report(format!("{q}.max_pan_deg"), "must be greater than min_pan_deg");
+        }
+        c.positive(&format!("{q}.max_pan_rate_deg_s"), ptz.max_pan_rate_deg_s);
+        c.non_negative(&format!("{q}.pan_sigma_deg"), ptz.pan_sigma_deg);
+    }
+    if let Some(s) = &r.sonar {
+        let q = format!("{p}.sonar");
+        c.positive(&format!("{q}.rate_hz"), s.rate_hz);
+        c.within(&format!("{q}.cone_half_angle_deg"), s.cone_half_angle_deg, 0.1, 90.0);
+        c.non_negative(&format!("{q}.min_range_m"), s.min_range_m);
+        if !(s.max_range_m > s.min_range_m) {
+            c.report(format!("{q}.max_range_m"), "must be greater than min_range_m");
+        }
+        c.within(&format!("{q}.range_sigma_fraction"), s.range_sigma_fraction, 0.0, 1.0);
+        if s.sonars.as_ref().is_some_and(Vec::is_empty) {
+            c.report(format!("{q}.sonars"), "an empty list has no sonars: remove it to use the paper's ring");
+        }
+    }
+    if let Some(t) = &r.target {
+        c.positive(&format!("{p}.target.column_radius_m"), t.column_radius_m);
+        c.positive(&format!("{p}.target.column_height_m"), t.column_height_m);
+    }
+    let e = &r.sim;
+    c.within(&format!("{p}.sim.wheel_scale_error"), e.wheel_scale_error[0], -0.5, 0.5);
+    c.within(&format!("{p}.sim.wheel_scale_error"), e.wheel_scale_error[1], -0.5, 0.5);
+    c.finite(&format!("{p}.sim.gyro_initial_bias_rad_s"), e.gyro_initial_bias_rad_s);
+    c.non_negative(&format!("{p}.sim.gyro_bias_walk"), e.gyro_bias_walk);
+    c.finite(&format!("{p}.sim.clock_offset_ms"), e.clock_offset_ms);
+    c.within(&format!("{p}.sim.clock_drift_ppm"), e.clock_drift_ppm, -1000.0, 1000.0);
+}

@@ -1,1 +1,100 @@
-fn main(){}
+//! Benchmarks of the estimation model's hot path: EKF predict and update, the proprioceptive KF
+//! step, and a delayed observation replayed through 50 stored steps.
+#![allow(clippy::unwrap_used)] // a benchmark that cannot set up should stop loudly
+
+use std::hint::black_box;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use fleetloc::model::belief::Belief;
+use fleetloc::model::chi2::Gates;
+use fleetloc::model::history::StateHistory;
+use fleetloc::model::motion::{predict, ArcInput, NoisyArcInput};
+use fleetloc::model::observation::{Observation, ObservedBy, RangeBearingToPoint};
+use fleetloc::model::pose::Pose2;
+use fleetloc::model::proprio::{ProprioFilter, ProprioMeasurement, ProprioParams};
+use fleetloc::model::relation::{fix_from_landmarks, Sighting};
+use nalgebra::{Matrix2, Matrix3, Point2, Vector3};
+
+fn belief() -> Belief {
+    Belief::new(Pose2::new(1.0, 2.0, 0.3), Matrix3::from_diagonal(&Vector3::new(1e-3, 1e-3, 1e-4)))
+}
+
+fn step() -> NoisyArcInput {
+    NoisyArcInput {
+        input: ArcInput { distance_m: 0.004, turn_rad: 0.002 },
+        cov: Matrix2::new(1e-8, 0.0, 0.0, 1e-8),
+    }
+}
+
+fn bench_model(c: &mut Criterion) {
+    let q = Matrix3::from_diagonal(&Vector3::new(1e-8, 1e-8, 1e-8));
+    c.bench_function("ekf_predict_arc", |b| {
+        let (bel, u) = (belief(), step());
+        b.iter(|| predict(black_box(&bel), black_box(&u), black_box(&q)))
+    });
+    let gates = Gates::new(0.997).unwrap();
+    let landmark = Observation::RangeBearing(RangeBearingToPoint {
+        point: Point2::new(5.0, 0.0),
+        point_cov: Matrix2::zeros(),
+        range_m: 4.5,
+        bearing_rad: -0.75,
+        cov: Matrix2::new(1e-4, 0.0, 0.0, 1e-6),
+    });
+    c.bench_function("ekf_update_range_bearing", |b| {
+        let bel = belief();
+        b.iter(|| black_box(&landmark).update(black_box(&bel), &gates))
+    });
+    let observed = Observation::ObservedBy(ObservedBy {
+        observer: Belief::new(Pose2::new(0.0, 0.0, 0.2), Matrix3::identity() * 1e-4),
+        range_m: 2.23,
+        bearing_rad: 0.9,
+        cov: Matrix2::new(1e-4, 0.0, 0.0, 1e-6),
+    });
+    c.bench_function("ekf_update_observed_by_leader", |b| {
+        let bel = belief();
+        b.iter(|| black_box(&observed).update(black_box(&bel), &Gates::open()))
+    });
+    c.bench_function("proprio_kf_step", |b| {
+        let params = ProprioParams {
+            wheel_base_m: 0.25,
+            beta: 1.0,
+            wheel_speed_walk: 0.5,
+            yaw_rate_walk: 0.5,
+            wheel_speed_sigma_mps: 0.01,
+            gyro_sigma_rad_s: 0.01,
+        };
+        let mut f = ProprioFilter::new(params, 0.1);
+        let z = ProprioMeasurement { wheel_speeds_mps: Some((0.3, 0.32)), yaw_rate_rad_s: Some(0.08) };
+        b.iter(|| f.step(black_box(0.02), black_box(&z)))
+    });
+    c.bench_function("landmark_fix_two_landmarks", |b| {
+        let p = Pose2::new(3.0, 2.0, 0.4);
+        let sight = |l: Point2<f64>| {
+            let (range_m, bearing_rad) = p.range_bearing_to(&l);
+            Sighting { range_m, bearing_rad, range_var_m2: 1e-4, bearing_var_rad2: 1e-6 }
+        };
+        let (a, bb) = (sight(Point2::origin()), sight(Point2::new(8.0, 0.0)));
+        b.iter(|| fix_from_landmarks(black_box(8.0), black_box(&a), black_box(&bb)))
+    });
+    // A member's history of 60 steps; an observation 50 steps old is fused at its stamp and the 50
+    // later steps are re-propagated. Each iteration clones the history so that every run replays.
+    let mut history = StateHistory::new(0, belief(), 100, Gates::open());
+    for k in 1..=60 {
+        history.predict(k * 20_000_000, step(), q).unwrap();
+    }
+    let fix = Observation::Position(fleetloc::model::observation::PositionFix {
+        position: Point2::new(1.05, 2.02),
+        cov: Matrix2::identity() * 1e-4,
+    });
+    c.bench_function("history_clone_only", |b| b.iter(|| black_box(&history).clone()));
+    c.bench_function("history_delayed_update_50_step_replay", |b| {
+        b.iter(|| {
+            let mut h = history.clone();
+            h.apply(10 * 20_000_000, black_box(fix)).unwrap();
+            h
+        })
+    });
+}
+
+criterion_group!(benches, bench_model);
+criterion_main!(benches);

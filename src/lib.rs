@@ -1,4 +1,8 @@
 //! fleetloc: precise leader–follower multi-robot localization by multisensor fusion.
+//!
+//! Layers (see `DESIGN.md` in the README): [`model`] is the paper's math, pure; [`config`] the
+//! scenario schema; [`cli`] the command line.
 
-pub mod model;
+pub mod cli;
 pub mod config;
+pub mod model;

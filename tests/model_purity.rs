@@ -1,13 +1,32 @@
 //! Keeps `src/model` pure (DESIGN.md): no runtime, actor, HTTP or vision crates, no I/O, no clock
 //! reads, and no reaching up into the layers above it.
+#![allow(clippy::unwrap_used)] // test helpers outside #[test] fns
 
 use std::fs;
 use std::path::Path;
 
 const FORBIDDEN: &[&str] = &[
-    "tokio", "ractor", "axum", "opencv", "tower", "hyper", "std::fs", "std::net", "std::io", "std::thread",
-    "std::time", "SystemTime", "Instant::now", "crate::actors", "crate::drivers", "crate::api", "crate::vision",
-    "crate::eval", "crate::config", "println!", "eprintln!",
+    "tokio",
+    "ractor",
+    "axum",
+    "opencv",
+    "tower",
+    "hyper",
+    "std::fs",
+    "std::net",
+    "std::io",
+    "std::thread",
+    "std::time",
+    "SystemTime",
+    "Instant::now",
+    "crate::actors",
+    "crate::drivers",
+    "crate::api",
+    "crate::vision",
+    "crate::eval",
+    "crate::config",
+    "println!",
+    "eprintln!",
 ];
 
 fn rust_files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {

@@ -71,11 +71,7 @@ fn yes() -> bool {
 
 impl Default for ApiConfig {
     fn default() -> Self {
-        Self {
-            bind: "127.0.0.1:8080".into(),
-            token: None,
-            open_reads: true,
-        }
+        Self { bind: "127.0.0.1:8080".into(), token: None, open_reads: true }
     }
 }
 
@@ -136,11 +132,7 @@ pub enum SegmentConfig {
     /// A circular arc; positive sweep turns left (counter-clockwise).
     Arc { radius_m: f64, sweep_deg: f64 },
     /// A smooth curve whose curvature goes linearly from `start` to `end` (a clothoid piece).
-    Curve {
-        length_m: f64,
-        start_curvature_per_m: f64,
-        end_curvature_per_m: f64,
-    },
+    Curve { length_m: f64, start_curvature_per_m: f64, end_curvature_per_m: f64 },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -335,10 +327,7 @@ pub struct PtzConfig {
 
 impl PtzConfig {
     pub fn pan_unit(&self) -> PanUnit {
-        PanUnit {
-            min_pan_rad: self.min_pan_deg.to_radians(),
-            max_pan_rad: self.max_pan_deg.to_radians(),
-        }
+        PanUnit { min_pan_rad: self.min_pan_deg.to_radians(), max_pan_rad: self.max_pan_deg.to_radians() }
     }
 }
 
@@ -434,10 +423,8 @@ impl Config {
     }
 
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Io { path: path.to_owned(), source })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
@@ -451,10 +438,7 @@ impl Config {
         if problems.is_empty() {
             Ok(config)
         } else {
-            Err(ConfigError::Invalid {
-                origin: origin.to_owned(),
-                problems,
-            })
+            Err(ConfigError::Invalid { origin: origin.to_owned(), problems })
         }
     }
 

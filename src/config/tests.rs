@@ -50,7 +50,10 @@ fn embedded_default_is_the_paper_experiment() {
     assert!(c.course.speed_mps <= 0.6);
     assert_eq!(c.landmarks.len(), 2);
     let spec = leader.laser.as_ref().unwrap().spec();
-    assert_eq!(spec, crate::model::laser::LaserSpec { min_range_m: 0.05, ..crate::model::laser::LaserSpec::leuze_rod4() });
+    assert_eq!(
+        spec,
+        crate::model::laser::LaserSpec { min_range_m: 0.05, ..crate::model::laser::LaserSpec::leuze_rod4() }
+    );
     assert_eq!(members[0].sonar.as_ref().unwrap().spec(0.18).sonars.len(), 10);
     // member ids come sorted
     assert_eq!(members.iter().map(|m| m.id.as_str()).collect::<Vec<_>>(), ["amigo-1", "amigo-2", "amigo-3"]);
@@ -69,7 +72,8 @@ fn unknown_key_in_a_nested_table_is_rejected() {
     let text = edited("bearing_sigma_deg = 0.05", "bearing_sigma_deg = 0.05\nbearing_sigma_rad = 0.001");
     let err = Config::from_toml_str(&text, "my.toml").unwrap_err().to_string();
     assert!(err.contains("bearing_sigma_rad"), "{err}");
-    let text = edited(r#"{ kind = "line", length_m = 1.0 }"#, r#"{ kind = "line", length_m = 1.0, lenght = 2 }"#);
+    let text =
+        edited(r#"{ kind = "line", length_m = 1.0 }"#, r#"{ kind = "line", length_m = 1.0, lenght = 2 }"#);
     let err = Config::from_toml_str(&text, "my.toml").unwrap_err().to_string();
     assert!(err.contains("lenght"), "{err}");
     let text = edited(r#"kind = "line""#, r#"kind = "spiral""#);

@@ -29,10 +29,7 @@ struct Checker {
 
 impl Checker {
     fn report(&mut self, field: impl Into<String>, message: impl Into<String>) {
-        self.problems.push(Problem {
-            field: field.into(),
-            message: message.into(),
-        });
+        self.problems.push(Problem { field: field.into(), message: message.into() });
     }
 
     fn finite(&mut self, field: &str, v: f64) -> bool {
@@ -72,9 +69,7 @@ impl Checker {
 }
 
 fn valid_id(id: &str) -> bool {
-    !id.is_empty()
-        && id.len() <= 64
-        && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    !id.is_empty() && id.len() <= 64 && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
 }
 
 pub(super) fn check(config: &Config) -> Vec<Problem> {
@@ -86,14 +81,22 @@ pub(super) fn check(config: &Config) -> Vec<Problem> {
     c.positive("scenario.duration_s", s.duration_s);
     c.within("scenario.physics_step_s", s.physics_step_s, 1e-4, 0.1);
     if config.api.bind.parse::<std::net::SocketAddr>().is_err() {
-        c.report("api.bind", format!("must be an address:port such as 127.0.0.1:8080, got {:?}", config.api.bind));
+        c.report(
+            "api.bind",
+            format!("must be an address:port such as 127.0.0.1:8080, got {:?}", config.api.bind),
+        );
     }
     if config.api.token.as_deref().is_some_and(|t| t.len() < 16) {
         c.report("api.token", "must be at least 16 characters (or leave it out to have one generated)");
     }
 
     let w = &config.world;
-    for (f, v) in [("world.min_x_m", w.min_x_m), ("world.min_y_m", w.min_y_m), ("world.max_x_m", w.max_x_m), ("world.max_y_m", w.max_y_m)] {
+    for (f, v) in [
+        ("world.min_x_m", w.min_x_m),
+        ("world.min_y_m", w.min_y_m),
+        ("world.max_x_m", w.max_x_m),
+        ("world.max_y_m", w.max_y_m),
+    ] {
         c.finite(f, v);
     }
     if !(w.max_x_m > w.min_x_m && w.max_y_m > w.min_y_m) {
@@ -105,10 +108,16 @@ pub(super) fn check(config: &Config) -> Vec<Problem> {
     let f = &config.filter;
     c.probability("filter.gate_probability", f.gate_probability, true);
     if f.gate_probability <= 0.5 {
-        c.report("filter.gate_probability", "a gate below 0.5 rejects most good observations; use e.g. 0.997");
+        c.report(
+            "filter.gate_probability",
+            "a gate below 0.5 rejects most good observations; use e.g. 0.997",
+        );
     }
     if !(2..=100_000).contains(&f.history_depth) {
-        c.report("filter.history_depth", format!("must be between 2 and 100000 steps, got {}", f.history_depth));
+        c.report(
+            "filter.history_depth",
+            format!("must be between 2 and 100000 steps, got {}", f.history_depth),
+        );
     }
     if !is_symmetric_psd(&f.ekf_process_noise()) {
         c.report("filter.ekf_process_noise_per_s", "must be a symmetric positive semi-definite 3×3 matrix");
@@ -147,7 +156,10 @@ fn check_landmarks(c: &mut Checker, config: &Config) {
             c.report(format!("{p}.id"), format!("{:?} is not a valid id (letters, digits, - and _)", lm.id));
         }
         if let Some(first) = seen.insert(&lm.id, i) {
-            c.report(format!("{p}.id"), format!("duplicate landmark id {:?} (also landmarks[{first}])", lm.id));
+            c.report(
+                format!("{p}.id"),
+                format!("duplicate landmark id {:?} (also landmarks[{first}])", lm.id),
+            );
         }
         c.finite(&format!("{p}.x_m"), lm.x_m);
         c.finite(&format!("{p}.y_m"), lm.y_m);
@@ -200,7 +212,10 @@ fn check_course(c: &mut Checker, config: &Config) {
         if course.speed_mps > r.max_speed_mps {
             c.report(
                 "course.speed_mps",
-                format!("{} m/s is faster than robots[{i}] ({:?}) can drive (max_speed_mps = {})", course.speed_mps, r.id, r.max_speed_mps),
+                format!(
+                    "{} m/s is faster than robots[{i}] ({:?}) can drive (max_speed_mps = {})",
+                    course.speed_mps, r.id, r.max_speed_mps
+                ),
             );
         }
     }
@@ -248,13 +263,18 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
     }
 
     if r.role == Role::Leader {
-        for (name, present) in [("laser", r.laser.is_some()), ("camera", r.camera.is_some()), ("ptz", r.ptz.is_some())] {
+        for (name, present) in
+            [("laser", r.laser.is_some()), ("camera", r.camera.is_some()), ("ptz", r.ptz.is_some())]
+        {
             if !present {
                 c.report(format!("{p}.{name}"), format!("the leader needs a [robots.{name}] section: it observes landmarks and members with laser, camera and PTZ (§III.C.2)"));
             }
         }
     } else if r.target.is_none() {
-        c.report(format!("{p}.target"), "a member needs a [robots.target] (its coloured column) so that the leader's camera can find it");
+        c.report(
+            format!("{p}.target"),
+            "a member needs a [robots.target] (its coloured column) so that the leader's camera can find it",
+        );
     }
     if let Some(l) = &r.laser {
         let q = format!("{p}.laser");
@@ -263,8 +283,20 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
         c.within(&format!("{q}.step_deg"), l.step_deg, 0.01, 10.0);
         if l.beams < 2 {
             c.report(format!("{q}.beams"), "a scan needs at least 2 beams");
-        } else if l.fov_deg.is_finite() && l.step_deg > 0.0 && ((l.beams - 1) as f64 * l.step_deg - l.fov_deg).abs() > l.step_deg {
-            c.report(format!("{q}.beams"), format!("{} beams of {}° span {:.2}°, not the {}° view: fix beams, step_deg or fov_deg", l.beams, l.step_deg, (l.beams - 1) as f64 * l.step_deg, l.fov_deg));
+        } else if l.fov_deg.is_finite()
+            && l.step_deg > 0.0
+            && ((l.beams - 1) as f64 * l.step_deg - l.fov_deg).abs() > l.step_deg
+        {
+            c.report(
+                format!("{q}.beams"),
+                format!(
+                    "{} beams of {}° span {:.2}°, not the {}° view: fix beams, step_deg or fov_deg",
+                    l.beams,
+                    l.step_deg,
+                    (l.beams - 1) as f64 * l.step_deg,
+                    l.fov_deg
+                ),
+            );
         }
         c.non_negative(&format!("{q}.min_range_m"), l.min_range_m);
         c.positive(&format!("{q}.max_range_m"), l.max_range_m);

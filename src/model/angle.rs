@@ -20,9 +20,7 @@ pub fn wrap_angle(angle_rad: f64) -> f64 {
 ///
 /// Returns `None` for an empty slice or when the angles cancel (no defined mean).
 pub fn circular_mean(angles_rad: &[f64]) -> Option<f64> {
-    let (s, c) = angles_rad
-        .iter()
-        .fold((0.0, 0.0), |(s, c), a| (s + a.sin(), c + a.cos()));
+    let (s, c) = angles_rad.iter().fold((0.0, 0.0), |(s, c), a| (s + a.sin(), c + a.cos()));
     if angles_rad.is_empty() || s.hypot(c) < 1e-12 {
         None
     } else {
@@ -43,7 +41,11 @@ mod tests {
         assert_abs_diff_eq!(wrap_angle(-PI), PI);
         assert_abs_diff_eq!(wrap_angle(3.0 * PI / 2.0), -PI / 2.0, epsilon = 1e-12);
         assert_abs_diff_eq!(wrap_angle(-7.0 * PI), PI, epsilon = 1e-12);
-        assert_abs_diff_eq!(wrap_angle(179f64.to_radians() - (-179f64).to_radians()), -2f64.to_radians(), epsilon = 1e-12);
+        assert_abs_diff_eq!(
+            wrap_angle(179f64.to_radians() - (-179f64).to_radians()),
+            -2f64.to_radians(),
+            epsilon = 1e-12
+        );
     }
 
     #[test]

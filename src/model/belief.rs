@@ -16,10 +16,7 @@ pub struct Belief {
 
 impl Belief {
     pub fn new(pose: Pose2, cov: Matrix3<f64>) -> Self {
-        Self {
-            mean: pose.to_vector(),
-            cov: symmetrize(&cov),
-        }
+        Self { mean: pose.to_vector(), cov: symmetrize(&cov) }
     }
 
     pub fn pose(&self) -> Pose2 {
@@ -76,7 +73,8 @@ mod tests {
 
     #[test]
     fn nees_by_hand() {
-        let b = Belief::new(Pose2::new(1.0, 2.0, 0.1), Matrix3::from_diagonal(&Vector3::new(0.04, 0.01, 0.0025)));
+        let b =
+            Belief::new(Pose2::new(1.0, 2.0, 0.1), Matrix3::from_diagonal(&Vector3::new(0.04, 0.01, 0.0025)));
         // errors 0.2, 0.1, 0.05 -> 1 + 1 + 1
         let nees = b.nees(&Pose2::new(0.8, 1.9, 0.05)).unwrap();
         assert_abs_diff_eq!(nees, 3.0, epsilon = 1e-9);

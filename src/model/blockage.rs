@@ -73,10 +73,7 @@ pub fn relay_range(
     let j12 = (d12_m - d23_m * c) / d13;
     let j23 = (d23_m - d12_m * c) / d13;
     let jt = d12_m * d23_m * s / d13;
-    Ok(RelayRange {
-        range_m: d13,
-        var_m2: j12 * j12 * d12_var + j23 * j23 * d23_var + jt * jt * theta_var,
-    })
+    Ok(RelayRange { range_m: d13, var_m2: j12 * j12 * d12_var + j23 * j23 * d23_var + jt * jt * theta_var })
 }
 
 /// The angle at `vertex` between the directions to `a` and `b` (θ_123 with vertex = R2), in [0, π].

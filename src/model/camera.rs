@@ -3,7 +3,7 @@
 //!
 //! Camera frame as in OpenCV: x right, y down, z along the optical axis. We apply the radial factor
 //! to normalized coordinates `(x/z, y/z)` about the principal point — the convention of Zhang's
-//! calibration [13] that OpenCV implements, and what eq. (3) means once the principal point is
+//! calibration (the paper's ref. 13) that OpenCV implements, and what eq. (3) means once the principal point is
 //! taken as the origin. Eq. (4) is then the inverse of that factor.
 
 use nalgebra::{Point2, Vector3};
@@ -153,7 +153,17 @@ mod tests {
     use proptest::prelude::*;
 
     fn vga() -> CameraIntrinsics {
-        CameraIntrinsics { fx_px: 600.0, fy_px: 600.0, cx_px: 320.0, cy_px: 240.0, k1: -0.25, k2: 0.08, k3: -0.01, width_px: 640, height_px: 480 }
+        CameraIntrinsics {
+            fx_px: 600.0,
+            fy_px: 600.0,
+            cx_px: 320.0,
+            cy_px: 240.0,
+            k1: -0.25,
+            k2: 0.08,
+            k3: -0.01,
+            width_px: 640,
+            height_px: 480,
+        }
     }
 
     #[test]
@@ -166,7 +176,11 @@ mod tests {
         // With k1 only: r² = 0.0625 + 0.015625 = 0.078125, factor 1 + k1 r².
         let k1 = CameraIntrinsics { k1: -0.2, ..cam };
         let f = 1.0 - 0.2 * 0.078125;
-        assert_abs_diff_eq!(k1.project(&Vector3::new(1.0, 0.5, 4.0)).unwrap(), Point2::new(150.0 * f + 320.0, 75.0 * f + 240.0), epsilon = 1e-12);
+        assert_abs_diff_eq!(
+            k1.project(&Vector3::new(1.0, 0.5, 4.0)).unwrap(),
+            Point2::new(150.0 * f + 320.0, 75.0 * f + 240.0),
+            epsilon = 1e-12
+        );
     }
 
     #[test]
@@ -183,7 +197,10 @@ mod tests {
 
     #[test]
     fn camera_frame_axes() {
-        let pose = CameraPose { world_from_camera: Pose2::new(1.0, 1.0, std::f64::consts::FRAC_PI_2), height_m: 0.5 };
+        let pose = CameraPose {
+            world_from_camera: Pose2::new(1.0, 1.0, std::f64::consts::FRAC_PI_2),
+            height_m: 0.5,
+        };
         // 2 m ahead (along +y world), 1 m to the left (−x world), on the floor.
         let p = pose.camera_from_world(&Vector3::new(0.0, 3.0, 0.0));
         assert_abs_diff_eq!(p, Vector3::new(-1.0, 0.5, 2.0), epsilon = 1e-12);

@@ -69,17 +69,12 @@ impl Gates {
 
     /// No gating at all (every innovation passes).
     pub fn open() -> Self {
-        Self {
-            thresholds: [f64::INFINITY; 3],
-        }
+        Self { thresholds: [f64::INFINITY; 3] }
     }
 
     /// The NIS threshold for an observation of `dof` dimensions (∞ beyond 3: not gated).
     pub fn threshold(&self, dof: usize) -> f64 {
-        dof.checked_sub(1)
-            .and_then(|i| self.thresholds.get(i))
-            .copied()
-            .unwrap_or(f64::INFINITY)
+        dof.checked_sub(1).and_then(|i| self.thresholds.get(i)).copied().unwrap_or(f64::INFINITY)
     }
 }
 

@@ -175,7 +175,10 @@ mod tests {
         assert_abs_diff_eq!(e.offset_ns(), 100e6);
         assert_eq!(e.delay_ns(), 20_000_000);
         assert_eq!(SyncExchange { t4_ns: -1, ..e }.validate(), Err(ClockError::Unordered));
-        assert_eq!(SyncExchange { t3_ns: 150_000_000, ..e }.validate(), Err(ClockError::NegativeDelay(-19_000_000)));
+        assert_eq!(
+            SyncExchange { t3_ns: 150_000_000, ..e }.validate(),
+            Err(ClockError::NegativeDelay(-19_000_000))
+        );
     }
 
     /// xorshift64*: a deterministic stream of uniforms for the jitter.
@@ -201,7 +204,12 @@ mod tests {
                 let turnaround = 0.2e6;
                 let down = 5e6 + 25e6 * rng.uniform();
                 let t2 = server(t1 + up);
-                SyncExchange { t1_ns: t1 as i64, t2_ns: t2 as i64, t3_ns: (t2 + turnaround) as i64, t4_ns: (t1 + up + turnaround + down) as i64 }
+                SyncExchange {
+                    t1_ns: t1 as i64,
+                    t2_ns: t2 as i64,
+                    t3_ns: (t2 + turnaround) as i64,
+                    t4_ns: (t1 + up + turnaround + down) as i64,
+                }
             })
             .collect()
     }

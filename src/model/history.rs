@@ -7,11 +7,11 @@
 
 use std::collections::VecDeque;
 
-use nalgebra::Matrix3;
 use super::belief::Belief;
 use super::chi2::Gates;
 use super::motion::{predict, NoisyArcInput};
 use super::observation::{Observation, UpdateError, UpdateReport};
+use nalgebra::Matrix3;
 
 /// Why the history refused a step or an observation.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
@@ -60,17 +60,8 @@ impl StateHistory {
     /// Starts at `initial`, valid at `stamp_ns`, keeping at most `max_entries` (≥ 2) steps.
     pub fn new(stamp_ns: i64, initial: Belief, max_entries: usize, gates: Gates) -> Self {
         let mut entries = VecDeque::with_capacity(max_entries.max(2) + 1);
-        entries.push_back(Entry {
-            stamp_ns,
-            motion: None,
-            observations: Vec::new(),
-            posterior: initial,
-        });
-        Self {
-            entries,
-            max_entries: max_entries.max(2),
-            gates,
-        }
+        entries.push_back(Entry { stamp_ns, motion: None, observations: Vec::new(), posterior: initial });
+        Self { entries, max_entries: max_entries.max(2), gates }
     }
 
     fn last(&self) -> &Entry {
@@ -103,7 +94,12 @@ impl StateHistory {
     }
 
     /// Advances the filter to `stamp_ns` by one arc step with additive process noise `q_add`.
-    pub fn predict(&mut self, stamp_ns: i64, motion: NoisyArcInput, q_add: Matrix3<f64>) -> Result<Belief, HistoryError> {
+    pub fn predict(
+        &mut self,
+        stamp_ns: i64,
+        motion: NoisyArcInput,
+        q_add: Matrix3<f64>,
+    ) -> Result<Belief, HistoryError> {
         let latest_ns = self.last().stamp_ns;
         if stamp_ns <= latest_ns {
             return Err(HistoryError::NotMonotonic { stamp_ns, latest_ns });
@@ -142,12 +138,13 @@ impl StateHistory {
     }
 
     /// The motion of entry `k` split at `fraction`: (before, after).
-    fn split_motion(&self, k: usize, fraction: f64) -> ((NoisyArcInput, Matrix3<f64>), (NoisyArcInput, Matrix3<f64>)) {
+    fn split_motion(
+        &self,
+        k: usize,
+        fraction: f64,
+    ) -> ((NoisyArcInput, Matrix3<f64>), (NoisyArcInput, Matrix3<f64>)) {
         let (m, q) = self.entries[k].motion.unwrap_or((
-            NoisyArcInput {
-                input: Default::default(),
-                cov: nalgebra::Matrix2::zeros(),
-            },
+            NoisyArcInput { input: Default::default(), cov: nalgebra::Matrix2::zeros() },
             Matrix3::zeros(),
         ));
         let (a, b) = m.split(fraction);
@@ -183,15 +180,8 @@ impl StateHistory {
         let prior = predict(&self.entries[i].posterior, &before.0, &before.1);
         let (posterior, report) = obs.update(&prior, &self.gates)?;
         self.entries[target].motion = Some(after);
-        self.entries.insert(
-            target,
-            Entry {
-                stamp_ns,
-                motion: Some(before),
-                observations: vec![obs],
-                posterior,
-            },
-        );
+        self.entries
+            .insert(target, Entry { stamp_ns, motion: Some(before), observations: vec![obs], posterior });
         self.replay_from(target + 1);
         while self.entries.len() > self.max_entries {
             self.entries.pop_front();
@@ -247,11 +237,19 @@ mod tests {
     }
 
     fn start() -> StateHistory {
-        StateHistory::new(0, Belief::new(Pose2::new(1.0, 2.0, 0.3), Matrix3::identity() * 0.01), 100, Gates::new(0.9999).unwrap())
+        StateHistory::new(
+            0,
+            Belief::new(Pose2::new(1.0, 2.0, 0.3), Matrix3::identity() * 0.01),
+            100,
+            Gates::new(0.9999).unwrap(),
+        )
     }
 
     fn fix(k: usize) -> Observation {
-        Observation::Position(PositionFix { position: Point2::new(1.0 + 0.01 * k as f64, 2.0 + 0.004 * k as f64), cov: Matrix2::identity() * 1e-4 })
+        Observation::Position(PositionFix {
+            position: Point2::new(1.0 + 0.01 * k as f64, 2.0 + 0.004 * k as f64),
+            cov: Matrix2::identity() * 1e-4,
+        })
     }
 
     fn max_diff(a: &Belief, b: &Belief) -> f64 {
@@ -309,8 +307,12 @@ mod tests {
         // A robot drives straight along +x at 0.5 m/s; at t = 1 s it is observed at its true
         // position, and the observation arrives 0.2 s later. Its odometry reads 10 % short.
         let truth_at = |t: f64| 0.5 * t;
-        let mk = |_| NoisyArcInput { input: ArcInput { distance_m: 0.9 * 0.5 * 0.01, turn_rad: 0.0 }, cov: Matrix2::new(1e-8, 0.0, 0.0, 1e-10) };
-        let init = Belief::new(Pose2::new(0.0, 0.0, 0.0), Matrix3::from_diagonal(&Vector3::new(1e-6, 1e-6, 1e-8)));
+        let mk = |_| NoisyArcInput {
+            input: ArcInput { distance_m: 0.9 * 0.5 * 0.01, turn_rad: 0.0 },
+            cov: Matrix2::new(1e-8, 0.0, 0.0, 1e-10),
+        };
+        let init =
+            Belief::new(Pose2::new(0.0, 0.0, 0.0), Matrix3::from_diagonal(&Vector3::new(1e-6, 1e-6, 1e-8)));
         let qq = Matrix3::from_diagonal(&Vector3::new(1e-6, 1e-6, 1e-9));
         let mut compensated = StateHistory::new(0, init, 200, Gates::open());
         let mut naive = compensated.clone();
@@ -318,7 +320,10 @@ mod tests {
             compensated.predict(k * STEP_NS, mk(k), qq).unwrap();
             naive.predict(k * STEP_NS, mk(k), qq).unwrap();
         }
-        let obs = Observation::Position(PositionFix { position: Point2::new(truth_at(1.0), 0.0), cov: Matrix2::identity() * 1e-6 });
+        let obs = Observation::Position(PositionFix {
+            position: Point2::new(truth_at(1.0), 0.0),
+            cov: Matrix2::identity() * 1e-6,
+        });
         compensated.apply(100 * STEP_NS, obs).unwrap();
         naive.apply(120 * STEP_NS, obs).unwrap();
         let err = |h: &StateHistory| (h.latest().1.mean.x - truth_at(1.2)).abs();
@@ -328,7 +333,8 @@ mod tests {
 
     #[test]
     fn refuses_stale_future_and_out_of_order() {
-        let mut h = StateHistory::new(0, Belief::new(Pose2::identity(), Matrix3::identity()), 5, Gates::open());
+        let mut h =
+            StateHistory::new(0, Belief::new(Pose2::identity(), Matrix3::identity()), 5, Gates::open());
         for k in 1..=10 {
             h.predict(k * STEP_NS, motion(k as usize), q()).unwrap();
         }
@@ -337,7 +343,12 @@ mod tests {
         assert!(matches!(h.apply(STEP_NS, fix(0)), Err(HistoryError::TooOld { .. })));
         assert!(matches!(h.apply(11 * STEP_NS, fix(0)), Err(HistoryError::AheadOfState { .. })));
         assert!(matches!(h.predict(10 * STEP_NS, motion(0), q()), Err(HistoryError::NotMonotonic { .. })));
-        let on_top = Observation::Range(RangeToPoint { point: Point2::from(h.latest().1.mean.xy()), point_cov: Matrix2::zeros(), range_m: 1.0, range_var_m2: 1e-4 });
+        let on_top = Observation::Range(RangeToPoint {
+            point: Point2::from(h.latest().1.mean.xy()),
+            point_cov: Matrix2::zeros(),
+            range_m: 1.0,
+            range_var_m2: 1e-4,
+        });
         assert_eq!(h.apply(10 * STEP_NS, on_top).unwrap_err().reason(), "degenerate");
         assert_eq!(h, before, "rejections leave the history as it was");
         assert!(h.belief_at(8 * STEP_NS + STEP_NS / 2).is_ok());

@@ -74,7 +74,9 @@ impl LaserScan {
         self.ranges_m
             .iter()
             .enumerate()
-            .filter_map(|(i, r)| r.filter(|r| spec.is_valid_range(*r)).map(|r| polar_to_cartesian(r, spec.beam_angle_rad(i))))
+            .filter_map(|(i, r)| {
+                r.filter(|r| spec.is_valid_range(*r)).map(|r| polar_to_cartesian(r, spec.beam_angle_rad(i)))
+            })
             .collect()
     }
 }
@@ -120,10 +122,7 @@ pub fn range_at_bearing(
         return Err(RangeAtBearingError::BadWidth);
     }
     if scan.ranges_m.len() != spec.beams {
-        return Err(RangeAtBearingError::WrongLength {
-            got: scan.ranges_m.len(),
-            expected: spec.beams,
-        });
+        return Err(RangeAtBearingError::WrongLength { got: scan.ranges_m.len(), expected: spec.beams });
     }
     let centre = spec.beam_index(bearing_rad).ok_or(RangeAtBearingError::OutsideFov(bearing_rad))?;
     let radius = 0.5 * width_m;
@@ -158,11 +157,7 @@ pub fn range_at_bearing(
     centres.retain(|d| *d <= nearest + width_m);
     centres.sort_by(f64::total_cmp);
     let median = centres[centres.len() / 2];
-    Ok(TargetRange {
-        range_m: median,
-        beams_used: centres.len(),
-        half_width_rad,
-    })
+    Ok(TargetRange { range_m: median, beams_used: centres.len(), half_width_rad })
 }
 
 /// §IV.A: the worst-case bearing deviation `atan(v·t/D)` of a target moving at `speed_mps` during a
@@ -238,9 +233,15 @@ mod tests {
         let spec = LaserSpec::leuze_rod4();
         let empty = LaserScan { ranges_m: vec![None; spec.beams] };
         assert_eq!(range_at_bearing(&spec, &empty, 0.0, 0.3, None), Err(RangeAtBearingError::NoReturn));
-        assert!(matches!(range_at_bearing(&spec, &empty, 3.0, 0.3, None), Err(RangeAtBearingError::OutsideFov(_))));
+        assert!(matches!(
+            range_at_bearing(&spec, &empty, 3.0, 0.3, None),
+            Err(RangeAtBearingError::OutsideFov(_))
+        ));
         let short = LaserScan { ranges_m: vec![Some(1.0); 10] };
-        assert_eq!(range_at_bearing(&spec, &short, 0.0, 0.3, None), Err(RangeAtBearingError::WrongLength { got: 10, expected: 529 }));
+        assert_eq!(
+            range_at_bearing(&spec, &short, 0.0, 0.3, None),
+            Err(RangeAtBearingError::WrongLength { got: 10, expected: 529 })
+        );
         assert_eq!(range_at_bearing(&spec, &empty, 0.0, f64::NAN, None), Err(RangeAtBearingError::BadWidth));
         let nan = LaserScan { ranges_m: vec![Some(f64::NAN); spec.beams] };
         assert_eq!(range_at_bearing(&spec, &nan, 0.0, 0.3, None), Err(RangeAtBearingError::NoReturn));
@@ -249,7 +250,11 @@ mod tests {
     #[test]
     fn paper_deviation_example() {
         // §IV.A: 600 mm/s for 40 ms at 3 m -> atan(24/3000).
-        assert_abs_diff_eq!(detection_deviation_rad(0.6, 0.04, 3.0), (0.024f64 / 3.0).atan(), epsilon = 1e-15);
+        assert_abs_diff_eq!(
+            detection_deviation_rad(0.6, 0.04, 3.0),
+            (0.024f64 / 3.0).atan(),
+            epsilon = 1e-15
+        );
     }
 
     proptest! {

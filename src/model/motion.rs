@@ -18,10 +18,7 @@ impl ArcInput {
     /// The first `fraction` of this arc (constant curvature and speed assumed within a step):
     /// how a step is split when a delayed observation lands inside it.
     pub fn scaled(&self, fraction: f64) -> ArcInput {
-        ArcInput {
-            distance_m: self.distance_m * fraction,
-            turn_rad: self.turn_rad * fraction,
-        }
+        ArcInput { distance_m: self.distance_m * fraction, turn_rad: self.turn_rad * fraction }
     }
 }
 
@@ -36,14 +33,9 @@ impl NoisyArcInput {
     /// Splits into the part before and after `fraction` of the step. The covariance is split in
     /// the same proportion, as for a white-noise rate integrated over each part.
     pub fn split(&self, fraction: f64) -> (NoisyArcInput, NoisyArcInput) {
-        let first = NoisyArcInput {
-            input: self.input.scaled(fraction),
-            cov: self.cov * fraction,
-        };
-        let second = NoisyArcInput {
-            input: self.input.scaled(1.0 - fraction),
-            cov: self.cov * (1.0 - fraction),
-        };
+        let first = NoisyArcInput { input: self.input.scaled(fraction), cov: self.cov * fraction };
+        let second =
+            NoisyArcInput { input: self.input.scaled(1.0 - fraction), cov: self.cov * (1.0 - fraction) };
         (first, second)
     }
 }
@@ -148,7 +140,11 @@ mod tests {
     fn straight_line_limit() {
         let s = Vector3::new(1.0, 1.0, 0.5);
         let end = arc_step(&s, &ArcInput { distance_m: 2.0, turn_rad: 0.0 });
-        assert_abs_diff_eq!(end, Vector3::new(1.0 + 2.0 * 0.5f64.cos(), 1.0 + 2.0 * 0.5f64.sin(), 0.5), epsilon = 1e-15);
+        assert_abs_diff_eq!(
+            end,
+            Vector3::new(1.0 + 2.0 * 0.5f64.cos(), 1.0 + 2.0 * 0.5f64.sin(), 0.5),
+            epsilon = 1e-15
+        );
     }
 
     fn numeric_jacobians(x: &Vector3<f64>, u: &ArcInput) -> (Matrix3<f64>, Matrix3x2<f64>) {
@@ -166,7 +162,13 @@ mod tests {
         let mut g = Matrix3x2::zeros();
         for j in 0..2 {
             let (mut up, mut um) = (*u, *u);
-            if j == 0 { up.distance_m += h; um.distance_m -= h; } else { up.turn_rad += h; um.turn_rad -= h; }
+            if j == 0 {
+                up.distance_m += h;
+                um.distance_m -= h;
+            } else {
+                up.turn_rad += h;
+                um.turn_rad -= h;
+            }
             let mut d = arc_step(x, &up) - arc_step(x, &um);
             d.z = wrap_angle(d.z);
             g.set_column(j, &(d / (2.0 * h)));

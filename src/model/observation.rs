@@ -269,7 +269,11 @@ impl Observation {
 }
 
 /// Innovation `z − h(X)` with angle components wrapped.
-fn innovation<const M: usize>(z: &SVector<f64, M>, h: &SVector<f64, M>, angles: &[bool; M]) -> SVector<f64, M> {
+fn innovation<const M: usize>(
+    z: &SVector<f64, M>,
+    h: &SVector<f64, M>,
+    angles: &[bool; M],
+) -> SVector<f64, M> {
     let mut y = z - h;
     for (i, is_angle) in angles.iter().enumerate() {
         if *is_angle {
@@ -342,7 +346,11 @@ mod tests {
     fn far_point(x: &Vector3<f64>, dx: f64, dy: f64) -> Point2<f64> {
         // keep the point at least 0.5 m away so the Jacobian is well conditioned for differencing
         let p = Point2::new(x.x + dx, x.y + dy);
-        if (p.coords - x.xy()).norm() < 0.5 { Point2::new(x.x + 1.0, x.y) } else { p }
+        if (p.coords - x.xy()).norm() < 0.5 {
+            Point2::new(x.x + 1.0, x.y)
+        } else {
+            p
+        }
     }
 
     proptest! {
@@ -382,7 +390,10 @@ mod tests {
         // P = diag(4, 4, 1), position fix with R = diag(4, 1) at (2, 5) from (0, 0):
         // K = P/(P+R): x gain 0.5 -> x = 1, var 2; y gain 0.8 -> y = 4, var 0.8.
         let belief = Belief::new(Pose2::identity(), Matrix3::from_diagonal(&Vector3::new(4.0, 4.0, 1.0)));
-        let fix = Observation::Position(PositionFix { position: Point2::new(2.0, 5.0), cov: Matrix2::new(4.0, 0.0, 0.0, 1.0) });
+        let fix = Observation::Position(PositionFix {
+            position: Point2::new(2.0, 5.0),
+            cov: Matrix2::new(4.0, 0.0, 0.0, 1.0),
+        });
         let (post, report) = fix.update(&belief, &Gates::open()).unwrap();
         assert_abs_diff_eq!(post.mean, Vector3::new(1.0, 4.0, 0.0), epsilon = 1e-12);
         assert_abs_diff_eq!(post.cov, Matrix3::from_diagonal(&Vector3::new(2.0, 0.8, 1.0)), epsilon = 1e-12);
@@ -396,7 +407,12 @@ mod tests {
         // The landmark is behind-left at 179°; measured at -179°: a 2° innovation, not 358°.
         let belief = Belief::new(Pose2::identity(), Matrix3::identity() * 0.01);
         let p = Point2::new((179f64).to_radians().cos(), (179f64).to_radians().sin());
-        let obs = Observation::Bearing(BearingToPoint { point: p, point_cov: Matrix2::zeros(), bearing_rad: (-179f64).to_radians(), bearing_var_rad2: 1e-4 });
+        let obs = Observation::Bearing(BearingToPoint {
+            point: p,
+            point_cov: Matrix2::zeros(),
+            bearing_rad: (-179f64).to_radians(),
+            bearing_var_rad2: 1e-4,
+        });
         let (_, report) = obs.update(&belief, &Gates::new(0.999).unwrap()).unwrap();
         assert!(report.nis < 100.0, "nis {}", report.nis);
     }
@@ -404,7 +420,12 @@ mod tests {
     #[test]
     fn observer_uncertainty_inflates_noise() {
         let x = Vector3::new(3.0, 0.0, 0.0);
-        let certain = ObservedBy { observer: Belief::new(Pose2::identity(), Matrix3::zeros()), range_m: 3.0, bearing_rad: 0.0, cov: Matrix2::identity() * 1e-4 };
+        let certain = ObservedBy {
+            observer: Belief::new(Pose2::identity(), Matrix3::zeros()),
+            range_m: 3.0,
+            bearing_rad: 0.0,
+            cov: Matrix2::identity() * 1e-4,
+        };
         let mut unsure = certain;
         unsure.observer.cov = Matrix3::from_diagonal(&Vector3::new(0.01, 0.01, 0.001));
         let r0 = certain.noise(&x);
@@ -419,16 +440,32 @@ mod tests {
     fn rejections_are_typed() {
         let belief = Belief::new(Pose2::identity(), Matrix3::identity() * 0.01);
         let gates = Gates::new(0.99).unwrap();
-        let nan = Observation::Position(PositionFix { position: Point2::new(f64::NAN, 0.0), cov: Matrix2::identity() });
+        let nan = Observation::Position(PositionFix {
+            position: Point2::new(f64::NAN, 0.0),
+            cov: Matrix2::identity(),
+        });
         assert_eq!(nan.update(&belief, &gates).unwrap_err(), UpdateError::NotFinite);
-        let on_top = Observation::Range(RangeToPoint { point: Point2::origin(), point_cov: Matrix2::zeros(), range_m: 1.0, range_var_m2: 0.01 });
+        let on_top = Observation::Range(RangeToPoint {
+            point: Point2::origin(),
+            point_cov: Matrix2::zeros(),
+            range_m: 1.0,
+            range_var_m2: 0.01,
+        });
         assert_eq!(on_top.update(&belief, &gates).unwrap_err(), UpdateError::Degenerate);
-        let far = Observation::Position(PositionFix { position: Point2::new(5.0, 0.0), cov: Matrix2::identity() * 0.01 });
+        let far = Observation::Position(PositionFix {
+            position: Point2::new(5.0, 0.0),
+            cov: Matrix2::identity() * 0.01,
+        });
         assert!(matches!(far.update(&belief, &gates).unwrap_err(), UpdateError::Gated { .. }));
         let singular = Observation::Pose(PoseFix { pose: Pose2::identity(), cov: Matrix3::zeros() });
         let certain = Belief::new(Pose2::identity(), Matrix3::zeros());
         assert_eq!(singular.update(&certain, &gates).unwrap_err(), UpdateError::SingularInnovation);
-        let negative = Observation::Range(RangeToPoint { point: Point2::new(1.0, 0.0), point_cov: Matrix2::zeros(), range_m: 1.0, range_var_m2: -1.0 });
+        let negative = Observation::Range(RangeToPoint {
+            point: Point2::new(1.0, 0.0),
+            point_cov: Matrix2::zeros(),
+            range_m: 1.0,
+            range_var_m2: -1.0,
+        });
         assert_eq!(negative.update(&belief, &gates).unwrap_err(), UpdateError::BadNoise);
     }
 }

@@ -19,11 +19,7 @@ pub struct Pose2 {
 impl Pose2 {
     /// Builds a pose, wrapping the heading to (-π, π].
     pub fn new(x_m: f64, y_m: f64, heading_rad: f64) -> Self {
-        Self {
-            x_m,
-            y_m,
-            heading_rad: wrap_angle(heading_rad),
-        }
+        Self { x_m, y_m, heading_rad: wrap_angle(heading_rad) }
     }
 
     pub fn identity() -> Self {
@@ -116,10 +112,7 @@ impl LandmarkFrame {
         let d = b_in_surveyed - a_in_surveyed;
         let baseline_m = d.norm();
         if baseline_m < Self::MIN_BASELINE_M {
-            return Err(LandmarkFrameError::TooClose {
-                distance_m: baseline_m,
-                min_m: Self::MIN_BASELINE_M,
-            });
+            return Err(LandmarkFrameError::TooClose { distance_m: baseline_m, min_m: Self::MIN_BASELINE_M });
         }
         Ok(Self {
             surveyed_from_world: Pose2::new(a_in_surveyed.x, a_in_surveyed.y, d.y.atan2(d.x)),

@@ -1,7 +1,7 @@
 //! The proprioceptive Kalman filter of §III.B: fuses the odometer's wheel speeds with the gyro's
 //! yaw rate and yields the arc input (ΔD, Δθ) of eq. (5) for each time step.
 //!
-//! State `X = [v_L, v_R, ω_g]ᵀ` (m/s, m/s, rad/s); transition (from [12] as quoted by the paper)
+//! State `X = [v_L, v_R, ω_g]ᵀ` (m/s, m/s, rad/s); transition (from the paper's ref. 12)
 //!
 //! ```text
 //!     ⎡    1          0      0 ⎤
@@ -142,10 +142,7 @@ impl ProprioFilter {
         // ΔD = dt·(v_L + v_R)/2, Δθ = dt·ω_g; covariance through the same linear map.
         let j = Matrix2x3::new(0.5 * dt_s, 0.5 * dt_s, 0.0, 0.0, 0.0, dt_s);
         Ok(NoisyArcInput {
-            input: ArcInput {
-                distance_m: 0.5 * dt_s * (x.x + x.y),
-                turn_rad: dt_s * x.z,
-            },
+            input: ArcInput { distance_m: 0.5 * dt_s * (x.x + x.y), turn_rad: dt_s * x.z },
             cov: symmetrize(&(j * cov * j.transpose())),
         })
     }
@@ -212,14 +209,21 @@ mod tests {
     #[test]
     fn gyro_and_wheels_are_weighted_by_their_noise() {
         // Wheels say ω = 0.5 rad/s, gyro says 0.3. With a far better gyro the fused rate sits near 0.3.
-        let mut f = ProprioFilter::new(ProprioParams { gyro_sigma_rad_s: 0.001, wheel_speed_sigma_mps: 0.05, ..params() }, 0.1);
-        let z = ProprioMeasurement { wheel_speeds_mps: Some((0.1, 0.1 + 0.5 * 0.28)), yaw_rate_rad_s: Some(0.3) };
+        let mut f = ProprioFilter::new(
+            ProprioParams { gyro_sigma_rad_s: 0.001, wheel_speed_sigma_mps: 0.05, ..params() },
+            0.1,
+        );
+        let z =
+            ProprioMeasurement { wheel_speeds_mps: Some((0.1, 0.1 + 0.5 * 0.28)), yaw_rate_rad_s: Some(0.3) };
         for _ in 0..100 {
             f.step(0.02, &z).unwrap();
         }
         assert!((f.state().z - 0.3).abs() < 0.01, "fused yaw rate {}", f.state().z);
         // And the other way round.
-        let mut g = ProprioFilter::new(ProprioParams { gyro_sigma_rad_s: 1.0, wheel_speed_sigma_mps: 0.001, ..params() }, 0.1);
+        let mut g = ProprioFilter::new(
+            ProprioParams { gyro_sigma_rad_s: 1.0, wheel_speed_sigma_mps: 0.001, ..params() },
+            0.1,
+        );
         for _ in 0..100 {
             g.step(0.02, &z).unwrap();
         }
@@ -233,7 +237,8 @@ mod tests {
         f.step(0.1, &ProprioMeasurement::default()).unwrap();
         assert!(f.cov().trace() > before);
         f.step(0.1, &ProprioMeasurement { wheel_speeds_mps: None, yaw_rate_rad_s: Some(0.1) }).unwrap();
-        f.step(0.1, &ProprioMeasurement { wheel_speeds_mps: Some((0.1, 0.1)), yaw_rate_rad_s: None }).unwrap();
+        f.step(0.1, &ProprioMeasurement { wheel_speeds_mps: Some((0.1, 0.1)), yaw_rate_rad_s: None })
+            .unwrap();
     }
 
     #[test]

@@ -27,7 +27,9 @@ pub struct Sighting {
 pub enum RelationError {
     #[error("a range, bearing or variance is not finite or not positive")]
     BadInput,
-    #[error("ranges break the triangle inequality by {excess_m:.4} m (D_A1, D_B1, D_AB cannot form a triangle)")]
+    #[error(
+        "ranges break the triangle inequality by {excess_m:.4} m (D_A1, D_B1, D_AB cannot form a triangle)"
+    )]
     TriangleViolated { excess_m: f64 },
     #[error("robot is nearly collinear with the landmarks ({offset_m:.4} m off the line): the fix is ill-conditioned")]
     Collinear { offset_m: f64 },
@@ -45,10 +47,8 @@ pub fn leader_polar(d_a1_m: f64, d_b1_m: f64, d_ab_m: f64) -> Result<(f64, f64),
     let c = (d_a1_m.powi(2) + d_ab_m.powi(2) - d_b1_m.powi(2)) / (2.0 * d_a1_m * d_ab_m);
     if c.abs() > 1.0 {
         // |cos| > 1 ⇔ one side is longer than the other two together.
-        let excess_m = (d_b1_m - d_a1_m - d_ab_m)
-            .max(d_a1_m - d_b1_m - d_ab_m)
-            .max(d_ab_m - d_a1_m - d_b1_m)
-            .max(0.0);
+        let excess_m =
+            (d_b1_m - d_a1_m - d_ab_m).max(d_a1_m - d_b1_m - d_ab_m).max(d_ab_m - d_a1_m - d_b1_m).max(0.0);
         return Err(RelationError::TriangleViolated { excess_m });
     }
     Ok((d_a1_m, c.acos()))
@@ -138,8 +138,14 @@ pub fn fix_from_landmarks(d_ab_m: f64, a: &Sighting, b: &Sighting) -> Result<Lan
 
 /// A member's position from the leader's range D_12 and bearing θ_21 of it (§III.C.2b), with the
 /// leader's pose uncertainty and the measurement noise propagated to first order.
-pub fn member_position(leader: &Belief, range_m: f64, bearing_rad: f64, cov: &Matrix2<f64>) -> Result<PositionFix, RelationError> {
-    if !(range_m.is_finite() && range_m > 0.0 && bearing_rad.is_finite()) || !cov.iter().all(|v| v.is_finite()) {
+pub fn member_position(
+    leader: &Belief,
+    range_m: f64,
+    bearing_rad: f64,
+    cov: &Matrix2<f64>,
+) -> Result<PositionFix, RelationError> {
+    if !(range_m.is_finite() && range_m > 0.0 && bearing_rad.is_finite() && cov.iter().all(|v| v.is_finite()))
+    {
         return Err(RelationError::BadInput);
     }
     let phi = leader.mean.z + bearing_rad;
@@ -149,10 +155,7 @@ pub fn member_position(leader: &Belief, range_m: f64, bearing_rad: f64, cov: &Ma
     let j_leader = SMatrix::<f64, 2, 3>::new(1.0, 0.0, -range_m * s, 0.0, 1.0, range_m * c);
     let j_meas = Matrix2::new(c, -range_m * s, s, range_m * c);
     let p = j_leader * leader.cov * j_leader.transpose() + j_meas * cov * j_meas.transpose();
-    Ok(PositionFix {
-        position,
-        cov: symmetrize(&p),
-    })
+    Ok(PositionFix { position, cov: symmetrize(&p) })
 }
 
 #[cfg(test)]
@@ -174,7 +177,9 @@ mod tests {
         let (r, t) = leader_polar(5.0, 3.0, 4.0).unwrap();
         assert_abs_diff_eq!(r, 5.0);
         assert_abs_diff_eq!(t, (3.0f64 / 4.0).atan(), epsilon = 1e-12);
-        assert!(matches!(leader_polar(1.0, 6.0, 4.0), Err(RelationError::TriangleViolated { excess_m }) if (excess_m - 1.0).abs() < 1e-12));
+        assert!(
+            matches!(leader_polar(1.0, 6.0, 4.0), Err(RelationError::TriangleViolated { excess_m }) if (excess_m - 1.0).abs() < 1e-12)
+        );
         assert_eq!(leader_polar(f64::NAN, 1.0, 1.0), Err(RelationError::BadInput));
     }
 
@@ -189,7 +194,8 @@ mod tests {
     fn collinear_and_bad_inputs_are_errors() {
         let d = 4.0;
         let on_line = Pose2::new(6.0, 0.0, 0.3);
-        let r = fix_from_landmarks(d, &sight(&on_line, Point2::origin()), &sight(&on_line, Point2::new(d, 0.0)));
+        let r =
+            fix_from_landmarks(d, &sight(&on_line, Point2::origin()), &sight(&on_line, Point2::new(d, 0.0)));
         assert!(matches!(r, Err(RelationError::Collinear { .. })));
         let mut bad = sight(&Pose2::new(1.0, 1.0, 0.0), Point2::origin());
         bad.range_var_m2 = -1.0;
@@ -197,7 +203,8 @@ mod tests {
     }
 
     fn pose() -> impl Strategy<Value = Pose2> {
-        (-8.0..12.0f64, prop_oneof![-8.0..-0.5f64, 0.5..8.0f64], -3.1..3.1f64).prop_map(|(x, y, t)| Pose2::new(x, y, t))
+        (-8.0..12.0f64, prop_oneof![-8.0..-0.5f64, 0.5..8.0f64], -3.1..3.1f64)
+            .prop_map(|(x, y, t)| Pose2::new(x, y, t))
     }
 
     proptest! {

@@ -74,18 +74,18 @@ impl SonarArraySpec {
     /// The echo point of sonar `index` at `range_m` for a target known to be at `bearing_rad`
     /// (robot frame): the sonar measures from its own position, and the camera says where in the
     /// cone the target is.
-    pub fn echo_point(&self, index: usize, range_m: f64, bearing_rad: f64) -> Result<Point2<f64>, SonarError> {
-        let mount = self.sonars.get(index).ok_or(SonarError::NoSuchSonar {
-            index,
-            count: self.sonars.len(),
-        })?;
+    pub fn echo_point(
+        &self,
+        index: usize,
+        range_m: f64,
+        bearing_rad: f64,
+    ) -> Result<Point2<f64>, SonarError> {
+        let mount =
+            self.sonars.get(index).ok_or(SonarError::NoSuchSonar { index, count: self.sonars.len() })?;
         if !self.is_valid_range(range_m) {
             return Err(SonarError::OutOfRange(range_m));
         }
-        Ok(Point2::new(
-            mount.x_m + range_m * bearing_rad.cos(),
-            mount.y_m + range_m * bearing_rad.sin(),
-        ))
+        Ok(Point2::new(mount.x_m + range_m * bearing_rad.cos(), mount.y_m + range_m * bearing_rad.sin()))
     }
 
     /// Range σ at a range.

@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Installs what fleetloc needs on Debian 12 and is not there yet. Idempotent: installs only what is
+# missing, and touches apt only when something is. Run as root (or with sudo available).
+set -euo pipefail
+
+# Debian packages the build and the tests need.
+PACKAGES=(pkg-config)
+
+missing=()
+for p in "${PACKAGES[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if ((${#missing[@]})); then
+  echo "setup: installing ${missing[*]}" >&2
+  SUDO=""
+  [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+fi
+
+if ! command -v cargo >/dev/null 2>&1; then
+  for dir in "$HOME/.cargo/bin" /usr/local/cargo/bin; do
+    [ -x "$dir/cargo" ] && export PATH="$dir:$PATH"
+  done
+fi
+command -v cargo >/dev/null 2>&1 || {
+  echo "setup: no Rust toolchain found (cargo). Install Rust ≥ 1.85 (rustup) and run again." >&2
+  exit 1
+}

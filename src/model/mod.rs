@@ -9,6 +9,7 @@ pub mod blockage;
 pub mod camera;
 pub mod chi2;
 pub mod clock;
+pub mod course;
 pub mod history;
 pub mod laser;
 pub mod motion;

@@ -1,0 +1,248 @@
+//! The link between the leader and a member agent: a trait, and the simulated 802.11b ad-hoc link
+//! with latency, symmetric jitter, loss and reordering (§IV.B), driven by a clock.
+
+use std::collections::BinaryHeap;
+use std::sync::{Arc, Mutex};
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::clock::Clock;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum LinkError {
+    #[error("the other end of the link is gone")]
+    Closed,
+}
+
+/// One end of a bidirectional message link.
+pub trait LinkEndpoint<Out, In>: Send {
+    fn send(&mut self, msg: Out) -> Result<(), LinkError>;
+    /// Messages that have arrived, in arrival order.
+    fn poll(&mut self) -> Vec<In>;
+    /// When the next message in flight towards this end will arrive, if any (clock time).
+    fn next_arrival_ns(&self) -> Option<i64>;
+}
+
+/// Latency, jitter, loss and reordering of a simulated link.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkParams {
+    pub latency_mean_ns: i64,
+    /// Half-width of the uniform jitter around the mean (the same both ways: symmetric).
+    pub jitter_ns: i64,
+    pub loss: f64,
+    pub reorder: f64,
+}
+
+impl LinkParams {
+    pub fn from_config(c: &crate::config::LinkConfig) -> Self {
+        Self {
+            latency_mean_ns: (c.latency_mean_ms * 1e6) as i64,
+            jitter_ns: (c.latency_jitter_ms * 1e6) as i64,
+            loss: c.loss,
+            reorder: c.reorder,
+        }
+    }
+
+    /// A perfect link (no delay, no loss), for tests.
+    pub fn ideal() -> Self {
+        Self { latency_mean_ns: 0, jitter_ns: 0, loss: 0.0, reorder: 0.0 }
+    }
+}
+
+struct InFlight<M> {
+    arrive_ns: i64,
+    seq: u64,
+    msg: M,
+}
+
+impl<M> PartialEq for InFlight<M> {
+    fn eq(&self, other: &Self) -> bool {
+        (self.arrive_ns, self.seq) == (other.arrive_ns, other.seq)
+    }
+}
+impl<M> Eq for InFlight<M> {}
+impl<M> PartialOrd for InFlight<M> {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl<M> Ord for InFlight<M> {
+    // Min-heap on (arrival, seq).
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        (other.arrive_ns, other.seq).cmp(&(self.arrive_ns, self.seq))
+    }
+}
+
+struct Direction<M> {
+    queue: BinaryHeap<InFlight<M>>,
+    rng: ChaCha8Rng,
+    seq: u64,
+    stats: LinkStats,
+    receiver_alive: bool,
+}
+
+impl<M> Direction<M> {
+    fn new(seed: u64) -> Self {
+        Self {
+            queue: BinaryHeap::new(),
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            seq: 0,
+            stats: LinkStats::default(),
+            receiver_alive: true,
+        }
+    }
+
+    fn push(&mut self, params: &LinkParams, now_ns: i64, msg: M) {
+        self.stats.sent += 1;
+        if self.rng.gen::<f64>() < params.loss {
+            self.stats.lost += 1;
+            return;
+        }
+        let jitter = if params.jitter_ns > 0 { self.rng.gen_range(-params.jitter_ns..=params.jitter_ns) } else { 0 };
+        let mut delay = (params.latency_mean_ns + jitter).max(0);
+        if self.rng.gen::<f64>() < params.reorder {
+            // Held back long enough for the next messages to overtake it.
+            delay += 2 * (params.latency_mean_ns + params.jitter_ns).max(1_000_000);
+        }
+        self.seq += 1;
+        self.queue.push(InFlight { arrive_ns: now_ns + delay, seq: self.seq, msg });
+    }
+
+    fn pop_due(&mut self, now_ns: i64) -> Vec<M> {
+        let mut out = Vec::new();
+        while self.queue.peek().is_some_and(|m| m.arrive_ns <= now_ns) {
+            if let Some(m) = self.queue.pop() {
+                out.push(m.msg);
+            }
+        }
+        out
+    }
+}
+
+/// Counters of one direction of a simulated link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct LinkStats {
+    pub sent: u64,
+    pub lost: u64,
+}
+
+fn lock<M>(d: &Mutex<Direction<M>>) -> std::sync::MutexGuard<'_, Direction<M>> {
+    // A poisoned lock means a panic elsewhere mid-call; the queue itself is still consistent.
+    d.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// One end of a simulated link: sends `Out`, receives `In`.
+pub struct SimEndpoint<Out, In> {
+    tx: Arc<Mutex<Direction<Out>>>,
+    rx: Arc<Mutex<Direction<In>>>,
+    params: LinkParams,
+    clock: Arc<dyn Clock>,
+}
+
+/// A simulated link between two ends, deterministic from `seed`: `(first end, second end)`.
+pub fn sim_link<A, B>(params: LinkParams, clock: Arc<dyn Clock>, seed: u64) -> (SimEndpoint<A, B>, SimEndpoint<B, A>) {
+    let a_to_b = Arc::new(Mutex::new(Direction::new(seed)));
+    let b_to_a = Arc::new(Mutex::new(Direction::new(seed ^ 0x9E37_79B9_7F4A_7C15)));
+    (
+        SimEndpoint { tx: a_to_b.clone(), rx: b_to_a.clone(), params, clock: clock.clone() },
+        SimEndpoint { tx: b_to_a, rx: a_to_b, params, clock },
+    )
+}
+
+impl<Out, In> SimEndpoint<Out, In> {
+    /// Messages sent and lost from this end so far.
+    pub fn stats(&self) -> LinkStats {
+        lock(&self.tx).stats
+    }
+}
+
+impl<Out, In> Drop for SimEndpoint<Out, In> {
+    fn drop(&mut self) {
+        lock(&self.rx).receiver_alive = false;
+    }
+}
+
+impl<Out: Send, In: Send> LinkEndpoint<Out, In> for SimEndpoint<Out, In> {
+    fn send(&mut self, msg: Out) -> Result<(), LinkError> {
+        let now = self.clock.now_ns();
+        let mut tx = lock(&self.tx);
+        if !tx.receiver_alive {
+            return Err(LinkError::Closed);
+        }
+        tx.push(&self.params, now, msg);
+        Ok(())
+    }
+
+    fn poll(&mut self) -> Vec<In> {
+        let now = self.clock.now_ns();
+        lock(&self.rx).pop_due(now)
+    }
+
+    fn next_arrival_ns(&self) -> Option<i64> {
+        lock(&self.rx).queue.peek().map(|m| m.arrive_ns)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::drivers::clock::ManualClock;
+
+    #[test]
+    fn delivers_after_the_latency_and_counts_losses() {
+        let clock = Arc::new(ManualClock::new(0));
+        let params = LinkParams { latency_mean_ns: 15_000_000, jitter_ns: 8_000_000, loss: 0.1, reorder: 0.0 };
+        let (mut leader, mut member) = sim_link::<u32, &str>(params, clock.clone(), 1);
+        for i in 0..1000 {
+            leader.send(i).unwrap();
+        }
+        clock.set(6_999_999);
+        assert!(member.poll().is_empty(), "nothing arrives before mean − jitter");
+        assert!(member.next_arrival_ns().unwrap() >= 7_000_000);
+        clock.set(23_000_000);
+        let got = member.poll();
+        let lost = leader.stats().lost as usize;
+        assert_eq!(got.len() + lost, 1000);
+        assert!((60..140).contains(&lost), "about 10 % lost, got {lost}");
+        for _ in 0..100 {
+            member.send("ack").unwrap();
+        }
+        clock.advance(23_000_000);
+        let acks = leader.poll();
+        assert!(acks.iter().all(|a| *a == "ack"));
+        assert_eq!(acks.len() as u64, 100 - member.stats().lost);
+    }
+
+    #[test]
+    fn reordering_and_determinism() {
+        let run = |seed| {
+            let clock = Arc::new(ManualClock::new(0));
+            let params = LinkParams { latency_mean_ns: 10_000_000, jitter_ns: 0, loss: 0.0, reorder: 0.2 };
+            let (mut a, mut b) = sim_link::<u32, ()>(params, clock.clone(), seed);
+            let mut got = Vec::new();
+            for i in 0..200 {
+                a.send(i).unwrap();
+                clock.advance(5_000_000);
+                got.extend(b.poll());
+            }
+            clock.advance(1_000_000_000);
+            got.extend(b.poll());
+            got
+        };
+        let got = run(3);
+        assert_eq!(got.len(), 200);
+        let inversions = got.windows(2).filter(|w| w[1] < w[0]).count();
+        assert!(inversions > 10, "reordering happens: {inversions}");
+        assert_eq!(got, run(3));
+        assert_ne!(got, run(4));
+    }
+
+    #[test]
+    fn a_dropped_end_closes_the_link() {
+        let clock = Arc::new(ManualClock::new(0));
+        let (mut a, b) = sim_link::<u8, u8>(LinkParams::ideal(), clock, 0);
+        drop(b);
+        assert_eq!(a.send(1), Err(LinkError::Closed));
+    }
+}

@@ -1,0 +1,1 @@
+//! The simulated world: robots, sensors and camera images, deterministic from a seed.

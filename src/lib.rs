@@ -5,5 +5,5 @@
 
 pub mod cli;
 pub mod config;
-pub mod model;
 pub mod drivers;
+pub mod model;

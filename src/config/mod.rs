@@ -12,6 +12,7 @@ use nalgebra::{Matrix3, Point2};
 use serde::{Deserialize, Serialize};
 
 use crate::model::camera::{CameraIntrinsics, PanUnit};
+use crate::model::course::{Course, Segment};
 use crate::model::laser::LaserSpec;
 use crate::model::pose::Pose2;
 use crate::model::proprio::ProprioParams;
@@ -124,6 +125,30 @@ pub struct CourseConfig {
     pub segments: Vec<SegmentConfig>,
 }
 
+impl CourseConfig {
+    /// The course as model geometry (radians, arc-length parameterized).
+    pub fn course(&self) -> Course {
+        let segments = self
+            .segments
+            .iter()
+            .map(|s| match *s {
+                SegmentConfig::Line { length_m } => Segment::Line { length_m },
+                SegmentConfig::Arc { radius_m, sweep_deg } => {
+                    Segment::Arc { radius_m, sweep_rad: sweep_deg.to_radians() }
+                }
+                SegmentConfig::Curve { length_m, start_curvature_per_m, end_curvature_per_m } => {
+                    Segment::Curve {
+                        length_m,
+                        start_curvature: start_curvature_per_m,
+                        end_curvature: end_curvature_per_m,
+                    }
+                }
+            })
+            .collect();
+        Course::new(self.start.pose(), segments, self.repeat)
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum SegmentConfig {
@@ -224,6 +249,8 @@ pub struct RobotConfig {
     pub platform: Platform,
     /// Radius of the body (for line-of-sight and the laser's view of it).
     pub body_radius_m: f64,
+    /// Height of the body (the camera sees it; a member's coloured column stands on top).
+    pub body_height_m: f64,
     /// D_RL of §III.B.
     pub wheel_base_m: f64,
     /// β of §III.B.
@@ -318,6 +345,8 @@ pub struct CameraConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PtzConfig {
+    /// How often the unit reports its pan angle.
+    pub rate_hz: f64,
     pub min_pan_deg: f64,
     pub max_pan_deg: f64,
     pub max_pan_rate_deg_s: f64,
@@ -385,6 +414,9 @@ pub struct SimErrorsConfig {
     pub clock_offset_ms: f64,
     #[serde(default)]
     pub clock_drift_ppm: f64,
+    /// σ of the Gaussian pixel noise of this robot's camera (8-bit intensity levels).
+    #[serde(default)]
+    pub image_noise_sigma: f64,
 }
 
 impl RobotConfig {

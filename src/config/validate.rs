@@ -244,6 +244,7 @@ fn check_robots(c: &mut Checker, config: &Config) {
 
 fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
     c.positive(&format!("{p}.body_radius_m"), r.body_radius_m);
+    c.positive(&format!("{p}.body_height_m"), r.body_height_m);
     c.positive(&format!("{p}.wheel_base_m"), r.wheel_base_m);
     c.within(&format!("{p}.beta"), r.beta, 0.2, 10.0);
     c.within(&format!("{p}.max_speed_mps"), r.max_speed_mps, 0.01, 5.0);
@@ -325,6 +326,7 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
     }
     if let Some(ptz) = &r.ptz {
         let q = format!("{p}.ptz");
+        c.positive(&format!("{q}.rate_hz"), ptz.rate_hz);
         c.within(&format!("{q}.min_pan_deg"), ptz.min_pan_deg, -180.0, 180.0);
         c.within(&format!("{q}.max_pan_deg"), ptz.max_pan_deg, -180.0, 180.0);
         if ptz.max_pan_deg <= ptz.min_pan_deg {
@@ -357,4 +359,5 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
     c.non_negative(&format!("{p}.sim.gyro_bias_walk"), e.gyro_bias_walk);
     c.finite(&format!("{p}.sim.clock_offset_ms"), e.clock_offset_ms);
     c.within(&format!("{p}.sim.clock_drift_ppm"), e.clock_drift_ppm, -1000.0, 1000.0);
+    c.within(&format!("{p}.sim.image_noise_sigma"), e.image_noise_sigma, 0.0, 64.0);
 }

@@ -99,7 +99,8 @@ impl<M> Direction<M> {
             self.stats.lost += 1;
             return;
         }
-        let jitter = if params.jitter_ns > 0 { self.rng.gen_range(-params.jitter_ns..=params.jitter_ns) } else { 0 };
+        let jitter =
+            if params.jitter_ns > 0 { self.rng.gen_range(-params.jitter_ns..=params.jitter_ns) } else { 0 };
         let mut delay = (params.latency_mean_ns + jitter).max(0);
         if self.rng.gen::<f64>() < params.reorder {
             // Held back long enough for the next messages to overtake it.
@@ -141,7 +142,11 @@ pub struct SimEndpoint<Out, In> {
 }
 
 /// A simulated link between two ends, deterministic from `seed`: `(first end, second end)`.
-pub fn sim_link<A, B>(params: LinkParams, clock: Arc<dyn Clock>, seed: u64) -> (SimEndpoint<A, B>, SimEndpoint<B, A>) {
+pub fn sim_link<A, B>(
+    params: LinkParams,
+    clock: Arc<dyn Clock>,
+    seed: u64,
+) -> (SimEndpoint<A, B>, SimEndpoint<B, A>) {
     let a_to_b = Arc::new(Mutex::new(Direction::new(seed)));
     let b_to_a = Arc::new(Mutex::new(Direction::new(seed ^ 0x9E37_79B9_7F4A_7C15)));
     (
@@ -192,7 +197,8 @@ mod tests {
     #[test]
     fn delivers_after_the_latency_and_counts_losses() {
         let clock = Arc::new(ManualClock::new(0));
-        let params = LinkParams { latency_mean_ns: 15_000_000, jitter_ns: 8_000_000, loss: 0.1, reorder: 0.0 };
+        let params =
+            LinkParams { latency_mean_ns: 15_000_000, jitter_ns: 8_000_000, loss: 0.1, reorder: 0.0 };
         let (mut leader, mut member) = sim_link::<u32, &str>(params, clock.clone(), 1);
         for i in 0..1000 {
             leader.send(i).unwrap();

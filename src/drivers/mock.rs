@@ -5,7 +5,6 @@
 use std::collections::BTreeSet;
 
 use opencv::core::{Mat, Scalar, CV_16UC1};
-use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::{
@@ -249,6 +248,7 @@ impl MockSample for CameraFrame {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use opencv::prelude::*;
 
     fn odo(n: usize) -> Vec<OdometerSample> {
         (0..n).map(|i| OdometerSample { stamp_ns: i as i64 * 100, left_mps: 0.1, right_mps: 0.2 }).collect()
@@ -318,8 +318,12 @@ mod tests {
         assert!(got[0].image.empty());
         assert_eq!(got[1].image.typ(), CV_16UC1);
         assert_eq!(got[2].image.typ(), opencv::core::CV_8UC3);
-        let scan = LaserSample { stamp_ns: 0, scan: crate::model::laser::LaserScan { ranges_m: vec![Some(1.0); 529] } };
-        let mut l = MockSource::new(vec![scan]).with_corruptions(Corruptions { corrupt: [0].into(), ..Default::default() });
+        let scan = LaserSample {
+            stamp_ns: 0,
+            scan: crate::model::laser::LaserScan { ranges_m: vec![Some(1.0); 529] },
+        };
+        let mut l = MockSource::new(vec![scan])
+            .with_corruptions(Corruptions { corrupt: [0].into(), ..Default::default() });
         assert_eq!(l.poll().unwrap()[0].scan.ranges_m.len(), 264);
     }
 

@@ -10,11 +10,20 @@ use super::pose::Pose2;
 /// One piece of a course, starting where the previous one ends.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum Segment {
-    Line { length_m: f64 },
+    Line {
+        length_m: f64,
+    },
     /// Positive sweep turns left.
-    Arc { radius_m: f64, sweep_rad: f64 },
+    Arc {
+        radius_m: f64,
+        sweep_rad: f64,
+    },
     /// Curvature changing linearly along the length (a clothoid piece).
-    Curve { length_m: f64, start_curvature: f64, end_curvature: f64 },
+    Curve {
+        length_m: f64,
+        start_curvature: f64,
+        end_curvature: f64,
+    },
 }
 
 impl Segment {

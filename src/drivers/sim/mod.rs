@@ -1,1 +1,10 @@
-//! The simulated world: robots, sensors and camera images, deterministic from a seed.
+//! The simulated world: robots, sensors and camera images, deterministic from a seed. The world is
+//! plain synchronous code ([`world::SimWorld`]); [`drivers`] puts the device traits in front of it.
+
+pub mod drivers;
+pub mod render;
+pub mod scene;
+pub mod world;
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,284 @@
+//! Renders the leader's camera view with OpenCV: floor and backdrop, the landmark columns, each
+//! member's body and the uniquely coloured column on top (the paper's twin-imaging target), through
+//! the same pinhole + radial distortion model as `model::camera`, with pixel noise.
+//!
+//! Each cylinder is drawn as its exact silhouette: the two vertical tangent edges and the near (or,
+//! seen from above, far) rims, densely sampled so that distortion bends them as a real lens would,
+//! filled anti-aliased at 1/16 px precision, far objects first.
+
+use nalgebra::{Point2, Vector3};
+use opencv::core::{self, Mat, Point, Scalar, Vector, CV_16SC3, CV_8UC3};
+use opencv::imgproc;
+use opencv::prelude::*;
+
+use super::scene::Cylinder;
+use crate::model::angle::wrap_angle;
+use crate::model::camera::{CameraIntrinsics, CameraPose};
+
+/// Sub-pixel bits of `fill_poly` coordinates.
+const SHIFT: i32 = 4;
+const BACKDROP_BGR: (f64, f64, f64) = (205.0, 200.0, 195.0);
+const FLOOR_BGR: (f64, f64, f64) = (115.0, 120.0, 125.0);
+
+/// Everything needed to draw one frame; captured by the world at the frame's time.
+#[derive(Debug, Clone)]
+pub struct RenderScene {
+    pub intrinsics: CameraIntrinsics,
+    pub camera: CameraPose,
+    pub cylinders: Vec<Cylinder>,
+    pub noise_sigma: f64,
+    pub seed: u64,
+}
+
+/// A frame the world wants rendered, stamped with its capture time.
+#[derive(Debug, Clone)]
+pub struct FrameRequest {
+    pub stamp_ns: i64,
+    pub scene: RenderScene,
+}
+
+/// The largest normalized radius at which the distortion is still monotone (beyond it the model
+/// folds back); points further out are pulled in to it, which only affects off-image geometry.
+fn monotone_radius(k: &CameraIntrinsics) -> f64 {
+    let mut r: f64 = 0.0;
+    while r < 3.0 {
+        let r2 = r * r;
+        if 1.0 + r2 * (3.0 * k.k1 + r2 * (5.0 * k.k2 + r2 * 7.0 * k.k3)) <= 0.05 {
+            break;
+        }
+        r += 0.01;
+    }
+    r.max(0.05)
+}
+
+fn project(k: &CameraIntrinsics, p: &Vector3<f64>, r_max: f64) -> Option<Point2<f64>> {
+    if p.z < 0.05 {
+        return None;
+    }
+    let (mut xn, mut yn) = (p.x / p.z, p.y / p.z);
+    let r = xn.hypot(yn);
+    if r > r_max {
+        xn *= r_max / r;
+        yn *= r_max / r;
+    }
+    k.project(&Vector3::new(xn, yn, 1.0))
+}
+
+/// The silhouette of a vertical cylinder as world points (x, y, z), counter-clockwise in the image.
+pub fn silhouette(camera: &CameraPose, c: &Cylinder, samples: usize) -> Option<Vec<Vector3<f64>>> {
+    let eye = camera.world_from_camera.position();
+    let d = c.centre - eye;
+    let dist = d.norm();
+    if dist <= c.radius_m * 1.05 {
+        return None;
+    }
+    let phi = d.y.atan2(d.x);
+    let delta = (c.radius_m / dist).asin();
+    let tangent_len = (dist * dist - c.radius_m * c.radius_m).sqrt();
+    let tangent = |a: f64| Point2::new(eye.x + tangent_len * a.cos(), eye.y + tangent_len * a.sin());
+    let (left, right) = (tangent(phi + delta), tangent(phi - delta));
+    let angle_of = |p: &Point2<f64>| (p.y - c.centre.y).atan2(p.x - c.centre.x);
+    let (a_left, a_right) = (angle_of(&left), angle_of(&right));
+    // The rim arc from the left tangent point to the right one, on the side facing the camera
+    // (`near`) or away from it.
+    let arc = |near: bool| -> Vec<Point2<f64>> {
+        let mut sweep = wrap_angle(a_right - a_left);
+        let mid = a_left + 0.5 * sweep;
+        let faces_camera = (mid - (phi + std::f64::consts::PI)).cos() > 0.0;
+        if faces_camera != near {
+            sweep -= std::f64::consts::TAU * sweep.signum();
+        }
+        (0..=samples)
+            .map(|i| {
+                let a = a_left + sweep * i as f64 / samples as f64;
+                Point2::new(c.centre.x + c.radius_m * a.cos(), c.centre.y + c.radius_m * a.sin())
+            })
+            .collect()
+    };
+    let h = camera.height_m;
+    let top = arc(h < c.z_top_m);
+    let bottom = arc(h > c.z_bottom_m);
+    let mut out = Vec::with_capacity(4 * (samples + 1));
+    let edge = |p: &Point2<f64>, from: f64, to: f64, out: &mut Vec<Vector3<f64>>| {
+        for i in 0..=samples {
+            out.push(Vector3::new(p.x, p.y, from + (to - from) * i as f64 / samples as f64));
+        }
+    };
+    edge(&left, c.z_bottom_m, c.z_top_m, &mut out);
+    out.extend(top.iter().map(|p| Vector3::new(p.x, p.y, c.z_top_m)));
+    edge(&right, c.z_top_m, c.z_bottom_m, &mut out);
+    out.extend(bottom.iter().rev().map(|p| Vector3::new(p.x, p.y, c.z_bottom_m)));
+    Some(out)
+}
+
+fn bgr(rgb: [u8; 3]) -> Scalar {
+    Scalar::new(rgb[2] as f64, rgb[1] as f64, rgb[0] as f64, 0.0)
+}
+
+/// Draws one frame (BGR, 8 bits).
+pub fn render(scene: &RenderScene) -> opencv::Result<Mat> {
+    let k = &scene.intrinsics;
+    let (w, h) = (k.width_px as i32, k.height_px as i32);
+    let mut img = Mat::new_rows_cols_with_default(
+        h,
+        w,
+        CV_8UC3,
+        Scalar::new(FLOOR_BGR.0, FLOOR_BGR.1, FLOOR_BGR.2, 0.0),
+    )?;
+    // The horizon of a level camera is the row through the principal point (a line through the
+    // centre stays straight under radial distortion).
+    let horizon = (k.cy_px.round() as i32).clamp(0, h);
+    imgproc::rectangle(
+        &mut img,
+        core::Rect::new(0, 0, w, horizon),
+        Scalar::new(BACKDROP_BGR.0, BACKDROP_BGR.1, BACKDROP_BGR.2, 0.0),
+        -1,
+        imgproc::LINE_8,
+        0,
+    )?;
+    let r_max = monotone_radius(k);
+    let eye = scene.camera.world_from_camera.position();
+    let mut order: Vec<&Cylinder> = scene.cylinders.iter().collect();
+    order.sort_by(|a, b| (b.centre - eye).norm().total_cmp(&(a.centre - eye).norm()));
+    let scale = (1 << SHIFT) as f64;
+    for c in order {
+        let Some(outline) = silhouette(&scene.camera, c, 24) else { continue };
+        let pts: Option<Vec<Point>> = outline
+            .iter()
+            .map(|p| {
+                let px = project(k, &scene.camera.camera_from_world(p), r_max)?;
+                // Far off-image points are clamped so that integer coordinates cannot overflow.
+                let clamp = |v: f64| (v.clamp(-4.0 * w as f64, 5.0 * w as f64) * scale).round() as i32;
+                Some(Point::new(clamp(px.x), clamp(px.y)))
+            })
+            .collect();
+        let Some(pts) = pts else { continue };
+        let mut polys = Vector::<Vector<Point>>::new();
+        polys.push(Vector::from_iter(pts));
+        imgproc::fill_poly(&mut img, &polys, bgr(c.color_rgb), imgproc::LINE_AA, SHIFT, Point::new(0, 0))?;
+    }
+    if scene.noise_sigma > 0.0 {
+        let mut noise = Mat::new_rows_cols_with_default(h, w, CV_16SC3, Scalar::all(0.0))?;
+        let mut rng = core::RNG::new(scene.seed)?;
+        rng.fill(&mut noise, core::RNG_NORMAL, &Scalar::all(0.0), &Scalar::all(scene.noise_sigma), false)?;
+        let mut noisy = Mat::default();
+        core::add(&img, &noise, &mut noisy, &core::no_array(), CV_8UC3)?;
+        img = noisy;
+    }
+    Ok(img)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::pose::Pose2;
+
+    fn intrinsics() -> CameraIntrinsics {
+        CameraIntrinsics {
+            fx_px: 554.3,
+            fy_px: 554.3,
+            cx_px: 320.0,
+            cy_px: 240.0,
+            k1: -0.28,
+            k2: 0.09,
+            k3: -0.01,
+            width_px: 640,
+            height_px: 480,
+        }
+    }
+
+    fn red_column(x: f64, y: f64) -> Cylinder {
+        Cylinder {
+            centre: Point2::new(x, y),
+            radius_m: 0.04,
+            z_bottom_m: 0.25,
+            z_top_m: 0.6,
+            color_rgb: [255, 0, 0],
+            owner: None,
+        }
+    }
+
+    /// Coverage-weighted centre column of the red column on row `v`: coverage of each pixel from
+    /// how far its red channel moved from the empty scene's towards pure red.
+    fn red_centre(img: &Mat, empty: &Mat, v: i32) -> Option<f64> {
+        let (mut sum, mut weight) = (0.0, 0.0);
+        for u in 0..img.cols() {
+            let p = img.at_2d::<core::Vec3b>(v, u).ok()?;
+            let bg = empty.at_2d::<core::Vec3b>(v, u).ok()?;
+            let cover = ((bg[0] as f64 - p[0] as f64) / bg[0] as f64).clamp(0.0, 1.0);
+            sum += cover * u as f64;
+            weight += cover;
+        }
+        (weight > 0.5).then(|| sum / weight)
+    }
+
+    #[test]
+    fn a_rendered_column_lands_where_the_model_projects_it() {
+        let k = intrinsics();
+        let camera = CameraPose { world_from_camera: Pose2::new(0.0, 0.0, 0.0), height_m: 0.8 };
+        for (x, y) in [(3.0, 0.0), (4.0, 1.2), (2.5, -0.9), (8.0, 2.0), (1.5, 0.6)] {
+            let c = red_column(x, y);
+            let img =
+                render(&RenderScene { intrinsics: k, camera, cylinders: vec![c], noise_sigma: 0.0, seed: 0 })
+                    .unwrap();
+            let empty =
+                render(&RenderScene { intrinsics: k, camera, cylinders: vec![], noise_sigma: 0.0, seed: 0 })
+                    .unwrap();
+            // Row of the column's middle height, on the column's axis.
+            let mid = camera.camera_from_world(&Vector3::new(x, y, 0.45));
+            let axis_px = k.project(&mid).unwrap();
+            let v = axis_px.y.round() as i32;
+            // The model's silhouette edges on that row: midpoint of the two tangent lines.
+            let sil = silhouette(&camera, &c, 24).unwrap();
+            let edge_u = |p: &Vector3<f64>| {
+                k.project(&camera.camera_from_world(&Vector3::new(p.x, p.y, 0.45))).unwrap().x
+            };
+            let expected = 0.5 * (edge_u(&sil[0]) + edge_u(&sil[2 * 25]));
+            let got = red_centre(&img, &empty, v).unwrap();
+            assert!(
+                (got - expected).abs() < 0.5,
+                "column at ({x}, {y}): rendered {got:.3} px, model {expected:.3} px"
+            );
+            // And the axis projection itself is within half a pixel of the silhouette centre.
+            assert!((axis_px.x - expected).abs() < 0.5);
+        }
+    }
+
+    #[test]
+    fn objects_behind_or_beside_are_not_drawn_and_noise_is_seeded() {
+        let k = intrinsics();
+        let camera = CameraPose { world_from_camera: Pose2::new(0.0, 0.0, 0.0), height_m: 0.8 };
+        let behind = render(&RenderScene {
+            intrinsics: k,
+            camera,
+            cylinders: vec![red_column(-3.0, 0.0), red_column(0.0, 3.0)],
+            noise_sigma: 0.0,
+            seed: 0,
+        })
+        .unwrap();
+        let empty =
+            render(&RenderScene { intrinsics: k, camera, cylinders: vec![], noise_sigma: 0.0, seed: 0 })
+                .unwrap();
+        let mut diff = Mat::default();
+        core::absdiff(&behind, &empty, &mut diff).unwrap();
+        assert_eq!(core::norm(&diff, core::NORM_L1, &core::no_array()).unwrap(), 0.0);
+        let scene = RenderScene {
+            intrinsics: k,
+            camera,
+            cylinders: vec![red_column(3.0, 0.0)],
+            noise_sigma: 3.0,
+            seed: 42,
+        };
+        let (a, b) = (render(&scene).unwrap(), render(&scene).unwrap());
+        core::absdiff(&a, &b, &mut diff).unwrap();
+        assert_eq!(
+            core::norm(&diff, core::NORM_L1, &core::no_array()).unwrap(),
+            0.0,
+            "same seed, same noise"
+        );
+        let c = render(&RenderScene { seed: 43, ..scene }).unwrap();
+        core::absdiff(&a, &c, &mut diff).unwrap();
+        assert!(core::norm(&diff, core::NORM_L1, &core::no_array()).unwrap() > 0.0);
+        assert_eq!((a.cols(), a.rows(), a.typ()), (640, 480, CV_8UC3));
+    }
+}

@@ -1,0 +1,308 @@
+//! The simulator against what it claims: determinism, sensor noise as configured, ray casts and
+//! rendering that agree with the model's geometry, dead reckoning that drifts with distance.
+
+use std::sync::Arc;
+
+use nalgebra::{Matrix3, Vector3};
+use opencv::prelude::*;
+
+use super::drivers::SimHandle;
+use super::scene::cast_ray;
+use super::world::SimWorld;
+use crate::config::{Config, SegmentConfig};
+use crate::drivers::clock::ManualClock;
+use crate::drivers::Source;
+use crate::model::belief::Belief;
+use crate::model::motion::predict;
+use crate::model::proprio::{ProprioFilter, ProprioMeasurement};
+
+fn paper() -> Config {
+    Config::embedded_default().unwrap()
+}
+
+/// The paper scenario reduced to a straight drive along +x (steady speeds, zero true yaw rate).
+fn straight(config: &mut Config) {
+    config.course.segments = vec![SegmentConfig::Line { length_m: 100.0 }];
+    config.course.repeat = false;
+    config.world.max_x_m = 200.0;
+}
+
+fn mean_sigma(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    (m, (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt())
+}
+
+#[test]
+fn same_seed_same_world_different_seed_different_world() {
+    let run = |seed: u64| {
+        let mut c = paper();
+        c.scenario.seed = seed;
+        let mut w = SimWorld::new(&c).unwrap();
+        w.advance_to(3_000_000_000);
+        let odo = w.take_odometer(1);
+        let gyro = w.take_gyro(0);
+        let laser = w.take_laser(0);
+        let sonar = w.take_sonar(2);
+        let frames = w.take_frames(0);
+        (odo, gyro, laser, sonar, frames.len(), w.truth(3).unwrap())
+    };
+    let a = run(7);
+    let b = run(7);
+    assert_eq!(a.0, b.0);
+    assert_eq!(a.1, b.1);
+    assert_eq!(a.2, b.2);
+    assert_eq!(a.3, b.3);
+    assert_eq!(a.5, b.5);
+    assert_eq!(a.4, 30, "10 Hz camera over 3 s");
+    let c = run(8);
+    assert_ne!(a.0, c.0);
+    assert_ne!(a.1, c.1);
+    assert_ne!(a.2, c.2);
+}
+
+#[test]
+fn polling_order_does_not_change_samples() {
+    let c = paper();
+    let clock = Arc::new(ManualClock::new(0));
+    let one = SimHandle::new(SimWorld::new(&c).unwrap(), clock.clone());
+    let two = SimHandle::new(SimWorld::new(&c).unwrap(), clock.clone());
+    let (mut odo1, mut gyro1) = (one.odometer("amigo-2").unwrap(), one.gyro("amigo-2").unwrap());
+    let (mut odo2, mut gyro2) = (two.odometer("amigo-2").unwrap(), two.gyro("amigo-2").unwrap());
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    for k in 0..200 {
+        clock.advance(13_000_000);
+        if k % 3 == 0 {
+            a.extend(odo1.poll().unwrap());
+        }
+        b.extend(odo2.poll().unwrap());
+        let _ = gyro2.poll().unwrap();
+    }
+    a.extend(odo1.poll().unwrap());
+    let _ = gyro1.poll().unwrap();
+    assert_eq!(a, b);
+}
+
+#[test]
+fn odometer_and_gyro_noise_match_the_configuration() {
+    let mut c = paper();
+    straight(&mut c);
+    c.robots[1].sim.wheel_scale_error = [0.02, -0.01];
+    c.robots[1].sim.gyro_initial_bias_rad_s = 0.004;
+    c.robots[1].sim.gyro_bias_walk = 0.0;
+    let mut w = SimWorld::new(&c).unwrap();
+    w.advance_to(5_000_000_000); // settle at cruising speed
+    w.take_odometer(1);
+    w.take_gyro(1);
+    w.advance_to(125_000_000_000);
+    let odo = w.take_odometer(1);
+    let speed = c.course.speed_mps;
+    let left: Vec<f64> = odo.iter().map(|s| s.left_mps - speed).collect();
+    let right: Vec<f64> = odo.iter().map(|s| s.right_mps - speed).collect();
+    let sigma = c.robots[1].odometer.wheel_speed_sigma_mps;
+    let (ml, sl) = mean_sigma(&left);
+    let (mr, sr) = mean_sigma(&right);
+    // 1200 samples: the mean is within 4σ/√n of the scale error, σ within 10 %.
+    let tol = 4.0 * sigma / (odo.len() as f64).sqrt();
+    assert!((ml - 0.02 * speed).abs() < tol, "left mean {ml}");
+    assert!((mr + 0.01 * speed).abs() < tol, "right mean {mr}");
+    assert!((sl / sigma - 1.0).abs() < 0.1 && (sr / sigma - 1.0).abs() < 0.1, "σ {sl} {sr} vs {sigma}");
+    let gyro: Vec<f64> = w.take_gyro(1).iter().map(|s| s.yaw_rate_rad_s).collect();
+    let (mg, sg) = mean_sigma(&gyro);
+    let gsigma = c.robots[1].gyro.sigma_rad_s;
+    assert!((mg - 0.004).abs() < 4.0 * gsigma / (gyro.len() as f64).sqrt(), "gyro mean {mg}");
+    assert!((sg / gsigma - 1.0).abs() < 0.1, "gyro σ {sg}");
+}
+
+#[test]
+fn laser_and_sonar_noise_match_the_configuration() {
+    let c = paper();
+    let mut w = SimWorld::new(&c).unwrap();
+    // Recompute each beam without noise from the logged truth of every robot at the scan time.
+    w.advance_to(20_000_000_000);
+    let scans = w.take_laser(0);
+    let sonar = w.take_sonar(1);
+    let spec = c.robots[0].laser.as_ref().unwrap().spec();
+    let mount = c.robots[0].laser.as_ref().unwrap().mount.pose();
+    let arena = super::scene::Arena {
+        min: nalgebra::Point2::new(c.world.min_x_m, c.world.min_y_m),
+        max: nalgebra::Point2::new(c.world.max_x_m, c.world.max_y_m),
+    };
+    let scene_at = |t: i64| {
+        let mut cyl: Vec<super::scene::Cylinder> = c
+            .landmarks
+            .iter()
+            .map(|l| super::scene::Cylinder {
+                centre: l.position(),
+                radius_m: l.radius_m,
+                z_bottom_m: 0.0,
+                z_top_m: l.height_m,
+                color_rgb: l.color_rgb,
+                owner: None,
+            })
+            .collect();
+        for (i, r) in c.robots.iter().enumerate() {
+            cyl.push(super::scene::Cylinder {
+                centre: w.truth_at(i, t).unwrap().position(),
+                radius_m: r.body_radius_m,
+                z_bottom_m: 0.0,
+                z_top_m: r.body_height_m,
+                color_rgb: [0; 3],
+                owner: Some(i),
+            });
+        }
+        cyl
+    };
+    let mut errors = Vec::new();
+    for s in &scans {
+        let origin = w.truth_at(0, s.stamp_ns).unwrap().compose(&mount);
+        let cyl = scene_at(s.stamp_ns);
+        for (k, r) in s.scan.ranges_m.iter().enumerate() {
+            let truth = cast_ray(
+                &origin.position(),
+                origin.heading_rad + spec.beam_angle_rad(k),
+                0.2,
+                &cyl,
+                &arena,
+                Some(0),
+                50.0,
+            );
+            if let (Some(r), Some(t)) = (r, truth) {
+                errors.push(r - t);
+            }
+        }
+    }
+    let (m, s) = mean_sigma(&errors);
+    assert!(errors.len() > 100_000);
+    assert!(m.abs() < 1e-4 && (s / spec.range_sigma_m - 1.0).abs() < 0.05, "laser error mean {m} σ {s}");
+    // Sonar: the nearest echo in each cone (five rays across it), with σ = 1 % of the range.
+    let sspec = c.robots[1].sonar.as_ref().unwrap().spec(c.robots[1].body_radius_m);
+    let mut rel = Vec::new();
+    for s in &sonar {
+        let pose = w.truth_at(1, w.robots()[1].clock_to_sim_ns(s.stamp_ns)).unwrap();
+        let cyl = scene_at(w.robots()[1].clock_to_sim_ns(s.stamp_ns));
+        for (k, r) in s.ranges_m.iter().enumerate() {
+            let o = pose.compose(&sspec.sonars[k]);
+            let h = sspec.cone_half_angle_rad;
+            let truth = [-h, -0.5 * h, 0.0, 0.5 * h, h]
+                .iter()
+                .filter_map(|off| {
+                    cast_ray(&o.position(), o.heading_rad + off, 0.15, &cyl, &arena, Some(1), 7.0)
+                })
+                .reduce(f64::min);
+            if let (Some(r), Some(t)) = (r, truth) {
+                rel.push((r - t) / t);
+            }
+        }
+    }
+    let (m, s) = mean_sigma(&rel);
+    assert!(rel.len() > 1000, "{} sonar readings", rel.len());
+    assert!(m.abs() < 1e-3 && (s / 0.01 - 1.0).abs() < 0.1, "sonar relative error mean {m} σ {s}");
+}
+
+#[test]
+fn the_laser_sees_a_member_ahead_at_its_range() {
+    let mut c = paper();
+    straight(&mut c);
+    // Only amigo-2, 2.4 m straight ahead of the leader.
+    c.robots.retain(|r| r.id == "leader" || r.id == "amigo-2");
+    let mut w = SimWorld::new(&c).unwrap();
+    w.advance_to(100_000_000);
+    let scan = w.take_laser(0).pop().unwrap();
+    let spec = c.robots[0].laser.as_ref().unwrap().spec();
+    let ahead = scan.scan.ranges_m[spec.beam_index(0.0).unwrap()].unwrap();
+    let leader = w.truth(0).unwrap();
+    let member = w.truth(1).unwrap();
+    let expected = leader.distance_to(&member) - 0.2 - 0.18; // minus the mount offset and the body radius
+    assert!((ahead - expected).abs() < 0.05, "laser {ahead} vs {expected}");
+}
+
+#[test]
+fn member_samples_carry_the_member_clock() {
+    let c = paper();
+    let mut w = SimWorld::new(&c).unwrap();
+    w.advance_to(1_000_000_000);
+    let odo = w.take_odometer(1); // amigo-1: +120 ms, 30 ppm
+    let last = odo.last().unwrap();
+    assert_eq!(last.stamp_ns, 1_000_000_000 + 120_000_000 + 30_000);
+    assert_eq!(w.robot_clock_ns(1, 1_000_000_000), last.stamp_ns);
+    let leader = w.take_odometer(0);
+    assert_eq!(leader.last().unwrap().stamp_ns, 1_000_000_000);
+}
+
+#[test]
+fn the_camera_sees_a_member_where_the_model_projects_it() {
+    let mut c = paper();
+    straight(&mut c);
+    c.robots.retain(|r| r.id == "leader" || r.id == "amigo-2");
+    c.robots[0].sim.image_noise_sigma = 0.0;
+    let clock = Arc::new(ManualClock::new(0));
+    let sim = SimHandle::new(SimWorld::new(&c).unwrap(), clock.clone());
+    let mut camera = sim.camera("leader").unwrap();
+    clock.set(100_000_000);
+    let frame = camera.poll().unwrap().pop().unwrap();
+    let (pose, member) = {
+        let w = sim.lock();
+        (w.camera_pose(0).unwrap(), w.truth_at(1, 100_000_000).unwrap())
+    };
+    let k = c.robots[0].camera.as_ref().unwrap().intrinsics;
+    // The red column of amigo-2 … is green: find the column of green pixels at its mid height.
+    let mid = pose.camera_from_world(&Vector3::new(member.x_m, member.y_m, 0.25 + 0.175));
+    let px = k.project(&mid).unwrap();
+    let row = px.y.round() as i32;
+    let greens: Vec<i32> = (0..frame.image.cols())
+        .filter(|&u| {
+            let p = frame.image.at_2d::<opencv::core::Vec3b>(row, u).unwrap();
+            p[1] > 150 && p[0] < 80 && p[2] < 80
+        })
+        .collect();
+    assert!(!greens.is_empty(), "the member's column is in the frame");
+    let centre = 0.5 * (*greens.first().unwrap() as f64 + *greens.last().unwrap() as f64);
+    assert!((centre - px.x).abs() < 1.0, "rendered at {centre}, projected at {}", px.x);
+}
+
+#[test]
+fn dead_reckoning_error_grows_with_distance() {
+    let c = paper();
+    let mut w = SimWorld::new(&c).unwrap();
+    let r = &c.robots[1];
+    let mut kf = ProprioFilter::new(r.proprio_params(&c.filter), 0.05);
+    let mut belief = Belief::new(w.truth(1).unwrap(), Matrix3::zeros());
+    let mut last_ns = 0;
+    let mut errors = Vec::new();
+    let q = Matrix3::from_diagonal(&Vector3::new(1e-8, 1e-8, 1e-8));
+    for checkpoint_s in (1..=12).map(|k| k * 10) {
+        w.advance_to(checkpoint_s * 1_000_000_000);
+        let gyro = w.take_gyro(1);
+        for o in w.take_odometer(1) {
+            // Fuse each odometer sample with the gyro samples of its interval (averaged).
+            let rates: Vec<f64> = gyro
+                .iter()
+                .filter(|g| g.stamp_ns > o.stamp_ns - 100_000_000 && g.stamp_ns <= o.stamp_ns)
+                .map(|g| g.yaw_rate_rad_s)
+                .collect();
+            let yaw = (!rates.is_empty()).then(|| rates.iter().sum::<f64>() / rates.len() as f64);
+            let dt = (o.stamp_ns - last_ns.max(o.stamp_ns - 100_000_000)) as f64 * 1e-9;
+            last_ns = o.stamp_ns;
+            let u = kf
+                .step(
+                    dt.max(1e-3),
+                    &ProprioMeasurement {
+                        wheel_speeds_mps: Some((o.left_mps, o.right_mps)),
+                        yaw_rate_rad_s: yaw,
+                    },
+                )
+                .unwrap();
+            belief = predict(&belief, &u, &q);
+        }
+        let truth = w.truth(1).unwrap();
+        errors.push((w.path_length_m(1), belief.pose().distance_to(&truth)));
+    }
+    // The paper's BR curves: error accumulates with the distance travelled (on a closed course part
+    // of it cancels around a lap, so compare thirds of the run, not single points).
+    let third = |k: usize| errors[4 * k..4 * k + 4].iter().map(|e| e.1).sum::<f64>() / 4.0;
+    assert!(third(2) > third(1) && third(1) > third(0), "{errors:?}");
+    assert!(third(2) > 3.0 * third(0), "{errors:?}");
+    let (dist, err) = errors[11];
+    assert!(err > 0.3, "after {dist:.0} m dead reckoning is off by {err:.2} m");
+}

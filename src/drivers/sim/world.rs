@@ -1,0 +1,629 @@
+//! The simulated world: differential-drive robots following the course in formation, their true
+//! poses, and every sensor's samples with the errors that make dead reckoning drift (per-wheel
+//! scale error, wheel-speed noise, gyro noise and a wandering bias), laser and sonar ray casts, PTZ
+//! motion, camera frame requests, and each robot's own clock.
+//!
+//! Deterministic from the scenario's seed: the physics runs in fixed steps, each sensor draws from
+//! its own random stream, and samples are generated at fixed times whatever order drivers poll in.
+//! Ground truth is exposed for evaluation and the dashboard, never to the estimators.
+
+use nalgebra::Point2;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal, StandardNormal};
+
+use super::render::{FrameRequest, RenderScene};
+use super::scene::{cast_ray, Arena, Cylinder};
+use crate::config::{Config, Role};
+use crate::drivers::clock::local_time;
+use crate::drivers::{GyroSample, LaserSample, OdometerSample, PanSample, SonarSample};
+use crate::model::camera::{CameraIntrinsics, CameraPose, PanUnit};
+use crate::model::course::Course;
+use crate::model::laser::{LaserScan, LaserSpec};
+use crate::model::motion::{arc_step, ArcInput};
+use crate::model::pose::{LandmarkFrame, Pose2};
+use crate::model::sonar::SonarArraySpec;
+
+/// Height of the laser's scan plane and of the sonar ring above the floor.
+const LASER_HEIGHT_M: f64 = 0.2;
+const SONAR_HEIGHT_M: f64 = 0.15;
+/// Colour of robot bodies as the camera sees them.
+const BODY_RGB: [u8; 3] = [70, 70, 70];
+/// Trajectory-tracking gains (Kanayama et al.): along-track, cross-track, heading.
+const K_X: f64 = 1.5;
+const K_Y: f64 = 8.0;
+const K_THETA: f64 = 3.0;
+/// Wheel acceleration limit (m/s²).
+const MAX_WHEEL_ACCEL: f64 = 1.0;
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    #[error("scenario has no leader")]
+    NoLeader,
+    #[error("landmark frame: {0}")]
+    Frame(String),
+}
+
+/// A fixed-rate schedule of samples.
+#[derive(Debug, Clone)]
+struct Schedule {
+    period_ns: i64,
+    next_ns: i64,
+}
+
+impl Schedule {
+    fn new(rate_hz: f64, step_ns: i64) -> Self {
+        // Rounded to whole physics steps so that samples fall on step times.
+        let period_ns = (((1e9 / rate_hz) / step_ns as f64).round().max(1.0) as i64) * step_ns;
+        Self { period_ns, next_ns: period_ns }
+    }
+
+    fn due(&mut self, t_ns: i64) -> bool {
+        if t_ns >= self.next_ns {
+            self.next_ns += self.period_ns;
+            true
+        } else {
+            false
+        }
+    }
+}
+
+fn stream(seed: u64, robot: usize, sensor: u64) -> ChaCha8Rng {
+    // Distinct, reproducible streams per (robot, sensor).
+    ChaCha8Rng::seed_from_u64(
+        seed ^ ((robot as u64 + 1) << 32) ^ (sensor.wrapping_mul(0x9E37_79B9_7F4A_7C15)),
+    )
+}
+
+fn gauss(rng: &mut ChaCha8Rng) -> f64 {
+    StandardNormal.sample(rng)
+}
+
+#[derive(Debug)]
+struct OdometerSim {
+    schedule: Schedule,
+    rng: ChaCha8Rng,
+    sigma_mps: f64,
+    scale_error: [f64; 2],
+    distance_m: [f64; 2],
+    since_ns: i64,
+    queue: Vec<OdometerSample>,
+}
+
+#[derive(Debug)]
+struct GyroSim {
+    schedule: Schedule,
+    rng: ChaCha8Rng,
+    sigma_rad_s: f64,
+    bias_rad_s: f64,
+    bias_walk: f64,
+    turn_rad: f64,
+    since_ns: i64,
+    queue: Vec<GyroSample>,
+}
+
+#[derive(Debug)]
+struct LaserSim {
+    schedule: Schedule,
+    rng: ChaCha8Rng,
+    spec: LaserSpec,
+    mount: Pose2,
+    queue: Vec<LaserSample>,
+}
+
+#[derive(Debug)]
+struct SonarSim {
+    schedule: Schedule,
+    rng: ChaCha8Rng,
+    spec: SonarArraySpec,
+    queue: Vec<SonarSample>,
+}
+
+#[derive(Debug)]
+struct PtzSim {
+    schedule: Schedule,
+    rng: ChaCha8Rng,
+    sigma_rad: f64,
+    unit: PanUnit,
+    max_rate_rad_s: f64,
+    pan_rad: f64,
+    commanded_rad: f64,
+    queue: Vec<PanSample>,
+}
+
+#[derive(Debug)]
+struct CameraSim {
+    schedule: Schedule,
+    intrinsics: CameraIntrinsics,
+    mount: Pose2,
+    height_m: f64,
+    noise_sigma: f64,
+    frames: u64,
+    seed: u64,
+    queue: Vec<FrameRequest>,
+}
+
+/// One simulated robot: its true state, its controller's targets and its sensors.
+#[derive(Debug)]
+pub struct SimRobot {
+    pub id: String,
+    pub role: Role,
+    body_radius_m: f64,
+    body_height_m: f64,
+    target: Option<([u8; 3], f64, f64)>,
+    effective_base_m: f64,
+    max_speed_mps: f64,
+    ahead_m: f64,
+    left_m: f64,
+    truth: Pose2,
+    wheels_mps: [f64; 2],
+    clock_offset_ns: i64,
+    clock_drift_ppm: f64,
+    path_length_m: f64,
+    truth_log: Vec<(i64, Pose2)>,
+    odometer: OdometerSim,
+    gyro: GyroSim,
+    laser: Option<LaserSim>,
+    sonar: Option<SonarSim>,
+    ptz: Option<PtzSim>,
+    camera: Option<CameraSim>,
+}
+
+impl SimRobot {
+    /// Sim time of a stamp in this robot's clock (the inverse of its offset and drift).
+    pub fn clock_to_sim_ns(&self, stamp_ns: i64) -> i64 {
+        ((stamp_ns - self.clock_offset_ns) as f64 / (1.0 + self.clock_drift_ppm * 1e-6)).round() as i64
+    }
+}
+
+/// The whole simulated world.
+#[derive(Debug)]
+pub struct SimWorld {
+    t_ns: i64,
+    step_ns: i64,
+    course: Course,
+    speed_mps: f64,
+    progress_m: f64,
+    frame: LandmarkFrame,
+    arena: Arena,
+    landmarks: Vec<Cylinder>,
+    robots: Vec<SimRobot>,
+}
+
+impl SimWorld {
+    /// Builds the world of a (validated) scenario at t = 0, robots at rest at their start poses.
+    pub fn new(config: &Config) -> Result<Self, SimError> {
+        let seed = config.scenario.seed;
+        let step_ns = (config.scenario.physics_step_s * 1e9).round().max(1.0) as i64;
+        let course = config.course.course();
+        let [a, b] = &config.world.frame_landmarks;
+        let (la, lb) = (config.landmark(a), config.landmark(b));
+        let (Some(la), Some(lb)) = (la, lb) else {
+            return Err(SimError::Frame("frame landmarks are not defined".into()));
+        };
+        let frame = LandmarkFrame::from_landmarks(la.position(), lb.position())
+            .map_err(|e| SimError::Frame(e.to_string()))?;
+        config.leader().ok_or(SimError::NoLeader)?;
+        let landmarks = config
+            .landmarks
+            .iter()
+            .map(|l| Cylinder {
+                centre: l.position(),
+                radius_m: l.radius_m,
+                z_bottom_m: 0.0,
+                z_top_m: l.height_m,
+                color_rgb: l.color_rgb,
+                owner: None,
+            })
+            .collect();
+        let robots = config
+            .robots
+            .iter()
+            .enumerate()
+            .map(|(i, r)| {
+                let (ahead_m, left_m) = match r.role {
+                    Role::Leader => (0.0, 0.0),
+                    Role::Member => (r.formation.ahead_m, r.formation.left_m),
+                };
+                let truth =
+                    r.start.map(|p| p.pose()).unwrap_or_else(|| course.offset_pose(0.0, ahead_m, left_m));
+                SimRobot {
+                    id: r.id.clone(),
+                    role: r.role,
+                    body_radius_m: r.body_radius_m,
+                    body_height_m: r.body_height_m,
+                    target: r.target.as_ref().map(|t| (t.color_rgb, t.column_radius_m, t.column_height_m)),
+                    effective_base_m: r.beta * r.wheel_base_m,
+                    max_speed_mps: r.max_speed_mps,
+                    ahead_m,
+                    left_m,
+                    truth,
+                    wheels_mps: [0.0; 2],
+                    clock_offset_ns: (r.sim.clock_offset_ms * 1e6).round() as i64,
+                    clock_drift_ppm: r.sim.clock_drift_ppm,
+                    path_length_m: 0.0,
+                    truth_log: vec![(0, truth)],
+                    odometer: OdometerSim {
+                        schedule: Schedule::new(r.odometer.rate_hz, step_ns),
+                        rng: stream(seed, i, 1),
+                        sigma_mps: r.odometer.wheel_speed_sigma_mps,
+                        scale_error: r.sim.wheel_scale_error,
+                        distance_m: [0.0; 2],
+                        since_ns: 0,
+                        queue: Vec::new(),
+                    },
+                    gyro: GyroSim {
+                        schedule: Schedule::new(r.gyro.rate_hz, step_ns),
+                        rng: stream(seed, i, 2),
+                        sigma_rad_s: r.gyro.sigma_rad_s,
+                        bias_rad_s: r.sim.gyro_initial_bias_rad_s,
+                        bias_walk: r.sim.gyro_bias_walk,
+                        turn_rad: 0.0,
+                        since_ns: 0,
+                        queue: Vec::new(),
+                    },
+                    laser: r.laser.as_ref().map(|l| LaserSim {
+                        schedule: Schedule::new(l.rate_hz, step_ns),
+                        rng: stream(seed, i, 3),
+                        spec: l.spec(),
+                        mount: l.mount.pose(),
+                        queue: Vec::new(),
+                    }),
+                    sonar: r.sonar.as_ref().map(|s| SonarSim {
+                        schedule: Schedule::new(s.rate_hz, step_ns),
+                        rng: stream(seed, i, 4),
+                        spec: s.spec(r.body_radius_m),
+                        queue: Vec::new(),
+                    }),
+                    ptz: r.ptz.as_ref().map(|p| PtzSim {
+                        schedule: Schedule::new(p.rate_hz, step_ns),
+                        rng: stream(seed, i, 5),
+                        sigma_rad: p.pan_sigma_deg.to_radians(),
+                        unit: p.pan_unit(),
+                        max_rate_rad_s: p.max_pan_rate_deg_s.to_radians(),
+                        pan_rad: 0.0,
+                        commanded_rad: 0.0,
+                        queue: Vec::new(),
+                    }),
+                    camera: r.camera.as_ref().map(|c| CameraSim {
+                        schedule: Schedule::new(c.rate_hz, step_ns),
+                        intrinsics: c.intrinsics,
+                        mount: c.mount.pose(),
+                        height_m: c.height_m,
+                        noise_sigma: r.sim.image_noise_sigma,
+                        frames: 0,
+                        seed: seed ^ ((i as u64 + 1) << 40),
+                        queue: Vec::new(),
+                    }),
+                }
+            })
+            .collect();
+        Ok(Self {
+            t_ns: 0,
+            step_ns,
+            course,
+            speed_mps: config.course.speed_mps,
+            progress_m: 0.0,
+            frame,
+            arena: Arena {
+                min: Point2::new(config.world.min_x_m, config.world.min_y_m),
+                max: Point2::new(config.world.max_x_m, config.world.max_y_m),
+            },
+            landmarks,
+            robots,
+        })
+    }
+
+    pub fn now_ns(&self) -> i64 {
+        self.t_ns
+    }
+
+    pub fn step_ns(&self) -> i64 {
+        self.step_ns
+    }
+
+    pub fn robots(&self) -> &[SimRobot] {
+        &self.robots
+    }
+
+    pub fn robot_index(&self, id: &str) -> Option<usize> {
+        self.robots.iter().position(|r| r.id == id)
+    }
+
+    /// Runs the physics up to `t_ns` (sim time, the leader's clock) in whole steps.
+    pub fn advance_to(&mut self, t_ns: i64) {
+        while self.t_ns + self.step_ns <= t_ns {
+            self.step();
+        }
+    }
+
+    fn step(&mut self) {
+        let dt = self.step_ns as f64 * 1e-9;
+        let s0 = self.progress_m;
+        self.progress_m += self.speed_mps * dt;
+        self.t_ns += self.step_ns;
+        for r in &mut self.robots {
+            drive(r, &self.course, s0, self.progress_m, dt);
+            r.truth_log.push((self.t_ns, r.truth));
+        }
+        self.sample_sensors();
+    }
+
+    fn cylinders(&self) -> Vec<Cylinder> {
+        let mut out = self.landmarks.clone();
+        for (i, r) in self.robots.iter().enumerate() {
+            out.push(Cylinder {
+                centre: r.truth.position(),
+                radius_m: r.body_radius_m,
+                z_bottom_m: 0.0,
+                z_top_m: r.body_height_m,
+                color_rgb: BODY_RGB,
+                owner: Some(i),
+            });
+            if let Some((color_rgb, radius_m, height_m)) = r.target {
+                out.push(Cylinder {
+                    centre: r.truth.position(),
+                    radius_m,
+                    z_bottom_m: r.body_height_m,
+                    z_top_m: r.body_height_m + height_m,
+                    color_rgb,
+                    owner: Some(i),
+                });
+            }
+        }
+        out
+    }
+
+    fn sample_sensors(&mut self) {
+        let t = self.t_ns;
+        let needs_scene = self.robots.iter().any(|r| {
+            r.laser.as_ref().is_some_and(|l| t >= l.schedule.next_ns)
+                || r.sonar.as_ref().is_some_and(|s| t >= s.schedule.next_ns)
+                || r.camera.as_ref().is_some_and(|c| t >= c.schedule.next_ns)
+        });
+        let cylinders = if needs_scene { self.cylinders() } else { Vec::new() };
+        let arena = self.arena;
+        for (i, r) in self.robots.iter_mut().enumerate() {
+            let stamp = local_time(t, r.clock_offset_ns, r.clock_drift_ppm);
+            let odo = &mut r.odometer;
+            if odo.schedule.due(t) {
+                let span = (t - odo.since_ns) as f64 * 1e-9;
+                let speed = |k: usize, rng: &mut ChaCha8Rng| {
+                    odo.distance_m[k] / span * (1.0 + odo.scale_error[k]) + odo.sigma_mps * gauss(rng)
+                };
+                let left_mps = speed(0, &mut odo.rng);
+                let right_mps = speed(1, &mut odo.rng);
+                odo.queue.push(OdometerSample { stamp_ns: stamp, left_mps, right_mps });
+                odo.distance_m = [0.0; 2];
+                odo.since_ns = t;
+            }
+            let gyro = &mut r.gyro;
+            if gyro.schedule.due(t) {
+                let span = (t - gyro.since_ns) as f64 * 1e-9;
+                let rate = gyro.turn_rad / span + gyro.bias_rad_s + gyro.sigma_rad_s * gauss(&mut gyro.rng);
+                gyro.queue.push(GyroSample { stamp_ns: stamp, yaw_rate_rad_s: rate });
+                gyro.bias_rad_s += gyro.bias_walk * span.sqrt() * gauss(&mut gyro.rng);
+                gyro.turn_rad = 0.0;
+                gyro.since_ns = t;
+            }
+            if let Some(ptz) = &mut r.ptz {
+                if ptz.schedule.due(t) {
+                    let pan_rad = ptz.pan_rad + ptz.sigma_rad * gauss(&mut ptz.rng);
+                    ptz.queue.push(PanSample { stamp_ns: stamp, pan_rad });
+                }
+            }
+            if let Some(laser) = &mut r.laser {
+                if laser.schedule.due(t) {
+                    let origin = r.truth.compose(&laser.mount);
+                    let noise = Normal::new(0.0, laser.spec.range_sigma_m.max(0.0)).ok();
+                    let ranges_m = (0..laser.spec.beams)
+                        .map(|k| {
+                            let dir = origin.heading_rad + laser.spec.beam_angle_rad(k);
+                            let hit = cast_ray(
+                                &origin.position(),
+                                dir,
+                                LASER_HEIGHT_M,
+                                &cylinders,
+                                &arena,
+                                Some(i),
+                                laser.spec.max_range_m,
+                            )?;
+                            let n = noise.map_or(0.0, |n| n.sample(&mut laser.rng));
+                            Some(hit + n).filter(|d| laser.spec.is_valid_range(*d))
+                        })
+                        .collect();
+                    laser.queue.push(LaserSample { stamp_ns: stamp, scan: LaserScan { ranges_m } });
+                }
+            }
+            if let Some(sonar) = &mut r.sonar {
+                if sonar.schedule.due(t) {
+                    let spec = &sonar.spec;
+                    let ranges_m = spec
+                        .sonars
+                        .iter()
+                        .map(|mount| {
+                            let origin = r.truth.compose(mount);
+                            // The cone: the nearest echo over five rays across it.
+                            let h = spec.cone_half_angle_rad;
+                            let nearest = [-h, -0.5 * h, 0.0, 0.5 * h, h]
+                                .iter()
+                                .filter_map(|off| {
+                                    cast_ray(
+                                        &origin.position(),
+                                        origin.heading_rad + off,
+                                        SONAR_HEIGHT_M,
+                                        &cylinders,
+                                        &arena,
+                                        Some(i),
+                                        spec.max_range_m,
+                                    )
+                                })
+                                .reduce(f64::min)?;
+                            let d = nearest + spec.range_sigma_m(nearest) * gauss(&mut sonar.rng);
+                            spec.is_valid_range(d).then_some(d)
+                        })
+                        .collect();
+                    sonar.queue.push(SonarSample { stamp_ns: stamp, ranges_m });
+                }
+            }
+            if let Some(cam) = &mut r.camera {
+                if cam.schedule.due(t) {
+                    let pan = r.ptz.as_ref().map_or(0.0, |p| p.pan_rad);
+                    let world_from_camera = r.truth.compose(&cam.mount).compose(&Pose2::new(0.0, 0.0, pan));
+                    cam.frames += 1;
+                    cam.queue.push(FrameRequest {
+                        stamp_ns: stamp,
+                        scene: RenderScene {
+                            intrinsics: cam.intrinsics,
+                            camera: CameraPose { world_from_camera, height_m: cam.height_m },
+                            cylinders: cylinders.iter().filter(|c| c.owner != Some(i)).copied().collect(),
+                            noise_sigma: cam.noise_sigma,
+                            seed: cam.seed.wrapping_add(cam.frames),
+                        },
+                    });
+                }
+            }
+        }
+    }
+
+    /// Truth in the world (landmark) frame, now.
+    pub fn truth(&self, robot: usize) -> Option<Pose2> {
+        self.robots.get(robot).map(|r| self.frame.world_from_surveyed(&r.truth))
+    }
+
+    /// Truth in the world frame at sim time `t_ns`, interpolated between physics steps.
+    pub fn truth_at(&self, robot: usize, t_ns: i64) -> Option<Pose2> {
+        let log = &self.robots.get(robot)?.truth_log;
+        let i = log.partition_point(|(t, _)| *t <= t_ns);
+        if i == 0 || (i == log.len() && t_ns > log[log.len() - 1].0) {
+            return None;
+        }
+        let (t0, p0) = log[i - 1];
+        let p = match log.get(i) {
+            Some(&(t1, p1)) if t1 > t0 => {
+                let f = (t_ns - t0) as f64 / (t1 - t0) as f64;
+                let dh = crate::model::angle::wrap_angle(p1.heading_rad - p0.heading_rad);
+                Pose2::new(
+                    p0.x_m + f * (p1.x_m - p0.x_m),
+                    p0.y_m + f * (p1.y_m - p0.y_m),
+                    p0.heading_rad + f * dh,
+                )
+            }
+            _ => p0,
+        };
+        Some(self.frame.world_from_surveyed(&p))
+    }
+
+    /// Distance the robot has really driven.
+    pub fn path_length_m(&self, robot: usize) -> f64 {
+        self.robots.get(robot).map_or(0.0, |r| r.path_length_m)
+    }
+
+    /// The robot's own clock at sim time `t_ns`.
+    pub fn robot_clock_ns(&self, robot: usize, t_ns: i64) -> i64 {
+        self.robots.get(robot).map_or(t_ns, |r| local_time(t_ns, r.clock_offset_ns, r.clock_drift_ppm))
+    }
+
+    /// The world frame of the scenario.
+    pub fn frame(&self) -> &LandmarkFrame {
+        &self.frame
+    }
+
+    pub fn course(&self) -> &Course {
+        &self.course
+    }
+
+    pub fn take_odometer(&mut self, robot: usize) -> Vec<OdometerSample> {
+        self.robots.get_mut(robot).map(|r| std::mem::take(&mut r.odometer.queue)).unwrap_or_default()
+    }
+
+    pub fn take_gyro(&mut self, robot: usize) -> Vec<GyroSample> {
+        self.robots.get_mut(robot).map(|r| std::mem::take(&mut r.gyro.queue)).unwrap_or_default()
+    }
+
+    pub fn take_laser(&mut self, robot: usize) -> Vec<LaserSample> {
+        self.robots
+            .get_mut(robot)
+            .and_then(|r| r.laser.as_mut())
+            .map(|l| std::mem::take(&mut l.queue))
+            .unwrap_or_default()
+    }
+
+    pub fn take_sonar(&mut self, robot: usize) -> Vec<SonarSample> {
+        self.robots
+            .get_mut(robot)
+            .and_then(|r| r.sonar.as_mut())
+            .map(|s| std::mem::take(&mut s.queue))
+            .unwrap_or_default()
+    }
+
+    pub fn take_pan(&mut self, robot: usize) -> Vec<PanSample> {
+        self.robots
+            .get_mut(robot)
+            .and_then(|r| r.ptz.as_mut())
+            .map(|p| std::mem::take(&mut p.queue))
+            .unwrap_or_default()
+    }
+
+    /// Frames to render (rendering is left to the caller, off any lock).
+    pub fn take_frames(&mut self, robot: usize) -> Vec<FrameRequest> {
+        self.robots
+            .get_mut(robot)
+            .and_then(|r| r.camera.as_mut())
+            .map(|c| std::mem::take(&mut c.queue))
+            .unwrap_or_default()
+    }
+
+    /// Commands the robot's pan unit (clamped to its limits; it turns at its maximum rate).
+    pub fn command_pan(&mut self, robot: usize, pan_rad: f64) {
+        if let Some(p) = self.robots.get_mut(robot).and_then(|r| r.ptz.as_mut()) {
+            if pan_rad.is_finite() {
+                p.commanded_rad = p.unit.clamp(pan_rad);
+            }
+        }
+    }
+
+    /// The camera's current mounting (pose in the robot frame including the pan), for tests.
+    pub fn camera_pose(&self, robot: usize) -> Option<CameraPose> {
+        let r = self.robots.get(robot)?;
+        let cam = r.camera.as_ref()?;
+        let pan = r.ptz.as_ref().map_or(0.0, |p| p.pan_rad);
+        Some(CameraPose {
+            world_from_camera: r.truth.compose(&cam.mount).compose(&Pose2::new(0.0, 0.0, pan)),
+            height_m: cam.height_m,
+        })
+    }
+}
+
+/// One physics step of one robot: track its formation point on the course, then move.
+fn drive(r: &mut SimRobot, course: &Course, s0: f64, s1: f64, dt: f64) {
+    let target = course.offset_pose(s0, r.ahead_m, r.left_m);
+    let next = course.offset_pose(s1, r.ahead_m, r.left_m);
+    let v_ref = (next.x_m - target.x_m).hypot(next.y_m - target.y_m) / dt;
+    let w_ref = crate::model::angle::wrap_angle(next.heading_rad - target.heading_rad) / dt;
+    // Tracking error in the robot frame.
+    let e = r.truth.inverse().compose(&target);
+    let v = v_ref * e.heading_rad.cos() + K_X * e.x_m;
+    let w = w_ref + v_ref * (K_Y * e.y_m + K_THETA * e.heading_rad.sin());
+    let half = 0.5 * r.effective_base_m;
+    let mut wheels = [v - w * half, v + w * half];
+    let peak = wheels[0].abs().max(wheels[1].abs());
+    if peak > r.max_speed_mps {
+        wheels.iter_mut().for_each(|x| *x *= r.max_speed_mps / peak);
+    }
+    for (k, w) in wheels.iter().enumerate() {
+        let dv = (w - r.wheels_mps[k]).clamp(-MAX_WHEEL_ACCEL * dt, MAX_WHEEL_ACCEL * dt);
+        r.wheels_mps[k] += dv;
+    }
+    let [vl, vr] = r.wheels_mps;
+    let input = ArcInput { distance_m: 0.5 * (vl + vr) * dt, turn_rad: (vr - vl) / r.effective_base_m * dt };
+    r.truth = Pose2::from_vector(&arc_step(&r.truth.to_vector(), &input));
+    r.path_length_m += input.distance_m.abs();
+    r.odometer.distance_m[0] += vl * dt;
+    r.odometer.distance_m[1] += vr * dt;
+    r.gyro.turn_rad += input.turn_rad;
+    if let Some(p) = &mut r.ptz {
+        let max_step = p.max_rate_rad_s * dt;
+        p.pan_rad += (p.commanded_rad - p.pan_rad).clamp(-max_step, max_step);
+    }
+}

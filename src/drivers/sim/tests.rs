@@ -306,3 +306,46 @@ fn dead_reckoning_error_grows_with_distance() {
     let (dist, err) = errors[11];
     assert!(err > 0.3, "after {dist:.0} m dead reckoning is off by {err:.2} m");
 }
+
+#[test]
+fn blockage_scenario_hides_the_far_member_on_the_straights() {
+    use crate::model::blockage::{first_occluder, Disc};
+    let c =
+        Config::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/blockage.toml")).unwrap();
+    let mut w = SimWorld::new(&c).unwrap();
+    let (mut hidden, mut visible) = (0, 0);
+    for k in 1..=1200 {
+        w.advance_to(k * 100_000_000);
+        let (r1, r2, r3) = (w.truth(0).unwrap(), w.truth(1).unwrap(), w.truth(2).unwrap());
+        let discs = [Disc { centre: r2.position(), radius_m: c.robots[1].body_radius_m }];
+        if first_occluder(&r1.position(), &r3.position(), &discs).is_some() {
+            hidden += 1;
+        } else {
+            visible += 1;
+        }
+    }
+    // Hidden for long stretches, visible on the curves.
+    assert!(hidden > 300 && visible > 300, "hidden {hidden} / visible {visible} of 1200 instants");
+    let end = w.course().end();
+    assert!((end.x_m - 1.0).abs() < 1e-6 && (end.y_m + 2.0).abs() < 1e-6, "course closes: ends at {end:?}");
+}
+
+#[test]
+fn large_scenario_runs() {
+    let c =
+        Config::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/large.toml")).unwrap();
+    assert_eq!(c.members().len(), 12);
+    let mut w = SimWorld::new(&c).unwrap();
+    w.advance_to(10_000_000_000);
+    // Every member keeps its formation point within a few centimetres.
+    for (i, r) in c.robots.iter().enumerate().skip(1) {
+        let s = 10.0 * c.course.speed_mps;
+        let target = w.frame().world_from_surveyed(&c.course.course().offset_pose(
+            s,
+            r.formation.ahead_m,
+            r.formation.left_m,
+        ));
+        let err = w.truth(i).unwrap().distance_to(&target);
+        assert!(err < 0.1, "{} is {err:.3} m off its formation point", r.id);
+    }
+}

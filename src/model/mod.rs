@@ -10,6 +10,7 @@ pub mod camera;
 pub mod chi2;
 pub mod clock;
 pub mod course;
+pub mod estimator;
 pub mod history;
 pub mod laser;
 pub mod motion;

@@ -1,0 +1,382 @@
+//! One robot's whole estimator, composed from the pieces of this module: the proprioceptive KF
+//! (§III.B) turns odometer and gyro samples into arc inputs, the EKF over the arc model (§III.C)
+//! runs on a state history so that delayed observations are fused at their stamps (§IV.B), and a
+//! parallel dead-reckoning belief keeps the paper's "BR" (proprioceptive only) for comparison.
+//!
+//! Every sample is validated here and rejected with a counted reason; nothing invalid reaches a
+//! filter. Pure: time comes in as stamps, never from a clock.
+
+use std::collections::{BTreeMap, VecDeque};
+
+use nalgebra::Matrix3;
+
+use super::belief::Belief;
+use super::chi2::Gates;
+use super::history::{HistoryError, StateHistory};
+use super::motion::predict;
+use super::observation::{Observation, UpdateReport};
+use super::proprio::{ProprioError, ProprioFilter, ProprioMeasurement, ProprioParams};
+
+/// Fixed parameters of a robot's estimator.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EstimatorParams {
+    pub proprio: ProprioParams,
+    /// Additive EKF process noise per second of motion.
+    pub process_noise_per_s: Matrix3<f64>,
+    pub history_depth: usize,
+    pub gates: Gates,
+    /// Observations older than this (relative to the newest state) are rejected as stale.
+    pub max_observation_age_ns: i64,
+    /// Wheel speeds beyond this are physically impossible for the platform: rejected.
+    pub max_wheel_speed_mps: f64,
+    /// How long an odometer sample waits for the gyro samples of its interval.
+    pub gyro_wait_ns: i64,
+}
+
+/// Why a sample or an observation was not used. `reason()` is the counter key.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum Rejection {
+    #[error("value is NaN or infinite")]
+    NotFinite,
+    #[error("value {0} is outside the physical range")]
+    OutOfRange(f64),
+    #[error("stamp {stamp_ns} ns is older than the previous sample ({previous_ns} ns)")]
+    OutOfOrder { stamp_ns: i64, previous_ns: i64 },
+    #[error("stamp {0} ns repeats the previous sample")]
+    Duplicate(i64),
+    #[error("observation is {age_ns} ns old, more than the {max_ns} ns allowed")]
+    Stale { age_ns: i64, max_ns: i64 },
+    #[error("the estimator has no initial pose yet")]
+    NotInitialized,
+    #[error(transparent)]
+    History(#[from] HistoryError),
+    #[error(transparent)]
+    Proprio(#[from] ProprioError),
+}
+
+impl Rejection {
+    pub fn reason(&self) -> &'static str {
+        match self {
+            Rejection::NotFinite => "not_finite",
+            Rejection::OutOfRange(_) => "out_of_range",
+            Rejection::OutOfOrder { .. } => "out_of_order",
+            Rejection::Duplicate(_) => "duplicate",
+            Rejection::Stale { .. } => "stale",
+            Rejection::NotInitialized => "not_initialized",
+            Rejection::History(h) => h.reason(),
+            Rejection::Proprio(ProprioError::NotFinite) => "not_finite",
+            Rejection::Proprio(_) => "bad_step",
+        }
+    }
+}
+
+/// Counts of what was fused and what was rejected, by reason.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Counters {
+    pub fused: u64,
+    pub rejected: BTreeMap<&'static str, u64>,
+    pub last_fix_ns: Option<i64>,
+    pub last_nis: Option<f64>,
+}
+
+impl Counters {
+    fn reject(&mut self, r: &Rejection) {
+        *self.rejected.entry(r.reason()).or_default() += 1;
+    }
+
+    pub fn rejected_total(&self) -> u64 {
+        self.rejected.values().sum()
+    }
+}
+
+/// The estimator of one robot.
+#[derive(Debug, Clone)]
+pub struct RobotEstimator {
+    params: EstimatorParams,
+    proprio: ProprioFilter,
+    history: Option<StateHistory>,
+    dead_reckoning: Option<Belief>,
+    last_odometer_ns: Option<i64>,
+    last_gyro_ns: Option<i64>,
+    pending_odometer: VecDeque<(i64, f64, f64)>,
+    gyro: VecDeque<(i64, f64)>,
+    counters: Counters,
+}
+
+impl RobotEstimator {
+    pub fn new(params: EstimatorParams) -> Self {
+        let proprio = ProprioFilter::new(params.proprio, 0.05);
+        Self {
+            params,
+            proprio,
+            history: None,
+            dead_reckoning: None,
+            last_odometer_ns: None,
+            last_gyro_ns: None,
+            pending_odometer: VecDeque::new(),
+            gyro: VecDeque::new(),
+            counters: Counters::default(),
+        }
+    }
+
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    pub fn is_initialized(&self) -> bool {
+        self.history.is_some()
+    }
+
+    /// Sets (or resets) the pose, valid at `stamp_ns`; the dead-reckoning track starts here too.
+    pub fn initialize(&mut self, stamp_ns: i64, belief: Belief) {
+        self.history =
+            Some(StateHistory::new(stamp_ns, belief, self.params.history_depth, self.params.gates));
+        self.dead_reckoning = Some(belief);
+        self.counters.last_fix_ns = Some(stamp_ns);
+    }
+
+    /// The current corrected estimate (AR) and its stamp.
+    pub fn belief(&self) -> Option<(i64, Belief)> {
+        self.history.as_ref().map(StateHistory::latest)
+    }
+
+    /// The proprioceptive-only estimate (BR).
+    pub fn dead_reckoning(&self) -> Option<Belief> {
+        self.dead_reckoning
+    }
+
+    /// The corrected estimate at a past stamp.
+    pub fn belief_at(&self, stamp_ns: i64) -> Result<Belief, Rejection> {
+        let h = self.history.as_ref().ok_or(Rejection::NotInitialized)?;
+        Ok(h.belief_at(stamp_ns)?)
+    }
+
+    /// The fused wheel speeds and yaw rate `[v_L, v_R, ω]`.
+    pub fn proprio_state(&self) -> nalgebra::Vector3<f64> {
+        self.proprio.state()
+    }
+
+    /// Records a rejection that happened outside (e.g. at a driver boundary) in the same counters.
+    pub fn count_rejection(&mut self, r: &Rejection) {
+        self.counters.reject(r);
+    }
+
+    fn check_stamp(previous: Option<i64>, stamp_ns: i64) -> Result<(), Rejection> {
+        match previous {
+            Some(p) if stamp_ns == p => Err(Rejection::Duplicate(stamp_ns)),
+            Some(p) if stamp_ns < p => Err(Rejection::OutOfOrder { stamp_ns, previous_ns: p }),
+            _ => Ok(()),
+        }
+    }
+
+    /// A gyro sample; it is used by the odometer step whose interval contains it.
+    pub fn on_gyro(&mut self, stamp_ns: i64, yaw_rate_rad_s: f64) -> Result<(), Rejection> {
+        let r = self.accept_gyro(stamp_ns, yaw_rate_rad_s);
+        if let Err(e) = &r {
+            self.counters.reject(e);
+        }
+        self.drain_odometer();
+        r
+    }
+
+    fn accept_gyro(&mut self, stamp_ns: i64, rate: f64) -> Result<(), Rejection> {
+        if !rate.is_finite() {
+            return Err(Rejection::NotFinite);
+        }
+        if rate.abs() > 20.0 {
+            return Err(Rejection::OutOfRange(rate));
+        }
+        Self::check_stamp(self.last_gyro_ns, stamp_ns)?;
+        self.last_gyro_ns = Some(stamp_ns);
+        self.gyro.push_back((stamp_ns, rate));
+        Ok(())
+    }
+
+    /// An odometer sample (wheel speeds averaged over the interval ending at `stamp_ns`).
+    pub fn on_odometer(&mut self, stamp_ns: i64, left_mps: f64, right_mps: f64) -> Result<(), Rejection> {
+        let r = self.accept_odometer(stamp_ns, left_mps, right_mps);
+        if let Err(e) = &r {
+            self.counters.reject(e);
+        }
+        self.drain_odometer();
+        r
+    }
+
+    fn accept_odometer(&mut self, stamp_ns: i64, left: f64, right: f64) -> Result<(), Rejection> {
+        if !(left.is_finite() && right.is_finite()) {
+            return Err(Rejection::NotFinite);
+        }
+        let max = self.params.max_wheel_speed_mps;
+        if left.abs() > max || right.abs() > max {
+            return Err(Rejection::OutOfRange(left.abs().max(right.abs())));
+        }
+        let newest = self.pending_odometer.back().map(|o| o.0).or(self.last_odometer_ns);
+        Self::check_stamp(newest, stamp_ns)?;
+        self.pending_odometer.push_back((stamp_ns, left, right));
+        Ok(())
+    }
+
+    /// Steps the filters for every odometer sample whose gyro data is in (or has waited long enough).
+    fn drain_odometer(&mut self) {
+        while let Some(&(stamp, left, right)) = self.pending_odometer.front() {
+            let newest = self.pending_odometer.back().map_or(stamp, |o| o.0);
+            let gyro_ready = self.last_gyro_ns.is_some_and(|g| g >= stamp);
+            if !gyro_ready && newest - stamp < self.params.gyro_wait_ns {
+                break;
+            }
+            self.pending_odometer.pop_front();
+            let Some(previous) = self.last_odometer_ns.replace(stamp) else {
+                // The first sample only starts the clock of the odometer intervals.
+                self.gyro.retain(|(t, _)| *t > stamp);
+                continue;
+            };
+            let in_interval: Vec<f64> =
+                self.gyro.iter().filter(|(t, _)| *t > previous && *t <= stamp).map(|(_, w)| *w).collect();
+            self.gyro.retain(|(t, _)| *t > stamp);
+            let yaw = (!in_interval.is_empty()).then(|| in_interval.iter().sum::<f64>() / in_interval.len() as f64);
+            let dt_s = (stamp - previous) as f64 * 1e-9;
+            let z = ProprioMeasurement { wheel_speeds_mps: Some((left, right)), yaw_rate_rad_s: yaw };
+            match self.proprio.step(dt_s, &z) {
+                Ok(u) => {
+                    let q = self.params.process_noise_per_s * dt_s;
+                    if let Some(h) = &mut self.history {
+                        if let Err(e) = h.predict(stamp, u, q) {
+                            self.counters.reject(&e.into());
+                        }
+                    }
+                    if let Some(br) = &mut self.dead_reckoning {
+                        *br = predict(br, &u, &q);
+                    }
+                }
+                Err(e) => self.counters.reject(&e.into()),
+            }
+        }
+    }
+
+    /// Fuses an observation valid at `stamp_ns` (this robot's clock), through the history.
+    pub fn apply(&mut self, stamp_ns: i64, obs: Observation) -> Result<UpdateReport, Rejection> {
+        let r = self.try_apply(stamp_ns, obs);
+        match &r {
+            Ok(report) => {
+                self.counters.fused += 1;
+                self.counters.last_nis = Some(report.nis);
+                self.counters.last_fix_ns = Some(stamp_ns.max(self.counters.last_fix_ns.unwrap_or(i64::MIN)));
+            }
+            Err(e) => self.counters.reject(e),
+        }
+        r
+    }
+
+    fn try_apply(&mut self, stamp_ns: i64, obs: Observation) -> Result<UpdateReport, Rejection> {
+        let h = self.history.as_mut().ok_or(Rejection::NotInitialized)?;
+        let (latest, _) = h.latest();
+        let age_ns = latest - stamp_ns;
+        if age_ns > self.params.max_observation_age_ns {
+            return Err(Rejection::Stale { age_ns, max_ns: self.params.max_observation_age_ns });
+        }
+        Ok(h.apply(stamp_ns, obs)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::observation::PositionFix;
+    use crate::model::pose::Pose2;
+    use nalgebra::{Matrix2, Point2, Vector3};
+
+    fn params() -> EstimatorParams {
+        EstimatorParams {
+            proprio: ProprioParams {
+                wheel_base_m: 0.25,
+                beta: 1.0,
+                wheel_speed_walk: 0.5,
+                yaw_rate_walk: 0.5,
+                wheel_speed_sigma_mps: 0.01,
+                gyro_sigma_rad_s: 0.01,
+            },
+            process_noise_per_s: Matrix3::from_diagonal(&Vector3::new(1e-6, 1e-6, 1e-6)),
+            history_depth: 200,
+            gates: Gates::new(0.997).unwrap(),
+            max_observation_age_ns: 2_000_000_000,
+            max_wheel_speed_mps: 2.0,
+            gyro_wait_ns: 100_000_000,
+        }
+    }
+
+    fn started() -> RobotEstimator {
+        let mut e = RobotEstimator::new(params());
+        e.initialize(0, Belief::new(Pose2::identity(), Matrix3::identity() * 1e-4));
+        e
+    }
+
+    #[test]
+    fn straight_drive_integrates_odometry() {
+        let mut e = started();
+        for k in 0..=100 {
+            let t = k * 20_000_000;
+            e.on_gyro(t, 0.0).unwrap();
+            e.on_odometer(t, 0.5, 0.5).unwrap();
+        }
+        let (stamp, b) = e.belief().unwrap();
+        assert_eq!(stamp, 2_000_000_000);
+        assert!((b.mean.x - 1.0).abs() < 0.02, "x = {}", b.mean.x);
+        assert!(b.mean.y.abs() < 1e-6);
+        let br = e.dead_reckoning().unwrap();
+        assert!((br.mean - b.mean).norm() < 1e-12, "no observations: AR = BR");
+    }
+
+    #[test]
+    fn odometer_waits_for_its_gyro_samples() {
+        let mut e = started();
+        e.on_odometer(0, 0.0, 0.0).unwrap();
+        e.on_gyro(0, 0.0).unwrap();
+        // Odometer at 100 ms arrives before the gyro samples of its interval.
+        e.on_odometer(100_000_000, 0.3, 0.3).unwrap();
+        assert_eq!(e.belief().unwrap().0, 0, "held until the gyro catches up");
+        for k in 1..=10 {
+            e.on_gyro(k * 10_000_000, 0.5).unwrap();
+        }
+        assert_eq!(e.belief().unwrap().0, 100_000_000);
+        assert!(e.proprio_state().z > 0.2, "the gyro's turn rate was fused");
+    }
+
+    #[test]
+    fn bad_samples_are_counted_and_not_fused() {
+        let mut e = started();
+        e.on_gyro(0, 0.0).unwrap();
+        e.on_odometer(0, 0.0, 0.0).unwrap();
+        e.on_gyro(10, 0.0).unwrap();
+        e.on_odometer(10, 0.1, 0.1).unwrap();
+        let before = e.belief();
+        assert_eq!(e.on_odometer(20, f64::NAN, 0.1).unwrap_err().reason(), "not_finite");
+        assert_eq!(e.on_odometer(20, 9.0, 0.1).unwrap_err().reason(), "out_of_range");
+        assert_eq!(e.on_odometer(10, 0.1, 0.1).unwrap_err().reason(), "duplicate");
+        assert_eq!(e.on_odometer(5, 0.1, 0.1).unwrap_err().reason(), "out_of_order");
+        assert_eq!(e.on_gyro(20, f64::INFINITY).unwrap_err().reason(), "not_finite");
+        assert_eq!(e.on_gyro(5, 0.0).unwrap_err().reason(), "out_of_order");
+        assert_eq!(e.belief(), before);
+        let far = Observation::Position(PositionFix { position: Point2::new(50.0, 0.0), cov: Matrix2::identity() * 1e-4 });
+        assert_eq!(e.apply(10, far).unwrap_err().reason(), "gated");
+        let c = e.counters();
+        assert_eq!(c.rejected_total(), 7);
+        assert_eq!(c.rejected["not_finite"], 2);
+        assert_eq!(c.fused, 0);
+    }
+
+    #[test]
+    fn observations_need_an_initial_pose_and_must_be_fresh() {
+        let mut e = RobotEstimator::new(params());
+        let fix = Observation::Position(PositionFix { position: Point2::new(0.0, 0.0), cov: Matrix2::identity() * 1e-4 });
+        assert_eq!(e.apply(0, fix).unwrap_err(), Rejection::NotInitialized);
+        let mut e = started();
+        for k in 0..=200 {
+            e.on_gyro(k * 20_000_000, 0.0).unwrap();
+            e.on_odometer(k * 20_000_000, 0.0, 0.0).unwrap();
+        }
+        assert_eq!(e.apply(1_000_000_000, fix).unwrap_err().reason(), "stale");
+        assert!(e.apply(3_500_000_000, fix).is_ok());
+        assert_eq!(e.counters().fused, 1);
+        assert_eq!(e.counters().last_fix_ns, Some(3_500_000_000));
+    }
+}

@@ -414,6 +414,12 @@ pub struct SimErrorsConfig {
     pub clock_offset_ms: f64,
     #[serde(default)]
     pub clock_drift_ppm: f64,
+    /// How far the robot really starts from its planned start pose (σ of a Gaussian offset), so
+    /// that a planned pose given to an estimator as a prior is not the truth.
+    #[serde(default)]
+    pub start_position_sigma_m: f64,
+    #[serde(default)]
+    pub start_heading_sigma_deg: f64,
     /// σ of the Gaussian pixel noise of this robot's camera (8-bit intensity levels).
     #[serde(default)]
     pub image_noise_sigma: f64,

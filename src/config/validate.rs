@@ -360,4 +360,6 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
     c.finite(&format!("{p}.sim.clock_offset_ms"), e.clock_offset_ms);
     c.within(&format!("{p}.sim.clock_drift_ppm"), e.clock_drift_ppm, -1000.0, 1000.0);
     c.within(&format!("{p}.sim.image_noise_sigma"), e.image_noise_sigma, 0.0, 64.0);
+    c.within(&format!("{p}.sim.start_position_sigma_m"), e.start_position_sigma_m, 0.0, 1.0);
+    c.within(&format!("{p}.sim.start_heading_sigma_deg"), e.start_heading_sigma_deg, 0.0, 45.0);
 }

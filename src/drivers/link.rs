@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::clock::Clock;
+use super::clock::{local_time, Clock};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum LinkError {
@@ -15,13 +15,21 @@ pub enum LinkError {
     Closed,
 }
 
+/// A message as it arrived: the receiver's clock reading at arrival (what a network stack's
+/// receive timestamp gives), then the message.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Received<M> {
+    pub arrived_ns: i64,
+    pub msg: M,
+}
+
 /// One end of a bidirectional message link.
 pub trait LinkEndpoint<Out, In>: Send {
     fn send(&mut self, msg: Out) -> Result<(), LinkError>;
-    /// Messages that have arrived, in arrival order.
-    fn poll(&mut self) -> Vec<In>;
-    /// When the next message in flight towards this end will arrive, if any (clock time).
-    fn next_arrival_ns(&self) -> Option<i64>;
+    /// Messages that have arrived, in arrival order, stamped with their arrival time.
+    fn poll(&mut self) -> Vec<Received<In>>;
+    /// This end's own clock (the one arrival stamps are in).
+    fn now_ns(&self) -> i64;
 }
 
 /// Latency, jitter, loss and reordering of a simulated link.
@@ -110,11 +118,11 @@ impl<M> Direction<M> {
         self.queue.push(InFlight { arrive_ns: now_ns + delay, seq: self.seq, msg });
     }
 
-    fn pop_due(&mut self, now_ns: i64) -> Vec<M> {
+    fn pop_due(&mut self, now_ns: i64) -> Vec<(i64, M)> {
         let mut out = Vec::new();
         while self.queue.peek().is_some_and(|m| m.arrive_ns <= now_ns) {
             if let Some(m) = self.queue.pop() {
-                out.push(m.msg);
+                out.push((m.arrive_ns, m.msg));
             }
         }
         out
@@ -133,12 +141,15 @@ fn lock<M>(d: &Mutex<Direction<M>>) -> std::sync::MutexGuard<'_, Direction<M>> {
     d.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-/// One end of a simulated link: sends `Out`, receives `In`.
+/// One end of a simulated link: sends `Out`, receives `In`. Messages are scheduled on the shared
+/// simulation clock; this end stamps arrivals in its own robot's clock (offset and drift).
 pub struct SimEndpoint<Out, In> {
     tx: Arc<Mutex<Direction<Out>>>,
     rx: Arc<Mutex<Direction<In>>>,
     params: LinkParams,
     clock: Arc<dyn Clock>,
+    local_offset_ns: i64,
+    local_drift_ppm: f64,
 }
 
 /// A simulated link between two ends, deterministic from `seed`: `(first end, second end)`.
@@ -150,12 +161,31 @@ pub fn sim_link<A, B>(
     let a_to_b = Arc::new(Mutex::new(Direction::new(seed)));
     let b_to_a = Arc::new(Mutex::new(Direction::new(seed ^ 0x9E37_79B9_7F4A_7C15)));
     (
-        SimEndpoint { tx: a_to_b.clone(), rx: b_to_a.clone(), params, clock: clock.clone() },
-        SimEndpoint { tx: b_to_a, rx: a_to_b, params, clock },
+        SimEndpoint {
+            tx: a_to_b.clone(),
+            rx: b_to_a.clone(),
+            params,
+            clock: clock.clone(),
+            local_offset_ns: 0,
+            local_drift_ppm: 0.0,
+        },
+        SimEndpoint { tx: b_to_a, rx: a_to_b, params, clock, local_offset_ns: 0, local_drift_ppm: 0.0 },
     )
 }
 
 impl<Out, In> SimEndpoint<Out, In> {
+    /// This end belongs to a robot whose clock runs at this offset and drift from the sim clock.
+    pub fn with_local_clock(mut self, offset_ns: i64, drift_ppm: f64) -> Self {
+        self.local_offset_ns = offset_ns;
+        self.local_drift_ppm = drift_ppm;
+        self
+    }
+
+    /// When the next message in flight towards this end arrives (simulation clock), if any.
+    pub fn next_arrival_ns(&self) -> Option<i64> {
+        lock(&self.rx).queue.peek().map(|m| m.arrive_ns)
+    }
+
     /// Messages sent and lost from this end so far.
     pub fn stats(&self) -> LinkStats {
         lock(&self.tx).stats
@@ -179,13 +209,18 @@ impl<Out: Send, In: Send> LinkEndpoint<Out, In> for SimEndpoint<Out, In> {
         Ok(())
     }
 
-    fn poll(&mut self) -> Vec<In> {
+    fn poll(&mut self) -> Vec<Received<In>> {
         let now = self.clock.now_ns();
-        lock(&self.rx).pop_due(now)
+        let (offset, drift) = (self.local_offset_ns, self.local_drift_ppm);
+        lock(&self.rx)
+            .pop_due(now)
+            .into_iter()
+            .map(|(t, msg)| Received { arrived_ns: local_time(t, offset, drift), msg })
+            .collect()
     }
 
-    fn next_arrival_ns(&self) -> Option<i64> {
-        lock(&self.rx).queue.peek().map(|m| m.arrive_ns)
+    fn now_ns(&self) -> i64 {
+        local_time(self.clock.now_ns(), self.local_offset_ns, self.local_drift_ppm)
     }
 }
 
@@ -207,7 +242,7 @@ mod tests {
         assert!(member.poll().is_empty(), "nothing arrives before mean − jitter");
         assert!(member.next_arrival_ns().unwrap() >= 7_000_000);
         clock.set(23_000_000);
-        let got = member.poll();
+        let got: Vec<u32> = member.poll().into_iter().map(|r| r.msg).collect();
         let lost = leader.stats().lost as usize;
         assert_eq!(got.len() + lost, 1000);
         assert!((60..140).contains(&lost), "about 10 % lost, got {lost}");
@@ -216,7 +251,7 @@ mod tests {
         }
         clock.advance(23_000_000);
         let acks = leader.poll();
-        assert!(acks.iter().all(|a| *a == "ack"));
+        assert!(acks.iter().all(|a| a.msg == "ack" && a.arrived_ns >= 23_000_000 + 7_000_000));
         assert_eq!(acks.len() as u64, 100 - member.stats().lost);
     }
 
@@ -230,10 +265,10 @@ mod tests {
             for i in 0..200 {
                 a.send(i).unwrap();
                 clock.advance(5_000_000);
-                got.extend(b.poll());
+                got.extend(b.poll().into_iter().map(|r| r.msg));
             }
             clock.advance(1_000_000_000);
-            got.extend(b.poll());
+            got.extend(b.poll().into_iter().map(|r| r.msg));
             got
         };
         let got = run(3);
@@ -242,6 +277,18 @@ mod tests {
         assert!(inversions > 10, "reordering happens: {inversions}");
         assert_eq!(got, run(3));
         assert_ne!(got, run(4));
+    }
+
+    #[test]
+    fn arrivals_are_stamped_in_the_receivers_clock() {
+        let clock = Arc::new(ManualClock::new(0));
+        let params = LinkParams { latency_mean_ns: 10_000_000, jitter_ns: 0, loss: 0.0, reorder: 0.0 };
+        let (mut leader, member) = sim_link::<u8, u8>(params, clock.clone(), 0);
+        let mut member = member.with_local_clock(500_000_000, 0.0);
+        leader.send(1).unwrap();
+        clock.set(50_000_000);
+        assert_eq!(member.poll(), vec![Received { arrived_ns: 510_000_000, msg: 1 }]);
+        assert_eq!(member.now_ns(), 550_000_000);
     }
 
     #[test]

@@ -233,7 +233,8 @@ impl RobotEstimator {
             let in_interval: Vec<f64> =
                 self.gyro.iter().filter(|(t, _)| *t > previous && *t <= stamp).map(|(_, w)| *w).collect();
             self.gyro.retain(|(t, _)| *t > stamp);
-            let yaw = (!in_interval.is_empty()).then(|| in_interval.iter().sum::<f64>() / in_interval.len() as f64);
+            let yaw =
+                (!in_interval.is_empty()).then(|| in_interval.iter().sum::<f64>() / in_interval.len() as f64);
             let dt_s = (stamp - previous) as f64 * 1e-9;
             let z = ProprioMeasurement { wheel_speeds_mps: Some((left, right)), yaw_rate_rad_s: yaw };
             match self.proprio.step(dt_s, &z) {
@@ -356,7 +357,10 @@ mod tests {
         assert_eq!(e.on_gyro(20, f64::INFINITY).unwrap_err().reason(), "not_finite");
         assert_eq!(e.on_gyro(5, 0.0).unwrap_err().reason(), "out_of_order");
         assert_eq!(e.belief(), before);
-        let far = Observation::Position(PositionFix { position: Point2::new(50.0, 0.0), cov: Matrix2::identity() * 1e-4 });
+        let far = Observation::Position(PositionFix {
+            position: Point2::new(50.0, 0.0),
+            cov: Matrix2::identity() * 1e-4,
+        });
         assert_eq!(e.apply(10, far).unwrap_err().reason(), "gated");
         let c = e.counters();
         assert_eq!(c.rejected_total(), 7);
@@ -367,7 +371,10 @@ mod tests {
     #[test]
     fn observations_need_an_initial_pose_and_must_be_fresh() {
         let mut e = RobotEstimator::new(params());
-        let fix = Observation::Position(PositionFix { position: Point2::new(0.0, 0.0), cov: Matrix2::identity() * 1e-4 });
+        let fix = Observation::Position(PositionFix {
+            position: Point2::new(0.0, 0.0),
+            cov: Matrix2::identity() * 1e-4,
+        });
         assert_eq!(e.apply(0, fix).unwrap_err(), Rejection::NotInitialized);
         let mut e = started();
         for k in 0..=200 {

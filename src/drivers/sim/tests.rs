@@ -54,7 +54,7 @@ fn same_seed_same_world_different_seed_different_world() {
     assert_eq!(a.2, b.2);
     assert_eq!(a.3, b.3);
     assert_eq!(a.5, b.5);
-    assert_eq!(a.4, 30, "10 Hz camera over 3 s");
+    assert!((29..=30).contains(&a.4), "10 Hz camera over 3 s: {} frames", a.4);
     let c = run(8);
     assert_ne!(a.0, c.0);
     assert_ne!(a.1, c.1);
@@ -207,12 +207,11 @@ fn the_laser_sees_a_member_ahead_at_its_range() {
     // Only amigo-2, 2.4 m straight ahead of the leader.
     c.robots.retain(|r| r.id == "leader" || r.id == "amigo-2");
     let mut w = SimWorld::new(&c).unwrap();
-    w.advance_to(100_000_000);
+    w.advance_to(250_000_000);
     let scan = w.take_laser(0).pop().unwrap();
     let spec = c.robots[0].laser.as_ref().unwrap().spec();
     let ahead = scan.scan.ranges_m[spec.beam_index(0.0).unwrap()].unwrap();
-    let leader = w.truth(0).unwrap();
-    let member = w.truth(1).unwrap();
+    let (leader, member) = (w.truth_at(0, scan.stamp_ns).unwrap(), w.truth_at(1, scan.stamp_ns).unwrap());
     let expected = leader.distance_to(&member) - 0.2 - 0.18; // minus the mount offset and the body radius
     assert!((ahead - expected).abs() < 0.05, "laser {ahead} vs {expected}");
 }
@@ -224,10 +223,13 @@ fn member_samples_carry_the_member_clock() {
     w.advance_to(1_000_000_000);
     let odo = w.take_odometer(1); // amigo-1: +120 ms, 30 ppm
     let last = odo.last().unwrap();
-    assert_eq!(last.stamp_ns, 1_000_000_000 + 120_000_000 + 30_000);
-    assert_eq!(w.robot_clock_ns(1, 1_000_000_000), last.stamp_ns);
+    let sim_t = w.robots()[1].clock_to_sim_ns(last.stamp_ns);
+    assert_eq!(sim_t % w.step_ns(), 0, "sampled on a physics step");
+    assert_eq!(last.stamp_ns - sim_t, 120_000_000 + (sim_t as f64 * 30e-6).round() as i64);
+    assert_eq!(w.robot_clock_ns(1, sim_t), last.stamp_ns);
     let leader = w.take_odometer(0);
-    assert_eq!(leader.last().unwrap().stamp_ns, 1_000_000_000);
+    assert_eq!(w.robot_clock_ns(0, 12_345), 12_345, "the leader's clock is the sim clock");
+    assert!(leader.last().unwrap().stamp_ns <= 1_000_000_000);
 }
 
 #[test]
@@ -239,11 +241,18 @@ fn the_camera_sees_a_member_where_the_model_projects_it() {
     let clock = Arc::new(ManualClock::new(0));
     let sim = SimHandle::new(SimWorld::new(&c).unwrap(), clock.clone());
     let mut camera = sim.camera("leader").unwrap();
-    clock.set(100_000_000);
+    clock.set(250_000_000);
     let frame = camera.poll().unwrap().pop().unwrap();
+    // The robots are still accelerating: take the camera pose and the member at the frame's time.
     let (pose, member) = {
         let w = sim.lock();
-        (w.camera_pose(0).unwrap(), w.truth_at(1, 100_000_000).unwrap())
+        let cam_mount = c.robots[0].camera.as_ref().unwrap().mount.pose();
+        let leader = w.truth_at(0, frame.stamp_ns).unwrap();
+        let pose = crate::model::camera::CameraPose {
+            world_from_camera: leader.compose(&cam_mount),
+            height_m: w.camera_pose(0).unwrap().height_m,
+        };
+        (pose, w.truth_at(1, frame.stamp_ns).unwrap())
     };
     let k = c.robots[0].camera.as_ref().unwrap().intrinsics;
     // The red column of amigo-2 … is green: find the column of green pixels at its mid height.
@@ -348,4 +357,20 @@ fn large_scenario_runs() {
         let err = w.truth(i).unwrap().distance_to(&target);
         assert!(err < 0.1, "{} is {err:.3} m off its formation point", r.id);
     }
+}
+
+#[test]
+fn robots_hold_still_until_released_and_start_off_their_plan() {
+    let c = paper();
+    let mut w = SimWorld::new(&c).unwrap();
+    w.hold_until(2_000_000_000);
+    let start = w.truth(1).unwrap();
+    let planned = c.course.course().offset_pose(0.0, 1.2, 0.4);
+    assert!(start.distance_to(&planned) > 1e-4, "the true start is not the plan");
+    assert!(start.distance_to(&planned) < 0.1);
+    w.advance_to(2_000_000_000);
+    assert_eq!(w.truth(1).unwrap(), start, "still during the hold");
+    assert!(w.take_odometer(1).iter().all(|o| o.left_mps.abs() < 0.05), "only noise while still");
+    w.advance_to(4_000_000_000);
+    assert!(w.truth(1).unwrap().distance_to(&start) > 0.3, "moving after it");
 }

@@ -52,10 +52,13 @@ struct Schedule {
 }
 
 impl Schedule {
-    fn new(rate_hz: f64, step_ns: i64) -> Self {
-        // Rounded to whole physics steps so that samples fall on step times.
-        let period_ns = (((1e9 / rate_hz) / step_ns as f64).round().max(1.0) as i64) * step_ns;
-        Self { period_ns, next_ns: period_ns }
+    /// A schedule at `rate_hz`, rounded to whole physics steps so that samples fall on step times,
+    /// starting at a random phase: real sensors are not synchronized with each other.
+    fn new(rate_hz: f64, step_ns: i64, phase: &mut ChaCha8Rng) -> Self {
+        let steps = ((1e9 / rate_hz) / step_ns as f64).round().max(1.0) as i64;
+        let period_ns = steps * step_ns;
+        let offset = rand::Rng::gen_range(phase, 0..steps) * step_ns;
+        Self { period_ns, next_ns: period_ns + offset }
     }
 
     fn due(&mut self, t_ns: i64) -> bool {
@@ -188,6 +191,8 @@ pub struct SimWorld {
     arena: Arena,
     landmarks: Vec<Cylinder>,
     robots: Vec<SimRobot>,
+    /// Until this time the robots stand still (the paper's initialization phase).
+    hold_until_ns: i64,
 }
 
 impl SimWorld {
@@ -221,12 +226,19 @@ impl SimWorld {
             .iter()
             .enumerate()
             .map(|(i, r)| {
+                let mut phase = stream(seed, i, 99);
                 let (ahead_m, left_m) = match r.role {
                     Role::Leader => (0.0, 0.0),
                     Role::Member => (r.formation.ahead_m, r.formation.left_m),
                 };
-                let truth =
+                let planned =
                     r.start.map(|p| p.pose()).unwrap_or_else(|| course.offset_pose(0.0, ahead_m, left_m));
+                let mut placement = stream(seed, i, 98);
+                let truth = planned.compose(&Pose2::new(
+                    r.sim.start_position_sigma_m * gauss(&mut placement),
+                    r.sim.start_position_sigma_m * gauss(&mut placement),
+                    r.sim.start_heading_sigma_deg.to_radians() * gauss(&mut placement),
+                ));
                 SimRobot {
                     id: r.id.clone(),
                     role: r.role,
@@ -244,7 +256,7 @@ impl SimWorld {
                     path_length_m: 0.0,
                     truth_log: vec![(0, truth)],
                     odometer: OdometerSim {
-                        schedule: Schedule::new(r.odometer.rate_hz, step_ns),
+                        schedule: Schedule::new(r.odometer.rate_hz, step_ns, &mut phase),
                         rng: stream(seed, i, 1),
                         sigma_mps: r.odometer.wheel_speed_sigma_mps,
                         scale_error: r.sim.wheel_scale_error,
@@ -253,7 +265,7 @@ impl SimWorld {
                         queue: Vec::new(),
                     },
                     gyro: GyroSim {
-                        schedule: Schedule::new(r.gyro.rate_hz, step_ns),
+                        schedule: Schedule::new(r.gyro.rate_hz, step_ns, &mut phase),
                         rng: stream(seed, i, 2),
                         sigma_rad_s: r.gyro.sigma_rad_s,
                         bias_rad_s: r.sim.gyro_initial_bias_rad_s,
@@ -263,20 +275,20 @@ impl SimWorld {
                         queue: Vec::new(),
                     },
                     laser: r.laser.as_ref().map(|l| LaserSim {
-                        schedule: Schedule::new(l.rate_hz, step_ns),
+                        schedule: Schedule::new(l.rate_hz, step_ns, &mut phase),
                         rng: stream(seed, i, 3),
                         spec: l.spec(),
                         mount: l.mount.pose(),
                         queue: Vec::new(),
                     }),
                     sonar: r.sonar.as_ref().map(|s| SonarSim {
-                        schedule: Schedule::new(s.rate_hz, step_ns),
+                        schedule: Schedule::new(s.rate_hz, step_ns, &mut phase),
                         rng: stream(seed, i, 4),
                         spec: s.spec(r.body_radius_m),
                         queue: Vec::new(),
                     }),
                     ptz: r.ptz.as_ref().map(|p| PtzSim {
-                        schedule: Schedule::new(p.rate_hz, step_ns),
+                        schedule: Schedule::new(p.rate_hz, step_ns, &mut phase),
                         rng: stream(seed, i, 5),
                         sigma_rad: p.pan_sigma_deg.to_radians(),
                         unit: p.pan_unit(),
@@ -286,7 +298,7 @@ impl SimWorld {
                         queue: Vec::new(),
                     }),
                     camera: r.camera.as_ref().map(|c| CameraSim {
-                        schedule: Schedule::new(c.rate_hz, step_ns),
+                        schedule: Schedule::new(c.rate_hz, step_ns, &mut phase),
                         intrinsics: c.intrinsics,
                         mount: c.mount.pose(),
                         height_m: c.height_m,
@@ -311,7 +323,13 @@ impl SimWorld {
             },
             landmarks,
             robots,
+            hold_until_ns: 0,
         })
+    }
+
+    /// Keeps every robot still until `t_ns` (sim time); the course starts then.
+    pub fn hold_until(&mut self, t_ns: i64) {
+        self.hold_until_ns = t_ns;
     }
 
     pub fn now_ns(&self) -> i64 {
@@ -339,11 +357,16 @@ impl SimWorld {
 
     fn step(&mut self) {
         let dt = self.step_ns as f64 * 1e-9;
+        let holding = self.t_ns < self.hold_until_ns;
         let s0 = self.progress_m;
-        self.progress_m += self.speed_mps * dt;
+        if !holding {
+            self.progress_m += self.speed_mps * dt;
+        }
         self.t_ns += self.step_ns;
         for r in &mut self.robots {
-            drive(r, &self.course, s0, self.progress_m, dt);
+            if !holding {
+                drive(r, &self.course, s0, self.progress_m, dt);
+            }
             r.truth_log.push((self.t_ns, r.truth));
         }
         self.sample_sensors();

@@ -6,7 +6,10 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 
+use crate::actors::mission::{FaultInjection, MissionRequest};
+use crate::actors::supervisor::{Supervisor, SupervisorMsg};
 use crate::config::{Config, EMBEDDED_DEFAULT_NAME};
+use crate::eval::Report;
 
 #[derive(Debug, Parser)]
 #[command(name = "fleetloc", version, about = "Precise leader–follower localization for a robot fleet")]
@@ -47,6 +50,137 @@ pub struct RunArgs {
     /// Write the mission report (JSON) here.
     #[arg(long)]
     pub report: Option<PathBuf>,
+    /// Failure drill: make a driver panic periodically, e.g. `leader/laser:10` (every 10 s).
+    #[arg(long, value_name = "DRIVER:SECONDS")]
+    pub inject_panic: Vec<String>,
+}
+
+/// How fast simulated time runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TimeScale {
+    Factor(f64),
+    /// As fast as the machine allows (tokio's paused clock).
+    Max,
+}
+
+impl std::str::FromStr for TimeScale {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "max" {
+            return Ok(TimeScale::Max);
+        }
+        match s.parse::<f64>() {
+            Ok(f) if f.is_finite() && f > 0.0 && f <= 10_000.0 => Ok(TimeScale::Factor(f)),
+            _ => Err(format!("--time-scale takes a factor in (0, 10000] or `max`, not {s:?}")),
+        }
+    }
+}
+
+fn parse_fault(s: &str) -> anyhow::Result<FaultInjection> {
+    let (driver, secs) = s.rsplit_once(':').ok_or_else(|| {
+        anyhow::anyhow!("--inject-panic takes DRIVER:SECONDS (e.g. leader/laser:10), not {s:?}")
+    })?;
+    let panic_every_s: f64 = secs
+        .parse()
+        .map_err(|_| anyhow::anyhow!("--inject-panic {s:?}: {secs:?} is not a number of seconds"))?;
+    anyhow::ensure!(
+        panic_every_s.is_finite() && panic_every_s > 0.0,
+        "--inject-panic {s:?}: the period must be positive"
+    );
+    Ok(FaultInjection { driver: driver.to_owned(), panic_every_s })
+}
+
+/// `fleetloc run`: one mission on the simulator, waited for; prints a summary, writes the report.
+pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    let mut cfg = load_config(args.config.as_ref()).context("loading the scenario")?;
+    if let Some(d) = args.duration_s {
+        anyhow::ensure!(d.is_finite() && d > 0.0, "--duration-s must be a positive number of seconds");
+        cfg.scenario.duration_s = d;
+    }
+    if let Some(s) = args.seed {
+        cfg.scenario.seed = s;
+    }
+    let scale: TimeScale = args.time_scale.parse().map_err(|e: String| anyhow::anyhow!(e))?;
+    let faults = args.inject_panic.iter().map(|s| parse_fault(s)).collect::<anyhow::Result<Vec<_>>>()?;
+    let known: Vec<String> = cfg
+        .robots
+        .iter()
+        .flat_map(|r| {
+            ["odometer", "gyro", "laser", "camera", "ptz", "sonar"].map(|k| format!("{}/{k}", r.id))
+        })
+        .collect();
+    for f in &faults {
+        anyhow::ensure!(
+            known.contains(&f.driver),
+            "--inject-panic: no driver {:?} (drivers are ROBOT/KIND, e.g. leader/laser)",
+            f.driver
+        );
+    }
+    print!("{}", describe(&cfg));
+    let (runtime, factor) = match scale {
+        TimeScale::Max => {
+            (tokio::runtime::Builder::new_current_thread().enable_all().start_paused(true).build()?, 1.0)
+        }
+        TimeScale::Factor(f) => (tokio::runtime::Builder::new_multi_thread().enable_all().build()?, f),
+    };
+    let report =
+        runtime.block_on(run_mission(MissionRequest { config: cfg, time_factor: factor, faults }))?;
+    println!("{}", summarize(&report));
+    if let Some(path) = &args.report {
+        let json = serde_json::to_string_pretty(&report)?;
+        std::fs::write(path, json).with_context(|| format!("writing the report to {}", path.display()))?;
+        println!("report written to {}", path.display());
+    }
+    Ok(())
+}
+
+/// Runs one mission under a fresh supervisor and returns its report.
+pub async fn run_mission(request: MissionRequest) -> anyhow::Result<Report> {
+    let sup = Supervisor::start().await?;
+    let id = ractor::call!(sup, SupervisorMsg::StartMission, request)
+        .map_err(|e| anyhow::anyhow!("supervisor: {e}"))?
+        .map_err(|e| anyhow::anyhow!(e))?;
+    let record = loop {
+        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+        let r =
+            ractor::call!(sup, SupervisorMsg::Mission, id).map_err(|e| anyhow::anyhow!("supervisor: {e}"))?;
+        match r {
+            Some(r) if r.state.is_finished() => break r,
+            Some(_) => {}
+            None => anyhow::bail!("mission {id} vanished"),
+        }
+    };
+    sup.stop(None);
+    if let Some(e) = &record.error {
+        if record.report.is_none() {
+            anyhow::bail!("mission failed: {e}");
+        }
+        tracing::error!(error = %e, "mission failed");
+    }
+    record.report.ok_or_else(|| anyhow::anyhow!("mission ended without a report"))
+}
+
+/// A human summary of a report: one line per robot.
+pub fn summarize(r: &Report) -> String {
+    let mut out = format!("mission {:?}, seed {}, {} s\n", r.scenario, r.seed, r.duration_s);
+    out.push_str("  robot      init mm   AR rmse mm   AR max mm   BR rmse mm   fused  rejected  blocked s\n");
+    for x in &r.robots {
+        out.push_str(&format!(
+            "  {:<10} {:>7}   {:>10.1}   {:>9.1}   {:>10.1}   {:>5}  {:>8}  {:>9.1}\n",
+            x.id,
+            x.init_error_m.map_or("-".into(), |e| format!("{:.1}", e * 1e3)),
+            x.ar.rmse_m * 1e3,
+            x.ar.max_m * 1e3,
+            x.br.rmse_m * 1e3,
+            x.observations.fused,
+            x.observations.rejected.values().sum::<u64>(),
+            x.blocked_s
+        ));
+    }
+    if !r.health.restarts.is_empty() {
+        out.push_str(&format!("  restarts: {:?}\n", r.health.restarts));
+    }
+    out
 }
 
 /// Loads the configuration named on the command line, or the embedded default.
@@ -96,23 +230,6 @@ pub fn run_cli(cli: Cli) -> anyhow::Result<()> {
             print!("{origin}: ok\n{}", describe(&cfg));
             Ok(())
         }
-        Command::Run(args) => {
-            let mut cfg = load_config(args.config.as_ref()).context("loading the scenario")?;
-            if let Some(d) = args.duration_s {
-                anyhow::ensure!(
-                    d.is_finite() && d > 0.0,
-                    "--duration-s must be a positive number of seconds"
-                );
-                cfg.scenario.duration_s = d;
-            }
-            if let Some(s) = args.seed {
-                cfg.scenario.seed = s;
-            }
-            print!("{}", describe(&cfg));
-            anyhow::bail!(
-                "the mission runtime (actors, simulator) is not built yet: `fleetloc run` can only \
-                 validate its scenario so far; use `fleetloc check-config`"
-            )
-        }
+        Command::Run(args) => run(args),
     }
 }

@@ -3,7 +3,10 @@
 //! Layers (see `DESIGN.md` in the README): [`model`] is the paper's math, pure; [`config`] the
 //! scenario schema; [`cli`] the command line.
 
+pub mod actors;
 pub mod cli;
 pub mod config;
 pub mod drivers;
+pub mod eval;
 pub mod model;
+pub mod vision;

@@ -38,7 +38,72 @@ pub struct Config {
     pub filter: FilterConfig,
     pub link: LinkConfig,
     pub clock_sync: ClockSyncConfig,
+    #[serde(default)]
+    pub supervision: SupervisionConfig,
+    #[serde(default)]
+    pub mission: MissionConfig,
     pub robots: Vec<RobotConfig>,
+}
+
+/// How failed drivers are restarted (the supervisor's policy).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SupervisionConfig {
+    /// Delay before the first restart; doubled for each further restart within the window.
+    pub initial_backoff_ms: f64,
+    pub max_backoff_ms: f64,
+    /// Restarts allowed per driver within `window_s` before escalating.
+    pub max_restarts: u32,
+    pub window_s: f64,
+    /// What happens when a driver spends its budget.
+    pub on_exhausted: Escalation,
+    /// A driver silent for this many of its sample periods (at least `min_stale_ms`) has failed.
+    pub stale_periods: f64,
+    pub min_stale_ms: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Escalation {
+    /// The mission fails and stops.
+    FailMission,
+    /// The driver stays down; the mission goes on without it.
+    ContinueDegraded,
+}
+
+impl Default for SupervisionConfig {
+    fn default() -> Self {
+        Self {
+            initial_backoff_ms: 100.0,
+            max_backoff_ms: 5000.0,
+            max_restarts: 20,
+            window_s: 60.0,
+            on_exhausted: Escalation::FailMission,
+            stale_periods: 10.0,
+            min_stale_ms: 500.0,
+        }
+    }
+}
+
+/// The phases of a mission (§II): initialization with the robots still, then the run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MissionConfig {
+    /// Length of the initialization phase (robots still: clock sync, landmark fix, member fixes).
+    pub init_s: f64,
+    /// σ of the heading prior a member starts from (its planned heading): a member's heading is
+    /// not observable while it stands still.
+    pub member_heading_prior_deg: f64,
+    /// A member hidden this long is relayed through its neighbour's sonar (§IV.C, case 2).
+    pub relay_after_s: f64,
+    /// Period of the estimate samples kept for the report.
+    pub record_period_ms: f64,
+}
+
+impl Default for MissionConfig {
+    fn default() -> Self {
+        Self { init_s: 4.0, member_heading_prior_deg: 10.0, relay_after_s: 0.5, record_period_ms: 20.0 }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -426,6 +491,21 @@ pub struct SimErrorsConfig {
 }
 
 impl RobotConfig {
+    /// Parameters of this robot's whole estimator (KF + EKF + history).
+    pub fn estimator_params(&self, filter: &FilterConfig) -> crate::model::estimator::EstimatorParams {
+        crate::model::estimator::EstimatorParams {
+            proprio: self.proprio_params(filter),
+            process_noise_per_s: filter.ekf_process_noise(),
+            history_depth: filter.history_depth,
+            // Validation keeps the probability inside (0.5, 1): the quantile exists.
+            gates: crate::model::chi2::Gates::new(filter.gate_probability)
+                .unwrap_or_else(|_| crate::model::chi2::Gates::open()),
+            max_observation_age_ns: (filter.max_observation_age_s * 1e9) as i64,
+            max_wheel_speed_mps: 3.0 * self.max_speed_mps.max(0.1),
+            gyro_wait_ns: 150_000_000,
+        }
+    }
+
     /// Parameters of this robot's proprioceptive Kalman filter (§III.B).
     pub fn proprio_params(&self, filter: &FilterConfig) -> ProprioParams {
         ProprioParams {

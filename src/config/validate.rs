@@ -144,6 +144,18 @@ pub(super) fn check(config: &Config) -> Vec<Problem> {
         c.report("clock_sync.keep_fraction", format!("must be in (0, 1], got {}", k.keep_fraction));
     }
 
+    let sv = &config.supervision;
+    c.positive("supervision.initial_backoff_ms", sv.initial_backoff_ms);
+    c.positive("supervision.max_backoff_ms", sv.max_backoff_ms);
+    c.positive("supervision.window_s", sv.window_s);
+    c.within("supervision.stale_periods", sv.stale_periods, 1.0, 1000.0);
+    c.positive("supervision.min_stale_ms", sv.min_stale_ms);
+    let m = &config.mission;
+    c.within("mission.init_s", m.init_s, 0.5, 600.0);
+    c.within("mission.member_heading_prior_deg", m.member_heading_prior_deg, 0.1, 180.0);
+    c.non_negative("mission.relay_after_s", m.relay_after_s);
+    c.within("mission.record_period_ms", m.record_period_ms, 1.0, 1000.0);
+
     check_robots(&mut c, config);
     c.problems
 }

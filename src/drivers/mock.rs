@@ -245,6 +245,25 @@ impl MockSample for CameraFrame {
     }
 }
 
+/// Wraps a real driver and makes it panic every `period_ns` of clock time: the failure drill of
+/// the actor runtime (`fleetloc run --inject-panic leader/laser:10`).
+pub struct PanicEvery<T> {
+    pub inner: Box<dyn Source<T>>,
+    pub clock: std::sync::Arc<dyn crate::drivers::clock::Clock>,
+    pub period_ns: i64,
+    /// When this instance panics; a restarted driver gets the next slot.
+    pub next_panic_ns: i64,
+}
+
+impl<T: Send> Source<T> for PanicEvery<T> {
+    fn poll(&mut self) -> Result<Vec<T>, DriverError> {
+        if self.clock.now_ns() >= self.next_panic_ns {
+            panic!("injected driver panic (every {} s)", self.period_ns as f64 * 1e-9);
+        }
+        self.inner.poll()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

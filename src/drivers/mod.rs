@@ -99,3 +99,23 @@ pub trait Ptz: Source<PanSample> {
     /// Where the unit should turn to (it moves there at its own rate, within its limits).
     fn command_pan(&mut self, pan_rad: f64) -> Result<(), DriverError>;
 }
+
+/// Where the actors put the pan they want (the gaze); the PTZ driver picks it up at its next poll.
+/// It lives outside the driver so that a restarted driver still gets the latest command.
+pub type PanCommand = std::sync::Arc<std::sync::Mutex<Option<f64>>>;
+
+/// A PTZ driver that applies the latest wanted pan before each poll.
+pub struct CommandedPtz {
+    pub inner: Box<dyn Ptz>,
+    pub command: PanCommand,
+}
+
+impl Source<PanSample> for CommandedPtz {
+    fn poll(&mut self) -> Result<Vec<PanSample>, DriverError> {
+        let wanted = self.command.lock().unwrap_or_else(|p| p.into_inner()).take();
+        if let Some(pan) = wanted {
+            self.inner.command_pan(pan)?;
+        }
+        self.inner.poll()
+    }
+}

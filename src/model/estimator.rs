@@ -100,8 +100,19 @@ pub struct RobotEstimator {
     last_gyro_ns: Option<i64>,
     pending_odometer: VecDeque<(i64, f64, f64)>,
     gyro: VecDeque<(i64, f64)>,
+    /// Observations stamped after the newest odometry: applied once the state reaches them.
+    waiting: VecDeque<(i64, Observation)>,
+    /// Gyro bias estimated while the robot stands still (zero-velocity calibration): sum, count.
+    still_gyro: (f64, u64),
+    gyro_bias_rad_s: f64,
     counters: Counters,
 }
+
+/// Wheel speeds below this count as standing still (for the gyro-bias calibration).
+const STILL_MPS: f64 = 0.02;
+
+/// How far past the newest state an observation may be held, or a belief extrapolated.
+const AHEAD_LIMIT_NS: i64 = 500_000_000;
 
 impl RobotEstimator {
     pub fn new(params: EstimatorParams) -> Self {
@@ -115,6 +126,9 @@ impl RobotEstimator {
             last_gyro_ns: None,
             pending_odometer: VecDeque::new(),
             gyro: VecDeque::new(),
+            waiting: VecDeque::new(),
+            still_gyro: (0.0, 0),
+            gyro_bias_rad_s: 0.0,
             counters: Counters::default(),
         }
     }
@@ -128,7 +142,10 @@ impl RobotEstimator {
     }
 
     /// Sets (or resets) the pose, valid at `stamp_ns`; the dead-reckoning track starts here too.
+    /// A fix older than the odometry already integrated is taken as valid at the newest odometry
+    /// stamp (initialization happens with the robot standing still).
     pub fn initialize(&mut self, stamp_ns: i64, belief: Belief) {
+        let stamp_ns = stamp_ns.max(self.last_odometer_ns.unwrap_or(i64::MIN));
         self.history =
             Some(StateHistory::new(stamp_ns, belief, self.params.history_depth, self.params.gates));
         self.dead_reckoning = Some(belief);
@@ -145,10 +162,29 @@ impl RobotEstimator {
         self.dead_reckoning
     }
 
-    /// The corrected estimate at a past stamp.
+    /// The corrected estimate at a stamp: from the history for the past, and for a stamp a little
+    /// past the newest odometry (a frame captured just after it) extrapolated with the fused speeds.
     pub fn belief_at(&self, stamp_ns: i64) -> Result<Belief, Rejection> {
         let h = self.history.as_ref().ok_or(Rejection::NotInitialized)?;
+        let (latest_ns, latest) = h.latest();
+        if stamp_ns > latest_ns && stamp_ns - latest_ns <= AHEAD_LIMIT_NS {
+            let dt_s = (stamp_ns - latest_ns) as f64 * 1e-9;
+            let v = self.proprio.state();
+            let u = crate::model::motion::NoisyArcInput {
+                input: crate::model::motion::ArcInput {
+                    distance_m: 0.5 * (v.x + v.y) * dt_s,
+                    turn_rad: v.z * dt_s,
+                },
+                cov: nalgebra::Matrix2::zeros(),
+            };
+            return Ok(predict(&latest, &u, &(self.params.process_noise_per_s * dt_s)));
+        }
         Ok(h.belief_at(stamp_ns)?)
+    }
+
+    /// The gyro bias estimated while standing still.
+    pub fn gyro_bias_rad_s(&self) -> f64 {
+        self.gyro_bias_rad_s
     }
 
     /// The fused wheel speeds and yaw rate `[v_L, v_R, ω]`.
@@ -233,8 +269,16 @@ impl RobotEstimator {
             let in_interval: Vec<f64> =
                 self.gyro.iter().filter(|(t, _)| *t > previous && *t <= stamp).map(|(_, w)| *w).collect();
             self.gyro.retain(|(t, _)| *t > stamp);
-            let yaw =
-                (!in_interval.is_empty()).then(|| in_interval.iter().sum::<f64>() / in_interval.len() as f64);
+            // Standing still, the gyro reads its bias: calibrate it (a zero-velocity update), and
+            // subtract the estimate from every reading.
+            if left.abs() < STILL_MPS && right.abs() < STILL_MPS && !in_interval.is_empty() {
+                self.still_gyro.0 += in_interval.iter().sum::<f64>();
+                self.still_gyro.1 += in_interval.len() as u64;
+                self.gyro_bias_rad_s = self.still_gyro.0 / self.still_gyro.1 as f64;
+            }
+            let bias = self.gyro_bias_rad_s;
+            let yaw = (!in_interval.is_empty())
+                .then(|| in_interval.iter().sum::<f64>() / in_interval.len() as f64 - bias);
             let dt_s = (stamp - previous) as f64 * 1e-9;
             let z = ProprioMeasurement { wheel_speeds_mps: Some((left, right)), yaw_rate_rad_s: yaw };
             match self.proprio.step(dt_s, &z) {
@@ -251,6 +295,17 @@ impl RobotEstimator {
                 }
                 Err(e) => self.counters.reject(&e.into()),
             }
+            self.release_waiting();
+        }
+    }
+
+    /// Applies held observations the state has now reached.
+    fn release_waiting(&mut self) {
+        let Some((latest, _)) = self.belief() else { return };
+        while self.waiting.front().is_some_and(|(t, _)| *t <= latest) {
+            if let Some((t, obs)) = self.waiting.pop_front() {
+                let _ = self.apply(t, obs);
+            }
         }
     }
 
@@ -266,6 +321,23 @@ impl RobotEstimator {
             Err(e) => self.counters.reject(e),
         }
         r
+    }
+
+    /// Fuses `obs` now, or holds it when it is stamped a little after the newest state (returns
+    /// `Ok(None)` then; it is fused — or counted as rejected — when the odometry gets there).
+    pub fn apply_or_hold(
+        &mut self,
+        stamp_ns: i64,
+        obs: Observation,
+    ) -> Result<Option<UpdateReport>, Rejection> {
+        if let Some((latest, _)) = self.belief() {
+            if stamp_ns > latest && stamp_ns - latest <= AHEAD_LIMIT_NS {
+                let i = self.waiting.partition_point(|(t, _)| *t <= stamp_ns);
+                self.waiting.insert(i, (stamp_ns, obs));
+                return Ok(None);
+            }
+        }
+        self.apply(stamp_ns, obs).map(Some)
     }
 
     fn try_apply(&mut self, stamp_ns: i64, obs: Observation) -> Result<UpdateReport, Rejection> {
@@ -328,6 +400,20 @@ mod tests {
     }
 
     #[test]
+    fn gyro_bias_is_calibrated_while_standing_still() {
+        let mut e = started();
+        for k in 0..=100 {
+            let t = k * 20_000_000;
+            e.on_gyro(t, 0.003 + if k % 2 == 0 { 0.001 } else { -0.001 }).unwrap();
+            e.on_odometer(t, 0.0, 0.0).unwrap();
+        }
+        assert!((e.gyro_bias_rad_s() - 0.003).abs() < 1e-4, "bias {}", e.gyro_bias_rad_s());
+        // Still: the heading no longer drifts with the bias.
+        let (_, b) = e.belief().unwrap();
+        assert!(b.mean.z.abs() < 1e-3, "heading {}", b.mean.z);
+    }
+
+    #[test]
     fn odometer_waits_for_its_gyro_samples() {
         let mut e = started();
         e.on_odometer(0, 0.0, 0.0).unwrap();
@@ -366,6 +452,28 @@ mod tests {
         assert_eq!(c.rejected_total(), 7);
         assert_eq!(c.rejected["not_finite"], 2);
         assert_eq!(c.fused, 0);
+    }
+
+    #[test]
+    fn observations_just_ahead_of_the_odometry_wait_for_it() {
+        let mut e = started();
+        for k in 0..=10 {
+            e.on_gyro(k * 20_000_000, 0.0).unwrap();
+            e.on_odometer(k * 20_000_000, 0.5, 0.5).unwrap();
+        }
+        let fix = Observation::Position(PositionFix {
+            position: Point2::new(0.11, 0.0),
+            cov: Matrix2::identity() * 1e-4,
+        });
+        assert_eq!(e.apply_or_hold(210_000_000, fix), Ok(None), "held: 10 ms past the newest odometry");
+        assert_eq!(e.counters().fused, 0);
+        // Extrapolated belief for the frame time, from the fused speeds.
+        let ahead = e.belief_at(210_000_000).unwrap();
+        assert!((ahead.mean.x - e.belief().unwrap().1.mean.x - 0.005).abs() < 1e-3);
+        e.on_gyro(220_000_000, 0.0).unwrap();
+        e.on_odometer(220_000_000, 0.5, 0.5).unwrap();
+        assert_eq!(e.counters().fused, 1, "fused once the state passed it");
+        assert!(matches!(e.apply_or_hold(5_000_000_000, fix), Err(Rejection::History(_))), "too far ahead");
     }
 
     #[test]

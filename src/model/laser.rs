@@ -109,14 +109,15 @@ pub enum RangeAtBearingError {
 ///
 /// The paper reads the laser at the camera's bearing (§II); a single beam is fragile, so we use every
 /// beam within the target's angular half-width `atan((w/2)/D)`, keep the nearest cluster (beams past
-/// the target's edge see the background, beams nearer than `expected_range_m − w` hit an occluder),
-/// and take the median of the centre ranges the beams imply.
+/// the target's edge see the background), and take the median of the centre ranges the beams imply.
+/// With an expected range `(D, tolerance)`, returns further than the tolerance from it — an
+/// occluder in front, the background behind — are not the target.
 pub fn range_at_bearing(
     spec: &LaserSpec,
     scan: &LaserScan,
     bearing_rad: f64,
     width_m: f64,
-    expected_range_m: Option<f64>,
+    expected_range_m: Option<(f64, f64)>,
 ) -> Result<TargetRange, RangeAtBearingError> {
     if !(width_m > 0.0 && width_m.is_finite()) {
         return Err(RangeAtBearingError::BadWidth);
@@ -129,6 +130,7 @@ pub fn range_at_bearing(
     let valid = |i: usize| scan.ranges_m[i].filter(|r| spec.is_valid_range(*r));
     // The angular half-width depends on the range: take it from the prior or from the centre beams.
     let rough = expected_range_m
+        .map(|(d, _)| d)
         .or_else(|| {
             let lo = centre.saturating_sub(1);
             let hi = (centre + 1).min(spec.beams - 1);
@@ -149,15 +151,59 @@ pub fn range_at_bearing(
             (disc >= 0.0).then(|| s * phi.cos() + disc.sqrt())
         })
         .collect();
-    if let Some(expected) = expected_range_m {
-        // Occluders in front and background behind are not the target.
-        centres.retain(|d| (d - expected).abs() <= width_m);
+    if let Some((expected, tolerance)) = expected_range_m {
+        centres.retain(|d| (d - expected).abs() <= tolerance);
     }
     let nearest = centres.iter().copied().reduce(f64::min).ok_or(RangeAtBearingError::NoReturn)?;
     centres.retain(|d| *d <= nearest + width_m);
     centres.sort_by(f64::total_cmp);
     let median = centres[centres.len() / 2];
     Ok(TargetRange { range_m: median, beams_used: centres.len(), half_width_rad })
+}
+
+/// The laser–vision fusion of §II: where a target is (robot frame), from the camera's bearing of
+/// it and the laser's range along that bearing.
+///
+/// The camera and the laser sit at different places on the robot, so the camera's bearing is not
+/// the laser's: starting from a guess (the expected position, or the laser's range along the
+/// camera's bearing), we read the laser at the guess's bearing from the scanner, intersect the
+/// camera ray with the circle of that range around the scanner, and repeat. With an expected
+/// position and its tolerance (metres), returns further than that from the expected range —
+/// occluders in front, background behind — are ignored.
+pub fn locate_target(
+    spec: &LaserSpec,
+    scan: &LaserScan,
+    laser_mount: &super::pose::Pose2,
+    camera_position: &Point2<f64>,
+    camera_bearing_rad: f64,
+    width_m: f64,
+    expected: Option<(Point2<f64>, f64)>,
+) -> Result<Point2<f64>, RangeAtBearingError> {
+    let dir = nalgebra::Vector2::new(camera_bearing_rad.cos(), camera_bearing_rad.sin());
+    let origin = laser_mount.position();
+    let to_laser = |p: &Point2<f64>| cartesian_to_polar(&laser_mount.inverse().transform_point(p));
+    let tolerance = expected.map_or(width_m, |(_, t)| t.max(width_m));
+    let mut guess = match expected {
+        Some((p, _)) => p,
+        None => {
+            let along = wrap_angle(camera_bearing_rad - laser_mount.heading_rad);
+            let r = range_at_bearing(spec, scan, along, width_m, None)?.range_m;
+            camera_position + dir * r
+        }
+    };
+    for _ in 0..3 {
+        let (expected_range, bearing) = to_laser(&guess);
+        let r = range_at_bearing(spec, scan, bearing, width_m, Some((expected_range, tolerance)))?.range_m;
+        // |c + t·d − o|² = r²
+        let oc = camera_position - origin;
+        let b = dir.dot(&oc);
+        let disc = b * b - (oc.norm_squared() - r * r);
+        if disc < 0.0 {
+            return Err(RangeAtBearingError::NoReturn);
+        }
+        guess = camera_position + dir * (-b + disc.sqrt());
+    }
+    Ok(guess)
 }
 
 /// §IV.A: the worst-case bearing deviation `atan(v·t/D)` of a target moving at `speed_mps` during a
@@ -224,7 +270,7 @@ mod tests {
         let c = spec.beam_index(0.0).unwrap();
         scan.ranges_m[c] = Some(1.0); // a thin pole in front of the target
         scan.ranges_m[c + 1] = None; // and a dropout
-        let r = range_at_bearing(&spec, &scan, 0.0, 0.3, Some(4.0)).unwrap();
+        let r = range_at_bearing(&spec, &scan, 0.0, 0.3, Some((4.0, 0.3))).unwrap();
         assert_abs_diff_eq!(r.range_m, 4.0, epsilon = 0.01);
     }
 
@@ -254,6 +300,43 @@ mod tests {
             detection_deviation_rad(0.6, 0.04, 3.0),
             (0.024f64 / 3.0).atan(),
             epsilon = 1e-15
+        );
+    }
+
+    #[test]
+    fn locates_a_target_despite_the_parallax_between_camera_and_laser() {
+        use crate::model::pose::Pose2;
+        let spec = LaserSpec::leuze_rod4();
+        let laser_mount = Pose2::new(0.2, 0.0, 0.0);
+        let camera = Point2::new(0.1, 0.05);
+        // A disc of radius 0.18 at (1.5, 1.0) in the robot frame.
+        let target = Point2::new(1.5, 1.0);
+        let rel = laser_mount.inverse().transform_point(&target);
+        let (d, b) = cartesian_to_polar(&rel);
+        let scan = scan_of_disc(&spec, d, b, 0.18, 20.0);
+        let cam_bearing = (target.y - camera.y).atan2(target.x - camera.x);
+        // Without a prior, and with a rough one (20 cm off).
+        for expected in [None, Some((Point2::new(1.6, 1.1), 0.4))] {
+            let p = locate_target(&spec, &scan, &laser_mount, &camera, cam_bearing, 0.36, expected).unwrap();
+            assert!((p - target).norm() < 0.01, "{p} vs {target} (prior {expected:?})");
+        }
+        // Taking the camera's bearing as the laser's would put it centimetres off.
+        let naive = range_at_bearing(&spec, &scan, cam_bearing, 0.36, None).unwrap().range_m;
+        let naive_p =
+            laser_mount.position() + nalgebra::Vector2::new(cam_bearing.cos(), cam_bearing.sin()) * naive;
+        assert!((naive_p - target).norm() > 0.03, "naive error {}", (naive_p - target).norm());
+        // An occluder nearer than the expected position: no range rather than a wrong one.
+        assert_eq!(
+            locate_target(
+                &spec,
+                &scan,
+                &laser_mount,
+                &camera,
+                cam_bearing,
+                0.36,
+                Some((Point2::new(3.0, 2.0), 0.4))
+            ),
+            Err(RangeAtBearingError::NoReturn)
         );
     }
 

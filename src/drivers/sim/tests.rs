@@ -212,7 +212,7 @@ fn the_laser_sees_a_member_ahead_at_its_range() {
     let spec = c.robots[0].laser.as_ref().unwrap().spec();
     let ahead = scan.scan.ranges_m[spec.beam_index(0.0).unwrap()].unwrap();
     let (leader, member) = (w.truth_at(0, scan.stamp_ns).unwrap(), w.truth_at(1, scan.stamp_ns).unwrap());
-    let expected = leader.distance_to(&member) - 0.2 - 0.18; // minus the mount offset and the body radius
+    let expected = leader.distance_to(&member) - c.robots[0].laser.as_ref().unwrap().mount.x_m - 0.18; // minus the mount offset and the body radius
     assert!((ahead - expected).abs() < 0.05, "laser {ahead} vs {expected}");
 }
 
@@ -336,7 +336,7 @@ fn blockage_scenario_hides_the_far_member_on_the_straights() {
     // Hidden for long stretches, visible on the curves.
     assert!(hidden > 300 && visible > 300, "hidden {hidden} / visible {visible} of 1200 instants");
     let end = w.course().end();
-    assert!((end.x_m - 1.0).abs() < 1e-6 && (end.y_m + 2.0).abs() < 1e-6, "course closes: ends at {end:?}");
+    assert!((end.x_m - 0.0).abs() < 1e-6 && (end.y_m + 2.0).abs() < 1e-6, "course closes: ends at {end:?}");
 }
 
 #[test]
@@ -373,4 +373,96 @@ fn robots_hold_still_until_released_and_start_off_their_plan() {
     assert!(w.take_odometer(1).iter().all(|o| o.left_mps.abs() < 0.05), "only noise while still");
     w.advance_to(4_000_000_000);
     assert!(w.truth(1).unwrap().distance_to(&start) > 0.3, "moving after it");
+}
+
+#[test]
+fn commanded_pan_moves_the_camera() {
+    use crate::drivers::{CommandedPtz, PanCommand};
+    let c = paper();
+    let clock = Arc::new(ManualClock::new(0));
+    let sim = SimHandle::new(SimWorld::new(&c).unwrap(), clock.clone());
+    sim.lock().hold_until(10_000_000_000);
+    let cmd: PanCommand = Arc::new(std::sync::Mutex::new(Some(1.0)));
+    let mut ptz = CommandedPtz { inner: Box::new(sim.ptz("leader").unwrap()), command: cmd.clone() };
+    let _ = ptz.poll().unwrap();
+    clock.set(2_000_000_000);
+    let pans = ptz.poll().unwrap();
+    let last = pans.last().unwrap().pan_rad;
+    assert!((last - 1.0).abs() < 0.01, "pan {last} after 2 s toward 1 rad");
+}
+
+/// The leader's estimator on simulated odometry and gyro, with landmark range/bearing observations
+/// made from the truth (σ as configured) every 200 ms and delivered 50 ms late: the error must stay
+/// at the observation noise level. This checks the estimator alone, without detection.
+#[test]
+fn leader_estimator_with_ideal_landmark_observations_stays_precise() {
+    use crate::model::estimator::RobotEstimator;
+    use crate::model::observation::{Observation, RangeBearingToPoint};
+    use nalgebra::{Matrix2, Point2};
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    let c = paper();
+    let mut w = SimWorld::new(&c).unwrap();
+    w.hold_until(4_000_000_000); // the initialization phase: standing still
+    let leader = &c.robots[0];
+    let mut e = RobotEstimator::new(leader.estimator_params(&c.filter));
+    e.initialize(
+        0,
+        Belief::new(w.truth(0).unwrap(), Matrix3::from_diagonal(&Vector3::new(1e-4, 1e-4, 1e-4))),
+    );
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let (nr, nb) = (Normal::new(0.0, 0.014).unwrap(), Normal::new(0.0, 0.054f64.to_radians()).unwrap());
+    let landmarks = [Point2::new(0.0, 0.0), Point2::new(4.0, 0.0)];
+    let mut pending: Vec<(i64, Observation)> = Vec::new();
+    let mut worst: f64 = 0.0;
+    for k in 1..=600 {
+        let t = k * 100_000_000;
+        w.advance_to(t);
+        for g in w.take_gyro(0) {
+            e.on_gyro(g.stamp_ns, g.yaw_rate_rad_s).unwrap();
+        }
+        for o in w.take_odometer(0) {
+            e.on_odometer(o.stamp_ns, o.left_mps, o.right_mps).unwrap();
+        }
+        for (stamp, obs) in pending.drain(..) {
+            let _ = e.apply_or_hold(stamp, obs);
+        }
+        if k % 2 == 0 {
+            let truth = w.truth(0).unwrap();
+            for l in landmarks {
+                let (r, b) = truth.range_bearing_to(&l);
+                if b.abs() < 95f64.to_radians() {
+                    pending.push((
+                        t,
+                        Observation::RangeBearing(RangeBearingToPoint {
+                            point: l,
+                            point_cov: Matrix2::zeros(),
+                            range_m: r + nr.sample(&mut rng),
+                            bearing_rad: b + nb.sample(&mut rng),
+                            cov: Matrix2::new(0.014f64.powi(2), 0.0, 0.0, 0.054f64.to_radians().powi(2)),
+                        }),
+                    ));
+                }
+            }
+        }
+        if k > 50 {
+            let (stamp, b) = e.belief().unwrap();
+            let tr = w.truth_at(0, stamp).unwrap();
+            let err = b.pose().distance_to(&tr);
+            worst = worst.max(err);
+            if k % 25 == 0 {
+                println!(
+                    "t={:.1} err={:.1}mm dth={:.2}deg sth={:.2}deg v={:?} counters={:?}",
+                    t as f64 * 1e-9,
+                    err * 1e3,
+                    crate::model::angle::wrap_angle(b.mean.z - tr.heading_rad).to_degrees(),
+                    b.cov[(2, 2)].sqrt().to_degrees(),
+                    e.proprio_state(),
+                    e.counters().rejected
+                );
+            }
+        }
+    }
+    let c2 = e.counters();
+    assert!(worst < 0.03, "worst error {worst:.3} m; counters {c2:?}");
 }

@@ -367,6 +367,7 @@ impl SimWorld {
             if !holding {
                 drive(r, &self.course, s0, self.progress_m, dt);
             }
+            turn_pan(r, dt);
             r.truth_log.push((self.t_ns, r.truth));
         }
         self.sample_sensors();
@@ -645,6 +646,10 @@ fn drive(r: &mut SimRobot, course: &Course, s0: f64, s1: f64, dt: f64) {
     r.odometer.distance_m[0] += vl * dt;
     r.odometer.distance_m[1] += vr * dt;
     r.gyro.turn_rad += input.turn_rad;
+}
+
+/// The pan unit turns toward its command at its maximum rate (also while the robot stands still).
+fn turn_pan(r: &mut SimRobot, dt: f64) {
     if let Some(p) = &mut r.ptz {
         let max_step = p.max_rate_rad_s * dt;
         p.pan_rad += (p.commanded_rad - p.pan_rad).clamp(-max_step, max_step);

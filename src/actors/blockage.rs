@@ -1,0 +1,241 @@
+//! The blockage resolver (§IV.C): watches the lines of sight from the leader to each member
+//! against the other members' estimated bodies. A hidden member dead-reckons and is flagged
+//! (case 1); hidden for longer than `relay_after_s`, it gets a relayed range (case 2): the middle
+//! member measures D_23 with its sonar, the leader has D_12 from its laser, θ_123 comes from the
+//! estimated positions, and D_13 by the law of cosines goes to the hidden member as a range
+//! observation from the leader's position.
+
+use std::collections::BTreeMap;
+
+use nalgebra::Point2;
+use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
+
+use super::member::{MemberEstimate, ProxyMsg};
+use super::robot::RobotMsg;
+use super::telemetry::{publish, HubMsg, ObservationEvent, TelemetryEvent};
+use super::{ActorResult, Timebase};
+use crate::model::belief::Belief;
+use crate::model::blockage::{angle_at, first_occluder, relay_range, Disc};
+use crate::model::observation::{Observation, RangeToPoint};
+
+pub struct ResolverArgs {
+    pub leader: ActorRef<RobotMsg>,
+    pub proxies: BTreeMap<String, ActorRef<ProxyMsg>>,
+    /// Body radius of each member.
+    pub members: BTreeMap<String, f64>,
+    pub hub: ActorRef<HubMsg>,
+    pub timebase: Timebase,
+    pub relay_after_ns: i64,
+    pub check_every_ns: i64,
+    /// σ of the sonar range as a fraction of the range, and of the laser range.
+    pub sonar_sigma_fraction: f64,
+    pub laser_sigma_m: f64,
+}
+
+pub enum ResolverMsg {
+    MemberEstimate(MemberEstimate),
+    /// The leader's laser range to a member (from the fusion actor).
+    Ranged {
+        member: String,
+        range_m: f64,
+        stamp_ns: i64,
+    },
+    SonarReply {
+        from: String,
+        id: u64,
+        range_m: Option<f64>,
+        stamp_ns: Option<i64>,
+    },
+    Check,
+    /// Seconds each member has spent hidden so far, and relayed ranges sent.
+    BlockedSeconds(RpcReplyPort<(BTreeMap<String, f64>, u64)>),
+}
+
+struct Hidden {
+    since_ns: i64,
+    behind: String,
+}
+
+struct PendingRelay {
+    hidden: String,
+    middle: String,
+    leader: Belief,
+    asked_ns: i64,
+}
+
+pub struct BlockageResolver;
+
+pub struct ResolverState {
+    args: ResolverArgs,
+    estimates: BTreeMap<String, MemberEstimate>,
+    ranges: BTreeMap<String, (f64, i64)>,
+    hidden: BTreeMap<String, Hidden>,
+    blocked_ns: BTreeMap<String, i64>,
+    pending: BTreeMap<u64, PendingRelay>,
+    next_request: u64,
+    relayed: u64,
+    last_check_ns: i64,
+    timer: tokio::task::JoinHandle<()>,
+}
+
+impl ResolverState {
+    async fn check(&mut self) {
+        let now = self.args.timebase.now_ns();
+        let dt = now - self.last_check_ns;
+        self.last_check_ns = now;
+        let Ok(Some((_, leader))) = ractor::call!(self.args.leader, RobotMsg::Current) else { return };
+        let eye = leader.pose().position();
+        let ids: Vec<String> = self.estimates.keys().cloned().collect();
+        let discs: Vec<(String, Disc)> = ids
+            .iter()
+            .filter_map(|id| {
+                let r = *self.args.members.get(id)?;
+                Some((id.clone(), Disc { centre: self.estimates[id].belief.pose().position(), radius_m: r }))
+            })
+            .collect();
+        for id in &ids {
+            let target = self.estimates[id].belief.pose().position();
+            let others: Vec<Disc> = discs.iter().filter(|(o, _)| o != id).map(|(_, d)| *d).collect();
+            let names: Vec<&String> = discs.iter().filter(|(o, _)| o != id).map(|(o, _)| o).collect();
+            match first_occluder(&eye, &target, &others) {
+                Some(k) => {
+                    *self.blocked_ns.entry(id.clone()).or_default() += dt;
+                    let behind = names[k].clone();
+                    let h = self
+                        .hidden
+                        .entry(id.clone())
+                        .or_insert(Hidden { since_ns: now, behind: behind.clone() });
+                    h.behind = behind;
+                    if now - h.since_ns >= self.args.relay_after_ns {
+                        self.ask_sonar(id.clone(), leader, now);
+                    }
+                }
+                None => {
+                    self.hidden.remove(id);
+                }
+            }
+        }
+        self.pending.retain(|_, p| now - p.asked_ns < 1_000_000_000);
+    }
+
+    fn ask_sonar(&mut self, hidden: String, leader: Belief, now: i64) {
+        if self.pending.values().any(|p| p.hidden == hidden) {
+            return;
+        }
+        let Some(h) = self.hidden.get(&hidden) else { return };
+        let middle = h.behind.clone();
+        let (Some(mid), Some(hid), Some(proxy)) =
+            (self.estimates.get(&middle), self.estimates.get(&hidden), self.args.proxies.get(&middle))
+        else {
+            return;
+        };
+        // The bearing from the middle member to the hidden one, in the middle member's frame.
+        let q = mid.belief.pose().inverse().transform_point(&hid.belief.pose().position());
+        let id = self.next_request;
+        self.next_request += 1;
+        if proxy.cast(ProxyMsg::SonarRequest { id, bearing_rad: q.y.atan2(q.x) }).is_ok() {
+            self.pending.insert(id, PendingRelay { hidden, middle, leader, asked_ns: now });
+        }
+    }
+
+    fn relay(&mut self, id: u64, range_m: Option<f64>, stamp_ns: Option<i64>) {
+        let Some(p) = self.pending.remove(&id) else { return };
+        let (Some(sonar_m), Some(stamp_ns)) = (range_m, stamp_ns) else { return };
+        let (Some(&r_hidden), Some(mid), Some(hid)) =
+            (self.args.members.get(&p.hidden), self.estimates.get(&p.middle), self.estimates.get(&p.hidden))
+        else {
+            return;
+        };
+        // The sonar echo is off the hidden member's surface: its centre is one radius further.
+        let d23 = sonar_m + r_hidden;
+        let (p1, p2, p3) =
+            (p.leader.pose().position(), mid.belief.pose().position(), hid.belief.pose().position());
+        let d12 = match self.ranges.get(&p.middle) {
+            Some(&(r, t)) if (stamp_ns - t).abs() < 500_000_000 => r,
+            _ => (p2 - p1).norm(),
+        };
+        let theta = angle_at(&p2, &p1, &p3);
+        let d23_var = (self.args.sonar_sigma_fraction * sonar_m).powi(2);
+        let d12_var = self.args.laser_sigma_m.powi(2);
+        // θ_123 from estimates: its variance from the members' position uncertainty over D_23.
+        let theta_var =
+            (mid.belief.position_cov().trace() + hid.belief.position_cov().trace()) / d23.powi(2).max(1e-6);
+        let Ok(r13) = relay_range(d12, d12_var, d23, d23_var, theta, theta_var) else { return };
+        let obs = Observation::Range(RangeToPoint {
+            point: Point2::from(p1.coords),
+            point_cov: p.leader.position_cov(),
+            range_m: r13.range_m,
+            range_var_m2: r13.var_m2,
+        });
+        if let Some(proxy) = self.args.proxies.get(&p.hidden) {
+            if proxy.cast(ProxyMsg::Observe { stamp_ns, obs }).is_ok() {
+                self.relayed += 1;
+                publish(
+                    &self.args.hub,
+                    TelemetryEvent::Observation(ObservationEvent {
+                        robot: p.hidden.clone(),
+                        stamp_ns,
+                        kind: "sonar_relay".into(),
+                        fused: true,
+                        reason: None,
+                    }),
+                );
+            }
+        }
+    }
+}
+
+impl Actor for BlockageResolver {
+    type Msg = ResolverMsg;
+    type State = ResolverState;
+    type Arguments = ResolverArgs;
+
+    async fn pre_start(
+        &self,
+        myself: ActorRef<ResolverMsg>,
+        args: ResolverArgs,
+    ) -> Result<ResolverState, ActorProcessingErr> {
+        let timer = myself.send_interval(args.timebase.real(args.check_every_ns), || ResolverMsg::Check);
+        let last_check_ns = args.timebase.now_ns();
+        Ok(ResolverState {
+            args,
+            estimates: BTreeMap::new(),
+            ranges: BTreeMap::new(),
+            hidden: BTreeMap::new(),
+            blocked_ns: BTreeMap::new(),
+            pending: BTreeMap::new(),
+            next_request: 1,
+            relayed: 0,
+            last_check_ns,
+            timer,
+        })
+    }
+
+    async fn post_stop(&self, _: ActorRef<ResolverMsg>, state: &mut ResolverState) -> ActorResult {
+        state.timer.abort();
+        Ok(())
+    }
+
+    async fn handle(
+        &self,
+        _: ActorRef<ResolverMsg>,
+        msg: ResolverMsg,
+        state: &mut ResolverState,
+    ) -> ActorResult {
+        match msg {
+            ResolverMsg::MemberEstimate(m) => {
+                state.estimates.insert(m.id.clone(), m);
+            }
+            ResolverMsg::Ranged { member, range_m, stamp_ns } => {
+                state.ranges.insert(member, (range_m, stamp_ns));
+            }
+            ResolverMsg::SonarReply { id, range_m, stamp_ns, .. } => state.relay(id, range_m, stamp_ns),
+            ResolverMsg::Check => state.check().await,
+            ResolverMsg::BlockedSeconds(reply) => {
+                let secs = state.blocked_ns.iter().map(|(k, v)| (k.clone(), *v as f64 * 1e-9)).collect();
+                let _ = reply.send((secs, state.relayed));
+            }
+        }
+        Ok(())
+    }
+}

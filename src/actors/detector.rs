@@ -1,0 +1,234 @@
+//! The detector actor: camera frames in, bearings out. Detection runs on tokio's blocking pool
+//! (never in the handler); while one frame is being processed only the newest waiting frame is
+//! kept (older ones are dropped and counted). Each bearing is turned into the robot frame with the
+//! pan angle η the PTZ reported for the frame's capture time, and keeps that capture time (§IV.A:
+//! detection delay does not move the stamp).
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use ractor::{Actor, ActorProcessingErr, ActorRef};
+
+use super::telemetry::{health, HealthKind, HubMsg};
+use super::{ActorResult, Timebase};
+use crate::drivers::{CameraFrame, PanSample};
+use crate::model::angle::wrap_angle;
+use crate::model::camera::CameraIntrinsics;
+use crate::vision::detect::{detect_columns, ColorTarget, ColumnDetection, TargetId};
+
+/// A target seen in one frame, with its bearing in the robot frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Detection {
+    pub target: TargetId,
+    /// Bearing from the camera's optical centre, robot frame (course N = 0, counter-clockwise).
+    pub bearing_rad: f64,
+    /// Apparent width of the column (pixels).
+    pub width_px: i32,
+    pub touches_border: bool,
+}
+
+/// All detections of one frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DetectionBatch {
+    /// Capture time of the frame (leader clock).
+    pub stamp_ns: i64,
+    pub detections: Vec<Detection>,
+    /// How long the detection took (sim time), for the §IV.A deviation check.
+    pub processing_ns: i64,
+}
+
+pub type DetectionSink = Arc<dyn Fn(DetectionBatch) + Send + Sync>;
+
+pub enum DetectorMsg {
+    Frames(Vec<CameraFrame>),
+    Pan(Vec<PanSample>),
+    Done { stamp_ns: i64, started_ns: i64, result: Result<Vec<ColumnDetection>, String> },
+}
+
+pub struct DetectorArgs {
+    pub name: String,
+    pub intrinsics: CameraIntrinsics,
+    /// Heading of the camera's mount on the robot (the pan's zero).
+    pub mount_heading_rad: f64,
+    pub targets: Vec<ColorTarget>,
+    pub sink: DetectionSink,
+    pub hub: ActorRef<HubMsg>,
+    pub timebase: Timebase,
+}
+
+pub struct DetectorActor;
+
+pub struct DetectorState {
+    args: DetectorArgs,
+    busy: bool,
+    waiting: Option<CameraFrame>,
+    /// Detected frames whose pan is not yet known: waiting for a PTZ report after their capture.
+    unposed: VecDeque<(i64, i64, Vec<ColumnDetection>)>,
+    pans: VecDeque<PanSample>,
+    dropped: u64,
+    rejected: u64,
+    moving: u64,
+}
+
+/// Pans kept for lookup (a few seconds at the PTZ rate).
+const PAN_HISTORY: usize = 256;
+/// How long a detected frame may wait for the PTZ report that follows its capture.
+const PAN_WAIT_NS: i64 = 200_000_000;
+/// Frames captured while the pan turns faster than this are not used (2°/s).
+const MAX_PAN_RATE_RAD_S: f64 = 0.035;
+
+impl DetectorState {
+    /// How fast the pan was turning around `stamp_ns` (rad/s), from the reports around it.
+    fn pan_rate_at(&self, stamp_ns: i64) -> f64 {
+        let i = self.pans.partition_point(|p| p.stamp_ns <= stamp_ns);
+        let a = i.checked_sub(2).and_then(|j| self.pans.get(j));
+        let b = self.pans.get(i + 1).or_else(|| self.pans.get(i));
+        match (a, b) {
+            (Some(a), Some(b)) if b.stamp_ns > a.stamp_ns => {
+                (b.pan_rad - a.pan_rad).abs() / ((b.stamp_ns - a.stamp_ns) as f64 * 1e-9)
+            }
+            _ => 0.0,
+        }
+    }
+
+    /// η at `stamp_ns`: interpolated between the reports around it, or the nearest one.
+    fn pan_at(&self, stamp_ns: i64) -> Option<f64> {
+        let i = self.pans.partition_point(|p| p.stamp_ns <= stamp_ns);
+        match (i.checked_sub(1).and_then(|j| self.pans.get(j)), self.pans.get(i)) {
+            (Some(a), Some(b)) if b.stamp_ns > a.stamp_ns => {
+                let f = (stamp_ns - a.stamp_ns) as f64 / (b.stamp_ns - a.stamp_ns) as f64;
+                Some(a.pan_rad + f * (b.pan_rad - a.pan_rad))
+            }
+            (Some(a), _) => Some(a.pan_rad),
+            (None, Some(b)) => Some(b.pan_rad),
+            (None, None) => None,
+        }
+    }
+
+    /// Emits the detections whose capture time the PTZ reports now bracket (the pan moves fast: a
+    /// report from before the capture alone is not good enough); gives up on frames waiting longer
+    /// than `PAN_WAIT_NS` and counts them.
+    fn emit_ready(&mut self) {
+        let now = self.args.timebase.now_ns();
+        let newest_pan = self.pans.back().map_or(i64::MIN, |p| p.stamp_ns);
+        while let Some((stamp_ns, started_ns, _)) = self.unposed.front() {
+            let (stamp_ns, started_ns) = (*stamp_ns, *started_ns);
+            if newest_pan < stamp_ns {
+                if now - stamp_ns > PAN_WAIT_NS {
+                    self.unposed.pop_front();
+                    self.rejected += 1;
+                    continue;
+                }
+                break;
+            }
+            let Some((_, _, columns)) = self.unposed.pop_front() else { break };
+            // A frame taken while the unit slews has an η that interpolation cannot pin down to the
+            // precision a bearing needs (and, on a real camera, motion blur): not used.
+            if self.pan_rate_at(stamp_ns) > MAX_PAN_RATE_RAD_S {
+                self.moving += 1;
+                continue;
+            }
+            let Some(pan) = self.pan_at(stamp_ns) else {
+                self.rejected += 1;
+                continue;
+            };
+            let detections = columns
+                .into_iter()
+                .map(|c| Detection {
+                    target: c.target,
+                    bearing_rad: wrap_angle(self.args.mount_heading_rad + pan + c.bearing_rad),
+                    width_px: c.width_px,
+                    touches_border: c.touches_border,
+                })
+                .collect();
+            (self.args.sink)(DetectionBatch { stamp_ns, detections, processing_ns: now - started_ns });
+        }
+    }
+
+    fn start(&mut self, myself: &ActorRef<DetectorMsg>, frame: CameraFrame) {
+        self.busy = true;
+        let intrinsics = self.args.intrinsics;
+        let targets = self.args.targets.clone();
+        let me = myself.clone();
+        let started_ns = self.args.timebase.now_ns();
+        tokio::task::spawn_blocking(move || {
+            let result = detect_columns(&frame.image, &intrinsics, &targets).map_err(|e| e.to_string());
+            let _ = me.cast(DetectorMsg::Done { stamp_ns: frame.stamp_ns, started_ns, result });
+        });
+    }
+}
+
+impl Actor for DetectorActor {
+    type Msg = DetectorMsg;
+    type State = DetectorState;
+    type Arguments = DetectorArgs;
+
+    async fn pre_start(
+        &self,
+        _: ActorRef<DetectorMsg>,
+        args: DetectorArgs,
+    ) -> Result<DetectorState, ActorProcessingErr> {
+        Ok(DetectorState {
+            args,
+            busy: false,
+            waiting: None,
+            unposed: VecDeque::new(),
+            pans: VecDeque::new(),
+            dropped: 0,
+            rejected: 0,
+            moving: 0,
+        })
+    }
+
+    async fn handle(
+        &self,
+        myself: ActorRef<DetectorMsg>,
+        msg: DetectorMsg,
+        state: &mut DetectorState,
+    ) -> ActorResult {
+        match msg {
+            DetectorMsg::Frames(frames) => {
+                for frame in frames {
+                    if state.busy {
+                        if state.waiting.replace(frame).is_some() {
+                            state.dropped += 1;
+                        }
+                    } else {
+                        state.start(&myself, frame);
+                    }
+                }
+            }
+            DetectorMsg::Pan(samples) => {
+                for s in samples {
+                    if s.pan_rad.is_finite() && state.pans.back().is_none_or(|p| s.stamp_ns > p.stamp_ns) {
+                        state.pans.push_back(s);
+                    }
+                }
+                while state.pans.len() > PAN_HISTORY {
+                    state.pans.pop_front();
+                }
+                state.emit_ready();
+            }
+            DetectorMsg::Done { stamp_ns, started_ns, result } => {
+                state.busy = false;
+                match result {
+                    Ok(columns) => state.unposed.push_back((stamp_ns, started_ns, columns)),
+                    Err(e) => {
+                        state.rejected += 1;
+                        health(
+                            &state.args.hub,
+                            &state.args.name,
+                            HealthKind::Failed,
+                            format!("frame rejected: {e}"),
+                        );
+                    }
+                }
+                state.emit_ready();
+                if let Some(next) = state.waiting.take() {
+                    state.start(&myself, next);
+                }
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,442 @@
+//! A member robot: its onboard agent (proprioceptive KF, EKF with state history, NTP-style clock
+//! sync against the leader) and, in the leader's process, the proxy that stands for it. They talk
+//! only through a [`LinkEndpoint`]; the agent does not know whether the link is simulated.
+//!
+//! Time (§IV.B): the leader is the NTP server. The agent timestamps its requests (t1) and the
+//! replies' arrival (t4) in its own clock; the proxy stamps arrival (t2) and reply (t3) in the
+//! leader's. Observations carry the leader-clock capture time of the frame they came from; the agent
+//! converts it with its clock estimate and fuses the observation at that stamp through its history.
+
+use std::sync::Arc;
+
+use ractor::{Actor, ActorProcessingErr, ActorRef};
+use serde::{Deserialize, Serialize};
+
+use super::telemetry::{pose_event, publish, HubMsg, RobotStatus, TelemetryEvent};
+use super::{post_estimate, ActorResult, BoardEntry, EstimateBoard, Timebase};
+use crate::config::ClockSyncConfig;
+use crate::drivers::link::LinkEndpoint;
+use crate::drivers::{GyroSample, OdometerSample, SonarSample};
+use crate::model::belief::Belief;
+use crate::model::clock::{ClockFilter, SyncExchange};
+use crate::model::estimator::{Counters, EstimatorParams, RobotEstimator};
+use crate::model::observation::{Observation, PositionFix};
+use crate::model::sonar::SonarArraySpec;
+
+/// Leader → member.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ToMember {
+    SyncReply {
+        t1_ns: i64,
+        t2_ns: i64,
+        t3_ns: i64,
+    },
+    /// The member's position from the leader's observation, during initialization.
+    Init {
+        stamp_leader_ns: i64,
+        fix: PositionFix,
+    },
+    Observe {
+        stamp_leader_ns: i64,
+        obs: Observation,
+    },
+    /// Range of the nearest echo toward `bearing_rad` (member frame), for the blockage relay.
+    SonarRequest {
+        id: u64,
+        bearing_rad: f64,
+    },
+}
+
+/// Member → leader.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ToLeader {
+    SyncRequest {
+        t1_ns: i64,
+    },
+    Pose {
+        stamp_ns: i64,
+        /// The same instant in the leader's clock, by the member's clock estimate.
+        stamp_leader_ns: Option<i64>,
+        belief: Belief,
+        dead_reckoning: Option<Belief>,
+        fused: u64,
+        rejected: Vec<(String, u64)>,
+        last_nis: Option<f64>,
+        clock_offset_ms: Option<f64>,
+        rtt_ms: Option<f64>,
+    },
+    SonarReply {
+        id: u64,
+        range_m: Option<f64>,
+        stamp_leader_ns: Option<i64>,
+    },
+}
+
+pub type AgentLink = Box<dyn LinkEndpoint<ToLeader, ToMember>>;
+pub type ProxyLink = Box<dyn LinkEndpoint<ToMember, ToLeader>>;
+
+// ------------------------------------------------------------------------------------------------
+// The agent (onboard).
+
+pub enum AgentMsg {
+    Odometer(Vec<OdometerSample>),
+    Gyro(Vec<GyroSample>),
+    Sonar(Vec<SonarSample>),
+    PollLink,
+    SyncTick,
+    ReportTick,
+    Counters(ractor::RpcReplyPort<Counters>),
+}
+
+pub struct AgentArgs {
+    pub id: String,
+    pub params: EstimatorParams,
+    pub link: AgentLink,
+    pub sync: ClockSyncConfig,
+    pub sonar: Option<SonarArraySpec>,
+    /// Planned heading (from the mission plan, not the truth) and its σ: the heading prior.
+    pub heading_prior: (f64, f64),
+    pub timebase: Timebase,
+    /// In simulation, where evaluation reads this agent's estimate.
+    pub board: Option<EstimateBoard>,
+    pub poll_every_ns: i64,
+    pub report_every_ns: i64,
+}
+
+pub struct MemberAgent;
+
+pub struct AgentState {
+    id: String,
+    estimator: RobotEstimator,
+    link: AgentLink,
+    clock: ClockFilter,
+    sync: ClockSyncConfig,
+    sync_sent: usize,
+    sonar_spec: Option<SonarArraySpec>,
+    last_sonar: Option<SonarSample>,
+    heading_prior: (f64, f64),
+    board: Option<EstimateBoard>,
+    timebase: Timebase,
+    timers: Vec<tokio::task::JoinHandle<()>>,
+    no_clock: u64,
+}
+
+impl AgentState {
+    fn leader_to_local(&self, stamp_leader_ns: i64) -> Option<i64> {
+        self.clock.estimate().map(|e| e.server_to_client_ns(stamp_leader_ns))
+    }
+
+    fn handle_link(&mut self, msg: crate::drivers::link::Received<ToMember>) {
+        match msg.msg {
+            ToMember::SyncReply { t1_ns, t2_ns, t3_ns } => {
+                let ex = SyncExchange { t1_ns, t2_ns, t3_ns, t4_ns: msg.arrived_ns };
+                if let Err(e) = self.clock.add(ex) {
+                    tracing::debug!(robot = %self.id, %e, "sync exchange refused");
+                }
+            }
+            ToMember::Init { stamp_leader_ns, fix } => {
+                let Some(t) = self.leader_to_local(stamp_leader_ns) else {
+                    self.no_clock += 1;
+                    return;
+                };
+                if self.estimator.is_initialized() {
+                    let _ = self.estimator.apply_or_hold(t, Observation::Position(fix));
+                } else {
+                    let (heading, sigma) = self.heading_prior;
+                    let mut cov = nalgebra::Matrix3::zeros();
+                    cov.fixed_view_mut::<2, 2>(0, 0).copy_from(&fix.cov);
+                    cov[(2, 2)] = sigma * sigma;
+                    let pose = crate::model::pose::Pose2::new(fix.position.x, fix.position.y, heading);
+                    self.estimator.initialize(t, Belief::new(pose, cov));
+                }
+            }
+            ToMember::Observe { stamp_leader_ns, obs } => match self.leader_to_local(stamp_leader_ns) {
+                Some(t) => {
+                    let _ = self.estimator.apply_or_hold(t, obs);
+                }
+                None => self.no_clock += 1,
+            },
+            ToMember::SonarRequest { id, bearing_rad } => {
+                let range_m = self.sonar_range(bearing_rad);
+                let stamp_leader_ns = self
+                    .last_sonar
+                    .as_ref()
+                    .and_then(|s| self.clock.estimate().map(|e| e.client_to_server_ns(s.stamp_ns)));
+                let _ = self.link.send(ToLeader::SonarReply { id, range_m, stamp_leader_ns });
+            }
+        }
+    }
+
+    /// Distance from this robot's centre to the nearest echo toward `bearing_rad`.
+    fn sonar_range(&self, bearing_rad: f64) -> Option<f64> {
+        let spec = self.sonar_spec.as_ref()?;
+        let sample = self.last_sonar.as_ref()?;
+        let i = spec.sonar_facing(bearing_rad).ok()?;
+        let r = (*sample.ranges_m.get(i)?)?;
+        let p = spec.echo_point(i, r, bearing_rad).ok()?;
+        Some(p.coords.norm())
+    }
+}
+
+impl Actor for MemberAgent {
+    type Msg = AgentMsg;
+    type State = AgentState;
+    type Arguments = AgentArgs;
+
+    async fn pre_start(
+        &self,
+        myself: ActorRef<AgentMsg>,
+        args: AgentArgs,
+    ) -> Result<AgentState, ActorProcessingErr> {
+        let tb = &args.timebase;
+        let timers = vec![
+            myself.send_interval(tb.real(args.poll_every_ns), || AgentMsg::PollLink),
+            myself.send_interval(tb.real(args.report_every_ns), || AgentMsg::ReportTick),
+        ];
+        myself.send_after(tb.real(1_000_000), || AgentMsg::SyncTick);
+        Ok(AgentState {
+            id: args.id,
+            estimator: RobotEstimator::new(args.params),
+            link: args.link,
+            clock: ClockFilter::new(args.sync.window, args.sync.keep_fraction, 10_000_000_000),
+            sync: args.sync,
+            sync_sent: 0,
+            sonar_spec: args.sonar,
+            last_sonar: None,
+            heading_prior: args.heading_prior,
+            board: args.board,
+            timebase: args.timebase,
+            timers,
+            no_clock: 0,
+        })
+    }
+
+    async fn post_stop(&self, _: ActorRef<AgentMsg>, state: &mut AgentState) -> ActorResult {
+        state.timers.iter().for_each(|t| t.abort());
+        Ok(())
+    }
+
+    async fn handle(&self, myself: ActorRef<AgentMsg>, msg: AgentMsg, state: &mut AgentState) -> ActorResult {
+        match msg {
+            AgentMsg::Odometer(samples) => {
+                for s in samples {
+                    let _ = state.estimator.on_odometer(s.stamp_ns, s.left_mps, s.right_mps);
+                }
+                if let (Some(board), Some((stamp_ns, ar))) = (&state.board, state.estimator.belief()) {
+                    post_estimate(
+                        board,
+                        &state.id,
+                        BoardEntry { stamp_ns, ar, br: state.estimator.dead_reckoning() },
+                    );
+                }
+            }
+            AgentMsg::Gyro(samples) => {
+                for s in samples {
+                    let _ = state.estimator.on_gyro(s.stamp_ns, s.yaw_rate_rad_s);
+                }
+            }
+            AgentMsg::Sonar(samples) => {
+                if let Some(s) = samples.into_iter().last() {
+                    state.last_sonar = Some(s);
+                }
+            }
+            AgentMsg::PollLink => {
+                for m in state.link.poll() {
+                    state.handle_link(m);
+                }
+            }
+            AgentMsg::SyncTick => {
+                let t1_ns = state.link.now_ns();
+                // A closed link is the leader gone: nothing to sync with; keep dead-reckoning.
+                let _ = state.link.send(ToLeader::SyncRequest { t1_ns });
+                state.sync_sent += 1;
+                let next_ns = if state.sync_sent < state.sync.initial_burst {
+                    50_000_000
+                } else {
+                    (state.sync.interval_s * 1e9) as i64
+                };
+                myself.send_after(state.timebase.real(next_ns), || AgentMsg::SyncTick);
+            }
+            AgentMsg::ReportTick => {
+                let est = state.clock.estimate();
+                if let Some((stamp_ns, belief)) = state.estimator.belief() {
+                    let c = state.estimator.counters();
+                    let mut rejected: Vec<(String, u64)> =
+                        c.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect();
+                    if state.no_clock > 0 {
+                        rejected.push(("no_clock_sync".into(), state.no_clock));
+                    }
+                    let _ = state.link.send(ToLeader::Pose {
+                        stamp_ns,
+                        stamp_leader_ns: est.map(|e| e.client_to_server_ns(stamp_ns)),
+                        belief,
+                        dead_reckoning: state.estimator.dead_reckoning(),
+                        fused: c.fused,
+                        rejected,
+                        last_nis: c.last_nis,
+                        clock_offset_ms: est.map(|e| e.offset_at(stamp_ns) * 1e-6),
+                        rtt_ms: est.map(|e| e.min_delay_ns as f64 * 1e-6),
+                    });
+                }
+            }
+            AgentMsg::Counters(reply) => {
+                let mut c = state.estimator.counters().clone();
+                if state.no_clock > 0 {
+                    c.rejected.insert("no_clock_sync", state.no_clock);
+                }
+                let _ = reply.send(c);
+            }
+        }
+        Ok(())
+    }
+}
+
+// ------------------------------------------------------------------------------------------------
+// The proxy (in the leader's process).
+
+/// What the proxy learns about its member, for the fusion actor and the blockage resolver.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MemberEstimate {
+    pub id: String,
+    pub stamp_leader_ns: i64,
+    pub belief: Belief,
+}
+
+pub type EstimateSink = Arc<dyn Fn(MemberEstimate) + Send + Sync>;
+pub type SonarSink = Arc<dyn Fn(String, u64, Option<f64>, Option<i64>) + Send + Sync>;
+
+pub enum ProxyMsg {
+    Init { stamp_ns: i64, fix: PositionFix },
+    Observe { stamp_ns: i64, obs: Observation },
+    SonarRequest { id: u64, bearing_rad: f64 },
+    PollLink,
+    Status(ractor::RpcReplyPort<Option<RobotStatus>>),
+}
+
+pub struct ProxyArgs {
+    pub id: String,
+    pub link: ProxyLink,
+    pub hub: ActorRef<HubMsg>,
+    pub on_estimate: EstimateSink,
+    pub on_sonar: SonarSink,
+    pub timebase: Timebase,
+    pub poll_every_ns: i64,
+}
+
+pub struct MemberProxy;
+
+pub struct ProxyState {
+    id: String,
+    link: ProxyLink,
+    hub: ActorRef<HubMsg>,
+    on_estimate: EstimateSink,
+    on_sonar: SonarSink,
+    timer: tokio::task::JoinHandle<()>,
+    status: Option<RobotStatus>,
+    timebase: Timebase,
+}
+
+impl Actor for MemberProxy {
+    type Msg = ProxyMsg;
+    type State = ProxyState;
+    type Arguments = ProxyArgs;
+
+    async fn pre_start(
+        &self,
+        myself: ActorRef<ProxyMsg>,
+        args: ProxyArgs,
+    ) -> Result<ProxyState, ActorProcessingErr> {
+        let timer = myself.send_interval(args.timebase.real(args.poll_every_ns), || ProxyMsg::PollLink);
+        Ok(ProxyState {
+            id: args.id,
+            link: args.link,
+            hub: args.hub,
+            on_estimate: args.on_estimate,
+            on_sonar: args.on_sonar,
+            timer,
+            status: None,
+            timebase: args.timebase,
+        })
+    }
+
+    async fn post_stop(&self, _: ActorRef<ProxyMsg>, state: &mut ProxyState) -> ActorResult {
+        state.timer.abort();
+        Ok(())
+    }
+
+    async fn handle(&self, _: ActorRef<ProxyMsg>, msg: ProxyMsg, state: &mut ProxyState) -> ActorResult {
+        match msg {
+            ProxyMsg::Init { stamp_ns, fix } => {
+                let _ = state.link.send(ToMember::Init { stamp_leader_ns: stamp_ns, fix });
+            }
+            ProxyMsg::Observe { stamp_ns, obs } => {
+                let _ = state.link.send(ToMember::Observe { stamp_leader_ns: stamp_ns, obs });
+            }
+            ProxyMsg::SonarRequest { id, bearing_rad } => {
+                let _ = state.link.send(ToMember::SonarRequest { id, bearing_rad });
+            }
+            ProxyMsg::PollLink => {
+                for m in state.link.poll() {
+                    match m.msg {
+                        ToLeader::SyncRequest { t1_ns } => {
+                            let t3_ns = state.link.now_ns();
+                            let _ =
+                                state.link.send(ToMember::SyncReply { t1_ns, t2_ns: m.arrived_ns, t3_ns });
+                        }
+                        ToLeader::Pose {
+                            stamp_ns,
+                            stamp_leader_ns,
+                            belief,
+                            dead_reckoning,
+                            fused,
+                            rejected,
+                            last_nis,
+                            clock_offset_ms,
+                            rtt_ms,
+                        } => {
+                            publish(
+                                &state.hub,
+                                TelemetryEvent::Pose(pose_event(
+                                    &state.id,
+                                    stamp_ns,
+                                    &belief,
+                                    dead_reckoning.as_ref(),
+                                )),
+                            );
+                            let now = state.timebase.now_ns();
+                            let status = RobotStatus {
+                                robot: state.id.clone(),
+                                initialized: true,
+                                last_fix_age_s: stamp_leader_ns.map(|t| (now - t) as f64 * 1e-9),
+                                fused,
+                                rejected: rejected.into_iter().collect(),
+                                last_nis,
+                                clock_offset_ms,
+                                link_rtt_ms: rtt_ms,
+                                blocked: false,
+                            };
+                            publish(&state.hub, TelemetryEvent::Status(status.clone()));
+                            state.status = Some(status);
+                            if let Some(stamp_leader_ns) = stamp_leader_ns {
+                                (state.on_estimate)(MemberEstimate {
+                                    id: state.id.clone(),
+                                    stamp_leader_ns,
+                                    belief,
+                                });
+                            }
+                        }
+                        ToLeader::SonarReply { id, range_m, stamp_leader_ns } => {
+                            (state.on_sonar)(state.id.clone(), id, range_m, stamp_leader_ns);
+                        }
+                    }
+                }
+            }
+            ProxyMsg::Status(reply) => {
+                let _ = reply.send(state.status.clone());
+            }
+        }
+        Ok(())
+    }
+}

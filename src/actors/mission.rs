@@ -1,0 +1,769 @@
+//! One mission: builds the simulated world and every actor of the fleet, runs the initialization
+//! phase (robots still: clock sync, the leader's landmark fix, member fixes) and the run phase,
+//! records estimates against ground truth, and at the end stops everything it started and reports.
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex, OnceLock};
+
+use ractor::{Actor, ActorCell, ActorProcessingErr, ActorRef};
+
+use super::blockage::{BlockageResolver, ResolverArgs, ResolverMsg};
+use super::detector::{DetectorActor, DetectorArgs, DetectorMsg};
+use super::fusion::{FusionActor, FusionArgs, FusionMsg, Phase};
+use super::member::{AgentArgs, AgentMsg, MemberAgent, MemberProxy, ProxyArgs, ProxyMsg};
+use super::robot::{RobotActor, RobotArgs, RobotMsg};
+use super::sensor::{SensorActor, SensorArgs, Sink};
+use super::supervisor::{DriverSpec, MissionState, SpawnFn, SupervisorMsg};
+use super::telemetry::HubMsg;
+use super::{ActorResult, EstimateBoard, Timebase};
+use crate::config::{Config, Role};
+use crate::drivers::clock::{Clock, ScaledClock};
+use crate::drivers::link::{sim_link, LinkParams};
+use crate::drivers::mock::PanicEvery;
+use crate::drivers::sim::drivers::SimHandle;
+use crate::drivers::sim::world::SimWorld;
+use crate::drivers::{CommandedPtz, DriverError, PanCommand, Source};
+use crate::eval::{score, HealthReport, ObservationCounts, Report, RobotReport, TrackSample};
+use crate::vision::detect::{ColorTarget, TargetId};
+
+/// A fault to inject into a driver (the failure drill).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FaultInjection {
+    /// Driver name, e.g. `leader/laser`.
+    pub driver: String,
+    pub panic_every_s: f64,
+}
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct MissionRequest {
+    /// The scenario, overrides (seed, duration) already applied.
+    pub config: Config,
+    /// Sim seconds per tokio second (under a paused tokio clock, any factor runs as fast as possible).
+    pub time_factor: f64,
+    pub faults: Vec<FaultInjection>,
+}
+
+pub struct MissionArgs {
+    pub id: u64,
+    pub request: MissionRequest,
+    pub supervisor: ActorRef<SupervisorMsg>,
+    pub hub: ActorRef<HubMsg>,
+}
+
+pub enum MissionMsg {
+    Begin,
+    EndInit,
+    Record,
+    Finish,
+    Stop,
+    Fail(String),
+}
+
+pub struct MissionActor;
+
+struct Children {
+    leader: ActorRef<RobotMsg>,
+    proxies: BTreeMap<String, ActorRef<ProxyMsg>>,
+    fusion: ActorRef<FusionMsg>,
+    resolver: ActorRef<ResolverMsg>,
+    agents: BTreeMap<String, ActorRef<AgentMsg>>,
+    cells: Vec<ActorCell>,
+}
+
+pub struct MissionRuntime {
+    id: u64,
+    config: Config,
+    faults: Vec<FaultInjection>,
+    supervisor: ActorRef<SupervisorMsg>,
+    hub: ActorRef<HubMsg>,
+    timebase: Timebase,
+    sim: Option<SimHandle>,
+    board: EstimateBoard,
+    children: Option<Children>,
+    tracks: BTreeMap<String, Vec<TrackSample>>,
+    init_end_ns: i64,
+    finished: bool,
+    timers: Vec<tokio::task::JoinHandle<()>>,
+}
+
+fn s_to_ns(s: f64) -> i64 {
+    (s * 1e9).round() as i64
+}
+
+impl MissionRuntime {
+    fn name(&self, what: &str) -> String {
+        format!("m{}/{what}", self.id)
+    }
+
+    async fn update(&self, state: MissionState, report: Option<Report>, error: Option<String>) {
+        let id = self.id;
+        if state.is_finished() {
+            let _ = self
+                .supervisor
+                .call(
+                    |ack| SupervisorMsg::MissionUpdate { id, state, report, error, ack: Some(ack) },
+                    Some(std::time::Duration::from_secs(10)),
+                )
+                .await;
+        } else {
+            let _ =
+                self.supervisor.cast(SupervisorMsg::MissionUpdate { id, state, report, error, ack: None });
+        }
+    }
+
+    /// Asks the supervisor to run a driver of robot `robot`, feeding `sink`.
+    async fn spawn_driver<T: Send + 'static>(
+        &self,
+        robot: &str,
+        kind: &str,
+        rate_hz: f64,
+        blocking: bool,
+        make: Arc<dyn Fn() -> Result<Box<dyn Source<T>>, DriverError> + Send + Sync>,
+        sink: Sink<T>,
+    ) -> Result<(), String> {
+        let name = format!("{robot}/{kind}");
+        let period_ns = s_to_ns(1.0 / rate_hz);
+        let sv = &self.config.supervision;
+        let stale_after_ns =
+            s_to_ns((sv.stale_periods * period_ns as f64 * 1e-9).max(sv.min_stale_ms * 1e-3));
+        let fault = self.faults.iter().find(|f| f.driver == name).map(|f| s_to_ns(f.panic_every_s));
+        let timebase = self.timebase.clone();
+        let hub = self.hub.clone();
+        let actor_name = self.name(&name);
+        let spawn_name = name.clone();
+        let spawn: SpawnFn = Arc::new(move |supervisor: ActorCell| {
+            let make = make.clone();
+            let sink = sink.clone();
+            let timebase = timebase.clone();
+            let hub = hub.clone();
+            let name = spawn_name.clone();
+            let actor_name = actor_name.clone();
+            Box::pin(async move {
+                let mut driver = make().map_err(|e| e.to_string())?;
+                if let Some(period_ns) = fault {
+                    let now = timebase.now_ns();
+                    let next_panic_ns = (now / period_ns + 1) * period_ns;
+                    driver = Box::new(PanicEvery {
+                        inner: driver,
+                        clock: timebase.clock.clone(),
+                        period_ns,
+                        next_panic_ns,
+                    });
+                }
+                let args = SensorArgs {
+                    name,
+                    driver,
+                    poll_every_ns: (period_ns / 2).max(1_000_000),
+                    stale_after_ns,
+                    timebase,
+                    sink,
+                    blocking,
+                    hub,
+                };
+                let (actor, _) =
+                    Actor::spawn_linked(Some(actor_name), SensorActor::<T>::default(), args, supervisor)
+                        .await
+                        .map_err(|e| e.to_string())?;
+                Ok(actor.get_cell())
+            })
+        });
+        let spec = DriverSpec {
+            mission: self.id,
+            name,
+            spawn,
+            policy: self.config.supervision.clone(),
+            timebase: self.timebase.clone(),
+        };
+        ractor::call!(self.supervisor, SupervisorMsg::SpawnDriver, spec).map_err(|e| e.to_string())?
+    }
+
+    async fn begin(&mut self, myself: &ActorRef<MissionMsg>) -> Result<(), ActorProcessingErr> {
+        let cfg = self.config.clone();
+        let mut world = SimWorld::new(&cfg)?;
+        self.init_end_ns = s_to_ns(cfg.mission.init_s);
+        world.hold_until(self.init_end_ns);
+        let frame = *world.frame();
+        let course = cfg.course.course();
+        let sim = SimHandle::new(world, self.timebase.clock.clone());
+        self.sim = Some(sim.clone());
+        let me = myself.get_cell();
+        let tb = self.timebase.clone();
+        let leader_cfg = cfg.leader().ok_or("scenario has no leader")?.clone();
+
+        let (leader, _) = Actor::spawn_linked(
+            Some(self.name("leader/robot")),
+            RobotActor,
+            RobotArgs {
+                id: leader_cfg.id.clone(),
+                params: leader_cfg.estimator_params(&cfg.filter),
+                hub: self.hub.clone(),
+                board: self.board.clone(),
+                timebase: tb.clone(),
+                publish_every_ns: 100_000_000,
+            },
+            me.clone(),
+        )
+        .await?;
+
+        // Proxies forward member estimates to the fusion actor and the resolver, spawned after them.
+        let fusion_cell: Arc<OnceLock<ActorRef<FusionMsg>>> = Arc::new(OnceLock::new());
+        let resolver_cell: Arc<OnceLock<ActorRef<ResolverMsg>>> = Arc::new(OnceLock::new());
+        let link_params = LinkParams::from_config(&cfg.link);
+        let mut proxies = BTreeMap::new();
+        let mut agent_links = BTreeMap::new();
+        for (i, m) in cfg.members().into_iter().enumerate() {
+            let (leader_end, member_end) =
+                sim_link(link_params, self.timebase.clock.clone(), cfg.scenario.seed ^ (0xA5A5 + i as u64));
+            let member_end =
+                member_end.with_local_clock(s_to_ns(m.sim.clock_offset_ms * 1e-3), m.sim.clock_drift_ppm);
+            agent_links.insert(m.id.clone(), member_end);
+            let (f, r) = (fusion_cell.clone(), resolver_cell.clone());
+            let r2 = resolver_cell.clone();
+            let (proxy, _) = Actor::spawn_linked(
+                Some(self.name(&format!("{}/proxy", m.id))),
+                MemberProxy,
+                ProxyArgs {
+                    id: m.id.clone(),
+                    link: Box::new(leader_end),
+                    hub: self.hub.clone(),
+                    on_estimate: Arc::new(move |e| {
+                        if let Some(f) = f.get() {
+                            let _ = f.cast(FusionMsg::MemberEstimate(e.clone()));
+                        }
+                        if let Some(r) = r.get() {
+                            let _ = r.cast(ResolverMsg::MemberEstimate(e));
+                        }
+                    }),
+                    on_sonar: Arc::new(move |from, id, range_m, stamp_ns| {
+                        if let Some(r) = r2.get() {
+                            let _ = r.cast(ResolverMsg::SonarReply { from, id, range_m, stamp_ns });
+                        }
+                    }),
+                    timebase: tb.clone(),
+                    poll_every_ns: 2_000_000,
+                },
+                me.clone(),
+            )
+            .await?;
+            proxies.insert(m.id.clone(), proxy);
+        }
+        let member_radii: BTreeMap<String, f64> =
+            cfg.members().iter().map(|m| (m.id.clone(), m.body_radius_m)).collect();
+        let sonar_sigma = cfg
+            .members()
+            .iter()
+            .filter_map(|m| m.sonar.as_ref())
+            .map(|s| s.range_sigma_fraction)
+            .fold(0.01, f64::max);
+        let laser = leader_cfg.laser.clone().ok_or("the leader has no laser")?;
+        let camera = leader_cfg.camera.clone().ok_or("the leader has no camera")?;
+        let ptz = leader_cfg.ptz.clone().ok_or("the leader has no PTZ")?;
+        let (resolver, _) = Actor::spawn_linked(
+            Some(self.name("blockage")),
+            BlockageResolver,
+            ResolverArgs {
+                leader: leader.clone(),
+                proxies: proxies.clone(),
+                members: member_radii.clone(),
+                hub: self.hub.clone(),
+                timebase: tb.clone(),
+                relay_after_ns: s_to_ns(cfg.mission.relay_after_s),
+                check_every_ns: 100_000_000,
+                sonar_sigma_fraction: sonar_sigma,
+                laser_sigma_m: laser.range_sigma_m,
+            },
+            me.clone(),
+        )
+        .await?;
+        let pan_command: PanCommand = Arc::new(Mutex::new(None));
+        let landmarks = cfg
+            .landmarks
+            .iter()
+            .map(|l| {
+                let p =
+                    frame.world_from_surveyed(&crate::model::pose::Pose2::new(l.x_m, l.y_m, 0.0)).position();
+                (l.id.clone(), (p, l.radius_m))
+            })
+            .collect();
+        let (fusion, _) = Actor::spawn_linked(
+            Some(self.name("fusion")),
+            FusionActor,
+            FusionArgs {
+                leader: leader.clone(),
+                proxies: proxies.clone(),
+                resolver: Some(resolver.clone()),
+                timebase: tb.clone(),
+                laser: laser.spec(),
+                laser_mount: laser.mount.pose(),
+                camera_mount: camera.mount.pose(),
+                camera_half_view_rad: camera.intrinsics.half_fov_rad(),
+                pan_limits: (ptz.min_pan_deg.to_radians(), ptz.max_pan_deg.to_radians()),
+                pan_command: pan_command.clone(),
+                landmarks,
+                frame_landmarks: cfg.world.frame_landmarks.clone(),
+                members: member_radii,
+                member_columns: cfg
+                    .members()
+                    .iter()
+                    .filter_map(|m| m.target.as_ref().map(|t| (m.id.clone(), t.column_radius_m)))
+                    .collect(),
+                fx_px: camera.intrinsics.fx_px,
+                planned_members: cfg
+                    .members()
+                    .iter()
+                    .map(|m| {
+                        let plan = m.start.map(|p| p.pose()).unwrap_or_else(|| {
+                            course.offset_pose(0.0, m.formation.ahead_m, m.formation.left_m)
+                        });
+                        (m.id.clone(), frame.world_from_surveyed(&plan).position())
+                    })
+                    .collect(),
+                max_fix_disagreement_rad: 3f64.to_radians(),
+                range_sigma_m: laser.range_sigma_m,
+                bearing_sigma_rad: (camera.bearing_sigma_deg.powi(2) + ptz.pan_sigma_deg.powi(2))
+                    .sqrt()
+                    .to_radians(),
+                gaze_every_ns: s_to_ns(1.0 / camera.rate_hz),
+            },
+            me.clone(),
+        )
+        .await?;
+        let _ = fusion_cell.set(fusion.clone());
+        let _ = resolver_cell.set(resolver.clone());
+
+        let mut agents = BTreeMap::new();
+        for m in cfg.members() {
+            let Some(link) = agent_links.remove(&m.id) else { continue };
+            let planned = frame.world_from_surveyed(
+                &m.start
+                    .map(|p| p.pose())
+                    .unwrap_or_else(|| course.offset_pose(0.0, m.formation.ahead_m, m.formation.left_m)),
+            );
+            let (agent, _) = Actor::spawn_linked(
+                Some(self.name(&format!("{}/agent", m.id))),
+                MemberAgent,
+                AgentArgs {
+                    id: m.id.clone(),
+                    params: m.estimator_params(&cfg.filter),
+                    link: Box::new(link),
+                    sync: cfg.clock_sync.clone(),
+                    sonar: m.sonar.as_ref().map(|s| s.spec(m.body_radius_m)),
+                    heading_prior: (planned.heading_rad, cfg.mission.member_heading_prior_deg.to_radians()),
+                    timebase: tb.clone(),
+                    board: Some(self.board.clone()),
+                    poll_every_ns: 2_000_000,
+                    report_every_ns: 100_000_000,
+                },
+                me.clone(),
+            )
+            .await?;
+            agents.insert(m.id.clone(), agent);
+        }
+
+        let targets: Vec<ColorTarget> = cfg
+            .landmarks
+            .iter()
+            .map(|l| ColorTarget { id: TargetId::Landmark(l.id.clone()), color_rgb: l.color_rgb })
+            .chain(cfg.members().iter().filter_map(|m| {
+                m.target
+                    .as_ref()
+                    .map(|t| ColorTarget { id: TargetId::Member(m.id.clone()), color_rgb: t.color_rgb })
+            }))
+            .collect();
+        let fusion_for_detector = fusion.clone();
+        let (detector, _) = Actor::spawn_linked(
+            Some(self.name("detector")),
+            DetectorActor,
+            DetectorArgs {
+                name: format!("{}/detector", leader_cfg.id),
+                intrinsics: camera.intrinsics,
+                mount_heading_rad: camera.mount.heading_deg.to_radians(),
+                targets,
+                sink: Arc::new(move |b| {
+                    let _ = fusion_for_detector.cast(FusionMsg::Detections(b));
+                }),
+                hub: self.hub.clone(),
+                timebase: tb.clone(),
+            },
+            me.clone(),
+        )
+        .await?;
+
+        // Drivers, supervised by the supervisor.
+        let lid = leader_cfg.id.clone();
+        let to = |a: &ActorRef<RobotMsg>,
+                  f: fn(Vec<crate::drivers::OdometerSample>) -> RobotMsg|
+         -> Sink<crate::drivers::OdometerSample> {
+            let a = a.clone();
+            Arc::new(move |v| {
+                let _ = a.cast(f(v));
+            })
+        };
+        {
+            let s = sim.clone();
+            let id = lid.clone();
+            self.spawn_driver(
+                &lid,
+                "odometer",
+                leader_cfg.odometer.rate_hz,
+                false,
+                Arc::new(move || Ok(Box::new(s.odometer(&id)?) as Box<dyn Source<_>>)),
+                to(&leader, RobotMsg::Odometer),
+            )
+            .await?;
+        }
+        {
+            let (s, id, a) = (sim.clone(), lid.clone(), leader.clone());
+            self.spawn_driver(
+                &lid,
+                "gyro",
+                leader_cfg.gyro.rate_hz,
+                false,
+                Arc::new(move || Ok(Box::new(s.gyro(&id)?) as Box<dyn Source<_>>)),
+                Arc::new(move |v| {
+                    let _ = a.cast(RobotMsg::Gyro(v));
+                }),
+            )
+            .await?;
+        }
+        {
+            let (s, id, f) = (sim.clone(), lid.clone(), fusion.clone());
+            self.spawn_driver(
+                &lid,
+                "laser",
+                laser.rate_hz,
+                false,
+                Arc::new(move || Ok(Box::new(s.laser(&id)?) as Box<dyn Source<_>>)),
+                Arc::new(move |v| {
+                    let _ = f.cast(FusionMsg::Laser(v));
+                }),
+            )
+            .await?;
+        }
+        {
+            let (s, id, d) = (sim.clone(), lid.clone(), detector.clone());
+            self.spawn_driver(
+                &lid,
+                "camera",
+                camera.rate_hz,
+                true,
+                Arc::new(move || Ok(Box::new(s.camera(&id)?) as Box<dyn Source<_>>)),
+                Arc::new(move |v| {
+                    let _ = d.cast(DetectorMsg::Frames(v));
+                }),
+            )
+            .await?;
+        }
+        {
+            let (s, id, d, cmd) = (sim.clone(), lid.clone(), detector.clone(), pan_command.clone());
+            self.spawn_driver(
+                &lid,
+                "ptz",
+                ptz.rate_hz,
+                false,
+                Arc::new(move || {
+                    Ok(Box::new(CommandedPtz { inner: Box::new(s.ptz(&id)?), command: cmd.clone() })
+                        as Box<dyn Source<_>>)
+                }),
+                Arc::new(move |v| {
+                    let _ = d.cast(DetectorMsg::Pan(v));
+                }),
+            )
+            .await?;
+        }
+        for m in cfg.members() {
+            let Some(agent) = agents.get(&m.id).cloned() else { continue };
+            {
+                let (s, id, a) = (sim.clone(), m.id.clone(), agent.clone());
+                self.spawn_driver(
+                    &m.id,
+                    "odometer",
+                    m.odometer.rate_hz,
+                    false,
+                    Arc::new(move || Ok(Box::new(s.odometer(&id)?) as Box<dyn Source<_>>)),
+                    Arc::new(move |v| {
+                        let _ = a.cast(AgentMsg::Odometer(v));
+                    }),
+                )
+                .await?;
+            }
+            {
+                let (s, id, a) = (sim.clone(), m.id.clone(), agent.clone());
+                self.spawn_driver(
+                    &m.id,
+                    "gyro",
+                    m.gyro.rate_hz,
+                    false,
+                    Arc::new(move || Ok(Box::new(s.gyro(&id)?) as Box<dyn Source<_>>)),
+                    Arc::new(move |v| {
+                        let _ = a.cast(AgentMsg::Gyro(v));
+                    }),
+                )
+                .await?;
+            }
+            if let Some(sonar) = &m.sonar {
+                let (s, id, a) = (sim.clone(), m.id.clone(), agent.clone());
+                self.spawn_driver(
+                    &m.id,
+                    "sonar",
+                    sonar.rate_hz,
+                    false,
+                    Arc::new(move || Ok(Box::new(s.sonar(&id)?) as Box<dyn Source<_>>)),
+                    Arc::new(move |v| {
+                        let _ = a.cast(AgentMsg::Sonar(v));
+                    }),
+                )
+                .await?;
+            }
+        }
+
+        let mut cells = vec![leader.get_cell(), fusion.get_cell(), resolver.get_cell(), detector.get_cell()];
+        cells.extend(proxies.values().map(|p| p.get_cell()));
+        cells.extend(agents.values().map(|a| a.get_cell()));
+        self.children = Some(Children { leader, proxies, fusion, resolver, agents, cells });
+
+        self.timers.push(
+            myself
+                .send_interval(tb.real(s_to_ns(cfg.mission.record_period_ms * 1e-3)), || MissionMsg::Record),
+        );
+        myself.send_after(tb.real(self.init_end_ns), || MissionMsg::EndInit);
+        self.update(MissionState::Initializing, None, None).await;
+        Ok(())
+    }
+
+    /// Robots without a pose yet (the leader: no landmark fix; a member: no pose report).
+    async fn uninitialized(&self) -> Vec<String> {
+        let Some(c) = &self.children else { return Vec::new() };
+        let mut missing = Vec::new();
+        if !matches!(ractor::call!(c.leader, RobotMsg::Current), Ok(Some(_))) {
+            missing.extend(self.config.leader().map(|l| l.id.clone()));
+        }
+        for (id, p) in &c.proxies {
+            if !matches!(ractor::call!(p, ProxyMsg::Status), Ok(Some(_))) {
+                missing.push(id.clone());
+            }
+        }
+        missing
+    }
+
+    /// Samples every robot's estimate against the truth at the estimate's own time.
+    fn record(&mut self) {
+        let Some(sim) = &self.sim else { return };
+        let board = self.board.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        let world = sim.lock();
+        for (i, r) in world.robots().iter().enumerate() {
+            let Some(entry) = board.get(&r.id) else { continue };
+            let t_ns = r.clock_to_sim_ns(entry.stamp_ns);
+            let track = self.tracks.entry(r.id.clone()).or_default();
+            if track.last().is_some_and(|s| s.t_ns >= t_ns) {
+                continue;
+            }
+            let Some(truth) = world.truth_at(i, t_ns) else { continue };
+            track.push(TrackSample {
+                t_ns,
+                path_m: world.path_length_m(i),
+                truth,
+                ar: entry.ar,
+                br: entry.br,
+            });
+        }
+    }
+
+    async fn finish(&mut self, failure: Option<String>) {
+        if self.finished {
+            return;
+        }
+        self.finished = true;
+        self.timers.iter().for_each(|t| t.abort());
+        self.update(MissionState::Stopping, None, None).await;
+        let report = self.report().await;
+        let _ = ractor::call!(self.supervisor, SupervisorMsg::StopDrivers, self.id);
+        if let Some(children) = self.children.take() {
+            for cell in children.cells {
+                let _ = cell
+                    .stop_and_wait(Some("mission finished".into()), Some(std::time::Duration::from_secs(5)))
+                    .await;
+            }
+        }
+        let state = if failure.is_some() { MissionState::Failed } else { MissionState::Done };
+        self.update(state, report, failure).await;
+    }
+
+    /// Writes every track as CSV (t, path, truth, AR, BR, σ) for plots and debugging, when
+    /// `FLEETLOC_TRACKS_CSV` names a file.
+    fn dump_tracks(&self) {
+        let Ok(path) = std::env::var("FLEETLOC_TRACKS_CSV") else { return };
+        let mut out = String::from("robot,t_s,path_m,x,y,th,ar_x,ar_y,ar_th,br_x,br_y,br_th,sx,sy,sth\n");
+        for (id, track) in &self.tracks {
+            for s in track {
+                let br = s.br.map_or([f64::NAN; 3], |b| [b.mean.x, b.mean.y, b.mean.z]);
+                out.push_str(&format!(
+                    "{id},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5}\n",
+                    s.t_ns as f64 * 1e-9, s.path_m, s.truth.x_m, s.truth.y_m, s.truth.heading_rad,
+                    s.ar.mean.x, s.ar.mean.y, s.ar.mean.z, br[0], br[1], br[2],
+                    s.ar.cov[(0, 0)].sqrt(), s.ar.cov[(1, 1)].sqrt(), s.ar.cov[(2, 2)].sqrt()
+                ));
+            }
+        }
+        if let Err(e) = std::fs::write(&path, out) {
+            tracing::warn!(%path, %e, "could not write the tracks");
+        }
+    }
+
+    async fn report(&mut self) -> Option<Report> {
+        self.dump_tracks();
+        let children = self.children.as_ref()?;
+        let mut counters = BTreeMap::new();
+        if let Ok(c) = ractor::call!(children.leader, RobotMsg::Counters) {
+            counters.insert(self.config.leader()?.id.clone(), c);
+        }
+        for (id, a) in &children.agents {
+            if let Ok(c) = ractor::call!(a, AgentMsg::Counters) {
+                counters.insert(id.clone(), c);
+            }
+        }
+        let (blocked, relayed) =
+            ractor::call!(children.resolver, ResolverMsg::BlockedSeconds).unwrap_or_default();
+        let fusion = ractor::call!(children.fusion, FusionMsg::Stats).unwrap_or_default();
+        let snapshot = ractor::call!(self.hub, HubMsg::Snapshot).unwrap_or_default();
+        let mut robots: Vec<RobotReport> = Vec::new();
+        for r in &self.config.robots {
+            let track = self.tracks.get(&r.id).map(Vec::as_slice).unwrap_or(&[]);
+            let (ar, br, trend) = score(track, 0.15, self.init_end_ns);
+            let init_error_m =
+                track.iter().find(|s| s.t_ns >= self.init_end_ns).map(|s| s.ar.pose().distance_to(&s.truth));
+            let c = counters.get(&r.id);
+            robots.push(RobotReport {
+                id: r.id.clone(),
+                role: match r.role {
+                    Role::Leader => "leader".into(),
+                    Role::Member => "member".into(),
+                },
+                init_error_m,
+                path_length_m: track.last().map_or(0.0, |s| s.path_m),
+                ar,
+                br,
+                observations: ObservationCounts {
+                    fused: c.map_or(0, |c| c.fused),
+                    rejected: c
+                        .map(|c| c.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect())
+                        .unwrap_or_default(),
+                },
+                blocked_s: blocked.get(&r.id).copied().unwrap_or(0.0),
+                ar_error_trend_m_per_m: trend,
+            });
+        }
+        robots.sort_by(|a, b| a.id.cmp(&b.id));
+        let restarts = snapshot
+            .health
+            .iter()
+            .filter(|(_, h)| h.restarts > 0)
+            .map(|(k, h)| (k.clone(), h.restarts))
+            .collect();
+        Some(Report {
+            scenario: self.config.scenario.name.clone(),
+            seed: self.config.scenario.seed,
+            duration_s: self.config.scenario.duration_s,
+            robots,
+            health: HealthReport { restarts },
+            relayed_ranges: relayed,
+            fusion_rejected: fusion.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect(),
+        })
+    }
+}
+
+impl Actor for MissionActor {
+    type Msg = MissionMsg;
+    type State = MissionRuntime;
+    type Arguments = MissionArgs;
+
+    async fn pre_start(
+        &self,
+        myself: ActorRef<MissionMsg>,
+        args: MissionArgs,
+    ) -> Result<MissionRuntime, ActorProcessingErr> {
+        let clock: Arc<dyn Clock> = Arc::new(ScaledClock::new(args.request.time_factor));
+        // Everything else happens in `Begin`, after the supervisor has finished spawning us (it
+        // cannot answer our driver requests while it waits for this function).
+        myself.cast(MissionMsg::Begin)?;
+        Ok(MissionRuntime {
+            id: args.id,
+            config: args.request.config,
+            faults: args.request.faults,
+            supervisor: args.supervisor,
+            hub: args.hub,
+            timebase: Timebase { clock, factor: args.request.time_factor },
+            sim: None,
+            board: Arc::new(Mutex::new(BTreeMap::new())),
+            children: None,
+            tracks: BTreeMap::new(),
+            init_end_ns: 0,
+            finished: false,
+            timers: Vec::new(),
+        })
+    }
+
+    async fn post_stop(&self, _: ActorRef<MissionMsg>, state: &mut MissionRuntime) -> ActorResult {
+        state.timers.iter().for_each(|t| t.abort());
+        if let Some(children) = state.children.take() {
+            for cell in children.cells {
+                cell.stop(Some("mission stopped".into()));
+            }
+        }
+        Ok(())
+    }
+
+    async fn handle(
+        &self,
+        myself: ActorRef<MissionMsg>,
+        msg: MissionMsg,
+        state: &mut MissionRuntime,
+    ) -> ActorResult {
+        match msg {
+            MissionMsg::Begin => {
+                if let Err(e) = state.begin(&myself).await {
+                    let message = format!("mission could not start: {e}");
+                    state.finish(Some(message)).await;
+                    myself.stop(None);
+                }
+            }
+            MissionMsg::EndInit => {
+                // The run starts once the leader and every member have a pose; the robots wait
+                // (up to three initialization periods) for the ones still missing.
+                let missing = state.uninitialized().await;
+                let waited_ns = state.init_end_ns - s_to_ns(state.config.mission.init_s);
+                if !missing.is_empty() && waited_ns < 2 * s_to_ns(state.config.mission.init_s) {
+                    tracing::info!(?missing, "initialization not complete; robots wait another second");
+                    state.init_end_ns += 1_000_000_000;
+                    if let Some(sim) = &state.sim {
+                        sim.lock().hold_until(state.init_end_ns);
+                    }
+                    myself.send_after(state.timebase.real(1_000_000_000), || MissionMsg::EndInit);
+                    return Ok(());
+                }
+                if !missing.is_empty() {
+                    tracing::warn!(?missing, "starting without these robots localized");
+                }
+                if let Some(c) = &state.children {
+                    let _ = c.fusion.cast(FusionMsg::SetPhase(Phase::Run));
+                }
+                let finish_ns = state.init_end_ns + s_to_ns(state.config.scenario.duration_s);
+                let delay = state.timebase.real(finish_ns - state.timebase.now_ns());
+                myself.send_after(delay, || MissionMsg::Finish);
+                state.update(MissionState::Running, None, None).await;
+            }
+            MissionMsg::Record => state.record(),
+            MissionMsg::Finish | MissionMsg::Stop => {
+                state.finish(None).await;
+                myself.stop(None);
+            }
+            MissionMsg::Fail(reason) => {
+                tracing::error!(mission = state.id, %reason, "mission failed");
+                state.finish(Some(reason)).await;
+                myself.stop(None);
+            }
+        }
+        Ok(())
+    }
+}

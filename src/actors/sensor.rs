@@ -1,0 +1,198 @@
+//! One actor per driver: polls it on an interval, hands the samples to their consumer, and fails
+//! (so that the supervisor restarts it) when the driver errors, panics, or stops producing
+//! samples for longer than its staleness limit. Drivers that do heavy work (the camera renders or
+//! decodes frames) are polled on tokio's blocking pool and come back as a message.
+
+use std::sync::Arc;
+
+use ractor::{Actor, ActorProcessingErr, ActorRef};
+
+use super::telemetry::{publish, HealthEvent, HealthKind, HubMsg, TelemetryEvent};
+use super::{ActorResult, Timebase};
+use crate::drivers::{DriverError, Source};
+
+/// Where a sensor's samples go.
+pub type Sink<T> = Arc<dyn Fn(Vec<T>) + Send + Sync>;
+
+/// Why a sensor actor gave up (reported to the supervisor as the failure).
+#[derive(Debug, thiserror::Error)]
+pub enum SensorFailure {
+    #[error("{name}: driver error: {source}")]
+    Driver {
+        name: String,
+        #[source]
+        source: DriverError,
+    },
+    #[error("{name}: no samples for {silent_s:.2} s (limit {limit_s:.2} s)")]
+    Stale { name: String, silent_s: f64, limit_s: f64 },
+    #[error("{name}: the driver panicked on the blocking pool")]
+    Panicked { name: String },
+}
+
+pub struct SensorArgs<T> {
+    /// e.g. `leader/odometer`.
+    pub name: String,
+    pub driver: Box<dyn Source<T>>,
+    pub poll_every_ns: i64,
+    pub stale_after_ns: i64,
+    pub timebase: Timebase,
+    pub sink: Sink<T>,
+    /// Poll on the blocking pool (for drivers whose poll does heavy work).
+    pub blocking: bool,
+    pub hub: ActorRef<HubMsg>,
+}
+
+pub enum SensorMsg<T> {
+    Tick,
+    PollDone(Box<dyn Source<T>>, Result<Vec<T>, DriverError>),
+    PollPanicked,
+    HealthTick,
+}
+
+pub struct SensorActor<T>(std::marker::PhantomData<fn() -> T>);
+
+impl<T> Default for SensorActor<T> {
+    fn default() -> Self {
+        Self(std::marker::PhantomData)
+    }
+}
+
+pub struct SensorState<T> {
+    args: SensorArgsNoDriver<T>,
+    driver: Option<Box<dyn Source<T>>>,
+    last_sample_ns: i64,
+    samples_since_report: u64,
+    last_report_ns: i64,
+    timers: Vec<tokio::task::JoinHandle<()>>,
+}
+
+struct SensorArgsNoDriver<T> {
+    name: String,
+    stale_after_ns: i64,
+    timebase: Timebase,
+    sink: Sink<T>,
+    blocking: bool,
+    hub: ActorRef<HubMsg>,
+}
+
+impl<T: Send + 'static> SensorState<T> {
+    fn deliver(&mut self, samples: Vec<T>) {
+        if !samples.is_empty() {
+            self.last_sample_ns = self.args.timebase.now_ns();
+            self.samples_since_report += samples.len() as u64;
+            (self.args.sink)(samples);
+        }
+    }
+
+    fn check_stale(&self) -> Result<(), SensorFailure> {
+        let silent = self.args.timebase.now_ns() - self.last_sample_ns;
+        if silent > self.args.stale_after_ns {
+            return Err(SensorFailure::Stale {
+                name: self.args.name.clone(),
+                silent_s: silent as f64 * 1e-9,
+                limit_s: self.args.stale_after_ns as f64 * 1e-9,
+            });
+        }
+        Ok(())
+    }
+}
+
+impl<T: Send + 'static> Actor for SensorActor<T> {
+    type Msg = SensorMsg<T>;
+    type State = SensorState<T>;
+    type Arguments = SensorArgs<T>;
+
+    async fn pre_start(
+        &self,
+        myself: ActorRef<Self::Msg>,
+        args: SensorArgs<T>,
+    ) -> Result<Self::State, ActorProcessingErr> {
+        let tb = args.timebase.clone();
+        let timers = vec![
+            myself.send_interval(tb.real(args.poll_every_ns), || SensorMsg::Tick),
+            myself.send_interval(tb.real(1_000_000_000), || SensorMsg::HealthTick),
+        ];
+        let now = tb.now_ns();
+        Ok(SensorState {
+            args: SensorArgsNoDriver {
+                name: args.name,
+                stale_after_ns: args.stale_after_ns,
+                timebase: args.timebase,
+                sink: args.sink,
+                blocking: args.blocking,
+                hub: args.hub,
+            },
+            driver: Some(args.driver),
+            last_sample_ns: now,
+            samples_since_report: 0,
+            last_report_ns: now,
+            timers,
+        })
+    }
+
+    async fn post_stop(&self, _: ActorRef<Self::Msg>, state: &mut Self::State) -> ActorResult {
+        state.timers.iter().for_each(|t| t.abort());
+        Ok(())
+    }
+
+    async fn handle(
+        &self,
+        myself: ActorRef<Self::Msg>,
+        msg: Self::Msg,
+        state: &mut Self::State,
+    ) -> ActorResult {
+        match msg {
+            SensorMsg::Tick => {
+                state.check_stale()?;
+                // While a blocking poll is out, the driver is away: skip this tick.
+                let Some(mut driver) = state.driver.take() else { return Ok(()) };
+                if state.args.blocking {
+                    let me = myself.clone();
+                    tokio::task::spawn_blocking(move || {
+                        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| driver.poll()));
+                        match result {
+                            Ok(r) => {
+                                let _ = me.cast(SensorMsg::PollDone(driver, r));
+                            }
+                            Err(_) => {
+                                let _ = me.cast(SensorMsg::PollPanicked);
+                            }
+                        }
+                    });
+                } else {
+                    let result = driver.poll();
+                    state.driver = Some(driver);
+                    let samples = result
+                        .map_err(|source| SensorFailure::Driver { name: state.args.name.clone(), source })?;
+                    state.deliver(samples);
+                }
+            }
+            SensorMsg::PollDone(driver, result) => {
+                state.driver = Some(driver);
+                let samples = result
+                    .map_err(|source| SensorFailure::Driver { name: state.args.name.clone(), source })?;
+                state.deliver(samples);
+            }
+            SensorMsg::PollPanicked => {
+                return Err(SensorFailure::Panicked { name: state.args.name.clone() }.into())
+            }
+            SensorMsg::HealthTick => {
+                let now = state.args.timebase.now_ns();
+                let span_s = ((now - state.last_report_ns) as f64 * 1e-9).max(1e-9);
+                publish(
+                    &state.args.hub,
+                    TelemetryEvent::Health(HealthEvent {
+                        source: state.args.name.clone(),
+                        kind: HealthKind::Sample,
+                        message: String::new(),
+                        rate_hz: Some(state.samples_since_report as f64 / span_s),
+                        last_sample_age_s: Some((now - state.last_sample_ns) as f64 * 1e-9),
+                    }),
+                );
+                state.samples_since_report = 0;
+                state.last_report_ns = now;
+            }
+        }
+        Ok(())
+    }
+}

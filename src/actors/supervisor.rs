@@ -1,0 +1,406 @@
+//! The supervisor: owns the telemetry hub and the missions, and is the parent of every driver
+//! actor so that it sees their failures.
+//!
+//! Restart policy (from `[supervision]`): a driver actor that fails — its driver returned an
+//! error, panicked, or went silent past its staleness limit — is restarted after a backoff that
+//! starts at `initial_backoff_ms` and doubles with each restart inside the last `window_s`, capped
+//! at `max_backoff_ms`. A driver that needs more than `max_restarts` restarts inside the window has
+//! spent its budget: the supervisor escalates as `on_exhausted` says (fail the mission, or leave
+//! the driver down and go on). Every failure, restart and escalation is a health event.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::future::Future;
+use std::pin::Pin;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+use ractor::{Actor, ActorCell, ActorProcessingErr, ActorRef, RpcReplyPort, SupervisionEvent};
+use serde::Serialize;
+
+use super::mission::{MissionActor, MissionArgs, MissionMsg, MissionRequest};
+use super::telemetry::{health, publish, HealthKind, HubMsg, MissionEvent, TelemetryEvent, TelemetryHub};
+use super::{ActorResult, Timebase};
+use crate::config::{Escalation, SupervisionConfig};
+use crate::eval::Report;
+
+/// Spawns a driver actor linked to the given supervisor cell.
+pub type SpawnFn =
+    Arc<dyn Fn(ActorCell) -> Pin<Box<dyn Future<Output = Result<ActorCell, String>> + Send>> + Send + Sync>;
+
+/// A driver the supervisor keeps running for a mission.
+#[derive(Clone)]
+pub struct DriverSpec {
+    pub mission: u64,
+    pub name: String,
+    pub spawn: SpawnFn,
+    pub policy: SupervisionConfig,
+    pub timebase: Timebase,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MissionState {
+    Pending,
+    Initializing,
+    Running,
+    Stopping,
+    Done,
+    Failed,
+}
+
+impl MissionState {
+    pub fn is_finished(self) -> bool {
+        matches!(self, MissionState::Done | MissionState::Failed)
+    }
+}
+
+/// What the supervisor knows of a mission.
+#[derive(Debug, Clone, Serialize)]
+pub struct MissionRecord {
+    pub id: u64,
+    pub scenario: String,
+    pub seed: u64,
+    pub duration_s: f64,
+    pub state: MissionState,
+    pub error: Option<String>,
+    pub report: Option<Report>,
+    #[serde(skip)]
+    pub actor: Option<ActorRef<MissionMsg>>,
+}
+
+pub enum SupervisorMsg {
+    StartMission(MissionRequest, RpcReplyPort<Result<u64, String>>),
+    StopMission(u64, RpcReplyPort<Result<(), String>>),
+    Missions(RpcReplyPort<Vec<MissionRecord>>),
+    Mission(u64, RpcReplyPort<Option<MissionRecord>>),
+    /// From a mission: its state changed. The final one is a call, answered once recorded, so
+    /// that it is in before the mission actor's termination is seen.
+    MissionUpdate {
+        id: u64,
+        state: MissionState,
+        report: Option<Report>,
+        error: Option<String>,
+        ack: Option<RpcReplyPort<()>>,
+    },
+    SpawnDriver(DriverSpec, RpcReplyPort<Result<(), String>>),
+    StopDrivers(u64, RpcReplyPort<()>),
+    Respawn(u64),
+    Hub(RpcReplyPort<ActorRef<HubMsg>>),
+}
+
+struct DriverSlot {
+    spec: DriverSpec,
+    cell: Option<ActorCell>,
+    restarts: VecDeque<i64>,
+    total_restarts: u64,
+    stopping: bool,
+}
+
+pub struct Supervisor;
+
+pub struct SupervisorState {
+    hub: ActorRef<HubMsg>,
+    drivers: BTreeMap<u64, DriverSlot>,
+    next_slot: u64,
+    missions: BTreeMap<u64, MissionRecord>,
+}
+
+/// Mission ids are unique in the process (actor names contain them).
+static NEXT_MISSION: AtomicU64 = AtomicU64::new(1);
+
+impl SupervisorState {
+    fn slot_of(&self, cell: &ActorCell) -> Option<u64> {
+        self.drivers
+            .iter()
+            .find(|(_, s)| s.cell.as_ref().is_some_and(|c| c.get_id() == cell.get_id()))
+            .map(|(k, _)| *k)
+    }
+
+    fn mission_of(&self, cell: &ActorCell) -> Option<u64> {
+        self.missions
+            .iter()
+            .find(|(_, m)| m.actor.as_ref().is_some_and(|a| a.get_id() == cell.get_id()))
+            .map(|(k, _)| *k)
+    }
+
+    async fn stop_drivers(&mut self, mission: u64) {
+        let ids: Vec<u64> =
+            self.drivers.iter().filter(|(_, s)| s.spec.mission == mission).map(|(k, _)| *k).collect();
+        for id in ids {
+            if let Some(mut slot) = self.drivers.remove(&id) {
+                slot.stopping = true;
+                if let Some(cell) = slot.cell.take() {
+                    let _ = cell
+                        .stop_and_wait(
+                            Some("mission stopped".into()),
+                            Some(std::time::Duration::from_secs(5)),
+                        )
+                        .await;
+                }
+            }
+        }
+    }
+}
+
+impl Supervisor {
+    /// Starts a supervisor with its telemetry hub.
+    pub async fn start() -> Result<ActorRef<SupervisorMsg>, ractor::SpawnErr> {
+        let (sup, _) = Actor::spawn(None, Supervisor, ()).await?;
+        Ok(sup)
+    }
+}
+
+impl Actor for Supervisor {
+    type Msg = SupervisorMsg;
+    type State = SupervisorState;
+    type Arguments = ();
+
+    async fn pre_start(
+        &self,
+        myself: ActorRef<SupervisorMsg>,
+        _: (),
+    ) -> Result<SupervisorState, ActorProcessingErr> {
+        let (hub, _) = Actor::spawn_linked(None, TelemetryHub, (), myself.get_cell()).await?;
+        Ok(SupervisorState { hub, drivers: BTreeMap::new(), next_slot: 1, missions: BTreeMap::new() })
+    }
+
+    async fn post_stop(&self, _: ActorRef<SupervisorMsg>, state: &mut SupervisorState) -> ActorResult {
+        let missions: Vec<u64> = state.missions.keys().copied().collect();
+        for m in missions {
+            if let Some(a) = state.missions.get(&m).and_then(|r| r.actor.clone()) {
+                a.stop(Some("supervisor stopping".into()));
+            }
+            state.stop_drivers(m).await;
+        }
+        Ok(())
+    }
+
+    async fn handle(
+        &self,
+        myself: ActorRef<SupervisorMsg>,
+        msg: SupervisorMsg,
+        state: &mut SupervisorState,
+    ) -> ActorResult {
+        match msg {
+            SupervisorMsg::StartMission(request, reply) => {
+                if let Some(running) = state.missions.values().find(|m| !m.state.is_finished()) {
+                    let _ = reply.send(Err(format!("mission {} is still {:?}", running.id, running.state)));
+                    return Ok(());
+                }
+                let id = NEXT_MISSION.fetch_add(1, Ordering::SeqCst);
+                let record = MissionRecord {
+                    id,
+                    scenario: request.config.scenario.name.clone(),
+                    seed: request.config.scenario.seed,
+                    duration_s: request.config.scenario.duration_s,
+                    state: MissionState::Pending,
+                    error: None,
+                    report: None,
+                    actor: None,
+                };
+                let args = MissionArgs { id, request, supervisor: myself.clone(), hub: state.hub.clone() };
+                let _ = state.hub.cast(HubMsg::Clear);
+                match Actor::spawn_linked(
+                    Some(format!("m{id}/mission")),
+                    MissionActor,
+                    args,
+                    myself.get_cell(),
+                )
+                .await
+                {
+                    Ok((actor, _)) => {
+                        state.missions.insert(id, MissionRecord { actor: Some(actor), ..record });
+                        let _ = reply.send(Ok(id));
+                    }
+                    Err(e) => {
+                        let _ = reply.send(Err(format!("mission could not start: {e}")));
+                    }
+                }
+            }
+            SupervisorMsg::StopMission(id, reply) => {
+                let result = match state.missions.get(&id) {
+                    None => Err(format!("no mission {id}")),
+                    Some(m) if m.state.is_finished() => Ok(()),
+                    Some(m) => {
+                        if let Some(a) = &m.actor {
+                            let _ = a.cast(MissionMsg::Stop);
+                        }
+                        Ok(())
+                    }
+                };
+                let _ = reply.send(result);
+            }
+            SupervisorMsg::Missions(reply) => {
+                let _ = reply.send(state.missions.values().cloned().collect());
+            }
+            SupervisorMsg::Mission(id, reply) => {
+                let _ = reply.send(state.missions.get(&id).cloned());
+            }
+            SupervisorMsg::MissionUpdate { id, state: new_state, report, error, ack } => {
+                if let Some(m) = state.missions.get_mut(&id) {
+                    m.state = new_state;
+                    if report.is_some() {
+                        m.report = report;
+                    }
+                    if error.is_some() {
+                        m.error = error.clone();
+                    }
+                    publish(
+                        &state.hub,
+                        TelemetryEvent::Mission(MissionEvent {
+                            mission_id: id,
+                            state: format!("{new_state:?}").to_lowercase(),
+                            message: error.unwrap_or_default(),
+                        }),
+                    );
+                }
+                if new_state.is_finished() {
+                    state.stop_drivers(id).await;
+                }
+                if let Some(ack) = ack {
+                    let _ = ack.send(());
+                }
+            }
+            SupervisorMsg::SpawnDriver(spec, reply) => {
+                let result = (spec.spawn)(myself.get_cell()).await;
+                match result {
+                    Ok(cell) => {
+                        let slot = state.next_slot;
+                        state.next_slot += 1;
+                        state.drivers.insert(
+                            slot,
+                            DriverSlot {
+                                spec,
+                                cell: Some(cell),
+                                restarts: VecDeque::new(),
+                                total_restarts: 0,
+                                stopping: false,
+                            },
+                        );
+                        let _ = reply.send(Ok(()));
+                    }
+                    Err(e) => {
+                        let _ = reply.send(Err(e));
+                    }
+                }
+            }
+            SupervisorMsg::StopDrivers(mission, reply) => {
+                state.stop_drivers(mission).await;
+                let _ = reply.send(());
+            }
+            SupervisorMsg::Respawn(slot_id) => {
+                let Some(slot) = state.drivers.get_mut(&slot_id) else { return Ok(()) };
+                if slot.stopping || slot.cell.is_some() {
+                    return Ok(());
+                }
+                match (slot.spec.spawn)(myself.get_cell()).await {
+                    Ok(cell) => {
+                        slot.cell = Some(cell);
+                        slot.total_restarts += 1;
+                        health(
+                            &state.hub,
+                            &slot.spec.name,
+                            HealthKind::Restarted,
+                            format!("restart {}", slot.total_restarts),
+                        );
+                    }
+                    Err(e) => {
+                        health(
+                            &state.hub,
+                            &slot.spec.name,
+                            HealthKind::Failed,
+                            format!("restart failed: {e}"),
+                        );
+                        schedule_restart(&myself, state, slot_id);
+                    }
+                }
+            }
+            SupervisorMsg::Hub(reply) => {
+                let _ = reply.send(state.hub.clone());
+            }
+        }
+        Ok(())
+    }
+
+    async fn handle_supervisor_evt(
+        &self,
+        myself: ActorRef<SupervisorMsg>,
+        event: SupervisionEvent,
+        state: &mut SupervisorState,
+    ) -> ActorResult {
+        match event {
+            SupervisionEvent::ActorFailed(cell, err) => {
+                if let Some(slot_id) = state.slot_of(&cell) {
+                    if let Some(slot) = state.drivers.get_mut(&slot_id) {
+                        slot.cell = None;
+                        tracing::warn!(driver = %slot.spec.name, %err, "driver failed");
+                        health(&state.hub, &slot.spec.name, HealthKind::Failed, err.to_string());
+                    }
+                    schedule_restart(&myself, state, slot_id);
+                } else if let Some(id) = state.mission_of(&cell) {
+                    tracing::error!(mission = id, %err, "mission failed");
+                    if let Some(m) = state.missions.get_mut(&id) {
+                        m.state = MissionState::Failed;
+                        m.error = Some(err.to_string());
+                    }
+                    state.stop_drivers(id).await;
+                }
+            }
+            SupervisionEvent::ActorTerminated(cell, _, _) => {
+                if let Some(id) = state.mission_of(&cell) {
+                    if let Some(m) = state.missions.get_mut(&id) {
+                        if !m.state.is_finished() {
+                            m.state = MissionState::Failed;
+                            m.error.get_or_insert_with(|| "mission stopped before finishing".into());
+                        }
+                        m.actor = None;
+                    }
+                    state.stop_drivers(id).await;
+                } else if let Some(slot_id) = state.slot_of(&cell) {
+                    // A driver actor that stopped by itself without failing: treat it as failed.
+                    if let Some(slot) = state.drivers.get_mut(&slot_id) {
+                        slot.cell = None;
+                        health(&state.hub, &slot.spec.name, HealthKind::Failed, "stopped unexpectedly");
+                    }
+                    schedule_restart(&myself, state, slot_id);
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+/// Applies the restart policy to a failed driver: schedule its restart, or escalate.
+fn schedule_restart(myself: &ActorRef<SupervisorMsg>, state: &mut SupervisorState, slot_id: u64) {
+    let Some(slot) = state.drivers.get_mut(&slot_id) else { return };
+    let p = &slot.spec.policy;
+    let now = slot.spec.timebase.now_ns();
+    let window_ns = (p.window_s * 1e9) as i64;
+    while slot.restarts.front().is_some_and(|t| now - t > window_ns) {
+        slot.restarts.pop_front();
+    }
+    if slot.restarts.len() as u32 >= p.max_restarts {
+        let name = slot.spec.name.clone();
+        let mission = slot.spec.mission;
+        let escalation = p.on_exhausted;
+        slot.stopping = true;
+        tracing::error!(driver = %name, "restart budget spent");
+        health(
+            &state.hub,
+            &name,
+            HealthKind::Escalated,
+            format!("{} restarts in {} s: budget spent ({escalation:?})", p.max_restarts, p.window_s),
+        );
+        if escalation == Escalation::FailMission {
+            if let Some(a) = state.missions.get(&mission).and_then(|m| m.actor.clone()) {
+                let _ = a.cast(MissionMsg::Fail(format!("driver {name} spent its restart budget")));
+            }
+        }
+        return;
+    }
+    let backoff_ms = (p.initial_backoff_ms * 2f64.powi(slot.restarts.len() as i32)).min(p.max_backoff_ms);
+    slot.restarts.push_back(now);
+    let delay = slot.spec.timebase.real((backoff_ms * 1e6) as i64);
+    myself.send_after(delay, move || SupervisorMsg::Respawn(slot_id));
+}

@@ -1,0 +1,227 @@
+//! The telemetry hub: every pose, health and mission event goes through here to a bounded
+//! broadcast (a slow subscriber loses old events, it never stalls the fleet), and the hub keeps the
+//! latest state of each robot and each source's health for snapshots.
+
+use std::collections::BTreeMap;
+
+use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
+use serde::Serialize;
+use tokio::sync::broadcast;
+
+use super::ActorResult;
+
+/// A robot's pose as the fleet knows it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PoseEvent {
+    pub robot: String,
+    /// Stamp in the robot's own clock.
+    pub stamp_ns: i64,
+    pub x_m: f64,
+    pub y_m: f64,
+    pub heading_rad: f64,
+    /// Row-major 3×3 covariance of (x, y, θ).
+    pub cov: [f64; 9],
+    /// The proprioceptive-only (BR) estimate, if the robot keeps one.
+    pub dead_reckoning: Option<[f64; 3]>,
+    /// Ground truth, in simulation only.
+    pub truth: Option<[f64; 3]>,
+}
+
+/// Per-robot localization health.
+#[derive(Debug, Clone, PartialEq, Default, Serialize)]
+pub struct RobotStatus {
+    pub robot: String,
+    pub initialized: bool,
+    pub last_fix_age_s: Option<f64>,
+    pub fused: u64,
+    pub rejected: BTreeMap<String, u64>,
+    pub last_nis: Option<f64>,
+    pub clock_offset_ms: Option<f64>,
+    pub link_rtt_ms: Option<f64>,
+    pub blocked: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HealthKind {
+    Failed,
+    Restarted,
+    Stale,
+    Escalated,
+    Sample,
+}
+
+/// Something about an actor or a driver.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct HealthEvent {
+    pub source: String,
+    pub kind: HealthKind,
+    pub message: String,
+    /// For `Sample` reports: samples per second and age of the last one.
+    pub rate_hz: Option<f64>,
+    pub last_sample_age_s: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MissionEvent {
+    pub mission_id: u64,
+    pub state: String,
+    pub message: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ObservationEvent {
+    pub robot: String,
+    pub stamp_ns: i64,
+    pub kind: String,
+    pub fused: bool,
+    pub reason: Option<String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum TelemetryEvent {
+    Pose(PoseEvent),
+    Status(RobotStatus),
+    Health(HealthEvent),
+    Mission(MissionEvent),
+    Observation(ObservationEvent),
+}
+
+/// Health of one source as the hub has seen it.
+#[derive(Debug, Clone, PartialEq, Default, Serialize)]
+pub struct SourceHealth {
+    pub alive: bool,
+    pub restarts: u64,
+    pub failures: u64,
+    pub rate_hz: Option<f64>,
+    pub last_sample_age_s: Option<f64>,
+    pub last_message: String,
+}
+
+/// The latest of everything.
+#[derive(Debug, Clone, PartialEq, Default, Serialize)]
+pub struct FleetSnapshot {
+    pub poses: BTreeMap<String, PoseEvent>,
+    pub status: BTreeMap<String, RobotStatus>,
+    pub health: BTreeMap<String, SourceHealth>,
+}
+
+pub enum HubMsg {
+    Publish(TelemetryEvent),
+    Snapshot(RpcReplyPort<FleetSnapshot>),
+    Subscribe(RpcReplyPort<broadcast::Receiver<TelemetryEvent>>),
+    /// Forget robots and sources (a new mission starts).
+    Clear,
+}
+
+pub struct TelemetryHub;
+
+pub struct HubState {
+    tx: broadcast::Sender<TelemetryEvent>,
+    snapshot: FleetSnapshot,
+}
+
+/// Events buffered per subscriber before the oldest are dropped.
+pub const BROADCAST_CAPACITY: usize = 4096;
+
+impl Actor for TelemetryHub {
+    type Msg = HubMsg;
+    type State = HubState;
+    type Arguments = ();
+
+    async fn pre_start(&self, _: ActorRef<HubMsg>, _: ()) -> Result<HubState, ActorProcessingErr> {
+        let (tx, _) = broadcast::channel(BROADCAST_CAPACITY);
+        Ok(HubState { tx, snapshot: FleetSnapshot::default() })
+    }
+
+    async fn handle(&self, _: ActorRef<HubMsg>, msg: HubMsg, state: &mut HubState) -> ActorResult {
+        match msg {
+            HubMsg::Publish(event) => {
+                let snap = &mut state.snapshot;
+                match &event {
+                    TelemetryEvent::Pose(p) => {
+                        snap.poses.insert(p.robot.clone(), p.clone());
+                    }
+                    TelemetryEvent::Status(s) => {
+                        snap.status.insert(s.robot.clone(), s.clone());
+                    }
+                    TelemetryEvent::Health(h) => {
+                        let entry = snap.health.entry(h.source.clone()).or_default();
+                        match h.kind {
+                            HealthKind::Failed | HealthKind::Stale | HealthKind::Escalated => {
+                                entry.alive = false;
+                                entry.failures += 1;
+                            }
+                            HealthKind::Restarted => {
+                                entry.alive = true;
+                                entry.restarts += 1;
+                            }
+                            HealthKind::Sample => {
+                                entry.alive = true;
+                                entry.rate_hz = h.rate_hz;
+                                entry.last_sample_age_s = h.last_sample_age_s;
+                            }
+                        }
+                        entry.last_message = h.message.clone();
+                    }
+                    TelemetryEvent::Mission(_) | TelemetryEvent::Observation(_) => {}
+                }
+                // No subscribers is not an error: nobody is watching.
+                let _ = state.tx.send(event);
+            }
+            HubMsg::Snapshot(reply) => {
+                let _ = reply.send(state.snapshot.clone());
+            }
+            HubMsg::Subscribe(reply) => {
+                let _ = reply.send(state.tx.subscribe());
+            }
+            HubMsg::Clear => state.snapshot = FleetSnapshot::default(),
+        }
+        Ok(())
+    }
+}
+
+/// Publishes an event; a hub that is gone (shutdown) is not an error for the publisher.
+pub fn publish(hub: &ActorRef<HubMsg>, event: TelemetryEvent) {
+    let _ = hub.cast(HubMsg::Publish(event));
+}
+
+/// Publishes a health event.
+pub fn health(hub: &ActorRef<HubMsg>, source: &str, kind: HealthKind, message: impl Into<String>) {
+    publish(
+        hub,
+        TelemetryEvent::Health(HealthEvent {
+            source: source.to_owned(),
+            kind,
+            message: message.into(),
+            rate_hz: None,
+            last_sample_age_s: None,
+        }),
+    );
+}
+
+/// A pose event from a belief.
+pub fn pose_event(
+    robot: &str,
+    stamp_ns: i64,
+    belief: &crate::model::belief::Belief,
+    dead_reckoning: Option<&crate::model::belief::Belief>,
+) -> PoseEvent {
+    let mut cov = [0.0; 9];
+    for r in 0..3 {
+        for c in 0..3 {
+            cov[3 * r + c] = belief.cov[(r, c)];
+        }
+    }
+    PoseEvent {
+        robot: robot.to_owned(),
+        stamp_ns,
+        x_m: belief.mean.x,
+        y_m: belief.mean.y,
+        heading_rad: belief.mean.z,
+        cov,
+        dead_reckoning: dead_reckoning.map(|b| [b.mean.x, b.mean.y, b.mean.z]),
+        truth: None,
+    }
+}

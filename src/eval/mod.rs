@@ -1,0 +1,193 @@
+//! Evaluation: scoring estimates against ground truth the way the paper does (deviation sampled
+//! every 150 mm of travelled path, before revision "BR" and after "AR"), and the mission report.
+//! Reads what the actors publish; never steers them.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::model::belief::Belief;
+use crate::model::pose::Pose2;
+
+/// One moment of one robot: where it really was, and what its estimators said.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackSample {
+    pub t_ns: i64,
+    pub path_m: f64,
+    pub truth: Pose2,
+    pub ar: Belief,
+    pub br: Option<Belief>,
+}
+
+/// Errors of the corrected estimate (AR).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct ArMetrics {
+    pub rmse_m: f64,
+    pub max_m: f64,
+    pub final_m: f64,
+    pub heading_rmse_rad: f64,
+    pub nees_mean: f64,
+    /// Points scored (one every 150 mm of path).
+    pub samples: usize,
+}
+
+/// Errors of the proprioceptive-only estimate (BR).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct BrMetrics {
+    pub rmse_m: f64,
+    pub max_m: f64,
+    pub final_m: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct ObservationCounts {
+    pub fused: u64,
+    pub rejected: BTreeMap<String, u64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotReport {
+    pub id: String,
+    pub role: String,
+    /// Position error at the end of the initialization phase (the paper: < 10 mm).
+    pub init_error_m: Option<f64>,
+    pub path_length_m: f64,
+    pub ar: ArMetrics,
+    pub br: BrMetrics,
+    pub observations: ObservationCounts,
+    pub blocked_s: f64,
+    /// Slope of the AR error against distance over the run (m per m): ≈ 0 when not cumulative.
+    pub ar_error_trend_m_per_m: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct HealthReport {
+    pub restarts: BTreeMap<String, u64>,
+}
+
+/// The mission report (`--report FILE`, and `GET /api/missions/{id}` when done).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    pub scenario: String,
+    pub seed: u64,
+    pub duration_s: f64,
+    pub robots: Vec<RobotReport>,
+    pub health: HealthReport,
+    pub relayed_ranges: u64,
+    pub fusion_rejected: BTreeMap<String, u64>,
+}
+
+/// The paper's sampling: the samples at which the travelled path crosses each multiple of
+/// `spacing_m`, from `start_ns` on.
+pub fn sample_by_path(track: &[TrackSample], spacing_m: f64, start_ns: i64) -> Vec<&TrackSample> {
+    let mut out = Vec::new();
+    let mut next: Option<f64> = None;
+    for s in track.iter().filter(|s| s.t_ns >= start_ns) {
+        let mark = *next.get_or_insert(s.path_m);
+        if s.path_m >= mark {
+            out.push(s);
+            next = Some(mark + spacing_m * ((s.path_m - mark) / spacing_m).floor().max(0.0) + spacing_m);
+        }
+    }
+    out
+}
+
+fn rms(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        0.0
+    } else {
+        (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
+    }
+}
+
+/// Least-squares slope of `y` against `x`.
+fn slope(x: &[f64], y: &[f64]) -> f64 {
+    let n = x.len() as f64;
+    if x.len() < 2 {
+        return 0.0;
+    }
+    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
+    let sxx: f64 = x.iter().map(|a| (a - mx).powi(2)).sum();
+    let sxy: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
+    if sxx > 0.0 {
+        sxy / sxx
+    } else {
+        0.0
+    }
+}
+
+/// AR and BR metrics of one track, sampled every `spacing_m` of path from `start_ns`, plus the
+/// trend of the AR error with distance.
+pub fn score(track: &[TrackSample], spacing_m: f64, start_ns: i64) -> (ArMetrics, BrMetrics, f64) {
+    let points = sample_by_path(track, spacing_m, start_ns);
+    let err = |b: &Belief, t: &Pose2| b.pose().distance_to(t);
+    let ar: Vec<f64> = points.iter().map(|s| err(&s.ar, &s.truth)).collect();
+    let heading: Vec<f64> =
+        points.iter().map(|s| crate::model::angle::wrap_angle(s.ar.mean.z - s.truth.heading_rad)).collect();
+    let nees: Vec<f64> = points.iter().filter_map(|s| s.ar.nees(&s.truth)).collect();
+    let br: Vec<f64> = points.iter().filter_map(|s| s.br.as_ref().map(|b| err(b, &s.truth))).collect();
+    let paths: Vec<f64> = points.iter().map(|s| s.path_m).collect();
+    (
+        ArMetrics {
+            rmse_m: rms(&ar),
+            max_m: ar.iter().copied().fold(0.0, f64::max),
+            final_m: ar.last().copied().unwrap_or(0.0),
+            heading_rmse_rad: rms(&heading),
+            nees_mean: if nees.is_empty() { 0.0 } else { nees.iter().sum::<f64>() / nees.len() as f64 },
+            samples: points.len(),
+        },
+        BrMetrics {
+            rmse_m: rms(&br),
+            max_m: br.iter().copied().fold(0.0, f64::max),
+            final_m: br.last().copied().unwrap_or(0.0),
+        },
+        slope(&paths, &ar),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Matrix3;
+
+    fn sample(t: i64, path_m: f64, err_m: f64) -> TrackSample {
+        let truth = Pose2::new(path_m, 0.0, 0.0);
+        TrackSample {
+            t_ns: t,
+            path_m,
+            truth,
+            ar: Belief::new(Pose2::new(path_m + err_m, 0.0, 0.0), Matrix3::identity() * 1e-2),
+            br: Some(Belief::new(Pose2::new(path_m + 10.0 * err_m, 0.0, 0.0), Matrix3::identity())),
+        }
+    }
+
+    #[test]
+    fn samples_every_150_mm_of_path() {
+        // 1 cm of path per sample: every 15th sample is a 150 mm mark.
+        let track: Vec<TrackSample> = (0..=300).map(|k| sample(k, k as f64 * 0.01, 0.0)).collect();
+        let points = sample_by_path(&track, 0.15, 0);
+        assert_eq!(points.len(), 21);
+        assert!((points[1].path_m - 0.15).abs() < 1e-9 && (points[20].path_m - 3.0).abs() < 1e-9);
+        // Standing still adds no samples; a jump over several marks adds one.
+        let still: Vec<TrackSample> = (0..100).map(|k| sample(k, 1.0, 0.0)).collect();
+        assert_eq!(sample_by_path(&still, 0.15, 0).len(), 1);
+    }
+
+    #[test]
+    fn metrics_by_hand() {
+        // Errors 0.03 and 0.04 alternating: RMSE = √((9+16)/2) cm.
+        let track: Vec<TrackSample> =
+            (0..=100).map(|k| sample(k, k as f64 * 0.15, if k % 2 == 0 { 0.03 } else { 0.04 })).collect();
+        let (ar, br, trend) = score(&track, 0.15, 0);
+        assert!((ar.rmse_m - (12.5e-4f64).sqrt()).abs() < 1e-9);
+        assert!((ar.max_m - 0.04).abs() < 1e-12 && (ar.final_m - 0.03).abs() < 1e-12);
+        assert!((br.rmse_m - 10.0 * (12.5e-4f64).sqrt()).abs() < 1e-9);
+        assert!(trend.abs() < 1e-3);
+        // NEES: e²/σ² with σ² = 0.01.
+        assert!((ar.nees_mean - 0.125).abs() < 1e-9);
+        let growing: Vec<TrackSample> =
+            (0..=100).map(|k| sample(k, k as f64 * 0.15, 0.001 * k as f64)).collect();
+        let (_, _, trend) = score(&growing, 0.15, 0);
+        assert!((trend - 0.001 / 0.15).abs() < 1e-9);
+    }
+}

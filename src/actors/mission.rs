@@ -627,6 +627,20 @@ impl MissionRuntime {
             ractor::call!(children.resolver, ResolverMsg::BlockedSeconds).unwrap_or_default();
         let fusion = ractor::call!(children.fusion, FusionMsg::Stats).unwrap_or_default();
         let snapshot = ractor::call!(self.hub, HubMsg::Snapshot).unwrap_or_default();
+        // Members' clock estimates against the simulated clocks (leader − member = −(offset + drift·t)).
+        let mut clock_errors = BTreeMap::new();
+        for (id, p) in &children.proxies {
+            let (Ok(Some(status)), Some(cfg)) =
+                (ractor::call!(p, ProxyMsg::Status), self.config.robots.iter().find(|r| &r.id == id))
+            else {
+                continue;
+            };
+            if let Some(est_ms) = status.clock_offset_ms {
+                let t_s = self.timebase.now_ns() as f64 * 1e-9;
+                let truth_ms = -(cfg.sim.clock_offset_ms + cfg.sim.clock_drift_ppm * 1e-3 * t_s);
+                clock_errors.insert(id.clone(), (est_ms - truth_ms).abs());
+            }
+        }
         let mut robots: Vec<RobotReport> = Vec::new();
         for r in &self.config.robots {
             let track = self.tracks.get(&r.id).map(Vec::as_slice).unwrap_or(&[]);
@@ -652,6 +666,7 @@ impl MissionRuntime {
                 },
                 blocked_s: blocked.get(&r.id).copied().unwrap_or(0.0),
                 ar_error_trend_m_per_m: trend,
+                clock_offset_error_ms: clock_errors.get(&r.id).copied(),
             });
         }
         robots.sort_by(|a, b| a.id.cmp(&b.id));

@@ -208,6 +208,6 @@ fn conversions_to_model_types() {
     let p = leader.proprio_params(&c.filter);
     assert_eq!((p.wheel_base_m, p.beta, p.gyro_sigma_rad_s), (0.4, 1.5, 0.005));
     assert!((leader.ptz.as_ref().unwrap().pan_unit().max_pan_rad - 170f64.to_radians()).abs() < 1e-12);
-    assert_eq!(c.filter.ekf_process_noise()[(2, 2)], 1e-6);
-    assert_eq!(c.course.start.pose(), Pose2::new(2.0, -1.25, 0.0));
+    assert_eq!(c.filter.ekf_process_noise()[(2, 2)], 1e-4);
+    assert_eq!(c.course.start.pose(), Pose2::new(0.0, -1.25, 0.0));
 }

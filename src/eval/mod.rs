@@ -58,6 +58,8 @@ pub struct RobotReport {
     pub blocked_s: f64,
     /// Slope of the AR error against distance over the run (m per m): ≈ 0 when not cumulative.
     pub ar_error_trend_m_per_m: f64,
+    /// Error of the member's estimate of the leader's clock at its last report (simulation only).
+    pub clock_offset_error_ms: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -84,9 +86,10 @@ pub fn sample_by_path(track: &[TrackSample], spacing_m: f64, start_ns: i64) -> V
     let mut next: Option<f64> = None;
     for s in track.iter().filter(|s| s.t_ns >= start_ns) {
         let mark = *next.get_or_insert(s.path_m);
-        if s.path_m >= mark {
+        // (a hair of slack: paths that land on a mark up to rounding count as reaching it)
+        if s.path_m >= mark - 1e-9 {
             out.push(s);
-            next = Some(mark + spacing_m * ((s.path_m - mark) / spacing_m).floor().max(0.0) + spacing_m);
+            next = Some(mark + spacing_m * ((s.path_m - mark) / spacing_m + 1e-9).floor().max(0.0) + spacing_m);
         }
     }
     out
@@ -175,16 +178,18 @@ mod tests {
 
     #[test]
     fn metrics_by_hand() {
-        // Errors 0.03 and 0.04 alternating: RMSE = √((9+16)/2) cm.
+        // Errors 3 cm (51 even marks) and 4 cm (50 odd ones): RMSE = √((51·9 + 50·16)/101) cm.
         let track: Vec<TrackSample> =
             (0..=100).map(|k| sample(k, k as f64 * 0.15, if k % 2 == 0 { 0.03 } else { 0.04 })).collect();
         let (ar, br, trend) = score(&track, 0.15, 0);
-        assert!((ar.rmse_m - (12.5e-4f64).sqrt()).abs() < 1e-9);
+        assert_eq!(ar.samples, 101);
+        let ms: f64 = (51.0 * 9e-4 + 50.0 * 16e-4) / 101.0;
+        assert!((ar.rmse_m - ms.sqrt()).abs() < 1e-9, "{}", ar.rmse_m);
         assert!((ar.max_m - 0.04).abs() < 1e-12 && (ar.final_m - 0.03).abs() < 1e-12);
-        assert!((br.rmse_m - 10.0 * (12.5e-4f64).sqrt()).abs() < 1e-9);
+        assert!((br.rmse_m - 10.0 * ms.sqrt()).abs() < 1e-9);
         assert!(trend.abs() < 1e-3);
         // NEES: e²/σ² with σ² = 0.01.
-        assert!((ar.nees_mean - 0.125).abs() < 1e-9);
+        assert!((ar.nees_mean - ms / 0.01).abs() < 1e-9);
         let growing: Vec<TrackSample> =
             (0..=100).map(|k| sample(k, k as f64 * 0.15, 0.001 * k as f64)).collect();
         let (_, _, trend) = score(&growing, 0.15, 0);

@@ -365,7 +365,8 @@ fn robots_hold_still_until_released_and_start_off_their_plan() {
     let mut w = SimWorld::new(&c).unwrap();
     w.hold_until(2_000_000_000);
     let start = w.truth(1).unwrap();
-    let planned = c.course.course().offset_pose(0.0, 1.2, 0.4);
+    let f = c.robots[1].formation;
+    let planned = c.course.course().offset_pose(0.0, f.ahead_m, f.left_m);
     assert!(start.distance_to(&planned) > 1e-4, "the true start is not the plan");
     assert!(start.distance_to(&planned) < 0.1);
     w.advance_to(2_000_000_000);

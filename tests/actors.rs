@@ -1,0 +1,196 @@
+//! Actor-level tests with mock drivers: supervision (restart with backoff, staleness, budget),
+//! bad data counted and never fused, clock sync over a jittery link, and a mission's clean
+//! start → stop → start. All on tokio's paused clock: time-dependent, but no fixed sleeps decide.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use fleetloc::actors::robot::{RobotActor, RobotArgs, RobotMsg};
+use fleetloc::actors::sensor::{SensorActor, SensorArgs};
+use fleetloc::actors::supervisor::{DriverSpec, SpawnFn, Supervisor, SupervisorMsg};
+use fleetloc::actors::telemetry::{FleetSnapshot, HubMsg};
+use fleetloc::actors::Timebase;
+use fleetloc::config::{Config, Escalation, SupervisionConfig};
+use fleetloc::drivers::clock::ScaledClock;
+use fleetloc::drivers::mock::{Corruptions, Fault, MockSource};
+use fleetloc::drivers::{OdometerSample, Source};
+use fleetloc::model::belief::Belief;
+use fleetloc::model::pose::Pose2;
+use nalgebra::Matrix3;
+use ractor::{Actor, ActorCell};
+
+fn timebase() -> Timebase {
+    Timebase { clock: Arc::new(ScaledClock::new(1.0)), factor: 1.0 }
+}
+
+/// 1000 odometer samples 20 ms apart, stamped from `start_ns`.
+fn script(start_ns: i64) -> Vec<OdometerSample> {
+    (0..1000).map(|k| OdometerSample { stamp_ns: start_ns + k * 20_000_000, left_mps: 0.1, right_mps: 0.1 }).collect()
+}
+
+/// Waits (in virtual time) until `cond` holds, up to `limit`.
+async fn wait_for(limit: Duration, mut cond: impl AsyncFnMut() -> bool) -> bool {
+    let deadline = tokio::time::Instant::now() + limit;
+    while tokio::time::Instant::now() < deadline {
+        if cond().await {
+            return true;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    false
+}
+
+async fn snapshot(sup: &ractor::ActorRef<SupervisorMsg>) -> FleetSnapshot {
+    let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
+    ractor::call!(hub, HubMsg::Snapshot).unwrap()
+}
+
+/// Registers a mock odometer driver with the supervisor; every (re)start builds a fresh mock with
+/// `fault`, and all samples are counted.
+async fn supervise_mock(
+    sup: &ractor::ActorRef<SupervisorMsg>,
+    name: &str,
+    fault: Fault,
+    policy: SupervisionConfig,
+    delivered: Arc<AtomicUsize>,
+) {
+    let tb = timebase();
+    let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
+    let n = name.to_owned();
+    let tb2 = tb.clone();
+    let spawn: SpawnFn = Arc::new(move |cell: ActorCell| {
+        let (n, tb, hub, delivered) = (n.clone(), tb2.clone(), hub.clone(), delivered.clone());
+        Box::pin(async move {
+            let driver: Box<dyn Source<OdometerSample>> =
+                Box::new(MockSource::new(script(tb.now_ns())).with_fault(fault));
+            let args = SensorArgs {
+                name: n,
+                driver,
+                poll_every_ns: 20_000_000,
+                stale_after_ns: 500_000_000,
+                timebase: tb,
+                sink: Arc::new(move |v: Vec<OdometerSample>| {
+                    delivered.fetch_add(v.len(), Ordering::SeqCst);
+                }),
+                blocking: false,
+                hub,
+            };
+            let (a, _) = Actor::spawn_linked(None, SensorActor::<OdometerSample>::default(), args, cell)
+                .await
+                .map_err(|e| e.to_string())?;
+            Ok(a.get_cell())
+        })
+    });
+    let spec = DriverSpec { mission: 0, name: name.to_owned(), spawn, policy, timebase: tb };
+    ractor::call!(sup, SupervisorMsg::SpawnDriver, spec).unwrap().unwrap();
+}
+
+fn policy(max_restarts: u32) -> SupervisionConfig {
+    SupervisionConfig {
+        initial_backoff_ms: 100.0,
+        max_backoff_ms: 1000.0,
+        max_restarts,
+        window_s: 60.0,
+        on_exhausted: Escalation::ContinueDegraded,
+        stale_periods: 10.0,
+        min_stale_ms: 500.0,
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_panicking_driver_is_restarted_within_its_backoff_and_keeps_delivering() {
+    let sup = Supervisor::start().await.unwrap();
+    let delivered = Arc::new(AtomicUsize::new(0));
+    supervise_mock(&sup, "r/odometer", Fault::PanicAfter { after: 10 }, policy(10), delivered.clone()).await;
+    // Each incarnation delivers 10 samples in 200 ms, panics, and is back 100–400 ms later.
+    let restarted = wait_for(Duration::from_secs(3), async || {
+        snapshot(&sup).await.health.get("r/odometer").is_some_and(|h| h.restarts >= 3)
+    })
+    .await;
+    assert!(restarted, "{:?}", snapshot(&sup).await.health);
+    assert!(delivered.load(Ordering::SeqCst) >= 30, "samples keep coming: {}", delivered.load(Ordering::SeqCst));
+    sup.stop(None);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_stalled_driver_is_detected_and_restarted() {
+    let sup = Supervisor::start().await.unwrap();
+    let delivered = Arc::new(AtomicUsize::new(0));
+    supervise_mock(&sup, "r/odometer", Fault::StallAfter { after: 5 }, policy(10), delivered.clone()).await;
+    let restarted = wait_for(Duration::from_secs(3), async || {
+        snapshot(&sup).await.health.get("r/odometer").is_some_and(|h| h.restarts >= 1)
+    })
+    .await;
+    assert!(restarted, "{:?}", snapshot(&sup).await.health);
+    let h = snapshot(&sup).await.health["r/odometer"].clone();
+    assert!(h.failures >= 1);
+    let again = wait_for(Duration::from_secs(2), async || delivered.load(Ordering::SeqCst) >= 10).await;
+    assert!(again, "the restarted driver delivers again");
+    sup.stop(None);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_driver_past_its_budget_escalates() {
+    let sup = Supervisor::start().await.unwrap();
+    let delivered = Arc::new(AtomicUsize::new(0));
+    supervise_mock(&sup, "r/odometer", Fault::ErrorAfter { after: 0 }, policy(3), delivered.clone()).await;
+    let escalated = wait_for(Duration::from_secs(10), async || {
+        snapshot(&sup).await.health.get("r/odometer").is_some_and(|h| h.last_message.contains("budget spent"))
+    })
+    .await;
+    let h = snapshot(&sup).await.health["r/odometer"].clone();
+    assert!(escalated, "{h:?}");
+    assert_eq!(h.restarts, 3, "restarted exactly the budget: {h:?}");
+    assert!(!h.alive);
+    // And it stays down.
+    tokio::time::sleep(Duration::from_secs(5)).await;
+    assert_eq!(snapshot(&sup).await.health["r/odometer"].restarts, 3);
+    sup.stop(None);
+}
+
+#[tokio::test(start_paused = true)]
+async fn bad_samples_are_counted_by_reason_and_not_fused() {
+    let config = Config::embedded_default().unwrap();
+    let leader = config.leader().unwrap();
+    let sup = Supervisor::start().await.unwrap();
+    let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
+    let (robot, _) = Actor::spawn(
+        None,
+        RobotActor,
+        RobotArgs {
+            id: "leader".into(),
+            params: leader.estimator_params(&config.filter),
+            hub,
+            board: Default::default(),
+            timebase: timebase(),
+            publish_every_ns: 100_000_000,
+        },
+    )
+    .await
+    .unwrap();
+    robot.cast(RobotMsg::Initialize { stamp_ns: 0, belief: Belief::new(Pose2::identity(), Matrix3::identity() * 1e-4) }).unwrap();
+    // A mock with every kind of corruption, fed straight to the robot actor.
+    let corruptions = Corruptions {
+        nan: [3].into(),
+        infinite: [5].into(),
+        out_of_order: [7].into(),
+        duplicated: [9].into(),
+        ..Default::default()
+    };
+    let mut odo = MockSource::new(script(0)).with_corruptions(corruptions).per_poll(20);
+    let samples = odo.poll().unwrap();
+    let gyro: Vec<_> =
+        (0..20).map(|k| fleetloc::drivers::GyroSample { stamp_ns: k * 20_000_000, yaw_rate_rad_s: 0.0 }).collect();
+    robot.cast(RobotMsg::Gyro(gyro)).unwrap();
+    robot.cast(RobotMsg::Odometer(samples)).unwrap();
+    let c = ractor::call!(robot, RobotMsg::Counters).unwrap();
+    assert_eq!(c.rejected.get("not_finite"), Some(&2), "{c:?}");
+    assert_eq!(c.rejected.get("out_of_order"), Some(&1), "{c:?}");
+    assert_eq!(c.rejected.get("duplicate"), Some(&1), "{c:?}");
+    let (_, b) = ractor::call!(robot, RobotMsg::Current).unwrap().unwrap();
+    assert!(b.mean.iter().all(|v| v.is_finite()), "nothing bad reached the filter: {b:?}");
+    robot.stop(None);
+    sup.stop(None);
+}

@@ -1,0 +1,106 @@
+//! Missions end to end on the simulator, through the supervisor, on tokio's paused clock (as fast
+//! as the machine allows, deterministic timing): error bounds of the paper's experiment, the
+//! failure drill, and a clean start → stop → start.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
+
+use std::time::Duration;
+
+use fleetloc::actors::mission::{FaultInjection, MissionRequest};
+use fleetloc::actors::supervisor::{MissionState, Supervisor, SupervisorMsg};
+use fleetloc::cli::run_mission;
+use fleetloc::config::Config;
+use fleetloc::eval::Report;
+
+fn paper(duration_s: f64) -> Config {
+    let mut c = Config::embedded_default().unwrap();
+    c.scenario.duration_s = duration_s;
+    c
+}
+
+fn check_paper_targets(r: &Report) {
+    for robot in &r.robots {
+        let init = robot.init_error_m.expect("initialized");
+        assert!(init < 0.010, "{}: initialization error {:.1} mm ≥ 10 mm", robot.id, init * 1e3);
+        let target = if robot.role == "leader" { 0.020 } else { 0.040 };
+        assert!(robot.ar.rmse_m <= target, "{}: AR RMSE {:.1} mm > {:.0} mm", robot.id, robot.ar.rmse_m * 1e3, target * 1e3);
+        assert!(robot.ar.samples > 50, "{}: only {} scored points", robot.id, robot.ar.samples);
+        // At least one observation fused per second of the run.
+        let fused = robot.observations.fused as f64;
+        assert!(fused > r.duration_s, "{}: {} observations fused in {} s", robot.id, fused, r.duration_s);
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_paper_experiment_meets_its_error_bounds() {
+    let r = run_mission(MissionRequest { config: paper(40.0), time_factor: 1.0, faults: vec![] }).await.unwrap();
+    check_paper_targets(&r);
+    // The AR course is closer than dead reckoning (BR) already after 40 s (the 1/5 target is for
+    // the 120 s runs of the evaluation, when dead reckoning has drifted further).
+    for robot in &r.robots {
+        assert!(robot.ar.rmse_m * 2.0 < robot.br.rmse_m, "{}: AR {:.3} vs BR {:.3}", robot.id, robot.ar.rmse_m, robot.br.rmse_m);
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_laser_that_panics_every_five_seconds_is_restarted_and_the_mission_holds() {
+    let faults = vec![FaultInjection { driver: "leader/laser".into(), panic_every_s: 5.0 }];
+    let r = run_mission(MissionRequest { config: paper(30.0), time_factor: 1.0, faults }).await.unwrap();
+    let restarts = r.health.restarts.get("leader/laser").copied().unwrap_or(0);
+    assert!(restarts >= 5, "laser restarted {restarts} times in 30 s: {:?}", r.health);
+    check_paper_targets(&r);
+}
+
+#[tokio::test(start_paused = true)]
+async fn start_stop_start_leaves_no_actor_behind() {
+    let sup = Supervisor::start().await.unwrap();
+    let request = MissionRequest { config: paper(60.0), time_factor: 1.0, faults: vec![] };
+    let id = ractor::call!(sup, SupervisorMsg::StartMission, request.clone()).unwrap().unwrap();
+    // A second mission while one runs is refused.
+    assert!(ractor::call!(sup, SupervisorMsg::StartMission, request.clone()).unwrap().is_err());
+    tokio::time::sleep(Duration::from_secs(6)).await;
+    let during: Vec<String> = ractor::registry::registered().into_iter().filter(|n| n.starts_with(&format!("m{id}/"))).collect();
+    assert!(during.len() > 10, "mission actors and drivers are up: {during:?}");
+    ractor::call!(sup, SupervisorMsg::StopMission, id).unwrap().unwrap();
+    let mut finished = None;
+    for _ in 0..200 {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        let m = ractor::call!(sup, SupervisorMsg::Mission, id).unwrap().unwrap();
+        if m.state.is_finished() {
+            finished = Some(m);
+            break;
+        }
+    }
+    let m = finished.expect("the mission stops");
+    assert_eq!(m.state, MissionState::Done);
+    assert!(m.report.is_some());
+    // Stopping twice is fine.
+    ractor::call!(sup, SupervisorMsg::StopMission, id).unwrap().unwrap();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let left: Vec<String> = ractor::registry::registered().into_iter().filter(|n| n.starts_with(&format!("m{id}/"))).collect();
+    assert!(left.is_empty(), "actors left behind: {left:?}");
+    // And a new mission starts.
+    let id2 = ractor::call!(sup, SupervisorMsg::StartMission, request).unwrap().unwrap();
+    assert_ne!(id, id2);
+    ractor::call!(sup, SupervisorMsg::StopMission, id2).unwrap().unwrap();
+    sup.stop(None);
+}
+
+#[tokio::test(start_paused = true)]
+async fn members_estimate_the_leader_clock_within_a_millisecond_under_symmetric_jitter() {
+    // ±8 ms of uniform jitter each way around 15 ms (σ ≈ 3.3 ms of asymmetry per exchange). With an
+    // exchange every 100 ms and the last 512 all kept (symmetric jitter: averaging all is best; the
+    // default keeps the faster half, against queueing delays), offset and drift fitted over the
+    // window, the offset read at its end has σ = 3.3·2/√512 ≈ 0.3 ms.
+    let mut c = paper(55.0);
+    c.clock_sync.interval_s = 0.1;
+    c.clock_sync.window = 512;
+    c.clock_sync.keep_fraction = 1.0;
+    let r = run_mission(MissionRequest { config: c, time_factor: 1.0, faults: vec![] }).await.unwrap();
+    let errors: Vec<(String, f64)> = r
+        .robots
+        .iter()
+        .filter(|r| r.role == "member")
+        .map(|r| (r.id.clone(), r.clock_offset_error_ms.expect("a clock estimate")))
+        .collect();
+    assert!(errors.iter().all(|(_, e)| *e < 1.0), "clock offset errors (ms): {errors:?}");
+}

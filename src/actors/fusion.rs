@@ -308,14 +308,28 @@ impl FusionState {
                         self.reject("laser_vision_mismatch");
                         continue;
                     }
+                    // A range that lands on another member's body is that member's (§IV.C: the
+                    // camera still sees the column above it, the laser does not see behind it).
+                    let p_world = leader.pose().transform_point(&p);
+                    let occluded = self.members.values().any(|m| {
+                        m.id != *id
+                            && self.args.members.get(&m.id).is_some_and(|r| (m.belief.pose().position() - p_world).norm() < r + 0.1)
+                    });
+                    if occluded {
+                        self.reject("occluded_by_member");
+                        continue;
+                    }
                     self.last_seen.insert(d.target.clone(), t);
                     if let Some(resolver) = &self.args.resolver {
                         let _ =
                             resolver.cast(ResolverMsg::Ranged { member: id.clone(), range_m, stamp_ns: t });
                     }
-                    let sent = if self.phase == Phase::Init {
+                    // A member without an estimate yet (hidden during initialization, say) is
+                    // initialized from this fix whenever it comes.
+                    let sent = if self.phase == Phase::Init || !self.members.contains_key(id) {
+                        let heading_hint = (self.phase == Phase::Run).then_some(leader.mean.z);
                         match member_position(&leader, range_m, bearing_rad, &cov) {
-                            Ok(fix) => proxy.cast(ProxyMsg::Init { stamp_ns: t, fix }).is_ok(),
+                            Ok(fix) => proxy.cast(ProxyMsg::Init { stamp_ns: t, fix, heading_hint }).is_ok(),
                             Err(_) => false,
                         }
                     } else {

@@ -32,10 +32,12 @@ pub enum ToMember {
         t2_ns: i64,
         t3_ns: i64,
     },
-    /// The member's position from the leader's observation, during initialization.
+    /// The member's position from the leader's observation, for its initialization; during the run
+    /// with a heading hint (the leader's course: the group drives in formation).
     Init {
         stamp_leader_ns: i64,
         fix: PositionFix,
+        heading_hint: Option<f64>,
     },
     Observe {
         stamp_leader_ns: i64,
@@ -136,7 +138,7 @@ impl AgentState {
                     tracing::debug!(robot = %self.id, %e, "sync exchange refused");
                 }
             }
-            ToMember::Init { stamp_leader_ns, fix } => {
+            ToMember::Init { stamp_leader_ns, fix, heading_hint } => {
                 let Some(t) = self.leader_to_local(stamp_leader_ns) else {
                     self.no_clock += 1;
                     return;
@@ -144,7 +146,11 @@ impl AgentState {
                 if self.estimator.is_initialized() {
                     let _ = self.estimator.apply_or_hold(t, Observation::Position(fix));
                 } else {
-                    let (heading, sigma) = self.heading_prior;
+                    // Mid-run the mission plan's heading is stale: take the hint, loosely.
+                    let (heading, sigma) = match heading_hint {
+                        Some(h) => (h, self.heading_prior.1.max(30f64.to_radians())),
+                        None => self.heading_prior,
+                    };
                     let mut cov = nalgebra::Matrix3::zeros();
                     cov.fixed_view_mut::<2, 2>(0, 0).copy_from(&fix.cov);
                     cov[(2, 2)] = sigma * sigma;
@@ -308,7 +314,7 @@ pub type EstimateSink = Arc<dyn Fn(MemberEstimate) + Send + Sync>;
 pub type SonarSink = Arc<dyn Fn(String, u64, Option<f64>, Option<i64>) + Send + Sync>;
 
 pub enum ProxyMsg {
-    Init { stamp_ns: i64, fix: PositionFix },
+    Init { stamp_ns: i64, fix: PositionFix, heading_hint: Option<f64> },
     Observe { stamp_ns: i64, obs: Observation },
     SonarRequest { id: u64, bearing_rad: f64 },
     PollLink,
@@ -368,8 +374,8 @@ impl Actor for MemberProxy {
 
     async fn handle(&self, _: ActorRef<ProxyMsg>, msg: ProxyMsg, state: &mut ProxyState) -> ActorResult {
         match msg {
-            ProxyMsg::Init { stamp_ns, fix } => {
-                let _ = state.link.send(ToMember::Init { stamp_leader_ns: stamp_ns, fix });
+            ProxyMsg::Init { stamp_ns, fix, heading_hint } => {
+                let _ = state.link.send(ToMember::Init { stamp_leader_ns: stamp_ns, fix, heading_hint });
             }
             ProxyMsg::Observe { stamp_ns, obs } => {
                 let _ = state.link.send(ToMember::Observe { stamp_leader_ns: stamp_ns, obs });

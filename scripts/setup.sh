@@ -3,8 +3,9 @@
 # missing, and touches apt only when something is. Run as root (or with sudo available).
 set -euo pipefail
 
-# Debian packages the build and the tests need.
-PACKAGES=(pkg-config)
+# Debian packages the build and the tests need: OpenCV (the `opencv` crate binds Debian's 4.6
+# through libclang at build time).
+PACKAGES=(pkg-config libopencv-dev clang libclang-dev)
 
 missing=()
 for p in "${PACKAGES[@]}"; do

@@ -137,7 +137,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
 /// Runs one mission under a fresh supervisor and returns its report.
 pub async fn run_mission(request: MissionRequest) -> anyhow::Result<Report> {
     let sup = Supervisor::start().await?;
-    let id = ractor::call!(sup, SupervisorMsg::StartMission, request)
+    let id = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request))
         .map_err(|e| anyhow::anyhow!("supervisor: {e}"))?
         .map_err(|e| anyhow::anyhow!(e))?;
     let record = loop {

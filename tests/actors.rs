@@ -27,7 +27,9 @@ fn timebase() -> Timebase {
 
 /// 1000 odometer samples 20 ms apart, stamped from `start_ns`.
 fn script(start_ns: i64) -> Vec<OdometerSample> {
-    (0..1000).map(|k| OdometerSample { stamp_ns: start_ns + k * 20_000_000, left_mps: 0.1, right_mps: 0.1 }).collect()
+    (0..1000)
+        .map(|k| OdometerSample { stamp_ns: start_ns + k * 20_000_000, left_mps: 0.1, right_mps: 0.1 })
+        .collect()
 }
 
 /// Waits (in virtual time) until `cond` holds, up to `limit`.
@@ -110,7 +112,11 @@ async fn a_panicking_driver_is_restarted_within_its_backoff_and_keeps_delivering
     })
     .await;
     assert!(restarted, "{:?}", snapshot(&sup).await.health);
-    assert!(delivered.load(Ordering::SeqCst) >= 30, "samples keep coming: {}", delivered.load(Ordering::SeqCst));
+    assert!(
+        delivered.load(Ordering::SeqCst) >= 30,
+        "samples keep coming: {}",
+        delivered.load(Ordering::SeqCst)
+    );
     sup.stop(None);
 }
 
@@ -170,7 +176,12 @@ async fn bad_samples_are_counted_by_reason_and_not_fused() {
     )
     .await
     .unwrap();
-    robot.cast(RobotMsg::Initialize { stamp_ns: 0, belief: Belief::new(Pose2::identity(), Matrix3::identity() * 1e-4) }).unwrap();
+    robot
+        .cast(RobotMsg::Initialize {
+            stamp_ns: 0,
+            belief: Belief::new(Pose2::identity(), Matrix3::identity() * 1e-4),
+        })
+        .unwrap();
     // A mock with every kind of corruption, fed straight to the robot actor.
     let corruptions = Corruptions {
         nan: [3].into(),
@@ -181,8 +192,9 @@ async fn bad_samples_are_counted_by_reason_and_not_fused() {
     };
     let mut odo = MockSource::new(script(0)).with_corruptions(corruptions).per_poll(20);
     let samples = odo.poll().unwrap();
-    let gyro: Vec<_> =
-        (0..20).map(|k| fleetloc::drivers::GyroSample { stamp_ns: k * 20_000_000, yaw_rate_rad_s: 0.0 }).collect();
+    let gyro: Vec<_> = (0..20)
+        .map(|k| fleetloc::drivers::GyroSample { stamp_ns: k * 20_000_000, yaw_rate_rad_s: 0.0 })
+        .collect();
     robot.cast(RobotMsg::Gyro(gyro)).unwrap();
     robot.cast(RobotMsg::Odometer(samples)).unwrap();
     let c = ractor::call!(robot, RobotMsg::Counters).unwrap();

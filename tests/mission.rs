@@ -22,7 +22,13 @@ fn check_paper_targets(r: &Report) {
         let init = robot.init_error_m.expect("initialized");
         assert!(init < 0.010, "{}: initialization error {:.1} mm ≥ 10 mm", robot.id, init * 1e3);
         let target = if robot.role == "leader" { 0.020 } else { 0.040 };
-        assert!(robot.ar.rmse_m <= target, "{}: AR RMSE {:.1} mm > {:.0} mm", robot.id, robot.ar.rmse_m * 1e3, target * 1e3);
+        assert!(
+            robot.ar.rmse_m <= target,
+            "{}: AR RMSE {:.1} mm > {:.0} mm",
+            robot.id,
+            robot.ar.rmse_m * 1e3,
+            target * 1e3
+        );
         assert!(robot.ar.samples > 50, "{}: only {} scored points", robot.id, robot.ar.samples);
         // At least one observation fused per second of the run.
         let fused = robot.observations.fused as f64;
@@ -32,12 +38,19 @@ fn check_paper_targets(r: &Report) {
 
 #[tokio::test(start_paused = true)]
 async fn the_paper_experiment_meets_its_error_bounds() {
-    let r = run_mission(MissionRequest { config: paper(40.0), time_factor: 1.0, faults: vec![] }).await.unwrap();
+    let r =
+        run_mission(MissionRequest { config: paper(40.0), time_factor: 1.0, faults: vec![] }).await.unwrap();
     check_paper_targets(&r);
     // The AR course is closer than dead reckoning (BR) already after 40 s (the 1/5 target is for
     // the 120 s runs of the evaluation, when dead reckoning has drifted further).
     for robot in &r.robots {
-        assert!(robot.ar.rmse_m * 2.0 < robot.br.rmse_m, "{}: AR {:.3} vs BR {:.3}", robot.id, robot.ar.rmse_m, robot.br.rmse_m);
+        assert!(
+            robot.ar.rmse_m * 2.0 < robot.br.rmse_m,
+            "{}: AR {:.3} vs BR {:.3}",
+            robot.id,
+            robot.ar.rmse_m,
+            robot.br.rmse_m
+        );
     }
 }
 
@@ -54,11 +67,12 @@ async fn a_laser_that_panics_every_five_seconds_is_restarted_and_the_mission_hol
 async fn start_stop_start_leaves_no_actor_behind() {
     let sup = Supervisor::start().await.unwrap();
     let request = MissionRequest { config: paper(60.0), time_factor: 1.0, faults: vec![] };
-    let id = ractor::call!(sup, SupervisorMsg::StartMission, request.clone()).unwrap().unwrap();
+    let id = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request.clone())).unwrap().unwrap();
     // A second mission while one runs is refused.
-    assert!(ractor::call!(sup, SupervisorMsg::StartMission, request.clone()).unwrap().is_err());
+    assert!(ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request.clone())).unwrap().is_err());
     tokio::time::sleep(Duration::from_secs(6)).await;
-    let during: Vec<String> = ractor::registry::registered().into_iter().filter(|n| n.starts_with(&format!("m{id}/"))).collect();
+    let during: Vec<String> =
+        ractor::registry::registered().into_iter().filter(|n| n.starts_with(&format!("m{id}/"))).collect();
     assert!(during.len() > 10, "mission actors and drivers are up: {during:?}");
     ractor::call!(sup, SupervisorMsg::StopMission, id).unwrap().unwrap();
     let mut finished = None;
@@ -76,10 +90,11 @@ async fn start_stop_start_leaves_no_actor_behind() {
     // Stopping twice is fine.
     ractor::call!(sup, SupervisorMsg::StopMission, id).unwrap().unwrap();
     tokio::time::sleep(Duration::from_millis(500)).await;
-    let left: Vec<String> = ractor::registry::registered().into_iter().filter(|n| n.starts_with(&format!("m{id}/"))).collect();
+    let left: Vec<String> =
+        ractor::registry::registered().into_iter().filter(|n| n.starts_with(&format!("m{id}/"))).collect();
     assert!(left.is_empty(), "actors left behind: {left:?}");
     // And a new mission starts.
-    let id2 = ractor::call!(sup, SupervisorMsg::StartMission, request).unwrap().unwrap();
+    let id2 = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request)).unwrap().unwrap();
     assert_ne!(id, id2);
     ractor::call!(sup, SupervisorMsg::StopMission, id2).unwrap().unwrap();
     sup.stop(None);

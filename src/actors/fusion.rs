@@ -313,7 +313,11 @@ impl FusionState {
                     let p_world = leader.pose().transform_point(&p);
                     let occluded = self.members.values().any(|m| {
                         m.id != *id
-                            && self.args.members.get(&m.id).is_some_and(|r| (m.belief.pose().position() - p_world).norm() < r + 0.1)
+                            && self
+                                .args
+                                .members
+                                .get(&m.id)
+                                .is_some_and(|r| (m.belief.pose().position() - p_world).norm() < r + 0.1)
                     });
                     if occluded {
                         self.reject("occluded_by_member");

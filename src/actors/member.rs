@@ -52,6 +52,8 @@ pub enum ToMember {
 
 /// Member → leader.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+// Pose reports are the common message; boxing them would only add an allocation per report.
+#[allow(clippy::large_enum_variant)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum ToLeader {
     SyncRequest {

@@ -26,6 +26,9 @@ use crate::drivers::{CommandedPtz, DriverError, PanCommand, Source};
 use crate::eval::{score, HealthReport, ObservationCounts, Report, RobotReport, TrackSample};
 use crate::vision::detect::{ColorTarget, TargetId};
 
+/// Builds a (fresh) driver: called at start and at every restart.
+pub type DriverFactory<T> = Arc<dyn Fn() -> Result<Box<dyn Source<T>>, DriverError> + Send + Sync>;
+
 /// A fault to inject into a driver (the failure drill).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FaultInjection {
@@ -119,7 +122,7 @@ impl MissionRuntime {
         kind: &str,
         rate_hz: f64,
         blocking: bool,
-        make: Arc<dyn Fn() -> Result<Box<dyn Source<T>>, DriverError> + Send + Sync>,
+        make: DriverFactory<T>,
         sink: Sink<T>,
     ) -> Result<(), String> {
         let name = format!("{robot}/{kind}");

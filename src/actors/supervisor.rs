@@ -69,7 +69,7 @@ pub struct MissionRecord {
 }
 
 pub enum SupervisorMsg {
-    StartMission(MissionRequest, RpcReplyPort<Result<u64, String>>),
+    StartMission(Box<MissionRequest>, RpcReplyPort<Result<u64, String>>),
     StopMission(u64, RpcReplyPort<Result<(), String>>),
     Missions(RpcReplyPort<Vec<MissionRecord>>),
     Mission(u64, RpcReplyPort<Option<MissionRecord>>),
@@ -198,7 +198,8 @@ impl Actor for Supervisor {
                     report: None,
                     actor: None,
                 };
-                let args = MissionArgs { id, request, supervisor: myself.clone(), hub: state.hub.clone() };
+                let args =
+                    MissionArgs { id, request: *request, supervisor: myself.clone(), hub: state.hub.clone() };
                 let _ = state.hub.cast(HubMsg::Clear);
                 match Actor::spawn_linked(
                     Some(format!("m{id}/mission")),

@@ -89,7 +89,8 @@ pub fn sample_by_path(track: &[TrackSample], spacing_m: f64, start_ns: i64) -> V
         // (a hair of slack: paths that land on a mark up to rounding count as reaching it)
         if s.path_m >= mark - 1e-9 {
             out.push(s);
-            next = Some(mark + spacing_m * ((s.path_m - mark) / spacing_m + 1e-9).floor().max(0.0) + spacing_m);
+            next =
+                Some(mark + spacing_m * ((s.path_m - mark) / spacing_m + 1e-9).floor().max(0.0) + spacing_m);
         }
     }
     out

@@ -323,6 +323,12 @@ impl FusionState {
                         self.reject("occluded_by_member");
                         continue;
                     }
+                    // Before a member has an estimate, a range that fits another member's planned
+                    // place better than its own is that other member, seen in its stead.
+                    if !self.members.contains_key(id) && !self.fits_plan(id, &p_world) {
+                        self.reject("fits_another_member");
+                        continue;
+                    }
                     self.last_seen.insert(d.target.clone(), t);
                     if let Some(resolver) = &self.args.resolver {
                         let _ =
@@ -351,6 +357,13 @@ impl FusionState {
                 }
             }
         }
+    }
+
+    /// Whether `p` (world frame) is nearer member `id`'s planned place than any other member's.
+    fn fits_plan(&self, id: &str, p: &Point2<f64>) -> bool {
+        let Some(own) = self.args.planned_members.get(id) else { return true };
+        let d_own = (own - p).norm();
+        self.args.planned_members.iter().all(|(other, q)| other == id || (q - p).norm() > d_own)
     }
 
     /// §III.C.2b: both landmarks sighted (the robot is still) → the leader's pose.

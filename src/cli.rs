@@ -117,6 +117,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         );
     }
     print!("{}", describe(&cfg));
+    if !args.headless {
+        println!("(the HTTP API and dashboard are not built yet: running the mission without them)");
+    }
     let (runtime, factor) = match scale {
         TimeScale::Max => {
             (tokio::runtime::Builder::new_current_thread().enable_all().start_paused(true).build()?, 1.0)

@@ -173,18 +173,16 @@ mod tests {
     use super::*;
     use crate::model::pose::Pose2;
 
+    /// The paper scenario's camera: 640×480, 60° view, barrel distortion.
     fn intrinsics() -> CameraIntrinsics {
-        CameraIntrinsics {
-            fx_px: 554.3,
-            fy_px: 554.3,
-            cx_px: 320.0,
-            cy_px: 240.0,
-            k1: -0.28,
-            k2: 0.09,
-            k3: -0.01,
-            width_px: 640,
-            height_px: 480,
-        }
+        crate::config::Config::embedded_default()
+            .unwrap()
+            .leader()
+            .unwrap()
+            .camera
+            .as_ref()
+            .unwrap()
+            .intrinsics
     }
 
     fn red_column(x: f64, y: f64) -> Cylinder {

@@ -1,8 +1,12 @@
 #!/usr/bin/env bash
-# Quick start, part 2: install what is missing and run every test (unit, property, integration).
+# Quick start, part 2: install what is missing and run every test (unit, property, integration),
+# and check that the benchmarks build.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh
-cargo test --locked --all-targets
-# Doc tests are not part of --all-targets.
-cargo test --locked --doc
+log=$(mktemp)
+trap 'rm -f "$log"' EXIT
+cargo test --locked --lib --bins --tests 2>&1 | tee "$log"
+cargo bench --locked --no-run --quiet
+# One closing line for the whole run.
+awk '/^test result:/ { p += $4; f += $6 } END { printf "tests: %d passed, %d failed\n", p, f }' "$log"

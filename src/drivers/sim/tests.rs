@@ -467,3 +467,41 @@ fn leader_estimator_with_ideal_landmark_observations_stays_precise() {
     let c2 = e.counters();
     assert!(worst < 0.03, "worst error {worst:.3} m; counters {c2:?}");
 }
+
+#[test]
+fn ptz_and_camera_noise_match_the_configuration() {
+    use opencv::core::{self as cv, Mat};
+    let c = paper();
+    let mut w = SimWorld::new(&c).unwrap();
+    w.hold_until(100_000_000_000);
+    w.advance_to(20_000_000_000);
+    // The pan at rest reads 0 with the configured σ.
+    let pans: Vec<f64> = w.take_pan(0).iter().map(|p| p.pan_rad).collect();
+    let (m, s) = mean_sigma(&pans);
+    let sigma = c.robots[0].ptz.as_ref().unwrap().pan_sigma_deg.to_radians();
+    assert!(pans.len() > 900);
+    assert!(
+        m.abs() < 4.0 * sigma / (pans.len() as f64).sqrt() && (s / sigma - 1.0).abs() < 0.1,
+        "pan mean {m} σ {s}"
+    );
+    // Pixel noise: a frame against the same frame rendered without noise.
+    let frame = w.take_frames(0).pop().unwrap();
+    let noisy = super::render::render(&frame.scene).unwrap();
+    let clean =
+        super::render::render(&super::render::RenderScene { noise_sigma: 0.0, ..frame.scene.clone() })
+            .unwrap();
+    let (mut a, mut b) = (Mat::default(), Mat::default());
+    noisy.convert_to(&mut a, cv::CV_32F, 1.0, 0.0).unwrap();
+    clean.convert_to(&mut b, cv::CV_32F, 1.0, 0.0).unwrap();
+    let mut d = Mat::default();
+    cv::subtract(&a, &b, &mut d, &cv::no_array(), -1).unwrap();
+    let (mut mean, mut std) = (cv::Scalar::default(), cv::Scalar::default());
+    cv::mean_std_dev(&d, &mut mean, &mut std, &cv::no_array()).unwrap();
+    let want = c.robots[0].sim.image_noise_sigma;
+    for ch in 0..3 {
+        assert!(mean[ch].abs() < 0.05, "channel {ch} mean {}", mean[ch]);
+        // Rounding to 8 bits adds 1/12 of a level² of variance.
+        let expected = (want * want + 1.0 / 12.0).sqrt();
+        assert!((std[ch] / expected - 1.0).abs() < 0.05, "channel {ch} σ {} vs {expected}", std[ch]);
+    }
+}

@@ -219,11 +219,6 @@ impl Course {
     }
 }
 
-/// Heading difference helper used when following a course.
-pub fn heading_error(course_heading: f64, robot_heading: f64) -> f64 {
-    wrap_angle(course_heading - robot_heading)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

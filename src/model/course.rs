@@ -4,7 +4,6 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::angle::wrap_angle;
 use super::pose::Pose2;
 
 /// One piece of a course, starting where the previous one ends.
@@ -222,6 +221,7 @@ impl Course {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::angle::wrap_angle;
     use approx::assert_abs_diff_eq;
     use std::f64::consts::PI;
 

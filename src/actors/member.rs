@@ -125,7 +125,11 @@ pub struct AgentState {
     timebase: Timebase,
     timers: Vec<tokio::task::JoinHandle<()>>,
     no_clock: u64,
+    recoveries: u64,
 }
+
+/// Observations gated in a row after which the agent takes its estimate for lost.
+const LOST_AFTER_GATED: u64 = 15;
 
 impl AgentState {
     fn leader_to_local(&self, stamp_leader_ns: i64) -> Option<i64> {
@@ -162,7 +166,12 @@ impl AgentState {
             }
             ToMember::Observe { stamp_leader_ns, obs } => match self.leader_to_local(stamp_leader_ns) {
                 Some(t) => {
-                    let _ = self.estimator.apply_or_hold(t, obs);
+                    let lost = self.estimator.counters().gated_in_a_row >= LOST_AFTER_GATED;
+                    if let (true, Observation::ObservedBy(o)) = (lost, &obs) {
+                        self.recover(t, o);
+                    } else {
+                        let _ = self.estimator.apply_or_hold(t, obs);
+                    }
                 }
                 None => self.no_clock += 1,
             },
@@ -175,6 +184,26 @@ impl AgentState {
                 let _ = self.link.send(ToLeader::SonarReply { id, range_m, stamp_leader_ns });
             }
         }
+    }
+
+    /// The estimate has lost the robot (every observation gated): start again from where the
+    /// leader sees it, keeping the heading but no longer trusting it.
+    fn recover(&mut self, stamp_ns: i64, o: &crate::model::observation::ObservedBy) {
+        let Ok(fix) = crate::model::relation::member_position(&o.observer, o.range_m, o.bearing_rad, &o.cov)
+        else {
+            return;
+        };
+        let heading = self.estimator.belief().map_or(self.heading_prior.0, |(_, b)| b.mean.z);
+        let sigma = self.heading_prior.1.max(30f64.to_radians());
+        let mut cov = nalgebra::Matrix3::zeros();
+        cov.fixed_view_mut::<2, 2>(0, 0).copy_from(&fix.cov);
+        cov[(2, 2)] = sigma * sigma;
+        tracing::warn!(robot = %self.id, "estimate lost (observations gated); re-initialized from the leader's fix");
+        self.estimator.initialize(
+            stamp_ns,
+            Belief::new(crate::model::pose::Pose2::new(fix.position.x, fix.position.y, heading), cov),
+        );
+        self.recoveries += 1;
     }
 
     /// Distance from this robot's centre to the nearest echo toward `bearing_rad`.
@@ -218,6 +247,7 @@ impl Actor for MemberAgent {
             timebase: args.timebase,
             timers,
             no_clock: 0,
+            recoveries: 0,
         })
     }
 

@@ -74,6 +74,9 @@ impl Rejection {
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Counters {
     pub fused: u64,
+    /// Observations rejected by the χ² gate since the last one fused: many in a row means the
+    /// estimate has lost the robot.
+    pub gated_in_a_row: u64,
     pub rejected: BTreeMap<&'static str, u64>,
     pub last_fix_ns: Option<i64>,
     pub last_nis: Option<f64>,
@@ -150,6 +153,7 @@ impl RobotEstimator {
             Some(StateHistory::new(stamp_ns, belief, self.params.history_depth, self.params.gates));
         self.dead_reckoning = Some(belief);
         self.counters.last_fix_ns = Some(stamp_ns);
+        self.counters.gated_in_a_row = 0;
     }
 
     /// The current corrected estimate (AR) and its stamp.
@@ -315,10 +319,16 @@ impl RobotEstimator {
         match &r {
             Ok(report) => {
                 self.counters.fused += 1;
+                self.counters.gated_in_a_row = 0;
                 self.counters.last_nis = Some(report.nis);
                 self.counters.last_fix_ns = Some(stamp_ns.max(self.counters.last_fix_ns.unwrap_or(i64::MIN)));
             }
-            Err(e) => self.counters.reject(e),
+            Err(e) => {
+                if e.reason() == "gated" {
+                    self.counters.gated_in_a_row += 1;
+                }
+                self.counters.reject(e)
+            }
         }
         r
     }
@@ -448,8 +458,10 @@ mod tests {
             cov: Matrix2::identity() * 1e-4,
         });
         assert_eq!(e.apply(10, far).unwrap_err().reason(), "gated");
+        assert_eq!(e.apply(10, far).unwrap_err().reason(), "gated");
+        assert_eq!(e.counters().gated_in_a_row, 2, "counted in a row");
         let c = e.counters();
-        assert_eq!(c.rejected_total(), 7);
+        assert_eq!(c.rejected_total(), 8);
         assert_eq!(c.rejected["not_finite"], 2);
         assert_eq!(c.fused, 0);
     }

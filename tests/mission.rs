@@ -119,3 +119,24 @@ async fn members_estimate_the_leader_clock_within_a_millisecond_under_symmetric_
         .collect();
     assert!(errors.iter().all(|(_, e)| *e < 1.0), "clock offset errors (ms): {errors:?}");
 }
+
+#[tokio::test(start_paused = true)]
+async fn blockage_case_2_the_sonar_relay_keeps_the_hidden_member_closer() {
+    // §IV.C, Fig. 12: r3 drives hidden behind r2 on the straights. With the relay (case 2) the
+    // leader sends r3 ranges through r2's sonar; without it (case 1) r3 only dead-reckons while hidden.
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/blockage.toml");
+    let mut with_relay = Config::load(&path).unwrap();
+    with_relay.scenario.duration_s = 90.0;
+    let mut without = with_relay.clone();
+    without.mission.relay_after_s = 1e6;
+    let r1 =
+        run_mission(MissionRequest { config: with_relay, time_factor: 1.0, faults: vec![] }).await.unwrap();
+    let r0 = run_mission(MissionRequest { config: without, time_factor: 1.0, faults: vec![] }).await.unwrap();
+    let r3 = |r: &Report| r.robots.iter().find(|x| x.id == "r3").unwrap().clone();
+    let (a, b) = (r3(&r1), r3(&r0));
+    assert!(a.blocked_s > 10.0, "r3 hidden {} s", a.blocked_s);
+    assert!(r1.relayed_ranges > 20, "{} relayed ranges", r1.relayed_ranges);
+    assert_eq!(r0.relayed_ranges, 0);
+    assert!(a.ar.rmse_m < 0.7 * b.ar.rmse_m, "relay {:.3} m vs none {:.3} m", a.ar.rmse_m, b.ar.rmse_m);
+    assert!(a.ar.rmse_m * 5.0 < a.br.rmse_m, "AR {:.3} vs BR {:.3}", a.ar.rmse_m, a.br.rmse_m);
+}

@@ -100,6 +100,11 @@ impl ResolverState {
             match first_occluder(&eye, &target, &others) {
                 Some(k) => {
                     *self.blocked_ns.entry(id.clone()).or_default() += dt;
+                    if !self.hidden.contains_key(id) {
+                        if let Some(p) = self.args.proxies.get(id) {
+                            let _ = p.cast(ProxyMsg::SetBlocked(true));
+                        }
+                    }
                     let behind = names[k].clone();
                     let h = self
                         .hidden
@@ -111,7 +116,11 @@ impl ResolverState {
                     }
                 }
                 None => {
-                    self.hidden.remove(id);
+                    if self.hidden.remove(id).is_some() {
+                        if let Some(p) = self.args.proxies.get(id) {
+                            let _ = p.cast(ProxyMsg::SetBlocked(false));
+                        }
+                    }
                 }
             }
         }

@@ -349,6 +349,8 @@ pub enum ProxyMsg {
     Init { stamp_ns: i64, fix: PositionFix, heading_hint: Option<f64> },
     Observe { stamp_ns: i64, obs: Observation },
     SonarRequest { id: u64, bearing_rad: f64 },
+    /// From the blockage resolver: the member is hidden from the leader (or visible again).
+    SetBlocked(bool),
     PollLink,
     Status(ractor::RpcReplyPort<Option<RobotStatus>>),
 }
@@ -373,6 +375,7 @@ pub struct ProxyState {
     on_sonar: SonarSink,
     timer: tokio::task::JoinHandle<()>,
     status: Option<RobotStatus>,
+    blocked: bool,
     timebase: Timebase,
 }
 
@@ -395,6 +398,7 @@ impl Actor for MemberProxy {
             on_sonar: args.on_sonar,
             timer,
             status: None,
+            blocked: false,
             timebase: args.timebase,
         })
     }
@@ -415,6 +419,7 @@ impl Actor for MemberProxy {
             ProxyMsg::SonarRequest { id, bearing_rad } => {
                 let _ = state.link.send(ToMember::SonarRequest { id, bearing_rad });
             }
+            ProxyMsg::SetBlocked(b) => state.blocked = b,
             ProxyMsg::PollLink => {
                 for m in state.link.poll() {
                     match m.msg {
@@ -453,7 +458,7 @@ impl Actor for MemberProxy {
                                 last_nis,
                                 clock_offset_ms,
                                 link_rtt_ms: rtt_ms,
-                                blocked: false,
+                                blocked: state.blocked,
                             };
                             publish(&state.hub, TelemetryEvent::Status(status.clone()));
                             state.status = Some(status);

@@ -346,9 +346,19 @@ pub type EstimateSink = Arc<dyn Fn(MemberEstimate) + Send + Sync>;
 pub type SonarSink = Arc<dyn Fn(String, u64, Option<f64>, Option<i64>) + Send + Sync>;
 
 pub enum ProxyMsg {
-    Init { stamp_ns: i64, fix: PositionFix, heading_hint: Option<f64> },
-    Observe { stamp_ns: i64, obs: Observation },
-    SonarRequest { id: u64, bearing_rad: f64 },
+    Init {
+        stamp_ns: i64,
+        fix: PositionFix,
+        heading_hint: Option<f64>,
+    },
+    Observe {
+        stamp_ns: i64,
+        obs: Observation,
+    },
+    SonarRequest {
+        id: u64,
+        bearing_rad: f64,
+    },
     /// From the blockage resolver: the member is hidden from the leader (or visible again).
     SetBlocked(bool),
     PollLink,

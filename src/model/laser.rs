@@ -108,8 +108,9 @@ pub enum RangeAtBearingError {
 /// The range of a round target of `width_m` (its diameter) whose centre is at `bearing_rad`.
 ///
 /// The paper reads the laser at the camera's bearing (§II); a single beam is fragile, so we use every
-/// beam within the target's angular half-width `atan((w/2)/D)`, keep the nearest cluster (beams past
-/// the target's edge see the background), and take the median of the centre ranges the beams imply.
+/// beam within the target's angular half-width `atan((w/2)/D)`, keep the cluster of the beams nearest
+/// that bearing (beams at the target's edges may see a neighbour in front or the background behind),
+/// and take the median of the centre ranges the beams imply.
 /// With an expected range `(D, tolerance)`, returns further than the tolerance from it — an
 /// occluder in front, the background behind — are not the target.
 pub fn range_at_bearing(
@@ -143,19 +144,23 @@ pub fn range_at_bearing(
     let hi = (centre + span).min(spec.beams - 1);
     // Each beam at offset φ from the bearing that hits a disc of radius ρ at surface range s puts the
     // centre at D = s·cos φ + √(ρ² − s²·sin² φ); the median of those is robust to a few bad beams.
-    let mut centres: Vec<f64> = (lo..=hi)
+    let mut centres: Vec<(f64, f64)> = (lo..=hi)
         .filter_map(|i| {
             let s = valid(i)?;
             let phi = spec.beam_angle_rad(i) - bearing_rad;
             let disc = radius * radius - (s * phi.sin()).powi(2);
-            (disc >= 0.0).then(|| s * phi.cos() + disc.sqrt())
+            (disc >= 0.0).then(|| (phi.abs(), s * phi.cos() + disc.sqrt()))
         })
         .collect();
     if let Some((expected, tolerance)) = expected_range_m {
-        centres.retain(|d| (d - expected).abs() <= tolerance);
+        centres.retain(|(_, d)| (d - expected).abs() <= tolerance);
     }
-    let nearest = centres.iter().copied().reduce(f64::min).ok_or(RangeAtBearingError::NoReturn)?;
-    centres.retain(|d| *d <= nearest + width_m);
+    // The target is what the beams nearest the camera's bearing hit: its edges may show a
+    // neighbour in front of it, or the background behind, which the cluster leaves out.
+    let (_, reference) =
+        centres.iter().copied().min_by(|a, b| a.0.total_cmp(&b.0)).ok_or(RangeAtBearingError::NoReturn)?;
+    let mut centres: Vec<f64> =
+        centres.into_iter().map(|(_, d)| d).filter(|d| (d - reference).abs() <= radius).collect();
     centres.sort_by(f64::total_cmp);
     let median = centres[centres.len() / 2];
     Ok(TargetRange { range_m: median, beams_used: centres.len(), half_width_rad })
@@ -272,6 +277,19 @@ mod tests {
         scan.ranges_m[c + 1] = None; // and a dropout
         let r = range_at_bearing(&spec, &scan, 0.0, 0.3, Some((4.0, 0.3))).unwrap();
         assert_abs_diff_eq!(r.range_m, 4.0, epsilon = 0.01);
+    }
+
+    #[test]
+    fn a_neighbour_at_the_edge_does_not_capture_the_range() {
+        // The target at 2.6 m; a nearer robot covers the left third of its beams.
+        let spec = LaserSpec::leuze_rod4();
+        let mut scan = scan_of_disc(&spec, 2.6, 0.0, 0.18, 10.0);
+        let c = spec.beam_index(0.0).unwrap();
+        for k in c + 4..c + 12 {
+            scan.ranges_m[k] = Some(1.95);
+        }
+        let r = range_at_bearing(&spec, &scan, 0.0, 0.36, Some((2.6, 1.0))).unwrap();
+        assert_abs_diff_eq!(r.range_m, 2.6, epsilon = 0.01);
     }
 
     #[test]

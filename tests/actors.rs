@@ -206,3 +206,106 @@ async fn bad_samples_are_counted_by_reason_and_not_fused() {
     robot.stop(None);
     sup.stop(None);
 }
+
+/// §IV.B through the member agent: an observation that arrives 200 ms late is fused at its capture
+/// stamp through the state history, and ends closer to the truth than the same observation taken
+/// as valid on arrival (what a system without delay compensation does).
+#[tokio::test(start_paused = true)]
+async fn a_delayed_observation_is_fused_at_its_stamp_and_beats_the_uncompensated_one() {
+    use fleetloc::actors::member::{AgentArgs, AgentMsg, MemberAgent, ToLeader, ToMember};
+    use fleetloc::config::ClockSyncConfig;
+    use fleetloc::drivers::link::{sim_link, LinkEndpoint, LinkParams};
+    use fleetloc::drivers::GyroSample;
+    use fleetloc::model::observation::{Observation, ObservedBy, PositionFix};
+    use nalgebra::{Matrix2, Point2};
+
+    let config = Config::embedded_default().unwrap();
+    let member = &config.members()[0];
+    let tb = timebase();
+    let link = LinkParams { latency_mean_ns: 200_000_000, jitter_ns: 0, loss: 0.0, reorder: 0.0 };
+    // Two agents: one told the capture time, one told the arrival time.
+    let mut leaders = Vec::new();
+    let mut agents = Vec::new();
+    let mut boards = Vec::new();
+    for seed in [1, 2] {
+        let (leader_end, member_end) = sim_link::<ToMember, ToLeader>(link, tb.clock.clone(), seed);
+        let board: fleetloc::actors::EstimateBoard = Default::default();
+        let (agent, _) = Actor::spawn(
+            None,
+            MemberAgent,
+            AgentArgs {
+                id: "m".into(),
+                params: member.estimator_params(&config.filter),
+                link: Box::new(member_end),
+                sync: ClockSyncConfig { initial_burst: 10, interval_s: 0.5, window: 64, keep_fraction: 1.0 },
+                sonar: None,
+                heading_prior: (0.0, 0.01),
+                timebase: tb.clone(),
+                board: Some(board.clone()),
+                poll_every_ns: 2_000_000,
+                report_every_ns: 100_000_000,
+            },
+        )
+        .await
+        .unwrap();
+        leaders.push(leader_end);
+        agents.push(agent);
+        boards.push(board);
+    }
+    let truth_x = |t_ns: i64| 0.5 * ((t_ns - 1_000_000_000).max(0) as f64 * 1e-9);
+    let observation = |t_ns: i64| {
+        Observation::ObservedBy(ObservedBy {
+            observer: Belief::new(Pose2::new(-1.0, 0.0, 0.0), Matrix3::zeros()),
+            range_m: truth_x(t_ns) + 1.0,
+            bearing_rad: 0.0,
+            cov: Matrix2::new(4e-4, 0.0, 0.0, 1e-8),
+        })
+    };
+    for k in 1..=150 {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        let t = tb.now_ns();
+        // The member drives along +x at 0.5 m/s from t = 1 s; its odometer reads 3 % short.
+        let v = if t > 1_000_000_000 { 0.485 } else { 0.0 };
+        for agent in &agents {
+            agent.cast(AgentMsg::Gyro(vec![GyroSample { stamp_ns: t, yaw_rate_rad_s: 0.0 }])).unwrap();
+            agent
+                .cast(AgentMsg::Odometer(vec![OdometerSample { stamp_ns: t, left_mps: v, right_mps: v }]))
+                .unwrap();
+        }
+        for (i, leader) in leaders.iter_mut().enumerate() {
+            for m in leader.poll() {
+                if let ToLeader::SyncRequest { t1_ns } = m.msg {
+                    let t3_ns = leader.now_ns();
+                    leader.send(ToMember::SyncReply { t1_ns, t2_ns: m.arrived_ns, t3_ns }).unwrap();
+                }
+            }
+            if k == 30 {
+                let fix = PositionFix { position: Point2::origin(), cov: Matrix2::identity() * 1e-6 };
+                leader.send(ToMember::Init { stamp_leader_ns: t, fix, heading_hint: None }).unwrap();
+            }
+            if k == 100 {
+                // Captured now, arrives 200 ms later; agent 1 is told the arrival time instead.
+                let stamp_leader_ns = if i == 0 { t } else { t + 200_000_000 };
+                leader.send(ToMember::Observe { stamp_leader_ns, obs: observation(t) }).unwrap();
+            }
+        }
+    }
+    let errors: Vec<f64> = boards
+        .iter()
+        .map(|b| {
+            let e = b.lock().unwrap()["m"].clone();
+            (e.ar.mean.x - truth_x(e.stamp_ns)).abs()
+        })
+        .collect();
+    let mut fused = Vec::new();
+    for a in &agents {
+        let c = ractor::call!(a, AgentMsg::Counters).unwrap();
+        fused.push((c.fused, c.rejected.clone()));
+    }
+    assert!(fused[0].0 == 1 && fused[0].1.is_empty(), "the compensated agent fused it: {fused:?}");
+    assert!(errors[0] < 0.03, "compensated error {:.3} m", errors[0]);
+    // Taken as valid on arrival, the fix is 10 cm (200 ms of driving) off the state it is compared
+    // with: either the gate refuses it, or it pulls the estimate back and the error ends larger.
+    let refused = fused[1].0 == 0 && fused[1].1.get("gated") == Some(&1);
+    assert!(refused || errors[1] > errors[0] + 0.03, "uncompensated {:?}, errors {errors:?}", fused[1]);
+}

@@ -172,6 +172,7 @@ async fn bad_samples_are_counted_by_reason_and_not_fused() {
             board: Default::default(),
             timebase: timebase(),
             publish_every_ns: 100_000_000,
+            backlog: Default::default(),
         },
     )
     .await
@@ -244,6 +245,7 @@ async fn a_delayed_observation_is_fused_at_its_stamp_and_beats_the_uncompensated
                 board: Some(board.clone()),
                 poll_every_ns: 2_000_000,
                 report_every_ns: 100_000_000,
+                backlog: Default::default(),
             },
         )
         .await

@@ -74,6 +74,21 @@ async fn start_stop_start_leaves_no_actor_behind() {
     let during: Vec<String> =
         ractor::registry::registered().into_iter().filter(|n| n.starts_with(&format!("m{id}/"))).collect();
     assert!(during.len() > 10, "mission actors and drivers are up: {during:?}");
+    // Health covers the actors (alive, mailbox backlog) and the drivers (rate, last-sample age).
+    let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
+    let health = ractor::call!(hub, fleetloc::actors::telemetry::HubMsg::Snapshot).unwrap().health;
+    let robot = health.get("leader/robot").expect("the leader's robot actor reports");
+    assert!(robot.alive && robot.backlog.is_some_and(|b| b < 100), "{robot:?}");
+    let laser = health.get("leader/laser").expect("the laser driver reports");
+    assert!(
+        laser.rate_hz.is_some_and(|r| r > 5.0) && laser.last_sample_age_s.is_some_and(|a| a < 1.0),
+        "{laser:?}"
+    );
+    assert!(
+        health.contains_key("amigo-1/agent") && health.contains_key("amigo-1/odometer"),
+        "{:?}",
+        health.keys()
+    );
     ractor::call!(sup, SupervisorMsg::StopMission, id).unwrap().unwrap();
     let mut finished = None;
     for _ in 0..200 {

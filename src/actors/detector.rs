@@ -54,6 +54,8 @@ pub struct DetectorArgs {
     pub sink: DetectionSink,
     pub hub: ActorRef<HubMsg>,
     pub timebase: Timebase,
+    /// Counted by the camera's and the PTZ's sinks as they cast here.
+    pub backlog: super::Backlog,
 }
 
 pub struct DetectorActor;
@@ -188,6 +190,7 @@ impl Actor for DetectorActor {
     ) -> ActorResult {
         match msg {
             DetectorMsg::Frames(frames) => {
+                state.args.backlog.handled();
                 for frame in frames {
                     if state.busy {
                         if state.waiting.replace(frame).is_some() {
@@ -199,6 +202,7 @@ impl Actor for DetectorActor {
                 }
             }
             DetectorMsg::Pan(samples) => {
+                state.args.backlog.handled();
                 for s in samples {
                     if s.pan_rad.is_finite() && state.pans.back().is_none_or(|p| s.stamp_ns > p.stamp_ns) {
                         state.pans.push_back(s);

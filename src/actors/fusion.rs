@@ -77,6 +77,8 @@ pub struct FusionArgs {
     pub range_sigma_m: f64,
     pub bearing_sigma_rad: f64,
     pub gaze_every_ns: i64,
+    /// Counted by the laser's sink and the detector as they cast here.
+    pub backlog: super::Backlog,
 }
 
 /// Counts of detections that did not become observations, by reason.
@@ -490,6 +492,7 @@ impl Actor for FusionActor {
     async fn handle(&self, _: ActorRef<FusionMsg>, msg: FusionMsg, state: &mut FusionState) -> ActorResult {
         match msg {
             FusionMsg::Laser(scans) => {
+                state.args.backlog.handled();
                 for s in scans {
                     if s.scan.ranges_m.len() != state.args.laser.beams {
                         state.reject("malformed_scan");
@@ -505,7 +508,10 @@ impl Actor for FusionActor {
                     state.scans.pop_front();
                 }
             }
-            FusionMsg::Detections(batch) => state.pending.push_back(batch),
+            FusionMsg::Detections(batch) => {
+                state.args.backlog.handled();
+                state.pending.push_back(batch)
+            }
             FusionMsg::MemberEstimate(m) => {
                 state.members.insert(m.id.clone(), m);
             }

@@ -107,6 +107,8 @@ pub struct AgentArgs {
     pub board: Option<EstimateBoard>,
     pub poll_every_ns: i64,
     pub report_every_ns: i64,
+    /// Counted by the drivers' sinks as they cast samples here.
+    pub backlog: super::Backlog,
 }
 
 pub struct MemberAgent;
@@ -126,6 +128,7 @@ pub struct AgentState {
     timers: Vec<tokio::task::JoinHandle<()>>,
     no_clock: u64,
     recoveries: u64,
+    backlog: super::Backlog,
 }
 
 /// Observations gated in a row after which the agent takes its estimate for lost.
@@ -248,6 +251,7 @@ impl Actor for MemberAgent {
             timers,
             no_clock: 0,
             recoveries: 0,
+            backlog: args.backlog,
         })
     }
 
@@ -259,6 +263,7 @@ impl Actor for MemberAgent {
     async fn handle(&self, myself: ActorRef<AgentMsg>, msg: AgentMsg, state: &mut AgentState) -> ActorResult {
         match msg {
             AgentMsg::Odometer(samples) => {
+                state.backlog.handled();
                 for s in samples {
                     let _ = state.estimator.on_odometer(s.stamp_ns, s.left_mps, s.right_mps);
                 }
@@ -271,11 +276,13 @@ impl Actor for MemberAgent {
                 }
             }
             AgentMsg::Gyro(samples) => {
+                state.backlog.handled();
                 for s in samples {
                     let _ = state.estimator.on_gyro(s.stamp_ns, s.yaw_rate_rad_s);
                 }
             }
             AgentMsg::Sonar(samples) => {
+                state.backlog.handled();
                 if let Some(s) = samples.into_iter().last() {
                     state.last_sonar = Some(s);
                 }

@@ -15,7 +15,8 @@ use super::robot::{RobotActor, RobotArgs, RobotMsg};
 use super::sensor::{SensorActor, SensorArgs, Sink};
 use super::supervisor::{DriverSpec, MissionState, SpawnFn, SupervisorMsg};
 use super::telemetry::HubMsg;
-use super::{ActorResult, EstimateBoard, Timebase};
+use super::telemetry::{publish, HealthEvent, HealthKind, TelemetryEvent};
+use super::{ActorResult, Backlog, EstimateBoard, Timebase};
 use crate::config::{Config, Role};
 use crate::drivers::clock::{Clock, ScaledClock};
 use crate::drivers::link::{sim_link, LinkParams};
@@ -56,6 +57,7 @@ pub struct MissionArgs {
 
 pub enum MissionMsg {
     Begin,
+    HealthTick,
     EndInit,
     Record,
     Finish,
@@ -72,6 +74,8 @@ struct Children {
     resolver: ActorRef<ResolverMsg>,
     agents: BTreeMap<String, ActorRef<AgentMsg>>,
     cells: Vec<ActorCell>,
+    /// What health reports on for each actor: its name, cell and mailbox backlog where counted.
+    watched: Vec<(String, ActorCell, Option<Backlog>)>,
 }
 
 pub struct MissionRuntime {
@@ -193,6 +197,8 @@ impl MissionRuntime {
         let me = myself.get_cell();
         let tb = self.timebase.clone();
         let leader_cfg = cfg.leader().ok_or("scenario has no leader")?.clone();
+        let (leader_backlog, fusion_backlog, detector_backlog) =
+            (Backlog::default(), Backlog::default(), Backlog::default());
 
         let (leader, _) = Actor::spawn_linked(
             Some(self.name("leader/robot")),
@@ -204,6 +210,7 @@ impl MissionRuntime {
                 board: self.board.clone(),
                 timebase: tb.clone(),
                 publish_every_ns: 100_000_000,
+                backlog: leader_backlog.clone(),
             },
             me.clone(),
         )
@@ -328,6 +335,7 @@ impl MissionRuntime {
                     .sqrt()
                     .to_radians(),
                 gaze_every_ns: s_to_ns(1.0 / camera.rate_hz),
+                backlog: fusion_backlog.clone(),
             },
             me.clone(),
         )
@@ -336,7 +344,9 @@ impl MissionRuntime {
         let _ = resolver_cell.set(resolver.clone());
 
         let mut agents = BTreeMap::new();
+        let mut agent_backlogs: BTreeMap<String, Backlog> = BTreeMap::new();
         for m in cfg.members() {
+            let backlog = agent_backlogs.entry(m.id.clone()).or_default().clone();
             let Some(link) = agent_links.remove(&m.id) else { continue };
             let planned = frame.world_from_surveyed(
                 &m.start
@@ -357,6 +367,7 @@ impl MissionRuntime {
                     board: Some(self.board.clone()),
                     poll_every_ns: 2_000_000,
                     report_every_ns: 100_000_000,
+                    backlog,
                 },
                 me.clone(),
             )
@@ -375,6 +386,7 @@ impl MissionRuntime {
             }))
             .collect();
         let fusion_for_detector = fusion.clone();
+        let fb = fusion_backlog.clone();
         let (detector, _) = Actor::spawn_linked(
             Some(self.name("detector")),
             DetectorActor,
@@ -384,10 +396,12 @@ impl MissionRuntime {
                 mount_heading_rad: camera.mount.heading_deg.to_radians(),
                 targets,
                 sink: Arc::new(move |b| {
+                    fb.sent();
                     let _ = fusion_for_detector.cast(FusionMsg::Detections(b));
                 }),
                 hub: self.hub.clone(),
                 timebase: tb.clone(),
+                backlog: detector_backlog.clone(),
             },
             me.clone(),
         )
@@ -398,8 +412,9 @@ impl MissionRuntime {
         let to = |a: &ActorRef<RobotMsg>,
                   f: fn(Vec<crate::drivers::OdometerSample>) -> RobotMsg|
          -> Sink<crate::drivers::OdometerSample> {
-            let a = a.clone();
+            let (a, b) = (a.clone(), leader_backlog.clone());
             Arc::new(move |v| {
+                b.sent();
                 let _ = a.cast(f(v));
             })
         };
@@ -417,7 +432,7 @@ impl MissionRuntime {
             .await?;
         }
         {
-            let (s, id, a) = (sim.clone(), lid.clone(), leader.clone());
+            let (s, id, a, b) = (sim.clone(), lid.clone(), leader.clone(), leader_backlog.clone());
             self.spawn_driver(
                 &lid,
                 "gyro",
@@ -425,13 +440,14 @@ impl MissionRuntime {
                 false,
                 Arc::new(move || Ok(Box::new(s.gyro(&id)?) as Box<dyn Source<_>>)),
                 Arc::new(move |v| {
+                    b.sent();
                     let _ = a.cast(RobotMsg::Gyro(v));
                 }),
             )
             .await?;
         }
         {
-            let (s, id, f) = (sim.clone(), lid.clone(), fusion.clone());
+            let (s, id, f, b) = (sim.clone(), lid.clone(), fusion.clone(), fusion_backlog.clone());
             self.spawn_driver(
                 &lid,
                 "laser",
@@ -439,13 +455,14 @@ impl MissionRuntime {
                 false,
                 Arc::new(move || Ok(Box::new(s.laser(&id)?) as Box<dyn Source<_>>)),
                 Arc::new(move |v| {
+                    b.sent();
                     let _ = f.cast(FusionMsg::Laser(v));
                 }),
             )
             .await?;
         }
         {
-            let (s, id, d) = (sim.clone(), lid.clone(), detector.clone());
+            let (s, id, d, b) = (sim.clone(), lid.clone(), detector.clone(), detector_backlog.clone());
             self.spawn_driver(
                 &lid,
                 "camera",
@@ -453,13 +470,15 @@ impl MissionRuntime {
                 true,
                 Arc::new(move || Ok(Box::new(s.camera(&id)?) as Box<dyn Source<_>>)),
                 Arc::new(move |v| {
+                    b.sent();
                     let _ = d.cast(DetectorMsg::Frames(v));
                 }),
             )
             .await?;
         }
         {
-            let (s, id, d, cmd) = (sim.clone(), lid.clone(), detector.clone(), pan_command.clone());
+            let (s, id, d, cmd, b) =
+                (sim.clone(), lid.clone(), detector.clone(), pan_command.clone(), detector_backlog.clone());
             self.spawn_driver(
                 &lid,
                 "ptz",
@@ -470,6 +489,7 @@ impl MissionRuntime {
                         as Box<dyn Source<_>>)
                 }),
                 Arc::new(move |v| {
+                    b.sent();
                     let _ = d.cast(DetectorMsg::Pan(v));
                 }),
             )
@@ -477,8 +497,9 @@ impl MissionRuntime {
         }
         for m in cfg.members() {
             let Some(agent) = agents.get(&m.id).cloned() else { continue };
+            let backlog = agent_backlogs.get(&m.id).cloned().unwrap_or_default();
             {
-                let (s, id, a) = (sim.clone(), m.id.clone(), agent.clone());
+                let (s, id, a, b) = (sim.clone(), m.id.clone(), agent.clone(), backlog.clone());
                 self.spawn_driver(
                     &m.id,
                     "odometer",
@@ -486,13 +507,14 @@ impl MissionRuntime {
                     false,
                     Arc::new(move || Ok(Box::new(s.odometer(&id)?) as Box<dyn Source<_>>)),
                     Arc::new(move |v| {
+                        b.sent();
                         let _ = a.cast(AgentMsg::Odometer(v));
                     }),
                 )
                 .await?;
             }
             {
-                let (s, id, a) = (sim.clone(), m.id.clone(), agent.clone());
+                let (s, id, a, b) = (sim.clone(), m.id.clone(), agent.clone(), backlog.clone());
                 self.spawn_driver(
                     &m.id,
                     "gyro",
@@ -500,13 +522,14 @@ impl MissionRuntime {
                     false,
                     Arc::new(move || Ok(Box::new(s.gyro(&id)?) as Box<dyn Source<_>>)),
                     Arc::new(move |v| {
+                        b.sent();
                         let _ = a.cast(AgentMsg::Gyro(v));
                     }),
                 )
                 .await?;
             }
             if let Some(sonar) = &m.sonar {
-                let (s, id, a) = (sim.clone(), m.id.clone(), agent.clone());
+                let (s, id, a, b) = (sim.clone(), m.id.clone(), agent.clone(), backlog.clone());
                 self.spawn_driver(
                     &m.id,
                     "sonar",
@@ -514,6 +537,7 @@ impl MissionRuntime {
                     false,
                     Arc::new(move || Ok(Box::new(s.sonar(&id)?) as Box<dyn Source<_>>)),
                     Arc::new(move |v| {
+                        b.sent();
                         let _ = a.cast(AgentMsg::Sonar(v));
                     }),
                 )
@@ -521,10 +545,24 @@ impl MissionRuntime {
             }
         }
 
+        let lid = leader_cfg.id.clone();
+        let mut watched = vec![
+            (format!("{lid}/robot"), leader.get_cell(), Some(leader_backlog)),
+            (format!("{lid}/fusion"), fusion.get_cell(), Some(fusion_backlog)),
+            (format!("{lid}/detector"), detector.get_cell(), Some(detector_backlog)),
+            (format!("{lid}/blockage"), resolver.get_cell(), None),
+        ];
+        for (id, p) in &proxies {
+            watched.push((format!("{id}/proxy"), p.get_cell(), None));
+        }
+        for (id, a) in &agents {
+            watched.push((format!("{id}/agent"), a.get_cell(), agent_backlogs.get(id).cloned()));
+        }
         let mut cells = vec![leader.get_cell(), fusion.get_cell(), resolver.get_cell(), detector.get_cell()];
         cells.extend(proxies.values().map(|p| p.get_cell()));
         cells.extend(agents.values().map(|a| a.get_cell()));
-        self.children = Some(Children { leader, proxies, fusion, resolver, agents, cells });
+        self.children = Some(Children { leader, proxies, fusion, resolver, agents, cells, watched });
+        self.timers.push(myself.send_interval(tb.real(1_000_000_000), || MissionMsg::HealthTick));
 
         self.timers.push(
             myself
@@ -772,6 +810,23 @@ impl Actor for MissionActor {
                 state.update(MissionState::Running, None, None).await;
             }
             MissionMsg::Record => state.record(),
+            MissionMsg::HealthTick => {
+                if let Some(c) = &state.children {
+                    for (name, cell, backlog) in &c.watched {
+                        publish(
+                            &state.hub,
+                            TelemetryEvent::Health(HealthEvent {
+                                source: name.clone(),
+                                kind: HealthKind::Sample,
+                                message: format!("{:?}", cell.get_status()),
+                                rate_hz: None,
+                                last_sample_age_s: None,
+                                backlog: backlog.as_ref().map(Backlog::get),
+                            }),
+                        );
+                    }
+                }
+            }
             MissionMsg::Finish | MissionMsg::Stop => {
                 state.finish(None).await;
                 myself.stop(None);

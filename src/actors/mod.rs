@@ -65,5 +65,24 @@ pub fn post_estimate(board: &EstimateBoard, robot: &str, entry: BoardEntry) {
     board.lock().unwrap_or_else(|p| p.into_inner()).insert(robot.to_owned(), entry);
 }
 
+/// Messages sent to an actor and not yet handled (ractor keeps no queue length): senders count
+/// what they cast, the actor counts what it handles. Shown in health as the mailbox backlog.
+#[derive(Debug, Clone, Default)]
+pub struct Backlog(Arc<std::sync::atomic::AtomicI64>);
+
+impl Backlog {
+    pub fn sent(&self) {
+        self.0.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    pub fn handled(&self) {
+        self.0.fetch_sub(1, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    pub fn get(&self) -> i64 {
+        self.0.load(std::sync::atomic::Ordering::Relaxed).max(0)
+    }
+}
+
 /// A short error for actor results.
 pub type ActorResult = Result<(), ractor::ActorProcessingErr>;

@@ -37,6 +37,8 @@ pub struct RobotArgs {
     pub board: EstimateBoard,
     pub timebase: Timebase,
     pub publish_every_ns: i64,
+    /// Counted by the drivers' sinks as they cast samples here.
+    pub backlog: super::Backlog,
 }
 
 pub struct RobotActor;
@@ -47,6 +49,7 @@ pub struct RobotState {
     hub: ActorRef<HubMsg>,
     board: EstimateBoard,
     timebase: Timebase,
+    backlog: super::Backlog,
     timer: tokio::task::JoinHandle<()>,
 }
 
@@ -79,6 +82,7 @@ impl Actor for RobotActor {
             hub: args.hub,
             board: args.board,
             timebase: args.timebase,
+            backlog: args.backlog,
             timer,
         })
     }
@@ -91,6 +95,7 @@ impl Actor for RobotActor {
     async fn handle(&self, _: ActorRef<RobotMsg>, msg: RobotMsg, state: &mut RobotState) -> ActorResult {
         match msg {
             RobotMsg::Odometer(samples) => {
+                state.backlog.handled();
                 for s in samples {
                     // Rejections are counted inside the estimator.
                     let _ = state.estimator.on_odometer(s.stamp_ns, s.left_mps, s.right_mps);
@@ -98,6 +103,7 @@ impl Actor for RobotActor {
                 state.post();
             }
             RobotMsg::Gyro(samples) => {
+                state.backlog.handled();
                 for s in samples {
                     let _ = state.estimator.on_gyro(s.stamp_ns, s.yaw_rate_rad_s);
                 }

@@ -187,6 +187,7 @@ impl<T: Send + 'static> Actor for SensorActor<T> {
                         message: String::new(),
                         rate_hz: Some(state.samples_since_report as f64 / span_s),
                         last_sample_age_s: Some((now - state.last_sample_ns) as f64 * 1e-9),
+                        backlog: None,
                     }),
                 );
                 state.samples_since_report = 0;

@@ -60,6 +60,8 @@ pub struct HealthEvent {
     /// For `Sample` reports: samples per second and age of the last one.
     pub rate_hz: Option<f64>,
     pub last_sample_age_s: Option<f64>,
+    /// Messages waiting in the actor's mailbox.
+    pub backlog: Option<i64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -96,6 +98,7 @@ pub struct SourceHealth {
     pub failures: u64,
     pub rate_hz: Option<f64>,
     pub last_sample_age_s: Option<f64>,
+    pub backlog: Option<i64>,
     pub last_message: String,
 }
 
@@ -159,8 +162,9 @@ impl Actor for TelemetryHub {
                             }
                             HealthKind::Sample => {
                                 entry.alive = true;
-                                entry.rate_hz = h.rate_hz;
-                                entry.last_sample_age_s = h.last_sample_age_s;
+                                entry.rate_hz = h.rate_hz.or(entry.rate_hz);
+                                entry.last_sample_age_s = h.last_sample_age_s.or(entry.last_sample_age_s);
+                                entry.backlog = h.backlog;
                             }
                         }
                         entry.last_message = h.message.clone();
@@ -197,6 +201,7 @@ pub fn health(hub: &ActorRef<HubMsg>, source: &str, kind: HealthKind, message: i
             message: message.into(),
             rate_hz: None,
             last_sample_age_s: None,
+            backlog: None,
         }),
     );
 }

@@ -582,5 +582,12 @@ impl Config {
     }
 }
 
+/// The paper scenario's camera (640×480, 60° view, barrel distortion): the fixture of image tests.
+#[cfg(test)]
+pub(crate) fn paper_camera() -> CameraIntrinsics {
+    let config = Config::embedded_default().expect("the embedded default loads");
+    config.leader().and_then(|l| l.camera.as_ref()).map(|c| c.intrinsics).expect("the leader has a camera")
+}
+
 #[cfg(test)]
 mod tests;

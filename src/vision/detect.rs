@@ -190,16 +190,8 @@ mod tests {
     use crate::model::pose::Pose2;
     use nalgebra::{Point2, Vector3};
 
-    /// The paper scenario's camera: 640×480, 60° view, barrel distortion.
     fn intrinsics() -> CameraIntrinsics {
-        crate::config::Config::embedded_default()
-            .unwrap()
-            .leader()
-            .unwrap()
-            .camera
-            .as_ref()
-            .unwrap()
-            .intrinsics
+        crate::config::paper_camera()
     }
 
     fn column(x: f64, y: f64, rgb: [u8; 3]) -> Cylinder {

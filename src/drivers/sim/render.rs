@@ -173,16 +173,8 @@ mod tests {
     use super::*;
     use crate::model::pose::Pose2;
 
-    /// The paper scenario's camera: 640×480, 60° view, barrel distortion.
     fn intrinsics() -> CameraIntrinsics {
-        crate::config::Config::embedded_default()
-            .unwrap()
-            .leader()
-            .unwrap()
-            .camera
-            .as_ref()
-            .unwrap()
-            .intrinsics
+        crate::config::paper_camera()
     }
 
     fn red_column(x: f64, y: f64) -> Cylinder {

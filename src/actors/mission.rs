@@ -94,6 +94,32 @@ pub struct MissionRuntime {
     timers: Vec<tokio::task::JoinHandle<()>>,
 }
 
+/// A sink that casts a driver's samples to `actor`, counting them in its backlog.
+fn sink_to<T: Send + 'static, M: ractor::Message>(
+    actor: &ActorRef<M>,
+    backlog: &Backlog,
+    wrap: fn(Vec<T>) -> M,
+) -> Sink<T> {
+    let (a, b) = (actor.clone(), backlog.clone());
+    Arc::new(move |v| {
+        b.sent();
+        let _ = a.cast(wrap(v));
+    })
+}
+
+/// A factory of simulated drivers of robot `id` (a fresh handle on the shared world each restart).
+fn from_sim<T, D>(
+    sim: &SimHandle,
+    id: &str,
+    make: fn(&SimHandle, &str) -> Result<D, DriverError>,
+) -> DriverFactory<T>
+where
+    D: Source<T> + 'static,
+{
+    let (s, id) = (sim.clone(), id.to_owned());
+    Arc::new(move || Ok(Box::new(make(&s, &id)?) as Box<dyn Source<T>>))
+}
+
 fn s_to_ns(s: f64) -> i64 {
     (s * 1e9).round() as i64
 }
@@ -409,137 +435,88 @@ impl MissionRuntime {
 
         // Drivers, supervised by the supervisor.
         let lid = leader_cfg.id.clone();
-        let to = |a: &ActorRef<RobotMsg>,
-                  f: fn(Vec<crate::drivers::OdometerSample>) -> RobotMsg|
-         -> Sink<crate::drivers::OdometerSample> {
-            let (a, b) = (a.clone(), leader_backlog.clone());
-            Arc::new(move |v| {
-                b.sent();
-                let _ = a.cast(f(v));
+        self.spawn_driver(
+            &lid,
+            "odometer",
+            leader_cfg.odometer.rate_hz,
+            false,
+            from_sim(&sim, &lid, SimHandle::odometer),
+            sink_to(&leader, &leader_backlog, RobotMsg::Odometer),
+        )
+        .await?;
+        self.spawn_driver(
+            &lid,
+            "gyro",
+            leader_cfg.gyro.rate_hz,
+            false,
+            from_sim(&sim, &lid, SimHandle::gyro),
+            sink_to(&leader, &leader_backlog, RobotMsg::Gyro),
+        )
+        .await?;
+        self.spawn_driver(
+            &lid,
+            "laser",
+            laser.rate_hz,
+            false,
+            from_sim(&sim, &lid, SimHandle::laser),
+            sink_to(&fusion, &fusion_backlog, FusionMsg::Laser),
+        )
+        .await?;
+        // The camera renders (or decodes) frames in its poll: polled on the blocking pool.
+        self.spawn_driver(
+            &lid,
+            "camera",
+            camera.rate_hz,
+            true,
+            from_sim(&sim, &lid, SimHandle::camera),
+            sink_to(&detector, &detector_backlog, DetectorMsg::Frames),
+        )
+        .await?;
+        let ptz_driver: DriverFactory<crate::drivers::PanSample> = {
+            let (s, id, cmd) = (sim.clone(), lid.clone(), pan_command.clone());
+            Arc::new(move || {
+                Ok(Box::new(CommandedPtz { inner: Box::new(s.ptz(&id)?), command: cmd.clone() })
+                    as Box<dyn Source<_>>)
             })
         };
-        {
-            let s = sim.clone();
-            let id = lid.clone();
-            self.spawn_driver(
-                &lid,
-                "odometer",
-                leader_cfg.odometer.rate_hz,
-                false,
-                Arc::new(move || Ok(Box::new(s.odometer(&id)?) as Box<dyn Source<_>>)),
-                to(&leader, RobotMsg::Odometer),
-            )
-            .await?;
-        }
-        {
-            let (s, id, a, b) = (sim.clone(), lid.clone(), leader.clone(), leader_backlog.clone());
-            self.spawn_driver(
-                &lid,
-                "gyro",
-                leader_cfg.gyro.rate_hz,
-                false,
-                Arc::new(move || Ok(Box::new(s.gyro(&id)?) as Box<dyn Source<_>>)),
-                Arc::new(move |v| {
-                    b.sent();
-                    let _ = a.cast(RobotMsg::Gyro(v));
-                }),
-            )
-            .await?;
-        }
-        {
-            let (s, id, f, b) = (sim.clone(), lid.clone(), fusion.clone(), fusion_backlog.clone());
-            self.spawn_driver(
-                &lid,
-                "laser",
-                laser.rate_hz,
-                false,
-                Arc::new(move || Ok(Box::new(s.laser(&id)?) as Box<dyn Source<_>>)),
-                Arc::new(move |v| {
-                    b.sent();
-                    let _ = f.cast(FusionMsg::Laser(v));
-                }),
-            )
-            .await?;
-        }
-        {
-            let (s, id, d, b) = (sim.clone(), lid.clone(), detector.clone(), detector_backlog.clone());
-            self.spawn_driver(
-                &lid,
-                "camera",
-                camera.rate_hz,
-                true,
-                Arc::new(move || Ok(Box::new(s.camera(&id)?) as Box<dyn Source<_>>)),
-                Arc::new(move |v| {
-                    b.sent();
-                    let _ = d.cast(DetectorMsg::Frames(v));
-                }),
-            )
-            .await?;
-        }
-        {
-            let (s, id, d, cmd, b) =
-                (sim.clone(), lid.clone(), detector.clone(), pan_command.clone(), detector_backlog.clone());
-            self.spawn_driver(
-                &lid,
-                "ptz",
-                ptz.rate_hz,
-                false,
-                Arc::new(move || {
-                    Ok(Box::new(CommandedPtz { inner: Box::new(s.ptz(&id)?), command: cmd.clone() })
-                        as Box<dyn Source<_>>)
-                }),
-                Arc::new(move |v| {
-                    b.sent();
-                    let _ = d.cast(DetectorMsg::Pan(v));
-                }),
-            )
-            .await?;
-        }
+        self.spawn_driver(
+            &lid,
+            "ptz",
+            ptz.rate_hz,
+            false,
+            ptz_driver,
+            sink_to(&detector, &detector_backlog, DetectorMsg::Pan),
+        )
+        .await?;
         for m in cfg.members() {
             let Some(agent) = agents.get(&m.id).cloned() else { continue };
             let backlog = agent_backlogs.get(&m.id).cloned().unwrap_or_default();
-            {
-                let (s, id, a, b) = (sim.clone(), m.id.clone(), agent.clone(), backlog.clone());
-                self.spawn_driver(
-                    &m.id,
-                    "odometer",
-                    m.odometer.rate_hz,
-                    false,
-                    Arc::new(move || Ok(Box::new(s.odometer(&id)?) as Box<dyn Source<_>>)),
-                    Arc::new(move |v| {
-                        b.sent();
-                        let _ = a.cast(AgentMsg::Odometer(v));
-                    }),
-                )
-                .await?;
-            }
-            {
-                let (s, id, a, b) = (sim.clone(), m.id.clone(), agent.clone(), backlog.clone());
-                self.spawn_driver(
-                    &m.id,
-                    "gyro",
-                    m.gyro.rate_hz,
-                    false,
-                    Arc::new(move || Ok(Box::new(s.gyro(&id)?) as Box<dyn Source<_>>)),
-                    Arc::new(move |v| {
-                        b.sent();
-                        let _ = a.cast(AgentMsg::Gyro(v));
-                    }),
-                )
-                .await?;
-            }
+            self.spawn_driver(
+                &m.id,
+                "odometer",
+                m.odometer.rate_hz,
+                false,
+                from_sim(&sim, &m.id, SimHandle::odometer),
+                sink_to(&agent, &backlog, AgentMsg::Odometer),
+            )
+            .await?;
+            self.spawn_driver(
+                &m.id,
+                "gyro",
+                m.gyro.rate_hz,
+                false,
+                from_sim(&sim, &m.id, SimHandle::gyro),
+                sink_to(&agent, &backlog, AgentMsg::Gyro),
+            )
+            .await?;
             if let Some(sonar) = &m.sonar {
-                let (s, id, a, b) = (sim.clone(), m.id.clone(), agent.clone(), backlog.clone());
                 self.spawn_driver(
                     &m.id,
                     "sonar",
                     sonar.rate_hz,
                     false,
-                    Arc::new(move || Ok(Box::new(s.sonar(&id)?) as Box<dyn Source<_>>)),
-                    Arc::new(move |v| {
-                        b.sent();
-                        let _ = a.cast(AgentMsg::Sonar(v));
-                    }),
+                    from_sim(&sim, &m.id, SimHandle::sonar),
+                    sink_to(&agent, &backlog, AgentMsg::Sonar),
                 )
                 .await?;
             }

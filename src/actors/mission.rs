@@ -522,7 +522,6 @@ impl MissionRuntime {
             }
         }
 
-        let lid = leader_cfg.id.clone();
         let mut watched = vec![
             (format!("{lid}/robot"), leader.get_cell(), Some(leader_backlog)),
             (format!("{lid}/fusion"), fusion.get_cell(), Some(fusion_backlog)),

@@ -11,7 +11,7 @@ use fleetloc::model::history::StateHistory;
 use fleetloc::model::motion::{predict, ArcInput, NoisyArcInput};
 use fleetloc::model::observation::{Observation, ObservedBy, RangeBearingToPoint};
 use fleetloc::model::pose::Pose2;
-use fleetloc::model::proprio::{ProprioFilter, ProprioMeasurement, ProprioParams};
+use fleetloc::model::proprio::{ProprioFilter, ProprioMeasurement};
 use fleetloc::model::relation::{fix_from_landmarks, Sighting};
 use nalgebra::{Matrix2, Matrix3, Point2, Vector3};
 
@@ -55,14 +55,8 @@ fn bench_model(c: &mut Criterion) {
         b.iter(|| black_box(&observed).update(black_box(&bel), &Gates::open()))
     });
     c.bench_function("proprio_kf_step", |b| {
-        let params = ProprioParams {
-            wheel_base_m: 0.25,
-            beta: 1.0,
-            wheel_speed_walk: 0.5,
-            yaw_rate_walk: 0.5,
-            wheel_speed_sigma_mps: 0.01,
-            gyro_sigma_rad_s: 0.01,
-        };
+        let config = fleetloc::config::Config::embedded_default().unwrap();
+        let params = config.members()[0].proprio_params(&config.filter);
         let mut f = ProprioFilter::new(params, 0.1);
         let z = ProprioMeasurement { wheel_speeds_mps: Some((0.3, 0.32)), yaw_rate_rad_s: Some(0.08) };
         b.iter(|| f.step(black_box(0.02), black_box(&z)))

@@ -7,7 +7,6 @@
 
 use std::collections::BTreeMap;
 
-use nalgebra::Point2;
 use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
 
 use super::member::{MemberEstimate, ProxyMsg};
@@ -15,8 +14,8 @@ use super::robot::RobotMsg;
 use super::telemetry::{publish, HubMsg, ObservationEvent, TelemetryEvent};
 use super::{ActorResult, Timebase};
 use crate::model::belief::Belief;
-use crate::model::blockage::{angle_at, first_occluder, relay_range, Disc};
-use crate::model::observation::{Observation, RangeToPoint};
+use crate::model::blockage::{first_occluder, relayed_range, Disc, RelayMeasurements};
+use crate::model::observation::Observation;
 
 pub struct ResolverArgs {
     pub leader: ActorRef<RobotMsg>,
@@ -155,27 +154,20 @@ impl ResolverState {
         else {
             return;
         };
-        // The sonar echo is off the hidden member's surface: its centre is one radius further.
-        let d23 = sonar_m + r_hidden;
-        let (p1, p2, p3) =
-            (p.leader.pose().position(), mid.belief.pose().position(), hid.belief.pose().position());
-        let d12 = match self.ranges.get(&p.middle) {
-            Some(&(r, t)) if (stamp_ns - t).abs() < 500_000_000 => r,
-            _ => (p2 - p1).norm(),
+        let laser_d12 = match self.ranges.get(&p.middle) {
+            Some(&(r, t)) if (stamp_ns - t).abs() < 500_000_000 => Some((r, self.args.laser_sigma_m.powi(2))),
+            _ => None,
         };
-        let theta = angle_at(&p2, &p1, &p3);
-        let d23_var = (self.args.sonar_sigma_fraction * sonar_m).powi(2);
-        let d12_var = self.args.laser_sigma_m.powi(2);
-        // θ_123 from estimates: its variance from the members' position uncertainty over D_23.
-        let theta_var =
-            (mid.belief.position_cov().trace() + hid.belief.position_cov().trace()) / d23.powi(2).max(1e-6);
-        let Ok(r13) = relay_range(d12, d12_var, d23, d23_var, theta, theta_var) else { return };
-        let obs = Observation::Range(RangeToPoint {
-            point: Point2::from(p1.coords),
-            point_cov: p.leader.position_cov(),
-            range_m: r13.range_m,
-            range_var_m2: r13.var_m2,
-        });
+        let measurements = RelayMeasurements {
+            leader: p.leader,
+            middle: mid.belief,
+            hidden: hid.belief,
+            laser_d12,
+            sonar_echo: (sonar_m, (self.args.sonar_sigma_fraction * sonar_m).powi(2)),
+            hidden_radius_m: r_hidden,
+        };
+        let Ok(range) = relayed_range(&measurements) else { return };
+        let obs = Observation::Range(range);
         if let Some(proxy) = self.args.proxies.get(&p.hidden) {
             if proxy.cast(ProxyMsg::Observe { stamp_ns, obs }).is_ok() {
                 self.relayed += 1;

@@ -4,10 +4,10 @@
 //! pan angle η the PTZ reported for the frame's capture time, and keeps that capture time (§IV.A:
 //! detection delay does not move the stamp).
 
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, VecDeque};
 use std::sync::Arc;
 
-use ractor::{Actor, ActorProcessingErr, ActorRef};
+use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
 
 use super::telemetry::{health, HealthKind, HubMsg};
 use super::{ActorResult, Timebase};
@@ -43,6 +43,7 @@ pub enum DetectorMsg {
     Frames(Vec<CameraFrame>),
     Pan(Vec<PanSample>),
     Done { stamp_ns: i64, started_ns: i64, result: Result<Vec<ColumnDetection>, String> },
+    Stats(RpcReplyPort<BTreeMap<&'static str, u64>>),
 }
 
 pub struct DetectorArgs {
@@ -67,9 +68,8 @@ pub struct DetectorState {
     /// Detected frames whose pan is not yet known: waiting for a PTZ report after their capture.
     unposed: VecDeque<(i64, i64, Vec<ColumnDetection>)>,
     pans: VecDeque<PanSample>,
-    dropped: u64,
-    rejected: u64,
-    moving: u64,
+    /// Frames not turned into detections, by reason (reported in the mission report).
+    rejected: BTreeMap<&'static str, u64>,
 }
 
 /// Pans kept for lookup (a few seconds at the PTZ rate).
@@ -118,7 +118,7 @@ impl DetectorState {
             if newest_pan < stamp_ns {
                 if now - stamp_ns > PAN_WAIT_NS {
                     self.unposed.pop_front();
-                    self.rejected += 1;
+                    self.reject("frame_without_pan");
                     continue;
                 }
                 break;
@@ -127,11 +127,11 @@ impl DetectorState {
             // A frame taken while the unit slews has an η that interpolation cannot pin down to the
             // precision a bearing needs (and, on a real camera, motion blur): not used.
             if self.pan_rate_at(stamp_ns) > MAX_PAN_RATE_RAD_S {
-                self.moving += 1;
+                self.reject("frame_while_slewing");
                 continue;
             }
             let Some(pan) = self.pan_at(stamp_ns) else {
-                self.rejected += 1;
+                self.reject("frame_without_pan");
                 continue;
             };
             let detections = columns
@@ -145,6 +145,10 @@ impl DetectorState {
                 .collect();
             (self.args.sink)(DetectionBatch { stamp_ns, detections, processing_ns: now - started_ns });
         }
+    }
+
+    fn reject(&mut self, reason: &'static str) {
+        *self.rejected.entry(reason).or_default() += 1;
     }
 
     fn start(&mut self, myself: &ActorRef<DetectorMsg>, frame: CameraFrame) {
@@ -176,9 +180,7 @@ impl Actor for DetectorActor {
             waiting: None,
             unposed: VecDeque::new(),
             pans: VecDeque::new(),
-            dropped: 0,
-            rejected: 0,
-            moving: 0,
+            rejected: BTreeMap::new(),
         })
     }
 
@@ -194,7 +196,7 @@ impl Actor for DetectorActor {
                 for frame in frames {
                     if state.busy {
                         if state.waiting.replace(frame).is_some() {
-                            state.dropped += 1;
+                            state.reject("frame_dropped_busy");
                         }
                     } else {
                         state.start(&myself, frame);
@@ -213,12 +215,15 @@ impl Actor for DetectorActor {
                 }
                 state.emit_ready();
             }
+            DetectorMsg::Stats(reply) => {
+                let _ = reply.send(state.rejected.clone());
+            }
             DetectorMsg::Done { stamp_ns, started_ns, result } => {
                 state.busy = false;
                 match result {
                     Ok(columns) => state.unposed.push_back((stamp_ns, started_ns, columns)),
                     Err(e) => {
-                        state.rejected += 1;
+                        state.reject("frame_invalid");
                         health(
                             &state.args.hub,
                             &state.args.name,

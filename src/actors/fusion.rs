@@ -19,6 +19,7 @@ use super::{ActorResult, Timebase};
 use crate::drivers::{LaserSample, PanCommand};
 use crate::model::angle::wrap_angle;
 use crate::model::belief::Belief;
+use crate::model::camera::range_from_apparent_width;
 use crate::model::laser::{cartesian_to_polar, locate_target, LaserSpec};
 use crate::model::observation::{Observation, ObservedBy, RangeBearingToPoint};
 use crate::model::pose::Pose2;
@@ -123,13 +124,10 @@ const GAZE_DWELL_NS: i64 = 600_000_000;
 /// Range noise added for the target's shape (the disc model of a body is approximate).
 const SHAPE_SIGMA_M: f64 = 0.01;
 
-/// The range a column's apparent width implies (`2ρ·f/w`), good to a few tens of per cent, and
-/// how far from it a true range can be.
+/// The range a column's apparent width implies, and how far from it a true range can be (the
+/// bounding box of an anti-aliased, possibly distorted column is a few pixels off).
 fn vision_range(column_radius_m: f64, width_px: i32, fx_px: f64) -> Option<(f64, f64)> {
-    (width_px > 0).then(|| {
-        let d = 2.0 * column_radius_m * fx_px / width_px as f64;
-        (d, 0.35 * d + 0.15)
-    })
+    range_from_apparent_width(column_radius_m, width_px as f64, fx_px).map(|d| (d, 0.35 * d + 0.15))
 }
 
 /// Whether the laser's range agrees with the range the column's apparent width implies: a laser

@@ -127,7 +127,6 @@ pub struct AgentState {
     timebase: Timebase,
     timers: Vec<tokio::task::JoinHandle<()>>,
     no_clock: u64,
-    recoveries: u64,
     backlog: super::Backlog,
 }
 
@@ -206,7 +205,6 @@ impl AgentState {
             stamp_ns,
             Belief::new(crate::model::pose::Pose2::new(fix.position.x, fix.position.y, heading), cov),
         );
-        self.recoveries += 1;
     }
 
     /// Distance from this robot's centre to the nearest echo toward `bearing_rad`.
@@ -250,7 +248,6 @@ impl Actor for MemberAgent {
             timebase: args.timebase,
             timers,
             no_clock: 0,
-            recoveries: 0,
             backlog: args.backlog,
         })
     }

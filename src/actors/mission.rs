@@ -71,6 +71,7 @@ struct Children {
     leader: ActorRef<RobotMsg>,
     proxies: BTreeMap<String, ActorRef<ProxyMsg>>,
     fusion: ActorRef<FusionMsg>,
+    detector: ActorRef<DetectorMsg>,
     resolver: ActorRef<ResolverMsg>,
     agents: BTreeMap<String, ActorRef<AgentMsg>>,
     cells: Vec<ActorCell>,
@@ -537,7 +538,8 @@ impl MissionRuntime {
         let mut cells = vec![leader.get_cell(), fusion.get_cell(), resolver.get_cell(), detector.get_cell()];
         cells.extend(proxies.values().map(|p| p.get_cell()));
         cells.extend(agents.values().map(|a| a.get_cell()));
-        self.children = Some(Children { leader, proxies, fusion, resolver, agents, cells, watched });
+        self.children =
+            Some(Children { leader, proxies, fusion, detector, resolver, agents, cells, watched });
         self.timers.push(myself.send_interval(tb.real(1_000_000_000), || MissionMsg::HealthTick));
 
         self.timers.push(
@@ -643,6 +645,7 @@ impl MissionRuntime {
         let (blocked, relayed) =
             ractor::call!(children.resolver, ResolverMsg::BlockedSeconds).unwrap_or_default();
         let fusion = ractor::call!(children.fusion, FusionMsg::Stats).unwrap_or_default();
+        let frames = ractor::call!(children.detector, DetectorMsg::Stats).unwrap_or_default();
         let snapshot = ractor::call!(self.hub, HubMsg::Snapshot).unwrap_or_default();
         // Members' clock estimates against the simulated clocks (leader − member = −(offset + drift·t)).
         let mut clock_errors = BTreeMap::new();
@@ -700,7 +703,12 @@ impl MissionRuntime {
             robots,
             health: HealthReport { restarts },
             relayed_ranges: relayed,
-            fusion_rejected: fusion.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect(),
+            fusion_rejected: fusion
+                .rejected
+                .iter()
+                .chain(&frames)
+                .map(|(k, v)| ((*k).to_owned(), *v))
+                .collect(),
         })
     }
 }

@@ -76,6 +76,7 @@ pub struct Report {
     pub robots: Vec<RobotReport>,
     pub health: HealthReport,
     pub relayed_ranges: u64,
+    /// Frames and detections that did not become observations, by reason (detector and fusion).
     pub fusion_rejected: BTreeMap<String, u64>,
 }
 

@@ -76,6 +76,40 @@ pub fn relay_range(
     Ok(RelayRange { range_m: d13, var_m2: j12 * j12 * d12_var + j23 * j23 * d23_var + jt * jt * theta_var })
 }
 
+/// What the relay of §IV.C case 2 knows: the estimates of the leader (R1), the middle member (R2) and
+/// the hidden one (R3); the laser range R1→R2 if a recent one exists; and R2's sonar echo toward R3.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RelayMeasurements {
+    pub leader: super::belief::Belief,
+    pub middle: super::belief::Belief,
+    pub hidden: super::belief::Belief,
+    /// D_12 from the laser, with its variance; `None` to take it from the estimates.
+    pub laser_d12: Option<(f64, f64)>,
+    /// Range from R2's centre to the echo off R3's surface, with its variance.
+    pub sonar_echo: (f64, f64),
+    pub hidden_radius_m: f64,
+}
+
+/// §IV.C case 2 as an observation of the hidden member: D_13 by the law of cosines, as a range from
+/// the leader's (uncertain) position. θ_123 comes from the estimates, its variance from the two
+/// members' position uncertainty over D_23.
+pub fn relayed_range(m: &RelayMeasurements) -> Result<super::observation::RangeToPoint, RelayError> {
+    let (p1, p2, p3) = (m.leader.pose().position(), m.middle.pose().position(), m.hidden.pose().position());
+    // The echo is off the hidden member's surface: its centre is one radius further.
+    let d23 = m.sonar_echo.0 + m.hidden_radius_m;
+    let (d12, d12_var) = m.laser_d12.unwrap_or(((p2 - p1).norm(), m.middle.position_cov().trace()));
+    let theta = angle_at(&p2, &p1, &p3);
+    let theta_var =
+        (m.middle.position_cov().trace() + m.hidden.position_cov().trace()) / d23.powi(2).max(1e-6);
+    let r13 = relay_range(d12, d12_var, d23, m.sonar_echo.1, theta, theta_var)?;
+    Ok(super::observation::RangeToPoint {
+        point: p1,
+        point_cov: m.leader.position_cov(),
+        range_m: r13.range_m,
+        range_var_m2: r13.var_m2,
+    })
+}
+
 /// The angle at `vertex` between the directions to `a` and `b` (θ_123 with vertex = R2), in [0, π].
 pub fn angle_at(vertex: &Point2<f64>, a: &Point2<f64>, b: &Point2<f64>) -> f64 {
     let (u, v) = (a - vertex, b - vertex);
@@ -106,6 +140,29 @@ mod tests {
         assert_abs_diff_eq!(relay.range_m, 3.5, epsilon = 1e-12);
         // Collinear: ∂D13/∂D12 = ∂D13/∂D23 = 1, so the variances add.
         assert_abs_diff_eq!(relay.var_m2, 1e-4 + 2.25e-4, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn relayed_range_observation_for_three_in_a_row() {
+        use crate::model::belief::Belief;
+        use crate::model::pose::Pose2;
+        use nalgebra::Matrix3;
+        let b = |x: f64| Belief::new(Pose2::new(x, 0.0, 0.0), Matrix3::identity() * 1e-4);
+        let m = RelayMeasurements {
+            leader: b(0.0),
+            middle: b(2.0),
+            hidden: b(3.5),
+            laser_d12: Some((2.0, 1e-4)),
+            // echo 1.32 m from R2's centre off R3's surface (radius 0.18): centres 1.5 m apart
+            sonar_echo: (1.32, 1e-4),
+            hidden_radius_m: 0.18,
+        };
+        let obs = relayed_range(&m).unwrap();
+        assert_abs_diff_eq!(obs.range_m, 3.5, epsilon = 1e-9);
+        assert_eq!(obs.point, Point2::origin());
+        assert_abs_diff_eq!(obs.point_cov[(0, 0)], 1e-4);
+        // Collinear: the two range variances add (θ's does not count at cos θ = −1).
+        assert_abs_diff_eq!(obs.range_var_m2, 2e-4, epsilon = 1e-9);
     }
 
     #[test]

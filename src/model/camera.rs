@@ -110,6 +110,13 @@ pub fn paper_bearing_rad(u_px: f64, width_px: f64, half_fov_rad: f64) -> f64 {
     }
 }
 
+/// The range of a vertical column of radius `radius_m` that appears `width_px` wide: the
+/// small-angle pinhole relation `w = 2ρ·f/D`. Rough (a pixel of width is several per cent at a few
+/// metres), but independent of the laser: it tells which laser return belongs to the column.
+pub fn range_from_apparent_width(radius_m: f64, width_px: f64, fx_px: f64) -> Option<f64> {
+    (width_px > 0.0 && radius_m > 0.0 && fx_px > 0.0).then(|| 2.0 * radius_m * fx_px / width_px)
+}
+
 /// A pan unit carrying the camera (the PTZ of §III.C.2b: η_k is the angle between the camera axis C
 /// and the robot's course N).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -206,6 +213,17 @@ mod tests {
         assert_abs_diff_eq!(p, Vector3::new(-1.0, 0.5, 2.0), epsilon = 1e-12);
         assert_eq!(PanUnit { min_pan_rad: -1.0, max_pan_rad: 1.0 }.clamp(2.0), 1.0);
         assert_abs_diff_eq!(robot_bearing(0.5, 0.25), 0.75);
+    }
+
+    #[test]
+    fn range_from_width_by_hand() {
+        // A 0.1 m-radius column 28 px wide at f = 554 px: 2·0.1·554/28 ≈ 3.96 m.
+        assert_abs_diff_eq!(
+            range_from_apparent_width(0.1, 28.0, 554.0).unwrap(),
+            110.8 / 28.0,
+            epsilon = 1e-12
+        );
+        assert_eq!(range_from_apparent_width(0.1, 0.0, 554.0), None);
     }
 
     #[test]

@@ -53,6 +53,15 @@ pub struct RunArgs {
     /// Failure drill: make a driver panic periodically, e.g. `leader/laser:10` (every 10 s).
     #[arg(long, value_name = "DRIVER:SECONDS")]
     pub inject_panic: Vec<String>,
+    /// Address for the API and dashboard (overrides `api.bind`); port 0 picks a free port.
+    #[arg(long, value_name = "ADDR:PORT")]
+    pub bind: Option<String>,
+    /// Serve without starting a mission (start one from the dashboard or the API).
+    #[arg(long)]
+    pub idle: bool,
+    /// Stop serving once the first mission has ended.
+    #[arg(long)]
+    pub exit_when_done: bool,
 }
 
 /// How fast simulated time runs.
@@ -118,7 +127,11 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     }
     print!("{}", describe(&cfg));
     if !args.headless {
-        println!("(the HTTP API and dashboard are not built yet: running the mission without them)");
+        let TimeScale::Factor(factor) = scale else {
+            anyhow::bail!("--time-scale max runs faster than a dashboard can follow: use it with --headless")
+        };
+        let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+        return runtime.block_on(serve(&args, MissionRequest { config: cfg, time_factor: factor, faults }));
     }
     let (runtime, factor) = match scale {
         TimeScale::Max => {
@@ -134,6 +147,89 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         std::fs::write(path, json).with_context(|| format!("writing the report to {}", path.display()))?;
         println!("report written to {}", path.display());
     }
+    Ok(())
+}
+
+/// `fleetloc run` without `--headless`: the API and dashboard over a supervisor, with the
+/// scenario's mission started at once (unless `--idle`); serves until Ctrl-C (or, with
+/// `--exit-when-done`, until the first mission has ended).
+pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()> {
+    use crate::api::auth::{resolve_token, TokenOrigin, TOKEN_ENV};
+    let cfg = &request.config;
+    let bind = args.bind.clone().unwrap_or_else(|| cfg.api.bind.clone());
+    let (token, origin) = resolve_token(cfg.api.token.as_deref()).map_err(|e| anyhow::anyhow!(e))?;
+    let mut scenarios = Config::shipped()?;
+    scenarios.insert(cfg.scenario.name.clone(), cfg.clone());
+    let sup = Supervisor::start().await?;
+    let options = crate::api::ApiOptions { token: token.clone(), open_reads: cfg.api.open_reads, scenarios };
+    let state = crate::api::ApiState::start(sup.clone(), options).await?;
+    let listener = tokio::net::TcpListener::bind(&bind).await.with_context(|| {
+        format!("listening on {bind} (is another fleetloc running? choose an address with --bind)")
+    })?;
+    let addr = listener.local_addr()?;
+    if !addr.ip().is_loopback() {
+        tracing::warn!(%addr, "the API listens beyond this machine; mutating requests still need the token");
+    }
+    println!("dashboard and API on http://{addr}/  (Ctrl-C to stop)");
+    match origin {
+        TokenOrigin::Generated => {
+            println!("API token (generated for this run; set {TOKEN_ENV} to choose one): {token}")
+        }
+        TokenOrigin::Environment => println!("API token: from {TOKEN_ENV}"),
+        TokenOrigin::Config => println!("API token: from the config (api.token)"),
+    }
+    let first = if args.idle {
+        None
+    } else {
+        let id = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request.clone()))
+            .map_err(|e| anyhow::anyhow!("supervisor: {e}"))??;
+        println!(
+            "mission {id} started: {:?} at {}× real time",
+            request.config.scenario.name, request.time_factor
+        );
+        Some(id)
+    };
+    let exit_when_done = args.exit_when_done;
+    let watcher = sup.clone();
+    let shutdown = async move {
+        let done = async {
+            loop {
+                tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+                let missions = ractor::call!(watcher, SupervisorMsg::Missions).unwrap_or_default();
+                if missions.first().is_some_and(|m| m.state.is_finished()) {
+                    break;
+                }
+            }
+        };
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => println!("stopping"),
+            _ = done, if exit_when_done => {}
+        }
+    };
+    crate::api::serve(listener, crate::api::router(state), shutdown).await?;
+    let missions = ractor::call!(sup, SupervisorMsg::Missions).unwrap_or_default();
+    for m in missions.iter().filter(|m| !m.state.is_finished()) {
+        let _ = ractor::call!(sup, SupervisorMsg::StopMission, m.id);
+    }
+    // Give a stopping mission a moment to write its report, then print the first one's summary.
+    for _ in 0..50 {
+        let missions = ractor::call!(sup, SupervisorMsg::Missions).unwrap_or_default();
+        if missions.iter().all(|m| m.state.is_finished()) {
+            if let Some(report) =
+                first.and_then(|id| missions.iter().find(|m| m.id == id)).and_then(|m| m.report.as_ref())
+            {
+                println!("{}", summarize(report));
+                if let Some(path) = &args.report {
+                    std::fs::write(path, serde_json::to_string_pretty(report)?)
+                        .with_context(|| format!("writing the report to {}", path.display()))?;
+                    println!("report written to {}", path.display());
+                }
+            }
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+    sup.stop(None);
     Ok(())
 }
 

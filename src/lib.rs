@@ -4,6 +4,7 @@
 //! scenario schema; [`cli`] the command line.
 
 pub mod actors;
+pub mod api;
 pub mod cli;
 pub mod config;
 pub mod drivers;

@@ -15,7 +15,7 @@ use super::robot::{RobotActor, RobotArgs, RobotMsg};
 use super::sensor::{SensorActor, SensorArgs, Sink};
 use super::supervisor::{DriverSpec, MissionState, SpawnFn, SupervisorMsg};
 use super::telemetry::HubMsg;
-use super::telemetry::{publish, HealthEvent, HealthKind, TelemetryEvent};
+use super::telemetry::{publish, HealthEvent, HealthKind, TelemetryEvent, TruthFn};
 use super::{ActorResult, Backlog, EstimateBoard, Timebase};
 use crate::config::{Config, Role};
 use crate::drivers::clock::{Clock, ScaledClock};
@@ -221,6 +221,14 @@ impl MissionRuntime {
         let course = cfg.course.course();
         let sim = SimHandle::new(world, self.timebase.clock.clone());
         self.sim = Some(sim.clone());
+        let truth_sim = sim.clone();
+        let truth: TruthFn = Arc::new(move |robot, stamp_ns| {
+            let world = truth_sim.lock();
+            let i = world.robots().iter().position(|r| r.id == robot)?;
+            let t = world.truth_at(i, world.robots()[i].clock_to_sim_ns(stamp_ns))?;
+            Some([t.x_m, t.y_m, t.heading_rad])
+        });
+        let _ = self.hub.cast(HubMsg::SetTruth(Some(truth)));
         let me = myself.get_cell();
         let tb = self.timebase.clone();
         let leader_cfg = cfg.leader().ok_or("scenario has no leader")?.clone();
@@ -795,6 +803,8 @@ impl Actor for MissionActor {
             }
             MissionMsg::Record => state.record(),
             MissionMsg::HealthTick => {
+                let elapsed_s = state.timebase.now_ns() as f64 * 1e-9;
+                let _ = state.supervisor.cast(SupervisorMsg::MissionProgress { id: state.id, elapsed_s });
                 if let Some(c) = &state.children {
                     for (name, cell, backlog) in &c.watched {
                         publish(

@@ -20,7 +20,7 @@ use serde::Serialize;
 use super::mission::{MissionActor, MissionArgs, MissionMsg, MissionRequest};
 use super::telemetry::{health, publish, HealthKind, HubMsg, MissionEvent, TelemetryEvent, TelemetryHub};
 use super::{ActorResult, Timebase};
-use crate::config::{Escalation, SupervisionConfig};
+use crate::config::{Escalation, Platform, Role, SupervisionConfig};
 use crate::eval::Report;
 
 /// Spawns a driver actor linked to the given supervisor cell.
@@ -54,6 +54,14 @@ impl MissionState {
     }
 }
 
+/// A robot of a mission as listed to operators.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RobotInfo {
+    pub id: String,
+    pub role: Role,
+    pub platform: Platform,
+}
+
 /// What the supervisor knows of a mission.
 #[derive(Debug, Clone, Serialize)]
 pub struct MissionRecord {
@@ -61,15 +69,42 @@ pub struct MissionRecord {
     pub scenario: String,
     pub seed: u64,
     pub duration_s: f64,
+    /// Sim seconds per wall-clock second.
+    pub time_scale: f64,
     pub state: MissionState,
+    /// Robots sorted by id.
+    pub robots: Vec<RobotInfo>,
+    /// Wall-clock start and end, milliseconds since the Unix epoch.
+    pub started_unix_ms: u64,
+    pub finished_unix_ms: Option<u64>,
+    /// Simulated seconds since the mission began (initialization included).
+    pub elapsed_s: f64,
+    pub stop_requested: bool,
     pub error: Option<String>,
     pub report: Option<Report>,
+    /// The scenario it runs (for maps and views; the mission has its own copy).
+    #[serde(skip)]
+    pub config: Arc<crate::config::Config>,
     #[serde(skip)]
     pub actor: Option<ActorRef<MissionMsg>>,
 }
 
+/// Why a mission did not start.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StartError {
+    #[error("mission {id} is still {state:?}: stop it first")]
+    Busy { id: u64, state: MissionState },
+    #[error("mission could not start: {0}")]
+    Spawn(String),
+}
+
+/// Milliseconds since the Unix epoch, now.
+pub fn unix_ms() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
+}
+
 pub enum SupervisorMsg {
-    StartMission(Box<MissionRequest>, RpcReplyPort<Result<u64, String>>),
+    StartMission(Box<MissionRequest>, RpcReplyPort<Result<u64, StartError>>),
     StopMission(u64, RpcReplyPort<Result<(), String>>),
     Missions(RpcReplyPort<Vec<MissionRecord>>),
     Mission(u64, RpcReplyPort<Option<MissionRecord>>),
@@ -81,6 +116,11 @@ pub enum SupervisorMsg {
         report: Option<Report>,
         error: Option<String>,
         ack: Option<RpcReplyPort<()>>,
+    },
+    /// From a mission, every second: simulated time since it began.
+    MissionProgress {
+        id: u64,
+        elapsed_s: f64,
     },
     SpawnDriver(DriverSpec, RpcReplyPort<Result<(), String>>),
     StopDrivers(u64, RpcReplyPort<()>),
@@ -184,18 +224,32 @@ impl Actor for Supervisor {
         match msg {
             SupervisorMsg::StartMission(request, reply) => {
                 if let Some(running) = state.missions.values().find(|m| !m.state.is_finished()) {
-                    let _ = reply.send(Err(format!("mission {} is still {:?}", running.id, running.state)));
+                    let _ = reply.send(Err(StartError::Busy { id: running.id, state: running.state }));
                     return Ok(());
                 }
                 let id = NEXT_MISSION.fetch_add(1, Ordering::SeqCst);
+                let cfg = &request.config;
+                let mut robots: Vec<RobotInfo> = cfg
+                    .robots
+                    .iter()
+                    .map(|r| RobotInfo { id: r.id.clone(), role: r.role, platform: r.platform })
+                    .collect();
+                robots.sort_by(|a, b| a.id.cmp(&b.id));
                 let record = MissionRecord {
                     id,
-                    scenario: request.config.scenario.name.clone(),
-                    seed: request.config.scenario.seed,
-                    duration_s: request.config.scenario.duration_s,
+                    scenario: cfg.scenario.name.clone(),
+                    seed: cfg.scenario.seed,
+                    duration_s: cfg.scenario.duration_s,
+                    time_scale: request.time_factor,
                     state: MissionState::Pending,
+                    robots,
+                    started_unix_ms: unix_ms(),
+                    finished_unix_ms: None,
+                    elapsed_s: 0.0,
+                    stop_requested: false,
                     error: None,
                     report: None,
+                    config: Arc::new(cfg.clone()),
                     actor: None,
                 };
                 let args =
@@ -214,18 +268,19 @@ impl Actor for Supervisor {
                         let _ = reply.send(Ok(id));
                     }
                     Err(e) => {
-                        let _ = reply.send(Err(format!("mission could not start: {e}")));
+                        let _ = reply.send(Err(StartError::Spawn(e.to_string())));
                     }
                 }
             }
             SupervisorMsg::StopMission(id, reply) => {
-                let result = match state.missions.get(&id) {
+                let result = match state.missions.get_mut(&id) {
                     None => Err(format!("no mission {id}")),
                     Some(m) if m.state.is_finished() => Ok(()),
                     Some(m) => {
                         if let Some(a) = &m.actor {
                             let _ = a.cast(MissionMsg::Stop);
                         }
+                        m.stop_requested = true;
                         Ok(())
                     }
                 };
@@ -240,6 +295,9 @@ impl Actor for Supervisor {
             SupervisorMsg::MissionUpdate { id, state: new_state, report, error, ack } => {
                 if let Some(m) = state.missions.get_mut(&id) {
                     m.state = new_state;
+                    if new_state.is_finished() {
+                        m.finished_unix_ms = Some(unix_ms());
+                    }
                     if report.is_some() {
                         m.report = report;
                     }
@@ -260,6 +318,11 @@ impl Actor for Supervisor {
                 }
                 if let Some(ack) = ack {
                     let _ = ack.send(());
+                }
+            }
+            SupervisorMsg::MissionProgress { id, elapsed_s } => {
+                if let Some(m) = state.missions.get_mut(&id) {
+                    m.elapsed_s = elapsed_s;
                 }
             }
             SupervisorMsg::SpawnDriver(spec, reply) => {
@@ -343,6 +406,7 @@ impl Actor for Supervisor {
                     if let Some(m) = state.missions.get_mut(&id) {
                         m.state = MissionState::Failed;
                         m.error = Some(err.to_string());
+                        m.finished_unix_ms.get_or_insert_with(unix_ms);
                     }
                     state.stop_drivers(id).await;
                 }
@@ -353,6 +417,7 @@ impl Actor for Supervisor {
                         if !m.state.is_finished() {
                             m.state = MissionState::Failed;
                             m.error.get_or_insert_with(|| "mission stopped before finishing".into());
+                            m.finished_unix_ms.get_or_insert_with(unix_ms);
                         }
                         m.actor = None;
                     }

@@ -3,6 +3,7 @@
 //! latest state of each robot and each source's health for snapshots.
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
 use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
 use serde::Serialize;
@@ -110,19 +111,33 @@ pub struct FleetSnapshot {
     pub health: BTreeMap<String, SourceHealth>,
 }
 
+/// An event as the hub broadcast it, with the moment it did (for latency measurements).
+#[derive(Debug, Clone)]
+pub struct Published {
+    pub at: std::time::Instant,
+    pub event: TelemetryEvent,
+}
+
+/// Ground truth of a robot at a stamp in that robot's own clock: in simulation only, and only for
+/// display and scoring. The hub attaches it to pose events; no estimator ever sees it.
+pub type TruthFn = Arc<dyn Fn(&str, i64) -> Option<[f64; 3]> + Send + Sync>;
+
 pub enum HubMsg {
     Publish(TelemetryEvent),
     Snapshot(RpcReplyPort<FleetSnapshot>),
-    Subscribe(RpcReplyPort<broadcast::Receiver<TelemetryEvent>>),
-    /// Forget robots and sources (a new mission starts).
+    Subscribe(RpcReplyPort<broadcast::Receiver<Published>>),
+    /// Where ground truth comes from (a simulated mission), or `None` (real robots).
+    SetTruth(Option<TruthFn>),
+    /// Forget robots, sources and the truth source (a new mission starts).
     Clear,
 }
 
 pub struct TelemetryHub;
 
 pub struct HubState {
-    tx: broadcast::Sender<TelemetryEvent>,
+    tx: broadcast::Sender<Published>,
     snapshot: FleetSnapshot,
+    truth: Option<TruthFn>,
 }
 
 /// Events buffered per subscriber before the oldest are dropped.
@@ -135,12 +150,17 @@ impl Actor for TelemetryHub {
 
     async fn pre_start(&self, _: ActorRef<HubMsg>, _: ()) -> Result<HubState, ActorProcessingErr> {
         let (tx, _) = broadcast::channel(BROADCAST_CAPACITY);
-        Ok(HubState { tx, snapshot: FleetSnapshot::default() })
+        Ok(HubState { tx, snapshot: FleetSnapshot::default(), truth: None })
     }
 
     async fn handle(&self, _: ActorRef<HubMsg>, msg: HubMsg, state: &mut HubState) -> ActorResult {
         match msg {
-            HubMsg::Publish(event) => {
+            HubMsg::Publish(mut event) => {
+                if let (TelemetryEvent::Pose(p), Some(truth)) = (&mut event, &state.truth) {
+                    if p.truth.is_none() {
+                        p.truth = truth(&p.robot, p.stamp_ns);
+                    }
+                }
                 let snap = &mut state.snapshot;
                 match &event {
                     TelemetryEvent::Pose(p) => {
@@ -172,7 +192,7 @@ impl Actor for TelemetryHub {
                     TelemetryEvent::Mission(_) | TelemetryEvent::Observation(_) => {}
                 }
                 // No subscribers is not an error: nobody is watching.
-                let _ = state.tx.send(event);
+                let _ = state.tx.send(Published { at: std::time::Instant::now(), event });
             }
             HubMsg::Snapshot(reply) => {
                 let _ = reply.send(state.snapshot.clone());
@@ -180,7 +200,11 @@ impl Actor for TelemetryHub {
             HubMsg::Subscribe(reply) => {
                 let _ = reply.send(state.tx.subscribe());
             }
-            HubMsg::Clear => state.snapshot = FleetSnapshot::default(),
+            HubMsg::SetTruth(truth) => state.truth = truth,
+            HubMsg::Clear => {
+                state.snapshot = FleetSnapshot::default();
+                state.truth = None;
+            }
         }
         Ok(())
     }

@@ -6,6 +6,7 @@
 
 mod validate;
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Matrix3, Point2};
@@ -24,6 +25,13 @@ pub use validate::Problem;
 pub const EMBEDDED_DEFAULT: &str = include_str!("../../config/paper.toml");
 /// The name the embedded default is reported under.
 pub const EMBEDDED_DEFAULT_NAME: &str = "<embedded config/paper.toml>";
+
+/// Every shipped scenario, compiled in so that the API can start them by name: (file stem, TOML).
+pub const SHIPPED: [(&str, &str); 3] = [
+    ("paper", EMBEDDED_DEFAULT),
+    ("blockage", include_str!("../../config/blockage.toml")),
+    ("large", include_str!("../../config/large.toml")),
+];
 
 /// A whole scenario: who is in the fleet, what they carry, where they drive.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -538,6 +546,19 @@ impl Config {
     /// The compiled-in paper scenario.
     pub fn embedded_default() -> Result<Self, ConfigError> {
         Self::from_toml_str(EMBEDDED_DEFAULT, EMBEDDED_DEFAULT_NAME)
+    }
+
+    /// The shipped scenarios by file stem (`paper`, `blockage`, `large`), each parsed and validated.
+    pub fn shipped() -> Result<BTreeMap<String, Config>, ConfigError> {
+        SHIPPED
+            .iter()
+            .map(|(name, text)| {
+                Ok((
+                    (*name).to_owned(),
+                    Self::from_toml_str(text, &format!("<embedded config/{name}.toml>"))?,
+                ))
+            })
+            .collect()
     }
 
     pub fn load(path: &Path) -> Result<Self, ConfigError> {

@@ -211,3 +211,13 @@ fn conversions_to_model_types() {
     assert_eq!(c.filter.ekf_process_noise()[(2, 2)], 1e-4);
     assert_eq!(c.course.start.pose(), Pose2::new(0.0, -1.25, 0.0));
 }
+
+#[test]
+fn every_shipped_scenario_loads_under_its_file_name() {
+    let shipped = Config::shipped().unwrap();
+    let names: Vec<&str> = shipped.keys().map(String::as_str).collect();
+    assert_eq!(names, ["blockage", "large", "paper"]);
+    for (name, cfg) in &shipped {
+        assert_eq!(&cfg.scenario.name, name, "config/{name}.toml names its scenario after its file");
+    }
+}

@@ -9,7 +9,7 @@ use crate::model::pose::LandmarkFrame;
 use super::{Config, RobotConfig, Role, SegmentConfig};
 
 /// One thing wrong with a configuration.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
 pub struct Problem {
     /// Dotted path of the field, e.g. `robots[1].odometer.wheel_speed_sigma_mps`.
     pub field: String,

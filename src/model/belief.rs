@@ -45,6 +45,28 @@ impl Belief {
     }
 }
 
+/// The 1σ ellipse of a 2×2 position covariance: semi-axes and the major axis's direction.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Ellipse {
+    pub semi_major_m: f64,
+    pub semi_minor_m: f64,
+    /// Angle of the major axis from the world x axis, in (−π/2, π/2].
+    pub orientation_rad: f64,
+}
+
+/// Eigen-decomposition of a symmetric 2×2 covariance in closed form: λ = m ± √(((a−d)/2)² + b²)
+/// with m = (a+d)/2, major axis at ½·atan2(2b, a−d). Negative rounding residue counts as zero.
+pub fn position_ellipse(cov: &nalgebra::Matrix2<f64>) -> Ellipse {
+    let (a, b, d) = (cov[(0, 0)], 0.5 * (cov[(0, 1)] + cov[(1, 0)]), cov[(1, 1)]);
+    let mid = 0.5 * (a + d);
+    let r = (0.25 * (a - d) * (a - d) + b * b).sqrt();
+    Ellipse {
+        semi_major_m: (mid + r).max(0.0).sqrt(),
+        semi_minor_m: (mid - r).max(0.0).sqrt(),
+        orientation_rad: 0.5 * libm::atan2(2.0 * b, a - d),
+    }
+}
+
 /// `(M + Mᵀ)/2`: removes the asymmetry that rounding leaves after products.
 pub fn symmetrize<const N: usize>(m: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
     (m + m.transpose()) * 0.5
@@ -70,6 +92,26 @@ pub fn is_symmetric_psd<const N: usize>(m: &SMatrix<f64, N, N>) -> bool {
 mod tests {
     use super::*;
     use approx::assert_abs_diff_eq;
+
+    #[test]
+    fn ellipse_of_a_rotated_covariance_by_hand() {
+        // diag(4, 1) rotated by 30°: semi-axes 2 and 1, major axis at 30°.
+        let (c, s) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
+        let rot = nalgebra::Matrix2::new(c, -s, s, c);
+        let cov = rot * nalgebra::Matrix2::new(4.0, 0.0, 0.0, 1.0) * rot.transpose();
+        let e = position_ellipse(&cov);
+        assert_abs_diff_eq!(e.semi_major_m, 2.0, epsilon = 1e-12);
+        assert_abs_diff_eq!(e.semi_minor_m, 1.0, epsilon = 1e-12);
+        assert_abs_diff_eq!(e.orientation_rad, 30f64.to_radians(), epsilon = 1e-12);
+        // A circle has no preferred axis; a degenerate one keeps its zero axis at zero.
+        let circle = position_ellipse(&nalgebra::Matrix2::new(0.01, 0.0, 0.0, 0.01));
+        assert_abs_diff_eq!(circle.semi_major_m, 0.1, epsilon = 1e-12);
+        assert_abs_diff_eq!(circle.semi_minor_m, 0.1, epsilon = 1e-12);
+        let line = position_ellipse(&nalgebra::Matrix2::new(0.0, 0.0, 0.0, 9.0));
+        assert_abs_diff_eq!(line.semi_major_m, 3.0, epsilon = 1e-12);
+        assert_eq!(line.semi_minor_m, 0.0);
+        assert_abs_diff_eq!(line.orientation_rad.abs(), std::f64::consts::FRAC_PI_2, epsilon = 1e-12);
+    }
 
     #[test]
     fn nees_by_hand() {

@@ -1,0 +1,196 @@
+//! The operator API: REST + a WebSocket stream (axum) over the actor runtime, and the dashboard
+//! (`web/`, compiled in). Handlers talk to the supervisor and the telemetry hub by messages only;
+//! nothing here estimates anything.
+//!
+//! ```text
+//! GET  /api/fleet  /api/robots/{id}  /api/missions  /api/missions/{id}  /api/health  /api/scenarios
+//! POST /api/missions  /api/missions/{id}/stop          (Authorization: Bearer <token>)
+//! GET  /api/stream (WebSocket)  /api/openapi.json  /metrics  /  (dashboard)
+//! ```
+
+pub mod auth;
+pub mod error;
+pub mod extract;
+pub mod metrics;
+pub mod openapi;
+pub mod rest;
+pub mod stream;
+pub mod web;
+
+#[cfg(test)]
+mod tests;
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use axum::extract::{DefaultBodyLimit, Request, State};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::Router;
+use ractor::ActorRef;
+use tokio::sync::broadcast;
+
+use crate::actors::supervisor::{MissionRecord, SupervisorMsg};
+use crate::actors::telemetry::{FleetSnapshot, HubMsg};
+use crate::config::Config;
+use error::ApiError;
+use metrics::ApiMetrics;
+use stream::Frame;
+
+/// Largest request body accepted (an inline scenario is a few KiB).
+pub const MAX_BODY_BYTES: usize = 256 * 1024;
+/// A request that takes longer is answered 408.
+pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(10);
+/// How long a handler waits for an actor to answer.
+const ACTOR_TIMEOUT_MS: u64 = 2_000;
+
+/// How the API is set up.
+pub struct ApiOptions {
+    pub token: String,
+    /// Read-only endpoints need no token.
+    pub open_reads: bool,
+    /// Scenarios that `POST /api/missions` can start by name.
+    pub scenarios: BTreeMap<String, Config>,
+}
+
+/// Shared by every handler.
+#[derive(Clone)]
+pub struct ApiState(Arc<Inner>);
+
+struct Inner {
+    supervisor: ActorRef<SupervisorMsg>,
+    hub: ActorRef<HubMsg>,
+    options: ApiOptions,
+    metrics: ApiMetrics,
+    /// Telemetry, serialized once, for every stream client.
+    frames: broadcast::Sender<Arc<Frame>>,
+    started: Instant,
+}
+
+impl ApiState {
+    /// Connects to a running supervisor and starts the stream fan-out.
+    pub async fn start(supervisor: ActorRef<SupervisorMsg>, options: ApiOptions) -> anyhow::Result<Self> {
+        let hub = ractor::call_t!(supervisor, SupervisorMsg::Hub, ACTOR_TIMEOUT_MS)
+            .map_err(|e| anyhow::anyhow!("asking the supervisor for its telemetry hub: {e}"))?;
+        let events = ractor::call_t!(hub, HubMsg::Subscribe, ACTOR_TIMEOUT_MS)
+            .map_err(|e| anyhow::anyhow!("subscribing to telemetry: {e}"))?;
+        let (frames, _) = broadcast::channel(stream::FANOUT_CAPACITY);
+        let state = ApiState(Arc::new(Inner {
+            supervisor,
+            hub,
+            options,
+            metrics: ApiMetrics::default(),
+            frames,
+            started: Instant::now(),
+        }));
+        tokio::spawn(stream::fan_out(events, state.clone()));
+        Ok(state)
+    }
+
+    pub fn token(&self) -> &str {
+        &self.0.options.token
+    }
+
+    pub fn open_reads(&self) -> bool {
+        self.0.options.open_reads
+    }
+
+    pub fn scenarios(&self) -> &BTreeMap<String, Config> {
+        &self.0.options.scenarios
+    }
+
+    pub fn metrics(&self) -> &ApiMetrics {
+        &self.0.metrics
+    }
+
+    pub fn frames(&self) -> &broadcast::Sender<Arc<Frame>> {
+        &self.0.frames
+    }
+
+    pub fn supervisor(&self) -> &ActorRef<SupervisorMsg> {
+        &self.0.supervisor
+    }
+
+    pub fn uptime(&self) -> Duration {
+        self.0.started.elapsed()
+    }
+
+    /// The latest of everything the hub knows.
+    pub async fn snapshot(&self) -> Result<FleetSnapshot, ApiError> {
+        ractor::call_t!(self.0.hub, HubMsg::Snapshot, ACTOR_TIMEOUT_MS)
+            .map_err(|e| ApiError::internal("reading the fleet state", e))
+    }
+
+    /// Every mission of this process, oldest first.
+    pub async fn missions(&self) -> Result<Vec<MissionRecord>, ApiError> {
+        let mut m = ractor::call_t!(self.0.supervisor, SupervisorMsg::Missions, ACTOR_TIMEOUT_MS)
+            .map_err(|e| ApiError::internal("listing missions", e))?;
+        m.sort_by_key(|r| r.id);
+        Ok(m)
+    }
+}
+
+/// Counts every response by status (the `/metrics` page shows them).
+async fn count_responses(State(state): State<ApiState>, request: Request, next: Next) -> Response {
+    let response = next.run(request).await;
+    state.metrics().count_response(response.status().as_u16());
+    response
+}
+
+async fn not_found(request: Request) -> ApiError {
+    ApiError::not_found(format!(
+        "no such endpoint: {} {} (see /api/openapi.json)",
+        request.method(),
+        request.uri().path()
+    ))
+}
+
+async fn method_not_allowed(request: Request) -> ApiError {
+    ApiError::new(
+        axum::http::StatusCode::METHOD_NOT_ALLOWED,
+        format!("{} is not allowed on {} (see /api/openapi.json)", request.method(), request.uri().path()),
+    )
+}
+
+fn on_panic(_: Box<dyn std::any::Any + Send + 'static>) -> Response {
+    ApiError::internal("answering a request", "a handler panicked").into_response()
+}
+
+/// Every route of the API and the dashboard.
+pub fn router(state: ApiState) -> Router {
+    Router::new()
+        .route("/api/fleet", get(rest::fleet))
+        .route("/api/robots/{id}", get(rest::robot))
+        .route("/api/missions", get(rest::missions).post(rest::start_mission))
+        .route("/api/missions/{id}", get(rest::mission))
+        .route("/api/missions/{id}/stop", post(rest::stop_mission))
+        .route("/api/health", get(rest::health))
+        .route("/api/scenarios", get(rest::scenarios))
+        .route("/api/openapi.json", get(openapi::document))
+        .route("/api/stream", get(stream::upgrade))
+        .route("/metrics", get(rest::metrics))
+        .route("/", get(web::index))
+        .route("/app.js", get(web::script))
+        .route("/style.css", get(web::style))
+        .fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
+        .layer(axum::middleware::from_fn_with_state(state.clone(), count_responses))
+        .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
+        .layer(tower_http::timeout::TimeoutLayer::with_status_code(
+            axum::http::StatusCode::REQUEST_TIMEOUT,
+            REQUEST_TIMEOUT,
+        ))
+        .layer(tower_http::catch_panic::CatchPanicLayer::custom(on_panic))
+        .with_state(state)
+}
+
+/// Serves `router` on `listener` until `shutdown` completes.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    router: Router,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    axum::serve(listener, router).with_graceful_shutdown(shutdown).await
+}

@@ -1,0 +1,506 @@
+//! The REST handlers: fleet, robots, missions, health, scenarios, metrics.
+
+use std::collections::BTreeMap;
+
+use axum::extract::{Path, State};
+use axum::http::{header, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use serde::{Deserialize, Serialize};
+
+use super::auth::{Authorized, CanRead};
+use super::error::ApiError;
+use super::extract::StrictJson;
+use super::ApiState;
+use crate::actors::mission::MissionRequest;
+use crate::actors::supervisor::{MissionRecord, MissionState, StartError, SupervisorMsg};
+use crate::actors::telemetry::{FleetSnapshot, PoseEvent, RobotStatus, SourceHealth};
+use crate::config::{Config, Platform, Role};
+use crate::model::belief::{position_ellipse, Ellipse};
+
+/// A 2σ position radius up to this is `good`.
+pub const GOOD_2SIGMA_M: f64 = 0.05;
+/// Above this 2σ radius, or with no fix for [`LOST_FIX_AGE_S`], a robot is `lost`.
+pub const LOST_2SIGMA_M: f64 = 0.25;
+pub const LOST_FIX_AGE_S: f64 = 10.0;
+/// Longest mission and fastest simulation a request may ask for.
+pub const MAX_DURATION_S: f64 = 86_400.0;
+pub const MAX_TIME_SCALE: f64 = 100.0;
+
+/// How well a robot is localized, for operators.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Quality {
+    Uninitialized,
+    Good,
+    /// Uncertain, or its line of sight is blocked (relayed fixes only).
+    Degraded,
+    Lost,
+}
+
+/// The quality of a robot's localization from its 1σ ellipse and status.
+pub fn quality(ellipse: Option<&Ellipse>, status: Option<&RobotStatus>) -> Quality {
+    let Some(e) = ellipse else { return Quality::Uninitialized };
+    let two_sigma = 2.0 * e.semi_major_m;
+    let fix_age = status.and_then(|s| s.last_fix_age_s);
+    if !two_sigma.is_finite() || two_sigma > LOST_2SIGMA_M || fix_age.is_some_and(|a| a > LOST_FIX_AGE_S) {
+        Quality::Lost
+    } else if two_sigma > GOOD_2SIGMA_M || status.is_some_and(|s| s.blocked) {
+        Quality::Degraded
+    } else {
+        Quality::Good
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PoseView {
+    /// In the robot's own clock.
+    pub stamp_ns: i64,
+    pub x_m: f64,
+    pub y_m: f64,
+    pub heading_rad: f64,
+}
+
+/// One robot, as `GET /api/fleet` and `GET /api/robots/{id}` show it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RobotView {
+    pub id: String,
+    pub role: Option<Role>,
+    pub platform: Option<Platform>,
+    pub pose: Option<PoseView>,
+    /// Row-major 3×3 covariance of (x, y, θ).
+    pub covariance: Option<[f64; 9]>,
+    pub ellipse_1sigma: Option<Ellipse>,
+    pub quality: Quality,
+    /// Dead reckoning (x, y, θ): the proprioceptive-only estimate.
+    pub dead_reckoning: Option<[f64; 3]>,
+    /// Ground truth (x, y, θ) at the pose's stamp: simulation only.
+    pub truth: Option<[f64; 3]>,
+    /// Distance of the estimate and of dead reckoning from the truth.
+    pub error_m: Option<f64>,
+    pub dead_reckoning_error_m: Option<f64>,
+    pub status: Option<RobotStatus>,
+    /// Actors and drivers of this robot (`<id>/<name>`).
+    pub health: BTreeMap<String, SourceHealth>,
+}
+
+fn distance(a: [f64; 2], b: &[f64; 3]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+fn robot_view(
+    id: &str,
+    info: Option<&crate::actors::supervisor::RobotInfo>,
+    snap: &FleetSnapshot,
+) -> RobotView {
+    let pose: Option<&PoseEvent> = snap.poses.get(id);
+    let status = snap.status.get(id);
+    let ellipse =
+        pose.map(|p| position_ellipse(&nalgebra::Matrix2::new(p.cov[0], p.cov[1], p.cov[3], p.cov[4])));
+    let prefix = format!("{id}/");
+    RobotView {
+        id: id.to_owned(),
+        role: info.map(|i| i.role),
+        platform: info.map(|i| i.platform),
+        pose: pose.map(|p| PoseView {
+            stamp_ns: p.stamp_ns,
+            x_m: p.x_m,
+            y_m: p.y_m,
+            heading_rad: p.heading_rad,
+        }),
+        covariance: pose.map(|p| p.cov),
+        ellipse_1sigma: ellipse,
+        quality: quality(ellipse.as_ref(), status),
+        dead_reckoning: pose.and_then(|p| p.dead_reckoning),
+        truth: pose.and_then(|p| p.truth),
+        error_m: pose.and_then(|p| p.truth.map(|t| distance([p.x_m, p.y_m], &t))),
+        dead_reckoning_error_m: pose
+            .and_then(|p| Some(distance([p.dead_reckoning?[0], p.dead_reckoning?[1]], &p.truth?))),
+        status: status.cloned(),
+        health: snap
+            .health
+            .iter()
+            .filter(|(k, _)| k.starts_with(&prefix))
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect(),
+    }
+}
+
+/// The robots of the latest mission (or, before any, those the hub has heard of), sorted by id.
+fn robot_views(missions: &[MissionRecord], snap: &FleetSnapshot) -> Vec<RobotView> {
+    match missions.last() {
+        Some(m) => m.robots.iter().map(|r| robot_view(&r.id, Some(r), snap)).collect(),
+        None => snap.poses.keys().map(|id| robot_view(id, None, snap)).collect(),
+    }
+}
+
+#[derive(Debug, Serialize)]
+pub struct FleetView {
+    /// The latest mission, if any.
+    pub mission: Option<MissionSummary>,
+    pub robots: Vec<RobotView>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct MissionSummary {
+    pub id: u64,
+    pub scenario: String,
+    pub state: MissionState,
+}
+
+pub async fn fleet(_: CanRead, State(state): State<ApiState>) -> Result<Json<FleetView>, ApiError> {
+    let (missions, snap) = (state.missions().await?, state.snapshot().await?);
+    Ok(Json(FleetView {
+        mission: missions.last().map(|m| MissionSummary {
+            id: m.id,
+            scenario: m.scenario.clone(),
+            state: m.state,
+        }),
+        robots: robot_views(&missions, &snap),
+    }))
+}
+
+pub async fn robot(
+    _: CanRead,
+    State(state): State<ApiState>,
+    Path(id): Path<String>,
+) -> Result<Json<RobotView>, ApiError> {
+    let (missions, snap) = (state.missions().await?, state.snapshot().await?);
+    let views = robot_views(&missions, &snap);
+    let known: Vec<&str> = views.iter().map(|r| r.id.as_str()).collect();
+    match views.iter().find(|r| r.id == id) {
+        Some(r) => Ok(Json(r.clone())),
+        None if known.is_empty() => {
+            Err(ApiError::not_found(format!("no robot {id:?}: no mission has run yet")))
+        }
+        None => Err(ApiError::not_found(format!("no robot {id:?}; the robots are {}", known.join(", ")))),
+    }
+}
+
+/// What the dashboard draws under the robots, in the world (landmark) frame.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MapView {
+    pub landmarks: Vec<LandmarkView>,
+    /// The leader's course, sampled every [`COURSE_STEP_M`] (one lap).
+    pub course: Vec<[f64; 2]>,
+    /// The arena: min x, min y, max x, max y.
+    pub arena: [f64; 4],
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LandmarkView {
+    pub id: String,
+    pub x_m: f64,
+    pub y_m: f64,
+    pub radius_m: f64,
+}
+
+pub const COURSE_STEP_M: f64 = 0.05;
+
+/// The map of a scenario; `None` if its frame landmarks are unusable (validation prevents that).
+pub fn map_of(config: &Config) -> Option<MapView> {
+    use crate::model::pose::{LandmarkFrame, Pose2};
+    let [a, b] = &config.world.frame_landmarks;
+    let frame =
+        LandmarkFrame::from_landmarks(config.landmark(a)?.position(), config.landmark(b)?.position()).ok()?;
+    let to_world = |x: f64, y: f64| frame.world_from_surveyed(&Pose2::new(x, y, 0.0));
+    let course = config.course.course();
+    let steps = (course.lap_length_m() / COURSE_STEP_M).ceil().clamp(1.0, 100_000.0) as usize;
+    let w = &config.world;
+    let corners =
+        [(w.min_x_m, w.min_y_m), (w.max_x_m, w.max_y_m), (w.min_x_m, w.max_y_m), (w.max_x_m, w.min_y_m)]
+            .map(|(x, y)| to_world(x, y));
+    Some(MapView {
+        landmarks: config
+            .landmarks
+            .iter()
+            .map(|l| {
+                let p = to_world(l.x_m, l.y_m);
+                LandmarkView { id: l.id.clone(), x_m: p.x_m, y_m: p.y_m, radius_m: l.radius_m }
+            })
+            .collect(),
+        course: (0..=steps)
+            .map(|i| {
+                let p = frame
+                    .world_from_surveyed(&course.pose_at(course.lap_length_m() * i as f64 / steps as f64));
+                [p.x_m, p.y_m]
+            })
+            .collect(),
+        arena: [
+            corners.iter().map(|p| p.x_m).fold(f64::INFINITY, f64::min),
+            corners.iter().map(|p| p.y_m).fold(f64::INFINITY, f64::min),
+            corners.iter().map(|p| p.x_m).fold(f64::NEG_INFINITY, f64::max),
+            corners.iter().map(|p| p.y_m).fold(f64::NEG_INFINITY, f64::max),
+        ],
+    })
+}
+
+/// Live figures of a running mission, per robot.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LiveRobot {
+    pub quality: Quality,
+    /// Major semi-axis of the 1σ position ellipse.
+    pub sigma_m: Option<f64>,
+    pub error_m: Option<f64>,
+    pub dead_reckoning_error_m: Option<f64>,
+    pub fused: u64,
+    pub rejected: u64,
+    pub blocked: bool,
+}
+
+/// A mission as the API shows it: the supervisor's record, and live figures while it runs.
+#[derive(Debug, Serialize)]
+pub struct MissionView {
+    #[serde(flatten)]
+    pub record: MissionRecord,
+    pub live: Option<BTreeMap<String, LiveRobot>>,
+    /// Landmarks, course and arena (only in `GET /api/missions/{id}`).
+    pub map: Option<MapView>,
+}
+
+fn mission_view(record: MissionRecord, snap: &FleetSnapshot, with_report: bool) -> MissionView {
+    let live = (!record.state.is_finished()).then(|| {
+        record
+            .robots
+            .iter()
+            .map(|r| {
+                let v = robot_view(&r.id, Some(r), snap);
+                let s = v.status.as_ref();
+                (
+                    r.id.clone(),
+                    LiveRobot {
+                        quality: v.quality,
+                        sigma_m: v.ellipse_1sigma.map(|e| e.semi_major_m),
+                        error_m: v.error_m,
+                        dead_reckoning_error_m: v.dead_reckoning_error_m,
+                        fused: s.map_or(0, |s| s.fused),
+                        rejected: s.map_or(0, |s| s.rejected.values().sum()),
+                        blocked: s.is_some_and(|s| s.blocked),
+                    },
+                )
+            })
+            .collect()
+    });
+    let map = if with_report { map_of(&record.config) } else { None };
+    let record = if with_report { record } else { MissionRecord { report: None, ..record } };
+    MissionView { record, live, map }
+}
+
+/// `GET /api/missions`: every mission, oldest first, without their reports (ask for one mission).
+pub async fn missions(_: CanRead, State(state): State<ApiState>) -> Result<Json<Vec<MissionView>>, ApiError> {
+    let (missions, snap) = (state.missions().await?, state.snapshot().await?);
+    Ok(Json(missions.into_iter().map(|m| mission_view(m, &snap, false)).collect()))
+}
+
+fn mission_id(raw: &str) -> Result<u64, ApiError> {
+    raw.parse().map_err(|_| ApiError::not_found(format!("no mission {raw:?}: mission ids are whole numbers")))
+}
+
+async fn find_mission(state: &ApiState, id: u64) -> Result<MissionRecord, ApiError> {
+    state
+        .missions()
+        .await?
+        .into_iter()
+        .find(|m| m.id == id)
+        .ok_or_else(|| ApiError::not_found(format!("no mission {id} (GET /api/missions lists them)")))
+}
+
+pub async fn mission(
+    _: CanRead,
+    State(state): State<ApiState>,
+    Path(raw): Path<String>,
+) -> Result<Json<MissionView>, ApiError> {
+    let record = find_mission(&state, mission_id(&raw)?).await?;
+    Ok(Json(mission_view(record, &state.snapshot().await?, true)))
+}
+
+/// `POST /api/missions`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StartRequest {
+    /// A shipped scenario's name, or a whole scenario as a JSON object (the TOML schema).
+    pub scenario: serde_json::Value,
+    pub duration_s: Option<f64>,
+    pub seed: Option<u64>,
+    /// Sim seconds per wall-clock second (default 1).
+    pub time_scale: Option<f64>,
+}
+
+/// Turns a start request into the scenario to run, or says which field is wrong.
+pub fn scenario_of(request: &StartRequest, shipped: &BTreeMap<String, Config>) -> Result<Config, ApiError> {
+    let names = shipped.keys().cloned().collect::<Vec<_>>().join(", ");
+    let mut config = match &request.scenario {
+        serde_json::Value::String(name) => shipped.get(name).cloned().ok_or_else(|| {
+            ApiError::invalid("scenario", format!("no scenario {name:?}; the shipped ones are {names}"))
+        })?,
+        serde_json::Value::Object(_) => {
+            let config: Config = serde_path_to_error::deserialize(request.scenario.clone()).map_err(|e| {
+                ApiError::invalid(format!("scenario.{}", e.path()), e.into_inner().to_string())
+            })?;
+            let problems = config.problems();
+            if let Some(first) = problems.first() {
+                return Err(ApiError {
+                    field: Some(format!("scenario.{}", first.field)),
+                    problems: problems.clone(),
+                    ..ApiError::invalid(
+                        "",
+                        format!("the scenario has {} problem(s): {first}", problems.len()),
+                    )
+                });
+            }
+            config
+        }
+        _ => {
+            return Err(ApiError::invalid(
+                "scenario",
+                format!("give a scenario name ({names}) or a scenario object"),
+            ))
+        }
+    };
+    if let Some(d) = request.duration_s {
+        if !(d > 0.0 && d <= MAX_DURATION_S) {
+            return Err(ApiError::invalid("duration_s", format!("must be in (0, {MAX_DURATION_S}] seconds")));
+        }
+        config.scenario.duration_s = d;
+    }
+    if let Some(s) = request.seed {
+        config.scenario.seed = s;
+    }
+    Ok(config)
+}
+
+pub async fn start_mission(
+    _: Authorized,
+    State(state): State<ApiState>,
+    StrictJson(request): StrictJson<StartRequest>,
+) -> Result<Response, ApiError> {
+    let config = scenario_of(&request, state.scenarios())?;
+    let time_scale = request.time_scale.unwrap_or(1.0);
+    if !(time_scale > 0.0 && time_scale <= MAX_TIME_SCALE) {
+        return Err(ApiError::invalid("time_scale", format!("must be in (0, {MAX_TIME_SCALE}]")));
+    }
+    let request = MissionRequest { config, time_factor: time_scale, faults: Vec::new() };
+    let started = ractor::call_t!(state.supervisor(), SupervisorMsg::StartMission, 5_000, Box::new(request))
+        .map_err(|e| ApiError::internal("starting a mission", e))?;
+    let id = match started {
+        Ok(id) => id,
+        Err(e @ StartError::Busy { .. }) => return Err(ApiError::conflict(e.to_string())),
+        Err(e @ StartError::Spawn(_)) => return Err(ApiError::internal("starting a mission", e)),
+    };
+    let view = mission_view(find_mission(&state, id).await?, &state.snapshot().await?, true);
+    Ok((StatusCode::CREATED, [(header::LOCATION, format!("/api/missions/{id}"))], Json(view)).into_response())
+}
+
+/// `POST /api/missions/{id}/stop`: 202 while it stops, 200 if it had already ended.
+pub async fn stop_mission(
+    _: Authorized,
+    State(state): State<ApiState>,
+    Path(raw): Path<String>,
+) -> Result<Response, ApiError> {
+    let id = mission_id(&raw)?;
+    let record = find_mission(&state, id).await?;
+    let status = if record.state.is_finished() { StatusCode::OK } else { StatusCode::ACCEPTED };
+    ractor::call_t!(state.supervisor(), SupervisorMsg::StopMission, 5_000, id)
+        .map_err(|e| ApiError::internal("stopping a mission", e))?
+        .map_err(ApiError::not_found)?;
+    let view = mission_view(find_mission(&state, id).await?, &state.snapshot().await?, true);
+    Ok((status, Json(view)).into_response())
+}
+
+#[derive(Debug, Serialize)]
+pub struct HealthView {
+    pub mission: Option<MissionSummary>,
+    /// Every actor and driver, by name (`<robot>/<name>`).
+    pub sources: BTreeMap<String, SourceHealth>,
+    pub api: ApiHealth,
+}
+
+#[derive(Debug, Serialize)]
+pub struct ApiHealth {
+    pub uptime_s: f64,
+    pub stream_clients: u64,
+}
+
+pub async fn health(_: CanRead, State(state): State<ApiState>) -> Result<Json<HealthView>, ApiError> {
+    let (missions, snap) = (state.missions().await?, state.snapshot().await?);
+    Ok(Json(HealthView {
+        mission: missions.last().map(|m| MissionSummary {
+            id: m.id,
+            scenario: m.scenario.clone(),
+            state: m.state,
+        }),
+        sources: snap.health,
+        api: ApiHealth {
+            uptime_s: state.uptime().as_secs_f64(),
+            stream_clients: state.metrics().ws_clients.load(std::sync::atomic::Ordering::Relaxed),
+        },
+    }))
+}
+
+#[derive(Debug, Serialize)]
+pub struct ScenarioView {
+    pub name: String,
+    pub description: String,
+    pub duration_s: f64,
+    pub seed: u64,
+    pub robots: usize,
+}
+
+pub async fn scenarios(_: CanRead, State(state): State<ApiState>) -> Json<Vec<ScenarioView>> {
+    Json(
+        state
+            .scenarios()
+            .iter()
+            .map(|(name, c)| ScenarioView {
+                name: name.clone(),
+                description: c.scenario.description.clone(),
+                duration_s: c.scenario.duration_s,
+                seed: c.scenario.seed,
+                robots: c.robots.len(),
+            })
+            .collect(),
+    )
+}
+
+pub async fn metrics(_: CanRead, State(state): State<ApiState>) -> Result<Response, ApiError> {
+    let (missions, snap) = (state.missions().await?, state.snapshot().await?);
+    let body = super::metrics::render(state.metrics(), &snap, &missions);
+    Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], body).into_response())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn circle(sigma: f64) -> Ellipse {
+        Ellipse { semi_major_m: sigma, semi_minor_m: sigma, orientation_rad: 0.0 }
+    }
+
+    #[test]
+    fn the_paper_map_has_its_landmarks_and_a_closed_course() {
+        let map = map_of(&Config::embedded_default().unwrap()).unwrap();
+        let ids: Vec<(&str, f64, f64)> =
+            map.landmarks.iter().map(|l| (l.id.as_str(), l.x_m, l.y_m)).collect();
+        assert_eq!(ids, [("A", 0.0, 0.0), ("B", 4.0, 0.0)]);
+        let (first, last) = (map.course[0], map.course[map.course.len() - 1]);
+        assert!((first[0] - 0.0).abs() < 1e-9 && (first[1] + 1.25).abs() < 1e-9, "{first:?}");
+        assert!((first[0] - last[0]).hypot(first[1] - last[1]) < 0.02, "the lap closes: {first:?} {last:?}");
+        for w in map.course.windows(2) {
+            assert!((w[0][0] - w[1][0]).hypot(w[0][1] - w[1][1]) <= COURSE_STEP_M + 1e-9);
+        }
+        assert!(map.arena[0] < -1.0 && map.arena[2] > 5.0, "{:?}", map.arena);
+    }
+
+    #[test]
+    fn quality_follows_the_two_sigma_radius_the_fix_age_and_blockage() {
+        assert_eq!(quality(None, None), Quality::Uninitialized);
+        assert_eq!(quality(Some(&circle(0.02)), None), Quality::Good);
+        assert_eq!(quality(Some(&circle(0.03)), None), Quality::Degraded);
+        assert_eq!(quality(Some(&circle(0.2)), None), Quality::Lost);
+        assert_eq!(quality(Some(&circle(f64::NAN)), None), Quality::Lost);
+        let blocked = RobotStatus { blocked: true, ..Default::default() };
+        assert_eq!(quality(Some(&circle(0.01)), Some(&blocked)), Quality::Degraded);
+        let stale = RobotStatus { last_fix_age_s: Some(11.0), ..Default::default() };
+        assert_eq!(quality(Some(&circle(0.01)), Some(&stale)), Quality::Lost);
+    }
+}

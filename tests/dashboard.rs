@@ -1,0 +1,203 @@
+//! End to end in a real browser: the `fleetloc` binary serves the dashboard on loopback; headless
+//! Chromium (Debian's `chromium`, driven through `chromedriver`, both installed by
+//! `scripts/setup.sh`) loads it, enters the token, starts a mission from the form, sees the robots
+//! move on the map, stops the mission, and saves a screenshot.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::io::{BufRead, BufReader};
+use std::net::TcpListener;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use fantoccini::key::Key;
+use fantoccini::{Client, ClientBuilder, Locator};
+use serde_json::{json, Value};
+
+const CHROMIUM: &str = "/usr/bin/chromium";
+const CHROMEDRIVER: &str = "/usr/bin/chromedriver";
+const TOKEN: &str = "dashboard-test-token-42";
+
+/// Kills a child process when the test ends, however it ends.
+struct Killed(Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// Starts the binary idle on a free port and returns it with its base URL.
+fn start_fleetloc() -> (Killed, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_fleetloc"))
+        .args(["run", "--bind", "127.0.0.1:0", "--idle"])
+        .env("FLEETLOC_TOKEN", TOKEN)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("the fleetloc binary starts");
+    let stdout = child.stdout.take().unwrap();
+    let mut lines = BufReader::new(stdout).lines();
+    let url = loop {
+        let line = lines.next().expect("fleetloc printed its address").unwrap();
+        if let Some(rest) = line.strip_prefix("dashboard and API on ") {
+            break rest.split_whitespace().next().unwrap().trim_end_matches('/').to_owned();
+        }
+    };
+    // Keep draining stdout so that the server never blocks on a full pipe.
+    std::thread::spawn(move || for _ in lines {});
+    (Killed(child), url)
+}
+
+fn start_chromedriver() -> (Killed, u16) {
+    for path in [CHROMIUM, CHROMEDRIVER] {
+        assert!(
+            std::path::Path::new(path).exists(),
+            "{path} is missing: install Debian's chromium and chromium-driver (bash scripts/setup.sh does)"
+        );
+    }
+    let port = free_port();
+    let child = Command::new(CHROMEDRIVER)
+        .arg(format!("--port={port}"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("chromedriver starts");
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(Instant::now() < deadline, "chromedriver did not listen on {port}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    (Killed(child), port)
+}
+
+async fn browser(driver_port: u16, profile: &std::path::Path) -> Client {
+    let mut caps = serde_json::Map::new();
+    caps.insert("browserName".into(), json!("chrome"));
+    caps.insert(
+        "goog:chromeOptions".into(),
+        json!({
+            "binary": CHROMIUM,
+            "args": [
+                "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--disable-quic",
+                "--no-first-run", "--disable-background-networking", "--disable-component-update",
+                "--disable-sync", "--window-size=1600,1000",
+                format!("--user-data-dir={}", profile.display()),
+            ]
+        }),
+    );
+    let connector = hyper_util::client::legacy::connect::HttpConnector::new();
+    ClientBuilder::new(connector)
+        .capabilities(caps)
+        .connect(&format!("http://127.0.0.1:{driver_port}"))
+        .await
+        .expect("a chromium session")
+}
+
+/// Polls a JavaScript expression until `done` accepts its value.
+async fn wait_for(c: &Client, what: &str, script: &str, done: impl Fn(&Value) -> bool) -> Value {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let v = c.execute(script, vec![]).await.unwrap();
+        if done(&v) {
+            return v;
+        }
+        assert!(Instant::now() < deadline, "timed out waiting for {what}; last value {v}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_operator_starts_watches_and_stops_a_mission_in_chromium() {
+    let (_server, url) = start_fleetloc();
+    let (_driver, driver_port) = start_chromedriver();
+    let profile = std::env::temp_dir().join(format!("fleetloc-chromium-{}", std::process::id()));
+    let c = browser(driver_port, &profile).await;
+
+    c.goto(&format!("{url}/")).await.unwrap();
+    assert_eq!(c.title().await.unwrap(), "fleetloc — fleet localization");
+    wait_for(&c, "the stream", "return document.body.dataset.connection", |v| v == "up").await;
+    wait_for(&c, "the scenario list", "return document.querySelectorAll('#scenario option').length", |v| {
+        v.as_u64() >= Some(3)
+    })
+    .await;
+
+    // Without the token the start is refused and says why.
+    c.find(Locator::Id("start")).await.unwrap().click().await.unwrap();
+    let refusal = wait_for(&c, "the refusal", "return document.getElementById('message').textContent", |v| {
+        v.as_str().is_some_and(|s| s.contains("refused"))
+    })
+    .await;
+    assert!(refusal.as_str().unwrap().contains("Bearer"), "{refusal}");
+    assert_eq!(c.execute("return document.body.dataset.missionState", vec![]).await.unwrap(), "none");
+
+    // With the token, at 4× real time.
+    let token = c.find(Locator::Id("token")).await.unwrap();
+    token.send_keys(TOKEN).await.unwrap();
+    token.send_keys(&char::from(Key::Tab).to_string()).await.unwrap();
+    let scale = c.find(Locator::Id("time-scale")).await.unwrap();
+    scale.clear().await.unwrap();
+    scale.send_keys("4").await.unwrap();
+    c.find(Locator::Id("start")).await.unwrap().click().await.unwrap();
+    wait_for(&c, "the mission to run", "return document.body.dataset.missionState", |v| v == "running").await;
+
+    // Every robot is drawn, and they move.
+    let drawn = "return Object.fromEntries(Object.entries(window.fleetloc.drawn))";
+    let before =
+        wait_for(&c, "four robots on the map", drawn, |v| v.as_object().is_some_and(|o| o.len() == 4)).await;
+    let frames_before = c.execute("return window.fleetloc.frames", vec![]).await.unwrap();
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let after = c.execute(drawn, vec![]).await.unwrap();
+    for id in ["leader", "amigo-1", "amigo-2", "amigo-3"] {
+        let (b, a) = (&before[id], &after[id]);
+        let moved = (a[0].as_f64().unwrap() - b[0].as_f64().unwrap())
+            .hypot(a[1].as_f64().unwrap() - b[1].as_f64().unwrap());
+        assert!(moved > 0.3, "{id} moved {moved} m on the map in 2 s at 4× (0.4 m/s)");
+    }
+    assert!(
+        c.execute("return window.fleetloc.frames", vec![]).await.unwrap().as_u64() > frames_before.as_u64(),
+        "the map is redrawn"
+    );
+    // The table lists the robots with their quality; the health table lists drivers.
+    wait_for(
+        &c,
+        "robot rows",
+        "return document.querySelectorAll('#robots tbody tr[data-robot]').length",
+        |v| v == 4,
+    )
+    .await;
+    wait_for(
+        &c,
+        "localized robots",
+        "return [...document.querySelectorAll('#robots tbody td[class^=q-]')].map(td => td.textContent)",
+        |v| v.as_array().is_some_and(|a| a.len() == 4 && a.iter().all(|q| q == "good" || q == "degraded")),
+    )
+    .await;
+    wait_for(
+        &c,
+        "driver health",
+        "return document.querySelector('#health tr[data-source=\"leader/laser\"]') !== null",
+        |v| v == true,
+    )
+    .await;
+
+    let png = c.screenshot().await.unwrap();
+    assert!(png.starts_with(b"\x89PNG") && png.len() > 20_000, "a real screenshot ({} bytes)", png.len());
+    let shot = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("dashboard.png");
+    std::fs::write(&shot, &png).unwrap();
+    println!("screenshot: {}", shot.display());
+
+    c.find(Locator::Id("stop")).await.unwrap().click().await.unwrap();
+    wait_for(&c, "the mission to end", "return document.body.dataset.missionState", |v| v == "done").await;
+    assert_eq!(
+        c.execute("return document.getElementById('start').disabled", vec![]).await.unwrap(),
+        false,
+        "a new mission can be started"
+    );
+    c.close().await.unwrap();
+    let _ = std::fs::remove_dir_all(&profile);
+}

@@ -3,7 +3,7 @@
 # and check that the benchmarks build.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-source scripts/setup.sh
+FLEETLOC_SETUP_TESTS=1 source scripts/setup.sh
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT
 cargo test --locked --lib --bins --tests 2>&1 | tee "$log"

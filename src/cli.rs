@@ -160,16 +160,18 @@ pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()
     let (token, origin) = resolve_token(cfg.api.token.as_deref()).map_err(|e| anyhow::anyhow!(e))?;
     let mut scenarios = Config::shipped()?;
     scenarios.insert(cfg.scenario.name.clone(), cfg.clone());
-    let sup = Supervisor::start().await?;
-    let options = crate::api::ApiOptions { token: token.clone(), open_reads: cfg.api.open_reads, scenarios };
-    let state = crate::api::ApiState::start(sup.clone(), options).await?;
     let listener = tokio::net::TcpListener::bind(&bind).await.with_context(|| {
         format!("listening on {bind} (is another fleetloc running? choose an address with --bind)")
     })?;
     let addr = listener.local_addr()?;
+    // Reads are open only on loopback: beyond this machine every request needs the token.
+    let open_reads = cfg.api.open_reads && addr.ip().is_loopback();
     if !addr.ip().is_loopback() {
-        tracing::warn!(%addr, "the API listens beyond this machine; mutating requests still need the token");
+        println!("note: {addr} is reachable beyond this machine, so every request needs the token");
     }
+    let sup = Supervisor::start().await?;
+    let options = crate::api::ApiOptions { token: token.clone(), open_reads, scenarios };
+    let state = crate::api::ApiState::start(sup.clone(), options).await?;
     println!("dashboard and API on http://{addr}/  (Ctrl-C to stop)");
     match origin {
         TokenOrigin::Generated => {

@@ -135,13 +135,13 @@ async fn an_operator_starts_watches_and_stops_a_mission_in_chromium() {
     assert!(refusal.as_str().unwrap().contains("Bearer"), "{refusal}");
     assert_eq!(c.execute("return document.body.dataset.missionState", vec![]).await.unwrap(), "none");
 
-    // With the token, at 4× real time.
+    // With the token, at 3× real time.
     let token = c.find(Locator::Id("token")).await.unwrap();
     token.send_keys(TOKEN).await.unwrap();
     token.send_keys(&char::from(Key::Tab).to_string()).await.unwrap();
     let scale = c.find(Locator::Id("time-scale")).await.unwrap();
     scale.clear().await.unwrap();
-    scale.send_keys("4").await.unwrap();
+    scale.send_keys("3").await.unwrap();
     c.find(Locator::Id("start")).await.unwrap().click().await.unwrap();
     wait_for(&c, "the mission to run", "return document.body.dataset.missionState", |v| v == "running").await;
 
@@ -156,7 +156,7 @@ async fn an_operator_starts_watches_and_stops_a_mission_in_chromium() {
         let (b, a) = (&before[id], &after[id]);
         let moved = (a[0].as_f64().unwrap() - b[0].as_f64().unwrap())
             .hypot(a[1].as_f64().unwrap() - b[1].as_f64().unwrap());
-        assert!(moved > 0.3, "{id} moved {moved} m on the map in 2 s at 4× (0.4 m/s)");
+        assert!(moved > 0.3, "{id} moved {moved} m on the map in 2 s at 3× (0.4 m/s)");
     }
     assert!(
         c.execute("return window.fleetloc.frames", vec![]).await.unwrap().as_u64() > frames_before.as_u64(),

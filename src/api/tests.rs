@@ -287,7 +287,7 @@ async fn a_mission_starts_runs_stops_and_reports() {
         &app,
         "/api/missions",
         Some(TOKEN),
-        json!({"scenario": "paper", "time_scale": 4, "duration_s": 60, "seed": 3}),
+        json!({"scenario": "paper", "time_scale": 2, "duration_s": 60, "seed": 3}),
     )
     .await;
     assert_eq!(r.status, StatusCode::CREATED, "{}", r.text);
@@ -295,7 +295,7 @@ async fn a_mission_starts_runs_stops_and_reports() {
     let id = m["id"].as_u64().unwrap();
     assert_eq!(r.headers[header::LOCATION], format!("/api/missions/{id}"));
     assert_eq!(m["seed"], 3);
-    assert_eq!(m["time_scale"], 4.0);
+    assert_eq!(m["time_scale"], 2.0);
     let robots: Vec<&str> =
         m["robots"].as_array().unwrap().iter().map(|r| r["id"].as_str().unwrap()).collect();
     assert_eq!(robots, ["amigo-1", "amigo-2", "amigo-3", "leader"]);
@@ -379,7 +379,7 @@ async fn a_mission_starts_runs_stops_and_reports() {
         &app,
         "/api/missions",
         Some(TOKEN),
-        json!({"scenario": scenario, "time_scale": 4, "seed": 11}),
+        json!({"scenario": scenario, "time_scale": 2, "seed": 11}),
     )
     .await;
     assert_eq!(r.status, StatusCode::CREATED, "{}", r.text);

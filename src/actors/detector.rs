@@ -1,6 +1,7 @@
-//! The detector actor: camera frames in, bearings out. Detection runs on tokio's blocking pool
-//! (never in the handler); while one frame is being processed only the newest waiting frame is
-//! kept (older ones are dropped and counted). Each bearing is turned into the robot frame with the
+//! The detector actor: camera frames in, bearings out. Twin-imaging detection (the detector and
+//! its tracked regions travel with the frame) runs on tokio's blocking pool, never in the handler;
+//! while one frame is being processed only the newest waiting frame is kept (older ones are
+//! dropped and counted). Each bearing is turned into the robot frame with the
 //! pan angle η the PTZ reported for the frame's capture time, and keeps that capture time (§IV.A:
 //! detection delay does not move the stamp).
 
@@ -14,7 +15,8 @@ use super::{ActorResult, Timebase};
 use crate::drivers::{CameraFrame, PanSample};
 use crate::model::angle::wrap_angle;
 use crate::model::camera::CameraIntrinsics;
-use crate::vision::detect::{detect_columns, ColorTarget, ColumnDetection, TargetId};
+use crate::vision::detect::TargetId;
+use crate::vision::twin::{ColorTarget, FrameDetections, TwinDetector, TwinParams};
 
 /// A target seen in one frame, with its bearing in the robot frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -22,9 +24,11 @@ pub struct Detection {
     pub target: TargetId,
     /// Bearing from the camera's optical centre, robot frame (course N = 0, counter-clockwise).
     pub bearing_rad: f64,
-    /// Apparent width of the column (pixels).
-    pub width_px: i32,
-    pub touches_border: bool,
+    /// Angle between the column's two silhouette edges (its range follows from its radius).
+    pub angular_width_rad: f64,
+    /// Cut by the frame's left or right border: its centre may be biased.
+    pub truncated: bool,
+    pub confidence: f64,
 }
 
 /// All detections of one frame.
@@ -33,6 +37,8 @@ pub struct DetectionBatch {
     /// Capture time of the frame (leader clock).
     pub stamp_ns: i64,
     pub detections: Vec<Detection>,
+    /// Targets whose column the camera saw behind a nearer one's: (hidden, in front).
+    pub occluded: Vec<(TargetId, TargetId)>,
     /// How long the detection took (sim time), for the §IV.A deviation check.
     pub processing_ns: i64,
 }
@@ -42,7 +48,13 @@ pub type DetectionSink = Arc<dyn Fn(DetectionBatch) + Send + Sync>;
 pub enum DetectorMsg {
     Frames(Vec<CameraFrame>),
     Pan(Vec<PanSample>),
-    Done { stamp_ns: i64, started_ns: i64, result: Result<Vec<ColumnDetection>, String> },
+    Done {
+        stamp_ns: i64,
+        started_ns: i64,
+        /// The detector, back from the blocking pool (`None` if detection panicked).
+        detector: Option<Box<TwinDetector>>,
+        result: Result<FrameDetections, String>,
+    },
     Stats(RpcReplyPort<BTreeMap<&'static str, u64>>),
 }
 
@@ -63,10 +75,12 @@ pub struct DetectorActor;
 
 pub struct DetectorState {
     args: DetectorArgs,
+    /// `None` while it is out on the blocking pool with a frame.
+    detector: Option<Box<TwinDetector>>,
     busy: bool,
     waiting: Option<CameraFrame>,
     /// Detected frames whose pan is not yet known: waiting for a PTZ report after their capture.
-    unposed: VecDeque<(i64, i64, Vec<ColumnDetection>)>,
+    unposed: VecDeque<(i64, i64, FrameDetections)>,
     pans: VecDeque<PanSample>,
     /// Frames not turned into detections, by reason (reported in the mission report).
     rejected: BTreeMap<&'static str, u64>,
@@ -123,7 +137,7 @@ impl DetectorState {
                 }
                 break;
             }
-            let Some((_, _, columns)) = self.unposed.pop_front() else { break };
+            let Some((_, _, found)) = self.unposed.pop_front() else { break };
             // A frame taken while the unit slews has an η that interpolation cannot pin down to the
             // precision a bearing needs (and, on a real camera, motion blur): not used.
             if self.pan_rate_at(stamp_ns) > MAX_PAN_RATE_RAD_S {
@@ -134,16 +148,23 @@ impl DetectorState {
                 self.reject("frame_without_pan");
                 continue;
             };
-            let detections = columns
+            let detections = found
+                .detections
                 .into_iter()
                 .map(|c| Detection {
                     target: c.target,
                     bearing_rad: wrap_angle(self.args.mount_heading_rad + pan + c.bearing_rad),
-                    width_px: c.width_px,
-                    touches_border: c.touches_border,
+                    angular_width_rad: c.angular_width_rad,
+                    truncated: c.truncated,
+                    confidence: c.confidence,
                 })
                 .collect();
-            (self.args.sink)(DetectionBatch { stamp_ns, detections, processing_ns: now - started_ns });
+            (self.args.sink)(DetectionBatch {
+                stamp_ns,
+                detections,
+                occluded: found.occluded,
+                processing_ns: now - started_ns,
+            });
         }
     }
 
@@ -153,13 +174,26 @@ impl DetectorState {
 
     fn start(&mut self, myself: &ActorRef<DetectorMsg>, frame: CameraFrame) {
         self.busy = true;
-        let intrinsics = self.args.intrinsics;
-        let targets = self.args.targets.clone();
+        let mut detector = self.detector.take().unwrap_or_else(|| {
+            Box::new(TwinDetector::new(
+                self.args.intrinsics,
+                self.args.targets.clone(),
+                TwinParams::default(),
+            ))
+        });
         let me = myself.clone();
         let started_ns = self.args.timebase.now_ns();
         tokio::task::spawn_blocking(move || {
-            let result = detect_columns(&frame.image, &intrinsics, &targets).map_err(|e| e.to_string());
-            let _ = me.cast(DetectorMsg::Done { stamp_ns: frame.stamp_ns, started_ns, result });
+            // A panic in detection must not leave the actor waiting for this frame forever.
+            let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
+                let result = detector.detect(&frame.image).map_err(|e| e.to_string());
+                (detector, result)
+            }));
+            let (detector, result) = match outcome {
+                Ok((d, r)) => (Some(d), r),
+                Err(_) => (None, Err("detection panicked".to_owned())),
+            };
+            let _ = me.cast(DetectorMsg::Done { stamp_ns: frame.stamp_ns, started_ns, detector, result });
         });
     }
 }
@@ -174,8 +208,11 @@ impl Actor for DetectorActor {
         _: ActorRef<DetectorMsg>,
         args: DetectorArgs,
     ) -> Result<DetectorState, ActorProcessingErr> {
+        let detector =
+            Box::new(TwinDetector::new(args.intrinsics, args.targets.clone(), TwinParams::default()));
         Ok(DetectorState {
             args,
+            detector: Some(detector),
             busy: false,
             waiting: None,
             unposed: VecDeque::new(),
@@ -218,10 +255,11 @@ impl Actor for DetectorActor {
             DetectorMsg::Stats(reply) => {
                 let _ = reply.send(state.rejected.clone());
             }
-            DetectorMsg::Done { stamp_ns, started_ns, result } => {
+            DetectorMsg::Done { stamp_ns, started_ns, detector, result } => {
                 state.busy = false;
+                state.detector = detector;
                 match result {
-                    Ok(columns) => state.unposed.push_back((stamp_ns, started_ns, columns)),
+                    Ok(found) => state.unposed.push_back((stamp_ns, started_ns, found)),
                     Err(e) => {
                         state.reject("frame_invalid");
                         health(

@@ -19,7 +19,7 @@ use super::{ActorResult, Timebase};
 use crate::drivers::{LaserSample, PanCommand};
 use crate::model::angle::wrap_angle;
 use crate::model::belief::Belief;
-use crate::model::camera::range_from_apparent_width;
+use crate::model::camera::range_from_angular_width;
 use crate::model::laser::{cartesian_to_polar, locate_target, LaserSpec};
 use crate::model::observation::{Observation, ObservedBy, RangeBearingToPoint};
 use crate::model::pose::Pose2;
@@ -40,12 +40,13 @@ mod tests {
 
     #[test]
     fn laser_vision_consistency() {
-        // A 0.1 m-radius column 28 px wide at f = 554 px is about 4 m away.
-        assert!(consistent_with_vision(4.0, 0.1, 28, 554.0));
-        assert!(consistent_with_vision(4.6, 0.1, 28, 554.0));
+        // A 0.1 m-radius column spanning 2.86° is 4 m away.
+        let alpha = 2.0 * (0.1f64 / 4.0).asin();
+        assert!(consistent_with_vision(4.0, 0.1, alpha));
+        assert!(consistent_with_vision(4.6, 0.1, alpha));
         // The laser hit a robot 1.1 m away in front of it.
-        assert!(!consistent_with_vision(1.1, 0.1, 28, 554.0));
-        assert!(!consistent_with_vision(4.0, 0.1, 0, 554.0));
+        assert!(!consistent_with_vision(1.1, 0.1, alpha));
+        assert!(!consistent_with_vision(4.0, 0.1, 0.0));
     }
 }
 
@@ -124,16 +125,16 @@ const GAZE_DWELL_NS: i64 = 600_000_000;
 /// Range noise added for the target's shape (the disc model of a body is approximate).
 const SHAPE_SIGMA_M: f64 = 0.01;
 
-/// The range a column's apparent width implies, and how far from it a true range can be (the
-/// bounding box of an anti-aliased, possibly distorted column is a few pixels off).
-fn vision_range(column_radius_m: f64, width_px: i32, fx_px: f64) -> Option<(f64, f64)> {
-    range_from_apparent_width(column_radius_m, width_px as f64, fx_px).map(|d| (d, 0.35 * d + 0.15))
+/// The range a column's angular width implies, and how far from it a true range can be (an
+/// anti-aliased, noisy edge is a fraction of a pixel off: several per cent of a far column's width).
+fn vision_range(column_radius_m: f64, angular_width_rad: f64) -> Option<(f64, f64)> {
+    range_from_angular_width(column_radius_m, angular_width_rad).map(|d| (d, 0.35 * d + 0.15))
 }
 
-/// Whether the laser's range agrees with the range the column's apparent width implies: a laser
+/// Whether the laser's range agrees with the range the column's angular width implies: a laser
 /// return off another object — a member standing in front of a landmark, say — does not.
-fn consistent_with_vision(laser_range_m: f64, column_radius_m: f64, width_px: i32, fx_px: f64) -> bool {
-    vision_range(column_radius_m, width_px, fx_px).is_some_and(|(d, tol)| (laser_range_m - d).abs() <= tol)
+fn consistent_with_vision(laser_range_m: f64, column_radius_m: f64, angular_width_rad: f64) -> bool {
+    vision_range(column_radius_m, angular_width_rad).is_some_and(|(d, tol)| (laser_range_m - d).abs() <= tol)
 }
 
 /// Where to look in the scan: the estimate's prediction (tolerance: the target's size plus three
@@ -226,7 +227,7 @@ impl FusionState {
         };
         let cov = self.measurement_cov();
         for d in batch.detections {
-            if d.touches_border {
+            if d.truncated {
                 self.reject("cut_by_image_border");
                 continue;
             }
@@ -239,7 +240,7 @@ impl FusionState {
                         (b.pose().inverse().transform_point(&point), 2.0 * radius + 3.0 * sigma)
                     });
                     let camera = self.args.camera_mount.position();
-                    let vision = vision_range(radius, d.width_px, self.args.fx_px);
+                    let vision = vision_range(radius, d.angular_width_rad);
                     let expected = prior(predicted, &camera, d.bearing_rad, vision);
                     let Some(p) = self.locate(t, d.bearing_rad, 2.0 * radius, expected).await else {
                         tracing::debug!(landmark = %id, bearing_deg = d.bearing_rad.to_degrees(), ?expected, "no laser range for a landmark");
@@ -247,7 +248,7 @@ impl FusionState {
                         continue;
                     };
                     let (range_m, bearing_rad) = cartesian_to_polar(&p);
-                    if !consistent_with_vision(range_m, radius, d.width_px, self.args.fx_px) {
+                    if !consistent_with_vision(range_m, radius, d.angular_width_rad) {
                         self.reject("laser_vision_mismatch");
                         continue;
                     }
@@ -297,14 +298,14 @@ impl FusionState {
                     });
                     let column = self.args.member_columns.get(id).copied().unwrap_or(radius);
                     let camera = self.args.camera_mount.position();
-                    let vision = vision_range(column, d.width_px, self.args.fx_px);
+                    let vision = vision_range(column, d.angular_width_rad);
                     let expected = prior(predicted, &camera, d.bearing_rad, vision);
                     let Some(p) = self.locate(t, d.bearing_rad, 2.0 * radius, expected).await else {
                         self.reject("no_laser_range");
                         continue;
                     };
                     let (range_m, bearing_rad) = cartesian_to_polar(&p);
-                    if !consistent_with_vision(range_m, column, d.width_px, self.args.fx_px) {
+                    if !consistent_with_vision(range_m, column, d.angular_width_rad) {
                         self.reject("laser_vision_mismatch");
                         continue;
                     }

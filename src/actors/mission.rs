@@ -25,7 +25,8 @@ use crate::drivers::sim::drivers::SimHandle;
 use crate::drivers::sim::world::SimWorld;
 use crate::drivers::{CommandedPtz, DriverError, PanCommand, Source};
 use crate::eval::{score, HealthReport, ObservationCounts, Report, RobotReport, TrackSample};
-use crate::vision::detect::{ColorTarget, TargetId};
+use crate::vision::detect::TargetId;
+use crate::vision::twin::ColorTarget;
 
 /// Builds a (fresh) driver: called at start and at every restart.
 pub type DriverFactory<T> = Arc<dyn Fn() -> Result<Box<dyn Source<T>>, DriverError> + Send + Sync>;
@@ -413,11 +414,17 @@ impl MissionRuntime {
         let targets: Vec<ColorTarget> = cfg
             .landmarks
             .iter()
-            .map(|l| ColorTarget { id: TargetId::Landmark(l.id.clone()), color_rgb: l.color_rgb })
+            .map(|l| ColorTarget {
+                id: TargetId::Landmark(l.id.clone()),
+                color_rgb: l.color_rgb,
+                radius_m: l.radius_m,
+            })
             .chain(cfg.members().iter().filter_map(|m| {
-                m.target
-                    .as_ref()
-                    .map(|t| ColorTarget { id: TargetId::Member(m.id.clone()), color_rgb: t.color_rgb })
+                m.target.as_ref().map(|t| ColorTarget {
+                    id: TargetId::Member(m.id.clone()),
+                    color_rgb: t.color_rgb,
+                    radius_m: t.column_radius_m,
+                })
             }))
             .collect();
         let fusion_for_detector = fusion.clone();

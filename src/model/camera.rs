@@ -110,11 +110,13 @@ pub fn paper_bearing_rad(u_px: f64, width_px: f64, half_fov_rad: f64) -> f64 {
     }
 }
 
-/// The range of a vertical column of radius `radius_m` that appears `width_px` wide: the
-/// small-angle pinhole relation `w = 2ρ·f/D`. Rough (a pixel of width is several per cent at a few
-/// metres), but independent of the laser: it tells which laser return belongs to the column.
-pub fn range_from_apparent_width(radius_m: f64, width_px: f64, fx_px: f64) -> Option<f64> {
-    (width_px > 0.0 && radius_m > 0.0 && fx_px > 0.0).then(|| 2.0 * radius_m * fx_px / width_px)
+/// The range of a vertical column of radius `radius_m` whose silhouette spans `angular_width_rad`
+/// (the angle between its two tangent rays): `D = ρ / sin(α/2)`, exact wherever the column is in
+/// the view. Rough (a pixel of width is several per cent at a few metres), but independent of the
+/// laser: it tells which laser return belongs to the column.
+pub fn range_from_angular_width(radius_m: f64, angular_width_rad: f64) -> Option<f64> {
+    (angular_width_rad > 0.0 && angular_width_rad < std::f64::consts::PI && radius_m > 0.0)
+        .then(|| radius_m / (0.5 * angular_width_rad).sin())
 }
 
 /// A pan unit carrying the camera (the PTZ of §III.C.2b: η_k is the angle between the camera axis C
@@ -217,13 +219,14 @@ mod tests {
 
     #[test]
     fn range_from_width_by_hand() {
-        // A 0.1 m-radius column 28 px wide at f = 554 px: 2·0.1·554/28 ≈ 3.96 m.
-        assert_abs_diff_eq!(
-            range_from_apparent_width(0.1, 28.0, 554.0).unwrap(),
-            110.8 / 28.0,
-            epsilon = 1e-12
-        );
-        assert_eq!(range_from_apparent_width(0.1, 0.0, 554.0), None);
+        // A 0.1 m-radius column 4 m away: its tangent rays are ±asin(0.1/4) apart.
+        let alpha = 2.0 * (0.1f64 / 4.0).asin();
+        assert_abs_diff_eq!(range_from_angular_width(0.1, alpha).unwrap(), 4.0, epsilon = 1e-12);
+        // Small angles: ≈ 2ρ/α.
+        assert_abs_diff_eq!(range_from_angular_width(0.04, 0.008).unwrap(), 10.0, epsilon = 1e-4);
+        assert_eq!(range_from_angular_width(0.1, 0.0), None);
+        assert_eq!(range_from_angular_width(0.1, f64::NAN), None);
+        assert_eq!(range_from_angular_width(0.1, 4.0), None);
     }
 
     #[test]

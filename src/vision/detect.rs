@@ -1,9 +1,8 @@
-//! Colour-column detection: each landmark and each member carries a column of a unique colour; we
-//! threshold the frame in HSV for each colour, keep the largest blob, take its centroid column, and
-//! undistort it into a bearing with the exact pinhole model (§III.C.2a).
+//! What detection shares: target identities, frame checks and typed errors, and the colour
+//! segmentation (each landmark and each member carries a column of a unique colour, found by its
+//! hue in HSV). The twin-imaging detector itself is in [`super::twin`].
 
 use opencv::core::{self, Mat, Scalar, CV_8UC3};
-use opencv::imgproc;
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -15,30 +14,6 @@ use crate::model::camera::CameraIntrinsics;
 pub enum TargetId {
     Landmark(String),
     Member(String),
-}
-
-/// A colour to look for.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ColorTarget {
-    pub id: TargetId,
-    pub color_rgb: [u8; 3],
-}
-
-/// One column found in a frame.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct ColumnDetection {
-    pub target: TargetId,
-    /// Centroid of the blob, pixels.
-    pub u_px: f64,
-    pub v_px: f64,
-    /// Bearing in the camera frame (counter-clockwise positive, 0 on the optical axis).
-    pub bearing_rad: f64,
-    pub area_px: i32,
-    /// Width of the blob's bounding box: with the column's known radius, a rough range.
-    pub width_px: i32,
-    /// The blob touches the left or right border: the column may be cut, its centre biased.
-    /// (A column cut at the top or bottom still has its true centre column.)
-    pub touches_border: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -59,8 +34,6 @@ impl From<opencv::Error> for VisionError {
     }
 }
 
-/// Smallest blob taken for a column (pixels).
-const MIN_AREA_PX: i32 = 12;
 /// Hue half-width (OpenCV hue units, 0–180) and the saturation / value floors of a column pixel.
 const HUE_TOL: f64 = 9.0;
 const MIN_SAT: f64 = 110.0;
@@ -85,7 +58,8 @@ pub fn hue_of(rgb: [u8; 3]) -> f64 {
     h / 2.0
 }
 
-fn mask_for_hue(hsv: &Mat, hue: f64) -> opencv::Result<Mat> {
+/// The pixels of an HSV image within the hue window of `hue`, saturated and bright enough.
+pub fn mask_for_hue(hsv: &Mat, hue: f64) -> opencv::Result<Mat> {
     let lo = hue - HUE_TOL;
     let hi = hue + HUE_TOL;
     let range = |a: f64, b: f64| -> opencv::Result<Mat> {
@@ -131,79 +105,9 @@ pub fn validate_frame(image: &Mat, intrinsics: &CameraIntrinsics) -> Result<(), 
     Ok(())
 }
 
-/// Finds each target's column in a BGR frame.
-pub fn detect_columns(
-    image: &Mat,
-    intrinsics: &CameraIntrinsics,
-    targets: &[ColorTarget],
-) -> Result<Vec<ColumnDetection>, VisionError> {
-    validate_frame(image, intrinsics)?;
-    let mut hsv = Mat::default();
-    imgproc::cvt_color(image, &mut hsv, imgproc::COLOR_BGR2HSV, 0)?;
-    let mut out = Vec::new();
-    for t in targets {
-        let mask = mask_for_hue(&hsv, hue_of(t.color_rgb))?;
-        let (mut labels, mut stats, mut centroids) = (Mat::default(), Mat::default(), Mat::default());
-        let n = imgproc::connected_components_with_stats(
-            &mask,
-            &mut labels,
-            &mut stats,
-            &mut centroids,
-            8,
-            core::CV_32S,
-        )?;
-        let mut best: Option<(i32, i32)> = None;
-        for label in 1..n {
-            let area = *stats.at_2d::<i32>(label, imgproc::CC_STAT_AREA)?;
-            if area >= MIN_AREA_PX && best.is_none_or(|(_, a)| area > a) {
-                best = Some((label, area));
-            }
-        }
-        let Some((label, area_px)) = best else { continue };
-        let u_px = *centroids.at_2d::<f64>(label, 0)?;
-        let v_px = *centroids.at_2d::<f64>(label, 1)?;
-        let left = *stats.at_2d::<i32>(label, imgproc::CC_STAT_LEFT)?;
-        let width = *stats.at_2d::<i32>(label, imgproc::CC_STAT_WIDTH)?;
-        let touches_border = left <= 0 || left + width >= image.cols();
-        let Ok(bearing_rad) = intrinsics.bearing_of_pixel(&nalgebra::Point2::new(u_px, v_px)) else {
-            continue;
-        };
-        out.push(ColumnDetection {
-            target: t.id.clone(),
-            u_px,
-            v_px,
-            bearing_rad,
-            area_px,
-            width_px: width,
-            touches_border,
-        });
-    }
-    Ok(out)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::drivers::sim::render::{render, RenderScene};
-    use crate::drivers::sim::scene::Cylinder;
-    use crate::model::camera::CameraPose;
-    use crate::model::pose::Pose2;
-    use nalgebra::{Point2, Vector3};
-
-    fn intrinsics() -> CameraIntrinsics {
-        crate::config::paper_camera()
-    }
-
-    fn column(x: f64, y: f64, rgb: [u8; 3]) -> Cylinder {
-        Cylinder {
-            centre: Point2::new(x, y),
-            radius_m: 0.04,
-            z_bottom_m: 0.25,
-            z_top_m: 0.6,
-            color_rgb: rgb,
-            owner: None,
-        }
-    }
 
     #[test]
     fn hues() {
@@ -215,47 +119,12 @@ mod tests {
     }
 
     #[test]
-    fn finds_each_column_at_its_bearing() {
-        let k = intrinsics();
-        let camera = CameraPose { world_from_camera: Pose2::new(0.0, 0.0, 0.1), height_m: 0.8 };
-        let cols = [(3.0, 0.5, [255, 0, 0]), (5.0, -0.8, [0, 200, 0]), (2.0, 0.9, [0, 0, 255])];
-        let scene = RenderScene {
-            intrinsics: k,
-            camera,
-            cylinders: cols.iter().map(|(x, y, c)| column(*x, *y, *c)).collect(),
-            noise_sigma: 3.0,
-            seed: 1,
-        };
-        let img = render(&scene).unwrap();
-        let targets: Vec<ColorTarget> = cols
-            .iter()
-            .enumerate()
-            .map(|(i, c)| ColorTarget { id: TargetId::Member(format!("m{i}")), color_rgb: c.2 })
-            .chain([ColorTarget { id: TargetId::Landmark("absent".into()), color_rgb: [255, 0, 255] }])
-            .collect();
-        let found = detect_columns(&img, &k, &targets).unwrap();
-        assert_eq!(found.len(), 3, "{found:?}");
-        for (i, (x, y, _)) in cols.iter().enumerate() {
-            let d = found.iter().find(|d| d.target == TargetId::Member(format!("m{i}"))).unwrap();
-            let p = camera.camera_from_world(&Vector3::new(*x, *y, 0.4));
-            let truth = -(p.x / p.z).atan();
-            assert!(
-                (d.bearing_rad - truth).abs() < 0.1f64.to_radians(),
-                "m{i}: {} vs {}",
-                d.bearing_rad,
-                truth
-            );
-            assert!(!d.touches_border);
-        }
-    }
-
-    #[test]
     fn bad_frames_are_typed_errors() {
-        let k = intrinsics();
-        assert_eq!(detect_columns(&Mat::default(), &k, &[]), Err(VisionError::Empty));
+        let k = crate::config::paper_camera();
+        assert_eq!(validate_frame(&Mat::default(), &k), Err(VisionError::Empty));
         let gray = Mat::new_rows_cols_with_default(480, 640, core::CV_8UC1, Scalar::all(0.0)).unwrap();
-        assert!(matches!(detect_columns(&gray, &k, &[]), Err(VisionError::WrongType(_))));
+        assert!(matches!(validate_frame(&gray, &k), Err(VisionError::WrongType(_))));
         let small = Mat::new_rows_cols_with_default(10, 10, CV_8UC3, Scalar::all(0.0)).unwrap();
-        assert!(matches!(detect_columns(&small, &k, &[]), Err(VisionError::WrongSize { .. })));
+        assert!(matches!(validate_frame(&small, &k), Err(VisionError::WrongSize { .. })));
     }
 }

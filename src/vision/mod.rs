@@ -2,3 +2,4 @@
 //! and turning them into bearings. Uses `model` for the camera geometry; knows nothing of actors.
 
 pub mod detect;
+pub mod twin;

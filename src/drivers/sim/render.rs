@@ -4,7 +4,10 @@
 //!
 //! Each cylinder is drawn as its exact silhouette: the two vertical tangent edges and the near (or,
 //! seen from above, far) rims, densely sampled so that distortion bends them as a real lens would,
-//! filled anti-aliased at 1/16 px precision, far objects first.
+//! far objects first. A pixel takes the colour in proportion to the area of it the silhouette
+//! covers (filled at 8× resolution in each direction, then box-averaged), so an edge lands where the
+//! model says to a fraction of a pixel — OpenCV's own anti-aliased fill would widen every object by
+//! about a pixel.
 
 use nalgebra::{Point2, Vector3};
 use opencv::core::{self, Mat, Point, Scalar, Vector, CV_16SC3, CV_8UC3};
@@ -17,6 +20,8 @@ use crate::model::camera::{CameraIntrinsics, CameraPose};
 
 /// Sub-pixel bits of `fill_poly` coordinates.
 const SHIFT: i32 = 4;
+/// Supersampling factor of each object's coverage mask.
+const SUPERSAMPLE: i32 = 8;
 const BACKDROP_BGR: (f64, f64, f64) = (205.0, 200.0, 195.0);
 const FLOOR_BGR: (f64, f64, f64) = (115.0, 120.0, 125.0);
 
@@ -115,6 +120,58 @@ fn bgr(rgb: [u8; 3]) -> Scalar {
     Scalar::new(rgb[2] as f64, rgb[1] as f64, rgb[0] as f64, 0.0)
 }
 
+/// Blends `rgb` into `img` over the polygon `pts` (pixel coordinates, pixel centres at integers),
+/// each pixel in proportion to the area of it the polygon covers.
+fn paint_polygon(img: &mut Mat, pts: &[Point2<f64>], rgb: [u8; 3]) -> opencv::Result<()> {
+    let (w, h) = (img.cols(), img.rows());
+    let (x0, x1) = pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.x), b.max(p.x)));
+    let (y0, y1) = pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.y), b.max(p.y)));
+    let (bx0, by0) = (((x0 - 0.5).floor() as i32).max(0), ((y0 - 0.5).floor() as i32).max(0));
+    let (bx1, by1) = (((x1 + 0.5).ceil() as i32 + 1).min(w), ((y1 + 0.5).ceil() as i32 + 1).min(h));
+    if bx1 <= bx0 || by1 <= by0 {
+        return Ok(());
+    }
+    let (bw, bh) = (bx1 - bx0, by1 - by0);
+    let s = SUPERSAMPLE as f64;
+    let scale = (1 << SHIFT) as f64;
+    // Low-resolution x ↔ high-resolution j: j = S·(x + ½) − ½ (both with pixel centres at integers).
+    let hi: Vec<Point> = pts
+        .iter()
+        .map(|p| {
+            let hx = s * (p.x - bx0 as f64 + 0.5) - 0.5;
+            let hy = s * (p.y - by0 as f64 + 0.5) - 0.5;
+            Point::new((hx * scale).round() as i32, (hy * scale).round() as i32)
+        })
+        .collect();
+    let mut mask =
+        Mat::new_rows_cols_with_default(bh * SUPERSAMPLE, bw * SUPERSAMPLE, core::CV_8UC1, Scalar::all(0.0))?;
+    let mut polys = Vector::<Vector<Point>>::new();
+    polys.push(Vector::from_iter(hi));
+    imgproc::fill_poly(&mut mask, &polys, Scalar::all(255.0), imgproc::LINE_8, SHIFT, Point::new(0, 0))?;
+    let mut cover = Mat::default();
+    imgproc::resize(&mask, &mut cover, core::Size::new(bw, bh), 0.0, 0.0, imgproc::INTER_AREA)?;
+    let mut alpha = Mat::default();
+    cover.convert_to(&mut alpha, core::CV_32F, 1.0 / 255.0, 0.0)?;
+    let mut channels = Vector::<Mat>::new();
+    (0..3).for_each(|_| channels.push(alpha.clone()));
+    let mut alpha3 = Mat::default();
+    core::merge(&channels, &mut alpha3)?;
+    let rect = core::Rect::new(bx0, by0, bw, bh);
+    let mut background = Mat::default();
+    Mat::roi(img, rect)?.convert_to(&mut background, core::CV_32FC3, 1.0, 0.0)?;
+    let colour = Mat::new_rows_cols_with_default(bh, bw, core::CV_32FC3, bgr(rgb))?;
+    // out = background + α·(colour − background)
+    let (mut diff, mut scaled, mut out) = (Mat::default(), Mat::default(), Mat::default());
+    core::subtract(&colour, &background, &mut diff, &core::no_array(), -1)?;
+    core::multiply(&diff, &alpha3, &mut scaled, 1.0, -1)?;
+    core::add(&background, &scaled, &mut out, &core::no_array(), -1)?;
+    let mut out8 = Mat::default();
+    out.convert_to(&mut out8, CV_8UC3, 1.0, 0.0)?;
+    let mut target = Mat::roi_mut(img, rect)?;
+    out8.copy_to(&mut target)?;
+    Ok(())
+}
+
 /// Draws one frame (BGR, 8 bits).
 pub fn render(scene: &RenderScene) -> opencv::Result<Mat> {
     let k = &scene.intrinsics;
@@ -140,22 +197,21 @@ pub fn render(scene: &RenderScene) -> opencv::Result<Mat> {
     let eye = scene.camera.world_from_camera.position();
     let mut order: Vec<&Cylinder> = scene.cylinders.iter().collect();
     order.sort_by(|a, b| (b.centre - eye).norm().total_cmp(&(a.centre - eye).norm()));
-    let scale = (1 << SHIFT) as f64;
     for c in order {
         let Some(outline) = silhouette(&scene.camera, c, 24) else { continue };
-        let pts: Option<Vec<Point>> = outline
+        let pts: Option<Vec<Point2<f64>>> = outline
             .iter()
             .map(|p| {
                 let px = project(k, &scene.camera.camera_from_world(p), r_max)?;
                 // Far off-image points are clamped so that integer coordinates cannot overflow.
-                let clamp = |v: f64| (v.clamp(-4.0 * w as f64, 5.0 * w as f64) * scale).round() as i32;
-                Some(Point::new(clamp(px.x), clamp(px.y)))
+                Some(Point2::new(
+                    px.x.clamp(-4.0 * w as f64, 5.0 * w as f64),
+                    px.y.clamp(-4.0 * h as f64, 5.0 * h as f64),
+                ))
             })
             .collect();
         let Some(pts) = pts else { continue };
-        let mut polys = Vector::<Vector<Point>>::new();
-        polys.push(Vector::from_iter(pts));
-        imgproc::fill_poly(&mut img, &polys, bgr(c.color_rgb), imgproc::LINE_AA, SHIFT, Point::new(0, 0))?;
+        paint_polygon(&mut img, &pts, c.color_rgb)?;
     }
     if scene.noise_sigma > 0.0 {
         let mut noise = Mat::new_rows_cols_with_default(h, w, CV_16SC3, Scalar::all(0.0))?;
@@ -226,8 +282,22 @@ mod tests {
             let expected = 0.5 * (edge_u(&sil[0]) + edge_u(&sil[2 * 25]));
             let got = red_centre(&img, &empty, v).unwrap();
             assert!(
-                (got - expected).abs() < 0.5,
+                (got - expected).abs() < 0.05,
                 "column at ({x}, {y}): rendered {got:.3} px, model {expected:.3} px"
+            );
+            // Coverage is area: the row's total is the silhouette's width (to the 1/8 px of the
+            // supersampling).
+            let width: f64 = (0..img.cols())
+                .map(|u| {
+                    let (p, bg) =
+                        (img.at_2d::<core::Vec3b>(v, u).unwrap(), empty.at_2d::<core::Vec3b>(v, u).unwrap());
+                    ((bg[0] as f64 - p[0] as f64) / bg[0] as f64).clamp(0.0, 1.0)
+                })
+                .sum();
+            let expected_width = edge_u(&sil[2 * 25]) - edge_u(&sil[0]);
+            assert!(
+                (width - expected_width).abs() < 0.2,
+                "({x}, {y}): width {width:.3} px, model {expected_width:.3} px"
             );
             // And the axis projection itself is within half a pixel of the silhouette centre.
             assert!((axis_px.x - expected).abs() < 0.5);

@@ -1,0 +1,610 @@
+//! Twin-imaging detection (§III.A.3, §IV.A): stage 1 finds each target's coloured column in the
+//! whole frame and marks a region of interest around it; stage 2 looks only inside that region and
+//! measures the column's centre with sub-pixel precision. Later frames start from the last region
+//! (tracking) and fall back to stage 1 for a target whose region no longer holds it.
+//!
+//! Stage 2, per image row across the middle of the column: each pixel's coverage α by the column
+//! is its colour's position between the local background (just left or right of the column) and
+//! the column's own colour (measured in the frame, so a darker or brighter scene does not bias
+//! it). The row's coverage sum is the column's width w and its coverage-weighted mean column the
+//! centre c, so the silhouette's edges are c ± w/2 (anti-aliased edges give sub-pixel positions).
+//! The two edges are undistorted and turned into bearings; the column's bearing is their mean —
+//! for a vertical cylinder the tangent rays are symmetric about the ray to its axis, which the
+//! mean of the edge columns in pixels is not. The median over rows rejects rows spoilt by an
+//! occluder or noise.
+//!
+//! Two targets whose regions overlap: the nearer (the wider for its known radius) wins; the other
+//! is reported occluded, not measured (its visible part is cut, its centre biased).
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use nalgebra::Point2;
+use opencv::core::{self, Mat, Rect, Vec3b};
+use opencv::imgproc;
+use opencv::prelude::*;
+use serde::Serialize;
+
+use super::detect::{hue_of, mask_for_hue, validate_frame, TargetId, VisionError};
+use crate::model::camera::CameraIntrinsics;
+
+/// A coloured column to look for.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ColorTarget {
+    pub id: TargetId,
+    pub color_rgb: [u8; 3],
+    /// Radius of the column: with its apparent width, how near it is.
+    pub radius_m: f64,
+}
+
+/// A rectangle of the frame, pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Region {
+    pub x: i32,
+    pub y: i32,
+    pub width: i32,
+    pub height: i32,
+}
+
+impl Region {
+    fn rect(&self) -> Rect {
+        Rect::new(self.x, self.y, self.width, self.height)
+    }
+
+    /// Grown by `m` pixels on every side and clipped to a `w`×`h` frame.
+    fn grown(&self, m: i32, w: i32, h: i32) -> Region {
+        let (x0, y0) = ((self.x - m).max(0), (self.y - m).max(0));
+        let (x1, y1) = ((self.x + self.width + m).min(w), (self.y + self.height + m).min(h));
+        Region { x: x0, y: y0, width: (x1 - x0).max(0), height: (y1 - y0).max(0) }
+    }
+
+    /// Whether two regions share pixels, or touch within `slack` pixels.
+    fn overlaps(&self, o: &Region, slack: i32) -> bool {
+        self.x < o.x + o.width + slack
+            && o.x < self.x + self.width + slack
+            && self.y < o.y + o.height + slack
+            && o.y < self.y + self.height + slack
+    }
+}
+
+/// One target found in a frame.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TargetDetection {
+    pub target: TargetId,
+    /// Bearing of the column's axis in the camera frame (counter-clockwise positive, 0 on the
+    /// optical axis).
+    pub bearing_rad: f64,
+    /// Centre column and the row it was measured around, pixels (distorted image).
+    pub u_px: f64,
+    pub v_px: f64,
+    /// Apparent width of the column (sub-pixel; median over rows).
+    pub width_px: f64,
+    /// Angle between the column's two silhouette edges (median over rows): with its radius ρ, its
+    /// range is ρ / sin(α/2).
+    pub angular_width_rad: f64,
+    /// The column as found (its blob's bounding box).
+    pub region: Region,
+    /// 0–1: rows measured, agreement between rows, not cut by the border.
+    pub confidence: f64,
+    /// The column touches the left or right border of the frame: it may be cut, its centre biased.
+    pub truncated: bool,
+    /// Found in the region tracked from an earlier frame (stage 1 was not needed for it).
+    pub tracked: bool,
+    /// Time stage 2 took for this target.
+    pub stage2_us: f64,
+}
+
+/// What one frame gave.
+#[derive(Debug, Clone, PartialEq, Default, Serialize)]
+pub struct FrameDetections {
+    pub detections: Vec<TargetDetection>,
+    /// Targets whose column is behind a nearer one's: (hidden, in front).
+    pub occluded: Vec<(TargetId, TargetId)>,
+    /// Time of stage 1 over the whole frame, when it ran.
+    pub stage1_us: Option<f64>,
+}
+
+/// A column shorter than this in the image is not measured (too few rows to trust).
+const MIN_HEIGHT_PX: i32 = 6;
+
+/// Detector thresholds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TwinParams {
+    /// Smallest blob taken for a column, pixels.
+    pub min_area_px: i32,
+    /// Pixels added around a column's box for the next frame's search (its motion between frames).
+    pub track_margin_px: i32,
+    /// Fraction of the column's height (centred) whose rows are measured.
+    pub band_fraction: f64,
+}
+
+impl Default for TwinParams {
+    fn default() -> Self {
+        Self { min_area_px: 12, track_margin_px: 24, band_fraction: 0.6 }
+    }
+}
+
+/// The stateful detector of one camera: its targets and the regions tracked from the last frame.
+#[derive(Debug, Clone)]
+pub struct TwinDetector {
+    intrinsics: CameraIntrinsics,
+    targets: Vec<ColorTarget>,
+    params: TwinParams,
+    tracks: BTreeMap<TargetId, Region>,
+}
+
+/// A blob of one colour: bounding box (frame coordinates) and area.
+#[derive(Debug, Clone, Copy)]
+struct Blob {
+    region: Region,
+    area: i32,
+}
+
+impl TwinDetector {
+    pub fn new(intrinsics: CameraIntrinsics, targets: Vec<ColorTarget>, params: TwinParams) -> Self {
+        Self { intrinsics, targets, params, tracks: BTreeMap::new() }
+    }
+
+    /// Forgets every tracked region (the next frame is searched whole).
+    pub fn reset(&mut self) {
+        self.tracks.clear();
+    }
+
+    pub fn intrinsics(&self) -> &CameraIntrinsics {
+        &self.intrinsics
+    }
+
+    /// Detects every target in a BGR frame.
+    pub fn detect(&mut self, image: &Mat) -> Result<FrameDetections, VisionError> {
+        validate_frame(image, &self.intrinsics)?;
+        let (w, h) = (image.cols(), image.rows());
+        let mut found: Vec<TargetDetection> = Vec::new();
+        let mut untracked: Vec<usize> = Vec::new();
+        // Stage 2 straight away where a region is tracked.
+        for (i, t) in self.targets.iter().enumerate() {
+            let Some(region) = self.tracks.get(&t.id).copied() else {
+                untracked.push(i);
+                continue;
+            };
+            match self.measure(image, t, region.grown(self.params.track_margin_px, w, h), true)? {
+                Some(d) => found.push(d),
+                None => untracked.push(i),
+            }
+        }
+        // Stage 1 for the rest: the whole frame, once, then stage 2 in each blob's region.
+        let mut stage1_us = None;
+        if !untracked.is_empty() {
+            let started = Instant::now();
+            let mut hsv = Mat::default();
+            imgproc::cvt_color(image, &mut hsv, imgproc::COLOR_BGR2HSV, 0)?;
+            let mut blobs = Vec::new();
+            let whole = Region { x: 0, y: 0, width: w, height: h };
+            for &i in &untracked {
+                let mask = mask_for_hue(&hsv, hue_of(self.targets[i].color_rgb))?;
+                blobs.push((i, self.largest_blob(&mask, whole)?));
+            }
+            stage1_us = Some(started.elapsed().as_secs_f64() * 1e6);
+            for (i, blob) in blobs {
+                let t = &self.targets[i];
+                let Some(blob) = blob else {
+                    self.tracks.remove(&t.id);
+                    continue;
+                };
+                match self.measure(image, t, blob.region.grown(4, w, h), false)? {
+                    Some(d) => found.push(d),
+                    None => {
+                        self.tracks.remove(&t.id);
+                    }
+                }
+            }
+        }
+        let (detections, occluded) = self.resolve_overlaps(found);
+        for (hidden, _) in &occluded {
+            self.tracks.remove(hidden);
+        }
+        for d in &detections {
+            self.tracks.insert(d.target.clone(), d.region);
+        }
+        Ok(FrameDetections { detections, occluded, stage1_us })
+    }
+
+    /// The largest upright blob of a colour mask whose top-left pixel is at `within`'s corner
+    /// (frame coordinates).
+    fn largest_blob(&self, mask: &Mat, within: Region) -> Result<Option<Blob>, VisionError> {
+        let (mut labels, mut stats, mut centroids) = (Mat::default(), Mat::default(), Mat::default());
+        let n = imgproc::connected_components_with_stats(
+            mask,
+            &mut labels,
+            &mut stats,
+            &mut centroids,
+            8,
+            core::CV_32S,
+        )?;
+        let mut best: Option<Blob> = None;
+        for label in 1..n {
+            let s = |k| stats.at_2d::<i32>(label, k).copied();
+            let (area, bw, bh) =
+                (s(imgproc::CC_STAT_AREA)?, s(imgproc::CC_STAT_WIDTH)?, s(imgproc::CC_STAT_HEIGHT)?);
+            let (bx, by) = (s(imgproc::CC_STAT_LEFT)?, s(imgproc::CC_STAT_TOP)?);
+            // A column stands upright: a blob much wider than tall is not one (unless the frame's
+            // top or bottom border cuts it).
+            let cut_vertically = within.y + by <= 0 || within.y + by + bh >= self.intrinsics.height_px as i32;
+            // And it fills its box: scattered pixels of the right hue (noise, texture) do not.
+            let solid = area * 2 >= bw * bh;
+            if area < self.params.min_area_px
+                || bh < MIN_HEIGHT_PX
+                || !solid
+                || (bh * 5 < bw * 4 && !cut_vertically)
+            {
+                continue;
+            }
+            if best.is_none_or(|b| area > b.area) {
+                best = Some(Blob {
+                    region: Region { x: within.x + bx, y: within.y + by, width: bw, height: bh },
+                    area,
+                });
+            }
+        }
+        Ok(best)
+    }
+
+    /// Stage 2: the column of `t` inside `search`, measured row by row.
+    fn measure(
+        &self,
+        image: &Mat,
+        t: &ColorTarget,
+        search: Region,
+        tracked: bool,
+    ) -> Result<Option<TargetDetection>, VisionError> {
+        if search.width < 3 || search.height < 3 {
+            return Ok(None);
+        }
+        let started = Instant::now();
+        let roi = Mat::roi(image, search.rect())?.try_clone()?;
+        let mut hsv = Mat::default();
+        imgproc::cvt_color(&roi, &mut hsv, imgproc::COLOR_BGR2HSV, 0)?;
+        let mask = mask_for_hue(&hsv, hue_of(t.color_rgb))?;
+        let local = Region { x: 0, y: 0, width: search.width, height: search.height };
+        let Some(blob) = self.largest_blob(&mask, local)? else { return Ok(None) };
+        let b = blob.region;
+        let frame_w = self.intrinsics.width_px as i32;
+        // A blob cut by the search region (not by the frame) has moved out of it: search wider.
+        let cut_by_search = (b.x == 0 && search.x > 0)
+            || (b.x + b.width == search.width && search.x + search.width < frame_w);
+        if tracked && cut_by_search {
+            return Ok(None);
+        }
+        let truncated = search.x + b.x <= 0 || search.x + b.x + b.width >= frame_w;
+        let rows = measure_rows(&roi, &mask, b, self.params.band_fraction)?;
+        let mut per_row: Vec<(f64, f64, f64, f64)> = Vec::new(); // bearing, centre, width, angular width
+        for (v, centre, width) in rows {
+            let (v_frame, c_frame) = ((search.y + v) as f64, search.x as f64 + centre);
+            let edge = |u: f64| self.intrinsics.bearing_of_pixel(&Point2::new(u, v_frame));
+            if let (Ok(left), Ok(right)) = (edge(c_frame - 0.5 * width), edge(c_frame + 0.5 * width)) {
+                per_row.push((0.5 * (left + right), c_frame, width, left - right));
+            }
+        }
+        if per_row.is_empty() {
+            return Ok(None);
+        }
+        let n = per_row.len();
+        let median = |f: fn(&(f64, f64, f64, f64)) -> f64| {
+            let mut v: Vec<f64> = per_row.iter().map(f).collect();
+            v.sort_by(f64::total_cmp);
+            if v.len() % 2 == 1 {
+                v[v.len() / 2]
+            } else {
+                0.5 * (v[v.len() / 2 - 1] + v[v.len() / 2])
+            }
+        };
+        let (bearing_rad, u_px, width_px) = (median(|r| r.0), median(|r| r.1), median(|r| r.2));
+        let angular_width_rad = median(|r| r.3);
+        // Spread of the rows' centres around their median (robust σ, pixels).
+        let mut dev: Vec<f64> = per_row.iter().map(|r| (r.1 - u_px).abs()).collect();
+        dev.sort_by(f64::total_cmp);
+        let spread_px = 1.4826 * dev[dev.len() / 2];
+        let confidence = (n as f64 / 8.0).min(1.0) * (-spread_px).exp() * if truncated { 0.25 } else { 1.0 };
+        let region = Region { x: search.x + b.x, y: search.y + b.y, width: b.width, height: b.height };
+        Ok(Some(TargetDetection {
+            target: t.id.clone(),
+            bearing_rad,
+            u_px,
+            v_px: (region.y as f64) + 0.5 * region.height as f64,
+            width_px,
+            angular_width_rad,
+            region,
+            confidence,
+            truncated,
+            tracked,
+            stage2_us: started.elapsed().as_secs_f64() * 1e6,
+        }))
+    }
+
+    /// Where two detections' columns overlap, the nearer one (smaller range for its radius from
+    /// its apparent width) is kept and the other reported occluded.
+    fn resolve_overlaps(
+        &self,
+        found: Vec<TargetDetection>,
+    ) -> (Vec<TargetDetection>, Vec<(TargetId, TargetId)>) {
+        let radius = |id: &TargetId| self.targets.iter().find(|t| &t.id == id).map_or(0.05, |t| t.radius_m);
+        // The inverse of the range the angular width implies (ρ / sin(α/2)).
+        let nearness = |d: &TargetDetection| (0.5 * d.angular_width_rad).sin() / radius(&d.target);
+        let mut hidden: BTreeMap<TargetId, TargetId> = BTreeMap::new();
+        for (i, a) in found.iter().enumerate() {
+            for b in &found[i + 1..] {
+                if a.region.overlaps(&b.region, 1) {
+                    let (far, near) = if nearness(a) >= nearness(b) { (b, a) } else { (a, b) };
+                    hidden.entry(far.target.clone()).or_insert_with(|| near.target.clone());
+                }
+            }
+        }
+        let occluded = hidden.iter().map(|(h, by)| (h.clone(), by.clone())).collect();
+        (found.into_iter().filter(|d| !hidden.contains_key(&d.target)).collect(), occluded)
+    }
+}
+
+/// Per row of the column's middle band: (row, centre, width) in ROI pixels, from the coverage of
+/// each pixel between the local background and the column's colour.
+fn measure_rows(
+    roi: &Mat,
+    mask: &Mat,
+    blob: Region,
+    band_fraction: f64,
+) -> Result<Vec<(i32, f64, f64)>, VisionError> {
+    let (w, h) = (roi.cols(), roi.rows());
+    let band = ((blob.height as f64 * band_fraction).round() as i32).max(1);
+    let top = blob.y + (blob.height - band) / 2;
+    let rows = top..(top + band).min(h);
+    let pixel = |v: i32, u: i32| -> Result<[f64; 3], VisionError> {
+        let p = roi.at_2d::<Vec3b>(v, u.clamp(0, w - 1))?;
+        Ok([p[0] as f64, p[1] as f64, p[2] as f64])
+    };
+    let in_mask = |v: i32, u: i32| -> Result<bool, VisionError> {
+        Ok((0..w).contains(&u) && *mask.at_2d::<u8>(v, u)? > 0)
+    };
+    // The column's colour: the median of its interior pixels (both neighbours in the mask too, so
+    // that no partly covered edge pixel pulls it towards the background).
+    let mut samples: [Vec<f64>; 3] = Default::default();
+    for v in rows.clone() {
+        for u in blob.x..blob.x + blob.width {
+            if in_mask(v, u)? && in_mask(v, u - 1)? && in_mask(v, u + 1)? {
+                let p = pixel(v, u)?;
+                (0..3).for_each(|k| samples[k].push(p[k]));
+            }
+        }
+    }
+    if samples[0].is_empty() {
+        return Ok(Vec::new());
+    }
+    let column: [f64; 3] = std::array::from_fn(|k| {
+        let s = &mut samples[k];
+        s.sort_by(f64::total_cmp);
+        s[s.len() / 2]
+    });
+    // Background: the mean of two pixels just beyond the blob on each side; where the frame's
+    // border cuts one side, the other side's stands in.
+    let (left_ok, right_ok) = (blob.x >= 3, blob.x + blob.width + 2 < w);
+    let mid = blob.x as f64 + 0.5 * blob.width as f64;
+    let mut out = Vec::new();
+    for v in rows {
+        let side = |u0: i32| -> Result<[f64; 3], VisionError> {
+            let (a, b) = (pixel(v, u0)?, pixel(v, u0 + 1)?);
+            Ok(std::array::from_fn(|k| 0.5 * (a[k] + b[k])))
+        };
+        let (bg_l, bg_r) = match (left_ok, right_ok) {
+            (true, true) => (side(blob.x - 3)?, side(blob.x + blob.width + 1)?),
+            (true, false) => (side(blob.x - 3)?, side(blob.x - 3)?),
+            (false, true) => (side(blob.x + blob.width + 1)?, side(blob.x + blob.width + 1)?),
+            (false, false) => continue,
+        };
+        let (mut cover, mut moment) = (0.0, 0.0);
+        for u in (blob.x - 1).max(0)..=(blob.x + blob.width).min(w - 1) {
+            let bg = if (u as f64) < mid { bg_l } else { bg_r };
+            let d: [f64; 3] = std::array::from_fn(|k| column[k] - bg[k]);
+            let norm2: f64 = d.iter().map(|x| x * x).sum();
+            if norm2 < 400.0 {
+                // The column does not stand out from this background: no measurement on this row.
+                cover = f64::NAN;
+                break;
+            }
+            let p = pixel(v, u)?;
+            let alpha = ((0..3).map(|k| (p[k] - bg[k]) * d[k]).sum::<f64>() / norm2).clamp(-0.5, 1.5);
+            cover += alpha;
+            moment += alpha * u as f64;
+        }
+        if cover.is_finite() && cover > 0.5 {
+            out.push((v, moment / cover, cover));
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::drivers::sim::render::{render, RenderScene};
+    use crate::drivers::sim::scene::Cylinder;
+    use crate::model::camera::CameraPose;
+    use crate::model::pose::Pose2;
+    use nalgebra::Vector3;
+
+    const RED: [u8; 3] = [255, 0, 0];
+    const GREEN: [u8; 3] = [0, 200, 0];
+
+    fn camera() -> CameraPose {
+        CameraPose { world_from_camera: Pose2::new(0.0, 0.0, 0.0), height_m: 0.8 }
+    }
+
+    fn column(x: f64, y: f64, rgb: [u8; 3]) -> Cylinder {
+        Cylinder {
+            centre: Point2::new(x, y),
+            radius_m: 0.04,
+            z_bottom_m: 0.25,
+            z_top_m: 0.6,
+            color_rgb: rgb,
+            owner: None,
+        }
+    }
+
+    fn target(name: &str, rgb: [u8; 3]) -> ColorTarget {
+        ColorTarget { id: TargetId::Member(name.into()), color_rgb: rgb, radius_m: 0.04 }
+    }
+
+    fn detector(targets: Vec<ColorTarget>) -> TwinDetector {
+        TwinDetector::new(crate::config::paper_camera(), targets, TwinParams::default())
+    }
+
+    fn frame(cylinders: Vec<Cylinder>, seed: u64) -> Mat {
+        let scene = RenderScene {
+            intrinsics: crate::config::paper_camera(),
+            camera: camera(),
+            cylinders,
+            noise_sigma: 3.0,
+            seed,
+        };
+        render(&scene).unwrap()
+    }
+
+    /// The bearing of a column's axis in the camera frame.
+    fn truth(x: f64, y: f64) -> f64 {
+        let p = camera().camera_from_world(&Vector3::new(x, y, 0.4));
+        -(p.x / p.z).atan()
+    }
+
+    #[test]
+    fn bearings_are_within_a_twentieth_of_a_degree_from_1_to_10_m() {
+        let mut errors = Vec::new();
+        for d in [1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0] {
+            for (i, deg) in [-24.0f64, -12.0, -3.0, 0.0, 7.0, 15.0, 25.0].into_iter().enumerate() {
+                let (x, y) = (d * deg.to_radians().cos(), d * deg.to_radians().sin());
+                let mut det = detector(vec![target("r", RED)]);
+                let found = det.detect(&frame(vec![column(x, y, RED)], 100 + i as u64)).unwrap();
+                assert_eq!(found.detections.len(), 1, "column at {d} m, {deg}°: {found:?}");
+                let got = &found.detections[0];
+                assert!(!got.truncated && !got.tracked && found.stage1_us.is_some());
+                errors.push((got.bearing_rad - truth(x, y)).to_degrees());
+                // The angular width, for the range it implies: ρ / sin(α/2).
+                let range =
+                    crate::model::camera::range_from_angular_width(0.04, got.angular_width_rad).unwrap();
+                assert!((range - d).abs() < 0.12 * d, "{d} m, {deg}°: the width says {range:.2} m");
+            }
+        }
+        let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
+        let max = errors.iter().fold(0f64, |m, e| m.max(e.abs()));
+        assert!(rms <= 0.05, "bearing error RMS {rms:.4}° (max {max:.4}°) over {} columns", errors.len());
+        assert!(max <= 0.12, "bearing error max {max:.4}°");
+    }
+
+    #[test]
+    fn nothing_is_found_where_there_is_nothing() {
+        let mut det = detector(vec![target("r", RED), target("g", GREEN), target("b", [0, 0, 255])]);
+        assert!(det.detect(&frame(vec![], 1)).unwrap().detections.is_empty());
+        // Pure noise: every pixel a random colour.
+        let mut noise =
+            Mat::new_rows_cols_with_default(480, 640, core::CV_8UC3, core::Scalar::all(0.0)).unwrap();
+        core::RNG::new(7)
+            .unwrap()
+            .fill(&mut noise, core::RNG_UNIFORM, &core::Scalar::all(0.0), &core::Scalar::all(256.0), false)
+            .unwrap();
+        let found = det.detect(&noise).unwrap();
+        assert!(found.detections.is_empty(), "{:?}", found.detections);
+        // A column of another colour is not one of ours.
+        assert!(det.detect(&frame(vec![column(3.0, 0.0, [255, 255, 0])], 2)).unwrap().detections.is_empty());
+    }
+
+    #[test]
+    fn the_next_frame_is_measured_in_the_tracked_region_and_a_lost_target_is_searched_again() {
+        let mut det = detector(vec![target("r", RED)]);
+        let first = det.detect(&frame(vec![column(3.0, 0.2, RED)], 1)).unwrap();
+        assert!(first.stage1_us.is_some() && !first.detections[0].tracked);
+        // It moved a little: found in its region, stage 1 not run.
+        let second = det.detect(&frame(vec![column(3.0, 0.23, RED)], 2)).unwrap();
+        assert_eq!(second.stage1_us, None);
+        let d = &second.detections[0];
+        assert!(d.tracked);
+        assert!((d.bearing_rad - truth(3.0, 0.23)).abs().to_degrees() < 0.05);
+        // It jumped across the frame (the camera panned): the region is empty, stage 1 finds it.
+        let third = det.detect(&frame(vec![column(3.0, -1.2, RED)], 3)).unwrap();
+        assert!(third.stage1_us.is_some());
+        assert!(!third.detections[0].tracked);
+        assert!((third.detections[0].bearing_rad - truth(3.0, -1.2)).abs().to_degrees() < 0.05);
+        // Gone: nothing reported, and the next frame searches the whole frame again.
+        assert!(det.detect(&frame(vec![], 4)).unwrap().detections.is_empty());
+        assert!(det.detect(&frame(vec![], 5)).unwrap().stage1_us.is_some());
+    }
+
+    #[test]
+    fn of_two_overlapping_columns_the_nearer_wins_and_the_farther_is_occluded() {
+        let mut det = detector(vec![target("near", RED), target("far", GREEN)]);
+        // The far column straight behind the near one's edge: partly hidden.
+        let found = det.detect(&frame(vec![column(2.0, 0.0, RED), column(5.0, 0.09, GREEN)], 1)).unwrap();
+        let ids: Vec<&TargetId> = found.detections.iter().map(|d| &d.target).collect();
+        assert_eq!(ids, [&TargetId::Member("near".into())], "{found:?}");
+        assert_eq!(found.occluded, vec![(TargetId::Member("far".into()), TargetId::Member("near".into()))]);
+        assert!((found.detections[0].bearing_rad - truth(2.0, 0.0)).abs().to_degrees() < 0.05);
+        // Apart, both are seen.
+        let apart = det.detect(&frame(vec![column(2.0, 0.0, RED), column(5.0, 1.0, GREEN)], 2)).unwrap();
+        assert_eq!(apart.detections.len(), 2);
+        assert!(apart.occluded.is_empty());
+    }
+
+    #[test]
+    fn a_column_cut_by_the_frame_border_is_flagged() {
+        let mut det = detector(vec![target("r", RED)]);
+        // At 3 m on the bearing of the frame's left border (at the column's middle row): half cut.
+        let k = crate::config::paper_camera();
+        let edge = k.bearing_of_pixel(&Point2::new(0.0, 300.0)).unwrap();
+        let (x, y) = (3.0 * edge.cos(), 3.0 * edge.sin());
+        let found = det.detect(&frame(vec![column(x, y, RED)], 1)).unwrap();
+        let d = &found.detections[0];
+        assert!(d.truncated, "{d:?}");
+        assert!(d.confidence <= 0.25);
+        let whole = det.detect(&frame(vec![column(3.0, 0.0, RED)], 2)).unwrap();
+        assert!(!whole.detections[0].truncated && whole.detections[0].confidence > 0.5);
+    }
+
+    #[test]
+    fn a_column_partly_hidden_by_a_body_in_front_keeps_its_bearing() {
+        let mut det = detector(vec![target("r", RED)]);
+        // A grey box in front hides the column's lower half.
+        let box_in_front = Cylinder {
+            centre: Point2::new(2.0, 0.02),
+            radius_m: 0.08,
+            z_bottom_m: 0.0,
+            z_top_m: 0.5,
+            color_rgb: [90, 90, 90],
+            owner: None,
+        };
+        let found = det.detect(&frame(vec![column(4.0, 0.0, RED), box_in_front], 1)).unwrap();
+        let d = &found.detections[0];
+        assert!((d.bearing_rad - truth(4.0, 0.0)).abs().to_degrees() < 0.05, "{d:?}");
+    }
+
+    #[test]
+    fn darker_and_brighter_scenes_give_the_same_bearings() {
+        let image = frame(vec![column(3.0, 0.4, RED), column(6.0, -0.9, GREEN)], 1);
+        for gain in [0.45, 1.0, 1.5] {
+            let mut lit = Mat::default();
+            image.convert_to(&mut lit, -1, gain, 0.0).unwrap();
+            let mut det = detector(vec![target("r", RED), target("g", GREEN)]);
+            let found = det.detect(&lit).unwrap();
+            assert_eq!(found.detections.len(), 2, "gain {gain}: {found:?}");
+            for (d, (x, y)) in found.detections.iter().zip([(3.0, 0.4), (6.0, -0.9)]) {
+                let err = (d.bearing_rad - truth(x, y)).abs().to_degrees();
+                assert!(err < 0.06, "gain {gain}, {:?}: {err:.4}°", d.target);
+            }
+        }
+    }
+
+    #[test]
+    fn empty_and_malformed_frames_are_typed_errors_and_keep_the_tracks() {
+        let mut det = detector(vec![target("r", RED)]);
+        det.detect(&frame(vec![column(3.0, 0.0, RED)], 1)).unwrap();
+        assert_eq!(det.detect(&Mat::default()), Err(VisionError::Empty));
+        let gray = Mat::new_rows_cols_with_default(480, 640, core::CV_8UC1, core::Scalar::all(0.0)).unwrap();
+        assert!(matches!(det.detect(&gray), Err(VisionError::WrongType(_))));
+        let small = Mat::new_rows_cols_with_default(10, 10, core::CV_8UC3, core::Scalar::all(0.0)).unwrap();
+        assert!(matches!(det.detect(&small), Err(VisionError::WrongSize { .. })));
+        assert!(det.detect(&frame(vec![column(3.0, 0.01, RED)], 2)).unwrap().detections[0].tracked);
+    }
+}

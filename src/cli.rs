@@ -22,12 +22,53 @@ pub struct Cli {
 pub enum Command {
     /// Run the leader process on a scenario (default: the paper's experiment, compiled in).
     Run(RunArgs),
+    /// Calibrate a camera from chessboard images: intrinsics and radial distortion.
+    Calibrate(CalibrateArgs),
     /// Load and validate a configuration, and print what it describes.
     CheckConfig {
         /// The TOML file; without it the embedded default is checked.
         #[arg(long)]
         config: Option<PathBuf>,
     },
+}
+
+#[derive(Debug, Args)]
+pub struct CalibrateArgs {
+    /// Directory of chessboard images (.png, .jpg, .bmp, .tif), all from the same camera.
+    #[arg(long)]
+    pub images: PathBuf,
+    /// Inner corners of the board as COLSxROWS, e.g. 9x6.
+    #[arg(long)]
+    pub board: String,
+    /// Side of one square, millimetres.
+    #[arg(long)]
+    pub square_mm: f64,
+    /// Write the camera section (TOML) here as well as printing it.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// `fleetloc calibrate`: prints (and optionally writes) the camera section for a scenario file.
+pub fn calibrate(args: &CalibrateArgs) -> anyhow::Result<()> {
+    use crate::vision::calibrate::{calibrate_dir, camera_toml, BoardSpec};
+    let mut board: BoardSpec = args.board.parse().map_err(|e: String| anyhow::anyhow!(e))?;
+    anyhow::ensure!(
+        args.square_mm.is_finite() && args.square_mm > 0.0,
+        "--square-mm must be the positive side of a square in millimetres, got {}",
+        args.square_mm
+    );
+    board.square_m = args.square_mm * 1e-3;
+    let cal = calibrate_dir(&args.images, &board)?;
+    for (name, why) in &cal.skipped {
+        println!("skipped {name}: {why}");
+    }
+    let toml = camera_toml(&cal);
+    print!("{toml}");
+    if let Some(path) = &args.out {
+        std::fs::write(path, &toml).with_context(|| format!("writing {}", path.display()))?;
+        println!("written to {}", path.display());
+    }
+    Ok(())
 }
 
 #[derive(Debug, Args)]
@@ -332,5 +373,6 @@ pub fn run_cli(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Run(args) => run(args),
+        Command::Calibrate(args) => calibrate(&args),
     }
 }

@@ -45,6 +45,12 @@ pub enum ResolverMsg {
         range_m: Option<f64>,
         stamp_ns: Option<i64>,
     },
+    /// The camera saw `hidden`'s column behind `by`'s (from the detector's overlap test).
+    SeenBehind {
+        hidden: String,
+        by: String,
+        stamp_ns: i64,
+    },
     Check,
     /// Seconds each member has spent hidden so far, and relayed ranges sent.
     BlockedSeconds(RpcReplyPort<(BTreeMap<String, f64>, u64)>),
@@ -62,6 +68,9 @@ struct PendingRelay {
     asked_ns: i64,
 }
 
+/// How long the camera's "behind another member" stands as evidence of a blocked line of sight.
+const SEEN_BEHIND_FOR_NS: i64 = 1_000_000_000;
+
 pub struct BlockageResolver;
 
 pub struct ResolverState {
@@ -69,6 +78,8 @@ pub struct ResolverState {
     estimates: BTreeMap<String, MemberEstimate>,
     ranges: BTreeMap<String, (f64, i64)>,
     hidden: BTreeMap<String, Hidden>,
+    /// The latest camera evidence of each member being behind another: (in front, stamp).
+    seen_behind: BTreeMap<String, (String, i64)>,
     blocked_ns: BTreeMap<String, i64>,
     pending: BTreeMap<u64, PendingRelay>,
     next_request: u64,
@@ -96,15 +107,22 @@ impl ResolverState {
             let target = self.estimates[id].belief.pose().position();
             let others: Vec<Disc> = discs.iter().filter(|(o, _)| o != id).map(|(_, d)| *d).collect();
             let names: Vec<&String> = discs.iter().filter(|(o, _)| o != id).map(|(o, _)| o).collect();
-            match first_occluder(&eye, &target, &others) {
-                Some(k) => {
+            // The estimates' geometry decides; where it sees a clear line but the camera saw the
+            // column behind another member's within the last second, the camera is believed.
+            let occluder = first_occluder(&eye, &target, &others).map(|k| names[k].clone()).or_else(|| {
+                self.seen_behind
+                    .get(id)
+                    .filter(|(by, t)| now - t < SEEN_BEHIND_FOR_NS && self.estimates.contains_key(by))
+                    .map(|(by, _)| by.clone())
+            });
+            match occluder {
+                Some(behind) => {
                     *self.blocked_ns.entry(id.clone()).or_default() += dt;
                     if !self.hidden.contains_key(id) {
                         if let Some(p) = self.args.proxies.get(id) {
                             let _ = p.cast(ProxyMsg::SetBlocked(true));
                         }
                     }
-                    let behind = names[k].clone();
                     let h = self
                         .hidden
                         .entry(id.clone())
@@ -203,6 +221,7 @@ impl Actor for BlockageResolver {
             estimates: BTreeMap::new(),
             ranges: BTreeMap::new(),
             hidden: BTreeMap::new(),
+            seen_behind: BTreeMap::new(),
             blocked_ns: BTreeMap::new(),
             pending: BTreeMap::new(),
             next_request: 1,
@@ -229,6 +248,9 @@ impl Actor for BlockageResolver {
             }
             ResolverMsg::Ranged { member, range_m, stamp_ns } => {
                 state.ranges.insert(member, (range_m, stamp_ns));
+            }
+            ResolverMsg::SeenBehind { hidden, by, stamp_ns } => {
+                state.seen_behind.insert(hidden, (by, stamp_ns));
             }
             ResolverMsg::SonarReply { id, range_m, stamp_ns, .. } => state.relay(id, range_m, stamp_ns),
             ResolverMsg::Check => state.check().await,

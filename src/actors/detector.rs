@@ -39,8 +39,9 @@ pub struct DetectionBatch {
     pub detections: Vec<Detection>,
     /// Targets whose column the camera saw behind a nearer one's: (hidden, in front).
     pub occluded: Vec<(TargetId, TargetId)>,
-    /// How long the detection took (sim time), for the §IV.A deviation check.
-    pub processing_ns: i64,
+    /// How long the detection took: from the frame's arrival to its result (sim time), or its
+    /// compute time (wall clock) if longer — for the §IV.A deviation check.
+    pub detection_ns: i64,
 }
 
 pub type DetectionSink = Arc<dyn Fn(DetectionBatch) + Send + Sync>;
@@ -55,7 +56,7 @@ pub enum DetectorMsg {
         detector: Option<Box<TwinDetector>>,
         result: Result<FrameDetections, String>,
     },
-    Stats(RpcReplyPort<BTreeMap<&'static str, u64>>),
+    Stats(RpcReplyPort<DetectorStats>),
 }
 
 pub struct DetectorArgs {
@@ -82,8 +83,38 @@ pub struct DetectorState {
     /// Detected frames whose pan is not yet known: waiting for a PTZ report after their capture.
     unposed: VecDeque<(i64, i64, FrameDetections)>,
     pans: VecDeque<PanSample>,
-    /// Frames not turned into detections, by reason (reported in the mission report).
-    rejected: BTreeMap<&'static str, u64>,
+    stats: DetectorStats,
+}
+
+/// What the detector did: frames not turned into detections by reason, and the work of the two
+/// stages (for the mission report).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DetectorStats {
+    pub rejected: BTreeMap<&'static str, u64>,
+    pub frames: u64,
+    pub stage1_frames: u64,
+    pub stage1_us: f64,
+    pub detections: u64,
+    pub tracked: u64,
+    pub stage2_us: f64,
+    pub occluded: u64,
+}
+
+/// Detections in the robot frame: the camera's bearings turned by the mount and the pan η.
+fn detections_of(
+    found: Vec<crate::vision::twin::TargetDetection>,
+    camera_heading_rad: f64,
+) -> Vec<Detection> {
+    found
+        .into_iter()
+        .map(|c| Detection {
+            target: c.target,
+            bearing_rad: wrap_angle(camera_heading_rad + c.bearing_rad),
+            angular_width_rad: c.angular_width_rad,
+            truncated: c.truncated,
+            confidence: c.confidence,
+        })
+        .collect()
 }
 
 /// Pans kept for lookup (a few seconds at the PTZ rate).
@@ -148,28 +179,21 @@ impl DetectorState {
                 self.reject("frame_without_pan");
                 continue;
             };
-            let detections = found
-                .detections
-                .into_iter()
-                .map(|c| Detection {
-                    target: c.target,
-                    bearing_rad: wrap_angle(self.args.mount_heading_rad + pan + c.bearing_rad),
-                    angular_width_rad: c.angular_width_rad,
-                    truncated: c.truncated,
-                    confidence: c.confidence,
-                })
-                .collect();
+            let compute_us =
+                found.stage1_us.unwrap_or(0.0) + found.detections.iter().map(|d| d.stage2_us).sum::<f64>();
+            let compute_ns = (compute_us * 1e3) as i64;
+            let detections = detections_of(found.detections, self.args.mount_heading_rad + pan);
             (self.args.sink)(DetectionBatch {
                 stamp_ns,
                 detections,
                 occluded: found.occluded,
-                processing_ns: now - started_ns,
+                detection_ns: (now - started_ns).max(compute_ns),
             });
         }
     }
 
     fn reject(&mut self, reason: &'static str) {
-        *self.rejected.entry(reason).or_default() += 1;
+        *self.stats.rejected.entry(reason).or_default() += 1;
     }
 
     fn start(&mut self, myself: &ActorRef<DetectorMsg>, frame: CameraFrame) {
@@ -217,7 +241,7 @@ impl Actor for DetectorActor {
             waiting: None,
             unposed: VecDeque::new(),
             pans: VecDeque::new(),
-            rejected: BTreeMap::new(),
+            stats: DetectorStats::default(),
         })
     }
 
@@ -253,13 +277,25 @@ impl Actor for DetectorActor {
                 state.emit_ready();
             }
             DetectorMsg::Stats(reply) => {
-                let _ = reply.send(state.rejected.clone());
+                let _ = reply.send(state.stats.clone());
             }
             DetectorMsg::Done { stamp_ns, started_ns, detector, result } => {
                 state.busy = false;
                 state.detector = detector;
                 match result {
-                    Ok(found) => state.unposed.push_back((stamp_ns, started_ns, found)),
+                    Ok(found) => {
+                        let st = &mut state.stats;
+                        st.frames += 1;
+                        if let Some(us) = found.stage1_us {
+                            st.stage1_frames += 1;
+                            st.stage1_us += us;
+                        }
+                        st.detections += found.detections.len() as u64;
+                        st.tracked += found.detections.iter().filter(|d| d.tracked).count() as u64;
+                        st.stage2_us += found.detections.iter().map(|d| d.stage2_us).sum::<f64>();
+                        st.occluded += found.occluded.len() as u64;
+                        state.unposed.push_back((stamp_ns, started_ns, found))
+                    }
                     Err(e) => {
                         state.reject("frame_invalid");
                         health(

@@ -20,7 +20,7 @@ use crate::drivers::{LaserSample, PanCommand};
 use crate::model::angle::wrap_angle;
 use crate::model::belief::Belief;
 use crate::model::camera::range_from_angular_width;
-use crate::model::laser::{cartesian_to_polar, locate_target, LaserSpec};
+use crate::model::laser::{cartesian_to_polar, detection_deviation_rad, locate_target, LaserSpec};
 use crate::model::observation::{Observation, ObservedBy, RangeBearingToPoint};
 use crate::model::pose::Pose2;
 use crate::model::relation::{fix_from_landmarks, member_position, Sighting};
@@ -72,8 +72,8 @@ pub struct FusionArgs {
     pub planned_members: BTreeMap<String, Point2<f64>>,
     /// Radius of each member's coloured column (what the camera sees of it).
     pub member_columns: BTreeMap<String, f64>,
-    /// Focal length, to turn a column's apparent width into a rough range.
-    pub fx_px: f64,
+    /// The fastest a target moves (for the §IV.A worst-case deviation of a slow detection).
+    pub max_target_speed_mps: f64,
     /// Largest disagreement between the headings implied by the two landmarks for a fix.
     pub max_fix_disagreement_rad: f64,
     pub range_sigma_m: f64,
@@ -88,6 +88,12 @@ pub struct FusionArgs {
 pub struct FusionStats {
     pub observations: u64,
     pub rejected: BTreeMap<&'static str, u64>,
+    /// §IV.A: member observations whose worst-case deviation atan(v·t/D) for the detection time t
+    /// exceeded the member's angular half-width. They are still fused: the range is read from the
+    /// scans around the capture time, not after the detection, so the deviation is what a reading
+    /// at the end of the detection would have risked.
+    pub deviation_exceeds_half_width: u64,
+    pub max_deviation_rad: f64,
 }
 
 pub enum FusionMsg {
@@ -226,6 +232,19 @@ impl FusionState {
             _ => None,
         };
         let cov = self.measurement_cov();
+        // Columns the camera saw behind another member's: evidence of a blocked line of sight.
+        if let Some(resolver) = &self.args.resolver {
+            for (hidden, by) in &batch.occluded {
+                if let (TargetId::Member(hidden), TargetId::Member(by)) = (hidden, by) {
+                    let _ = resolver.cast(ResolverMsg::SeenBehind {
+                        hidden: hidden.clone(),
+                        by: by.clone(),
+                        stamp_ns: t,
+                    });
+                }
+            }
+        }
+        let detection_s = batch.detection_ns as f64 * 1e-9;
         for d in batch.detections {
             if d.truncated {
                 self.reject("cut_by_image_border");
@@ -329,6 +348,12 @@ impl FusionState {
                     if !self.members.contains_key(id) && !self.fits_plan(id, &p_world) {
                         self.reject("fits_another_member");
                         continue;
+                    }
+                    let deviation =
+                        detection_deviation_rad(self.args.max_target_speed_mps, detection_s, range_m);
+                    self.stats.max_deviation_rad = self.stats.max_deviation_rad.max(deviation);
+                    if deviation > (radius / range_m).atan() {
+                        self.stats.deviation_exceeds_half_width += 1;
                     }
                     self.last_seen.insert(d.target.clone(), t);
                     if let Some(resolver) = &self.args.resolver {

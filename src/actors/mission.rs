@@ -24,7 +24,9 @@ use crate::drivers::mock::PanicEvery;
 use crate::drivers::sim::drivers::SimHandle;
 use crate::drivers::sim::world::SimWorld;
 use crate::drivers::{CommandedPtz, DriverError, PanCommand, Source};
-use crate::eval::{score, HealthReport, ObservationCounts, Report, RobotReport, TrackSample};
+use crate::eval::{
+    score, DetectionReport, HealthReport, ObservationCounts, Report, RobotReport, TrackSample,
+};
 use crate::vision::detect::TargetId;
 use crate::vision::twin::ColorTarget;
 
@@ -354,7 +356,7 @@ impl MissionRuntime {
                     .iter()
                     .filter_map(|m| m.target.as_ref().map(|t| (m.id.clone(), t.column_radius_m)))
                     .collect(),
-                fx_px: camera.intrinsics.fx_px,
+                max_target_speed_mps: cfg.members().iter().map(|m| m.max_speed_mps).fold(0.0, f64::max),
                 planned_members: cfg
                     .members()
                     .iter()
@@ -660,7 +662,7 @@ impl MissionRuntime {
         let (blocked, relayed) =
             ractor::call!(children.resolver, ResolverMsg::BlockedSeconds).unwrap_or_default();
         let fusion = ractor::call!(children.fusion, FusionMsg::Stats).unwrap_or_default();
-        let frames = ractor::call!(children.detector, DetectorMsg::Stats).unwrap_or_default();
+        let detector = ractor::call!(children.detector, DetectorMsg::Stats).unwrap_or_default();
         let snapshot = ractor::call!(self.hub, HubMsg::Snapshot).unwrap_or_default();
         // Members' clock estimates against the simulated clocks (leader − member = −(offset + drift·t)).
         let mut clock_errors = BTreeMap::new();
@@ -721,9 +723,20 @@ impl MissionRuntime {
             fusion_rejected: fusion
                 .rejected
                 .iter()
-                .chain(&frames)
+                .chain(&detector.rejected)
                 .map(|(k, v)| ((*k).to_owned(), *v))
                 .collect(),
+            detection: DetectionReport {
+                frames: detector.frames,
+                stage1_frames: detector.stage1_frames,
+                detections: detector.detections,
+                tracked: detector.tracked,
+                occluded: detector.occluded,
+                stage1_mean_us: detector.stage1_us / detector.stage1_frames.max(1) as f64,
+                stage2_mean_us: detector.stage2_us / detector.detections.max(1) as f64,
+                deviation_exceeds_half_width: fusion.deviation_exceeds_half_width,
+                max_deviation_deg: fusion.max_deviation_rad.to_degrees(),
+            },
         })
     }
 }

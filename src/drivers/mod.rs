@@ -10,6 +10,7 @@ pub mod clock;
 pub mod link;
 pub mod mock;
 pub mod sim;
+pub mod video;
 
 use opencv::core::Mat;
 use serde::{Deserialize, Serialize};

@@ -78,6 +78,29 @@ pub struct Report {
     pub relayed_ranges: u64,
     /// Frames and detections that did not become observations, by reason (detector and fusion).
     pub fusion_rejected: BTreeMap<String, u64>,
+    /// What the camera pipeline did.
+    pub detection: DetectionReport,
+}
+
+/// The twin-imaging detector's work over a mission.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct DetectionReport {
+    /// Frames detected (not dropped).
+    pub frames: u64,
+    /// Frames for which stage 1 (the whole frame) ran; the rest were measured in tracked regions only.
+    pub stage1_frames: u64,
+    pub detections: u64,
+    /// Detections found in a region tracked from the previous frame.
+    pub tracked: u64,
+    /// Targets reported hidden behind a nearer one.
+    pub occluded: u64,
+    /// Mean compute time of stage 1 per frame it ran, and of stage 2 per target (µs, wall clock).
+    pub stage1_mean_us: f64,
+    pub stage2_mean_us: f64,
+    /// §IV.A: observations whose worst-case bearing deviation atan(v·t/D), for the detection time t,
+    /// exceeded the target's angular half-width, and the largest such deviation (degrees).
+    pub deviation_exceeds_half_width: u64,
+    pub max_deviation_deg: f64,
 }
 
 /// The paper's sampling: the samples at which the travelled path crosses each multiple of

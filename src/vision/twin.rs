@@ -104,6 +104,8 @@ pub struct FrameDetections {
     pub stage1_us: Option<f64>,
 }
 
+/// Stage 1 searches an image this many times smaller than the frame (OpenCV's pyramid step).
+const STAGE1_SCALE: i32 = 2;
 /// A column shorter than this in the image is not measured (too few rows to trust).
 const MIN_HEIGHT_PX: i32 = 6;
 
@@ -171,17 +173,29 @@ impl TwinDetector {
                 None => untracked.push(i),
             }
         }
-        // Stage 1 for the rest: the whole frame, once, then stage 2 in each blob's region.
+        // Stage 1 for the rest: the whole frame at half resolution (a 10 m column is still a few
+        // pixels wide there), once, then stage 2 at full resolution in each blob's region.
         let mut stage1_us = None;
         if !untracked.is_empty() {
             let started = Instant::now();
+            let mut small = Mat::default();
+            imgproc::pyr_down(image, &mut small, core::Size::default(), core::BORDER_DEFAULT)?;
             let mut hsv = Mat::default();
-            imgproc::cvt_color(image, &mut hsv, imgproc::COLOR_BGR2HSV, 0)?;
+            imgproc::cvt_color(&small, &mut hsv, imgproc::COLOR_BGR2HSV, 0)?;
             let mut blobs = Vec::new();
-            let whole = Region { x: 0, y: 0, width: w, height: h };
+            let whole = Region { x: 0, y: 0, width: small.cols(), height: small.rows() };
             for &i in &untracked {
                 let mask = mask_for_hue(&hsv, hue_of(self.targets[i].color_rgb))?;
-                blobs.push((i, self.largest_blob(&mask, whole)?));
+                let blob = self.largest_blob(&mask, whole, STAGE1_SCALE)?.map(|b| Blob {
+                    region: Region {
+                        x: b.region.x * STAGE1_SCALE,
+                        y: b.region.y * STAGE1_SCALE,
+                        width: b.region.width * STAGE1_SCALE,
+                        height: b.region.height * STAGE1_SCALE,
+                    },
+                    ..b
+                });
+                blobs.push((i, blob));
             }
             stage1_us = Some(started.elapsed().as_secs_f64() * 1e6);
             for (i, blob) in blobs {
@@ -190,7 +204,7 @@ impl TwinDetector {
                     self.tracks.remove(&t.id);
                     continue;
                 };
-                match self.measure(image, t, blob.region.grown(4, w, h), false)? {
+                match self.measure(image, t, blob.region.grown(4 + STAGE1_SCALE, w, h), false)? {
                     Some(d) => found.push(d),
                     None => {
                         self.tracks.remove(&t.id);
@@ -208,9 +222,9 @@ impl TwinDetector {
         Ok(FrameDetections { detections, occluded, stage1_us })
     }
 
-    /// The largest upright blob of a colour mask whose top-left pixel is at `within`'s corner
-    /// (frame coordinates).
-    fn largest_blob(&self, mask: &Mat, within: Region) -> Result<Option<Blob>, VisionError> {
+    /// The largest upright blob of a colour mask whose top-left pixel is at `within`'s corner, in
+    /// the coordinates of an image `scale` times smaller than the frame.
+    fn largest_blob(&self, mask: &Mat, within: Region, scale: i32) -> Result<Option<Blob>, VisionError> {
         let (mut labels, mut stats, mut centroids) = (Mat::default(), Mat::default(), Mat::default());
         let n = imgproc::connected_components_with_stats(
             mask,
@@ -228,14 +242,12 @@ impl TwinDetector {
             let (bx, by) = (s(imgproc::CC_STAT_LEFT)?, s(imgproc::CC_STAT_TOP)?);
             // A column stands upright: a blob much wider than tall is not one (unless the frame's
             // top or bottom border cuts it).
-            let cut_vertically = within.y + by <= 0 || within.y + by + bh >= self.intrinsics.height_px as i32;
+            let cut_vertically =
+                within.y + by <= 0 || within.y + by + bh >= self.intrinsics.height_px as i32 / scale;
             // And it fills its box: scattered pixels of the right hue (noise, texture) do not.
             let solid = area * 2 >= bw * bh;
-            if area < self.params.min_area_px
-                || bh < MIN_HEIGHT_PX
-                || !solid
-                || (bh * 5 < bw * 4 && !cut_vertically)
-            {
+            let (min_area, min_height) = (self.params.min_area_px / (scale * scale), MIN_HEIGHT_PX / scale);
+            if area < min_area.max(2) || bh < min_height || !solid || (bh * 5 < bw * 4 && !cut_vertically) {
                 continue;
             }
             if best.is_none_or(|b| area > b.area) {
@@ -265,7 +277,7 @@ impl TwinDetector {
         imgproc::cvt_color(&roi, &mut hsv, imgproc::COLOR_BGR2HSV, 0)?;
         let mask = mask_for_hue(&hsv, hue_of(t.color_rgb))?;
         let local = Region { x: 0, y: 0, width: search.width, height: search.height };
-        let Some(blob) = self.largest_blob(&mask, local)? else { return Ok(None) };
+        let Some(blob) = self.largest_blob(&mask, local, 1)? else { return Ok(None) };
         let b = blob.region;
         let frame_w = self.intrinsics.width_px as i32;
         // A blob cut by the search region (not by the frame) has moved out of it: search wider.

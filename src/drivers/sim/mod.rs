@@ -1,6 +1,7 @@
 //! The simulated world: robots, sensors and camera images, deterministic from a seed. The world is
 //! plain synchronous code ([`world::SimWorld`]); [`drivers`] puts the device traits in front of it.
 
+pub mod chessboard;
 pub mod drivers;
 pub mod render;
 pub mod scene;

@@ -6,6 +6,7 @@
 //! typed error. They may also panic or stall; they do not hide failures — the actors' supervisor
 //! restarts them.
 
+pub mod arcos;
 pub mod clock;
 pub mod link;
 pub mod mock;

@@ -1,0 +1,268 @@
+//! A small ARCOS server for tests: it answers the handshake, sends SIPs every 100 ms from its own
+//! kinematics, obeys ENABLE, VEL, RVEL, VEL2, STOP and SETO, logs every command, and can drop its
+//! connections or send garbage on request.
+
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+use super::client::cmd;
+use super::codec::{frame, int_arg, Decoder};
+use super::sip::{PlatformParams, Sip};
+use crate::model::angle::wrap_angle;
+
+#[derive(Debug, Clone)]
+pub struct EmulatorOptions {
+    pub platform: PlatformParams,
+    pub name: String,
+    pub subclass: String,
+    /// Where the robot starts (mm, mm, rad), in its own odometry frame.
+    pub start: (f64, f64, f64),
+    pub wheel_base_mm: f64,
+    pub sip_period: Duration,
+    /// The range every sonar reports (mm).
+    pub sonar_range_mm: u16,
+}
+
+impl EmulatorOptions {
+    pub fn amigo() -> Self {
+        Self {
+            platform: PlatformParams::amigo(),
+            name: "emulator".into(),
+            subclass: "amigo".into(),
+            start: (0.0, 0.0, 0.0),
+            wheel_base_mm: 280.0,
+            sip_period: Duration::from_millis(100),
+            sonar_range_mm: 1200,
+        }
+    }
+}
+
+/// The emulated robot, shared with the test.
+#[derive(Debug, Clone, Default)]
+pub struct EmuState {
+    pub x_mm: f64,
+    pub y_mm: f64,
+    pub th_rad: f64,
+    pub v_mm_s: f64,
+    pub w_rad_s: f64,
+    /// Wheel speeds from VEL2 (mm/s), which override VEL/RVEL until the next of those.
+    pub wheels: Option<(f64, f64)>,
+    pub enabled: bool,
+    /// Every command received: (id, integer argument).
+    pub commands: Vec<(u8, Option<i32>)>,
+    pub connections: u32,
+    pub sips_sent: u64,
+    drop_now: bool,
+    garbage_now: bool,
+}
+
+pub struct Emulator {
+    addr: SocketAddr,
+    state: Arc<Mutex<EmuState>>,
+    task: tokio::task::JoinHandle<()>,
+}
+
+fn lock(s: &Mutex<EmuState>) -> std::sync::MutexGuard<'_, EmuState> {
+    s.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl Emulator {
+    /// Listens on 127.0.0.1 (a free port).
+    pub async fn start(options: EmulatorOptions) -> std::io::Result<Emulator> {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let addr = listener.local_addr()?;
+        let (x, y, th) = options.start;
+        let state = Arc::new(Mutex::new(EmuState { x_mm: x, y_mm: y, th_rad: th, ..EmuState::default() }));
+        let s = state.clone();
+        let task = tokio::spawn(async move {
+            while let Ok((stream, _)) = listener.accept().await {
+                lock(&s).connections += 1;
+                tokio::spawn(serve(stream, options.clone(), s.clone()));
+            }
+        });
+        Ok(Emulator { addr, state, task })
+    }
+
+    pub fn address(&self) -> String {
+        format!("tcp://{}", self.addr)
+    }
+
+    pub fn state(&self) -> EmuState {
+        lock(&self.state).clone()
+    }
+
+    /// Closes every open connection at its next tick.
+    pub fn drop_connections(&self) {
+        lock(&self.state).drop_now = true;
+    }
+
+    /// Sends a burst of junk bytes (and a corrupt packet) at the next tick.
+    pub fn send_garbage(&self) {
+        lock(&self.state).garbage_now = true;
+    }
+}
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        self.task.abort();
+    }
+}
+
+fn integrate(s: &mut EmuState, dt: f64, wheel_base_mm: f64) {
+    if !s.enabled {
+        return;
+    }
+    let (v, w) = match s.wheels {
+        Some((l, r)) => (0.5 * (l + r), (r - l) / wheel_base_mm),
+        None => (s.v_mm_s, s.w_rad_s),
+    };
+    // Exact arc.
+    let dth = w * dt;
+    let (dx, dy) = if dth.abs() < 1e-9 {
+        (v * dt * s.th_rad.cos(), v * dt * s.th_rad.sin())
+    } else {
+        let r = v / w;
+        (r * ((s.th_rad + dth).sin() - s.th_rad.sin()), -r * ((s.th_rad + dth).cos() - s.th_rad.cos()))
+    };
+    s.x_mm += dx;
+    s.y_mm += dy;
+    s.th_rad = wrap_angle(s.th_rad + dth);
+}
+
+fn sip_of(s: &EmuState, o: &EmulatorOptions) -> Vec<u8> {
+    let p = &o.platform;
+    let count = |mm: f64| ((mm / p.dist_conv_mm).round() as i64).rem_euclid(0x8000) as u16;
+    let (l, r) = match s.wheels {
+        Some(w) => w,
+        None => (s.v_mm_s - 0.5 * s.w_rad_s * o.wheel_base_mm, s.v_mm_s + 0.5 * s.w_rad_s * o.wheel_base_mm),
+    };
+    let (l, r) = if s.enabled { (l, r) } else { (0.0, 0.0) };
+    let vel = |mm_s: f64| (mm_s / p.vel_conv).round().clamp(-32768.0, 32767.0) as i16;
+    Sip {
+        moving: s.enabled && (l != 0.0 || r != 0.0),
+        x_count: count(s.x_mm),
+        y_count: count(s.y_mm),
+        heading_count: (s.th_rad / p.angle_conv_rad).round() as i16,
+        left_vel: vel(l),
+        right_vel: vel(r),
+        battery_dv: 128,
+        flags: u16::from(s.enabled),
+        sonars: (0..p.sonars.len() as u8)
+            .map(|i| (i, (o.sonar_range_mm as f64 / p.range_conv_mm) as u16))
+            .collect(),
+        ..Sip::default()
+    }
+    .encode()
+}
+
+async fn serve(mut stream: tokio::net::TcpStream, o: EmulatorOptions, state: Arc<Mutex<EmuState>>) {
+    let mut decoder = Decoder::default();
+    let (mut synced, mut opened) = (false, false);
+    let mut buf = [0u8; 512];
+    let mut tick = tokio::time::interval(o.sip_period);
+    let mut last = tokio::time::Instant::now();
+    loop {
+        tokio::select! {
+            n = stream.read(&mut buf) => {
+                let Ok(n) = n else { return };
+                if n == 0 {
+                    return;
+                }
+                decoder.push(&buf[..n]);
+                while let Some(p) = decoder.next_packet() {
+                    let arg = int_arg(&p.data);
+                    let reply = {
+                        let mut s = lock(&state);
+                        s.commands.push((p.id, arg));
+                        match (p.id, arg) {
+                            // SYNC0 and SYNC1 are echoed (OPEN, id 1 with no data after SYNC2, opens).
+                            (0 | 1, _) if !synced && p.data.is_empty() => {
+                                Some(frame(p.id, &[]))
+                            }
+                            (2, None) if !opened => {
+                                synced = true;
+                                let mut data = Vec::new();
+                                for part in [o.name.as_str(), "Pioneer", o.subclass.as_str()] {
+                                    data.extend_from_slice(part.as_bytes());
+                                    data.push(0);
+                                }
+                                Some(frame(2, &data))
+                            }
+                            (cmd::ENABLE, Some(v)) => {
+                                s.enabled = v != 0;
+                                None
+                            }
+                            (cmd::VEL, Some(v)) => {
+                                s.v_mm_s = v as f64;
+                                s.wheels = None;
+                                None
+                            }
+                            (cmd::RVEL, Some(v)) => {
+                                s.w_rad_s = (v as f64).to_radians();
+                                s.wheels = None;
+                                None
+                            }
+                            (cmd::VEL2, Some(v)) => {
+                                let (hi, lo) = (((v >> 8) & 0xFF) as u8 as i8, (v & 0xFF) as u8 as i8);
+                                let d = o.platform.vel2_divisor;
+                                s.wheels = Some((hi as f64 * d, lo as f64 * d));
+                                None
+                            }
+                            (cmd::STOP, _) => {
+                                (s.v_mm_s, s.w_rad_s, s.wheels) = (0.0, 0.0, None);
+                                None
+                            }
+                            (cmd::SETO, _) => {
+                                (s.x_mm, s.y_mm, s.th_rad) = (0.0, 0.0, 0.0);
+                                None
+                            }
+                            (cmd::CLOSE, _) if opened => return,
+                            _ => None,
+                        }
+                    };
+                    if p.id == cmd::OPEN && p.data.is_empty() && synced {
+                        opened = true;
+                    }
+                    if let Some(r) = reply {
+                        if stream.write_all(&r).await.is_err() {
+                            return;
+                        }
+                    }
+                }
+            }
+            _ = tick.tick() => {
+                let now = tokio::time::Instant::now();
+                let dt = (now - last).as_secs_f64();
+                last = now;
+                let (packet, drop_now, garbage) = {
+                    let mut s = lock(&state);
+                    integrate(&mut s, dt, o.wheel_base_mm);
+                    let drop_now = std::mem::take(&mut s.drop_now);
+                    let garbage = std::mem::take(&mut s.garbage_now);
+                    if opened {
+                        s.sips_sent += 1;
+                    }
+                    (opened.then(|| sip_of(&s, &o)), drop_now, garbage)
+                };
+                if drop_now {
+                    return;
+                }
+                if garbage {
+                    let mut junk = vec![0xFA, 0x00, 0xFB, 0xFA, 0xFB, 0x05, 0x33, 1, 2, 9, 9, 0x17, 0x42];
+                    junk.extend((0..64u8).map(|i| i.wrapping_mul(37)));
+                    if stream.write_all(&junk).await.is_err() {
+                        return;
+                    }
+                }
+                if let Some(p) = packet {
+                    if stream.write_all(&p).await.is_err() {
+                        return;
+                    }
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,167 @@
+//! The ARCOS driver against the in-process emulator over loopback TCP: handshake, driving,
+//! sonar, counter wrap-around, garbage, a dropped connection and its reconnection, a stale robot,
+//! and the clean close.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use fleetloc::drivers::arcos::client::{cmd, ArcosConfig, ArcosRobot, Link};
+use fleetloc::drivers::arcos::emulator::{Emulator, EmulatorOptions};
+use fleetloc::drivers::arcos::sip::PlatformParams;
+use fleetloc::drivers::clock::{Clock, ScaledClock};
+use fleetloc::drivers::{DriverError, Source};
+
+fn clock() -> Arc<dyn Clock> {
+    Arc::new(ScaledClock::new(1.0))
+}
+
+async fn emulator(options: EmulatorOptions) -> Emulator {
+    Emulator::start(options).await.unwrap()
+}
+
+/// Waits until the link has received `n` more SIPs.
+async fn sips(link: &Link, n: u64) {
+    let start = link.shared.lock().unwrap().state.sips;
+    for _ in 0..300 {
+        if link.shared.lock().unwrap().state.sips >= start + n {
+            return;
+        }
+        assert!(link.failed().is_none(), "{:?}", link.failed());
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    panic!("no SIPs: {:?}", link.failed());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn connects_drives_a_square_and_follows_the_robot_within_a_millimetre() {
+    let emu = emulator(EmulatorOptions::amigo()).await;
+    let robot = ArcosRobot::new(ArcosConfig::new(emu.address(), PlatformParams::amigo()), clock());
+    let mut odo = robot.odometer();
+    let link = odo.link().clone();
+    sips(&link, 2).await;
+    let identity = link.shared.lock().unwrap().identity.clone().unwrap();
+    assert_eq!(
+        (identity.name.as_str(), identity.class.as_str(), identity.subclass.as_str()),
+        ("emulator", "Pioneer", "amigo")
+    );
+    let setup: Vec<u8> = emu.state().commands.iter().map(|c| c.0).collect();
+    assert_eq!(&setup[..7], &[0, 1, 2, cmd::OPEN, cmd::CONFIG, cmd::ENABLE, cmd::SONAR], "{setup:?}");
+    // A square: 0.5 m sides at 500 mm/s, 90° turns at 180°/s.
+    for _ in 0..4 {
+        link.drive(500, 0);
+        tokio::time::sleep(Duration::from_millis(1000)).await;
+        link.drive(0, 180);
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    }
+    link.drive(0, 0);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    sips(&link, 2).await;
+    let truth = emu.state();
+    let seen = link.shared.lock().unwrap().state.clone();
+    assert!(
+        (seen.x_mm - truth.x_mm).abs() <= 1.0 && (seen.y_mm - truth.y_mm).abs() <= 1.0,
+        "{seen:?} vs {truth:?}"
+    );
+    let dth = (seen.heading_rad - truth.th_rad).sin().abs().asin().to_degrees();
+    assert!(dth <= 0.1, "heading off by {dth}°");
+    assert!(truth.x_mm.abs() > 1.0 || truth.y_mm.abs() > 1.0, "the robot moved");
+    // The odometer delivered wheel velocities: forward (equal wheels) and turning (opposite).
+    let samples = odo.poll().unwrap();
+    assert!(samples.len() > 40, "{} samples", samples.len());
+    assert!(samples.iter().any(|s| (s.left_mps - 0.5).abs() < 0.01 && (s.right_mps - 0.5).abs() < 0.01));
+    assert!(samples.iter().any(|s| s.left_mps < -0.3 && s.right_mps > 0.3));
+    assert!(seen.motors_on && !seen.estop);
+    // Sonar: all eight of the AmigoBot's, at the emulator's 1.2 m.
+    let mut sonar = robot.sonar();
+    let rings = sonar.poll().unwrap();
+    assert!(!rings.is_empty());
+    assert_eq!(rings[0].ranges_m, vec![Some(1.2); 8]);
+    // VEL2: wheel speeds in units of 20 mm/s.
+    link.drive_wheels(200.0, 400.0, 20.0);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let last = odo.poll().unwrap().pop().unwrap();
+    assert!((last.left_mps - 0.2).abs() < 0.005 && (last.right_mps - 0.4).abs() < 0.005, "{last:?}");
+    // Closing: ENABLE 0 then CLOSE reach the robot.
+    link.close().await;
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let tail: Vec<(u8, Option<i32>)> = emu.state().commands.iter().rev().take(2).cloned().collect();
+    assert_eq!(tail, [(cmd::CLOSE, None), (cmd::ENABLE, Some(0))]);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn position_counters_wrap_without_a_jump() {
+    // 40 counts before the 15-bit wrap of x.
+    let p = PlatformParams::amigo();
+    let start_x = (0x7FFF - 40) as f64 * p.dist_conv_mm;
+    let emu = emulator(EmulatorOptions { start: (start_x, 0.0, 0.0), ..EmulatorOptions::amigo() }).await;
+    let robot = ArcosRobot::new(ArcosConfig::new(emu.address(), p), clock());
+    let link = robot.link();
+    sips(&link, 2).await;
+    let x0 = emu.state().x_mm;
+    link.drive(300, 0);
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    link.drive(0, 0);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    sips(&link, 2).await;
+    let moved = emu.state().x_mm - x0;
+    let seen = link.shared.lock().unwrap().state.x_mm;
+    assert!(moved > 100.0, "crossed the wrap: {moved} mm");
+    assert!((seen - moved).abs() <= 1.0, "odometry {seen} mm, truth {moved} mm");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn garbage_is_skipped_a_dropped_connection_fails_the_driver_and_a_new_one_reconnects() {
+    let emu = emulator(EmulatorOptions::amigo()).await;
+    let robot = ArcosRobot::new(ArcosConfig::new(emu.address(), PlatformParams::amigo()), clock());
+    let mut odo = robot.odometer();
+    sips(odo.link(), 2).await;
+    emu.send_garbage();
+    sips(odo.link(), 3).await;
+    let stats = odo.link().shared.lock().unwrap().decode;
+    assert!(stats.skipped_bytes > 0, "{stats:?}");
+    assert!(odo.poll().is_ok(), "garbage does not fail the driver");
+    emu.drop_connections();
+    let mut failed = None;
+    for _ in 0..100 {
+        if let Err(e) = odo.poll() {
+            failed = Some(e);
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!(matches!(failed, Some(DriverError::Disconnected(_))), "{failed:?}");
+    // What the supervisor does: a new driver from the factory, on a new connection.
+    let mut again = robot.odometer();
+    sips(again.link(), 2).await;
+    assert!(!again.poll().unwrap().is_empty());
+    assert_eq!(emu.state().connections, 2);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_robot_that_stops_sending_is_stale_and_a_missing_one_fails_to_connect() {
+    let emu =
+        emulator(EmulatorOptions { sip_period: Duration::from_secs(30), ..EmulatorOptions::amigo() }).await;
+    let config = ArcosConfig {
+        stale_after: Duration::from_millis(300),
+        ..ArcosConfig::new(emu.address(), PlatformParams::amigo())
+    };
+    let robot = ArcosRobot::new(config, clock());
+    let mut odo = robot.odometer();
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    assert!(matches!(odo.poll(), Err(DriverError::Timeout(_))), "{:?}", odo.link().failed());
+    // Nobody listening.
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let robot = ArcosRobot::new(
+        ArcosConfig::new(format!("tcp://127.0.0.1:{port}"), PlatformParams::amigo()),
+        clock(),
+    );
+    let mut odo = robot.odometer();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let e = odo.poll().unwrap_err();
+    assert!(matches!(e, DriverError::Disconnected(_)), "{e}");
+    let bad = ArcosRobot::new(ArcosConfig::new("serial:///dev/ttyS0", PlatformParams::amigo()), clock());
+    let mut odo = bad.odometer();
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    assert!(odo.poll().unwrap_err().to_string().contains("tcp://host:port"));
+}

@@ -6,11 +6,20 @@
 use std::sync::Arc;
 use std::time::Duration;
 
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use fleetloc::actors::sensor::{SensorActor, SensorArgs};
+use fleetloc::actors::supervisor::{DriverSpec, SpawnFn, Supervisor, SupervisorMsg};
+use fleetloc::actors::telemetry::HubMsg;
+use fleetloc::actors::Timebase;
+use fleetloc::config::{Escalation, SupervisionConfig};
 use fleetloc::drivers::arcos::client::{cmd, ArcosConfig, ArcosRobot, Link};
 use fleetloc::drivers::arcos::emulator::{Emulator, EmulatorOptions};
 use fleetloc::drivers::arcos::sip::PlatformParams;
 use fleetloc::drivers::clock::{Clock, ScaledClock};
+use fleetloc::drivers::OdometerSample;
 use fleetloc::drivers::{DriverError, Source};
+use ractor::{Actor, ActorCell};
 
 fn clock() -> Arc<dyn Clock> {
     Arc::new(ScaledClock::new(1.0))
@@ -164,4 +173,66 @@ async fn a_robot_that_stops_sending_is_stale_and_a_missing_one_fails_to_connect(
     let mut odo = bad.odometer();
     tokio::time::sleep(Duration::from_millis(50)).await;
     assert!(odo.poll().unwrap_err().to_string().contains("tcp://host:port"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_supervisor_restarts_the_driver_of_a_dropped_connection_and_samples_continue() {
+    let emu = emulator(EmulatorOptions::amigo()).await;
+    let robot = ArcosRobot::new(ArcosConfig::new(emu.address(), PlatformParams::amigo()), clock());
+    let sup = Supervisor::start().await.unwrap();
+    let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
+    let tb = Timebase { clock: clock(), factor: 1.0 };
+    let delivered = Arc::new(AtomicUsize::new(0));
+    let (r, d, h, t) = (robot.clone(), delivered.clone(), hub.clone(), tb.clone());
+    let spawn: SpawnFn = Arc::new(move |cell: ActorCell| {
+        let (robot, delivered, hub, tb) = (r.clone(), d.clone(), h.clone(), t.clone());
+        Box::pin(async move {
+            let args = SensorArgs {
+                name: "amigo-1/odometer".into(),
+                driver: Box::new(robot.odometer()) as Box<dyn Source<OdometerSample>>,
+                poll_every_ns: 20_000_000,
+                stale_after_ns: 1_000_000_000,
+                timebase: tb,
+                sink: Arc::new(move |v: Vec<OdometerSample>| {
+                    delivered.fetch_add(v.len(), Ordering::SeqCst);
+                }),
+                blocking: false,
+                hub,
+            };
+            let (a, _) = Actor::spawn_linked(None, SensorActor::<OdometerSample>::default(), args, cell)
+                .await
+                .map_err(|e| e.to_string())?;
+            Ok(a.get_cell())
+        })
+    });
+    let policy = SupervisionConfig {
+        initial_backoff_ms: 100.0,
+        max_backoff_ms: 1000.0,
+        max_restarts: 5,
+        window_s: 60.0,
+        on_exhausted: Escalation::ContinueDegraded,
+        stale_periods: 10.0,
+        min_stale_ms: 1000.0,
+    };
+    let spec = DriverSpec { mission: 0, name: "amigo-1/odometer".into(), spawn, policy, timebase: tb };
+    ractor::call!(sup, SupervisorMsg::SpawnDriver, spec).unwrap().unwrap();
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    let before = delivered.load(Ordering::SeqCst);
+    assert!(before >= 3, "{before} samples before the drop");
+    emu.drop_connections();
+    let mut restarts = 0;
+    for _ in 0..100 {
+        let snap = ractor::call!(hub, HubMsg::Snapshot).unwrap();
+        restarts = snap.health.get("amigo-1/odometer").map_or(0, |h| h.restarts);
+        if restarts >= 1 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert_eq!(restarts, 1, "one restart for one dropped connection");
+    let at_restart = delivered.load(Ordering::SeqCst);
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    assert!(delivered.load(Ordering::SeqCst) >= at_restart + 3, "samples flow again after the restart");
+    assert_eq!(emu.state().connections, 2);
+    sup.stop(None);
 }

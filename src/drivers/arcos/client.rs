@@ -239,7 +239,7 @@ async fn run(
                         let mut ranges = vec![None; p.sonars.len()];
                         for (i, r) in &sip.sonars {
                             if let Some(slot) = ranges.get_mut(*i as usize) {
-                                *slot = (*r < NO_ECHO).then(|| *r as f64 * p.range_conv_mm * 1e-3);
+                                *slot = (*r < NO_ECHO).then_some(*r as f64 * p.range_conv_mm * 1e-3);
                             }
                         }
                         s.sonar.push_back(SonarSample { stamp_ns, ranges_m: ranges });

@@ -116,7 +116,7 @@ impl Decoder {
                 self.stats.skipped_bytes += start as u64;
                 self.buf.drain(..start);
             }
-            let Some(&count) = self.buf.get(2) else { return None };
+            let &count = self.buf.get(2)?;
             let count = count as usize;
             if !(3..=MAX_COUNT).contains(&count) {
                 self.stats.bad_counts += 1;

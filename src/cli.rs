@@ -166,6 +166,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             f.driver
         );
     }
+    if scale == TimeScale::Max && cfg.robots.iter().any(|r| r.arcos.is_some()) {
+        anyhow::bail!("robots on ARCOS run in real time: --time-scale max cannot drive them (use 1)");
+    }
     print!("{}", describe(&cfg));
     if !args.headless {
         let TimeScale::Factor(factor) = scale else {
@@ -358,7 +361,11 @@ pub fn describe(config: &Config) -> String {
         .into_iter()
         .filter_map(|(n, present)| present.then_some(n))
         .collect();
-        out.push_str(&format!("  {:<10} {:?} {:?}: {}\n", r.id, r.role, r.platform, sensors.join(", ")));
+        let on = r
+            .arcos
+            .as_ref()
+            .map_or(String::new(), |a| format!(" — on ARCOS at {} ({})", a.address, a.platform));
+        out.push_str(&format!("  {:<10} {:?} {:?}: {}{on}\n", r.id, r.role, r.platform, sensors.join(", ")));
     }
     out
 }

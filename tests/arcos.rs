@@ -236,3 +236,40 @@ async fn the_supervisor_restarts_the_driver_of_a_dropped_connection_and_samples_
     assert_eq!(emu.state().connections, 2);
     sup.stop(None);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_mission_with_a_member_on_arcos_drives_it_and_localizes_it() {
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/arcos-example.toml")).unwrap();
+    let probe = fleetloc::config::Config::from_toml_str(&text, "arcos-example").unwrap();
+    let member = probe.robots.iter().find(|r| r.arcos.is_some()).unwrap().clone();
+    // The emulated AmigoBot has the configured geometry, and starts its odometry at zero.
+    let emu = emulator(EmulatorOptions {
+        wheel_base_mm: member.beta * member.wheel_base_m * 1e3,
+        ..EmulatorOptions::amigo()
+    })
+    .await;
+    let text = text.replace("tcp://127.0.0.1:8101", &emu.address());
+    let mut config = fleetloc::config::Config::from_toml_str(&text, "arcos-example").unwrap();
+    config.scenario.duration_s = 8.0;
+    let request = fleetloc::actors::mission::MissionRequest { config, time_factor: 1.0, faults: Vec::new() };
+    let report = fleetloc::cli::run_mission(request).await.unwrap();
+    println!("{}", fleetloc::cli::summarize(&report));
+    let r = report.robots.iter().find(|r| r.id == member.id).unwrap();
+    // It was driven along its course (8 s at 0.4 m/s) and localized by the leader's observations.
+    let commands = emu.state().commands;
+    assert!(commands.iter().any(|c| c.0 == cmd::VEL && c.1.is_some_and(|v| v > 200)), "driven with VEL");
+    assert!(r.path_length_m > 2.0, "{} m driven", r.path_length_m);
+    assert!(r.observations.fused > 10, "{:?}", r.observations);
+    assert!(r.ar.rmse_m < 0.05, "AR RMSE {} m", r.ar.rmse_m);
+    assert!(!report.health.restarts.contains_key(&format!("{}/odometer", member.id)), "{:?}", report.health);
+    // The mission's end closed the connection politely.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let last: Vec<u8> = emu.state().commands.iter().rev().take(2).map(|c| c.0).collect();
+    assert_eq!(
+        last,
+        [cmd::CLOSE, cmd::ENABLE],
+        "{:?}",
+        &emu.state().commands[emu.state().commands.len().saturating_sub(5)..]
+    );
+}

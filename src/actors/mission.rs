@@ -18,6 +18,8 @@ use super::telemetry::HubMsg;
 use super::telemetry::{publish, HealthEvent, HealthKind, TelemetryEvent, TruthFn};
 use super::{ActorResult, Backlog, EstimateBoard, Timebase};
 use crate::config::{Config, Role};
+use crate::drivers::arcos::client::{ArcosConfig, ArcosRobot};
+use crate::drivers::arcos::sip::PlatformParams;
 use crate::drivers::clock::{Clock, ScaledClock};
 use crate::drivers::link::{sim_link, LinkParams};
 use crate::drivers::mock::PanicEvery;
@@ -60,6 +62,8 @@ pub struct MissionArgs {
 
 pub enum MissionMsg {
     Begin,
+    /// Couples the robots on ARCOS with the world: their odometry pose in, course following out.
+    Pilot,
     HealthTick,
     EndInit,
     Record,
@@ -96,6 +100,21 @@ pub struct MissionRuntime {
     init_end_ns: i64,
     finished: bool,
     timers: Vec<tokio::task::JoinHandle<()>>,
+    /// Robots on ARCOS and where their odometry is anchored in the world.
+    external: Vec<ExternalRobot>,
+}
+
+/// A robot on ARCOS: the world's index of it, its connection, the world pose it started at, and
+/// its first odometry reading (mm, mm, rad) that the world pose is anchored to.
+struct ExternalRobot {
+    index: usize,
+    robot: Arc<ArcosRobot>,
+    start_in_world: crate::model::pose::Pose2,
+    first_odometry: Option<crate::model::pose::Pose2>,
+    /// β·D_RL: wheel speeds → turn rate.
+    effective_base_m: f64,
+    /// SIPs already mirrored into the world.
+    sips_seen: u64,
 }
 
 /// A sink that casts a driver's samples to `actor`, counting them in its backlog.
@@ -123,6 +142,9 @@ where
     let (s, id) = (sim.clone(), id.to_owned());
     Arc::new(move || Ok(Box::new(make(&s, &id)?) as Box<dyn Source<T>>))
 }
+
+/// How often the pilot couples robots on ARCOS with the world (50 ms; the robots send SIPs every 100).
+const PILOT_PERIOD_NS: i64 = 50_000_000;
 
 fn s_to_ns(s: f64) -> i64 {
     (s * 1e9).round() as i64
@@ -217,6 +239,9 @@ impl MissionRuntime {
 
     async fn begin(&mut self, myself: &ActorRef<MissionMsg>) -> Result<(), ActorProcessingErr> {
         let cfg = self.config.clone();
+        if cfg.robots.iter().any(|r| r.arcos.is_some()) && (self.timebase.factor - 1.0).abs() > 1e-9 {
+            return Err("robots on ARCOS run in real time: use a time scale of 1".into());
+        }
         let mut world = SimWorld::new(&cfg)?;
         self.init_end_ns = s_to_ns(cfg.mission.init_s);
         world.hold_until(self.init_end_ns);
@@ -509,6 +534,10 @@ impl MissionRuntime {
         for m in cfg.members() {
             let Some(agent) = agents.get(&m.id).cloned() else { continue };
             let backlog = agent_backlogs.get(&m.id).cloned().unwrap_or_default();
+            if let Some(arcos) = &m.arcos {
+                self.spawn_arcos_member(m, arcos, &sim, &agent, &backlog).await?;
+                continue;
+            }
             self.spawn_driver(
                 &m.id,
                 "odometer",
@@ -558,6 +587,9 @@ impl MissionRuntime {
         self.children =
             Some(Children { leader, proxies, fusion, detector, resolver, agents, cells, watched });
         self.timers.push(myself.send_interval(tb.real(1_000_000_000), || MissionMsg::HealthTick));
+        if !self.external.is_empty() {
+            self.timers.push(myself.send_interval(tb.real(PILOT_PERIOD_NS), || MissionMsg::Pilot));
+        }
 
         self.timers.push(
             myself
@@ -566,6 +598,92 @@ impl MissionRuntime {
         myself.send_after(tb.real(self.init_end_ns), || MissionMsg::EndInit);
         self.update(MissionState::Initializing, None, None).await;
         Ok(())
+    }
+
+    /// A member on ARCOS: its odometer and sonar from the robot (no gyro: the AmigoBot has none);
+    /// the pilot drives it along its formation course and mirrors its pose into the world.
+    async fn spawn_arcos_member(
+        &mut self,
+        m: &crate::config::RobotConfig,
+        arcos: &crate::config::ArcosRobotConfig,
+        sim: &SimHandle,
+        agent: &ActorRef<AgentMsg>,
+        backlog: &Backlog,
+    ) -> Result<(), ActorProcessingErr> {
+        let params = PlatformParams::from_config(arcos).ok_or("unknown ARCOS platform")?;
+        let clock: Arc<dyn Clock> = Arc::new(crate::drivers::clock::OffsetClock::new(
+            self.timebase.clock.clone(),
+            s_to_ns(m.sim.clock_offset_ms * 1e-3),
+            m.sim.clock_drift_ppm,
+        ));
+        let mut config = ArcosConfig::new(arcos.address.clone(), params);
+        config.latency_ns = s_to_ns(arcos.latency_ms * 1e-3);
+        let robot = ArcosRobot::new(config, clock);
+        let (index, start_in_world) = {
+            let world = sim.lock();
+            let index = world.robots().iter().position(|r| r.id == m.id).ok_or("member not in the world")?;
+            (index, world.truth(index).ok_or("member not in the world")?)
+        };
+        let r = robot.clone();
+        let odometer: DriverFactory<crate::drivers::OdometerSample> =
+            Arc::new(move || Ok(Box::new(r.odometer()) as Box<dyn Source<_>>));
+        self.spawn_driver(
+            &m.id,
+            "odometer",
+            10.0,
+            false,
+            odometer,
+            sink_to(agent, backlog, AgentMsg::Odometer),
+        )
+        .await?;
+        if m.sonar.is_some() {
+            let r = robot.clone();
+            let sonar: DriverFactory<crate::drivers::SonarSample> =
+                Arc::new(move || Ok(Box::new(r.sonar()) as Box<dyn Source<_>>));
+            self.spawn_driver(&m.id, "sonar", 10.0, false, sonar, sink_to(agent, backlog, AgentMsg::Sonar))
+                .await?;
+        }
+        self.external.push(ExternalRobot {
+            index,
+            robot,
+            start_in_world,
+            first_odometry: None,
+            effective_base_m: m.beta * m.wheel_base_m,
+            sips_seen: 0,
+        });
+        Ok(())
+    }
+
+    /// For every robot on ARCOS: its odometry pose into the world (anchored at its start), and the
+    /// velocity its course following wants out to the robot as VEL / RVEL.
+    fn pilot(&mut self) {
+        let Some(sim) = &self.sim else { return };
+        let mut world = sim.lock();
+        for e in &mut self.external {
+            let link = e.robot.link();
+            let state = link.shared.lock().unwrap_or_else(|p| p.into_inner()).state.clone();
+            if state.sips > e.sips_seen {
+                e.sips_seen = state.sips;
+                let odometry =
+                    crate::model::pose::Pose2::new(state.x_mm * 1e-3, state.y_mm * 1e-3, state.heading_rad);
+                let first = *e.first_odometry.get_or_insert(odometry);
+                let at_report = e.start_in_world.compose(&first.inverse().compose(&odometry));
+                let v = 0.5 * (state.left_mps + state.right_mps);
+                let w = (state.right_mps - state.left_mps) / e.effective_base_m;
+                // Carried forward over the time since the SIP arrived, at its velocity.
+                let age_s =
+                    state.received_at.map_or(0.0, |t| t.elapsed().as_secs_f64()) * self.timebase.factor;
+                let input = crate::model::motion::ArcInput { distance_m: v * age_s, turn_rad: w * age_s };
+                let now = crate::model::pose::Pose2::from_vector(&crate::model::motion::arc_step(
+                    &at_report.to_vector(),
+                    &input,
+                ));
+                world.set_external_state(e.index, &now, (v, w));
+            }
+            if let Some((v, w)) = world.commanded_velocity(e.index) {
+                link.drive((v * 1e3).round() as i32, w.to_degrees().round() as i32);
+            }
+        }
     }
 
     /// Robots without a pose yet (the leader: no landmark fix; a member: no pose report).
@@ -769,6 +887,7 @@ impl Actor for MissionActor {
             init_end_ns: 0,
             finished: false,
             timers: Vec::new(),
+            external: Vec::new(),
         })
     }
 
@@ -822,6 +941,7 @@ impl Actor for MissionActor {
                 state.update(MissionState::Running, None, None).await;
             }
             MissionMsg::Record => state.record(),
+            MissionMsg::Pilot => state.pilot(),
             MissionMsg::HealthTick => {
                 let elapsed_s = state.timebase.now_ns() as f64 * 1e-9;
                 let _ = state.supervisor.cast(SupervisorMsg::MissionProgress { id: state.id, elapsed_s });

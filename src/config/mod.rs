@@ -352,7 +352,38 @@ pub struct RobotConfig {
     /// Errors the simulator gives this robot's sensors: truth, never told to the estimators.
     #[serde(default)]
     pub sim: SimErrorsConfig,
+    /// The robot is a real one (or the vendor's simulator) over ARCOS: its odometer and sonar come
+    /// from it, the mission's course following drives it, and the simulated world takes its pose
+    /// from it (its own odometry) instead of simulating it.
+    #[serde(default)]
+    pub arcos: Option<ArcosRobotConfig>,
 }
+
+/// How to reach an ARCOS robot, and overrides of its platform's conversion factors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArcosRobotConfig {
+    /// `tcp://host:port` (MobileSim / AMRISim listen on 8101, 8102, …; wireless serial bridges).
+    pub address: String,
+    /// `amigo`, `amigo-sh`, `p3at` or `p3at-sh`.
+    pub platform: String,
+    /// Subtracted from a SIP's receipt time to stamp its samples.
+    #[serde(default = "default_arcos_latency_ms")]
+    pub latency_ms: f64,
+    #[serde(default)]
+    pub dist_conv_mm: Option<f64>,
+    #[serde(default)]
+    pub vel_conv: Option<f64>,
+    #[serde(default)]
+    pub angle_conv_rad: Option<f64>,
+}
+
+fn default_arcos_latency_ms() -> f64 {
+    20.0
+}
+
+/// The ARCOS platforms whose parameters the driver knows.
+pub const ARCOS_PLATFORMS: [&str; 4] = ["amigo", "amigo-sh", "p3at", "p3at-sh"];
 
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

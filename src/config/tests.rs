@@ -221,3 +221,25 @@ fn every_shipped_scenario_loads_under_its_file_name() {
         assert_eq!(&cfg.scenario.name, name, "config/{name}.toml names its scenario after its file");
     }
 }
+
+#[test]
+fn an_arcos_robot_needs_a_tcp_address_and_a_known_platform() {
+    let text =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/arcos-example.toml"))
+            .unwrap();
+    let cfg = Config::from_toml_str(&text, "arcos-example").unwrap();
+    let arcos = cfg.robots.iter().find_map(|r| r.arcos.as_ref()).unwrap();
+    assert_eq!((arcos.address.as_str(), arcos.platform.as_str()), ("tcp://127.0.0.1:8101", "amigo"));
+    let bad = text
+        .replace("tcp://127.0.0.1:8101", "serial:///dev/ttyS0")
+        .replace("platform = \"amigo\", latency_ms = 20.0", "platform = \"roomba\", latency_ms = -1.0");
+    let Err(ConfigError::Invalid { problems, .. }) = Config::from_toml_str(&bad, "bad") else {
+        panic!("accepted")
+    };
+    let fields: Vec<&str> = problems.iter().map(|p| p.field.as_str()).collect();
+    assert_eq!(
+        fields,
+        ["robots[1].arcos.address", "robots[1].arcos.platform", "robots[1].arcos.latency_ms"],
+        "{problems:?}"
+    );
+}

@@ -275,6 +275,32 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
         c.report(format!("{p}.odometer.wheel_speed_sigma_mps"), "odometer and gyro cannot both be noiseless: the Kalman filter needs a positive noise on one of them");
     }
 
+    if let Some(a) = &r.arcos {
+        let q = format!("{p}.arcos");
+        let host_port = a.address.strip_prefix("tcp://");
+        if host_port.is_none_or(|hp| {
+            hp.rsplit_once(':').is_none_or(|(h, port)| h.is_empty() || port.parse::<u16>().is_err())
+        }) {
+            c.report(
+                format!("{q}.address"),
+                format!("must be tcp://host:port (e.g. tcp://127.0.0.1:8101), got {:?}", a.address),
+            );
+        }
+        if !super::ARCOS_PLATFORMS.contains(&a.platform.as_str()) {
+            c.report(
+                format!("{q}.platform"),
+                format!("must be amigo, amigo-sh, p3at or p3at-sh, got {:?}", a.platform),
+            );
+        }
+        c.non_negative(&format!("{q}.latency_ms"), a.latency_ms);
+        for (name, v) in
+            [("dist_conv_mm", a.dist_conv_mm), ("vel_conv", a.vel_conv), ("angle_conv_rad", a.angle_conv_rad)]
+        {
+            if let Some(v) = v {
+                c.positive(&format!("{q}.{name}"), v);
+            }
+        }
+    }
     if r.role == Role::Leader {
         for (name, present) in
             [("laser", r.laser.is_some()), ("camera", r.camera.is_some()), ("ptz", r.ptz.is_some())]

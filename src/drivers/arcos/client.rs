@@ -95,6 +95,10 @@ pub struct RobotState {
     pub estop: bool,
     pub motors_on: bool,
     pub sips: u64,
+    /// Wheel velocities of the last SIP (m/s) and when it arrived.
+    pub left_mps: f64,
+    pub right_mps: f64,
+    pub received_at: Option<tokio::time::Instant>,
 }
 
 /// What the connection task shares with the drivers.
@@ -255,6 +259,9 @@ async fn run(
                         estop: sip.estop(),
                         motors_on: sip.motors_on(),
                         sips: s.state.sips + 1,
+                        left_mps: v(sip.left_vel),
+                        right_mps: v(sip.right_vel),
+                        received_at: Some(last_sip),
                     };
                 }
             }

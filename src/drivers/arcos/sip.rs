@@ -83,6 +83,23 @@ impl PlatformParams {
     }
 }
 
+impl PlatformParams {
+    /// A robot's configured platform with its overrides (`None` for an unknown platform).
+    pub fn from_config(c: &crate::config::ArcosRobotConfig) -> Option<Self> {
+        let mut p = Self::named(&c.platform)?;
+        if let Some(v) = c.dist_conv_mm {
+            p.dist_conv_mm = v;
+        }
+        if let Some(v) = c.vel_conv {
+            p.vel_conv = v;
+        }
+        if let Some(v) = c.angle_conv_rad {
+            p.angle_conv_rad = v;
+        }
+        Some(p)
+    }
+}
+
 /// A decoded SIP, in raw counts (see [`PlatformParams`] for units).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Sip {

@@ -159,6 +159,13 @@ pub struct SimRobot {
     ahead_m: f64,
     left_m: f64,
     truth: Pose2,
+    /// Not simulated: a real (ARCOS) robot whose pose is set from outside; the world only computes
+    /// the velocity its course following commands.
+    external: bool,
+    /// Velocity (m/s, rad/s) the course following asks of an external robot.
+    commanded: (f64, f64),
+    /// Velocity (m/s, rad/s) an external robot last reported: it moves on with it between reports.
+    reported: (f64, f64),
     wheels_mps: [f64; 2],
     clock_offset_ns: i64,
     clock_drift_ppm: f64,
@@ -245,6 +252,9 @@ impl SimWorld {
                     body_radius_m: r.body_radius_m,
                     body_height_m: r.body_height_m,
                     target: r.target.as_ref().map(|t| (t.color_rgb, t.column_radius_m, t.column_height_m)),
+                    external: r.arcos.is_some(),
+                    commanded: (0.0, 0.0),
+                    reported: (0.0, 0.0),
                     effective_base_m: r.beta * r.wheel_base_m,
                     max_speed_mps: r.max_speed_mps,
                     ahead_m,
@@ -364,7 +374,14 @@ impl SimWorld {
         }
         self.t_ns += self.step_ns;
         for r in &mut self.robots {
-            if !holding {
+            if r.external {
+                r.commanded =
+                    if holding { (0.0, 0.0) } else { control(r, &self.course, s0, self.progress_m, dt) };
+                let (v, w) = r.reported;
+                let input = ArcInput { distance_m: v * dt, turn_rad: w * dt };
+                r.truth = Pose2::from_vector(&arc_step(&r.truth.to_vector(), &input));
+                r.path_length_m += input.distance_m.abs();
+            } else if !holding {
                 drive(r, &self.course, s0, self.progress_m, dt);
             }
             turn_pan(r, dt);
@@ -510,6 +527,21 @@ impl SimWorld {
         }
     }
 
+    /// Sets an external robot's pose (world frame) and velocity (m/s, rad/s), as its own odometry
+    /// reports them; until the next report it moves on at that velocity.
+    pub fn set_external_state(&mut self, robot: usize, pose_in_world: &Pose2, velocity: (f64, f64)) {
+        let surveyed = self.frame.surveyed_from_world(pose_in_world);
+        if let Some(r) = self.robots.get_mut(robot).filter(|r| r.external) {
+            r.truth = surveyed;
+            r.reported = velocity;
+        }
+    }
+
+    /// The velocity (m/s, rad/s) the course following asks of an external robot now.
+    pub fn commanded_velocity(&self, robot: usize) -> Option<(f64, f64)> {
+        self.robots.get(robot).filter(|r| r.external).map(|r| r.commanded)
+    }
+
     /// Truth in the world (landmark) frame, now.
     pub fn truth(&self, robot: usize) -> Option<Pose2> {
         self.robots.get(robot).map(|r| self.frame.world_from_surveyed(&r.truth))
@@ -619,8 +651,9 @@ impl SimWorld {
     }
 }
 
-/// One physics step of one robot: track its formation point on the course, then move.
-fn drive(r: &mut SimRobot, course: &Course, s0: f64, s1: f64, dt: f64) {
+/// The course following of one robot: the velocity (m/s, rad/s) that tracks its formation point,
+/// moving from arc length `s0` to `s1` during `dt`.
+fn control(r: &SimRobot, course: &Course, s0: f64, s1: f64, dt: f64) -> (f64, f64) {
     let target = course.offset_pose(s0, r.ahead_m, r.left_m);
     let next = course.offset_pose(s1, r.ahead_m, r.left_m);
     let v_ref = (next.x_m - target.x_m).hypot(next.y_m - target.y_m) / dt;
@@ -629,6 +662,12 @@ fn drive(r: &mut SimRobot, course: &Course, s0: f64, s1: f64, dt: f64) {
     let e = r.truth.inverse().compose(&target);
     let v = v_ref * e.heading_rad.cos() + K_X * e.x_m;
     let w = w_ref + v_ref * (K_Y * e.y_m + K_THETA * e.heading_rad.sin());
+    (v, w)
+}
+
+/// One physics step of one robot: track its formation point on the course, then move.
+fn drive(r: &mut SimRobot, course: &Course, s0: f64, s1: f64, dt: f64) {
+    let (v, w) = control(r, course, s0, s1, dt);
     let half = 0.5 * r.effective_base_m;
     let mut wheels = [v - w * half, v + w * half];
     let peak = wheels[0].abs().max(wheels[1].abs());

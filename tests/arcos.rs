@@ -169,10 +169,16 @@ async fn a_robot_that_stops_sending_is_stale_and_a_missing_one_fails_to_connect(
     tokio::time::sleep(Duration::from_millis(300)).await;
     let e = odo.poll().unwrap_err();
     assert!(matches!(e, DriverError::Disconnected(_)), "{e}");
-    let bad = ArcosRobot::new(ArcosConfig::new("serial:///dev/ttyS0", PlatformParams::amigo()), clock());
+    let bad = ArcosRobot::new(ArcosConfig::new("udp://127.0.0.1:8101", PlatformParams::amigo()), clock());
     let mut odo = bad.odometer();
     tokio::time::sleep(Duration::from_millis(50)).await;
     assert!(odo.poll().unwrap_err().to_string().contains("tcp://host:port"));
+    let missing =
+        ArcosRobot::new(ArcosConfig::new("serial:///dev/no-such-tty", PlatformParams::amigo()), clock());
+    let mut odo = missing.odometer();
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    let e = odo.poll().unwrap_err();
+    assert!(matches!(e, DriverError::Disconnected(_)) && e.to_string().contains("/dev/no-such-tty"), "{e}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -272,4 +278,65 @@ async fn a_mission_with_a_member_on_arcos_drives_it_and_localizes_it() {
         "{:?}",
         &emu.state().commands[emu.state().commands.len().saturating_sub(5)..]
     );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_robot_on_a_serial_line_connects_and_reports() {
+    use tokio_serial::SerialPort;
+    let emu = emulator(EmulatorOptions::amigo()).await;
+    // A pseudo-terminal pair stands for the cable: the emulator on one end, the driver opens the other.
+    let (robot_end, host_end) = tokio_serial::SerialStream::pair().unwrap();
+    let path = host_end.name().unwrap();
+    drop(host_end);
+    emu.serve_on(robot_end);
+    let robot = ArcosRobot::new(
+        ArcosConfig::new(format!("serial://{path}?baud=38400"), PlatformParams::amigo()),
+        clock(),
+    );
+    let mut odo = robot.odometer();
+    sips(odo.link(), 3).await;
+    assert_eq!(odo.link().shared.lock().unwrap().identity.as_ref().unwrap().subclass, "amigo");
+    assert!(!odo.poll().unwrap().is_empty());
+    odo.link().close().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stall_an_emergency_stop_and_a_low_battery_become_health_events() {
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/arcos-example.toml")).unwrap();
+    let emu = emulator(EmulatorOptions::amigo()).await;
+    let text = text.replace("tcp://127.0.0.1:8101", &emu.address());
+    let mut config = fleetloc::config::Config::from_toml_str(&text, "arcos-example").unwrap();
+    config.scenario.duration_s = 30.0;
+    let sup = Supervisor::start().await.unwrap();
+    let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
+    let request = fleetloc::actors::mission::MissionRequest { config, time_factor: 1.0, faults: Vec::new() };
+    let id = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request)).unwrap().unwrap();
+    let arcos_health = async || {
+        let snap = ractor::call!(hub, HubMsg::Snapshot).unwrap();
+        snap.health.get("amigo-1/arcos").map(|h| h.last_message.clone())
+    };
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    emu.set_conditions(true, true, 105);
+    let mut seen = None;
+    for _ in 0..40 {
+        seen = arcos_health().await;
+        if seen.as_deref().is_some_and(|m| m.contains("emergency stop")) {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert_eq!(seen.as_deref(), Some("stalled, emergency stop, battery low (10.5 V)"));
+    emu.set_conditions(false, false, 0);
+    for _ in 0..40 {
+        seen = arcos_health().await;
+        if seen.as_deref() == Some("ok") {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert_eq!(seen.as_deref(), Some("ok"));
+    ractor::call!(sup, SupervisorMsg::StopMission, id).unwrap().unwrap();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    sup.stop(None);
 }

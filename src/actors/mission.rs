@@ -115,7 +115,12 @@ struct ExternalRobot {
     effective_base_m: f64,
     /// SIPs already mirrored into the world.
     sips_seen: u64,
+    /// The robot's conditions last reported: stalled, e-stop, battery low.
+    conditions: (bool, bool, bool),
 }
+
+/// Below this a robot's battery is reported low (the AmigoBot's and Pioneer's 12 V lead-acid).
+const LOW_BATTERY_V: f64 = 11.0;
 
 /// A sink that casts a driver's samples to `actor`, counting them in its backlog.
 fn sink_to<T: Send + 'static, M: ractor::Message>(
@@ -650,6 +655,7 @@ impl MissionRuntime {
             first_odometry: None,
             effective_base_m: m.beta * m.wheel_base_m,
             sips_seen: 0,
+            conditions: (false, false, false),
         });
         Ok(())
     }
@@ -662,6 +668,27 @@ impl MissionRuntime {
         for e in &mut self.external {
             let link = e.robot.link();
             let state = link.shared.lock().unwrap_or_else(|p| p.into_inner()).state.clone();
+            // A stall, an e-stop or a low battery is an operator's business: a health event when it
+            // starts or ends.
+            let conditions =
+                (state.stalled, state.estop, state.battery_v > 0.0 && state.battery_v < LOW_BATTERY_V);
+            if state.sips > 0 && conditions != e.conditions {
+                e.conditions = conditions;
+                let id = world.robots().get(e.index).map_or("?", |r| r.id.as_str());
+                let mut what = Vec::new();
+                if conditions.0 {
+                    what.push("stalled".to_owned());
+                }
+                if conditions.1 {
+                    what.push("emergency stop".to_owned());
+                }
+                if conditions.2 {
+                    what.push(format!("battery low ({:.1} V)", state.battery_v));
+                }
+                let message = if what.is_empty() { "ok".to_owned() } else { what.join(", ") };
+                let kind = if what.is_empty() { HealthKind::Sample } else { HealthKind::Warning };
+                crate::actors::telemetry::health(&self.hub, &format!("{id}/arcos"), kind, message);
+            }
             if state.sips > e.sips_seen {
                 e.sips_seen = state.sips;
                 let odometry =

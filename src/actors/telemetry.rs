@@ -50,6 +50,8 @@ pub enum HealthKind {
     Stale,
     Escalated,
     Sample,
+    /// A condition an operator should see that is not a failure (a robot's stall, e-stop, battery).
+    Warning,
 }
 
 /// Something about an actor or a driver.
@@ -180,6 +182,7 @@ impl Actor for TelemetryHub {
                                 entry.alive = true;
                                 entry.restarts += 1;
                             }
+                            HealthKind::Warning => {}
                             HealthKind::Sample => {
                                 entry.alive = true;
                                 entry.rate_hz = h.rate_hz.or(entry.rate_hz);

@@ -382,6 +382,23 @@ fn default_arcos_latency_ms() -> f64 {
     20.0
 }
 
+/// A serial address: the device path and the baud rate (9600 when not given).
+pub fn parse_serial_address(address: &str) -> Option<(String, u32)> {
+    let rest = address.strip_prefix("serial://")?;
+    let (path, query) = rest.split_once('?').unwrap_or((rest, ""));
+    if path.is_empty() {
+        return None;
+    }
+    let mut baud = 9600;
+    for pair in query.split('&').filter(|p| !p.is_empty()) {
+        match pair.split_once('=') {
+            Some(("baud", v)) => baud = v.parse().ok().filter(|b| *b > 0)?,
+            _ => return None,
+        }
+    }
+    Some((path.to_owned(), baud))
+}
+
 /// The ARCOS platforms whose parameters the driver knows.
 pub const ARCOS_PLATFORMS: [&str; 4] = ["amigo", "amigo-sh", "p3at", "p3at-sh"];
 

@@ -231,7 +231,7 @@ fn an_arcos_robot_needs_a_tcp_address_and_a_known_platform() {
     let arcos = cfg.robots.iter().find_map(|r| r.arcos.as_ref()).unwrap();
     assert_eq!((arcos.address.as_str(), arcos.platform.as_str()), ("tcp://127.0.0.1:8101", "amigo"));
     let bad = text
-        .replace("tcp://127.0.0.1:8101", "serial:///dev/ttyS0")
+        .replace("tcp://127.0.0.1:8101", "serial:///dev/ttyS0?speed=fast")
         .replace("platform = \"amigo\", latency_ms = 20.0", "platform = \"roomba\", latency_ms = -1.0");
     let Err(ConfigError::Invalid { problems, .. }) = Config::from_toml_str(&bad, "bad") else {
         panic!("accepted")

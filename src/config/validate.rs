@@ -277,13 +277,16 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
 
     if let Some(a) = &r.arcos {
         let q = format!("{p}.arcos");
-        let host_port = a.address.strip_prefix("tcp://");
-        if host_port.is_none_or(|hp| {
-            hp.rsplit_once(':').is_none_or(|(h, port)| h.is_empty() || port.parse::<u16>().is_err())
-        }) {
+        let tcp_ok = a.address.strip_prefix("tcp://").is_some_and(|hp| {
+            hp.rsplit_once(':').is_some_and(|(h, port)| !h.is_empty() && port.parse::<u16>().is_ok())
+        });
+        if !tcp_ok && super::parse_serial_address(&a.address).is_none() {
             c.report(
                 format!("{q}.address"),
-                format!("must be tcp://host:port (e.g. tcp://127.0.0.1:8101), got {:?}", a.address),
+                format!(
+                    "must be tcp://host:port (e.g. tcp://127.0.0.1:8101) or serial:///dev/ttyS0?baud=9600, got {:?}",
+                    a.address
+                ),
             );
         }
         if !super::ARCOS_PLATFORMS.contains(&a.platform.as_str()) {

@@ -35,7 +35,8 @@ pub mod cmd {
 /// How to reach a robot and what it is.
 #[derive(Debug, Clone)]
 pub struct ArcosConfig {
-    /// `tcp://host:port` (a robot's wireless serial bridge, or MobileSim / AMRISim).
+    /// `tcp://host:port` (a robot's wireless serial bridge, or MobileSim / AMRISim), or
+    /// `serial:///dev/ttyS0?baud=9600` (a serial line; 9600 baud when not given).
     pub address: String,
     pub platform: PlatformParams,
     /// Subtracted from a SIP's receipt time to stamp its samples.
@@ -72,7 +73,7 @@ pub struct RobotIdentity {
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ArcosError {
-    #[error("address {0:?}: use tcp://host:port (the serial transport is not built yet)")]
+    #[error("address {0:?}: use tcp://host:port or serial:///dev/ttyS0?baud=9600")]
     Address(String),
     #[error("{0}: {1}")]
     Io(String, String),
@@ -195,14 +196,8 @@ async fn run(
     shared: &Arc<Mutex<Shared>>,
     mut commands: mpsc::UnboundedReceiver<Command>,
 ) -> Result<(), ArcosError> {
-    let addr =
-        config.address.strip_prefix("tcp://").ok_or_else(|| ArcosError::Address(config.address.clone()))?;
     let io = |e: std::io::Error| ArcosError::Io(config.address.clone(), e.to_string());
-    let stream = tokio::time::timeout(config.handshake_timeout * 4, tokio::net::TcpStream::connect(addr))
-        .await
-        .map_err(|_| ArcosError::Io(config.address.clone(), "connect timed out".into()))?
-        .map_err(io)?;
-    stream.set_nodelay(true).map_err(io)?;
+    let stream = open_transport(config).await?;
     let mut conn = Connection { stream, decoder: Decoder::default(), name: config.address.clone() };
     let identity = conn.handshake(config.handshake_timeout, config.handshake_retries).await?;
     tracing::info!(robot = %config.address, ?identity, "ARCOS connected");
@@ -285,6 +280,30 @@ async fn run(
             }
         }
     }
+}
+
+/// A byte stream to a robot: TCP or a serial line.
+pub trait Transport: AsyncRead + AsyncWrite + Unpin + Send {}
+impl<T: AsyncRead + AsyncWrite + Unpin + Send> Transport for T {}
+
+async fn open_transport(config: &ArcosConfig) -> Result<Box<dyn Transport>, ArcosError> {
+    let name = config.address.clone();
+    let io = |e: std::io::Error| ArcosError::Io(name.clone(), e.to_string());
+    if let Some(addr) = config.address.strip_prefix("tcp://") {
+        let stream = tokio::time::timeout(config.handshake_timeout * 4, tokio::net::TcpStream::connect(addr))
+            .await
+            .map_err(|_| ArcosError::Io(name.clone(), "connect timed out".into()))?
+            .map_err(io)?;
+        stream.set_nodelay(true).map_err(io)?;
+        return Ok(Box::new(stream));
+    }
+    let (path, baud) = crate::config::parse_serial_address(&config.address)
+        .ok_or_else(|| ArcosError::Address(name.clone()))?;
+    use tokio_serial::SerialPortBuilderExt;
+    let port = tokio_serial::new(path, baud)
+        .open_native_async()
+        .map_err(|e| ArcosError::Io(name.clone(), e.to_string()))?;
+    Ok(Box::new(port))
 }
 
 /// The byte stream and its decoder.

@@ -6,7 +6,7 @@ use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 
 use super::client::cmd;
 use super::codec::{frame, int_arg, Decoder};
@@ -55,12 +55,18 @@ pub struct EmuState {
     pub commands: Vec<(u8, Option<i32>)>,
     pub connections: u32,
     pub sips_sent: u64,
+    /// Conditions the SIPs report: wheels stalled, emergency stop (the robot does not move), and
+    /// the battery in decivolts (0: 12.8 V).
+    pub stalled: bool,
+    pub estop: bool,
+    pub battery_dv: u8,
     drop_now: bool,
     garbage_now: bool,
 }
 
 pub struct Emulator {
     addr: SocketAddr,
+    options: EmulatorOptions,
     state: Arc<Mutex<EmuState>>,
     task: tokio::task::JoinHandle<()>,
 }
@@ -76,14 +82,20 @@ impl Emulator {
         let addr = listener.local_addr()?;
         let (x, y, th) = options.start;
         let state = Arc::new(Mutex::new(EmuState { x_mm: x, y_mm: y, th_rad: th, ..EmuState::default() }));
-        let s = state.clone();
+        let (s, o) = (state.clone(), options.clone());
         let task = tokio::spawn(async move {
             while let Ok((stream, _)) = listener.accept().await {
                 lock(&s).connections += 1;
-                tokio::spawn(serve(stream, options.clone(), s.clone()));
+                tokio::spawn(serve(stream, o.clone(), s.clone()));
             }
         });
-        Ok(Emulator { addr, state, task })
+        Ok(Emulator { addr, options, state, task })
+    }
+
+    /// Serves one more connection on any byte stream (a serial line, say), on the same robot.
+    pub fn serve_on<S: AsyncRead + AsyncWrite + Unpin + Send + 'static>(&self, stream: S) {
+        lock(&self.state).connections += 1;
+        tokio::spawn(serve(stream, self.options.clone(), self.state.clone()));
     }
 
     pub fn address(&self) -> String {
@@ -99,6 +111,12 @@ impl Emulator {
         lock(&self.state).drop_now = true;
     }
 
+    /// Sets what the SIPs report: stall, e-stop, battery (decivolts).
+    pub fn set_conditions(&self, stalled: bool, estop: bool, battery_dv: u8) {
+        let mut s = lock(&self.state);
+        (s.stalled, s.estop, s.battery_dv) = (stalled, estop, battery_dv);
+    }
+
     /// Sends a burst of junk bytes (and a corrupt packet) at the next tick.
     pub fn send_garbage(&self) {
         lock(&self.state).garbage_now = true;
@@ -112,7 +130,7 @@ impl Drop for Emulator {
 }
 
 fn integrate(s: &mut EmuState, dt: f64, wheel_base_mm: f64) {
-    if !s.enabled {
+    if !s.enabled || s.estop {
         return;
     }
     let (v, w) = match s.wheels {
@@ -139,7 +157,7 @@ fn sip_of(s: &EmuState, o: &EmulatorOptions) -> Vec<u8> {
         Some(w) => w,
         None => (s.v_mm_s - 0.5 * s.w_rad_s * o.wheel_base_mm, s.v_mm_s + 0.5 * s.w_rad_s * o.wheel_base_mm),
     };
-    let (l, r) = if s.enabled { (l, r) } else { (0.0, 0.0) };
+    let (l, r) = if s.enabled && !s.estop { (l, r) } else { (0.0, 0.0) };
     let vel = |mm_s: f64| (mm_s / p.vel_conv).round().clamp(-32768.0, 32767.0) as i16;
     Sip {
         moving: s.enabled && (l != 0.0 || r != 0.0),
@@ -148,8 +166,9 @@ fn sip_of(s: &EmuState, o: &EmulatorOptions) -> Vec<u8> {
         heading_count: (s.th_rad / p.angle_conv_rad).round() as i16,
         left_vel: vel(l),
         right_vel: vel(r),
-        battery_dv: 128,
-        flags: u16::from(s.enabled),
+        battery_dv: if s.battery_dv == 0 { 128 } else { s.battery_dv },
+        stall_bumpers: if s.stalled { 0x0101 } else { 0 },
+        flags: u16::from(s.enabled) | if s.estop { 0x0020 } else { 0 },
         sonars: (0..p.sonars.len() as u8)
             .map(|i| (i, (o.sonar_range_mm as f64 / p.range_conv_mm) as u16))
             .collect(),
@@ -158,7 +177,11 @@ fn sip_of(s: &EmuState, o: &EmulatorOptions) -> Vec<u8> {
     .encode()
 }
 
-async fn serve(mut stream: tokio::net::TcpStream, o: EmulatorOptions, state: Arc<Mutex<EmuState>>) {
+async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
+    mut stream: S,
+    o: EmulatorOptions,
+    state: Arc<Mutex<EmuState>>,
+) {
     let mut decoder = Decoder::default();
     let (mut synced, mut opened) = (false, false);
     let mut buf = [0u8; 512];
@@ -167,7 +190,16 @@ async fn serve(mut stream: tokio::net::TcpStream, o: EmulatorOptions, state: Arc
     loop {
         tokio::select! {
             n = stream.read(&mut buf) => {
-                let Ok(n) = n else { return };
+                let n = match n {
+                    Ok(n) => n,
+                    // A pseudo-terminal's master reads EIO while nothing holds the other end open:
+                    // the cable is not plugged in yet.
+                    Err(e) if e.raw_os_error() == Some(5) && !opened => {
+                        tokio::time::sleep(Duration::from_millis(10)).await;
+                        continue;
+                    }
+                    Err(_) => return,
+                };
                 if n == 0 {
                     return;
                 }

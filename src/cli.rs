@@ -24,6 +24,16 @@ pub enum Command {
     Run(RunArgs),
     /// Calibrate a camera from chessboard images: intrinsics and radial distortion.
     Calibrate(CalibrateArgs),
+    /// Serve an emulated ARCOS robot (for trying `config/arcos-example.toml` without a robot or
+    /// MobileSim): answers the handshake, obeys VEL/RVEL/VEL2, sends SIPs.
+    EmulateArcos {
+        /// Where to listen.
+        #[arg(long, default_value = "127.0.0.1:8101")]
+        bind: String,
+        /// amigo, amigo-sh, p3at or p3at-sh.
+        #[arg(long, default_value = "amigo")]
+        platform: String,
+    },
     /// Load and validate a configuration, and print what it describes.
     CheckConfig {
         /// The TOML file; without it the embedded default is checked.
@@ -46,6 +56,30 @@ pub struct CalibrateArgs {
     /// Write the camera section (TOML) here as well as printing it.
     #[arg(long)]
     pub out: Option<PathBuf>,
+}
+
+/// `fleetloc emulate-arcos`: an emulated robot until Ctrl-C.
+pub fn emulate_arcos(bind: &str, platform: &str) -> anyhow::Result<()> {
+    use crate::drivers::arcos::emulator::{Emulator, EmulatorOptions};
+    let params = crate::drivers::arcos::sip::PlatformParams::named(platform).ok_or_else(|| {
+        anyhow::anyhow!("--platform must be amigo, amigo-sh, p3at or p3at-sh, not {platform:?}")
+    })?;
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    runtime.block_on(async {
+        let options =
+            EmulatorOptions { platform: params, subclass: platform.to_owned(), ..EmulatorOptions::amigo() };
+        let emu = Emulator::start_on(bind, options).await.with_context(|| format!("listening on {bind}"))?;
+        println!("emulated {platform} on {} (Ctrl-C to stop)", emu.address());
+        tokio::signal::ctrl_c().await?;
+        let s = emu.state();
+        println!(
+            "{} connection(s), {} SIPs sent, {} commands received",
+            s.connections,
+            s.sips_sent,
+            s.commands.len()
+        );
+        Ok(())
+    })
 }
 
 /// `fleetloc calibrate`: prints (and optionally writes) the camera section for a scenario file.
@@ -381,5 +415,6 @@ pub fn run_cli(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Run(args) => run(args),
         Command::Calibrate(args) => calibrate(&args),
+        Command::EmulateArcos { bind, platform } => emulate_arcos(&bind, &platform),
     }
 }

@@ -78,7 +78,12 @@ fn lock(s: &Mutex<EmuState>) -> std::sync::MutexGuard<'_, EmuState> {
 impl Emulator {
     /// Listens on 127.0.0.1 (a free port).
     pub async fn start(options: EmulatorOptions) -> std::io::Result<Emulator> {
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        Self::start_on("127.0.0.1:0", options).await
+    }
+
+    /// Listens on `bind` (e.g. `127.0.0.1:8101`, where MobileSim would).
+    pub async fn start_on(bind: &str, options: EmulatorOptions) -> std::io::Result<Emulator> {
+        let listener = tokio::net::TcpListener::bind(bind).await?;
         let addr = listener.local_addr()?;
         let (x, y, th) = options.start;
         let state = Arc::new(Mutex::new(EmuState { x_mm: x, y_mm: y, th_rad: th, ..EmuState::default() }));

@@ -74,7 +74,7 @@ async fn connects_drives_a_square_and_follows_the_robot_within_a_millimetre() {
     );
     let dth = (seen.heading_rad - truth.th_rad).sin().abs().asin().to_degrees();
     assert!(dth <= 0.1, "heading off by {dth}°");
-    assert!(truth.x_mm.abs() > 1.0 || truth.y_mm.abs() > 1.0, "the robot moved");
+    // (A square closes: the end is near the start; that it moved shows in the wheel speeds below.)
     // The odometer delivered wheel velocities: forward (equal wheels) and turning (opposite).
     let samples = odo.poll().unwrap();
     assert!(samples.len() > 40, "{} samples", samples.len());

@@ -301,7 +301,7 @@ async fn a_robot_on_a_serial_line_connects_and_reports() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_stall_an_emergency_stop_and_a_low_battery_become_health_events() {
+async fn a_stall_an_emergency_stop_a_low_battery_and_a_dropped_connection_in_a_mission() {
     let text =
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/arcos-example.toml")).unwrap();
     let emu = emulator(EmulatorOptions::amigo()).await;
@@ -336,7 +336,44 @@ async fn a_stall_an_emergency_stop_and_a_low_battery_become_health_events() {
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     assert_eq!(seen.as_deref(), Some("ok"));
+    // The connection drops mid-mission: the supervisor restarts the member's drivers, they
+    // reconnect, and the mission goes on to its report.
+    emu.drop_connections();
+    let mut restarts = 0;
+    for _ in 0..60 {
+        let snap = ractor::call!(hub, HubMsg::Snapshot).unwrap();
+        restarts = snap.health.get("amigo-1/odometer").map_or(0, |h| h.restarts);
+        if restarts >= 1 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert!(restarts >= 1, "the odometer driver was restarted");
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    assert!(emu.state().connections >= 2, "reconnected");
+    // Into the run, and a little of it.
+    for _ in 0..100 {
+        let r = ractor::call!(sup, SupervisorMsg::Mission, id).unwrap().unwrap();
+        if r.state == fleetloc::actors::supervisor::MissionState::Running {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(2000)).await;
     ractor::call!(sup, SupervisorMsg::StopMission, id).unwrap().unwrap();
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    let mut record = None;
+    for _ in 0..100 {
+        record = ractor::call!(sup, SupervisorMsg::Mission, id).unwrap();
+        if record.as_ref().is_some_and(|r| r.state.is_finished()) {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let record = record.unwrap();
+    assert_eq!(record.state, fleetloc::actors::supervisor::MissionState::Done, "{:?}", record.error);
+    let report = record.report.unwrap();
+    let member = report.robots.iter().find(|r| r.id == "amigo-1").unwrap();
+    assert!(report.health.restarts.get("amigo-1/odometer").is_some_and(|n| *n >= 1), "{:?}", report.health);
+    assert!(member.ar.samples > 0, "{member:?}");
     sup.stop(None);
 }

@@ -10,4 +10,5 @@ pub mod config;
 pub mod drivers;
 pub mod eval;
 pub mod model;
+pub mod sync;
 pub mod vision;

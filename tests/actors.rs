@@ -8,8 +8,8 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use fleetloc::actors::robot::{RobotActor, RobotArgs, RobotMsg};
-use fleetloc::actors::sensor::{SensorActor, SensorArgs};
-use fleetloc::actors::supervisor::{DriverSpec, SpawnFn, Supervisor, SupervisorMsg};
+use fleetloc::actors::sensor::{supervised, DriverFactory, SensorSpec};
+use fleetloc::actors::supervisor::{DriverSpec, Supervisor, SupervisorMsg};
 use fleetloc::actors::telemetry::{FleetSnapshot, HubMsg};
 use fleetloc::actors::Timebase;
 use fleetloc::config::{Config, Escalation, SupervisionConfig};
@@ -19,7 +19,7 @@ use fleetloc::drivers::{OdometerSample, Source};
 use fleetloc::model::belief::Belief;
 use fleetloc::model::pose::Pose2;
 use nalgebra::Matrix3;
-use ractor::{Actor, ActorCell};
+use ractor::Actor;
 
 fn timebase() -> Timebase {
     Timebase { clock: Arc::new(ScaledClock::new(1.0)), factor: 1.0 }
@@ -60,31 +60,23 @@ async fn supervise_mock(
 ) {
     let tb = timebase();
     let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
-    let n = name.to_owned();
-    let tb2 = tb.clone();
-    let spawn: SpawnFn = Arc::new(move |cell: ActorCell| {
-        let (n, tb, hub, delivered) = (n.clone(), tb2.clone(), hub.clone(), delivered.clone());
-        Box::pin(async move {
-            let driver: Box<dyn Source<OdometerSample>> =
-                Box::new(MockSource::new(script(tb.now_ns())).with_fault(fault));
-            let args = SensorArgs {
-                name: n,
-                driver,
-                poll_every_ns: 20_000_000,
-                stale_after_ns: 500_000_000,
-                timebase: tb,
-                sink: Arc::new(move |v: Vec<OdometerSample>| {
-                    delivered.fetch_add(v.len(), Ordering::SeqCst);
-                }),
-                blocking: false,
-                hub,
-            };
-            let (a, _) = Actor::spawn_linked(None, SensorActor::<OdometerSample>::default(), args, cell)
-                .await
-                .map_err(|e| e.to_string())?;
-            Ok(a.get_cell())
-        })
+    let clock = tb.clone();
+    let make: DriverFactory<OdometerSample> = Arc::new(move || {
+        Ok(Box::new(MockSource::new(script(clock.now_ns())).with_fault(fault)) as Box<dyn Source<_>>)
     });
+    let sensor = SensorSpec {
+        name: name.to_owned(),
+        actor_name: None,
+        poll_every_ns: 20_000_000,
+        stale_after_ns: 500_000_000,
+        timebase: tb.clone(),
+        sink: Arc::new(move |v: Vec<OdometerSample>| {
+            delivered.fetch_add(v.len(), Ordering::SeqCst);
+        }),
+        blocking: false,
+        hub,
+    };
+    let spawn = supervised(sensor, make);
     let spec = DriverSpec { mission: 0, name: name.to_owned(), spawn, policy, timebase: tb };
     ractor::call!(sup, SupervisorMsg::SpawnDriver, spec).unwrap().unwrap();
 }

@@ -8,8 +8,8 @@ use std::time::Duration;
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use fleetloc::actors::sensor::{SensorActor, SensorArgs};
-use fleetloc::actors::supervisor::{DriverSpec, SpawnFn, Supervisor, SupervisorMsg};
+use fleetloc::actors::sensor::{supervised, DriverFactory, SensorSpec};
+use fleetloc::actors::supervisor::{DriverSpec, Supervisor, SupervisorMsg};
 use fleetloc::actors::telemetry::HubMsg;
 use fleetloc::actors::Timebase;
 use fleetloc::config::{Escalation, SupervisionConfig};
@@ -19,7 +19,6 @@ use fleetloc::drivers::arcos::sip::PlatformParams;
 use fleetloc::drivers::clock::{Clock, ScaledClock};
 use fleetloc::drivers::OdometerSample;
 use fleetloc::drivers::{DriverError, Source};
-use ractor::{Actor, ActorCell};
 
 fn clock() -> Arc<dyn Clock> {
     Arc::new(ScaledClock::new(1.0))
@@ -189,28 +188,23 @@ async fn the_supervisor_restarts_the_driver_of_a_dropped_connection_and_samples_
     let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
     let tb = Timebase { clock: clock(), factor: 1.0 };
     let delivered = Arc::new(AtomicUsize::new(0));
-    let (r, d, h, t) = (robot.clone(), delivered.clone(), hub.clone(), tb.clone());
-    let spawn: SpawnFn = Arc::new(move |cell: ActorCell| {
-        let (robot, delivered, hub, tb) = (r.clone(), d.clone(), h.clone(), t.clone());
-        Box::pin(async move {
-            let args = SensorArgs {
-                name: "amigo-1/odometer".into(),
-                driver: Box::new(robot.odometer()) as Box<dyn Source<OdometerSample>>,
-                poll_every_ns: 20_000_000,
-                stale_after_ns: 1_000_000_000,
-                timebase: tb,
-                sink: Arc::new(move |v: Vec<OdometerSample>| {
-                    delivered.fetch_add(v.len(), Ordering::SeqCst);
-                }),
-                blocking: false,
-                hub,
-            };
-            let (a, _) = Actor::spawn_linked(None, SensorActor::<OdometerSample>::default(), args, cell)
-                .await
-                .map_err(|e| e.to_string())?;
-            Ok(a.get_cell())
-        })
-    });
+    let r = robot.clone();
+    let make: DriverFactory<OdometerSample> =
+        Arc::new(move || Ok(Box::new(r.odometer()) as Box<dyn Source<_>>));
+    let d = delivered.clone();
+    let sensor = SensorSpec {
+        name: "amigo-1/odometer".into(),
+        actor_name: None,
+        poll_every_ns: 20_000_000,
+        stale_after_ns: 1_000_000_000,
+        timebase: tb.clone(),
+        sink: Arc::new(move |v: Vec<OdometerSample>| {
+            d.fetch_add(v.len(), Ordering::SeqCst);
+        }),
+        blocking: false,
+        hub: hub.clone(),
+    };
+    let spawn = supervised(sensor, make);
     let policy = SupervisionConfig {
         initial_backoff_ms: 100.0,
         max_backoff_ms: 1000.0,

@@ -477,7 +477,7 @@ impl FusionState {
             }
         };
         let command = wrap_angle(pan - mount.heading_rad);
-        *self.args.pan_command.lock().unwrap_or_else(|p| p.into_inner()) = Some(command);
+        *crate::sync::lock(&self.args.pan_command) = Some(command);
     }
 }
 

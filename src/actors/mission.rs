@@ -12,14 +12,14 @@ use super::detector::{DetectorActor, DetectorArgs, DetectorMsg};
 use super::fusion::{FusionActor, FusionArgs, FusionMsg, Phase};
 use super::member::{AgentArgs, AgentMsg, MemberAgent, MemberProxy, ProxyArgs, ProxyMsg};
 use super::robot::{RobotActor, RobotArgs, RobotMsg};
-use super::sensor::{SensorActor, SensorArgs, Sink};
-use super::supervisor::{DriverSpec, MissionState, SpawnFn, SupervisorMsg};
+use super::sensor::{supervised, DriverFactory, SensorSpec, Sink};
+use super::supervisor::{DriverSpec, MissionState, SupervisorMsg};
 use super::telemetry::HubMsg;
 use super::telemetry::{publish, HealthEvent, HealthKind, TelemetryEvent, TruthFn};
 use super::{ActorResult, Backlog, EstimateBoard, Timebase};
 use crate::config::{Config, Role};
 use crate::drivers::arcos::client::{ArcosConfig, ArcosRobot};
-use crate::drivers::arcos::sip::PlatformParams;
+use crate::drivers::arcos::sip::{PlatformParams, SIP_RATE_HZ};
 use crate::drivers::clock::{Clock, ScaledClock};
 use crate::drivers::link::{sim_link, LinkParams};
 use crate::drivers::mock::PanicEvery;
@@ -31,9 +31,6 @@ use crate::eval::{
 };
 use crate::vision::detect::TargetId;
 use crate::vision::twin::ColorTarget;
-
-/// Builds a (fresh) driver: called at start and at every restart.
-pub type DriverFactory<T> = Arc<dyn Fn() -> Result<Box<dyn Source<T>>, DriverError> + Send + Sync>;
 
 /// A fault to inject into a driver (the failure drill).
 #[derive(Debug, Clone, PartialEq)]
@@ -191,47 +188,34 @@ impl MissionRuntime {
         let sv = &self.config.supervision;
         let stale_after_ns =
             s_to_ns((sv.stale_periods * period_ns as f64 * 1e-9).max(sv.min_stale_ms * 1e-3));
-        let fault = self.faults.iter().find(|f| f.driver == name).map(|f| s_to_ns(f.panic_every_s));
-        let timebase = self.timebase.clone();
-        let hub = self.hub.clone();
-        let actor_name = self.name(&name);
-        let spawn_name = name.clone();
-        let spawn: SpawnFn = Arc::new(move |supervisor: ActorCell| {
-            let make = make.clone();
-            let sink = sink.clone();
-            let timebase = timebase.clone();
-            let hub = hub.clone();
-            let name = spawn_name.clone();
-            let actor_name = actor_name.clone();
-            Box::pin(async move {
-                let mut driver = make().map_err(|e| e.to_string())?;
-                if let Some(period_ns) = fault {
-                    let now = timebase.now_ns();
-                    let next_panic_ns = (now / period_ns + 1) * period_ns;
-                    driver = Box::new(PanicEvery {
-                        inner: driver,
-                        clock: timebase.clock.clone(),
-                        period_ns,
-                        next_panic_ns,
-                    });
+        // The failure drill: the driver panics at every multiple of its period.
+        let make =
+            match self.faults.iter().find(|f| f.driver == name).map(|f| s_to_ns(f.panic_every_s)) {
+                None => make,
+                Some(period_ns) => {
+                    let clock = self.timebase.clock.clone();
+                    Arc::new(move || {
+                        let next_panic_ns = (clock.now_ns() / period_ns + 1) * period_ns;
+                        Ok(Box::new(PanicEvery {
+                            inner: make()?,
+                            clock: clock.clone(),
+                            period_ns,
+                            next_panic_ns,
+                        }) as Box<dyn Source<T>>)
+                    }) as DriverFactory<T>
                 }
-                let args = SensorArgs {
-                    name,
-                    driver,
-                    poll_every_ns: (period_ns / 2).max(1_000_000),
-                    stale_after_ns,
-                    timebase,
-                    sink,
-                    blocking,
-                    hub,
-                };
-                let (actor, _) =
-                    Actor::spawn_linked(Some(actor_name), SensorActor::<T>::default(), args, supervisor)
-                        .await
-                        .map_err(|e| e.to_string())?;
-                Ok(actor.get_cell())
-            })
-        });
+            };
+        let sensor = SensorSpec {
+            name: name.clone(),
+            actor_name: Some(self.name(&name)),
+            poll_every_ns: (period_ns / 2).max(1_000_000),
+            stale_after_ns,
+            timebase: self.timebase.clone(),
+            sink,
+            blocking,
+            hub: self.hub.clone(),
+        };
+        let spawn = supervised(sensor, make);
         let spec = DriverSpec {
             mission: self.id,
             name,
@@ -635,7 +619,7 @@ impl MissionRuntime {
         self.spawn_driver(
             &m.id,
             "odometer",
-            10.0,
+            SIP_RATE_HZ,
             false,
             odometer,
             sink_to(agent, backlog, AgentMsg::Odometer),
@@ -645,8 +629,15 @@ impl MissionRuntime {
             let r = robot.clone();
             let sonar: DriverFactory<crate::drivers::SonarSample> =
                 Arc::new(move || Ok(Box::new(r.sonar()) as Box<dyn Source<_>>));
-            self.spawn_driver(&m.id, "sonar", 10.0, false, sonar, sink_to(agent, backlog, AgentMsg::Sonar))
-                .await?;
+            self.spawn_driver(
+                &m.id,
+                "sonar",
+                SIP_RATE_HZ,
+                false,
+                sonar,
+                sink_to(agent, backlog, AgentMsg::Sonar),
+            )
+            .await?;
         }
         self.external.push(ExternalRobot {
             index,
@@ -667,7 +658,7 @@ impl MissionRuntime {
         let mut world = sim.lock();
         for e in &mut self.external {
             let link = e.robot.link();
-            let state = link.shared.lock().unwrap_or_else(|p| p.into_inner()).state.clone();
+            let state = crate::sync::lock(&link.shared).state.clone();
             // A stall, an e-stop or a low battery is an operator's business: a health event when it
             // starts or ends.
             let conditions =
@@ -731,7 +722,7 @@ impl MissionRuntime {
     /// Samples every robot's estimate against the truth at the estimate's own time.
     fn record(&mut self) {
         let Some(sim) = &self.sim else { return };
-        let board = self.board.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        let board = crate::sync::lock(&self.board).clone();
         let world = sim.lock();
         for (i, r) in world.robots().iter().enumerate() {
             let Some(entry) = board.get(&r.id) else { continue };

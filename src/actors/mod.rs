@@ -62,7 +62,7 @@ pub type EstimateBoard = Arc<Mutex<BTreeMap<String, BoardEntry>>>;
 
 /// Writes an estimate to the board, taking over a lock poisoned by a panicking writer.
 pub fn post_estimate(board: &EstimateBoard, robot: &str, entry: BoardEntry) {
-    board.lock().unwrap_or_else(|p| p.into_inner()).insert(robot.to_owned(), entry);
+    crate::sync::lock(board).insert(robot.to_owned(), entry);
 }
 
 /// Messages sent to an actor and not yet handled (ractor keeps no queue length): senders count

@@ -5,8 +5,9 @@
 
 use std::sync::Arc;
 
-use ractor::{Actor, ActorProcessingErr, ActorRef};
+use ractor::{Actor, ActorCell, ActorProcessingErr, ActorRef};
 
+use super::supervisor::SpawnFn;
 use super::telemetry::{publish, HealthEvent, HealthKind, HubMsg, TelemetryEvent};
 use super::{ActorResult, Timebase};
 use crate::drivers::{DriverError, Source};
@@ -40,6 +41,64 @@ pub struct SensorArgs<T> {
     /// Poll on the blocking pool (for drivers whose poll does heavy work).
     pub blocking: bool,
     pub hub: ActorRef<HubMsg>,
+}
+
+/// Builds a fresh driver each time its sensor actor is (re)started.
+pub type DriverFactory<T> = Arc<dyn Fn() -> Result<Box<dyn Source<T>>, DriverError> + Send + Sync>;
+
+/// The settings of a supervised sensor actor, less its driver.
+pub struct SensorSpec<T> {
+    /// e.g. `leader/odometer`.
+    pub name: String,
+    /// The ractor name of the actor, if it should have one.
+    pub actor_name: Option<String>,
+    pub poll_every_ns: i64,
+    pub stale_after_ns: i64,
+    pub timebase: Timebase,
+    pub sink: Sink<T>,
+    pub blocking: bool,
+    pub hub: ActorRef<HubMsg>,
+}
+
+// By hand: a derive would ask `T: Clone`, which only the sink's `Arc` needs to be.
+impl<T> Clone for SensorSpec<T> {
+    fn clone(&self) -> Self {
+        Self {
+            name: self.name.clone(),
+            actor_name: self.actor_name.clone(),
+            poll_every_ns: self.poll_every_ns,
+            stale_after_ns: self.stale_after_ns,
+            timebase: self.timebase.clone(),
+            sink: self.sink.clone(),
+            blocking: self.blocking,
+            hub: self.hub.clone(),
+        }
+    }
+}
+
+/// What the supervisor runs to (re)start a sensor actor: a fresh driver from `make`, the actor
+/// linked to the supervisor's cell.
+pub fn supervised<T: Send + 'static>(spec: SensorSpec<T>, make: DriverFactory<T>) -> SpawnFn {
+    Arc::new(move |supervisor: ActorCell| {
+        let (spec, make) = (spec.clone(), make.clone());
+        Box::pin(async move {
+            let args = SensorArgs {
+                name: spec.name,
+                driver: make().map_err(|e| e.to_string())?,
+                poll_every_ns: spec.poll_every_ns,
+                stale_after_ns: spec.stale_after_ns,
+                timebase: spec.timebase,
+                sink: spec.sink,
+                blocking: spec.blocking,
+                hub: spec.hub,
+            };
+            let (actor, _) =
+                Actor::spawn_linked(spec.actor_name, SensorActor::<T>::default(), args, supervisor)
+                    .await
+                    .map_err(|e| e.to_string())?;
+            Ok(actor.get_cell())
+        })
+    })
 }
 
 pub enum SensorMsg<T> {

@@ -61,7 +61,7 @@ pub struct ApiMetrics {
 
 impl ApiMetrics {
     pub fn count_response(&self, status: u16) {
-        *self.responses.lock().unwrap_or_else(|p| p.into_inner()).entry(status).or_default() += 1;
+        *crate::sync::lock(&self.responses).entry(status).or_default() += 1;
     }
 }
 
@@ -79,7 +79,7 @@ fn label(v: &str) -> String {
 pub fn render(api: &ApiMetrics, fleet: &FleetSnapshot, missions: &[MissionRecord]) -> String {
     let mut out = String::new();
     family(&mut out, "fleetloc_http_responses_total", "counter", "HTTP responses by status code.");
-    for (code, n) in api.responses.lock().unwrap_or_else(|p| p.into_inner()).iter() {
+    for (code, n) in crate::sync::lock(&api.responses).iter() {
         let _ = writeln!(out, "fleetloc_http_responses_total{{code=\"{code}\"}} {n}");
     }
     family(&mut out, "fleetloc_ws_clients", "gauge", "WebSocket stream clients connected.");

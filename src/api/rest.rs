@@ -339,14 +339,9 @@ pub fn scenario_of(request: &StartRequest, shipped: &BTreeMap<String, Config>) -
             })?;
             let problems = config.problems();
             if let Some(first) = problems.first() {
-                return Err(ApiError {
-                    field: Some(format!("scenario.{}", first.field)),
-                    problems: problems.clone(),
-                    ..ApiError::invalid(
-                        "",
-                        format!("the scenario has {} problem(s): {first}", problems.len()),
-                    )
-                });
+                let message = format!("the scenario has {} problem(s): {first}", problems.len());
+                let field = format!("scenario.{}", first.field);
+                return Err(ApiError { problems: problems.clone(), ..ApiError::invalid(field, message) });
             }
             config
         }

@@ -27,6 +27,7 @@ use super::auth::{form_pairs, CanRead};
 use super::error::ApiError;
 use super::ApiState;
 use crate::actors::telemetry::{Published, TelemetryEvent};
+use crate::sync::lock;
 
 /// Frames buffered between the fan-out and each client's reader.
 pub const FANOUT_CAPACITY: usize = 4096;
@@ -338,10 +339,6 @@ async fn client(socket: WebSocket, mut sub: Subscription, state: ApiState) {
     if tokio::time::timeout(Duration::from_secs(1), &mut writer).await.is_err() {
         writer.abort();
     }
-}
-
-fn lock(outbox: &Mutex<Outbox>) -> std::sync::MutexGuard<'_, Outbox> {
-    outbox.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 async fn write(

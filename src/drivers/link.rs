@@ -8,6 +8,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::clock::{local_time, Clock};
+use crate::sync::lock;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum LinkError {
@@ -134,11 +135,6 @@ impl<M> Direction<M> {
 pub struct LinkStats {
     pub sent: u64,
     pub lost: u64,
-}
-
-fn lock<M>(d: &Mutex<Direction<M>>) -> std::sync::MutexGuard<'_, Direction<M>> {
-    // A poisoned lock means a panic elsewhere mid-call; the queue itself is still consistent.
-    d.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 /// One end of a simulated link: sends `Out`, receives `In`. Messages are scheduled on the shared

@@ -114,7 +114,7 @@ pub struct CommandedPtz {
 
 impl Source<PanSample> for CommandedPtz {
     fn poll(&mut self) -> Result<Vec<PanSample>, DriverError> {
-        let wanted = self.command.lock().unwrap_or_else(|p| p.into_inner()).take();
+        let wanted = crate::sync::lock(&self.command).take();
         if let Some(pan) = wanted {
             self.inner.command_pan(pan)?;
         }

@@ -100,11 +100,6 @@ impl VideoCamera {
         Ok(Self { source, capture, clock, latency_ns, opened_ns, fps, sequence, frames: 0, ahead: None })
     }
 
-    /// Frames delivered so far.
-    pub fn frames(&self) -> u64 {
-        self.frames
-    }
-
     fn read(&mut self) -> Result<Option<Mat>, DriverError> {
         let mut frame = Mat::default();
         let got = self

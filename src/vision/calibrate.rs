@@ -283,7 +283,6 @@ mod tests {
 
     #[test]
     fn images_without_a_board_are_named_in_the_error() {
-        let k = crate::config::paper_camera();
         let blank =
             Mat::new_rows_cols_with_default(480, 640, core::CV_8UC3, core::Scalar::all(128.0)).unwrap();
         let images = vec![
@@ -297,7 +296,6 @@ mod tests {
         for name in ["a.png", "b.png", "c.png"] {
             assert!(text.contains(name), "{text}");
         }
-        let _ = k;
         assert!(matches!(
             calibrate(&[], &BoardSpec { square_m: 0.0, ..board().1 }),
             Err(CalibrationError::BadSquare(_))

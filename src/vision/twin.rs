@@ -152,10 +152,6 @@ impl TwinDetector {
         self.tracks.clear();
     }
 
-    pub fn intrinsics(&self) -> &CameraIntrinsics {
-        &self.intrinsics
-    }
-
     /// Detects every target in a BGR frame.
     pub fn detect(&mut self, image: &Mat) -> Result<FrameDetections, VisionError> {
         validate_frame(image, &self.intrinsics)?;

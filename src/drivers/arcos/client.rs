@@ -17,6 +17,7 @@ use super::codec::{command, Arg, Decoder, Packet};
 use super::sip::{CounterOdometry, PlatformParams, Sip, NO_ECHO};
 use crate::drivers::clock::Clock;
 use crate::drivers::{DriverError, OdometerSample, SonarSample, Source};
+use crate::sync::lock;
 
 pub mod cmd {
     pub const PULSE: u8 = 0;
@@ -127,10 +128,6 @@ pub struct Link {
     pub shared: Arc<Mutex<Shared>>,
     commands: mpsc::UnboundedSender<Command>,
     task: tokio::task::JoinHandle<()>,
-}
-
-fn lock(s: &Mutex<Shared>) -> std::sync::MutexGuard<'_, Shared> {
-    s.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 impl Link {
@@ -389,7 +386,7 @@ impl ArcosRobot {
 
     /// The live connection, or a new one if there is none or it failed. Needs a tokio runtime.
     pub fn link(&self) -> Arc<Link> {
-        let mut slot = self.link.lock().unwrap_or_else(|p| p.into_inner());
+        let mut slot = lock(&self.link);
         match slot.as_ref() {
             Some(l) if l.failed().is_none() => l.clone(),
             _ => {
@@ -406,10 +403,6 @@ impl ArcosRobot {
 
     pub fn sonar(&self) -> ArcosSonar {
         ArcosSonar { link: self.link() }
-    }
-
-    pub fn platform(&self) -> &PlatformParams {
-        &self.config.platform
     }
 }
 

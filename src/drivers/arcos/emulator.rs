@@ -11,7 +11,11 @@ use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use super::client::cmd;
 use super::codec::{frame, int_arg, Decoder};
 use super::sip::{PlatformParams, Sip};
+use nalgebra::Vector3;
+
 use crate::model::angle::wrap_angle;
+use crate::model::motion::{arc_step, ArcInput};
+use crate::sync::lock;
 
 #[derive(Debug, Clone)]
 pub struct EmulatorOptions {
@@ -34,7 +38,7 @@ impl EmulatorOptions {
             subclass: "amigo".into(),
             start: (0.0, 0.0, 0.0),
             wheel_base_mm: 280.0,
-            sip_period: Duration::from_millis(100),
+            sip_period: Duration::from_secs_f64(1.0 / super::sip::SIP_RATE_HZ),
             sonar_range_mm: 1200,
         }
     }
@@ -69,10 +73,6 @@ pub struct Emulator {
     options: EmulatorOptions,
     state: Arc<Mutex<EmuState>>,
     task: tokio::task::JoinHandle<()>,
-}
-
-fn lock(s: &Mutex<EmuState>) -> std::sync::MutexGuard<'_, EmuState> {
-    s.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 impl Emulator {
@@ -142,17 +142,10 @@ fn integrate(s: &mut EmuState, dt: f64, wheel_base_mm: f64) {
         Some((l, r)) => (0.5 * (l + r), (r - l) / wheel_base_mm),
         None => (s.v_mm_s, s.w_rad_s),
     };
-    // Exact arc.
-    let dth = w * dt;
-    let (dx, dy) = if dth.abs() < 1e-9 {
-        (v * dt * s.th_rad.cos(), v * dt * s.th_rad.sin())
-    } else {
-        let r = v / w;
-        (r * ((s.th_rad + dth).sin() - s.th_rad.sin()), -r * ((s.th_rad + dth).cos() - s.th_rad.cos()))
-    };
-    s.x_mm += dx;
-    s.y_mm += dy;
-    s.th_rad = wrap_angle(s.th_rad + dth);
+    // The robot drives the exact arc of eq. 5 (in mm: the model is linear in distance).
+    let pose = Vector3::new(s.x_mm, s.y_mm, s.th_rad);
+    let next = arc_step(&pose, &ArcInput { distance_m: v * dt, turn_rad: w * dt });
+    (s.x_mm, s.y_mm, s.th_rad) = (next.x, next.y, wrap_angle(next.z));
 }
 
 fn sip_of(s: &EmuState, o: &EmulatorOptions) -> Vec<u8> {

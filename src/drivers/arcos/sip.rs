@@ -131,6 +131,9 @@ pub enum SipError {
     Short { got: usize, need: usize },
 }
 
+/// How often an ARCOS robot sends its SIP (the rate of its odometer and sonar samples).
+pub const SIP_RATE_HZ: f64 = 10.0;
+
 /// Sonar range count meaning "no echo".
 pub const NO_ECHO: u16 = 5000;
 

@@ -26,7 +26,7 @@ impl SimHandle {
     /// The world, advanced to now. A panic in another driver while it held the lock leaves the
     /// world consistent (steps are applied whole), so a poisoned lock is taken over.
     pub fn lock(&self) -> MutexGuard<'_, SimWorld> {
-        let mut w = self.world.lock().unwrap_or_else(|p| p.into_inner());
+        let mut w = crate::sync::lock(&self.world);
         w.advance_to(self.clock.now_ns());
         w
     }

@@ -34,12 +34,43 @@ pub enum Command {
         #[arg(long, default_value = "amigo")]
         platform: String,
     },
+    /// Replay recorded multi-robot data through the actors and score it against its ground truth.
+    #[command(subcommand)]
+    Replay(ReplaySource),
     /// Load and validate a configuration, and print what it describes.
     CheckConfig {
         /// The TOML file; without it the embedded default is checked.
         #[arg(long)]
         config: Option<PathBuf>,
     },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum ReplaySource {
+    /// A UTIAS MRCLAM dataset directory (e.g. `../shared/data/mrclam/Dataset6`).
+    Mrclam(ReplayMrclamArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ReplayMrclamArgs {
+    /// The dataset directory (Barcodes.dat, Landmark_Groundtruth.dat, RobotN_*.dat).
+    pub dir: PathBuf,
+    /// colo: every robot reads, robots 4 and 5 never use landmarks (the published protocol);
+    /// leader: robot 1 alone uses landmarks and corrects the others by reading them.
+    #[arg(long, value_enum)]
+    pub protocol: crate::actors::replay::Protocol,
+    /// Length of the window, seconds, from 5 s after the latest first ground-truth time.
+    #[arg(long, default_value = "600")]
+    pub window_s: f64,
+    /// Estimator parameters (TOML, as `config/mrclam.toml`); without it the shipped ones.
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// Write the report (JSON) here.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Write report.md, report.json and SVG plots into this directory.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -80,6 +111,177 @@ pub fn emulate_arcos(bind: &str, platform: &str) -> anyhow::Result<()> {
         );
         Ok(())
     })
+}
+
+/// A replay's report and the tracks it was computed from (for plots).
+pub struct ReplayRun {
+    pub report: crate::eval::replay::ReplayReport,
+    pub tracks: Vec<Vec<crate::eval::TrackSample>>,
+}
+
+/// Loads an MRCLAM dataset and replays a window of it through the actors (on one core).
+pub fn replay_mrclam(args: &ReplayMrclamArgs) -> anyhow::Result<ReplayRun> {
+    use crate::actors::replay::{replay, ReplayRequest};
+    use crate::config::replay::ReplayConfig;
+    use crate::drivers::recorded::mrclam::Dataset;
+    use crate::eval::replay::{overall_score, score_robot, GroundTruth, ReplayReport, ReplayRobotReport};
+    anyhow::ensure!(
+        args.window_s.is_finite() && args.window_s > 0.0,
+        "--window-s must be a positive number of seconds, got {}",
+        args.window_s
+    );
+    let config = match &args.params {
+        Some(p) => ReplayConfig::load(p),
+        None => ReplayConfig::shipped(),
+    }
+    .map_err(|e| anyhow::anyhow!(e))?;
+    let loading = std::time::Instant::now();
+    let dataset = std::sync::Arc::new(Dataset::load(&args.dir)?);
+    let load_s = loading.elapsed().as_secs_f64();
+    let start_ns = dataset.window_start_ns();
+    let end_ns = (start_ns + (args.window_s * 1e9) as i64).min(dataset.end_ns());
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let began = std::time::Instant::now();
+    let outcome = runtime.block_on(replay(ReplayRequest {
+        dataset: dataset.clone(),
+        protocol: args.protocol,
+        start_ns,
+        end_ns,
+        config: config.clone(),
+    }))?;
+    let wall_s = began.elapsed().as_secs_f64();
+    let window_s = (end_ns - start_ns) as f64 * 1e-9;
+    let mut robots = Vec::new();
+    for (r, track) in outcome.tracks.iter().enumerate() {
+        let truth = GroundTruth::new(dataset.robots[r].truth.clone());
+        let (truth_gaps, gap_s) = truth.gaps_within(start_ns, end_ns);
+        let beyond_s = truth.last_ns().map_or(window_s, |l| ((end_ns - l).max(0)) as f64 * 1e-9);
+        let c = &outcome.counters[r];
+        robots.push(ReplayRobotReport {
+            id: format!("robot{}", r + 1),
+            uses_landmarks: args.protocol.uses_landmarks(r),
+            score: score_robot(track, gap_s + beyond_s),
+            fused: c.fused,
+            rejected: c.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect(),
+            readings: outcome.readings[r].clone(),
+            truth_gaps,
+            corrections: outcome.corrections[r].len() as u64,
+            longest_without_correction_s: crate::eval::replay::longest_gap_s(
+                &outcome.corrections[r],
+                start_ns,
+                end_ns,
+            ),
+        });
+    }
+    let slices: Vec<&[crate::eval::TrackSample]> = outcome.tracks.iter().map(Vec::as_slice).collect();
+    let report = ReplayReport {
+        dataset: args.dir.display().to_string(),
+        protocol: args.protocol.name().to_owned(),
+        window_start_unix_s: start_ns as f64 * 1e-9,
+        window_s,
+        wall_s,
+        load_s,
+        speedup: window_s / wall_s.max(1e-9),
+        sample_hz: config.sample_hz,
+        robots,
+        overall: overall_score(&slices, start_ns, end_ns),
+        quirks: dataset.quirks.clone(),
+        published_best_mean_position_error_m: crate::eval::replay::PUBLISHED_BEST_D6_M,
+    };
+    Ok(ReplayRun { report, tracks: outcome.tracks })
+}
+
+/// A human summary of a replay report.
+pub fn summarize_replay(r: &crate::eval::replay::ReplayReport) -> String {
+    let mut out = format!(
+        "replay of {} ({} protocol): {:.0} s of data in {:.2} s ({:.0}× real time; loading {:.2} s)\n",
+        r.dataset, r.protocol, r.window_s, r.wall_s, r.speedup, r.load_s
+    );
+    out.push_str("  robot    landmarks  mean err m  RMSE m  head RMSE °  DR RMSE m  DR head °  ratio  NEES   fused  gated  uncorrected s\n");
+    for x in &r.robots {
+        let s = &x.score;
+        out.push_str(&format!(
+            "  {:<8} {:>9}  {:>10.3}  {:>6.3}  {:>11.1}  {:>9.3}  {:>9.1}  {:>5.2}  {:>5.1}  {:>6}  {:>5}  {:>13.0}\n",
+            x.id,
+            if x.uses_landmarks { "yes" } else { "no" },
+            s.estimate.position_mean_m,
+            s.estimate.position_rmse_m,
+            s.estimate.heading_rmse_deg,
+            s.dead_reckoning.position_rmse_m,
+            s.dead_reckoning.heading_rmse_deg,
+            s.rmse_ratio_to_dead_reckoning,
+            s.nees_mean,
+            x.fused,
+            x.rejected.get("gated").copied().unwrap_or(0),
+            x.longest_without_correction_s,
+        ));
+    }
+    let o = &r.overall;
+    out.push_str(&format!(
+        "  all: mean position error {:.3} m over {} bins (published best {:.3} m), RMSE {:.3} m, heading RMSE {:.1}°; dead reckoning RMSE {:.3} m\n",
+        o.mean_position_error_m, o.bins, r.published_best_mean_position_error_m, o.position_rmse_m, o.heading_rmse_deg,
+        o.dead_reckoning_position_rmse_m
+    ));
+    out
+}
+
+/// `fleetloc replay mrclam`.
+pub fn replay_command(args: &ReplayMrclamArgs) -> anyhow::Result<()> {
+    let run = replay_mrclam(args)?;
+    print!("{}", summarize_replay(&run.report));
+    if let Some(path) = &args.report {
+        std::fs::write(path, serde_json::to_string_pretty(&run.report)?)
+            .with_context(|| format!("writing the report to {}", path.display()))?;
+        println!("report written to {}", path.display());
+    }
+    if let Some(dir) = &args.out {
+        let landmarks: Vec<(f64, f64)> = crate::drivers::recorded::mrclam::Dataset::load(&args.dir)?
+            .landmarks
+            .values()
+            .map(|l| (l.x_m, l.y_m))
+            .collect();
+        let plots = crate::eval::replay::replay_plots(&run.report, &run.tracks, &landmarks);
+        let md = crate::eval::replay::replay_markdown(&run.report, &plots);
+        write_report_dir(dir, &md, &serde_json::to_string_pretty(&run.report)?, &plots)?;
+        std::fs::write(dir.join("tracks.csv"), tracks_csv(&run.tracks))
+            .with_context(|| format!("writing {}", dir.join("tracks.csv").display()))?;
+    }
+    Ok(())
+}
+
+/// Writes `report.md`, `report.json` and the plots into `dir` (created if missing).
+pub fn write_report_dir(
+    dir: &std::path::Path,
+    md: &str,
+    json: &str,
+    plots: &[(String, String)],
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut files = vec![("report.md".to_owned(), md), ("report.json".to_owned(), json)];
+    files.extend(plots.iter().map(|(n, svg)| (n.clone(), svg.as_str())));
+    for (name, text) in files {
+        let path = dir.join(&name);
+        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+    }
+    println!("report, data and plots written to {}/report.md", dir.display());
+    Ok(())
+}
+
+/// Tracks as CSV: robot, time, truth, estimate (AR), dead reckoning (BR), σ of the estimate.
+pub fn tracks_csv(tracks: &[Vec<crate::eval::TrackSample>]) -> String {
+    let mut out = String::from("robot,t_s,path_m,x,y,th,ar_x,ar_y,ar_th,br_x,br_y,br_th,sx,sy,sth\n");
+    for (r, track) in tracks.iter().enumerate() {
+        for s in track {
+            let br = s.br.map_or([f64::NAN; 3], |b| [b.mean.x, b.mean.y, b.mean.z]);
+            out.push_str(&format!(
+                "robot{},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5}\n",
+                r + 1, s.t_ns as f64 * 1e-9, s.path_m, s.truth.x_m, s.truth.y_m, s.truth.heading_rad,
+                s.ar.mean.x, s.ar.mean.y, s.ar.mean.z, br[0], br[1], br[2],
+                s.ar.cov[(0, 0)].sqrt(), s.ar.cov[(1, 1)].sqrt(), s.ar.cov[(2, 2)].sqrt()
+            ));
+        }
+    }
+    out
 }
 
 /// `fleetloc calibrate`: prints (and optionally writes) the camera section for a scenario file.
@@ -407,6 +609,7 @@ pub fn describe(config: &Config) -> String {
 /// Runs one parsed command line.
 pub fn run_cli(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Replay(ReplaySource::Mrclam(args)) => replay_command(&args),
         Command::CheckConfig { config } => {
             let cfg = load_config(config.as_ref())?;
             let origin = config.map(|p| p.display().to_string()).unwrap_or(EMBEDDED_DEFAULT_NAME.into());

@@ -17,6 +17,7 @@ pub mod fusion;
 pub mod gaze;
 pub mod member;
 pub mod mission;
+pub mod replay;
 pub mod robot;
 pub mod sensor;
 pub mod supervisor;

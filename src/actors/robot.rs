@@ -6,7 +6,7 @@ use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
 
 use super::telemetry::{pose_event, publish, HubMsg, ObservationEvent, RobotStatus, TelemetryEvent};
 use super::{post_estimate, ActorResult, BoardEntry, EstimateBoard, Timebase};
-use crate::drivers::{GyroSample, OdometerSample};
+use crate::drivers::{GyroSample, OdometerSample, VelocitySample};
 use crate::model::belief::Belief;
 use crate::model::estimator::{EstimatorParams, Rejection, RobotEstimator};
 use crate::model::observation::Observation;
@@ -14,6 +14,8 @@ use crate::model::observation::Observation;
 pub enum RobotMsg {
     Odometer(Vec<OdometerSample>),
     Gyro(Vec<GyroSample>),
+    /// Velocity odometry (a base that reports `(v, ω)`, e.g. recorded data).
+    Velocity(Vec<VelocitySample>),
     /// Fuse an observation valid at `stamp_ns` (this robot's clock).
     Observe {
         stamp_ns: i64,
@@ -99,6 +101,13 @@ impl Actor for RobotActor {
                 for s in samples {
                     // Rejections are counted inside the estimator.
                     let _ = state.estimator.on_odometer(s.stamp_ns, s.left_mps, s.right_mps);
+                }
+                state.post();
+            }
+            RobotMsg::Velocity(samples) => {
+                state.backlog.handled();
+                for s in samples {
+                    let _ = state.estimator.on_velocity(s.stamp_ns, s.v_mps, s.w_rad_s);
                 }
                 state.post();
             }

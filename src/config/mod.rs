@@ -4,6 +4,7 @@
 //! Units are in the key names; degrees and milliseconds appear only here, at the edge, and are
 //! converted to radians and seconds by the accessors that build model types.
 
+pub mod replay;
 mod validate;
 
 use std::collections::BTreeMap;
@@ -559,6 +560,7 @@ impl RobotConfig {
             max_observation_age_ns: (filter.max_observation_age_s * 1e9) as i64,
             max_wheel_speed_mps: 3.0 * self.max_speed_mps.max(0.1),
             gyro_wait_ns: 150_000_000,
+            velocity_noise: Default::default(),
         }
     }
 

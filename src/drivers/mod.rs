@@ -10,6 +10,7 @@ pub mod arcos;
 pub mod clock;
 pub mod link;
 pub mod mock;
+pub mod recorded;
 pub mod sim;
 pub mod video;
 
@@ -37,6 +38,15 @@ pub struct OdometerSample {
     pub stamp_ns: i64,
     pub left_mps: f64,
     pub right_mps: f64,
+}
+
+/// Forward and angular velocity of a robot whose base reports (or was commanded) a unicycle
+/// velocity rather than wheel speeds; holds from its stamp until the next sample.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct VelocitySample {
+    pub stamp_ns: i64,
+    pub v_mps: f64,
+    pub w_rad_s: f64,
 }
 
 /// Yaw rate from the gyro (average over the interval that ends at the stamp).

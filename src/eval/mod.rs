@@ -2,6 +2,9 @@
 //! every 150 mm of travelled path, before revision "BR" and after "AR"), and the mission report.
 //! Reads what the actors publish; never steers them.
 
+pub mod plot;
+pub mod replay;
+
 use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};

@@ -13,7 +13,7 @@ use nalgebra::Matrix3;
 use super::belief::Belief;
 use super::chi2::Gates;
 use super::history::{HistoryError, StateHistory};
-use super::motion::predict;
+use super::motion::{predict, velocity_input, VelocityNoise};
 use super::observation::{Observation, UpdateReport};
 use super::proprio::{ProprioError, ProprioFilter, ProprioMeasurement, ProprioParams};
 
@@ -31,6 +31,8 @@ pub struct EstimatorParams {
     pub max_wheel_speed_mps: f64,
     /// How long an odometer sample waits for the gyro samples of its interval.
     pub gyro_wait_ns: i64,
+    /// For robots whose odometry is a velocity `(v, ω)` instead of wheel speeds.
+    pub velocity_noise: VelocityNoise,
 }
 
 /// Why a sample or an observation was not used. `reason()` is the counter key.
@@ -100,6 +102,8 @@ pub struct RobotEstimator {
     history: Option<StateHistory>,
     dead_reckoning: Option<Belief>,
     last_odometer_ns: Option<i64>,
+    /// The velocity command in force since its stamp (velocity odometry).
+    velocity: Option<(i64, f64, f64)>,
     last_gyro_ns: Option<i64>,
     pending_odometer: VecDeque<(i64, f64, f64)>,
     gyro: VecDeque<(i64, f64)>,
@@ -126,6 +130,7 @@ impl RobotEstimator {
             history: None,
             dead_reckoning: None,
             last_odometer_ns: None,
+            velocity: None,
             last_gyro_ns: None,
             pending_odometer: VecDeque::new(),
             gyro: VecDeque::new(),
@@ -173,13 +178,19 @@ impl RobotEstimator {
         let (latest_ns, latest) = h.latest();
         if stamp_ns > latest_ns && stamp_ns - latest_ns <= AHEAD_LIMIT_NS {
             let dt_s = (stamp_ns - latest_ns) as f64 * 1e-9;
-            let v = self.proprio.state();
-            let u = crate::model::motion::NoisyArcInput {
-                input: crate::model::motion::ArcInput {
-                    distance_m: 0.5 * (v.x + v.y) * dt_s,
-                    turn_rad: v.z * dt_s,
-                },
-                cov: nalgebra::Matrix2::zeros(),
+            let u = match self.velocity {
+                // A velocity base: the command in force, with its uncertainty.
+                Some((_, v, w)) => velocity_input(v, w, dt_s, &self.params.velocity_noise),
+                None => {
+                    let v = self.proprio.state();
+                    crate::model::motion::NoisyArcInput {
+                        input: crate::model::motion::ArcInput {
+                            distance_m: 0.5 * (v.x + v.y) * dt_s,
+                            turn_rad: v.z * dt_s,
+                        },
+                        cov: nalgebra::Matrix2::zeros(),
+                    }
+                }
             };
             return Ok(predict(&latest, &u, &(self.params.process_noise_per_s * dt_s)));
         }
@@ -303,6 +314,50 @@ impl RobotEstimator {
         }
     }
 
+    /// A velocity sample `(v, ω)` valid from `stamp_ns` until the next one: the step from the
+    /// previous sample to this one is driven with the previous sample's velocity. The first
+    /// sample only starts the clock.
+    pub fn on_velocity(&mut self, stamp_ns: i64, v_mps: f64, w_rad_s: f64) -> Result<(), Rejection> {
+        let r = self.accept_velocity(stamp_ns, v_mps, w_rad_s);
+        if let Err(e) = &r {
+            self.counters.reject(e);
+        }
+        r
+    }
+
+    fn accept_velocity(&mut self, stamp_ns: i64, v: f64, w: f64) -> Result<(), Rejection> {
+        if !(v.is_finite() && w.is_finite()) {
+            return Err(Rejection::NotFinite);
+        }
+        if v.abs() > self.params.max_wheel_speed_mps {
+            return Err(Rejection::OutOfRange(v));
+        }
+        if w.abs() > 20.0 {
+            return Err(Rejection::OutOfRange(w));
+        }
+        Self::check_stamp(self.velocity.map(|p| p.0), stamp_ns)?;
+        let previous = self.velocity.replace((stamp_ns, v, w));
+        self.last_odometer_ns = Some(stamp_ns);
+        let Some((t0, v0, w0)) = previous else { return Ok(()) };
+        let dt_s = (stamp_ns - t0) as f64 * 1e-9;
+        let u = velocity_input(v0, w0, dt_s, &self.params.velocity_noise);
+        let q = self.params.process_noise_per_s * dt_s;
+        if let Some(h) = &mut self.history {
+            // A history started after `t0` (initialized mid-step) takes the part after its start.
+            let (latest, _) = h.latest();
+            if stamp_ns > latest {
+                let fraction = ((stamp_ns - latest) as f64 / (stamp_ns - t0) as f64).min(1.0);
+                let (_, tail) = u.split(1.0 - fraction);
+                h.predict(stamp_ns, tail, q * fraction)?;
+                if let Some(br) = &mut self.dead_reckoning {
+                    *br = predict(br, &tail, &(q * fraction));
+                }
+            }
+        }
+        self.release_waiting();
+        Ok(())
+    }
+
     /// Applies held observations the state has now reached.
     fn release_waiting(&mut self) {
         let Some((latest, _)) = self.belief() else { return };
@@ -384,6 +439,7 @@ mod tests {
             max_observation_age_ns: 2_000_000_000,
             max_wheel_speed_mps: 2.0,
             gyro_wait_ns: 100_000_000,
+            velocity_noise: VelocityNoise::default(),
         }
     }
 
@@ -407,6 +463,29 @@ mod tests {
         assert!(b.mean.y.abs() < 1e-6);
         let br = e.dead_reckoning().unwrap();
         assert!((br.mean - b.mean).norm() < 1e-12, "no observations: AR = BR");
+    }
+
+    #[test]
+    fn velocity_odometry_holds_each_command_until_the_next() {
+        let mut e = RobotEstimator::new(EstimatorParams {
+            velocity_noise: VelocityNoise { v_sigma_per_mps: 0.1, w_sigma_rad_s: 0.05, ..Default::default() },
+            ..params()
+        });
+        e.initialize(0, Belief::new(Pose2::identity(), Matrix3::identity() * 1e-4));
+        // 1 s at 0.5 m/s straight, then a command to turn in place at π/2 rad/s for 1 s.
+        e.on_velocity(0, 0.5, 0.0).unwrap();
+        e.on_velocity(1_000_000_000, 0.0, std::f64::consts::FRAC_PI_2).unwrap();
+        let (_, b) = e.belief().unwrap();
+        assert!((b.mean - Vector3::new(0.5, 0.0, 0.0)).norm() < 1e-12, "{:?}", b.mean);
+        e.on_velocity(2_000_000_000, 0.0, 0.0).unwrap();
+        let (stamp, b) = e.belief().unwrap();
+        assert_eq!(stamp, 2_000_000_000);
+        assert!((b.mean - Vector3::new(0.5, 0.0, std::f64::consts::FRAC_PI_2)).norm() < 1e-12);
+        // Driving grew the along-track variance by (0.1·0.5)²·1 s (plus the small process noise).
+        assert!((b.cov[(0, 0)] - (1e-4 + 0.0025 + 2e-6)).abs() < 1e-9, "{}", b.cov[(0, 0)]);
+        assert_eq!(e.on_velocity(2_000_000_000, 0.0, 0.0), Err(Rejection::Duplicate(2_000_000_000)));
+        assert_eq!(e.on_velocity(3_000_000_000, f64::NAN, 0.0), Err(Rejection::NotFinite));
+        assert_eq!(e.counters().rejected_total(), 2);
     }
 
     #[test]

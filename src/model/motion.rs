@@ -111,6 +111,32 @@ pub fn predict(belief: &Belief, u: &NoisyArcInput, q_add: &Matrix3<f64>) -> Beli
     }
 }
 
+/// Uncertainty of a unicycle velocity input `(v, ω)` (a base that reports, or was commanded, its
+/// forward and turn rate rather than wheel speeds). Each σ is that of the error the input
+/// accumulates over one second of driving (a velocity error that is white on the scale of a step),
+/// so the variance of a step grows with its duration; it grows with speed as well.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct VelocityNoise {
+    /// σ of the forward velocity at rest (m/s) and per m/s of forward speed.
+    pub v_sigma_mps: f64,
+    pub v_sigma_per_mps: f64,
+    /// σ of the turn rate at rest (rad/s), per rad/s of turn rate and per m/s of forward speed.
+    pub w_sigma_rad_s: f64,
+    pub w_sigma_per_rad_s: f64,
+    pub w_sigma_per_mps: f64,
+}
+
+/// The arc input of eq. (5) for a velocity `(v, ω)` held over `dt_s`: `ΔD = v·dt`, `Δθ = ω·dt`.
+pub fn velocity_input(v_mps: f64, w_rad_s: f64, dt_s: f64, noise: &VelocityNoise) -> NoisyArcInput {
+    let sv = noise.v_sigma_mps + noise.v_sigma_per_mps * v_mps.abs();
+    let sw =
+        noise.w_sigma_rad_s + noise.w_sigma_per_rad_s * w_rad_s.abs() + noise.w_sigma_per_mps * v_mps.abs();
+    NoisyArcInput {
+        input: ArcInput { distance_m: v_mps * dt_s, turn_rad: w_rad_s * dt_s },
+        cov: Matrix2::new(sv * sv * dt_s, 0.0, 0.0, sw * sw * dt_s),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -134,6 +160,27 @@ mod tests {
         );
         let ours = arc_step(&Vector3::new(x, y, t), &ArcInput { distance_m: d, turn_rad: dt });
         assert_abs_diff_eq!(ours, paper, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn velocity_input_by_hand() {
+        let noise = VelocityNoise {
+            v_sigma_mps: 0.01,
+            v_sigma_per_mps: 0.1,
+            w_sigma_rad_s: 0.02,
+            w_sigma_per_rad_s: 0.2,
+            w_sigma_per_mps: 0.05,
+        };
+        let u = velocity_input(0.2, -0.5, 0.25, &noise);
+        assert_abs_diff_eq!(u.input.distance_m, 0.05, epsilon = 1e-15);
+        assert_abs_diff_eq!(u.input.turn_rad, -0.125, epsilon = 1e-15);
+        // σv = 0.01 + 0.1·0.2 = 0.03; σω = 0.02 + 0.2·0.5 + 0.05·0.2 = 0.13; variances × dt.
+        assert_abs_diff_eq!(u.cov[(0, 0)], 0.03 * 0.03 * 0.25, epsilon = 1e-15);
+        assert_abs_diff_eq!(u.cov[(1, 1)], 0.13 * 0.13 * 0.25, epsilon = 1e-15);
+        assert_eq!(u.cov[(0, 1)], 0.0);
+        // Two half steps carry the variance of one whole step.
+        let half = velocity_input(0.2, -0.5, 0.125, &noise);
+        assert_abs_diff_eq!(half.cov * 2.0, u.cov, epsilon = 1e-15);
     }
 
     #[test]

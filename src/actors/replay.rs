@@ -1,0 +1,336 @@
+//! Recorded data through the actors: one [`RobotActor`] per recorded robot, fed the recorded
+//! odometry and camera readings in stamp order, on a clock that runs as fast as the machine allows
+//! (data time, set by the replay). Readings of landmarks become range–bearing observations of the
+//! reader; readings of another robot become an observation of one of the two, the other being
+//! the reference whose belief at the reading's stamp is asked of its actor — exactly the messages
+//! the live mission sends. Ground truth is read only to start each robot (as the published
+//! protocol does) and to score; no estimator sees it afterwards.
+
+use std::sync::{Arc, Mutex};
+
+use nalgebra::Point2;
+use ractor::{Actor, ActorRef};
+use serde::{Deserialize, Serialize};
+
+use super::robot::{RobotActor, RobotArgs, RobotMsg};
+use super::telemetry::TelemetryHub;
+use super::{Backlog, Timebase};
+use crate::config::replay::{ReplayConfig, RobotReadingUse};
+use crate::drivers::clock::ManualClock;
+use crate::drivers::recorded::mrclam::{BarcodeReading, Dataset, Subject};
+use crate::drivers::VelocitySample;
+use crate::eval::replay::{GroundTruth, ReadingCounts};
+use crate::eval::TrackSample;
+use crate::model::belief::Belief;
+use crate::model::chi2::Gates;
+use crate::model::estimator::{Counters, EstimatorParams};
+use crate::model::observation::{Observation, ObservedBy, RangeBearingToPoint};
+use crate::model::proprio::ProprioParams;
+
+/// Who uses which readings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Protocol {
+    /// CoLo's published protocol: every robot reads; robots 4 and 5 never use landmarks.
+    Colo,
+    /// The paper's scheme: robot 1 leads and alone uses landmarks; the others are corrected only
+    /// by robot 1's readings of them.
+    Leader,
+}
+
+impl Protocol {
+    /// Whether robot `r` (0-based) uses its readings of landmarks.
+    pub fn uses_landmarks(self, r: usize) -> bool {
+        match self {
+            Protocol::Colo => r < 3,
+            Protocol::Leader => r == 0,
+        }
+    }
+
+    /// Whether robot `r`'s readings of other robots are used.
+    pub fn reads_robots(self, r: usize) -> bool {
+        match self {
+            Protocol::Colo => true,
+            Protocol::Leader => r == 0,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Protocol::Colo => "colo",
+            Protocol::Leader => "leader",
+        }
+    }
+}
+
+pub struct ReplayRequest {
+    pub dataset: Arc<Dataset>,
+    pub protocol: Protocol,
+    pub start_ns: i64,
+    pub end_ns: i64,
+    pub config: ReplayConfig,
+}
+
+/// What a replay produced: per robot, the scored track, the estimator's counters and the fate
+/// of its readings.
+#[derive(Debug, Clone)]
+pub struct ReplayOutcome {
+    pub tracks: Vec<Vec<TrackSample>>,
+    pub counters: Vec<Counters>,
+    pub readings: Vec<ReadingCounts>,
+    /// Stamps of the corrections sent to each robot (observations of landmarks or by robots).
+    pub corrections: Vec<Vec<i64>>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error("the window [{start_ns}, {end_ns}] ns holds no data")]
+    EmptyWindow { start_ns: i64, end_ns: i64 },
+    #[error("robot {0} has no ground truth at the window start, so it cannot be started there")]
+    NoStartPose(usize),
+    #[error("actor: {0}")]
+    Actor(String),
+}
+
+fn actor_err(e: impl std::fmt::Display) -> ReplayError {
+    ReplayError::Actor(e.to_string())
+}
+
+enum Event {
+    Odometry(usize, VelocitySample),
+    Reading(usize, BarcodeReading),
+    Sample,
+}
+
+/// Parameters of a recorded robot's estimator: velocity odometry (no wheel speeds, no gyro).
+fn estimator_params(c: &ReplayConfig) -> EstimatorParams {
+    EstimatorParams {
+        // Unused by velocity odometry; a valid filter all the same.
+        proprio: ProprioParams {
+            wheel_base_m: 0.25,
+            beta: 1.0,
+            wheel_speed_walk: 0.5,
+            yaw_rate_walk: 0.5,
+            wheel_speed_sigma_mps: 0.01,
+            gyro_sigma_rad_s: 0.01,
+        },
+        process_noise_per_s: c.process_noise_per_s(),
+        history_depth: 400,
+        gates: Gates::new(c.gate_probability).unwrap_or_else(|_| Gates::open()),
+        max_observation_age_ns: 2_000_000_000,
+        max_wheel_speed_mps: 2.0,
+        gyro_wait_ns: 0,
+        velocity_noise: c.velocity,
+    }
+}
+
+/// The stamp-ordered events of the window: the command in force at the start (re-stamped to the
+/// start), then every odometry row and reading, and a scoring sample every `1/sample_hz`. At one
+/// stamp odometry comes first, then readings, then the sample.
+fn events(d: &Dataset, start_ns: i64, end_ns: i64, sample_hz: f64) -> Vec<(i64, u8, Event)> {
+    let mut ev = Vec::new();
+    for (r, log) in d.robots.iter().enumerate() {
+        let first = log.odometry.partition_point(|o| o.stamp_ns <= start_ns);
+        if first > 0 {
+            let o = log.odometry[first - 1];
+            ev.push((start_ns, 0, Event::Odometry(r, VelocitySample { stamp_ns: start_ns, ..o })));
+        }
+        for o in log.odometry[first..].iter().take_while(|o| o.stamp_ns <= end_ns) {
+            ev.push((o.stamp_ns, 0, Event::Odometry(r, *o)));
+        }
+        for m in log.measurements.iter().filter(|m| m.stamp_ns >= start_ns && m.stamp_ns <= end_ns) {
+            ev.push((m.stamp_ns, 1, Event::Reading(r, *m)));
+        }
+    }
+    let period_ns = (1e9 / sample_hz).round().max(1.0) as i64;
+    ev.extend(
+        (0..).map(|k| start_ns + k * period_ns).take_while(|t| *t <= end_ns).map(|t| (t, 2, Event::Sample)),
+    );
+    ev.sort_by_key(|(t, order, _)| (*t, *order));
+    ev
+}
+
+/// Runs the replay to the end of the window.
+pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
+    let d = &req.dataset;
+    let n = d.robots.len();
+    let truth: Vec<GroundTruth> = d.robots.iter().map(|r| GroundTruth::new(r.truth.clone())).collect();
+    let ev = events(d, req.start_ns, req.end_ns, req.config.sample_hz);
+    if !ev.iter().any(|e| matches!(e.2, Event::Odometry(..))) {
+        return Err(ReplayError::EmptyWindow { start_ns: req.start_ns, end_ns: req.end_ns });
+    }
+    let clock = Arc::new(ManualClock::new(req.start_ns));
+    let timebase = Timebase { clock: clock.clone(), factor: 1.0 };
+    let (hub, hub_handle) = Actor::spawn(None, TelemetryHub, ()).await.map_err(actor_err)?;
+    let board = Arc::new(Mutex::new(Default::default()));
+    let backlog = Backlog::default();
+    let params = estimator_params(&req.config);
+    let mut robots: Vec<ActorRef<RobotMsg>> = Vec::with_capacity(n);
+    let mut handles = Vec::with_capacity(n);
+    for r in 0..n {
+        let (a, h) = Actor::spawn(
+            None,
+            RobotActor,
+            RobotArgs {
+                id: format!("robot{}", r + 1),
+                params: params.clone(),
+                hub: hub.clone(),
+                board: board.clone(),
+                timebase: timebase.clone(),
+                publish_every_ns: 100_000_000,
+                backlog: backlog.clone(),
+            },
+        )
+        .await
+        .map_err(actor_err)?;
+        let start = truth[r].at(req.start_ns).ok_or(ReplayError::NoStartPose(r + 1))?;
+        a.cast(RobotMsg::Initialize {
+            stamp_ns: req.start_ns,
+            belief: Belief::new(start, req.config.start_cov()),
+        })
+        .map_err(actor_err)?;
+        robots.push(a);
+        handles.push(h);
+    }
+
+    let mut pending: Vec<Vec<VelocitySample>> = vec![Vec::new(); n];
+    let flush = |pending: &mut Vec<Vec<VelocitySample>>, r: usize| -> Result<(), ReplayError> {
+        if !pending[r].is_empty() {
+            backlog.sent();
+            robots[r].cast(RobotMsg::Velocity(std::mem::take(&mut pending[r]))).map_err(actor_err)?;
+        }
+        Ok(())
+    };
+    let mut out = ReplayOutcome {
+        tracks: vec![Vec::new(); n],
+        counters: Vec::new(),
+        readings: vec![ReadingCounts::default(); n],
+        corrections: vec![Vec::new(); n],
+    };
+    let mut path_m = vec![0.0; n];
+    let mut last_truth: Vec<Option<crate::model::pose::Pose2>> = vec![None; n];
+    let c = &req.config;
+    for (t, _, e) in ev {
+        match e {
+            Event::Odometry(r, o) => pending[r].push(o),
+            Event::Reading(r, m) => {
+                let counts = &mut out.readings[r];
+                counts.total += 1;
+                let Some(subject) = d.subject_of(m.barcode) else {
+                    counts.unknown_barcode += 1;
+                    continue;
+                };
+                if !(m.range_m > 0.0
+                    && m.range_m <= c.max_range_m
+                    && m.bearing_rad.abs() <= std::f64::consts::PI)
+                {
+                    counts.implausible += 1;
+                    continue;
+                }
+                let cov = c.reading_cov(m.range_m);
+                match subject {
+                    Subject::Robot(j) if j == r => counts.own_barcode += 1,
+                    Subject::Landmark(s) if req.protocol.uses_landmarks(r) => {
+                        let Some(l) = d.landmarks.get(&s) else { continue };
+                        counts.of_landmarks += 1;
+                        flush(&mut pending, r)?;
+                        let obs = Observation::RangeBearing(RangeBearingToPoint {
+                            point: Point2::new(l.x_m, l.y_m),
+                            point_cov: nalgebra::Matrix2::new(
+                                l.sigma_x_m.powi(2),
+                                0.0,
+                                0.0,
+                                l.sigma_y_m.powi(2),
+                            ),
+                            range_m: m.range_m,
+                            bearing_rad: m.bearing_rad,
+                            cov,
+                        });
+                        robots[r]
+                            .cast(RobotMsg::Observe { stamp_ns: t, obs, kind: "landmark" })
+                            .map_err(actor_err)?;
+                        out.corrections[r].push(t);
+                    }
+                    Subject::Robot(j) if req.protocol.reads_robots(r) => {
+                        flush(&mut pending, r)?;
+                        flush(&mut pending, j)?;
+                        let bi = ractor::call!(robots[r], RobotMsg::BeliefAt, t).map_err(actor_err)?;
+                        let bj = ractor::call!(robots[j], RobotMsg::BeliefAt, t).map_err(actor_err)?;
+                        let (Ok(bi), Ok(bj)) = (bi, bj) else {
+                            counts.no_reference += 1;
+                            continue;
+                        };
+                        counts.of_robots += 1;
+                        let correct_observer = match (req.protocol, c.robot_readings) {
+                            (Protocol::Leader, _) | (_, RobotReadingUse::Observed) => false,
+                            (Protocol::Colo, RobotReadingUse::LessCertain) => {
+                                bi.position_cov().trace() > bj.position_cov().trace()
+                            }
+                        };
+                        let (target, obs, kind) = if correct_observer {
+                            let obs = Observation::RangeBearing(RangeBearingToPoint {
+                                point: Point2::new(bj.mean.x, bj.mean.y),
+                                point_cov: bj.position_cov(),
+                                range_m: m.range_m,
+                                bearing_rad: m.bearing_rad,
+                                cov,
+                            });
+                            (r, obs, "robot_seen")
+                        } else {
+                            let obs = Observation::ObservedBy(ObservedBy {
+                                observer: bi,
+                                range_m: m.range_m,
+                                bearing_rad: m.bearing_rad,
+                                cov,
+                            });
+                            (j, obs, "seen_by_robot")
+                        };
+                        robots[target]
+                            .cast(RobotMsg::Observe { stamp_ns: t, obs, kind })
+                            .map_err(actor_err)?;
+                        out.corrections[target].push(t);
+                    }
+                    Subject::Landmark(_) | Subject::Robot(_) => counts.unused_by_protocol += 1,
+                }
+            }
+            Event::Sample => {
+                clock.set(t);
+                for r in 0..n {
+                    flush(&mut pending, r)?;
+                }
+                for r in 0..n {
+                    let Some((stamp, ar)) = ractor::call!(robots[r], RobotMsg::Current).map_err(actor_err)?
+                    else {
+                        continue;
+                    };
+                    let Some(truth_now) = truth[r].at(stamp) else { continue };
+                    if out.tracks[r].last().is_some_and(|s| s.t_ns >= stamp) {
+                        continue;
+                    }
+                    if let Some(p) = last_truth[r] {
+                        path_m[r] += truth_now.distance_to(&p);
+                    }
+                    last_truth[r] = Some(truth_now);
+                    let br = crate::sync::lock(&board).get(&format!("robot{}", r + 1)).and_then(|e| e.br);
+                    out.tracks[r].push(TrackSample {
+                        t_ns: stamp,
+                        path_m: path_m[r],
+                        truth: truth_now,
+                        ar,
+                        br,
+                    });
+                }
+            }
+        }
+    }
+    for r in 0..n {
+        out.counters.push(ractor::call!(robots[r], RobotMsg::Counters).map_err(actor_err)?);
+    }
+    for (a, h) in robots.into_iter().zip(handles) {
+        a.stop(None);
+        let _ = h.await;
+    }
+    hub.stop(None);
+    let _ = hub_handle.await;
+    Ok(out)
+}

@@ -1,0 +1,3 @@
+//! Recorded data played back through the same actors as the simulator and real devices.
+
+pub mod mrclam;

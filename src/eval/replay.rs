@@ -1,0 +1,478 @@
+//! Scoring a replay of recorded data against its ground truth: interpolated Vicon poses, position
+//! and heading RMSE, NEES, dead reckoning on the same window, and CoLo's "mean position error"
+//! (Chen & Mehta, ICRA 2019) — the error pooled over all robots in 1 s bins, then averaged.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use super::{rms, TrackSample};
+use crate::model::angle::wrap_angle;
+use crate::model::pose::Pose2;
+
+/// Ground-truth samples further apart than this are a gap: nothing is scored inside it.
+pub const MAX_TRUTH_GAP_NS: i64 = 250_000_000;
+
+/// A robot's ground truth, interpolated between samples (heading across the wrap).
+#[derive(Debug, Clone, Default)]
+pub struct GroundTruth {
+    samples: Vec<(i64, Pose2)>,
+}
+
+impl GroundTruth {
+    /// `samples` sorted by stamp, without repeated stamps.
+    pub fn new(samples: Vec<(i64, Pose2)>) -> Self {
+        Self { samples }
+    }
+
+    /// The pose at `t_ns`, or `None` outside the recording or inside a gap.
+    pub fn at(&self, t_ns: i64) -> Option<Pose2> {
+        let i = self.samples.partition_point(|(t, _)| *t <= t_ns);
+        if i == 0 {
+            return None;
+        }
+        let (t0, a) = self.samples[i - 1];
+        if t0 == t_ns {
+            return Some(a);
+        }
+        let (t1, b) = *self.samples.get(i)?;
+        if t1 - t0 > MAX_TRUTH_GAP_NS {
+            return None;
+        }
+        let f = (t_ns - t0) as f64 / (t1 - t0) as f64;
+        Some(Pose2::new(
+            a.x_m + f * (b.x_m - a.x_m),
+            a.y_m + f * (b.y_m - a.y_m),
+            wrap_angle(a.heading_rad + f * wrap_angle(b.heading_rad - a.heading_rad)),
+        ))
+    }
+
+    /// Gaps longer than [`MAX_TRUTH_GAP_NS`] inside `[from, to]`: how many, and their total length.
+    pub fn gaps_within(&self, from_ns: i64, to_ns: i64) -> (u64, f64) {
+        let mut n = 0;
+        let mut total_s = 0.0;
+        for w in self.samples.windows(2) {
+            let (a, b) = (w[0].0.max(from_ns), w[1].0.min(to_ns));
+            if w[1].0 - w[0].0 > MAX_TRUTH_GAP_NS && b > a {
+                n += 1;
+                total_s += (b - a) as f64 * 1e-9;
+            }
+        }
+        (n, total_s)
+    }
+
+    pub fn first_ns(&self) -> Option<i64> {
+        self.samples.first().map(|s| s.0)
+    }
+
+    pub fn last_ns(&self) -> Option<i64> {
+        self.samples.last().map(|s| s.0)
+    }
+}
+
+/// What became of one robot's camera readings.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct ReadingCounts {
+    /// Readings in the window.
+    pub total: u64,
+    /// Sent to an estimator as an observation (the estimators count fused and gated).
+    pub of_landmarks: u64,
+    pub of_robots: u64,
+    /// Barcodes in no list (misreads), and a robot reading its own barcode.
+    pub unknown_barcode: u64,
+    pub own_barcode: u64,
+    /// Range not in (0, max_range_m] or bearing beyond ±π.
+    pub implausible: u64,
+    /// Readings the protocol does not use (robots 4 and 5 and landmarks in `colo`, members' in `leader`).
+    pub unused_by_protocol: u64,
+    /// Reference robot's belief unavailable at the stamp.
+    pub no_reference: u64,
+}
+
+/// Errors of one estimate (the corrected one, or dead reckoning) over the scored window.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct PoseErrors {
+    pub position_rmse_m: f64,
+    /// Time-averaged position error (not an RMSE).
+    pub position_mean_m: f64,
+    pub position_max_m: f64,
+    pub heading_rmse_deg: f64,
+}
+
+impl PoseErrors {
+    fn of(position: &[f64], heading: &[f64]) -> Self {
+        PoseErrors {
+            position_rmse_m: rms(position),
+            position_mean_m: mean(position),
+            position_max_m: position.iter().copied().fold(0.0, f64::max),
+            heading_rmse_deg: rms(heading).to_degrees(),
+        }
+    }
+}
+
+fn mean(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        0.0
+    } else {
+        v.iter().sum::<f64>() / v.len() as f64
+    }
+}
+
+/// One robot's scores over the window.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct RobotScore {
+    pub estimate: PoseErrors,
+    pub dead_reckoning: PoseErrors,
+    /// Estimate position RMSE over dead-reckoning position RMSE.
+    pub rmse_ratio_to_dead_reckoning: f64,
+    /// Mean NEES of the full pose (3 dof: 3 when the covariance is honest).
+    pub nees_mean: f64,
+    /// Samples scored, and seconds of the window without ground truth.
+    pub scored_samples: usize,
+    pub unscored_s: f64,
+}
+
+/// Scores one robot's track (samples whose truth exists).
+pub fn score_robot(track: &[TrackSample], unscored_s: f64) -> RobotScore {
+    let pos: Vec<f64> = track.iter().map(|s| s.ar.pose().distance_to(&s.truth)).collect();
+    let head: Vec<f64> = track.iter().map(|s| wrap_angle(s.ar.mean.z - s.truth.heading_rad)).collect();
+    let dr: Vec<(f64, f64)> = track
+        .iter()
+        .filter_map(|s| {
+            s.br.map(|b| (b.pose().distance_to(&s.truth), wrap_angle(b.mean.z - s.truth.heading_rad)))
+        })
+        .collect();
+    let (dr_pos, dr_head): (Vec<f64>, Vec<f64>) = dr.into_iter().unzip();
+    let nees: Vec<f64> = track.iter().filter_map(|s| s.ar.nees(&s.truth)).collect();
+    let estimate = PoseErrors::of(&pos, &head);
+    let dead_reckoning = PoseErrors::of(&dr_pos, &dr_head);
+    RobotScore {
+        rmse_ratio_to_dead_reckoning: if dead_reckoning.position_rmse_m > 0.0 {
+            estimate.position_rmse_m / dead_reckoning.position_rmse_m
+        } else {
+            0.0
+        },
+        estimate,
+        dead_reckoning,
+        nees_mean: mean(&nees),
+        scored_samples: track.len(),
+        unscored_s,
+    }
+}
+
+/// CoLo's "mean position error": the position errors of all robots, pooled in 1 s bins from
+/// `start_ns`, averaged per bin, then over the full bins (bins that end by `end_ns` and hold a
+/// sample). Returns the mean and the number of bins.
+pub fn binned_mean_position_error(tracks: &[&[TrackSample]], start_ns: i64, end_ns: i64) -> (f64, usize) {
+    let mut bins: BTreeMap<i64, (f64, u64)> = BTreeMap::new();
+    let full = (end_ns - start_ns) / 1_000_000_000;
+    for s in tracks.iter().flat_map(|t| t.iter()) {
+        let k = (s.t_ns - start_ns).div_euclid(1_000_000_000);
+        if (0..full).contains(&k) {
+            let b = bins.entry(k).or_default();
+            b.0 += s.ar.pose().distance_to(&s.truth);
+            b.1 += 1;
+        }
+    }
+    let means: Vec<f64> = bins.values().map(|(sum, n)| sum / *n as f64).collect();
+    (mean(&means), means.len())
+}
+
+/// One robot in a replay report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReplayRobotReport {
+    pub id: String,
+    pub uses_landmarks: bool,
+    pub score: RobotScore,
+    /// Observations fused into this robot's estimate, and rejected by reason (the χ² gate: `gated`).
+    pub fused: u64,
+    pub rejected: BTreeMap<String, u64>,
+    /// This robot's own readings and what became of them.
+    pub readings: ReadingCounts,
+    /// Ground-truth gaps inside the window (nothing is scored there).
+    pub truth_gaps: u64,
+    /// Observations sent to this robot's estimator, and the longest stretch of the window
+    /// without one (dead reckoning only).
+    pub corrections: u64,
+    pub longest_without_correction_s: f64,
+}
+
+/// The longest interval of `[start, end]` that holds none of the sorted `stamps`.
+pub fn longest_gap_s(stamps: &[i64], start_ns: i64, end_ns: i64) -> f64 {
+    let mut prev = start_ns;
+    let mut longest = 0;
+    for &t in stamps.iter().chain(std::iter::once(&end_ns)) {
+        longest = longest.max(t - prev);
+        prev = prev.max(t);
+    }
+    longest as f64 * 1e-9
+}
+
+/// All robots together.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct OverallScore {
+    /// CoLo's metric: position error pooled over robots in 1 s bins, averaged over full bins.
+    pub mean_position_error_m: f64,
+    pub bins: usize,
+    /// RMSE over every scored sample of every robot.
+    pub position_rmse_m: f64,
+    pub heading_rmse_deg: f64,
+    pub dead_reckoning_position_rmse_m: f64,
+    pub dead_reckoning_mean_position_error_m: f64,
+}
+
+/// `fleetloc replay`'s report (`--report FILE`, and `report.json` under `--out`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReplayReport {
+    pub dataset: String,
+    pub protocol: String,
+    pub window_start_unix_s: f64,
+    pub window_s: f64,
+    /// Wall-clock time of the replay itself (loading excluded), and data seconds per wall second.
+    pub wall_s: f64,
+    pub load_s: f64,
+    pub speedup: f64,
+    pub sample_hz: f64,
+    pub robots: Vec<ReplayRobotReport>,
+    pub overall: OverallScore,
+    pub quirks: crate::drivers::recorded::mrclam::Quirks,
+    /// The best published result on Dataset 6 (CoLo GS-CI, heading from ground truth).
+    pub published_best_mean_position_error_m: f64,
+}
+
+/// CoLo GS-CI on Dataset 6 (Chen & Mehta, ICRA 2019, re-run from its public code).
+pub const PUBLISHED_BEST_D6_M: f64 = 0.147;
+
+/// Everything a replay report says that comes from the tracks: overall scores.
+pub fn overall_score(tracks: &[&[TrackSample]], start_ns: i64, end_ns: i64) -> OverallScore {
+    let (mean_position_error_m, bins) = binned_mean_position_error(tracks, start_ns, end_ns);
+    let all: Vec<&TrackSample> = tracks.iter().flat_map(|t| t.iter()).collect();
+    let pos: Vec<f64> = all.iter().map(|s| s.ar.pose().distance_to(&s.truth)).collect();
+    let head: Vec<f64> = all.iter().map(|s| wrap_angle(s.ar.mean.z - s.truth.heading_rad)).collect();
+    let dr: Vec<f64> = all.iter().filter_map(|s| s.br.map(|b| b.pose().distance_to(&s.truth))).collect();
+    OverallScore {
+        mean_position_error_m,
+        bins,
+        position_rmse_m: rms(&pos),
+        heading_rmse_deg: rms(&head).to_degrees(),
+        dead_reckoning_position_rmse_m: rms(&dr),
+        dead_reckoning_mean_position_error_m: mean(&dr),
+    }
+}
+
+/// Every `k`-th sample so that a series has at most `max` points.
+fn thin<T>(v: &[T], max: usize) -> impl Iterator<Item = &T> {
+    let k = v.len().div_ceil(max.max(1)).max(1);
+    v.iter().step_by(k)
+}
+
+/// The report's plots as (file name, SVG): trajectories, and errors over the window.
+pub fn replay_plots(
+    report: &ReplayReport,
+    tracks: &[Vec<TrackSample>],
+    landmarks: &[(f64, f64)],
+) -> Vec<(String, String)> {
+    use super::plot::{Plot, Series, Style, PALETTE};
+    let t0 = report.window_start_unix_s;
+    let secs = |s: &TrackSample| s.t_ns as f64 * 1e-9 - t0;
+    let mut map = Plot::new(
+        format!("MRCLAM, {} protocol: estimated (solid) and true (dashed) paths", report.protocol),
+        "x [m]",
+        "y [m]",
+    );
+    map.equal_aspect = true;
+    let mut pos = Plot::new("Position error of the estimate", "time in window [s]", "error [m]");
+    let mut head = Plot::new("Heading error of the estimate", "time in window [s]", "|error| [deg]");
+    let mut dr =
+        Plot::new("Position error of dead reckoning (same odometry)", "time in window [s]", "error [m]");
+    for (r, track) in tracks.iter().enumerate() {
+        let c = PALETTE[r % PALETTE.len()];
+        let id = format!("robot{}", r + 1);
+        map.series.push(Series::new(
+            format!("{id} true"),
+            c,
+            Style::Dashed,
+            thin(track, 3000).map(|s| (s.truth.x_m, s.truth.y_m)).collect(),
+        ));
+        map.series.push(Series::new(
+            format!("{id} estimate"),
+            c,
+            Style::Line,
+            thin(track, 3000).map(|s| (s.ar.mean.x, s.ar.mean.y)).collect(),
+        ));
+        pos.series.push(Series::new(
+            id.clone(),
+            c,
+            Style::Line,
+            thin(track, 2000).map(|s| (secs(s), s.ar.pose().distance_to(&s.truth))).collect(),
+        ));
+        head.series.push(Series::new(
+            id.clone(),
+            c,
+            Style::Line,
+            thin(track, 2000)
+                .map(|s| (secs(s), wrap_angle(s.ar.mean.z - s.truth.heading_rad).abs().to_degrees()))
+                .collect(),
+        ));
+        dr.series.push(Series::new(
+            id,
+            c,
+            Style::Line,
+            thin(track, 2000)
+                .filter_map(|s| s.br.map(|b| (secs(s), b.pose().distance_to(&s.truth))))
+                .collect(),
+        ));
+    }
+    map.series.push(Series::new("landmarks", "#000000", Style::Marks, landmarks.to_vec()));
+    vec![
+        ("trajectories.svg".into(), map.to_svg(900.0, 760.0)),
+        ("position_error.svg".into(), pos.to_svg(900.0, 420.0)),
+        ("heading_error.svg".into(), head.to_svg(900.0, 420.0)),
+        ("dead_reckoning_error.svg".into(), dr.to_svg(900.0, 420.0)),
+    ]
+}
+
+/// The report as Markdown, with the plots written next to it.
+pub fn replay_markdown(r: &ReplayReport, plots: &[(String, String)]) -> String {
+    let mut md = format!(
+        "# MRCLAM replay: {} protocol\n\nDataset `{}`; window of {:.0} s from Unix time {:.3} (5 s after the latest \
+         first ground-truth time); {:.2} s of replay ({:.0}× real time), {:.2} s to load. Every robot starts at \
+         its ground-truth pose at the window start (as in the published protocol) and estimates its heading; ground \
+         truth is used for nothing else but scoring, sampled at {} Hz.\n\n",
+        r.protocol, r.dataset, r.window_s, r.window_start_unix_s, r.wall_s, r.speedup, r.load_s, r.sample_hz
+    );
+    let o = &r.overall;
+    md.push_str(&format!(
+        "**Mean position error (CoLo's metric, {} one-second bins): {:.3} m** — best published on Dataset 6: \
+         {:.3} m (CoLo GS-CI, heading from ground truth). Position RMSE over all robots {:.3} m, heading RMSE \
+         {:.1}°; dead reckoning on the same window: RMSE {:.3} m, mean {:.3} m.\n\n",
+        o.bins,
+        o.mean_position_error_m,
+        r.published_best_mean_position_error_m,
+        o.position_rmse_m,
+        o.heading_rmse_deg,
+        o.dead_reckoning_position_rmse_m,
+        o.dead_reckoning_mean_position_error_m
+    ));
+    md.push_str("| robot | landmarks | mean error m | RMSE m | heading RMSE ° | DR RMSE m | DR heading RMSE ° | RMSE / DR | NEES (3 dof) | fused | gated | longest uncorrected s | unscored s |\n");
+    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    for x in &r.robots {
+        let s = &x.score;
+        md.push_str(&format!(
+            "| {} | {} | {:.3} | {:.3} | {:.1} | {:.3} | {:.1} | {:.2} | {:.1} | {} | {} | {:.0} | {:.1} |\n",
+            x.id,
+            if x.uses_landmarks { "yes" } else { "no" },
+            s.estimate.position_mean_m,
+            s.estimate.position_rmse_m,
+            s.estimate.heading_rmse_deg,
+            s.dead_reckoning.position_rmse_m,
+            s.dead_reckoning.heading_rmse_deg,
+            s.rmse_ratio_to_dead_reckoning,
+            s.nees_mean,
+            x.fused,
+            x.rejected.get("gated").copied().unwrap_or(0),
+            x.longest_without_correction_s,
+            s.unscored_s
+        ));
+    }
+    md.push_str("\n## Readings\n\n| robot | in window | of landmarks used | of robots used | unknown barcode | own barcode | implausible | unused by protocol |\n|---|---|---|---|---|---|---|---|\n");
+    for x in &r.robots {
+        let c = &x.readings;
+        md.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            x.id,
+            c.total,
+            c.of_landmarks,
+            c.of_robots,
+            c.unknown_barcode,
+            c.own_barcode,
+            c.implausible,
+            c.unused_by_protocol
+        ));
+    }
+    let q = &r.quirks;
+    md.push_str(&format!(
+        "\nData quirks repaired while reading (whole dataset): {} odometry rows sharing a stamp (last kept), {} \
+         ground-truth rows sharing a stamp, {} rows out of order, {} odometry gaps over 0.1 s (longest {:.2} s); \
+         ground-truth gaps inside the window: {}.\n\n",
+        q.odometry_duplicate_stamps,
+        q.truth_duplicate_stamps,
+        q.rows_out_of_order,
+        q.odometry_gaps,
+        q.longest_odometry_gap_s,
+        r.robots.iter().map(|x| format!("{} {}", x.id, x.truth_gaps)).collect::<Vec<_>>().join(", ")
+    ));
+    for (name, _) in plots {
+        md.push_str(&format!("![{name}]({name})\n\n"));
+    }
+    md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::belief::Belief;
+    use nalgebra::Matrix3;
+
+    fn at(t_s: f64, err_m: f64) -> TrackSample {
+        TrackSample {
+            t_ns: (t_s * 1e9) as i64,
+            path_m: 0.0,
+            truth: Pose2::new(0.0, 0.0, 0.0),
+            ar: Belief::new(Pose2::new(err_m, 0.0, 0.1), Matrix3::identity() * 0.01),
+            br: Some(Belief::new(Pose2::new(0.0, 2.0 * err_m, -0.2), Matrix3::identity())),
+        }
+    }
+
+    #[test]
+    fn truth_is_interpolated_across_the_heading_wrap_and_not_across_gaps() {
+        let pi = std::f64::consts::PI;
+        let g = GroundTruth::new(vec![
+            (0, Pose2::new(0.0, 0.0, pi - 0.1)),
+            (100_000_000, Pose2::new(1.0, 2.0, -pi + 0.1)),
+            (1_000_000_000, Pose2::new(5.0, 5.0, 0.0)),
+        ]);
+        let mid = g.at(50_000_000).unwrap();
+        assert!((mid.x_m - 0.5).abs() < 1e-12 && (mid.y_m - 1.0).abs() < 1e-12);
+        // Halfway between π − 0.1 and −π + 0.1 the short way round is ±π, not 0.
+        assert!((mid.heading_rad.abs() - pi).abs() < 1e-9, "{}", mid.heading_rad);
+        assert_eq!(g.at(0), Some(Pose2::new(0.0, 0.0, pi - 0.1)));
+        assert_eq!(g.at(500_000_000), None, "inside a 0.9 s gap");
+        assert_eq!(g.at(-1), None);
+        assert_eq!(g.at(1_000_000_001), None);
+        let (n, s) = g.gaps_within(0, 2_000_000_000);
+        assert_eq!(n, 1);
+        assert!((s - 0.9).abs() < 1e-9);
+    }
+
+    #[test]
+    fn scores_by_hand() {
+        let track: Vec<TrackSample> = (0..4).map(|k| at(k as f64, [0.1, 0.3, 0.1, 0.3][k])).collect();
+        let s = score_robot(&track, 0.0);
+        assert!((s.estimate.position_mean_m - 0.2).abs() < 1e-12);
+        assert!((s.estimate.position_rmse_m - 0.05f64.sqrt()).abs() < 1e-12);
+        assert!((s.estimate.heading_rmse_deg - 0.1f64.to_degrees()).abs() < 1e-9);
+        assert!((s.dead_reckoning.position_rmse_m - 2.0 * 0.05f64.sqrt()).abs() < 1e-12);
+        assert!((s.rmse_ratio_to_dead_reckoning - 0.5).abs() < 1e-12);
+        // NEES: (e² + 0.1²)/0.01 averaged: e² averages 0.05.
+        assert!((s.nees_mean - (0.05 + 0.01) / 0.01).abs() < 1e-9, "{}", s.nees_mean);
+    }
+
+    #[test]
+    fn longest_gap_counts_the_ends_of_the_window() {
+        assert_eq!(longest_gap_s(&[], 0, 5_000_000_000), 5.0);
+        assert_eq!(longest_gap_s(&[1_000_000_000, 2_000_000_000], 0, 5_000_000_000), 3.0);
+        assert_eq!(longest_gap_s(&[4_000_000_000], 0, 5_000_000_000), 4.0);
+    }
+
+    #[test]
+    fn binned_mean_weights_bins_not_samples() {
+        // Bin 0: one robot, errors 0.1 and 0.3 (mean 0.2); bin 1: one sample of 1.0; bin 2 is
+        // past the end (not full) and bin −1 before the start: both ignored.
+        let a = [at(0.2, 0.1), at(0.7, 0.3), at(1.5, 1.0), at(2.5, 9.0)];
+        let b = [at(-0.5, 9.0)];
+        let (m, bins) = binned_mean_position_error(&[&a, &b], 0, 2_400_000_000);
+        assert_eq!(bins, 2);
+        assert!((m - 0.6).abs() < 1e-12, "{m}");
+    }
+}

@@ -34,6 +34,8 @@ pub enum Command {
         #[arg(long, default_value = "amigo")]
         platform: String,
     },
+    /// Repeat a scenario over seeds (and the blockage case) and write a report with plots.
+    Eval(EvalArgs),
     /// Replay recorded multi-robot data through the actors and score it against its ground truth.
     #[command(subcommand)]
     Replay(ReplaySource),
@@ -43,6 +45,31 @@ pub enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Scenario file; without it the embedded `config/paper.toml`.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Number of runs, seeds `--seed`, `--seed`+1, …
+    #[arg(long, default_value = "5")]
+    pub runs: u32,
+    /// The first seed.
+    #[arg(long, default_value = "1")]
+    pub seed: u64,
+    /// Mission length in seconds (overrides the scenarios').
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// The blockage scenario (Fig. 12–13) run as many times; without it the shipped `config/blockage.toml`.
+    #[arg(long)]
+    pub blockage: Option<PathBuf>,
+    /// Skip the blockage scenario.
+    #[arg(long)]
+    pub no_blockage: bool,
+    /// Where report.md, report.json and the plots go.
+    #[arg(long)]
+    pub out: PathBuf,
 }
 
 #[derive(Debug, Subcommand)]
@@ -111,6 +138,113 @@ pub fn emulate_arcos(bind: &str, platform: &str) -> anyhow::Result<()> {
         );
         Ok(())
     })
+}
+
+/// A progress bar on standard error (a line per step when that is not a terminal).
+pub struct Progress {
+    total: f64,
+    label: String,
+    began: std::time::Instant,
+    tty: bool,
+}
+
+impl Progress {
+    pub fn new(total: f64, label: impl Into<String>) -> Self {
+        use std::io::IsTerminal;
+        Self {
+            total,
+            label: label.into(),
+            began: std::time::Instant::now(),
+            tty: std::io::stderr().is_terminal(),
+        }
+    }
+
+    /// Shows `done` of the total, with `what` is being done now.
+    pub fn show(&self, done: f64, what: &str) {
+        let f = (done / self.total).clamp(0.0, 1.0);
+        let elapsed = self.began.elapsed().as_secs_f64();
+        let eta = if f > 0.0 { format!("{:.0} s left", elapsed * (1.0 - f) / f) } else { "…".into() };
+        if self.tty {
+            let filled = (f * 30.0).round() as usize;
+            eprint!(
+                "\r{} [{}{}] {:>3.0}%  {what}  {elapsed:.0} s, {eta}   ",
+                self.label,
+                "#".repeat(filled),
+                "-".repeat(30 - filled),
+                f * 100.0
+            );
+        }
+    }
+
+    /// A step finished: a line of its own.
+    pub fn step(&self, line: &str) {
+        if self.tty {
+            eprint!("\r{:100}\r", "");
+        }
+        eprintln!("{} {line}", self.label);
+    }
+}
+
+/// `fleetloc eval`: the scenario over `--runs` seeds and the blockage case as many times; writes
+/// report.md, report.json and the plots.
+pub fn eval(args: &EvalArgs) -> anyhow::Result<crate::eval::experiment::EvalReport> {
+    use crate::eval::experiment::{eval_markdown, eval_plots, scenario_summary, EvalReport};
+    anyhow::ensure!(args.runs >= 1, "--runs must be at least 1");
+    let paper = load_config(args.config.as_ref()).context("loading the scenario")?;
+    let mut scenarios = vec![(paper, false)];
+    if !args.no_blockage {
+        let blockage = match &args.blockage {
+            Some(p) => Config::load(p)?,
+            None => Config::shipped()?
+                .remove("blockage")
+                .ok_or_else(|| anyhow::anyhow!("no shipped blockage scenario"))?,
+        };
+        scenarios.push((blockage, true));
+    }
+    if let Some(d) = args.duration_s {
+        anyhow::ensure!(d.is_finite() && d > 0.0, "--duration-s must be a positive number of seconds");
+        for (c, _) in &mut scenarios {
+            c.scenario.duration_s = d;
+        }
+    }
+    let total: f64 = scenarios.iter().map(|(c, _)| c.scenario.duration_s * f64::from(args.runs)).sum();
+    let progress = Progress::new(total, "eval");
+    let began = std::time::Instant::now();
+    let mut done = 0.0;
+    let mut results: Vec<Vec<Report>> = Vec::new();
+    for (cfg, _) in &scenarios {
+        let mut reports = Vec::new();
+        for k in 0..args.runs {
+            let mut c = cfg.clone();
+            c.scenario.seed = args.seed + u64::from(k);
+            let what = format!("{} seed {}", c.scenario.name, c.scenario.seed);
+            let duration = c.scenario.duration_s;
+            let runtime =
+                tokio::runtime::Builder::new_current_thread().enable_all().start_paused(true).build()?;
+            let request = MissionRequest { config: c, time_factor: 1.0, faults: Vec::new() };
+            let report = runtime
+                .block_on(run_mission_with_progress(request, |t| progress.show(done + t, &what)))
+                .with_context(|| format!("mission {what}"))?;
+            done += duration;
+            let worst = report.robots.iter().map(|r| r.ar.rmse_m).fold(0.0, f64::max);
+            progress.step(&format!("{what}: done, worst AR RMSE {:.1} mm", worst * 1e3));
+            reports.push(report);
+        }
+        results.push(reports);
+    }
+    let blockage_runs = if scenarios.len() > 1 { results.pop().unwrap_or_default() } else { Vec::new() };
+    let runs = results.pop().unwrap_or_default();
+    let report = EvalReport {
+        paper: scenario_summary(&runs, false),
+        blockage: (!blockage_runs.is_empty()).then(|| scenario_summary(&blockage_runs, true)),
+        wall_s: began.elapsed().as_secs_f64(),
+        runs,
+        blockage_runs,
+    };
+    let plots = eval_plots(&report.runs, &report.blockage_runs);
+    let md = eval_markdown(&report, &plots);
+    write_report_dir(&args.out, &md, &serde_json::to_string_pretty(&report)?, &plots)?;
+    Ok(report)
 }
 
 /// A replay's report and the tracks it was computed from (for plots).
@@ -243,7 +377,9 @@ pub fn replay_command(args: &ReplayMrclamArgs) -> anyhow::Result<()> {
         let plots = crate::eval::replay::replay_plots(&run.report, &run.tracks, &landmarks);
         let md = crate::eval::replay::replay_markdown(&run.report, &plots);
         write_report_dir(dir, &md, &serde_json::to_string_pretty(&run.report)?, &plots)?;
-        std::fs::write(dir.join("tracks.csv"), tracks_csv(&run.tracks))
+        let named: Vec<(String, &[crate::eval::TrackSample])> =
+            run.tracks.iter().enumerate().map(|(r, t)| (format!("robot{}", r + 1), t.as_slice())).collect();
+        std::fs::write(dir.join("tracks.csv"), crate::eval::tracks_csv(&named))
             .with_context(|| format!("writing {}", dir.join("tracks.csv").display()))?;
     }
     Ok(())
@@ -265,23 +401,6 @@ pub fn write_report_dir(
     }
     println!("report, data and plots written to {}/report.md", dir.display());
     Ok(())
-}
-
-/// Tracks as CSV: robot, time, truth, estimate (AR), dead reckoning (BR), σ of the estimate.
-pub fn tracks_csv(tracks: &[Vec<crate::eval::TrackSample>]) -> String {
-    let mut out = String::from("robot,t_s,path_m,x,y,th,ar_x,ar_y,ar_th,br_x,br_y,br_th,sx,sy,sth\n");
-    for (r, track) in tracks.iter().enumerate() {
-        for s in track {
-            let br = s.br.map_or([f64::NAN; 3], |b| [b.mean.x, b.mean.y, b.mean.z]);
-            out.push_str(&format!(
-                "robot{},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5}\n",
-                r + 1, s.t_ns as f64 * 1e-9, s.path_m, s.truth.x_m, s.truth.y_m, s.truth.heading_rad,
-                s.ar.mean.x, s.ar.mean.y, s.ar.mean.z, br[0], br[1], br[2],
-                s.ar.cov[(0, 0)].sqrt(), s.ar.cov[(1, 1)].sqrt(), s.ar.cov[(2, 2)].sqrt()
-            ));
-        }
-    }
-    out
 }
 
 /// `fleetloc calibrate`: prints (and optionally writes) the camera section for a scenario file.
@@ -517,6 +636,14 @@ pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()
 
 /// Runs one mission under a fresh supervisor and returns its report.
 pub async fn run_mission(request: MissionRequest) -> anyhow::Result<Report> {
+    run_mission_with_progress(request, |_| {}).await
+}
+
+/// [`run_mission`], telling `progress` the mission's elapsed sim time as it goes.
+pub async fn run_mission_with_progress(
+    request: MissionRequest,
+    mut progress: impl FnMut(f64),
+) -> anyhow::Result<Report> {
     let sup = Supervisor::start().await?;
     let id = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request))
         .map_err(|e| anyhow::anyhow!("supervisor: {e}"))?
@@ -527,7 +654,7 @@ pub async fn run_mission(request: MissionRequest) -> anyhow::Result<Report> {
             ractor::call!(sup, SupervisorMsg::Mission, id).map_err(|e| anyhow::anyhow!("supervisor: {e}"))?;
         match r {
             Some(r) if r.state.is_finished() => break r,
-            Some(_) => {}
+            Some(r) => progress(r.elapsed_s),
             None => anyhow::bail!("mission {id} vanished"),
         }
     };
@@ -610,6 +737,23 @@ pub fn describe(config: &Config) -> String {
 pub fn run_cli(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Replay(ReplaySource::Mrclam(args)) => replay_command(&args),
+        Command::Eval(args) => {
+            let report = eval(&args)?;
+            let failed: Vec<&str> = report
+                .paper
+                .checks
+                .iter()
+                .chain(report.blockage.iter().flat_map(|b| b.checks.iter()))
+                .filter(|c| !c.met)
+                .map(|c| c.what.as_str())
+                .collect();
+            if failed.is_empty() {
+                println!("every target met");
+            } else {
+                println!("targets not met: {}", failed.join("; "));
+            }
+            Ok(())
+        }
         Command::CheckConfig { config } => {
             let cfg = load_config(config.as_ref())?;
             let origin = config.map(|p| p.display().to_string()).unwrap_or(EMBEDDED_DEFAULT_NAME.into());

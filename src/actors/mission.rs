@@ -27,7 +27,8 @@ use crate::drivers::sim::drivers::SimHandle;
 use crate::drivers::sim::world::SimWorld;
 use crate::drivers::{CommandedPtz, DriverError, PanCommand, Source};
 use crate::eval::{
-    score, DetectionReport, HealthReport, ObservationCounts, Report, RobotReport, TrackSample,
+    sample_by_path, score, DetectionReport, HealthReport, ObservationCounts, Report, RobotReport,
+    ScoredPoint, TrackSample,
 };
 use crate::vision::detect::TargetId;
 use crate::vision::twin::ColorTarget;
@@ -766,18 +767,9 @@ impl MissionRuntime {
     /// `FLEETLOC_TRACKS_CSV` names a file.
     fn dump_tracks(&self) {
         let Ok(path) = std::env::var("FLEETLOC_TRACKS_CSV") else { return };
-        let mut out = String::from("robot,t_s,path_m,x,y,th,ar_x,ar_y,ar_th,br_x,br_y,br_th,sx,sy,sth\n");
-        for (id, track) in &self.tracks {
-            for s in track {
-                let br = s.br.map_or([f64::NAN; 3], |b| [b.mean.x, b.mean.y, b.mean.z]);
-                out.push_str(&format!(
-                    "{id},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5}\n",
-                    s.t_ns as f64 * 1e-9, s.path_m, s.truth.x_m, s.truth.y_m, s.truth.heading_rad,
-                    s.ar.mean.x, s.ar.mean.y, s.ar.mean.z, br[0], br[1], br[2],
-                    s.ar.cov[(0, 0)].sqrt(), s.ar.cov[(1, 1)].sqrt(), s.ar.cov[(2, 2)].sqrt()
-                ));
-            }
-        }
+        let named: Vec<(String, &[TrackSample])> =
+            self.tracks.iter().map(|(id, t)| (id.clone(), t.as_slice())).collect();
+        let out = crate::eval::tracks_csv(&named);
         if let Err(e) = std::fs::write(&path, out) {
             tracing::warn!(%path, %e, "could not write the tracks");
         }
@@ -840,6 +832,10 @@ impl MissionRuntime {
                 blocked_s: blocked.get(&r.id).copied().unwrap_or(0.0),
                 ar_error_trend_m_per_m: trend,
                 clock_offset_error_ms: clock_errors.get(&r.id).copied(),
+                points: sample_by_path(track, 0.15, self.init_end_ns)
+                    .into_iter()
+                    .map(ScoredPoint::of)
+                    .collect(),
             });
         }
         robots.sort_by(|a, b| a.id.cmp(&b.id));

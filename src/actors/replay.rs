@@ -167,7 +167,7 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
     let params = estimator_params(&req.config);
     let mut robots: Vec<ActorRef<RobotMsg>> = Vec::with_capacity(n);
     let mut handles = Vec::with_capacity(n);
-    for r in 0..n {
+    for (r, truth) in truth.iter().enumerate() {
         let (a, h) = Actor::spawn(
             None,
             RobotActor,
@@ -183,7 +183,7 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
         )
         .await
         .map_err(actor_err)?;
-        let start = truth[r].at(req.start_ns).ok_or(ReplayError::NoStartPose(r + 1))?;
+        let start = truth.at(req.start_ns).ok_or(ReplayError::NoStartPose(r + 1))?;
         a.cast(RobotMsg::Initialize {
             stamp_ns: req.start_ns,
             belief: Belief::new(start, req.config.start_cov()),
@@ -323,8 +323,8 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
             }
         }
     }
-    for r in 0..n {
-        out.counters.push(ractor::call!(robots[r], RobotMsg::Counters).map_err(actor_err)?);
+    for robot in &robots {
+        out.counters.push(ractor::call!(robot, RobotMsg::Counters).map_err(actor_err)?);
     }
     for (a, h) in robots.into_iter().zip(handles) {
         a.stop(None);

@@ -2,6 +2,7 @@
 //! every 150 mm of travelled path, before revision "BR" and after "AR"), and the mission report.
 //! Reads what the actors publish; never steers them.
 
+pub mod experiment;
 pub mod plot;
 pub mod replay;
 
@@ -63,6 +64,36 @@ pub struct RobotReport {
     pub ar_error_trend_m_per_m: f64,
     /// Error of the member's estimate of the leader's clock at its last report (simulation only).
     pub clock_offset_error_ms: Option<f64>,
+    /// The scored points (one every 150 mm of path), for plots.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub points: Vec<ScoredPoint>,
+}
+
+/// One scored point: where the robot was, and where AR and BR put it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ScoredPoint {
+    pub t_s: f64,
+    pub path_m: f64,
+    pub truth: [f64; 3],
+    pub ar: [f64; 3],
+    pub br: Option<[f64; 3]>,
+    pub ar_deviation_m: f64,
+    pub br_deviation_m: Option<f64>,
+}
+
+impl ScoredPoint {
+    pub fn of(s: &TrackSample) -> Self {
+        let v = |b: &Belief| [b.mean.x, b.mean.y, b.mean.z];
+        ScoredPoint {
+            t_s: s.t_ns as f64 * 1e-9,
+            path_m: s.path_m,
+            truth: [s.truth.x_m, s.truth.y_m, s.truth.heading_rad],
+            ar: v(&s.ar),
+            br: s.br.as_ref().map(v),
+            ar_deviation_m: s.ar.pose().distance_to(&s.truth),
+            br_deviation_m: s.br.as_ref().map(|b| b.pose().distance_to(&s.truth)),
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -118,6 +149,34 @@ pub fn sample_by_path(track: &[TrackSample], spacing_m: f64, start_ns: i64) -> V
             out.push(s);
             next =
                 Some(mark + spacing_m * ((s.path_m - mark) / spacing_m + 1e-9).floor().max(0.0) + spacing_m);
+        }
+    }
+    out
+}
+
+/// Tracks as CSV (for plots and debugging): robot, time, path, truth, AR, BR, σ of AR.
+pub fn tracks_csv(tracks: &[(String, &[TrackSample])]) -> String {
+    let mut out = String::from("robot,t_s,path_m,x,y,th,ar_x,ar_y,ar_th,br_x,br_y,br_th,sx,sy,sth\n");
+    for (id, track) in tracks {
+        for s in *track {
+            let br = s.br.map_or([f64::NAN; 3], |b| [b.mean.x, b.mean.y, b.mean.z]);
+            out.push_str(&format!(
+                "{id},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5}\n",
+                s.t_ns as f64 * 1e-9,
+                s.path_m,
+                s.truth.x_m,
+                s.truth.y_m,
+                s.truth.heading_rad,
+                s.ar.mean.x,
+                s.ar.mean.y,
+                s.ar.mean.z,
+                br[0],
+                br[1],
+                br[2],
+                s.ar.cov[(0, 0)].sqrt(),
+                s.ar.cov[(1, 1)].sqrt(),
+                s.ar.cov[(2, 2)].sqrt()
+            ));
         }
     }
     out

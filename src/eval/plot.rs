@@ -66,8 +66,8 @@ fn escape(s: &str) -> String {
 
 fn fmt_tick(v: f64, step: f64) -> String {
     let decimals = if step >= 1.0 { 0 } else { (-step.log10().floor()) as usize };
-    // (+ 0.0 turns a −0 into 0)
-    format!("{:.decimals$}", v + 0.0)
+    // Snapped to the step (accumulated rounding would print 0 as "-0.0"); + 0.0 turns −0 into 0.
+    format!("{:.decimals$}", (v / step).round() * step + 0.0)
 }
 
 impl Plot {
@@ -245,11 +245,18 @@ mod tests {
 
     #[test]
     fn ticks_are_one_two_or_five_times_a_power_of_ten() {
-        assert_eq!(tick_step(10.0, 5), 2.0);
-        assert_eq!(tick_step(0.9, 8), 0.1);
-        assert_eq!(tick_step(600.0, 8), 100.0);
-        assert_eq!(tick_step(3.0, 6), 0.5);
+        // span / target rounded up to 1, 2, 5 or 10 × 10ⁿ
+        for (span, target, step) in
+            [(10.0, 5, 2.0), (0.9, 8, 0.2), (0.8, 8, 0.1), (600.0, 8, 100.0), (3.0, 6, 0.5)]
+        {
+            assert!(
+                (tick_step(span, target) - step).abs() < 1e-12,
+                "{span}/{target}: {}",
+                tick_step(span, target)
+            );
+        }
         assert_eq!(tick_step(f64::NAN, 6), 1.0);
+        assert_eq!(fmt_tick(-1e-17, 0.1), "0.0");
     }
 
     #[test]

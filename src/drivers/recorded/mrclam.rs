@@ -270,3 +270,91 @@ fn parse_stamp_ns(s: &str) -> Result<i64, String> {
     }
     Ok(secs * 1_000_000_000 + ns)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const HEADER: &str = "# UTIAS\r\n# produced by\r\n# Format:\r\n# columns\r\n";
+
+    /// A tiny dataset in a fresh directory: two landmarks, five robots standing still, with the
+    /// published quirks (a duplicate odometry stamp, rows out of order, a misread barcode).
+    fn write_dataset(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("fleetloc-mrclam-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let w = |f: &str, rows: &str| std::fs::write(dir.join(f), format!("{HEADER}{rows}")).unwrap();
+        w("Barcodes.dat", "  1 \t   5 \r\n  2 \t  14 \r\n  3 \t  41 \r\n  4 \t  32 \r\n  5 \t  23 \r\n  6 \t  63 \r\n  7 \t  25 \r\n");
+        w(
+            "Landmark_Groundtruth.dat",
+            "  6 \t 1.0 \t 2.0 \t 0.001 \t 0.002 \r\n  7 \t -1.5 \t 0.5 \t 0.001 \t 0.001 \r\n",
+        );
+        for n in 1..=5 {
+            w(
+                &format!("Robot{n}_Odometry.dat"),
+                "100.000 \t 0.1 \t 0.0 \r\n100.010 \t 0.1 \t 0.0 \r\n100.010 \t 0.2 \t 0.1 \r\n100.030 \t 0.0 \t 0.0 \r\n100.020 \t 0.3 \t 0.0 \r\n",
+            );
+            w(
+                &format!("Robot{n}_Measurement.dat"),
+                "100.015 \t 63 \t 2.0 \t 0.1 \r\n100.015 \t 99 \t 3.0 \t -0.1 \r\n",
+            );
+            w(
+                &format!("Robot{n}_Groundtruth.dat"),
+                &format!("99.5 \t {n}.0 \t 0.0 \t 0.5 \r\n99.6 \t {n}.1 \t 0.0 \t 0.5 \r\n"),
+            );
+        }
+        dir
+    }
+
+    #[test]
+    fn reads_the_published_format_and_repairs_its_quirks() {
+        let dir = write_dataset("ok");
+        let d = Dataset::load(&dir).unwrap();
+        assert_eq!(d.robots.len(), 5);
+        assert_eq!(d.landmarks[&6].y_m, 2.0);
+        assert_eq!(d.subject_of(14), Some(Subject::Robot(1)));
+        assert_eq!(d.subject_of(63), Some(Subject::Landmark(6)));
+        assert_eq!(d.subject_of(99), None, "a misread barcode maps to nothing");
+        let odo = &d.robots[0].odometry;
+        // Five rows: one out of order (re-sorted), one repeating a stamp (the later row kept).
+        assert_eq!(
+            odo.iter().map(|o| o.stamp_ns).collect::<Vec<_>>(),
+            [100_000_000_000, 100_010_000_000, 100_020_000_000, 100_030_000_000]
+        );
+        assert_eq!((odo[1].v_mps, odo[1].w_rad_s), (0.2, 0.1));
+        assert_eq!(d.quirks.odometry_duplicate_stamps, 5);
+        assert_eq!(d.quirks.rows_out_of_order, 5);
+        assert_eq!(d.robots[2].measurements.len(), 2, "readings sharing a stamp are all kept");
+        assert_eq!(d.window_start_ns(), 99_500_000_000 + 5_000_000_000);
+        let _ = std::fs::remove_dir_all(dir);
+    }
+
+    #[test]
+    fn a_malformed_row_names_its_file_and_line() {
+        let dir = write_dataset("bad");
+        std::fs::write(
+            dir.join("Robot3_Measurement.dat"),
+            format!("{HEADER}100.0 \t 63 \t 2.0 \t 0.1\r\n100.1 \t 63 \t two \t 0.1\r\n"),
+        )
+        .unwrap();
+        let e = Dataset::load(&dir).unwrap_err().to_string();
+        assert!(e.ends_with("Robot3_Measurement.dat:6: \"two\" is not a finite number"), "{e}");
+        std::fs::write(dir.join("Robot3_Measurement.dat"), format!("{HEADER}100.0 \t 63\r\n")).unwrap();
+        let e = Dataset::load(&dir).unwrap_err().to_string();
+        assert!(e.contains("Robot3_Measurement.dat:5: expected 4 columns, found 2"), "{e}");
+        std::fs::remove_file(dir.join("Robot3_Measurement.dat")).unwrap();
+        let e = Dataset::load(&dir).unwrap_err().to_string();
+        assert!(e.contains("Robot3_Measurement.dat") && e.contains("No such file"), "{e}");
+        let _ = std::fs::remove_dir_all(dir);
+    }
+
+    #[test]
+    fn stamps_are_parsed_exactly() {
+        assert_eq!(parse_stamp_ns("1248272272.841"), Ok(1_248_272_272_841_000_000));
+        assert_eq!(parse_stamp_ns("5"), Ok(5_000_000_000));
+        assert_eq!(parse_stamp_ns("0.000000001"), Ok(1));
+        for bad in ["", "-1.0", "1e9", "12.3.4", "nan", "1.5x"] {
+            assert!(parse_stamp_ns(bad).is_err(), "{bad:?}");
+        }
+    }
+}

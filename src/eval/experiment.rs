@@ -1,0 +1,398 @@
+//! The paper's experiment repeated over seeds (`fleetloc eval`): per-robot figures averaged over the
+//! runs, deviation against distance (Fig. 9–11), the blockage case (Fig. 12–13), each checked
+//! against the targets the actor runtime was built to meet, and the report with its plots.
+
+use serde::{Deserialize, Serialize};
+
+use super::plot::{Plot, Series, Style, PALETTE};
+use super::Report;
+
+/// The targets of the actor runtime's issue, for the paper's 120 s runs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Targets {
+    /// Position error when initialization ends (the paper: < 10 mm).
+    pub init_error_m: f64,
+    pub leader_ar_rmse_m: f64,
+    pub member_ar_rmse_m: f64,
+    /// AR RMSE at most this fraction of BR RMSE.
+    pub ar_over_br: f64,
+    /// The hidden member of the blockage case, with the sonar relay.
+    pub hidden_member_ar_rmse_m: f64,
+}
+
+pub const TARGETS: Targets = Targets {
+    init_error_m: 0.010,
+    leader_ar_rmse_m: 0.020,
+    member_ar_rmse_m: 0.040,
+    ar_over_br: 0.2,
+    hidden_member_ar_rmse_m: 0.060,
+};
+
+/// One robot over all runs of a scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotSummary {
+    pub id: String,
+    pub role: String,
+    pub ar_rmse_mean_m: f64,
+    pub ar_rmse_worst_m: f64,
+    pub br_rmse_mean_m: f64,
+    pub ar_max_worst_m: f64,
+    pub init_error_worst_m: Option<f64>,
+    /// Mean over runs of AR RMSE / BR RMSE.
+    pub ar_over_br_mean: f64,
+    pub heading_rmse_mean_deg: f64,
+    pub nees_mean: f64,
+    pub blocked_s_mean: f64,
+    pub fused_mean: f64,
+}
+
+/// A target and what was measured against it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TargetCheck {
+    pub what: String,
+    pub measured: f64,
+    pub limit: f64,
+    pub met: bool,
+}
+
+/// One scenario over its runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScenarioSummary {
+    pub scenario: String,
+    pub seeds: Vec<u64>,
+    pub duration_s: f64,
+    pub robots: Vec<RobotSummary>,
+    pub checks: Vec<TargetCheck>,
+}
+
+/// `fleetloc eval`'s `report.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    pub paper: ScenarioSummary,
+    pub blockage: Option<ScenarioSummary>,
+    pub wall_s: f64,
+    pub runs: Vec<Report>,
+    pub blockage_runs: Vec<Report>,
+}
+
+fn mean(v: impl Iterator<Item = f64>) -> f64 {
+    let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    if n == 0 {
+        0.0
+    } else {
+        s / n as f64
+    }
+}
+
+fn worst(v: impl Iterator<Item = f64>) -> f64 {
+    v.fold(0.0, f64::max)
+}
+
+/// Per-robot figures over the runs (robots matched by id, in the first run's order).
+pub fn summarize(runs: &[Report]) -> Vec<RobotSummary> {
+    let Some(first) = runs.first() else { return Vec::new() };
+    first
+        .robots
+        .iter()
+        .map(|r0| {
+            let all: Vec<&super::RobotReport> =
+                runs.iter().filter_map(|run| run.robots.iter().find(|r| r.id == r0.id)).collect();
+            let inits: Vec<f64> = all.iter().filter_map(|r| r.init_error_m).collect();
+            RobotSummary {
+                id: r0.id.clone(),
+                role: r0.role.clone(),
+                ar_rmse_mean_m: mean(all.iter().map(|r| r.ar.rmse_m)),
+                ar_rmse_worst_m: worst(all.iter().map(|r| r.ar.rmse_m)),
+                br_rmse_mean_m: mean(all.iter().map(|r| r.br.rmse_m)),
+                ar_max_worst_m: worst(all.iter().map(|r| r.ar.max_m)),
+                init_error_worst_m: (!inits.is_empty()).then(|| worst(inits.iter().copied())),
+                ar_over_br_mean: mean(
+                    all.iter().filter(|r| r.br.rmse_m > 0.0).map(|r| r.ar.rmse_m / r.br.rmse_m),
+                ),
+                heading_rmse_mean_deg: mean(all.iter().map(|r| r.ar.heading_rmse_rad.to_degrees())),
+                nees_mean: mean(all.iter().map(|r| r.ar.nees_mean)),
+                blocked_s_mean: mean(all.iter().map(|r| r.blocked_s)),
+                fused_mean: mean(all.iter().map(|r| r.observations.fused as f64)),
+            }
+        })
+        .collect()
+}
+
+/// The paper experiment's targets against the per-robot figures.
+pub fn check_paper(robots: &[RobotSummary], t: &Targets) -> Vec<TargetCheck> {
+    let mut checks = Vec::new();
+    for r in robots {
+        let limit = if r.role == "leader" { t.leader_ar_rmse_m } else { t.member_ar_rmse_m };
+        checks.push(TargetCheck {
+            what: format!("{} AR RMSE (worst run) [m]", r.id),
+            measured: r.ar_rmse_worst_m,
+            limit,
+            met: r.ar_rmse_worst_m <= limit,
+        });
+        checks.push(TargetCheck {
+            what: format!("{} AR / BR RMSE (mean)", r.id),
+            measured: r.ar_over_br_mean,
+            limit: t.ar_over_br,
+            met: r.ar_over_br_mean <= t.ar_over_br,
+        });
+        let init = r.init_error_worst_m.unwrap_or(f64::INFINITY);
+        checks.push(TargetCheck {
+            what: format!("{} initialization error (worst run) [m]", r.id),
+            measured: init,
+            limit: t.init_error_m,
+            met: init < t.init_error_m,
+        });
+    }
+    checks
+}
+
+/// The blockage case's target: the member hidden longest stays within its bound.
+pub fn check_blockage(robots: &[RobotSummary], t: &Targets) -> Vec<TargetCheck> {
+    let Some(hidden) = robots.iter().max_by(|a, b| a.blocked_s_mean.total_cmp(&b.blocked_s_mean)) else {
+        return Vec::new();
+    };
+    vec![
+        TargetCheck {
+            what: format!("hidden member {} AR RMSE (worst run) [m]", hidden.id),
+            measured: hidden.ar_rmse_worst_m,
+            limit: t.hidden_member_ar_rmse_m,
+            met: hidden.ar_rmse_worst_m <= t.hidden_member_ar_rmse_m,
+        },
+        TargetCheck {
+            what: format!("hidden member {} AR / BR RMSE (mean)", hidden.id),
+            measured: hidden.ar_over_br_mean,
+            limit: t.ar_over_br,
+            met: hidden.ar_over_br_mean <= t.ar_over_br,
+        },
+    ]
+}
+
+pub fn scenario_summary(runs: &[Report], blockage: bool) -> ScenarioSummary {
+    let robots = summarize(runs);
+    let checks = if blockage { check_blockage(&robots, &TARGETS) } else { check_paper(&robots, &TARGETS) };
+    ScenarioSummary {
+        scenario: runs.first().map(|r| r.scenario.clone()).unwrap_or_default(),
+        seeds: runs.iter().map(|r| r.seed).collect(),
+        duration_s: runs.first().map_or(0.0, |r| r.duration_s),
+        robots,
+        checks,
+    }
+}
+
+/// The paper's Fig. 9–11: deviation at the k-th 150 mm mark after initialization, averaged over
+/// the runs that reach it: `(distance since initialization m, mean AR deviation, mean BR deviation)`.
+pub fn deviation_by_distance(runs: &[Report], robot: &str) -> Vec<(f64, f64, f64)> {
+    let tracks: Vec<&[super::ScoredPoint]> = runs
+        .iter()
+        .filter_map(|r| r.robots.iter().find(|x| x.id == robot))
+        .map(|x| x.points.as_slice())
+        .filter(|t| !t.is_empty())
+        .collect();
+    let longest = tracks.iter().map(|t| t.len()).max().unwrap_or(0);
+    (0..longest)
+        .map(|k| {
+            let at: Vec<(f64, &super::ScoredPoint)> =
+                tracks.iter().filter_map(|t| t.get(k).map(|p| (t[0].path_m, p))).collect();
+            (
+                mean(at.iter().map(|(s0, p)| p.path_m - s0)),
+                mean(at.iter().map(|(_, p)| p.ar_deviation_m)),
+                mean(at.iter().filter_map(|(_, p)| p.br_deviation_m)),
+            )
+        })
+        .collect()
+}
+
+fn points_of(r: &Report, robot: &str) -> Vec<super::ScoredPoint> {
+    r.robots.iter().find(|x| x.id == robot).map(|x| x.points.clone()).unwrap_or_default()
+}
+
+/// The plots of an evaluation: per scenario, the first run's paths (truth, AR, BR), deviation
+/// against distance averaged over runs, and AR error over time of the first run.
+pub fn eval_plots(paper: &[Report], blockage: &[Report]) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    for (name, runs) in [("paper", paper), ("blockage", blockage)] {
+        let Some(first) = runs.first() else { continue };
+        let mut map = Plot::new(
+            format!(
+                "{name}, seed {}: true path (dashed), AR (solid), BR (dashed, second colour)",
+                first.seed
+            ),
+            "x [m]",
+            "y [m]",
+        );
+        map.equal_aspect = true;
+        let mut time = Plot::new(
+            format!("{name}, seed {}: AR deviation over time", first.seed),
+            "time [s]",
+            "deviation [mm]",
+        );
+        for (k, r) in first.robots.iter().enumerate() {
+            let c = PALETTE[k % PALETTE.len()];
+            let p = points_of(first, &r.id);
+            map.series.push(Series::new(
+                format!("{} true", r.id),
+                c,
+                Style::Dashed,
+                p.iter().map(|q| (q.truth[0], q.truth[1])).collect(),
+            ));
+            map.series.push(Series::new(
+                format!("{} AR", r.id),
+                c,
+                Style::Line,
+                p.iter().map(|q| (q.ar[0], q.ar[1])).collect(),
+            ));
+            map.series.push(Series::new(
+                format!("{} BR", r.id),
+                PALETTE[(k + 4) % PALETTE.len()],
+                Style::Dashed,
+                p.iter().filter_map(|q| q.br.map(|b| (b[0], b[1]))).collect(),
+            ));
+            time.series.push(Series::new(
+                r.id.clone(),
+                c,
+                Style::Line,
+                p.iter().map(|q| (q.t_s, q.ar_deviation_m * 1e3)).collect(),
+            ));
+        }
+        out.push((format!("{name}_paths.svg"), map.to_svg(900.0, 700.0)));
+        out.push((format!("{name}_error_over_time.svg"), time.to_svg(900.0, 420.0)));
+        // Fig. 9–11: AR per robot (BR, metres off, would flatten it), and BR of all in one plot.
+        let mut br = Plot::new(
+            format!("{name}: deviation before revision (BR) vs distance, mean of {} runs", runs.len()),
+            "distance travelled [m]",
+            "deviation [mm]",
+        );
+        for (k, r) in first.robots.iter().enumerate() {
+            let d = deviation_by_distance(runs, &r.id);
+            let plot = Plot::new(
+                format!(
+                    "{name}: {} deviation after revision (AR) vs distance, mean of {} runs",
+                    r.id,
+                    runs.len()
+                ),
+                "distance travelled [m]",
+                "deviation [mm]",
+            )
+            .with(Series::new(
+                "AR",
+                PALETTE[k % PALETTE.len()],
+                Style::Line,
+                d.iter().map(|p| (p.0, p.1 * 1e3)).collect(),
+            ));
+            out.push((format!("{name}_{}_deviation.svg", r.id), plot.to_svg(900.0, 340.0)));
+            br.series.push(Series::new(
+                r.id.clone(),
+                PALETTE[k % PALETTE.len()],
+                Style::Dashed,
+                d.iter().map(|p| (p.0, p.2 * 1e3)).collect(),
+            ));
+        }
+        out.push((format!("{name}_br_deviation.svg"), br.to_svg(900.0, 380.0)));
+        // Fig. 12–13: the member hidden longest against the member hidden least.
+        let members: Vec<&super::RobotReport> = first.robots.iter().filter(|r| r.role == "member").collect();
+        let hidden = members.iter().max_by(|a, b| a.blocked_s.total_cmp(&b.blocked_s));
+        let visible = members.iter().min_by(|a, b| a.blocked_s.total_cmp(&b.blocked_s));
+        if let (Some(h), Some(v), true) = (hidden, visible, first.robots.iter().any(|r| r.blocked_s > 0.0)) {
+            let (dh, dv) = (deviation_by_distance(runs, &h.id), deviation_by_distance(runs, &v.id));
+            let plot = Plot::new(
+                format!(
+                    "{name}: AR deviation of the hidden {} and the visible {}, mean of {} runs",
+                    h.id,
+                    v.id,
+                    runs.len()
+                ),
+                "distance travelled [m]",
+                "deviation [mm]",
+            )
+            .with(Series::new(
+                format!("{} (hidden {:.0} s)", h.id, h.blocked_s),
+                PALETTE[1],
+                Style::Line,
+                dh.iter().map(|p| (p.0, p.1 * 1e3)).collect(),
+            ))
+            .with(Series::new(
+                format!("{} (visible)", v.id),
+                PALETTE[0],
+                Style::Line,
+                dv.iter().map(|p| (p.0, p.1 * 1e3)).collect(),
+            ));
+            out.push((format!("{name}_hidden_vs_visible.svg"), plot.to_svg(900.0, 380.0)));
+        }
+    }
+    out
+}
+
+fn check_table(checks: &[TargetCheck]) -> String {
+    let mut md = String::from("| target | measured | limit | met |\n|---|---|---|---|\n");
+    for c in checks {
+        md.push_str(&format!(
+            "| {} | {:.4} | {:.3} | {} |\n",
+            c.what,
+            c.measured,
+            c.limit,
+            if c.met { "yes" } else { "**no**" }
+        ));
+    }
+    md
+}
+
+fn robot_table(robots: &[RobotSummary]) -> String {
+    let mut md = String::from(
+        "| robot | role | AR RMSE mm (mean / worst) | AR max mm (worst) | BR RMSE mm | AR / BR | init mm (worst) | heading RMSE ° | NEES | hidden s | fused |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in robots {
+        md.push_str(&format!(
+            "| {} | {} | {:.1} / {:.1} | {:.1} | {:.1} | {:.3} | {} | {:.2} | {:.1} | {:.1} | {:.0} |\n",
+            r.id,
+            r.role,
+            r.ar_rmse_mean_m * 1e3,
+            r.ar_rmse_worst_m * 1e3,
+            r.ar_max_worst_m * 1e3,
+            r.br_rmse_mean_m * 1e3,
+            r.ar_over_br_mean,
+            r.init_error_worst_m.map_or("-".into(), |e| format!("{:.1}", e * 1e3)),
+            r.heading_rmse_mean_deg,
+            r.nees_mean,
+            r.blocked_s_mean,
+            r.fused_mean
+        ));
+    }
+    md
+}
+
+/// The evaluation as Markdown, the plots next to it.
+pub fn eval_markdown(e: &EvalReport, plots: &[(String, String)]) -> String {
+    let p = &e.paper;
+    let mut md = format!(
+        "# fleetloc evaluation: the paper's experiment in simulation\n\nScenario `{}`, {} runs (seeds {:?}), {:.0} s each; \
+         deviations sampled every 150 mm of travelled path after initialization, before revision (BR: \
+         proprioceptive only) and after (AR). {:.1} s of wall clock in all.\n\n## Per robot\n\n",
+        p.scenario,
+        p.seeds.len(),
+        p.seeds,
+        p.duration_s,
+        e.wall_s
+    );
+    md.push_str(&robot_table(&p.robots));
+    md.push_str("\n## Against the targets\n\n");
+    md.push_str(&check_table(&p.checks));
+    if let Some(b) = &e.blockage {
+        md.push_str(&format!(
+            "\n## Blocked line of sight (§IV.C, Fig. 12–13)\n\nScenario `{}`, {} runs (seeds {:?}), {:.0} s each: the far \
+             member drives hidden behind the near one on the straights and is ranged through the near one's sonar \
+             (law of cosines).\n\n",
+            b.scenario,
+            b.seeds.len(),
+            b.seeds,
+            b.duration_s
+        ));
+        md.push_str(&robot_table(&b.robots));
+        md.push('\n');
+        md.push_str(&check_table(&b.checks));
+    }
+    md.push_str("\n## Plots\n\n");
+    for (name, _) in plots {
+        md.push_str(&format!("![{name}]({name})\n\n"));
+    }
+    md
+}

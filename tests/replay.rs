@@ -1,0 +1,103 @@
+//! A short window of UTIAS MRCLAM Dataset 6 replayed through the robot actors, with asserted
+//! error bounds for both protocols. The dataset is read from `FLEETLOC_MRCLAM_DIR`, or from
+//! `../shared/data/mrclam/Dataset6` next to the clone (as on the project's machines); without it
+//! the test fails and says where to put it.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::PathBuf;
+
+use fleetloc::actors::replay::Protocol;
+use fleetloc::cli::{replay_mrclam, ReplayMrclamArgs};
+use fleetloc::eval::replay::ReplayReport;
+
+fn dataset6() -> PathBuf {
+    let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let candidates: Vec<PathBuf> = std::env::var_os("FLEETLOC_MRCLAM_DIR")
+        .map(PathBuf::from)
+        .into_iter()
+        .chain([
+            manifest.join("../shared/data/mrclam/Dataset6"),
+            PathBuf::from("/work/shared/data/mrclam/Dataset6"),
+        ])
+        .collect();
+    candidates.iter().find(|p| p.join("Barcodes.dat").is_file()).cloned().unwrap_or_else(|| {
+        panic!("MRCLAM Dataset 6 not found in {candidates:?}: set FLEETLOC_MRCLAM_DIR to its directory")
+    })
+}
+
+fn replay(protocol: Protocol, window_s: f64) -> ReplayReport {
+    let args =
+        ReplayMrclamArgs { dir: dataset6(), protocol, window_s, params: None, report: None, out: None };
+    replay_mrclam(&args).unwrap().report
+}
+
+#[test]
+fn colo_protocol_on_two_minutes_of_dataset_6() {
+    let r = replay(Protocol::Colo, 120.0);
+    assert!((r.window_s - 120.0).abs() < 1e-9);
+    assert!(r.overall.bins >= 110, "{} one-second bins scored", r.overall.bins);
+    // Measured 0.114 m (the published best over the full 600 s is 0.147 m, heading from truth).
+    assert!(
+        r.overall.mean_position_error_m < 0.14,
+        "mean position error {:.3} m",
+        r.overall.mean_position_error_m
+    );
+    for x in &r.robots {
+        let s = &x.score;
+        let bound = if x.uses_landmarks { 0.16 } else { 0.35 };
+        assert!(s.estimate.position_rmse_m < bound, "{}: RMSE {:.3} m", x.id, s.estimate.position_rmse_m);
+        assert!(
+            s.estimate.position_rmse_m < s.dead_reckoning.position_rmse_m,
+            "{}: {:.3} m, no better than dead reckoning's {:.3} m",
+            x.id,
+            s.estimate.position_rmse_m,
+            s.dead_reckoning.position_rmse_m
+        );
+        assert!(
+            s.estimate.heading_rmse_deg < 12.0,
+            "{}: heading RMSE {:.1}°",
+            x.id,
+            s.estimate.heading_rmse_deg
+        );
+        assert!(x.fused > 50, "{}: {} observations fused", x.id, x.fused);
+        assert!(s.nees_mean.is_finite() && s.nees_mean > 0.0);
+    }
+    // Robots 4 and 5 use no landmark readings: theirs are counted as unused.
+    for x in &r.robots[3..] {
+        assert!(
+            !x.uses_landmarks && x.readings.of_landmarks == 0 && x.readings.unused_by_protocol > 0,
+            "{x:?}"
+        );
+    }
+    let unknown: u64 = r.robots.iter().map(|x| x.readings.unknown_barcode).sum();
+    let total: u64 = r.robots.iter().map(|x| x.readings.total).sum();
+    assert!(total > 500 && unknown < total / 10, "{unknown} unknown barcodes of {total} readings");
+}
+
+#[test]
+fn leader_protocol_corrects_only_the_members_the_leader_sees() {
+    let r = replay(Protocol::Leader, 120.0);
+    let by = |id: &str| r.robots.iter().find(|x| x.id == id).unwrap();
+    let leader = by("robot1");
+    assert!(leader.uses_landmarks && leader.score.estimate.position_rmse_m < 0.10, "{leader:?}");
+    // Robot 1 sees robot 3 fourteen times in these two minutes: a third of dead reckoning's error.
+    let r3 = by("robot3");
+    assert!(r3.corrections > 10);
+    assert!(
+        r3.score.rmse_ratio_to_dead_reckoning < 0.4,
+        "robot3: {:.2} of DR",
+        r3.score.rmse_ratio_to_dead_reckoning
+    );
+    // It never sees robots 4 and 5 in this window: nothing corrects them, so their estimate is
+    // their dead reckoning exactly (nothing else, ground truth included, reaches an estimator).
+    for id in ["robot4", "robot5"] {
+        let x = by(id);
+        assert_eq!(x.corrections, 0, "{id}");
+        assert_eq!(x.score.estimate.position_rmse_m, x.score.dead_reckoning.position_rmse_m, "{id}");
+        assert!((x.longest_without_correction_s - 120.0).abs() < 1e-6);
+    }
+    // Members do not read: their readings are all unused.
+    for x in &r.robots[1..] {
+        assert_eq!(x.readings.of_landmarks + x.readings.of_robots, 0, "{}", x.id);
+    }
+}

@@ -11,18 +11,10 @@ use fleetloc::cli::{replay_mrclam, ReplayMrclamArgs};
 use fleetloc::eval::replay::ReplayReport;
 
 fn dataset6() -> PathBuf {
-    let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let candidates: Vec<PathBuf> = std::env::var_os("FLEETLOC_MRCLAM_DIR")
-        .map(PathBuf::from)
-        .into_iter()
-        .chain([
-            manifest.join("../shared/data/mrclam/Dataset6"),
-            PathBuf::from("/work/shared/data/mrclam/Dataset6"),
-        ])
-        .collect();
-    candidates.iter().find(|p| p.join("Barcodes.dat").is_file()).cloned().unwrap_or_else(|| {
-        panic!("MRCLAM Dataset 6 not found in {candidates:?}: set FLEETLOC_MRCLAM_DIR to its directory")
-    })
+    fleetloc::drivers::recorded::mrclam::locate_dataset6(std::path::Path::new(env!("CARGO_MANIFEST_DIR")))
+        .unwrap_or_else(|tried| {
+            panic!("MRCLAM Dataset 6 not found in {tried:?}: set FLEETLOC_MRCLAM_DIR to its directory")
+        })
 }
 
 fn replay(protocol: Protocol, window_s: f64) -> ReplayReport {

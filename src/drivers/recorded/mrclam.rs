@@ -191,6 +191,21 @@ impl Dataset {
     }
 }
 
+/// Where Dataset 6 is on this machine, for tests and benchmarks: `FLEETLOC_MRCLAM_DIR`, else
+/// `../shared/data/mrclam/Dataset6` beside `project_dir`, else `/work/shared/data/mrclam/Dataset6`.
+/// Returns the candidates tried when none holds the dataset.
+pub fn locate_dataset6(project_dir: &Path) -> Result<PathBuf, Vec<PathBuf>> {
+    let candidates: Vec<PathBuf> = std::env::var_os("FLEETLOC_MRCLAM_DIR")
+        .map(PathBuf::from)
+        .into_iter()
+        .chain([
+            project_dir.join("../shared/data/mrclam/Dataset6"),
+            PathBuf::from("/work/shared/data/mrclam/Dataset6"),
+        ])
+        .collect();
+    candidates.iter().find(|p| p.join("Barcodes.dat").is_file()).cloned().ok_or(candidates)
+}
+
 /// The rows sorted by stamp (stable), counting rows found out of order.
 fn sorted<T>(rows: &mut Vec<(usize, T)>, quirks: &mut Quirks, stamp: impl Fn(&T) -> i64) -> Vec<T> {
     quirks.rows_out_of_order += rows.windows(2).filter(|w| stamp(&w[1].1) < stamp(&w[0].1)).count() as u64;

@@ -334,3 +334,101 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
     let _ = hub_handle.await;
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::drivers::recorded::mrclam::{Landmark, Quirks, RobotLog};
+    use crate::model::pose::Pose2;
+    use std::collections::BTreeMap;
+
+    const S: i64 = 1_000_000_000;
+
+    /// Two robots: robot 1 stands at the origin reading a landmark and robot 2; robot 2 drives
+    /// away from it along +x at 0.18 m/s while its odometry says 0.2 m/s (the commanded speed it
+    /// does not reach), so the leader's range reading measures its along-track error.
+    fn two_robots(seconds: i64) -> Dataset {
+        let lm = Point2::new(3.0, 1.0);
+        let still = Pose2::new(0.0, 0.0, 0.0);
+        let driving = |t_ns: i64| Pose2::new(1.0 + 0.18 * (t_ns - S) as f64 * 1e-9, 0.0, 0.0);
+        let stamps: Vec<i64> = (0..=seconds * 100).map(|k| S + k * 10_000_000).collect();
+        let mut leader = RobotLog::default();
+        let mut member = RobotLog::default();
+        for &t in &stamps {
+            leader.odometry.push(VelocitySample { stamp_ns: t, v_mps: 0.0, w_rad_s: 0.0 });
+            member.odometry.push(VelocitySample { stamp_ns: t, v_mps: 0.2, w_rad_s: 0.0 });
+            leader.truth.push((t, still));
+            member.truth.push((t, driving(t)));
+            if (t - S) % (S / 2) == 0 && t > S {
+                let (range_m, bearing_rad) = still.range_bearing_to(&lm);
+                leader.measurements.push(BarcodeReading { stamp_ns: t, barcode: 63, range_m, bearing_rad });
+            }
+            if (t - S) % S == 0 && t > S {
+                let (range_m, bearing_rad) = still.range_bearing_to(&driving(t).position());
+                leader.measurements.push(BarcodeReading {
+                    stamp_ns: t + 5_000_000,
+                    barcode: 14,
+                    range_m,
+                    bearing_rad,
+                });
+                // A misread: counted, not fused.
+                leader.measurements.push(BarcodeReading {
+                    stamp_ns: t + 5_000_000,
+                    barcode: 77,
+                    range_m,
+                    bearing_rad,
+                });
+            }
+        }
+        Dataset {
+            dir: "synthetic".into(),
+            robots: vec![leader, member],
+            landmarks: BTreeMap::from([(
+                6,
+                Landmark { subject: 6, x_m: lm.x, y_m: lm.y, sigma_x_m: 0.001, sigma_y_m: 0.001 },
+            )]),
+            barcodes: BTreeMap::from([(5, 1), (14, 2), (63, 6)]),
+            quirks: Quirks::default(),
+        }
+    }
+
+    #[tokio::test]
+    async fn a_member_read_by_the_leader_is_held_while_its_dead_reckoning_drifts() {
+        let seconds = 40;
+        let out = replay(ReplayRequest {
+            dataset: Arc::new(two_robots(seconds)),
+            protocol: Protocol::Leader,
+            start_ns: S,
+            end_ns: S + seconds * S,
+            // A precise camera (2 cm, 0.2°): the filter follows the readings, not the odometry.
+            config: ReplayConfig {
+                range_sigma_m: 0.02,
+                range_sigma_per_m: 0.0,
+                bearing_sigma_deg: 0.2,
+                ..ReplayConfig::shipped().unwrap()
+            },
+        })
+        .await
+        .unwrap();
+        assert_eq!(out.readings[0].of_robots, seconds as u64 - 1);
+        assert_eq!(out.readings[0].unknown_barcode, seconds as u64 - 1);
+        assert_eq!(out.readings[0].of_landmarks, 2 * seconds as u64);
+        assert_eq!(
+            out.corrections[1].len(),
+            seconds as usize - 1,
+            "every reading of robot 2 corrects robot 2"
+        );
+        let last = out.tracks[1].last().unwrap();
+        // Dead reckoning is 0.02 m/s too fast: 0.8 m off after 40 s. The estimate lags that
+        // unmodelled bias by b·(1 − K)/K after a reading (steady-state K ≈ 0.75 here: 7 mm) and
+        // drifts up to b·1 s = 20 mm more before the next.
+        let dr = last.br.unwrap().pose().distance_to(&last.truth);
+        let ar = last.ar.pose().distance_to(&last.truth);
+        assert!((dr - 0.02 * seconds as f64).abs() < 0.02, "dead reckoning {dr:.3} m off");
+        assert!(ar < 0.05, "estimate {ar:.3} m off, dead reckoning {dr:.3} m");
+        assert!(out.counters[1].fused as i64 >= seconds - 3, "{:?}", out.counters[1]);
+        // The leader, standing still and reading an exact landmark, stays put.
+        let leader = out.tracks[0].last().unwrap();
+        assert!(leader.ar.pose().distance_to(&leader.truth) < 0.01);
+    }
+}

@@ -291,10 +291,22 @@ pub fn replay_mrclam(args: &ReplayMrclamArgs) -> anyhow::Result<ReplayRun> {
         let (truth_gaps, gap_s) = truth.gaps_within(start_ns, end_ns);
         let beyond_s = truth.last_ns().map_or(window_s, |l| ((end_ns - l).max(0)) as f64 * 1e-9);
         let c = &outcome.counters[r];
+        let score = score_robot(track, gap_s + beyond_s);
+        let perfect_fix_rmse_m = crate::eval::replay::perfect_fix_rmse(
+            &dataset.robots[r].odometry,
+            &truth,
+            &outcome.corrections[r],
+            track,
+            start_ns,
+        );
         robots.push(ReplayRobotReport {
             id: format!("robot{}", r + 1),
             uses_landmarks: args.protocol.uses_landmarks(r),
-            score: score_robot(track, gap_s + beyond_s),
+            perfect_fix_ratio_to_dead_reckoning: perfect_fix_rmse_m
+                .filter(|_| score.dead_reckoning.position_rmse_m > 0.0)
+                .map(|b| b / score.dead_reckoning.position_rmse_m),
+            perfect_fix_rmse_m,
+            score,
             fused: c.fused,
             rejected: c.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect(),
             readings: outcome.readings[r].clone(),
@@ -331,11 +343,11 @@ pub fn summarize_replay(r: &crate::eval::replay::ReplayReport) -> String {
         "replay of {} ({} protocol): {:.0} s of data in {:.2} s ({:.0}× real time; loading {:.2} s)\n",
         r.dataset, r.protocol, r.window_s, r.wall_s, r.speedup, r.load_s
     );
-    out.push_str("  robot    landmarks  mean err m  RMSE m  head RMSE °  DR RMSE m  DR head °  ratio  NEES   fused  gated  uncorrected s\n");
+    out.push_str("  robot    landmarks  mean err m  RMSE m  head RMSE °  DR RMSE m  DR head °  ratio  NEES   fused  gated  uncorrected s  perfect-fix/DR\n");
     for x in &r.robots {
         let s = &x.score;
         out.push_str(&format!(
-            "  {:<8} {:>9}  {:>10.3}  {:>6.3}  {:>11.1}  {:>9.3}  {:>9.1}  {:>5.2}  {:>5.1}  {:>6}  {:>5}  {:>13.0}\n",
+            "  {:<8} {:>9}  {:>10.3}  {:>6.3}  {:>11.1}  {:>9.3}  {:>9.1}  {:>5.2}  {:>5.1}  {:>6}  {:>5}  {:>13.0}  {:>14}\n",
             x.id,
             if x.uses_landmarks { "yes" } else { "no" },
             s.estimate.position_mean_m,
@@ -348,6 +360,7 @@ pub fn summarize_replay(r: &crate::eval::replay::ReplayReport) -> String {
             x.fused,
             x.rejected.get("gated").copied().unwrap_or(0),
             x.longest_without_correction_s,
+            x.perfect_fix_ratio_to_dead_reckoning.map_or("-".into(), |r| format!("{r:.2}")),
         ));
     }
     let o = &r.overall;

@@ -28,7 +28,7 @@ fn colo_protocol_on_two_minutes_of_dataset_6() {
     let r = replay(Protocol::Colo, 120.0);
     assert!((r.window_s - 120.0).abs() < 1e-9);
     assert!(r.overall.bins >= 110, "{} one-second bins scored", r.overall.bins);
-    // Measured 0.114 m (the published best over the full 600 s is 0.147 m, heading from truth).
+    // Measured 0.107 m (the published best over the full 600 s is 0.147 m, heading from truth).
     assert!(
         r.overall.mean_position_error_m < 0.14,
         "mean position error {:.3} m",
@@ -53,6 +53,10 @@ fn colo_protocol_on_two_minutes_of_dataset_6() {
         );
         assert!(x.fused > 50, "{}: {} observations fused", x.id, x.fused);
         assert!(s.nees_mean.is_finite() && s.nees_mean > 0.0);
+        // Nothing lost: every reading sent was fused or failed the χ² gate, and every reading of
+        // a robot found both beliefs at its stamp.
+        assert!(x.rejected.keys().all(|k| k == "gated"), "{}: {:?}", x.id, x.rejected);
+        assert_eq!(x.readings.no_reference, 0, "{}", x.id);
     }
     // Robots 4 and 5 use no landmark readings: theirs are counted as unused.
     for x in &r.robots[3..] {
@@ -85,6 +89,8 @@ fn leader_protocol_corrects_only_the_members_the_leader_sees() {
     for id in ["robot4", "robot5"] {
         let x = by(id);
         assert_eq!(x.corrections, 0, "{id}");
+        // (and the perfect-fix bound, with no fix to apply, is dead reckoning itself)
+        assert!((x.perfect_fix_ratio_to_dead_reckoning.unwrap() - 1.0).abs() < 0.01, "{x:?}");
         assert_eq!(x.score.estimate.position_rmse_m, x.score.dead_reckoning.position_rmse_m, "{id}");
         assert!((x.longest_without_correction_s - 120.0).abs() < 1e-6);
     }

@@ -125,16 +125,21 @@ fn estimator_params(c: &ReplayConfig) -> EstimatorParams {
 }
 
 /// The stamp-ordered events of the window: the command in force at the start (re-stamped to the
-/// start), then every odometry row and reading, and a scoring sample every `1/sample_hz`. At one
+/// start; standing if none yet), then every odometry row and reading, and a scoring sample every `1/sample_hz`. At one
 /// stamp odometry comes first, then readings, then the sample.
 fn events(d: &Dataset, start_ns: i64, end_ns: i64, sample_hz: f64) -> Vec<(i64, u8, Event)> {
     let mut ev = Vec::new();
     for (r, log) in d.robots.iter().enumerate() {
         let first = log.odometry.partition_point(|o| o.stamp_ns <= start_ns);
-        if first > 0 {
-            let o = log.odometry[first - 1];
-            ev.push((start_ns, 0, Event::Odometry(r, VelocitySample { stamp_ns: start_ns, ..o })));
-        }
+        // Before its first command a robot stands (MRCLAM's do, for the 7–11 s from the window
+        // start to their first odometry row).
+        let in_force =
+            first
+                .checked_sub(1)
+                .map_or(VelocitySample { stamp_ns: start_ns, v_mps: 0.0, w_rad_s: 0.0 }, |i| {
+                    VelocitySample { stamp_ns: start_ns, ..log.odometry[i] }
+                });
+        ev.push((start_ns, 0, Event::Odometry(r, in_force)));
         for o in log.odometry[first..].iter().take_while(|o| o.stamp_ns <= end_ns) {
             ev.push((o.stamp_ns, 0, Event::Odometry(r, *o)));
         }
@@ -194,12 +199,14 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
     }
 
     let mut pending: Vec<Vec<VelocitySample>> = vec![Vec::new(); n];
-    let flush = |pending: &mut Vec<Vec<VelocitySample>>, r: usize| -> Result<(), ReplayError> {
+    // Sends robot r its odometry up to `t` and has it drive there with the command in force
+    // (the commands hold between rows): its state is then at `t` for a reading or a sample.
+    let flush = |pending: &mut Vec<Vec<VelocitySample>>, r: usize, t: i64| -> Result<(), ReplayError> {
         if !pending[r].is_empty() {
             backlog.sent();
             robots[r].cast(RobotMsg::Velocity(std::mem::take(&mut pending[r]))).map_err(actor_err)?;
         }
-        Ok(())
+        robots[r].cast(RobotMsg::AdvanceTo(t)).map_err(actor_err)
     };
     let mut out = ReplayOutcome {
         tracks: vec![Vec::new(); n],
@@ -233,7 +240,7 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
                     Subject::Landmark(s) if req.protocol.uses_landmarks(r) => {
                         let Some(l) = d.landmarks.get(&s) else { continue };
                         counts.of_landmarks += 1;
-                        flush(&mut pending, r)?;
+                        flush(&mut pending, r, t)?;
                         let obs = Observation::RangeBearing(RangeBearingToPoint {
                             point: Point2::new(l.x_m, l.y_m),
                             point_cov: nalgebra::Matrix2::new(
@@ -252,13 +259,24 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
                         out.corrections[r].push(t);
                     }
                     Subject::Robot(j) if req.protocol.reads_robots(r) => {
-                        flush(&mut pending, r)?;
-                        flush(&mut pending, j)?;
+                        flush(&mut pending, r, t)?;
+                        flush(&mut pending, j, t)?;
                         let bi = ractor::call!(robots[r], RobotMsg::BeliefAt, t).map_err(actor_err)?;
                         let bj = ractor::call!(robots[j], RobotMsg::BeliefAt, t).map_err(actor_err)?;
-                        let (Ok(bi), Ok(bj)) = (bi, bj) else {
-                            counts.no_reference += 1;
-                            continue;
+                        let (bi, bj) = match (bi, bj) {
+                            (Ok(bi), Ok(bj)) => (bi, bj),
+                            (bi, bj) => {
+                                tracing::debug!(
+                                    reader = r + 1,
+                                    read = j + 1,
+                                    t,
+                                    ?bi,
+                                    ?bj,
+                                    "no belief at the reading's stamp"
+                                );
+                                counts.no_reference += 1;
+                                continue;
+                            }
                         };
                         counts.of_robots += 1;
                         let correct_observer = match (req.protocol, c.robot_readings) {
@@ -296,7 +314,7 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
             Event::Sample => {
                 clock.set(t);
                 for r in 0..n {
-                    flush(&mut pending, r)?;
+                    flush(&mut pending, r, t)?;
                 }
                 for r in 0..n {
                     let Some((stamp, ar)) = ractor::call!(robots[r], RobotMsg::Current).map_err(actor_err)?

@@ -16,6 +16,8 @@ pub enum RobotMsg {
     Gyro(Vec<GyroSample>),
     /// Velocity odometry (a base that reports `(v, ω)`, e.g. recorded data).
     Velocity(Vec<VelocitySample>),
+    /// A velocity base: drive the state to this stamp with the command in force.
+    AdvanceTo(i64),
     /// Fuse an observation valid at `stamp_ns` (this robot's clock).
     Observe {
         stamp_ns: i64,
@@ -109,6 +111,10 @@ impl Actor for RobotActor {
                 for s in samples {
                     let _ = state.estimator.on_velocity(s.stamp_ns, s.v_mps, s.w_rad_s);
                 }
+                state.post();
+            }
+            RobotMsg::AdvanceTo(stamp_ns) => {
+                let _ = state.estimator.advance_to(stamp_ns);
                 state.post();
             }
             RobotMsg::Gyro(samples) => {

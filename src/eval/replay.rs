@@ -7,7 +7,9 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 use super::{rms, TrackSample};
+use crate::drivers::VelocitySample;
 use crate::model::angle::wrap_angle;
+use crate::model::motion::{arc_step, velocity_input, VelocityNoise};
 use crate::model::pose::Pose2;
 
 /// Ground-truth samples further apart than this are a gap: nothing is scored inside it.
@@ -160,6 +162,49 @@ pub fn score_robot(track: &[TrackSample], unscored_s: f64) -> RobotScore {
     }
 }
 
+/// A bound for evaluation only: dead reckoning restarted from the true pose at every correction
+/// the robot received, scored at the track's samples — what a filter that turned each correction
+/// into a perfect pose (position and heading) would achieve with this odometry. No estimator sees it.
+pub fn perfect_fix_rmse(
+    odometry: &[VelocitySample],
+    truth: &GroundTruth,
+    corrections: &[i64],
+    track: &[TrackSample],
+    start_ns: i64,
+) -> Option<f64> {
+    // Events: 0 = a command, 1 = a correction, 2 = a sample; at one stamp in that order.
+    let first = odometry.partition_point(|o| o.stamp_ns <= start_ns);
+    // (standing before the first command, as the replay assumes)
+    let mut command = first.checked_sub(1).map(|i| odometry[i]);
+    let mut events: Vec<(i64, u8, usize)> =
+        odometry[first..].iter().enumerate().map(|(k, o)| (o.stamp_ns, 0, first + k)).collect();
+    events.extend(corrections.iter().map(|&t| (t, 1, 0)));
+    events.extend(track.iter().enumerate().map(|(k, s)| (s.t_ns, 2, k)));
+    events.sort_unstable();
+    let mut pose = truth.at(start_ns)?.to_vector();
+    let mut t = start_ns;
+    let mut errors = Vec::with_capacity(track.len());
+    for (te, kind, k) in events {
+        if te > t {
+            if let Some(c) = command {
+                let u = velocity_input(c.v_mps, c.w_rad_s, (te - t) as f64 * 1e-9, &VelocityNoise::default());
+                pose = arc_step(&pose, &u.input);
+            }
+            t = te;
+        }
+        match kind {
+            0 => command = Some(odometry[k]),
+            1 => {
+                if let Some(p) = truth.at(te) {
+                    pose = p.to_vector();
+                }
+            }
+            _ => errors.push(Pose2::from_vector(&pose).distance_to(&track[k].truth)),
+        }
+    }
+    Some(rms(&errors))
+}
+
 /// CoLo's "mean position error": the position errors of all robots, pooled in 1 s bins from
 /// `start_ns`, averaged per bin, then over the full bins (bins that end by `end_ns` and hold a
 /// sample). Returns the mean and the number of bins.
@@ -195,6 +240,10 @@ pub struct ReplayRobotReport {
     /// without one (dead reckoning only).
     pub corrections: u64,
     pub longest_without_correction_s: f64,
+    /// Evaluation bound: the RMSE of dead reckoning restarted from the true pose at every
+    /// correction (see [`perfect_fix_rmse`]), and its ratio to plain dead reckoning's.
+    pub perfect_fix_rmse_m: Option<f64>,
+    pub perfect_fix_ratio_to_dead_reckoning: Option<f64>,
 }
 
 /// The longest interval of `[start, end]` that holds none of the sorted `stamps`.
@@ -354,12 +403,12 @@ pub fn replay_markdown(r: &ReplayReport, plots: &[(String, String)]) -> String {
         o.dead_reckoning_position_rmse_m,
         o.dead_reckoning_mean_position_error_m
     ));
-    md.push_str("| robot | landmarks | mean error m | RMSE m | heading RMSE ° | DR RMSE m | DR heading RMSE ° | RMSE / DR | NEES (3 dof) | fused | gated | longest uncorrected s | unscored s |\n");
-    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    md.push_str("| robot | landmarks | mean error m | RMSE m | heading RMSE ° | DR RMSE m | DR heading RMSE ° | RMSE / DR | NEES (3 dof) | fused | gated | longest uncorrected s | perfect-fix bound / DR | unscored s |\n");
+    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for x in &r.robots {
         let s = &x.score;
         md.push_str(&format!(
-            "| {} | {} | {:.3} | {:.3} | {:.1} | {:.3} | {:.1} | {:.2} | {:.1} | {} | {} | {:.0} | {:.1} |\n",
+            "| {} | {} | {:.3} | {:.3} | {:.1} | {:.3} | {:.1} | {:.2} | {:.1} | {} | {} | {:.0} | {} | {:.1} |\n",
             x.id,
             if x.uses_landmarks { "yes" } else { "no" },
             s.estimate.position_mean_m,
@@ -372,9 +421,15 @@ pub fn replay_markdown(r: &ReplayReport, plots: &[(String, String)]) -> String {
             x.fused,
             x.rejected.get("gated").copied().unwrap_or(0),
             x.longest_without_correction_s,
+            x.perfect_fix_ratio_to_dead_reckoning.map_or("-".into(), |r| format!("{r:.2}")),
             s.unscored_s
         ));
     }
+    md.push_str(
+        "\n*Perfect-fix bound*: dead reckoning restarted from the true pose at every correction the robot \
+         received, as a share of plain dead reckoning's RMSE — what a filter that made each correction \
+         exact in position and heading would reach with this odometry (ground truth, evaluation only).\n",
+    );
     md.push_str("\n## Readings\n\n| robot | in window | of landmarks used | of robots used | unknown barcode | own barcode | implausible | unused by protocol |\n|---|---|---|---|---|---|---|---|\n");
     for x in &r.robots {
         let c = &x.readings;
@@ -456,6 +511,28 @@ mod tests {
         assert!((s.rmse_ratio_to_dead_reckoning - 0.5).abs() < 1e-12);
         // NEES: (e² + 0.1²)/0.01 averaged: e² averages 0.05.
         assert!((s.nees_mean - (0.05 + 0.01) / 0.01).abs() < 1e-9, "{}", s.nees_mean);
+    }
+
+    #[test]
+    fn perfect_fixes_restart_dead_reckoning_from_the_truth() {
+        // Truth: along +x at 1 m/s for 10 s. Odometry says 1.1 m/s: dead reckoning gains 0.1 m/s.
+        let truth = GroundTruth::new(
+            (0..=100).map(|k| (k * 100_000_000, Pose2::new(0.1 * k as f64, 0.0, 0.0))).collect(),
+        );
+        let odometry = [VelocitySample { stamp_ns: 0, v_mps: 1.1, w_rad_s: 0.0 }];
+        let track: Vec<TrackSample> = [2, 6, 10]
+            .iter()
+            .map(|&s| TrackSample {
+                t_ns: s * 1_000_000_000,
+                truth: truth.at(s * 1_000_000_000).unwrap(),
+                ..at(0.0, 0.0)
+            })
+            .collect();
+        // Without fixes: errors 0.2, 0.6, 1.0 m. With a fix at 5 s: 0.2, 0.1, 0.5 m.
+        let plain = perfect_fix_rmse(&odometry, &truth, &[], &track, 0).unwrap();
+        assert!((plain - ((0.04 + 0.36 + 1.0) / 3.0f64).sqrt()).abs() < 1e-9, "{plain}");
+        let fixed = perfect_fix_rmse(&odometry, &truth, &[5_000_000_000], &track, 0).unwrap();
+        assert!((fixed - ((0.04 + 0.01 + 0.25) / 3.0f64).sqrt()).abs() < 1e-9, "{fixed}");
     }
 
     #[test]

@@ -336,25 +336,41 @@ impl RobotEstimator {
             return Err(Rejection::OutOfRange(w));
         }
         Self::check_stamp(self.velocity.map(|p| p.0), stamp_ns)?;
-        let previous = self.velocity.replace((stamp_ns, v, w));
+        // The previous command drove the robot up to this stamp; the new one holds from here.
+        self.drive_to(stamp_ns)?;
+        self.velocity = Some((stamp_ns, v, w));
         self.last_odometer_ns = Some(stamp_ns);
-        let Some((t0, v0, w0)) = previous else { return Ok(()) };
-        let dt_s = (stamp_ns - t0) as f64 * 1e-9;
-        let u = velocity_input(v0, w0, dt_s, &self.params.velocity_noise);
-        let q = self.params.process_noise_per_s * dt_s;
-        if let Some(h) = &mut self.history {
-            // A history started after `t0` (initialized mid-step) takes the part after its start.
-            let (latest, _) = h.latest();
-            if stamp_ns > latest {
-                let fraction = ((stamp_ns - latest) as f64 / (stamp_ns - t0) as f64).min(1.0);
-                let (_, tail) = u.split(1.0 - fraction);
-                h.predict(stamp_ns, tail, q * fraction)?;
-                if let Some(br) = &mut self.dead_reckoning {
-                    *br = predict(br, &tail, &(q * fraction));
-                }
-            }
+        self.release_waiting();
+        Ok(())
+    }
+
+    /// A velocity base: time has passed to `stamp_ns` without a new sample, and the command in
+    /// force still holds — drive the state there (observations stamped up to it can then be fused
+    /// at once). Nothing happens for a stamp the state has reached, or before the first command.
+    pub fn advance_to(&mut self, stamp_ns: i64) -> Result<(), Rejection> {
+        let r = self.drive_to(stamp_ns);
+        if let Err(e) = &r {
+            self.counters.reject(e);
         }
         self.release_waiting();
+        r
+    }
+
+    /// Steps the EKF and the BR track from the newest state to `to` with the command in force.
+    fn drive_to(&mut self, to: i64) -> Result<(), Rejection> {
+        let (Some((_, v, w)), Some(h)) = (self.velocity, self.history.as_mut()) else { return Ok(()) };
+        let (latest, _) = h.latest();
+        if to <= latest {
+            return Ok(());
+        }
+        let dt_s = (to - latest) as f64 * 1e-9;
+        let u = velocity_input(v, w, dt_s, &self.params.velocity_noise);
+        let q = self.params.process_noise_per_s * dt_s;
+        h.predict(to, u, q)?;
+        if let Some(br) = &mut self.dead_reckoning {
+            *br = predict(br, &u, &q);
+        }
+        self.last_odometer_ns = Some(self.last_odometer_ns.map_or(to, |t| t.max(to)));
         Ok(())
     }
 
@@ -484,7 +500,21 @@ mod tests {
         // Driving grew the along-track variance by (0.1·0.5)²·1 s (plus the small process noise).
         assert!((b.cov[(0, 0)] - (1e-4 + 0.0025 + 2e-6)).abs() < 1e-9, "{}", b.cov[(0, 0)]);
         assert_eq!(e.on_velocity(2_000_000_000, 0.0, 0.0), Err(Rejection::Duplicate(2_000_000_000)));
-        assert_eq!(e.on_velocity(3_000_000_000, f64::NAN, 0.0), Err(Rejection::NotFinite));
+        // Time passes under a command without a new sample: the state follows the command, and
+        // the next sample's step starts where the advance left off.
+        e.on_velocity(2_500_000_000, 0.4, 0.0).unwrap();
+        e.advance_to(3_000_000_000).unwrap();
+        assert_eq!(e.belief().unwrap().0, 3_000_000_000);
+        e.on_velocity(3_500_000_000, 0.0, 0.0).unwrap();
+        let (_, b) = e.belief().unwrap();
+        assert!(
+            (b.mean - Vector3::new(0.5, 0.4, std::f64::consts::FRAC_PI_2)).norm() < 1e-12,
+            "{:?}",
+            b.mean
+        );
+        e.advance_to(3_000_000_000).unwrap();
+        assert_eq!(e.belief().unwrap().0, 3_500_000_000, "an advance into the past does nothing");
+        assert_eq!(e.on_velocity(4_000_000_000, f64::NAN, 0.0), Err(Rejection::NotFinite));
         assert_eq!(e.counters().rejected_total(), 2);
     }
 

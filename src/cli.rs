@@ -241,7 +241,22 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<crate::eval::experiment::EvalRepo
         runs,
         blockage_runs,
     };
-    let plots = eval_plots(&report.runs, &report.blockage_runs);
+    use crate::eval::experiment::{course_lines, PlottedScenario};
+    // Plots are named after the scenario (the blockage case's are "blockage_…").
+    let main_name = match report.paper.scenario.as_str() {
+        "blockage" => "main",
+        name => name,
+    };
+    let mut named =
+        vec![PlottedScenario { name: main_name, runs: &report.runs, lines: course_lines(&scenarios[0].0) }];
+    if let Some((blockage, _)) = scenarios.get(1) {
+        named.push(PlottedScenario {
+            name: "blockage",
+            runs: &report.blockage_runs,
+            lines: course_lines(blockage),
+        });
+    }
+    let plots = eval_plots(&named);
     let md = eval_markdown(&report, &plots);
     write_report_dir(&args.out, &md, &serde_json::to_string_pretty(&report)?, &plots)?;
     Ok(report)
@@ -760,11 +775,10 @@ pub fn run_cli(cli: Cli) -> anyhow::Result<()> {
                 .filter(|c| !c.met)
                 .map(|c| c.what.as_str())
                 .collect();
-            if failed.is_empty() {
-                println!("every target met");
-            } else {
-                println!("targets not met: {}", failed.join("; "));
-            }
+            // A missed target fails the command (the report is written either way), so that a
+            // script or CI job running the evaluation notices.
+            anyhow::ensure!(failed.is_empty(), "targets not met: {}", failed.join("; "));
+            println!("every target met");
             Ok(())
         }
         Command::CheckConfig { config } => {

@@ -202,15 +202,43 @@ pub fn deviation_by_distance(runs: &[Report], robot: &str) -> Vec<(f64, f64, f64
         .collect()
 }
 
+/// The lanes of a scenario's robots (the course shifted by each one's formation offset), one
+/// series with a break between lanes, for drawing under the paths.
+pub fn course_lines(config: &crate::config::Config) -> Vec<(f64, f64)> {
+    let course = config.course.course();
+    let length = course.lap_length_m();
+    let steps = (length / 0.05).ceil().max(1.0) as usize;
+    let mut out = Vec::new();
+    for r in &config.robots {
+        let (ahead, left) = (r.formation.ahead_m, r.formation.left_m);
+        out.extend((0..=steps).map(|k| {
+            let p = course.offset_pose(length * k as f64 / steps as f64, ahead, left);
+            (p.x_m, p.y_m)
+        }));
+        out.push((f64::NAN, f64::NAN));
+    }
+    out
+}
+
 fn points_of(r: &Report, robot: &str) -> Vec<super::ScoredPoint> {
     r.robots.iter().find(|x| x.id == robot).map(|x| x.points.clone()).unwrap_or_default()
 }
 
-/// The plots of an evaluation: per scenario, the first run's paths (truth, AR, BR), deviation
-/// against distance averaged over runs, and AR error over time of the first run.
-pub fn eval_plots(paper: &[Report], blockage: &[Report]) -> Vec<(String, String)> {
+/// A scenario's runs as the plots need them.
+pub struct PlottedScenario<'a> {
+    /// Prefix of the plots' file names.
+    pub name: &'a str,
+    pub runs: &'a [Report],
+    /// Course lines to draw under the paths ([`course_lines`]).
+    pub lines: Vec<(f64, f64)>,
+}
+
+/// The plots of an evaluation: per scenario (its name, runs and course lines), the first run's
+/// paths (truth, AR, BR) over the course lines, deviation against distance averaged over runs, and
+/// AR error over time of the first run.
+pub fn eval_plots(scenarios: &[PlottedScenario]) -> Vec<(String, String)> {
     let mut out = Vec::new();
-    for (name, runs) in [("paper", paper), ("blockage", blockage)] {
+    for PlottedScenario { name, runs, lines } in scenarios {
         let Some(first) = runs.first() else { continue };
         let mut map = Plot::new(
             format!(
@@ -221,6 +249,7 @@ pub fn eval_plots(paper: &[Report], blockage: &[Report]) -> Vec<(String, String)
             "y [m]",
         );
         map.equal_aspect = true;
+        map.series.push(Series::new("course lines", "#c8c8c8", Style::Line, lines.clone()));
         let mut time = Plot::new(
             format!("{name}, seed {}: AR deviation over time", first.seed),
             "time [s]",
@@ -292,7 +321,8 @@ pub fn eval_plots(paper: &[Report], blockage: &[Report]) -> Vec<(String, String)
         let members: Vec<&super::RobotReport> = first.robots.iter().filter(|r| r.role == "member").collect();
         let hidden = members.iter().max_by(|a, b| a.blocked_s.total_cmp(&b.blocked_s));
         let visible = members.iter().min_by(|a, b| a.blocked_s.total_cmp(&b.blocked_s));
-        if let (Some(h), Some(v), true) = (hidden, visible, first.robots.iter().any(|r| r.blocked_s > 0.0)) {
+        // (only where a member was hidden for a while: a second behind another is no experiment)
+        if let (Some(h), Some(v), true) = (hidden, visible, hidden.is_some_and(|h| h.blocked_s >= 5.0)) {
             let (dh, dv) = (deviation_by_distance(runs, &h.id), deviation_by_distance(runs, &v.id));
             let plot = Plot::new(
                 format!(

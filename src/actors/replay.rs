@@ -24,7 +24,7 @@ use crate::eval::TrackSample;
 use crate::model::belief::Belief;
 use crate::model::chi2::Gates;
 use crate::model::estimator::{Counters, EstimatorParams};
-use crate::model::observation::{Observation, ObservedBy, RangeBearingToPoint};
+use crate::model::observation::{robot_reading, Observation, RangeBearingToPoint, ReadingTarget};
 use crate::model::proprio::ProprioParams;
 
 /// Who uses which readings.
@@ -279,29 +279,16 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
                             }
                         };
                         counts.of_robots += 1;
-                        let correct_observer = match (req.protocol, c.robot_readings) {
-                            (Protocol::Leader, _) | (_, RobotReadingUse::Observed) => false,
+                        let which = match (req.protocol, c.robot_readings) {
+                            (Protocol::Leader, _) | (_, RobotReadingUse::Observed) => ReadingTarget::Read,
                             (Protocol::Colo, RobotReadingUse::LessCertain) => {
-                                bi.position_cov().trace() > bj.position_cov().trace()
+                                ReadingTarget::less_certain(&bi, &bj)
                             }
                         };
-                        let (target, obs, kind) = if correct_observer {
-                            let obs = Observation::RangeBearing(RangeBearingToPoint {
-                                point: Point2::new(bj.mean.x, bj.mean.y),
-                                point_cov: bj.position_cov(),
-                                range_m: m.range_m,
-                                bearing_rad: m.bearing_rad,
-                                cov,
-                            });
-                            (r, obs, "robot_seen")
-                        } else {
-                            let obs = Observation::ObservedBy(ObservedBy {
-                                observer: bi,
-                                range_m: m.range_m,
-                                bearing_rad: m.bearing_rad,
-                                cov,
-                            });
-                            (j, obs, "seen_by_robot")
+                        let obs = robot_reading(&bi, &bj, m.range_m, m.bearing_rad, cov, which);
+                        let (target, kind) = match which {
+                            ReadingTarget::Reader => (r, "robot_seen"),
+                            ReadingTarget::Read => (j, "seen_by_robot"),
                         };
                         robots[target]
                             .cast(RobotMsg::Observe { stamp_ns: t, obs, kind })

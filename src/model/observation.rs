@@ -201,6 +201,51 @@ impl ObservationModel<2> for ObservedBy {
     }
 }
 
+/// Which of two robots a reading of one by the other corrects; the other is the reference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ReadingTarget {
+    /// The robot that took the reading (range–bearing to the other's uncertain position).
+    Reader,
+    /// The robot that was read (`ObservedBy` the reader, §III.C.2).
+    Read,
+}
+
+impl ReadingTarget {
+    /// The less certain of the two (the larger position covariance) is the one corrected: the
+    /// reading then carries the most information, and is used once, not twice.
+    pub fn less_certain(reader: &Belief, read: &Belief) -> Self {
+        if reader.position_cov().trace() > read.position_cov().trace() {
+            ReadingTarget::Reader
+        } else {
+            ReadingTarget::Read
+        }
+    }
+}
+
+/// A range and bearing measured by robot `reader` to robot `read`, as an observation of `target`
+/// with the other's belief as the uncertain reference.
+pub fn robot_reading(
+    reader: &Belief,
+    read: &Belief,
+    range_m: f64,
+    bearing_rad: f64,
+    cov: Matrix2<f64>,
+    target: ReadingTarget,
+) -> Observation {
+    match target {
+        ReadingTarget::Reader => Observation::RangeBearing(RangeBearingToPoint {
+            point: Point2::new(read.mean.x, read.mean.y),
+            point_cov: read.position_cov(),
+            range_m,
+            bearing_rad,
+            cov,
+        }),
+        ReadingTarget::Read => {
+            Observation::ObservedBy(ObservedBy { observer: *reader, range_m, bearing_rad, cov })
+        }
+    }
+}
+
 /// A direct Cartesian position fix (from the relation model of §III.C.2b).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PositionFix {
@@ -322,6 +367,24 @@ pub fn update_with<const M: usize, O: ObservationModel<M>>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_robot_reading_corrects_the_less_certain_robot_and_agrees_both_ways() {
+        let reader = Belief::new(Pose2::new(0.0, 0.0, 0.5), Matrix3::identity() * 1e-4);
+        let read = Belief::new(Pose2::new(3.0, 4.0, -1.0), Matrix3::identity() * 1e-2);
+        assert_eq!(ReadingTarget::less_certain(&reader, &read), ReadingTarget::Read);
+        assert_eq!(ReadingTarget::less_certain(&read, &reader), ReadingTarget::Reader);
+        // An exact reading (range 5, bearing atan2(4, 3) − 0.5) has zero innovation either way.
+        let (r, b) = (5.0, 4f64.atan2(3.0) - 0.5);
+        let cov = Matrix2::identity() * 1e-4;
+        let gates = Gates::new(0.99).unwrap();
+        for (target, belief) in [(ReadingTarget::Read, &read), (ReadingTarget::Reader, &reader)] {
+            let (after, report) =
+                robot_reading(&reader, &read, r, b, cov, target).update(belief, &gates).unwrap();
+            assert!(report.nis < 1e-12, "{target:?}: NIS {}", report.nis);
+            assert!((after.mean - belief.mean).norm() < 1e-9);
+        }
+    }
     use crate::model::belief::is_symmetric_psd;
     use approx::assert_abs_diff_eq;
     use proptest::prelude::*;

@@ -363,6 +363,29 @@ mod tests {
         let _ = std::fs::remove_dir_all(dir);
     }
 
+    proptest::proptest! {
+        #[test]
+        fn no_line_makes_the_reader_panic(line in "[ -~\t]{0,60}") {
+            let dir = write_dataset(&format!("fuzz-{}", line.len()));
+            let path = dir.join("Robot2_Odometry.dat");
+            let mut text = std::fs::read_to_string(&path).unwrap();
+            text.push_str(&line);
+            text.push_str("\r\n");
+            std::fs::write(&path, text).unwrap();
+            // Either the line is a valid row (or a comment, or blank) or an error names it.
+            match Dataset::load(&dir) {
+                Ok(d) => proptest::prop_assert!(d.robots[1].odometry.len() >= 4),
+                Err(e) => proptest::prop_assert!(e.to_string().contains("Robot2_Odometry.dat:10"), "{}", e),
+            }
+            let _ = std::fs::remove_dir_all(dir);
+        }
+
+        #[test]
+        fn stamps_round_trip(secs in 0i64..4_000_000_000, ms in 0i64..1000) {
+            proptest::prop_assert_eq!(parse_stamp_ns(&format!("{secs}.{ms:03}")), Ok(secs * 1_000_000_000 + ms * 1_000_000));
+        }
+    }
+
     #[test]
     fn stamps_are_parsed_exactly() {
         assert_eq!(parse_stamp_ns("1248272272.841"), Ok(1_248_272_272_841_000_000));

@@ -18,12 +18,9 @@ pub type Sink<T> = Arc<dyn Fn(Vec<T>) + Send + Sync>;
 /// Why a sensor actor gave up (reported to the supervisor as the failure).
 #[derive(Debug, thiserror::Error)]
 pub enum SensorFailure {
-    #[error("{name}: driver error: {source}")]
-    Driver {
-        name: String,
-        #[source]
-        source: DriverError,
-    },
+    // (the driver's error is part of the message, not a source: printed once)
+    #[error("{name}: driver error: {error}")]
+    Driver { name: String, error: DriverError },
     #[error("{name}: no samples for {silent_s:.2} s (limit {limit_s:.2} s)")]
     Stale { name: String, silent_s: f64, limit_s: f64 },
     #[error("{name}: the driver panicked on the blocking pool")]
@@ -222,14 +219,14 @@ impl<T: Send + 'static> Actor for SensorActor<T> {
                     let result = driver.poll();
                     state.driver = Some(driver);
                     let samples = result
-                        .map_err(|source| SensorFailure::Driver { name: state.args.name.clone(), source })?;
+                        .map_err(|error| SensorFailure::Driver { name: state.args.name.clone(), error })?;
                     state.deliver(samples);
                 }
             }
             SensorMsg::PollDone(driver, result) => {
                 state.driver = Some(driver);
-                let samples = result
-                    .map_err(|source| SensorFailure::Driver { name: state.args.name.clone(), source })?;
+                let samples =
+                    result.map_err(|error| SensorFailure::Driver { name: state.args.name.clone(), error })?;
                 state.deliver(samples);
             }
             SensorMsg::PollPanicked => {

@@ -580,12 +580,9 @@ impl RobotConfig {
 /// Why a configuration could not be used. Every message names the source and what to change.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("{}: cannot read: {source}", path.display())]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    // (the I/O error is part of the message, not a source: `{:#}` would print it twice)
+    #[error("{}: cannot read: {error}", path.display())]
+    Io { path: PathBuf, error: std::io::Error },
     #[error("{origin}: {message}")]
     Parse { origin: String, message: String },
     #[error("{origin}: {} problem(s):\n{}", problems.len(), problems.iter().map(|p| format!("  - {p}")).collect::<Vec<_>>().join("\n"))]
@@ -613,7 +610,7 @@ impl Config {
 
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path)
-            .map_err(|source| ConfigError::Io { path: path.to_owned(), source })?;
+            .map_err(|error| ConfigError::Io { path: path.to_owned(), error })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 

@@ -20,8 +20,9 @@ pub const ROBOTS: usize = 5;
 /// A row that could not be read: which file, which line, what is wrong with it.
 #[derive(Debug, thiserror::Error)]
 pub enum DataError {
-    #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    // (the I/O error is part of the message, not a source: printed once)
+    #[error("{}: {error}", path.display())]
+    Io { path: PathBuf, error: std::io::Error },
     #[error("{}:{line}: {message}", path.display())]
     Malformed { path: PathBuf, line: usize, message: String },
     #[error("{}: {message}", path.display())]
@@ -236,7 +237,7 @@ fn read_rows<T>(
     parse: impl Fn(&[&str]) -> Result<T, String>,
 ) -> Result<Vec<(usize, T)>, DataError> {
     let text =
-        std::fs::read_to_string(path).map_err(|source| DataError::Io { path: path.to_owned(), source })?;
+        std::fs::read_to_string(path).map_err(|error| DataError::Io { path: path.to_owned(), error })?;
     let mut rows = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.trim();

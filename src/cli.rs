@@ -262,18 +262,20 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<crate::eval::experiment::EvalRepo
     Ok(report)
 }
 
-/// A replay's report and the tracks it was computed from (for plots).
+/// A replay's report, the tracks it was computed from and the landmarks (for plots).
 pub struct ReplayRun {
     pub report: crate::eval::replay::ReplayReport,
     pub tracks: Vec<Vec<crate::eval::TrackSample>>,
+    pub landmarks: Vec<(f64, f64)>,
 }
 
-/// Loads an MRCLAM dataset and replays a window of it through the actors (on one core).
+/// Loads an MRCLAM dataset and replays a window of it through the actors (on one core). Every
+/// robot starts at its ground-truth pose at the window start, as the published protocol does.
 pub fn replay_mrclam(args: &ReplayMrclamArgs) -> anyhow::Result<ReplayRun> {
     use crate::actors::replay::{replay, ReplayRequest};
     use crate::config::replay::ReplayConfig;
     use crate::drivers::recorded::mrclam::Dataset;
-    use crate::eval::replay::{overall_score, score_robot, GroundTruth, ReplayReport, ReplayRobotReport};
+    use crate::eval::replay::{replay_report, GroundTruth, ReplayWindow};
     anyhow::ensure!(
         args.window_s.is_finite() && args.window_s > 0.0,
         "--window-s must be a positive number of seconds, got {}",
@@ -289,6 +291,16 @@ pub fn replay_mrclam(args: &ReplayMrclamArgs) -> anyhow::Result<ReplayRun> {
     let load_s = loading.elapsed().as_secs_f64();
     let start_ns = dataset.window_start_ns();
     let end_ns = (start_ns + (args.window_s * 1e9) as i64).min(dataset.end_ns());
+    let start_poses = dataset
+        .robots
+        .iter()
+        .enumerate()
+        .map(|(r, log)| {
+            GroundTruth::new(log.truth.clone()).at(start_ns).ok_or_else(|| {
+                anyhow::anyhow!("robot {} has no ground truth at the window start to start from", r + 1)
+            })
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let began = std::time::Instant::now();
     let outcome = runtime.block_on(replay(ReplayRequest {
@@ -296,113 +308,33 @@ pub fn replay_mrclam(args: &ReplayMrclamArgs) -> anyhow::Result<ReplayRun> {
         protocol: args.protocol,
         start_ns,
         end_ns,
+        start_poses,
         config: config.clone(),
     }))?;
-    let wall_s = began.elapsed().as_secs_f64();
-    let window_s = (end_ns - start_ns) as f64 * 1e-9;
-    let mut robots = Vec::new();
-    for (r, track) in outcome.tracks.iter().enumerate() {
-        let truth = GroundTruth::new(dataset.robots[r].truth.clone());
-        let (truth_gaps, gap_s) = truth.gaps_within(start_ns, end_ns);
-        let beyond_s = truth.last_ns().map_or(window_s, |l| ((end_ns - l).max(0)) as f64 * 1e-9);
-        let c = &outcome.counters[r];
-        let score = score_robot(track, gap_s + beyond_s);
-        let perfect_fix_rmse_m = crate::eval::replay::perfect_fix_rmse(
-            &dataset.robots[r].odometry,
-            &truth,
-            &outcome.corrections[r],
-            track,
-            start_ns,
-        );
-        robots.push(ReplayRobotReport {
-            id: format!("robot{}", r + 1),
-            uses_landmarks: args.protocol.uses_landmarks(r),
-            perfect_fix_ratio_to_dead_reckoning: perfect_fix_rmse_m
-                .filter(|_| score.dead_reckoning.position_rmse_m > 0.0)
-                .map(|b| b / score.dead_reckoning.position_rmse_m),
-            perfect_fix_rmse_m,
-            score,
-            fused: c.fused,
-            rejected: c.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect(),
-            readings: outcome.readings[r].clone(),
-            truth_gaps,
-            corrections: outcome.corrections[r].len() as u64,
-            longest_without_correction_s: crate::eval::replay::longest_gap_s(
-                &outcome.corrections[r],
-                start_ns,
-                end_ns,
-            ),
-        });
-    }
-    let slices: Vec<&[crate::eval::TrackSample]> = outcome.tracks.iter().map(Vec::as_slice).collect();
-    let report = ReplayReport {
-        dataset: args.dir.display().to_string(),
-        protocol: args.protocol.name().to_owned(),
-        window_start_unix_s: start_ns as f64 * 1e-9,
-        window_s,
-        wall_s,
-        load_s,
-        speedup: window_s / wall_s.max(1e-9),
+    let window = ReplayWindow {
+        protocol: args.protocol,
+        start_ns,
+        end_ns,
         sample_hz: config.sample_hz,
-        robots,
-        overall: overall_score(&slices, start_ns, end_ns),
-        quirks: dataset.quirks.clone(),
-        published_best_mean_position_error_m: crate::eval::replay::PUBLISHED_BEST_D6_M,
+        load_s,
+        wall_s: began.elapsed().as_secs_f64(),
     };
-    Ok(ReplayRun { report, tracks: outcome.tracks })
-}
-
-/// A human summary of a replay report.
-pub fn summarize_replay(r: &crate::eval::replay::ReplayReport) -> String {
-    let mut out = format!(
-        "replay of {} ({} protocol): {:.0} s of data in {:.2} s ({:.0}× real time; loading {:.2} s)\n",
-        r.dataset, r.protocol, r.window_s, r.wall_s, r.speedup, r.load_s
-    );
-    out.push_str("  robot    landmarks  mean err m  RMSE m  head RMSE °  DR RMSE m  DR head °  ratio  NEES   fused  gated  uncorrected s  perfect-fix/DR\n");
-    for x in &r.robots {
-        let s = &x.score;
-        out.push_str(&format!(
-            "  {:<8} {:>9}  {:>10.3}  {:>6.3}  {:>11.1}  {:>9.3}  {:>9.1}  {:>5.2}  {:>5.1}  {:>6}  {:>5}  {:>13.0}  {:>14}\n",
-            x.id,
-            if x.uses_landmarks { "yes" } else { "no" },
-            s.estimate.position_mean_m,
-            s.estimate.position_rmse_m,
-            s.estimate.heading_rmse_deg,
-            s.dead_reckoning.position_rmse_m,
-            s.dead_reckoning.heading_rmse_deg,
-            s.rmse_ratio_to_dead_reckoning,
-            s.nees_mean,
-            x.fused,
-            x.rejected.get("gated").copied().unwrap_or(0),
-            x.longest_without_correction_s,
-            x.perfect_fix_ratio_to_dead_reckoning.map_or("-".into(), |r| format!("{r:.2}")),
-        ));
-    }
-    let o = &r.overall;
-    out.push_str(&format!(
-        "  all: mean position error {:.3} m over {} bins (published best {:.3} m), RMSE {:.3} m, heading RMSE {:.1}°; dead reckoning RMSE {:.3} m\n",
-        o.mean_position_error_m, o.bins, r.published_best_mean_position_error_m, o.position_rmse_m, o.heading_rmse_deg,
-        o.dead_reckoning_position_rmse_m
-    ));
-    out
+    let (report, tracks) = replay_report(&dataset, &outcome, &window);
+    let landmarks = dataset.landmarks.values().map(|l| (l.x_m, l.y_m)).collect();
+    Ok(ReplayRun { report, tracks, landmarks })
 }
 
 /// `fleetloc replay mrclam`.
 pub fn replay_command(args: &ReplayMrclamArgs) -> anyhow::Result<()> {
     let run = replay_mrclam(args)?;
-    print!("{}", summarize_replay(&run.report));
+    print!("{}", crate::eval::replay::replay_summary(&run.report));
     if let Some(path) = &args.report {
         std::fs::write(path, serde_json::to_string_pretty(&run.report)?)
             .with_context(|| format!("writing the report to {}", path.display()))?;
         println!("report written to {}", path.display());
     }
     if let Some(dir) = &args.out {
-        let landmarks: Vec<(f64, f64)> = crate::drivers::recorded::mrclam::Dataset::load(&args.dir)?
-            .landmarks
-            .values()
-            .map(|l| (l.x_m, l.y_m))
-            .collect();
-        let plots = crate::eval::replay::replay_plots(&run.report, &run.tracks, &landmarks);
+        let plots = crate::eval::replay::replay_plots(&run.report, &run.tracks, &run.landmarks);
         let md = crate::eval::replay::replay_markdown(&run.report, &plots);
         write_report_dir(dir, &md, &serde_json::to_string_pretty(&run.report)?, &plots)?;
         let named: Vec<(String, &[crate::eval::TrackSample])> =

@@ -3,8 +3,8 @@
 //! (data time, set by the replay). Readings of landmarks become range–bearing observations of the
 //! reader; readings of another robot become an observation of one of the two, the other being
 //! the reference whose belief at the reading's stamp is asked of its actor — exactly the messages
-//! the live mission sends. Ground truth is read only to start each robot (as the published
-//! protocol does) and to score; no estimator sees it afterwards.
+//! the live mission sends. The caller gives each robot's start pose; ground truth never reaches
+//! this module (scoring is `eval::replay`'s).
 
 use std::sync::{Arc, Mutex};
 
@@ -14,17 +14,17 @@ use serde::{Deserialize, Serialize};
 
 use super::robot::{RobotActor, RobotArgs, RobotMsg};
 use super::telemetry::TelemetryHub;
-use super::{Backlog, Timebase};
+use super::{Backlog, BoardEntry, Timebase};
 use crate::config::replay::{ReplayConfig, RobotReadingUse};
 use crate::drivers::clock::ManualClock;
 use crate::drivers::recorded::mrclam::{BarcodeReading, Dataset, Subject};
 use crate::drivers::VelocitySample;
-use crate::eval::replay::{GroundTruth, ReadingCounts};
-use crate::eval::TrackSample;
+use crate::eval::replay::ReadingCounts;
 use crate::model::belief::Belief;
 use crate::model::chi2::Gates;
 use crate::model::estimator::{Counters, EstimatorParams};
 use crate::model::observation::{robot_reading, Observation, RangeBearingToPoint, ReadingTarget};
+use crate::model::pose::Pose2;
 use crate::model::proprio::ProprioParams;
 
 /// Who uses which readings.
@@ -68,14 +68,16 @@ pub struct ReplayRequest {
     pub protocol: Protocol,
     pub start_ns: i64,
     pub end_ns: i64,
+    /// Each robot's pose at `start_ns` (its uncertainty is the config's `start_sigma_*`).
+    pub start_poses: Vec<Pose2>,
     pub config: ReplayConfig,
 }
 
-/// What a replay produced: per robot, the scored track, the estimator's counters and the fate
-/// of its readings.
+/// What a replay produced: per robot, its estimates (AR and BR) every `1/sample_hz`, the
+/// estimator's counters and the fate of its readings.
 #[derive(Debug, Clone)]
 pub struct ReplayOutcome {
-    pub tracks: Vec<Vec<TrackSample>>,
+    pub estimates: Vec<Vec<BoardEntry>>,
     pub counters: Vec<Counters>,
     pub readings: Vec<ReadingCounts>,
     /// Stamps of the corrections sent to each robot (observations of landmarks or by robots).
@@ -86,8 +88,8 @@ pub struct ReplayOutcome {
 pub enum ReplayError {
     #[error("the window [{start_ns}, {end_ns}] ns holds no data")]
     EmptyWindow { start_ns: i64, end_ns: i64 },
-    #[error("robot {0} has no ground truth at the window start, so it cannot be started there")]
-    NoStartPose(usize),
+    #[error("{robots} robots recorded but {poses} start poses given")]
+    StartPoses { robots: usize, poses: usize },
     #[error("actor: {0}")]
     Actor(String),
 }
@@ -159,7 +161,9 @@ fn events(d: &Dataset, start_ns: i64, end_ns: i64, sample_hz: f64) -> Vec<(i64, 
 pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
     let d = &req.dataset;
     let n = d.robots.len();
-    let truth: Vec<GroundTruth> = d.robots.iter().map(|r| GroundTruth::new(r.truth.clone())).collect();
+    if req.start_poses.len() != n {
+        return Err(ReplayError::StartPoses { robots: n, poses: req.start_poses.len() });
+    }
     let ev = events(d, req.start_ns, req.end_ns, req.config.sample_hz);
     if !ev.iter().any(|e| matches!(e.2, Event::Odometry(..))) {
         return Err(ReplayError::EmptyWindow { start_ns: req.start_ns, end_ns: req.end_ns });
@@ -172,7 +176,7 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
     let params = estimator_params(&req.config);
     let mut robots: Vec<ActorRef<RobotMsg>> = Vec::with_capacity(n);
     let mut handles = Vec::with_capacity(n);
-    for (r, truth) in truth.iter().enumerate() {
+    for (r, start) in req.start_poses.iter().enumerate() {
         let (a, h) = Actor::spawn(
             None,
             RobotActor,
@@ -188,10 +192,9 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
         )
         .await
         .map_err(actor_err)?;
-        let start = truth.at(req.start_ns).ok_or(ReplayError::NoStartPose(r + 1))?;
         a.cast(RobotMsg::Initialize {
             stamp_ns: req.start_ns,
-            belief: Belief::new(start, req.config.start_cov()),
+            belief: Belief::new(*start, req.config.start_cov()),
         })
         .map_err(actor_err)?;
         robots.push(a);
@@ -209,13 +212,11 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
         robots[r].cast(RobotMsg::AdvanceTo(t)).map_err(actor_err)
     };
     let mut out = ReplayOutcome {
-        tracks: vec![Vec::new(); n],
+        estimates: vec![Vec::new(); n],
         counters: Vec::new(),
         readings: vec![ReadingCounts::default(); n],
         corrections: vec![Vec::new(); n],
     };
-    let mut path_m = vec![0.0; n];
-    let mut last_truth: Vec<Option<crate::model::pose::Pose2>> = vec![None; n];
     let c = &req.config;
     for (t, _, e) in ev {
         match e {
@@ -303,27 +304,17 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
                 for r in 0..n {
                     flush(&mut pending, r, t)?;
                 }
-                for r in 0..n {
-                    let Some((stamp, ar)) = ractor::call!(robots[r], RobotMsg::Current).map_err(actor_err)?
+                for (r, robot) in robots.iter().enumerate() {
+                    // The call waits for the robot to have handled everything sent before it, so
+                    // the board then holds its estimate at `t` (AR and BR, posted together).
+                    ractor::call!(robot, RobotMsg::Current).map_err(actor_err)?;
+                    let Some(entry) = crate::sync::lock(&board).get(&format!("robot{}", r + 1)).cloned()
                     else {
                         continue;
                     };
-                    let Some(truth_now) = truth[r].at(stamp) else { continue };
-                    if out.tracks[r].last().is_some_and(|s| s.t_ns >= stamp) {
-                        continue;
+                    if out.estimates[r].last().is_none_or(|e| e.stamp_ns < entry.stamp_ns) {
+                        out.estimates[r].push(entry);
                     }
-                    if let Some(p) = last_truth[r] {
-                        path_m[r] += truth_now.distance_to(&p);
-                    }
-                    last_truth[r] = Some(truth_now);
-                    let br = crate::sync::lock(&board).get(&format!("robot{}", r + 1)).and_then(|e| e.br);
-                    out.tracks[r].push(TrackSample {
-                        t_ns: stamp,
-                        path_m: path_m[r],
-                        truth: truth_now,
-                        ar,
-                        br,
-                    });
                 }
             }
         }
@@ -349,13 +340,17 @@ mod tests {
 
     const S: i64 = 1_000_000_000;
 
+    /// Robot 2's true pose (robot 1 stands at the origin).
+    fn driving(t_ns: i64) -> Pose2 {
+        Pose2::new(1.0 + 0.18 * (t_ns - S) as f64 * 1e-9, 0.0, 0.0)
+    }
+
     /// Two robots: robot 1 stands at the origin reading a landmark and robot 2; robot 2 drives
     /// away from it along +x at 0.18 m/s while its odometry says 0.2 m/s (the commanded speed it
     /// does not reach), so the leader's range reading measures its along-track error.
     fn two_robots(seconds: i64) -> Dataset {
         let lm = Point2::new(3.0, 1.0);
         let still = Pose2::new(0.0, 0.0, 0.0);
-        let driving = |t_ns: i64| Pose2::new(1.0 + 0.18 * (t_ns - S) as f64 * 1e-9, 0.0, 0.0);
         let stamps: Vec<i64> = (0..=seconds * 100).map(|k| S + k * 10_000_000).collect();
         let mut leader = RobotLog::default();
         let mut member = RobotLog::default();
@@ -405,6 +400,7 @@ mod tests {
             protocol: Protocol::Leader,
             start_ns: S,
             end_ns: S + seconds * S,
+            start_poses: vec![Pose2::identity(), driving(S)],
             // A precise camera (2 cm, 0.2°): the filter follows the readings, not the odometry.
             config: ReplayConfig {
                 range_sigma_m: 0.02,
@@ -423,17 +419,18 @@ mod tests {
             seconds as usize - 1,
             "every reading of robot 2 corrects robot 2"
         );
-        let last = out.tracks[1].last().unwrap();
+        let last = out.estimates[1].last().unwrap();
+        let truth = driving(last.stamp_ns);
         // Dead reckoning is 0.02 m/s too fast: 0.8 m off after 40 s. The estimate lags that
         // unmodelled bias by b·(1 − K)/K after a reading (steady-state K ≈ 0.75 here: 7 mm) and
         // drifts up to b·1 s = 20 mm more before the next.
-        let dr = last.br.unwrap().pose().distance_to(&last.truth);
-        let ar = last.ar.pose().distance_to(&last.truth);
+        let dr = last.br.unwrap().pose().distance_to(&truth);
+        let ar = last.ar.pose().distance_to(&truth);
         assert!((dr - 0.02 * seconds as f64).abs() < 0.02, "dead reckoning {dr:.3} m off");
         assert!(ar < 0.05, "estimate {ar:.3} m off, dead reckoning {dr:.3} m");
         assert!(out.counters[1].fused as i64 >= seconds - 3, "{:?}", out.counters[1]);
         // The leader, standing still and reading an exact landmark, stays put.
-        let leader = out.tracks[0].last().unwrap();
-        assert!(leader.ar.pose().distance_to(&leader.truth) < 0.01);
+        let leader = out.estimates[0].last().unwrap();
+        assert!(leader.ar.pose().distance_to(&Pose2::identity()) < 0.01);
     }
 }

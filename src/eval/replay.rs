@@ -7,6 +7,9 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 use super::{rms, TrackSample};
+use crate::actors::replay::{Protocol, ReplayOutcome};
+use crate::actors::BoardEntry;
+use crate::drivers::recorded::mrclam::Dataset;
 use crate::drivers::VelocitySample;
 use crate::model::angle::wrap_angle;
 use crate::model::motion::{arc_step, velocity_input, VelocityNoise};
@@ -309,6 +312,170 @@ pub fn overall_score(tracks: &[&[TrackSample]], start_ns: i64, end_ns: i64) -> O
     }
 }
 
+/// The estimates with the ground truth at their stamps and the true path travelled so far;
+/// estimates where the truth has a gap are left out.
+pub fn track_of(estimates: &[BoardEntry], truth: &GroundTruth) -> Vec<TrackSample> {
+    let mut path_m = 0.0;
+    let mut previous: Option<Pose2> = None;
+    let mut track = Vec::with_capacity(estimates.len());
+    for e in estimates {
+        let Some(t) = truth.at(e.stamp_ns) else { continue };
+        if let Some(p) = previous {
+            path_m += t.distance_to(&p);
+        }
+        previous = Some(t);
+        track.push(TrackSample { t_ns: e.stamp_ns, path_m, truth: t, ar: e.ar, br: e.br });
+    }
+    track
+}
+
+/// What a replay needs besides its outcome to be reported.
+#[derive(Debug, Clone, Copy)]
+pub struct ReplayWindow {
+    pub protocol: Protocol,
+    pub start_ns: i64,
+    pub end_ns: i64,
+    pub sample_hz: f64,
+    /// Wall clock: loading the dataset, and the replay itself.
+    pub load_s: f64,
+    pub wall_s: f64,
+}
+
+/// Scores a replay against the dataset's ground truth: the report, and the tracks it was
+/// computed from (for plots).
+pub fn replay_report(
+    dataset: &Dataset,
+    outcome: &ReplayOutcome,
+    w: &ReplayWindow,
+) -> (ReplayReport, Vec<Vec<TrackSample>>) {
+    let window_s = (w.end_ns - w.start_ns) as f64 * 1e-9;
+    let mut robots = Vec::new();
+    let mut tracks = Vec::new();
+    for (r, log) in dataset.robots.iter().enumerate() {
+        let truth = GroundTruth::new(log.truth.clone());
+        let track = track_of(&outcome.estimates[r], &truth);
+        let (truth_gaps, gap_s) = truth.gaps_within(w.start_ns, w.end_ns);
+        let beyond_s = truth.last_ns().map_or(window_s, |l| (w.end_ns - l).max(0) as f64 * 1e-9);
+        let score = score_robot(&track, gap_s + beyond_s);
+        let corrections = &outcome.corrections[r];
+        let perfect_fix_rmse_m = perfect_fix_rmse(&log.odometry, &truth, corrections, &track, w.start_ns);
+        let c = &outcome.counters[r];
+        robots.push(ReplayRobotReport {
+            id: format!("robot{}", r + 1),
+            uses_landmarks: w.protocol.uses_landmarks(r),
+            perfect_fix_ratio_to_dead_reckoning: perfect_fix_rmse_m
+                .filter(|_| score.dead_reckoning.position_rmse_m > 0.0)
+                .map(|b| b / score.dead_reckoning.position_rmse_m),
+            perfect_fix_rmse_m,
+            score,
+            fused: c.fused,
+            rejected: c.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect(),
+            readings: outcome.readings[r].clone(),
+            truth_gaps,
+            corrections: corrections.len() as u64,
+            longest_without_correction_s: longest_gap_s(corrections, w.start_ns, w.end_ns),
+        });
+        tracks.push(track);
+    }
+    let slices: Vec<&[TrackSample]> = tracks.iter().map(Vec::as_slice).collect();
+    let report = ReplayReport {
+        dataset: dataset.dir.display().to_string(),
+        protocol: w.protocol.name().to_owned(),
+        window_start_unix_s: w.start_ns as f64 * 1e-9,
+        window_s,
+        wall_s: w.wall_s,
+        load_s: w.load_s,
+        speedup: window_s / w.wall_s.max(1e-9),
+        sample_hz: w.sample_hz,
+        robots,
+        overall: overall_score(&slices, w.start_ns, w.end_ns),
+        quirks: dataset.quirks.clone(),
+        published_best_mean_position_error_m: PUBLISHED_BEST_D6_M,
+    };
+    (report, tracks)
+}
+
+/// The columns of the per-robot table, shared by the terminal summary and report.md.
+const ROBOT_COLUMNS: [&str; 13] = [
+    "robot",
+    "landmarks",
+    "mean error m",
+    "RMSE m",
+    "heading RMSE °",
+    "DR RMSE m",
+    "DR heading RMSE °",
+    "RMSE / DR",
+    "NEES (3 dof)",
+    "fused",
+    "gated",
+    "longest uncorrected s",
+    "perfect-fix bound / DR",
+];
+
+/// One robot's cells of that table.
+fn robot_cells(x: &ReplayRobotReport) -> [String; 13] {
+    let s = &x.score;
+    [
+        x.id.clone(),
+        if x.uses_landmarks { "yes" } else { "no" }.into(),
+        format!("{:.3}", s.estimate.position_mean_m),
+        format!("{:.3}", s.estimate.position_rmse_m),
+        format!("{:.1}", s.estimate.heading_rmse_deg),
+        format!("{:.3}", s.dead_reckoning.position_rmse_m),
+        format!("{:.1}", s.dead_reckoning.heading_rmse_deg),
+        format!("{:.2}", s.rmse_ratio_to_dead_reckoning),
+        format!("{:.1}", s.nees_mean),
+        x.fused.to_string(),
+        x.rejected.get("gated").copied().unwrap_or(0).to_string(),
+        format!("{:.0}", x.longest_without_correction_s),
+        x.perfect_fix_ratio_to_dead_reckoning.map_or("-".into(), |r| format!("{r:.2}")),
+    ]
+}
+
+fn overall_line(r: &ReplayReport) -> String {
+    let o = &r.overall;
+    format!(
+        "Mean position error (CoLo's metric, {} one-second bins) {:.3} m — best published on Dataset 6 {:.3} m \
+         (CoLo GS-CI, heading from ground truth); position RMSE over all robots {:.3} m, heading RMSE {:.1}°; \
+         dead reckoning on the same window: RMSE {:.3} m, mean {:.3} m",
+        o.bins,
+        o.mean_position_error_m,
+        r.published_best_mean_position_error_m,
+        o.position_rmse_m,
+        o.heading_rmse_deg,
+        o.dead_reckoning_position_rmse_m,
+        o.dead_reckoning_mean_position_error_m
+    )
+}
+
+/// A human summary of a replay report (the terminal's): one line per robot, then all together.
+pub fn replay_summary(r: &ReplayReport) -> String {
+    let mut out = format!(
+        "replay of {} ({} protocol): {:.0} s of data in {:.2} s ({:.0}× real time; loading {:.2} s)\n",
+        r.dataset, r.protocol, r.window_s, r.wall_s, r.speedup, r.load_s
+    );
+    let rows: Vec<[String; 13]> = r.robots.iter().map(robot_cells).collect();
+    let widths: Vec<usize> = (0..ROBOT_COLUMNS.len())
+        .map(|k| {
+            rows.iter()
+                .map(|c| c[k].chars().count())
+                .chain([ROBOT_COLUMNS[k].chars().count()])
+                .max()
+                .unwrap_or(0)
+        })
+        .collect();
+    let line = |cells: &[String]| {
+        let padded: Vec<String> = cells.iter().zip(&widths).map(|(c, w)| format!("{c:>w$}")).collect();
+        format!("  {}\n", padded.join("  "))
+    };
+    out.push_str(&line(&ROBOT_COLUMNS.map(String::from)));
+    for row in &rows {
+        out.push_str(&line(row));
+    }
+    out.push_str(&format!("  all: {}\n", overall_line(r)));
+    out
+}
+
 /// Every `k`-th sample so that a series has at most `max` points.
 fn thin<T>(v: &[T], max: usize) -> impl Iterator<Item = &T> {
     let k = v.len().div_ceil(max.max(1)).max(1);
@@ -390,40 +557,11 @@ pub fn replay_markdown(r: &ReplayReport, plots: &[(String, String)]) -> String {
          truth is used for nothing else but scoring, sampled at {} Hz.\n\n",
         r.protocol, r.dataset, r.window_s, r.window_start_unix_s, r.wall_s, r.speedup, r.load_s, r.sample_hz
     );
-    let o = &r.overall;
-    md.push_str(&format!(
-        "**Mean position error (CoLo's metric, {} one-second bins): {:.3} m** — best published on Dataset 6: \
-         {:.3} m (CoLo GS-CI, heading from ground truth). Position RMSE over all robots {:.3} m, heading RMSE \
-         {:.1}°; dead reckoning on the same window: RMSE {:.3} m, mean {:.3} m.\n\n",
-        o.bins,
-        o.mean_position_error_m,
-        r.published_best_mean_position_error_m,
-        o.position_rmse_m,
-        o.heading_rmse_deg,
-        o.dead_reckoning_position_rmse_m,
-        o.dead_reckoning_mean_position_error_m
-    ));
-    md.push_str("| robot | landmarks | mean error m | RMSE m | heading RMSE ° | DR RMSE m | DR heading RMSE ° | RMSE / DR | NEES (3 dof) | fused | gated | longest uncorrected s | perfect-fix bound / DR | unscored s |\n");
-    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    md.push_str(&format!("**{}.**\n\n", overall_line(r)));
+    md.push_str(&format!("| {} | unscored s |\n", ROBOT_COLUMNS.join(" | ")));
+    md.push_str(&format!("|{}\n", "---|".repeat(ROBOT_COLUMNS.len() + 1)));
     for x in &r.robots {
-        let s = &x.score;
-        md.push_str(&format!(
-            "| {} | {} | {:.3} | {:.3} | {:.1} | {:.3} | {:.1} | {:.2} | {:.1} | {} | {} | {:.0} | {} | {:.1} |\n",
-            x.id,
-            if x.uses_landmarks { "yes" } else { "no" },
-            s.estimate.position_mean_m,
-            s.estimate.position_rmse_m,
-            s.estimate.heading_rmse_deg,
-            s.dead_reckoning.position_rmse_m,
-            s.dead_reckoning.heading_rmse_deg,
-            s.rmse_ratio_to_dead_reckoning,
-            s.nees_mean,
-            x.fused,
-            x.rejected.get("gated").copied().unwrap_or(0),
-            x.longest_without_correction_s,
-            x.perfect_fix_ratio_to_dead_reckoning.map_or("-".into(), |r| format!("{r:.2}")),
-            s.unscored_s
-        ));
+        md.push_str(&format!("| {} | {:.1} |\n", robot_cells(x).join(" | "), x.score.unscored_s));
     }
     md.push_str(
         "\n*Perfect-fix bound*: dead reckoning restarted from the true pose at every correction the robot \

@@ -27,17 +27,10 @@ pub enum SensorFailure {
     Panicked { name: String },
 }
 
+/// A sensor actor's start: its settings and the driver it polls.
 pub struct SensorArgs<T> {
-    /// e.g. `leader/odometer`.
-    pub name: String,
+    pub spec: SensorSpec<T>,
     pub driver: Box<dyn Source<T>>,
-    pub poll_every_ns: i64,
-    pub stale_after_ns: i64,
-    pub timebase: Timebase,
-    pub sink: Sink<T>,
-    /// Poll on the blocking pool (for drivers whose poll does heavy work).
-    pub blocking: bool,
-    pub hub: ActorRef<HubMsg>,
 }
 
 /// Builds a fresh driver each time its sensor actor is (re)started.
@@ -79,20 +72,11 @@ pub fn supervised<T: Send + 'static>(spec: SensorSpec<T>, make: DriverFactory<T>
     Arc::new(move |supervisor: ActorCell| {
         let (spec, make) = (spec.clone(), make.clone());
         Box::pin(async move {
-            let args = SensorArgs {
-                name: spec.name,
-                driver: make().map_err(|e| e.to_string())?,
-                poll_every_ns: spec.poll_every_ns,
-                stale_after_ns: spec.stale_after_ns,
-                timebase: spec.timebase,
-                sink: spec.sink,
-                blocking: spec.blocking,
-                hub: spec.hub,
-            };
-            let (actor, _) =
-                Actor::spawn_linked(spec.actor_name, SensorActor::<T>::default(), args, supervisor)
-                    .await
-                    .map_err(|e| e.to_string())?;
+            let actor_name = spec.actor_name.clone();
+            let args = SensorArgs { driver: make().map_err(|e| e.to_string())?, spec };
+            let (actor, _) = Actor::spawn_linked(actor_name, SensorActor::<T>::default(), args, supervisor)
+                .await
+                .map_err(|e| e.to_string())?;
             Ok(actor.get_cell())
         })
     })
@@ -114,7 +98,7 @@ impl<T> Default for SensorActor<T> {
 }
 
 pub struct SensorState<T> {
-    args: SensorArgsNoDriver<T>,
+    spec: SensorSpec<T>,
     driver: Option<Box<dyn Source<T>>>,
     last_sample_ns: i64,
     samples_since_report: u64,
@@ -122,31 +106,22 @@ pub struct SensorState<T> {
     timers: Vec<tokio::task::JoinHandle<()>>,
 }
 
-struct SensorArgsNoDriver<T> {
-    name: String,
-    stale_after_ns: i64,
-    timebase: Timebase,
-    sink: Sink<T>,
-    blocking: bool,
-    hub: ActorRef<HubMsg>,
-}
-
 impl<T: Send + 'static> SensorState<T> {
     fn deliver(&mut self, samples: Vec<T>) {
         if !samples.is_empty() {
-            self.last_sample_ns = self.args.timebase.now_ns();
+            self.last_sample_ns = self.spec.timebase.now_ns();
             self.samples_since_report += samples.len() as u64;
-            (self.args.sink)(samples);
+            (self.spec.sink)(samples);
         }
     }
 
     fn check_stale(&self) -> Result<(), SensorFailure> {
-        let silent = self.args.timebase.now_ns() - self.last_sample_ns;
-        if silent > self.args.stale_after_ns {
+        let silent = self.spec.timebase.now_ns() - self.last_sample_ns;
+        if silent > self.spec.stale_after_ns {
             return Err(SensorFailure::Stale {
-                name: self.args.name.clone(),
+                name: self.spec.name.clone(),
                 silent_s: silent as f64 * 1e-9,
-                limit_s: self.args.stale_after_ns as f64 * 1e-9,
+                limit_s: self.spec.stale_after_ns as f64 * 1e-9,
             });
         }
         Ok(())
@@ -163,21 +138,14 @@ impl<T: Send + 'static> Actor for SensorActor<T> {
         myself: ActorRef<Self::Msg>,
         args: SensorArgs<T>,
     ) -> Result<Self::State, ActorProcessingErr> {
-        let tb = args.timebase.clone();
+        let tb = args.spec.timebase.clone();
         let timers = vec![
-            myself.send_interval(tb.real(args.poll_every_ns), || SensorMsg::Tick),
+            myself.send_interval(tb.real(args.spec.poll_every_ns), || SensorMsg::Tick),
             myself.send_interval(tb.real(1_000_000_000), || SensorMsg::HealthTick),
         ];
         let now = tb.now_ns();
         Ok(SensorState {
-            args: SensorArgsNoDriver {
-                name: args.name,
-                stale_after_ns: args.stale_after_ns,
-                timebase: args.timebase,
-                sink: args.sink,
-                blocking: args.blocking,
-                hub: args.hub,
-            },
+            spec: args.spec,
             driver: Some(args.driver),
             last_sample_ns: now,
             samples_since_report: 0,
@@ -202,7 +170,7 @@ impl<T: Send + 'static> Actor for SensorActor<T> {
                 state.check_stale()?;
                 // While a blocking poll is out, the driver is away: skip this tick.
                 let Some(mut driver) = state.driver.take() else { return Ok(()) };
-                if state.args.blocking {
+                if state.spec.blocking {
                     let me = myself.clone();
                     tokio::task::spawn_blocking(move || {
                         let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| driver.poll()));
@@ -219,26 +187,26 @@ impl<T: Send + 'static> Actor for SensorActor<T> {
                     let result = driver.poll();
                     state.driver = Some(driver);
                     let samples = result
-                        .map_err(|error| SensorFailure::Driver { name: state.args.name.clone(), error })?;
+                        .map_err(|error| SensorFailure::Driver { name: state.spec.name.clone(), error })?;
                     state.deliver(samples);
                 }
             }
             SensorMsg::PollDone(driver, result) => {
                 state.driver = Some(driver);
                 let samples =
-                    result.map_err(|error| SensorFailure::Driver { name: state.args.name.clone(), error })?;
+                    result.map_err(|error| SensorFailure::Driver { name: state.spec.name.clone(), error })?;
                 state.deliver(samples);
             }
             SensorMsg::PollPanicked => {
-                return Err(SensorFailure::Panicked { name: state.args.name.clone() }.into())
+                return Err(SensorFailure::Panicked { name: state.spec.name.clone() }.into())
             }
             SensorMsg::HealthTick => {
-                let now = state.args.timebase.now_ns();
+                let now = state.spec.timebase.now_ns();
                 let span_s = ((now - state.last_report_ns) as f64 * 1e-9).max(1e-9);
                 publish(
-                    &state.args.hub,
+                    &state.spec.hub,
                     TelemetryEvent::Health(HealthEvent {
-                        source: state.args.name.clone(),
+                        source: state.spec.name.clone(),
                         kind: HealthKind::Sample,
                         message: String::new(),
                         rate_hz: Some(state.samples_since_report as f64 / span_s),

@@ -89,7 +89,7 @@ pub struct ReplayMrclamArgs {
     /// Length of the window, seconds, from 5 s after the latest first ground-truth time.
     #[arg(long, default_value = "600")]
     pub window_s: f64,
-    /// Estimator parameters (TOML, as `config/mrclam.toml`); without it the shipped ones.
+    /// Estimator parameters (TOML, as `config/replay/mrclam.toml`); without it the shipped ones.
     #[arg(long)]
     pub params: Option<PathBuf>,
     /// Write the report (JSON) here.
@@ -191,7 +191,8 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<crate::eval::experiment::EvalRepo
     use crate::eval::experiment::{eval_markdown, eval_plots, scenario_summary, EvalReport};
     anyhow::ensure!(args.runs >= 1, "--runs must be at least 1");
     let paper = load_config(args.config.as_ref()).context("loading the scenario")?;
-    let mut scenarios = vec![(paper, false)];
+    // The scenario, then (unless skipped) the blockage case.
+    let mut scenarios = vec![paper];
     if !args.no_blockage {
         let blockage = match &args.blockage {
             Some(p) => Config::load(p)?,
@@ -199,20 +200,20 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<crate::eval::experiment::EvalRepo
                 .remove("blockage")
                 .ok_or_else(|| anyhow::anyhow!("no shipped blockage scenario"))?,
         };
-        scenarios.push((blockage, true));
+        scenarios.push(blockage);
     }
     if let Some(d) = args.duration_s {
         anyhow::ensure!(d.is_finite() && d > 0.0, "--duration-s must be a positive number of seconds");
-        for (c, _) in &mut scenarios {
+        for c in &mut scenarios {
             c.scenario.duration_s = d;
         }
     }
-    let total: f64 = scenarios.iter().map(|(c, _)| c.scenario.duration_s * f64::from(args.runs)).sum();
+    let total: f64 = scenarios.iter().map(|c| c.scenario.duration_s * f64::from(args.runs)).sum();
     let progress = Progress::new(total, "eval");
     let began = std::time::Instant::now();
     let mut done = 0.0;
     let mut results: Vec<Vec<Report>> = Vec::new();
-    for (cfg, _) in &scenarios {
+    for cfg in &scenarios {
         let mut reports = Vec::new();
         for k in 0..args.runs {
             let mut c = cfg.clone();
@@ -232,8 +233,9 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<crate::eval::experiment::EvalRepo
         }
         results.push(reports);
     }
-    let blockage_runs = if scenarios.len() > 1 { results.pop().unwrap_or_default() } else { Vec::new() };
-    let runs = results.pop().unwrap_or_default();
+    let mut results = results.into_iter();
+    let runs = results.next().unwrap_or_default();
+    let blockage_runs = results.next().unwrap_or_default();
     let report = EvalReport {
         paper: scenario_summary(&runs, false),
         blockage: (!blockage_runs.is_empty()).then(|| scenario_summary(&blockage_runs, true)),
@@ -248,8 +250,8 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<crate::eval::experiment::EvalRepo
         name => name,
     };
     let mut named =
-        vec![PlottedScenario { name: main_name, runs: &report.runs, lines: course_lines(&scenarios[0].0) }];
-    if let Some((blockage, _)) = scenarios.get(1) {
+        vec![PlottedScenario { name: main_name, runs: &report.runs, lines: course_lines(&scenarios[0]) }];
+    if let Some(blockage) = scenarios.get(1) {
         named.push(PlottedScenario {
             name: "blockage",
             runs: &report.blockage_runs,

@@ -1,14 +1,14 @@
 //! Parameters of a replay of recorded data (`fleetloc replay mrclam`): the noise the estimators
 //! assume for the recorded odometry and camera, the gate, the start uncertainty and the scoring
-//! rate. The shipped values (`config/mrclam.toml`) are compiled in; `--params FILE` replaces them.
+//! rate. The shipped values (`config/replay/mrclam.toml`) are compiled in; `--params FILE` replaces them.
 
 use nalgebra::{Matrix2, Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::model::motion::VelocityNoise;
 
-/// `config/mrclam.toml`, compiled in.
-pub const MRCLAM_DEFAULT: &str = include_str!("../../config/mrclam.toml");
+/// `config/replay/mrclam.toml`, compiled in.
+pub const MRCLAM_DEFAULT: &str = include_str!("../../config/replay/mrclam.toml");
 
 /// How a reading of one robot by another is fused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -47,7 +47,7 @@ pub struct ReplayConfig {
 
 impl ReplayConfig {
     pub fn shipped() -> Result<Self, String> {
-        Self::from_toml_str(MRCLAM_DEFAULT, "<embedded config/mrclam.toml>")
+        Self::from_toml_str(MRCLAM_DEFAULT, "<embedded config/replay/mrclam.toml>")
     }
 
     pub fn load(path: &std::path::Path) -> Result<Self, String> {

@@ -28,17 +28,13 @@ fn every_shipped_config_loads() {
     for entry in std::fs::read_dir(&dir).unwrap() {
         let path = entry.unwrap().path();
         if path.extension().is_some_and(|e| e == "toml") {
-            // The replay's parameters are the one file that is not a scenario.
-            if path.file_name().is_some_and(|n| n == "mrclam.toml") {
-                crate::config::replay::ReplayConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
-            } else {
-                let config = Config::load(&path).unwrap_or_else(|e| panic!("{e}"));
-                assert!(config.leader().is_some());
-            }
+            let config = Config::load(&path).unwrap_or_else(|e| panic!("{e}"));
+            assert!(config.leader().is_some());
             loaded += 1;
         }
     }
-    assert!(loaded >= 5);
+    // paper, blockage, large, arcos-example (replay parameters live in config/replay/)
+    assert!(loaded >= 4);
 }
 
 #[test]

@@ -375,7 +375,8 @@ mod tests {
             std::fs::write(&path, text).unwrap();
             // Either the line is a valid row (or a comment, or blank) or an error names it.
             match Dataset::load(&dir) {
-                Ok(d) => proptest::prop_assert!(d.robots[1].odometry.len() >= 4),
+                // (a valid row adds one odometry sample, or replaces one at the same stamp)
+                Ok(d) => proptest::prop_assert!((4..=5).contains(&d.robots[1].odometry.len())),
                 Err(e) => proptest::prop_assert!(e.to_string().contains("Robot2_Odometry.dat:10"), "{}", e),
             }
             let _ = std::fs::remove_dir_all(dir);

@@ -4,8 +4,8 @@
 
 use std::time::Instant;
 
-use fleetloc::actors::replay::Protocol;
 use fleetloc::cli::{replay_mrclam, ReplayMrclamArgs};
+use fleetloc::config::replay::Protocol;
 
 fn main() -> anyhow::Result<()> {
     let dir = fleetloc::drivers::recorded::mrclam::locate_dataset6(std::path::Path::new(env!(

@@ -6,10 +6,13 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 
-use crate::actors::mission::{FaultInjection, MissionRequest};
-use crate::actors::supervisor::{Supervisor, SupervisorMsg};
+use crate::actors::graph::FaultInjection;
+use crate::actors::mission::MissionRequest;
+use crate::actors::supervisor::{run_mission, Supervisor, SupervisorMsg};
+use crate::config::overrides::{Overrides, TimeScale};
 use crate::config::{Config, EMBEDDED_DEFAULT_NAME};
-use crate::eval::Report;
+use crate::drivers::provider::DriverKind;
+use crate::report::Report;
 
 #[derive(Debug, Parser)]
 #[command(name = "fleetloc", version, about = "Precise leader–follower localization for a robot fleet")]
@@ -84,8 +87,8 @@ pub struct ReplayMrclamArgs {
     pub dir: PathBuf,
     /// colo: every robot reads, robots 4 and 5 never use landmarks (the published protocol);
     /// leader: robot 1 alone uses landmarks and corrects the others by reading them.
-    #[arg(long, value_enum)]
-    pub protocol: crate::actors::replay::Protocol,
+    #[arg(long, value_name = "colo|leader")]
+    pub protocol: crate::config::replay::Protocol,
     /// Length of the window, seconds, from 5 s after the latest first ground-truth time.
     #[arg(long, default_value = "600")]
     pub window_s: f64,
@@ -185,183 +188,76 @@ impl Progress {
     }
 }
 
+impl crate::eval::run::Progress for Progress {
+    fn show(&self, done_s: f64, what: &str) {
+        Progress::show(self, done_s, what)
+    }
+
+    fn step(&self, line: &str) {
+        Progress::step(self, line)
+    }
+}
+
 /// `fleetloc eval`: the scenario over `--runs` seeds and the blockage case as many times; writes
 /// report.md, report.json and the plots.
 pub fn eval(args: &EvalArgs) -> anyhow::Result<crate::eval::experiment::EvalReport> {
-    use crate::eval::experiment::{eval_markdown, eval_plots, scenario_summary, EvalReport};
-    anyhow::ensure!(args.runs >= 1, "--runs must be at least 1");
-    let paper = load_config(args.config.as_ref()).context("loading the scenario")?;
-    // The scenario, then (unless skipped) the blockage case.
-    let mut scenarios = vec![paper];
-    if !args.no_blockage {
-        let blockage = match &args.blockage {
-            Some(p) => Config::load(p)?,
-            None => Config::shipped()?
+    use crate::eval::run::{run_eval, EvalOptions};
+    let scenario = load_config(args.config.as_ref()).context("loading the scenario")?;
+    let blockage = match (&args.blockage, args.no_blockage) {
+        (_, true) => None,
+        (Some(p), false) => Some(Config::load(p)?),
+        (None, false) => Some(
+            Config::shipped()?
                 .remove("blockage")
                 .ok_or_else(|| anyhow::anyhow!("no shipped blockage scenario"))?,
-        };
-        scenarios.push(blockage);
-    }
-    if let Some(d) = args.duration_s {
-        anyhow::ensure!(d.is_finite() && d > 0.0, "--duration-s must be a positive number of seconds");
-        for c in &mut scenarios {
-            c.scenario.duration_s = d;
-        }
-    }
-    let total: f64 = scenarios.iter().map(|c| c.scenario.duration_s * f64::from(args.runs)).sum();
-    let progress = Progress::new(total, "eval");
-    let began = std::time::Instant::now();
-    let mut done = 0.0;
-    let mut results: Vec<Vec<Report>> = Vec::new();
-    for cfg in &scenarios {
-        let mut reports = Vec::new();
-        for k in 0..args.runs {
-            let mut c = cfg.clone();
-            c.scenario.seed = args.seed + u64::from(k);
-            let what = format!("{} seed {}", c.scenario.name, c.scenario.seed);
-            let duration = c.scenario.duration_s;
-            let runtime =
-                tokio::runtime::Builder::new_current_thread().enable_all().start_paused(true).build()?;
-            let request = MissionRequest { config: c, time_factor: 1.0, faults: Vec::new() };
-            let report = runtime
-                .block_on(run_mission_with_progress(request, |t| progress.show(done + t, &what)))
-                .with_context(|| format!("mission {what}"))?;
-            done += duration;
-            let worst = report.robots.iter().map(|r| r.ar.rmse_m).fold(0.0, f64::max);
-            progress.step(&format!("{what}: done, worst AR RMSE {:.1} mm", worst * 1e3));
-            reports.push(report);
-        }
-        results.push(reports);
-    }
-    let mut results = results.into_iter();
-    let runs = results.next().unwrap_or_default();
-    let blockage_runs = results.next().unwrap_or_default();
-    let report = EvalReport {
-        paper: scenario_summary(&runs, false),
-        blockage: (!blockage_runs.is_empty()).then(|| scenario_summary(&blockage_runs, true)),
-        wall_s: began.elapsed().as_secs_f64(),
-        runs,
-        blockage_runs,
+        ),
     };
-    use crate::eval::experiment::{course_lines, PlottedScenario};
-    // Plots are named after the scenario (the blockage case's are "blockage_…").
-    let main_name = match report.paper.scenario.as_str() {
-        "blockage" => "main",
-        name => name,
+    let options = EvalOptions {
+        scenario,
+        blockage,
+        runs: args.runs,
+        first_seed: args.seed,
+        duration_s: args.duration_s,
+        out: args.out.clone(),
     };
-    let mut named =
-        vec![PlottedScenario { name: main_name, runs: &report.runs, lines: course_lines(&scenarios[0]) }];
-    if let Some(blockage) = scenarios.get(1) {
-        named.push(PlottedScenario {
-            name: "blockage",
-            runs: &report.blockage_runs,
-            lines: course_lines(blockage),
-        });
-    }
-    let plots = eval_plots(&named);
-    let md = eval_markdown(&report, &plots);
-    write_report_dir(&args.out, &md, &serde_json::to_string_pretty(&report)?, &plots)?;
+    let total: f64 = std::iter::once(&options.scenario)
+        .chain(&options.blockage)
+        .map(|c| args.duration_s.unwrap_or(c.scenario.duration_s) * f64::from(args.runs))
+        .sum();
+    let report = run_eval(&options, &Progress::new(total, "eval"))?;
+    println!("report, data and plots written to {}/report.md", args.out.display());
     Ok(report)
 }
 
-/// A replay's report, the tracks it was computed from and the landmarks (for plots).
-pub struct ReplayRun {
-    pub report: crate::eval::replay::ReplayReport,
-    pub tracks: Vec<Vec<crate::eval::TrackSample>>,
-    pub landmarks: Vec<(f64, f64)>,
-}
-
-/// Loads an MRCLAM dataset and replays a window of it through the actors (on one core). Every
-/// robot starts at its ground-truth pose at the window start, as the published protocol does.
-pub fn replay_mrclam(args: &ReplayMrclamArgs) -> anyhow::Result<ReplayRun> {
-    use crate::actors::replay::{replay, ReplayRequest};
+/// Replays a window of an MRCLAM dataset (`fleetloc replay mrclam`'s work, without printing).
+pub fn replay_mrclam(args: &ReplayMrclamArgs) -> anyhow::Result<crate::eval::run::ReplayRun> {
     use crate::config::replay::ReplayConfig;
-    use crate::drivers::recorded::mrclam::Dataset;
-    use crate::eval::replay::{replay_report, GroundTruth, ReplayWindow};
-    anyhow::ensure!(
-        args.window_s.is_finite() && args.window_s > 0.0,
-        "--window-s must be a positive number of seconds, got {}",
-        args.window_s
-    );
     let config = match &args.params {
         Some(p) => ReplayConfig::load(p),
         None => ReplayConfig::shipped(),
-    }
-    .map_err(|e| anyhow::anyhow!(e))?;
-    let loading = std::time::Instant::now();
-    let dataset = std::sync::Arc::new(Dataset::load(&args.dir)?);
-    let load_s = loading.elapsed().as_secs_f64();
-    let start_ns = dataset.window_start_ns();
-    let end_ns = (start_ns + (args.window_s * 1e9) as i64).min(dataset.end_ns());
-    let start_poses = dataset
-        .robots
-        .iter()
-        .enumerate()
-        .map(|(r, log)| {
-            GroundTruth::new(log.truth.clone()).at(start_ns).ok_or_else(|| {
-                anyhow::anyhow!("robot {} has no ground truth at the window start to start from", r + 1)
-            })
-        })
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    let began = std::time::Instant::now();
-    let outcome = runtime.block_on(replay(ReplayRequest {
-        dataset: dataset.clone(),
+    }?;
+    let options = crate::eval::run::MrclamOptions {
+        dir: args.dir.clone(),
         protocol: args.protocol,
-        start_ns,
-        end_ns,
-        start_poses,
-        config: config.clone(),
-    }))?;
-    let window = ReplayWindow {
-        protocol: args.protocol,
-        start_ns,
-        end_ns,
-        sample_hz: config.sample_hz,
-        load_s,
-        wall_s: began.elapsed().as_secs_f64(),
+        window_s: args.window_s,
+        config,
     };
-    let (report, tracks) = replay_report(&dataset, &outcome, &window);
-    let landmarks = dataset.landmarks.values().map(|l| (l.x_m, l.y_m)).collect();
-    Ok(ReplayRun { report, tracks, landmarks })
+    Ok(crate::eval::run::run_mrclam(&options)?)
 }
 
 /// `fleetloc replay mrclam`.
 pub fn replay_command(args: &ReplayMrclamArgs) -> anyhow::Result<()> {
     let run = replay_mrclam(args)?;
-    print!("{}", crate::eval::replay::replay_summary(&run.report));
+    print!("{}", run.summary());
     if let Some(path) = &args.report {
         std::fs::write(path, serde_json::to_string_pretty(&run.report)?)
             .with_context(|| format!("writing the report to {}", path.display()))?;
         println!("report written to {}", path.display());
     }
     if let Some(dir) = &args.out {
-        let plots = crate::eval::replay::replay_plots(&run.report, &run.tracks, &run.landmarks);
-        let md = crate::eval::replay::replay_markdown(&run.report, &plots);
-        write_report_dir(dir, &md, &serde_json::to_string_pretty(&run.report)?, &plots)?;
-        let named: Vec<(String, &[crate::eval::TrackSample])> =
-            run.tracks.iter().enumerate().map(|(r, t)| (format!("robot{}", r + 1), t.as_slice())).collect();
-        std::fs::write(dir.join("tracks.csv"), crate::eval::tracks_csv(&named))
-            .with_context(|| format!("writing {}", dir.join("tracks.csv").display()))?;
+        run.write(dir)?;
+        println!("report, data and plots written to {}/report.md", dir.display());
     }
-    Ok(())
-}
-
-/// Writes `report.md`, `report.json` and the plots into `dir` (created if missing).
-pub fn write_report_dir(
-    dir: &std::path::Path,
-    md: &str,
-    json: &str,
-    plots: &[(String, String)],
-) -> anyhow::Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let mut files = vec![("report.md".to_owned(), md), ("report.json".to_owned(), json)];
-    files.extend(plots.iter().map(|(n, svg)| (n.clone(), svg.as_str())));
-    for (name, text) in files {
-        let path = dir.join(&name);
-        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
-    }
-    println!("report, data and plots written to {}/report.md", dir.display());
     Ok(())
 }
 
@@ -422,31 +318,9 @@ pub struct RunArgs {
     pub exit_when_done: bool,
 }
 
-/// How fast simulated time runs.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum TimeScale {
-    Factor(f64),
-    /// As fast as the machine allows (tokio's paused clock).
-    Max,
-}
-
-impl std::str::FromStr for TimeScale {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        if s == "max" {
-            return Ok(TimeScale::Max);
-        }
-        match s.parse::<f64>() {
-            Ok(f) if f.is_finite() && f > 0.0 && f <= 10_000.0 => Ok(TimeScale::Factor(f)),
-            _ => Err(format!("--time-scale takes a factor in (0, 10000] or `max`, not {s:?}")),
-        }
-    }
-}
-
-fn parse_fault(s: &str) -> anyhow::Result<FaultInjection> {
-    let (driver, secs) = s.rsplit_once(':').ok_or_else(|| {
-        anyhow::anyhow!("--inject-panic takes DRIVER:SECONDS (e.g. leader/laser:10), not {s:?}")
-    })?;
+fn parse_fault(s: &str, config: &Config) -> anyhow::Result<FaultInjection> {
+    let usage = "--inject-panic takes ROBOT/KIND:SECONDS (e.g. leader/laser:10)";
+    let (driver, secs) = s.rsplit_once(':').ok_or_else(|| anyhow::anyhow!("{usage}, not {s:?}"))?;
     let panic_every_s: f64 = secs
         .parse()
         .map_err(|_| anyhow::anyhow!("--inject-panic {s:?}: {secs:?} is not a number of seconds"))?;
@@ -454,58 +328,48 @@ fn parse_fault(s: &str) -> anyhow::Result<FaultInjection> {
         panic_every_s.is_finite() && panic_every_s > 0.0,
         "--inject-panic {s:?}: the period must be positive"
     );
-    Ok(FaultInjection { driver: driver.to_owned(), panic_every_s })
+    let no_driver = || {
+        anyhow::anyhow!("--inject-panic: no driver {driver:?} (drivers are ROBOT/KIND, e.g. leader/laser)")
+    };
+    let (robot, kind) = driver.split_once('/').ok_or_else(no_driver)?;
+    let kind: DriverKind = kind.parse().map_err(|_| no_driver())?;
+    anyhow::ensure!(config.robots.iter().any(|r| r.id == robot), no_driver());
+    Ok(FaultInjection { robot: robot.to_owned(), kind, panic_every_s })
 }
 
 /// `fleetloc run`: one mission on the simulator, waited for; prints a summary, writes the report.
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
-    let mut cfg = load_config(args.config.as_ref()).context("loading the scenario")?;
-    if let Some(d) = args.duration_s {
-        anyhow::ensure!(d.is_finite() && d > 0.0, "--duration-s must be a positive number of seconds");
-        cfg.scenario.duration_s = d;
-    }
-    if let Some(s) = args.seed {
-        cfg.scenario.seed = s;
-    }
-    let scale: TimeScale = args.time_scale.parse().map_err(|e: String| anyhow::anyhow!(e))?;
-    let faults = args.inject_panic.iter().map(|s| parse_fault(s)).collect::<anyhow::Result<Vec<_>>>()?;
-    let known: Vec<String> = cfg
-        .robots
-        .iter()
-        .flat_map(|r| {
-            ["odometer", "gyro", "laser", "camera", "ptz", "sonar"].map(|k| format!("{}/{k}", r.id))
-        })
-        .collect();
-    for f in &faults {
-        anyhow::ensure!(
-            known.contains(&f.driver),
-            "--inject-panic: no driver {:?} (drivers are ROBOT/KIND, e.g. leader/laser)",
-            f.driver
-        );
-    }
+    let scale: TimeScale =
+        args.time_scale.parse().map_err(|e: String| anyhow::anyhow!("--time-scale {e}"))?;
+    let overrides = Overrides { duration_s: args.duration_s, seed: args.seed, time_scale: Some(scale) };
+    overrides.check(!args.headless).map_err(|e| anyhow::anyhow!("--{}", e.to_string().replace('_', "-")))?;
+    let cfg = overrides.apply(load_config(args.config.as_ref()).context("loading the scenario")?);
+    let faults =
+        args.inject_panic.iter().map(|s| parse_fault(s, &cfg)).collect::<anyhow::Result<Vec<_>>>()?;
     if scale == TimeScale::Max && cfg.robots.iter().any(|r| r.arcos.is_some()) {
         anyhow::bail!("robots on ARCOS run in real time: --time-scale max cannot drive them (use 1)");
     }
     print!("{}", describe(&cfg));
-    if !args.headless {
-        let TimeScale::Factor(factor) = scale else {
-            anyhow::bail!("--time-scale max runs faster than a dashboard can follow: use it with --headless")
-        };
-        let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
-        return runtime.block_on(serve(&args, MissionRequest { config: cfg, time_factor: factor, faults }));
-    }
     let (runtime, factor) = match scale {
         TimeScale::Max => {
             (tokio::runtime::Builder::new_current_thread().enable_all().start_paused(true).build()?, 1.0)
         }
         TimeScale::Factor(f) => (tokio::runtime::Builder::new_multi_thread().enable_all().build()?, f),
     };
-    let report =
-        runtime.block_on(run_mission(MissionRequest { config: cfg, time_factor: factor, faults }))?;
-    println!("{}", summarize(&report));
-    if let Some(path) = &args.report {
-        let json = serde_json::to_string_pretty(&report)?;
-        std::fs::write(path, json).with_context(|| format!("writing the report to {}", path.display()))?;
+    let request = MissionRequest { config: cfg, time_factor: factor, faults };
+    if !args.headless {
+        return runtime.block_on(serve(&args, request));
+    }
+    let report = runtime.block_on(run_mission(request))?;
+    finish_report(&report, args.report.as_ref())
+}
+
+/// Prints a mission's summary and writes its report where asked.
+fn finish_report(report: &Report, path: Option<&PathBuf>) -> anyhow::Result<()> {
+    println!("{}", summarize(report));
+    if let Some(path) = path {
+        std::fs::write(path, serde_json::to_string_pretty(report)?)
+            .with_context(|| format!("writing the report to {}", path.display()))?;
         println!("report written to {}", path.display());
     }
     Ok(())
@@ -552,16 +416,15 @@ pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()
         );
         Some(id)
     };
-    let exit_when_done = args.exit_when_done;
     let watcher = sup.clone();
+    let exit_when_done = args.exit_when_done;
     let shutdown = async move {
         let done = async {
-            loop {
-                tokio::time::sleep(std::time::Duration::from_millis(200)).await;
-                let missions = ractor::call!(watcher, SupervisorMsg::Missions).unwrap_or_default();
-                if missions.first().is_some_and(|m| m.state.is_finished()) {
-                    break;
+            match first {
+                Some(id) => {
+                    let _ = ractor::call!(watcher, SupervisorMsg::AwaitMission, id);
                 }
+                None => std::future::pending().await,
             }
         };
         tokio::select! {
@@ -574,60 +437,16 @@ pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()
     for m in missions.iter().filter(|m| !m.state.is_finished()) {
         let _ = ractor::call!(sup, SupervisorMsg::StopMission, m.id);
     }
-    // Give a stopping mission a moment to write its report, then print the first one's summary.
-    for _ in 0..50 {
-        let missions = ractor::call!(sup, SupervisorMsg::Missions).unwrap_or_default();
-        if missions.iter().all(|m| m.state.is_finished()) {
-            if let Some(report) =
-                first.and_then(|id| missions.iter().find(|m| m.id == id)).and_then(|m| m.report.as_ref())
-            {
-                println!("{}", summarize(report));
-                if let Some(path) = &args.report {
-                    std::fs::write(path, serde_json::to_string_pretty(report)?)
-                        .with_context(|| format!("writing the report to {}", path.display()))?;
-                    println!("report written to {}", path.display());
-                }
-            }
-            break;
-        }
-        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    // A stopping mission writes its report before it is finished; the first one's is printed.
+    let first_record = match first {
+        Some(id) => ractor::call_t!(sup, SupervisorMsg::AwaitMission, 5_000, id).ok().flatten(),
+        None => None,
+    };
+    if let Some(report) = first_record.as_ref().and_then(|m| m.report.as_ref()) {
+        finish_report(report, args.report.as_ref())?;
     }
     sup.stop(None);
     Ok(())
-}
-
-/// Runs one mission under a fresh supervisor and returns its report.
-pub async fn run_mission(request: MissionRequest) -> anyhow::Result<Report> {
-    run_mission_with_progress(request, |_| {}).await
-}
-
-/// [`run_mission`], telling `progress` the mission's elapsed sim time as it goes.
-pub async fn run_mission_with_progress(
-    request: MissionRequest,
-    mut progress: impl FnMut(f64),
-) -> anyhow::Result<Report> {
-    let sup = Supervisor::start().await?;
-    let id = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request))
-        .map_err(|e| anyhow::anyhow!("supervisor: {e}"))?
-        .map_err(|e| anyhow::anyhow!(e))?;
-    let record = loop {
-        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
-        let r =
-            ractor::call!(sup, SupervisorMsg::Mission, id).map_err(|e| anyhow::anyhow!("supervisor: {e}"))?;
-        match r {
-            Some(r) if r.state.is_finished() => break r,
-            Some(r) => progress(r.elapsed_s),
-            None => anyhow::bail!("mission {id} vanished"),
-        }
-    };
-    sup.stop(None);
-    if let Some(e) = &record.error {
-        if record.report.is_none() {
-            anyhow::bail!("mission failed: {e}");
-        }
-        tracing::error!(error = %e, "mission failed");
-    }
-    record.report.ok_or_else(|| anyhow::anyhow!("mission ended without a report"))
 }
 
 /// A human summary of a report: one line per robot.

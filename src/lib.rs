@@ -10,5 +10,6 @@ pub mod config;
 pub mod drivers;
 pub mod eval;
 pub mod model;
+pub mod report;
 pub mod sync;
 pub mod vision;

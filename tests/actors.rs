@@ -8,13 +8,14 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use fleetloc::actors::robot::{RobotActor, RobotArgs, RobotMsg};
-use fleetloc::actors::sensor::{supervised, DriverFactory, SensorSpec};
+use fleetloc::actors::sensor::{supervised, SensorSpec};
 use fleetloc::actors::supervisor::{DriverSpec, Supervisor, SupervisorMsg};
 use fleetloc::actors::telemetry::{FleetSnapshot, HubMsg};
 use fleetloc::actors::Timebase;
 use fleetloc::config::{Config, Escalation, SupervisionConfig};
 use fleetloc::drivers::clock::ScaledClock;
 use fleetloc::drivers::mock::{Corruptions, Fault, MockSource};
+use fleetloc::drivers::provider::DriverFactory;
 use fleetloc::drivers::{OdometerSample, Source};
 use fleetloc::model::belief::Belief;
 use fleetloc::model::pose::Pose2;
@@ -287,7 +288,7 @@ async fn a_delayed_observation_is_fused_at_its_stamp_and_beats_the_uncompensated
     let errors: Vec<f64> = boards
         .iter()
         .map(|b| {
-            let e = b.lock().unwrap()["m"].clone();
+            let e = b.get("m").unwrap();
             (e.ar.mean.x - truth_x(e.stamp_ns)).abs()
         })
         .collect();

@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use fleetloc::actors::sensor::{supervised, DriverFactory, SensorSpec};
+use fleetloc::actors::sensor::{supervised, SensorSpec};
 use fleetloc::actors::supervisor::{DriverSpec, Supervisor, SupervisorMsg};
 use fleetloc::actors::telemetry::HubMsg;
 use fleetloc::actors::Timebase;
@@ -17,6 +17,7 @@ use fleetloc::drivers::arcos::client::{cmd, ArcosConfig, ArcosRobot, Link};
 use fleetloc::drivers::arcos::emulator::{Emulator, EmulatorOptions};
 use fleetloc::drivers::arcos::sip::PlatformParams;
 use fleetloc::drivers::clock::{Clock, ScaledClock};
+use fleetloc::drivers::provider::DriverFactory;
 use fleetloc::drivers::OdometerSample;
 use fleetloc::drivers::{DriverError, Source};
 
@@ -253,7 +254,7 @@ async fn a_mission_with_a_member_on_arcos_drives_it_and_localizes_it() {
     let mut config = fleetloc::config::Config::from_toml_str(&text, "arcos-example").unwrap();
     config.scenario.duration_s = 8.0;
     let request = fleetloc::actors::mission::MissionRequest { config, time_factor: 1.0, faults: Vec::new() };
-    let report = fleetloc::cli::run_mission(request).await.unwrap();
+    let report = fleetloc::actors::supervisor::run_mission(request).await.unwrap();
     println!("{}", fleetloc::cli::summarize(&report));
     let r = report.robots.iter().find(|r| r.id == member.id).unwrap();
     // It was driven along its course (8 s at 0.4 m/s) and localized by the leader's observations.

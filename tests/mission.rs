@@ -5,11 +5,13 @@
 
 use std::time::Duration;
 
-use fleetloc::actors::mission::{FaultInjection, MissionRequest};
+use fleetloc::actors::graph::FaultInjection;
+use fleetloc::actors::mission::MissionRequest;
+use fleetloc::actors::supervisor::run_mission;
 use fleetloc::actors::supervisor::{MissionState, Supervisor, SupervisorMsg};
-use fleetloc::cli::run_mission;
 use fleetloc::config::Config;
-use fleetloc::eval::Report;
+use fleetloc::drivers::provider::DriverKind;
+use fleetloc::report::Report;
 
 fn paper(duration_s: f64) -> Config {
     let mut c = Config::embedded_default().unwrap();
@@ -56,7 +58,7 @@ async fn the_paper_experiment_meets_its_error_bounds() {
 
 #[tokio::test(start_paused = true)]
 async fn a_laser_that_panics_every_five_seconds_is_restarted_and_the_mission_holds() {
-    let faults = vec![FaultInjection { driver: "leader/laser".into(), panic_every_s: 5.0 }];
+    let faults = vec![FaultInjection { robot: "leader".into(), kind: DriverKind::Laser, panic_every_s: 5.0 }];
     let r = run_mission(MissionRequest { config: paper(30.0), time_factor: 1.0, faults }).await.unwrap();
     let restarts = r.health.restarts.get("leader/laser").copied().unwrap_or(0);
     assert!(restarts >= 5, "laser restarted {restarts} times in 30 s: {:?}", r.health);

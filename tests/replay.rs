@@ -6,8 +6,8 @@
 
 use std::path::PathBuf;
 
-use fleetloc::actors::replay::Protocol;
 use fleetloc::cli::{replay_mrclam, ReplayMrclamArgs};
+use fleetloc::config::replay::Protocol;
 use fleetloc::eval::replay::ReplayReport;
 
 fn dataset6() -> PathBuf {

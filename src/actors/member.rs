@@ -7,13 +7,13 @@
 //! leader's. Observations carry the leader-clock capture time of the frame they came from; the agent
 //! converts it with its clock estimate and fuses the observation at that stamp through its history.
 
-use std::sync::Arc;
-
 use ractor::{Actor, ActorProcessingErr, ActorRef};
 use serde::{Deserialize, Serialize};
 
+use super::blockage::ResolverMsg;
+use super::fusion::FusionMsg;
 use super::telemetry::{pose_event, publish, HubMsg, RobotStatus, TelemetryEvent};
-use super::{post_estimate, ActorResult, BoardEntry, EstimateBoard, Timebase};
+use super::{tell, ActorResult, EstimateBoard, Timebase};
 use crate::config::ClockSyncConfig;
 use crate::drivers::link::LinkEndpoint;
 use crate::drivers::{GyroSample, OdometerSample, SonarSample};
@@ -22,6 +22,7 @@ use crate::model::clock::{ClockFilter, SyncExchange};
 use crate::model::estimator::{Counters, EstimatorParams, RobotEstimator};
 use crate::model::observation::{Observation, PositionFix};
 use crate::model::sonar::SonarArraySpec;
+use crate::report::EstimateSample;
 
 /// Leader → member.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -265,10 +266,9 @@ impl Actor for MemberAgent {
                     let _ = state.estimator.on_odometer(s.stamp_ns, s.left_mps, s.right_mps);
                 }
                 if let (Some(board), Some((stamp_ns, ar))) = (&state.board, state.estimator.belief()) {
-                    post_estimate(
-                        board,
+                    board.post(
                         &state.id,
-                        BoardEntry { stamp_ns, ar, br: state.estimator.dead_reckoning() },
+                        EstimateSample { stamp_ns, ar, br: state.estimator.dead_reckoning() },
                     );
                 }
             }
@@ -346,8 +346,13 @@ pub struct MemberEstimate {
     pub belief: Belief,
 }
 
-pub type EstimateSink = Arc<dyn Fn(MemberEstimate) + Send + Sync>;
-pub type SonarSink = Arc<dyn Fn(String, u64, Option<f64>, Option<i64>) + Send + Sync>;
+/// Who hears from the proxy: the fusion actor and the blockage resolver (spawned after the
+/// proxies, since both send to them).
+#[derive(Debug, Clone)]
+pub struct ProxySubscribers {
+    pub fusion: ActorRef<FusionMsg>,
+    pub resolver: ActorRef<ResolverMsg>,
+}
 
 pub enum ProxyMsg {
     Init {
@@ -365,6 +370,8 @@ pub enum ProxyMsg {
     },
     /// From the blockage resolver: the member is hidden from the leader (or visible again).
     SetBlocked(bool),
+    /// Where the member's estimates and sonar replies go from now on (before it, nowhere).
+    Subscribe(ProxySubscribers),
     PollLink,
     Status(ractor::RpcReplyPort<Option<RobotStatus>>),
 }
@@ -373,8 +380,6 @@ pub struct ProxyArgs {
     pub id: String,
     pub link: ProxyLink,
     pub hub: ActorRef<HubMsg>,
-    pub on_estimate: EstimateSink,
-    pub on_sonar: SonarSink,
     pub timebase: Timebase,
     pub poll_every_ns: i64,
 }
@@ -385,8 +390,7 @@ pub struct ProxyState {
     id: String,
     link: ProxyLink,
     hub: ActorRef<HubMsg>,
-    on_estimate: EstimateSink,
-    on_sonar: SonarSink,
+    subscribers: Option<ProxySubscribers>,
     timer: tokio::task::JoinHandle<()>,
     status: Option<RobotStatus>,
     blocked: bool,
@@ -408,8 +412,7 @@ impl Actor for MemberProxy {
             id: args.id,
             link: args.link,
             hub: args.hub,
-            on_estimate: args.on_estimate,
-            on_sonar: args.on_sonar,
+            subscribers: None,
             timer,
             status: None,
             blocked: false,
@@ -434,6 +437,7 @@ impl Actor for MemberProxy {
                 let _ = state.link.send(ToMember::SonarRequest { id, bearing_rad });
             }
             ProxyMsg::SetBlocked(b) => state.blocked = b,
+            ProxyMsg::Subscribe(s) => state.subscribers = Some(s),
             ProxyMsg::PollLink => {
                 for m in state.link.poll() {
                     match m.msg {
@@ -476,16 +480,19 @@ impl Actor for MemberProxy {
                             };
                             publish(&state.hub, TelemetryEvent::Status(status.clone()));
                             state.status = Some(status);
-                            if let Some(stamp_leader_ns) = stamp_leader_ns {
-                                (state.on_estimate)(MemberEstimate {
-                                    id: state.id.clone(),
-                                    stamp_leader_ns,
-                                    belief,
-                                });
+                            if let (Some(stamp_leader_ns), Some(to)) = (stamp_leader_ns, &state.subscribers) {
+                                let e = MemberEstimate { id: state.id.clone(), stamp_leader_ns, belief };
+                                tell(&to.fusion, FusionMsg::MemberEstimate(e.clone()));
+                                tell(&to.resolver, ResolverMsg::MemberEstimate(e));
                             }
                         }
                         ToLeader::SonarReply { id, range_m, stamp_leader_ns } => {
-                            (state.on_sonar)(state.id.clone(), id, range_m, stamp_leader_ns);
+                            if let Some(to) = &state.subscribers {
+                                let from = state.id.clone();
+                                let reply =
+                                    ResolverMsg::SonarReply { from, id, range_m, stamp_ns: stamp_leader_ns };
+                                tell(&to.resolver, reply);
+                            }
                         }
                     }
                 }

@@ -15,8 +15,10 @@ pub mod blockage;
 pub mod detector;
 pub mod fusion;
 pub mod gaze;
+pub mod graph;
 pub mod member;
 pub mod mission;
+pub mod pilot;
 pub mod replay;
 pub mod robot;
 pub mod sensor;
@@ -28,7 +30,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use crate::drivers::clock::Clock;
-use crate::model::belief::Belief;
+use crate::report::EstimateSample;
 
 /// The mission's notion of time: a clock (sim time, ns) and how fast it runs against tokio's time,
 /// so that periods given in sim time can be turned into timer durations.
@@ -50,20 +52,29 @@ impl Timebase {
     }
 }
 
-/// What each robot's estimator says now, shared for evaluation in simulation only: the mission
-/// scores these against ground truth. Members' entries are stamped in their own clocks.
-#[derive(Debug, Clone, PartialEq)]
-pub struct BoardEntry {
-    pub stamp_ns: i64,
-    pub ar: Belief,
-    pub br: Option<Belief>,
-}
+/// The latest estimate of every robot, for scoring in simulation: each robot's estimator actor (the
+/// leader's robot actor, each member's agent) writes its own entry; the mission's recorder reads
+/// them all. Shared state rather than messages on purpose: the recorder samples every robot at one
+/// instant of the mission clock, which a round of calls could not (each would be answered behind
+/// that robot's mailbox backlog, at a later estimate). One writer per entry, one reader; members'
+/// entries are stamped in their own clocks.
+#[derive(Debug, Clone, Default)]
+pub struct EstimateBoard(Arc<Mutex<BTreeMap<String, EstimateSample>>>);
 
-pub type EstimateBoard = Arc<Mutex<BTreeMap<String, BoardEntry>>>;
+impl EstimateBoard {
+    /// Writes `robot`'s estimate, taking over a lock poisoned by a panicking writer.
+    pub fn post(&self, robot: &str, sample: EstimateSample) {
+        crate::sync::lock(&self.0).insert(robot.to_owned(), sample);
+    }
 
-/// Writes an estimate to the board, taking over a lock poisoned by a panicking writer.
-pub fn post_estimate(board: &EstimateBoard, robot: &str, entry: BoardEntry) {
-    crate::sync::lock(board).insert(robot.to_owned(), entry);
+    pub fn get(&self, robot: &str) -> Option<EstimateSample> {
+        crate::sync::lock(&self.0).get(robot).cloned()
+    }
+
+    /// Every robot's latest estimate, by id.
+    pub fn snapshot(&self) -> BTreeMap<String, EstimateSample> {
+        crate::sync::lock(&self.0).clone()
+    }
 }
 
 /// Messages sent to an actor and not yet handled (ractor keeps no queue length): senders count
@@ -87,3 +98,21 @@ impl Backlog {
 
 /// A short error for actor results.
 pub type ActorResult = Result<(), ractor::ActorProcessingErr>;
+
+/// Messages cast to actors that had already stopped (see [`tell`]).
+static LOST_MESSAGES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// Casts `msg` to `to`. A cast fails only when the actor has stopped — a mission winding down, or
+/// an actor that failed and is reported by its supervisor — so the message is dropped, counted
+/// ([`lost_messages`]) and logged at debug: never silently, never as an error of its own.
+pub fn tell<M: ractor::Message>(to: &ractor::ActorRef<M>, msg: M) {
+    if to.cast(msg).is_err() {
+        let n = LOST_MESSAGES.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        tracing::debug!(actor = ?to.get_name(), lost = n, "message to a stopped actor dropped");
+    }
+}
+
+/// How many messages [`tell`] has dropped in this process.
+pub fn lost_messages() -> u64 {
+    LOST_MESSAGES.load(std::sync::atomic::Ordering::Relaxed)
+}

@@ -6,62 +6,29 @@
 //! the live mission sends. The caller gives each robot's start pose; ground truth never reaches
 //! this module (scoring is `eval::replay`'s).
 
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 use nalgebra::Point2;
 use ractor::{Actor, ActorRef};
-use serde::{Deserialize, Serialize};
 
-use super::robot::{RobotActor, RobotArgs, RobotMsg};
+use super::graph::{build, EstimatorSpec, FleetSpec, GraphContext, GraphError};
+use super::robot::RobotMsg;
 use super::telemetry::TelemetryHub;
-use super::{Backlog, BoardEntry, Timebase};
-use crate::config::replay::{ReplayConfig, RobotReadingUse};
+use super::Timebase;
+use crate::config::replay::{Protocol, ReplayConfig, RobotReadingUse};
+use crate::config::SupervisionConfig;
 use crate::drivers::clock::ManualClock;
+use crate::drivers::provider::Providers;
 use crate::drivers::recorded::mrclam::{BarcodeReading, Dataset, Subject};
 use crate::drivers::VelocitySample;
-use crate::eval::replay::ReadingCounts;
 use crate::model::belief::Belief;
 use crate::model::chi2::Gates;
 use crate::model::estimator::{Counters, EstimatorParams};
 use crate::model::observation::{robot_reading, Observation, RangeBearingToPoint, ReadingTarget};
 use crate::model::pose::Pose2;
 use crate::model::proprio::ProprioParams;
-
-/// Who uses which readings.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum Protocol {
-    /// CoLo's published protocol: every robot reads; robots 4 and 5 never use landmarks.
-    Colo,
-    /// The paper's scheme: robot 1 leads and alone uses landmarks; the others are corrected only
-    /// by robot 1's readings of them.
-    Leader,
-}
-
-impl Protocol {
-    /// Whether robot `r` (0-based) uses its readings of landmarks.
-    pub fn uses_landmarks(self, r: usize) -> bool {
-        match self {
-            Protocol::Colo => r < 3,
-            Protocol::Leader => r == 0,
-        }
-    }
-
-    /// Whether robot `r`'s readings of other robots are used.
-    pub fn reads_robots(self, r: usize) -> bool {
-        match self {
-            Protocol::Colo => true,
-            Protocol::Leader => r == 0,
-        }
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Protocol::Colo => "colo",
-            Protocol::Leader => "leader",
-        }
-    }
-}
+use crate::report::EstimateSample;
+use crate::report::ReadingCounts;
 
 pub struct ReplayRequest {
     pub dataset: Arc<Dataset>,
@@ -77,7 +44,7 @@ pub struct ReplayRequest {
 /// estimator's counters and the fate of its readings.
 #[derive(Debug, Clone)]
 pub struct ReplayOutcome {
-    pub estimates: Vec<Vec<BoardEntry>>,
+    pub estimates: Vec<Vec<EstimateSample>>,
     pub counters: Vec<Counters>,
     pub readings: Vec<ReadingCounts>,
     /// Stamps of the corrections sent to each robot (observations of landmarks or by robots).
@@ -92,6 +59,8 @@ pub enum ReplayError {
     StartPoses { robots: usize, poses: usize },
     #[error("actor: {0}")]
     Actor(String),
+    #[error("{0}")]
+    Graph(#[from] GraphError),
 }
 
 fn actor_err(e: impl std::fmt::Display) -> ReplayError {
@@ -171,34 +140,36 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
     let clock = Arc::new(ManualClock::new(req.start_ns));
     let timebase = Timebase { clock: clock.clone(), factor: 1.0 };
     let (hub, hub_handle) = Actor::spawn(None, TelemetryHub, ()).await.map_err(actor_err)?;
-    let board = Arc::new(Mutex::new(Default::default()));
-    let backlog = Backlog::default();
     let params = estimator_params(&req.config);
+    let ids: Vec<String> = (0..n).map(|r| format!("robot{}", r + 1)).collect();
+    let spec = FleetSpec::recorded(
+        ids.iter().map(|id| EstimatorSpec { id: id.clone(), params: params.clone() }).collect(),
+    );
+    let context = GraphContext {
+        name_prefix: None,
+        mission: 0,
+        timebase,
+        hub: hub.clone(),
+        supervisor: None,
+        parent: None,
+        supervision: SupervisionConfig::default(),
+        faults: Vec::new(),
+    };
+    let graph = build(&spec, &Providers::default(), &context).await?;
     let mut robots: Vec<ActorRef<RobotMsg>> = Vec::with_capacity(n);
-    let mut handles = Vec::with_capacity(n);
-    for (r, start) in req.start_poses.iter().enumerate() {
-        let (a, h) = Actor::spawn(
-            None,
-            RobotActor,
-            RobotArgs {
-                id: format!("robot{}", r + 1),
-                params: params.clone(),
-                hub: hub.clone(),
-                board: board.clone(),
-                timebase: timebase.clone(),
-                publish_every_ns: 100_000_000,
-                backlog: backlog.clone(),
-            },
-        )
-        .await
-        .map_err(actor_err)?;
-        a.cast(RobotMsg::Initialize {
-            stamp_ns: req.start_ns,
-            belief: Belief::new(*start, req.config.start_cov()),
-        })
-        .map_err(actor_err)?;
-        robots.push(a);
-        handles.push(h);
+    let mut odometry = Vec::with_capacity(n);
+    for (id, start) in ids.iter().zip(&req.start_poses) {
+        let (Some(robot), Some(sink)) = (graph.robots.get(id), graph.velocity_sink(id)) else {
+            return Err(ReplayError::Actor(format!("the graph has no robot {id}")));
+        };
+        robot
+            .cast(RobotMsg::Initialize {
+                stamp_ns: req.start_ns,
+                belief: Belief::new(*start, req.config.start_cov()),
+            })
+            .map_err(actor_err)?;
+        robots.push(robot.clone());
+        odometry.push(sink);
     }
 
     let mut pending: Vec<Vec<VelocitySample>> = vec![Vec::new(); n];
@@ -206,8 +177,7 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
     // (the commands hold between rows): its state is then at `t` for a reading or a sample.
     let flush = |pending: &mut Vec<Vec<VelocitySample>>, r: usize, t: i64| -> Result<(), ReplayError> {
         if !pending[r].is_empty() {
-            backlog.sent();
-            robots[r].cast(RobotMsg::Velocity(std::mem::take(&mut pending[r]))).map_err(actor_err)?;
+            (odometry[r])(std::mem::take(&mut pending[r]));
         }
         robots[r].cast(RobotMsg::AdvanceTo(t)).map_err(actor_err)
     };
@@ -308,8 +278,7 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
                     // The call waits for the robot to have handled everything sent before it, so
                     // the board then holds its estimate at `t` (AR and BR, posted together).
                     ractor::call!(robot, RobotMsg::Current).map_err(actor_err)?;
-                    let Some(entry) = crate::sync::lock(&board).get(&format!("robot{}", r + 1)).cloned()
-                    else {
+                    let Some(entry) = graph.board.get(&ids[r]) else {
                         continue;
                     };
                     if out.estimates[r].last().is_none_or(|e| e.stamp_ns < entry.stamp_ns) {
@@ -322,10 +291,7 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
     for robot in &robots {
         out.counters.push(ractor::call!(robot, RobotMsg::Counters).map_err(actor_err)?);
     }
-    for (a, h) in robots.into_iter().zip(handles) {
-        a.stop(None);
-        let _ = h.await;
-    }
+    graph.stop("replay finished").await;
     hub.stop(None);
     let _ = hub_handle.await;
     Ok(out)

@@ -5,11 +5,12 @@
 use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
 
 use super::telemetry::{pose_event, publish, HubMsg, ObservationEvent, RobotStatus, TelemetryEvent};
-use super::{post_estimate, ActorResult, BoardEntry, EstimateBoard, Timebase};
+use super::{ActorResult, EstimateBoard, Timebase};
 use crate::drivers::{GyroSample, OdometerSample, VelocitySample};
 use crate::model::belief::Belief;
 use crate::model::estimator::{EstimatorParams, Rejection, RobotEstimator};
 use crate::model::observation::Observation;
+use crate::report::EstimateSample;
 
 pub enum RobotMsg {
     Odometer(Vec<OdometerSample>),
@@ -60,11 +61,7 @@ pub struct RobotState {
 impl RobotState {
     fn post(&self) {
         if let Some((stamp_ns, ar)) = self.estimator.belief() {
-            post_estimate(
-                &self.board,
-                &self.id,
-                BoardEntry { stamp_ns, ar, br: self.estimator.dead_reckoning() },
-            );
+            self.board.post(&self.id, EstimateSample { stamp_ns, ar, br: self.estimator.dead_reckoning() });
         }
     }
 }

@@ -7,9 +7,10 @@ use std::sync::Arc;
 
 use ractor::{Actor, ActorCell, ActorProcessingErr, ActorRef};
 
-use super::supervisor::SpawnFn;
+use super::supervisor::{SpawnError, SpawnFn};
 use super::telemetry::{publish, HealthEvent, HealthKind, HubMsg, TelemetryEvent};
 use super::{ActorResult, Timebase};
+use crate::drivers::provider::DriverFactory;
 use crate::drivers::{DriverError, Source};
 
 /// Where a sensor's samples go.
@@ -32,9 +33,6 @@ pub struct SensorArgs<T> {
     pub spec: SensorSpec<T>,
     pub driver: Box<dyn Source<T>>,
 }
-
-/// Builds a fresh driver each time its sensor actor is (re)started.
-pub type DriverFactory<T> = Arc<dyn Fn() -> Result<Box<dyn Source<T>>, DriverError> + Send + Sync>;
 
 /// The settings of a supervised sensor actor, less its driver.
 pub struct SensorSpec<T> {
@@ -73,10 +71,10 @@ pub fn supervised<T: Send + 'static>(spec: SensorSpec<T>, make: DriverFactory<T>
         let (spec, make) = (spec.clone(), make.clone());
         Box::pin(async move {
             let actor_name = spec.actor_name.clone();
-            let args = SensorArgs { driver: make().map_err(|e| e.to_string())?, spec };
+            let args = SensorArgs { driver: make().map_err(SpawnError::Driver)?, spec };
             let (actor, _) = Actor::spawn_linked(actor_name, SensorActor::<T>::default(), args, supervisor)
                 .await
-                .map_err(|e| e.to_string())?;
+                .map_err(|e| SpawnError::Actor(e.to_string()))?;
             Ok(actor.get_cell())
         })
     })

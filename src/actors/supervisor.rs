@@ -21,11 +21,31 @@ use super::mission::{MissionActor, MissionArgs, MissionMsg, MissionRequest};
 use super::telemetry::{health, publish, HealthKind, HubMsg, MissionEvent, TelemetryEvent, TelemetryHub};
 use super::{ActorResult, Timebase};
 use crate::config::{Escalation, Platform, Role, SupervisionConfig};
-use crate::eval::Report;
+use crate::report::Report;
 
 /// Spawns a driver actor linked to the given supervisor cell.
-pub type SpawnFn =
-    Arc<dyn Fn(ActorCell) -> Pin<Box<dyn Future<Output = Result<ActorCell, String>> + Send>> + Send + Sync>;
+pub type SpawnFn = Arc<
+    dyn Fn(ActorCell) -> Pin<Box<dyn Future<Output = Result<ActorCell, SpawnError>> + Send>> + Send + Sync,
+>;
+
+/// Why a driver's actor could not be (re)started.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SpawnError {
+    /// (the driver's error is part of the message, not a source: printed once)
+    #[error("the driver could not be opened: {0}")]
+    Driver(crate::drivers::DriverError),
+    #[error("its actor could not be spawned: {0}")]
+    Actor(String),
+    #[error("the supervisor did not answer: {0}")]
+    Unreachable(String),
+}
+
+/// Why a mission could not be stopped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StopError {
+    #[error("no mission {0}")]
+    NoSuchMission(u64),
+}
 
 /// A driver the supervisor keeps running for a mission.
 #[derive(Clone)]
@@ -105,7 +125,10 @@ pub fn unix_ms() -> u64 {
 
 pub enum SupervisorMsg {
     StartMission(Box<MissionRequest>, RpcReplyPort<Result<u64, StartError>>),
-    StopMission(u64, RpcReplyPort<Result<(), String>>),
+    StopMission(u64, RpcReplyPort<Result<(), StopError>>),
+    /// Answered when mission `id` has finished (at once if it has), with its final record; `None`
+    /// for a mission the supervisor never had.
+    AwaitMission(u64, RpcReplyPort<Option<MissionRecord>>),
     Missions(RpcReplyPort<Vec<MissionRecord>>),
     Mission(u64, RpcReplyPort<Option<MissionRecord>>),
     /// From a mission: its state changed. The final one is a call, answered once recorded, so
@@ -122,7 +145,7 @@ pub enum SupervisorMsg {
         id: u64,
         elapsed_s: f64,
     },
-    SpawnDriver(DriverSpec, RpcReplyPort<Result<(), String>>),
+    SpawnDriver(DriverSpec, RpcReplyPort<Result<(), SpawnError>>),
     StopDrivers(u64, RpcReplyPort<()>),
     Respawn(u64),
     Hub(RpcReplyPort<ActorRef<HubMsg>>),
@@ -143,6 +166,8 @@ pub struct SupervisorState {
     drivers: BTreeMap<u64, DriverSlot>,
     next_slot: u64,
     missions: BTreeMap<u64, MissionRecord>,
+    /// Callers of `AwaitMission` waiting for a mission to finish.
+    waiting: BTreeMap<u64, Vec<RpcReplyPort<Option<MissionRecord>>>>,
 }
 
 /// Mission ids are unique in the process (actor names contain them).
@@ -161,6 +186,14 @@ impl SupervisorState {
             .iter()
             .find(|(_, m)| m.actor.as_ref().is_some_and(|a| a.get_id() == cell.get_id()))
             .map(|(k, _)| *k)
+    }
+
+    /// Answers the callers waiting for mission `id` to finish.
+    fn answer_waiting(&mut self, id: u64) {
+        let record = self.missions.get(&id).cloned();
+        for reply in self.waiting.remove(&id).unwrap_or_default() {
+            let _ = reply.send(record.clone());
+        }
     }
 
     async fn stop_drivers(&mut self, mission: u64) {
@@ -201,7 +234,13 @@ impl Actor for Supervisor {
         _: (),
     ) -> Result<SupervisorState, ActorProcessingErr> {
         let (hub, _) = Actor::spawn_linked(None, TelemetryHub, (), myself.get_cell()).await?;
-        Ok(SupervisorState { hub, drivers: BTreeMap::new(), next_slot: 1, missions: BTreeMap::new() })
+        Ok(SupervisorState {
+            hub,
+            drivers: BTreeMap::new(),
+            next_slot: 1,
+            missions: BTreeMap::new(),
+            waiting: BTreeMap::new(),
+        })
     }
 
     async fn post_stop(&self, _: ActorRef<SupervisorMsg>, state: &mut SupervisorState) -> ActorResult {
@@ -274,7 +313,7 @@ impl Actor for Supervisor {
             }
             SupervisorMsg::StopMission(id, reply) => {
                 let result = match state.missions.get_mut(&id) {
-                    None => Err(format!("no mission {id}")),
+                    None => Err(StopError::NoSuchMission(id)),
                     Some(m) if m.state.is_finished() => Ok(()),
                     Some(m) => {
                         if let Some(a) = &m.actor {
@@ -286,6 +325,12 @@ impl Actor for Supervisor {
                 };
                 let _ = reply.send(result);
             }
+            SupervisorMsg::AwaitMission(id, reply) => match state.missions.get(&id) {
+                Some(m) if !m.state.is_finished() => state.waiting.entry(id).or_default().push(reply),
+                m => {
+                    let _ = reply.send(m.cloned());
+                }
+            },
             SupervisorMsg::Missions(reply) => {
                 let _ = reply.send(state.missions.values().cloned().collect());
             }
@@ -308,13 +353,14 @@ impl Actor for Supervisor {
                         &state.hub,
                         TelemetryEvent::Mission(MissionEvent {
                             mission_id: id,
-                            state: format!("{new_state:?}").to_lowercase(),
+                            state: new_state,
                             message: error.unwrap_or_default(),
                         }),
                     );
                 }
                 if new_state.is_finished() {
                     state.stop_drivers(id).await;
+                    state.answer_waiting(id);
                 }
                 if let Some(ack) = ack {
                     let _ = ack.send(());
@@ -409,6 +455,7 @@ impl Actor for Supervisor {
                         m.finished_unix_ms.get_or_insert_with(unix_ms);
                     }
                     state.stop_drivers(id).await;
+                    state.answer_waiting(id);
                 }
             }
             SupervisionEvent::ActorTerminated(cell, _, _) => {
@@ -422,6 +469,7 @@ impl Actor for Supervisor {
                         m.actor = None;
                     }
                     state.stop_drivers(id).await;
+                    state.answer_waiting(id);
                 } else if let Some(slot_id) = state.slot_of(&cell) {
                     // A driver actor that stopped by itself without failing: treat it as failed.
                     if let Some(slot) = state.drivers.get_mut(&slot_id) {
@@ -469,4 +517,66 @@ fn schedule_restart(myself: &ActorRef<SupervisorMsg>, state: &mut SupervisorStat
     slot.restarts.push_back(now);
     let delay = slot.spec.timebase.real((backoff_ms * 1e6) as i64);
     myself.send_after(delay, move || SupervisorMsg::Respawn(slot_id));
+}
+
+/// Why [`run_mission`] has no report.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("supervisor: {0}")]
+    Supervisor(String),
+    #[error(transparent)]
+    Start(#[from] StartError),
+    #[error("mission {0} vanished")]
+    Vanished(u64),
+    #[error("mission failed: {0}")]
+    Failed(String),
+    #[error("mission ended without a report")]
+    NoReport,
+}
+
+/// Runs one mission under a fresh supervisor and returns its report.
+pub async fn run_mission(request: MissionRequest) -> Result<Report, RunError> {
+    run_mission_with_progress(request, |_| {}).await
+}
+
+/// [`run_mission`], telling `progress` the mission's elapsed sim time about every 200 ms (of the
+/// runtime's clock) while it waits for the supervisor to say the mission has ended.
+pub async fn run_mission_with_progress(
+    request: MissionRequest,
+    mut progress: impl FnMut(f64),
+) -> Result<Report, RunError> {
+    let sup = Supervisor::start().await.map_err(|e| RunError::Supervisor(e.to_string()))?;
+    let result = async {
+        let id = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request))
+            .map_err(|e| RunError::Supervisor(e.to_string()))??;
+        let done = sup.call(|reply| SupervisorMsg::AwaitMission(id, reply), None);
+        tokio::pin!(done);
+        let period = std::time::Duration::from_millis(200);
+        let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + period, period);
+        let record = loop {
+            tokio::select! {
+                r = &mut done => match r {
+                    Ok(ractor::rpc::CallResult::Success(r)) => break r,
+                    Ok(_) => return Err(RunError::Supervisor("no answer".into())),
+                    Err(e) => return Err(RunError::Supervisor(e.to_string())),
+                },
+                _ = tick.tick() => {
+                    if let Ok(Some(m)) = ractor::call!(sup, SupervisorMsg::Mission, id) {
+                        progress(m.elapsed_s);
+                    }
+                }
+            }
+        };
+        let record = record.ok_or(RunError::Vanished(id))?;
+        if let Some(e) = &record.error {
+            if record.report.is_none() {
+                return Err(RunError::Failed(e.clone()));
+            }
+            tracing::error!(error = %e, "mission failed");
+        }
+        record.report.ok_or(RunError::NoReport)
+    }
+    .await;
+    sup.stop(None);
+    result
 }

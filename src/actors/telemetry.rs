@@ -70,7 +70,7 @@ pub struct HealthEvent {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MissionEvent {
     pub mission_id: u64,
-    pub state: String,
+    pub state: super::supervisor::MissionState,
     pub message: String,
 }
 

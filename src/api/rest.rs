@@ -15,6 +15,7 @@ use super::ApiState;
 use crate::actors::mission::MissionRequest;
 use crate::actors::supervisor::{MissionRecord, MissionState, StartError, SupervisorMsg};
 use crate::actors::telemetry::{FleetSnapshot, PoseEvent, RobotStatus, SourceHealth};
+use crate::config::overrides::{Overrides, TimeScale};
 use crate::config::{Config, Platform, Role};
 use crate::model::belief::{position_ellipse, Ellipse};
 
@@ -23,9 +24,6 @@ pub const GOOD_2SIGMA_M: f64 = 0.05;
 /// Above this 2σ radius, or with no fix for [`LOST_FIX_AGE_S`], a robot is `lost`.
 pub const LOST_2SIGMA_M: f64 = 0.25;
 pub const LOST_FIX_AGE_S: f64 = 10.0;
-/// Longest mission and fastest simulation a request may ask for.
-pub const MAX_DURATION_S: f64 = 86_400.0;
-pub const MAX_TIME_SCALE: f64 = 100.0;
 
 /// How well a robot is localized, for operators.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -352,16 +350,21 @@ pub fn scenario_of(request: &StartRequest, shipped: &BTreeMap<String, Config>) -
             ))
         }
     };
-    if let Some(d) = request.duration_s {
-        if !(d > 0.0 && d <= MAX_DURATION_S) {
-            return Err(ApiError::invalid("duration_s", format!("must be in (0, {MAX_DURATION_S}] seconds")));
-        }
-        config.scenario.duration_s = d;
-    }
-    if let Some(s) = request.seed {
-        config.scenario.seed = s;
-    }
+    let overrides = request.overrides();
+    overrides.check(true).map_err(|e| ApiError::invalid(e.field, e.message))?;
+    config = overrides.apply(config);
     Ok(config)
+}
+
+impl StartRequest {
+    /// The request's changes to the scenario, checked like the command line's.
+    pub fn overrides(&self) -> Overrides {
+        Overrides {
+            duration_s: self.duration_s,
+            seed: self.seed,
+            time_scale: self.time_scale.map(TimeScale::Factor),
+        }
+    }
 }
 
 pub async fn start_mission(
@@ -371,9 +374,6 @@ pub async fn start_mission(
 ) -> Result<Response, ApiError> {
     let config = scenario_of(&request, state.scenarios())?;
     let time_scale = request.time_scale.unwrap_or(1.0);
-    if !(time_scale > 0.0 && time_scale <= MAX_TIME_SCALE) {
-        return Err(ApiError::invalid("time_scale", format!("must be in (0, {MAX_TIME_SCALE}]")));
-    }
     let request = MissionRequest { config, time_factor: time_scale, faults: Vec::new() };
     let started = ractor::call_t!(state.supervisor(), SupervisorMsg::StartMission, 5_000, Box::new(request))
         .map_err(|e| ApiError::internal("starting a mission", e))?;
@@ -397,7 +397,7 @@ pub async fn stop_mission(
     let status = if record.state.is_finished() { StatusCode::OK } else { StatusCode::ACCEPTED };
     ractor::call_t!(state.supervisor(), SupervisorMsg::StopMission, 5_000, id)
         .map_err(|e| ApiError::internal("stopping a mission", e))?
-        .map_err(ApiError::not_found)?;
+        .map_err(|e| ApiError::not_found(e.to_string()))?;
     let view = mission_view(find_mission(&state, id).await?, &state.snapshot().await?, true);
     Ok((status, Json(view)).into_response())
 }

@@ -4,6 +4,7 @@
 //! Units are in the key names; degrees and milliseconds appear only here, at the edge, and are
 //! converted to radians and seconds by the accessors that build model types.
 
+pub mod overrides;
 pub mod replay;
 mod validate;
 
@@ -648,6 +649,25 @@ impl Config {
     pub fn landmark(&self, id: &str) -> Option<&LandmarkConfig> {
         self.landmarks.iter().find(|l| l.id == id)
     }
+
+    /// The landmark frame of `world.frame_landmarks` (the world frame everything is planned in).
+    pub fn frame(&self) -> Result<crate::model::pose::LandmarkFrame, FrameError> {
+        let [a, b] = &self.world.frame_landmarks;
+        let (Some(la), Some(lb)) = (self.landmark(a), self.landmark(b)) else {
+            return Err(FrameError::Undefined);
+        };
+        crate::model::pose::LandmarkFrame::from_landmarks(la.position(), lb.position())
+            .map_err(FrameError::Invalid)
+    }
+}
+
+/// Why a scenario has no landmark frame.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FrameError {
+    #[error("frame landmarks are not defined")]
+    Undefined,
+    #[error("{0}")]
+    Invalid(crate::model::pose::LandmarkFrameError),
 }
 
 /// The paper scenario's camera (640×480, 60° view, barrel distortion): the fixture of image tests.

@@ -10,6 +10,64 @@ use crate::model::motion::VelocityNoise;
 /// `config/replay/mrclam.toml`, compiled in.
 pub const MRCLAM_DEFAULT: &str = include_str!("../../config/replay/mrclam.toml");
 
+/// Who uses which readings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Protocol {
+    /// CoLo's published protocol: every robot reads; robots 4 and 5 never use landmarks.
+    Colo,
+    /// The paper's scheme: robot 1 leads and alone uses landmarks; the others are corrected only
+    /// by robot 1's readings of them.
+    Leader,
+}
+
+impl Protocol {
+    /// Whether robot `r` (0-based) uses its readings of landmarks.
+    pub fn uses_landmarks(self, r: usize) -> bool {
+        match self {
+            Protocol::Colo => r < 3,
+            Protocol::Leader => r == 0,
+        }
+    }
+
+    /// Whether robot `r`'s readings of other robots are used.
+    pub fn reads_robots(self, r: usize) -> bool {
+        match self {
+            Protocol::Colo => true,
+            Protocol::Leader => r == 0,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Protocol::Colo => "colo",
+            Protocol::Leader => "leader",
+        }
+    }
+}
+
+impl std::str::FromStr for Protocol {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "colo" => Ok(Protocol::Colo),
+            "leader" => Ok(Protocol::Leader),
+            _ => Err(format!("the protocols are colo and leader, not {s:?}")),
+        }
+    }
+}
+
+/// Why replay parameters were refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReplayConfigError {
+    #[error("{path}: {message}")]
+    Read { path: String, message: String },
+    #[error("{origin}: {message}")]
+    Parse { origin: String, message: String },
+    #[error("{origin}: {}", problems.join("; "))]
+    Invalid { origin: String, problems: Vec<String> },
+}
+
 /// How a reading of one robot by another is fused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -46,18 +104,22 @@ pub struct ReplayConfig {
 }
 
 impl ReplayConfig {
-    pub fn shipped() -> Result<Self, String> {
+    pub fn shipped() -> Result<Self, ReplayConfigError> {
         Self::from_toml_str(MRCLAM_DEFAULT, "<embedded config/replay/mrclam.toml>")
     }
 
-    pub fn load(path: &std::path::Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    pub fn load(path: &std::path::Path) -> Result<Self, ReplayConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ReplayConfigError::Read {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
     /// Parses and validates; every problem is listed with what to change.
-    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, String> {
-        let c: ReplayConfig = toml::from_str(text).map_err(|e| format!("{origin}: {e}"))?;
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ReplayConfigError> {
+        let c: ReplayConfig = toml::from_str(text)
+            .map_err(|e| ReplayConfigError::Parse { origin: origin.to_owned(), message: e.to_string() })?;
         let mut problems = Vec::new();
         let v = &c.velocity;
         let non_negative = [
@@ -97,7 +159,7 @@ impl ReplayConfig {
         if problems.is_empty() {
             Ok(c)
         } else {
-            Err(format!("{origin}: {}", problems.join("; ")))
+            Err(ReplayConfigError::Invalid { origin: origin.to_owned(), problems })
         }
     }
 
@@ -136,9 +198,9 @@ mod tests {
         let text = MRCLAM_DEFAULT
             .replace("gate_probability = ", "gate_probability = 1.5 #")
             .replace("sample_hz = ", "sample_hz = -1 #");
-        let e = ReplayConfig::from_toml_str(&text, "x.toml").unwrap_err();
+        let e = ReplayConfig::from_toml_str(&text, "x.toml").unwrap_err().to_string();
         assert!(e.contains("gate_probability must be in (0.5, 1)") && e.contains("sample_hz must be"), "{e}");
-        let e = ReplayConfig::from_toml_str("nonsense = 1", "x.toml").unwrap_err();
+        let e = ReplayConfig::from_toml_str("nonsense = 1", "x.toml").unwrap_err().to_string();
         assert!(e.starts_with("x.toml:"), "{e}");
     }
 }

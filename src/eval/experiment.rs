@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::plot::{Plot, Series, Style, PALETTE};
-use super::Report;
+use crate::report::Report;
 
 /// The targets of the actor runtime's issue, for the paper's 120 s runs.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -95,7 +95,7 @@ pub fn summarize(runs: &[Report]) -> Vec<RobotSummary> {
         .robots
         .iter()
         .map(|r0| {
-            let all: Vec<&super::RobotReport> =
+            let all: Vec<&crate::report::RobotReport> =
                 runs.iter().filter_map(|run| run.robots.iter().find(|r| r.id == r0.id)).collect();
             let inits: Vec<f64> = all.iter().filter_map(|r| r.init_error_m).collect();
             RobotSummary {
@@ -182,7 +182,7 @@ pub fn scenario_summary(runs: &[Report], blockage: bool) -> ScenarioSummary {
 /// The paper's Fig. 9–11: deviation at the k-th 150 mm mark after initialization, averaged over
 /// the runs that reach it: `(distance since initialization m, mean AR deviation, mean BR deviation)`.
 pub fn deviation_by_distance(runs: &[Report], robot: &str) -> Vec<(f64, f64, f64)> {
-    let tracks: Vec<&[super::ScoredPoint]> = runs
+    let tracks: Vec<&[crate::report::ScoredPoint]> = runs
         .iter()
         .filter_map(|r| r.robots.iter().find(|x| x.id == robot))
         .map(|x| x.points.as_slice())
@@ -191,7 +191,7 @@ pub fn deviation_by_distance(runs: &[Report], robot: &str) -> Vec<(f64, f64, f64
     let longest = tracks.iter().map(|t| t.len()).max().unwrap_or(0);
     (0..longest)
         .map(|k| {
-            let at: Vec<(f64, &super::ScoredPoint)> =
+            let at: Vec<(f64, &crate::report::ScoredPoint)> =
                 tracks.iter().filter_map(|t| t.get(k).map(|p| (t[0].path_m, p))).collect();
             (
                 mean(at.iter().map(|(s0, p)| p.path_m - s0)),
@@ -220,7 +220,7 @@ pub fn course_lines(config: &crate::config::Config) -> Vec<(f64, f64)> {
     out
 }
 
-fn points_of(r: &Report, robot: &str) -> Vec<super::ScoredPoint> {
+fn points_of(r: &Report, robot: &str) -> Vec<crate::report::ScoredPoint> {
     r.robots.iter().find(|x| x.id == robot).map(|x| x.points.clone()).unwrap_or_default()
 }
 
@@ -318,7 +318,8 @@ pub fn eval_plots(scenarios: &[PlottedScenario]) -> Vec<(String, String)> {
         }
         out.push((format!("{name}_br_deviation.svg"), br.to_svg(900.0, 380.0)));
         // Fig. 12–13: the member hidden longest against the member hidden least.
-        let members: Vec<&super::RobotReport> = first.robots.iter().filter(|r| r.role == "member").collect();
+        let members: Vec<&crate::report::RobotReport> =
+            first.robots.iter().filter(|r| r.role == "member").collect();
         let hidden = members.iter().max_by(|a, b| a.blocked_s.total_cmp(&b.blocked_s));
         let visible = members.iter().min_by(|a, b| a.blocked_s.total_cmp(&b.blocked_s));
         // (only where a member was hidden for a while: a second behind another is no experiment)

@@ -6,14 +6,14 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use super::{rms, TrackSample};
-use crate::actors::replay::{Protocol, ReplayOutcome};
-use crate::actors::BoardEntry;
+use crate::actors::replay::ReplayOutcome;
+use crate::config::replay::Protocol;
 use crate::drivers::recorded::mrclam::Dataset;
 use crate::drivers::VelocitySample;
 use crate::model::angle::wrap_angle;
 use crate::model::motion::{arc_step, velocity_input, VelocityNoise};
 use crate::model::pose::Pose2;
+use crate::report::{rms, EstimateSample, ReadingCounts, TrackSample};
 
 /// Ground-truth samples further apart than this are a gap: nothing is scored inside it.
 pub const MAX_TRUTH_GAP_NS: i64 = 250_000_000;
@@ -73,25 +73,6 @@ impl GroundTruth {
     pub fn last_ns(&self) -> Option<i64> {
         self.samples.last().map(|s| s.0)
     }
-}
-
-/// What became of one robot's camera readings.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-pub struct ReadingCounts {
-    /// Readings in the window.
-    pub total: u64,
-    /// Sent to an estimator as an observation (the estimators count fused and gated).
-    pub of_landmarks: u64,
-    pub of_robots: u64,
-    /// Barcodes in no list (misreads), and a robot reading its own barcode.
-    pub unknown_barcode: u64,
-    pub own_barcode: u64,
-    /// Range not in (0, max_range_m] or bearing beyond ±π.
-    pub implausible: u64,
-    /// Readings the protocol does not use (robots 4 and 5 and landmarks in `colo`, members' in `leader`).
-    pub unused_by_protocol: u64,
-    /// Reference robot's belief unavailable at the stamp.
-    pub no_reference: u64,
 }
 
 /// Errors of one estimate (the corrected one, or dead reckoning) over the scored window.
@@ -314,7 +295,7 @@ pub fn overall_score(tracks: &[&[TrackSample]], start_ns: i64, end_ns: i64) -> O
 
 /// The estimates with the ground truth at their stamps and the true path travelled so far;
 /// estimates where the truth has a gap are left out.
-pub fn track_of(estimates: &[BoardEntry], truth: &GroundTruth) -> Vec<TrackSample> {
+pub fn track_of(estimates: &[EstimateSample], truth: &GroundTruth) -> Vec<TrackSample> {
     let mut path_m = 0.0;
     let mut previous: Option<Pose2> = None;
     let mut track = Vec::with_capacity(estimates.len());

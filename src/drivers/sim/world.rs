@@ -208,13 +208,7 @@ impl SimWorld {
         let seed = config.scenario.seed;
         let step_ns = (config.scenario.physics_step_s * 1e9).round().max(1.0) as i64;
         let course = config.course.course();
-        let [a, b] = &config.world.frame_landmarks;
-        let (la, lb) = (config.landmark(a), config.landmark(b));
-        let (Some(la), Some(lb)) = (la, lb) else {
-            return Err(SimError::Frame("frame landmarks are not defined".into()));
-        };
-        let frame = LandmarkFrame::from_landmarks(la.position(), lb.position())
-            .map_err(|e| SimError::Frame(e.to_string()))?;
+        let frame = config.frame().map_err(|e| SimError::Frame(e.to_string()))?;
         config.leader().ok_or(SimError::NoLeader)?;
         let landmarks = config
             .landmarks

@@ -1,0 +1,697 @@
+//! The fleet graph: one builder that spawns a fleet's actors from a description ([`FleetSpec`])
+//! with its drivers injected ([`Providers`]), the same for a live mission, a test with mock drivers
+//! and a replay of recorded data.
+//!
+//! ```text
+//! estimators  RobotActor per in-process robot (the leader; every robot of a replay)
+//! members     MemberProxy ──link── MemberAgent per member robot
+//! observer    BlockageResolver, FusionActor, DetectorActor: the leader's camera + laser pipeline
+//! devices     a SensorActor per device, under the supervisor, with the driver its provider gives
+//! ```
+//!
+//! Wiring, spelled out once: a proxy hands its member's estimates to the fusion actor and the
+//! resolver, and its sonar replies to the resolver, once they exist ([`ProxyMsg::Subscribe`]: the
+//! proxies are spawned first because both of them send to the proxies); the fusion actor leaves
+//! the gaze's wanted pan in a [`PanCommand`] that the PTZ driver applies at its next poll.
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+
+use nalgebra::Point2;
+use ractor::{Actor, ActorCell, ActorRef};
+
+use super::blockage::{BlockageResolver, ResolverArgs, ResolverMsg};
+use super::detector::{DetectorActor, DetectorArgs, DetectorMsg};
+use super::fusion::{FusionActor, FusionArgs, FusionMsg};
+use super::member::{AgentArgs, AgentMsg, MemberAgent, MemberProxy, ProxyArgs, ProxyMsg, ProxySubscribers};
+use super::robot::{RobotActor, RobotArgs, RobotMsg};
+use super::sensor::{supervised, SensorSpec, Sink};
+use super::supervisor::{DriverSpec, SpawnError, SupervisorMsg};
+use super::telemetry::HubMsg;
+use super::{tell, Backlog, EstimateBoard, Timebase};
+use crate::config::{ClockSyncConfig, Config, SupervisionConfig};
+use crate::drivers::link::{sim_link, LinkParams};
+use crate::drivers::mock::PanicEvery;
+use crate::drivers::provider::{AnyFactory, DriverFactory, DriverKind, Providers};
+use crate::drivers::{CommandedPtz, DriverError, PanCommand, Source, VelocitySample};
+use crate::model::camera::CameraIntrinsics;
+use crate::model::estimator::{Counters, EstimatorParams};
+use crate::model::laser::LaserSpec;
+use crate::model::pose::Pose2;
+use crate::model::sonar::SonarArraySpec;
+use crate::model::time::secs_to_ns;
+use crate::vision::detect::TargetId;
+use crate::vision::twin::ColorTarget;
+
+/// A fault to inject into a driver (the failure drill): it panics at every multiple of the period.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FaultInjection {
+    pub robot: String,
+    pub kind: DriverKind,
+    pub panic_every_s: f64,
+}
+
+impl FaultInjection {
+    /// The driver's name, e.g. `leader/laser`.
+    pub fn driver(&self) -> String {
+        format!("{}/{}", self.robot, self.kind)
+    }
+}
+
+/// A robot whose estimator runs in this process (the leader's KF + EKF; a recorded robot).
+#[derive(Debug, Clone)]
+pub struct EstimatorSpec {
+    pub id: String,
+    pub params: EstimatorParams,
+}
+
+/// A member: its proxy here, its agent (in simulation, also here) over a link.
+#[derive(Debug, Clone)]
+pub struct MemberSpec {
+    pub id: String,
+    pub params: EstimatorParams,
+    pub sonar: Option<SonarArraySpec>,
+    /// Planned heading (from the plan, not the truth) and its σ.
+    pub heading_prior: (f64, f64),
+    /// The simulated member computer's clock against the leader's.
+    pub clock_offset_ns: i64,
+    pub clock_drift_ppm: f64,
+}
+
+/// The leader's exteroceptive pipeline: camera → detector → fusion (with the laser), and the
+/// blockage resolver.
+#[derive(Debug, Clone)]
+pub struct ObserverSpec {
+    pub leader: String,
+    pub laser: LaserSpec,
+    pub laser_mount: Pose2,
+    pub laser_sigma_m: f64,
+    pub camera_mount: Pose2,
+    pub intrinsics: CameraIntrinsics,
+    pub bearing_sigma_rad: f64,
+    pub gaze_every_ns: i64,
+    pub pan_limits: (f64, f64),
+    pub landmarks: BTreeMap<String, (Point2<f64>, f64)>,
+    pub frame_landmarks: [String; 2],
+    pub targets: Vec<ColorTarget>,
+    /// Body radius, column radius and planned start position (world frame) of each member.
+    pub member_radii: BTreeMap<String, f64>,
+    pub member_columns: BTreeMap<String, f64>,
+    pub planned_members: BTreeMap<String, Point2<f64>>,
+    pub max_target_speed_mps: f64,
+    pub relay_after_ns: i64,
+    pub sonar_sigma_fraction: f64,
+}
+
+/// One device of one robot, as the providers are asked for it.
+#[derive(Debug, Clone)]
+pub struct DeviceSpec {
+    pub robot: crate::config::RobotConfig,
+    pub kind: DriverKind,
+    /// The configured rate (a provider may override it with the device's own).
+    pub rate_hz: f64,
+}
+
+/// What to spawn.
+#[derive(Debug, Clone, Default)]
+pub struct FleetSpec {
+    pub estimators: Vec<EstimatorSpec>,
+    pub members: Vec<MemberSpec>,
+    pub observer: Option<ObserverSpec>,
+    pub devices: Vec<DeviceSpec>,
+    pub link: Option<LinkParams>,
+    pub clock_sync: Option<ClockSyncConfig>,
+    /// Seeds the simulated links' random streams.
+    pub seed: u64,
+}
+
+/// Why a fleet could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum GraphError {
+    #[error("scenario has no leader")]
+    NoLeader,
+    #[error("landmark frame: {0}")]
+    Frame(#[from] crate::config::FrameError),
+    #[error("the leader has no {0}")]
+    LeaderLacks(&'static str),
+    #[error("spawning {what}: {error}")]
+    Spawn { what: String, error: ractor::SpawnErr },
+    #[error("driver {name}: {error}")]
+    Driver { name: String, error: SpawnError },
+    #[error("driver {0}: no supervisor to run it")]
+    Unsupervised(String),
+    #[error("driver {name}: {error}")]
+    Provider { name: String, error: DriverError },
+}
+
+impl FleetSpec {
+    /// A scenario's fleet: the leader's estimator and observer, a member per other robot, a device
+    /// per configured sensor. Everything is planned from the configuration (start poses from the
+    /// plan, never from the truth).
+    pub fn from_config(cfg: &Config) -> Result<Self, GraphError> {
+        let leader = cfg.leader().ok_or(GraphError::NoLeader)?;
+        let laser = leader.laser.clone().ok_or(GraphError::LeaderLacks("laser"))?;
+        let camera = leader.camera.clone().ok_or(GraphError::LeaderLacks("camera"))?;
+        let ptz = leader.ptz.clone().ok_or(GraphError::LeaderLacks("PTZ"))?;
+        let frame = cfg.frame()?;
+        let course = cfg.course.course();
+        let planned = |m: &crate::config::RobotConfig| {
+            frame.world_from_surveyed(
+                &m.start
+                    .map(|p| p.pose())
+                    .unwrap_or_else(|| course.offset_pose(0.0, m.formation.ahead_m, m.formation.left_m)),
+            )
+        };
+        let members = cfg.members();
+        let landmarks = cfg
+            .landmarks
+            .iter()
+            .map(|l| {
+                let p = frame.world_from_surveyed(&Pose2::new(l.x_m, l.y_m, 0.0)).position();
+                (l.id.clone(), (p, l.radius_m))
+            })
+            .collect();
+        let targets = cfg
+            .landmarks
+            .iter()
+            .map(|l| ColorTarget {
+                id: TargetId::Landmark(l.id.clone()),
+                color_rgb: l.color_rgb,
+                radius_m: l.radius_m,
+            })
+            .chain(members.iter().filter_map(|m| {
+                m.target.as_ref().map(|t| ColorTarget {
+                    id: TargetId::Member(m.id.clone()),
+                    color_rgb: t.color_rgb,
+                    radius_m: t.column_radius_m,
+                })
+            }))
+            .collect();
+        let observer = ObserverSpec {
+            leader: leader.id.clone(),
+            laser: laser.spec(),
+            laser_mount: laser.mount.pose(),
+            laser_sigma_m: laser.range_sigma_m,
+            camera_mount: camera.mount.pose(),
+            intrinsics: camera.intrinsics,
+            bearing_sigma_rad: (camera.bearing_sigma_deg.powi(2) + ptz.pan_sigma_deg.powi(2))
+                .sqrt()
+                .to_radians(),
+            gaze_every_ns: secs_to_ns(1.0 / camera.rate_hz),
+            pan_limits: (ptz.min_pan_deg.to_radians(), ptz.max_pan_deg.to_radians()),
+            landmarks,
+            frame_landmarks: cfg.world.frame_landmarks.clone(),
+            targets,
+            member_radii: members.iter().map(|m| (m.id.clone(), m.body_radius_m)).collect(),
+            member_columns: members
+                .iter()
+                .filter_map(|m| m.target.as_ref().map(|t| (m.id.clone(), t.column_radius_m)))
+                .collect(),
+            planned_members: members.iter().map(|m| (m.id.clone(), planned(m).position())).collect(),
+            max_target_speed_mps: members.iter().map(|m| m.max_speed_mps).fold(0.0, f64::max),
+            relay_after_ns: secs_to_ns(cfg.mission.relay_after_s),
+            sonar_sigma_fraction: members
+                .iter()
+                .filter_map(|m| m.sonar.as_ref())
+                .map(|s| s.range_sigma_fraction)
+                .fold(0.01, f64::max),
+        };
+        let heading_sigma = cfg.mission.member_heading_prior_deg.to_radians();
+        let mut devices = Vec::new();
+        for r in std::iter::once(leader).chain(members.iter().copied()) {
+            for kind in DriverKind::of(r) {
+                if let Some(rate_hz) = kind.configured_rate_hz(r) {
+                    devices.push(DeviceSpec { robot: r.clone(), kind, rate_hz });
+                }
+            }
+        }
+        Ok(FleetSpec {
+            estimators: vec![EstimatorSpec {
+                id: leader.id.clone(),
+                params: leader.estimator_params(&cfg.filter),
+            }],
+            members: members
+                .iter()
+                .map(|m| MemberSpec {
+                    id: m.id.clone(),
+                    params: m.estimator_params(&cfg.filter),
+                    sonar: m.sonar.as_ref().map(|s| s.spec(m.body_radius_m)),
+                    heading_prior: (planned(m).heading_rad, heading_sigma),
+                    clock_offset_ns: secs_to_ns(m.sim.clock_offset_ms * 1e-3),
+                    clock_drift_ppm: m.sim.clock_drift_ppm,
+                })
+                .collect(),
+            observer: Some(observer),
+            devices,
+            link: Some(LinkParams::from_config(&cfg.link)),
+            clock_sync: Some(cfg.clock_sync.clone()),
+            seed: cfg.scenario.seed,
+        })
+    }
+
+    /// Recorded robots: an in-process estimator each, fed by the caller (their data is replayed in
+    /// stamp order across robots, so it is pushed, not polled).
+    pub fn recorded(robots: Vec<EstimatorSpec>) -> Self {
+        FleetSpec { estimators: robots, ..FleetSpec::default() }
+    }
+}
+
+/// Where the graph runs: names, clock, telemetry, the supervisor that runs its drivers.
+#[derive(Clone)]
+pub struct GraphContext {
+    /// Prefix of the actors' names (e.g. `m3/`); unnamed actors when `None`.
+    pub name_prefix: Option<String>,
+    pub mission: u64,
+    pub timebase: Timebase,
+    pub hub: ActorRef<HubMsg>,
+    /// Runs the devices' sensor actors (required when the spec has devices).
+    pub supervisor: Option<ActorRef<SupervisorMsg>>,
+    /// The actors are linked to this cell (the mission), if any.
+    pub parent: Option<ActorCell>,
+    pub supervision: SupervisionConfig,
+    pub faults: Vec<FaultInjection>,
+}
+
+/// The spawned fleet.
+pub struct FleetGraph {
+    /// In-process estimators by robot id.
+    pub robots: BTreeMap<String, ActorRef<RobotMsg>>,
+    pub proxies: BTreeMap<String, ActorRef<ProxyMsg>>,
+    pub agents: BTreeMap<String, ActorRef<AgentMsg>>,
+    pub fusion: Option<ActorRef<FusionMsg>>,
+    pub detector: Option<ActorRef<DetectorMsg>>,
+    pub resolver: Option<ActorRef<ResolverMsg>>,
+    pub board: EstimateBoard,
+    backlogs: BTreeMap<String, Backlog>,
+    /// What health reports on for each actor: its name, cell and mailbox backlog where counted.
+    pub watched: Vec<(String, ActorCell, Option<Backlog>)>,
+}
+
+impl FleetGraph {
+    /// A sink that feeds velocity odometry to an in-process robot (for pushed, recorded data).
+    pub fn velocity_sink(&self, robot: &str) -> Option<Sink<VelocitySample>> {
+        let actor = self.robots.get(robot)?;
+        Some(sink_to(actor, self.backlogs.get(robot)?, RobotMsg::Velocity))
+    }
+
+    /// Every estimator's counters (in-process robots and agents), by robot id.
+    pub async fn counters(&self) -> BTreeMap<String, Counters> {
+        let mut out = BTreeMap::new();
+        for (id, r) in &self.robots {
+            if let Ok(c) = ractor::call!(r, RobotMsg::Counters) {
+                out.insert(id.clone(), c);
+            }
+        }
+        for (id, a) in &self.agents {
+            if let Ok(c) = ractor::call!(a, AgentMsg::Counters) {
+                out.insert(id.clone(), c);
+            }
+        }
+        out
+    }
+
+    /// Stops every actor of the graph and waits for each (its drivers are the supervisor's).
+    pub async fn stop(self, reason: &str) {
+        for (_, cell, _) in self.watched {
+            let _ = cell.stop_and_wait(Some(reason.into()), Some(std::time::Duration::from_secs(5))).await;
+        }
+    }
+
+    /// Stops every actor of the graph without waiting.
+    pub fn stop_now(&self, reason: &str) {
+        for (_, cell, _) in &self.watched {
+            cell.stop(Some(reason.into()));
+        }
+    }
+}
+
+/// A sink that casts a driver's samples to `actor`, counting them in its backlog.
+fn sink_to<T: Send + 'static, M: ractor::Message>(
+    actor: &ActorRef<M>,
+    backlog: &Backlog,
+    wrap: fn(Vec<T>) -> M,
+) -> Sink<T> {
+    let (a, b) = (actor.clone(), backlog.clone());
+    Arc::new(move |v| {
+        b.sent();
+        tell(&a, wrap(v));
+    })
+}
+
+impl GraphContext {
+    fn name(&self, what: &str) -> Option<String> {
+        self.name_prefix.as_ref().map(|p| format!("{p}{what}"))
+    }
+
+    async fn spawn<A: Actor>(
+        &self,
+        what: &str,
+        actor: A,
+        args: A::Arguments,
+    ) -> Result<ActorRef<A::Msg>, GraphError> {
+        let spawned = match &self.parent {
+            Some(parent) => Actor::spawn_linked(self.name(what), actor, args, parent.clone()).await,
+            None => Actor::spawn(self.name(what), actor, args).await,
+        };
+        spawned.map(|(a, _)| a).map_err(|error| GraphError::Spawn { what: what.to_owned(), error })
+    }
+
+    /// Asks the supervisor to run a driver of robot `robot`, feeding `sink`.
+    async fn spawn_driver<T: Send + 'static>(
+        &self,
+        robot: &str,
+        kind: DriverKind,
+        rate_hz: f64,
+        make: DriverFactory<T>,
+        sink: Sink<T>,
+    ) -> Result<(), GraphError> {
+        let name = format!("{robot}/{kind}");
+        let supervisor = self.supervisor.as_ref().ok_or_else(|| GraphError::Unsupervised(name.clone()))?;
+        let period_ns = secs_to_ns(1.0 / rate_hz);
+        let sv = &self.supervision;
+        let stale_after_ns =
+            secs_to_ns((sv.stale_periods * period_ns as f64 * 1e-9).max(sv.min_stale_ms * 1e-3));
+        // The failure drill: the driver panics at every multiple of its period.
+        let fault = self.faults.iter().find(|f| f.robot == robot && f.kind == kind);
+        let make =
+            match fault.map(|f| secs_to_ns(f.panic_every_s)) {
+                None => make,
+                Some(period_ns) => {
+                    let clock = self.timebase.clock.clone();
+                    Arc::new(move || {
+                        let next_panic_ns = (clock.now_ns() / period_ns + 1) * period_ns;
+                        Ok(Box::new(PanicEvery {
+                            inner: make()?,
+                            clock: clock.clone(),
+                            period_ns,
+                            next_panic_ns,
+                        }) as Box<dyn Source<T>>)
+                    }) as DriverFactory<T>
+                }
+            };
+        let sensor = SensorSpec {
+            name: name.clone(),
+            actor_name: self.name(&name),
+            poll_every_ns: (period_ns / 2).max(1_000_000),
+            stale_after_ns,
+            timebase: self.timebase.clone(),
+            sink,
+            blocking: kind.blocks(),
+            hub: self.hub.clone(),
+        };
+        let spec = DriverSpec {
+            mission: self.mission,
+            name: name.clone(),
+            spawn: supervised(sensor, make),
+            policy: self.supervision.clone(),
+            timebase: self.timebase.clone(),
+        };
+        let spawned = ractor::call!(supervisor, SupervisorMsg::SpawnDriver, spec)
+            .map_err(|e| SpawnError::Unreachable(e.to_string()));
+        spawned.and_then(|r| r).map_err(|error| GraphError::Driver { name, error })
+    }
+}
+
+/// Spawns `spec`'s actors in `ctx`, their devices' drivers from `providers`.
+pub async fn build(
+    spec: &FleetSpec,
+    providers: &Providers,
+    ctx: &GraphContext,
+) -> Result<FleetGraph, GraphError> {
+    let tb = ctx.timebase.clone();
+    let board = EstimateBoard::default();
+    let mut backlogs: BTreeMap<String, Backlog> = BTreeMap::new();
+    let mut watched = Vec::new();
+
+    let mut robots = BTreeMap::new();
+    for e in &spec.estimators {
+        let backlog = backlogs.entry(e.id.clone()).or_default().clone();
+        let robot = ctx
+            .spawn(
+                &format!("{}/robot", e.id),
+                RobotActor,
+                RobotArgs {
+                    id: e.id.clone(),
+                    params: e.params.clone(),
+                    hub: ctx.hub.clone(),
+                    board: board.clone(),
+                    timebase: tb.clone(),
+                    publish_every_ns: 100_000_000,
+                    backlog: backlog.clone(),
+                },
+            )
+            .await?;
+        watched.push((format!("{}/robot", e.id), robot.get_cell(), Some(backlog)));
+        robots.insert(e.id.clone(), robot);
+    }
+
+    let mut proxies = BTreeMap::new();
+    let mut agent_links = BTreeMap::new();
+    if let Some(link) = spec.link {
+        for (i, m) in spec.members.iter().enumerate() {
+            let (leader_end, member_end) = sim_link(link, tb.clock.clone(), spec.seed ^ (0xA5A5 + i as u64));
+            agent_links
+                .insert(m.id.clone(), member_end.with_local_clock(m.clock_offset_ns, m.clock_drift_ppm));
+            let proxy = ctx
+                .spawn(
+                    &format!("{}/proxy", m.id),
+                    MemberProxy,
+                    ProxyArgs {
+                        id: m.id.clone(),
+                        link: Box::new(leader_end),
+                        hub: ctx.hub.clone(),
+                        timebase: tb.clone(),
+                        poll_every_ns: 2_000_000,
+                    },
+                )
+                .await?;
+            proxies.insert(m.id.clone(), proxy);
+        }
+    }
+
+    let pan_command: PanCommand = Arc::new(Mutex::new(None));
+    let mut observer = None;
+    if let Some(o) = &spec.observer {
+        let leader = robots.get(&o.leader).cloned().ok_or(GraphError::NoLeader)?;
+        let (fusion_backlog, detector_backlog) = (Backlog::default(), Backlog::default());
+        let resolver = ctx
+            .spawn(
+                "blockage",
+                BlockageResolver,
+                ResolverArgs {
+                    leader: leader.clone(),
+                    proxies: proxies.clone(),
+                    members: o.member_radii.clone(),
+                    hub: ctx.hub.clone(),
+                    timebase: tb.clone(),
+                    relay_after_ns: o.relay_after_ns,
+                    check_every_ns: 100_000_000,
+                    sonar_sigma_fraction: o.sonar_sigma_fraction,
+                    laser_sigma_m: o.laser_sigma_m,
+                },
+            )
+            .await?;
+        let fusion = ctx
+            .spawn(
+                "fusion",
+                FusionActor,
+                FusionArgs {
+                    leader,
+                    proxies: proxies.clone(),
+                    resolver: Some(resolver.clone()),
+                    timebase: tb.clone(),
+                    laser: o.laser.clone(),
+                    laser_mount: o.laser_mount,
+                    camera_mount: o.camera_mount,
+                    camera_half_view_rad: o.intrinsics.half_fov_rad(),
+                    pan_limits: o.pan_limits,
+                    pan_command: pan_command.clone(),
+                    landmarks: o.landmarks.clone(),
+                    frame_landmarks: o.frame_landmarks.clone(),
+                    members: o.member_radii.clone(),
+                    member_columns: o.member_columns.clone(),
+                    max_target_speed_mps: o.max_target_speed_mps,
+                    planned_members: o.planned_members.clone(),
+                    max_fix_disagreement_rad: 3f64.to_radians(),
+                    range_sigma_m: o.laser_sigma_m,
+                    bearing_sigma_rad: o.bearing_sigma_rad,
+                    gaze_every_ns: o.gaze_every_ns,
+                    backlog: fusion_backlog.clone(),
+                },
+            )
+            .await?;
+        for proxy in proxies.values() {
+            tell(
+                proxy,
+                ProxyMsg::Subscribe(ProxySubscribers { fusion: fusion.clone(), resolver: resolver.clone() }),
+            );
+        }
+        observer = Some((o, resolver, fusion, fusion_backlog, detector_backlog));
+    }
+
+    let mut agents = BTreeMap::new();
+    if let Some(sync) = &spec.clock_sync {
+        for m in &spec.members {
+            let backlog = backlogs.entry(m.id.clone()).or_default().clone();
+            let Some(link) = agent_links.remove(&m.id) else { continue };
+            let agent = ctx
+                .spawn(
+                    &format!("{}/agent", m.id),
+                    MemberAgent,
+                    AgentArgs {
+                        id: m.id.clone(),
+                        params: m.params.clone(),
+                        link: Box::new(link),
+                        sync: sync.clone(),
+                        sonar: m.sonar.clone(),
+                        heading_prior: m.heading_prior,
+                        timebase: tb.clone(),
+                        board: Some(board.clone()),
+                        poll_every_ns: 2_000_000,
+                        report_every_ns: 100_000_000,
+                        backlog,
+                    },
+                )
+                .await?;
+            agents.insert(m.id.clone(), agent);
+        }
+    }
+
+    let (mut fusion, mut detector, mut resolver) = (None, None, None);
+    if let Some((o, r, f, fusion_backlog, detector_backlog)) = observer {
+        let fb = fusion_backlog.clone();
+        let to_fusion = f.clone();
+        let d = ctx
+            .spawn(
+                "detector",
+                DetectorActor,
+                DetectorArgs {
+                    name: format!("{}/detector", o.leader),
+                    intrinsics: o.intrinsics,
+                    mount_heading_rad: o.camera_mount.heading_rad,
+                    targets: o.targets.clone(),
+                    sink: Arc::new(move |b| {
+                        fb.sent();
+                        tell(&to_fusion, FusionMsg::Detections(b));
+                    }),
+                    hub: ctx.hub.clone(),
+                    timebase: tb.clone(),
+                    backlog: detector_backlog.clone(),
+                },
+            )
+            .await?;
+        backlogs.insert(format!("{}/fusion", o.leader), fusion_backlog);
+        backlogs.insert(format!("{}/detector", o.leader), detector_backlog);
+        (fusion, detector, resolver) = (Some(f), Some(d), Some(r));
+    }
+
+    let graph_so_far =
+        FleetGraph { robots, proxies, agents, fusion, detector, resolver, board, backlogs, watched };
+    let mut graph = graph_so_far;
+    for device in &spec.devices {
+        wire_device(&graph, device, providers, &pan_command, ctx).await?;
+    }
+    graph.watch(spec);
+    Ok(graph)
+}
+
+impl FleetGraph {
+    /// Health watches, in the order operators read them: the leader's actors, then the members'.
+    fn watch(&mut self, spec: &FleetSpec) {
+        if let Some(o) = &spec.observer {
+            let l = &o.leader;
+            let backlog = |k: &str| self.backlogs.get(&format!("{l}/{k}")).cloned();
+            if let Some(f) = &self.fusion {
+                self.watched.push((format!("{l}/fusion"), f.get_cell(), backlog("fusion")));
+            }
+            if let Some(d) = &self.detector {
+                self.watched.push((format!("{l}/detector"), d.get_cell(), backlog("detector")));
+            }
+            if let Some(r) = &self.resolver {
+                self.watched.push((format!("{l}/blockage"), r.get_cell(), None));
+            }
+        }
+        for (id, p) in &self.proxies {
+            self.watched.push((format!("{id}/proxy"), p.get_cell(), None));
+        }
+        for (id, a) in &self.agents {
+            self.watched.push((format!("{id}/agent"), a.get_cell(), self.backlogs.get(id).cloned()));
+        }
+    }
+}
+
+/// Runs one device's driver, feeding the actor that consumes its kind of sample: a robot's own
+/// estimator (odometer, gyro), the fusion actor (laser), the detector (camera, PTZ), or a member's
+/// agent (odometer, gyro, sonar).
+async fn wire_device(
+    graph: &FleetGraph,
+    device: &DeviceSpec,
+    providers: &Providers,
+    pan_command: &PanCommand,
+    ctx: &GraphContext,
+) -> Result<(), GraphError> {
+    let id = device.robot.id.as_str();
+    let name = format!("{id}/{}", device.kind);
+    let Some(provided) = providers
+        .provide(&device.robot, device.kind)
+        .map_err(|error| GraphError::Provider { name, error })?
+    else {
+        return Ok(());
+    };
+    let rate_hz = provided.rate_hz.unwrap_or(device.rate_hz);
+    let backlog = |key: &str| graph.backlogs.get(key).cloned().unwrap_or_default();
+    let (kind, robot, agent) = (device.kind, graph.robots.get(id), graph.agents.get(id));
+    match provided.factory {
+        AnyFactory::Odometer(make) => {
+            if let Some(r) = robot {
+                ctx.spawn_driver(id, kind, rate_hz, make, sink_to(r, &backlog(id), RobotMsg::Odometer)).await
+            } else if let Some(a) = agent {
+                ctx.spawn_driver(id, kind, rate_hz, make, sink_to(a, &backlog(id), AgentMsg::Odometer)).await
+            } else {
+                Ok(())
+            }
+        }
+        AnyFactory::Gyro(make) => {
+            if let Some(r) = robot {
+                ctx.spawn_driver(id, kind, rate_hz, make, sink_to(r, &backlog(id), RobotMsg::Gyro)).await
+            } else if let Some(a) = agent {
+                ctx.spawn_driver(id, kind, rate_hz, make, sink_to(a, &backlog(id), AgentMsg::Gyro)).await
+            } else {
+                Ok(())
+            }
+        }
+        AnyFactory::Sonar(make) => match agent {
+            Some(a) => {
+                ctx.spawn_driver(id, kind, rate_hz, make, sink_to(a, &backlog(id), AgentMsg::Sonar)).await
+            }
+            None => Ok(()),
+        },
+        AnyFactory::Laser(make) => match &graph.fusion {
+            Some(f) => {
+                let sink = sink_to(f, &backlog(&format!("{id}/fusion")), FusionMsg::Laser);
+                ctx.spawn_driver(id, kind, rate_hz, make, sink).await
+            }
+            None => Ok(()),
+        },
+        AnyFactory::Camera(make) => match &graph.detector {
+            Some(d) => {
+                let sink = sink_to(d, &backlog(&format!("{id}/detector")), DetectorMsg::Frames);
+                ctx.spawn_driver(id, kind, rate_hz, make, sink).await
+            }
+            None => Ok(()),
+        },
+        AnyFactory::Ptz(make) => match &graph.detector {
+            Some(d) => {
+                // The gaze's wanted pan reaches every driver the supervisor starts for the unit.
+                let command = pan_command.clone();
+                let commanded: DriverFactory<_> = Arc::new(move || {
+                    Ok(Box::new(CommandedPtz { inner: make()?, command: command.clone() })
+                        as Box<dyn Source<_>>)
+                });
+                let sink = sink_to(d, &backlog(&format!("{id}/detector")), DetectorMsg::Pan);
+                ctx.spawn_driver(id, kind, rate_hz, commanded, sink).await
+            }
+            None => Ok(()),
+        },
+    }
+}

@@ -1,0 +1,237 @@
+//! Running evaluations: a scenario (and the blockage case) over seeds on the paused clock, and a
+//! window of an MRCLAM recording through the actors, each written as report.md, report.json and
+//! plots. The command line parses its flags into these options and calls them.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use super::experiment::{
+    course_lines, eval_markdown, eval_plots, scenario_summary, EvalReport, PlottedScenario,
+};
+use super::replay::{
+    replay_markdown, replay_plots, replay_report, replay_summary, GroundTruth, ReplayReport, ReplayWindow,
+};
+use crate::actors::mission::MissionRequest;
+use crate::actors::replay::{replay, ReplayError, ReplayRequest};
+use crate::actors::supervisor::{run_mission_with_progress, RunError};
+use crate::config::replay::{Protocol, ReplayConfig};
+use crate::config::Config;
+use crate::drivers::recorded::mrclam::{DataError, Dataset};
+use crate::model::time::secs_to_ns;
+use crate::report::{tracks_csv, Report, TrackSample};
+
+/// Where a long evaluation tells how far it got (a terminal's progress bar, a log).
+pub trait Progress {
+    /// `done` seconds of simulated time of the total, `what` running now.
+    fn show(&self, done_s: f64, what: &str);
+    /// A step finished.
+    fn step(&self, line: &str);
+}
+
+/// Why an evaluation stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error("{0}")]
+    Invalid(String),
+    #[error("mission {what}: {error}")]
+    Mission { what: String, error: RunError },
+    #[error("a runtime for the missions: {0}")]
+    Runtime(std::io::Error),
+    #[error("writing {path}: {error}")]
+    Write { path: PathBuf, error: std::io::Error },
+    #[error("serializing the report: {0}")]
+    Json(#[from] serde_json::Error),
+    #[error("{0}")]
+    Dataset(#[from] DataError),
+    #[error("replay: {0}")]
+    Replay(#[from] ReplayError),
+}
+
+/// `fleetloc eval`: what to run.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    pub scenario: Config,
+    /// The blockage case (Fig. 12–13), run as many times; none to skip it.
+    pub blockage: Option<Config>,
+    pub runs: u32,
+    pub first_seed: u64,
+    /// Overrides the scenarios' mission length.
+    pub duration_s: Option<f64>,
+    pub out: PathBuf,
+}
+
+/// Runs the scenario over `runs` seeds and the blockage case as many times, each on a paused
+/// clock; writes report.md, report.json and the plots into `out`.
+pub fn run_eval(options: &EvalOptions, progress: &dyn Progress) -> Result<EvalReport, EvalError> {
+    if options.runs < 1 {
+        return Err(EvalError::Invalid("--runs must be at least 1".into()));
+    }
+    let mut scenarios: Vec<Config> =
+        std::iter::once(options.scenario.clone()).chain(options.blockage.clone()).collect();
+    if let Some(d) = options.duration_s {
+        if !(d.is_finite() && d > 0.0) {
+            return Err(EvalError::Invalid("--duration-s must be a positive number of seconds".into()));
+        }
+        for c in &mut scenarios {
+            c.scenario.duration_s = d;
+        }
+    }
+    let began = std::time::Instant::now();
+    let mut done = 0.0;
+    let mut results: Vec<Vec<Report>> = Vec::new();
+    for cfg in &scenarios {
+        let mut reports = Vec::new();
+        for k in 0..options.runs {
+            let mut c = cfg.clone();
+            c.scenario.seed = options.first_seed + u64::from(k);
+            let what = format!("{} seed {}", c.scenario.name, c.scenario.seed);
+            let duration = c.scenario.duration_s;
+            let runtime = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .start_paused(true)
+                .build()
+                .map_err(EvalError::Runtime)?;
+            let request = MissionRequest { config: c, time_factor: 1.0, faults: Vec::new() };
+            let report = runtime
+                .block_on(run_mission_with_progress(request, |t| progress.show(done + t, &what)))
+                .map_err(|error| EvalError::Mission { what: what.clone(), error })?;
+            done += duration;
+            let worst = report.robots.iter().map(|r| r.ar.rmse_m).fold(0.0, f64::max);
+            progress.step(&format!("{what}: done, worst AR RMSE {:.1} mm", worst * 1e3));
+            reports.push(report);
+        }
+        results.push(reports);
+    }
+    let mut results = results.into_iter();
+    let runs = results.next().unwrap_or_default();
+    let blockage_runs = results.next().unwrap_or_default();
+    let report = EvalReport {
+        paper: scenario_summary(&runs, false),
+        blockage: (!blockage_runs.is_empty()).then(|| scenario_summary(&blockage_runs, true)),
+        wall_s: began.elapsed().as_secs_f64(),
+        runs,
+        blockage_runs,
+    };
+    // Plots are named after the scenario (the blockage case's are "blockage_…").
+    let main_name = match report.paper.scenario.as_str() {
+        "blockage" => "main",
+        name => name,
+    };
+    let mut named =
+        vec![PlottedScenario { name: main_name, runs: &report.runs, lines: course_lines(&scenarios[0]) }];
+    if let Some(blockage) = scenarios.get(1) {
+        named.push(PlottedScenario {
+            name: "blockage",
+            runs: &report.blockage_runs,
+            lines: course_lines(blockage),
+        });
+    }
+    let plots = eval_plots(&named);
+    let md = eval_markdown(&report, &plots);
+    write_report_dir(&options.out, &md, &serde_json::to_string_pretty(&report)?, &plots)?;
+    Ok(report)
+}
+
+/// `fleetloc replay mrclam`: what to replay.
+#[derive(Debug, Clone)]
+pub struct MrclamOptions {
+    pub dir: PathBuf,
+    pub protocol: Protocol,
+    pub window_s: f64,
+    pub config: ReplayConfig,
+}
+
+/// A replay's report, the tracks it was computed from and the landmarks (for plots).
+pub struct ReplayRun {
+    pub report: ReplayReport,
+    pub tracks: Vec<Vec<TrackSample>>,
+    pub landmarks: Vec<(f64, f64)>,
+}
+
+/// Loads an MRCLAM dataset and replays a window of it through the actors (on one core). Every
+/// robot starts at its ground-truth pose at the window start, as the published protocol does.
+pub fn run_mrclam(options: &MrclamOptions) -> Result<ReplayRun, EvalError> {
+    if !(options.window_s.is_finite() && options.window_s > 0.0) {
+        return Err(EvalError::Invalid(format!(
+            "--window-s must be a positive number of seconds, got {}",
+            options.window_s
+        )));
+    }
+    let loading = std::time::Instant::now();
+    let dataset = Arc::new(Dataset::load(&options.dir)?);
+    let load_s = loading.elapsed().as_secs_f64();
+    let start_ns = dataset.window_start_ns();
+    let end_ns = (start_ns + secs_to_ns(options.window_s)).min(dataset.end_ns());
+    let start_poses = dataset
+        .robots
+        .iter()
+        .enumerate()
+        .map(|(r, log)| {
+            GroundTruth::new(log.truth.clone()).at(start_ns).ok_or_else(|| {
+                EvalError::Invalid(format!(
+                    "robot {} has no ground truth at the window start to start from",
+                    r + 1
+                ))
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let runtime =
+        tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(EvalError::Runtime)?;
+    let began = std::time::Instant::now();
+    let outcome = runtime.block_on(replay(ReplayRequest {
+        dataset: dataset.clone(),
+        protocol: options.protocol,
+        start_ns,
+        end_ns,
+        start_poses,
+        config: options.config.clone(),
+    }))?;
+    let window = ReplayWindow {
+        protocol: options.protocol,
+        start_ns,
+        end_ns,
+        sample_hz: options.config.sample_hz,
+        load_s,
+        wall_s: began.elapsed().as_secs_f64(),
+    };
+    let (report, tracks) = replay_report(&dataset, &outcome, &window);
+    let landmarks = dataset.landmarks.values().map(|l| (l.x_m, l.y_m)).collect();
+    Ok(ReplayRun { report, tracks, landmarks })
+}
+
+impl ReplayRun {
+    /// The terminal summary.
+    pub fn summary(&self) -> String {
+        replay_summary(&self.report)
+    }
+
+    /// report.md, report.json, the plots and tracks.csv into `dir`.
+    pub fn write(&self, dir: &Path) -> Result<(), EvalError> {
+        let plots = replay_plots(&self.report, &self.tracks, &self.landmarks);
+        let md = replay_markdown(&self.report, &plots);
+        write_report_dir(dir, &md, &serde_json::to_string_pretty(&self.report)?, &plots)?;
+        let named: Vec<(String, &[TrackSample])> =
+            self.tracks.iter().enumerate().map(|(r, t)| (format!("robot{}", r + 1), t.as_slice())).collect();
+        write_file(&dir.join("tracks.csv"), &tracks_csv(&named))
+    }
+}
+
+fn write_file(path: &Path, text: &str) -> Result<(), EvalError> {
+    std::fs::write(path, text).map_err(|error| EvalError::Write { path: path.to_owned(), error })
+}
+
+/// Writes `report.md`, `report.json` and the plots into `dir` (created if missing).
+pub fn write_report_dir(
+    dir: &Path,
+    md: &str,
+    json: &str,
+    plots: &[(String, String)],
+) -> Result<(), EvalError> {
+    std::fs::create_dir_all(dir).map_err(|error| EvalError::Write { path: dir.to_owned(), error })?;
+    write_file(&dir.join("report.md"), md)?;
+    write_file(&dir.join("report.json"), json)?;
+    for (name, svg) in plots {
+        write_file(&dir.join(name), svg)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,381 @@
+//! What a mission or a replay produces, below the actors that produce it and the evaluation that
+//! reads it: estimates against ground truth along each robot's track, the counters of what was fused
+//! and rejected, and the mission report with the paper's scoring (deviation sampled every 150 mm of
+//! travelled path, before revision "BR" and after "AR"). Pure data and arithmetic: no actors, no I/O.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::model::belief::Belief;
+use crate::model::pose::Pose2;
+
+/// One moment of one robot: where it really was, and what its estimators said.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackSample {
+    pub t_ns: i64,
+    pub path_m: f64,
+    pub truth: Pose2,
+    pub ar: Belief,
+    pub br: Option<Belief>,
+}
+
+/// What a robot's estimators said at one instant: the corrected estimate (AR) and, where kept,
+/// dead reckoning (BR). Stamped in the robot's own clock.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EstimateSample {
+    pub stamp_ns: i64,
+    pub ar: Belief,
+    pub br: Option<Belief>,
+}
+
+/// What became of one robot's camera readings.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct ReadingCounts {
+    /// Readings in the window.
+    pub total: u64,
+    /// Sent to an estimator as an observation (the estimators count fused and gated).
+    pub of_landmarks: u64,
+    pub of_robots: u64,
+    /// Barcodes in no list (misreads), and a robot reading its own barcode.
+    pub unknown_barcode: u64,
+    pub own_barcode: u64,
+    /// Range not in (0, max_range_m] or bearing beyond ±π.
+    pub implausible: u64,
+    /// Readings the protocol does not use (robots 4 and 5 and landmarks in `colo`, members' in `leader`).
+    pub unused_by_protocol: u64,
+    /// Reference robot's belief unavailable at the stamp.
+    pub no_reference: u64,
+}
+
+/// Errors of the corrected estimate (AR).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct ArMetrics {
+    pub rmse_m: f64,
+    pub max_m: f64,
+    pub final_m: f64,
+    pub heading_rmse_rad: f64,
+    pub nees_mean: f64,
+    /// Points scored (one every 150 mm of path).
+    pub samples: usize,
+}
+
+/// Errors of the proprioceptive-only estimate (BR).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct BrMetrics {
+    pub rmse_m: f64,
+    pub max_m: f64,
+    pub final_m: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct ObservationCounts {
+    pub fused: u64,
+    pub rejected: BTreeMap<String, u64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotReport {
+    pub id: String,
+    pub role: String,
+    /// Position error at the end of the initialization phase (the paper: < 10 mm).
+    pub init_error_m: Option<f64>,
+    pub path_length_m: f64,
+    pub ar: ArMetrics,
+    pub br: BrMetrics,
+    pub observations: ObservationCounts,
+    pub blocked_s: f64,
+    /// Slope of the AR error against distance over the run (m per m): ≈ 0 when not cumulative.
+    pub ar_error_trend_m_per_m: f64,
+    /// Error of the member's estimate of the leader's clock at its last report (simulation only).
+    pub clock_offset_error_ms: Option<f64>,
+    /// The scored points (one every 150 mm of path), for plots.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub points: Vec<ScoredPoint>,
+}
+
+/// One scored point: where the robot was, and where AR and BR put it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ScoredPoint {
+    pub t_s: f64,
+    pub path_m: f64,
+    pub truth: [f64; 3],
+    pub ar: [f64; 3],
+    pub br: Option<[f64; 3]>,
+    pub ar_deviation_m: f64,
+    pub br_deviation_m: Option<f64>,
+}
+
+impl ScoredPoint {
+    pub fn of(s: &TrackSample) -> Self {
+        let v = |b: &Belief| [b.mean.x, b.mean.y, b.mean.z];
+        ScoredPoint {
+            t_s: s.t_ns as f64 * 1e-9,
+            path_m: s.path_m,
+            truth: [s.truth.x_m, s.truth.y_m, s.truth.heading_rad],
+            ar: v(&s.ar),
+            br: s.br.as_ref().map(v),
+            ar_deviation_m: s.ar.pose().distance_to(&s.truth),
+            br_deviation_m: s.br.as_ref().map(|b| b.pose().distance_to(&s.truth)),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct HealthReport {
+    pub restarts: BTreeMap<String, u64>,
+}
+
+/// The mission report (`--report FILE`, and `GET /api/missions/{id}` when done).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    pub scenario: String,
+    pub seed: u64,
+    pub duration_s: f64,
+    pub robots: Vec<RobotReport>,
+    pub health: HealthReport,
+    pub relayed_ranges: u64,
+    /// Frames and detections that did not become observations, by reason (detector and fusion).
+    pub fusion_rejected: BTreeMap<String, u64>,
+    /// What the camera pipeline did.
+    pub detection: DetectionReport,
+}
+
+/// The twin-imaging detector's work over a mission.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct DetectionReport {
+    /// Frames detected (not dropped).
+    pub frames: u64,
+    /// Frames for which stage 1 (the whole frame) ran; the rest were measured in tracked regions only.
+    pub stage1_frames: u64,
+    pub detections: u64,
+    /// Detections found in a region tracked from the previous frame.
+    pub tracked: u64,
+    /// Targets reported hidden behind a nearer one.
+    pub occluded: u64,
+    /// Mean compute time of stage 1 per frame it ran, and of stage 2 per target (µs, wall clock).
+    pub stage1_mean_us: f64,
+    pub stage2_mean_us: f64,
+    /// §IV.A: observations whose worst-case bearing deviation atan(v·t/D), for the detection time t,
+    /// exceeded the target's angular half-width, and the largest such deviation (degrees).
+    pub deviation_exceeds_half_width: u64,
+    pub max_deviation_deg: f64,
+}
+
+/// What a mission produced, for its report: every robot's track against the truth, what its
+/// estimator fused and rejected, and what the leader's pipeline and the supervisor counted.
+#[derive(Debug, Clone, Default)]
+pub struct MissionOutcome {
+    pub scenario: String,
+    pub seed: u64,
+    pub duration_s: f64,
+    /// Every robot of the scenario: id and role (`leader`, `member`).
+    pub robots: Vec<(String, String)>,
+    pub tracks: BTreeMap<String, Vec<TrackSample>>,
+    /// When the run phase began (scoring starts there).
+    pub init_end_ns: i64,
+    pub counters: BTreeMap<String, crate::model::estimator::Counters>,
+    pub blocked_s: BTreeMap<String, f64>,
+    pub relayed_ranges: u64,
+    pub clock_offset_error_ms: BTreeMap<String, f64>,
+    pub restarts: BTreeMap<String, u64>,
+    pub fusion_rejected: BTreeMap<String, u64>,
+    pub detection: DetectionReport,
+}
+
+/// The paper's spacing of scored points along the path.
+pub const SCORE_SPACING_M: f64 = 0.15;
+
+impl MissionOutcome {
+    /// The mission report: each robot's track scored every 150 mm of path from the run phase on.
+    pub fn report(&self) -> Report {
+        let mut robots: Vec<RobotReport> = Vec::new();
+        for (id, role) in &self.robots {
+            let track = self.tracks.get(id).map(Vec::as_slice).unwrap_or(&[]);
+            let (ar, br, trend) = score(track, SCORE_SPACING_M, self.init_end_ns);
+            let init_error_m =
+                track.iter().find(|s| s.t_ns >= self.init_end_ns).map(|s| s.ar.pose().distance_to(&s.truth));
+            let c = self.counters.get(id);
+            robots.push(RobotReport {
+                id: id.clone(),
+                role: role.clone(),
+                init_error_m,
+                path_length_m: track.last().map_or(0.0, |s| s.path_m),
+                ar,
+                br,
+                observations: ObservationCounts {
+                    fused: c.map_or(0, |c| c.fused),
+                    rejected: c
+                        .map(|c| c.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect())
+                        .unwrap_or_default(),
+                },
+                blocked_s: self.blocked_s.get(id).copied().unwrap_or(0.0),
+                ar_error_trend_m_per_m: trend,
+                clock_offset_error_ms: self.clock_offset_error_ms.get(id).copied(),
+                points: sample_by_path(track, SCORE_SPACING_M, self.init_end_ns)
+                    .into_iter()
+                    .map(ScoredPoint::of)
+                    .collect(),
+            });
+        }
+        robots.sort_by(|a, b| a.id.cmp(&b.id));
+        Report {
+            scenario: self.scenario.clone(),
+            seed: self.seed,
+            duration_s: self.duration_s,
+            robots,
+            health: HealthReport { restarts: self.restarts.clone() },
+            relayed_ranges: self.relayed_ranges,
+            fusion_rejected: self.fusion_rejected.clone(),
+            detection: self.detection.clone(),
+        }
+    }
+}
+
+/// The paper's sampling: the samples at which the travelled path crosses each multiple of
+/// `spacing_m`, from `start_ns` on.
+pub fn sample_by_path(track: &[TrackSample], spacing_m: f64, start_ns: i64) -> Vec<&TrackSample> {
+    let mut out = Vec::new();
+    let mut next: Option<f64> = None;
+    for s in track.iter().filter(|s| s.t_ns >= start_ns) {
+        let mark = *next.get_or_insert(s.path_m);
+        // (a hair of slack: paths that land on a mark up to rounding count as reaching it)
+        if s.path_m >= mark - 1e-9 {
+            out.push(s);
+            next =
+                Some(mark + spacing_m * ((s.path_m - mark) / spacing_m + 1e-9).floor().max(0.0) + spacing_m);
+        }
+    }
+    out
+}
+
+/// Tracks as CSV (for plots and debugging): robot, time, path, truth, AR, BR, σ of AR.
+pub fn tracks_csv(tracks: &[(String, &[TrackSample])]) -> String {
+    let mut out = String::from("robot,t_s,path_m,x,y,th,ar_x,ar_y,ar_th,br_x,br_y,br_th,sx,sy,sth\n");
+    for (id, track) in tracks {
+        for s in *track {
+            let br = s.br.map_or([f64::NAN; 3], |b| [b.mean.x, b.mean.y, b.mean.z]);
+            out.push_str(&format!(
+                "{id},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5}\n",
+                s.t_ns as f64 * 1e-9,
+                s.path_m,
+                s.truth.x_m,
+                s.truth.y_m,
+                s.truth.heading_rad,
+                s.ar.mean.x,
+                s.ar.mean.y,
+                s.ar.mean.z,
+                br[0],
+                br[1],
+                br[2],
+                s.ar.cov[(0, 0)].sqrt(),
+                s.ar.cov[(1, 1)].sqrt(),
+                s.ar.cov[(2, 2)].sqrt()
+            ));
+        }
+    }
+    out
+}
+
+/// Root mean square (0 for none).
+pub fn rms(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        0.0
+    } else {
+        (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
+    }
+}
+
+/// Least-squares slope of `y` against `x`.
+fn slope(x: &[f64], y: &[f64]) -> f64 {
+    let n = x.len() as f64;
+    if x.len() < 2 {
+        return 0.0;
+    }
+    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
+    let sxx: f64 = x.iter().map(|a| (a - mx).powi(2)).sum();
+    let sxy: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
+    if sxx > 0.0 {
+        sxy / sxx
+    } else {
+        0.0
+    }
+}
+
+/// AR and BR metrics of one track, sampled every `spacing_m` of path from `start_ns`, plus the
+/// trend of the AR error with distance.
+pub fn score(track: &[TrackSample], spacing_m: f64, start_ns: i64) -> (ArMetrics, BrMetrics, f64) {
+    let points = sample_by_path(track, spacing_m, start_ns);
+    let err = |b: &Belief, t: &Pose2| b.pose().distance_to(t);
+    let ar: Vec<f64> = points.iter().map(|s| err(&s.ar, &s.truth)).collect();
+    let heading: Vec<f64> =
+        points.iter().map(|s| crate::model::angle::wrap_angle(s.ar.mean.z - s.truth.heading_rad)).collect();
+    let nees: Vec<f64> = points.iter().filter_map(|s| s.ar.nees(&s.truth)).collect();
+    let br: Vec<f64> = points.iter().filter_map(|s| s.br.as_ref().map(|b| err(b, &s.truth))).collect();
+    let paths: Vec<f64> = points.iter().map(|s| s.path_m).collect();
+    (
+        ArMetrics {
+            rmse_m: rms(&ar),
+            max_m: ar.iter().copied().fold(0.0, f64::max),
+            final_m: ar.last().copied().unwrap_or(0.0),
+            heading_rmse_rad: rms(&heading),
+            nees_mean: if nees.is_empty() { 0.0 } else { nees.iter().sum::<f64>() / nees.len() as f64 },
+            samples: points.len(),
+        },
+        BrMetrics {
+            rmse_m: rms(&br),
+            max_m: br.iter().copied().fold(0.0, f64::max),
+            final_m: br.last().copied().unwrap_or(0.0),
+        },
+        slope(&paths, &ar),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Matrix3;
+
+    fn sample(t: i64, path_m: f64, err_m: f64) -> TrackSample {
+        let truth = Pose2::new(path_m, 0.0, 0.0);
+        TrackSample {
+            t_ns: t,
+            path_m,
+            truth,
+            ar: Belief::new(Pose2::new(path_m + err_m, 0.0, 0.0), Matrix3::identity() * 1e-2),
+            br: Some(Belief::new(Pose2::new(path_m + 10.0 * err_m, 0.0, 0.0), Matrix3::identity())),
+        }
+    }
+
+    #[test]
+    fn samples_every_150_mm_of_path() {
+        // 1 cm of path per sample: every 15th sample is a 150 mm mark.
+        let track: Vec<TrackSample> = (0..=300).map(|k| sample(k, k as f64 * 0.01, 0.0)).collect();
+        let points = sample_by_path(&track, 0.15, 0);
+        assert_eq!(points.len(), 21);
+        assert!((points[1].path_m - 0.15).abs() < 1e-9 && (points[20].path_m - 3.0).abs() < 1e-9);
+        // Standing still adds no samples; a jump over several marks adds one.
+        let still: Vec<TrackSample> = (0..100).map(|k| sample(k, 1.0, 0.0)).collect();
+        assert_eq!(sample_by_path(&still, 0.15, 0).len(), 1);
+    }
+
+    #[test]
+    fn metrics_by_hand() {
+        // Errors 3 cm (51 even marks) and 4 cm (50 odd ones): RMSE = √((51·9 + 50·16)/101) cm.
+        let track: Vec<TrackSample> =
+            (0..=100).map(|k| sample(k, k as f64 * 0.15, if k % 2 == 0 { 0.03 } else { 0.04 })).collect();
+        let (ar, br, trend) = score(&track, 0.15, 0);
+        assert_eq!(ar.samples, 101);
+        let ms: f64 = (51.0 * 9e-4 + 50.0 * 16e-4) / 101.0;
+        assert!((ar.rmse_m - ms.sqrt()).abs() < 1e-9, "{}", ar.rmse_m);
+        assert!((ar.max_m - 0.04).abs() < 1e-12 && (ar.final_m - 0.03).abs() < 1e-12);
+        assert!((br.rmse_m - 10.0 * ms.sqrt()).abs() < 1e-9);
+        assert!(trend.abs() < 1e-3);
+        // NEES: e²/σ² with σ² = 0.01.
+        assert!((ar.nees_mean - ms / 0.01).abs() < 1e-9);
+        let growing: Vec<TrackSample> =
+            (0..=100).map(|k| sample(k, k as f64 * 0.15, 0.001 * k as f64)).collect();
+        let (_, _, trend) = score(&growing, 0.15, 0);
+        assert!((trend - 0.001 / 0.15).abs() < 1e-9);
+    }
+}

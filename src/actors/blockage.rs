@@ -12,7 +12,7 @@ use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
 use super::member::{MemberEstimate, ProxyMsg};
 use super::robot::RobotMsg;
 use super::telemetry::{publish, HubMsg, ObservationEvent, TelemetryEvent};
-use super::{ActorResult, Timebase};
+use super::{tell, ActorResult, Timebase};
 use crate::model::belief::Belief;
 use crate::model::blockage::{first_occluder, relayed_range, Disc, RelayMeasurements};
 use crate::model::observation::Observation;
@@ -120,7 +120,7 @@ impl ResolverState {
                     *self.blocked_ns.entry(id.clone()).or_default() += dt;
                     if !self.hidden.contains_key(id) {
                         if let Some(p) = self.args.proxies.get(id) {
-                            let _ = p.cast(ProxyMsg::SetBlocked(true));
+                            tell(&p, ProxyMsg::SetBlocked(true));
                         }
                     }
                     let h = self
@@ -135,7 +135,7 @@ impl ResolverState {
                 None => {
                     if self.hidden.remove(id).is_some() {
                         if let Some(p) = self.args.proxies.get(id) {
-                            let _ = p.cast(ProxyMsg::SetBlocked(false));
+                            tell(&p, ProxyMsg::SetBlocked(false));
                         }
                     }
                 }

@@ -16,8 +16,8 @@ use super::member::ProxyMsg;
 use super::pilot::{Pilot, PILOT_PERIOD_NS};
 use super::robot::RobotMsg;
 use super::supervisor::{MissionState, SupervisorMsg};
-use super::telemetry::{publish, HealthEvent, HealthKind, HubMsg, TelemetryEvent, TruthFn};
-use super::{tell, ActorResult, Backlog, Timebase};
+use super::telemetry::{HubMsg, TruthFn};
+use super::{tell, ActorResult, Timebase};
 use crate::config::{Config, Role};
 use crate::drivers::clock::{Clock, ScaledClock};
 use crate::drivers::provider::Providers;
@@ -314,19 +314,8 @@ impl MissionRuntime {
     fn health_tick(&self) {
         let elapsed_s = self.timebase.now_ns() as f64 * 1e-9;
         tell(&self.supervisor, SupervisorMsg::MissionProgress { id: self.id, elapsed_s });
-        let Some(g) = &self.graph else { return };
-        for (name, cell, backlog) in &g.watched {
-            publish(
-                &self.hub,
-                TelemetryEvent::Health(HealthEvent {
-                    source: name.clone(),
-                    kind: HealthKind::Sample,
-                    message: format!("{:?}", cell.get_status()),
-                    rate_hz: None,
-                    last_sample_age_s: None,
-                    backlog: backlog.as_ref().map(Backlog::get),
-                }),
-            );
+        if let Some(g) = &self.graph {
+            g.publish_health(&self.hub);
         }
     }
 }

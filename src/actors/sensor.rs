@@ -9,7 +9,7 @@ use ractor::{Actor, ActorCell, ActorProcessingErr, ActorRef};
 
 use super::supervisor::{SpawnError, SpawnFn};
 use super::telemetry::{publish, HealthEvent, HealthKind, HubMsg, TelemetryEvent};
-use super::{ActorResult, Timebase};
+use super::{tell, ActorResult, Timebase};
 use crate::drivers::provider::DriverFactory;
 use crate::drivers::{DriverError, Source};
 
@@ -174,10 +174,10 @@ impl<T: Send + 'static> Actor for SensorActor<T> {
                         let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| driver.poll()));
                         match result {
                             Ok(r) => {
-                                let _ = me.cast(SensorMsg::PollDone(driver, r));
+                                tell(&me, SensorMsg::PollDone(driver, r));
                             }
                             Err(_) => {
-                                let _ = me.cast(SensorMsg::PollPanicked);
+                                tell(&me, SensorMsg::PollPanicked);
                             }
                         }
                     });

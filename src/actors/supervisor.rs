@@ -19,7 +19,7 @@ use serde::Serialize;
 
 use super::mission::{MissionActor, MissionArgs, MissionMsg, MissionRequest};
 use super::telemetry::{health, publish, HealthKind, HubMsg, MissionEvent, TelemetryEvent, TelemetryHub};
-use super::{ActorResult, Timebase};
+use super::{tell, ActorResult, Timebase};
 use crate::config::{Escalation, Platform, Role, SupervisionConfig};
 use crate::report::Report;
 
@@ -293,7 +293,7 @@ impl Actor for Supervisor {
                 };
                 let args =
                     MissionArgs { id, request: *request, supervisor: myself.clone(), hub: state.hub.clone() };
-                let _ = state.hub.cast(HubMsg::Clear);
+                tell(&state.hub, HubMsg::Clear);
                 match Actor::spawn_linked(
                     Some(format!("m{id}/mission")),
                     MissionActor,
@@ -317,7 +317,7 @@ impl Actor for Supervisor {
                     Some(m) if m.state.is_finished() => Ok(()),
                     Some(m) => {
                         if let Some(a) = &m.actor {
-                            let _ = a.cast(MissionMsg::Stop);
+                            tell(&a, MissionMsg::Stop);
                         }
                         m.stop_requested = true;
                         Ok(())
@@ -508,7 +508,7 @@ fn schedule_restart(myself: &ActorRef<SupervisorMsg>, state: &mut SupervisorStat
         );
         if escalation == Escalation::FailMission {
             if let Some(a) = state.missions.get(&mission).and_then(|m| m.actor.clone()) {
-                let _ = a.cast(MissionMsg::Fail(format!("driver {name} spent its restart budget")));
+                tell(&a, MissionMsg::Fail(format!("driver {name} spent its restart budget")));
             }
         }
         return;

@@ -9,7 +9,7 @@ use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
 use serde::Serialize;
 use tokio::sync::broadcast;
 
-use super::ActorResult;
+use super::{tell, ActorResult};
 
 /// A robot's pose as the fleet knows it.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -215,7 +215,7 @@ impl Actor for TelemetryHub {
 
 /// Publishes an event; a hub that is gone (shutdown) is not an error for the publisher.
 pub fn publish(hub: &ActorRef<HubMsg>, event: TelemetryEvent) {
-    let _ = hub.cast(HubMsg::Publish(event));
+    tell(&hub, HubMsg::Publish(event));
 }
 
 /// Publishes a health event.

@@ -14,10 +14,13 @@
 //! proxies are spawned first because both of them send to the proxies); the fusion actor leaves
 //! the gaze's wanted pan in a [`PanCommand`] that the PTZ driver applies at its next poll.
 
+mod spec;
+
+pub use spec::{DeviceSpec, EstimatorSpec, FaultInjection, FleetSpec, MemberSpec, ObserverSpec};
+
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 
-use nalgebra::Point2;
 use ractor::{Actor, ActorCell, ActorRef};
 
 use super::blockage::{BlockageResolver, ResolverArgs, ResolverMsg};
@@ -27,103 +30,15 @@ use super::member::{AgentArgs, AgentMsg, MemberAgent, MemberProxy, ProxyArgs, Pr
 use super::robot::{RobotActor, RobotArgs, RobotMsg};
 use super::sensor::{supervised, SensorSpec, Sink};
 use super::supervisor::{DriverSpec, SpawnError, SupervisorMsg};
-use super::telemetry::HubMsg;
+use super::telemetry::{publish, HealthEvent, HealthKind, HubMsg, TelemetryEvent};
 use super::{tell, Backlog, EstimateBoard, Timebase};
-use crate::config::{ClockSyncConfig, Config, SupervisionConfig};
-use crate::drivers::link::{sim_link, LinkParams};
+use crate::config::SupervisionConfig;
+use crate::drivers::link::sim_link;
 use crate::drivers::mock::PanicEvery;
 use crate::drivers::provider::{AnyFactory, DriverFactory, DriverKind, Providers};
 use crate::drivers::{CommandedPtz, DriverError, PanCommand, Source, VelocitySample};
-use crate::model::camera::CameraIntrinsics;
-use crate::model::estimator::{Counters, EstimatorParams};
-use crate::model::laser::LaserSpec;
-use crate::model::pose::Pose2;
-use crate::model::sonar::SonarArraySpec;
+use crate::model::estimator::Counters;
 use crate::model::time::secs_to_ns;
-use crate::vision::detect::TargetId;
-use crate::vision::twin::ColorTarget;
-
-/// A fault to inject into a driver (the failure drill): it panics at every multiple of the period.
-#[derive(Debug, Clone, PartialEq)]
-pub struct FaultInjection {
-    pub robot: String,
-    pub kind: DriverKind,
-    pub panic_every_s: f64,
-}
-
-impl FaultInjection {
-    /// The driver's name, e.g. `leader/laser`.
-    pub fn driver(&self) -> String {
-        format!("{}/{}", self.robot, self.kind)
-    }
-}
-
-/// A robot whose estimator runs in this process (the leader's KF + EKF; a recorded robot).
-#[derive(Debug, Clone)]
-pub struct EstimatorSpec {
-    pub id: String,
-    pub params: EstimatorParams,
-}
-
-/// A member: its proxy here, its agent (in simulation, also here) over a link.
-#[derive(Debug, Clone)]
-pub struct MemberSpec {
-    pub id: String,
-    pub params: EstimatorParams,
-    pub sonar: Option<SonarArraySpec>,
-    /// Planned heading (from the plan, not the truth) and its σ.
-    pub heading_prior: (f64, f64),
-    /// The simulated member computer's clock against the leader's.
-    pub clock_offset_ns: i64,
-    pub clock_drift_ppm: f64,
-}
-
-/// The leader's exteroceptive pipeline: camera → detector → fusion (with the laser), and the
-/// blockage resolver.
-#[derive(Debug, Clone)]
-pub struct ObserverSpec {
-    pub leader: String,
-    pub laser: LaserSpec,
-    pub laser_mount: Pose2,
-    pub laser_sigma_m: f64,
-    pub camera_mount: Pose2,
-    pub intrinsics: CameraIntrinsics,
-    pub bearing_sigma_rad: f64,
-    pub gaze_every_ns: i64,
-    pub pan_limits: (f64, f64),
-    pub landmarks: BTreeMap<String, (Point2<f64>, f64)>,
-    pub frame_landmarks: [String; 2],
-    pub targets: Vec<ColorTarget>,
-    /// Body radius, column radius and planned start position (world frame) of each member.
-    pub member_radii: BTreeMap<String, f64>,
-    pub member_columns: BTreeMap<String, f64>,
-    pub planned_members: BTreeMap<String, Point2<f64>>,
-    pub max_target_speed_mps: f64,
-    pub relay_after_ns: i64,
-    pub sonar_sigma_fraction: f64,
-}
-
-/// One device of one robot, as the providers are asked for it.
-#[derive(Debug, Clone)]
-pub struct DeviceSpec {
-    pub robot: crate::config::RobotConfig,
-    pub kind: DriverKind,
-    /// The configured rate (a provider may override it with the device's own).
-    pub rate_hz: f64,
-}
-
-/// What to spawn.
-#[derive(Debug, Clone, Default)]
-pub struct FleetSpec {
-    pub estimators: Vec<EstimatorSpec>,
-    pub members: Vec<MemberSpec>,
-    pub observer: Option<ObserverSpec>,
-    pub devices: Vec<DeviceSpec>,
-    pub link: Option<LinkParams>,
-    pub clock_sync: Option<ClockSyncConfig>,
-    /// Seeds the simulated links' random streams.
-    pub seed: u64,
-}
 
 /// Why a fleet could not be built.
 #[derive(Debug, thiserror::Error)]
@@ -142,118 +57,6 @@ pub enum GraphError {
     Unsupervised(String),
     #[error("driver {name}: {error}")]
     Provider { name: String, error: DriverError },
-}
-
-impl FleetSpec {
-    /// A scenario's fleet: the leader's estimator and observer, a member per other robot, a device
-    /// per configured sensor. Everything is planned from the configuration (start poses from the
-    /// plan, never from the truth).
-    pub fn from_config(cfg: &Config) -> Result<Self, GraphError> {
-        let leader = cfg.leader().ok_or(GraphError::NoLeader)?;
-        let laser = leader.laser.clone().ok_or(GraphError::LeaderLacks("laser"))?;
-        let camera = leader.camera.clone().ok_or(GraphError::LeaderLacks("camera"))?;
-        let ptz = leader.ptz.clone().ok_or(GraphError::LeaderLacks("PTZ"))?;
-        let frame = cfg.frame()?;
-        let course = cfg.course.course();
-        let planned = |m: &crate::config::RobotConfig| {
-            frame.world_from_surveyed(
-                &m.start
-                    .map(|p| p.pose())
-                    .unwrap_or_else(|| course.offset_pose(0.0, m.formation.ahead_m, m.formation.left_m)),
-            )
-        };
-        let members = cfg.members();
-        let landmarks = cfg
-            .landmarks
-            .iter()
-            .map(|l| {
-                let p = frame.world_from_surveyed(&Pose2::new(l.x_m, l.y_m, 0.0)).position();
-                (l.id.clone(), (p, l.radius_m))
-            })
-            .collect();
-        let targets = cfg
-            .landmarks
-            .iter()
-            .map(|l| ColorTarget {
-                id: TargetId::Landmark(l.id.clone()),
-                color_rgb: l.color_rgb,
-                radius_m: l.radius_m,
-            })
-            .chain(members.iter().filter_map(|m| {
-                m.target.as_ref().map(|t| ColorTarget {
-                    id: TargetId::Member(m.id.clone()),
-                    color_rgb: t.color_rgb,
-                    radius_m: t.column_radius_m,
-                })
-            }))
-            .collect();
-        let observer = ObserverSpec {
-            leader: leader.id.clone(),
-            laser: laser.spec(),
-            laser_mount: laser.mount.pose(),
-            laser_sigma_m: laser.range_sigma_m,
-            camera_mount: camera.mount.pose(),
-            intrinsics: camera.intrinsics,
-            bearing_sigma_rad: (camera.bearing_sigma_deg.powi(2) + ptz.pan_sigma_deg.powi(2))
-                .sqrt()
-                .to_radians(),
-            gaze_every_ns: secs_to_ns(1.0 / camera.rate_hz),
-            pan_limits: (ptz.min_pan_deg.to_radians(), ptz.max_pan_deg.to_radians()),
-            landmarks,
-            frame_landmarks: cfg.world.frame_landmarks.clone(),
-            targets,
-            member_radii: members.iter().map(|m| (m.id.clone(), m.body_radius_m)).collect(),
-            member_columns: members
-                .iter()
-                .filter_map(|m| m.target.as_ref().map(|t| (m.id.clone(), t.column_radius_m)))
-                .collect(),
-            planned_members: members.iter().map(|m| (m.id.clone(), planned(m).position())).collect(),
-            max_target_speed_mps: members.iter().map(|m| m.max_speed_mps).fold(0.0, f64::max),
-            relay_after_ns: secs_to_ns(cfg.mission.relay_after_s),
-            sonar_sigma_fraction: members
-                .iter()
-                .filter_map(|m| m.sonar.as_ref())
-                .map(|s| s.range_sigma_fraction)
-                .fold(0.01, f64::max),
-        };
-        let heading_sigma = cfg.mission.member_heading_prior_deg.to_radians();
-        let mut devices = Vec::new();
-        for r in std::iter::once(leader).chain(members.iter().copied()) {
-            for kind in DriverKind::of(r) {
-                if let Some(rate_hz) = kind.configured_rate_hz(r) {
-                    devices.push(DeviceSpec { robot: r.clone(), kind, rate_hz });
-                }
-            }
-        }
-        Ok(FleetSpec {
-            estimators: vec![EstimatorSpec {
-                id: leader.id.clone(),
-                params: leader.estimator_params(&cfg.filter),
-            }],
-            members: members
-                .iter()
-                .map(|m| MemberSpec {
-                    id: m.id.clone(),
-                    params: m.estimator_params(&cfg.filter),
-                    sonar: m.sonar.as_ref().map(|s| s.spec(m.body_radius_m)),
-                    heading_prior: (planned(m).heading_rad, heading_sigma),
-                    clock_offset_ns: secs_to_ns(m.sim.clock_offset_ms * 1e-3),
-                    clock_drift_ppm: m.sim.clock_drift_ppm,
-                })
-                .collect(),
-            observer: Some(observer),
-            devices,
-            link: Some(LinkParams::from_config(&cfg.link)),
-            clock_sync: Some(cfg.clock_sync.clone()),
-            seed: cfg.scenario.seed,
-        })
-    }
-
-    /// Recorded robots: an in-process estimator each, fed by the caller (their data is replayed in
-    /// stamp order across robots, so it is pushed, not polled).
-    pub fn recorded(robots: Vec<EstimatorSpec>) -> Self {
-        FleetSpec { estimators: robots, ..FleetSpec::default() }
-    }
 }
 
 /// Where the graph runs: names, clock, telemetry, the supervisor that runs its drivers.
@@ -308,6 +111,23 @@ impl FleetGraph {
             }
         }
         out
+    }
+
+    /// Every actor's status and mailbox backlog as health events.
+    pub fn publish_health(&self, hub: &ActorRef<HubMsg>) {
+        for (name, cell, backlog) in &self.watched {
+            publish(
+                hub,
+                TelemetryEvent::Health(HealthEvent {
+                    source: name.clone(),
+                    kind: HealthKind::Sample,
+                    message: format!("{:?}", cell.get_status()),
+                    rate_hz: None,
+                    last_sample_age_s: None,
+                    backlog: backlog.as_ref().map(Backlog::get),
+                }),
+            );
+        }
     }
 
     /// Stops every actor of the graph and waits for each (its drivers are the supervisor's).

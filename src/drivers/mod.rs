@@ -18,6 +18,7 @@ use opencv::core::Mat;
 use serde::{Deserialize, Serialize};
 
 use crate::model::laser::LaserScan;
+use crate::model::stamped::Stamped;
 
 /// Why a driver could not deliver.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -63,6 +64,12 @@ pub struct LaserSample {
     pub scan: LaserScan,
 }
 
+impl Stamped for LaserSample {
+    fn stamp_ns(&self) -> i64 {
+        self.stamp_ns
+    }
+}
+
 /// One reading per sonar of the array, `None` where there was no echo.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SonarSample {
@@ -75,6 +82,12 @@ pub struct SonarSample {
 pub struct PanSample {
     pub stamp_ns: i64,
     pub pan_rad: f64,
+}
+
+impl Stamped for PanSample {
+    fn stamp_ns(&self) -> i64 {
+        self.stamp_ns
+    }
 }
 
 /// A camera frame (BGR, 8 bits per channel) stamped with its capture time.

@@ -19,3 +19,4 @@ pub mod pose;
 pub mod proprio;
 pub mod relation;
 pub mod sonar;
+pub mod stamped;

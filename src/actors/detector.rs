@@ -9,12 +9,13 @@ use std::collections::{BTreeMap, VecDeque};
 use std::sync::Arc;
 
 use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
+use serde::Serialize;
 
 use super::telemetry::{health, HealthKind, HubMsg};
 use super::{ActorResult, Timebase};
 use crate::drivers::{CameraFrame, PanSample};
-use crate::model::angle::wrap_angle;
-use crate::model::camera::CameraIntrinsics;
+use crate::model::camera::{robot_bearing, CameraIntrinsics};
+use crate::model::stamped::StampedBuffer;
 use crate::vision::detect::TargetId;
 use crate::vision::twin::{ColorTarget, FrameDetections, TwinDetector, TwinParams};
 
@@ -82,8 +83,47 @@ pub struct DetectorState {
     waiting: Option<CameraFrame>,
     /// Detected frames whose pan is not yet known: waiting for a PTZ report after their capture.
     unposed: VecDeque<(i64, i64, FrameDetections)>,
-    pans: VecDeque<PanSample>,
+    pans: StampedBuffer<PanSample>,
     stats: DetectorStats,
+}
+
+/// Why a frame did not become detections. `as_str()` is the counter key of the mission report, and
+/// what the enum serializes as (each variant renamed: the names all begin with `frame_`, a prefix
+/// clippy's `enum_variant_names` does not let every variant share).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+pub enum FrameReject {
+    /// No PTZ report brackets its capture time, so η at that time is unknown.
+    #[serde(rename = "frame_without_pan")]
+    WithoutPan,
+    /// Captured while the pan unit turned too fast for η to be interpolated.
+    #[serde(rename = "frame_while_slewing")]
+    WhileSlewing,
+    /// A newer frame arrived while it waited for the detector.
+    #[serde(rename = "frame_dropped_busy")]
+    DroppedBusy,
+    /// Detection failed on it (an invalid image, or a panic in detection).
+    #[serde(rename = "frame_invalid")]
+    Invalid,
+}
+
+impl FrameReject {
+    pub const ALL: [FrameReject; 4] =
+        [FrameReject::WithoutPan, FrameReject::WhileSlewing, FrameReject::DroppedBusy, FrameReject::Invalid];
+
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            FrameReject::WithoutPan => "frame_without_pan",
+            FrameReject::WhileSlewing => "frame_while_slewing",
+            FrameReject::DroppedBusy => "frame_dropped_busy",
+            FrameReject::Invalid => "frame_invalid",
+        }
+    }
+}
+
+impl std::fmt::Display for FrameReject {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
 }
 
 /// What the detector did: frames not turned into detections by reason, and the work of the two
@@ -109,7 +149,7 @@ fn detections_of(
         .into_iter()
         .map(|c| Detection {
             target: c.target,
-            bearing_rad: wrap_angle(camera_heading_rad + c.bearing_rad),
+            bearing_rad: robot_bearing(camera_heading_rad, c.bearing_rad),
             angular_width_rad: c.angular_width_rad,
             truncated: c.truncated,
             confidence: c.confidence,
@@ -125,45 +165,18 @@ const PAN_WAIT_NS: i64 = 200_000_000;
 const MAX_PAN_RATE_RAD_S: f64 = 0.035;
 
 impl DetectorState {
-    /// How fast the pan was turning around `stamp_ns` (rad/s), from the reports around it.
-    fn pan_rate_at(&self, stamp_ns: i64) -> f64 {
-        let i = self.pans.partition_point(|p| p.stamp_ns <= stamp_ns);
-        let a = i.checked_sub(2).and_then(|j| self.pans.get(j));
-        let b = self.pans.get(i + 1).or_else(|| self.pans.get(i));
-        match (a, b) {
-            (Some(a), Some(b)) if b.stamp_ns > a.stamp_ns => {
-                (b.pan_rad - a.pan_rad).abs() / ((b.stamp_ns - a.stamp_ns) as f64 * 1e-9)
-            }
-            _ => 0.0,
-        }
-    }
-
-    /// η at `stamp_ns`: interpolated between the reports around it, or the nearest one.
-    fn pan_at(&self, stamp_ns: i64) -> Option<f64> {
-        let i = self.pans.partition_point(|p| p.stamp_ns <= stamp_ns);
-        match (i.checked_sub(1).and_then(|j| self.pans.get(j)), self.pans.get(i)) {
-            (Some(a), Some(b)) if b.stamp_ns > a.stamp_ns => {
-                let f = (stamp_ns - a.stamp_ns) as f64 / (b.stamp_ns - a.stamp_ns) as f64;
-                Some(a.pan_rad + f * (b.pan_rad - a.pan_rad))
-            }
-            (Some(a), _) => Some(a.pan_rad),
-            (None, Some(b)) => Some(b.pan_rad),
-            (None, None) => None,
-        }
-    }
-
     /// Emits the detections whose capture time the PTZ reports now bracket (the pan moves fast: a
     /// report from before the capture alone is not good enough); gives up on frames waiting longer
     /// than `PAN_WAIT_NS` and counts them.
     fn emit_ready(&mut self) {
         let now = self.args.timebase.now_ns();
-        let newest_pan = self.pans.back().map_or(i64::MIN, |p| p.stamp_ns);
+        let newest_pan = self.pans.newest().map_or(i64::MIN, |p| p.stamp_ns);
         while let Some((stamp_ns, started_ns, _)) = self.unposed.front() {
             let (stamp_ns, started_ns) = (*stamp_ns, *started_ns);
             if newest_pan < stamp_ns {
                 if now - stamp_ns > PAN_WAIT_NS {
                     self.unposed.pop_front();
-                    self.reject("frame_without_pan");
+                    self.reject(FrameReject::WithoutPan);
                     continue;
                 }
                 break;
@@ -171,12 +184,13 @@ impl DetectorState {
             let Some((_, _, found)) = self.unposed.pop_front() else { break };
             // A frame taken while the unit slews has an η that interpolation cannot pin down to the
             // precision a bearing needs (and, on a real camera, motion blur): not used.
-            if self.pan_rate_at(stamp_ns) > MAX_PAN_RATE_RAD_S {
-                self.reject("frame_while_slewing");
+            if self.pans.rate_around(stamp_ns, |p| p.pan_rad).is_some_and(|r| r > MAX_PAN_RATE_RAD_S) {
+                self.reject(FrameReject::WhileSlewing);
                 continue;
             }
-            let Some(pan) = self.pan_at(stamp_ns) else {
-                self.reject("frame_without_pan");
+            // η at the capture: interpolated between the reports around it, or the nearest one.
+            let Some(pan) = self.pans.interpolate(stamp_ns, |p| p.pan_rad) else {
+                self.reject(FrameReject::WithoutPan);
                 continue;
             };
             let compute_us =
@@ -192,8 +206,8 @@ impl DetectorState {
         }
     }
 
-    fn reject(&mut self, reason: &'static str) {
-        *self.stats.rejected.entry(reason).or_default() += 1;
+    fn reject(&mut self, reason: FrameReject) {
+        *self.stats.rejected.entry(reason.as_str()).or_default() += 1;
     }
 
     fn start(&mut self, myself: &ActorRef<DetectorMsg>, frame: CameraFrame) {
@@ -240,7 +254,7 @@ impl Actor for DetectorActor {
             busy: false,
             waiting: None,
             unposed: VecDeque::new(),
-            pans: VecDeque::new(),
+            pans: StampedBuffer::new(PAN_HISTORY),
             stats: DetectorStats::default(),
         })
     }
@@ -257,7 +271,7 @@ impl Actor for DetectorActor {
                 for frame in frames {
                     if state.busy {
                         if state.waiting.replace(frame).is_some() {
-                            state.reject("frame_dropped_busy");
+                            state.reject(FrameReject::DroppedBusy);
                         }
                     } else {
                         state.start(&myself, frame);
@@ -267,12 +281,10 @@ impl Actor for DetectorActor {
             DetectorMsg::Pan(samples) => {
                 state.args.backlog.handled();
                 for s in samples {
-                    if s.pan_rad.is_finite() && state.pans.back().is_none_or(|p| s.stamp_ns > p.stamp_ns) {
-                        state.pans.push_back(s);
+                    // A report that is not finite or not newer than the last is dropped, uncounted.
+                    if s.pan_rad.is_finite() {
+                        let _ = state.pans.push(s);
                     }
-                }
-                while state.pans.len() > PAN_HISTORY {
-                    state.pans.pop_front();
                 }
                 state.emit_ready();
             }
@@ -297,7 +309,7 @@ impl Actor for DetectorActor {
                         state.unposed.push_back((stamp_ns, started_ns, found))
                     }
                     Err(e) => {
-                        state.reject("frame_invalid");
+                        state.reject(FrameReject::Invalid);
                         health(
                             &state.args.hub,
                             &state.args.name,
@@ -313,5 +325,22 @@ impl Actor for DetectorActor {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::FrameReject;
+
+    #[test]
+    fn reasons_keep_their_report_names() {
+        let names: Vec<&str> = FrameReject::ALL.iter().map(|r| r.as_str()).collect();
+        assert_eq!(
+            names,
+            ["frame_without_pan", "frame_while_slewing", "frame_dropped_busy", "frame_invalid"]
+        );
+        for r in FrameReject::ALL {
+            assert_eq!(serde_json::to_string(&r).unwrap(), format!("\"{r}\""));
+        }
     }
 }

@@ -12,14 +12,13 @@ use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
 
 use super::blockage::ResolverMsg;
 use super::detector::DetectionBatch;
-use super::gaze::{choose_pan, sweep_pan, GazeCandidate};
 use super::member::{MemberEstimate, ProxyMsg};
 use super::robot::RobotMsg;
 use super::{ActorResult, Timebase};
 use crate::drivers::{LaserSample, PanCommand};
-use crate::model::angle::wrap_angle;
 use crate::model::belief::Belief;
 use crate::model::camera::range_from_angular_width;
+use crate::model::gaze::{candidate, choose_pan, overdue_s, pan_command, sweep_pan, GazeCandidate};
 use crate::model::laser::{cartesian_to_polar, detection_deviation_rad, locate_target, LaserSpec};
 use crate::model::observation::{Observation, ObservedBy, RangeBearingToPoint};
 use crate::model::pose::Pose2;
@@ -437,47 +436,34 @@ impl FusionState {
         };
         let half = self.args.camera_half_view_rad;
         let laser_half = 0.5 * self.args.laser.fov_rad;
-        let pan = match leader {
+        let chosen = leader.and_then(|b| {
+            let robot_from_world = b.pose().inverse();
+            let laser = self.args.laser_mount;
+            let overdue = |id: TargetId| overdue_s(now, self.last_seen.get(&id).copied());
+            let mut candidates: Vec<GazeCandidate> = self
+                .args
+                .landmarks
+                .iter()
+                .map(|(id, (p, _))| {
+                    candidate(&robot_from_world, &mount, &laser, p, overdue(TargetId::Landmark(id.clone())))
+                })
+                .collect();
+            for (id, planned) in &self.args.planned_members {
+                let position = self.members.get(id).map_or(*planned, |m| m.belief.pose().position());
+                let overdue_s = overdue(TargetId::Member(id.clone()));
+                candidates.push(candidate(&robot_from_world, &mount, &laser, &position, overdue_s));
+            }
+            choose_pan(&candidates, 0.8 * half, laser_half, self.args.pan_limits)
+        });
+        let pan = match chosen {
+            Some(p) => p,
+            // No estimate of the leader, or no target in the laser's field: sweep.
             None => {
                 self.sweep_step += 1;
                 sweep_pan(self.sweep_step, half, laser_half)
             }
-            Some(b) => {
-                let robot_from_world = b.pose().inverse();
-                let overdue =
-                    |id: &TargetId| self.last_seen.get(id).map_or(100.0, |t| (now - t) as f64 * 1e-9);
-                let laser = self.args.laser_mount;
-                let candidate = |p: Point2<f64>, overdue_s: f64| {
-                    let q = robot_from_world.transform_point(&p);
-                    let from_camera = q - mount.position();
-                    let from_laser = laser.inverse().transform_point(&q);
-                    GazeCandidate {
-                        bearing_rad: from_camera.y.atan2(from_camera.x),
-                        laser_bearing_rad: from_laser.y.atan2(from_laser.x),
-                        overdue_s,
-                    }
-                };
-                let mut candidates: Vec<GazeCandidate> = self
-                    .args
-                    .landmarks
-                    .iter()
-                    .map(|(id, (p, _))| candidate(*p, overdue(&TargetId::Landmark(id.clone()))))
-                    .collect();
-                for (id, planned) in &self.args.planned_members {
-                    let position = self.members.get(id).map_or(*planned, |m| m.belief.pose().position());
-                    candidates.push(candidate(position, overdue(&TargetId::Member(id.clone()))));
-                }
-                match choose_pan(&candidates, 0.8 * half, laser_half, self.args.pan_limits) {
-                    Some(p) => p,
-                    None => {
-                        self.sweep_step += 1;
-                        sweep_pan(self.sweep_step, half, laser_half)
-                    }
-                }
-            }
         };
-        let command = wrap_angle(pan - mount.heading_rad);
-        *crate::sync::lock(&self.args.pan_command) = Some(command);
+        *crate::sync::lock(&self.args.pan_command) = Some(pan_command(pan, mount.heading_rad));
     }
 }
 

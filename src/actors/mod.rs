@@ -14,7 +14,6 @@
 pub mod blockage;
 pub mod detector;
 pub mod fusion;
-pub mod gaze;
 pub mod member;
 pub mod mission;
 pub mod replay;

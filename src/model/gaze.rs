@@ -2,6 +2,11 @@
 //! the leader must keep revising itself from the landmarks and observing every member: point the
 //! camera where the most overdue targets are, among those the laser can also range.
 
+use nalgebra::Point2;
+
+use super::angle::wrap_angle;
+use super::pose::Pose2;
+
 /// A target the camera could look at, by its predicted bearings (robot frame) from the camera and
 /// from the laser (they differ: the two sit at different places on the robot).
 #[derive(Debug, Clone, PartialEq)]
@@ -45,6 +50,41 @@ pub fn sweep_pan(step: u64, half_view_rad: f64, laser_half_fov_rad: f64) -> f64 
     -span + (step % (n + 1)) as f64 * (2.0 * span / n as f64)
 }
 
+/// How overdue a target never observed is (s): more than any target seen is, so that it is looked
+/// for first.
+pub const NEVER_SEEN_OVERDUE_S: f64 = 100.0;
+
+/// Seconds from a target's last observation at `last_seen_ns` to `now_ns` (or
+/// [`NEVER_SEEN_OVERDUE_S`]).
+pub fn overdue_s(now_ns: i64, last_seen_ns: Option<i64>) -> f64 {
+    last_seen_ns.map_or(NEVER_SEEN_OVERDUE_S, |t| (now_ns - t) as f64 * 1e-9)
+}
+
+/// A target at `p_in_world` as a candidate for the camera: its bearings from the camera and from
+/// the laser as mounted on the robot (`robot_from_world` is the inverse of the robot's pose).
+pub fn candidate(
+    robot_from_world: &Pose2,
+    camera_mount: &Pose2,
+    laser_mount: &Pose2,
+    p_in_world: &Point2<f64>,
+    overdue_s: f64,
+) -> GazeCandidate {
+    let q = robot_from_world.transform_point(p_in_world);
+    let from_camera = q - camera_mount.position();
+    let from_laser = laser_mount.inverse().transform_point(&q);
+    GazeCandidate {
+        bearing_rad: from_camera.y.atan2(from_camera.x),
+        laser_bearing_rad: from_laser.y.atan2(from_laser.x),
+        overdue_s,
+    }
+}
+
+/// The command for the pan unit (§III.C.2b: η, from the camera mount's axis) that points the camera
+/// at `pan_rad` in the robot frame.
+pub fn pan_command(pan_rad: f64, mount_heading_rad: f64) -> f64 {
+    wrap_angle(pan_rad - mount_heading_rad)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -83,5 +123,31 @@ mod tests {
         let pans: Vec<f64> = (0..10).map(|k| sweep_pan(k, half, laser)).collect();
         assert!(pans.iter().any(|p| *p < -1.0) && pans.iter().any(|p| *p > 1.0));
         assert!(pans.iter().all(|p| p.abs() <= laser));
+    }
+
+    #[test]
+    fn candidate_bearings_by_hand() {
+        // The robot at (1, 1) facing +y; the point (0, 2) is 1 m ahead and 1 m to its left.
+        let robot_from_world = Pose2::new(1.0, 1.0, std::f64::consts::FRAC_PI_2).inverse();
+        let camera = Pose2::new(0.1, 0.0, 0.0);
+        let laser = Pose2::new(0.2, 0.0, 0.0);
+        let c = candidate(&robot_from_world, &camera, &laser, &Point2::new(0.0, 2.0), 1.5);
+        assert!((c.bearing_rad - 1f64.atan2(0.9)).abs() < 1e-12, "{c:?}");
+        assert!((c.laser_bearing_rad - 1f64.atan2(0.8)).abs() < 1e-12, "{c:?}");
+        assert_eq!(c.overdue_s, 1.5);
+        // A laser turned 90° left sees it on its right: (0.8, 1) from the laser, rotated by −90°,
+        // is (1, −0.8).
+        let turned = Pose2::new(0.2, 0.0, std::f64::consts::FRAC_PI_2);
+        let c = candidate(&robot_from_world, &camera, &turned, &Point2::new(0.0, 2.0), 1.5);
+        assert!((c.laser_bearing_rad - (-0.8f64).atan2(1.0)).abs() < 1e-12, "{c:?}");
+    }
+
+    #[test]
+    fn overdue_and_command_by_hand() {
+        assert!((overdue_s(5_000_000_000, Some(3_500_000_000)) - 1.5).abs() < 1e-12);
+        assert_eq!(overdue_s(5_000_000_000, None), NEVER_SEEN_OVERDUE_S);
+        // 3 rad in the robot frame from a mount facing −0.5 rad: 3.5 rad, wrapped.
+        assert!((pan_command(3.0, -0.5) - (3.5 - std::f64::consts::TAU)).abs() < 1e-12);
+        assert!((pan_command(0.2, 0.1) - 0.1).abs() < 1e-12);
     }
 }

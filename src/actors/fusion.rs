@@ -3,7 +3,8 @@
 //! with the leader's own estimate at that time this becomes an observation — of the leader, for a
 //! landmark (eqs. 6–7), or of a member, sent through its proxy. During initialization the leader
 //! fixes itself from both landmarks (law of cosines) and gives each member its position. It also
-//! steers the camera (gaze).
+//! steers the camera (gaze). The geometry is `model::fusion`'s and `model::gaze`'s: this actor keeps
+//! the scans, asks the leader's state history for its poses, and routes the results.
 
 use std::collections::{BTreeMap, VecDeque};
 
@@ -11,18 +12,23 @@ use nalgebra::{Matrix2, Point2};
 use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
 
 use super::blockage::ResolverMsg;
-use super::detector::DetectionBatch;
+use super::detector::{Detection, DetectionBatch};
 use super::member::{MemberEstimate, ProxyMsg};
 use super::robot::RobotMsg;
 use super::{ActorResult, Timebase};
 use crate::drivers::{LaserSample, PanCommand};
 use crate::model::belief::Belief;
-use crate::model::camera::range_from_angular_width;
+use crate::model::blockage::Disc;
+use crate::model::fusion::{
+    detection_deviation, fits_plan, landmark_prediction, lands_on_a_body, measurement_cov, member_prediction,
+    FusionReject, Ranged, Rig, ScanAt, TargetPrior,
+};
 use crate::model::gaze::{candidate, choose_pan, overdue_s, pan_command, sweep_pan, GazeCandidate};
-use crate::model::laser::{cartesian_to_polar, detection_deviation_rad, locate_target, LaserSpec};
+use crate::model::laser::LaserSpec;
 use crate::model::observation::{Observation, ObservedBy, RangeBearingToPoint};
 use crate::model::pose::Pose2;
 use crate::model::relation::{fix_from_landmarks, member_position, Sighting};
+use crate::model::stamped::StampedBuffer;
 use crate::vision::detect::TargetId;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -31,22 +37,6 @@ pub enum Phase {
     Init,
     /// Robots moving: landmark and member observations through the EKFs.
     Run,
-}
-
-#[cfg(test)]
-mod tests {
-    use super::consistent_with_vision;
-
-    #[test]
-    fn laser_vision_consistency() {
-        // A 0.1 m-radius column spanning 2.86° is 4 m away.
-        let alpha = 2.0 * (0.1f64 / 4.0).asin();
-        assert!(consistent_with_vision(4.0, 0.1, alpha));
-        assert!(consistent_with_vision(4.6, 0.1, alpha));
-        // The laser hit a robot 1.1 m away in front of it.
-        assert!(!consistent_with_vision(1.1, 0.1, alpha));
-        assert!(!consistent_with_vision(4.0, 0.1, 0.0));
-    }
 }
 
 pub struct FusionArgs {
@@ -109,7 +99,7 @@ pub struct FusionActor;
 pub struct FusionState {
     args: FusionArgs,
     phase: Phase,
-    scans: VecDeque<LaserSample>,
+    scans: StampedBuffer<LaserSample>,
     pending: VecDeque<DetectionBatch>,
     members: BTreeMap<String, MemberEstimate>,
     last_seen: BTreeMap<TargetId, i64>,
@@ -124,62 +114,41 @@ pub struct FusionState {
 /// How long a detection may wait for the scan after its capture time.
 const SCAN_WAIT_NS: i64 = 250_000_000;
 /// Scans further than this from a frame are not used for it.
-const MAX_SCAN_GAP_NS: i64 = 150_000_000;
+const MAX_SCAN_GAP_NS: u64 = 150_000_000;
+/// Scans kept for the detections still to come (a few seconds of them).
+const SCAN_HISTORY: usize = 40;
 /// How long the camera holds a view before the gaze picks the next one.
 const GAZE_DWELL_NS: i64 = 600_000_000;
-/// Range noise added for the target's shape (the disc model of a body is approximate).
-const SHAPE_SIGMA_M: f64 = 0.01;
 
-/// The range a column's angular width implies, and how far from it a true range can be (an
-/// anti-aliased, noisy edge is a fraction of a pixel off: several per cent of a far column's width).
-fn vision_range(column_radius_m: f64, angular_width_rad: f64) -> Option<(f64, f64)> {
-    range_from_angular_width(column_radius_m, angular_width_rad).map(|d| (d, 0.35 * d + 0.15))
-}
-
-/// Whether the laser's range agrees with the range the column's angular width implies: a laser
-/// return off another object — a member standing in front of a landmark, say — does not.
-fn consistent_with_vision(laser_range_m: f64, column_radius_m: f64, angular_width_rad: f64) -> bool {
-    vision_range(column_radius_m, angular_width_rad).is_some_and(|(d, tol)| (laser_range_m - d).abs() <= tol)
-}
-
-/// Where to look in the scan: the estimate's prediction (tolerance: the target's size plus three
-/// σ of the estimates), or else along the camera ray at the range the column's width gives.
-fn prior(
-    predicted: Option<(Point2<f64>, f64)>,
-    camera: &Point2<f64>,
-    bearing_rad: f64,
-    vision: Option<(f64, f64)>,
-) -> Option<(Point2<f64>, f64)> {
-    predicted.or_else(|| {
-        vision
-            .map(|(d, tol)| (camera + nalgebra::Vector2::new(bearing_rad.cos(), bearing_rad.sin()) * d, tol))
-    })
+/// A detection's target, with what its own branch needs once the laser has ranged it.
+enum Sought<'a> {
+    Landmark { id: &'a str, point: Point2<f64> },
+    Member { id: &'a str, leader: Belief, radius_m: f64, proxy: ActorRef<ProxyMsg> },
 }
 
 impl FusionState {
-    fn reject(&mut self, reason: &'static str) {
-        *self.stats.rejected.entry(reason).or_default() += 1;
+    fn reject(&mut self, reason: FusionReject) {
+        *self.stats.rejected.entry(reason.as_str()).or_default() += 1;
     }
 
-    /// The scans just before and after `stamp_ns` (or the nearest one), within reach of it.
-    fn scans_around(&self, stamp_ns: i64) -> Vec<&LaserSample> {
-        let i = self.scans.partition_point(|s| s.stamp_ns <= stamp_ns);
-        let before = i.checked_sub(1).and_then(|j| self.scans.get(j));
-        let after = self.scans.get(i);
-        [before, after]
-            .into_iter()
-            .flatten()
-            .filter(|s| (s.stamp_ns - stamp_ns).abs() <= MAX_SCAN_GAP_NS)
-            .collect()
+    fn rig(&self) -> Rig {
+        Rig {
+            laser: self.args.laser,
+            laser_mount: self.args.laser_mount,
+            camera_mount: self.args.camera_mount,
+        }
     }
 
-    /// The target's position in the robot frame at the frame's capture time `stamp_ns`.
-    ///
-    /// The scans were taken a little before and after the frame, while the robot moved: each scan
-    /// is read in its own robot frame, with the camera ray carried into that frame by the robot's
-    /// motion between the two times (from the leader's state history), and the results are carried
-    /// back to the capture time and interpolated. `motion(t)` gives the robot frame at `t` expressed
-    /// in the frame at the capture time (identity when the robot stands still or is not fixed).
+    /// The leader's belief at `stamp_ns`, from its state history.
+    async fn leader_at(&self, stamp_ns: i64) -> Option<Belief> {
+        match ractor::call!(self.args.leader, RobotMsg::BeliefAt, stamp_ns) {
+            Ok(Ok(b)) => Some(b),
+            _ => None,
+        }
+    }
+
+    /// The target's position in the robot frame at the frame's capture time `stamp_ns`, from the
+    /// scans around it and the leader's poses at those times ([`Rig::locate_at_capture`]).
     async fn locate(
         &self,
         stamp_ns: i64,
@@ -187,50 +156,59 @@ impl FusionState {
         width: f64,
         expected: Option<(Point2<f64>, f64)>,
     ) -> Option<Point2<f64>> {
-        let camera = self.args.camera_mount.position();
-        let at_capture = match ractor::call!(self.args.leader, RobotMsg::BeliefAt, stamp_ns) {
-            Ok(Ok(b)) => Some(b.pose()),
-            _ => None,
-        };
-        let mut located = Vec::new();
-        for scan in self.scans_around(stamp_ns) {
-            // capture frame → scan frame
-            let scan_from_capture =
-                match (at_capture, ractor::call!(self.args.leader, RobotMsg::BeliefAt, scan.stamp_ns)) {
-                    (Some(c), Ok(Ok(b))) => b.pose().inverse().compose(&c),
-                    _ => Pose2::identity(),
-                };
-            let cam = scan_from_capture.transform_point(&camera);
-            let b = scan_from_capture.heading_rad + bearing;
-            let exp = expected.map(|(p, t)| (scan_from_capture.transform_point(&p), t));
-            if let Ok(p) =
-                locate_target(&self.args.laser, &scan.scan, &self.args.laser_mount, &cam, b, width, exp)
-            {
-                located.push((scan.stamp_ns, scan_from_capture.inverse().transform_point(&p)));
-            }
+        let at_capture = self.leader_at(stamp_ns).await.map(|b| b.pose());
+        let mut scans = Vec::with_capacity(2);
+        for s in self.scans.around(stamp_ns, MAX_SCAN_GAP_NS).iter() {
+            let leader_pose = self.leader_at(s.stamp_ns).await.map(|b| b.pose());
+            scans.push(ScanAt { stamp_ns: s.stamp_ns, scan: &s.scan, leader_pose });
         }
-        match located.as_slice() {
-            [] => None,
-            [(_, p)] => Some(*p),
-            [(ta, pa), (tb, pb), ..] => {
-                let f = (stamp_ns - ta) as f64 / (tb - ta).max(1) as f64;
-                Some(pa + (pb - pa) * f.clamp(0.0, 1.0))
-            }
-        }
+        self.rig().locate_at_capture(stamp_ns, at_capture, &scans, bearing, width, expected)
     }
 
-    fn measurement_cov(&self) -> Matrix2<f64> {
-        let r = self.args.range_sigma_m.powi(2) + SHAPE_SIGMA_M.powi(2);
-        Matrix2::new(r, 0.0, 0.0, self.args.bearing_sigma_rad.powi(2))
+    /// The path every detection takes, landmark or member: where to look, the laser's range along
+    /// the camera's bearing at the capture time, and its agreement with the column's width.
+    async fn range(&self, t: i64, d: &Detection, target: &TargetPrior) -> Result<Ranged, FusionReject> {
+        let camera = self.args.camera_mount.position();
+        let expected = target.where_to_look(&camera, d.bearing_rad, d.angular_width_rad);
+        let Some(p) = self.locate(t, d.bearing_rad, 2.0 * target.body_radius_m, expected).await else {
+            tracing::debug!(target = ?d.target, bearing_deg = d.bearing_rad.to_degrees(), ?expected, "no laser range");
+            return Err(FusionReject::NoLaserRange);
+        };
+        target.check(p, d.angular_width_rad)
+    }
+
+    /// The target of a detection and what is known of it before the laser is read; `Ok(None)` for
+    /// one this mission does not know.
+    fn target_of<'a>(
+        &self,
+        d: &'a Detection,
+        leader: Option<Belief>,
+    ) -> Result<Option<(Sought<'a>, TargetPrior)>, FusionReject> {
+        match &d.target {
+            TargetId::Landmark(id) => {
+                let Some(&(point, radius)) = self.args.landmarks.get(id) else { return Ok(None) };
+                let predicted = leader.map(|b| landmark_prediction(&b, &point, radius));
+                let prior = TargetPrior { predicted, column_radius_m: radius, body_radius_m: radius };
+                Ok(Some((Sought::Landmark { id, point }, prior)))
+            }
+            TargetId::Member(id) => {
+                let Some(leader) = leader else { return Err(FusionReject::LeaderNotFixed) };
+                let (Some(&radius), Some(proxy)) = (self.args.members.get(id), self.args.proxies.get(id))
+                else {
+                    return Ok(None);
+                };
+                let predicted = self.members.get(id).map(|m| member_prediction(&leader, &m.belief, radius));
+                let column = self.args.member_columns.get(id).copied().unwrap_or(radius);
+                let prior = TargetPrior { predicted, column_radius_m: column, body_radius_m: radius };
+                Ok(Some((Sought::Member { id, leader, radius_m: radius, proxy: proxy.clone() }, prior)))
+            }
+        }
     }
 
     async fn process(&mut self, batch: DetectionBatch) {
         let t = batch.stamp_ns;
-        let leader: Option<Belief> = match ractor::call!(self.args.leader, RobotMsg::BeliefAt, t) {
-            Ok(Ok(b)) => Some(b),
-            _ => None,
-        };
-        let cov = self.measurement_cov();
+        let leader = self.leader_at(t).await;
+        let cov = measurement_cov(self.args.range_sigma_m, self.args.bearing_sigma_rad);
         // Columns the camera saw behind another member's: evidence of a blocked line of sight.
         if let Some(resolver) = &self.args.resolver {
             for (hidden, by) in &batch.occluded {
@@ -244,37 +222,34 @@ impl FusionState {
             }
         }
         let detection_s = batch.detection_ns as f64 * 1e-9;
-        for d in batch.detections {
+        for d in &batch.detections {
             if d.truncated {
-                self.reject("cut_by_image_border");
+                self.reject(FusionReject::CutByImageBorder);
                 continue;
             }
-            match &d.target {
-                TargetId::Landmark(id) => {
-                    let Some(&(point, radius)) = self.args.landmarks.get(id) else { continue };
-                    let predicted = leader.map(|b| {
-                        let sigma = b.position_cov().trace().sqrt()
-                            + b.cov[(2, 2)].sqrt() * (point - b.pose().position()).norm();
-                        (b.pose().inverse().transform_point(&point), 2.0 * radius + 3.0 * sigma)
-                    });
-                    let camera = self.args.camera_mount.position();
-                    let vision = vision_range(radius, d.angular_width_rad);
-                    let expected = prior(predicted, &camera, d.bearing_rad, vision);
-                    let Some(p) = self.locate(t, d.bearing_rad, 2.0 * radius, expected).await else {
-                        tracing::debug!(landmark = %id, bearing_deg = d.bearing_rad.to_degrees(), ?expected, "no laser range for a landmark");
-                        self.reject("no_laser_range");
-                        continue;
-                    };
-                    let (range_m, bearing_rad) = cartesian_to_polar(&p);
-                    if !consistent_with_vision(range_m, radius, d.angular_width_rad) {
-                        self.reject("laser_vision_mismatch");
-                        continue;
-                    }
+            let (sought, prior) = match self.target_of(d, leader) {
+                Ok(Some(s)) => s,
+                Ok(None) => continue,
+                Err(reason) => {
+                    self.reject(reason);
+                    continue;
+                }
+            };
+            let ranged = match self.range(t, d, &prior).await {
+                Ok(r) => r,
+                Err(reason) => {
+                    self.reject(reason);
+                    continue;
+                }
+            };
+            let Ranged { position: p, range_m, bearing_rad } = ranged;
+            match sought {
+                Sought::Landmark { id, point } => {
                     self.last_seen.insert(d.target.clone(), t);
                     tracing::debug!(landmark = %id, t, range_m, bearing_deg = bearing_rad.to_degrees(), cam_deg = d.bearing_rad.to_degrees(), "landmark sighting");
                     if !self.leader_fixed {
                         self.sightings.insert(
-                            id.clone(),
+                            id.to_owned(),
                             (
                                 t,
                                 Sighting {
@@ -298,66 +273,37 @@ impl FusionState {
                     let _ = self.args.leader.cast(RobotMsg::Observe { stamp_ns: t, obs, kind: "landmark" });
                     self.stats.observations += 1;
                 }
-                TargetId::Member(id) => {
-                    let Some(leader) = leader else {
-                        self.reject("leader_not_fixed");
-                        continue;
-                    };
-                    let (Some(&radius), Some(proxy)) = (self.args.members.get(id), self.args.proxies.get(id))
-                    else {
-                        continue;
-                    };
-                    let predicted = self.members.get(id).map(|m| {
-                        let sigma = (m.belief.position_cov().trace() + leader.position_cov().trace()).sqrt();
-                        (
-                            leader.pose().inverse().transform_point(&m.belief.pose().position()),
-                            2.0 * radius + 0.2 + 3.0 * sigma,
-                        )
-                    });
-                    let column = self.args.member_columns.get(id).copied().unwrap_or(radius);
-                    let camera = self.args.camera_mount.position();
-                    let vision = vision_range(column, d.angular_width_rad);
-                    let expected = prior(predicted, &camera, d.bearing_rad, vision);
-                    let Some(p) = self.locate(t, d.bearing_rad, 2.0 * radius, expected).await else {
-                        self.reject("no_laser_range");
-                        continue;
-                    };
-                    let (range_m, bearing_rad) = cartesian_to_polar(&p);
-                    if !consistent_with_vision(range_m, column, d.angular_width_rad) {
-                        self.reject("laser_vision_mismatch");
-                        continue;
-                    }
-                    // A range that lands on another member's body is that member's (§IV.C: the
-                    // camera still sees the column above it, the laser does not see behind it).
+                Sought::Member { id, leader, radius_m: radius, proxy } => {
+                    // A range that lands on another member's body is that member's.
                     let p_world = leader.pose().transform_point(&p);
-                    let occluded = self.members.values().any(|m| {
-                        m.id != *id
-                            && self
-                                .args
-                                .members
-                                .get(&m.id)
-                                .is_some_and(|r| (m.belief.pose().position() - p_world).norm() < r + 0.1)
+                    let others = self.members.values().filter(|m| m.id != id).filter_map(|m| {
+                        let radius_m = *self.args.members.get(&m.id)?;
+                        Some(Disc { centre: m.belief.pose().position(), radius_m })
                     });
-                    if occluded {
-                        self.reject("occluded_by_member");
+                    if lands_on_a_body(&p_world, others) {
+                        self.reject(FusionReject::OccludedByMember);
                         continue;
                     }
                     // Before a member has an estimate, a range that fits another member's planned
                     // place better than its own is that other member, seen in its stead.
-                    if !self.members.contains_key(id) && !self.fits_plan(id, &p_world) {
-                        self.reject("fits_another_member");
+                    if !self.members.contains_key(id) && !fits_plan(&self.args.planned_members, id, &p_world)
+                    {
+                        self.reject(FusionReject::FitsAnotherMember);
                         continue;
                     }
-                    let deviation =
-                        detection_deviation_rad(self.args.max_target_speed_mps, detection_s, range_m);
+                    let (deviation, exceeds_half_width) =
+                        detection_deviation(self.args.max_target_speed_mps, detection_s, range_m, radius);
                     self.stats.max_deviation_rad = self.stats.max_deviation_rad.max(deviation);
-                    if deviation > (radius / range_m).atan() {
+                    if exceeds_half_width {
                         self.stats.deviation_exceeds_half_width += 1;
                     }
                     self.last_seen.insert(d.target.clone(), t);
                     if let Some(resolver) = &self.args.resolver {
-                        let _ =
-                            resolver.cast(ResolverMsg::Ranged { member: id.clone(), range_m, stamp_ns: t });
+                        let _ = resolver.cast(ResolverMsg::Ranged {
+                            member: id.to_owned(),
+                            range_m,
+                            stamp_ns: t,
+                        });
                     }
                     // A member without an estimate yet (hidden during initialization, say) is
                     // initialized from this fix whenever it comes.
@@ -384,13 +330,6 @@ impl FusionState {
         }
     }
 
-    /// Whether `p` (world frame) is nearer member `id`'s planned place than any other member's.
-    fn fits_plan(&self, id: &str, p: &Point2<f64>) -> bool {
-        let Some(own) = self.args.planned_members.get(id) else { return true };
-        let d_own = (own - p).norm();
-        self.args.planned_members.iter().all(|(other, q)| other == id || (q - p).norm() > d_own)
-    }
-
     /// §III.C.2b: both landmarks sighted (the robot is still) → the leader's pose.
     async fn try_landmark_fix(&mut self) {
         let [a, b] = &self.args.frame_landmarks;
@@ -406,7 +345,7 @@ impl FusionState {
                     disagreement_deg = fix.heading_disagreement_rad.to_degrees(),
                     "landmark sightings disagree; waiting for new ones"
                 );
-                self.reject("inconsistent_landmark_fix");
+                self.reject(FusionReject::InconsistentLandmarkFix);
                 self.sightings.clear();
             }
             Ok(fix) => {
@@ -416,7 +355,7 @@ impl FusionState {
             }
             Err(e) => {
                 tracing::warn!(%e, "landmark fix failed; waiting for new sightings");
-                self.reject("landmark_fix_failed");
+                self.reject(FusionReject::LandmarkFixFailed);
                 self.sightings.clear();
             }
         }
@@ -481,7 +420,7 @@ impl Actor for FusionActor {
         Ok(FusionState {
             args,
             phase: Phase::Init,
-            scans: VecDeque::new(),
+            scans: StampedBuffer::new(SCAN_HISTORY),
             pending: VecDeque::new(),
             members: BTreeMap::new(),
             last_seen: BTreeMap::new(),
@@ -505,17 +444,12 @@ impl Actor for FusionActor {
                 state.args.backlog.handled();
                 for s in scans {
                     if s.scan.ranges_m.len() != state.args.laser.beams {
-                        state.reject("malformed_scan");
+                        state.reject(FusionReject::MalformedScan);
                         continue;
                     }
-                    if state.scans.back().is_some_and(|b| s.stamp_ns <= b.stamp_ns) {
-                        state.reject("scan_out_of_order");
-                        continue;
+                    if state.scans.push(s).is_err() {
+                        state.reject(FusionReject::ScanOutOfOrder);
                     }
-                    state.scans.push_back(s);
-                }
-                while state.scans.len() > 40 {
-                    state.scans.pop_front();
                 }
             }
             FusionMsg::Detections(batch) => {
@@ -532,7 +466,7 @@ impl Actor for FusionActor {
             }
         }
         // Detections wait for the scan that follows their capture time (or give up waiting).
-        let latest_scan = state.scans.back().map_or(i64::MIN, |s| s.stamp_ns);
+        let latest_scan = state.scans.newest().map_or(i64::MIN, |s| s.stamp_ns);
         let now = state.args.timebase.now_ns();
         while let Some(b) = state.pending.front() {
             if latest_scan >= b.stamp_ns || now - b.stamp_ns > SCAN_WAIT_NS {

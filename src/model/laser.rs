@@ -217,27 +217,29 @@ pub fn detection_deviation_rad(speed_mps: f64, delay_s: f64, range_m: f64) -> f6
     (speed_mps * delay_s / range_m).atan()
 }
 
+/// For tests: a scan of a single disc of `radius` at `(d, bearing)` (scanner frame) in front of a
+/// wall `wall_m` away.
+#[cfg(test)]
+pub(crate) fn disc_scan(spec: &LaserSpec, d: f64, bearing: f64, radius: f64, wall_m: f64) -> LaserScan {
+    let ranges_m = (0..spec.beams)
+        .map(|i| {
+            let phi = spec.beam_angle_rad(i) - bearing;
+            let s = d * phi.sin();
+            if phi.cos() > 0.0 && s.abs() < radius {
+                Some(d * phi.cos() - (radius * radius - s * s).sqrt())
+            } else {
+                Some(wall_m)
+            }
+        })
+        .collect();
+    LaserScan { ranges_m }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use approx::assert_abs_diff_eq;
     use proptest::prelude::*;
-
-    /// A scan of a single disc of `radius` at `(d, bearing)` in front of a far wall.
-    fn scan_of_disc(spec: &LaserSpec, d: f64, bearing: f64, radius: f64, wall_m: f64) -> LaserScan {
-        let ranges_m = (0..spec.beams)
-            .map(|i| {
-                let phi = spec.beam_angle_rad(i) - bearing;
-                let s = d * phi.sin();
-                if phi.cos() > 0.0 && s.abs() < radius {
-                    Some(d * phi.cos() - (radius * radius - s * s).sqrt())
-                } else {
-                    Some(wall_m)
-                }
-            })
-            .collect();
-        LaserScan { ranges_m }
-    }
 
     #[test]
     fn rod4_geometry() {
@@ -260,7 +262,7 @@ mod tests {
     #[test]
     fn reads_the_centre_range_of_a_disc() {
         let spec = LaserSpec::leuze_rod4();
-        let scan = scan_of_disc(&spec, 4.0, 0.3, 0.15, 10.0);
+        let scan = disc_scan(&spec, 4.0, 0.3, 0.15, 10.0);
         let r = range_at_bearing(&spec, &scan, 0.3, 0.3, None).unwrap();
         // The median beam hits the near surface almost head-on: within a few mm of the centre range.
         assert_abs_diff_eq!(r.range_m, 4.0, epsilon = 0.005);
@@ -271,7 +273,7 @@ mod tests {
     #[test]
     fn ignores_an_occluder_in_front_when_the_range_is_expected() {
         let spec = LaserSpec::leuze_rod4();
-        let mut scan = scan_of_disc(&spec, 4.0, 0.0, 0.15, 10.0);
+        let mut scan = disc_scan(&spec, 4.0, 0.0, 0.15, 10.0);
         let c = spec.beam_index(0.0).unwrap();
         scan.ranges_m[c] = Some(1.0); // a thin pole in front of the target
         scan.ranges_m[c + 1] = None; // and a dropout
@@ -283,7 +285,7 @@ mod tests {
     fn a_neighbour_at_the_edge_does_not_capture_the_range() {
         // The target at 2.6 m; a nearer robot covers the left third of its beams.
         let spec = LaserSpec::leuze_rod4();
-        let mut scan = scan_of_disc(&spec, 2.6, 0.0, 0.18, 10.0);
+        let mut scan = disc_scan(&spec, 2.6, 0.0, 0.18, 10.0);
         let c = spec.beam_index(0.0).unwrap();
         for k in c + 4..c + 12 {
             scan.ranges_m[k] = Some(1.95);
@@ -331,7 +333,7 @@ mod tests {
         let target = Point2::new(1.5, 1.0);
         let rel = laser_mount.inverse().transform_point(&target);
         let (d, b) = cartesian_to_polar(&rel);
-        let scan = scan_of_disc(&spec, d, b, 0.18, 20.0);
+        let scan = disc_scan(&spec, d, b, 0.18, 20.0);
         let cam_bearing = (target.y - camera.y).atan2(target.x - camera.x);
         // Without a prior, and with a rough one (20 cm off).
         for expected in [None, Some((Point2::new(1.6, 1.1), 0.4))] {
@@ -368,7 +370,7 @@ mod tests {
         #[test]
         fn disc_range_within_a_centimetre(d in 0.5..20.0f64, b in -1.5..1.5f64) {
             let spec = LaserSpec::leuze_rod4();
-            let scan = scan_of_disc(&spec, d, b, 0.15, 40.0);
+            let scan = disc_scan(&spec, d, b, 0.15, 40.0);
             let r = range_at_bearing(&spec, &scan, b, 0.3, None).unwrap();
             prop_assert!((r.range_m - d).abs() < 0.01, "{} vs {}", r.range_m, d);
         }

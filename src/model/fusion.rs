@@ -1,0 +1,522 @@
+//! The laser–vision fusion of one detection (§II, §III.C.2, §IV): where to look for a target in the
+//! laser scans, where it was at the frame's capture time, and the checks a range passes before it
+//! becomes an observation of the leader (a landmark) or of a member.
+//!
+//! Frames: the robot frame of the leader at the capture time unless a name says otherwise
+//! (`_in_world` for the landmark frame of the paper).
+
+use std::collections::BTreeMap;
+
+use nalgebra::{Matrix2, Point2, Vector2};
+use serde::Serialize;
+
+use super::belief::Belief;
+use super::blockage::Disc;
+use super::camera::range_from_angular_width;
+use super::laser::{cartesian_to_polar, detection_deviation_rad, locate_target, LaserScan, LaserSpec};
+use super::pose::Pose2;
+use super::stamped::fraction;
+
+/// Why a detection (or a scan it needed) did not become an observation. `as_str()` is the counter
+/// key of the mission report, and what the enum serializes as.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FusionReject {
+    /// The column touches the image's left or right border: its centre, and bearing, may be biased.
+    CutByImageBorder,
+    /// No laser return along the camera's bearing fits the target.
+    NoLaserRange,
+    /// The laser's range disagrees with the range the column's angular width implies.
+    LaserVisionMismatch,
+    /// A member was seen before the leader has an estimate to observe it from.
+    LeaderNotFixed,
+    /// The range lands on another member's body (§IV.C).
+    OccludedByMember,
+    /// Before a member has an estimate, the range fits another member's planned place better.
+    FitsAnotherMember,
+    /// The headings the two landmarks imply for the leader disagree too much for a fix.
+    InconsistentLandmarkFix,
+    /// The law of cosines found no fix in the landmark sightings (§III.C.2b).
+    LandmarkFixFailed,
+    /// A scan with a number of ranges other than the scanner's beams.
+    MalformedScan,
+    /// A scan not newer than the newest one kept.
+    ScanOutOfOrder,
+}
+
+impl FusionReject {
+    pub const ALL: [FusionReject; 10] = [
+        FusionReject::CutByImageBorder,
+        FusionReject::NoLaserRange,
+        FusionReject::LaserVisionMismatch,
+        FusionReject::LeaderNotFixed,
+        FusionReject::OccludedByMember,
+        FusionReject::FitsAnotherMember,
+        FusionReject::InconsistentLandmarkFix,
+        FusionReject::LandmarkFixFailed,
+        FusionReject::MalformedScan,
+        FusionReject::ScanOutOfOrder,
+    ];
+
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            FusionReject::CutByImageBorder => "cut_by_image_border",
+            FusionReject::NoLaserRange => "no_laser_range",
+            FusionReject::LaserVisionMismatch => "laser_vision_mismatch",
+            FusionReject::LeaderNotFixed => "leader_not_fixed",
+            FusionReject::OccludedByMember => "occluded_by_member",
+            FusionReject::FitsAnotherMember => "fits_another_member",
+            FusionReject::InconsistentLandmarkFix => "inconsistent_landmark_fix",
+            FusionReject::LandmarkFixFailed => "landmark_fix_failed",
+            FusionReject::MalformedScan => "malformed_scan",
+            FusionReject::ScanOutOfOrder => "scan_out_of_order",
+        }
+    }
+}
+
+impl std::fmt::Display for FusionReject {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Range noise added for the target's shape (the disc model of a body is approximate).
+pub const SHAPE_SIGMA_M: f64 = 0.01;
+
+/// The noise `R` of a range–bearing observation made by the fusion (eqs. 6–7): the laser's range
+/// noise plus the shape's, and the camera's bearing noise.
+pub fn measurement_cov(range_sigma_m: f64, bearing_sigma_rad: f64) -> Matrix2<f64> {
+    let r = range_sigma_m.powi(2) + SHAPE_SIGMA_M.powi(2);
+    Matrix2::new(r, 0.0, 0.0, bearing_sigma_rad.powi(2))
+}
+
+/// The range a column's angular width implies, and how far from it a true range can be (an
+/// anti-aliased, noisy edge is a fraction of a pixel off: several per cent of a far column's width).
+pub fn vision_range(column_radius_m: f64, angular_width_rad: f64) -> Option<(f64, f64)> {
+    range_from_angular_width(column_radius_m, angular_width_rad).map(|d| (d, 0.35 * d + 0.15))
+}
+
+/// Whether the laser's range agrees with the range the column's angular width implies: a laser
+/// return off another object — a member standing in front of a landmark, say — does not.
+pub fn consistent_with_vision(laser_range_m: f64, column_radius_m: f64, angular_width_rad: f64) -> bool {
+    vision_range(column_radius_m, angular_width_rad).is_some_and(|(d, tol)| (laser_range_m - d).abs() <= tol)
+}
+
+/// Where to look in the scan: the estimate's prediction (position, tolerance), or else along the
+/// camera ray from `camera` at `bearing_rad`, at the vision range (range, tolerance).
+pub fn prior(
+    predicted: Option<(Point2<f64>, f64)>,
+    camera: &Point2<f64>,
+    bearing_rad: f64,
+    vision: Option<(f64, f64)>,
+) -> Option<(Point2<f64>, f64)> {
+    predicted.or_else(|| {
+        vision.map(|(d, tol)| (camera + Vector2::new(bearing_rad.cos(), bearing_rad.sin()) * d, tol))
+    })
+}
+
+/// Where the leader's estimate puts a landmark (robot frame), and how far from there it may be: its
+/// size plus three σ of the leader's position and of its heading carried out to the landmark.
+pub fn landmark_prediction(
+    leader: &Belief,
+    landmark_in_world: &Point2<f64>,
+    radius_m: f64,
+) -> (Point2<f64>, f64) {
+    let sigma = leader.position_cov().trace().sqrt()
+        + leader.cov[(2, 2)].sqrt() * (landmark_in_world - leader.pose().position()).norm();
+    (leader.pose().inverse().transform_point(landmark_in_world), 2.0 * radius_m + 3.0 * sigma)
+}
+
+/// How far a member may be from its last estimate beyond its size and the estimates' σ: the
+/// estimate the fusion holds is the member's latest report, not its position at the frame's time.
+pub const MEMBER_MARGIN_M: f64 = 0.2;
+
+/// Where the estimates put a member (robot frame of the leader), and how far from there it may be:
+/// its size, [`MEMBER_MARGIN_M`], and three σ of both robots' positions.
+pub fn member_prediction(leader: &Belief, member: &Belief, body_radius_m: f64) -> (Point2<f64>, f64) {
+    let sigma = (member.position_cov().trace() + leader.position_cov().trace()).sqrt();
+    (
+        leader.pose().inverse().transform_point(&member.pose().position()),
+        2.0 * body_radius_m + MEMBER_MARGIN_M + 3.0 * sigma,
+    )
+}
+
+/// What is known of a detected target before the laser is read: where the estimates put it, the
+/// radius of the column the camera sees, and that of the body the laser sees.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TargetPrior {
+    /// Position (robot frame at the capture) and tolerance (m), when an estimate exists.
+    pub predicted: Option<(Point2<f64>, f64)>,
+    pub column_radius_m: f64,
+    pub body_radius_m: f64,
+}
+
+/// A target located by laser and vision: its position, range and bearing from the robot's origin.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ranged {
+    pub position: Point2<f64>,
+    pub range_m: f64,
+    pub bearing_rad: f64,
+}
+
+impl TargetPrior {
+    /// Where to look in the scan for a column seen from `camera` at `bearing_rad`, `angular_width_rad`
+    /// wide ([`prior`] with the [`vision_range`]).
+    pub fn where_to_look(
+        &self,
+        camera: &Point2<f64>,
+        bearing_rad: f64,
+        angular_width_rad: f64,
+    ) -> Option<(Point2<f64>, f64)> {
+        prior(self.predicted, camera, bearing_rad, vision_range(self.column_radius_m, angular_width_rad))
+    }
+
+    /// The located position as a range and bearing (eq. 1), if the range agrees with the column's
+    /// angular width.
+    pub fn check(&self, position: Point2<f64>, angular_width_rad: f64) -> Result<Ranged, FusionReject> {
+        let (range_m, bearing_rad) = cartesian_to_polar(&position);
+        if !consistent_with_vision(range_m, self.column_radius_m, angular_width_rad) {
+            return Err(FusionReject::LaserVisionMismatch);
+        }
+        Ok(Ranged { position, range_m, bearing_rad })
+    }
+}
+
+/// The leader's laser and camera as mounted on it (robot frame).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rig {
+    pub laser: LaserSpec,
+    pub laser_mount: Pose2,
+    pub camera_mount: Pose2,
+}
+
+/// A scan taken near a frame's capture time, with the leader's pose (world) when it was taken, if
+/// the leader's estimate knows it.
+#[derive(Debug, Clone, Copy)]
+pub struct ScanAt<'a> {
+    pub stamp_ns: i64,
+    pub scan: &'a LaserScan,
+    pub leader_pose: Option<Pose2>,
+}
+
+/// The robot's motion from the capture to a scan: the robot frame at the capture expressed in the
+/// frame at the scan (`scan_from_capture`); identity when either pose is unknown.
+pub fn scan_from_capture(at_capture: Option<Pose2>, at_scan: Option<Pose2>) -> Pose2 {
+    match (at_capture, at_scan) {
+        (Some(c), Some(s)) => s.inverse().compose(&c),
+        _ => Pose2::identity(),
+    }
+}
+
+impl Rig {
+    /// The target's position (robot frame) at the capture time `capture_ns` of a frame that saw it
+    /// at `camera_bearing_rad`, from the scans around that time (§II).
+    ///
+    /// The scans were taken a little before and after the frame, while the robot moved: each scan
+    /// is read in its own robot frame, with the camera ray and the expected position carried into
+    /// that frame by the robot's motion between the two times ([`scan_from_capture`]), and the
+    /// results are carried back to the capture time and interpolated. `None` when no scan has it.
+    pub fn locate_at_capture(
+        &self,
+        capture_ns: i64,
+        leader_at_capture: Option<Pose2>,
+        scans: &[ScanAt<'_>],
+        camera_bearing_rad: f64,
+        width_m: f64,
+        expected: Option<(Point2<f64>, f64)>,
+    ) -> Option<Point2<f64>> {
+        let camera = self.camera_mount.position();
+        let mut located = Vec::with_capacity(scans.len());
+        for scan in scans {
+            let scan_from_capture = scan_from_capture(leader_at_capture, scan.leader_pose);
+            let cam = scan_from_capture.transform_point(&camera);
+            let b = scan_from_capture.heading_rad + camera_bearing_rad;
+            let exp = expected.map(|(p, t)| (scan_from_capture.transform_point(&p), t));
+            if let Ok(p) = locate_target(&self.laser, scan.scan, &self.laser_mount, &cam, b, width_m, exp) {
+                located.push((scan.stamp_ns, scan_from_capture.inverse().transform_point(&p)));
+            }
+        }
+        match located.as_slice() {
+            [] => None,
+            [(_, p)] => Some(*p),
+            [(ta, pa), (tb, pb), ..] => Some(pa + (pb - pa) * fraction(capture_ns, *ta, *tb)),
+        }
+    }
+}
+
+/// A laser return this close to a body's edge (beyond its radius) is on the body: the return is
+/// off its surface, and the body's estimate is a few centimetres off.
+pub const BODY_MARGIN_M: f64 = 0.1;
+
+/// Whether a range that located a member at `p_in_world` landed on one of the `bodies` (the other
+/// members') instead (§IV.C: the camera still sees the column above a nearer body, the laser does
+/// not see behind it).
+pub fn lands_on_a_body(p_in_world: &Point2<f64>, bodies: impl IntoIterator<Item = Disc>) -> bool {
+    bodies.into_iter().any(|b| (b.centre - p_in_world).norm() < b.radius_m + BODY_MARGIN_M)
+}
+
+/// Whether `p_in_world` is nearer member `id`'s planned place than any other member's (a tie is
+/// not); true when `id` has no planned place. Before a member has an estimate, a range that fits
+/// another's place better is that other member, seen in its stead.
+pub fn fits_plan(planned: &BTreeMap<String, Point2<f64>>, id: &str, p_in_world: &Point2<f64>) -> bool {
+    let Some(own) = planned.get(id) else { return true };
+    let d_own = (own - p_in_world).norm();
+    planned.iter().all(|(other, q)| other == id || (q - p_in_world).norm() > d_own)
+}
+
+/// §IV.A: the worst-case bearing deviation `atan(v·t/D)` of a target moving at up to
+/// `max_speed_mps`, seen at `range_m` by a detection that took `detection_s`, and whether it
+/// exceeds the target's angular half-width `atan(ρ/D)` (the paper's condition for the laser to
+/// still hit it).
+pub fn detection_deviation(max_speed_mps: f64, detection_s: f64, range_m: f64, radius_m: f64) -> (f64, bool) {
+    let deviation = detection_deviation_rad(max_speed_mps, detection_s, range_m);
+    (deviation, deviation > (radius_m / range_m).atan())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::laser::disc_scan;
+    use approx::assert_abs_diff_eq;
+    use nalgebra::Matrix3;
+    use std::f64::consts::{FRAC_PI_2, FRAC_PI_3};
+
+    #[test]
+    fn reasons_keep_their_report_names() {
+        let names: Vec<&str> = FusionReject::ALL.iter().map(|r| r.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "cut_by_image_border",
+                "no_laser_range",
+                "laser_vision_mismatch",
+                "leader_not_fixed",
+                "occluded_by_member",
+                "fits_another_member",
+                "inconsistent_landmark_fix",
+                "landmark_fix_failed",
+                "malformed_scan",
+                "scan_out_of_order",
+            ]
+        );
+        for r in FusionReject::ALL {
+            assert_eq!(serde_json::to_string(&r).unwrap(), format!("\"{r}\""));
+        }
+    }
+
+    #[test]
+    fn measurement_noise_by_hand() {
+        // (2 cm)² + (1 cm)² in range, (0.01 rad)² in bearing.
+        let r = measurement_cov(0.02, 0.01);
+        assert_abs_diff_eq!(r, Matrix2::new(0.0005, 0.0, 0.0, 0.0001), epsilon = 1e-15);
+    }
+
+    #[test]
+    fn vision_range_by_hand() {
+        // A 0.5 m-radius column spanning 60° is 0.5 / sin 30° = 1 m away, give or take 0.35 + 0.15.
+        let (d, tol) = vision_range(0.5, FRAC_PI_3).unwrap();
+        assert_abs_diff_eq!(d, 1.0, epsilon = 1e-12);
+        assert_abs_diff_eq!(tol, 0.5, epsilon = 1e-12);
+        // A 0.1 m-radius column spanning 2·asin(0.1/4) is 4 m away, ± 1.55 m.
+        let (d, tol) = vision_range(0.1, 2.0 * (0.1f64 / 4.0).asin()).unwrap();
+        assert_abs_diff_eq!(d, 4.0, epsilon = 1e-12);
+        assert_abs_diff_eq!(tol, 1.55, epsilon = 1e-12);
+        assert_eq!(vision_range(0.1, 0.0), None);
+        assert_eq!(vision_range(0.1, std::f64::consts::PI), None);
+    }
+
+    #[test]
+    fn laser_vision_consistency() {
+        // 1 m ± 0.5 m.
+        assert!(consistent_with_vision(1.45, 0.5, FRAC_PI_3));
+        assert!(consistent_with_vision(0.55, 0.5, FRAC_PI_3));
+        assert!(!consistent_with_vision(1.55, 0.5, FRAC_PI_3));
+        assert!(!consistent_with_vision(0.45, 0.5, FRAC_PI_3));
+        // 4 m ± 1.55 m; the laser hit a robot 1.1 m away in front of it.
+        let alpha = 2.0 * (0.1f64 / 4.0).asin();
+        assert!(consistent_with_vision(4.6, 0.1, alpha));
+        assert!(!consistent_with_vision(1.1, 0.1, alpha));
+        // No width, no range to agree with.
+        assert!(!consistent_with_vision(4.0, 0.1, 0.0));
+    }
+
+    #[test]
+    fn prior_prefers_the_estimate_then_the_camera_ray() {
+        let camera = Point2::new(0.1, 0.05);
+        let predicted = Some((Point2::new(3.0, 1.0), 0.4));
+        assert_eq!(prior(predicted, &camera, FRAC_PI_2, Some((2.0, 0.85))), predicted);
+        // Straight left of the camera, 2 m out.
+        let (p, tol) = prior(None, &camera, FRAC_PI_2, Some((2.0, 0.85))).unwrap();
+        assert_abs_diff_eq!(p, Point2::new(0.1, 2.05), epsilon = 1e-12);
+        assert_eq!(tol, 0.85);
+        assert_eq!(prior(None, &camera, FRAC_PI_2, None), None);
+        // Through a target: 60° wide, 0.5 m radius → 1 m ahead along the ray.
+        let t = TargetPrior { predicted: None, column_radius_m: 0.5, body_radius_m: 0.3 };
+        let (p, tol) = t.where_to_look(&camera, 0.0, FRAC_PI_3).unwrap();
+        assert_abs_diff_eq!(p, Point2::new(1.1, 0.05), epsilon = 1e-12);
+        assert_abs_diff_eq!(tol, 0.5, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn check_turns_a_position_into_range_and_bearing() {
+        let t = TargetPrior { predicted: None, column_radius_m: 0.5, body_radius_m: 0.3 };
+        // (0.6, 0.8): 1 m at atan2(0.8, 0.6), as the column's width says.
+        let r = t.check(Point2::new(0.6, 0.8), FRAC_PI_3).unwrap();
+        assert_abs_diff_eq!(r.range_m, 1.0, epsilon = 1e-12);
+        assert_abs_diff_eq!(r.bearing_rad, 0.8f64.atan2(0.6), epsilon = 1e-12);
+        assert_eq!(t.check(Point2::new(1.8, 2.4), FRAC_PI_3), Err(FusionReject::LaserVisionMismatch));
+    }
+
+    /// A leader at (1, 0) facing +y, σ_x² + σ_y² = 0.04 m², σ_θ = 0.02 rad.
+    fn leader() -> Belief {
+        Belief::new(
+            Pose2::new(1.0, 0.0, FRAC_PI_2),
+            Matrix3::from_diagonal(&nalgebra::Vector3::new(0.01, 0.03, 0.0004)),
+        )
+    }
+
+    #[test]
+    fn landmark_prediction_by_hand() {
+        // The landmark 5 m straight ahead; σ = 0.2 + 0.02·5 = 0.3, tolerance 2·0.1 + 3·0.3.
+        let (p, tol) = landmark_prediction(&leader(), &Point2::new(1.0, 5.0), 0.1);
+        assert_abs_diff_eq!(p, Point2::new(5.0, 0.0), epsilon = 1e-12);
+        assert_abs_diff_eq!(tol, 1.1, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn member_prediction_by_hand() {
+        // The member 3 m ahead, 1 m to the right; σ = √(0.05 + 0.04), tolerance 2·0.2 + 0.2 + 3·0.3.
+        let member = Belief::new(
+            Pose2::new(2.0, 3.0, 0.0),
+            Matrix3::from_diagonal(&nalgebra::Vector3::new(0.02, 0.03, 0.1)),
+        );
+        let (p, tol) = member_prediction(&leader(), &member, 0.2);
+        assert_abs_diff_eq!(p, Point2::new(3.0, -1.0), epsilon = 1e-12);
+        assert_abs_diff_eq!(tol, 1.5, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn motion_from_capture_to_scan() {
+        // The robot stood 1 m further along x at the capture: the capture's origin is at (1, 0) in
+        // the scan's frame.
+        let m = scan_from_capture(Some(Pose2::new(1.0, 0.0, 0.0)), Some(Pose2::identity()));
+        assert_abs_diff_eq!(m.position(), Point2::new(1.0, 0.0), epsilon = 1e-12);
+        // It turned right by 90° since: what was ahead at the capture is on its left.
+        let m = scan_from_capture(Some(Pose2::new(2.0, 1.0, FRAC_PI_2)), Some(Pose2::new(2.0, 1.0, 0.0)));
+        assert_abs_diff_eq!(
+            m.transform_point(&Point2::new(1.0, 0.0)),
+            Point2::new(0.0, 1.0),
+            epsilon = 1e-12
+        );
+        assert_eq!(scan_from_capture(None, Some(Pose2::new(2.0, 1.0, 0.0))), Pose2::identity());
+        assert_eq!(scan_from_capture(Some(Pose2::new(2.0, 1.0, 0.0)), None), Pose2::identity());
+    }
+
+    fn rig() -> Rig {
+        Rig {
+            laser: LaserSpec::leuze_rod4(),
+            laser_mount: Pose2::new(0.2, 0.0, 0.0),
+            camera_mount: Pose2::new(0.1, 0.05, 0.0),
+        }
+    }
+
+    /// A scan of a disc of radius 0.18 at `p` (robot frame), seen by the rig's laser.
+    fn scan_of(rig: &Rig, p: Point2<f64>) -> LaserScan {
+        let (d, b) = cartesian_to_polar(&rig.laser_mount.inverse().transform_point(&p));
+        disc_scan(&rig.laser, d, b, 0.18, 20.0)
+    }
+
+    fn camera_bearing(rig: &Rig, p: Point2<f64>) -> f64 {
+        let c = rig.camera_mount.position();
+        (p.y - c.y).atan2(p.x - c.x)
+    }
+
+    #[test]
+    fn a_scan_taken_after_the_robot_moved_is_read_in_its_own_frame() {
+        let rig = rig();
+        // At the capture the robot is at the origin, the target at (3, 1); by the scan the robot
+        // had driven 0.3 m and turned 0.1 rad, so the scan sees the target elsewhere.
+        let target = Point2::new(3.0, 1.0);
+        let at_scan = Pose2::new(0.3, 0.02, 0.1);
+        let scan = scan_of(&rig, at_scan.inverse().transform_point(&target));
+        let bearing = camera_bearing(&rig, target);
+        let scans = [ScanAt { stamp_ns: 40, scan: &scan, leader_pose: Some(at_scan) }];
+        let p = rig.locate_at_capture(0, Some(Pose2::identity()), &scans, bearing, 0.36, None).unwrap();
+        assert!((p - target).norm() < 0.01, "{p}");
+        // Without the poses the scan is taken as if from the capture's frame: the target is missed
+        // or misplaced.
+        let scans = [ScanAt { leader_pose: None, ..scans[0] }];
+        let p = rig.locate_at_capture(0, Some(Pose2::identity()), &scans, bearing, 0.36, None);
+        assert!(p.is_none_or(|p| (p - target).norm() > 0.1), "{p:?}");
+    }
+
+    #[test]
+    fn the_scans_before_and_after_are_interpolated_at_the_capture() {
+        let rig = rig();
+        // A member crossing left at 1 m/s; scans at 0 and 100 ms, the frame at 25 ms.
+        let (at_0, at_100) = (Point2::new(3.0, 1.0), Point2::new(3.0, 1.1));
+        let (s0, s1) = (scan_of(&rig, at_0), scan_of(&rig, at_100));
+        let at_capture = Point2::new(3.0, 1.025);
+        let bearing = camera_bearing(&rig, at_capture);
+        let still = Some(Pose2::identity());
+        let scans = [
+            ScanAt { stamp_ns: 0, scan: &s0, leader_pose: still },
+            ScanAt { stamp_ns: 100_000_000, scan: &s1, leader_pose: still },
+        ];
+        let p = rig.locate_at_capture(25_000_000, still, &scans, bearing, 0.36, None).unwrap();
+        assert!((p - at_capture).norm() < 0.01, "{p}");
+        // Each alone puts it on the camera ray at that scan's range.
+        let only_first = rig.locate_at_capture(25_000_000, still, &scans[..1], bearing, 0.36, None).unwrap();
+        let only_second = rig.locate_at_capture(25_000_000, still, &scans[1..], bearing, 0.36, None).unwrap();
+        assert_abs_diff_eq!(p, only_first + (only_second - only_first) * 0.25, epsilon = 1e-12);
+        // A scan that does not see it does not count; none at all, no position.
+        let empty = LaserScan { ranges_m: vec![None; rig.laser.beams] };
+        let scans = [ScanAt { stamp_ns: 0, scan: &empty, leader_pose: still }, scans[1]];
+        assert_eq!(rig.locate_at_capture(25_000_000, still, &scans, bearing, 0.36, None), Some(only_second));
+        assert_eq!(rig.locate_at_capture(25_000_000, still, &[], bearing, 0.36, None), None);
+    }
+
+    #[test]
+    fn a_range_on_another_body_is_occluded() {
+        let bodies = [
+            Disc { centre: Point2::new(2.0, 0.0), radius_m: 0.2 },
+            Disc { centre: Point2::new(0.0, 3.0), radius_m: 0.25 },
+        ];
+        // 0.25 m from the first's centre: within 0.2 + 0.1.
+        assert!(lands_on_a_body(&Point2::new(2.25, 0.0), bodies));
+        assert!(!lands_on_a_body(&Point2::new(2.35, 0.0), bodies));
+        assert!(lands_on_a_body(&Point2::new(0.0, 3.3), bodies));
+        assert!(!lands_on_a_body(&Point2::new(1.0, 1.0), bodies));
+        assert!(!lands_on_a_body(&Point2::new(2.0, 0.0), []));
+    }
+
+    #[test]
+    fn plan_fit_by_hand() {
+        let planned: BTreeMap<String, Point2<f64>> =
+            [("a".to_owned(), Point2::new(0.0, 0.0)), ("b".to_owned(), Point2::new(2.0, 0.0))].into();
+        // 0.9 m from a's place, 1.1 m from b's.
+        assert!(fits_plan(&planned, "a", &Point2::new(0.9, 0.0)));
+        assert!(!fits_plan(&planned, "b", &Point2::new(0.9, 0.0)));
+        // Halfway: neither.
+        assert!(!fits_plan(&planned, "a", &Point2::new(1.0, 0.0)));
+        assert!(!fits_plan(&planned, "b", &Point2::new(1.0, 0.0)));
+        // A member without a planned place fits anywhere.
+        assert!(fits_plan(&planned, "c", &Point2::new(0.0, 0.0)));
+    }
+
+    #[test]
+    fn deviation_against_half_width() {
+        // §IV.A: 600 mm/s for 40 ms at 3 m is atan(0.008), well inside a 0.18 m body's atan(0.06).
+        let (dev, exceeds) = detection_deviation(0.6, 0.04, 3.0, 0.18);
+        assert_abs_diff_eq!(dev, 0.008f64.atan(), epsilon = 1e-15);
+        assert!(!exceeds);
+        // A 250 ms first stage at 1 m: atan(0.15) > atan(0.1) for a 0.1 m column.
+        let (dev, exceeds) = detection_deviation(0.6, 0.25, 1.0, 0.1);
+        assert_abs_diff_eq!(dev, 0.15f64.atan(), epsilon = 1e-15);
+        assert!(exceeds);
+        // 310 ms at 0.5 m: atan(0.372) is past a 0.18 m body's atan(0.36) (though not past 0.36).
+        let (dev, exceeds) = detection_deviation(0.6, 0.31, 0.5, 0.18);
+        assert_abs_diff_eq!(dev, 0.372f64.atan(), epsilon = 1e-15);
+        assert!(exceeds);
+    }
+}

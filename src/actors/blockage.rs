@@ -15,7 +15,7 @@ use super::telemetry::{publish, HubMsg, ObservationEvent, TelemetryEvent};
 use super::{ActorResult, Timebase};
 use crate::model::belief::Belief;
 use crate::model::blockage::{first_occluder, relayed_range, Disc, RelayMeasurements};
-use crate::model::observation::Observation;
+use crate::model::observation::{Observation, ObservationKind};
 
 pub struct ResolverArgs {
     pub leader: ActorRef<RobotMsg>,
@@ -194,7 +194,7 @@ impl ResolverState {
                     TelemetryEvent::Observation(ObservationEvent {
                         robot: p.hidden.clone(),
                         stamp_ns,
-                        kind: "sonar_relay".into(),
+                        kind: ObservationKind::SonarRelay,
                         fused: true,
                         reason: None,
                     }),

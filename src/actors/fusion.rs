@@ -25,7 +25,7 @@ use crate::model::fusion::{
 };
 use crate::model::gaze::{candidate, choose_pan, overdue_s, pan_command, sweep_pan, GazeCandidate};
 use crate::model::laser::LaserSpec;
-use crate::model::observation::{Observation, ObservedBy, RangeBearingToPoint};
+use crate::model::observation::{Observation, ObservationKind, ObservedBy, RangeBearingToPoint};
 use crate::model::pose::Pose2;
 use crate::model::relation::{fix_from_landmarks, member_position, Sighting};
 use crate::model::stamped::StampedBuffer;
@@ -270,7 +270,11 @@ impl FusionState {
                         bearing_rad,
                         cov,
                     });
-                    let _ = self.args.leader.cast(RobotMsg::Observe { stamp_ns: t, obs, kind: "landmark" });
+                    let _ = self.args.leader.cast(RobotMsg::Observe {
+                        stamp_ns: t,
+                        obs,
+                        kind: ObservationKind::Landmark,
+                    });
                     self.stats.observations += 1;
                 }
                 Sought::Member { id, leader, radius_m: radius, proxy } => {

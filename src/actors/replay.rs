@@ -23,7 +23,9 @@ use crate::eval::replay::ReadingCounts;
 use crate::model::belief::Belief;
 use crate::model::chi2::Gates;
 use crate::model::estimator::{Counters, EstimatorParams};
-use crate::model::observation::{robot_reading, Observation, RangeBearingToPoint, ReadingTarget};
+use crate::model::observation::{
+    robot_reading, Observation, ObservationKind, RangeBearingToPoint, ReadingTarget,
+};
 use crate::model::pose::Pose2;
 use crate::model::proprio::ProprioParams;
 
@@ -255,7 +257,7 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
                             cov,
                         });
                         robots[r]
-                            .cast(RobotMsg::Observe { stamp_ns: t, obs, kind: "landmark" })
+                            .cast(RobotMsg::Observe { stamp_ns: t, obs, kind: ObservationKind::Landmark })
                             .map_err(actor_err)?;
                         out.corrections[r].push(t);
                     }
@@ -288,8 +290,8 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
                         };
                         let obs = robot_reading(&bi, &bj, m.range_m, m.bearing_rad, cov, which);
                         let (target, kind) = match which {
-                            ReadingTarget::Reader => (r, "robot_seen"),
-                            ReadingTarget::Read => (j, "seen_by_robot"),
+                            ReadingTarget::Reader => (r, ObservationKind::RobotSeen),
+                            ReadingTarget::Read => (j, ObservationKind::SeenByRobot),
                         };
                         robots[target]
                             .cast(RobotMsg::Observe { stamp_ns: t, obs, kind })

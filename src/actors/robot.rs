@@ -9,7 +9,7 @@ use super::{post_estimate, ActorResult, BoardEntry, EstimateBoard, Timebase};
 use crate::drivers::{GyroSample, OdometerSample, VelocitySample};
 use crate::model::belief::Belief;
 use crate::model::estimator::{EstimatorParams, Rejection, RobotEstimator};
-use crate::model::observation::Observation;
+use crate::model::observation::{Observation, ObservationKind};
 
 pub enum RobotMsg {
     Odometer(Vec<OdometerSample>),
@@ -22,7 +22,7 @@ pub enum RobotMsg {
     Observe {
         stamp_ns: i64,
         obs: Observation,
-        kind: &'static str,
+        kind: ObservationKind,
     },
     Initialize {
         stamp_ns: i64,
@@ -126,13 +126,13 @@ impl Actor for RobotActor {
             }
             RobotMsg::Observe { stamp_ns, obs, kind } => {
                 let result = state.estimator.apply_or_hold(stamp_ns, obs);
-                tracing::trace!(robot = %state.id, stamp_ns, kind, ?result, ?obs, "observation");
+                tracing::trace!(robot = %state.id, stamp_ns, %kind, ?result, ?obs, "observation");
                 publish(
                     &state.hub,
                     TelemetryEvent::Observation(ObservationEvent {
                         robot: state.id.clone(),
                         stamp_ns,
-                        kind: kind.to_owned(),
+                        kind,
                         fused: result.is_ok(),
                         reason: result.err().map(|e| e.reason().to_owned()),
                     }),

@@ -10,6 +10,7 @@ use serde::Serialize;
 use tokio::sync::broadcast;
 
 use super::ActorResult;
+use crate::model::observation::ObservationKind;
 
 /// A robot's pose as the fleet knows it.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -78,7 +79,7 @@ pub struct MissionEvent {
 pub struct ObservationEvent {
     pub robot: String,
     pub stamp_ns: i64,
-    pub kind: String,
+    pub kind: ObservationKind,
     pub fused: bool,
     pub reason: Option<String>,
 }

@@ -201,6 +201,44 @@ impl ObservationModel<2> for ObservedBy {
     }
 }
 
+/// What an observation is of, as telemetry names it (`as_str()`, and what it serializes as).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObservationKind {
+    /// The leader's range and bearing to a landmark (eqs. 6–7).
+    Landmark,
+    /// A robot's reading of another, fused by the reader ([`ReadingTarget::Reader`]).
+    RobotSeen,
+    /// A robot's reading of another, fused by the robot read ([`ReadingTarget::Read`]).
+    SeenByRobot,
+    /// A hidden member's range relayed through another member's sonar (§IV.C).
+    SonarRelay,
+}
+
+impl ObservationKind {
+    pub const ALL: [ObservationKind; 4] = [
+        ObservationKind::Landmark,
+        ObservationKind::RobotSeen,
+        ObservationKind::SeenByRobot,
+        ObservationKind::SonarRelay,
+    ];
+
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ObservationKind::Landmark => "landmark",
+            ObservationKind::RobotSeen => "robot_seen",
+            ObservationKind::SeenByRobot => "seen_by_robot",
+            ObservationKind::SonarRelay => "sonar_relay",
+        }
+    }
+}
+
+impl std::fmt::Display for ObservationKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// Which of two robots a reading of one by the other corrects; the other is the reference.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ReadingTarget {
@@ -367,6 +405,15 @@ pub fn update_with<const M: usize, O: ObservationModel<M>>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn observation_kinds_keep_their_telemetry_names() {
+        let names: Vec<&str> = ObservationKind::ALL.iter().map(|k| k.as_str()).collect();
+        assert_eq!(names, ["landmark", "robot_seen", "seen_by_robot", "sonar_relay"]);
+        for k in ObservationKind::ALL {
+            assert_eq!(serde_json::to_string(&k).unwrap(), format!("\"{k}\""));
+        }
+    }
 
     #[test]
     fn a_robot_reading_corrects_the_less_certain_robot_and_agrees_both_ways() {

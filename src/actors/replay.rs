@@ -24,7 +24,9 @@ use crate::drivers::VelocitySample;
 use crate::model::belief::Belief;
 use crate::model::chi2::Gates;
 use crate::model::estimator::{Counters, EstimatorParams};
-use crate::model::observation::{robot_reading, Observation, RangeBearingToPoint, ReadingTarget};
+use crate::model::observation::{
+    robot_reading, Observation, ObservationKind, RangeBearingToPoint, ReadingTarget,
+};
 use crate::model::pose::Pose2;
 use crate::model::proprio::ProprioParams;
 use crate::report::EstimateSample;
@@ -225,7 +227,7 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
                             cov,
                         });
                         robots[r]
-                            .cast(RobotMsg::Observe { stamp_ns: t, obs, kind: "landmark" })
+                            .cast(RobotMsg::Observe { stamp_ns: t, obs, kind: ObservationKind::Landmark })
                             .map_err(actor_err)?;
                         out.corrections[r].push(t);
                     }
@@ -258,8 +260,8 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
                         };
                         let obs = robot_reading(&bi, &bj, m.range_m, m.bearing_rad, cov, which);
                         let (target, kind) = match which {
-                            ReadingTarget::Reader => (r, "robot_seen"),
-                            ReadingTarget::Read => (j, "seen_by_robot"),
+                            ReadingTarget::Reader => (r, ObservationKind::RobotSeen),
+                            ReadingTarget::Read => (j, ObservationKind::SeenByRobot),
                         };
                         robots[target]
                             .cast(RobotMsg::Observe { stamp_ns: t, obs, kind })

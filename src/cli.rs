@@ -122,7 +122,8 @@ pub struct CalibrateArgs {
 /// `fleetloc emulate-arcos`: an emulated robot until Ctrl-C.
 pub fn emulate_arcos(bind: &str, platform: &str) -> anyhow::Result<()> {
     use crate::drivers::arcos::emulator::{Emulator, EmulatorOptions};
-    let params = crate::drivers::arcos::sip::PlatformParams::named(platform).ok_or_else(|| {
+    let known = crate::config::ArcosPlatform::named(platform);
+    let params = crate::drivers::arcos::sip::PlatformParams::named(&known).ok_or_else(|| {
         anyhow::anyhow!("--platform must be amigo, amigo-sh, p3at or p3at-sh, not {platform:?}")
     })?;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;

@@ -10,6 +10,7 @@ use std::time::Duration;
 use fleetloc::actors::robot::{RobotActor, RobotArgs, RobotMsg};
 use fleetloc::actors::sensor::{supervised, SensorSpec};
 use fleetloc::actors::supervisor::{DriverSpec, Supervisor, SupervisorMsg};
+use fleetloc::actors::telemetry::SourceId;
 use fleetloc::actors::telemetry::{FleetSnapshot, HubMsg};
 use fleetloc::actors::Timebase;
 use fleetloc::config::{Config, Escalation, SupervisionConfig};
@@ -65,8 +66,10 @@ async fn supervise_mock(
     let make: DriverFactory<OdometerSample> = Arc::new(move || {
         Ok(Box::new(MockSource::new(script(clock.now_ns())).with_fault(fault)) as Box<dyn Source<_>>)
     });
+    let (robot, kind) = name.split_once('/').unwrap();
+    let name = SourceId::driver(robot, kind.parse().unwrap());
     let sensor = SensorSpec {
-        name: name.to_owned(),
+        name: name.clone(),
         actor_name: None,
         poll_every_ns: 20_000_000,
         stale_after_ns: 500_000_000,
@@ -78,7 +81,7 @@ async fn supervise_mock(
         hub,
     };
     let spawn = supervised(sensor, make);
-    let spec = DriverSpec { mission: 0, name: name.to_owned(), spawn, policy, timebase: tb };
+    let spec = DriverSpec { mission: 0, name, spawn, policy, timebase: tb };
     ractor::call!(sup, SupervisorMsg::SpawnDriver, spec).unwrap().unwrap();
 }
 

@@ -11,13 +11,14 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use fleetloc::actors::sensor::{supervised, SensorSpec};
 use fleetloc::actors::supervisor::{DriverSpec, Supervisor, SupervisorMsg};
 use fleetloc::actors::telemetry::HubMsg;
+use fleetloc::actors::telemetry::SourceId;
 use fleetloc::actors::Timebase;
 use fleetloc::config::{Escalation, SupervisionConfig};
 use fleetloc::drivers::arcos::client::{cmd, ArcosConfig, ArcosRobot, Link};
 use fleetloc::drivers::arcos::emulator::{Emulator, EmulatorOptions};
 use fleetloc::drivers::arcos::sip::PlatformParams;
 use fleetloc::drivers::clock::{Clock, ScaledClock};
-use fleetloc::drivers::provider::DriverFactory;
+use fleetloc::drivers::provider::{DriverFactory, DriverKind};
 use fleetloc::drivers::OdometerSample;
 use fleetloc::drivers::{DriverError, Source};
 
@@ -194,7 +195,7 @@ async fn the_supervisor_restarts_the_driver_of_a_dropped_connection_and_samples_
         Arc::new(move || Ok(Box::new(r.odometer()) as Box<dyn Source<_>>));
     let d = delivered.clone();
     let sensor = SensorSpec {
-        name: "amigo-1/odometer".into(),
+        name: SourceId::driver("amigo-1", DriverKind::Odometer),
         actor_name: None,
         poll_every_ns: 20_000_000,
         stale_after_ns: 1_000_000_000,
@@ -215,7 +216,13 @@ async fn the_supervisor_restarts_the_driver_of_a_dropped_connection_and_samples_
         stale_periods: 10.0,
         min_stale_ms: 1000.0,
     };
-    let spec = DriverSpec { mission: 0, name: "amigo-1/odometer".into(), spawn, policy, timebase: tb };
+    let spec = DriverSpec {
+        mission: 0,
+        name: SourceId::driver("amigo-1", DriverKind::Odometer),
+        spawn,
+        policy,
+        timebase: tb,
+    };
     ractor::call!(sup, SupervisorMsg::SpawnDriver, spec).unwrap().unwrap();
     tokio::time::sleep(Duration::from_millis(600)).await;
     let before = delivered.load(Ordering::SeqCst);

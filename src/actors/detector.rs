@@ -11,8 +11,8 @@ use std::sync::Arc;
 use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
 use serde::Serialize;
 
-use super::telemetry::{health, HealthKind, HubMsg};
-use super::{ActorResult, Timebase};
+use super::telemetry::{health, HealthKind, HubMsg, SourceId};
+use super::{tell, ActorResult, Timebase};
 use crate::drivers::{CameraFrame, PanSample};
 use crate::model::camera::{robot_bearing, CameraIntrinsics};
 use crate::model::stamped::StampedBuffer;
@@ -61,7 +61,8 @@ pub enum DetectorMsg {
 }
 
 pub struct DetectorArgs {
-    pub name: String,
+    /// Health source of its frame failures (`leader/detector`).
+    pub name: SourceId,
     pub intrinsics: CameraIntrinsics,
     /// Heading of the camera's mount on the robot (the pan's zero).
     pub mount_heading_rad: f64,
@@ -231,7 +232,7 @@ impl DetectorState {
                 Ok((d, r)) => (Some(d), r),
                 Err(_) => (None, Err("detection panicked".to_owned())),
             };
-            let _ = me.cast(DetectorMsg::Done { stamp_ns: frame.stamp_ns, started_ns, detector, result });
+            tell(&me, DetectorMsg::Done { stamp_ns: frame.stamp_ns, started_ns, detector, result });
         });
     }
 }

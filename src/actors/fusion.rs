@@ -15,7 +15,7 @@ use super::blockage::ResolverMsg;
 use super::detector::{Detection, DetectionBatch};
 use super::member::{MemberEstimate, ProxyMsg};
 use super::robot::RobotMsg;
-use super::{ActorResult, Timebase};
+use super::{tell, ActorResult, Timebase};
 use crate::drivers::{LaserSample, PanCommand};
 use crate::model::belief::Belief;
 use crate::model::blockage::Disc;
@@ -213,11 +213,10 @@ impl FusionState {
         if let Some(resolver) = &self.args.resolver {
             for (hidden, by) in &batch.occluded {
                 if let (TargetId::Member(hidden), TargetId::Member(by)) = (hidden, by) {
-                    let _ = resolver.cast(ResolverMsg::SeenBehind {
-                        hidden: hidden.clone(),
-                        by: by.clone(),
-                        stamp_ns: t,
-                    });
+                    tell(
+                        &resolver,
+                        ResolverMsg::SeenBehind { hidden: hidden.clone(), by: by.clone(), stamp_ns: t },
+                    );
                 }
             }
         }
@@ -270,11 +269,10 @@ impl FusionState {
                         bearing_rad,
                         cov,
                     });
-                    let _ = self.args.leader.cast(RobotMsg::Observe {
-                        stamp_ns: t,
-                        obs,
-                        kind: ObservationKind::Landmark,
-                    });
+                    tell(
+                        &self.args.leader,
+                        RobotMsg::Observe { stamp_ns: t, obs, kind: ObservationKind::Landmark },
+                    );
                     self.stats.observations += 1;
                 }
                 Sought::Member { id, leader, radius_m: radius, proxy } => {
@@ -303,11 +301,7 @@ impl FusionState {
                     }
                     self.last_seen.insert(d.target.clone(), t);
                     if let Some(resolver) = &self.args.resolver {
-                        let _ = resolver.cast(ResolverMsg::Ranged {
-                            member: id.to_owned(),
-                            range_m,
-                            stamp_ns: t,
-                        });
+                        tell(&resolver, ResolverMsg::Ranged { member: id.to_owned(), range_m, stamp_ns: t });
                     }
                     // A member without an estimate yet (hidden during initialization, say) is
                     // initialized from this fix whenever it comes.
@@ -354,7 +348,7 @@ impl FusionState {
             }
             Ok(fix) => {
                 let stamp_ns = (*ta).max(*tb);
-                let _ = self.args.leader.cast(RobotMsg::Initialize { stamp_ns, belief: fix.belief });
+                tell(&self.args.leader, RobotMsg::Initialize { stamp_ns, belief: fix.belief });
                 self.leader_fixed = true;
             }
             Err(e) => {

@@ -8,7 +8,7 @@ use std::sync::Arc;
 
 use ractor::ActorRef;
 
-use super::telemetry::{health, HealthKind, HubMsg};
+use super::telemetry::{health, HealthKind, HubMsg, SourceId, SourcePart};
 use super::Timebase;
 use crate::config::Config;
 use crate::drivers::arcos::client::ArcosRobot;
@@ -103,7 +103,7 @@ impl Pilot {
                 }
                 let message = if what.is_empty() { "ok".to_owned() } else { what.join(", ") };
                 let kind = if what.is_empty() { HealthKind::Sample } else { HealthKind::Warning };
-                health(hub, &format!("{}/arcos", e.id), kind, message);
+                health(hub, &SourceId::new(&e.id, SourcePart::Arcos), kind, message);
             }
             if state.sips > e.sips_seen {
                 e.sips_seen = state.sips;

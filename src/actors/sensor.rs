@@ -8,7 +8,7 @@ use std::sync::Arc;
 use ractor::{Actor, ActorCell, ActorProcessingErr, ActorRef};
 
 use super::supervisor::{SpawnError, SpawnFn};
-use super::telemetry::{publish, HealthEvent, HealthKind, HubMsg, TelemetryEvent};
+use super::telemetry::{publish, HealthEvent, HealthKind, HubMsg, SourceId, TelemetryEvent};
 use super::{tell, ActorResult, Timebase};
 use crate::drivers::provider::DriverFactory;
 use crate::drivers::{DriverError, Source};
@@ -37,7 +37,7 @@ pub struct SensorArgs<T> {
 /// The settings of a supervised sensor actor, less its driver.
 pub struct SensorSpec<T> {
     /// e.g. `leader/odometer`.
-    pub name: String,
+    pub name: SourceId,
     /// The ractor name of the actor, if it should have one.
     pub actor_name: Option<String>,
     pub poll_every_ns: i64,
@@ -117,7 +117,7 @@ impl<T: Send + 'static> SensorState<T> {
         let silent = self.spec.timebase.now_ns() - self.last_sample_ns;
         if silent > self.spec.stale_after_ns {
             return Err(SensorFailure::Stale {
-                name: self.spec.name.clone(),
+                name: self.spec.name.to_string(),
                 silent_s: silent as f64 * 1e-9,
                 limit_s: self.spec.stale_after_ns as f64 * 1e-9,
             });
@@ -184,19 +184,21 @@ impl<T: Send + 'static> Actor for SensorActor<T> {
                 } else {
                     let result = driver.poll();
                     state.driver = Some(driver);
-                    let samples = result
-                        .map_err(|error| SensorFailure::Driver { name: state.spec.name.clone(), error })?;
+                    let samples = result.map_err(|error| SensorFailure::Driver {
+                        name: state.spec.name.to_string(),
+                        error,
+                    })?;
                     state.deliver(samples);
                 }
             }
             SensorMsg::PollDone(driver, result) => {
                 state.driver = Some(driver);
-                let samples =
-                    result.map_err(|error| SensorFailure::Driver { name: state.spec.name.clone(), error })?;
+                let samples = result
+                    .map_err(|error| SensorFailure::Driver { name: state.spec.name.to_string(), error })?;
                 state.deliver(samples);
             }
             SensorMsg::PollPanicked => {
-                return Err(SensorFailure::Panicked { name: state.spec.name.clone() }.into())
+                return Err(SensorFailure::Panicked { name: state.spec.name.to_string() }.into())
             }
             SensorMsg::HealthTick => {
                 let now = state.spec.timebase.now_ns();

@@ -18,7 +18,9 @@ use ractor::{Actor, ActorCell, ActorProcessingErr, ActorRef, RpcReplyPort, Super
 use serde::Serialize;
 
 use super::mission::{MissionActor, MissionArgs, MissionMsg, MissionRequest};
-use super::telemetry::{health, publish, HealthKind, HubMsg, MissionEvent, TelemetryEvent, TelemetryHub};
+use super::telemetry::{
+    health, publish, HealthKind, HubMsg, MissionEvent, SourceId, TelemetryEvent, TelemetryHub,
+};
 use super::{tell, ActorResult, Timebase};
 use crate::config::{Escalation, Platform, Role, SupervisionConfig};
 use crate::report::Report;
@@ -51,7 +53,7 @@ pub enum StopError {
 #[derive(Clone)]
 pub struct DriverSpec {
     pub mission: u64,
-    pub name: String,
+    pub name: SourceId,
     pub spawn: SpawnFn,
     pub policy: SupervisionConfig,
     pub timebase: Timebase,

@@ -10,6 +10,7 @@ use serde::Serialize;
 use tokio::sync::broadcast;
 
 use super::{tell, ActorResult};
+use crate::drivers::provider::DriverKind;
 use crate::model::observation::ObservationKind;
 
 /// A robot's pose as the fleet knows it.
@@ -55,10 +56,71 @@ pub enum HealthKind {
     Warning,
 }
 
+/// What a health event is about: a device driver of a robot, one of the actors that stand for
+/// it, or its base's own report. Written `robot/part` (`leader/laser`, `amigo-1/agent`) wherever
+/// it is shown.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct SourceId {
+    pub robot: String,
+    pub part: SourcePart,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum SourcePart {
+    Driver(DriverKind),
+    /// The in-process estimator (the leader's robot actor).
+    Robot,
+    Proxy,
+    Agent,
+    Fusion,
+    Detector,
+    Blockage,
+    /// The robot's ARCOS base (stall, e-stop, battery).
+    Arcos,
+}
+
+impl SourcePart {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SourcePart::Driver(k) => k.as_str(),
+            SourcePart::Robot => "robot",
+            SourcePart::Proxy => "proxy",
+            SourcePart::Agent => "agent",
+            SourcePart::Fusion => "fusion",
+            SourcePart::Detector => "detector",
+            SourcePart::Blockage => "blockage",
+            SourcePart::Arcos => "arcos",
+        }
+    }
+}
+
+impl SourceId {
+    pub fn new(robot: &str, part: SourcePart) -> Self {
+        SourceId { robot: robot.to_owned(), part }
+    }
+
+    /// The driver of device `kind` of `robot`.
+    pub fn driver(robot: &str, kind: DriverKind) -> Self {
+        SourceId::new(robot, SourcePart::Driver(kind))
+    }
+}
+
+impl std::fmt::Display for SourceId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.robot, self.part.as_str())
+    }
+}
+
+impl Serialize for SourceId {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
 /// Something about an actor or a driver.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct HealthEvent {
-    pub source: String,
+    pub source: SourceId,
     pub kind: HealthKind,
     pub message: String,
     /// For `Sample` reports: samples per second and age of the last one.
@@ -173,7 +235,7 @@ impl Actor for TelemetryHub {
                         snap.status.insert(s.robot.clone(), s.clone());
                     }
                     TelemetryEvent::Health(h) => {
-                        let entry = snap.health.entry(h.source.clone()).or_default();
+                        let entry = snap.health.entry(h.source.to_string()).or_default();
                         match h.kind {
                             HealthKind::Failed | HealthKind::Stale | HealthKind::Escalated => {
                                 entry.alive = false;
@@ -220,11 +282,11 @@ pub fn publish(hub: &ActorRef<HubMsg>, event: TelemetryEvent) {
 }
 
 /// Publishes a health event.
-pub fn health(hub: &ActorRef<HubMsg>, source: &str, kind: HealthKind, message: impl Into<String>) {
+pub fn health(hub: &ActorRef<HubMsg>, source: &SourceId, kind: HealthKind, message: impl Into<String>) {
     publish(
         hub,
         TelemetryEvent::Health(HealthEvent {
-            source: source.to_owned(),
+            source: source.clone(),
             kind,
             message: message.into(),
             rate_hz: None,

@@ -85,9 +85,7 @@ impl Frame {
         let (kind, robot) = match &p.event {
             TelemetryEvent::Pose(e) => (EventType::Pose, Some(e.robot.clone())),
             TelemetryEvent::Status(e) => (EventType::Status, Some(e.robot.clone())),
-            TelemetryEvent::Health(e) => {
-                (EventType::Health, Some(e.source.split('/').next().unwrap_or(&e.source).to_owned()))
-            }
+            TelemetryEvent::Health(e) => (EventType::Health, Some(e.source.robot.clone())),
             TelemetryEvent::Mission(_) => (EventType::Mission, None),
             TelemetryEvent::Observation(e) => (EventType::Observation, Some(e.robot.clone())),
         };

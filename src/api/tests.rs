@@ -507,7 +507,10 @@ async fn the_stream_filters_by_robot_and_type_on_a_real_socket() {
         hub.cast(HubMsg::Publish(pose("leader", i))).unwrap();
         crate::actors::telemetry::health(
             &hub,
-            "leader/laser",
+            &crate::actors::telemetry::SourceId::driver(
+                "leader",
+                crate::drivers::provider::DriverKind::Laser,
+            ),
             crate::actors::telemetry::HealthKind::Failed,
             "x",
         );

@@ -367,8 +367,7 @@ pub struct RobotConfig {
 pub struct ArcosRobotConfig {
     /// `tcp://host:port` (MobileSim / AMRISim listen on 8101, 8102, …; wireless serial bridges).
     pub address: String,
-    /// `amigo`, `amigo-sh`, `p3at` or `p3at-sh`.
-    pub platform: String,
+    pub platform: ArcosPlatform,
     /// Subtracted from a SIP's receipt time to stamp its samples.
     #[serde(default = "default_arcos_latency_ms")]
     pub latency_ms: f64,
@@ -401,8 +400,58 @@ pub fn parse_serial_address(address: &str) -> Option<(String, u32)> {
     Some((path.to_owned(), baud))
 }
 
-/// The ARCOS platforms whose parameters the driver knows.
-pub const ARCOS_PLATFORMS: [&str; 4] = ["amigo", "amigo-sh", "p3at", "p3at-sh"];
+/// An ARCOS platform whose parameters the driver knows: `amigo`, `amigo-sh`, `p3at` or `p3at-sh`
+/// (the `-sh` controllers count in mm). A name it does not know is kept as given, so that
+/// validation reports it together with every other problem of the file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ArcosPlatform {
+    Amigo,
+    AmigoSh,
+    P3at,
+    P3atSh,
+    Unknown(String),
+}
+
+impl ArcosPlatform {
+    pub const KNOWN: [ArcosPlatform; 4] =
+        [ArcosPlatform::Amigo, ArcosPlatform::AmigoSh, ArcosPlatform::P3at, ArcosPlatform::P3atSh];
+
+    pub fn as_str(&self) -> &str {
+        match self {
+            ArcosPlatform::Amigo => "amigo",
+            ArcosPlatform::AmigoSh => "amigo-sh",
+            ArcosPlatform::P3at => "p3at",
+            ArcosPlatform::P3atSh => "p3at-sh",
+            ArcosPlatform::Unknown(name) => name,
+        }
+    }
+
+    /// The platform called `name` (`Unknown` when it is none of the known ones).
+    pub fn named(name: &str) -> Self {
+        Self::KNOWN
+            .into_iter()
+            .find(|p| p.as_str() == name)
+            .unwrap_or_else(|| ArcosPlatform::Unknown(name.to_owned()))
+    }
+}
+
+impl std::fmt::Display for ArcosPlatform {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl Serialize for ArcosPlatform {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
+}
+
+impl<'de> Deserialize<'de> for ArcosPlatform {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        String::deserialize(d).map(|name| ArcosPlatform::named(&name))
+    }
+}
 
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

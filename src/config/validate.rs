@@ -289,10 +289,10 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
                 ),
             );
         }
-        if !super::ARCOS_PLATFORMS.contains(&a.platform.as_str()) {
+        if matches!(a.platform, super::ArcosPlatform::Unknown(_)) {
             c.report(
                 format!("{q}.platform"),
-                format!("must be amigo, amigo-sh, p3at or p3at-sh, got {:?}", a.platform),
+                format!("must be amigo, amigo-sh, p3at or p3at-sh, got {:?}", a.platform.as_str()),
             );
         }
         c.non_negative(&format!("{q}.latency_ms"), a.latency_ms);

@@ -197,7 +197,7 @@ impl DriverProvider for ArcosProvider {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ProviderError {
     #[error("robot {robot}: unknown ARCOS platform {platform:?}")]
-    UnknownPlatform { robot: String, platform: String },
+    UnknownPlatform { robot: String, platform: crate::config::ArcosPlatform },
 }
 
 /// Which provider serves each device of each robot.

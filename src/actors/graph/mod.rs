@@ -30,7 +30,7 @@ use super::member::{AgentArgs, AgentMsg, MemberAgent, MemberProxy, ProxyArgs, Pr
 use super::robot::{RobotActor, RobotArgs, RobotMsg};
 use super::sensor::{supervised, SensorSpec, Sink};
 use super::supervisor::{DriverSpec, SpawnError, SupervisorMsg};
-use super::telemetry::{publish, HealthEvent, HealthKind, HubMsg, TelemetryEvent};
+use super::telemetry::{publish, HealthEvent, HealthKind, HubMsg, SourceId, SourcePart, TelemetryEvent};
 use super::{tell, Backlog, EstimateBoard, Timebase};
 use crate::config::SupervisionConfig;
 use crate::drivers::link::sim_link;
@@ -85,16 +85,16 @@ pub struct FleetGraph {
     pub detector: Option<ActorRef<DetectorMsg>>,
     pub resolver: Option<ActorRef<ResolverMsg>>,
     pub board: EstimateBoard,
-    backlogs: BTreeMap<String, Backlog>,
+    backlogs: BTreeMap<SourceId, Backlog>,
     /// What health reports on for each actor: its name, cell and mailbox backlog where counted.
-    pub watched: Vec<(String, ActorCell, Option<Backlog>)>,
+    pub watched: Vec<(SourceId, ActorCell, Option<Backlog>)>,
 }
 
 impl FleetGraph {
     /// A sink that feeds velocity odometry to an in-process robot (for pushed, recorded data).
     pub fn velocity_sink(&self, robot: &str) -> Option<Sink<VelocitySample>> {
         let actor = self.robots.get(robot)?;
-        Some(sink_to(actor, self.backlogs.get(robot)?, RobotMsg::Velocity))
+        Some(sink_to(actor, self.backlogs.get(&SourceId::new(robot, SourcePart::Robot))?, RobotMsg::Velocity))
     }
 
     /// Every estimator's counters (in-process robots and agents), by robot id.
@@ -185,8 +185,9 @@ impl GraphContext {
         make: DriverFactory<T>,
         sink: Sink<T>,
     ) -> Result<(), GraphError> {
-        let name = format!("{robot}/{kind}");
-        let supervisor = self.supervisor.as_ref().ok_or_else(|| GraphError::Unsupervised(name.clone()))?;
+        let name = SourceId::driver(robot, kind);
+        let supervisor =
+            self.supervisor.as_ref().ok_or_else(|| GraphError::Unsupervised(name.to_string()))?;
         let period_ns = secs_to_ns(1.0 / rate_hz);
         let sv = &self.supervision;
         let stale_after_ns =
@@ -211,7 +212,7 @@ impl GraphContext {
             };
         let sensor = SensorSpec {
             name: name.clone(),
-            actor_name: self.name(&name),
+            actor_name: self.name(&name.to_string()),
             poll_every_ns: (period_ns / 2).max(1_000_000),
             stale_after_ns,
             timebase: self.timebase.clone(),
@@ -228,7 +229,7 @@ impl GraphContext {
         };
         let spawned = ractor::call!(supervisor, SupervisorMsg::SpawnDriver, spec)
             .map_err(|e| SpawnError::Unreachable(e.to_string()));
-        spawned.and_then(|r| r).map_err(|error| GraphError::Driver { name, error })
+        spawned.and_then(|r| r).map_err(|error| GraphError::Driver { name: name.to_string(), error })
     }
 }
 
@@ -240,12 +241,13 @@ pub async fn build(
 ) -> Result<FleetGraph, GraphError> {
     let tb = ctx.timebase.clone();
     let board = EstimateBoard::default();
-    let mut backlogs: BTreeMap<String, Backlog> = BTreeMap::new();
+    let mut backlogs: BTreeMap<SourceId, Backlog> = BTreeMap::new();
     let mut watched = Vec::new();
 
     let mut robots = BTreeMap::new();
     for e in &spec.estimators {
-        let backlog = backlogs.entry(e.id.clone()).or_default().clone();
+        let source = SourceId::new(&e.id, SourcePart::Robot);
+        let backlog = backlogs.entry(source.clone()).or_default().clone();
         let robot = ctx
             .spawn(
                 &format!("{}/robot", e.id),
@@ -261,7 +263,7 @@ pub async fn build(
                 },
             )
             .await?;
-        watched.push((format!("{}/robot", e.id), robot.get_cell(), Some(backlog)));
+        watched.push((source, robot.get_cell(), Some(backlog)));
         robots.insert(e.id.clone(), robot);
     }
 
@@ -352,7 +354,7 @@ pub async fn build(
     let mut agents = BTreeMap::new();
     if let Some(sync) = &spec.clock_sync {
         for m in &spec.members {
-            let backlog = backlogs.entry(m.id.clone()).or_default().clone();
+            let backlog = backlogs.entry(SourceId::new(&m.id, SourcePart::Agent)).or_default().clone();
             let Some(link) = agent_links.remove(&m.id) else { continue };
             let agent = ctx
                 .spawn(
@@ -386,7 +388,7 @@ pub async fn build(
                 "detector",
                 DetectorActor,
                 DetectorArgs {
-                    name: format!("{}/detector", o.leader),
+                    name: SourceId::new(&o.leader, SourcePart::Detector),
                     intrinsics: o.intrinsics,
                     mount_heading_rad: o.camera_mount.heading_rad,
                     targets: o.targets.clone(),
@@ -400,8 +402,8 @@ pub async fn build(
                 },
             )
             .await?;
-        backlogs.insert(format!("{}/fusion", o.leader), fusion_backlog);
-        backlogs.insert(format!("{}/detector", o.leader), detector_backlog);
+        backlogs.insert(SourceId::new(&o.leader, SourcePart::Fusion), fusion_backlog);
+        backlogs.insert(SourceId::new(&o.leader, SourcePart::Detector), detector_backlog);
         (fusion, detector, resolver) = (Some(f), Some(d), Some(r));
     }
 
@@ -420,22 +422,29 @@ impl FleetGraph {
     fn watch(&mut self, spec: &FleetSpec) {
         if let Some(o) = &spec.observer {
             let l = &o.leader;
-            let backlog = |k: &str| self.backlogs.get(&format!("{l}/{k}")).cloned();
+            let source = |part| SourceId::new(l, part);
+            let backlog = |part| self.backlogs.get(&source(part)).cloned();
             if let Some(f) = &self.fusion {
-                self.watched.push((format!("{l}/fusion"), f.get_cell(), backlog("fusion")));
+                self.watched.push((source(SourcePart::Fusion), f.get_cell(), backlog(SourcePart::Fusion)));
             }
             if let Some(d) = &self.detector {
-                self.watched.push((format!("{l}/detector"), d.get_cell(), backlog("detector")));
+                self.watched.push((
+                    source(SourcePart::Detector),
+                    d.get_cell(),
+                    backlog(SourcePart::Detector),
+                ));
             }
             if let Some(r) = &self.resolver {
-                self.watched.push((format!("{l}/blockage"), r.get_cell(), None));
+                self.watched.push((source(SourcePart::Blockage), r.get_cell(), None));
             }
         }
         for (id, p) in &self.proxies {
-            self.watched.push((format!("{id}/proxy"), p.get_cell(), None));
+            self.watched.push((SourceId::new(id, SourcePart::Proxy), p.get_cell(), None));
         }
         for (id, a) in &self.agents {
-            self.watched.push((format!("{id}/agent"), a.get_cell(), self.backlogs.get(id).cloned()));
+            let source = SourceId::new(id, SourcePart::Agent);
+            let backlog = self.backlogs.get(&source).cloned();
+            self.watched.push((source, a.get_cell(), backlog));
         }
     }
 }
@@ -459,43 +468,78 @@ async fn wire_device(
         return Ok(());
     };
     let rate_hz = provided.rate_hz.unwrap_or(device.rate_hz);
-    let backlog = |key: &str| graph.backlogs.get(key).cloned().unwrap_or_default();
+    let backlog = |part| graph.backlogs.get(&SourceId::new(id, part)).cloned().unwrap_or_default();
     let (kind, robot, agent) = (device.kind, graph.robots.get(id), graph.agents.get(id));
     match provided.factory {
         AnyFactory::Odometer(make) => {
             if let Some(r) = robot {
-                ctx.spawn_driver(id, kind, rate_hz, make, sink_to(r, &backlog(id), RobotMsg::Odometer)).await
+                ctx.spawn_driver(
+                    id,
+                    kind,
+                    rate_hz,
+                    make,
+                    sink_to(r, &backlog(SourcePart::Robot), RobotMsg::Odometer),
+                )
+                .await
             } else if let Some(a) = agent {
-                ctx.spawn_driver(id, kind, rate_hz, make, sink_to(a, &backlog(id), AgentMsg::Odometer)).await
+                ctx.spawn_driver(
+                    id,
+                    kind,
+                    rate_hz,
+                    make,
+                    sink_to(a, &backlog(SourcePart::Agent), AgentMsg::Odometer),
+                )
+                .await
             } else {
                 Ok(())
             }
         }
         AnyFactory::Gyro(make) => {
             if let Some(r) = robot {
-                ctx.spawn_driver(id, kind, rate_hz, make, sink_to(r, &backlog(id), RobotMsg::Gyro)).await
+                ctx.spawn_driver(
+                    id,
+                    kind,
+                    rate_hz,
+                    make,
+                    sink_to(r, &backlog(SourcePart::Robot), RobotMsg::Gyro),
+                )
+                .await
             } else if let Some(a) = agent {
-                ctx.spawn_driver(id, kind, rate_hz, make, sink_to(a, &backlog(id), AgentMsg::Gyro)).await
+                ctx.spawn_driver(
+                    id,
+                    kind,
+                    rate_hz,
+                    make,
+                    sink_to(a, &backlog(SourcePart::Agent), AgentMsg::Gyro),
+                )
+                .await
             } else {
                 Ok(())
             }
         }
         AnyFactory::Sonar(make) => match agent {
             Some(a) => {
-                ctx.spawn_driver(id, kind, rate_hz, make, sink_to(a, &backlog(id), AgentMsg::Sonar)).await
+                ctx.spawn_driver(
+                    id,
+                    kind,
+                    rate_hz,
+                    make,
+                    sink_to(a, &backlog(SourcePart::Agent), AgentMsg::Sonar),
+                )
+                .await
             }
             None => Ok(()),
         },
         AnyFactory::Laser(make) => match &graph.fusion {
             Some(f) => {
-                let sink = sink_to(f, &backlog(&format!("{id}/fusion")), FusionMsg::Laser);
+                let sink = sink_to(f, &backlog(SourcePart::Fusion), FusionMsg::Laser);
                 ctx.spawn_driver(id, kind, rate_hz, make, sink).await
             }
             None => Ok(()),
         },
         AnyFactory::Camera(make) => match &graph.detector {
             Some(d) => {
-                let sink = sink_to(d, &backlog(&format!("{id}/detector")), DetectorMsg::Frames);
+                let sink = sink_to(d, &backlog(SourcePart::Detector), DetectorMsg::Frames);
                 ctx.spawn_driver(id, kind, rate_hz, make, sink).await
             }
             None => Ok(()),
@@ -508,7 +552,7 @@ async fn wire_device(
                     Ok(Box::new(CommandedPtz { inner: make()?, command: command.clone() })
                         as Box<dyn Source<_>>)
                 });
-                let sink = sink_to(d, &backlog(&format!("{id}/detector")), DetectorMsg::Pan);
+                let sink = sink_to(d, &backlog(SourcePart::Detector), DetectorMsg::Pan);
                 ctx.spawn_driver(id, kind, rate_hz, commanded, sink).await
             }
             None => Ok(()),

@@ -2,6 +2,8 @@
 //! parameters that turn its counts into SI units, and the odometry that unwraps its 15-bit
 //! position counters.
 
+use crate::config::ArcosPlatform;
+
 /// Per-platform conversion factors (client library defaults; overridable in config).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlatformParams {
@@ -71,14 +73,14 @@ impl PlatformParams {
         Self::with("p3at", 0.465, 1.0, &P3AT_SONARS)
     }
 
-    /// `amigo`, `amigo-sh`, `p3at` or `p3at-sh` (the `-sh` controllers count in mm).
-    pub fn named(name: &str) -> Option<Self> {
-        match name {
-            "amigo" => Some(Self::amigo()),
-            "p3at" => Some(Self::p3at()),
-            "amigo-sh" => Some(Self::with("amigo-sh", 1.0, 1.0, &AMIGO_SONARS)),
-            "p3at-sh" => Some(Self::with("p3at-sh", 1.0, 1.0, &P3AT_SONARS)),
-            _ => None,
+    /// The parameters of a known platform (`None` for one it does not know).
+    pub fn named(platform: &ArcosPlatform) -> Option<Self> {
+        match platform {
+            ArcosPlatform::Amigo => Some(Self::amigo()),
+            ArcosPlatform::P3at => Some(Self::p3at()),
+            ArcosPlatform::AmigoSh => Some(Self::with("amigo-sh", 1.0, 1.0, &AMIGO_SONARS)),
+            ArcosPlatform::P3atSh => Some(Self::with("p3at-sh", 1.0, 1.0, &P3AT_SONARS)),
+            ArcosPlatform::Unknown(_) => None,
         }
     }
 }
@@ -302,7 +304,7 @@ mod tests {
         assert_eq!(counter_delta(100, 150), 50);
         // The high bit is not part of the counter.
         assert_eq!(counter_delta(0x8000 | 5, 7), 2);
-        let p = PlatformParams::named("amigo").unwrap();
+        let p = PlatformParams::named(&ArcosPlatform::named("amigo")).unwrap();
         let mut odo = CounterOdometry::default();
         // Driving backwards through zero: a plain decode would jump by ~16 m.
         for y in [20u16, 10, 0, 0x7FF6, 0x7FEC] {
@@ -313,11 +315,11 @@ mod tests {
 
     #[test]
     fn platforms() {
-        let a = PlatformParams::named("amigo").unwrap();
+        let a = PlatformParams::named(&ArcosPlatform::named("amigo")).unwrap();
         assert_eq!((a.dist_conv_mm, a.vel_conv, a.sonars.len()), (0.5083, 0.6154, 8));
-        let p = PlatformParams::named("p3at").unwrap();
+        let p = PlatformParams::named(&ArcosPlatform::named("p3at")).unwrap();
         assert_eq!((p.dist_conv_mm, p.vel_conv, p.sonars.len()), (0.465, 1.0, 16));
-        assert_eq!(PlatformParams::named("amigo-sh").unwrap().dist_conv_mm, 1.0);
-        assert!(PlatformParams::named("roomba").is_none());
+        assert_eq!(PlatformParams::named(&ArcosPlatform::named("amigo-sh")).unwrap().dist_conv_mm, 1.0);
+        assert!(PlatformParams::named(&ArcosPlatform::named("roomba")).is_none());
     }
 }

@@ -86,7 +86,7 @@ fn referenced(code: &str, super_is_crate: bool) -> BTreeSet<String> {
                 // `crate::{a::b, c}`: the first segment of each top-level entry.
                 let mut depth = 0usize;
                 let mut entry_start = true;
-                for part in group.split_inclusive(|c| matches!(c, '{' | '}' | ',')) {
+                for part in group.split_inclusive(['{', '}', ',']) {
                     if depth == 0 && entry_start {
                         let name: String = part
                             .trim_start()

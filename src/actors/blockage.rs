@@ -120,7 +120,7 @@ impl ResolverState {
                     *self.blocked_ns.entry(id.clone()).or_default() += dt;
                     if !self.hidden.contains_key(id) {
                         if let Some(p) = self.args.proxies.get(id) {
-                            tell(&p, ProxyMsg::SetBlocked(true));
+                            tell(p, ProxyMsg::SetBlocked(true));
                         }
                     }
                     let h = self
@@ -135,7 +135,7 @@ impl ResolverState {
                 None => {
                     if self.hidden.remove(id).is_some() {
                         if let Some(p) = self.args.proxies.get(id) {
-                            tell(&p, ProxyMsg::SetBlocked(false));
+                            tell(p, ProxyMsg::SetBlocked(false));
                         }
                     }
                 }

@@ -214,7 +214,7 @@ impl FusionState {
             for (hidden, by) in &batch.occluded {
                 if let (TargetId::Member(hidden), TargetId::Member(by)) = (hidden, by) {
                     tell(
-                        &resolver,
+                        resolver,
                         ResolverMsg::SeenBehind { hidden: hidden.clone(), by: by.clone(), stamp_ns: t },
                     );
                 }
@@ -301,7 +301,7 @@ impl FusionState {
                     }
                     self.last_seen.insert(d.target.clone(), t);
                     if let Some(resolver) = &self.args.resolver {
-                        tell(&resolver, ResolverMsg::Ranged { member: id.to_owned(), range_m, stamp_ns: t });
+                        tell(resolver, ResolverMsg::Ranged { member: id.to_owned(), range_m, stamp_ns: t });
                     }
                     // A member without an estimate yet (hidden during initialization, say) is
                     // initialized from this fix whenever it comes.

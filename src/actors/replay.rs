@@ -1,5 +1,7 @@
-//! Recorded data through the actors: one [`RobotActor`] per recorded robot, fed the recorded
-//! odometry and camera readings in stamp order, on a clock that runs as fast as the machine allows
+//! Recorded data through the actors: the fleet graph ([`super::graph`]) spawns one robot actor per
+//! recorded robot, and this replay is their driver — it feeds the recorded odometry and camera
+//! readings in stamp order across robots (pushed, not polled: a reading of one robot by another
+//! needs both robots' state at its stamp), on a clock that runs as fast as the machine allows
 //! (data time, set by the replay). Readings of landmarks become range–bearing observations of the
 //! reader; readings of another robot become an observation of one of the two, the other being
 //! the reference whose belief at the reading's stamp is asked of its actor — exactly the messages

@@ -319,7 +319,7 @@ impl Actor for Supervisor {
                     Some(m) if m.state.is_finished() => Ok(()),
                     Some(m) => {
                         if let Some(a) = &m.actor {
-                            tell(&a, MissionMsg::Stop);
+                            tell(a, MissionMsg::Stop);
                         }
                         m.stop_requested = true;
                         Ok(())

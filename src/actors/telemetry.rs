@@ -278,7 +278,7 @@ impl Actor for TelemetryHub {
 
 /// Publishes an event; a hub that is gone (shutdown) is not an error for the publisher.
 pub fn publish(hub: &ActorRef<HubMsg>, event: TelemetryEvent) {
-    tell(&hub, HubMsg::Publish(event));
+    tell(hub, HubMsg::Publish(event));
 }
 
 /// Publishes a health event.

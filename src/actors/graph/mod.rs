@@ -322,7 +322,7 @@ pub async fn build(
                     proxies: proxies.clone(),
                     resolver: Some(resolver.clone()),
                     timebase: tb.clone(),
-                    laser: o.laser.clone(),
+                    laser: o.laser,
                     laser_mount: o.laser_mount,
                     camera_mount: o.camera_mount,
                     camera_half_view_rad: o.intrinsics.half_fov_rad(),

@@ -179,3 +179,24 @@ fn every_module_refers_only_to_the_layers_below_it() {
     assert!(checked > 50, "expected the crate's files, checked {checked}");
     assert!(offences.is_empty(), "modules reaching up or sideways:\n{}", offences.join("\n"));
 }
+
+#[test]
+fn a_file_over_600_lines_says_why_in_its_module_doc() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    rust_files(&src, &mut files);
+    let mut unexplained = Vec::new();
+    for file in &files {
+        let text = fs::read_to_string(file).unwrap();
+        let doc: Vec<&str> = text.lines().take_while(|l| l.starts_with("//!")).collect();
+        // The reason names the length, e.g. "(Over 600 lines with its unit tests …)".
+        if text.lines().count() > 600 && !doc.iter().any(|l| l.contains("lines")) {
+            unexplained.push(format!("{} ({} lines)", file.display(), text.lines().count()));
+        }
+    }
+    assert!(
+        unexplained.is_empty(),
+        "split these files or say in their module doc why not:\n{}",
+        unexplained.join("\n")
+    );
+}

@@ -47,6 +47,15 @@ pub struct DetectionBatch {
 
 pub type DetectionSink = Arc<dyn Fn(DetectionBatch) + Send + Sync>;
 
+/// Why a frame gave no detections.
+#[derive(Debug, thiserror::Error)]
+pub enum DetectionFailure {
+    #[error("{0}")]
+    Vision(crate::vision::detect::VisionError),
+    #[error("detection panicked")]
+    Panicked,
+}
+
 pub enum DetectorMsg {
     Frames(Vec<CameraFrame>),
     Pan(Vec<PanSample>),
@@ -55,7 +64,7 @@ pub enum DetectorMsg {
         started_ns: i64,
         /// The detector, back from the blocking pool (`None` if detection panicked).
         detector: Option<Box<TwinDetector>>,
-        result: Result<FrameDetections, String>,
+        result: Result<FrameDetections, DetectionFailure>,
     },
     Stats(RpcReplyPort<DetectorStats>),
 }
@@ -225,12 +234,12 @@ impl DetectorState {
         tokio::task::spawn_blocking(move || {
             // A panic in detection must not leave the actor waiting for this frame forever.
             let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
-                let result = detector.detect(&frame.image).map_err(|e| e.to_string());
+                let result = detector.detect(&frame.image).map_err(DetectionFailure::Vision);
                 (detector, result)
             }));
             let (detector, result) = match outcome {
                 Ok((d, r)) => (Some(d), r),
-                Err(_) => (None, Err("detection panicked".to_owned())),
+                Err(_) => (None, Err(DetectionFailure::Panicked)),
             };
             tell(&me, DetectorMsg::Done { stamp_ns: frame.stamp_ns, started_ns, detector, result });
         });

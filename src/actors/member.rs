@@ -297,7 +297,7 @@ impl Actor for MemberAgent {
                 let next_ns = if state.sync_sent < state.sync.initial_burst {
                     50_000_000
                 } else {
-                    (state.sync.interval_s * 1e9) as i64
+                    crate::model::time::secs_to_ns(state.sync.interval_s)
                 };
                 myself.send_after(state.timebase.real(next_ns), || AgentMsg::SyncTick);
             }

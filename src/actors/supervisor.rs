@@ -492,7 +492,7 @@ fn schedule_restart(myself: &ActorRef<SupervisorMsg>, state: &mut SupervisorStat
     let Some(slot) = state.drivers.get_mut(&slot_id) else { return };
     let p = &slot.spec.policy;
     let now = slot.spec.timebase.now_ns();
-    let window_ns = (p.window_s * 1e9) as i64;
+    let window_ns = crate::model::time::secs_to_ns(p.window_s);
     while slot.restarts.front().is_some_and(|t| now - t > window_ns) {
         slot.restarts.pop_front();
     }

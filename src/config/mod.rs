@@ -3,6 +3,9 @@
 //!
 //! Units are in the key names; degrees and milliseconds appear only here, at the edge, and are
 //! converted to radians and seconds by the accessors that build model types.
+//!
+//! (One file of ~700 lines on purpose: it is the schema, every table's type next to the others,
+//! so that it reads as the reference of the file format; validation is in `validate.rs`.)
 
 pub mod overrides;
 pub mod replay;
@@ -607,7 +610,7 @@ impl RobotConfig {
             // Validation keeps the probability inside (0.5, 1): the quantile exists.
             gates: crate::model::chi2::Gates::new(filter.gate_probability)
                 .unwrap_or_else(|_| crate::model::chi2::Gates::open()),
-            max_observation_age_ns: (filter.max_observation_age_s * 1e9) as i64,
+            max_observation_age_ns: crate::model::time::secs_to_ns(filter.max_observation_age_s),
             max_wheel_speed_mps: 3.0 * self.max_speed_mps.max(0.1),
             gyro_wait_ns: 150_000_000,
             velocity_noise: Default::default(),

@@ -128,7 +128,7 @@ impl VideoCamera {
             return (ms * 1e6) as i64;
         }
         let fps = if self.fps > 0.0 && self.fps.is_finite() { self.fps } else { 10.0 };
-        (self.frames as f64 / fps * 1e9) as i64
+        crate::model::time::secs_to_ns(self.frames as f64 / fps)
     }
 }
 

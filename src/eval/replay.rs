@@ -1,6 +1,8 @@
 //! Scoring a replay of recorded data against its ground truth: interpolated Vicon poses, position
 //! and heading RMSE, NEES, dead reckoning on the same window, and CoLo's "mean position error"
 //! (Chen & Mehta, ICRA 2019) — the error pooled over all robots in 1 s bins, then averaged.
+//!
+//! (Over 600 lines with its unit tests; the scoring and its presentation read best together.)
 
 use std::collections::BTreeMap;
 

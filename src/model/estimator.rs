@@ -5,6 +5,8 @@
 //!
 //! Every sample is validated here and rejected with a counted reason; nothing invalid reaches a
 //! filter. Pure: time comes in as stamps, never from a clock.
+//!
+//! (Over 600 lines with its unit tests, which take the last third: the estimator is tested whole.)
 
 use std::collections::{BTreeMap, VecDeque};
 

@@ -15,6 +15,8 @@
 //!
 //! Two targets whose regions overlap: the nearer (the wider for its known radius) wins; the other
 //! is reported occluded, not measured (its visible part is cut, its centre biased).
+//!
+//! (Over 600 lines with its unit tests, which draw frames and take the last third.)
 
 use std::collections::BTreeMap;
 use std::time::Instant;

@@ -6,6 +6,10 @@
 //! Deterministic from the scenario's seed: the physics runs in fixed steps, each sensor draws from
 //! its own random stream, and samples are generated at fixed times whatever order drivers poll in.
 //! Ground truth is exposed for evaluation and the dashboard, never to the estimators.
+//!
+//! (One file of ~700 lines on purpose: the world is stepped as a whole — physics, every sensor's
+//! sampling times and random streams, clocks — and splitting it would spread one state machine
+//! over files that all reach into the same struct. Its tests are in `tests.rs` beside it.)
 
 use nalgebra::Point2;
 use rand::SeedableRng;
@@ -206,7 +210,7 @@ impl SimWorld {
     /// Builds the world of a (validated) scenario at t = 0, robots at rest at their start poses.
     pub fn new(config: &Config) -> Result<Self, SimError> {
         let seed = config.scenario.seed;
-        let step_ns = (config.scenario.physics_step_s * 1e9).round().max(1.0) as i64;
+        let step_ns = crate::model::time::secs_to_ns(config.scenario.physics_step_s).max(1);
         let course = config.course.course();
         let frame = config.frame().map_err(|e| SimError::Frame(e.to_string()))?;
         config.leader().ok_or(SimError::NoLeader)?;

@@ -469,93 +469,69 @@ async fn wire_device(
     };
     let rate_hz = provided.rate_hz.unwrap_or(device.rate_hz);
     let backlog = |part| graph.backlogs.get(&SourceId::new(id, part)).cloned().unwrap_or_default();
-    let (kind, robot, agent) = (device.kind, graph.robots.get(id), graph.agents.get(id));
+    let (robot, agent) = (graph.robots.get(id), graph.agents.get(id));
+    let run = DriverRun { ctx, robot: id, kind: device.kind, rate_hz };
     match provided.factory {
         AnyFactory::Odometer(make) => {
-            if let Some(r) = robot {
-                ctx.spawn_driver(
-                    id,
-                    kind,
-                    rate_hz,
-                    make,
-                    sink_to(r, &backlog(SourcePart::Robot), RobotMsg::Odometer),
-                )
-                .await
-            } else if let Some(a) = agent {
-                ctx.spawn_driver(
-                    id,
-                    kind,
-                    rate_hz,
-                    make,
-                    sink_to(a, &backlog(SourcePart::Agent), AgentMsg::Odometer),
-                )
-                .await
-            } else {
-                Ok(())
-            }
+            let sink = robot
+                .map(|r| sink_to(r, &backlog(SourcePart::Robot), RobotMsg::Odometer))
+                .or_else(|| agent.map(|a| sink_to(a, &backlog(SourcePart::Agent), AgentMsg::Odometer)));
+            run.feeding(make, sink).await
         }
         AnyFactory::Gyro(make) => {
-            if let Some(r) = robot {
-                ctx.spawn_driver(
-                    id,
-                    kind,
-                    rate_hz,
-                    make,
-                    sink_to(r, &backlog(SourcePart::Robot), RobotMsg::Gyro),
-                )
-                .await
-            } else if let Some(a) = agent {
-                ctx.spawn_driver(
-                    id,
-                    kind,
-                    rate_hz,
-                    make,
-                    sink_to(a, &backlog(SourcePart::Agent), AgentMsg::Gyro),
-                )
-                .await
-            } else {
-                Ok(())
-            }
+            let sink = robot
+                .map(|r| sink_to(r, &backlog(SourcePart::Robot), RobotMsg::Gyro))
+                .or_else(|| agent.map(|a| sink_to(a, &backlog(SourcePart::Agent), AgentMsg::Gyro)));
+            run.feeding(make, sink).await
         }
-        AnyFactory::Sonar(make) => match agent {
-            Some(a) => {
-                ctx.spawn_driver(
-                    id,
-                    kind,
-                    rate_hz,
-                    make,
-                    sink_to(a, &backlog(SourcePart::Agent), AgentMsg::Sonar),
-                )
-                .await
-            }
+        AnyFactory::Sonar(make) => {
+            let sink = agent.map(|a| sink_to(a, &backlog(SourcePart::Agent), AgentMsg::Sonar));
+            run.feeding(make, sink).await
+        }
+        AnyFactory::Laser(make) => {
+            let sink =
+                graph.fusion.as_ref().map(|f| sink_to(f, &backlog(SourcePart::Fusion), FusionMsg::Laser));
+            run.feeding(make, sink).await
+        }
+        AnyFactory::Camera(make) => {
+            let sink = graph
+                .detector
+                .as_ref()
+                .map(|d| sink_to(d, &backlog(SourcePart::Detector), DetectorMsg::Frames));
+            run.feeding(make, sink).await
+        }
+        AnyFactory::Ptz(make) => {
+            // The gaze's wanted pan reaches every driver the supervisor starts for the unit.
+            let command = pan_command.clone();
+            let commanded: DriverFactory<_> = Arc::new(move || {
+                Ok(Box::new(CommandedPtz { inner: make()?, command: command.clone() }) as Box<dyn Source<_>>)
+            });
+            let sink =
+                graph.detector.as_ref().map(|d| sink_to(d, &backlog(SourcePart::Detector), DetectorMsg::Pan));
+            run.feeding(commanded, sink).await
+        }
+    }
+}
+
+/// One device's driver about to be run.
+struct DriverRun<'a> {
+    ctx: &'a GraphContext,
+    robot: &'a str,
+    kind: DriverKind,
+    rate_hz: f64,
+}
+
+impl DriverRun<'_> {
+    /// Runs the driver feeding `sink`; without a consumer (a laser on a robot with no fusion, say)
+    /// the device is left off.
+    async fn feeding<T: Send + 'static>(
+        &self,
+        make: DriverFactory<T>,
+        sink: Option<Sink<T>>,
+    ) -> Result<(), GraphError> {
+        match sink {
+            Some(sink) => self.ctx.spawn_driver(self.robot, self.kind, self.rate_hz, make, sink).await,
             None => Ok(()),
-        },
-        AnyFactory::Laser(make) => match &graph.fusion {
-            Some(f) => {
-                let sink = sink_to(f, &backlog(SourcePart::Fusion), FusionMsg::Laser);
-                ctx.spawn_driver(id, kind, rate_hz, make, sink).await
-            }
-            None => Ok(()),
-        },
-        AnyFactory::Camera(make) => match &graph.detector {
-            Some(d) => {
-                let sink = sink_to(d, &backlog(SourcePart::Detector), DetectorMsg::Frames);
-                ctx.spawn_driver(id, kind, rate_hz, make, sink).await
-            }
-            None => Ok(()),
-        },
-        AnyFactory::Ptz(make) => match &graph.detector {
-            Some(d) => {
-                // The gaze's wanted pan reaches every driver the supervisor starts for the unit.
-                let command = pan_command.clone();
-                let commanded: DriverFactory<_> = Arc::new(move || {
-                    Ok(Box::new(CommandedPtz { inner: make()?, command: command.clone() })
-                        as Box<dyn Source<_>>)
-                });
-                let sink = sink_to(d, &backlog(SourcePart::Detector), DetectorMsg::Pan);
-                ctx.spawn_driver(id, kind, rate_hz, commanded, sink).await
-            }
-            None => Ok(()),
-        },
+        }
     }
 }

@@ -1,22 +1,29 @@
 //! Actor-level tests with mock drivers: supervision (restart with backoff, staleness, budget),
-//! bad data counted and never fused, clock sync over a jittery link, and a mission's clean
-//! start → stop → start. All on tokio's paused clock: time-dependent, but no fixed sleeps decide.
+//! bad data counted and never fused, clock sync over a jittery link, a mission's clean
+//! start → stop → start, and the fleet graph running the drivers its providers inject. All on tokio's paused clock: time-dependent, but no fixed sleeps decide.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+use fleetloc::actors::graph::{build, FleetSpec, GraphContext};
 use fleetloc::actors::robot::{RobotActor, RobotArgs, RobotMsg};
 use fleetloc::actors::sensor::{supervised, SensorSpec};
 use fleetloc::actors::supervisor::{DriverSpec, Supervisor, SupervisorMsg};
 use fleetloc::actors::telemetry::SourceId;
 use fleetloc::actors::telemetry::{FleetSnapshot, HubMsg};
 use fleetloc::actors::Timebase;
+use fleetloc::config::RobotConfig;
 use fleetloc::config::{Config, Escalation, SupervisionConfig};
 use fleetloc::drivers::clock::ScaledClock;
 use fleetloc::drivers::mock::{Corruptions, Fault, MockSource};
-use fleetloc::drivers::provider::DriverFactory;
+use fleetloc::drivers::provider::{
+    AnyFactory, DriverFactory, DriverKind, DriverProvider, Provided, Providers,
+};
+use fleetloc::drivers::sim::drivers::SimHandle;
+use fleetloc::drivers::sim::world::SimWorld;
+use fleetloc::drivers::DriverError;
 use fleetloc::drivers::{OdometerSample, Source};
 use fleetloc::model::belief::Belief;
 use fleetloc::model::pose::Pose2;
@@ -306,4 +313,66 @@ async fn a_delayed_observation_is_fused_at_its_stamp_and_beats_the_uncompensated
     // with: either the gate refuses it, or it pulls the estimate back and the error ends larger.
     let refused = fused[1].0 == 0 && fused[1].1.get("gated") == Some(&1);
     assert!(refused || errors[1] > errors[0] + 0.03, "uncompensated {:?}, errors {errors:?}", fused[1]);
+}
+
+/// A provider of the leader's odometer: scripted samples, counting the drivers it makes.
+struct ScriptedOdometer(Arc<AtomicUsize>);
+
+impl DriverProvider for ScriptedOdometer {
+    fn provide(&self, _: &RobotConfig, kind: DriverKind) -> Result<Option<Provided>, DriverError> {
+        if kind != DriverKind::Odometer {
+            return Ok(None);
+        }
+        let made = self.0.clone();
+        let make: DriverFactory<OdometerSample> = Arc::new(move || {
+            made.fetch_add(1, Ordering::SeqCst);
+            Ok(Box::new(MockSource::new(script(0))) as Box<dyn Source<_>>)
+        });
+        Ok(Some(Provided { factory: AnyFactory::Odometer(make), rate_hz: Some(50.0) }))
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_fleet_graph_runs_each_device_on_the_driver_its_provider_gives() {
+    let cfg = Config::embedded_default().unwrap();
+    let sup = Supervisor::start().await.unwrap();
+    let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
+    let tb = timebase();
+    let sim = SimHandle::new(SimWorld::new(&cfg).unwrap(), tb.clock.clone());
+    let mut providers = Providers::for_scenario(&cfg, &sim).unwrap();
+    let made = Arc::new(AtomicUsize::new(0));
+    let scripted: Arc<dyn DriverProvider> = Arc::new(ScriptedOdometer(made.clone()));
+    // The leader's odometer from the script; its gyro from a provider that has none.
+    providers.set("leader", DriverKind::Odometer, scripted.clone());
+    providers.set("leader", DriverKind::Gyro, scripted);
+    let mut spec = FleetSpec::from_config(&cfg).unwrap();
+    spec.devices
+        .retain(|d| d.robot.id == "leader" && matches!(d.kind, DriverKind::Odometer | DriverKind::Gyro));
+    let context = GraphContext {
+        name_prefix: None,
+        mission: 7,
+        timebase: tb,
+        hub,
+        supervisor: Some(sup.clone()),
+        parent: None,
+        supervision: cfg.supervision.clone(),
+        faults: Vec::new(),
+    };
+    let graph = build(&spec, &providers, &context).await.unwrap();
+    let members: Vec<String> = cfg.members().iter().map(|m| m.id.clone()).collect();
+    assert_eq!(graph.robots.keys().cloned().collect::<Vec<_>>(), ["leader"]);
+    assert_eq!(graph.proxies.keys().cloned().collect::<Vec<_>>(), members);
+    assert_eq!(graph.agents.keys().cloned().collect::<Vec<_>>(), members);
+    assert!(graph.fusion.is_some() && graph.detector.is_some() && graph.resolver.is_some());
+    let delivering = wait_for(Duration::from_secs(3), async || {
+        snapshot(&sup).await.health.get("leader/odometer").and_then(|h| h.rate_hz).is_some_and(|r| r > 40.0)
+    })
+    .await;
+    let health = snapshot(&sup).await.health;
+    assert!(delivering, "the scripted odometer delivers at 50 Hz: {health:?}");
+    assert_eq!(made.load(Ordering::SeqCst), 1, "one driver made, by the injected provider");
+    assert!(!health.contains_key("leader/gyro"), "a device its provider has no driver for is left off");
+    assert!(!health.keys().any(|k| k.ends_with("/laser") || k.ends_with("/camera")), "{health:?}");
+    graph.stop("test over").await;
+    sup.stop(None);
 }

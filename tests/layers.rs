@@ -5,9 +5,11 @@
 //! any layer, e.g. vision's tests draw frames with the simulator's renderer).
 #![allow(clippy::unwrap_used)] // test helpers outside #[test] fns
 
+mod common;
+
 use std::collections::BTreeSet;
 use std::fs;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// Each top-level module's rank: it may refer to modules of a lower rank only.
 const RANKS: &[(&str, u32)] = &[
@@ -119,17 +121,6 @@ fn referenced(code: &str, super_is_crate: bool) -> BTreeSet<String> {
     found
 }
 
-fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
-    for entry in fs::read_dir(dir).unwrap() {
-        let path = entry.unwrap().path();
-        if path.is_dir() {
-            rust_files(&path, out);
-        } else if path.extension().is_some_and(|e| e == "rs") {
-            out.push(path);
-        }
-    }
-}
-
 #[test]
 fn the_reader_finds_what_a_file_refers_to() {
     let code = product_code(
@@ -150,7 +141,7 @@ fn the_reader_finds_what_a_file_refers_to() {
 fn every_module_refers_only_to_the_layers_below_it() {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
     let mut files = Vec::new();
-    rust_files(&src, &mut files);
+    common::rust_files(&src, &mut files);
     let mut offences = Vec::new();
     let mut checked = 0;
     for file in &files {
@@ -184,7 +175,7 @@ fn every_module_refers_only_to_the_layers_below_it() {
 fn a_file_over_600_lines_says_why_in_its_module_doc() {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
     let mut files = Vec::new();
-    rust_files(&src, &mut files);
+    common::rust_files(&src, &mut files);
     let mut unexplained = Vec::new();
     for file in &files {
         let text = fs::read_to_string(file).unwrap();

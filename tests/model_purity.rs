@@ -2,6 +2,8 @@
 //! reads, and no reaching up into the layers above it.
 #![allow(clippy::unwrap_used)] // test helpers outside #[test] fns
 
+mod common;
+
 use std::fs;
 use std::path::Path;
 
@@ -29,21 +31,10 @@ const FORBIDDEN: &[&str] = &[
     "eprintln!",
 ];
 
-fn rust_files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
-    for entry in fs::read_dir(dir).unwrap() {
-        let path = entry.unwrap().path();
-        if path.is_dir() {
-            rust_files(&path, out);
-        } else if path.extension().is_some_and(|e| e == "rs") {
-            out.push(path);
-        }
-    }
-}
-
 #[test]
 fn model_imports_nothing_it_must_not() {
     let mut files = Vec::new();
-    rust_files(&Path::new(env!("CARGO_MANIFEST_DIR")).join("src/model"), &mut files);
+    common::rust_files(&Path::new(env!("CARGO_MANIFEST_DIR")).join("src/model"), &mut files);
     assert!(files.len() >= 10, "expected the model's files, found {files:?}");
     let mut offences = Vec::new();
     for file in &files {

@@ -221,11 +221,7 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<crate::eval::experiment::EvalRepo
         duration_s: args.duration_s,
         out: args.out.clone(),
     };
-    let total: f64 = std::iter::once(&options.scenario)
-        .chain(&options.blockage)
-        .map(|c| args.duration_s.unwrap_or(c.scenario.duration_s) * f64::from(args.runs))
-        .sum();
-    let report = run_eval(&options, &Progress::new(total, "eval"))?;
+    let report = run_eval(&options, &Progress::new(options.simulated_s(), "eval"))?;
     println!("report, data and plots written to {}/report.md", args.out.display());
     Ok(report)
 }

@@ -61,18 +61,9 @@ impl DriverKind {
         self == DriverKind::Camera
     }
 
-    /// The devices `robot` has in its configuration.
+    /// The devices `robot` has in its configuration (those with a configured rate).
     pub fn of(robot: &RobotConfig) -> Vec<DriverKind> {
-        DriverKind::ALL
-            .into_iter()
-            .filter(|k| match k {
-                DriverKind::Odometer | DriverKind::Gyro => true,
-                DriverKind::Laser => robot.laser.is_some(),
-                DriverKind::Camera => robot.camera.is_some(),
-                DriverKind::Ptz => robot.ptz.is_some(),
-                DriverKind::Sonar => robot.sonar.is_some(),
-            })
-            .collect()
+        DriverKind::ALL.into_iter().filter(|k| k.configured_rate_hz(robot).is_some()).collect()
     }
 
     /// The configured sample rate of this device of `robot` (`None` if it has no such device).

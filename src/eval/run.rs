@@ -60,6 +60,16 @@ pub struct EvalOptions {
     pub out: PathBuf,
 }
 
+impl EvalOptions {
+    /// Simulated seconds the whole evaluation runs (for a progress bar).
+    pub fn simulated_s(&self) -> f64 {
+        std::iter::once(&self.scenario)
+            .chain(&self.blockage)
+            .map(|c| self.duration_s.unwrap_or(c.scenario.duration_s) * f64::from(self.runs))
+            .sum()
+    }
+}
+
 /// Runs the scenario over `runs` seeds and the blockage case as many times, each on a paused
 /// clock; writes report.md, report.json and the plots into `out`.
 pub fn run_eval(options: &EvalOptions, progress: &dyn Progress) -> Result<EvalReport, EvalError> {

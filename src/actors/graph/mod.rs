@@ -242,7 +242,6 @@ pub async fn build(
     let tb = ctx.timebase.clone();
     let board = EstimateBoard::default();
     let mut backlogs: BTreeMap<SourceId, Backlog> = BTreeMap::new();
-    let mut watched = Vec::new();
 
     let mut robots = BTreeMap::new();
     for e in &spec.estimators {
@@ -250,7 +249,7 @@ pub async fn build(
         let backlog = backlogs.entry(source.clone()).or_default().clone();
         let robot = ctx
             .spawn(
-                &format!("{}/robot", e.id),
+                &source.to_string(),
                 RobotActor,
                 RobotArgs {
                     id: e.id.clone(),
@@ -263,7 +262,6 @@ pub async fn build(
                 },
             )
             .await?;
-        watched.push((source, robot.get_cell(), Some(backlog)));
         robots.insert(e.id.clone(), robot);
     }
 
@@ -292,11 +290,12 @@ pub async fn build(
     }
 
     let pan_command: PanCommand = Arc::new(Mutex::new(None));
-    let mut observer = None;
+    let (mut fusion, mut resolver) = (None, None);
     if let Some(o) = &spec.observer {
         let leader = robots.get(&o.leader).cloned().ok_or(GraphError::NoLeader)?;
-        let (fusion_backlog, detector_backlog) = (Backlog::default(), Backlog::default());
-        let resolver = ctx
+        let fusion_backlog =
+            backlogs.entry(SourceId::new(&o.leader, SourcePart::Fusion)).or_default().clone();
+        let r = ctx
             .spawn(
                 "blockage",
                 BlockageResolver,
@@ -313,14 +312,14 @@ pub async fn build(
                 },
             )
             .await?;
-        let fusion = ctx
+        let f = ctx
             .spawn(
                 "fusion",
                 FusionActor,
                 FusionArgs {
                     leader,
                     proxies: proxies.clone(),
-                    resolver: Some(resolver.clone()),
+                    resolver: Some(r.clone()),
                     timebase: tb.clone(),
                     laser: o.laser,
                     laser_mount: o.laser_mount,
@@ -338,17 +337,14 @@ pub async fn build(
                     range_sigma_m: o.laser_sigma_m,
                     bearing_sigma_rad: o.bearing_sigma_rad,
                     gaze_every_ns: o.gaze_every_ns,
-                    backlog: fusion_backlog.clone(),
+                    backlog: fusion_backlog,
                 },
             )
             .await?;
         for proxy in proxies.values() {
-            tell(
-                proxy,
-                ProxyMsg::Subscribe(ProxySubscribers { fusion: fusion.clone(), resolver: resolver.clone() }),
-            );
+            tell(proxy, ProxyMsg::Subscribe(ProxySubscribers { fusion: f.clone(), resolver: r.clone() }));
         }
-        observer = Some((o, resolver, fusion, fusion_backlog, detector_backlog));
+        (fusion, resolver) = (Some(f), Some(r));
     }
 
     let mut agents = BTreeMap::new();
@@ -379,9 +375,13 @@ pub async fn build(
         }
     }
 
-    let (mut fusion, mut detector, mut resolver) = (None, None, None);
-    if let Some((o, r, f, fusion_backlog, detector_backlog)) = observer {
-        let fb = fusion_backlog.clone();
+    // The detector last, as before the graph existed: the spawn order fixes the paused clock's
+    // interleaving, and with it the reports bit for bit.
+    let mut detector = None;
+    if let (Some(o), Some(f)) = (&spec.observer, &fusion) {
+        let fb = backlogs.get(&SourceId::new(&o.leader, SourcePart::Fusion)).cloned().unwrap_or_default();
+        let detector_backlog =
+            backlogs.entry(SourceId::new(&o.leader, SourcePart::Detector)).or_default().clone();
         let to_fusion = f.clone();
         let d = ctx
             .spawn(
@@ -398,18 +398,24 @@ pub async fn build(
                     }),
                     hub: ctx.hub.clone(),
                     timebase: tb.clone(),
-                    backlog: detector_backlog.clone(),
+                    backlog: detector_backlog,
                 },
             )
             .await?;
-        backlogs.insert(SourceId::new(&o.leader, SourcePart::Fusion), fusion_backlog);
-        backlogs.insert(SourceId::new(&o.leader, SourcePart::Detector), detector_backlog);
-        (fusion, detector, resolver) = (Some(f), Some(d), Some(r));
+        detector = Some(d);
     }
 
-    let graph_so_far =
-        FleetGraph { robots, proxies, agents, fusion, detector, resolver, board, backlogs, watched };
-    let mut graph = graph_so_far;
+    let mut graph = FleetGraph {
+        robots,
+        proxies,
+        agents,
+        fusion,
+        detector,
+        resolver,
+        board,
+        backlogs,
+        watched: Vec::new(),
+    };
     for device in &spec.devices {
         wire_device(&graph, device, providers, &pan_command, ctx).await?;
     }
@@ -418,8 +424,14 @@ pub async fn build(
 }
 
 impl FleetGraph {
-    /// Health watches, in the order operators read them: the leader's actors, then the members'.
+    /// Health watches, in the order operators read them: the in-process estimators and the
+    /// leader's pipeline, then the members'.
     fn watch(&mut self, spec: &FleetSpec) {
+        for (id, r) in &self.robots {
+            let source = SourceId::new(id, SourcePart::Robot);
+            let backlog = self.backlogs.get(&source).cloned();
+            self.watched.push((source, r.get_cell(), backlog));
+        }
         if let Some(o) = &spec.observer {
             let l = &o.leader;
             let source = |part| SourceId::new(l, part);

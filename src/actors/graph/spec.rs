@@ -177,7 +177,7 @@ impl FleetSpec {
         let heading_sigma = cfg.mission.member_heading_prior_deg.to_radians();
         let mut devices = Vec::new();
         for r in std::iter::once(leader).chain(members.iter().copied()) {
-            for kind in DriverKind::of(r) {
+            for kind in DriverKind::ALL {
                 if let Some(rate_hz) = kind.configured_rate_hz(r) {
                     devices.push(DeviceSpec { robot: r.clone(), kind, rate_hz });
                 }

@@ -82,7 +82,8 @@ pub fn supervised<T: Send + 'static>(spec: SensorSpec<T>, make: DriverFactory<T>
 
 pub enum SensorMsg<T> {
     Tick,
-    PollDone(Box<dyn Source<T>>, Result<Vec<T>, DriverError>),
+    /// The driver back from the blocking pool, with its poll's result and notices.
+    PollDone(Box<dyn Source<T>>, Result<Vec<T>, DriverError>, Vec<String>),
     PollPanicked,
     HealthTick,
 }
@@ -110,6 +111,23 @@ impl<T: Send + 'static> SensorState<T> {
             self.last_sample_ns = self.spec.timebase.now_ns();
             self.samples_since_report += samples.len() as u64;
             (self.spec.sink)(samples);
+        }
+    }
+
+    fn report_notices(&self, notices: Vec<String>) {
+        for message in notices {
+            tracing::warn!(source = %self.spec.name, "{message}");
+            publish(
+                &self.spec.hub,
+                TelemetryEvent::Health(HealthEvent {
+                    source: self.spec.name.clone(),
+                    kind: HealthKind::Warning,
+                    message,
+                    rate_hz: None,
+                    last_sample_age_s: None,
+                    backlog: None,
+                }),
+            );
         }
     }
 
@@ -171,10 +189,13 @@ impl<T: Send + 'static> Actor for SensorActor<T> {
                 if state.spec.blocking {
                     let me = myself.clone();
                     tokio::task::spawn_blocking(move || {
-                        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| driver.poll()));
+                        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                            let r = driver.poll();
+                            (r, driver.notices())
+                        }));
                         match result {
-                            Ok(r) => {
-                                tell(&me, SensorMsg::PollDone(driver, r));
+                            Ok((r, notices)) => {
+                                tell(&me, SensorMsg::PollDone(driver, r, notices));
                             }
                             Err(_) => {
                                 tell(&me, SensorMsg::PollPanicked);
@@ -183,6 +204,7 @@ impl<T: Send + 'static> Actor for SensorActor<T> {
                     });
                 } else {
                     let result = driver.poll();
+                    state.report_notices(driver.notices());
                     state.driver = Some(driver);
                     let samples = result.map_err(|error| SensorFailure::Driver {
                         name: state.spec.name.to_string(),
@@ -191,7 +213,8 @@ impl<T: Send + 'static> Actor for SensorActor<T> {
                     state.deliver(samples);
                 }
             }
-            SensorMsg::PollDone(driver, result) => {
+            SensorMsg::PollDone(driver, result, notices) => {
+                state.report_notices(notices);
                 state.driver = Some(driver);
                 let samples = result
                     .map_err(|error| SensorFailure::Driver { name: state.spec.name.to_string(), error })?;

@@ -102,6 +102,13 @@ pub struct CameraFrame {
 pub trait Source<T>: Send {
     /// Every sample produced since the last call, oldest first.
     fn poll(&mut self) -> Result<Vec<T>, DriverError>;
+
+    /// Problems since the last call that did not stop the device (a corrupt packet dropped, a
+    /// command the device refused): the sensor actor reports each as a health warning. Fatal
+    /// problems are `poll`'s errors instead.
+    fn notices(&mut self) -> Vec<String> {
+        Vec::new()
+    }
 }
 
 /// Wheel odometer (§III.B).
@@ -143,5 +150,9 @@ impl Source<PanSample> for CommandedPtz {
             self.inner.command_pan(pan)?;
         }
         self.inner.poll()
+    }
+
+    fn notices(&mut self) -> Vec<String> {
+        self.inner.notices()
     }
 }

@@ -8,7 +8,7 @@ use clap::{Args, Parser, Subcommand};
 
 use crate::actors::graph::FaultInjection;
 use crate::actors::mission::MissionRequest;
-use crate::actors::supervisor::{run_mission, Supervisor, SupervisorMsg};
+use crate::actors::supervisor::{run_mission, RunError, Supervisor, SupervisorMsg};
 use crate::config::overrides::{Overrides, TimeScale};
 use crate::config::{Config, EMBEDDED_DEFAULT_NAME};
 use crate::drivers::provider::DriverKind;
@@ -357,8 +357,15 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     if !args.headless {
         return runtime.block_on(serve(&args, request));
     }
-    let report = runtime.block_on(run_mission(request))?;
-    finish_report(&report, args.report.as_ref())
+    match runtime.block_on(run_mission(request)) {
+        Ok(report) => finish_report(&report, args.report.as_ref()),
+        // What it measured before it failed is kept, and the run still fails.
+        Err(RunError::Failed { error, report: Some(report) }) => {
+            finish_report(&report, args.report.as_ref())?;
+            Err(anyhow::anyhow!("mission failed: {error}"))
+        }
+        Err(e) => Err(e.into()),
+    }
 }
 
 /// Prints a mission's summary and writes its report where asked.

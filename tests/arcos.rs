@@ -19,8 +19,8 @@ use fleetloc::drivers::arcos::emulator::{Emulator, EmulatorOptions};
 use fleetloc::drivers::arcos::sip::PlatformParams;
 use fleetloc::drivers::clock::{Clock, ScaledClock};
 use fleetloc::drivers::provider::{DriverFactory, DriverKind};
-use fleetloc::drivers::OdometerSample;
 use fleetloc::drivers::{DriverError, Source};
+use fleetloc::drivers::{OdometerSample, SonarReading};
 
 fn clock() -> Arc<dyn Clock> {
     Arc::new(ScaledClock::new(1.0))
@@ -41,6 +41,28 @@ async fn sips(link: &Link, n: u64) {
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
     panic!("no SIPs: {:?}", link.failed());
+}
+
+/// Waits (real time) until `cond` holds, up to `limit`.
+async fn wait_until(limit: Duration, mut cond: impl FnMut() -> bool) -> bool {
+    let deadline = tokio::time::Instant::now() + limit;
+    while tokio::time::Instant::now() < deadline {
+        if cond() {
+            return true;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    cond()
+}
+
+/// The arcos-example scenario on `emu` (its ARCOS member reached there), `duration_s` long.
+fn example_on(emu: &Emulator, duration_s: f64) -> fleetloc::config::Config {
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/arcos-example.toml")).unwrap();
+    let text = text.replace("tcp://127.0.0.1:8101", &emu.address());
+    let mut config = fleetloc::config::Config::from_toml_str(&text, "arcos-example").unwrap();
+    config.scenario.duration_s = duration_s;
+    config
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -86,12 +108,17 @@ async fn connects_drives_a_square_and_follows_the_robot_within_a_millimetre() {
     let mut sonar = robot.sonar();
     let rings = sonar.poll().unwrap();
     assert!(!rings.is_empty());
-    assert_eq!(rings[0].ranges_m, vec![Some(1.2); 8]);
-    // VEL2: wheel speeds in units of 20 mm/s.
+    assert_eq!(rings[0].readings, vec![SonarReading::Echo(1.2); 8]);
+    // VEL2: wheel speeds in units of 20 mm/s. The samples are the counters' motion over the
+    // arrival intervals (which jitter): over a second they average the wheel speeds.
     link.drive_wheels(200.0, 400.0, 20.0);
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let last = odo.poll().unwrap().pop().unwrap();
-    assert!((last.left_mps - 0.2).abs() < 0.005 && (last.right_mps - 0.4).abs() < 0.005, "{last:?}");
+    odo.poll().unwrap();
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    let s = odo.poll().unwrap();
+    let mean = |f: fn(&OdometerSample) -> f64| s.iter().map(f).sum::<f64>() / s.len() as f64;
+    let (l, r) = (mean(|s| s.left_mps), mean(|s| s.right_mps));
+    assert!(s.len() >= 8 && (l - 0.2).abs() < 0.01 && (r - 0.4).abs() < 0.01, "{l} {r} over {}", s.len());
     // Closing: ENABLE 0 then CLOSE reach the robot.
     link.close().await;
     tokio::time::sleep(Duration::from_millis(100)).await;
@@ -377,5 +404,274 @@ async fn a_stall_an_emergency_stop_a_low_battery_and_a_dropped_connection_in_a_m
     let member = report.robots.iter().find(|r| r.id == "amigo-1").unwrap();
     assert!(report.health.restarts.get("amigo-1/odometer").is_some_and(|n| *n >= 1), "{:?}", report.health);
     assert!(member.ar.samples > 0, "{member:?}");
+    sup.stop(None);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dead_reckoning_from_the_odometer_samples_follows_the_robots_own_counters() {
+    // The samples are the counters' motion between SIPs: integrated on the arc model with the
+    // same base they land where the robot's odometry is, whatever the arrival jitter.
+    let emu = emulator(EmulatorOptions { wheel_base_mm: 280.0, ..EmulatorOptions::amigo() }).await;
+    let config =
+        ArcosConfig { effective_base_m: 0.28, ..ArcosConfig::new(emu.address(), PlatformParams::amigo()) };
+    let robot = ArcosRobot::new(config, clock());
+    let mut odo = robot.odometer();
+    let link = odo.link().clone();
+    sips(&link, 3).await;
+    for (vel, rvel, ms) in [(300, 30, 1500), (-200, -45, 1000), (0, 90, 700), (400, 0, 800)] {
+        link.drive(vel, rvel);
+        tokio::time::sleep(Duration::from_millis(ms)).await;
+    }
+    link.drive(0, 0);
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    sips(&link, 2).await;
+    let samples = odo.poll().unwrap();
+    let mut pose = nalgebra::Vector3::zeros();
+    for w in samples.windows(2) {
+        let dt = (w[1].stamp_ns - w[0].stamp_ns) as f64 * 1e-9;
+        let (l, r) = (w[1].left_mps, w[1].right_mps);
+        let input = fleetloc::model::motion::ArcInput {
+            distance_m: 0.5 * (l + r) * dt,
+            turn_rad: (r - l) / 0.28 * dt,
+        };
+        pose = fleetloc::model::motion::arc_step(&pose, &input);
+    }
+    let truth = emu.state();
+    let (dx, dy) = (pose.x * 1e3 - truth.x_mm, pose.y * 1e3 - truth.y_mm);
+    let dth = fleetloc::model::angle::wrap_angle(pose.z - truth.th_rad).to_degrees();
+    // Measured: within the counters' quantization (0.5 mm, 0.09°) per SIP.
+    assert!(
+        dx.hypot(dy) < 3.0 && dth.abs() < 0.3,
+        "off by ({dx:.1}, {dy:.1}) mm, {dth:.2}° after {} samples",
+        samples.len()
+    );
+    assert!(truth.x_mm.hypot(truth.y_mm) > 300.0, "it drove: {truth:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn each_connection_counts_its_own_sips_and_a_robot_of_another_platform_is_refused() {
+    let emu = emulator(EmulatorOptions::amigo()).await;
+    let robot = ArcosRobot::new(ArcosConfig::new(emu.address(), PlatformParams::amigo()), clock());
+    let first = robot.link();
+    sips(&first, 5).await;
+    first.drive(300, 0);
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert_eq!(first.shared.lock().unwrap().state.connection, 1);
+    // A power cycle: the connection drops, and the counters start again from zero.
+    emu.restart();
+    assert!(wait_until(Duration::from_secs(3), || first.failed().is_some()).await);
+    // Nothing but a driver opens a new connection.
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    assert!(Arc::ptr_eq(&robot.current().unwrap(), &first));
+    assert_eq!(emu.state().connections, 1);
+    let second = robot.link();
+    sips(&second, 2).await;
+    let s = second.shared.lock().unwrap().state.clone();
+    assert_eq!(s.connection, 2);
+    assert!(s.sips <= 4, "a new connection counts from 1: {}", s.sips);
+    assert!(s.x_mm.abs() < 1.0 && s.heading_rad.abs() < 1e-3, "fresh counters: {s:?}");
+    assert!(emu.state().x_mm > 100.0, "the robot did move before the restart");
+    // The robot says it is an AmigoBot; the scenario says Pioneer 3-AT.
+    let p3 = ArcosRobot::new(ArcosConfig::new(emu.address(), PlatformParams::p3at()), clock());
+    let link = p3.link();
+    assert!(wait_until(Duration::from_secs(3), || link.failed().is_some()).await);
+    let e = link.failed().unwrap();
+    assert_eq!(
+        e,
+        fleetloc::drivers::arcos::client::ArcosError::WrongPlatform {
+            address: emu.address(),
+            configured: "p3at".into(),
+            reported: "amigo".into()
+        }
+    );
+    assert!(e.to_string().contains("set its `arcos.platform`"), "{e}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn corrupt_packets_are_reported_and_unfired_sonars_are_not_read_as_no_echo() {
+    // A ring that fires two sonars per SIP, in order, like a real one.
+    let emu = emulator(EmulatorOptions { sonars_per_sip: Some(2), ..EmulatorOptions::amigo() }).await;
+    let robot = ArcosRobot::new(ArcosConfig::new(emu.address(), PlatformParams::amigo()), clock());
+    let mut odo = robot.odometer();
+    let mut sonar = robot.sonar();
+    sips(odo.link(), 3).await;
+    assert!(odo.notices().is_empty());
+    emu.corrupt_sips(3);
+    let link = odo.link().clone();
+    assert!(
+        wait_until(Duration::from_secs(3), || link.shared.lock().unwrap().decode.bad_checksums >= 3).await
+    );
+    assert_eq!(
+        odo.notices(),
+        ["3 corrupt ARCOS packet(s) dropped (3 bad checksums, 0 bad lengths on this connection)"]
+    );
+    assert!(odo.notices().is_empty(), "each drop is reported once");
+    assert!(odo.poll().is_ok(), "a corrupt packet does not fail the driver");
+    sips(&link, 4).await;
+    let rings = sonar.poll().unwrap();
+    assert!(rings.len() >= 4);
+    let fired = |s: &fleetloc::drivers::SonarSample| -> Vec<usize> {
+        s.readings.iter().enumerate().filter(|(_, r)| **r != SonarReading::NotRead).map(|(i, _)| i).collect()
+    };
+    for s in &rings {
+        assert_eq!(fired(s).len(), 2, "{s:?}");
+        assert!(s.readings.iter().all(|r| matches!(r, SonarReading::NotRead | SonarReading::Echo(_))));
+    }
+    // Consecutive SIPs fire the next pair.
+    let (a, b) = (fired(&rings[0]), fired(&rings[1]));
+    assert_eq!((a[0] + 2) % 8, b[0], "{a:?} then {b:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_mission_whose_robot_cannot_be_reached_or_is_another_platform_fails_and_says_why() {
+    // Nobody listening at the member's address.
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let emu = emulator(EmulatorOptions::amigo()).await;
+    let mut config = example_on(&emu, 5.0);
+    for r in &mut config.robots {
+        if let Some(a) = &mut r.arcos {
+            a.address = format!("tcp://127.0.0.1:{port}");
+        }
+    }
+    let request = fleetloc::actors::mission::MissionRequest { config, time_factor: 1.0, faults: Vec::new() };
+    let e = fleetloc::actors::supervisor::run_mission(request).await.unwrap_err().to_string();
+    assert!(
+        e.contains("amigo-1") && e.contains(&format!("127.0.0.1:{port}")) && e.contains("did not connect"),
+        "{e}"
+    );
+    // An emulated Pioneer where the scenario has an AmigoBot.
+    let pioneer = emulator(EmulatorOptions {
+        subclass: "p3at".into(),
+        platform: PlatformParams::p3at(),
+        ..EmulatorOptions::amigo()
+    })
+    .await;
+    let request = fleetloc::actors::mission::MissionRequest {
+        config: example_on(&pioneer, 5.0),
+        time_factor: 1.0,
+        faults: Vec::new(),
+    };
+    let e = fleetloc::actors::supervisor::run_mission(request).await.unwrap_err().to_string();
+    assert!(e.contains("amigo-1") && e.contains("\"p3at\"") && e.contains("arcos.platform"), "{e}");
+    assert_eq!(emu.state().connections, 0);
+}
+
+/// One look at the member during a mission: when, where the world has it at its estimate's stamp,
+/// the estimate, its σ, what the pilot last said, and the stamp.
+struct Look {
+    at: tokio::time::Instant,
+    world: [f64; 3],
+    estimate: [f64; 3],
+    sigma: f64,
+    said: String,
+    stamp_ns: i64,
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_member_out_of_reach_is_stopped_held_in_place_and_localized_again_after_it_returns() {
+    let probe = example_on(&emulator(EmulatorOptions::amigo()).await, 1.0);
+    let member = probe.robots.iter().find(|r| r.arcos.is_some()).unwrap().clone();
+    let emu = emulator(EmulatorOptions {
+        wheel_base_mm: member.beta * member.wheel_base_m * 1e3,
+        ..EmulatorOptions::amigo()
+    })
+    .await;
+    let sup = Supervisor::start().await.unwrap();
+    let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
+    let request = fleetloc::actors::mission::MissionRequest {
+        config: example_on(&emu, 26.0),
+        time_factor: 1.0,
+        faults: Vec::new(),
+    };
+    let id = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request)).unwrap().unwrap();
+    // (when, world pose as mirrored at the estimate's stamp, estimate, σ, pilot's last word, stamp)
+    let mut log: Vec<Look> = Vec::new();
+    let start = tokio::time::Instant::now();
+    let mut outage_at = None;
+    let mut back_at = None;
+    while start.elapsed() < Duration::from_secs(40) {
+        let snap = ractor::call!(hub, HubMsg::Snapshot).unwrap();
+        if let Some(p) = snap.poses.get(&member.id) {
+            let said = snap
+                .health
+                .get(&format!("{}/pilot", member.id))
+                .map(|h| h.last_message.clone())
+                .unwrap_or_default();
+            let sigma = (p.cov[0].max(p.cov[4])).sqrt();
+            log.push(Look {
+                at: tokio::time::Instant::now(),
+                world: p.truth.unwrap(),
+                estimate: [p.x_m, p.y_m, p.heading_rad],
+                sigma,
+                said,
+                stamp_ns: p.stamp_ns,
+            });
+        }
+        // 10 s in (6 s into the run): a power cycle and 3 s out of reach.
+        if outage_at.is_none() && start.elapsed() > Duration::from_secs(10) {
+            emu.restart();
+            emu.outage(Duration::from_secs(3));
+            outage_at = Some(tokio::time::Instant::now());
+        }
+        if back_at.is_none() && outage_at.is_some() && emu.state().connections >= 2 {
+            back_at = Some(tokio::time::Instant::now());
+        }
+        let done =
+            ractor::call!(sup, SupervisorMsg::Mission, id).unwrap().is_some_and(|r| r.state.is_finished());
+        if done {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let (outage_at, back_at) = (outage_at.unwrap(), back_at.expect("reconnected"));
+    for l in &log {
+        println!(
+            "{:6.1} s  truth ({:6.3}, {:6.3})  error {:6.3} m  σ {:6.3}  {}",
+            (l.at - start).as_secs_f64(),
+            l.world[0],
+            l.world[1],
+            (l.estimate[0] - l.world[0]).hypot(l.estimate[1] - l.world[1]),
+            l.sigma,
+            l.said
+        );
+    }
+    println!(
+        "outage at {:.1} s, back at {:.1} s",
+        (outage_at - start).as_secs_f64(),
+        (back_at - start).as_secs_f64()
+    );
+    let record = ractor::call!(sup, SupervisorMsg::Mission, id).unwrap().unwrap();
+    assert_eq!(record.state, fleetloc::actors::supervisor::MissionState::Done, "{:?}", record.error);
+    println!("{:?}", record.report.as_ref().unwrap().robots.iter().find(|r| r.id == member.id));
+    let s = emu.state();
+    // Reconnections were paced by the supervisor's backoff, not attempted every pilot step.
+    assert!(s.refused <= 8, "{} connection attempts while out of reach", s.refused);
+    let during: Vec<_> =
+        log.iter().filter(|l| l.at > outage_at + Duration::from_millis(800) && l.at < back_at).collect();
+    assert!(
+        !during.is_empty() && during.iter().all(|l| l.said.starts_with("stopped: ")),
+        "{:?}",
+        during.iter().map(|l| &l.said).collect::<Vec<_>>()
+    );
+    // Held where it was (it stood still: power cycled), and no jump when the new connection's
+    // counters start from zero: never faster than the robot's top speed (0.75 m/s) between looks.
+    for w in log.windows(2) {
+        let jump = (w[1].world[0] - w[0].world[0]).hypot(w[1].world[1] - w[0].world[1]);
+        let reach = 0.75 * (w[1].stamp_ns - w[0].stamp_ns) as f64 * 1e-9 + 0.02;
+        assert!(jump < reach, "the world pose jumped {jump:.3} m (> {reach:.3}) at {:?}", w[1].at - start);
+    }
+    // Localized again, and driving, within 5 s of the reconnection (measured: 1.5 s).
+    let resumed =
+        log.iter().find(|l| l.at > back_at && l.said == "driving: localized").map(|l| l.at - back_at);
+    assert!(resumed.is_some_and(|d| d < Duration::from_secs(5)), "resumed after {resumed:?}");
+    let late: Vec<f64> = log
+        .iter()
+        .filter(|l| l.at > back_at + Duration::from_secs(5))
+        .map(|l| (l.estimate[0] - l.world[0]).hypot(l.estimate[1] - l.world[1]))
+        .collect();
+    let worst = late.iter().cloned().fold(0.0, f64::max);
+    // Measured: 15 mm at worst.
+    println!("after the reconnect: worst position error {worst:.3} m over {} samples", late.len());
+    assert!(late.len() > 20 && worst < 0.04, "worst {worst:.3} m");
     sup.stop(None);
 }

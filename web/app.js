@@ -537,10 +537,10 @@ function renderRobots() {
 function renderHealth(h) {
   const rows = Object.entries(h.sources).map(([name, s]) => `<tr data-source="${escapeHtml(name)}">
     <td>${escapeHtml(name)}</td><td class="${s.alive ? "" : "down"}">${s.alive ? "alive" : "DOWN"}</td>
-    <td>${s.restarts}</td><td>${num(s.rate_hz, 1)}</td><td>${num(s.last_sample_age_s, 2)}</td>
+    <td>${s.restarts}</td><td>${s.warnings ?? 0}</td><td>${num(s.rate_hz, 1)}</td><td>${num(s.last_sample_age_s, 2)}</td>
     <td>${s.backlog ?? "–"}</td><td title="${escapeHtml(s.last_message)}">${escapeHtml(s.last_message)}</td></tr>`);
   $("health").querySelector("tbody").innerHTML = rows.join("") ||
-    '<tr><td colspan="7" class="muted">no mission running</td></tr>';
+    '<tr><td colspan="8" class="muted">no mission running</td></tr>';
 }
 
 // ---------------------------------------------------------------- wiring

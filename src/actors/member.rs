@@ -16,7 +16,7 @@ use super::telemetry::{pose_event, publish, HubMsg, RobotStatus, TelemetryEvent}
 use super::{tell, ActorResult, EstimateBoard, Timebase};
 use crate::config::ClockSyncConfig;
 use crate::drivers::link::LinkEndpoint;
-use crate::drivers::{GyroSample, OdometerSample, SonarSample};
+use crate::drivers::{GyroSample, OdometerSample, SonarReading, SonarSample};
 use crate::model::belief::Belief;
 use crate::model::clock::{ClockFilter, SyncExchange};
 use crate::model::estimator::{Counters, EstimatorParams, RobotEstimator};
@@ -122,7 +122,8 @@ pub struct AgentState {
     sync: ClockSyncConfig,
     sync_sent: usize,
     sonar_spec: Option<SonarArraySpec>,
-    last_sonar: Option<SonarSample>,
+    /// Per sonar, its latest reading (stamp, echo range): a ring fires a few sonars at a time.
+    sonar_readings: Vec<Option<(i64, Option<f64>)>>,
     heading_prior: (f64, f64),
     board: Option<EstimateBoard>,
     timebase: Timebase,
@@ -179,11 +180,10 @@ impl AgentState {
                 None => self.no_clock += 1,
             },
             ToMember::SonarRequest { id, bearing_rad } => {
-                let range_m = self.sonar_range(bearing_rad);
-                let stamp_leader_ns = self
-                    .last_sonar
-                    .as_ref()
-                    .and_then(|s| self.clock.estimate().map(|e| e.client_to_server_ns(s.stamp_ns)));
+                let (stamp_ns, range_m) = self.sonar_range(bearing_rad).unzip();
+                let range_m = range_m.flatten();
+                let stamp_leader_ns =
+                    stamp_ns.and_then(|t| self.clock.estimate().map(|e| e.client_to_server_ns(t)));
                 let _ = self.link.send(ToLeader::SonarReply { id, range_m, stamp_leader_ns });
             }
         }
@@ -208,14 +208,26 @@ impl AgentState {
         );
     }
 
-    /// Distance from this robot's centre to the nearest echo toward `bearing_rad`.
-    fn sonar_range(&self, bearing_rad: f64) -> Option<f64> {
+    fn note_sonar(&mut self, sample: &SonarSample) {
+        if self.sonar_readings.len() < sample.readings.len() {
+            self.sonar_readings.resize(sample.readings.len(), None);
+        }
+        for (slot, reading) in self.sonar_readings.iter_mut().zip(&sample.readings) {
+            if *reading != SonarReading::NotRead {
+                *slot = Some((sample.stamp_ns, reading.range_m()));
+            }
+        }
+    }
+
+    /// The latest reading of the sonar facing `bearing_rad`: when it was taken, and the distance
+    /// from this robot's centre to its echo (`None`: it fired and heard none).
+    fn sonar_range(&self, bearing_rad: f64) -> Option<(i64, Option<f64>)> {
         let spec = self.sonar_spec.as_ref()?;
-        let sample = self.last_sonar.as_ref()?;
         let i = spec.sonar_facing(bearing_rad).ok()?;
-        let r = (*sample.ranges_m.get(i)?)?;
-        let p = spec.echo_point(i, r, bearing_rad).ok()?;
-        Some(p.coords.norm())
+        let (stamp_ns, range_m) = (*self.sonar_readings.get(i)?)?;
+        let centre_range =
+            range_m.and_then(|r| spec.echo_point(i, r, bearing_rad).ok()).map(|p| p.coords.norm());
+        Some((stamp_ns, centre_range))
     }
 }
 
@@ -243,7 +255,7 @@ impl Actor for MemberAgent {
             sync: args.sync,
             sync_sent: 0,
             sonar_spec: args.sonar,
-            last_sonar: None,
+            sonar_readings: Vec::new(),
             heading_prior: args.heading_prior,
             board: args.board,
             timebase: args.timebase,
@@ -280,8 +292,8 @@ impl Actor for MemberAgent {
             }
             AgentMsg::Sonar(samples) => {
                 state.backlog.handled();
-                if let Some(s) = samples.into_iter().last() {
-                    state.last_sonar = Some(s);
+                for s in samples {
+                    state.note_sonar(&s);
                 }
             }
             AgentMsg::PollLink => {

@@ -123,6 +123,7 @@ impl MissionRuntime {
         // Whatever was spawned before a failure is stopped with the mission (the linked actors).
         self.graph = Some(graph?);
         let pilot = Pilot::new(&cfg, &providers.arcos, &sim)?;
+        super::pilot::await_connections(&providers.arcos).await?;
 
         let tb = &self.timebase;
         self.timers.push(myself.send_interval(tb.real(1_000_000_000), || MissionMsg::HealthTick));
@@ -132,7 +133,8 @@ impl MissionRuntime {
         self.pilot = Some(pilot);
         let record_every = tb.real(secs_to_ns(cfg.mission.record_period_ms * 1e-3));
         self.timers.push(myself.send_interval(record_every, || MissionMsg::Record));
-        myself.send_after(tb.real(self.init_end_ns), || MissionMsg::EndInit);
+        // (The robots on ARCOS may have taken some of the initialization to connect.)
+        myself.send_after(tb.real((self.init_end_ns - tb.now_ns()).max(0)), || MissionMsg::EndInit);
         self.update(MissionState::Initializing, None, None).await;
         Ok(())
     }
@@ -376,8 +378,8 @@ impl Actor for MissionActor {
             MissionMsg::EndInit => state.end_init(&myself).await,
             MissionMsg::Record => state.record(),
             MissionMsg::Pilot => {
-                if let (Some(pilot), Some(sim)) = (&mut state.pilot, &state.sim) {
-                    pilot.step(sim, &state.hub, &state.timebase);
+                if let (Some(pilot), Some(sim), Some(graph)) = (&mut state.pilot, &state.sim, &state.graph) {
+                    pilot.step(sim, &state.hub, &state.timebase, &graph.board);
                 }
             }
             MissionMsg::HealthTick => state.health_tick(),

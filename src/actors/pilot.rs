@@ -1,7 +1,18 @@
-//! The pilot of robots on ARCOS in a simulated mission: each robot's odometry pose goes into the
-//! simulated world (anchored where it started there), and the velocity its course following wants
-//! goes out to the robot as VEL / RVEL. Its conditions (stall, e-stop, low battery) are reported as
-//! health events when they start or end.
+//! The pilot of robots on ARCOS in a mission: each robot's odometry pose goes into the simulated
+//! world (anchored where it started there, and re-anchored where it was when a new connection
+//! starts its own counters), and the velocity its course following wants goes out to the robot as
+//! VEL / RVEL — unless the robot must stop. Its conditions (stall, e-stop, low battery) and its
+//! safety stops are reported as health events when they start or end.
+//!
+//! The safety rule (the robots are heavy and move): a robot whose data is stale (no SIP for
+//! `safety.stale_after_ms`, or no connection), whose estimate is stale, or whose estimated position
+//! is more uncertain than `safety.max_position_sigma_m` is commanded to stop, again at every step,
+//! until it is localized again. While its data is stale the world holds it where it was last
+//! reported instead of carrying it on at its last speed, and while any robot is stopped the whole
+//! formation holds (the course does not advance): the group waits for it, and the leader, which
+//! keeps it in view, can localize it again.
+//!
+//! The pilot never opens a connection: only the robot's drivers do, paced by their supervisor.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -9,12 +20,13 @@ use std::sync::Arc;
 use ractor::ActorRef;
 
 use super::telemetry::{health, HealthKind, HubMsg, SourceId, SourcePart};
-use super::Timebase;
-use crate::config::Config;
+use super::{EstimateBoard, Timebase};
+use crate::config::{Config, SafetyConfig};
 use crate::drivers::arcos::client::ArcosRobot;
 use crate::drivers::sim::drivers::SimHandle;
 use crate::model::motion::{arc_step, ArcInput};
 use crate::model::pose::Pose2;
+use crate::model::time::secs_to_ns;
 
 /// How often the pilot couples robots on ARCOS with the world (50 ms; the robots send SIPs every 100).
 pub const PILOT_PERIOD_NS: i64 = 50_000_000;
@@ -22,20 +34,76 @@ pub const PILOT_PERIOD_NS: i64 = 50_000_000;
 /// Below this a robot's battery is reported low (the AmigoBot's and Pioneer's 12 V lead-acid).
 const LOW_BATTERY_V: f64 = 11.0;
 
-/// A robot on ARCOS: the world's index of it, its connection, the world pose it started at, and
-/// its first odometry reading (mm, mm, rad) that the world pose is anchored to.
+/// How a stop for stale data begins.
+const NO_DATA: &str = "no data from the robot";
+
+/// The longest the world carries a robot on at its reported velocity past its last SIP.
+const MAX_CARRY_NS: i64 = 250_000_000;
+
+/// Where a connection's odometry frame sits in the world.
+#[derive(Debug, Clone, Copy)]
+struct Anchor {
+    connection: u64,
+    world_from_odometry: Pose2,
+    /// SIPs of this connection already mirrored.
+    sips_seen: u64,
+}
+
+/// A robot on ARCOS: the world's index of it, its connection and how its odometry maps to the
+/// world.
 struct ExternalRobot {
     id: String,
     index: usize,
     robot: Arc<ArcosRobot>,
-    start_in_world: Pose2,
-    first_odometry: Option<Pose2>,
+    anchor: Option<Anchor>,
+    /// Where the world last put it (its start until the first SIP).
+    last_in_world: Pose2,
     /// β·D_RL: wheel speeds → turn rate.
     effective_base_m: f64,
-    /// SIPs already mirrored into the world.
-    sips_seen: u64,
     /// The robot's conditions last reported: stalled, e-stop, battery low.
     conditions: (bool, bool, bool),
+    /// Why it is stopped (`None`: it drives), as last reported.
+    stopped: Option<String>,
+    /// The stamp of its estimate last seen, and when (pilot time, ns).
+    estimate_seen: Option<(i64, i64)>,
+    /// When its data came back after being stale (robot clock): an estimate from before then
+    /// has not seen the outage yet and does not count.
+    resumed_ns: i64,
+}
+
+/// Waits until every robot on ARCOS has answered its handshake as the platform it is configured
+/// as (its drivers open the connections, and their supervisor retries). A robot that does not
+/// within its connection's handshake budget — or says it is another platform — is an error that
+/// names it and says what failed: a mission does not run without its robots.
+pub async fn await_connections(arcos: &BTreeMap<String, Arc<ArcosRobot>>) -> Result<(), String> {
+    use crate::drivers::arcos::client::ArcosError;
+    for (id, robot) in arcos {
+        let c = robot.config();
+        let budget = c.handshake_timeout * (4 + 3 * c.handshake_retries.max(1));
+        let deadline = tokio::time::Instant::now() + budget;
+        loop {
+            let link = robot.current();
+            let failed = link.as_ref().and_then(|l| l.failed());
+            if let Some(e @ ArcosError::WrongPlatform { .. }) = &failed {
+                return Err(format!("robot {id}: {e}"));
+            }
+            if failed.is_none()
+                && link.as_ref().is_some_and(|l| crate::sync::lock(&l.shared).identity.is_some())
+            {
+                break;
+            }
+            if tokio::time::Instant::now() >= deadline {
+                let why = failed.map_or_else(|| "no answer".to_owned(), |e| e.to_string());
+                return Err(format!(
+                    "robot {id} on ARCOS at {} did not connect within {:.1} s ({why}): check that it (or its simulator) is on and the address",
+                    c.address,
+                    budget.as_secs_f64()
+                ));
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+        }
+    }
+    Ok(())
 }
 
 /// Why the pilot could not take a robot.
@@ -45,6 +113,7 @@ pub struct NotInWorld(pub String);
 
 pub struct Pilot {
     robots: Vec<ExternalRobot>,
+    safety: SafetyConfig,
 }
 
 impl Pilot {
@@ -56,71 +125,176 @@ impl Pilot {
     ) -> Result<Self, NotInWorld> {
         let world = sim.lock();
         let mut robots = Vec::new();
-        for m in config.members() {
-            let Some(robot) = arcos.get(&m.id) else { continue };
+        for r in &config.robots {
+            let Some(robot) = arcos.get(&r.id) else { continue };
             let index =
-                world.robots().iter().position(|r| r.id == m.id).ok_or_else(|| NotInWorld(m.id.clone()))?;
-            let start_in_world = world.truth(index).ok_or_else(|| NotInWorld(m.id.clone()))?;
+                world.robots().iter().position(|w| w.id == r.id).ok_or_else(|| NotInWorld(r.id.clone()))?;
+            let start_in_world = world.truth(index).ok_or_else(|| NotInWorld(r.id.clone()))?;
             robots.push(ExternalRobot {
-                id: m.id.clone(),
+                id: r.id.clone(),
                 index,
                 robot: robot.clone(),
-                start_in_world,
-                first_odometry: None,
-                effective_base_m: m.beta * m.wheel_base_m,
-                sips_seen: 0,
+                anchor: None,
+                last_in_world: start_in_world,
+                effective_base_m: r.beta * r.wheel_base_m,
                 conditions: (false, false, false),
+                stopped: None,
+                estimate_seen: None,
+                resumed_ns: i64::MIN,
             });
         }
-        Ok(Pilot { robots })
+        Ok(Pilot { robots, safety: config.safety.clone() })
     }
 
     pub fn is_empty(&self) -> bool {
         self.robots.is_empty()
     }
 
+    /// The robots stopped for safety, with why.
+    pub fn stopped(&self) -> BTreeMap<String, String> {
+        self.robots.iter().filter_map(|e| Some((e.id.clone(), e.stopped.clone()?))).collect()
+    }
+
     /// One coupling step for every robot.
-    pub fn step(&mut self, sim: &SimHandle, hub: &ActorRef<HubMsg>, timebase: &Timebase) {
+    pub fn step(
+        &mut self,
+        sim: &SimHandle,
+        hub: &ActorRef<HubMsg>,
+        timebase: &Timebase,
+        board: &EstimateBoard,
+    ) {
+        let now_ns = timebase.now_ns();
+        let stale_ns = secs_to_ns(self.safety.stale_after_ms * 1e-3);
         let mut world = sim.lock();
         for e in &mut self.robots {
-            let link = e.robot.link();
-            let state = crate::sync::lock(&link.shared).state.clone();
-            // A stall, an e-stop or a low battery is an operator's business: a health event when it
-            // starts or ends.
-            let conditions =
-                (state.stalled, state.estop, state.battery_v > 0.0 && state.battery_v < LOW_BATTERY_V);
-            if state.sips > 0 && conditions != e.conditions {
-                e.conditions = conditions;
-                let mut what = Vec::new();
-                if conditions.0 {
-                    what.push("stalled".to_owned());
-                }
-                if conditions.1 {
-                    what.push("emergency stop".to_owned());
-                }
-                if conditions.2 {
-                    what.push(format!("battery low ({:.1} V)", state.battery_v));
-                }
-                let message = if what.is_empty() { "ok".to_owned() } else { what.join(", ") };
-                let kind = if what.is_empty() { HealthKind::Sample } else { HealthKind::Warning };
-                health(hub, &SourceId::new(&e.id, SourcePart::Arcos), kind, message);
+            let link = e.robot.current().filter(|l| l.failed().is_none());
+            let state = link.as_ref().map(|l| crate::sync::lock(&l.shared).state.clone());
+            if let Some(state) = state.as_ref().filter(|s| s.sips > 0) {
+                report_conditions(e, state, hub);
             }
-            if state.sips > e.sips_seen {
-                e.sips_seen = state.sips;
-                let odometry = Pose2::new(state.x_mm * 1e-3, state.y_mm * 1e-3, state.heading_rad);
-                let first = *e.first_odometry.get_or_insert(odometry);
-                let at_report = e.start_in_world.compose(&first.inverse().compose(&odometry));
-                let v = 0.5 * (state.left_mps + state.right_mps);
-                let w = (state.right_mps - state.left_mps) / e.effective_base_m;
-                // Carried forward over the time since the SIP arrived, at its velocity.
-                let age_s = state.received_at.map_or(0.0, |t| t.elapsed().as_secs_f64()) * timebase.factor;
-                let input = ArcInput { distance_m: v * age_s, turn_rad: w * age_s };
-                let now = Pose2::from_vector(&arc_step(&at_report.to_vector(), &input));
-                world.set_external_state(e.index, &now, (v, w));
+            // The age of the newest SIP, in mission time.
+            let age_ns = state
+                .as_ref()
+                .and_then(|s| s.received_at)
+                .map(|t| (t.elapsed().as_secs_f64() * timebase.factor * 1e9) as i64);
+            let fresh = age_ns.is_some_and(|a| a <= stale_ns);
+            if fresh && e.stopped.as_deref().is_some_and(|w| w.starts_with(NO_DATA)) {
+                e.resumed_ns = e.robot.now_ns();
             }
-            if let Some((v, w)) = world.commanded_velocity(e.index) {
-                link.drive((v * 1e3).round() as i32, w.to_degrees().round() as i32);
+            match state.as_ref().filter(|s| s.sips > 0) {
+                Some(s) if fresh => mirror(e, s, age_ns.unwrap_or(0), &mut world),
+                // Stale or gone: held where it was last seen, not carried on at its last speed.
+                _ => world.set_external_state(e.index, &e.last_in_world, (0.0, 0.0)),
+            }
+
+            let why = if !fresh {
+                Some(match age_ns {
+                    Some(a) => format!("{NO_DATA} for {} ms", a / 1_000_000),
+                    None => format!("{NO_DATA}: no connection"),
+                })
+            } else {
+                unlocalized(e, board.get(&e.id).as_ref(), now_ns, &self.safety)
+            };
+            if why != e.stopped {
+                let (kind, message) = match &why {
+                    Some(w) => (HealthKind::Warning, format!("stopped: {w}")),
+                    None => (HealthKind::Sample, "driving: localized".to_owned()),
+                };
+                tracing::info!(robot = %e.id, %message, "safety");
+                health(hub, &SourceId::new(&e.id, SourcePart::Pilot), kind, message);
+                e.stopped = why;
+            }
+            let Some(link) = link else { continue };
+            match (&e.stopped, world.commanded_velocity(e.index)) {
+                (None, Some((v, w))) => link.drive((v * 1e3).round() as i32, w.to_degrees().round() as i32),
+                _ => link.drive(0, 0),
             }
         }
+        // The group waits for a robot that is stopped (and the leader keeps it in view).
+        world.set_paused(self.robots.iter().any(|e| e.stopped.is_some()));
     }
+}
+
+/// Why the robot's estimate does not localize it well enough to drive (`None`: it does).
+fn unlocalized(
+    e: &mut ExternalRobot,
+    estimate: Option<&crate::report::EstimateSample>,
+    now_ns: i64,
+    safety: &SafetyConfig,
+) -> Option<String> {
+    let Some(estimate) = estimate else { return Some("not localized yet".to_owned()) };
+    if estimate.stamp_ns < e.resumed_ns {
+        return Some("its estimate has not caught up with the outage yet".to_owned());
+    }
+    match e.estimate_seen {
+        Some((stamp, _)) if stamp == estimate.stamp_ns => {}
+        _ => e.estimate_seen = Some((estimate.stamp_ns, now_ns)),
+    }
+    let unchanged_ns = e.estimate_seen.map_or(0, |(_, seen)| now_ns - seen);
+    if unchanged_ns > secs_to_ns(safety.estimate_stale_after_ms * 1e-3) {
+        return Some(format!("its estimate is {} ms old", unchanged_ns / 1_000_000));
+    }
+    let sigma = estimate.ar.position_sigma_m();
+    (!(sigma <= safety.max_position_sigma_m)).then(|| {
+        format!("position uncertain (σ {:.0} mm > {:.0} mm)", sigma * 1e3, safety.max_position_sigma_m * 1e3)
+    })
+}
+
+/// Puts the robot where its odometry says, in the world: each connection's odometry frame is
+/// anchored where the robot was when that connection's first SIP came (the start for the first).
+fn mirror(
+    e: &mut ExternalRobot,
+    s: &crate::drivers::arcos::client::RobotState,
+    age_ns: i64,
+    world: &mut crate::drivers::sim::world::SimWorld,
+) {
+    let odometry = Pose2::new(s.x_mm * 1e-3, s.y_mm * 1e-3, s.heading_rad);
+    let anchor = match e.anchor {
+        Some(a) if a.connection == s.connection => e.anchor.insert(a),
+        _ => e.anchor.insert(Anchor {
+            connection: s.connection,
+            world_from_odometry: e.last_in_world.compose(&odometry.inverse()),
+            sips_seen: 0,
+        }),
+    };
+    if s.sips <= anchor.sips_seen {
+        return;
+    }
+    anchor.sips_seen = s.sips;
+    let at_report = anchor.world_from_odometry.compose(&odometry);
+    let v = 0.5 * (s.left_mps + s.right_mps);
+    let w = (s.right_mps - s.left_mps) / e.effective_base_m;
+    // Carried forward over the (short) time since the SIP arrived, at its velocity.
+    let age_s = age_ns.clamp(0, MAX_CARRY_NS) as f64 * 1e-9;
+    let input = ArcInput { distance_m: v * age_s, turn_rad: w * age_s };
+    let now = Pose2::from_vector(&arc_step(&at_report.to_vector(), &input));
+    world.set_external_state(e.index, &now, (v, w));
+    e.last_in_world = now;
+}
+
+/// A stall, an e-stop or a low battery is an operator's business: a health event when it starts
+/// or ends.
+fn report_conditions(
+    e: &mut ExternalRobot,
+    state: &crate::drivers::arcos::client::RobotState,
+    hub: &ActorRef<HubMsg>,
+) {
+    let conditions = (state.stalled, state.estop, state.battery_v > 0.0 && state.battery_v < LOW_BATTERY_V);
+    if conditions == e.conditions {
+        return;
+    }
+    e.conditions = conditions;
+    let mut what = Vec::new();
+    if conditions.0 {
+        what.push("stalled".to_owned());
+    }
+    if conditions.1 {
+        what.push("emergency stop".to_owned());
+    }
+    if conditions.2 {
+        what.push(format!("battery low ({:.1} V)", state.battery_v));
+    }
+    let message = if what.is_empty() { "ok".to_owned() } else { what.join(", ") };
+    let kind = if what.is_empty() { HealthKind::Sample } else { HealthKind::Warning };
+    health(hub, &SourceId::new(&e.id, SourcePart::Arcos), kind, message);
 }

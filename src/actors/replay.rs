@@ -95,6 +95,9 @@ fn estimator_params(c: &ReplayConfig) -> EstimatorParams {
         max_observation_age_ns: 2_000_000_000,
         max_wheel_speed_mps: 2.0,
         gyro_wait_ns: 0,
+        // The recorded robots' odometry is a velocity: the wheel-speed gap rule does not apply.
+        max_odometer_gap_ns: i64::MAX,
+        max_coast_ns: 0,
         velocity_noise: c.velocity,
     }
 }

@@ -530,8 +530,10 @@ pub enum RunError {
     Start(#[from] StartError),
     #[error("mission {0} vanished")]
     Vanished(u64),
-    #[error("mission failed: {0}")]
-    Failed(String),
+    /// The mission failed (with what it measured until then, if it got that far): an error for
+    /// whoever ran it, never a report that looks like a result.
+    #[error("mission failed: {error}")]
+    Failed { error: String, report: Option<Box<Report>> },
     #[error("mission ended without a report")]
     NoReport,
 }
@@ -570,11 +572,8 @@ pub async fn run_mission_with_progress(
             }
         };
         let record = record.ok_or(RunError::Vanished(id))?;
-        if let Some(e) = &record.error {
-            if record.report.is_none() {
-                return Err(RunError::Failed(e.clone()));
-            }
-            tracing::error!(error = %e, "mission failed");
+        if let Some(error) = record.error {
+            return Err(RunError::Failed { error, report: record.report.map(Box::new) });
         }
         record.report.ok_or(RunError::NoReport)
     }

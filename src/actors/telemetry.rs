@@ -77,6 +77,8 @@ pub enum SourcePart {
     Blockage,
     /// The robot's ARCOS base (stall, e-stop, battery).
     Arcos,
+    /// The mission's pilot of a robot it drives: its safety stops.
+    Pilot,
 }
 
 impl SourcePart {
@@ -90,6 +92,7 @@ impl SourcePart {
             SourcePart::Detector => "detector",
             SourcePart::Blockage => "blockage",
             SourcePart::Arcos => "arcos",
+            SourcePart::Pilot => "pilot",
         }
     }
 }
@@ -165,6 +168,9 @@ pub struct SourceHealth {
     pub rate_hz: Option<f64>,
     pub last_sample_age_s: Option<f64>,
     pub backlog: Option<i64>,
+    /// Non-fatal problems it reported (corrupt packets dropped, commands refused, safety stops).
+    pub warnings: u64,
+    /// The last thing it said (rate reports say nothing and leave it).
     pub last_message: String,
 }
 
@@ -245,7 +251,7 @@ impl Actor for TelemetryHub {
                                 entry.alive = true;
                                 entry.restarts += 1;
                             }
-                            HealthKind::Warning => {}
+                            HealthKind::Warning => entry.warnings += 1,
                             HealthKind::Sample => {
                                 entry.alive = true;
                                 entry.rate_hz = h.rate_hz.or(entry.rate_hz);
@@ -253,7 +259,9 @@ impl Actor for TelemetryHub {
                                 entry.backlog = h.backlog;
                             }
                         }
-                        entry.last_message = h.message.clone();
+                        if !h.message.is_empty() {
+                            entry.last_message = h.message.clone();
+                        }
                     }
                     TelemetryEvent::Mission(_) | TelemetryEvent::Observation(_) => {}
                 }

@@ -55,7 +55,29 @@ pub struct Config {
     pub supervision: SupervisionConfig,
     #[serde(default)]
     pub mission: MissionConfig,
+    #[serde(default)]
+    pub safety: SafetyConfig,
     pub robots: Vec<RobotConfig>,
+}
+
+/// When fleetloc stops a robot it drives (one on ARCOS) instead of steering it on a guess: its
+/// data is stale, or its pose is uncertain. It stays stopped (VEL 0, RVEL 0, repeated) until it is
+/// localized again.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// No SIP from the robot for this long: its data is stale.
+    pub stale_after_ms: f64,
+    /// Its estimate not updated for this long: stale too.
+    pub estimate_stale_after_ms: f64,
+    /// Its estimated position's worst-direction σ above this: uncertain.
+    pub max_position_sigma_m: f64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self { stale_after_ms: 400.0, estimate_stale_after_ms: 1000.0, max_position_sigma_m: 0.15 }
+    }
 }
 
 /// How failed drivers are restarted (the supervisor's policy).
@@ -319,6 +341,17 @@ pub enum Platform {
     Generic,
 }
 
+impl Platform {
+    /// The name a scenario file uses.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Platform::Pioneer3At => "pioneer-3at",
+            Platform::AmigoBot => "amigobot",
+            Platform::Generic => "generic",
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RobotConfig {
@@ -362,6 +395,131 @@ pub struct RobotConfig {
     /// from it (its own odometry) instead of simulating it.
     #[serde(default)]
     pub arcos: Option<ArcosRobotConfig>,
+    /// Where each of its devices comes from (absent: the robot's ARCOS base for its odometer and
+    /// sonar if it has one, and no gyro then; the simulator for everything else).
+    #[serde(default)]
+    pub devices: DevicesConfig,
+}
+
+/// The implementations a device can come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DeviceDriver {
+    /// fleetloc's simulated world.
+    Sim,
+    /// The robot's ARCOS base (`[robots.arcos]`): odometer and sonar.
+    Arcos,
+    /// A Hokuyo laser over SCIP 2.0 (`address`: tcp://host:port or serial:///dev/ttyACM0?baud=115200).
+    Scip,
+    /// A Sony VISCA pan-tilt (`address`: serial:///dev/ttyUSB0?baud=9600 or udp://host:52381).
+    Visca,
+    /// A camera through OpenCV (`address`: a device index, /dev/video0, a file, frames/%04d.png, rtsp://…).
+    Video,
+    /// The robot does without this device.
+    None,
+}
+
+impl DeviceDriver {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            DeviceDriver::Sim => "sim",
+            DeviceDriver::Arcos => "arcos",
+            DeviceDriver::Scip => "scip",
+            DeviceDriver::Visca => "visca",
+            DeviceDriver::Video => "video",
+            DeviceDriver::None => "none",
+        }
+    }
+}
+
+/// One device's source: `laser = "sim"`, or `laser = { driver = "scip", address = "…" }`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeviceConfig {
+    pub driver: DeviceDriver,
+    /// Where the device is (see [`DeviceDriver`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub address: Option<String>,
+    /// The device's model where the driver needs it (VISCA: evi-d30, evi-d70, evi-d100).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
+    /// A laser's scans stamped from the sensor's clock (`sensor`, synchronized) or their arrival.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stamp: Option<ScanStamping>,
+    /// Time from the measurement to its arrival, subtracted from arrival stamps (ms).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latency_ms: Option<f64>,
+}
+
+/// How a laser's scans are stamped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ScanStamping {
+    Sensor,
+    Arrival,
+}
+
+/// A device entry as a scenario writes it: a driver's name alone, or the whole table (each with
+/// serde's own error for what is wrong in it).
+fn device_entry<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<DeviceConfig>, D::Error> {
+    struct Entry;
+    impl<'de> serde::de::Visitor<'de> for Entry {
+        type Value = DeviceConfig;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("a driver name (sim, arcos, scip, visca, video, none) or a table with `driver`")
+        }
+        fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<DeviceConfig, E> {
+            let driver = DeviceDriver::deserialize(serde::de::value::StrDeserializer::<E>::new(v))?;
+            Ok(DeviceConfig::of(driver))
+        }
+        fn visit_map<A: serde::de::MapAccess<'de>>(self, map: A) -> Result<DeviceConfig, A::Error> {
+            DeviceConfig::deserialize(serde::de::value::MapAccessDeserializer::new(map))
+        }
+    }
+    d.deserialize_any(Entry).map(Some)
+}
+
+impl DeviceConfig {
+    pub fn of(driver: DeviceDriver) -> Self {
+        DeviceConfig { driver, address: None, model: None, stamp: None, latency_ms: None }
+    }
+}
+
+/// The VISCA models the driver knows (their ranges and speeds are in `drivers::visca`).
+pub const VISCA_MODELS: [&str; 3] = ["evi-d30", "evi-d70", "evi-d100"];
+
+/// Where each device of a robot comes from; absent entries take the defaults of
+/// [`RobotConfig::device`].
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DevicesConfig {
+    #[serde(default, deserialize_with = "device_entry", skip_serializing_if = "Option::is_none")]
+    pub odometer: Option<DeviceConfig>,
+    #[serde(default, deserialize_with = "device_entry", skip_serializing_if = "Option::is_none")]
+    pub gyro: Option<DeviceConfig>,
+    #[serde(default, deserialize_with = "device_entry", skip_serializing_if = "Option::is_none")]
+    pub laser: Option<DeviceConfig>,
+    #[serde(default, deserialize_with = "device_entry", skip_serializing_if = "Option::is_none")]
+    pub camera: Option<DeviceConfig>,
+    #[serde(default, deserialize_with = "device_entry", skip_serializing_if = "Option::is_none")]
+    pub ptz: Option<DeviceConfig>,
+    #[serde(default, deserialize_with = "device_entry", skip_serializing_if = "Option::is_none")]
+    pub sonar: Option<DeviceConfig>,
+}
+
+impl DevicesConfig {
+    /// The entry for device `name` (`odometer`, `gyro`, `laser`, `camera`, `ptz`, `sonar`).
+    pub fn get(&self, name: &str) -> Option<&DeviceConfig> {
+        match name {
+            "odometer" => self.odometer.as_ref(),
+            "gyro" => self.gyro.as_ref(),
+            "laser" => self.laser.as_ref(),
+            "camera" => self.camera.as_ref(),
+            "ptz" => self.ptz.as_ref(),
+            "sonar" => self.sonar.as_ref(),
+            _ => None,
+        }
+    }
 }
 
 /// How to reach an ARCOS robot, and overrides of its platform's conversion factors.
@@ -601,6 +759,20 @@ pub struct SimErrorsConfig {
 }
 
 impl RobotConfig {
+    /// Where device `name` of this robot comes from: its `[robots.devices]` entry, or by default
+    /// the ARCOS base for the odometer and sonar of a robot on ARCOS (which then has no gyro: the
+    /// AmigoBot has none), and the simulator for everything else.
+    pub fn device(&self, name: &str) -> DeviceConfig {
+        if let Some(d) = self.devices.get(name) {
+            return d.clone();
+        }
+        match (self.arcos.is_some(), name) {
+            (true, "odometer" | "sonar") => DeviceConfig::of(DeviceDriver::Arcos),
+            (true, "gyro") => DeviceConfig::of(DeviceDriver::None),
+            _ => DeviceConfig::of(DeviceDriver::Sim),
+        }
+    }
+
     /// Parameters of this robot's whole estimator (KF + EKF + history).
     pub fn estimator_params(&self, filter: &FilterConfig) -> crate::model::estimator::EstimatorParams {
         crate::model::estimator::EstimatorParams {
@@ -613,6 +785,10 @@ impl RobotConfig {
             max_observation_age_ns: crate::model::time::secs_to_ns(filter.max_observation_age_s),
             max_wheel_speed_mps: 3.0 * self.max_speed_mps.max(0.1),
             gyro_wait_ns: 150_000_000,
+            // Five periods missed, and never under half a second: a driver restart, not jitter.
+            max_odometer_gap_ns: crate::model::time::secs_to_ns((5.0 / self.odometer.rate_hz).max(0.5)),
+            // ARCOS's watchdog stops a base 2 s after its last command.
+            max_coast_ns: 2_000_000_000,
             velocity_noise: Default::default(),
         }
     }

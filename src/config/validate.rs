@@ -155,9 +155,126 @@ pub(super) fn check(config: &Config) -> Vec<Problem> {
     c.within("mission.member_heading_prior_deg", m.member_heading_prior_deg, 0.1, 180.0);
     c.non_negative("mission.relay_after_s", m.relay_after_s);
     c.within("mission.record_period_ms", m.record_period_ms, 1.0, 1000.0);
+    let s = &config.safety;
+    c.within("safety.stale_after_ms", s.stale_after_ms, 150.0, 10_000.0);
+    c.within("safety.estimate_stale_after_ms", s.estimate_stale_after_ms, 100.0, 60_000.0);
+    c.within("safety.max_position_sigma_m", s.max_position_sigma_m, 0.001, 10.0);
 
     check_robots(&mut c, config);
     c.problems
+}
+
+/// Each device's source must be one that can serve that kind of device, with what it needs.
+fn check_devices(c: &mut Checker, p: &str, r: &RobotConfig) {
+    use super::DeviceDriver as D;
+    let kinds: [(&str, bool, &[D]); 6] = [
+        ("odometer", true, &[D::Sim, D::Arcos]),
+        ("gyro", true, &[D::Sim, D::None]),
+        ("laser", r.laser.is_some(), &[D::Sim, D::Scip, D::None]),
+        ("camera", r.camera.is_some(), &[D::Sim, D::Video, D::None]),
+        ("ptz", r.ptz.is_some(), &[D::Sim, D::Visca, D::None]),
+        ("sonar", r.sonar.is_some(), &[D::Sim, D::Arcos, D::None]),
+    ];
+    for (name, has_section, allowed) in kinds {
+        let Some(d) = r.devices.get(name) else { continue };
+        let q = format!("{p}.devices.{name}");
+        let names: Vec<&str> = allowed.iter().map(|a| a.as_str()).collect();
+        if !allowed.contains(&d.driver) {
+            c.report(
+                &q,
+                format!("a {name} cannot come from {:?}: use one of {}", d.driver.as_str(), names.join(", ")),
+            );
+            continue;
+        }
+        if !has_section && d.driver != D::None {
+            c.report(&q, format!("the robot has no [robots.{name}] section to say what its {name} is: add one, or drop this entry"));
+        }
+        if d.driver == D::Arcos && r.arcos.is_none() {
+            c.report(&q, "comes from the robot's ARCOS base, but it has none: add `arcos = { address = …, platform = … }`");
+        }
+        // Real perception on a simulated base would sense another world than the one it moves in.
+        if matches!(d.driver, D::Scip | D::Visca | D::Video) && r.arcos.is_none() {
+            c.report(&q, format!("a real {name} on a simulated robot would sense another world than the one it moves in: put the robot on ARCOS too, or use \"sim\""));
+        }
+        let needs_address = matches!(d.driver, D::Scip | D::Visca | D::Video);
+        match (&d.address, needs_address) {
+            (None, true) => {
+                c.report(format!("{q}.address"), format!("a {} device needs an address", d.driver.as_str()))
+            }
+            (Some(_), false) => {
+                c.report(format!("{q}.address"), format!("a {} device takes no address", d.driver.as_str()))
+            }
+            (Some(a), true) => check_device_address(c, &format!("{q}.address"), d.driver, a),
+            (None, false) => {}
+        }
+        match (&d.model, d.driver) {
+            (Some(m), D::Visca) if !super::VISCA_MODELS.contains(&m.as_str()) => c.report(
+                format!("{q}.model"),
+                format!("must be one of {}, got {m:?}", super::VISCA_MODELS.join(", ")),
+            ),
+            (Some(_), D::Visca) | (None, _) => {}
+            (Some(_), _) => c.report(format!("{q}.model"), "only a visca device takes a model"),
+        }
+        if let Some(l) = d.latency_ms {
+            c.within(&format!("{q}.latency_ms"), l, 0.0, 1000.0);
+        }
+        if d.stamp.is_some() && d.driver != D::Scip {
+            c.report(format!("{q}.stamp"), "only a scip laser takes a stamp (sensor or arrival)");
+        }
+    }
+}
+
+/// `tcp://host:port`, `udp://host:port` or a serial address, as the driver takes them.
+fn check_device_address(c: &mut Checker, field: &str, driver: super::DeviceDriver, address: &str) {
+    use super::DeviceDriver as D;
+    let host_port = |rest: Option<&str>| {
+        rest.and_then(|hp| hp.rsplit_once(':'))
+            .is_some_and(|(h, port)| !h.is_empty() && port.parse::<u16>().is_ok())
+    };
+    let serial = super::parse_serial_address(address).is_some();
+    let ok = match driver {
+        D::Scip => host_port(address.strip_prefix("tcp://")) || serial,
+        D::Visca => host_port(address.strip_prefix("udp://")) || serial,
+        D::Video => !address.trim().is_empty() && !address.trim().starts_with('-'),
+        _ => true,
+    };
+    if !ok {
+        let forms = match driver {
+            D::Scip => "tcp://host:port (e.g. tcp://192.168.0.10:10940) or serial:///dev/ttyACM0?baud=115200",
+            D::Visca => "udp://host:port (e.g. udp://192.168.0.100:52381) or serial:///dev/ttyUSB0?baud=9600",
+            _ => "a device index (0), a device (/dev/video0), a file, an image pattern (frames/%04d.png) or a URL",
+        };
+        c.report(field, format!("must be {forms}, got {address:?}"));
+    }
+}
+
+/// A robot on ARCOS must be the platform its factors are for, with a wheel base it can have:
+/// an AmigoBot's geometry on a Pioneer (or the other way round) is metres of error per lap.
+fn check_arcos_geometry(c: &mut Checker, p: &str, r: &RobotConfig, arcos: &super::ArcosPlatform) {
+    use super::{ArcosPlatform as A, Platform};
+    // (platform, β·D_RL range): an AmigoBot is a differential drive 279 mm wide (β ≈ 1); a
+    // Pioneer 3-AT skid-steers on a 0.4 m track, which makes its effective base 1.3–2.5 times that.
+    let (body, base_range) = match arcos {
+        A::Amigo | A::AmigoSh => (Platform::AmigoBot, (0.18, 0.35)),
+        A::P3at | A::P3atSh => (Platform::Pioneer3At, (0.40, 1.2)),
+        A::Unknown(_) => return,
+    };
+    if r.platform != body && r.platform != Platform::Generic {
+        c.report(
+            format!("{p}.platform"),
+            format!("is {} but its arcos.platform is {arcos}: make them the same robot", r.platform.as_str()),
+        );
+    }
+    let base = r.beta * r.wheel_base_m;
+    if base.is_finite() && !(base >= base_range.0 && base <= base_range.1) {
+        c.report(
+            format!("{p}.wheel_base_m"),
+            format!(
+                "β·D_RL = {base:.3} m (beta {} × wheel_base_m {}) cannot be an ARCOS {arcos}, whose effective wheel base is {}–{} m: check platform, wheel_base_m and beta",
+                r.beta, r.wheel_base_m, base_range.0, base_range.1
+            ),
+        );
+    }
 }
 
 fn check_landmarks(c: &mut Checker, config: &Config) {
@@ -296,6 +413,7 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
             );
         }
         c.non_negative(&format!("{q}.latency_ms"), a.latency_ms);
+        check_arcos_geometry(c, p, r, &a.platform);
         for (name, v) in
             [("dist_conv_mm", a.dist_conv_mm), ("vel_conv", a.vel_conv), ("angle_conv_rad", a.angle_conv_rad)]
         {
@@ -304,6 +422,7 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
             }
         }
     }
+    check_devices(c, p, r);
     if r.role == Role::Leader {
         for (name, present) in
             [("laser", r.laser.is_some()), ("camera", r.camera.is_some()), ("ptz", r.ptz.is_some())]

@@ -220,7 +220,7 @@ impl MockSample for SonarSample {
         self.stamp_ns = ns;
     }
     fn poison(&mut self, v: f64) {
-        self.ranges_m.iter_mut().for_each(|r| *r = Some(v));
+        self.readings.iter_mut().for_each(|r| *r = super::SonarReading::Echo(v));
     }
 }
 

@@ -71,11 +71,38 @@ impl Stamped for LaserSample {
     }
 }
 
-/// One reading per sonar of the array, `None` where there was no echo.
+/// What one sonar of the array reported in a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SonarReading {
+    /// Not read in this sample: a real ring fires a few sonars at a time, and a robot reports
+    /// only those that fired. Whatever the sonar read before still stands.
+    NotRead,
+    /// Fired, and no echo came back within its range.
+    NoEcho,
+    /// Fired, and the nearest echo was this far (m).
+    Echo(f64),
+}
+
+impl SonarReading {
+    /// An echo's range or no echo (for a sonar that fired).
+    pub fn fired(range_m: Option<f64>) -> Self {
+        range_m.map_or(SonarReading::NoEcho, SonarReading::Echo)
+    }
+
+    pub fn range_m(self) -> Option<f64> {
+        match self {
+            SonarReading::Echo(r) => Some(r),
+            _ => None,
+        }
+    }
+}
+
+/// One reading per sonar of the array, in the array's order.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SonarSample {
     pub stamp_ns: i64,
-    pub ranges_m: Vec<Option<f64>>,
+    pub readings: Vec<SonarReading>,
 }
 
 /// The pan angle η of the PTZ unit.

@@ -184,11 +184,36 @@ impl DriverProvider for ArcosProvider {
     }
 }
 
+/// A camera through OpenCV, opened afresh at every (re)start.
+#[derive(Debug, Clone)]
+pub struct VideoProvider {
+    pub source: super::video::VideoSource,
+    pub clock: Arc<dyn Clock>,
+    pub latency_ns: i64,
+}
+
+impl DriverProvider for VideoProvider {
+    fn provide(&self, robot: &RobotConfig, kind: DriverKind) -> Result<Option<Provided>, DriverError> {
+        if kind != DriverKind::Camera {
+            return Ok(None);
+        }
+        let (source, clock, latency_ns) = (self.source.clone(), self.clock.clone(), self.latency_ns);
+        let rate_hz = robot.camera.as_ref().map_or(10.0, |c| c.rate_hz);
+        let factory: DriverFactory<CameraFrame> = Arc::new(move || {
+            let camera = super::video::VideoCamera::open(source.clone(), clock.clone(), latency_ns, rate_hz)?;
+            Ok(Box::new(camera) as Box<dyn Source<CameraFrame>>)
+        });
+        Ok(Some(Provided { factory: AnyFactory::Camera(factory), rate_hz: None }))
+    }
+}
+
 /// Why a scenario's devices could not be provided.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ProviderError {
     #[error("robot {robot}: unknown ARCOS platform {platform:?}")]
     UnknownPlatform { robot: String, platform: crate::config::ArcosPlatform },
+    #[error("robot {robot}: its {device} {why}")]
+    Device { robot: String, device: DriverKind, why: String },
 }
 
 /// Which provider serves each device of each robot.
@@ -200,12 +225,19 @@ pub struct Providers {
 }
 
 impl Providers {
-    /// The scenario's choice: a robot with an `[arcos]` section has its odometer and sonar from its
-    /// base (and no gyro); everything else comes from the simulated world.
+    /// The scenario's choice, device by device ([`RobotConfig::device`]): the simulated world, the
+    /// robot's ARCOS base, or a device of its own; a device that is `none` is left off.
     pub fn for_scenario(config: &Config, sim: &SimHandle) -> Result<Self, ProviderError> {
+        use crate::config::DeviceDriver as D;
         let mut p = Providers::default();
         let simulated: Arc<dyn DriverProvider> = Arc::new(SimProvider(sim.clone()));
         for r in &config.robots {
+            // The robot's own clock, which its real devices stamp in.
+            let clock: Arc<dyn Clock> = Arc::new(OffsetClock::new(
+                sim.clock().clone(),
+                secs_to_ns(r.sim.clock_offset_ms * 1e-3),
+                r.sim.clock_drift_ppm,
+            ));
             let base: Option<Arc<dyn DriverProvider>> = match &r.arcos {
                 None => None,
                 Some(arcos) => {
@@ -214,22 +246,35 @@ impl Providers {
                             robot: r.id.clone(),
                             platform: arcos.platform.clone(),
                         })?;
-                    let clock: Arc<dyn Clock> = Arc::new(OffsetClock::new(
-                        sim.clock().clone(),
-                        secs_to_ns(r.sim.clock_offset_ms * 1e-3),
-                        r.sim.clock_drift_ppm,
-                    ));
                     let mut c = ArcosConfig::new(arcos.address.clone(), params);
                     c.latency_ns = secs_to_ns(arcos.latency_ms * 1e-3);
-                    let robot = ArcosRobot::new(c, clock);
+                    c.effective_base_m = r.beta * r.wheel_base_m;
+                    let robot = ArcosRobot::new(c, clock.clone());
                     p.arcos.insert(r.id.clone(), robot.clone());
                     Some(Arc::new(ArcosProvider(robot)))
                 }
             };
             for kind in DriverKind::of(r) {
-                let provider = match (&base, kind) {
-                    (Some(b), DriverKind::Odometer | DriverKind::Sonar | DriverKind::Gyro) => b.clone(),
-                    _ => simulated.clone(),
+                let device = r.device(kind.as_str());
+                let failed = |why: String| ProviderError::Device { robot: r.id.clone(), device: kind, why };
+                let latency_ns = secs_to_ns(device.latency_ms.unwrap_or(0.0) * 1e-3);
+                let provider: Arc<dyn DriverProvider> = match device.driver {
+                    D::None => continue,
+                    D::Sim => simulated.clone(),
+                    D::Arcos => base
+                        .clone()
+                        .ok_or_else(|| failed("comes from an ARCOS base the robot does not have".into()))?,
+                    D::Video => {
+                        let address = device.address.as_deref().unwrap_or_default();
+                        let source = address.parse().map_err(|e: String| failed(e))?;
+                        Arc::new(VideoProvider { source, clock: clock.clone(), latency_ns })
+                    }
+                    D::Scip | D::Visca => {
+                        return Err(failed(format!(
+                            "driver {:?} is not built in yet",
+                            device.driver.as_str()
+                        )))
+                    }
                 };
                 p.set(&r.id, kind, provider);
             }

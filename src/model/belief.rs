@@ -28,6 +28,11 @@ impl Belief {
         self.cov.fixed_view::<2, 2>(0, 0).into_owned()
     }
 
+    /// The position's worst-direction σ: the longest 1σ semi-axis of its ellipse.
+    pub fn position_sigma_m(&self) -> f64 {
+        position_ellipse(&self.position_cov()).semi_major_m
+    }
+
     /// Normalized estimation error squared against a true pose (heading difference wrapped).
     /// `None` if the covariance is not invertible.
     pub fn nees(&self, truth: &Pose2) -> Option<f64> {
@@ -101,6 +106,9 @@ mod tests {
         let cov = rot * nalgebra::Matrix2::new(4.0, 0.0, 0.0, 1.0) * rot.transpose();
         let e = position_ellipse(&cov);
         assert_abs_diff_eq!(e.semi_major_m, 2.0, epsilon = 1e-12);
+        let mut full = Matrix3::identity() * 9.0;
+        full.fixed_view_mut::<2, 2>(0, 0).copy_from(&cov);
+        assert_abs_diff_eq!(Belief::new(Pose2::identity(), full).position_sigma_m(), 2.0, epsilon = 1e-12);
         assert_abs_diff_eq!(e.semi_minor_m, 1.0, epsilon = 1e-12);
         assert_abs_diff_eq!(e.orientation_rad, 30f64.to_radians(), epsilon = 1e-12);
         // A circle has no preferred axis; a degenerate one keeps its zero axis at zero.

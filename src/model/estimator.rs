@@ -10,12 +10,12 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
-use nalgebra::Matrix3;
+use nalgebra::{Matrix2, Matrix3};
 
 use super::belief::Belief;
 use super::chi2::Gates;
 use super::history::{HistoryError, StateHistory};
-use super::motion::{predict, velocity_input, VelocityNoise};
+use super::motion::{predict, velocity_input, ArcInput, NoisyArcInput, VelocityNoise};
 use super::observation::{Observation, UpdateReport};
 use super::proprio::{ProprioError, ProprioFilter, ProprioMeasurement, ProprioParams};
 
@@ -33,6 +33,12 @@ pub struct EstimatorParams {
     pub max_wheel_speed_mps: f64,
     /// How long an odometer sample waits for the gyro samples of its interval.
     pub gyro_wait_ns: i64,
+    /// Odometer samples further apart than this leave the motion between them unmeasured (a
+    /// driver that reconnected after an outage): see [`gap_noise`].
+    pub max_odometer_gap_ns: i64,
+    /// How long the base can go on at its last speeds without commands before it stops itself
+    /// (an ARCOS robot's watchdog: 2 s), which bounds what it did in a gap.
+    pub max_coast_ns: i64,
     /// For robots whose odometry is a velocity `(v, ω)` instead of wheel speeds.
     pub velocity_noise: VelocityNoise,
 }
@@ -74,6 +80,17 @@ impl Rejection {
     }
 }
 
+/// What an unmeasured gap in the odometry may have hidden, as noise on the state: the base went on
+/// at its last fused speeds `[v_L, v_R, ω]` for anything between none and `coast_s` of the gap
+/// (then it stopped: its watchdog, or fleetloc's safety stop). The mean stays where the robot was
+/// last measured; the covariance grows by the reach of that motion, (v·t)² in position (in any
+/// direction: its heading may have changed too) and (ω·t)² in heading.
+pub fn gap_noise(last_speeds: &nalgebra::Vector3<f64>, coast_s: f64) -> Matrix3<f64> {
+    let reach_m = 0.5 * (last_speeds.x + last_speeds.y).abs() * coast_s;
+    let turn_rad = last_speeds.z.abs() * coast_s;
+    Matrix3::from_diagonal(&nalgebra::Vector3::new(reach_m * reach_m, reach_m * reach_m, turn_rad * turn_rad))
+}
+
 /// Counts of what was fused and what was rejected, by reason.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Counters {
@@ -84,6 +101,8 @@ pub struct Counters {
     pub rejected: BTreeMap<&'static str, u64>,
     pub last_fix_ns: Option<i64>,
     pub last_nis: Option<f64>,
+    /// Odometer intervals longer than `max_odometer_gap_ns`, predicted without wheel speeds.
+    pub odometer_gaps: u64,
 }
 
 impl Counters {
@@ -297,10 +316,24 @@ impl RobotEstimator {
             let yaw = (!in_interval.is_empty())
                 .then(|| in_interval.iter().sum::<f64>() / in_interval.len() as f64 - bias);
             let dt_s = (stamp - previous) as f64 * 1e-9;
-            let z = ProprioMeasurement { wheel_speeds_mps: Some((left, right)), yaw_rate_rad_s: yaw };
+            let measured = stamp - previous <= self.params.max_odometer_gap_ns;
+            let before_gap = self.proprio.state();
+            let z = ProprioMeasurement {
+                wheel_speeds_mps: measured.then_some((left, right)),
+                yaw_rate_rad_s: yaw,
+            };
             match self.proprio.step(dt_s, &z) {
-                Ok(u) => {
-                    let q = self.params.process_noise_per_s * dt_s;
+                Ok(mut u) => {
+                    let mut q = self.params.process_noise_per_s * dt_s;
+                    if !measured {
+                        self.counters.odometer_gaps += 1;
+                        let coast_s = dt_s.min(self.params.max_coast_ns as f64 * 1e-9);
+                        u = NoisyArcInput {
+                            input: ArcInput { distance_m: 0.0, turn_rad: 0.0 },
+                            cov: Matrix2::zeros(),
+                        };
+                        q += gap_noise(&before_gap, coast_s);
+                    }
                     if let Some(h) = &mut self.history {
                         if let Err(e) = h.predict(stamp, u, q) {
                             self.counters.reject(&e.into());
@@ -457,6 +490,8 @@ mod tests {
             max_observation_age_ns: 2_000_000_000,
             max_wheel_speed_mps: 2.0,
             gyro_wait_ns: 100_000_000,
+            max_odometer_gap_ns: 500_000_000,
+            max_coast_ns: 2_000_000_000,
             velocity_noise: VelocityNoise::default(),
         }
     }
@@ -481,6 +516,41 @@ mod tests {
         assert!(b.mean.y.abs() < 1e-6);
         let br = e.dead_reckoning().unwrap();
         assert!((br.mean - b.mean).norm() < 1e-12, "no observations: AR = BR");
+    }
+
+    #[test]
+    fn a_gap_in_the_odometry_is_predicted_unmeasured_and_its_uncertainty_grows() {
+        // Without a gyro (an ARCOS base): 1 s at 0.4 m/s in 50 ms steps, then the driver is away
+        // for 3 s and comes back with the robot standing still.
+        let run = |gap_ns: i64| {
+            let mut e = RobotEstimator::new(EstimatorParams {
+                max_odometer_gap_ns: gap_ns,
+                gyro_wait_ns: 0,
+                ..params()
+            });
+            e.initialize(0, Belief::new(Pose2::identity(), Matrix3::identity() * 1e-4));
+            for k in 0..=20 {
+                e.on_odometer(k * 50_000_000, 0.4, 0.4).unwrap();
+            }
+            let before = e.belief().unwrap().1.cov[(0, 0)];
+            e.on_odometer(4_000_000_000, 0.0, 0.0).unwrap();
+            let (stamp, b) = e.belief().unwrap();
+            assert_eq!(stamp, 4_000_000_000);
+            (before, b, e.counters().odometer_gaps)
+        };
+        let (before, gap, gaps) = run(500_000_000);
+        assert_eq!(gaps, 1);
+        // Unmeasured, the robot stays where it was last measured (x 0.4 m) in the mean, and may
+        // have gone on at 0.4 m/s for up to the 2 s it coasts: 0.8 m of reach, 0.64 m² in x and
+        // in y (plus the little it had and the process noise over 3 s).
+        assert!((gap.mean.x - 0.4).abs() < 0.01 && gap.mean.y.abs() < 1e-6, "{:?}", gap.mean);
+        assert!((gap.cov[(0, 0)] - before - 0.64).abs() < 0.01, "{} after {}", gap.cov[(0, 0)], before);
+        assert!((gap.cov[(1, 1)] - 0.64).abs() < 0.01, "{}", gap.cov[(1, 1)]);
+        // Trusting the sample after the gap for all of it (the old rule) leaves it just as sure
+        // of its position as before the gap.
+        let (_, trusted, gaps) = run(i64::MAX);
+        assert_eq!(gaps, 0);
+        assert!((trusted.mean.x - 0.4).abs() < 0.01 && trusted.cov[(0, 0)] < 0.01, "{:?}", trusted);
     }
 
     #[test]

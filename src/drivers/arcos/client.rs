@@ -1,5 +1,11 @@
-//! An ARCOS connection: the SYNC0/1/2 + OPEN handshake with retries, set-up, keep-alive, SIPs
-//! turned into odometer and sonar samples, motion commands, and the clean close (ENABLE 0, CLOSE).
+//! An ARCOS connection: the SYNC0/1/2 + OPEN handshake with retries, the robot's identity checked
+//! against the configured platform, set-up, keep-alive, SIPs turned into odometer and sonar
+//! samples, motion commands, and the clean close (ENABLE 0, CLOSE).
+//!
+//! The odometer samples come from the robot's own position counters and heading (what it
+//! integrated at its wheel encoders' rate), not from the wheel velocities a SIP samples: each is
+//! the average wheel speed over the interval since the previous SIP that reproduces that motion
+//! exactly on the arc model (eq. 5) with the robot's effective wheel base β·D_RL.
 //!
 //! One connection per robot runs as a tokio task ([`ArcosRobot`]); the odometer and sonar drivers
 //! read what it receives. A lost connection, a handshake that fails or a robot that stops sending
@@ -16,7 +22,9 @@ use tokio::sync::mpsc;
 use super::codec::{command, Arg, Decoder, Packet};
 use super::sip::{CounterOdometry, PlatformParams, Sip, NO_ECHO};
 use crate::drivers::clock::Clock;
-use crate::drivers::{DriverError, OdometerSample, SonarSample, Source};
+use crate::drivers::{DriverError, OdometerSample, SonarReading, SonarSample, Source};
+use crate::model::angle::wrap_angle;
+use crate::model::pose::Pose2;
 use crate::sync::lock;
 
 pub mod cmd {
@@ -40,6 +48,9 @@ pub struct ArcosConfig {
     /// `serial:///dev/ttyS0?baud=9600` (a serial line; 9600 baud when not given).
     pub address: String,
     pub platform: PlatformParams,
+    /// β·D_RL (m): turns the heading change between SIPs into a wheel-speed difference the
+    /// estimator turns back with the same factor.
+    pub effective_base_m: f64,
     /// Subtracted from a SIP's receipt time to stamp its samples.
     pub latency_ns: i64,
     pub handshake_timeout: Duration,
@@ -55,6 +66,7 @@ impl ArcosConfig {
         Self {
             address: address.into(),
             platform,
+            effective_base_m: 0.28,
             latency_ns: 20_000_000,
             handshake_timeout: Duration::from_millis(500),
             handshake_retries: 4,
@@ -84,6 +96,10 @@ pub enum ArcosError {
     Stale(String, u128),
     #[error("{0}: the robot closed the connection")]
     Closed(String),
+    #[error(
+        "{address}: the robot says it is a {reported:?}, the scenario says {configured:?}: set its `arcos.platform` to what it is"
+    )]
+    WrongPlatform { address: String, configured: String, reported: String },
 }
 
 /// Where the robot's own odometry (from its position counters and heading) puts it, and its state.
@@ -97,6 +113,9 @@ pub struct RobotState {
     pub estop: bool,
     pub motors_on: bool,
     pub sips: u64,
+    /// Which connection to the robot this is (1 for the first): each starts its own counts and
+    /// its own odometry frame.
+    pub connection: u64,
     /// Wheel velocities of the last SIP (m/s) and when it arrived.
     pub left_mps: f64,
     pub right_mps: f64,
@@ -132,8 +151,9 @@ pub struct Link {
 
 impl Link {
     /// Connects in the background (the first samples arrive after the handshake).
-    pub fn spawn(config: ArcosConfig, clock: Arc<dyn Clock>) -> Link {
+    pub fn spawn(config: ArcosConfig, clock: Arc<dyn Clock>, connection: u64) -> Link {
         let shared = Arc::new(Mutex::new(Shared::default()));
+        lock(&shared).state.connection = connection;
         let (tx, rx) = mpsc::unbounded_channel();
         let s = shared.clone();
         let task = tokio::spawn(async move {
@@ -198,6 +218,16 @@ async fn run(
     let mut conn = Connection { stream, decoder: Decoder::default(), name: config.address.clone() };
     let identity = conn.handshake(config.handshake_timeout, config.handshake_retries).await?;
     tracing::info!(robot = %config.address, ?identity, "ARCOS connected");
+    // The platform's factors turn counts into metres: a robot of another kind would be driven and
+    // localized metres off. (An `-sh` controller reports its own subclass, e.g. "p3at-sh".)
+    if !identity.subclass.eq_ignore_ascii_case(config.platform.name) {
+        let _ = conn.send(cmd::CLOSE, &Arg::None).await;
+        return Err(ArcosError::WrongPlatform {
+            address: config.address.clone(),
+            configured: config.platform.name.to_owned(),
+            reported: identity.subclass,
+        });
+    }
     lock(shared).identity = Some(identity);
     for (id, arg) in [
         (cmd::OPEN, Arg::None),
@@ -209,6 +239,7 @@ async fn run(
     }
     let p = &config.platform;
     let mut odometry = CounterOdometry::default();
+    let mut previous: Option<(i64, Pose2)> = None;
     let mut last_sip = tokio::time::Instant::now();
     let mut last_sent = tokio::time::Instant::now();
     let mut buf = [0u8; 512];
@@ -227,30 +258,40 @@ async fn run(
                     last_sip = tokio::time::Instant::now();
                     let stamp_ns = clock.now_ns() - config.latency_ns;
                     odometry.update(&sip, p);
+                    let heading_rad = sip.heading_count as f64 * p.angle_conv_rad;
+                    let pose = Pose2::new(odometry.x_mm * 1e-3, odometry.y_mm * 1e-3, heading_rad);
                     let mut s = lock(shared);
                     s.decode = conn.decoder.stats;
-                    let v = |c: i16| c as f64 * p.vel_conv * 1e-3;
-                    s.odometer.push_back(OdometerSample { stamp_ns, left_mps: v(sip.left_vel), right_mps: v(sip.right_vel) });
+                    // The first SIP of a connection only starts its intervals.
+                    if let Some((t0, from)) = previous.replace((stamp_ns, pose)) {
+                        if let Some((left_mps, right_mps)) =
+                            wheel_speeds_between(&from, &pose, (stamp_ns - t0) as f64 * 1e-9, config.effective_base_m)
+                        {
+                            s.odometer.push_back(OdometerSample { stamp_ns, left_mps, right_mps });
+                        }
+                    }
                     if !sip.sonars.is_empty() {
-                        let mut ranges = vec![None; p.sonars.len()];
+                        let mut readings = vec![SonarReading::NotRead; p.sonars.len()];
                         for (i, r) in &sip.sonars {
-                            if let Some(slot) = ranges.get_mut(*i as usize) {
-                                *slot = (*r < NO_ECHO).then_some(*r as f64 * p.range_conv_mm * 1e-3);
+                            if let Some(slot) = readings.get_mut(*i as usize) {
+                                *slot = SonarReading::fired((*r < NO_ECHO).then_some(*r as f64 * p.range_conv_mm * 1e-3));
                             }
                         }
-                        s.sonar.push_back(SonarSample { stamp_ns, ranges_m: ranges });
+                        s.sonar.push_back(SonarSample { stamp_ns, readings });
                     }
+                    let v = |c: i16| c as f64 * p.vel_conv * 1e-3;
                     while s.odometer.len() > QUEUE { s.odometer.pop_front(); }
                     while s.sonar.len() > QUEUE { s.sonar.pop_front(); }
                     s.state = RobotState {
                         x_mm: odometry.x_mm,
                         y_mm: odometry.y_mm,
-                        heading_rad: sip.heading_count as f64 * p.angle_conv_rad,
+                        heading_rad,
                         battery_v: sip.battery_dv as f64 * 0.1,
                         stalled: sip.left_stall() || sip.right_stall(),
                         estop: sip.estop(),
                         motors_on: sip.motors_on(),
                         sips: s.state.sips + 1,
+                        connection: s.state.connection,
                         left_mps: v(sip.left_vel),
                         right_mps: v(sip.right_vel),
                         received_at: Some(last_sip),
@@ -277,6 +318,24 @@ async fn run(
             }
         }
     }
+}
+
+/// The wheel speeds (left, right; m/s) that drive the arc from `from` to `to` in `dt_s` with an
+/// effective wheel base of `base_m`: the arc's length is its chord over sinc(Δθ/2), signed by
+/// whether the chord points along the mid-arc heading (forward) or against it. `None` for an
+/// interval that is not positive.
+pub fn wheel_speeds_between(from: &Pose2, to: &Pose2, dt_s: f64, base_m: f64) -> Option<(f64, f64)> {
+    if !(dt_s > 0.0) {
+        return None;
+    }
+    let turn = wrap_angle(to.heading_rad - from.heading_rad);
+    let (dx, dy) = (to.x_m - from.x_m, to.y_m - from.y_m);
+    let mid = from.heading_rad + 0.5 * turn;
+    let along = dx * mid.cos() + dy * mid.sin();
+    let half = 0.5 * turn;
+    let arc_over_chord = if half.abs() > 1e-9 { half / half.sin() } else { 1.0 };
+    let (v, w) = (along * arc_over_chord / dt_s, turn / dt_s);
+    Some((v - 0.5 * w * base_m, v + 0.5 * w * base_m))
 }
 
 /// A byte stream to a robot: TCP or a serial line.
@@ -376,29 +435,47 @@ impl<S: AsyncRead + AsyncWrite + Unpin> Connection<S> {
 pub struct ArcosRobot {
     config: ArcosConfig,
     clock: Arc<dyn Clock>,
-    link: Mutex<Option<Arc<Link>>>,
+    /// The newest connection and its number.
+    link: Mutex<(Option<Arc<Link>>, u64)>,
 }
 
 impl ArcosRobot {
     pub fn new(config: ArcosConfig, clock: Arc<dyn Clock>) -> Arc<Self> {
-        Arc::new(Self { config, clock, link: Mutex::new(None) })
+        Arc::new(Self { config, clock, link: Mutex::new((None, 0)) })
+    }
+
+    pub fn config(&self) -> &ArcosConfig {
+        &self.config
+    }
+
+    /// Now, on the robot's clock (the one its samples are stamped in).
+    pub fn now_ns(&self) -> i64 {
+        self.clock.now_ns()
     }
 
     /// The live connection, or a new one if there is none or it failed. Needs a tokio runtime.
+    /// Only drivers open connections (their supervisor paces the retries); everything else uses
+    /// [`ArcosRobot::current`].
     pub fn link(&self) -> Arc<Link> {
         let mut slot = lock(&self.link);
-        match slot.as_ref() {
+        match slot.0.as_ref() {
             Some(l) if l.failed().is_none() => l.clone(),
             _ => {
-                let l = Arc::new(Link::spawn(self.config.clone(), self.clock.clone()));
-                *slot = Some(l.clone());
+                slot.1 += 1;
+                let l = Arc::new(Link::spawn(self.config.clone(), self.clock.clone(), slot.1));
+                slot.0 = Some(l.clone());
                 l
             }
         }
     }
 
+    /// The newest connection, live or failed, without opening one.
+    pub fn current(&self) -> Option<Arc<Link>> {
+        lock(&self.link).0.clone()
+    }
+
     pub fn odometer(&self) -> ArcosOdometer {
-        ArcosOdometer { link: self.link() }
+        ArcosOdometer { link: self.link(), reported_bad: 0 }
     }
 
     pub fn sonar(&self) -> ArcosSonar {
@@ -413,9 +490,12 @@ fn failure(e: &ArcosError) -> DriverError {
     }
 }
 
-/// The odometer side of an ARCOS robot: wheel velocities from every SIP.
+/// The odometer side of an ARCOS robot: the motion between consecutive SIPs as wheel speeds. It
+/// also reports what the connection's decoder dropped (the sonar side shares the connection).
 pub struct ArcosOdometer {
     link: Arc<Link>,
+    /// Dropped packets already reported.
+    reported_bad: u64,
 }
 
 impl ArcosOdometer {
@@ -432,9 +512,22 @@ impl Source<OdometerSample> for ArcosOdometer {
         }
         Ok(s.odometer.drain(..).collect())
     }
+
+    fn notices(&mut self) -> Vec<String> {
+        let stats = lock(&self.link.shared).decode;
+        let bad = stats.bad_checksums + stats.bad_counts;
+        if bad <= self.reported_bad {
+            return Vec::new();
+        }
+        let new = bad - std::mem::replace(&mut self.reported_bad, bad);
+        vec![format!(
+            "{new} corrupt ARCOS packet(s) dropped ({} bad checksums, {} bad lengths on this connection)",
+            stats.bad_checksums, stats.bad_counts
+        )]
+    }
 }
 
-/// The sonar side: the ring's readings (metres, `None` for no echo) from every SIP that has any.
+/// The sonar side: the readings of the sonars that fired, from every SIP that has any.
 pub struct ArcosSonar {
     link: Arc<Link>,
 }
@@ -446,5 +539,41 @@ impl Source<SonarSample> for ArcosSonar {
             return Err(failure(e));
         }
         Ok(s.sonar.drain(..).collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::motion::{arc_step, ArcInput};
+
+    #[test]
+    fn wheel_speeds_reproduce_the_arc_between_two_poses() {
+        use std::f64::consts::FRAC_PI_2;
+        // A quarter circle of radius 1 m to the left in 1 s: arc length π/2, turn π/2. With a
+        // 0.5 m base the wheels run at π/2·(1 ∓ 0.25).
+        let (l, r) =
+            wheel_speeds_between(&Pose2::identity(), &Pose2::new(1.0, 1.0, FRAC_PI_2), 1.0, 0.5).unwrap();
+        assert!((l - 0.75 * FRAC_PI_2).abs() < 1e-12 && (r - 1.25 * FRAC_PI_2).abs() < 1e-12, "{l} {r}");
+        // Backwards in a straight line: both wheels negative.
+        let (l, r) = wheel_speeds_between(
+            &Pose2::new(1.0, 2.0, 0.3),
+            &Pose2::new(1.0 - 0.3f64.cos() * 0.2, 2.0 - 0.3f64.sin() * 0.2, 0.3),
+            0.5,
+            0.3,
+        )
+        .unwrap();
+        assert!((l + 0.4).abs() < 1e-12 && (r + 0.4).abs() < 1e-12, "{l} {r}");
+        assert_eq!(wheel_speeds_between(&Pose2::identity(), &Pose2::identity(), 0.0, 0.3), None);
+        // Any arc: driving the speeds on the arc model lands on the end pose.
+        let from = Pose2::new(0.4, -1.0, 2.9);
+        for (d, turn) in [(0.3, 0.0), (0.05, 0.4), (-0.2, -0.9), (0.0, 1.5)] {
+            let to =
+                Pose2::from_vector(&arc_step(&from.to_vector(), &ArcInput { distance_m: d, turn_rad: turn }));
+            let (l, r) = wheel_speeds_between(&from, &to, 0.1, 0.28).unwrap();
+            let input = ArcInput { distance_m: 0.05 * (l + r), turn_rad: 0.1 * (r - l) / 0.28 };
+            let back = Pose2::from_vector(&arc_step(&from.to_vector(), &input));
+            assert!((back.to_vector() - to.to_vector()).norm() < 1e-9, "{d} {turn}: {back:?} vs {to:?}");
+        }
     }
 }

@@ -1,6 +1,13 @@
 //! A small ARCOS server for tests: it answers the handshake, sends SIPs every 100 ms from its own
-//! kinematics, obeys ENABLE, VEL, RVEL, VEL2, STOP and SETO, logs every command, and can drop its
-//! connections or send garbage on request.
+//! kinematics, obeys ENABLE, VEL, RVEL, VEL2, STOP and SETO, stops the motors when no command came
+//! for its watchdog time (as ARCOS does), logs every command, and on request drops its
+//! connections, restarts with fresh position counters (a power cycle), pauses its SIPs, sends
+//! corrupt packets or garbage, and reports only the sonars that fired (a few per SIP, like a real
+//! ring).
+//!
+//! The robot's true pose (`x_mm`, `y_mm`, `th_rad`) and its odometry differ by the odometry's
+//! origin: the SIPs report the pose relative to where the odometry was last reset (start, SETO or
+//! a restart).
 
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
@@ -28,6 +35,12 @@ pub struct EmulatorOptions {
     pub sip_period: Duration,
     /// The range every sonar reports (mm).
     pub sonar_range_mm: u16,
+    /// Sonars reported per SIP, in firing order (`None`: all of them in every SIP).
+    pub sonars_per_sip: Option<usize>,
+    /// No command for this long stops the motors (ARCOS's default is 2 s).
+    pub watchdog: Duration,
+    /// The firmware's top wheel speed (mm/s): faster commands are capped, as ARCOS does.
+    pub max_speed_mm_s: f64,
 }
 
 impl EmulatorOptions {
@@ -40,6 +53,9 @@ impl EmulatorOptions {
             wheel_base_mm: 280.0,
             sip_period: Duration::from_secs_f64(1.0 / super::sip::SIP_RATE_HZ),
             sonar_range_mm: 1200,
+            sonars_per_sip: None,
+            watchdog: Duration::from_secs(2),
+            max_speed_mm_s: 750.0,
         }
     }
 }
@@ -64,8 +80,21 @@ pub struct EmuState {
     pub stalled: bool,
     pub estop: bool,
     pub battery_dv: u8,
+    /// Where the odometry's zero is, in the true frame (mm, mm, rad).
+    pub odometry_origin: (f64, f64, f64),
+    /// Corrupt SIPs sent (bad checksums).
+    pub corrupted: u64,
+    /// The watchdog stopped the motors (until the next motion command).
+    pub watchdog_stopped: bool,
+    /// Connections refused (closed at once) while the robot was unreachable.
+    pub refused: u32,
     drop_now: bool,
     garbage_now: bool,
+    corrupt_next: u32,
+    refuse_until: Option<tokio::time::Instant>,
+    paused_until: Option<tokio::time::Instant>,
+    last_command_at: Option<tokio::time::Instant>,
+    next_sonar: usize,
 }
 
 pub struct Emulator {
@@ -90,7 +119,13 @@ impl Emulator {
         let (s, o) = (state.clone(), options.clone());
         let task = tokio::spawn(async move {
             while let Ok((stream, _)) = listener.accept().await {
-                lock(&s).connections += 1;
+                let mut state = lock(&s);
+                if state.refuse_until.is_some_and(|t| tokio::time::Instant::now() < t) {
+                    state.refused += 1;
+                    continue;
+                }
+                state.connections += 1;
+                drop(state);
                 tokio::spawn(serve(stream, o.clone(), s.clone()));
             }
         });
@@ -126,6 +161,34 @@ impl Emulator {
     pub fn send_garbage(&self) {
         lock(&self.state).garbage_now = true;
     }
+
+    /// A power cycle: every connection drops, and the position counters and heading start again
+    /// from zero where the robot stands.
+    pub fn restart(&self) {
+        let mut s = lock(&self.state);
+        s.drop_now = true;
+        s.odometry_origin = (s.x_mm, s.y_mm, s.th_rad);
+        (s.v_mm_s, s.w_rad_s, s.wheels, s.enabled) = (0.0, 0.0, None, false);
+    }
+
+    /// The robot is unreachable for `duration` (out of radio range): every connection drops now
+    /// and new ones are closed at once until then. The robot keeps what it was doing until its
+    /// watchdog stops it.
+    pub fn outage(&self, duration: Duration) {
+        let mut s = lock(&self.state);
+        s.drop_now = true;
+        s.refuse_until = Some(tokio::time::Instant::now() + duration);
+    }
+
+    /// Sends no SIP for `duration` (the connection stays open; the robot keeps moving).
+    pub fn pause(&self, duration: Duration) {
+        lock(&self.state).paused_until = Some(tokio::time::Instant::now() + duration);
+    }
+
+    /// Sends the next `n` SIPs with a bad checksum.
+    pub fn corrupt_sips(&self, n: u32) {
+        lock(&self.state).corrupt_next = n;
+    }
 }
 
 impl Drop for Emulator {
@@ -134,42 +197,70 @@ impl Drop for Emulator {
     }
 }
 
-fn integrate(s: &mut EmuState, dt: f64, wheel_base_mm: f64) {
+fn integrate(s: &mut EmuState, dt: f64, o: &EmulatorOptions) {
+    let now = tokio::time::Instant::now();
+    if s.last_command_at.is_some_and(|t| now - t > o.watchdog) && !s.watchdog_stopped {
+        s.watchdog_stopped = true;
+        (s.v_mm_s, s.w_rad_s, s.wheels) = (0.0, 0.0, None);
+    }
     if !s.enabled || s.estop {
         return;
     }
-    let (v, w) = match s.wheels {
-        Some((l, r)) => (0.5 * (l + r), (r - l) / wheel_base_mm),
-        None => (s.v_mm_s, s.w_rad_s),
-    };
+    let wheel_base_mm = o.wheel_base_mm;
+    let (l, r) = wheel_speeds(s, o);
+    let (v, w) = (0.5 * (l + r), (r - l) / wheel_base_mm);
     // The robot drives the exact arc of eq. 5 (in mm: the model is linear in distance).
     let pose = Vector3::new(s.x_mm, s.y_mm, s.th_rad);
     let next = arc_step(&pose, &ArcInput { distance_m: v * dt, turn_rad: w * dt });
     (s.x_mm, s.y_mm, s.th_rad) = (next.x, next.y, wrap_angle(next.z));
 }
 
-fn sip_of(s: &EmuState, o: &EmulatorOptions) -> Vec<u8> {
-    let p = &o.platform;
-    let count = |mm: f64| ((mm / p.dist_conv_mm).round() as i64).rem_euclid(0x8000) as u16;
+/// The wheel speeds (mm/s) the robot drives: VEL2's, or VEL/RVEL's, capped at the top speed (both
+/// scaled so that the arc is kept).
+fn wheel_speeds(s: &EmuState, o: &EmulatorOptions) -> (f64, f64) {
     let (l, r) = match s.wheels {
         Some(w) => w,
         None => (s.v_mm_s - 0.5 * s.w_rad_s * o.wheel_base_mm, s.v_mm_s + 0.5 * s.w_rad_s * o.wheel_base_mm),
     };
-    let (l, r) = if s.enabled && !s.estop { (l, r) } else { (0.0, 0.0) };
+    let peak = l.abs().max(r.abs());
+    let k = if peak > o.max_speed_mm_s { o.max_speed_mm_s / peak } else { 1.0 };
+    (l * k, r * k)
+}
+
+/// The pose the robot's odometry reports: its true pose relative to the odometry's origin.
+fn odometry_of(s: &EmuState) -> (f64, f64, f64) {
+    let (ox, oy, oth) = s.odometry_origin;
+    let (dx, dy) = (s.x_mm - ox, s.y_mm - oy);
+    let (c, sn) = (oth.cos(), oth.sin());
+    (c * dx + sn * dy, -sn * dx + c * dy, wrap_angle(s.th_rad - oth))
+}
+
+fn sip_of(s: &mut EmuState, o: &EmulatorOptions) -> Vec<u8> {
+    let p = &o.platform;
+    let count = |mm: f64| ((mm / p.dist_conv_mm).round() as i64).rem_euclid(0x8000) as u16;
+    let (x_mm, y_mm, th_rad) = odometry_of(s);
+    let n = p.sonars.len();
+    let fired: Vec<u8> = match o.sonars_per_sip {
+        None => (0..n as u8).collect(),
+        Some(k) => {
+            let first = s.next_sonar;
+            s.next_sonar = (first + k.max(1)) % n.max(1);
+            (0..k.min(n)).map(|j| ((first + j) % n) as u8).collect()
+        }
+    };
+    let (l, r) = if s.enabled && !s.estop { wheel_speeds(s, o) } else { (0.0, 0.0) };
     let vel = |mm_s: f64| (mm_s / p.vel_conv).round().clamp(-32768.0, 32767.0) as i16;
     Sip {
         moving: s.enabled && (l != 0.0 || r != 0.0),
-        x_count: count(s.x_mm),
-        y_count: count(s.y_mm),
-        heading_count: (s.th_rad / p.angle_conv_rad).round() as i16,
+        x_count: count(x_mm),
+        y_count: count(y_mm),
+        heading_count: (th_rad / p.angle_conv_rad).round() as i16,
         left_vel: vel(l),
         right_vel: vel(r),
         battery_dv: if s.battery_dv == 0 { 128 } else { s.battery_dv },
         stall_bumpers: if s.stalled { 0x0101 } else { 0 },
         flags: u16::from(s.enabled) | if s.estop { 0x0020 } else { 0 },
-        sonars: (0..p.sonars.len() as u8)
-            .map(|i| (i, (o.sonar_range_mm as f64 / p.range_conv_mm) as u16))
-            .collect(),
+        sonars: fired.into_iter().map(|i| (i, (o.sonar_range_mm as f64 / p.range_conv_mm) as u16)).collect(),
         ..Sip::default()
     }
     .encode()
@@ -207,6 +298,10 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
                     let reply = {
                         let mut s = lock(&state);
                         s.commands.push((p.id, arg));
+                        s.last_command_at = Some(tokio::time::Instant::now());
+                        if matches!(p.id, cmd::VEL | cmd::RVEL | cmd::VEL2) {
+                            s.watchdog_stopped = false;
+                        }
                         match (p.id, arg) {
                             // SYNC0 and SYNC1 are echoed (OPEN, id 1 with no data after SYNC2, opens).
                             (0 | 1, _) if !synced && p.data.is_empty() => {
@@ -246,7 +341,7 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
                                 None
                             }
                             (cmd::SETO, _) => {
-                                (s.x_mm, s.y_mm, s.th_rad) = (0.0, 0.0, 0.0);
+                                s.odometry_origin = (s.x_mm, s.y_mm, s.th_rad);
                                 None
                             }
                             (cmd::CLOSE, _) if opened => return,
@@ -269,13 +364,23 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
                 last = now;
                 let (packet, drop_now, garbage) = {
                     let mut s = lock(&state);
-                    integrate(&mut s, dt, o.wheel_base_mm);
+                    integrate(&mut s, dt, &o);
                     let drop_now = std::mem::take(&mut s.drop_now);
                     let garbage = std::mem::take(&mut s.garbage_now);
-                    if opened {
+                    let paused = s.paused_until.is_some_and(|t| now < t);
+                    let packet = (opened && !paused).then(|| {
                         s.sips_sent += 1;
-                    }
-                    (opened.then(|| sip_of(&s, &o)), drop_now, garbage)
+                        let mut sip = sip_of(&mut s, &o);
+                        if s.corrupt_next > 0 {
+                            s.corrupt_next -= 1;
+                            s.corrupted += 1;
+                            if let Some(last) = sip.last_mut() {
+                                *last ^= 0x5A;
+                            }
+                        }
+                        sip
+                    });
+                    (packet, drop_now, garbage)
                 };
                 if drop_now {
                     return;

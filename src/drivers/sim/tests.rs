@@ -181,7 +181,7 @@ fn laser_and_sonar_noise_match_the_configuration() {
     for s in &sonar {
         let pose = w.truth_at(1, w.robots()[1].clock_to_sim_ns(s.stamp_ns)).unwrap();
         let cyl = scene_at(w.robots()[1].clock_to_sim_ns(s.stamp_ns));
-        for (k, r) in s.ranges_m.iter().enumerate() {
+        for (k, r) in s.readings.iter().map(|r| r.range_m()).enumerate() {
             let o = pose.compose(&sspec.sonars[k]);
             let h = sspec.cone_half_angle_rad;
             let truth = [-h, -0.5 * h, 0.0, 0.5 * h, h]

@@ -20,7 +20,7 @@ use super::render::{FrameRequest, RenderScene};
 use super::scene::{cast_ray, Arena, Cylinder};
 use crate::config::{Config, Role};
 use crate::drivers::clock::local_time;
-use crate::drivers::{GyroSample, LaserSample, OdometerSample, PanSample, SonarSample};
+use crate::drivers::{GyroSample, LaserSample, OdometerSample, PanSample, SonarReading, SonarSample};
 use crate::model::camera::{CameraIntrinsics, CameraPose, PanUnit};
 use crate::model::course::Course;
 use crate::model::laser::{LaserScan, LaserSpec};
@@ -204,6 +204,9 @@ pub struct SimWorld {
     robots: Vec<SimRobot>,
     /// Until this time the robots stand still (the paper's initialization phase).
     hold_until_ns: i64,
+    /// The formation holds (the course does not advance, every robot stands) while a robot the
+    /// mission drives is stopped for safety: the group waits for it, and the leader keeps it in view.
+    paused: bool,
 }
 
 impl SimWorld {
@@ -332,12 +335,18 @@ impl SimWorld {
             landmarks,
             robots,
             hold_until_ns: 0,
+            paused: false,
         })
     }
 
     /// Keeps every robot still until `t_ns` (sim time); the course starts then.
     pub fn hold_until(&mut self, t_ns: i64) {
         self.hold_until_ns = t_ns;
+    }
+
+    /// Holds the formation (`true`) or lets it go on.
+    pub fn set_paused(&mut self, paused: bool) {
+        self.paused = paused;
     }
 
     pub fn now_ns(&self) -> i64 {
@@ -365,7 +374,7 @@ impl SimWorld {
 
     fn step(&mut self) {
         let dt = self.step_ns as f64 * 1e-9;
-        let holding = self.t_ns < self.hold_until_ns;
+        let holding = self.t_ns < self.hold_until_ns || self.paused;
         let s0 = self.progress_m;
         if !holding {
             self.progress_m += self.speed_mps * dt;
@@ -373,8 +382,14 @@ impl SimWorld {
         self.t_ns += self.step_ns;
         for r in &mut self.robots {
             if r.external {
-                r.commanded =
-                    if holding { (0.0, 0.0) } else { control(r, &self.course, s0, self.progress_m, dt) };
+                r.commanded = if holding {
+                    (0.0, 0.0)
+                } else {
+                    // What a robot is told to do stays within what it can: its wheels' top speed.
+                    let (v, w) = control(r, &self.course, s0, self.progress_m, dt);
+                    let [vl, vr] = wheels_within(r, v, w);
+                    (0.5 * (vl + vr), (vr - vl) / r.effective_base_m)
+                };
                 let (v, w) = r.reported;
                 let input = ArcInput { distance_m: v * dt, turn_rad: w * dt };
                 r.truth = Pose2::from_vector(&arc_step(&r.truth.to_vector(), &input));
@@ -477,7 +492,7 @@ impl SimWorld {
             if let Some(sonar) = &mut r.sonar {
                 if sonar.schedule.due(t) {
                     let spec = &sonar.spec;
-                    let ranges_m = spec
+                    let readings = spec
                         .sonars
                         .iter()
                         .map(|mount| {
@@ -501,8 +516,9 @@ impl SimWorld {
                             let d = nearest + spec.range_sigma_m(nearest) * gauss(&mut sonar.rng);
                             spec.is_valid_range(d).then_some(d)
                         })
+                        .map(SonarReading::fired)
                         .collect();
-                    sonar.queue.push(SonarSample { stamp_ns: stamp, ranges_m });
+                    sonar.queue.push(SonarSample { stamp_ns: stamp, readings });
                 }
             }
             if let Some(cam) = &mut r.camera {
@@ -663,15 +679,21 @@ fn control(r: &SimRobot, course: &Course, s0: f64, s1: f64, dt: f64) -> (f64, f6
     (v, w)
 }
 
-/// One physics step of one robot: track its formation point on the course, then move.
-fn drive(r: &mut SimRobot, course: &Course, s0: f64, s1: f64, dt: f64) {
-    let (v, w) = control(r, course, s0, s1, dt);
+/// The wheel speeds for `(v, w)`, scaled down together (the arc kept) to the robot's top speed.
+fn wheels_within(r: &SimRobot, v: f64, w: f64) -> [f64; 2] {
     let half = 0.5 * r.effective_base_m;
     let mut wheels = [v - w * half, v + w * half];
     let peak = wheels[0].abs().max(wheels[1].abs());
     if peak > r.max_speed_mps {
         wheels.iter_mut().for_each(|x| *x *= r.max_speed_mps / peak);
     }
+    wheels
+}
+
+/// One physics step of one robot: track its formation point on the course, then move.
+fn drive(r: &mut SimRobot, course: &Course, s0: f64, s1: f64, dt: f64) {
+    let (v, w) = control(r, course, s0, s1, dt);
+    let wheels = wheels_within(r, v, w);
     for (k, w) in wheels.iter().enumerate() {
         let dv = (w - r.wheels_mps[k]).clamp(-MAX_WHEEL_ACCEL * dt, MAX_WHEEL_ACCEL * dt);
         r.wheels_mps[k] += dv;

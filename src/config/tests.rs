@@ -244,3 +244,66 @@ fn an_arcos_robot_needs_a_tcp_address_and_a_known_platform() {
         "{problems:?}"
     );
 }
+
+#[test]
+fn an_arcos_robot_must_be_the_platform_and_geometry_it_says() {
+    let text =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/arcos-example.toml"))
+            .unwrap();
+    // An AmigoBot's geometry (β·D 0.25 m) on a Pioneer 3-AT base.
+    let bad = text.replace("platform = \"amigo\", latency_ms", "platform = \"p3at\", latency_ms");
+    let c: Config = toml::from_str(&bad).unwrap();
+    expect_problem(&c, "robots[1].platform", "is amigobot but its arcos.platform is p3at");
+    expect_problem(&c, "robots[1].wheel_base_m", "β·D_RL = 0.250 m");
+    // The right platform, a wheel base twice the AmigoBot's width.
+    let bad = text.replacen("wheel_base_m = 0.25", "wheel_base_m = 0.6", 1);
+    let c: Config = toml::from_str(&bad).unwrap();
+    expect_problem(&c, "robots[1].wheel_base_m", "cannot be an ARCOS amigo");
+    assert!(Config::from_toml_str(&text, "arcos-example").is_ok());
+}
+
+#[test]
+fn devices_are_chosen_per_robot_by_name_or_by_table_and_checked() {
+    let text =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/arcos-example.toml"))
+            .unwrap();
+    let cfg = Config::from_toml_str(&text, "arcos-example").unwrap();
+    // Defaults: the ARCOS base for a robot on ARCOS (odometer, sonar; no gyro), the simulator else.
+    let (leader, on_arcos) = (&cfg.robots[0], &cfg.robots[1]);
+    assert_eq!(on_arcos.device("odometer").driver, DeviceDriver::Arcos);
+    assert_eq!(on_arcos.device("sonar").driver, DeviceDriver::Arcos);
+    assert_eq!(on_arcos.device("gyro").driver, DeviceDriver::None);
+    assert_eq!(leader.device("laser").driver, DeviceDriver::Sim);
+    // Both spellings, on the member on ARCOS (which has a sonar, no camera).
+    let member = "arcos = { address = \"tcp://127.0.0.1:8101\", platform = \"amigo\", latency_ms = 20.0 }";
+    let with = |devices: &str| text.replacen(member, &format!("{member}\ndevices = {{ {devices} }}"), 1);
+    let c = Config::from_toml_str(&with("gyro = \"sim\", sonar = { driver = \"none\" }"), "x").unwrap();
+    assert_eq!(c.robots[1].device("gyro"), DeviceConfig::of(DeviceDriver::Sim));
+    assert_eq!(c.robots[1].device("sonar").driver, DeviceDriver::None);
+    assert_eq!(c.robots[1].device("odometer").driver, DeviceDriver::Arcos, "the others keep their defaults");
+    // Mistakes: each named with its field.
+    let c: Config = toml::from_str(&with(
+        "odometer = \"scip\", camera = { driver = \"video\", address = \"0\" }, sonar = { driver = \"arcos\", model = \"evi-d70\" }",
+    ))
+    .unwrap();
+    expect_problem(&c, "robots[1].devices.odometer", "cannot come from \"scip\": use one of sim, arcos");
+    expect_problem(&c, "robots[1].devices.camera", "no [robots.camera] section");
+    expect_problem(&c, "robots[1].devices.sonar.model", "only a visca device takes a model");
+    // On the leader (simulated base): real devices would sense another world.
+    let leader_line = "id = \"leader\"";
+    let lead = |devices: &str| text.replacen(leader_line, &format!("{leader_line}\ndevices = {{ {devices} }}"), 1);
+    let c: Config = toml::from_str(&lead(
+        "laser = { driver = \"scip\" }, ptz = { driver = \"visca\", address = \"tcp://x:1\", model = \"evi-d99\" }, odometer = \"arcos\"",
+    ))
+    .unwrap();
+    expect_problem(&c, "robots[0].devices.laser", "sense another world");
+    expect_problem(&c, "robots[0].devices.laser.address", "a scip device needs an address");
+    expect_problem(&c, "robots[0].devices.ptz.address", "must be udp://host:port");
+    expect_problem(&c, "robots[0].devices.ptz.model", "must be one of evi-d30, evi-d70, evi-d100");
+    expect_problem(&c, "robots[0].devices.odometer", "has none: add `arcos");
+    // An unknown driver or key is a parse error that says what is accepted.
+    let e = Config::from_toml_str(&with("gyro = \"imu\""), "x").unwrap_err().to_string();
+    assert!(e.contains("unknown variant `imu`") && e.contains("sim"), "{e}");
+    let e = Config::from_toml_str(&with("gyro = { driver = \"sim\", port = 3 }"), "x").unwrap_err().to_string();
+    assert!(e.contains("unknown field `port`"), "{e}");
+}

@@ -12,6 +12,7 @@ pub mod link;
 pub mod mock;
 pub mod provider;
 pub mod recorded;
+pub mod scip;
 pub mod sim;
 pub mod video;
 

@@ -288,7 +288,7 @@ mod tests {
         let (_, jumped) = u.unwrap(10, 25_000_000);
         assert!(jumped);
         // Readings keep unwrapping from the new value.
-        assert_eq!(u.unwrap(35, 50_000_000).1, false);
+        assert!(!u.unwrap(35, 50_000_000).1);
     }
 
     #[test]

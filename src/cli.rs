@@ -37,6 +37,16 @@ pub enum Command {
         #[arg(long, default_value = "amigo")]
         platform: String,
     },
+    /// Serve an emulated Hokuyo laser scanner over SCIP 2.0 (for trying the SCIP driver without
+    /// a sensor): answers PP/VV/II, streams MD/MS/ME scans of posts in a room.
+    EmulateScip {
+        /// Where to listen (the sensors' own port is 10940).
+        #[arg(long, default_value = "127.0.0.1:10940")]
+        bind: String,
+        /// utm-30lx, urg-04lx or ust-10lx.
+        #[arg(long, default_value = "utm-30lx")]
+        model: String,
+    },
     /// Repeat a scenario over seeds (and the blockage case) and write a report with plots.
     Eval(EvalArgs),
     /// Replay recorded multi-robot data through the actors and score it against its ground truth.
@@ -138,6 +148,30 @@ pub fn emulate_arcos(bind: &str, platform: &str) -> anyhow::Result<()> {
             "{} connection(s), {} SIPs sent, {} commands received",
             s.connections,
             s.sips_sent,
+            s.commands.len()
+        );
+        Ok(())
+    })
+}
+
+/// `fleetloc emulate-scip`: an emulated laser scanner until Ctrl-C.
+pub fn emulate_scip(bind: &str, model: &str) -> anyhow::Result<()> {
+    use crate::drivers::scip::{emulator, EmulatorOptions, ScipModel};
+    let known = ScipModel::named(model)
+        .ok_or_else(|| anyhow::anyhow!("--model must be {}, not {model:?}", ScipModel::NAMES))?;
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    runtime.block_on(async {
+        let stop = async {
+            let _ = tokio::signal::ctrl_c().await;
+        };
+        let ready = |address: &str| println!("emulated {model} on {address} (Ctrl-C to stop)");
+        let s = emulator::serve_until(bind, EmulatorOptions::new(known), stop, ready)
+            .await
+            .with_context(|| format!("listening on {bind}"))?;
+        println!(
+            "{} connection(s), {} scans sent, {} commands received",
+            s.connections,
+            s.scans_sent,
             s.commands.len()
         );
         Ok(())
@@ -540,5 +574,6 @@ pub fn run_cli(cli: Cli) -> anyhow::Result<()> {
         Command::Run(args) => run(args),
         Command::Calibrate(args) => calibrate(&args),
         Command::EmulateArcos { bind, platform } => emulate_arcos(&bind, &platform),
+        Command::EmulateScip { bind, model } => emulate_scip(&bind, &model),
     }
 }

@@ -76,9 +76,9 @@ pub struct Sensor {
     pub params: ScipParams,
     /// Step 0 of scan 0: the motor's phase.
     boot: Instant,
-    /// The timer read `timer_base_ms` at `timer_anchor` (boot, or the last RS).
-    timer_anchor: Instant,
-    timer_base_ms: i64,
+    /// The timer read `base_ms` at each anchor (boot, then each RS): a scan that began before
+    /// a reset carries the timer as it was then.
+    timer_anchors: Vec<(Instant, i64)>,
     pub laser_on: bool,
     pub adjust: bool,
     pub scip11: bool,
@@ -103,8 +103,7 @@ impl Sensor {
         Sensor {
             params,
             boot: now,
-            timer_anchor: now,
-            timer_base_ms: options.timer_start_ms as i64,
+            timer_anchors: vec![(now, options.timer_start_ms as i64)],
             laser_on: false,
             adjust: false,
             scip11: options.boot_scip11,
@@ -144,14 +143,20 @@ impl Sensor {
 
     /// The timer's reading at `t` (ms modulo 2^24).
     pub fn timer_ms(&self, t: Instant) -> u32 {
-        let since_ns = t.saturating_duration_since(self.timer_anchor).as_nanos() as f64;
+        let at = self.timer_anchors.iter().rev().find(|(a, _)| *a <= t).or(self.timer_anchors.first());
+        let (anchor, base_ms) = at.copied().unwrap_or((t, 0));
+        let since_ns = t.saturating_duration_since(anchor).as_nanos() as f64;
         let ms = (since_ns * (1.0 + self.options.clock_ppm * 1e-6) / 1e6).floor() as i64;
-        ((self.timer_base_ms + ms) & (TIMER_WRAP_MS - 1)) as u32
+        ((base_ms + ms) & (TIMER_WRAP_MS - 1)) as u32
     }
 
     /// The timer back to 0 (RS, or a reset from outside).
     pub fn reset_timer(&mut self, now: Instant) {
-        (self.timer_anchor, self.timer_base_ms) = (now, 0);
+        self.timer_anchors.push((now, 0));
+        // Only the last scan or two can still need an older anchor.
+        if self.timer_anchors.len() > 4 {
+            self.timer_anchors.remove(0);
+        }
     }
 
     /// When a stream's next scan is sent: once its last step is measured.
@@ -424,5 +429,43 @@ mod tests {
         // Step 0 every 25 ms: the timer passed 2^24 between the second and the third.
         assert_eq!(stamps, [(TIMER_WRAP_MS - 30) as u32, (TIMER_WRAP_MS - 5) as u32, 20]);
         assert!(!s.laser_on, "off after the last requested scan");
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn ms_me_and_ge_values_and_rs_and_ii() {
+        let now = Instant::now();
+        let options = EmulatorOptions {
+            scene: Scene::wall(7.0),
+            timer_start_ms: 5000,
+            ..EmulatorOptions::new(ScipModel::Utm30lx)
+        };
+        let mut s = Sensor::new(options, now);
+        let mut stream = None;
+        assert_eq!(one(&s.handle(b"MS0540054401000", now, &mut stream)).status, "00");
+        // MS: 2-char values, saturated at 4095 mm for the 7 m wall.
+        let m = one(&s.next_scan(&mut stream));
+        assert_eq!(scan_data(&m, 2).unwrap().values, vec![4095; 5]);
+        assert_eq!(one(&s.handle(b"ME0540054402000", now, &mut stream)).status, "00");
+        // ME: range and intensity per output, 3 outputs of 2 steps (the last one short).
+        let m = one(&s.next_scan(&mut stream));
+        let v = scan_data(&m, 3).unwrap().values;
+        assert_eq!(v.len(), 6);
+        assert_eq!((v[0], v[2], v[4]), (7000, 7000, 7000));
+        assert!(v[1] > 0);
+        assert_eq!(one(&s.handle(b"QT", now, &mut stream)).status, "00");
+        assert!(stream.is_none() && !s.laser_on);
+        assert_eq!(one(&s.handle(b"BM", now, &mut stream)).status, "00");
+        let ge = one(&s.handle(b"GE0000000201", now, &mut stream));
+        assert_eq!((ge.status.as_str(), scan_data(&ge, 3).unwrap().values.len()), ("00", 6));
+        let ii = one(&s.handle(b"II", now, &mut stream)).key_values();
+        assert_eq!(ii.get("LASR").map(String::as_str), Some("ON"));
+        assert_eq!(ii.get("TIME").map(String::as_str), Some("001388"));
+        // RS: laser off, timer back to 0.
+        let later = now + Duration::from_millis(1500);
+        assert_eq!(one(&s.handle(b"RS", later, &mut stream)).status, "00");
+        assert!(!s.laser_on);
+        assert_eq!(s.timer_ms(later + Duration::from_millis(20)), 20);
+        let tm1 = one(&s.handle(b"TM1", later + Duration::from_millis(42), &mut stream));
+        assert_eq!(tm1.timestamp_ms(), Some(42));
     }
 }

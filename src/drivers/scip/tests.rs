@@ -132,6 +132,24 @@ fn scip11_and_bare_replies_and_errors() {
 }
 
 #[test]
+fn input_without_an_end_is_dropped_and_the_decoder_recovers() {
+    let mut d = Decoder::default();
+    d.push(&vec![b'A'; MAX_MESSAGE + 10]);
+    let dropped = d.next_frame().unwrap().unwrap_err();
+    assert_eq!(dropped.reason, DropReason::Malformed("no end of message"));
+    assert!(d.pending() <= 1 && d.stats.skipped_bytes as usize >= MAX_MESSAGE);
+    // Stray line feeds are skipped; the next message is whole.
+    d.push(b"\n\n\nQT\n00P\n\n");
+    let m = d.next_frame().unwrap().unwrap();
+    assert_eq!((m.echo.as_str(), m.status.as_str()), ("QT", "00"));
+    assert!(d.next_frame().is_none());
+    // A status line of 4 chars, a non-printable echo, an empty data line: malformed.
+    let (f, stats) = frames(b"QT\n00PP\n\nQ\x01\n00P\n\n");
+    assert!(f.iter().all(|f| matches!(f, Err(Dropped { reason: DropReason::Malformed(_), .. }))));
+    assert_eq!(stats.malformed, 2);
+}
+
+#[test]
 fn scan_requests_build_and_parse_with_their_widths() {
     let md = ScanRequest { kind: ScanKind::Md, start: 44, end: 725, cluster: 1, interval: 0, scans: 0 };
     assert_eq!(md.line().unwrap(), "MD0044072501000");

@@ -291,7 +291,8 @@ fn devices_are_chosen_per_robot_by_name_or_by_table_and_checked() {
     expect_problem(&c, "robots[1].devices.sonar.model", "only a visca device takes a model");
     // On the leader (simulated base): real devices would sense another world.
     let leader_line = "id = \"leader\"";
-    let lead = |devices: &str| text.replacen(leader_line, &format!("{leader_line}\ndevices = {{ {devices} }}"), 1);
+    let lead =
+        |devices: &str| text.replacen(leader_line, &format!("{leader_line}\ndevices = {{ {devices} }}"), 1);
     let c: Config = toml::from_str(&lead(
         "laser = { driver = \"scip\" }, ptz = { driver = \"visca\", address = \"tcp://x:1\", model = \"evi-d99\" }, odometer = \"arcos\"",
     ))
@@ -304,6 +305,7 @@ fn devices_are_chosen_per_robot_by_name_or_by_table_and_checked() {
     // An unknown driver or key is a parse error that says what is accepted.
     let e = Config::from_toml_str(&with("gyro = \"imu\""), "x").unwrap_err().to_string();
     assert!(e.contains("unknown variant `imu`") && e.contains("sim"), "{e}");
-    let e = Config::from_toml_str(&with("gyro = { driver = \"sim\", port = 3 }"), "x").unwrap_err().to_string();
+    let e =
+        Config::from_toml_str(&with("gyro = { driver = \"sim\", port = 3 }"), "x").unwrap_err().to_string();
     assert!(e.contains("unknown field `port`"), "{e}");
 }

@@ -207,6 +207,27 @@ impl DriverProvider for VideoProvider {
     }
 }
 
+/// A Hokuyo laser over SCIP 2.0; each (re)start opens a new connection (and syncs its clock).
+#[derive(Debug, Clone)]
+pub struct ScipProvider {
+    pub config: super::scip::ScipConfig,
+    pub clock: Arc<dyn Clock>,
+}
+
+impl DriverProvider for ScipProvider {
+    fn provide(&self, _: &RobotConfig, kind: DriverKind) -> Result<Option<Provided>, DriverError> {
+        if kind != DriverKind::Laser {
+            return Ok(None);
+        }
+        let (config, clock) = (self.config.clone(), self.clock.clone());
+        let factory: DriverFactory<LaserSample> = Arc::new(move || {
+            let laser = super::scip::ScipLaser::connect(config.clone(), clock.clone())?;
+            Ok(Box::new(laser) as Box<dyn Source<LaserSample>>)
+        });
+        Ok(Some(Provided { factory: AnyFactory::Laser(factory), rate_hz: None }))
+    }
+}
+
 /// Why a scenario's devices could not be provided.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ProviderError {
@@ -269,7 +290,24 @@ impl Providers {
                         let source = address.parse().map_err(|e: String| failed(e))?;
                         Arc::new(VideoProvider { source, clock: clock.clone(), latency_ns })
                     }
-                    D::Scip | D::Visca => {
+                    D::Scip => {
+                        let spec = r
+                            .laser
+                            .as_ref()
+                            .map(|l| l.spec())
+                            .ok_or_else(|| failed("has no [robots.laser] section".into()))?;
+                        let mut c =
+                            super::scip::ScipConfig::new(device.address.clone().unwrap_or_default(), spec);
+                        c.stamp = match device.stamp.unwrap_or(crate::config::ScanStamping::Sensor) {
+                            crate::config::ScanStamping::Sensor => super::scip::ScanStamp::Sensor,
+                            crate::config::ScanStamping::Arrival => super::scip::ScanStamp::Arrival,
+                        };
+                        if device.latency_ms.is_some() {
+                            c.latency_ns = latency_ns;
+                        }
+                        Arc::new(ScipProvider { config: c, clock: clock.clone() })
+                    }
+                    D::Visca => {
                         return Err(failed(format!(
                             "driver {:?} is not built in yet",
                             device.driver.as_str()

@@ -1,0 +1,109 @@
+//! The scenario's device choice, end to end: the providers build the driver each `[robots.devices]`
+//! entry names, against the in-process emulators over loopback — a leader on an emulated Pioneer
+//! 3-AT with a SCIP laser, and a laser the sensor cannot produce refused with what to change.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use fleetloc::config::Config;
+use fleetloc::drivers::arcos::emulator::{Emulator, EmulatorOptions};
+use fleetloc::drivers::arcos::sip::PlatformParams;
+use fleetloc::drivers::clock::ScaledClock;
+use fleetloc::drivers::provider::{AnyFactory, DriverKind, Providers};
+use fleetloc::drivers::scip::{self, ScipEmulator, ScipModel};
+use fleetloc::drivers::sim::drivers::SimHandle;
+use fleetloc::drivers::sim::world::SimWorld;
+
+/// The arcos-example scenario with its leader on an ARCOS base at `base` and a SCIP laser at
+/// `laser` whose fan is `step_deg` × `beams`.
+fn leader_on_devices(base: &str, laser: &str, step_deg: f64, beams: usize) -> Config {
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/arcos-example.toml")).unwrap();
+    let leader = "id = \"leader\"";
+    let text = text.replacen(
+        leader,
+        &format!(
+            "{leader}\narcos = {{ address = \"{base}\", platform = \"p3at\" }}\ndevices = {{ laser = {{ driver = \"scip\", address = \"{laser}\" }} }}"
+        ),
+        1,
+    );
+    let text = text.replacen("step_deg = 0.36", &format!("step_deg = {step_deg}"), 1).replacen(
+        "beams = 529",
+        &format!("beams = {beams}"),
+        1,
+    );
+    Config::from_toml_str(&text, "leader-on-devices").unwrap()
+}
+
+fn providers(config: &Config) -> Providers {
+    let clock = Arc::new(ScaledClock::new(1.0));
+    let sim = SimHandle::new(SimWorld::new(config).unwrap(), clock);
+    Providers::for_scenario(config, &sim).unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_leader_on_arcos_gets_its_base_and_its_scip_laser_from_the_scenario() {
+    let base = Emulator::start(EmulatorOptions {
+        platform: PlatformParams::p3at(),
+        subclass: "p3at".into(),
+        ..EmulatorOptions::amigo()
+    })
+    .await
+    .unwrap();
+    let laser = ScipEmulator::start(scip::EmulatorOptions::new(ScipModel::Utm30lx)).await.unwrap();
+    // 190° in the UTM-30LX's own 0.25° steps.
+    let config = leader_on_devices(&base.address(), &laser.address(), 0.25, 761);
+    let p = providers(&config);
+    let leader = config.leader().unwrap();
+    assert!(p.arcos.contains_key("leader"), "the pilot drives the leader");
+    let Some(AnyFactory::Laser(make)) = p.provide(leader, DriverKind::Laser).unwrap().map(|d| d.factory)
+    else {
+        panic!("no laser driver")
+    };
+    let mut driver = make().unwrap();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    let scan = loop {
+        if let Some(s) = driver.poll().unwrap().pop() {
+            break s;
+        }
+        assert!(tokio::time::Instant::now() < deadline, "no scan from the SCIP laser");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    assert_eq!(scan.scan.ranges_m.len(), 761);
+    assert!(scan.scan.ranges_m.iter().flatten().count() > 100, "the emulator's posts and wall are in it");
+    // Its base: odometer and sonar from the P3-AT; no gyro by default.
+    assert!(matches!(
+        p.provide(leader, DriverKind::Odometer).unwrap().map(|d| d.factory),
+        Some(AnyFactory::Odometer(_))
+    ));
+    assert!(p.provide(leader, DriverKind::Gyro).unwrap().is_none());
+    // The camera and PTZ still come from the simulator.
+    assert!(matches!(
+        p.provide(leader, DriverKind::Camera).unwrap().map(|d| d.factory),
+        Some(AnyFactory::Camera(_))
+    ));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_laser_fan_the_sensor_cannot_produce_is_refused_with_what_to_change() {
+    let laser = ScipEmulator::start(scip::EmulatorOptions::new(ScipModel::Utm30lx)).await.unwrap();
+    // The Leuze ROD4's 0.36° is no whole number of the UTM-30LX's 0.25° steps.
+    let config = leader_on_devices("tcp://127.0.0.1:9", &laser.address(), 0.36, 529);
+    let p = providers(&config);
+    let Some(AnyFactory::Laser(make)) =
+        p.provide(config.leader().unwrap(), DriverKind::Laser).unwrap().map(|d| d.factory)
+    else {
+        panic!("no laser driver")
+    };
+    let mut driver = make().unwrap();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    let e = loop {
+        if let Err(e) = driver.poll() {
+            break e.to_string();
+        }
+        assert!(tokio::time::Instant::now() < deadline, "the fan was accepted");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    assert!(e.contains("step_deg") && e.contains("0.25"), "{e}");
+}

@@ -160,6 +160,10 @@ fn on_panic(_: Box<dyn std::any::Any + Send + 'static>) -> Response {
 
 /// Every route of the API and the dashboard.
 pub fn router(state: ApiState) -> Router {
+    layered(routes(), state)
+}
+
+fn routes() -> Router<ApiState> {
     Router::new()
         .route("/api/fleet", get(rest::fleet))
         .route("/api/robots/{id}", get(rest::robot))
@@ -176,13 +180,20 @@ pub fn router(state: ApiState) -> Router {
         .route("/style.css", get(web::style))
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
-        .layer(axum::middleware::from_fn_with_state(state.clone(), count_responses))
+}
+
+/// `routes` with the limits around them. Each `layer` wraps everything added before it, so the
+/// response counter goes last: outermost, it also counts the 408 of a request the timeout cut off
+/// and the 500 of a handler that panicked.
+fn layered(routes: Router<ApiState>, state: ApiState) -> Router {
+    routes
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
         .layer(tower_http::timeout::TimeoutLayer::with_status_code(
             axum::http::StatusCode::REQUEST_TIMEOUT,
             REQUEST_TIMEOUT,
         ))
         .layer(tower_http::catch_panic::CatchPanicLayer::custom(on_panic))
+        .layer(axum::middleware::from_fn_with_state(state.clone(), count_responses))
         .with_state(state)
 }
 

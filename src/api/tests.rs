@@ -593,3 +593,29 @@ async fn a_client_that_does_not_read_gets_the_latest_pose_and_never_stalls_the_h
     assert!(superseded + dropped > 0);
     assert_eq!(received as u64 + superseded + dropped, N as u64, "every pose is sent, superseded or dropped");
 }
+
+#[tokio::test(start_paused = true)]
+async fn responses_cut_off_by_the_timeout_or_a_panic_are_counted_too() {
+    let sup = Supervisor::start().await.unwrap();
+    let options = ApiOptions { token: TOKEN.into(), open_reads: true, scenarios: Config::shipped().unwrap() };
+    let state = ApiState::start(sup.clone(), options).await.unwrap();
+    async fn sleeps() -> &'static str {
+        tokio::time::sleep(super::REQUEST_TIMEOUT * 2).await;
+        "late"
+    }
+    async fn panics() -> &'static str {
+        panic!("a handler bug (injected)")
+    }
+    let routes = super::routes()
+        .route("/test/sleep", axum::routing::get(sleeps))
+        .route("/test/panic", axum::routing::get(panics));
+    let app = App { router: super::layered(routes, state.clone()), state, sup };
+    assert_eq!(get(&app, "/test/sleep").await.status, StatusCode::REQUEST_TIMEOUT);
+    assert_eq!(get(&app, "/test/panic").await.status, StatusCode::INTERNAL_SERVER_ERROR);
+    let metrics = get(&app, "/metrics").await.text;
+    for line in
+        ["fleetloc_http_responses_total{code=\"408\"} 1", "fleetloc_http_responses_total{code=\"500\"} 1"]
+    {
+        assert!(metrics.contains(line), "no {line} in\n{metrics}");
+    }
+}

@@ -14,6 +14,7 @@ pub mod provider;
 pub mod recorded;
 pub mod sim;
 pub mod video;
+pub mod visca;
 
 use opencv::core::Mat;
 use serde::{Deserialize, Serialize};

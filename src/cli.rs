@@ -37,6 +37,20 @@ pub enum Command {
         #[arg(long, default_value = "amigo")]
         platform: String,
     },
+    /// Serve an emulated Sony VISCA pan-tilt camera, over IP (UDP) or on a new pseudo-terminal
+    /// (whose path it prints): answers AddressSet, IF_Clear, CAM_VersionInq, AbsolutePosition,
+    /// Pan-tiltPosInq, Cancel…, and pans at the commanded speed.
+    EmulateVisca {
+        /// Where to listen for VISCA over IP.
+        #[arg(long, default_value = "udp://127.0.0.1:52381", conflicts_with = "serial_pty")]
+        bind: String,
+        /// Serve the serial protocol on a new pseudo-terminal instead.
+        #[arg(long)]
+        serial_pty: bool,
+        /// evi-d30, evi-d70 or evi-d100.
+        #[arg(long, default_value = "evi-d70")]
+        model: String,
+    },
     /// Repeat a scenario over seeds (and the blockage case) and write a report with plots.
     Eval(EvalArgs),
     /// Replay recorded multi-robot data through the actors and score it against its ground truth.
@@ -117,6 +131,30 @@ pub struct CalibrateArgs {
     /// Write the camera section (TOML) here as well as printing it.
     #[arg(long)]
     pub out: Option<PathBuf>,
+}
+
+/// `fleetloc emulate-visca`: an emulated VISCA camera until Ctrl-C.
+pub fn emulate_visca(bind: &str, serial_pty: bool, model: &str) -> anyhow::Result<()> {
+    use crate::drivers::visca::emulator::{EmulatorOptions, Endpoint, ViscaEmulator};
+    let model = crate::drivers::visca::ViscaModel::named(model)
+        .ok_or_else(|| anyhow::anyhow!("--model must be evi-d30, evi-d70 or evi-d100, not {model:?}"))?;
+    let endpoint = if serial_pty { Endpoint::SerialPty } else { Endpoint::Udp(bind.to_owned()) };
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    runtime.block_on(async {
+        let emu = ViscaEmulator::new(EmulatorOptions::new(model));
+        let address = emu.open(&endpoint).await.with_context(|| format!("serving on {endpoint:?}"))?;
+        println!("emulated {model} at {address} (Ctrl-C to stop)");
+        tokio::signal::ctrl_c().await?;
+        let s = emu.snapshot();
+        println!(
+            "{} request(s), {} motion command(s), {} inquiries; pan at {:.1}° (VISCA sign, right positive)",
+            s.requests.len(),
+            s.camera.motion_commands,
+            s.camera.inquiries,
+            s.pan_deg
+        );
+        Ok(())
+    })
 }
 
 /// `fleetloc emulate-arcos`: an emulated robot until Ctrl-C.
@@ -540,5 +578,6 @@ pub fn run_cli(cli: Cli) -> anyhow::Result<()> {
         Command::Run(args) => run(args),
         Command::Calibrate(args) => calibrate(&args),
         Command::EmulateArcos { bind, platform } => emulate_arcos(&bind, &platform),
+        Command::EmulateVisca { bind, serial_pty, model } => emulate_visca(&bind, serial_pty, &model),
     }
 }

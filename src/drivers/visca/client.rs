@@ -204,7 +204,7 @@ pub(super) const QUEUE: usize = 1024;
 
 impl Shared {
     pub(super) fn notice(&mut self, text: String) {
-        tracing::warn!(notice = %text, "VISCA");
+        tracing::debug!(notice = %text, "VISCA");
         if self.notices.len() < QUEUE {
             self.notices.push(text);
         }

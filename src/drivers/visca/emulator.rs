@@ -50,6 +50,8 @@ pub struct Snapshot {
     pub replies_dropped: u64,
     /// Where the last datagram came from (the driver's socket).
     pub udp_peer: Option<SocketAddr>,
+    /// Sequence numbers of the VISCA datagrams received, in order (the latest 4096).
+    pub seqs: Vec<u32>,
 }
 
 #[derive(Debug)]
@@ -64,16 +66,23 @@ struct EmuState {
     bad_datagrams: u64,
     replies_dropped: u64,
     udp_peer: Option<SocketAddr>,
+    seqs: Vec<u32>,
     drop_replies: u32,
+    drop_acks: u32,
     silent: bool,
     garbage_serial: bool,
     garbage_udp: bool,
 }
 
 impl EmuState {
-    /// Whether the next reply is to be sent (false while dropping replies or silent).
-    fn let_through(&mut self) -> bool {
+    /// Whether the reply `packet` is to be sent (not while dropping replies or silent).
+    fn let_through(&mut self, packet: &[u8]) -> bool {
         if self.silent {
+            return false;
+        }
+        if self.drop_acks > 0 && packet.get(1).is_some_and(|b| b & 0xF0 == 0x40) {
+            self.drop_acks -= 1;
+            self.replies_dropped += 1;
             return false;
         }
         if self.drop_replies > 0 {
@@ -128,7 +137,9 @@ impl ViscaEmulator {
             bad_datagrams: 0,
             replies_dropped: 0,
             udp_peer: None,
+            seqs: Vec::new(),
             drop_replies: 0,
+            drop_acks: 0,
             silent: false,
             garbage_serial: false,
             garbage_udp: false,
@@ -195,12 +206,18 @@ impl ViscaEmulator {
             bad_datagrams: s.bad_datagrams,
             replies_dropped: s.replies_dropped,
             udp_peer: s.udp_peer,
+            seqs: s.seqs.clone(),
         }
     }
 
     /// The next `n` replies (of any kind, on any transport) are not sent; their requests run.
     pub fn drop_replies(&self, n: u32) {
         lock(&self.state).drop_replies = n;
+    }
+
+    /// The next `n` ACKs are not sent (their commands run, and complete).
+    pub fn drop_acks(&self, n: u32) {
+        lock(&self.state).drop_acks = n;
     }
 
     /// Stop answering (and executing) anything, or start again.
@@ -281,7 +298,7 @@ async fn serve_stream<S: AsyncRead + AsyncWrite + Unpin>(
                         tokio::time::sleep(options.transit_delay).await;
                     }
                     for r in replies {
-                        let send = lock(&state).let_through();
+                        let send = lock(&state).let_through(&r);
                         if send && stream.write_all(&r).await.is_err() {
                             return;
                         }
@@ -293,7 +310,7 @@ async fn serve_stream<S: AsyncRead + AsyncWrite + Unpin>(
                     let mut s = lock(&state);
                     s.camera.advance(Instant::now());
                     let done = s.camera.take_done(origin);
-                    let done: Vec<Vec<u8>> = done.into_iter().filter(|_| s.let_through()).map(|d| d.1).collect();
+                    let done: Vec<Vec<u8>> = done.into_iter().map(|d| d.1).filter(|r| s.let_through(r)).collect();
                     (done, std::mem::take(&mut s.garbage_serial))
                 };
                 if garbage && stream.write_all(&serial_garbage()).await.is_err() {
@@ -331,6 +348,10 @@ fn handle_datagram(s: &mut EmuState, bytes: &[u8], origin: u64) -> Vec<Datagram>
                 return vec![Datagram::new(PayloadType::Control, d.seq, ERROR_SEQUENCE)];
             }
             s.last_seq = Some(d.seq);
+            if s.seqs.len() >= 4096 {
+                s.seqs.remove(0);
+            }
+            s.seqs.push(d.seq);
             s.log(&d.payload);
             let replies = s.camera.handle(&d.payload, origin, Some(d.seq), Instant::now());
             replies.into_iter().map(|r| Datagram::new(PayloadType::Reply, d.seq, r)).collect()
@@ -368,7 +389,7 @@ async fn serve_udp(socket: tokio::net::UdpSocket, state: Arc<Mutex<EmuState>>, o
                     tokio::time::sleep(options.transit_delay).await;
                 }
                 for r in replies {
-                    let send = lock(&state).let_through();
+                    let send = lock(&state).let_through(&r.payload);
                     if let (true, Ok(bytes)) = (send, r.encode()) {
                         let _ = socket.send_to(&bytes, from).await;
                     }
@@ -381,7 +402,7 @@ async fn serve_udp(socket: tokio::net::UdpSocket, state: Arc<Mutex<EmuState>>, o
                     let done = s.camera.take_done(origin);
                     let done: Vec<Datagram> = done
                         .into_iter()
-                        .filter(|_| s.let_through())
+                        .filter(|(_, r)| s.let_through(r))
                         .map(|(job, r)| Datagram::new(PayloadType::Reply, job.seq.unwrap_or(0), r))
                         .collect();
                     let garbage = std::mem::take(&mut s.garbage_udp).then(|| udp_garbage(s.camera.address));

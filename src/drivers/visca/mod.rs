@@ -14,6 +14,8 @@ pub mod emulator;
 pub mod ip;
 pub mod models;
 pub mod session;
+#[cfg(test)]
+mod tests;
 
 pub use client::{ViscaConfig, ViscaError, ViscaPtz, ViscaStatus};
 pub use models::ViscaModel;

@@ -281,6 +281,9 @@ pub(super) async fn run(
     loop {
         let now = Instant::now();
         s.forget_lost_completions(now);
+        if s.motion_blocked_until.is_some_and(|t| now >= t) {
+            s.motion_blocked_until = None; // a past instant would wake the wait below at once
+        }
         if s.readdress {
             s.readdress = false;
             s.address_ring().await?;

@@ -15,15 +15,31 @@ use super::models::ViscaModel;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Request {
     /// `88 30 0w FF`: take address w.
-    AddressSet { address: u8 },
-    IfClear { broadcast: bool },
+    AddressSet {
+        address: u8,
+    },
+    IfClear {
+        broadcast: bool,
+    },
     VersionInq,
-    AbsolutePosition { pan_speed: u8, tilt_speed: u8, pan: i16, tilt: i16 },
-    RelativePosition { pan_speed: u8, tilt_speed: u8, pan: i16, tilt: i16 },
+    AbsolutePosition {
+        pan_speed: u8,
+        tilt_speed: u8,
+        pan: i16,
+        tilt: i16,
+    },
+    RelativePosition {
+        pan_speed: u8,
+        tilt_speed: u8,
+        pan: i16,
+        tilt: i16,
+    },
     Home,
     PosInq,
     MaxSpeedInq,
-    Cancel { socket: u8 },
+    Cancel {
+        socket: u8,
+    },
 }
 
 /// Reads a request; `Err(Syntax)` for anything not understood or with an illegal parameter.
@@ -37,7 +53,10 @@ pub fn parse_request(packet: &[u8]) -> Result<(u8, Request), CameraError> {
     }
     let body = &rest[..rest.len() - 1];
     let position = |p: &[u8]| -> Result<(i16, i16), CameraError> {
-        Ok((from_nibbles(&p[..4]).ok_or(CameraError::Syntax)?, from_nibbles(&p[4..]).ok_or(CameraError::Syntax)?))
+        Ok((
+            from_nibbles(&p[..4]).ok_or(CameraError::Syntax)?,
+            from_nibbles(&p[4..]).ok_or(CameraError::Syntax)?,
+        ))
     };
     let request = match body {
         [0x30, w] if head == BROADCAST && (1..=7).contains(w) => Request::AddressSet { address: *w },
@@ -118,7 +137,12 @@ impl Camera {
         Camera {
             model,
             address: 1,
-            version: Version { vendor: 0x0020, model: model.model_id().unwrap_or(0), rom: 0x0100, max_socket: 2 },
+            version: Version {
+                vendor: 0x0020,
+                model: model.model_id().unwrap_or(0),
+                rom: 0x0100,
+                max_socket: 2,
+            },
             pan: 0.0,
             tilt: 0.0,
             motion: None,
@@ -277,9 +301,10 @@ impl Camera {
                     return vec![self.error(0, CameraError::Syntax)];
                 }
                 let (pan, tilt) = match request {
-                    Request::RelativePosition { .. } => {
-                        ((self.pan.round() as i16).saturating_add(pan), (self.tilt.round() as i16).saturating_add(tilt))
-                    }
+                    Request::RelativePosition { .. } => (
+                        (self.pan.round() as i16).saturating_add(pan),
+                        (self.tilt.round() as i16).saturating_add(tilt),
+                    ),
                     _ => (pan, tilt),
                 };
                 let rates = (
@@ -298,7 +323,14 @@ impl Camera {
         }
     }
 
-    fn start_motion(&mut self, origin: u64, seq: Option<u32>, pan: i16, tilt: i16, rates: (f64, f64)) -> Vec<Vec<u8>> {
+    fn start_motion(
+        &mut self,
+        origin: u64,
+        seq: Option<u32>,
+        pan: i16,
+        tilt: i16,
+        rates: (f64, f64),
+    ) -> Vec<Vec<u8>> {
         let Some(free) = self.sockets.iter().position(|s| s.is_none()) else {
             return vec![self.error(0, CameraError::BufferFull)];
         };
@@ -309,7 +341,12 @@ impl Camera {
         }
         self.stats.motion_commands += 1;
         self.sockets[free] = Some(Job { origin, seq, socket });
-        self.motion = Some(Motion { pan_target: pan as f64, tilt_target: tilt as f64, pan_rate: rates.0, tilt_rate: rates.1 });
+        self.motion = Some(Motion {
+            pan_target: pan as f64,
+            tilt_target: tilt as f64,
+            pan_rate: rates.0,
+            tilt_rate: rates.1,
+        });
         let ack = self.reply(&[0x40 | socket]);
         // Already there: done at once.
         self.advance(self.updated);
@@ -336,8 +373,12 @@ mod tests {
         );
         assert_eq!(parse_request(&[0x88, 0x30, 0x01, 0xFF]), Ok((0, Request::AddressSet { address: 1 })));
         assert_eq!(parse_request(&[0x81, 0x22, 0xFF]), Ok((1, Request::Cancel { socket: 2 })));
-        for bad in [&[0x81, 0x01, 0x06, 0x77, 0xFF][..], &[0x81, 0xFF], &[0x90, 0x41, 0xFF], &[0x88, 0x09, 0x00, 0x02, 0xFF]]
-        {
+        for bad in [
+            &[0x81, 0x01, 0x06, 0x77, 0xFF][..],
+            &[0x81, 0xFF],
+            &[0x90, 0x41, 0xFF],
+            &[0x88, 0x09, 0x00, 0x02, 0xFF],
+        ] {
             assert_eq!(parse_request(bad), Err(CameraError::Syntax), "{bad:02X?}");
         }
         let mut bad_nibble = d30;
@@ -375,9 +416,18 @@ mod tests {
     fn inquiries_cancel_and_the_network_commands() {
         let (mut c, t0) = cam();
         assert_eq!(c.handle(&[0x88, 0x30, 0x01, 0xFF], 1, None, t0), [vec![0x88, 0x30, 0x02, 0xFF]]);
-        assert_eq!(c.handle(&[0x88, 0x01, 0x00, 0x01, 0xFF], 1, None, t0), [vec![0x88, 0x01, 0x00, 0x01, 0xFF]]);
-        assert_eq!(c.handle(&[0x81, 0x09, 0x00, 0x02, 0xFF], 1, None, t0), [vec![0x90, 0x50, 0x00, 0x20, 0x04, 0x02, 0x01, 0x00, 0x02, 0xFF]]);
-        assert_eq!(c.handle(&[0x81, 0x09, 0x06, 0x11, 0xFF], 1, None, t0), [vec![0x90, 0x50, 0x18, 0x14, 0xFF]]);
+        assert_eq!(
+            c.handle(&[0x88, 0x01, 0x00, 0x01, 0xFF], 1, None, t0),
+            [vec![0x88, 0x01, 0x00, 0x01, 0xFF]]
+        );
+        assert_eq!(
+            c.handle(&[0x81, 0x09, 0x00, 0x02, 0xFF], 1, None, t0),
+            [vec![0x90, 0x50, 0x00, 0x20, 0x04, 0x02, 0x01, 0x00, 0x02, 0xFF]]
+        );
+        assert_eq!(
+            c.handle(&[0x81, 0x09, 0x06, 0x11, 0xFF], 1, None, t0),
+            [vec![0x90, 0x50, 0x18, 0x14, 0xFF]]
+        );
         assert_eq!(c.handle(&[0x81, 0x21, 0xFF], 1, None, t0), [vec![0x90, 0x61, 0x05, 0xFF]]);
         c.handle(&super::super::codec::home(1), 1, None, t0);
         c.handle(&super::super::codec::absolute_position(1, 1, 1, 800, 0), 1, None, t0);

@@ -50,7 +50,12 @@ pub struct ViscaConfig {
 }
 
 impl ViscaConfig {
-    pub fn new(address: impl Into<String>, model: ViscaModel, limits: PanUnit, max_pan_rate_rad_s: f64) -> Self {
+    pub fn new(
+        address: impl Into<String>,
+        model: ViscaModel,
+        limits: PanUnit,
+        max_pan_rate_rad_s: f64,
+    ) -> Self {
         Self {
             address: address.into(),
             model,
@@ -80,7 +85,10 @@ impl ViscaConfig {
         if !(1..=7).contains(&self.camera) {
             return bad(format!("camera address {} is not 1..=7", self.camera));
         }
-        if !(self.min_pan_rad.is_finite() && self.max_pan_rad.is_finite() && self.min_pan_rad <= self.max_pan_rad) {
+        if !(self.min_pan_rad.is_finite()
+            && self.max_pan_rad.is_finite()
+            && self.min_pan_rad <= self.max_pan_rad)
+        {
             return bad(format!("pan limits [{}, {}] rad", self.min_pan_rad, self.max_pan_rad));
         }
         if !(self.max_pan_rate_rad_s > 0.0) || !self.max_pan_rate_rad_s.is_finite() {
@@ -146,9 +154,10 @@ impl From<ViscaError> for DriverError {
         match &e {
             ViscaError::Timeout(..) => DriverError::Timeout(e.to_string()),
             ViscaError::Io(..) | ViscaError::Closed(..) => DriverError::Disconnected(e.to_string()),
-            ViscaError::Address(..) | ViscaError::Config(..) | ViscaError::Protocol(..) | ViscaError::NoCamera(..) => {
-                DriverError::Fault(e.to_string())
-            }
+            ViscaError::Address(..)
+            | ViscaError::Config(..)
+            | ViscaError::Protocol(..)
+            | ViscaError::NoCamera(..) => DriverError::Fault(e.to_string()),
         }
     }
 }
@@ -230,7 +239,11 @@ impl ViscaPtz {
 
     /// The serial protocol over any byte stream (an in-memory pipe to the emulator in tests);
     /// `config.address` only names it in messages.
-    pub fn over_stream<S>(stream: S, config: ViscaConfig, clock: Arc<dyn Clock>) -> Result<ViscaPtz, ViscaError>
+    pub fn over_stream<S>(
+        stream: S,
+        config: ViscaConfig,
+        clock: Arc<dyn Clock>,
+    ) -> Result<ViscaPtz, ViscaError>
     where
         S: tokio::io::AsyncRead + tokio::io::AsyncWrite + Unpin + Send + 'static,
     {
@@ -238,7 +251,11 @@ impl ViscaPtz {
         Ok(Self::start(config, clock, Some(Box::new(stream))))
     }
 
-    fn start(config: ViscaConfig, clock: Arc<dyn Clock>, stream: Option<Box<dyn super::session::Transport>>) -> Self {
+    fn start(
+        config: ViscaConfig,
+        clock: Arc<dyn Clock>,
+        stream: Option<Box<dyn super::session::Transport>>,
+    ) -> Self {
         let shared = Arc::new(Mutex::new(Shared::default()));
         let (target, target_rx) = watch::channel(None);
         let (vv, _, ok) = config.speeds();

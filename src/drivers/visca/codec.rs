@@ -203,7 +203,9 @@ pub fn parse_reply(packet: &[u8]) -> Result<ReplyPacket, PacketError> {
     let unknown = || PacketError::Unknown(packet.to_vec());
     if head == BROADCAST {
         return match body {
-            [0x30, w] if (1..=8).contains(w) => Ok(ReplyPacket { camera: 0, reply: Reply::AddressSet { next: *w } }),
+            [0x30, w] if (1..=8).contains(w) => {
+                Ok(ReplyPacket { camera: 0, reply: Reply::AddressSet { next: *w } })
+            }
             [0x01, 0x00, 0x01] => Ok(ReplyPacket { camera: 0, reply: Reply::IfClear }),
             _ => Err(unknown()),
         };
@@ -403,7 +405,10 @@ mod tests {
             parse_reply(&[0xA0, 0x60, 0x03, 0xFF]),
             Ok(ReplyPacket { camera: 2, reply: Reply::Error { socket: 0, error: CameraError::BufferFull } })
         );
-        assert_eq!(r(&[0x90, 0x61, 0x41, 0xFF]), Ok(Reply::Error { socket: 1, error: CameraError::NotExecutable }));
+        assert_eq!(
+            r(&[0x90, 0x61, 0x41, 0xFF]),
+            Ok(Reply::Error { socket: 1, error: CameraError::NotExecutable })
+        );
         assert_eq!(r(&[0x88, 0x30, 0x02, 0xFF]), Ok(Reply::AddressSet { next: 2 }));
         assert_eq!(r(&[0x88, 0x01, 0x00, 0x01, 0xFF]), Ok(Reply::IfClear));
         assert_eq!(r(&[0x90, 0x38, 0xFF]), Ok(Reply::NetworkChange));
@@ -412,7 +417,10 @@ mod tests {
         assert_eq!(parse_position(&data), Some((1200, -133)));
         let v = [0x90, 0x50, 0x00, 0x20, 0x04, 0x0E, 0x01, 0x23, 0x02, 0xFF];
         let Ok(Reply::Completion { data, .. }) = r(&v) else { panic!() };
-        assert_eq!(parse_version(&data), Some(Version { vendor: 0x20, model: 0x040E, rom: 0x0123, max_socket: 2 }));
+        assert_eq!(
+            parse_version(&data),
+            Some(Version { vendor: 0x20, model: 0x040E, rom: 0x0123, max_socket: 2 })
+        );
         // A command (from a controller) is not a reply; nor is a short packet or a bad error.
         assert!(matches!(r(&[0x81, 0x09, 0x06, 0x12, 0xFF]), Err(PacketError::Header(0x81))));
         assert_eq!(r(&[0x90, 0xFF]), Err(PacketError::TooShort));

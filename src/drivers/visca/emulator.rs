@@ -368,7 +368,12 @@ fn udp_garbage(camera: u8) -> Vec<Vec<u8>> {
     vec![vec![1, 2, 3], vec![0x07, 0x77, 0, 1, 0, 0, 0, 1, 0xFF], stale.encode().unwrap_or_default()]
 }
 
-async fn serve_udp(socket: tokio::net::UdpSocket, state: Arc<Mutex<EmuState>>, options: EmulatorOptions, origin: u64) {
+async fn serve_udp(
+    socket: tokio::net::UdpSocket,
+    state: Arc<Mutex<EmuState>>,
+    options: EmulatorOptions,
+    origin: u64,
+) {
     let mut buf = [0u8; 2048];
     let mut tick = tokio::time::interval(options.tick);
     let mut peer: Option<SocketAddr> = None;

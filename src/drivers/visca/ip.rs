@@ -176,10 +176,14 @@ mod tests {
         let inq = pan_tilt_pos_inq(1);
         let sent = Datagram::new(type_of(&inq), 2, inq).encode().unwrap();
         assert_eq!(sent, hex("01 10 00 05 00 00 00 02 81 09 06 12 FF"));
-        let reply = Datagram::decode(&hex("01 11 00 0B 00 00 00 02 90 50 00 04 0B 00 0F 0F 07 0B FF")).unwrap();
+        let reply =
+            Datagram::decode(&hex("01 11 00 0B 00 00 00 02 90 50 00 04 0B 00 0F 0F 07 0B FF")).unwrap();
         assert_eq!((reply.kind, reply.seq, reply.payload.len()), (PayloadType::Reply, 2, 11));
         let err = Datagram::decode(&hex("02 00 00 02 00 00 00 07 0F 01")).unwrap();
-        assert_eq!((err.kind, err.seq, err.payload.as_slice()), (PayloadType::Control, 7, &ERROR_SEQUENCE[..]));
+        assert_eq!(
+            (err.kind, err.seq, err.payload.as_slice()),
+            (PayloadType::Control, 7, &ERROR_SEQUENCE[..])
+        );
     }
 
     #[test]

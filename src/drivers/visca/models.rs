@@ -58,7 +58,8 @@ impl Axis {
 
 /// EVI-D100 speed table (the same curve on both axes), VV → °/s; values between the listed points
 /// are interpolated geometrically (the curve is close to exponential between them).
-const D100_SPEEDS: [(u8, f64); 6] = [(0x01, 2.0), (0x08, 9.1), (0x0F, 42.0), (0x13, 100.0), (0x14, 125.0), (0x18, 300.0)];
+const D100_SPEEDS: [(u8, f64); 6] =
+    [(0x01, 2.0), (0x08, 9.1), (0x0F, 42.0), (0x13, 100.0), (0x14, 125.0), (0x18, 300.0)];
 
 impl ViscaModel {
     pub const ALL: [ViscaModel; 3] = [ViscaModel::EviD30, ViscaModel::EviD70, ViscaModel::EviD100];

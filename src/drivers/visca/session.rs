@@ -42,7 +42,8 @@ fn parse_udp(address: &str) -> Option<(String, u16)> {
             _ => return None,
         }
     }
-    let has_port = hostport.rsplit_once(':').is_some_and(|(_, p)| p.parse::<u16>().is_ok()) && !hostport.ends_with(']');
+    let has_port =
+        hostport.rsplit_once(':').is_some_and(|(_, p)| p.parse::<u16>().is_ok()) && !hostport.ends_with(']');
     let target = if has_port { hostport.to_owned() } else { format!("{hostport}:{}", ip::PORT) };
     Some((target, local))
 }
@@ -60,11 +61,18 @@ pub fn check_address(address: &str) -> Result<(), ViscaError> {
 /// Something read from the camera.
 #[derive(Debug)]
 enum Incoming {
-    Reply { seq: Option<u32>, reply: Reply },
+    Reply {
+        seq: Option<u32>,
+        reply: Reply,
+    },
     /// IP `0F 01`: the sequence number was not what the camera expected (a repeat).
-    SequenceError { seq: u32 },
+    SequenceError {
+        seq: u32,
+    },
     /// IP `0F 02`: the camera could not read our datagram.
-    MessageError { seq: u32 },
+    MessageError {
+        seq: u32,
+    },
     ResetAck,
 }
 
@@ -90,8 +98,8 @@ impl Wire {
             let decoder = DatagramDecoder::default();
             return Ok(Wire::Ip { socket, peer, seq: 0, last: Vec::new(), decoder });
         }
-        let (path, baud) =
-            crate::config::parse_serial_address(&config.address).ok_or_else(|| ViscaError::Address(name.clone()))?;
+        let (path, baud) = crate::config::parse_serial_address(&config.address)
+            .ok_or_else(|| ViscaError::Address(name.clone()))?;
         use tokio_serial::{SerialPort, SerialPortBuilderExt};
         // 8N1, no flow control (§1).
         let mut port = tokio_serial::new(path, baud)
@@ -123,7 +131,9 @@ impl Wire {
             Wire::Ip { socket, peer, seq, last, .. } => {
                 *seq = seq.wrapping_add(1);
                 let d = Datagram::new(ip::type_of(packet), *seq, packet.to_vec());
-                *last = d.encode().map_err(|e| ViscaError::Protocol(name.to_owned(), "a packet".into(), e.to_string()))?;
+                *last = d
+                    .encode()
+                    .map_err(|e| ViscaError::Protocol(name.to_owned(), "a packet".into(), e.to_string()))?;
                 socket.send_to(last, *peer).await.map_err(io)?;
                 Ok(Some(*seq))
             }
@@ -189,7 +199,9 @@ impl Wire {
                         (PayloadType::Control, p) if p == ip::ERROR_SEQUENCE => {
                             Some(Incoming::SequenceError { seq: d.seq })
                         }
-                        (PayloadType::Control, p) if p == ip::ERROR_MESSAGE => Some(Incoming::MessageError { seq: d.seq }),
+                        (PayloadType::Control, p) if p == ip::ERROR_MESSAGE => {
+                            Some(Incoming::MessageError { seq: d.seq })
+                        }
                         (PayloadType::ControlReply, p) if p == ip::RESET => Some(Incoming::ResetAck),
                         _ => None,
                     };
@@ -216,11 +228,16 @@ enum Kind {
 /// The answer to a request.
 #[derive(Debug, Clone, PartialEq, Eq)]
 enum Answer {
-    Ack { socket: u8 },
+    Ack {
+        socket: u8,
+    },
     /// A completion without an ACK: the ACK was lost and a retransmission met the finished command.
     Done,
     Data(Vec<u8>),
-    Error { socket: u8, error: CameraError },
+    Error {
+        socket: u8,
+        error: CameraError,
+    },
     Broadcast(Reply),
     /// `0F 01`: the request had been served already (its reply was lost).
     Served,
@@ -416,12 +433,19 @@ impl Session {
 
     /// Sends `packet` and waits for its answer: `(answer, sent_ns, received_ns)` in the robot's
     /// clock (sent_ns of the transmission that was answered).
-    async fn request(&mut self, packet: &[u8], kind: Kind, what: &str) -> Result<(Answer, i64, i64), ViscaError> {
+    async fn request(
+        &mut self,
+        packet: &[u8],
+        kind: Kind,
+        what: &str,
+    ) -> Result<(Answer, i64, i64), ViscaError> {
         let name = self.name();
         let sent_ns = self.clock.now_ns();
         let seq = self.wire.send(packet, &name).await?;
         self.stats(|s| s.requests += 1);
-        self.await_answer(kind, seq, what).await.map(|(a, sent, received)| (a, sent.unwrap_or(sent_ns), received))
+        self.await_answer(kind, seq, what)
+            .await
+            .map(|(a, sent, received)| (a, sent.unwrap_or(sent_ns), received))
     }
 
     /// Waits for the answer to the request just sent, retransmitting it over IP on a timeout.
@@ -437,7 +461,9 @@ impl Session {
         let mut tries = 1;
         loop {
             let deadline = Instant::now() + self.config.reply_timeout;
-            while let Ok(incoming) = tokio::time::timeout_at(deadline, self.wire.recv(&name, &self.shared)).await {
+            while let Ok(incoming) =
+                tokio::time::timeout_at(deadline, self.wire.recv(&name, &self.shared)).await
+            {
                 let received_ns = self.clock.now_ns();
                 if let Some(answer) = self.answer(kind, seq, incoming?) {
                     return Ok((answer, resent_ns, received_ns));
@@ -463,16 +489,24 @@ impl Session {
     fn answer(&mut self, kind: Kind, seq: Option<u32>, incoming: Incoming) -> Option<Answer> {
         match (&incoming, kind) {
             (Incoming::ResetAck, Kind::Reset) => return Some(Answer::ResetAck),
-            (Incoming::SequenceError { seq: s }, Kind::Command | Kind::Inquiry) if Some(*s) == seq || *s == 0 => {
+            (Incoming::SequenceError { seq: s }, Kind::Command | Kind::Inquiry)
+                if Some(*s) == seq || *s == 0 =>
+            {
                 self.stats(|st| st.sequence_errors += 1);
                 return Some(Answer::Served);
             }
-            (Incoming::MessageError { seq: s }, _) if Some(*s) == seq || *s == 0 => return Some(Answer::Unreadable),
+            (Incoming::MessageError { seq: s }, _) if Some(*s) == seq || *s == 0 => {
+                return Some(Answer::Unreadable)
+            }
             (Incoming::Reply { seq: s, reply }, _) if *s == seq => {
                 let answer = match (reply, kind) {
-                    (Reply::AddressSet { .. } | Reply::IfClear, Kind::Broadcast) => Some(Answer::Broadcast(reply.clone())),
+                    (Reply::AddressSet { .. } | Reply::IfClear, Kind::Broadcast) => {
+                        Some(Answer::Broadcast(reply.clone()))
+                    }
                     (Reply::Ack { socket }, Kind::Command) => Some(Answer::Ack { socket: *socket }),
-                    (Reply::Completion { socket: 0, data }, Kind::Inquiry) => Some(Answer::Data(data.clone())),
+                    (Reply::Completion { socket: 0, data }, Kind::Inquiry) => {
+                        Some(Answer::Data(data.clone()))
+                    }
                     // Over IP the sequence number says it is ours: a completion with no ACK before.
                     (Reply::Completion { socket, .. }, Kind::Command) if seq.is_some() && *socket != 0 => {
                         Some(Answer::Done)
@@ -480,7 +514,9 @@ impl Session {
                     // On a serial line an error naming a busy socket while an inquiry waits is that
                     // command's (e.g. cancelled), not the inquiry's.
                     (Reply::Error { socket, .. }, Kind::Inquiry)
-                        if seq.is_none() && *socket != 0 && self.executing.iter().any(|e| e.socket == Some(*socket)) =>
+                        if seq.is_none()
+                            && *socket != 0
+                            && self.executing.iter().any(|e| e.socket == Some(*socket)) =>
                     {
                         None
                     }
@@ -504,7 +540,9 @@ impl Session {
     /// network change; the rest is stale.
     fn unsolicited(&mut self, incoming: Incoming) {
         let stale = match incoming {
-            Incoming::Reply { seq, reply: Reply::Completion { socket, .. } } if socket != 0 => !self.complete(socket, seq),
+            Incoming::Reply { seq, reply: Reply::Completion { socket, .. } } if socket != 0 => {
+                !self.complete(socket, seq)
+            }
             Incoming::Reply { seq, reply: Reply::Error { socket, error } } if socket != 0 => {
                 let known = self.complete(socket, seq);
                 if known {
@@ -563,7 +601,9 @@ impl Session {
                 self.executing.push(Executing { socket: None, seq: seq_before, give_up_at });
             }
             Answer::Done => {}
-            Answer::Unreadable => return Err(ViscaError::Protocol(name, format!("{packet:02X?}"), "0F 02".into())),
+            Answer::Unreadable => {
+                return Err(ViscaError::Protocol(name, format!("{packet:02X?}"), "0F 02".into()))
+            }
             Answer::Error { error, .. } => match error {
                 CameraError::Syntax | CameraError::Length => {
                     return Err(ViscaError::Protocol(name, format!("{packet:02X?}"), error.to_string()));
@@ -607,11 +647,15 @@ impl Session {
                     self.notice(format!("{name}: position reply {d:02X?} does not decode"));
                 }
             },
-            Answer::Served => self.notice(format!("{name}: a position reply was lost (the camera had answered)")),
+            Answer::Served => {
+                self.notice(format!("{name}: a position reply was lost (the camera had answered)"))
+            }
             Answer::Error { error: e @ (CameraError::Syntax | CameraError::Length), .. } => {
                 return Err(ViscaError::Protocol(name, format!("{packet:02X?}"), e.to_string()));
             }
-            Answer::Unreadable => return Err(ViscaError::Protocol(name, format!("{packet:02X?}"), "0F 02".into())),
+            Answer::Unreadable => {
+                return Err(ViscaError::Protocol(name, format!("{packet:02X?}"), "0F 02".into()))
+            }
             Answer::Error { error, .. } => self.notice(format!("{name}: Pan-tiltPosInq refused: {error}")),
             other => self.notice(format!("{name}: Pan-tiltPosInq answered {other:?}")),
         }

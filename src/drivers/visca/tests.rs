@@ -46,7 +46,10 @@ fn serial(options: EmulatorOptions, config: ViscaConfig) -> (ViscaEmulator, Visc
     (emu, ViscaPtz::over_stream(host_end, config, clock).unwrap(), start)
 }
 
-async fn udp(options: EmulatorOptions, config: impl FnOnce(&str) -> ViscaConfig) -> (ViscaEmulator, ViscaPtz, Instant) {
+async fn udp(
+    options: EmulatorOptions,
+    config: impl FnOnce(&str) -> ViscaConfig,
+) -> (ViscaEmulator, ViscaPtz, Instant) {
     let emu = ViscaEmulator::new(options);
     let address = emu.open(&Endpoint::Udp("127.0.0.1:0".into())).await.unwrap();
     let (clock, start) = clock();
@@ -111,7 +114,10 @@ fn pan_codes_are_clamped_and_the_sign_flips() {
     // 30 °/s on a D30: VV 9; the tilt's 2.5 °/s steps: WW 12.
     assert_eq!(config("serial:///dev/x", ViscaModel::EviD30).speeds(), (9, 12, true));
     assert!(matches!(
-        ViscaPtz::spawn(ViscaConfig { camera: 9, ..config("serial:///dev/x", ViscaModel::EviD30) }, clock().0),
+        ViscaPtz::spawn(
+            ViscaConfig { camera: 9, ..config("serial:///dev/x", ViscaModel::EviD30) },
+            clock().0
+        ),
         Err(ViscaError::Config(_))
     ));
     assert!(matches!(
@@ -122,11 +128,15 @@ fn pan_codes_are_clamped_and_the_sign_flips() {
 
 #[tokio::test(start_paused = true)]
 async fn serial_opens_reads_the_version_and_pans_at_the_configured_rate_within_the_limits() {
-    let (emu, mut ptz, _) = serial(EmulatorOptions::new(ViscaModel::EviD30), config("pipe", ViscaModel::EviD30));
+    let (emu, mut ptz, _) =
+        serial(EmulatorOptions::new(ViscaModel::EviD30), config("pipe", ViscaModel::EviD30));
     let mut samples = Vec::new();
     until("open", 2.0, &mut ptz, &mut samples, |_, s| !s.is_empty()).await;
     let snap = emu.snapshot();
-    assert_eq!(snap.requests[..3], [codec::address_set(), codec::if_clear_broadcast(), codec::version_inq(1)]);
+    assert_eq!(
+        snap.requests[..3],
+        [codec::address_set(), codec::if_clear_broadcast(), codec::version_inq(1)]
+    );
     let status = ptz.status();
     assert_eq!(status.version, Some(Version { vendor: 0x0020, model: 0x0402, rom: 0x0100, max_socket: 2 }));
     assert_eq!(status.cameras_on_ring, Some(1));
@@ -159,7 +169,8 @@ async fn serial_opens_reads_the_version_and_pans_at_the_configured_rate_within_t
 
 #[tokio::test(start_paused = true)]
 async fn a_target_that_changes_while_one_executes_goes_out_after_the_ack_and_no_flood() {
-    let (emu, mut ptz, _) = serial(EmulatorOptions::new(ViscaModel::EviD30), config("pipe", ViscaModel::EviD30));
+    let (emu, mut ptz, _) =
+        serial(EmulatorOptions::new(ViscaModel::EviD30), config("pipe", ViscaModel::EviD30));
     let mut samples = Vec::new();
     until("open", 2.0, &mut ptz, &mut samples, |_, s| !s.is_empty()).await;
     // A gaze that moves on every poll, faster than the unit can follow.
@@ -179,7 +190,10 @@ async fn a_target_that_changes_while_one_executes_goes_out_after_the_ack_and_no_
 
 #[tokio::test(start_paused = true)]
 async fn samples_are_stamped_at_the_midpoint_of_inquiry_and_reply_less_the_latency() {
-    let options = EmulatorOptions { transit_delay: Duration::from_millis(40), ..EmulatorOptions::new(ViscaModel::EviD70) };
+    let options = EmulatorOptions {
+        transit_delay: Duration::from_millis(40),
+        ..EmulatorOptions::new(ViscaModel::EviD70)
+    };
     let config = ViscaConfig {
         latency_ns: 5_000_000,
         reply_timeout: Duration::from_millis(300),
@@ -205,8 +219,10 @@ async fn samples_are_stamped_at_the_midpoint_of_inquiry_and_reply_less_the_laten
 }
 
 #[tokio::test(start_paused = true)]
-async fn serial_refusals_are_notices_a_syntax_error_is_a_fault_silence_a_timeout_a_closed_line_a_disconnect() {
-    let (emu, mut ptz, _) = serial(EmulatorOptions::new(ViscaModel::EviD30), config("pipe", ViscaModel::EviD30));
+async fn serial_refusals_are_notices_a_syntax_error_is_a_fault_silence_a_timeout_a_closed_line_a_disconnect()
+{
+    let (emu, mut ptz, _) =
+        serial(EmulatorOptions::new(ViscaModel::EviD30), config("pipe", ViscaModel::EviD30));
     let mut samples = Vec::new();
     until("open", 2.0, &mut ptz, &mut samples, |_, s| !s.is_empty()).await;
     // Not executable: a notice; the next target goes through.
@@ -231,7 +247,8 @@ async fn serial_refusals_are_notices_a_syntax_error_is_a_fault_silence_a_timeout
     let e = failure(&mut ptz, 2.0).await;
     assert!(matches!(&e, DriverError::Fault(m) if m.contains("syntax")), "{e}");
 
-    let (emu, mut ptz, _) = serial(EmulatorOptions::new(ViscaModel::EviD30), config("pipe", ViscaModel::EviD30));
+    let (emu, mut ptz, _) =
+        serial(EmulatorOptions::new(ViscaModel::EviD30), config("pipe", ViscaModel::EviD30));
     let mut samples = Vec::new();
     until("open", 2.0, &mut ptz, &mut samples, |_, s| !s.is_empty()).await;
     emu.set_silent(true);
@@ -239,7 +256,8 @@ async fn serial_refusals_are_notices_a_syntax_error_is_a_fault_silence_a_timeout
     assert!(matches!(&e, DriverError::Timeout(m) if m.contains("Pan-tiltPosInq")), "{e}");
     assert_eq!(ptz.status().stats.retransmits, 0, "a serial line does not retransmit");
 
-    let (emu, mut ptz, _) = serial(EmulatorOptions::new(ViscaModel::EviD30), config("pipe", ViscaModel::EviD30));
+    let (emu, mut ptz, _) =
+        serial(EmulatorOptions::new(ViscaModel::EviD30), config("pipe", ViscaModel::EviD30));
     let mut samples = Vec::new();
     until("open", 2.0, &mut ptz, &mut samples, |_, s| !s.is_empty()).await;
     drop(emu);
@@ -280,7 +298,8 @@ async fn over_ip_reset_then_sequence_numbers_from_one_and_the_sheets_d70_move() 
 
 #[tokio::test(start_paused = true)]
 async fn over_ip_a_lost_ack_is_retransmitted_with_the_same_seq_and_the_move_runs_once() {
-    let (emu, mut ptz, _) = udp(EmulatorOptions::new(ViscaModel::EviD30), |a| config(a, ViscaModel::EviD30)).await;
+    let (emu, mut ptz, _) =
+        udp(EmulatorOptions::new(ViscaModel::EviD30), |a| config(a, ViscaModel::EviD30)).await;
     let mut samples = Vec::new();
     until("open", 2.0, &mut ptz, &mut samples, |_, s| !s.is_empty()).await;
     emu.drop_acks(1);
@@ -304,7 +323,8 @@ async fn over_ip_a_lost_ack_is_retransmitted_with_the_same_seq_and_the_move_runs
 
 #[tokio::test(start_paused = true)]
 async fn over_ip_garbage_and_foreign_datagrams_are_counted_and_silence_is_a_timeout() {
-    let (emu, mut ptz, _) = udp(EmulatorOptions::new(ViscaModel::EviD100), |a| config(a, ViscaModel::EviD100)).await;
+    let (emu, mut ptz, _) =
+        udp(EmulatorOptions::new(ViscaModel::EviD100), |a| config(a, ViscaModel::EviD100)).await;
     let mut samples = Vec::new();
     until("open", 2.0, &mut ptz, &mut samples, |_, s| !s.is_empty()).await;
     // The D100's version reply carries no model ID we know: no complaint about it.
@@ -339,10 +359,12 @@ async fn a_camera_on_a_serial_line_opens_and_pans() {
     until("open", 5.0, &mut ptz, &mut samples, |_, s| !s.is_empty()).await;
     assert_eq!(ptz.status().version.map(|v| v.max_socket), Some(2));
     ptz.command_pan(-15f64.to_radians()).unwrap();
-    until("pan −15°", 5.0, &mut ptz, &mut samples, |_, s| near_deg(s.last(), -15.0)).await;
-    assert_eq!(emu.snapshot().pan_code, 216, "15° to the right on a D100");
+    until("pan −15°", 5.0, &mut ptz, &mut samples, |p, _| p.status().pan_code == Some(216)).await;
+    assert!(near_deg(samples.last(), -15.0), "15° to the right on a D100: {:?}", samples.last());
+    assert_eq!(emu.snapshot().pan_code, 216);
     // A device that is not there.
-    let mut missing = ViscaPtz::spawn(config("serial:///dev/no-such-tty", ViscaModel::EviD30), clock_only()).unwrap();
+    let mut missing =
+        ViscaPtz::spawn(config("serial:///dev/no-such-tty", ViscaModel::EviD30), clock_only()).unwrap();
     let e = failure(&mut missing, 2.0).await;
     assert!(matches!(&e, DriverError::Disconnected(m) if m.contains("/dev/no-such-tty")), "{e}");
 }

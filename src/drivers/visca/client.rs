@@ -233,7 +233,7 @@ impl ViscaPtz {
     /// tokio runtime. Fails at once on a configuration it cannot use.
     pub fn spawn(config: ViscaConfig, clock: Arc<dyn Clock>) -> Result<ViscaPtz, ViscaError> {
         config.validate()?;
-        super::session::check_address(&config.address)?;
+        super::wire::check_address(&config.address)?;
         Ok(Self::start(config, clock, None))
     }
 
@@ -254,7 +254,7 @@ impl ViscaPtz {
     fn start(
         config: ViscaConfig,
         clock: Arc<dyn Clock>,
-        stream: Option<Box<dyn super::session::Transport>>,
+        stream: Option<Box<dyn super::wire::Transport>>,
     ) -> Self {
         let shared = Arc::new(Mutex::new(Shared::default()));
         let (target, target_rx) = watch::channel(None);

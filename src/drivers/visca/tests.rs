@@ -372,3 +372,77 @@ async fn a_camera_on_a_serial_line_opens_and_pans() {
 fn clock_only() -> Arc<dyn Clock> {
     clock().0
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_camera_that_is_not_the_configured_model_is_a_notice() {
+    let (_emu, mut ptz, _) =
+        serial(EmulatorOptions::new(ViscaModel::EviD70), config("pipe", ViscaModel::EviD30));
+    let mut samples = Vec::new();
+    until("open", 2.0, &mut ptz, &mut samples, |_, s| !s.is_empty()).await;
+    let notices = ptz.notices();
+    assert!(notices.iter().any(|n| n.contains("model 040E, not a Sony evi-d30 (0402)")), "{notices:?}");
+}
+
+/// Reads from `stream` until `want` bytes came (or a second of tokio time passed).
+async fn read_n(stream: &mut (impl tokio::io::AsyncRead + Unpin), want: usize) -> Vec<u8> {
+    use tokio::io::AsyncReadExt;
+    let mut got = Vec::new();
+    let mut buf = [0u8; 64];
+    while got.len() < want {
+        match tokio::time::timeout(Duration::from_secs(1), stream.read(&mut buf)).await {
+            Ok(Ok(n)) if n > 0 => got.extend_from_slice(&buf[..n]),
+            _ => break,
+        }
+    }
+    got
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_emulator_answers_bad_packets_per_the_checklist() {
+    use tokio::io::AsyncWriteExt;
+    let emu = ViscaEmulator::new(EmulatorOptions::new(ViscaModel::EviD30));
+    let (camera_end, mut host) = tokio::io::duplex(256);
+    emu.serve_on(camera_end);
+    // Too long (17 bytes to the terminator): 01. Unknown: 02. Third motion command: 03.
+    let mut long = vec![0x81, 0x01];
+    long.extend([0x00; 14]);
+    long.push(0xFF);
+    host.write_all(&long).await.unwrap();
+    assert_eq!(read_n(&mut host, 4).await, [0x90, 0x60, 0x01, 0xFF]);
+    host.write_all(&[0x81, 0x01, 0x06, 0x77, 0xFF]).await.unwrap();
+    assert_eq!(read_n(&mut host, 4).await, [0x90, 0x60, 0x02, 0xFF]);
+    let far = codec::absolute_position(1, 1, 1, 800, 0);
+    for _ in 0..3 {
+        host.write_all(&far).await.unwrap();
+    }
+    assert_eq!(read_n(&mut host, 10).await, [0x90, 0x41, 0xFF, 0x90, 0x42, 0xFF, 0x90, 0x60, 0x03, 0xFF]);
+
+    // Over IP: RESET is acknowledged, the sequence number is copied, a repeat is not executed.
+    use super::ip::{Datagram, PayloadType};
+    let addr = emu.bind_udp("127.0.0.1:0").await.unwrap();
+    let udp = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let exchange = |bytes: Vec<u8>| {
+        let udp = &udp;
+        async move {
+            udp.send_to(&bytes, addr).await.unwrap();
+            let mut buf = [0u8; 64];
+            let (n, _) =
+                tokio::time::timeout(Duration::from_secs(1), udp.recv_from(&mut buf)).await.unwrap().unwrap();
+            Datagram::decode(&buf[..n]).unwrap()
+        }
+    };
+    let reset = Datagram::new(PayloadType::Control, 0, [0x01]).encode().unwrap();
+    assert_eq!(exchange(reset).await, Datagram::new(PayloadType::ControlReply, 0, [0x01]));
+    let inq = Datagram::new(PayloadType::Inquiry, 1, codec::max_speed_inq(1)).encode().unwrap();
+    assert_eq!(
+        exchange(inq.clone()).await,
+        Datagram::new(PayloadType::Reply, 1, [0x90, 0x50, 0x18, 0x14, 0xFF])
+    );
+    assert_eq!(exchange(inq).await, Datagram::new(PayloadType::Control, 1, [0x0F, 0x01]));
+    assert_eq!(exchange(vec![0x01, 0x00, 0x00, 0x09]).await.payload, [0x0F, 0x02]);
+    let snap = emu.snapshot();
+    assert_eq!(
+        (snap.resets, snap.repeated_seqs, snap.bad_datagrams, snap.camera.motion_commands),
+        (1, 1, 1, 2)
+    );
+}

@@ -147,11 +147,8 @@ pub fn emulate_visca(bind: &str, serial_pty: bool, model: &str) -> anyhow::Resul
         tokio::signal::ctrl_c().await?;
         let s = emu.snapshot();
         println!(
-            "{} request(s), {} motion command(s), {} inquiries; pan at {:.1}° (VISCA sign, right positive)",
-            s.requests.len(),
-            s.camera.motion_commands,
-            s.camera.inquiries,
-            s.pan_deg
+            "{} motion command(s), {} inquiries; pan at {:.1}° (VISCA sign, right positive)",
+            s.camera.motion_commands, s.camera.inquiries, s.pan_deg
         );
         Ok(())
     })

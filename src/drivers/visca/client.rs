@@ -39,7 +39,8 @@ pub struct ViscaConfig {
     pub tilt_rad: f64,
     /// How often the pan position is asked for (each reply is a [`PanSample`]).
     pub poll_interval: Duration,
-    /// How long to wait for the answer (ACK, inquiry reply, error) to a request.
+    /// How long to wait for the answer (ACK, inquiry reply, error) to a request. Also the pace of
+    /// retransmission over IP (libvisca-ip waits 100 ms, then 1 s).
     pub reply_timeout: Duration,
     /// Over IP: how many times a request that got no answer is sent again (same sequence number)
     /// before the driver fails with a timeout. A serial line does not lose replies: a missing one
@@ -230,11 +231,11 @@ pub struct ViscaPtz {
 
 impl ViscaPtz {
     /// Opens the connection in the background (samples arrive once the camera answers). Needs a
-    /// tokio runtime. Fails at once on a configuration it cannot use.
+    /// tokio runtime (an error without one). Fails at once on a configuration it cannot use.
     pub fn spawn(config: ViscaConfig, clock: Arc<dyn Clock>) -> Result<ViscaPtz, ViscaError> {
         config.validate()?;
         super::wire::check_address(&config.address)?;
-        Ok(Self::start(config, clock, None))
+        Self::start(config, clock, None)
     }
 
     /// The serial protocol over any byte stream (an in-memory pipe to the emulator in tests);
@@ -248,14 +249,16 @@ impl ViscaPtz {
         S: tokio::io::AsyncRead + tokio::io::AsyncWrite + Unpin + Send + 'static,
     {
         config.validate()?;
-        Ok(Self::start(config, clock, Some(Box::new(stream))))
+        Self::start(config, clock, Some(Box::new(stream)))
     }
 
     fn start(
         config: ViscaConfig,
         clock: Arc<dyn Clock>,
         stream: Option<Box<dyn super::wire::Transport>>,
-    ) -> Self {
+    ) -> Result<Self, ViscaError> {
+        let runtime = tokio::runtime::Handle::try_current()
+            .map_err(|_| ViscaError::Config("the VISCA driver needs a tokio runtime".into()))?;
         let shared = Arc::new(Mutex::new(Shared::default()));
         let (target, target_rx) = watch::channel(None);
         let (vv, _, ok) = config.speeds();
@@ -268,7 +271,7 @@ impl ViscaPtz {
             ));
         }
         let (s, c) = (shared.clone(), config.clone());
-        let task = tokio::spawn(async move {
+        let task = runtime.spawn(async move {
             let result = super::session::run(c.clone(), clock, s.clone(), target_rx, stream).await;
             let error = match result {
                 Err(e) => {
@@ -279,7 +282,7 @@ impl ViscaPtz {
             };
             lock(&s).error = Some(error);
         });
-        ViscaPtz { config, shared, target, task }
+        Ok(ViscaPtz { config, shared, target, task })
     }
 
     pub fn status(&self) -> ViscaStatus {

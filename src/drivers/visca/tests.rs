@@ -124,6 +124,9 @@ fn pan_codes_are_clamped_and_the_sign_flips() {
         ViscaPtz::spawn(config("tcp://cam:5678", ViscaModel::EviD30), clock().0),
         Err(ViscaError::Address(_))
     ));
+    // Outside a tokio runtime: an error, not a panic.
+    let e = ViscaPtz::spawn(config("udp://127.0.0.1:52381", ViscaModel::EviD30), clock().0).err();
+    assert!(matches!(&e, Some(ViscaError::Config(m)) if m.contains("runtime")), "{e:?}");
 }
 
 #[tokio::test(start_paused = true)]

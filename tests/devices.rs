@@ -18,13 +18,18 @@ use fleetloc::drivers::sim::world::SimWorld;
 /// The arcos-example scenario with its leader on an ARCOS base at `base` and a SCIP laser at
 /// `laser` whose fan is `step_deg` × `beams`.
 fn leader_on_devices(base: &str, laser: &str, step_deg: f64, beams: usize) -> Config {
+    leader_with(base, &format!("laser = {{ driver = \"scip\", address = \"{laser}\" }}"), step_deg, beams)
+}
+
+/// The arcos-example scenario with its leader on an ARCOS base at `base` and `devices`.
+fn leader_with(base: &str, devices: &str, step_deg: f64, beams: usize) -> Config {
     let text =
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/arcos-example.toml")).unwrap();
     let leader = "id = \"leader\"";
     let text = text.replacen(
         leader,
         &format!(
-            "{leader}\narcos = {{ address = \"{base}\", platform = \"p3at\" }}\ndevices = {{ laser = {{ driver = \"scip\", address = \"{laser}\" }} }}"
+            "{leader}\narcos = {{ address = \"{base}\", platform = \"p3at\" }}\ndevices = {{ {devices} }}"
         ),
         1,
     );
@@ -106,4 +111,42 @@ async fn a_laser_fan_the_sensor_cannot_produce_is_refused_with_what_to_change() 
         tokio::time::sleep(Duration::from_millis(20)).await;
     };
     assert!(e.contains("step_deg") && e.contains("0.25"), "{e}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_leader_on_arcos_gets_its_visca_pan_unit_from_the_scenario_and_it_turns_where_told() {
+    use fleetloc::drivers::visca::emulator::{EmulatorOptions, Endpoint, ViscaEmulator};
+    use fleetloc::drivers::visca::ViscaModel;
+    let camera = ViscaEmulator::new(EmulatorOptions::new(ViscaModel::EviD70));
+    let address = camera.open(&Endpoint::Udp("udp://127.0.0.1:0".into())).await.unwrap();
+    let devices = format!("ptz = {{ driver = \"visca\", address = \"{address}\", model = \"evi-d70\" }}");
+    let config = leader_with("tcp://127.0.0.1:9", &devices, 0.36, 529);
+    let p = providers(&config);
+    let Some(AnyFactory::Ptz(make)) =
+        p.provide(config.leader().unwrap(), DriverKind::Ptz).unwrap().map(|d| d.factory)
+    else {
+        panic!("no PTZ driver")
+    };
+    let mut ptz = make().unwrap();
+    // 20° to the left (fleetloc's sign): the pan reported converges there.
+    ptz.command_pan(20f64.to_radians()).unwrap();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    let mut last = None;
+    while tokio::time::Instant::now() < deadline {
+        if let Some(s) = ptz.poll().unwrap().pop() {
+            last = Some(s.pan_rad.to_degrees());
+            if (s.pan_rad.to_degrees() - 20.0).abs() < 0.2 {
+                break;
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!(last.is_some_and(|d| (d - 20.0).abs() < 0.2), "the pan reached {last:?}°");
+}
+
+#[test]
+fn every_visca_model_the_scenario_accepts_is_one_the_driver_knows() {
+    for name in fleetloc::config::VISCA_MODELS {
+        assert!(fleetloc::drivers::visca::ViscaModel::named(name).is_some(), "{name}");
+    }
 }

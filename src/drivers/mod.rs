@@ -15,6 +15,7 @@ pub mod recorded;
 pub mod scip;
 pub mod sim;
 pub mod video;
+pub mod visca;
 
 use opencv::core::Mat;
 use serde::{Deserialize, Serialize};

@@ -228,6 +228,27 @@ impl DriverProvider for ScipProvider {
     }
 }
 
+/// A Sony VISCA pan-tilt; each (re)start opens the line again (AddressSet, IF_Clear or RESET).
+#[derive(Debug, Clone)]
+pub struct ViscaProvider {
+    pub config: super::visca::ViscaConfig,
+    pub clock: Arc<dyn Clock>,
+}
+
+impl DriverProvider for ViscaProvider {
+    fn provide(&self, _: &RobotConfig, kind: DriverKind) -> Result<Option<Provided>, DriverError> {
+        if kind != DriverKind::Ptz {
+            return Ok(None);
+        }
+        let (config, clock) = (self.config.clone(), self.clock.clone());
+        let factory: PtzFactory = Arc::new(move || {
+            let ptz = super::visca::ViscaPtz::spawn(config.clone(), clock.clone())?;
+            Ok(Box::new(ptz) as Box<dyn Ptz>)
+        });
+        Ok(Some(Provided { factory: AnyFactory::Ptz(factory), rate_hz: None }))
+    }
+}
+
 /// Why a scenario's devices could not be provided.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ProviderError {
@@ -308,10 +329,19 @@ impl Providers {
                         Arc::new(ScipProvider { config: c, clock: clock.clone() })
                     }
                     D::Visca => {
-                        return Err(failed(format!(
-                            "driver {:?} is not built in yet",
-                            device.driver.as_str()
-                        )))
+                        let ptz =
+                            r.ptz.as_ref().ok_or_else(|| failed("has no [robots.ptz] section".into()))?;
+                        let name = device.model.as_deref().unwrap_or("evi-d70");
+                        let model = super::visca::ViscaModel::named(name).ok_or_else(|| {
+                            failed(format!("model {name:?} is not a VISCA model the driver knows"))
+                        })?;
+                        let mut c = super::visca::ViscaConfig::from_ptz(
+                            device.address.clone().unwrap_or_default(),
+                            model,
+                            ptz,
+                        );
+                        c.latency_ns = latency_ns;
+                        Arc::new(ViscaProvider { config: c, clock: clock.clone() })
                     }
                 };
                 p.set(&r.id, kind, provider);

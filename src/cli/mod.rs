@@ -1,6 +1,8 @@
 //! The command line: argument types and the commands they run. `main.rs` only parses and calls
 //! [`run_cli`], so every command is a library function a test can call.
 
+pub mod emulate;
+
 use std::path::PathBuf;
 
 use anyhow::Context;
@@ -45,6 +47,20 @@ pub enum Command {
         bind: String,
         /// utm-30lx, urg-04lx or ust-10lx.
         #[arg(long, default_value = "utm-30lx")]
+        model: String,
+    },
+    /// Serve an emulated Sony VISCA pan-tilt camera, over IP (UDP) or on a new pseudo-terminal
+    /// (whose path it prints): answers AddressSet, IF_Clear, CAM_VersionInq, AbsolutePosition,
+    /// Pan-tiltPosInq, Cancel…, and pans at the commanded speed.
+    EmulateVisca {
+        /// Where to listen for VISCA over IP.
+        #[arg(long, default_value = "udp://127.0.0.1:52381", conflicts_with = "serial_pty")]
+        bind: String,
+        /// Serve the serial protocol on a new pseudo-terminal instead.
+        #[arg(long)]
+        serial_pty: bool,
+        /// evi-d30, evi-d70 or evi-d100.
+        #[arg(long, default_value = "evi-d70")]
         model: String,
     },
     /// Repeat a scenario over seeds (and the blockage case) and write a report with plots.
@@ -127,55 +143,6 @@ pub struct CalibrateArgs {
     /// Write the camera section (TOML) here as well as printing it.
     #[arg(long)]
     pub out: Option<PathBuf>,
-}
-
-/// `fleetloc emulate-arcos`: an emulated robot until Ctrl-C.
-pub fn emulate_arcos(bind: &str, platform: &str) -> anyhow::Result<()> {
-    use crate::drivers::arcos::emulator::{Emulator, EmulatorOptions};
-    let known = crate::config::ArcosPlatform::named(platform);
-    let params = crate::drivers::arcos::sip::PlatformParams::named(&known).ok_or_else(|| {
-        anyhow::anyhow!("--platform must be amigo, amigo-sh, p3at or p3at-sh, not {platform:?}")
-    })?;
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
-    runtime.block_on(async {
-        let options =
-            EmulatorOptions { platform: params, subclass: platform.to_owned(), ..EmulatorOptions::amigo() };
-        let emu = Emulator::start_on(bind, options).await.with_context(|| format!("listening on {bind}"))?;
-        println!("emulated {platform} on {} (Ctrl-C to stop)", emu.address());
-        tokio::signal::ctrl_c().await?;
-        let s = emu.state();
-        println!(
-            "{} connection(s), {} SIPs sent, {} commands received",
-            s.connections,
-            s.sips_sent,
-            s.commands.len()
-        );
-        Ok(())
-    })
-}
-
-/// `fleetloc emulate-scip`: an emulated laser scanner until Ctrl-C.
-pub fn emulate_scip(bind: &str, model: &str) -> anyhow::Result<()> {
-    use crate::drivers::scip::{emulator, EmulatorOptions, ScipModel};
-    let known = ScipModel::named(model)
-        .ok_or_else(|| anyhow::anyhow!("--model must be {}, not {model:?}", ScipModel::NAMES))?;
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
-    runtime.block_on(async {
-        let stop = async {
-            let _ = tokio::signal::ctrl_c().await;
-        };
-        let ready = |address: &str| println!("emulated {model} on {address} (Ctrl-C to stop)");
-        let s = emulator::serve_until(bind, EmulatorOptions::new(known), stop, ready)
-            .await
-            .with_context(|| format!("listening on {bind}"))?;
-        println!(
-            "{} connection(s), {} scans sent, {} commands received",
-            s.connections,
-            s.scans_sent,
-            s.commands.len()
-        );
-        Ok(())
-    })
 }
 
 /// A progress bar on standard error (a line per step when that is not a terminal).
@@ -580,7 +547,10 @@ pub fn run_cli(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Run(args) => run(args),
         Command::Calibrate(args) => calibrate(&args),
-        Command::EmulateArcos { bind, platform } => emulate_arcos(&bind, &platform),
-        Command::EmulateScip { bind, model } => emulate_scip(&bind, &model),
+        Command::EmulateArcos { bind, platform } => emulate::emulate_arcos(&bind, &platform),
+        Command::EmulateScip { bind, model } => emulate::emulate_scip(&bind, &model),
+        Command::EmulateVisca { bind, serial_pty, model } => {
+            emulate::emulate_visca(&bind, serial_pty, &model)
+        }
     }
 }

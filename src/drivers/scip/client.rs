@@ -142,7 +142,7 @@ pub struct Shared {
     pub info: Option<SensorInfo>,
     pub samples: VecDeque<LaserSample>,
     pub notices: VecDeque<String>,
-    /// Notices beyond [`NOTICES`] that were counted, not kept.
+    /// Notices beyond the kept maximum (`NOTICES`) that were counted, not kept.
     pub notices_dropped: u64,
     /// Why the connection ended (`None` while it lives).
     pub error: Option<ScipError>,

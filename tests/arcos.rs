@@ -565,6 +565,8 @@ struct Look {
     sigma: f64,
     said: String,
     stamp_ns: i64,
+    /// The emulated robot's true position then (its own frame, m).
+    emulated: [f64; 2],
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -605,6 +607,10 @@ async fn a_member_out_of_reach_is_stopped_held_in_place_and_localized_again_afte
                 sigma,
                 said,
                 stamp_ns: p.stamp_ns,
+                emulated: {
+                    let e = emu.state();
+                    [e.x_mm * 1e-3, e.y_mm * 1e-3]
+                },
             });
         }
         // 10 s in (6 s into the run): a power cycle and 3 s out of reach.
@@ -660,6 +666,18 @@ async fn a_member_out_of_reach_is_stopped_held_in_place_and_localized_again_afte
         let reach = 0.75 * (w[1].stamp_ns - w[0].stamp_ns) as f64 * 1e-9 + 0.02;
         assert!(jump < reach, "the world pose jumped {jump:.3} m (> {reach:.3}) at {:?}", w[1].at - start);
     }
+    // The world mirror against the emulator's truth, as the robot stood still after the
+    // reconnection (power cycled: its new counters start from zero): the start pose is where
+    // the mirror had it before the run, facing +x (the course's start heading).
+    let start_pose = log[0].world;
+    let last_stopped = log.iter().filter(|l| l.at > back_at && l.said.starts_with("stopped")).last().unwrap();
+    let (ex, ey) = (start_pose[0] + last_stopped.emulated[0], start_pose[1] + last_stopped.emulated[1]);
+    let off = (last_stopped.world[0] - ex).hypot(last_stopped.world[1] - ey);
+    println!("world mirror vs emulated truth after the reconnection: {off:.3} m");
+    // Measured 0.048 m: what the robot drove between its last SIP and the power cycle (up to one
+    // SIP period at 0.4 m/s) and the mirror's carrying on past that SIP (≤ 250 ms) are seen by
+    // nobody — a simulator's SIMSTAT truth is what would close this.
+    assert!(off < 0.1, "the mirror is {off:.3} m off the robot after the reconnection");
     // Localized again, and driving, within 5 s of the reconnection (measured: 1.5 s).
     let resumed =
         log.iter().find(|l| l.at > back_at && l.said == "driving: localized").map(|l| l.at - back_at);

@@ -258,6 +258,14 @@ fn mirror(
         }),
     };
     if s.sips <= anchor.sips_seen {
+        // No new SIP: the world carries the robot on at its last velocity, but not for long — past
+        // that it stays where the carrying left it (and is not pulled back when it goes stale).
+        if age_ns > MAX_CARRY_NS {
+            if let Some(here) = world.truth(e.index) {
+                world.set_external_state(e.index, &here, (0.0, 0.0));
+                e.last_in_world = here;
+            }
+        }
         return;
     }
     anchor.sips_seen = s.sips;

@@ -16,7 +16,7 @@ use super::telemetry::{pose_event, publish, HubMsg, RobotStatus, TelemetryEvent}
 use super::{tell, ActorResult, EstimateBoard, Timebase};
 use crate::config::ClockSyncConfig;
 use crate::drivers::link::LinkEndpoint;
-use crate::drivers::{GyroSample, OdometerSample, SonarReading, SonarSample};
+use crate::drivers::{GyroSample, OdometerSample, SonarSample};
 use crate::model::belief::Belief;
 use crate::model::clock::{ClockFilter, SyncExchange};
 use crate::model::estimator::{Counters, EstimatorParams, RobotEstimator};
@@ -122,8 +122,8 @@ pub struct AgentState {
     sync: ClockSyncConfig,
     sync_sent: usize,
     sonar_spec: Option<SonarArraySpec>,
-    /// Per sonar, its latest reading (stamp, echo range): a ring fires a few sonars at a time.
-    sonar_readings: Vec<Option<(i64, Option<f64>)>>,
+    /// Each sonar's latest reading: a ring fires a few sonars at a time.
+    sonar_readings: crate::model::sonar::LatestSonar,
     heading_prior: (f64, f64),
     board: Option<EstimateBoard>,
     timebase: Timebase,
@@ -208,23 +208,12 @@ impl AgentState {
         );
     }
 
-    fn note_sonar(&mut self, sample: &SonarSample) {
-        if self.sonar_readings.len() < sample.readings.len() {
-            self.sonar_readings.resize(sample.readings.len(), None);
-        }
-        for (slot, reading) in self.sonar_readings.iter_mut().zip(&sample.readings) {
-            if *reading != SonarReading::NotRead {
-                *slot = Some((sample.stamp_ns, reading.range_m()));
-            }
-        }
-    }
-
     /// The latest reading of the sonar facing `bearing_rad`: when it was taken, and the distance
     /// from this robot's centre to its echo (`None`: it fired and heard none).
     fn sonar_range(&self, bearing_rad: f64) -> Option<(i64, Option<f64>)> {
         let spec = self.sonar_spec.as_ref()?;
         let i = spec.sonar_facing(bearing_rad).ok()?;
-        let (stamp_ns, range_m) = (*self.sonar_readings.get(i)?)?;
+        let (stamp_ns, range_m) = self.sonar_readings.latest(i)?;
         let centre_range =
             range_m.and_then(|r| spec.echo_point(i, r, bearing_rad).ok()).map(|p| p.coords.norm());
         Some((stamp_ns, centre_range))
@@ -255,7 +244,7 @@ impl Actor for MemberAgent {
             sync: args.sync,
             sync_sent: 0,
             sonar_spec: args.sonar,
-            sonar_readings: Vec::new(),
+            sonar_readings: Default::default(),
             heading_prior: args.heading_prior,
             board: args.board,
             timebase: args.timebase,
@@ -293,7 +282,7 @@ impl Actor for MemberAgent {
             AgentMsg::Sonar(samples) => {
                 state.backlog.handled();
                 for s in samples {
-                    state.note_sonar(&s);
+                    state.sonar_readings.note(s.stamp_ns, &s.readings);
                 }
             }
             AgentMsg::PollLink => {

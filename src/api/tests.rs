@@ -1,5 +1,6 @@
 //! Router tests for every endpoint (no server: requests go straight into the router), and the
-//! stream on a real loopback socket.
+//! stream on a real loopback socket. Over 600 lines: every endpoint's cases share the one harness
+//! at the top, and splitting them would only copy it.
 
 use std::collections::BTreeMap;
 use std::time::Duration;

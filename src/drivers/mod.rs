@@ -73,32 +73,7 @@ impl Stamped for LaserSample {
     }
 }
 
-/// What one sonar of the array reported in a sample.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum SonarReading {
-    /// Not read in this sample: a real ring fires a few sonars at a time, and a robot reports
-    /// only those that fired. Whatever the sonar read before still stands.
-    NotRead,
-    /// Fired, and no echo came back within its range.
-    NoEcho,
-    /// Fired, and the nearest echo was this far (m).
-    Echo(f64),
-}
-
-impl SonarReading {
-    /// An echo's range or no echo (for a sonar that fired).
-    pub fn fired(range_m: Option<f64>) -> Self {
-        range_m.map_or(SonarReading::NoEcho, SonarReading::Echo)
-    }
-
-    pub fn range_m(self) -> Option<f64> {
-        match self {
-            SonarReading::Echo(r) => Some(r),
-            _ => None,
-        }
-    }
-}
+pub use crate::model::sonar::SonarReading;
 
 /// One reading per sonar of the array, in the array's order.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

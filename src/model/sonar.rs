@@ -94,9 +94,78 @@ impl SonarArraySpec {
     }
 }
 
+/// What one sonar of the array reported in a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SonarReading {
+    /// Not read in this sample: a real ring fires a few sonars at a time, and a robot reports
+    /// only those that fired. Whatever the sonar read before still stands.
+    NotRead,
+    /// Fired, and no echo came back within its range.
+    NoEcho,
+    /// Fired, and the nearest echo was this far (m).
+    Echo(f64),
+}
+
+impl SonarReading {
+    /// An echo's range or no echo (for a sonar that fired).
+    pub fn fired(range_m: Option<f64>) -> Self {
+        range_m.map_or(SonarReading::NoEcho, SonarReading::Echo)
+    }
+
+    pub fn range_m(self) -> Option<f64> {
+        match self {
+            SonarReading::Echo(r) => Some(r),
+            _ => None,
+        }
+    }
+}
+
+/// Each sonar's latest reading, kept across samples that report only the sonars that fired.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LatestSonar {
+    /// Per sonar: when it last fired (the sample's stamp) and its echo's range.
+    readings: Vec<Option<(i64, Option<f64>)>>,
+}
+
+impl LatestSonar {
+    /// Takes in a sample's readings (in the array's order) stamped `stamp_ns`.
+    pub fn note(&mut self, stamp_ns: i64, readings: &[SonarReading]) {
+        if self.readings.len() < readings.len() {
+            self.readings.resize(readings.len(), None);
+        }
+        for (slot, reading) in self.readings.iter_mut().zip(readings) {
+            if *reading != SonarReading::NotRead {
+                *slot = Some((stamp_ns, reading.range_m()));
+            }
+        }
+    }
+
+    /// Sonar `i`'s latest reading: when, and its echo's range (`None`: it fired and heard none).
+    /// `None` when it never fired.
+    pub fn latest(&self, i: usize) -> Option<(i64, Option<f64>)> {
+        *self.readings.get(i)?
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_sonar_that_did_not_fire_keeps_its_last_reading() {
+        use SonarReading::{Echo, NoEcho, NotRead};
+        let mut m = LatestSonar::default();
+        assert_eq!(m.latest(0), None);
+        m.note(100, &[Echo(1.5), NotRead, NoEcho]);
+        m.note(200, &[NotRead, Echo(0.8), NotRead]);
+        assert_eq!(m.latest(0), Some((100, Some(1.5))), "not read at 200: the 1.5 m of 100 stands");
+        assert_eq!(m.latest(1), Some((200, Some(0.8))));
+        assert_eq!(m.latest(2), Some((100, None)), "fired and heard nothing");
+        m.note(300, &[NoEcho, NotRead, NotRead]);
+        assert_eq!(m.latest(0), Some((300, None)), "a newer no-echo replaces the echo");
+        assert_eq!(m.latest(7), None);
+    }
     use approx::assert_abs_diff_eq;
 
     #[test]

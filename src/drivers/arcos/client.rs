@@ -20,9 +20,11 @@ use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::sync::mpsc;
 
 use super::codec::{command, Arg, Decoder, Packet};
+use super::sim_link::{ArcosLaser, InBandLaser, SimReceiver, SimTruth};
+use super::simulator::sim_cmd;
 use super::sip::{CounterOdometry, PlatformParams, Sip, NO_ECHO};
 use crate::drivers::clock::Clock;
-use crate::drivers::{DriverError, OdometerSample, SonarReading, SonarSample, Source};
+use crate::drivers::{DriverError, LaserSample, OdometerSample, SonarReading, SonarSample, Source};
 use crate::model::angle::wrap_angle;
 use crate::model::pose::Pose2;
 use crate::sync::lock;
@@ -59,6 +61,11 @@ pub struct ArcosConfig {
     pub stale_after: Duration,
     /// Sent when nothing else was for this long (the robot's watchdog stops the motors after ~2 s).
     pub keepalive: Duration,
+    /// A simulator's laser, carried on this connection (read by [`ArcosRobot::laser`]).
+    pub laser: Option<InBandLaser>,
+    /// Ask a simulator for a SIMSTAT before every SIP (SIM_STAT 2): its true pose lands in
+    /// [`Shared::sim_truth`], for scoring only.
+    pub sim_stat: bool,
 }
 
 impl ArcosConfig {
@@ -72,6 +79,8 @@ impl ArcosConfig {
             handshake_retries: 4,
             stale_after: Duration::from_millis(1500),
             keepalive: Duration::from_millis(400),
+            laser: None,
+            sim_stat: false,
         }
     }
 }
@@ -132,6 +141,14 @@ pub struct Shared {
     /// Why the connection ended (`None` while it lives).
     pub error: Option<ArcosError>,
     pub decode: super::codec::DecodeStats,
+    /// Scans of the in-band laser, and how many were delivered on this connection.
+    pub laser: VecDeque<LaserSample>,
+    pub laser_scans: u64,
+    /// Problems with the simulator's packets (a scan with readings lost, say), for the laser's
+    /// notices.
+    pub sim_notices: VecDeque<String>,
+    /// The newest SIMSTAT's true pose: ground truth for scoring only, never an estimator's input.
+    pub sim_truth: Option<SimTruth>,
 }
 
 /// Queued samples kept per driver before the oldest are dropped (a driver not polled).
@@ -237,6 +254,13 @@ async fn run(
     ] {
         conn.send(id, &arg).await?;
     }
+    for (id, arg) in config.laser.iter().flat_map(InBandLaser::setup_commands) {
+        conn.send(id, &arg).await?;
+    }
+    if config.sim_stat {
+        conn.send(sim_cmd::SIM_STAT, &Arg::Int(2)).await?;
+    }
+    let mut sim = SimReceiver::new(config.laser.clone());
     let p = &config.platform;
     let mut odometry = CounterOdometry::default();
     let mut previous: Option<(i64, Pose2)> = None;
@@ -254,14 +278,18 @@ async fn run(
                 }
                 conn.decoder.push(&buf[..n]);
                 while let Some(Packet { id, data }) = conn.decoder.next_packet() {
+                    let stamp_ns = clock.now_ns() - config.latency_ns;
+                    if sim.on_packet(id, &data, stamp_ns, &mut lock(shared)) {
+                        continue;
+                    }
                     let Ok(sip) = Sip::decode(id, &data) else { continue };
                     last_sip = tokio::time::Instant::now();
-                    let stamp_ns = clock.now_ns() - config.latency_ns;
                     odometry.update(&sip, p);
                     let heading_rad = sip.heading_count as f64 * p.angle_conv_rad;
                     let pose = Pose2::new(odometry.x_mm * 1e-3, odometry.y_mm * 1e-3, heading_rad);
                     let mut s = lock(shared);
                     s.decode = conn.decoder.stats;
+                    sim.on_sip(stamp_ns, &mut s);
                     // The first SIP of a connection only starts its intervals.
                     if let Some((t0, from)) = previous.replace((stamp_ns, pose)) {
                         if let Some((left_mps, right_mps)) =
@@ -481,9 +509,15 @@ impl ArcosRobot {
     pub fn sonar(&self) -> ArcosSonar {
         ArcosSonar { link: self.link() }
     }
+
+    /// The simulator's in-band laser, when the configuration has one.
+    pub fn laser(&self) -> Option<ArcosLaser> {
+        let laser = self.config.laser.as_ref()?;
+        Some(ArcosLaser::new(self.link(), laser))
+    }
 }
 
-fn failure(e: &ArcosError) -> DriverError {
+pub(super) fn failure(e: &ArcosError) -> DriverError {
     match e {
         ArcosError::Stale(..) => DriverError::Timeout(e.to_string()),
         _ => DriverError::Disconnected(e.to_string()),

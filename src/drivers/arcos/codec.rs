@@ -24,6 +24,8 @@ pub fn checksum(body: &[u8]) -> u16 {
 pub enum Arg {
     None,
     Int(i32),
+    /// An integer then a device index byte (the simulators' laser commands, 230–233).
+    IntIndexed(i32, u8),
     Str(Vec<u8>),
 }
 
@@ -52,11 +54,10 @@ pub fn frame(id: u8, data: &[u8]) -> Vec<u8> {
 pub fn command(id: u8, arg: &Arg) -> Vec<u8> {
     match arg {
         Arg::None => frame(id, &[]),
-        Arg::Int(v) => {
-            let magnitude = v.unsigned_abs().min(u16::MAX as u32) as u16;
-            let tag = if *v < 0 { 0x1B } else { 0x3B };
-            let [lo, hi] = magnitude.to_le_bytes();
-            frame(id, &[tag, lo, hi])
+        Arg::Int(v) => frame(id, &int_bytes(*v)),
+        Arg::IntIndexed(v, index) => {
+            let [tag, lo, hi] = int_bytes(*v);
+            frame(id, &[tag, lo, hi, *index])
         }
         Arg::Str(s) => {
             let s = &s[..s.len().min(190)];
@@ -65,6 +66,14 @@ pub fn command(id: u8, arg: &Arg) -> Vec<u8> {
             frame(id, &data)
         }
     }
+}
+
+/// An integer argument: its type byte and magnitude (little-endian), saturated to ±65535.
+fn int_bytes(v: i32) -> [u8; 3] {
+    let magnitude = v.unsigned_abs().min(u16::MAX as u32) as u16;
+    let tag = if v < 0 { 0x1B } else { 0x3B };
+    let [lo, hi] = magnitude.to_le_bytes();
+    [tag, lo, hi]
 }
 
 /// The argument of a decoded command packet (for the emulator): `None` if malformed.

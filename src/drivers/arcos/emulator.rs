@@ -8,6 +8,9 @@
 //! The robot's true pose (`x_mm`, `y_mm`, `th_rad`) and its odometry differ by the odometry's
 //! origin: the SIPs report the pose relative to where the odometry was last reset (start, SETO or
 //! a restart).
+//!
+//! Like MobileSim it also serves a laser and SIMSTAT in-band (see [`super::emulator_world`]): the
+//! laser raycasts `EmulatorOptions::columns` from the true pose.
 
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
@@ -17,8 +20,10 @@ use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 
 use super::client::cmd;
 use super::codec::{frame, int_arg, Decoder};
+use super::emulator_world::{self as world, SimDevices};
 use super::sip::{PlatformParams, Sip};
 use nalgebra::Vector3;
+use rand::SeedableRng;
 
 use crate::model::angle::wrap_angle;
 use crate::model::motion::{arc_step, ArcInput};
@@ -41,6 +46,14 @@ pub struct EmulatorOptions {
     pub watchdog: Duration,
     /// The firmware's top wheel speed (mm/s): faster commands are capped, as ARCOS does.
     pub max_speed_mm_s: f64,
+    /// The world the in-band laser sees: columns (x mm, y mm, radius mm) in the true frame (the
+    /// landmarks and the other robots' bodies).
+    pub columns: Vec<(f64, f64, f64)>,
+    /// The laser's range noise σ (mm) and its range (mm; sent when a beam hits nothing).
+    pub laser_sigma_mm: f64,
+    pub laser_max_range_mm: f64,
+    /// Seeds the laser noise (each connection starts the same sequence).
+    pub seed: u64,
 }
 
 impl EmulatorOptions {
@@ -56,6 +69,10 @@ impl EmulatorOptions {
             sonars_per_sip: None,
             watchdog: Duration::from_secs(2),
             max_speed_mm_s: 750.0,
+            columns: Vec::new(),
+            laser_sigma_mm: 0.0,
+            laser_max_range_mm: 32_000.0,
+            seed: 1,
         }
     }
 }
@@ -88,6 +105,8 @@ pub struct EmuState {
     pub watchdog_stopped: bool,
     /// Connections refused (closed at once) while the robot was unreachable.
     pub refused: u32,
+    /// The in-band laser and SIMSTAT.
+    pub sim: SimDevices,
     drop_now: bool,
     garbage_now: bool,
     corrupt_next: u32,
@@ -189,6 +208,12 @@ impl Emulator {
     pub fn corrupt_sips(&self, n: u32) {
         lock(&self.state).corrupt_next = n;
     }
+
+    /// Sends the next `n` laser packets with a bad checksum (their readings are listed in
+    /// `EmuState::sim.corrupted_laser`).
+    pub fn corrupt_laser_packets(&self, n: u32) {
+        lock(&self.state).sim.corrupt_laser_next = n;
+    }
 }
 
 impl Drop for Emulator {
@@ -228,7 +253,7 @@ fn wheel_speeds(s: &EmuState, o: &EmulatorOptions) -> (f64, f64) {
 }
 
 /// The pose the robot's odometry reports: its true pose relative to the odometry's origin.
-fn odometry_of(s: &EmuState) -> (f64, f64, f64) {
+pub(super) fn odometry_of(s: &EmuState) -> (f64, f64, f64) {
     let (ox, oy, oth) = s.odometry_origin;
     let (dx, dy) = (s.x_mm - ox, s.y_mm - oy);
     let (c, sn) = (oth.cos(), oth.sin());
@@ -276,6 +301,7 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
     let mut buf = [0u8; 512];
     let mut tick = tokio::time::interval(o.sip_period);
     let mut last = tokio::time::Instant::now();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(o.seed);
     loop {
         tokio::select! {
             n = stream.read(&mut buf) => {
@@ -345,6 +371,7 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
                                 None
                             }
                             (cmd::CLOSE, _) if opened => return,
+                            (230..=233 | 237, _) => world::command(&mut s, &o, p.id, arg),
                             _ => None,
                         }
                     };
@@ -370,6 +397,7 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
                     let paused = s.paused_until.is_some_and(|t| now < t);
                     let packet = (opened && !paused).then(|| {
                         s.sips_sent += 1;
+                        let mut cycle = world::before_sip(&mut s, &o, (dt * 1e3).round() as u16);
                         let mut sip = sip_of(&mut s, &o);
                         if s.corrupt_next > 0 {
                             s.corrupt_next -= 1;
@@ -378,7 +406,9 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
                                 *last ^= 0x5A;
                             }
                         }
-                        sip
+                        cycle.extend_from_slice(&sip);
+                        cycle.extend_from_slice(&world::after_sip(&mut s, &o, &mut rng));
+                        cycle
                     });
                     (packet, drop_now, garbage)
                 };

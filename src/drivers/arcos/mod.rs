@@ -1,9 +1,14 @@
 //! ARCOS: the client protocol of the paper's robots (Pioneer 3-AT, AmigoBot) and their simulators.
 //! [`codec`] frames and checks packets, [`sip`] reads the robots' server information packets,
-//! [`client`] connects and keeps the link alive, [`emulator`] is a small ARCOS server for tests.
+//! [`client`] connects and keeps the link alive, [`emulator`] is a small ARCOS server for tests;
+//! [`simulator`] reads the simulators' in-band laser and ground truth, [`sim_link`] gives them to
+//! the client, [`emulator_world`] makes the emulator send them.
 //! Facts from `protocols/arcos.md` (the public client library and simulator sources).
 
 pub mod client;
 pub mod codec;
 pub mod emulator;
+pub mod emulator_world;
+pub mod sim_link;
+pub mod simulator;
 pub mod sip;

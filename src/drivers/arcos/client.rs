@@ -20,8 +20,7 @@ use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::sync::mpsc;
 
 use super::codec::{command, Arg, Decoder, Packet};
-use super::sim_link::{ArcosLaser, InBandLaser, SimReceiver, SimTruth};
-use super::simulator::sim_cmd;
+use super::sim_link::{self, InBandLaser, SimReceiver, SimTruth};
 use super::sip::{CounterOdometry, PlatformParams, Sip, NO_ECHO};
 use crate::drivers::clock::Clock;
 use crate::drivers::{DriverError, LaserSample, OdometerSample, SonarReading, SonarSample, Source};
@@ -63,8 +62,7 @@ pub struct ArcosConfig {
     pub keepalive: Duration,
     /// A simulator's laser, carried on this connection (read by [`ArcosRobot::laser`]).
     pub laser: Option<InBandLaser>,
-    /// Ask a simulator for a SIMSTAT before every SIP (SIM_STAT 2): its true pose lands in
-    /// [`Shared::sim_truth`], for scoring only.
+    /// Ask a simulator for a SIMSTAT before every SIP: [`Shared::sim_truth`], for scoring only.
     pub sim_stat: bool,
 }
 
@@ -141,13 +139,10 @@ pub struct Shared {
     /// Why the connection ended (`None` while it lives).
     pub error: Option<ArcosError>,
     pub decode: super::codec::DecodeStats,
-    /// Scans of the in-band laser, and how many were delivered on this connection.
+    /// A simulator's in-band laser scans, notices on its packets, and SIMSTAT's true
+    /// pose: ground truth for scoring only, never an estimator's input ([`super::sim_link`]).
     pub laser: VecDeque<LaserSample>,
-    pub laser_scans: u64,
-    /// Problems with the simulator's packets (a scan with readings lost, say), for the laser's
-    /// notices.
     pub sim_notices: VecDeque<String>,
-    /// The newest SIMSTAT's true pose: ground truth for scoring only, never an estimator's input.
     pub sim_truth: Option<SimTruth>,
 }
 
@@ -251,14 +246,11 @@ async fn run(
         (cmd::CONFIG, Arg::Int(1)),
         (cmd::ENABLE, Arg::Int(1)),
         (cmd::SONAR, Arg::Int(1)),
-    ] {
+    ]
+    .into_iter()
+    .chain(sim_link::setup_commands(config))
+    {
         conn.send(id, &arg).await?;
-    }
-    for (id, arg) in config.laser.iter().flat_map(InBandLaser::setup_commands) {
-        conn.send(id, &arg).await?;
-    }
-    if config.sim_stat {
-        conn.send(sim_cmd::SIM_STAT, &Arg::Int(2)).await?;
     }
     let mut sim = SimReceiver::new(config.laser.clone());
     let p = &config.platform;
@@ -508,12 +500,6 @@ impl ArcosRobot {
 
     pub fn sonar(&self) -> ArcosSonar {
         ArcosSonar { link: self.link() }
-    }
-
-    /// The simulator's in-band laser, when the configuration has one.
-    pub fn laser(&self) -> Option<ArcosLaser> {
-        let laser = self.config.laser.as_ref()?;
-        Some(ArcosLaser::new(self.link(), laser))
     }
 }
 

@@ -3,7 +3,7 @@
 
 use std::sync::Arc;
 
-use super::client::{failure, Link, Shared};
+use super::client::{failure, ArcosConfig, ArcosRobot, Link, Shared};
 use super::codec::Arg;
 use super::simulator::{
     sim_cmd, sim_packet, AssembledScan, ExtendedLaserPacket, LaserChunk, LaserPacket, ScanAssembler, SimStat,
@@ -23,7 +23,7 @@ const QUEUE: usize = 256;
 pub struct InBandLaser {
     pub fov_deg: f64,
     pub step_deg: f64,
-    /// Readings beyond this are no return (`None`).
+    /// Readings at or beyond this are no return (`None`): a simulator reports its range there.
     pub max_range_m: f64,
 }
 
@@ -68,6 +68,16 @@ impl InBandLaser {
             (sim_cmd::SIM_LRF_SET_RES, Arg::IntIndexed(self.step_centideg(), 0)),
         ]
     }
+}
+
+/// The simulator commands sent on connect: the in-band laser's set-up, and SIM_STAT 2 (a
+/// SIMSTAT before every SIP) when asked for.
+pub fn setup_commands(config: &ArcosConfig) -> Vec<(u8, Arg)> {
+    let mut out = config.laser.as_ref().map(InBandLaser::setup_commands).unwrap_or_default();
+    if config.sim_stat {
+        out.push((sim_cmd::SIM_STAT, Arg::Int(2)));
+    }
+    out
 }
 
 /// The simulator's true pose from a SIMSTAT packet. **Ground truth, for scoring only**: it must
@@ -170,10 +180,11 @@ impl SimReceiver {
         let ranges_m = scan
             .ranges_mm
             .iter()
-            .map(|r| r.map(|mm| mm as f64 * 1e-3).filter(|m| spec.is_valid_range(*m)))
+            .map(|r| {
+                r.map(|mm| mm as f64 * 1e-3).filter(|m| spec.is_valid_range(*m) && *m < spec.max_range_m)
+            })
             .collect();
         shared.laser.push_back(LaserSample { stamp_ns, scan: LaserScan { ranges_m } });
-        shared.laser_scans += 1;
         while shared.laser.len() > QUEUE {
             shared.laser.pop_front();
         }
@@ -188,6 +199,13 @@ fn notice(shared: &mut Shared, text: String) {
     }
 }
 
+impl ArcosRobot {
+    /// The simulator's in-band laser, when the configuration has one.
+    pub fn laser(&self) -> Option<ArcosLaser> {
+        self.config().laser.as_ref().map(|l| ArcosLaser::new(self.link(), l))
+    }
+}
+
 /// The in-band laser of a simulated robot: one scan per SIP cycle, stamped like that cycle's SIP
 /// samples. Readings lost with a corrupt packet are `None`, and each such scan is a notice.
 pub struct ArcosLaser {
@@ -196,7 +214,7 @@ pub struct ArcosLaser {
 }
 
 impl ArcosLaser {
-    pub(super) fn new(link: Arc<Link>, laser: &InBandLaser) -> Self {
+    fn new(link: Arc<Link>, laser: &InBandLaser) -> Self {
         Self { link, spec: laser.spec() }
     }
 

@@ -2,6 +2,8 @@
 //! client's laser and ground truth against the emulator (a column where it should be, a lost
 //! packet as a marked gap, SIMSTAT's true pose surviving a power cycle that resets odometry).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
+// A list of index ranges with one element is what is meant.
+#![allow(clippy::single_range_in_vec_init)]
 
 use std::sync::Arc;
 use std::time::Duration;

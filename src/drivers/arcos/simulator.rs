@@ -368,6 +368,8 @@ pub fn laser_packets(ranges_mm: &[u16], pose: Option<(i16, i16, i16)>) -> Vec<Ve
 }
 
 #[cfg(test)]
+// A list of missing index ranges that has one element is what is meant here.
+#[allow(clippy::single_range_in_vec_init)]
 mod tests {
     use super::*;
     use proptest::prelude::*;

@@ -20,9 +20,10 @@ use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::sync::mpsc;
 
 use super::codec::{command, Arg, Decoder, Packet};
+use super::sim_link::{self, InBandLaser, SimReceiver, SimTruth};
 use super::sip::{CounterOdometry, PlatformParams, Sip, NO_ECHO};
 use crate::drivers::clock::Clock;
-use crate::drivers::{DriverError, OdometerSample, SonarReading, SonarSample, Source};
+use crate::drivers::{DriverError, LaserSample, OdometerSample, SonarReading, SonarSample, Source};
 use crate::model::angle::wrap_angle;
 use crate::model::pose::Pose2;
 use crate::sync::lock;
@@ -59,6 +60,10 @@ pub struct ArcosConfig {
     pub stale_after: Duration,
     /// Sent when nothing else was for this long (the robot's watchdog stops the motors after ~2 s).
     pub keepalive: Duration,
+    /// A simulator's laser, carried on this connection (read by [`ArcosRobot::laser`]).
+    pub laser: Option<InBandLaser>,
+    /// Ask a simulator for a SIMSTAT before every SIP: [`Shared::sim_truth`], for scoring only.
+    pub sim_stat: bool,
 }
 
 impl ArcosConfig {
@@ -72,6 +77,8 @@ impl ArcosConfig {
             handshake_retries: 4,
             stale_after: Duration::from_millis(1500),
             keepalive: Duration::from_millis(400),
+            laser: None,
+            sim_stat: false,
         }
     }
 }
@@ -132,6 +139,11 @@ pub struct Shared {
     /// Why the connection ended (`None` while it lives).
     pub error: Option<ArcosError>,
     pub decode: super::codec::DecodeStats,
+    /// A simulator's in-band laser scans, notices on its packets, and SIMSTAT's true
+    /// pose: ground truth for scoring only, never an estimator's input ([`super::sim_link`]).
+    pub laser: VecDeque<LaserSample>,
+    pub sim_notices: VecDeque<String>,
+    pub sim_truth: Option<SimTruth>,
 }
 
 /// Queued samples kept per driver before the oldest are dropped (a driver not polled).
@@ -234,9 +246,13 @@ async fn run(
         (cmd::CONFIG, Arg::Int(1)),
         (cmd::ENABLE, Arg::Int(1)),
         (cmd::SONAR, Arg::Int(1)),
-    ] {
+    ]
+    .into_iter()
+    .chain(sim_link::setup_commands(config))
+    {
         conn.send(id, &arg).await?;
     }
+    let mut sim = SimReceiver::new(config.laser.clone());
     let p = &config.platform;
     let mut odometry = CounterOdometry::default();
     let mut previous: Option<(i64, Pose2)> = None;
@@ -254,14 +270,18 @@ async fn run(
                 }
                 conn.decoder.push(&buf[..n]);
                 while let Some(Packet { id, data }) = conn.decoder.next_packet() {
+                    let stamp_ns = clock.now_ns() - config.latency_ns;
+                    if sim.on_packet(id, &data, stamp_ns, &mut lock(shared)) {
+                        continue;
+                    }
                     let Ok(sip) = Sip::decode(id, &data) else { continue };
                     last_sip = tokio::time::Instant::now();
-                    let stamp_ns = clock.now_ns() - config.latency_ns;
                     odometry.update(&sip, p);
                     let heading_rad = sip.heading_count as f64 * p.angle_conv_rad;
                     let pose = Pose2::new(odometry.x_mm * 1e-3, odometry.y_mm * 1e-3, heading_rad);
                     let mut s = lock(shared);
                     s.decode = conn.decoder.stats;
+                    sim.on_sip(stamp_ns, &mut s);
                     // The first SIP of a connection only starts its intervals.
                     if let Some((t0, from)) = previous.replace((stamp_ns, pose)) {
                         if let Some((left_mps, right_mps)) =
@@ -483,7 +503,7 @@ impl ArcosRobot {
     }
 }
 
-fn failure(e: &ArcosError) -> DriverError {
+pub(super) fn failure(e: &ArcosError) -> DriverError {
     match e {
         ArcosError::Stale(..) => DriverError::Timeout(e.to_string()),
         _ => DriverError::Disconnected(e.to_string()),

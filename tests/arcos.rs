@@ -571,6 +571,22 @@ struct Look {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_member_out_of_reach_is_stopped_held_in_place_and_localized_again_after_it_returns() {
+    // Measured 8 mm: what the robot drove between its last SIP and the power cycle (up to one SIP
+    // period: 40 mm at 0.4 m/s) is seen by nobody but a simulator's truth.
+    outage_mission(false, 0.05).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_simulators_robot_is_mirrored_from_its_simstat_truth_through_an_outage() {
+    // With SIMSTAT the world follows the simulator's truth, not the robot's odometry: measured
+    // 0.0 mm from the emulated robot after its power cycle reset the odometry (SIMSTAT is in mm).
+    outage_mission(true, 0.005).await;
+}
+
+/// A mission with amigo-1 on the emulator (its truth from SIMSTAT if `simstat`), power-cycled and
+/// out of reach for 3 s mid-run; the world mirror must be within `mirror_bound_m` of the emulated
+/// robot after the reconnection.
+async fn outage_mission(simstat: bool, mirror_bound_m: f64) {
     let probe = example_on(&emulator(EmulatorOptions::amigo()).await, 1.0);
     let member = probe.robots.iter().find(|r| r.arcos.is_some()).unwrap().clone();
     let emu = emulator(EmulatorOptions {
@@ -581,7 +597,11 @@ async fn a_member_out_of_reach_is_stopped_held_in_place_and_localized_again_afte
     let sup = Supervisor::start().await.unwrap();
     let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
     let request = fleetloc::actors::mission::MissionRequest {
-        config: example_on(&emu, 26.0),
+        config: {
+            let mut c = example_on(&emu, 26.0);
+            c.robots.iter_mut().filter_map(|r| r.arcos.as_mut()).for_each(|a| a.simstat = simstat);
+            c
+        },
         time_factor: 1.0,
         faults: Vec::new(),
     };
@@ -673,16 +693,15 @@ async fn a_member_out_of_reach_is_stopped_held_in_place_and_localized_again_afte
     }
     // The world mirror against the emulator's truth, as the robot stood still after the
     // reconnection (power cycled: its new counters start from zero): the start pose is where
-    // the mirror had it before the run, facing +x (the course's start heading).
+    // the mirror had it before the run, with the heading it had there.
     let start_pose = log[0].world;
-    let last_stopped = log.iter().filter(|l| l.at > back_at && l.said.starts_with("stopped")).last().unwrap();
-    let (ex, ey) = (start_pose[0] + last_stopped.emulated[0], start_pose[1] + last_stopped.emulated[1]);
+    let last_stopped = log.iter().rev().find(|l| l.at > back_at && l.said.starts_with("stopped")).unwrap();
+    let (c, sn) = (start_pose[2].cos(), start_pose[2].sin());
+    let [dx, dy] = last_stopped.emulated;
+    let (ex, ey) = (start_pose[0] + c * dx - sn * dy, start_pose[1] + sn * dx + c * dy);
     let off = (last_stopped.world[0] - ex).hypot(last_stopped.world[1] - ey);
     println!("world mirror vs emulated truth after the reconnection: {off:.3} m");
-    // Measured 0.048 m: what the robot drove between its last SIP and the power cycle (up to one
-    // SIP period at 0.4 m/s) and the mirror's carrying on past that SIP (≤ 250 ms) are seen by
-    // nobody — a simulator's SIMSTAT truth is what would close this.
-    assert!(off < 0.1, "the mirror is {off:.3} m off the robot after the reconnection");
+    assert!(off < mirror_bound_m, "the mirror is {off:.3} m off the robot after the reconnection");
     // Localized again, and driving, within 5 s of the reconnection (measured: 1.5 s).
     let resumed =
         log.iter().find(|l| l.at > back_at && l.said == "driving: localized").map(|l| l.at - back_at);

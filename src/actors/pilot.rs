@@ -58,6 +58,9 @@ struct ExternalRobot {
     anchor: Option<Anchor>,
     /// Where the world last put it (its start until the first SIP).
     last_in_world: Pose2,
+    /// A simulator's robot: where its simulator's frame sits in the world (anchored at its first
+    /// SIMSTAT, which is absolute: it does not restart with a connection).
+    world_from_simulator: Option<Pose2>,
     /// β·D_RL: wheel speeds → turn rate.
     effective_base_m: f64,
     /// The robot's conditions last reported: stalled, e-stop, battery low.
@@ -136,6 +139,7 @@ impl Pilot {
                 robot: robot.clone(),
                 anchor: None,
                 last_in_world: start_in_world,
+                world_from_simulator: None,
                 effective_base_m: r.beta * r.wheel_base_m,
                 conditions: (false, false, false),
                 stopped: None,
@@ -168,7 +172,13 @@ impl Pilot {
         let mut world = sim.lock();
         for e in &mut self.robots {
             let link = e.robot.current().filter(|l| l.failed().is_none());
-            let state = link.as_ref().map(|l| crate::sync::lock(&l.shared).state.clone());
+            let (state, sim_truth) = match link.as_ref() {
+                Some(l) => {
+                    let shared = crate::sync::lock(&l.shared);
+                    (Some(shared.state.clone()), shared.sim_truth)
+                }
+                None => (None, None),
+            };
             if let Some(state) = state.as_ref().filter(|s| s.sips > 0) {
                 report_conditions(e, state, hub);
             }
@@ -182,7 +192,7 @@ impl Pilot {
                 e.resumed_ns = e.robot.now_ns();
             }
             match state.as_ref().filter(|s| s.sips > 0) {
-                Some(s) if fresh => mirror(e, s, age_ns.unwrap_or(0), &mut world),
+                Some(s) if fresh => mirror(e, s, sim_truth.as_ref(), age_ns.unwrap_or(0), &mut world),
                 // Stale or gone: held where it was last seen, not carried on at its last speed.
                 _ => world.set_external_state(e.index, &e.last_in_world, (0.0, 0.0)),
             }
@@ -242,9 +252,12 @@ fn unlocalized(
 
 /// Puts the robot where its odometry says, in the world: each connection's odometry frame is
 /// anchored where the robot was when that connection's first SIP came (the start for the first).
+/// A simulator's robot goes where its SIMSTAT says instead (its truth: what the simulated sensors
+/// then see and what the robot is scored against — its estimator never reads it).
 fn mirror(
     e: &mut ExternalRobot,
     s: &crate::drivers::arcos::client::RobotState,
+    sim_truth: Option<&crate::drivers::arcos::sim_link::SimTruth>,
     age_ns: i64,
     world: &mut crate::drivers::sim::world::SimWorld,
 ) {
@@ -269,7 +282,14 @@ fn mirror(
         return;
     }
     anchor.sips_seen = s.sips;
-    let at_report = anchor.world_from_odometry.compose(&odometry);
+    let at_report = match sim_truth {
+        Some(t) => {
+            let truth = Pose2::new(t.x_m, t.y_m, t.theta_rad);
+            let last = e.last_in_world;
+            e.world_from_simulator.get_or_insert_with(|| last.compose(&truth.inverse())).compose(&truth)
+        }
+        None => anchor.world_from_odometry.compose(&odometry),
+    };
     let v = 0.5 * (s.left_mps + s.right_mps);
     let w = (s.right_mps - s.left_mps) / e.effective_base_m;
     // Carried forward over the (short) time since the SIP arrived, at its velocity.

@@ -407,7 +407,8 @@ pub struct RobotConfig {
 pub enum DeviceDriver {
     /// fleetloc's simulated world.
     Sim,
-    /// The robot's ARCOS base (`[robots.arcos]`): odometer and sonar.
+    /// The robot's ARCOS base (`[robots.arcos]`): odometer and sonar, and a simulator's in-band
+    /// laser.
     Arcos,
     /// A Hokuyo laser over SCIP 2.0 (`address`: tcp://host:port or serial:///dev/ttyACM0?baud=115200).
     Scip,
@@ -538,6 +539,11 @@ pub struct ArcosRobotConfig {
     pub vel_conv: Option<f64>,
     #[serde(default)]
     pub angle_conv_rad: Option<f64>,
+    /// The robot is a simulator's (MobileSim, AMRISim): ask for its true pose (SIMSTAT) before
+    /// every SIP and take it as the world's truth — for scoring and for what simulated sensors
+    /// see, never as an estimator's input.
+    #[serde(default)]
+    pub simstat: bool,
 }
 
 fn default_arcos_latency_ms() -> f64 {

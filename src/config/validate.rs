@@ -170,7 +170,7 @@ fn check_devices(c: &mut Checker, p: &str, r: &RobotConfig) {
     let kinds: [(&str, bool, &[D]); 6] = [
         ("odometer", true, &[D::Sim, D::Arcos]),
         ("gyro", true, &[D::Sim, D::None]),
-        ("laser", r.laser.is_some(), &[D::Sim, D::Scip, D::None]),
+        ("laser", r.laser.is_some(), &[D::Sim, D::Arcos, D::Scip, D::None]),
         ("camera", r.camera.is_some(), &[D::Sim, D::Video, D::None]),
         ("ptz", r.ptz.is_some(), &[D::Sim, D::Visca, D::None]),
         ("sonar", r.sonar.is_some(), &[D::Sim, D::Arcos, D::None]),
@@ -188,6 +188,17 @@ fn check_devices(c: &mut Checker, p: &str, r: &RobotConfig) {
         }
         if !has_section && d.driver != D::None {
             c.report(&q, format!("the robot has no [robots.{name}] section to say what its {name} is: add one, or drop this entry"));
+        }
+        if let (D::Arcos, Some(l)) = (d.driver, r.laser.as_ref().filter(|_| name == "laser")) {
+            // A simulator's laser is set by its field of view (whole degrees each side) and step.
+            let beams = (l.fov_deg / l.step_deg).round() as i64 + 1;
+            let half = 0.5 * l.fov_deg;
+            if (half - half.round()).abs() > 1e-9
+                || beams != l.beams as i64
+                || (l.step_deg * 100.0).fract().abs() > 1e-6
+            {
+                c.report(&q, format!("an in-band laser needs a field of view of whole degrees each side, a step in hundredths of a degree and beams = fov/step + 1 ({beams}): fix [robots.laser]"));
+            }
         }
         if d.driver == D::Arcos && r.arcos.is_none() {
             c.report(&q, "comes from the robot's ARCOS base, but it has none: add `arcos = { address = …, platform = … }`");

@@ -164,7 +164,8 @@ impl DriverProvider for SimProvider {
     }
 }
 
-/// A robot's base over ARCOS: its odometer and sonar ring (it has no gyro: the AmigoBot has none).
+/// A robot's base over ARCOS: its odometer and sonar ring, and a simulator's in-band laser when it
+/// is configured (it has no gyro: the AmigoBot has none).
 #[derive(Clone)]
 pub struct ArcosProvider(pub Arc<ArcosRobot>);
 
@@ -178,6 +179,11 @@ impl DriverProvider for ArcosProvider {
             DriverKind::Sonar => {
                 AnyFactory::Sonar(Arc::new(move || Ok(Box::new(r.sonar()) as Box<dyn Source<_>>)))
             }
+            DriverKind::Laser if r.config().laser.is_some() => AnyFactory::Laser(Arc::new(move || {
+                let laser =
+                    r.laser().ok_or_else(|| DriverError::Fault("the robot has no in-band laser".into()))?;
+                Ok(Box::new(laser) as Box<dyn Source<_>>)
+            })),
             _ => return Ok(None),
         };
         Ok(Some(Provided { factory, rate_hz: Some(SIP_RATE_HZ) }))
@@ -291,6 +297,14 @@ impl Providers {
                     let mut c = ArcosConfig::new(arcos.address.clone(), params);
                     c.latency_ns = secs_to_ns(arcos.latency_ms * 1e-3);
                     c.effective_base_m = r.beta * r.wheel_base_m;
+                    c.sim_stat = arcos.simstat;
+                    if let (D::Arcos, Some(l)) = (r.device("laser").driver, &r.laser) {
+                        c.laser = Some(super::arcos::sim_link::InBandLaser {
+                            fov_deg: l.fov_deg,
+                            step_deg: l.step_deg,
+                            max_range_m: l.max_range_m,
+                        });
+                    }
                     let robot = ArcosRobot::new(c, clock.clone());
                     p.arcos.insert(r.id.clone(), robot.clone());
                     Some(Arc::new(ArcosProvider(robot)))

@@ -150,3 +150,44 @@ fn every_visca_model_the_scenario_accepts_is_one_the_driver_knows() {
         assert!(fleetloc::drivers::visca::ViscaModel::named(name).is_some(), "{name}");
     }
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_leader_on_a_simulator_gets_its_in_band_laser_from_the_scenario() {
+    // A column 2 m ahead and 1 m to the left of the emulated Pioneer (radius 0.1 m).
+    let base = Emulator::start(EmulatorOptions {
+        platform: PlatformParams::p3at(),
+        subclass: "p3at".into(),
+        columns: vec![(2000.0, 1000.0, 100.0)],
+        ..EmulatorOptions::amigo()
+    })
+    .await
+    .unwrap();
+    // 190° in 0.5° steps (381 beams) from the simulator's laser: the ROD4's 0.36° does not divide
+    // 190°, and a simulator's fan has a whole number of steps.
+    let config = leader_with(&base.address(), "laser = \"arcos\"", 0.5, 381);
+    let p = providers(&config);
+    let Some(AnyFactory::Laser(make)) =
+        p.provide(config.leader().unwrap(), DriverKind::Laser).unwrap().map(|d| d.factory)
+    else {
+        panic!("no laser driver")
+    };
+    let mut driver = make().unwrap();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    let scan = loop {
+        if let Some(s) = driver.poll().unwrap().pop() {
+            break s;
+        }
+        assert!(tokio::time::Instant::now() < deadline, "no scan from the in-band laser");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    let spec = config.leader().unwrap().laser.as_ref().unwrap().spec();
+    assert_eq!(scan.scan.ranges_m.len(), 381);
+    // The column's near side, √5 − 0.1 m away at atan2(1, 2): within a beam of where it is.
+    let hits: Vec<(usize, f64)> =
+        scan.scan.ranges_m.iter().enumerate().filter_map(|(i, r)| r.map(|r| (i, r))).collect();
+    assert!(!hits.is_empty(), "the column is in the scan");
+    let (i, r) = hits.iter().cloned().fold((0, f64::MAX), |a, b| if b.1 < a.1 { b } else { a });
+    let bearing = spec.beam_angle_rad(i);
+    assert!((bearing - 0.5f64.atan()).abs() < 0.5f64.to_radians() * 1.5, "at {:.2}°", bearing.to_degrees());
+    assert!((r - (5f64.sqrt() - 0.1)).abs() < 0.01, "at {r:.3} m");
+}

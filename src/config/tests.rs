@@ -302,6 +302,14 @@ fn devices_are_chosen_per_robot_by_name_or_by_table_and_checked() {
     expect_problem(&c, "robots[0].devices.ptz.address", "must be udp://host:port");
     expect_problem(&c, "robots[0].devices.ptz.model", "must be one of evi-d30, evi-d70, evi-d100");
     expect_problem(&c, "robots[0].devices.odometer", "has none: add `arcos");
+    // A simulator's in-band laser has a whole number of steps: the ROD4's 0.36° in 190° has not.
+    let c: Config = toml::from_str(&with("laser = \"arcos\"").replacen(
+        leader_line,
+        &format!("{leader_line}\ndevices = {{ laser = \"arcos\" }}"),
+        1,
+    ))
+    .unwrap();
+    expect_problem(&c, "robots[0].devices.laser", "a step in hundredths of a degree that divides it");
     // An unknown driver or key is a parse error that says what is accepted.
     let e = Config::from_toml_str(&with("gyro = \"imu\""), "x").unwrap_err().to_string();
     assert!(e.contains("unknown variant `imu`") && e.contains("sim"), "{e}");

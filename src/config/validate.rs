@@ -191,13 +191,14 @@ fn check_devices(c: &mut Checker, p: &str, r: &RobotConfig) {
         }
         if let (D::Arcos, Some(l)) = (d.driver, r.laser.as_ref().filter(|_| name == "laser")) {
             // A simulator's laser is set by its field of view (whole degrees each side) and step.
-            let beams = (l.fov_deg / l.step_deg).round() as i64 + 1;
-            let half = 0.5 * l.fov_deg;
-            if (half - half.round()).abs() > 1e-9
-                || beams != l.beams as i64
-                || (l.step_deg * 100.0).fract().abs() > 1e-6
+            let steps = l.fov_deg / l.step_deg;
+            let whole = |v: f64| (v - v.round()).abs() < 1e-6;
+            if !(whole(0.5 * l.fov_deg)
+                && whole(l.step_deg * 100.0)
+                && whole(steps)
+                && steps.round() as usize + 1 == l.beams)
             {
-                c.report(&q, format!("an in-band laser needs a field of view of whole degrees each side, a step in hundredths of a degree and beams = fov/step + 1 ({beams}): fix [robots.laser]"));
+                c.report(&q, format!("an in-band laser needs a field of view of whole degrees each side, a step in hundredths of a degree that divides it, and beams = fov/step + 1 (got {}° / {}° with {} beams): fix [robots.laser]", l.fov_deg, l.step_deg, l.beams));
             }
         }
         if d.driver == D::Arcos && r.arcos.is_none() {

@@ -14,6 +14,7 @@ pub mod provider;
 pub mod recorded;
 pub mod scip;
 pub mod sim;
+pub mod transport;
 pub mod video;
 pub mod visca;
 

@@ -23,6 +23,7 @@ use super::codec::{command, Arg, Decoder, Packet};
 use super::sim_link::{self, InBandLaser, SimReceiver, SimTruth};
 use super::sip::{CounterOdometry, PlatformParams, Sip, NO_ECHO};
 use crate::drivers::clock::Clock;
+pub use crate::drivers::transport::Transport;
 use crate::drivers::{DriverError, LaserSample, OdometerSample, SonarReading, SonarSample, Source};
 use crate::model::angle::wrap_angle;
 use crate::model::pose::Pose2;
@@ -358,28 +359,13 @@ pub fn wheel_speeds_between(from: &Pose2, to: &Pose2, dt_s: f64, base_m: f64) ->
     Some((v - 0.5 * w * base_m, v + 0.5 * w * base_m))
 }
 
-/// A byte stream to a robot: TCP or a serial line.
-pub trait Transport: AsyncRead + AsyncWrite + Unpin + Send {}
-impl<T: AsyncRead + AsyncWrite + Unpin + Send> Transport for T {}
-
 async fn open_transport(config: &ArcosConfig) -> Result<Box<dyn Transport>, ArcosError> {
-    let name = config.address.clone();
-    let io = |e: std::io::Error| ArcosError::Io(name.clone(), e.to_string());
-    if let Some(addr) = config.address.strip_prefix("tcp://") {
-        let stream = tokio::time::timeout(config.handshake_timeout * 4, tokio::net::TcpStream::connect(addr))
-            .await
-            .map_err(|_| ArcosError::Io(name.clone(), "connect timed out".into()))?
-            .map_err(io)?;
-        stream.set_nodelay(true).map_err(io)?;
-        return Ok(Box::new(stream));
-    }
-    let (path, baud) = crate::config::parse_serial_address(&config.address)
-        .ok_or_else(|| ArcosError::Address(name.clone()))?;
-    use tokio_serial::SerialPortBuilderExt;
-    let port = tokio_serial::new(path, baud)
-        .open_native_async()
-        .map_err(|e| ArcosError::Io(name.clone(), e.to_string()))?;
-    Ok(Box::new(port))
+    crate::drivers::transport::open(&config.address, config.handshake_timeout * 4).await.map_err(
+        |e| match e {
+            crate::drivers::transport::OpenError::Address => ArcosError::Address(config.address.clone()),
+            crate::drivers::transport::OpenError::Io(e) => ArcosError::Io(config.address.clone(), e),
+        },
+    )
 }
 
 /// The byte stream and its decoder.

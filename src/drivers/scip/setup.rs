@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 use std::time::Duration;
 
-use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 use super::client::{ScipConfig, ScipError, SensorInfo};
 use super::codec::{Decoder, Message};
@@ -14,31 +14,16 @@ use super::params::ScipParams;
 use super::stamp::{RoundTrip, SensorClock};
 use crate::drivers::clock::Clock;
 
-/// A byte stream to a sensor: TCP, a serial line, or anything a test hands in.
-pub trait Transport: AsyncRead + AsyncWrite + Unpin + Send {}
-impl<T: AsyncRead + AsyncWrite + Unpin + Send> Transport for T {}
+pub use crate::drivers::transport::Transport;
 
 /// Tries per command of the set-up (no answer, or a corrupt one).
 const ATTEMPTS: usize = 3;
 
 pub async fn open_transport(config: &ScipConfig) -> Result<Box<dyn Transport>, ScipError> {
-    let name = config.address.clone();
-    let io = |e: std::io::Error| ScipError::Io(name.clone(), e.to_string());
-    if let Some(addr) = config.address.strip_prefix("tcp://") {
-        let stream = tokio::time::timeout(config.timeouts.connect, tokio::net::TcpStream::connect(addr))
-            .await
-            .map_err(|_| ScipError::Io(name.clone(), "connect timed out".into()))?
-            .map_err(io)?;
-        stream.set_nodelay(true).map_err(io)?;
-        return Ok(Box::new(stream));
-    }
-    let (path, baud) = crate::config::parse_serial_address(&config.address)
-        .ok_or_else(|| ScipError::Address(name.clone()))?;
-    use tokio_serial::SerialPortBuilderExt;
-    let port = tokio_serial::new(path, baud)
-        .open_native_async()
-        .map_err(|e| ScipError::Io(name.clone(), e.to_string()))?;
-    Ok(Box::new(port))
+    crate::drivers::transport::open(&config.address, config.timeouts.connect).await.map_err(|e| match e {
+        crate::drivers::transport::OpenError::Address => ScipError::Address(config.address.clone()),
+        crate::drivers::transport::OpenError::Io(e) => ScipError::Io(config.address.clone(), e),
+    })
 }
 
 /// The byte stream and its decoder.

@@ -5,16 +5,14 @@
 use std::net::SocketAddr;
 use std::sync::Mutex;
 
-use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 use super::client::{Shared, ViscaConfig, ViscaError};
 use super::codec::{self, Reply, ReplyDecoder};
 use super::ip::{self, Datagram, DatagramDecoder, PayloadType};
 use crate::sync::lock;
 
-/// A byte stream to a camera.
-pub trait Transport: AsyncRead + AsyncWrite + Unpin + Send {}
-impl<T: AsyncRead + AsyncWrite + Unpin + Send> Transport for T {}
+pub use crate::drivers::transport::Transport;
 
 /// `udp://host[:port][?local_port=N]` → (host:port, local port).
 fn parse_udp(address: &str) -> Option<(String, u16)> {

@@ -3,6 +3,9 @@
 //! and the clean close.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod common;
+use common::wait_until;
+
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -41,18 +44,6 @@ async fn sips(link: &Link, n: u64) {
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
     panic!("no SIPs: {:?}", link.failed());
-}
-
-/// Waits (real time) until `cond` holds, up to `limit`.
-async fn wait_until(limit: Duration, mut cond: impl FnMut() -> bool) -> bool {
-    let deadline = tokio::time::Instant::now() + limit;
-    while tokio::time::Instant::now() < deadline {
-        if cond() {
-            return true;
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-    cond()
 }
 
 /// The arcos-example scenario on `emu` (its ARCOS member reached there), `duration_s` long.
@@ -439,7 +430,11 @@ async fn dead_reckoning_from_the_odometer_samples_follows_the_robots_own_counter
     let truth = emu.state();
     let (dx, dy) = (pose.x * 1e3 - truth.x_mm, pose.y * 1e3 - truth.y_mm);
     let dth = fleetloc::model::angle::wrap_angle(pose.z - truth.th_rad).to_degrees();
-    // Measured: within the counters' quantization (0.5 mm, 0.09°) per SIP.
+    println!(
+        "dead reckoning off the robot's odometry by {:.2} mm, {dth:.3}° after {} samples",
+        dx.hypot(dy),
+        samples.len()
+    );
     assert!(
         dx.hypot(dy) < 3.0 && dth.abs() < 0.3,
         "off by ({dx:.1}, {dy:.1}) mm, {dth:.2}° after {} samples",
@@ -571,7 +566,7 @@ struct Look {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_member_out_of_reach_is_stopped_held_in_place_and_localized_again_after_it_returns() {
-    // Measured 8 mm: what the robot drove between its last SIP and the power cycle (up to one SIP
+    // Measured 7–8 mm: what the robot drove between its last SIP and the power cycle (up to one SIP
     // period: 40 mm at 0.4 m/s) is seen by nobody but a simulator's truth.
     outage_mission(false, 0.05).await;
 }
@@ -671,6 +666,7 @@ async fn outage_mission(simstat: bool, mirror_bound_m: f64) {
     println!("{:?}", record.report.as_ref().unwrap().robots.iter().find(|r| r.id == member.id));
     let s = emu.state();
     // Reconnections were paced by the supervisor's backoff, not attempted every pilot step.
+    println!("{} connection attempts while out of reach", s.refused);
     assert!(s.refused <= 8, "{} connection attempts while out of reach", s.refused);
     let during: Vec<_> =
         log.iter().filter(|l| l.at > outage_at + Duration::from_millis(800) && l.at < back_at).collect();
@@ -702,9 +698,10 @@ async fn outage_mission(simstat: bool, mirror_bound_m: f64) {
     let off = (last_stopped.world[0] - ex).hypot(last_stopped.world[1] - ey);
     println!("world mirror vs emulated truth after the reconnection: {off:.3} m");
     assert!(off < mirror_bound_m, "the mirror is {off:.3} m off the robot after the reconnection");
-    // Localized again, and driving, within 5 s of the reconnection (measured: 1.5 s).
+    // Localized again, and driving, within 5 s of the reconnection (measured: 0.9–1.5 s).
     let resumed =
         log.iter().find(|l| l.at > back_at && l.said == "driving: localized").map(|l| l.at - back_at);
+    println!("driving again {resumed:?} after the reconnection");
     assert!(resumed.is_some_and(|d| d < Duration::from_secs(5)), "resumed after {resumed:?}");
     let late: Vec<f64> = log
         .iter()
@@ -712,7 +709,7 @@ async fn outage_mission(simstat: bool, mirror_bound_m: f64) {
         .map(|l| (l.estimate[0] - l.world[0]).hypot(l.estimate[1] - l.world[1]))
         .collect();
     let worst = late.iter().cloned().fold(0.0, f64::max);
-    // Measured: 15 mm at worst.
+    // Measured: 24–32 mm at worst (the first fixes after the reconnection).
     println!("after the reconnect: worst position error {worst:.3} m over {} samples", late.len());
     assert!(late.len() > 20 && worst < 0.04, "worst {worst:.3} m");
     sup.stop(None);

@@ -5,6 +5,9 @@
 // A list of index ranges with one element is what is meant.
 #![allow(clippy::single_range_in_vec_init)]
 
+mod common;
+use common::wait_until;
+
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -18,18 +21,6 @@ use fleetloc::drivers::{LaserSample, Source};
 
 fn clock() -> Arc<dyn Clock> {
     Arc::new(ScaledClock::new(1.0))
-}
-
-/// Waits (real time) until `cond` holds, up to `limit`.
-async fn wait_until(limit: Duration, mut cond: impl FnMut() -> bool) -> bool {
-    let deadline = tokio::time::Instant::now() + limit;
-    while tokio::time::Instant::now() < deadline {
-        if cond() {
-            return true;
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-    cond()
 }
 
 fn sips(link: &Link) -> u64 {

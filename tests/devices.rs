@@ -41,6 +41,24 @@ fn leader_with(base: &str, devices: &str, step_deg: f64, beams: usize) -> Config
     Config::from_toml_str(&text, "leader-on-devices").unwrap()
 }
 
+/// The first scan of the laser `p` gives the leader of `config` (within 10 s).
+async fn first_scan(p: &Providers, config: &Config) -> fleetloc::drivers::LaserSample {
+    let Some(AnyFactory::Laser(make)) =
+        p.provide(config.leader().unwrap(), DriverKind::Laser).unwrap().map(|d| d.factory)
+    else {
+        panic!("no laser driver")
+    };
+    let mut driver = make().unwrap();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    loop {
+        if let Some(s) = driver.poll().unwrap().pop() {
+            return s;
+        }
+        assert!(tokio::time::Instant::now() < deadline, "no scan from the laser");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
 fn providers(config: &Config) -> Providers {
     let clock = Arc::new(ScaledClock::new(1.0));
     let sim = SimHandle::new(SimWorld::new(config).unwrap(), clock);
@@ -62,19 +80,7 @@ async fn a_leader_on_arcos_gets_its_base_and_its_scip_laser_from_the_scenario() 
     let p = providers(&config);
     let leader = config.leader().unwrap();
     assert!(p.arcos.contains_key("leader"), "the pilot drives the leader");
-    let Some(AnyFactory::Laser(make)) = p.provide(leader, DriverKind::Laser).unwrap().map(|d| d.factory)
-    else {
-        panic!("no laser driver")
-    };
-    let mut driver = make().unwrap();
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
-    let scan = loop {
-        if let Some(s) = driver.poll().unwrap().pop() {
-            break s;
-        }
-        assert!(tokio::time::Instant::now() < deadline, "no scan from the SCIP laser");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    };
+    let scan = first_scan(&p, &config).await;
     assert_eq!(scan.scan.ranges_m.len(), 761);
     assert!(scan.scan.ranges_m.iter().flatten().count() > 100, "the emulator's posts and wall are in it");
     // Its base: odometer and sonar from the P3-AT; no gyro by default.
@@ -166,20 +172,7 @@ async fn a_leader_on_a_simulator_gets_its_in_band_laser_from_the_scenario() {
     // 190°, and a simulator's fan has a whole number of steps.
     let config = leader_with(&base.address(), "laser = \"arcos\"", 0.5, 381);
     let p = providers(&config);
-    let Some(AnyFactory::Laser(make)) =
-        p.provide(config.leader().unwrap(), DriverKind::Laser).unwrap().map(|d| d.factory)
-    else {
-        panic!("no laser driver")
-    };
-    let mut driver = make().unwrap();
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
-    let scan = loop {
-        if let Some(s) = driver.poll().unwrap().pop() {
-            break s;
-        }
-        assert!(tokio::time::Instant::now() < deadline, "no scan from the in-band laser");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    };
+    let scan = first_scan(&p, &config).await;
     let spec = config.leader().unwrap().laser.as_ref().unwrap().spec();
     assert_eq!(scan.scan.ranges_m.len(), 381);
     // The column's near side, √5 − 0.1 m away at atan2(1, 2): within a beam of where it is.

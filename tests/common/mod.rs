@@ -1,4 +1,4 @@
-//! Helpers shared by the tests that read the crate's own sources.
+//! Helpers shared by the tests: the crate's own sources, and waiting on a condition.
 #![allow(clippy::unwrap_used, dead_code)] // test helpers outside #[test] fns; not every test uses each
 
 use std::fs;
@@ -14,4 +14,16 @@ pub fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
             out.push(path);
         }
     }
+}
+
+/// Waits (real time) until `cond` holds, up to `limit`.
+pub async fn wait_until(limit: std::time::Duration, mut cond: impl FnMut() -> bool) -> bool {
+    let deadline = tokio::time::Instant::now() + limit;
+    while tokio::time::Instant::now() < deadline {
+        if cond() {
+            return true;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+    }
+    cond()
 }

@@ -185,6 +185,19 @@ impl Link {
         lock(&self.shared).error.clone()
     }
 
+    /// What a driver of this connection polls: everything in `queue` since the last call, or
+    /// why the connection ended.
+    pub fn take<T>(
+        &self,
+        queue: impl FnOnce(&mut Shared) -> &mut VecDeque<T>,
+    ) -> Result<Vec<T>, DriverError> {
+        let mut s = lock(&self.shared);
+        if let Some(e) = &s.error {
+            return Err(failure(e));
+        }
+        Ok(queue(&mut s).drain(..).collect())
+    }
+
     pub fn send(&self, id: u8, arg: Arg) {
         let _ = self.commands.send(Command::Send(id, arg));
     }
@@ -489,7 +502,7 @@ impl ArcosRobot {
     }
 }
 
-pub(super) fn failure(e: &ArcosError) -> DriverError {
+fn failure(e: &ArcosError) -> DriverError {
     match e {
         ArcosError::Stale(..) => DriverError::Timeout(e.to_string()),
         _ => DriverError::Disconnected(e.to_string()),
@@ -512,11 +525,7 @@ impl ArcosOdometer {
 
 impl Source<OdometerSample> for ArcosOdometer {
     fn poll(&mut self) -> Result<Vec<OdometerSample>, DriverError> {
-        let mut s = lock(&self.link.shared);
-        if let Some(e) = &s.error {
-            return Err(failure(e));
-        }
-        Ok(s.odometer.drain(..).collect())
+        self.link.take(|s| &mut s.odometer)
     }
 
     fn notices(&mut self) -> Vec<String> {
@@ -540,11 +549,7 @@ pub struct ArcosSonar {
 
 impl Source<SonarSample> for ArcosSonar {
     fn poll(&mut self) -> Result<Vec<SonarSample>, DriverError> {
-        let mut s = lock(&self.link.shared);
-        if let Some(e) = &s.error {
-            return Err(failure(e));
-        }
-        Ok(s.sonar.drain(..).collect())
+        self.link.take(|s| &mut s.sonar)
     }
 }
 

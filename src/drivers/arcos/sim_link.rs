@@ -3,7 +3,7 @@
 
 use std::sync::Arc;
 
-use super::client::{failure, ArcosConfig, ArcosRobot, Link, Shared};
+use super::client::{ArcosConfig, ArcosRobot, Link, Shared};
 use super::codec::Arg;
 use super::simulator::{
     sim_cmd, sim_packet, AssembledScan, ExtendedLaserPacket, LaserChunk, LaserPacket, ScanAssembler, SimStat,
@@ -230,11 +230,7 @@ impl ArcosLaser {
 
 impl Source<LaserSample> for ArcosLaser {
     fn poll(&mut self) -> Result<Vec<LaserSample>, DriverError> {
-        let mut s = lock(&self.link.shared);
-        if let Some(e) = &s.error {
-            return Err(failure(e));
-        }
-        Ok(s.laser.drain(..).collect())
+        self.link.take(|s| &mut s.laser)
     }
 
     fn notices(&mut self) -> Vec<String> {

@@ -566,14 +566,13 @@ struct Look {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_member_out_of_reach_is_stopped_held_in_place_and_localized_again_after_it_returns() {
-    // Measured 7–8 mm: what the robot drove between its last SIP and the power cycle (up to one SIP
-    // period: 40 mm at 0.4 m/s) is seen by nobody but a simulator's truth.
+    // One after the other, not as two tests: two real-time missions side by side in one process
+    // starve each other on a 2-core machine (the worst error after the reconnection went from
+    // 24–32 mm to 59 mm once in CI).
+    // On odometry. Measured 7–8 mm: what the robot drove between its last SIP and the power cycle
+    // (up to one SIP period: 40 mm at 0.4 m/s) is seen by nobody but a simulator's truth.
     outage_mission(false, 0.05).await;
-}
-
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_simulators_robot_is_mirrored_from_its_simstat_truth_through_an_outage() {
-    // With SIMSTAT the world follows the simulator's truth, not the robot's odometry: measured
+    // On SIMSTAT the world follows the simulator's truth, not the robot's odometry: measured
     // 0.0 mm from the emulated robot after its power cycle reset the odometry (SIMSTAT is in mm).
     outage_mission(true, 0.005).await;
 }

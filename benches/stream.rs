@@ -89,8 +89,10 @@ fn main() {
         let sup = Supervisor::start().await.unwrap();
         let options = ApiOptions {
             token: "bench-token-0123456789".into(),
+            read_token: None,
             open_reads: true,
             scenarios: Default::default(),
+            devices: Default::default(),
         };
         let state = ApiState::start(sup.clone(), options).await.unwrap();
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();

@@ -1,18 +1,21 @@
-//! Who may do what: mutating requests need `Authorization: Bearer <token>`; read-only ones need it
-//! too unless `api.open_reads` (the default on loopback). A browser cannot set headers on a
-//! WebSocket, so the stream also takes the token as `?token=`.
+//! Who may do what. Two roles, each with its bearer token: the operator's (`api.token`) may
+//! start and stop missions; the read-only one (`api.read_token`, for dashboard viewers) may read
+//! and stream. Reads take either token, and none at all when `api.open_reads` (the default on
+//! loopback). A browser cannot set headers on a WebSocket, so the stream also takes `?token=`.
 
 use axum::extract::FromRequestParts;
 use axum::http::request::Parts;
+use axum::http::StatusCode;
 use rand::RngCore;
 
 use super::error::ApiError;
 use super::ApiState;
+use crate::config::MIN_TOKEN_LEN;
 
-/// The environment variable a token can come from when the config has none.
+/// The environment variable the operator's token can come from when the config has none.
 pub const TOKEN_ENV: &str = "FLEETLOC_TOKEN";
-/// Shortest token accepted from config or the environment.
-pub const MIN_TOKEN_LEN: usize = 16;
+/// The environment variable the read-only token can come from when the config has none.
+pub const READ_TOKEN_ENV: &str = "FLEETLOC_READ_TOKEN";
 
 /// Where the token in use came from (a generated one is printed once at start).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -38,9 +41,28 @@ pub fn resolve_token(configured: Option<&str>) -> Result<(String, TokenOrigin), 
     }
 }
 
-/// Compares without an early exit, so the time taken does not tell how much of a guess was right.
-fn same(a: &[u8], b: &[u8]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+/// The read-only token: from the config, else from `FLEETLOC_READ_TOKEN`, else none.
+pub fn resolve_read_token(configured: Option<&str>) -> Result<Option<String>, String> {
+    if let Some(t) = configured {
+        return Ok(Some(t.to_owned()));
+    }
+    match std::env::var(READ_TOKEN_ENV) {
+        Ok(t) if t.len() >= MIN_TOKEN_LEN && t.is_ascii() => Ok(Some(t)),
+        Ok(_) => Err(format!("{READ_TOKEN_ENV} must be at least {MIN_TOKEN_LEN} ASCII characters")),
+        Err(_) => Ok(None),
+    }
+}
+
+/// Compares in a time that depends only on the length of the guess: every byte of it is looked
+/// at whatever matched, so timing tells neither how much was right nor how long the token is.
+fn same(given: &[u8], expected: &[u8]) -> bool {
+    if expected.is_empty() {
+        return false;
+    }
+    let diff = given.iter().enumerate().fold(u8::from(given.len() != expected.len()), |acc, (i, g)| {
+        acc | (g ^ expected[i % expected.len()])
+    });
+    diff == 0
 }
 
 fn bearer(parts: &Parts) -> Option<&str> {
@@ -83,22 +105,41 @@ fn percent_decode(s: &str) -> String {
     String::from_utf8_lossy(&out).into_owned()
 }
 
-fn check(state: &ApiState, given: Option<&str>) -> Result<(), ApiError> {
-    match given {
-        None => Err(ApiError::unauthorized("this request needs `Authorization: Bearer <token>`")),
-        Some(t) if same(t.as_bytes(), state.token().as_bytes()) => Ok(()),
-        Some(_) => Err(ApiError::unauthorized("wrong token")),
+/// What a request may do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    Viewer,
+    Operator,
+}
+
+/// The role of the token given; both tokens are compared, whichever matches.
+fn role(state: &ApiState, given: Option<&str>) -> Result<Role, ApiError> {
+    let Some(given) = given else {
+        return Err(ApiError::unauthorized("this request needs `Authorization: Bearer <token>`"));
+    };
+    let operator = same(given.as_bytes(), state.token().as_bytes());
+    let viewer = state.read_token().is_some_and(|t| same(given.as_bytes(), t.as_bytes()));
+    match (operator, viewer) {
+        (true, _) => Ok(Role::Operator),
+        (false, true) => Ok(Role::Viewer),
+        (false, false) => Err(ApiError::unauthorized("wrong token")),
     }
 }
 
-/// Proof that a mutating request carried the token.
+/// Proof that a mutating request carried the operator's token (a viewer's gets 403).
 pub struct Authorized;
 
 impl FromRequestParts<ApiState> for Authorized {
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, state: &ApiState) -> Result<Self, ApiError> {
-        check(state, bearer(parts)).map(|_| Authorized)
+        match role(state, bearer(parts))? {
+            Role::Operator => Ok(Authorized),
+            Role::Viewer => Err(ApiError::new(
+                StatusCode::FORBIDDEN,
+                "this token may only read: starting and stopping missions needs the operator's token",
+            )),
+        }
     }
 }
 
@@ -113,7 +154,7 @@ impl FromRequestParts<ApiState> for CanRead {
             return Ok(CanRead);
         }
         let from_query = query_token(parts);
-        check(state, bearer(parts).or(from_query.as_deref())).map(|_| CanRead)
+        role(state, bearer(parts).or(from_query.as_deref())).map(|_| CanRead)
     }
 }
 
@@ -134,6 +175,11 @@ mod tests {
     fn tokens_compare_whole() {
         assert!(same(b"abcdef0123456789", b"abcdef0123456789"));
         assert!(!same(b"abcdef0123456789", b"abcdef012345678"));
+        assert!(!same(b"abcdef012345678", b"abcdef0123456789"));
         assert!(!same(b"abcdef0123456789", b"abcdef012345678x"));
+        // The token repeated is not the token (the guess is compared against it cyclically).
+        assert!(!same(b"abcdef0123456789abcdef0123456789", b"abcdef0123456789"));
+        assert!(!same(b"", b"abcdef0123456789"));
+        assert!(!same(b"", b""));
     }
 }

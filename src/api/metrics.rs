@@ -57,11 +57,17 @@ pub struct ApiMetrics {
     pub ws_frames_dropped: AtomicU64,
     /// From the hub's broadcast to the frame written to a client's socket.
     pub stream_latency: Histogram,
+    /// Inline scenarios refused for a device the server does not allow, by kind of device.
+    pub devices_refused: Mutex<BTreeMap<&'static str, u64>>,
 }
 
 impl ApiMetrics {
     pub fn count_response(&self, status: u16) {
         *crate::sync::lock(&self.responses).entry(status).or_default() += 1;
+    }
+
+    pub fn count_refused_device(&self, kind: &'static str) {
+        *crate::sync::lock(&self.devices_refused).entry(kind).or_default() += 1;
     }
 }
 
@@ -81,6 +87,15 @@ pub fn render(api: &ApiMetrics, fleet: &FleetSnapshot, missions: &[MissionRecord
     family(&mut out, "fleetloc_http_responses_total", "counter", "HTTP responses by status code.");
     for (code, n) in crate::sync::lock(&api.responses).iter() {
         let _ = writeln!(out, "fleetloc_http_responses_total{{code=\"{code}\"}} {n}");
+    }
+    family(
+        &mut out,
+        "fleetloc_api_devices_refused_total",
+        "counter",
+        "Missions refused for naming a device the server does not allow, by kind of device.",
+    );
+    for (kind, n) in crate::sync::lock(&api.devices_refused).iter() {
+        let _ = writeln!(out, "fleetloc_api_devices_refused_total{{kind=\"{kind}\"}} {n}");
     }
     family(&mut out, "fleetloc_ws_clients", "gauge", "WebSocket stream clients connected.");
     let _ = writeln!(out, "fleetloc_ws_clients {}", api.ws_clients.load(Ordering::Relaxed));

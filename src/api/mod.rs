@@ -4,11 +4,12 @@
 //!
 //! ```text
 //! GET  /api/fleet  /api/robots/{id}  /api/missions  /api/missions/{id}  /api/health  /api/scenarios
-//! POST /api/missions  /api/missions/{id}/stop          (Authorization: Bearer <token>)
+//! POST /api/missions  /api/missions/{id}/stop          (Authorization: Bearer <operator token>)
 //! GET  /api/stream (WebSocket)  /api/openapi.json  /metrics  /  (dashboard)
 //! ```
 
 pub mod auth;
+pub mod devices;
 pub mod error;
 pub mod extract;
 pub mod metrics;
@@ -17,6 +18,8 @@ pub mod rest;
 pub mod stream;
 pub mod web;
 
+#[cfg(test)]
+mod access_tests;
 #[cfg(test)]
 mod tests;
 
@@ -48,11 +51,16 @@ const ACTOR_TIMEOUT_MS: u64 = 2_000;
 
 /// How the API is set up.
 pub struct ApiOptions {
+    /// The operator's token: reads, starts and stops.
     pub token: String,
+    /// The viewers' token: reads only.
+    pub read_token: Option<String>,
     /// Read-only endpoints need no token.
     pub open_reads: bool,
     /// Scenarios that `POST /api/missions` can start by name.
     pub scenarios: BTreeMap<String, Config>,
+    /// The devices an inline scenario may name.
+    pub devices: devices::DevicePolicy,
 }
 
 /// Shared by every handler.
@@ -67,6 +75,8 @@ struct Inner {
     /// Telemetry, serialized once, for every stream client.
     frames: broadcast::Sender<Arc<Frame>>,
     started: Instant,
+    /// `openapi.json` with this server's scenario names filled in.
+    openapi: String,
 }
 
 impl ApiState {
@@ -77,6 +87,7 @@ impl ApiState {
         let events = ractor::call_t!(hub, HubMsg::Subscribe, ACTOR_TIMEOUT_MS)
             .map_err(|e| anyhow::anyhow!("subscribing to telemetry: {e}"))?;
         let (frames, _) = broadcast::channel(stream::FANOUT_CAPACITY);
+        let openapi = openapi::served(options.scenarios.keys())?;
         let state = ApiState(Arc::new(Inner {
             supervisor,
             hub,
@@ -84,6 +95,7 @@ impl ApiState {
             metrics: ApiMetrics::default(),
             frames,
             started: Instant::now(),
+            openapi,
         }));
         tokio::spawn(stream::fan_out(events, state.clone()));
         Ok(state)
@@ -91,6 +103,18 @@ impl ApiState {
 
     pub fn token(&self) -> &str {
         &self.0.options.token
+    }
+
+    pub fn read_token(&self) -> Option<&str> {
+        self.0.options.read_token.as_deref()
+    }
+
+    pub fn devices(&self) -> &devices::DevicePolicy {
+        &self.0.options.devices
+    }
+
+    pub fn openapi(&self) -> &str {
+        &self.0.openapi
     }
 
     pub fn open_reads(&self) -> bool {

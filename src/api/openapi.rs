@@ -1,11 +1,27 @@
-//! `GET /api/openapi.json`: the OpenAPI 3 document of this API (kept next to the code; a test
-//! checks that it parses and names every route).
+//! `GET /api/openapi.json`: the OpenAPI 3 document of this API, kept next to the code (a test
+//! checks that it names every route, and `scripts/fuzz-api.sh` fuzzes the server from it). The
+//! server fills in the names of the scenarios it can start.
 
+use axum::extract::State;
 use axum::http::header;
 use axum::response::IntoResponse;
 
+use super::ApiState;
+
 pub const DOCUMENT: &str = include_str!("openapi.json");
 
-pub async fn document() -> impl IntoResponse {
-    ([(header::CONTENT_TYPE, "application/json")], DOCUMENT)
+/// The document with `scenario`'s names as an enum: the shipped ones and the server's own.
+pub fn served<'a>(scenarios: impl Iterator<Item = &'a String>) -> anyhow::Result<String> {
+    let mut doc: serde_json::Value = serde_json::from_str(DOCUMENT)?;
+    let names: Vec<serde_json::Value> = scenarios.map(|n| serde_json::Value::String(n.clone())).collect();
+    let by_name = doc
+        .pointer_mut("/components/schemas/StartMission/properties/scenario/oneOf/0")
+        .and_then(|v| v.as_object_mut())
+        .ok_or_else(|| anyhow::anyhow!("openapi.json: StartMission.scenario has no name branch"))?;
+    by_name.insert("enum".into(), serde_json::Value::Array(names));
+    Ok(serde_json::to_string(&doc)?)
+}
+
+pub async fn document(State(state): State<ApiState>) -> impl IntoResponse {
+    ([(header::CONTENT_TYPE, "application/json")], state.openapi().to_owned())
 }

@@ -373,6 +373,10 @@ pub async fn start_mission(
     StrictJson(request): StrictJson<StartRequest>,
 ) -> Result<Response, ApiError> {
     let config = scenario_of(&request, state.scenarios())?;
+    // A shipped scenario is the process's own choice; an inline one may open only what it allows.
+    if request.scenario.is_object() {
+        allowed_devices(&state, &config)?;
+    }
     let time_scale = request.time_scale.unwrap_or(1.0);
     let request = MissionRequest { config, time_factor: time_scale, faults: Vec::new() };
     let started = ractor::call_t!(state.supervisor(), SupervisorMsg::StartMission, 5_000, Box::new(request))
@@ -384,6 +388,15 @@ pub async fn start_mission(
     };
     let view = mission_view(find_mission(&state, id).await?, &state.snapshot().await?, true);
     Ok((StatusCode::CREATED, [(header::LOCATION, format!("/api/missions/{id}"))], Json(view)).into_response())
+}
+
+/// 422 for the first device of `config` the server does not allow, counted and logged.
+fn allowed_devices(state: &ApiState, config: &Config) -> Result<(), ApiError> {
+    state.devices().check(config).map_err(|r| {
+        state.metrics().count_refused_device(r.kind);
+        tracing::warn!(field = %r.field, device = %r.device, "refused a mission: {}", r.message);
+        ApiError::invalid(r.field, r.message)
+    })
 }
 
 /// `POST /api/missions/{id}/stop`: 202 while it stops, 200 if it had already ended.

@@ -19,11 +19,11 @@ use crate::actors::supervisor::{Supervisor, SupervisorMsg};
 use crate::actors::telemetry::{HubMsg, PoseEvent, TelemetryEvent};
 use crate::config::Config;
 
-const TOKEN: &str = "test-token-0123456789";
+pub(super) const TOKEN: &str = "test-token-0123456789";
 
-struct App {
-    router: Router,
-    state: ApiState,
+pub(super) struct App {
+    pub(super) router: Router,
+    pub(super) state: ApiState,
     sup: ActorRef<SupervisorMsg>,
 }
 
@@ -33,27 +33,41 @@ impl Drop for App {
     }
 }
 
+/// The API over the shipped scenarios, with the operator's token only and no device allowed.
+pub(super) fn options(open_reads: bool) -> ApiOptions {
+    ApiOptions {
+        token: TOKEN.into(),
+        read_token: None,
+        open_reads,
+        scenarios: Config::shipped().unwrap(),
+        devices: Default::default(),
+    }
+}
+
 async fn app(open_reads: bool) -> App {
+    app_with(options(open_reads)).await
+}
+
+pub(super) async fn app_with(options: ApiOptions) -> App {
     let sup = Supervisor::start().await.unwrap();
-    let options = ApiOptions { token: TOKEN.into(), open_reads, scenarios: Config::shipped().unwrap() };
     let state = ApiState::start(sup.clone(), options).await.unwrap();
     App { router: router(state.clone()), state, sup }
 }
 
-struct Reply {
-    status: StatusCode,
-    headers: axum::http::HeaderMap,
-    text: String,
+pub(super) struct Reply {
+    pub(super) status: StatusCode,
+    pub(super) headers: axum::http::HeaderMap,
+    pub(super) text: String,
 }
 
 impl Reply {
-    fn json(&self) -> Value {
+    pub(super) fn json(&self) -> Value {
         serde_json::from_str(&self.text)
             .unwrap_or_else(|e| panic!("{}: not JSON ({e}): {}", self.status, self.text))
     }
 }
 
-async fn send(
+pub(super) async fn send(
     app: &App,
     method: &str,
     uri: &str,
@@ -76,11 +90,11 @@ async fn send(
     Reply { status, headers, text: String::from_utf8_lossy(&bytes).into_owned() }
 }
 
-async fn get(app: &App, uri: &str) -> Reply {
+pub(super) async fn get(app: &App, uri: &str) -> Reply {
     send(app, "GET", uri, None, None).await
 }
 
-async fn post_json(app: &App, uri: &str, token: Option<&str>, body: Value) -> Reply {
+pub(super) async fn post_json(app: &App, uri: &str, token: Option<&str>, body: Value) -> Reply {
     send(app, "POST", uri, token, Some(("application/json", body.to_string()))).await
 }
 
@@ -88,7 +102,7 @@ async fn mission_count(app: &App) -> usize {
     get(app, "/api/missions").await.json().as_array().map_or(0, Vec::len)
 }
 
-async fn wait_state(app: &App, id: u64, done: impl Fn(&str) -> bool) -> Value {
+pub(super) async fn wait_state(app: &App, id: u64, done: impl Fn(&str) -> bool) -> Value {
     for _ in 0..300 {
         let m = get(app, &format!("/api/missions/{id}")).await.json();
         if done(m["state"].as_str().unwrap_or("")) {
@@ -470,7 +484,7 @@ fn pose(robot: &str, stamp_ns: i64) -> TelemetryEvent {
     })
 }
 
-async fn serve_on_loopback(app: &App) -> std::net::SocketAddr {
+pub(super) async fn serve_on_loopback(app: &App) -> std::net::SocketAddr {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     tokio::spawn(super::serve(listener, app.router.clone(), std::future::pending()));
@@ -598,8 +612,7 @@ async fn a_client_that_does_not_read_gets_the_latest_pose_and_never_stalls_the_h
 #[tokio::test(start_paused = true)]
 async fn responses_cut_off_by_the_timeout_or_a_panic_are_counted_too() {
     let sup = Supervisor::start().await.unwrap();
-    let options = ApiOptions { token: TOKEN.into(), open_reads: true, scenarios: Config::shipped().unwrap() };
-    let state = ApiState::start(sup.clone(), options).await.unwrap();
+    let state = ApiState::start(sup.clone(), options(true)).await.unwrap();
     async fn sleeps() -> &'static str {
         tokio::time::sleep(super::REQUEST_TIMEOUT * 2).await;
         "late"

@@ -384,10 +384,17 @@ fn finish_report(report: &Report, path: Option<&PathBuf>) -> anyhow::Result<()> 
 /// scenario's mission started at once (unless `--idle`); serves until Ctrl-C (or, with
 /// `--exit-when-done`, until the first mission has ended).
 pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()> {
-    use crate::api::auth::{resolve_token, TokenOrigin, TOKEN_ENV};
+    use crate::api::auth::{resolve_read_token, resolve_token, TokenOrigin, READ_TOKEN_ENV, TOKEN_ENV};
     let cfg = &request.config;
     let bind = args.bind.clone().unwrap_or_else(|| cfg.api.bind.clone());
     let (token, origin) = resolve_token(cfg.api.token.as_deref()).map_err(|e| anyhow::anyhow!(e))?;
+    let read_token = resolve_read_token(cfg.api.read_token.as_deref()).map_err(|e| anyhow::anyhow!(e))?;
+    anyhow::ensure!(
+        read_token.as_deref() != Some(token.as_str()),
+        "the read-only token ({READ_TOKEN_ENV} or api.read_token) must differ from the operator's"
+    );
+    // Whoever runs this decides what hardware a mission from the API may touch.
+    let devices = crate::api::devices::DevicePolicy::new(&cfg.api, Some(cfg))?;
     let mut scenarios = Config::shipped()?;
     scenarios.insert(cfg.scenario.name.clone(), cfg.clone());
     let listener = tokio::net::TcpListener::bind(&bind).await.with_context(|| {
@@ -400,7 +407,8 @@ pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()
         println!("note: {addr} is reachable beyond this machine, so every request needs the token");
     }
     let sup = Supervisor::start().await?;
-    let options = crate::api::ApiOptions { token: token.clone(), open_reads, scenarios };
+    let viewers = read_token.is_some();
+    let options = crate::api::ApiOptions { token: token.clone(), read_token, open_reads, scenarios, devices };
     let state = crate::api::ApiState::start(sup.clone(), options).await?;
     println!("dashboard and API on http://{addr}/  (Ctrl-C to stop)");
     match origin {
@@ -409,6 +417,9 @@ pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()
         }
         TokenOrigin::Environment => println!("API token: from {TOKEN_ENV}"),
         TokenOrigin::Config => println!("API token: from the config (api.token)"),
+    }
+    if viewers {
+        println!("read-only token: from {READ_TOKEN_ENV} or api.read_token (reads and the stream only)");
     }
     let first = if args.idle {
         None

@@ -7,6 +7,7 @@
 //! (One file of ~700 lines on purpose: it is the schema, every table's type next to the others,
 //! so that it reads as the reference of the file format; validation is in `validate.rs`.)
 
+pub mod devices;
 pub mod overrides;
 pub mod replay;
 mod validate;
@@ -153,6 +154,9 @@ pub struct ScenarioConfig {
     pub physics_step_s: f64,
 }
 
+/// Shortest API token accepted (the operator's and the read-only one).
+pub const MIN_TOKEN_LEN: usize = 16;
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ApiConfig {
@@ -164,6 +168,18 @@ pub struct ApiConfig {
     /// Whether read-only endpoints need no token.
     #[serde(default = "yes")]
     pub open_reads: bool,
+    /// Bearer token for reading only (dashboard viewers, the stream); when absent it comes from
+    /// `FLEETLOC_READ_TOKEN`, else there is none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub read_token: Option<String>,
+    /// Devices that a mission started through the API may name, beyond the simulator's (always
+    /// allowed) and the `--config` scenario's own: ARCOS and laser addresses (`tcp://host:port`),
+    /// serial ports (`serial:///dev/ttyUSB0`, any baud), cameras (`/dev/video0`), stream URLs.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub devices: Vec<String>,
+    /// Directories under which such a mission may name video files and image sequences.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub media_dirs: Vec<PathBuf>,
 }
 
 fn yes() -> bool {
@@ -172,7 +188,14 @@ fn yes() -> bool {
 
 impl Default for ApiConfig {
     fn default() -> Self {
-        Self { bind: "127.0.0.1:8080".into(), token: None, open_reads: true }
+        Self {
+            bind: "127.0.0.1:8080".into(),
+            token: None,
+            open_reads: true,
+            read_token: None,
+            devices: Vec::new(),
+            media_dirs: Vec::new(),
+        }
     }
 }
 

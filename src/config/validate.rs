@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use crate::model::belief::is_symmetric_psd;
 use crate::model::pose::LandmarkFrame;
 
-use super::{Config, RobotConfig, Role, SegmentConfig};
+use super::{Config, RobotConfig, Role, SegmentConfig, MIN_TOKEN_LEN};
 
 /// One thing wrong with a configuration.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
@@ -86,9 +86,7 @@ pub(super) fn check(config: &Config) -> Vec<Problem> {
             format!("must be an address:port such as 127.0.0.1:8080, got {:?}", config.api.bind),
         );
     }
-    if config.api.token.as_deref().is_some_and(|t| t.len() < 16) {
-        c.report("api.token", "must be at least 16 characters (or leave it out to have one generated)");
-    }
+    check_api(&mut c, &config.api);
 
     let w = &config.world;
     for (f, v) in [
@@ -232,6 +230,44 @@ fn check_devices(c: &mut Checker, p: &str, r: &RobotConfig) {
         }
         if d.stamp.is_some() && d.driver != D::Scip {
             c.report(format!("{q}.stamp"), "only a scip laser takes a stamp (sensor or arrival)");
+        }
+    }
+}
+
+/// Tokens long enough and distinct, allowlisted devices readable.
+fn check_api(c: &mut Checker, api: &super::ApiConfig) {
+    use super::devices::Device;
+    if api.token.as_deref().is_some_and(|t| t.len() < MIN_TOKEN_LEN) {
+        c.report(
+            "api.token",
+            format!("must be at least {MIN_TOKEN_LEN} characters (or leave it out to have one generated)"),
+        );
+    }
+    if api.read_token.as_deref().is_some_and(|t| t.len() < MIN_TOKEN_LEN) {
+        c.report(
+            "api.read_token",
+            format!("must be at least {MIN_TOKEN_LEN} characters (or leave it out: no read-only token)"),
+        );
+    }
+    if api.read_token.is_some() && api.read_token == api.token {
+        c.report(
+            "api.read_token",
+            "must differ from api.token (the operator's): a viewer holding it could start missions",
+        );
+    }
+    for (i, d) in api.devices.iter().enumerate() {
+        match Device::parse(d) {
+            None => c.report(format!("api.devices[{i}]"), format!("must be tcp://host:port, udp://host:port, serial:///dev/…, a camera (/dev/video0 or its index) or a stream URL, got {d:?}")),
+            Some(Device::File(_)) => c.report(format!("api.devices[{i}]"), format!("{d:?} is a file: files are allowed by their directory, in api.media_dirs")),
+            Some(_) => {}
+        }
+    }
+    for (i, dir) in api.media_dirs.iter().enumerate() {
+        if dir.as_os_str().is_empty() || dir.components().any(|p| p == std::path::Component::ParentDir) {
+            c.report(
+                format!("api.media_dirs[{i}]"),
+                format!("must be a directory without `..`, got {:?}", dir.display().to_string()),
+            );
         }
     }
 }

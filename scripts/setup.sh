@@ -6,9 +6,10 @@ set -euo pipefail
 # Debian packages the build and the tests need: OpenCV (the `opencv` crate binds Debian's 4.6
 # through libclang at build time).
 PACKAGES=(pkg-config libopencv-dev clang libclang-dev)
-# The tests also drive a real browser: Debian's Chromium and its WebDriver (scripts/test.sh sets this).
+# The tests also drive a real browser (Debian's Chromium and its WebDriver) and fuzz the API with
+# schemathesis from PyPI in a virtual environment (scripts/test.sh sets this).
 if [ "${FLEETLOC_SETUP_TESTS:-0}" = 1 ]; then
-  PACKAGES+=(chromium chromium-driver)
+  PACKAGES+=(chromium chromium-driver python3 python3-venv)
 fi
 
 missing=()

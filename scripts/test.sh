@@ -8,5 +8,7 @@ log=$(mktemp)
 trap 'rm -f "$log"' EXIT
 cargo test --locked --lib --bins --tests 2>&1 | tee "$log"
 cargo bench --locked --no-run --quiet
+# The API fuzzed from its own OpenAPI document, against the binary the tests just built.
+FLEETLOC_BIN="${CARGO_TARGET_DIR:-target}/debug/fleetloc" bash scripts/fuzz-api.sh
 # One closing line for the whole run.
 awk '/^test result:/ { p += $4; f += $6 } END { printf "tests: %d passed, %d failed\n", p, f }' "$log"

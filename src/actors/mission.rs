@@ -26,6 +26,9 @@ use crate::drivers::sim::world::SimWorld;
 use crate::model::time::secs_to_ns;
 use crate::report::{DetectionReport, MissionOutcome, Report, TrackSample};
 
+/// A counted mailbox this deep fails the mission as overloaded (at real time they hold a few).
+pub const MAX_BACKLOG: i64 = 5_000;
+
 /// What to run.
 #[derive(Debug, Clone)]
 pub struct MissionRequest {
@@ -313,11 +316,21 @@ impl MissionRuntime {
         self.update(MissionState::Running, None, None).await;
     }
 
-    fn health_tick(&self) {
+    fn health_tick(&self, myself: &ActorRef<MissionMsg>) {
         let elapsed_s = self.timebase.now_ns() as f64 * 1e-9;
         tell(&self.supervisor, SupervisorMsg::MissionProgress { id: self.id, elapsed_s });
-        if let Some(g) = &self.graph {
-            g.publish_health(&self.hub);
+        let Some(g) = &self.graph else { return };
+        g.publish_health(&self.hub);
+        // Samples piling up faster than they are handled: the estimates fall behind and memory
+        // grows without bound. Better to fail, saying so, than to report a mission nobody ran.
+        if let Some((source, n)) = g.overloaded(MAX_BACKLOG) {
+            tell(
+                myself,
+                MissionMsg::Fail(format!(
+                    "overloaded: {source} has {n} messages waiting; this machine cannot keep up with {}× real time (lower the time scale)",
+                    self.timebase.factor
+                )),
+            );
         }
     }
 }
@@ -382,7 +395,7 @@ impl Actor for MissionActor {
                     pilot.step(sim, &state.hub, &state.timebase, &graph.board);
                 }
             }
-            MissionMsg::HealthTick => state.health_tick(),
+            MissionMsg::HealthTick => state.health_tick(&myself),
             MissionMsg::Finish | MissionMsg::Stop => {
                 state.finish(None).await;
                 myself.stop(None);

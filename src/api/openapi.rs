@@ -7,6 +7,7 @@ use axum::http::header;
 use axum::response::IntoResponse;
 
 use super::ApiState;
+use crate::config::overrides::{MAX_DURATION_S, MAX_SERVED_TIME_SCALE};
 
 pub const DOCUMENT: &str = include_str!("openapi.json");
 
@@ -19,6 +20,17 @@ pub fn served<'a>(scenarios: impl Iterator<Item = &'a String>) -> anyhow::Result
         .and_then(|v| v.as_object_mut())
         .ok_or_else(|| anyhow::anyhow!("openapi.json: StartMission.scenario has no name branch"))?;
     by_name.insert("enum".into(), serde_json::Value::Array(names));
+    // The limits are the server's own constants, so the document cannot drift from them.
+    for (pointer, limit) in [
+        ("/components/schemas/StartMission/properties/time_scale", MAX_SERVED_TIME_SCALE),
+        ("/components/schemas/StartMission/properties/duration_s", MAX_DURATION_S),
+    ] {
+        let field = doc
+            .pointer_mut(pointer)
+            .and_then(|v| v.as_object_mut())
+            .ok_or_else(|| anyhow::anyhow!("openapi.json: no {pointer}"))?;
+        field.insert("maximum".into(), limit.into());
+    }
     Ok(serde_json::to_string(&doc)?)
 }
 

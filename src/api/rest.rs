@@ -333,7 +333,12 @@ pub fn scenario_of(request: &StartRequest, shipped: &BTreeMap<String, Config>) -
         })?,
         serde_json::Value::Object(_) => {
             let config: Config = serde_path_to_error::deserialize(request.scenario.clone()).map_err(|e| {
-                ApiError::invalid(format!("scenario.{}", e.path()), e.into_inner().to_string())
+                // The path of the scenario's own level is ".".
+                let field = match e.path().to_string().as_str() {
+                    "." => "scenario".to_owned(),
+                    path => format!("scenario.{path}"),
+                };
+                ApiError::invalid(field, e.into_inner().to_string())
             })?;
             let problems = config.problems();
             if let Some(first) = problems.first() {

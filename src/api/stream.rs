@@ -109,6 +109,15 @@ impl Default for Subscription {
     }
 }
 
+/// `a,b,c` with every item there (`a,,b`, `a,` and an empty value are refused).
+fn strict_list(name: &str, value: &str, what: &str) -> Result<Vec<String>, ApiError> {
+    let items: Vec<String> = value.split(',').map(str::to_owned).collect();
+    if items.iter().any(|i| i.is_empty() || i.trim() != i) {
+        return Err(ApiError::invalid(name, format!("must be {what} separated by commas, got {value:?}")));
+    }
+    Ok(items)
+}
+
 impl Subscription {
     fn accepts(&self, f: &Frame) -> bool {
         self.types.contains(&f.kind)
@@ -123,8 +132,9 @@ impl Subscription {
         let mut sub = Subscription::default();
         for (k, v) in form_pairs(query) {
             match k.as_str() {
-                "robots" => sub.set_robots(v.split(',').map(str::to_owned).collect())?,
-                "types" => sub.set_types(v.split(',').map(str::to_owned).collect())?,
+                // In a URL every item is named, exactly as the OpenAPI document's pattern says.
+                "robots" => sub.set_robots(strict_list(&k, &v, "robot ids")?)?,
+                "types" => sub.set_types(strict_list(&k, &v, "event types")?)?,
                 "rate_hz" => {
                     sub.set_rate(v.parse().map_err(|_| ApiError::invalid("rate_hz", "must be a number"))?)?
                 }
@@ -143,8 +153,8 @@ impl Subscription {
     fn set_robots(&mut self, ids: Vec<String>) -> Result<(), ApiError> {
         let ids: BTreeSet<String> =
             ids.into_iter().map(|s| s.trim().to_owned()).filter(|s| !s.is_empty()).collect();
-        if ids.iter().any(|id| id.len() > 64 || id.chars().any(|c| c.is_control())) {
-            return Err(ApiError::invalid("robots", "robot ids are short names without control characters"));
+        if !ids.iter().all(|id| crate::config::valid_id(id)) {
+            return Err(ApiError::invalid("robots", "robot ids are up to 64 letters, digits, - and _"));
         }
         self.robots = (!ids.is_empty()).then_some(ids);
         Ok(())
@@ -249,14 +259,17 @@ pub async fn upgrade(
     _: CanRead,
     State(state): State<ApiState>,
     RawQuery(query): RawQuery,
+    headers: axum::http::HeaderMap,
     ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
     let sub = Subscription::from_query(query.as_deref().unwrap_or(""))?;
+    // A plain GET is told to upgrade (426); an attempt at an upgrade that gets it wrong, what.
+    let attempt = headers.contains_key(axum::http::header::UPGRADE)
+        || headers.contains_key(axum::http::header::SEC_WEBSOCKET_KEY);
     let ws = ws.map_err(|e| {
-        ApiError::new(
-            axum::http::StatusCode::UPGRADE_REQUIRED,
-            format!("/api/stream is a WebSocket; connect with a WebSocket client ({e})"),
-        )
+        use axum::http::StatusCode;
+        let status = if attempt { StatusCode::BAD_REQUEST } else { StatusCode::UPGRADE_REQUIRED };
+        ApiError::new(status, format!("/api/stream is a WebSocket; connect with a WebSocket client ({e})"))
     })?;
     Ok(ws.max_message_size(64 * 1024).on_upgrade(move |socket| client(socket, sub, state)))
 }

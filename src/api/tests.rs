@@ -160,6 +160,15 @@ async fn unknown_routes_and_methods_get_json_errors() {
     assert_eq!(r.status, StatusCode::NOT_FOUND);
     let r = get(&app, "/api/stream").await;
     assert_eq!(r.status, StatusCode::UPGRADE_REQUIRED, "{}", r.text);
+    // An upgrade without its key is a bad request, not a plain GET.
+    let req = Request::get("/api/stream")
+        .header(header::CONNECTION, "Upgrade")
+        .header(header::UPGRADE, "websocket")
+        .header(header::SEC_WEBSOCKET_VERSION, "13")
+        .body(Body::empty())
+        .unwrap();
+    let r = app.router.clone().oneshot(req).await.unwrap();
+    assert_eq!(r.status(), StatusCode::BAD_REQUEST);
     let r = get(&app, "/api/stream?rate_hz=-3").await;
     assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY);
     assert_eq!(r.json()["field"], "rate_hz");
@@ -442,11 +451,16 @@ async fn the_openapi_document_parses_and_names_every_route() {
         ("/api/robots/{id}", vec!["get"]),
         ("/api/scenarios", vec!["get"]),
         ("/api/stream", vec!["get"]),
+        ("/app.js", vec!["get"]),
         ("/metrics", vec!["get"]),
+        ("/style.css", vec!["get"]),
     ]
     .into_iter()
     .collect();
     assert_eq!(paths, expected);
+    // The scenario names this server starts are the document's enum.
+    let names = &doc["components"]["schemas"]["StartMission"]["properties"]["scenario"]["oneOf"][0]["enum"];
+    assert_eq!(names, &json!(["blockage", "large", "paper"]));
     // Every documented operation exists in the router (none answers "no such endpoint").
     for (path, ops) in &expected {
         for op in ops {
@@ -463,10 +477,21 @@ async fn the_openapi_document_parses_and_names_every_route() {
         }
     }
     // Every $ref points at a defined schema or response.
-    let text = r.text;
-    for part in text.split("\"$ref\": \"#/components/").skip(1) {
-        let reference = &part[..part.find('"').unwrap()];
-        let (kind, name) = reference.split_once('/').unwrap();
+    fn refs<'a>(v: &'a Value, out: &mut Vec<&'a str>) {
+        match v {
+            Value::Object(m) => {
+                out.extend(m.get("$ref").and_then(Value::as_str));
+                m.values().for_each(|x| refs(x, out));
+            }
+            Value::Array(a) => a.iter().for_each(|x| refs(x, out)),
+            _ => {}
+        }
+    }
+    let mut found = Vec::new();
+    refs(&doc, &mut found);
+    assert!(found.len() > 20, "{found:?}");
+    for reference in found {
+        let (kind, name) = reference.strip_prefix("#/components/").unwrap().split_once('/').unwrap();
         assert!(doc["components"][kind][name].is_object(), "dangling $ref {reference}");
     }
 }

@@ -12,6 +12,8 @@ pub mod overrides;
 pub mod replay;
 mod validate;
 
+pub(crate) use validate::valid_id;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 

@@ -6,8 +6,10 @@ use super::Config;
 
 /// The longest mission that may be asked for (a day).
 pub const MAX_DURATION_S: f64 = 86_400.0;
-/// The fastest a served mission (one the dashboard follows) may run against real time.
-pub const MAX_SERVED_TIME_SCALE: f64 = 100.0;
+/// The fastest a served mission (one the dashboard follows) may run against real time. Measured on
+/// a 2-core machine, dev build: the twelve-member `large` scenario at 30× stayed at 105 MB; at
+/// 99× it grew past 2.4 GB in two minutes and the API stopped answering (it was 100 before).
+pub const MAX_SERVED_TIME_SCALE: f64 = 20.0;
 /// The fastest a headless mission may run at a fixed factor (beyond, use `max`).
 pub const MAX_TIME_SCALE: f64 = 10_000.0;
 
@@ -101,7 +103,8 @@ mod tests {
         assert_eq!(bad(Overrides { duration_s: Some(1e6), ..Default::default() }, false), "duration_s");
         let scale = |f| Overrides { time_scale: Some(TimeScale::Factor(f)), ..Default::default() };
         assert_eq!(bad(scale(0.0), false), "time_scale");
-        assert_eq!(bad(scale(200.0), true), "time_scale");
+        assert_eq!(bad(scale(21.0), true), "time_scale");
+        assert!(scale(20.0).check(true).is_ok());
         assert!(scale(200.0).check(false).is_ok());
         assert_eq!(bad(scale(1e9), false), "time_scale");
         let max = Overrides { time_scale: Some(TimeScale::Max), ..Default::default() };

@@ -68,7 +68,8 @@ impl Checker {
     }
 }
 
-fn valid_id(id: &str) -> bool {
+/// A robot's or landmark's id: up to 64 letters, digits, `-` and `_`.
+pub(crate) fn valid_id(id: &str) -> bool {
     !id.is_empty() && id.len() <= 64 && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
 }
 

@@ -130,6 +130,15 @@ impl FleetGraph {
         }
     }
 
+    /// The deepest counted mailbox, if it holds more than `limit` messages.
+    pub fn overloaded(&self, limit: i64) -> Option<(&SourceId, i64)> {
+        self.watched
+            .iter()
+            .filter_map(|(source, _, backlog)| Some((source, backlog.as_ref()?.get())))
+            .filter(|(_, n)| *n > limit)
+            .max_by_key(|(_, n)| *n)
+    }
+
     /// Stops every actor of the graph and waits for each (its drivers are the supervisor's).
     pub async fn stop(self, reason: &str) {
         for (_, cell, _) in self.watched {

@@ -60,7 +60,7 @@ impl SimHandle {
     }
 
     pub fn camera(&self, robot_id: &str) -> Result<SimCamera, DriverError> {
-        Ok(SimCamera { sim: self.clone(), robot: self.robot(robot_id)? })
+        Ok(SimCamera { sim: self.clone(), robot: self.robot(robot_id)?, skipped: 0, reported: 0 })
     }
 }
 
@@ -89,20 +89,34 @@ impl Ptz for SimSource<PanSample> {
 
 /// The simulated camera: frames are captured by the world at their times and rendered here, on the
 /// caller's thread and outside the world's lock (callers run it off the actor threads).
+///
+/// Like a real camera's driver it hands over only the newest frame: when polls fall behind the
+/// frame rate (an overloaded machine) the older ones are skipped, not rendered and queued — that
+/// would take longer with every poll and hold a megabyte per frame, without bound.
 pub struct SimCamera {
     sim: SimHandle,
     robot: usize,
+    /// Frames skipped so far, and how many of them a notice has told of.
+    skipped: u64,
+    reported: u64,
 }
 
 impl Source<CameraFrame> for SimCamera {
     fn poll(&mut self) -> Result<Vec<CameraFrame>, DriverError> {
-        let requests = self.sim.lock().take_frames(self.robot);
-        requests
-            .into_iter()
-            .map(|r| {
-                let image = render(&r.scene).map_err(|e| DriverError::Fault(format!("render: {e}")))?;
-                Ok(CameraFrame { stamp_ns: r.stamp_ns, image })
-            })
-            .collect()
+        let mut requests = self.sim.lock().take_frames(self.robot);
+        let Some(newest) = requests.pop() else { return Ok(Vec::new()) };
+        self.skipped += requests.len() as u64;
+        let image = render(&newest.scene).map_err(|e| DriverError::Fault(format!("render: {e}")))?;
+        Ok(vec![CameraFrame { stamp_ns: newest.stamp_ns, image }])
+    }
+
+    /// A notice when skipping starts and each time the count doubles (not one per frame).
+    fn notices(&mut self) -> Vec<String> {
+        let due = self.skipped > 0 && (self.reported == 0 || self.skipped >= 2 * self.reported);
+        if !due {
+            return Vec::new();
+        }
+        self.reported = self.skipped;
+        vec![format!("{} frames skipped: polled slower than the frame rate (an overloaded machine)", self.skipped)]
     }
 }

@@ -233,6 +233,33 @@ fn member_samples_carry_the_member_clock() {
 }
 
 #[test]
+fn a_camera_polled_late_hands_over_its_newest_frame_and_says_how_many_it_skipped() {
+    let c = paper();
+    let clock = Arc::new(ManualClock::new(0));
+    let sim = SimHandle::new(SimWorld::new(&c).unwrap(), clock.clone());
+    let mut camera = sim.camera("leader").unwrap();
+    let period_ns = (1e9 / c.robots[0].camera.as_ref().unwrap().rate_hz).round() as i64;
+    // Ten periods late: one frame, the newest, and nine (or ten) skipped.
+    clock.set(10 * period_ns + period_ns / 2);
+    let frames = camera.poll().unwrap();
+    assert_eq!(frames.len(), 1);
+    assert!(frames[0].stamp_ns > 9 * period_ns && frames[0].stamp_ns <= 10 * period_ns + period_ns / 2);
+    let first = camera.notices();
+    assert_eq!(first.len(), 1, "{first:?}");
+    let skipped: u64 = first[0].split(' ').next().unwrap().parse().unwrap();
+    assert!((9..=10).contains(&skipped), "{first:?}");
+    assert_eq!(camera.notices(), Vec::<String>::new(), "told once");
+    // Polled in time: nothing skipped, nothing said.
+    clock.set(11 * period_ns + period_ns / 2);
+    assert_eq!(camera.poll().unwrap().len(), 1);
+    assert_eq!(camera.notices(), Vec::<String>::new());
+    // Late again by as many: the count has doubled, so it is told again.
+    clock.set(22 * period_ns + period_ns / 2);
+    assert_eq!(camera.poll().unwrap().len(), 1);
+    assert_eq!(camera.notices().len(), 1);
+}
+
+#[test]
 fn the_camera_sees_a_member_where_the_model_projects_it() {
     let mut c = paper();
     straight(&mut c);

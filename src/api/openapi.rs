@@ -31,6 +31,13 @@ pub fn served<'a>(scenarios: impl Iterator<Item = &'a String>) -> anyhow::Result
             .ok_or_else(|| anyhow::anyhow!("openapi.json: no {pointer}"))?;
         field.insert("maximum".into(), limit.into());
     }
+    let rate = doc
+        .pointer_mut("/paths/~1api~1stream/get/parameters")
+        .and_then(|v| v.as_array_mut())
+        .and_then(|ps| ps.iter_mut().find(|p| p["name"] == "rate_hz"))
+        .and_then(|p| p["schema"].as_object_mut())
+        .ok_or_else(|| anyhow::anyhow!("openapi.json: the stream has no rate_hz"))?;
+    rate.insert("maximum".into(), super::stream::MAX_RATE_HZ.into());
     Ok(serde_json::to_string(&doc)?)
 }
 

@@ -439,6 +439,13 @@ mod tests {
             ("rate_hz=NaN", "rate_hz"),
             ("types=pose,poses", "types"),
             ("types=", "types"),
+            // In a URL every item is named, as the OpenAPI document's pattern says.
+            ("types=pose,", "types"),
+            ("types=pose,%20status", "types"),
+            ("robots=", "robots"),
+            ("robots=leader,,amigo-1", "robots"),
+            ("robots=leader%0a", "robots"),
+            ("robots=a.b", "robots"),
             ("robot=leader", "robot"),
         ] {
             let e = Subscription::from_query(bad).unwrap_err();

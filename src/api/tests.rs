@@ -461,6 +461,16 @@ async fn the_openapi_document_parses_and_names_every_route() {
     // The scenario names this server starts are the document's enum.
     let names = &doc["components"]["schemas"]["StartMission"]["properties"]["scenario"]["oneOf"][0]["enum"];
     assert_eq!(names, &json!(["blockage", "large", "paper"]));
+    // Its limits are the server's constants.
+    let start = &doc["components"]["schemas"]["StartMission"]["properties"];
+    assert_eq!(start["time_scale"]["maximum"], json!(crate::config::overrides::MAX_SERVED_TIME_SCALE));
+    assert_eq!(start["duration_s"]["maximum"], json!(crate::config::overrides::MAX_DURATION_S));
+    let rate = doc["paths"]["/api/stream"]["get"]["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "rate_hz");
+    assert_eq!(rate.unwrap()["schema"]["maximum"], json!(super::stream::MAX_RATE_HZ));
     // Every documented operation exists in the router (none answers "no such endpoint").
     for (path, ops) in &expected {
         for op in ops {

@@ -117,6 +117,9 @@ impl Source<CameraFrame> for SimCamera {
             return Vec::new();
         }
         self.reported = self.skipped;
-        vec![format!("{} frames skipped: polled slower than the frame rate (an overloaded machine)", self.skipped)]
+        vec![format!(
+            "{} frames skipped: polled slower than the frame rate (an overloaded machine)",
+            self.skipped
+        )]
     }
 }

@@ -191,6 +191,38 @@ mod tests {
     }
 
     #[test]
+    fn the_effective_wheel_base_is_beta_times_d() {
+        // β 1.5, D 0.4: βD = 0.6 (βD = 1 would not tell βD from 1/(βD), nor β from 1/β).
+        let p = ProprioParams { beta: 1.5, wheel_base_m: 0.4, ..params() };
+        let f = ProprioFilter::new(p, 0.1);
+        let k = 1.0 / 0.6;
+        assert_abs_diff_eq!(
+            f.transition(),
+            Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, -k, k, 0.0),
+            epsilon = 1e-12
+        );
+        // The initial yaw-rate variance is the wheel-speed variance over (βD)²: 0.01 / 0.36.
+        assert_abs_diff_eq!(
+            f.cov(),
+            Matrix3::from_diagonal(&Vector3::new(0.01, 0.01, 0.01 / 0.36)),
+            epsilon = 1e-15
+        );
+        // Wheels only (left 0.2, right 0.32 m/s): the yaw rate is all prediction, (0.32 − 0.2)/0.6
+        // = 0.2 rad/s (βD would give 0.072, D/β 0.45, β/D 0.032), so a 10 ms step turns 2 mrad
+        // and travels 10 ms · 0.26 m/s = 2.6 mm.
+        let mut f = ProprioFilter::new(p, 0.1);
+        let z = ProprioMeasurement { wheel_speeds_mps: Some((0.2, 0.32)), yaw_rate_rad_s: None };
+        let mut last = None;
+        for _ in 0..300 {
+            last = Some(f.step(0.01, &z).unwrap());
+        }
+        let u = last.unwrap();
+        assert_abs_diff_eq!(f.state(), Vector3::new(0.2, 0.32, 0.2), epsilon = 1e-6);
+        assert_abs_diff_eq!(u.input.turn_rad, 0.002, epsilon = 1e-8);
+        assert_abs_diff_eq!(u.input.distance_m, 0.0026, epsilon = 1e-8);
+    }
+
+    #[test]
     fn consistent_sensors_converge_to_the_true_motion() {
         // Left 0.2, right 0.3 m/s on a 0.28 m base: ω = 0.1/0.28 rad/s. Both sensors agree.
         let mut f = ProprioFilter::new(params(), 0.1);
@@ -232,13 +264,36 @@ mod tests {
 
     #[test]
     fn missing_samples_only_predict_and_grow_uncertainty() {
+        // Worked by hand: D 0.28, β 1 (k = 1/0.28), initial σ 0.1 (var 0.01), walks 0.5 (Q = 0.025
+        // per 0.1 s on each diagonal entry), σ 0.01 on every sensor.
+        let k2 = 1.0 / (0.28 * 0.28);
         let mut f = ProprioFilter::new(params(), 0.1);
-        let before = f.cov().trace();
-        f.step(0.1, &ProprioMeasurement::default()).unwrap();
-        assert!(f.cov().trace() > before);
-        f.step(0.1, &ProprioMeasurement { wheel_speeds_mps: None, yaw_rate_rad_s: Some(0.1) }).unwrap();
-        f.step(0.1, &ProprioMeasurement { wheel_speeds_mps: Some((0.1, 0.1)), yaw_rate_rad_s: None })
+        assert_abs_diff_eq!(f.cov().trace(), 0.02 + 0.01 * k2, epsilon = 1e-12);
+        // No sample: P = A P₀ Aᵀ + Q, with P_zz = k²(0.01 + 0.01) + 0.025; the state stays at rest.
+        let u = f.step(0.1, &ProprioMeasurement::default()).unwrap();
+        assert_eq!(f.state(), Vector3::zeros());
+        assert_eq!((u.input.distance_m, u.input.turn_rad), (0.0, 0.0));
+        assert_abs_diff_eq!(f.cov().trace(), 0.035 * 2.0 + 0.02 * k2 + 0.025, epsilon = 1e-12);
+        assert_abs_diff_eq!(f.cov()[(2, 0)], -0.01 / 0.28, epsilon = 1e-12);
+        // The gyro alone (0.1 rad/s): predicted P_zz = k²(0.035 + 0.035) + 0.025 and P_zL = −P_zR =
+        // −k·0.035; the scalar update pulls ω to 0.1·P_zz/(P_zz + 10⁻⁴) and the wheels apart by
+        // ∓0.1·(k·0.035)/(P_zz + 10⁻⁴), so the step turns and does not travel.
+        let pzz = 0.07 * k2 + 0.025;
+        let s = pzz + 1e-4;
+        let u =
+            f.step(0.1, &ProprioMeasurement { wheel_speeds_mps: None, yaw_rate_rad_s: Some(0.1) }).unwrap();
+        let wheel = 0.1 * 0.035 / 0.28 / s;
+        assert_abs_diff_eq!(f.state(), Vector3::new(-wheel, wheel, 0.1 * pzz / s), epsilon = 1e-12);
+        assert_abs_diff_eq!(u.input.turn_rad, 0.01 * pzz / s, epsilon = 1e-12);
+        assert_abs_diff_eq!(u.input.distance_m, 0.0, epsilon = 1e-15);
+        // The wheels alone (0.1, 0.1 m/s, σ 0.01 against a prior σ ≈ 0.25): both speeds land within
+        // 0.3 % of 0.1, so the step travels 0.1 s · 0.1 m/s = 10 mm.
+        let u = f
+            .step(0.1, &ProprioMeasurement { wheel_speeds_mps: Some((0.1, 0.1)), yaw_rate_rad_s: None })
             .unwrap();
+        assert_abs_diff_eq!(f.state().x, 0.1, epsilon = 3e-4);
+        assert_abs_diff_eq!(f.state().y, 0.1, epsilon = 3e-4);
+        assert_abs_diff_eq!(u.input.distance_m, 0.01, epsilon = 3e-5);
     }
 
     #[test]

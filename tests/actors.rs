@@ -205,8 +205,21 @@ async fn bad_samples_are_counted_by_reason_and_not_fused() {
     assert_eq!(c.rejected.get("not_finite"), Some(&2), "{c:?}");
     assert_eq!(c.rejected.get("out_of_order"), Some(&1), "{c:?}");
     assert_eq!(c.rejected.get("duplicate"), Some(&1), "{c:?}");
-    let (_, b) = ractor::call!(robot, RobotMsg::Current).unwrap().unwrap();
-    assert!(b.mean.iter().all(|v| v.is_finite()), "nothing bad reached the filter: {b:?}");
+    let (stamp, b) = ractor::call!(robot, RobotMsg::Current).unwrap().unwrap();
+    // Nothing bad reached the filter: it holds what one fed only the good samples (all but the
+    // NaN 3, the infinite 5 and the out-of-order 7, and 9 once) holds, to the bit.
+    let mut clean = fleetloc::model::estimator::RobotEstimator::new(leader.estimator_params(&config.filter));
+    clean.initialize(0, Belief::new(Pose2::identity(), Matrix3::identity() * 1e-4));
+    for k in 0..20 {
+        clean.on_gyro(k * 20_000_000, 0.0).unwrap();
+    }
+    for s in
+        script(0).into_iter().take(20).enumerate().filter(|(i, _)| ![3, 5, 7].contains(i)).map(|(_, s)| s)
+    {
+        clean.on_odometer(s.stamp_ns, s.left_mps, s.right_mps).unwrap();
+    }
+    assert_eq!(Some((stamp, b)), clean.belief(), "nothing bad reached the filter");
+    assert!(b.mean.x > 0.03, "and it drove: {b:?}");
     robot.stop(None);
     sup.stop(None);
 }

@@ -190,7 +190,27 @@ mod tests {
     #[test]
     fn the_shipped_parameters_load() {
         let c = ReplayConfig::shipped().unwrap();
-        assert!(c.sample_hz > 0.0);
+        let expected = ReplayConfig {
+            velocity: crate::model::motion::VelocityNoise {
+                v_sigma_mps: 0.01,
+                v_sigma_per_mps: 0.1,
+                w_sigma_rad_s: 0.02,
+                w_sigma_per_rad_s: 0.05,
+                w_sigma_per_mps: 0.2,
+            },
+            process_sigma_xy_m: 0.01,
+            process_sigma_heading_deg: 1.0,
+            range_sigma_m: 0.15,
+            range_sigma_per_m: 0.05,
+            bearing_sigma_deg: 1.5,
+            gate_probability: 0.99,
+            max_range_m: 15.0,
+            robot_readings: RobotReadingUse::LessCertain,
+            start_sigma_m: 0.02,
+            start_heading_sigma_deg: 2.0,
+            sample_hz: 20.0,
+        };
+        assert_eq!(c, expected, "config/replay/mrclam.toml as written");
     }
 
     #[test]

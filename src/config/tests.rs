@@ -24,17 +24,18 @@ fn edited(from: &str, to: &str) -> String {
 #[test]
 fn every_shipped_config_loads() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
-    let mut loaded = 0;
+    let mut loaded = Vec::new();
     for entry in std::fs::read_dir(&dir).unwrap() {
         let path = entry.unwrap().path();
         if path.extension().is_some_and(|e| e == "toml") {
             let config = Config::load(&path).unwrap_or_else(|e| panic!("{e}"));
             assert!(config.leader().is_some());
-            loaded += 1;
+            loaded.push(path.file_name().unwrap().to_string_lossy().into_owned());
         }
     }
-    // paper, blockage, large, arcos-example (replay parameters live in config/replay/)
-    assert!(loaded >= 4);
+    loaded.sort();
+    // (replay parameters live in config/replay/)
+    assert_eq!(loaded, ["arcos-example.toml", "blockage.toml", "large.toml", "paper.toml"]);
 }
 
 #[test]
@@ -87,7 +88,7 @@ fn wrong_types_and_missing_sections_are_parse_errors() {
     let err = Config::from_toml_str(&edited("seed = 7", "seed = \"seven\""), "x").unwrap_err();
     assert!(matches!(err, ConfigError::Parse { .. }), "{err}");
     let err = Config::from_toml_str(&edited("[link]", "[links]"), "x").unwrap_err().to_string();
-    assert!(err.contains("links") || err.contains("link"), "{err}");
+    assert!(err.contains("unknown field `links`"), "{err}");
     let err = Config::load(Path::new("/nonexistent/fleet.toml")).unwrap_err().to_string();
     assert!(err.contains("/nonexistent/fleet.toml") && err.contains("cannot read"), "{err}");
 }
@@ -259,7 +260,9 @@ fn an_arcos_robot_must_be_the_platform_and_geometry_it_says() {
     let bad = text.replacen("wheel_base_m = 0.25", "wheel_base_m = 0.6", 1);
     let c: Config = toml::from_str(&bad).unwrap();
     expect_problem(&c, "robots[1].wheel_base_m", "cannot be an ARCOS amigo");
-    assert!(Config::from_toml_str(&text, "arcos-example").is_ok());
+    // The file as shipped passes: the problems above are the edits'.
+    let good = Config::from_toml_str(&text, "arcos-example").unwrap();
+    assert_eq!((good.robots[1].platform, good.robots[1].wheel_base_m), (Platform::AmigoBot, 0.25));
 }
 
 #[test]

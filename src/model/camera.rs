@@ -201,7 +201,9 @@ mod tests {
             assert_abs_diff_eq!(exact, paper, epsilon = 1e-12);
         }
         // left of centre is a positive (counter-clockwise) bearing
-        assert!(paper_bearing_rad(100.0, 640.0, 0.5) > 0.0);
+        // atan(220/320 · tan 0.5) = 0.35928… rad
+        assert_abs_diff_eq!(paper_bearing_rad(100.0, 640.0, 0.5), 0.359_281_7, epsilon = 1e-7);
+        assert_abs_diff_eq!(paper_bearing_rad(540.0, 640.0, 0.5), -0.359_281_7, epsilon = 1e-7);
     }
 
     #[test]

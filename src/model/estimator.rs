@@ -472,6 +472,7 @@ mod tests {
     use super::*;
     use crate::model::observation::PositionFix;
     use crate::model::pose::Pose2;
+    use approx::assert_abs_diff_eq;
     use nalgebra::{Matrix2, Point2, Vector3};
 
     fn params() -> EstimatorParams {
@@ -683,7 +684,15 @@ mod tests {
             e.on_odometer(k * 20_000_000, 0.0, 0.0).unwrap();
         }
         assert_eq!(e.apply(1_000_000_000, fix).unwrap_err().reason(), "stale");
-        assert!(e.apply(3_500_000_000, fix).is_ok());
+        // The robot stood at the origin all along: the fix there has no innovation.
+        let cov_before = e.belief().unwrap().1.cov;
+        let report = e.apply(3_500_000_000, fix).unwrap();
+        assert_eq!(report.dof, 2);
+        assert_abs_diff_eq!(report.nis, 0.0, epsilon = 1e-12);
+        let (stamp, after) = e.belief().unwrap();
+        assert_eq!(stamp, 4_000_000_000);
+        assert_abs_diff_eq!(after.mean, Vector3::zeros(), epsilon = 1e-12);
+        assert!(after.cov[(0, 0)] < cov_before[(0, 0)] && after.cov[(1, 1)] < cov_before[(1, 1)]);
         assert_eq!(e.counters().fused, 1);
         assert_eq!(e.counters().last_fix_ns, Some(3_500_000_000));
     }

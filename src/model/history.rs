@@ -351,6 +351,16 @@ mod tests {
         });
         assert_eq!(h.apply(10 * STEP_NS, on_top).unwrap_err().reason(), "degenerate");
         assert_eq!(h, before, "rejections leave the history as it was");
-        assert!(h.belief_at(8 * STEP_NS + STEP_NS / 2).is_ok());
+        // Between stamps: the belief of an in-order history that stopped half-way through step 9.
+        let mut oracle =
+            StateHistory::new(0, Belief::new(Pose2::identity(), Matrix3::identity()), 20, Gates::open());
+        for k in 1..=8 {
+            oracle.predict(k * STEP_NS, motion(k as usize), q()).unwrap();
+        }
+        let at_8 = oracle.latest().1;
+        oracle.predict(8 * STEP_NS + STEP_NS / 2, motion(9).split(0.5).0, q() * 0.5).unwrap();
+        assert!(max_diff(&h.belief_at(8 * STEP_NS + STEP_NS / 2).unwrap(), &oracle.latest().1) < 1e-12);
+        assert!(max_diff(&h.belief_at(8 * STEP_NS).unwrap(), &at_8) < 1e-12);
+        assert_ne!(at_8, oracle.latest().1, "the half step moved it");
     }
 }

@@ -175,11 +175,24 @@ mod tests {
         let front = spec.sonars.iter().filter(|s| s.heading_rad.abs() < std::f64::consts::FRAC_PI_2).count();
         assert_eq!(front, 8);
         // The head fan covers ±60° without gaps; 90° to the side is not covered.
+        // Head sonar i points at −52.5° + 15°·i: a bearing is served by the sonar whose 15° slice of
+        // −60°…60° holds it, and one on the line between two slices by one of those two.
         for deg in -60..=60 {
-            assert!(spec.sonar_facing((deg as f64).to_radians()).is_ok(), "{deg}°");
+            let got = spec.sonar_facing((deg as f64).to_radians()).unwrap();
+            let slice = ((deg + 60) / 15).min(7) as usize;
+            if (deg + 60) % 15 == 0 && deg > -60 && deg < 60 {
+                assert!(got == slice - 1 || got == slice, "{deg}°: sonar {got}");
+            } else {
+                assert_eq!(got, slice, "{deg}°");
+            }
         }
+        assert_eq!(spec.sonar_facing(-60f64.to_radians()).unwrap(), 0);
+        assert_eq!(spec.sonar_facing(60f64.to_radians()).unwrap(), 7);
         assert!(matches!(spec.sonar_facing(90f64.to_radians()), Err(SonarError::NotCovered(_))));
-        assert!(spec.sonar_facing(std::f64::consts::PI).is_ok());
+        // Astern: the tail pair at ±172.5°.
+        assert_eq!(spec.sonar_facing(175f64.to_radians()).unwrap(), 8);
+        assert_eq!(spec.sonar_facing(-175f64.to_radians()).unwrap(), 9);
+        assert!(matches!(spec.sonar_facing(std::f64::consts::PI).unwrap(), 8 | 9));
         assert_eq!(spec.sonar_facing(0.01).unwrap(), 4);
     }
 

@@ -451,7 +451,8 @@ mod tests {
         let v = scan_data(&m, 3).unwrap().values;
         assert_eq!(v.len(), 6);
         assert_eq!((v[0], v[2], v[4]), (7000, 7000, 7000));
-        assert!(v[1] > 0);
+        // The emulator's intensity for a 7 m return: 4·10⁶ / (7000 + 1000).
+        assert_eq!((v[1], v[3], v[5]), (500, 500, 500));
         assert_eq!(one(&s.handle(b"QT", now, &mut stream)).status, "00");
         assert!(stream.is_none() && !s.laser_on);
         assert_eq!(one(&s.handle(b"BM", now, &mut stream)).status, "00");

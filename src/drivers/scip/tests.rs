@@ -106,9 +106,10 @@ fn the_pp_capture_checksums_and_parameters() {
     // The `;` included (urg_library accepts it) and the UTM-30LX `II` `<-` bug are accepted too;
     // a wrong checksum is not.
     let included = format!("VV\n00P\nPROT:SCIP 2.0;{}\n\n", checksum(b"PROT:SCIP 2.0;") as char);
-    assert!(frames(included.as_bytes()).0[0].is_ok());
+    let kv = |f: &[u8]| frames(f).0.remove(0).unwrap().key_values().into_iter().collect::<Vec<_>>();
+    assert_eq!(kv(included.as_bytes()), [("PROT".to_owned(), "SCIP 2.0".to_owned())]);
     let arrow = format!("II\n00P\nSTAT:Stable<-x;{}\n\n", checksum(b"STAT:Stable") as char);
-    assert!(frames(arrow.as_bytes()).0[0].is_ok());
+    assert_eq!(kv(arrow.as_bytes()), [("STAT".to_owned(), "Stable<-x".to_owned())]);
     let (f, stats) = frames(b"PP\n00P\nDMIN:23;8\n\n");
     assert_eq!(f[0].as_ref().unwrap_err().reason, DropReason::BadChecksum { line: 2 });
     assert_eq!(stats.bad_checksums, 1);

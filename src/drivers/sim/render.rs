@@ -338,7 +338,19 @@ mod tests {
         );
         let c = render(&RenderScene { seed: 43, ..scene }).unwrap();
         core::absdiff(&a, &c, &mut diff).unwrap();
-        assert!(core::norm(&diff, core::NORM_L1, &core::no_array()).unwrap() > 0.0);
+        let mean_abs = core::norm(&diff, core::NORM_L1, &core::no_array()).unwrap() / (640.0 * 480.0 * 3.0);
+        let differ = (0..3)
+            .map(|c| {
+                let mut ch = Mat::default();
+                core::extract_channel(&diff, &mut ch, c).unwrap();
+                core::count_non_zero(&ch).unwrap()
+            })
+            .sum::<i32>() as f64
+            / (640.0 * 480.0 * 3.0);
+        // Two independent N(0, 3²) noises: |Δ| has mean 2·3/√π = 3.385 and Δ rounds to 0 for
+        // |Δ| < 0.5, P ≈ 0.094. Measured: 3.386 and 90.5 %.
+        eprintln!("seed 42 vs 43: mean |Δ| {mean_abs:.3}, {:.1} % of values differ", differ * 100.0);
+        assert!((3.2..3.6).contains(&mean_abs) && (0.87..0.94).contains(&differ), "{mean_abs} {differ}");
         assert_eq!((a.cols(), a.rows(), a.typ()), (640, 480, CV_8UC3));
     }
 }

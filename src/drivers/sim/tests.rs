@@ -229,7 +229,11 @@ fn member_samples_carry_the_member_clock() {
     assert_eq!(w.robot_clock_ns(1, sim_t), last.stamp_ns);
     let leader = w.take_odometer(0);
     assert_eq!(w.robot_clock_ns(0, 12_345), 12_345, "the leader's clock is the sim clock");
-    assert!(leader.last().unwrap().stamp_ns <= 1_000_000_000);
+    // 50 Hz on 5 ms steps: every 20 ms from 20 ms + a phase of whole steps (15 ms for this seed), so
+    // 35, 55, …, 995 ms: 49 samples up to 1 s, in the sim's own clock.
+    let stamps: Vec<i64> = leader.iter().map(|s| s.stamp_ns).collect();
+    assert!(stamps.windows(2).all(|w| w[1] - w[0] == 20_000_000), "{stamps:?}");
+    assert_eq!((stamps.len(), stamps[0], stamps[stamps.len() - 1]), (49, 35_000_000, 995_000_000));
 }
 
 #[test]

@@ -177,7 +177,7 @@ mod tests {
         // The head fan covers ±60° without gaps; 90° to the side is not covered.
         // Head sonar i points at −52.5° + 15°·i: a bearing is served by the sonar whose 15° slice of
         // −60°…60° holds it, and one on the line between two slices by one of those two.
-        for deg in -60..=60 {
+        for deg in -60i32..=60 {
             let got = spec.sonar_facing((deg as f64).to_radians()).unwrap();
             let slice = ((deg + 60) / 15).min(7) as usize;
             if (deg + 60) % 15 == 0 && deg > -60 && deg < 60 {
@@ -185,6 +185,12 @@ mod tests {
             } else {
                 assert_eq!(got, slice, "{deg}°");
             }
+        }
+        // Cones of ±20° overlap: the most central sonar serves, the same slices, out to ±72.5°.
+        let wide = SonarArraySpec { cone_half_angle_rad: 20f64.to_radians(), ..spec.clone() };
+        for deg in (-72i32..=72).filter(|d| (d + 60) % 15 != 0) {
+            let slice = ((deg + 60).div_euclid(15)).clamp(0, 7) as usize;
+            assert_eq!(wide.sonar_facing((deg as f64).to_radians()).unwrap(), slice, "{deg}° in ±20° cones");
         }
         assert_eq!(spec.sonar_facing(-60f64.to_radians()).unwrap(), 0);
         assert_eq!(spec.sonar_facing(60f64.to_radians()).unwrap(), 7);

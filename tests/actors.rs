@@ -4,13 +4,13 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use fleetloc::actors::graph::{build, FleetSpec, GraphContext};
 use fleetloc::actors::robot::{RobotActor, RobotArgs, RobotMsg};
 use fleetloc::actors::sensor::{supervised, SensorSpec};
-use fleetloc::actors::supervisor::{DriverSpec, Supervisor, SupervisorMsg};
+use fleetloc::actors::supervisor::{DriverSpec, SpawnFn, Supervisor, SupervisorMsg};
 use fleetloc::actors::telemetry::SourceId;
 use fleetloc::actors::telemetry::{FleetSnapshot, HubMsg};
 use fleetloc::actors::Timebase;
@@ -66,6 +66,7 @@ async fn supervise_mock(
     fault: Fault,
     policy: SupervisionConfig,
     delivered: Arc<AtomicUsize>,
+    spawned_at: Option<Arc<Mutex<Vec<tokio::time::Instant>>>>,
 ) {
     let tb = timebase();
     let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
@@ -87,9 +88,20 @@ async fn supervise_mock(
         blocking: false,
         hub,
     };
-    let spawn = supervised(sensor, make);
+    let mut spawn = supervised(sensor, make);
+    if let Some(at) = spawned_at {
+        spawn = noting_spawns(spawn, at);
+    }
     let spec = DriverSpec { mission: 0, name, spawn, policy, timebase: tb };
     ractor::call!(sup, SupervisorMsg::SpawnDriver, spec).unwrap().unwrap();
+}
+
+/// A spawn function that notes the (virtual) time of every call before spawning.
+fn noting_spawns(inner: SpawnFn, at: Arc<Mutex<Vec<tokio::time::Instant>>>) -> SpawnFn {
+    Arc::new(move |cell| {
+        at.lock().unwrap().push(tokio::time::Instant::now());
+        inner(cell)
+    })
 }
 
 fn policy(max_restarts: u32) -> SupervisionConfig {
@@ -108,7 +120,8 @@ fn policy(max_restarts: u32) -> SupervisionConfig {
 async fn a_panicking_driver_is_restarted_within_its_backoff_and_keeps_delivering() {
     let sup = Supervisor::start().await.unwrap();
     let delivered = Arc::new(AtomicUsize::new(0));
-    supervise_mock(&sup, "r/odometer", Fault::PanicAfter { after: 10 }, policy(10), delivered.clone()).await;
+    supervise_mock(&sup, "r/odometer", Fault::PanicAfter { after: 10 }, policy(10), delivered.clone(), None)
+        .await;
     // Each incarnation delivers 10 samples in 200 ms, panics, and is back 100–400 ms later.
     let restarted = wait_for(Duration::from_secs(3), async || {
         snapshot(&sup).await.health.get("r/odometer").is_some_and(|h| h.restarts >= 3)
@@ -127,7 +140,8 @@ async fn a_panicking_driver_is_restarted_within_its_backoff_and_keeps_delivering
 async fn a_stalled_driver_is_detected_and_restarted() {
     let sup = Supervisor::start().await.unwrap();
     let delivered = Arc::new(AtomicUsize::new(0));
-    supervise_mock(&sup, "r/odometer", Fault::StallAfter { after: 5 }, policy(10), delivered.clone()).await;
+    supervise_mock(&sup, "r/odometer", Fault::StallAfter { after: 5 }, policy(10), delivered.clone(), None)
+        .await;
     let restarted = wait_for(Duration::from_secs(3), async || {
         snapshot(&sup).await.health.get("r/odometer").is_some_and(|h| h.restarts >= 1)
     })
@@ -144,7 +158,8 @@ async fn a_stalled_driver_is_detected_and_restarted() {
 async fn a_driver_past_its_budget_escalates() {
     let sup = Supervisor::start().await.unwrap();
     let delivered = Arc::new(AtomicUsize::new(0));
-    supervise_mock(&sup, "r/odometer", Fault::ErrorAfter { after: 0 }, policy(3), delivered.clone()).await;
+    supervise_mock(&sup, "r/odometer", Fault::ErrorAfter { after: 0 }, policy(3), delivered.clone(), None)
+        .await;
     let escalated = wait_for(Duration::from_secs(10), async || {
         snapshot(&sup).await.health.get("r/odometer").is_some_and(|h| h.last_message.contains("budget spent"))
     })
@@ -156,6 +171,46 @@ async fn a_driver_past_its_budget_escalates() {
     // And it stays down.
     tokio::time::sleep(Duration::from_secs(5)).await;
     assert_eq!(snapshot(&sup).await.health["r/odometer"].restarts, 3);
+    sup.stop(None);
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_backoff_doubles_with_each_restart_up_to_its_cap() {
+    let sup = Supervisor::start().await.unwrap();
+    let delivered = Arc::new(AtomicUsize::new(0));
+    let spawned_at = Arc::new(Mutex::new(Vec::new()));
+    // A driver that fails at its first poll, so every incarnation lives the same short time d and
+    // the gap between two spawns is d + that restart's backoff: 100, 200, 400, 800, then 1000 ms.
+    let p = SupervisionConfig { max_restarts: 7, ..policy(0) };
+    let fault = Fault::ErrorAfter { after: 0 };
+    supervise_mock(&sup, "r/odometer", fault, p, delivered, Some(spawned_at.clone())).await;
+    let escalated = wait_for(Duration::from_secs(30), async || {
+        snapshot(&sup).await.health.get("r/odometer").is_some_and(|h| h.last_message.contains("budget spent"))
+    })
+    .await;
+    assert!(escalated, "{:?}", snapshot(&sup).await.health);
+    let at = spawned_at.lock().unwrap().clone();
+    let gaps_ms: Vec<f64> = at.windows(2).map(|w| (w[1] - w[0]).as_secs_f64() * 1e3).collect();
+    eprintln!("gaps between spawns (ms): {gaps_ms:?}");
+    assert_eq!(gaps_ms.len(), 7, "the first spawn and 7 restarts: {gaps_ms:?}");
+    // Measured: 120, 220, 420, 820, 1020, 1020, 1020 ms (it lives its 20 ms poll period).
+    let lived_ms = 20.0;
+    for (k, (gap, backoff)) in
+        gaps_ms.iter().zip([100.0, 200.0, 400.0, 800.0, 1000.0, 1000.0, 1000.0]).enumerate()
+    {
+        assert!(
+            (gap - lived_ms - backoff).abs() < 1.0,
+            "restart {}: {gap} ms after the last spawn, expected {} + {backoff}",
+            k + 1,
+            lived_ms
+        );
+    }
+    // Degraded: the driver stays down and nothing else happens.
+    let h = snapshot(&sup).await.health["r/odometer"].clone();
+    assert_eq!(h.restarts, 7, "{h:?}");
+    assert!(h.last_message.contains("ContinueDegraded"), "{h:?}");
+    tokio::time::sleep(Duration::from_secs(10)).await;
+    assert_eq!(spawned_at.lock().unwrap().len(), 8, "no spawn after the budget");
     sup.stop(None);
 }
 

@@ -9,7 +9,7 @@ use fleetloc::actors::graph::FaultInjection;
 use fleetloc::actors::mission::MissionRequest;
 use fleetloc::actors::supervisor::run_mission;
 use fleetloc::actors::supervisor::{MissionState, Supervisor, SupervisorMsg};
-use fleetloc::config::Config;
+use fleetloc::config::{Config, Escalation, SupervisionConfig};
 use fleetloc::drivers::provider::DriverKind;
 use fleetloc::report::Report;
 
@@ -63,6 +63,48 @@ async fn a_laser_that_panics_every_five_seconds_is_restarted_and_the_mission_hol
     let restarts = r.health.restarts.get("leader/laser").copied().unwrap_or(0);
     assert!(restarts >= 5, "laser restarted {restarts} times in 30 s: {:?}", r.health);
     check_paper_targets(&r);
+}
+
+/// The paper's scenario with a laser that panics at every third second, and a budget of two
+/// restarts (after 200 and 400 ms): the third panic, at 9 s, spends it.
+fn laser_spending_its_budget(on_exhausted: Escalation) -> MissionRequest {
+    let mut config = paper(20.0);
+    config.supervision = SupervisionConfig {
+        initial_backoff_ms: 200.0,
+        max_backoff_ms: 400.0,
+        max_restarts: 2,
+        window_s: 60.0,
+        on_exhausted,
+        ..config.supervision
+    };
+    let faults = vec![FaultInjection { robot: "leader".into(), kind: DriverKind::Laser, panic_every_s: 3.0 }];
+    MissionRequest { config, time_factor: 1.0, faults }
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_driver_past_its_budget_fails_the_mission_under_fail_mission() {
+    let sup = Supervisor::start().await.unwrap();
+    let request = laser_spending_its_budget(Escalation::FailMission);
+    let id = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request)).unwrap().unwrap();
+    let m = sup.call(|reply| SupervisorMsg::AwaitMission(id, reply), None).await.unwrap().unwrap().unwrap();
+    eprintln!("failed at {} s: {:?}", m.elapsed_s, m.error);
+    assert_eq!(m.state, MissionState::Failed);
+    assert_eq!(m.error.as_deref(), Some("driver leader/laser spent its restart budget"));
+    // At 9 s (the last progress report before it is from 9 s at most), long before its 24 s.
+    assert!((8.0..=9.0).contains(&m.elapsed_s), "failed at {} s", m.elapsed_s);
+    let report = m.report.expect("what it measured until then");
+    assert_eq!(report.health.restarts.get("leader/laser"), Some(&2), "{:?}", report.health);
+    sup.stop(None);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_driver_past_its_budget_stays_down_and_the_mission_goes_on_when_degraded() {
+    let r = run_mission(laser_spending_its_budget(Escalation::ContinueDegraded)).await.unwrap();
+    // Two restarts, then down: no more restarts though it would have panicked every 3 s of 24.
+    assert_eq!(r.health.restarts.get("leader/laser"), Some(&2), "{:?}", r.health);
+    assert_eq!(r.duration_s, 20.0);
+    let leader = r.robots.iter().find(|x| x.id == "leader").unwrap();
+    eprintln!("degraded leader: AR {:.1} mm, {} fused", leader.ar.rmse_m * 1e3, leader.observations.fused);
 }
 
 #[tokio::test(start_paused = true)]

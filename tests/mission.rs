@@ -108,6 +108,33 @@ async fn a_driver_past_its_budget_stays_down_and_the_mission_goes_on_when_degrad
 }
 
 #[tokio::test(start_paused = true)]
+async fn the_same_seed_gives_the_same_report_bit_for_bit() {
+    // README: at --time-scale max (the paused clock) a run is reproducible, except the detector's
+    // wall-clock stage times and the §IV.A deviation computed from them.
+    let run = |seed: u64| {
+        let mut config = paper(4.0);
+        config.scenario.seed = seed;
+        async move {
+            let mut r =
+                run_mission(MissionRequest { config, time_factor: 1.0, faults: vec![] }).await.unwrap();
+            r.detection.stage1_mean_us = 0.0;
+            r.detection.stage2_mean_us = 0.0;
+            r.detection.max_deviation_deg = 0.0;
+            r
+        }
+    };
+    let seed = paper(4.0).scenario.seed;
+    let (a, b) = (run(seed).await, run(seed).await);
+    assert!(a.robots.iter().all(|r| r.ar.samples > 5), "scored: {:?}", a.robots);
+    assert_eq!(a, b);
+    // `==` on floats lets −0.0 pass for 0.0; the JSON (shortest round-trip digits) does not.
+    assert_eq!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&b).unwrap());
+    // And the seed matters.
+    let c = run(seed + 1).await;
+    assert_ne!(a.robots, c.robots);
+}
+
+#[tokio::test(start_paused = true)]
 async fn start_stop_start_leaves_no_actor_behind() {
     let sup = Supervisor::start().await.unwrap();
     let request = MissionRequest { config: paper(60.0), time_factor: 1.0, faults: vec![] };

@@ -66,8 +66,27 @@ fn calibrating_from_rendered_boards_writes_the_camera_section() {
     }
     let got: Section = toml::from_str(&section).unwrap();
     let k = got.intrinsics;
-    assert!((k.fx_px - truth.fx_px).abs() < 0.01 * truth.fx_px, "{section}");
-    assert!((k.cy_px - truth.cy_px).abs() < 0.01 * truth.cy_px, "{section}");
+    for (name, got, want) in [
+        ("fx", k.fx_px, truth.fx_px),
+        ("fy", k.fy_px, truth.fy_px),
+        ("cx", k.cx_px, truth.cx_px),
+        ("cy", k.cy_px, truth.cy_px),
+    ] {
+        eprintln!("{name}: {got:.3} vs {want:.3}: {:.4} %", (got - want).abs() / want * 100.0);
+        assert!((got - want).abs() < 0.002 * want, "{name}: {section}");
+    }
+    // The distortion as the radial factor 1 + k1 r² + k2 r⁴ + k3 r⁶ out to the frame's corner.
+    let radial = |k: &fleetloc::model::camera::CameraIntrinsics, r: f64| {
+        let r2 = r * r;
+        1.0 + r2 * (k.k1 + r2 * (k.k2 + r2 * k.k3))
+    };
+    let r_corner = (truth.cx_px / truth.fx_px).hypot(truth.cy_px / truth.fy_px);
+    let worst = (0..=20)
+        .map(|i| r_corner * i as f64 / 20.0)
+        .map(|r| (radial(&k, r) - radial(&truth, r)).abs() / radial(&truth, r))
+        .fold(0f64, f64::max);
+    eprintln!("radial factor worst {:.4} %", worst * 100.0);
+    assert!(worst < 0.002, "radial factor {:.3} % off: {section}", worst * 100.0);
     assert_eq!((k.width_px, k.height_px), (640, 480));
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -21,9 +21,21 @@ fn paper(duration_s: f64) -> Config {
 
 fn check_paper_targets(r: &Report) {
     for robot in &r.robots {
+        eprintln!(
+            "{}: init {:.2} mm, AR RMSE {:.2} mm, BR RMSE {:.2} mm, {} samples, {} fused",
+            robot.id,
+            robot.init_error_m.unwrap_or(f64::NAN) * 1e3,
+            robot.ar.rmse_m * 1e3,
+            robot.br.rmse_m * 1e3,
+            robot.ar.samples,
+            robot.observations.fused
+        );
+        // Bounds at about twice what the paused-clock runs (deterministic) achieve: initialization
+        // 0.9–4.3 mm; AR RMSE of the leader 4.0 (40 s) and 4.6 mm (30 s, laser panicking), of the
+        // members 10.5–13.9 mm. (The paper's targets are 10/20/40 mm.)
         let init = robot.init_error_m.expect("initialized");
-        assert!(init < 0.010, "{}: initialization error {:.1} mm ≥ 10 mm", robot.id, init * 1e3);
-        let target = if robot.role == "leader" { 0.020 } else { 0.040 };
+        assert!(init < 0.009, "{}: initialization error {:.1} mm ≥ 9 mm", robot.id, init * 1e3);
+        let target = if robot.role == "leader" { 0.010 } else { 0.028 };
         assert!(
             robot.ar.rmse_m <= target,
             "{}: AR RMSE {:.1} mm > {:.0} mm",
@@ -221,9 +233,18 @@ async fn blockage_case_2_keeps_the_hidden_member_bounded() {
     let r0 = run_mission(MissionRequest { config: without, time_factor: 1.0, faults: vec![] }).await.unwrap();
     let r3 = |r: &Report| r.robots.iter().find(|x| x.id == "r3").unwrap().clone();
     let (a, b) = (r3(&r1), r3(&r0));
+    eprintln!(
+        "r3 with relay: AR {:.1} mm, BR {:.1} mm, hidden {:.1} s, {} relayed; without: AR {:.1} mm",
+        a.ar.rmse_m * 1e3,
+        a.br.rmse_m * 1e3,
+        a.blocked_s,
+        r1.relayed_ranges,
+        b.ar.rmse_m * 1e3
+    );
     assert!(a.blocked_s > 10.0, "r3 hidden {} s", a.blocked_s);
     assert!(r1.relayed_ranges > 20, "{} relayed ranges", r1.relayed_ranges);
     assert_eq!(r0.relayed_ranges, 0);
+    // Measured 31.9 mm.
     assert!(a.ar.rmse_m < 0.06, "r3 AR RMSE {:.3} m with the relay", a.ar.rmse_m);
     assert!(a.ar.rmse_m * 5.0 < a.br.rmse_m, "AR {:.3} vs BR {:.3}", a.ar.rmse_m, a.br.rmse_m);
     assert!(

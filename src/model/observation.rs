@@ -524,7 +524,9 @@ mod tests {
             bearing_var_rad2: 1e-4,
         });
         let (_, report) = obs.update(&belief, &Gates::new(0.999).unwrap()).unwrap();
-        assert!(report.nis < 100.0, "nis {}", report.nis);
+        // H = [Δy/r², −Δx/r², −1] with r = 1: HPHᵀ = 0.01·2, S = 0.0201, NIS = (2° in rad)²/S ≈ 0.0606
+        // (an unwrapped 358° would give ≈ 1947).
+        assert_abs_diff_eq!(report.nis, 2f64.to_radians().powi(2) / 0.0201, epsilon = 1e-9);
     }
 
     #[test]

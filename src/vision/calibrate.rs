@@ -246,7 +246,7 @@ mod tests {
     }
 
     #[test]
-    fn rendered_boards_give_back_the_camera_within_one_percent() {
+    fn rendered_boards_give_back_the_camera_within_a_fifth_of_a_percent() {
         let truth = crate::config::paper_camera();
         let renderer = ChessboardRenderer::new(truth).unwrap();
         let (b, spec) = board();
@@ -265,17 +265,30 @@ mod tests {
             ("cx", k.cx_px, truth.cx_px),
             ("cy", k.cy_px, truth.cy_px),
         ] {
-            assert!((got - want).abs() <= 0.01 * want, "{name}: {got} vs {want}");
+            eprintln!("{name}: {got:.3} vs {want:.3}: {:.4} %", (got - want).abs() / want * 100.0);
+            // Measured 0.062, 0.077, 0.081, 0.013 % (the README says 0.1 %).
+            assert!((got - want).abs() <= 0.002 * want, "{name}: {got} vs {want}");
         }
-        // The distortion as a function (k1..k3 trade off against each other): within 1 % of the
+        // The distortion as a function (k1..k3 trade off against each other): within 0.2 % of the
         // true radial factor out to the frame's corner.
+        let mut worst_radial = 0f64;
         let r_corner = (truth.cx_px / truth.fx_px).hypot(truth.cy_px / truth.fy_px);
         for i in 0..=20 {
             let r = r_corner * i as f64 / 20.0;
             let (got, want) = (radial(k, r), radial(&truth, r));
-            assert!((got - want).abs() <= 0.01 * want, "radial factor at r = {r:.3}: {got:.4} vs {want:.4}");
+            worst_radial = worst_radial.max((got - want).abs() / want);
+            assert!((got - want).abs() <= 0.002 * want, "radial factor at r = {r:.3}: {got:.4} vs {want:.4}");
         }
-        assert!((k.k1 - truth.k1).abs() < 0.05 * truth.k1.abs(), "k1 {} vs {}", k.k1, truth.k1);
+        eprintln!(
+            "radial factor worst {:.4} %; k1 {} vs {}; RMS {} px",
+            worst_radial * 100.0,
+            k.k1,
+            truth.k1,
+            cal.rms_px
+        );
+        // Measured: radial factor 0.089 % off at worst, k1 0.78 %, RMS 0.093 px.
+        assert!((k.k1 - truth.k1).abs() < 0.015 * truth.k1.abs(), "k1 {} vs {}", k.k1, truth.k1);
+        assert!(cal.rms_px < 0.2, "RMS reprojection error {} px", cal.rms_px);
         let toml = camera_toml(&cal);
         println!("{toml}");
         assert!(toml.contains("intrinsics = { fx_px = "), "{toml}");

@@ -484,6 +484,7 @@ mod tests {
     #[test]
     fn bearings_are_within_a_twentieth_of_a_degree_from_1_to_10_m() {
         let mut errors = Vec::new();
+        let mut ranges = Vec::new();
         for d in [1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0] {
             for (i, deg) in [-24.0f64, -12.0, -3.0, 0.0, 7.0, 15.0, 25.0].into_iter().enumerate() {
                 let (x, y) = (d * deg.to_radians().cos(), d * deg.to_radians().sin());
@@ -497,12 +498,23 @@ mod tests {
                 let range =
                     crate::model::camera::range_from_angular_width(0.04, got.angular_width_rad).unwrap();
                 assert!((range - d).abs() < 0.12 * d, "{d} m, {deg}°: the width says {range:.2} m");
+                ranges.push((d, range));
             }
         }
         let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
         let max = errors.iter().fold(0f64, |m, e| m.max(e.abs()));
-        assert!(rms <= 0.05, "bearing error RMS {rms:.4}° (max {max:.4}°) over {} columns", errors.len());
-        assert!(max <= 0.12, "bearing error max {max:.4}°");
+        let widths: Vec<f64> = ranges.iter().map(|(d, r)| (r - d).abs() / d).collect();
+        let worst_width = widths.iter().fold(0f64, |m, e| m.max(*e));
+        eprintln!(
+            "bearing error RMS {rms:.4}°, max {max:.4}° over {} columns; range from width worst {:.1} %",
+            errors.len(),
+            worst_width * 100.0
+        );
+        // The README claims a twentieth of a degree; measured: RMS 0.0011°, max 0.0041°, range from
+        // the width 3.3 % off at worst.
+        assert!(rms <= 0.0025, "bearing error RMS {rms:.4}° (max {max:.4}°) over {} columns", errors.len());
+        assert!(max <= 0.01, "bearing error max {max:.4}°");
+        assert!(worst_width <= 0.07, "range from the width off by {:.1} %", worst_width * 100.0);
     }
 
     #[test]

@@ -213,7 +213,9 @@ fn the_laser_sees_a_member_ahead_at_its_range() {
     let ahead = scan.scan.ranges_m[spec.beam_index(0.0).unwrap()].unwrap();
     let (leader, member) = (w.truth_at(0, scan.stamp_ns).unwrap(), w.truth_at(1, scan.stamp_ns).unwrap());
     let expected = leader.distance_to(&member) - c.robots[0].laser.as_ref().unwrap().mount.x_m - 0.18; // minus the mount offset and the body radius
-    assert!((ahead - expected).abs() < 0.05, "laser {ahead} vs {expected}");
+    eprintln!("laser ahead {ahead:.4} m vs {expected:.4} m: {:.1} mm", (ahead - expected) * 1e3);
+    // Measured 8.1 mm (one return, with its range noise).
+    assert!((ahead - expected).abs() < 0.02, "laser {ahead} vs {expected}");
 }
 
 #[test]
@@ -350,7 +352,7 @@ fn large_scenario_runs() {
     assert_eq!(c.members().len(), 12);
     let mut w = SimWorld::new(&c).unwrap();
     w.advance_to(10_000_000_000);
-    // Every member keeps its formation point within a few centimetres.
+    // Every member keeps its formation point within a few millimetres.
     for (i, r) in c.robots.iter().enumerate().skip(1) {
         let s = 10.0 * c.course.speed_mps;
         let target = w.frame().world_from_surveyed(&c.course.course().offset_pose(
@@ -359,7 +361,9 @@ fn large_scenario_runs() {
             r.formation.left_m,
         ));
         let err = w.truth(i).unwrap().distance_to(&target);
-        assert!(err < 0.1, "{} is {err:.3} m off its formation point", r.id);
+        eprintln!("{} is {:.1} mm off its formation point", r.id, err * 1e3);
+        // Measured 0.0–6.8 mm (amigo-06 the worst).
+        assert!(err < 0.015, "{} is {err:.3} m off its formation point", r.id);
     }
 }
 
@@ -469,6 +473,8 @@ fn leader_estimator_with_ideal_landmark_observations_stays_precise() {
         }
     }
     let c2 = e.counters();
+    eprintln!("worst error {:.1} mm", worst * 1e3);
+    // Measured 14.0 mm.
     assert!(worst < 0.03, "worst error {worst:.3} m; counters {c2:?}");
 }
 

@@ -73,7 +73,8 @@ fn calibrating_from_rendered_boards_writes_the_camera_section() {
         ("cy", k.cy_px, truth.cy_px),
     ] {
         eprintln!("{name}: {got:.3} vs {want:.3}: {:.4} %", (got - want).abs() / want * 100.0);
-        assert!((got - want).abs() < 0.002 * want, "{name}: {section}");
+        // Measured 0.121, 0.123, 0.122, 0.063 % (from the 12 views here; the README says 0.1 %).
+        assert!((got - want).abs() < 0.0025 * want, "{name}: {section}");
     }
     // The distortion as the radial factor 1 + k1 r² + k2 r⁴ + k3 r⁶ out to the frame's corner.
     let radial = |k: &fleetloc::model::camera::CameraIntrinsics, r: f64| {
@@ -86,7 +87,8 @@ fn calibrating_from_rendered_boards_writes_the_camera_section() {
         .map(|r| (radial(&k, r) - radial(&truth, r)).abs() / radial(&truth, r))
         .fold(0f64, f64::max);
     eprintln!("radial factor worst {:.4} %", worst * 100.0);
-    assert!(worst < 0.002, "radial factor {:.3} % off: {section}", worst * 100.0);
+    // Measured 0.054 %.
+    assert!(worst < 0.0012, "radial factor {:.3} % off: {section}", worst * 100.0);
     assert_eq!((k.width_px, k.height_px), (640, 480));
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -9,7 +9,7 @@ use fleetloc::actors::graph::FaultInjection;
 use fleetloc::actors::mission::MissionRequest;
 use fleetloc::actors::supervisor::run_mission;
 use fleetloc::actors::supervisor::{MissionState, Supervisor, SupervisorMsg};
-use fleetloc::config::Config;
+use fleetloc::config::{Config, Escalation, SupervisionConfig};
 use fleetloc::drivers::provider::DriverKind;
 use fleetloc::report::Report;
 
@@ -21,9 +21,21 @@ fn paper(duration_s: f64) -> Config {
 
 fn check_paper_targets(r: &Report) {
     for robot in &r.robots {
+        eprintln!(
+            "{}: init {:.2} mm, AR RMSE {:.2} mm, BR RMSE {:.2} mm, {} samples, {} fused",
+            robot.id,
+            robot.init_error_m.unwrap_or(f64::NAN) * 1e3,
+            robot.ar.rmse_m * 1e3,
+            robot.br.rmse_m * 1e3,
+            robot.ar.samples,
+            robot.observations.fused
+        );
+        // Bounds at about twice what the paused-clock runs (deterministic) achieve: initialization
+        // 0.9–4.3 mm; AR RMSE of the leader 4.0 (40 s) and 4.6 mm (30 s, laser panicking), of the
+        // members 10.5–13.9 mm. (The paper's targets are 10/20/40 mm.)
         let init = robot.init_error_m.expect("initialized");
-        assert!(init < 0.010, "{}: initialization error {:.1} mm ≥ 10 mm", robot.id, init * 1e3);
-        let target = if robot.role == "leader" { 0.020 } else { 0.040 };
+        assert!(init < 0.009, "{}: initialization error {:.1} mm ≥ 9 mm", robot.id, init * 1e3);
+        let target = if robot.role == "leader" { 0.010 } else { 0.028 };
         assert!(
             robot.ar.rmse_m <= target,
             "{}: AR RMSE {:.1} mm > {:.0} mm",
@@ -63,6 +75,75 @@ async fn a_laser_that_panics_every_five_seconds_is_restarted_and_the_mission_hol
     let restarts = r.health.restarts.get("leader/laser").copied().unwrap_or(0);
     assert!(restarts >= 5, "laser restarted {restarts} times in 30 s: {:?}", r.health);
     check_paper_targets(&r);
+}
+
+/// The paper's scenario with a laser that panics at every third second, and a budget of two
+/// restarts (after 200 and 400 ms): the third panic, at 9 s, spends it.
+fn laser_spending_its_budget(on_exhausted: Escalation) -> MissionRequest {
+    let mut config = paper(20.0);
+    config.supervision = SupervisionConfig {
+        initial_backoff_ms: 200.0,
+        max_backoff_ms: 400.0,
+        max_restarts: 2,
+        window_s: 60.0,
+        on_exhausted,
+        ..config.supervision
+    };
+    let faults = vec![FaultInjection { robot: "leader".into(), kind: DriverKind::Laser, panic_every_s: 3.0 }];
+    MissionRequest { config, time_factor: 1.0, faults }
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_driver_past_its_budget_fails_the_mission_under_fail_mission() {
+    let sup = Supervisor::start().await.unwrap();
+    let request = laser_spending_its_budget(Escalation::FailMission);
+    let id = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request)).unwrap().unwrap();
+    let m = sup.call(|reply| SupervisorMsg::AwaitMission(id, reply), None).await.unwrap().unwrap().unwrap();
+    eprintln!("failed at {} s: {:?}", m.elapsed_s, m.error);
+    assert_eq!(m.state, MissionState::Failed);
+    assert_eq!(m.error.as_deref(), Some("driver leader/laser spent its restart budget"));
+    // At 9 s (the last progress report before it is from 9 s at most), long before its 24 s.
+    assert!((8.0..=9.0).contains(&m.elapsed_s), "failed at {} s", m.elapsed_s);
+    let report = m.report.expect("what it measured until then");
+    assert_eq!(report.health.restarts.get("leader/laser"), Some(&2), "{:?}", report.health);
+    sup.stop(None);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_driver_past_its_budget_stays_down_and_the_mission_goes_on_when_degraded() {
+    let r = run_mission(laser_spending_its_budget(Escalation::ContinueDegraded)).await.unwrap();
+    // Two restarts, then down: no more restarts though it would have panicked every 3 s of 24.
+    assert_eq!(r.health.restarts.get("leader/laser"), Some(&2), "{:?}", r.health);
+    assert_eq!(r.duration_s, 20.0);
+    let leader = r.robots.iter().find(|x| x.id == "leader").unwrap();
+    eprintln!("degraded leader: AR {:.1} mm, {} fused", leader.ar.rmse_m * 1e3, leader.observations.fused);
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_same_seed_gives_the_same_report_bit_for_bit() {
+    // README: at --time-scale max (the paused clock) a run is reproducible, except the detector's
+    // wall-clock stage times and the §IV.A deviation computed from them.
+    let run = |seed: u64| {
+        let mut config = paper(4.0);
+        config.scenario.seed = seed;
+        async move {
+            let mut r =
+                run_mission(MissionRequest { config, time_factor: 1.0, faults: vec![] }).await.unwrap();
+            r.detection.stage1_mean_us = 0.0;
+            r.detection.stage2_mean_us = 0.0;
+            r.detection.max_deviation_deg = 0.0;
+            r
+        }
+    };
+    let seed = paper(4.0).scenario.seed;
+    let (a, b) = (run(seed).await, run(seed).await);
+    assert!(a.robots.iter().all(|r| r.ar.samples > 5), "scored: {:?}", a.robots);
+    assert_eq!(a, b);
+    // `==` on floats lets −0.0 pass for 0.0; the JSON (shortest round-trip digits) does not.
+    assert_eq!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&b).unwrap());
+    // And the seed matters.
+    let c = run(seed + 1).await;
+    assert_ne!(a.robots, c.robots);
 }
 
 #[tokio::test(start_paused = true)]
@@ -152,9 +233,18 @@ async fn blockage_case_2_keeps_the_hidden_member_bounded() {
     let r0 = run_mission(MissionRequest { config: without, time_factor: 1.0, faults: vec![] }).await.unwrap();
     let r3 = |r: &Report| r.robots.iter().find(|x| x.id == "r3").unwrap().clone();
     let (a, b) = (r3(&r1), r3(&r0));
+    eprintln!(
+        "r3 with relay: AR {:.1} mm, BR {:.1} mm, hidden {:.1} s, {} relayed; without: AR {:.1} mm",
+        a.ar.rmse_m * 1e3,
+        a.br.rmse_m * 1e3,
+        a.blocked_s,
+        r1.relayed_ranges,
+        b.ar.rmse_m * 1e3
+    );
     assert!(a.blocked_s > 10.0, "r3 hidden {} s", a.blocked_s);
     assert!(r1.relayed_ranges > 20, "{} relayed ranges", r1.relayed_ranges);
     assert_eq!(r0.relayed_ranges, 0);
+    // Measured 31.9 mm.
     assert!(a.ar.rmse_m < 0.06, "r3 AR RMSE {:.3} m with the relay", a.ar.rmse_m);
     assert!(a.ar.rmse_m * 5.0 < a.br.rmse_m, "AR {:.3} vs BR {:.3}", a.ar.rmse_m, a.br.rmse_m);
     assert!(

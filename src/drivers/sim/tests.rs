@@ -213,7 +213,9 @@ fn the_laser_sees_a_member_ahead_at_its_range() {
     let ahead = scan.scan.ranges_m[spec.beam_index(0.0).unwrap()].unwrap();
     let (leader, member) = (w.truth_at(0, scan.stamp_ns).unwrap(), w.truth_at(1, scan.stamp_ns).unwrap());
     let expected = leader.distance_to(&member) - c.robots[0].laser.as_ref().unwrap().mount.x_m - 0.18; // minus the mount offset and the body radius
-    assert!((ahead - expected).abs() < 0.05, "laser {ahead} vs {expected}");
+    eprintln!("laser ahead {ahead:.4} m vs {expected:.4} m: {:.1} mm", (ahead - expected) * 1e3);
+    // Measured 8.1 mm (one return, with its range noise).
+    assert!((ahead - expected).abs() < 0.02, "laser {ahead} vs {expected}");
 }
 
 #[test]
@@ -229,7 +231,11 @@ fn member_samples_carry_the_member_clock() {
     assert_eq!(w.robot_clock_ns(1, sim_t), last.stamp_ns);
     let leader = w.take_odometer(0);
     assert_eq!(w.robot_clock_ns(0, 12_345), 12_345, "the leader's clock is the sim clock");
-    assert!(leader.last().unwrap().stamp_ns <= 1_000_000_000);
+    // 50 Hz on 5 ms steps: every 20 ms from 20 ms + a phase of whole steps (15 ms for this seed), so
+    // 35, 55, …, 995 ms: 49 samples up to 1 s, in the sim's own clock.
+    let stamps: Vec<i64> = leader.iter().map(|s| s.stamp_ns).collect();
+    assert!(stamps.windows(2).all(|w| w[1] - w[0] == 20_000_000), "{stamps:?}");
+    assert_eq!((stamps.len(), stamps[0], stamps[stamps.len() - 1]), (49, 35_000_000, 995_000_000));
 }
 
 #[test]
@@ -373,7 +379,7 @@ fn large_scenario_runs() {
     assert_eq!(c.members().len(), 12);
     let mut w = SimWorld::new(&c).unwrap();
     w.advance_to(10_000_000_000);
-    // Every member keeps its formation point within a few centimetres.
+    // Every member keeps its formation point within a few millimetres.
     for (i, r) in c.robots.iter().enumerate().skip(1) {
         let s = 10.0 * c.course.speed_mps;
         let target = w.frame().world_from_surveyed(&c.course.course().offset_pose(
@@ -382,7 +388,9 @@ fn large_scenario_runs() {
             r.formation.left_m,
         ));
         let err = w.truth(i).unwrap().distance_to(&target);
-        assert!(err < 0.1, "{} is {err:.3} m off its formation point", r.id);
+        eprintln!("{} is {:.1} mm off its formation point", r.id, err * 1e3);
+        // Measured 0.0–6.8 mm (amigo-06 the worst).
+        assert!(err < 0.015, "{} is {err:.3} m off its formation point", r.id);
     }
 }
 
@@ -492,6 +500,8 @@ fn leader_estimator_with_ideal_landmark_observations_stays_precise() {
         }
     }
     let c2 = e.counters();
+    eprintln!("worst error {:.1} mm", worst * 1e3);
+    // Measured 14.0 mm.
     assert!(worst < 0.03, "worst error {worst:.3} m; counters {c2:?}");
 }
 

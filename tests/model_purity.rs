@@ -127,24 +127,16 @@ impl Checker {
                 self.use_tree(prefix, &p.tree);
                 prefix.pop();
             }
-            syn::UseTree::Name(n) => {
+            syn::UseTree::Name(syn::UseName { ident })
+            | syn::UseTree::Rename(syn::UseRename { ident, .. }) => {
                 // `use std::io::{self}` names `std::io`.
-                if n.ident != "self" {
-                    prefix.push(n.ident.to_string());
+                let named = *ident != "self";
+                if named {
+                    prefix.push(ident.to_string());
                 }
                 let path = prefix.clone();
                 self.check(&path, false);
-                if n.ident != "self" {
-                    prefix.pop();
-                }
-            }
-            syn::UseTree::Rename(r) => {
-                if r.ident != "self" {
-                    prefix.push(r.ident.to_string());
-                }
-                let path = prefix.clone();
-                self.check(&path, false);
-                if r.ident != "self" {
+                if named {
                     prefix.pop();
                 }
             }

@@ -717,23 +717,33 @@ async fn outage_mission(simstat: bool, mirror_bound_m: f64) {
         log.iter().find(|l| l.at > back_at && l.said == "driving: localized").map(|l| l.at - back_at);
     println!("driving again {resumed:?} after the reconnection");
     assert!(resumed.is_some_and(|d| d < Duration::from_secs(5)), "resumed after {resumed:?}");
-    let late: Vec<f64> = log
+    // Settled: from 5 s to 12 s after the reconnection (later, near the end of the course, the
+    // leader loses sight of the member for a while and the error grows with its σ: below).
+    let error = |l: &Look| (l.estimate[0] - l.world[0]).hypot(l.estimate[1] - l.world[1]);
+    let settled: Vec<f64> = log
         .iter()
-        .filter(|l| l.at > back_at + Duration::from_secs(5))
-        .map(|l| (l.estimate[0] - l.world[0]).hypot(l.estimate[1] - l.world[1]))
+        .filter(|l| l.at > back_at + Duration::from_secs(5) && l.at < back_at + Duration::from_secs(12))
+        .map(error)
         .collect();
-    let worst = late.iter().cloned().fold(0.0, f64::max);
-    let mut sorted = late.clone();
+    let worst = settled.iter().cloned().fold(0.0, f64::max);
+    let mut sorted = settled.clone();
     sorted.sort_by(f64::total_cmp);
     let p95 = sorted.get(sorted.len() * 95 / 100).copied().unwrap_or(f64::NAN);
-    // Measured (under two busy processes): 95th percentile 12–18 mm; worst 15–59 mm. The worst are single looks where the
-    // robot starts off from standstill: the hub scores an estimate whose stamp the world mirror
-    // has not caught up with (it moves the robot on each SIP, at the SIP's velocity, 0 there),
-    // an artefact of the mirror as truth, not of the estimate.
     println!(
-        "after the reconnect: position error 95th percentile {p95:.3} m, worst {worst:.3} m over {} samples",
-        late.len()
+        "settled after the reconnect: position error 95th percentile {p95:.3} m, worst {worst:.3} m over {} samples",
+        settled.len()
     );
-    assert!(late.len() > 20 && p95 < 0.03 && worst < 0.08, "95th percentile {p95:.3} m, worst {worst:.3} m");
+    // Measured: 95th percentile 9–18 mm, worst 12–21 mm (five runs, four beside two busy processes).
+    assert!(
+        settled.len() > 20 && p95 < 0.03 && worst < 0.08,
+        "95th percentile {p95:.3} m, worst {worst:.3} m"
+    );
+    // From its re-localization to the end, the estimate is never further off than it says: 3σ,
+    // give or take the 5 cm by which the mirror lags a robot starting off from standstill.
+    let relocalized = resumed.map_or(back_at, |d| back_at + d);
+    for l in log.iter().filter(|l| l.at > relocalized) {
+        let (e, bound) = (error(l), 3.0 * l.sigma + 0.05);
+        assert!(e < bound, "{:.1} s: error {e:.3} m > 3σ + 5 cm ({bound:.3})", (l.at - start).as_secs_f64());
+    }
     sup.stop(None);
 }

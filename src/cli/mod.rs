@@ -335,6 +335,11 @@ fn parse_fault(s: &str, config: &Config) -> anyhow::Result<FaultInjection> {
     Ok(FaultInjection { robot: robot.to_owned(), kind, panic_every_s })
 }
 
+/// Threads for blocking polls (rendering, decoding, detecting: CPU work, not waiting). Tokio's
+/// default of 512 let an overloaded run keep hundreds of renders in flight at once, each holding
+/// its frames.
+const BLOCKING_THREADS: usize = 16;
+
 /// `fleetloc run`: one mission on the simulator, waited for; prints a summary, writes the report.
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let scale: TimeScale =
@@ -352,7 +357,13 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         TimeScale::Max => {
             (tokio::runtime::Builder::new_current_thread().enable_all().start_paused(true).build()?, 1.0)
         }
-        TimeScale::Factor(f) => (tokio::runtime::Builder::new_multi_thread().enable_all().build()?, f),
+        TimeScale::Factor(f) => (
+            tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .max_blocking_threads(BLOCKING_THREADS)
+                .build()?,
+            f,
+        ),
     };
     let request = MissionRequest { config: cfg, time_factor: factor, faults };
     if !args.headless {

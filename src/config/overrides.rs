@@ -6,9 +6,9 @@ use super::Config;
 
 /// The longest mission that may be asked for (a day).
 pub const MAX_DURATION_S: f64 = 86_400.0;
-/// The fastest a served mission (one the dashboard follows) may run against real time. Measured on
-/// a 2-core machine, dev build: the twelve-member `large` scenario at 30× stayed at 105 MB; at
-/// 99× it grew past 2.4 GB in two minutes and the API stopped answering (it was 100 before).
+/// The fastest a served mission (one the dashboard follows) may run against real time. It was 100:
+/// on a 2-core machine, dev build, the twelve-member `large` scenario at 99× made the API stop
+/// answering (at 30× its drivers already look silent and are restarted).
 pub const MAX_SERVED_TIME_SCALE: f64 = 20.0;
 /// The fastest a headless mission may run at a fixed factor (beyond, use `max`).
 pub const MAX_TIME_SCALE: f64 = 10_000.0;

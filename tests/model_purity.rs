@@ -40,30 +40,17 @@ const FORBIDDEN_NAMES: &[&str] = &["SystemTime", "Instant"];
 
 const FORBIDDEN_MACROS: &[&str] = &["println", "eprintln", "print", "eprint", "dbg"];
 
-/// What the plain-text scan looks for (in code, not comments).
-const FORBIDDEN_TEXT: &[&str] = &[
-    "tokio",
-    "ractor",
-    "axum",
-    "opencv",
-    "tower",
-    "hyper",
-    "std::fs",
-    "std::net",
-    "std::io",
-    "std::thread",
-    "std::time",
-    "SystemTime",
-    "Instant::now",
-    "crate::actors",
-    "crate::drivers",
-    "crate::api",
-    "crate::vision",
-    "crate::eval",
-    "crate::config",
-    "println!",
-    "eprintln!",
-];
+/// What the plain-text scan looks for (in code, not comments): the forbidden paths as written,
+/// the clock reads and the print macros, from the lists above (one place to add to).
+fn forbidden_text() -> Vec<String> {
+    let paths = FORBIDDEN_PATHS.iter().map(|p| (*p).to_owned());
+    let clocks =
+        FORBIDDEN_NAMES
+            .iter()
+            .map(|n| if *n == "Instant" { "Instant::now".to_owned() } else { (*n).to_owned() });
+    let macros = FORBIDDEN_MACROS.iter().filter(|m| m.ends_with("println")).map(|m| format!("{m}!"));
+    paths.chain(clocks).chain(macros).collect()
+}
 
 /// Walks a parsed file, resolving every path it names against the module it is in.
 struct Checker {
@@ -212,6 +199,7 @@ fn model_imports_nothing_it_must_not() {
     common::rust_files(&src.join("model"), &mut files);
     assert!(files.len() >= 10, "expected the model's files, found {files:?}");
     let mut found = Vec::new();
+    let text_words = forbidden_text();
     for file in &files {
         let text = fs::read_to_string(file).unwrap();
         let module = module_of(&src, file);
@@ -221,7 +209,7 @@ fn model_imports_nothing_it_must_not() {
         }
         for (n, line) in text.lines().enumerate() {
             let code = line.split("//").next().unwrap_or("");
-            for word in FORBIDDEN_TEXT {
+            for word in &text_words {
                 if code.contains(word) {
                     found.push(format!("{}:{}: `{}` in: {}", file.display(), n + 1, word, line.trim()));
                 }

@@ -41,14 +41,22 @@ fn leader_with(base: &str, devices: &str, step_deg: f64, beams: usize) -> Config
     Config::from_toml_str(&text, "leader-on-devices").unwrap()
 }
 
-/// The first scan of the laser `p` gives the leader of `config` (within 10 s).
-async fn first_scan(p: &Providers, config: &Config) -> fleetloc::drivers::LaserSample {
+/// The laser driver `p` gives the leader of `config`, started.
+fn leader_laser(
+    p: &Providers,
+    config: &Config,
+) -> Box<dyn fleetloc::drivers::Source<fleetloc::drivers::LaserSample>> {
     let Some(AnyFactory::Laser(make)) =
         p.provide(config.leader().unwrap(), DriverKind::Laser).unwrap().map(|d| d.factory)
     else {
         panic!("no laser driver")
     };
-    let mut driver = make().unwrap();
+    make().unwrap()
+}
+
+/// The first scan of the laser `p` gives the leader of `config` (within 10 s).
+async fn first_scan(p: &Providers, config: &Config) -> fleetloc::drivers::LaserSample {
+    let mut driver = leader_laser(p, config);
     let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
     loop {
         if let Some(s) = driver.poll().unwrap().pop() {
@@ -102,12 +110,7 @@ async fn a_laser_fan_the_sensor_cannot_produce_is_refused_with_what_to_change() 
     // The Leuze ROD4's 0.36° is no whole number of the UTM-30LX's 0.25° steps.
     let config = leader_on_devices("tcp://127.0.0.1:9", &laser.address(), 0.36, 529);
     let p = providers(&config);
-    let Some(AnyFactory::Laser(make)) =
-        p.provide(config.leader().unwrap(), DriverKind::Laser).unwrap().map(|d| d.factory)
-    else {
-        panic!("no laser driver")
-    };
-    let mut driver = make().unwrap();
+    let mut driver = leader_laser(&p, &config);
     let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
     let e = loop {
         if let Err(e) = driver.poll() {

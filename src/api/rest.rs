@@ -380,7 +380,7 @@ pub async fn start_mission(
     let config = scenario_of(&request, state.scenarios())?;
     // A shipped scenario is the process's own choice; an inline one may open only what it allows.
     if request.scenario.is_object() {
-        allowed_devices(&state, &config)?;
+        allowed_devices(&state, &config).await?;
     }
     let time_scale = request.time_scale.unwrap_or(1.0);
     let request = MissionRequest { config, time_factor: time_scale, faults: Vec::new() };
@@ -395,9 +395,14 @@ pub async fn start_mission(
     Ok((StatusCode::CREATED, [(header::LOCATION, format!("/api/missions/{id}"))], Json(view)).into_response())
 }
 
-/// 422 for the first device of `config` the server does not allow, counted and logged.
-fn allowed_devices(state: &ApiState, config: &Config) -> Result<(), ApiError> {
-    state.devices().check(config).map_err(|r| {
+/// 422 for the first device of `config` the server does not allow, counted and logged. The check
+/// reads the file system (files are resolved), so it runs off the async threads.
+async fn allowed_devices(state: &ApiState, config: &Config) -> Result<(), ApiError> {
+    let (policy, scenario) = (state.devices().clone(), config.clone());
+    let checked = tokio::task::spawn_blocking(move || policy.check(&scenario))
+        .await
+        .map_err(|e| ApiError::internal("checking a scenario's devices", e))?;
+    checked.map_err(|r| {
         state.metrics().count_refused_device(r.kind);
         tracing::warn!(field = %r.field, device = %r.device, "refused a mission: {}", r.message);
         ApiError::invalid(r.field, r.message)

@@ -273,18 +273,17 @@ fn check_api(c: &mut Checker, api: &super::ApiConfig) {
     }
 }
 
-/// `tcp://host:port`, `udp://host:port` or a serial address, as the driver takes them.
+/// `tcp://host:port`, `udp://host:port` or a serial address, as the driver takes them (read by
+/// the one parser of addresses, [`super::devices::Device::parse`]).
 fn check_device_address(c: &mut Checker, field: &str, driver: super::DeviceDriver, address: &str) {
+    use super::devices::Device;
     use super::DeviceDriver as D;
-    let host_port = |rest: Option<&str>| {
-        rest.and_then(|hp| hp.rsplit_once(':'))
-            .is_some_and(|(h, port)| !h.is_empty() && port.parse::<u16>().is_ok())
-    };
-    let serial = super::parse_serial_address(address).is_some();
-    let ok = match driver {
-        D::Scip => host_port(address.strip_prefix("tcp://")) || serial,
-        D::Visca => host_port(address.strip_prefix("udp://")) || serial,
-        D::Video => !address.trim().is_empty() && !address.trim().starts_with('-'),
+    let device = Device::parse(address);
+    let ok = match (driver, &device) {
+        (D::Scip, Some(Device::Net { scheme: "tcp", .. } | Device::Serial(_))) => true,
+        (D::Visca, Some(Device::Net { scheme: "udp", .. } | Device::Serial(_))) => true,
+        (D::Scip | D::Visca, _) => false,
+        (D::Video, d) => d.is_some(),
         _ => true,
     };
     if !ok {
@@ -443,10 +442,10 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
 
     if let Some(a) = &r.arcos {
         let q = format!("{p}.arcos");
-        let tcp_ok = a.address.strip_prefix("tcp://").is_some_and(|hp| {
-            hp.rsplit_once(':').is_some_and(|(h, port)| !h.is_empty() && port.parse::<u16>().is_ok())
-        });
-        if !tcp_ok && super::parse_serial_address(&a.address).is_none() {
+        use super::devices::Device;
+        let reachable =
+            matches!(Device::parse(&a.address), Some(Device::Net { scheme: "tcp", .. } | Device::Serial(_)));
+        if !reachable {
             c.report(
                 format!("{q}.address"),
                 format!(

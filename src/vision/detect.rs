@@ -39,6 +39,22 @@ const HUE_TOL: f64 = 9.0;
 const MIN_SAT: f64 = 110.0;
 const MIN_VAL: f64 = 70.0;
 
+/// Target colours for scenarios the detector can tell apart: ten fully saturated hues, 18 OpenCV
+/// units (36°) apart, so that each one's window of ±9 hue units ends where the next begins. The
+/// scenario generator draws its landmarks' and members' colours from here.
+pub const PALETTE: [[u8; 3]; 10] = [
+    [255, 0, 0],
+    [255, 153, 0],
+    [204, 255, 0],
+    [51, 255, 0],
+    [0, 255, 102],
+    [0, 255, 255],
+    [0, 102, 255],
+    [51, 0, 255],
+    [204, 0, 255],
+    [255, 0, 153],
+];
+
 /// OpenCV hue (0–180) of an RGB colour.
 pub fn hue_of(rgb: [u8; 3]) -> f64 {
     let [r, g, b] = rgb.map(|c| c as f64 / 255.0);
@@ -116,6 +132,14 @@ mod tests {
         assert_eq!(hue_of([0, 0, 255]), 120.0);
         assert_eq!(hue_of([255, 0, 255]), 150.0);
         assert_eq!(hue_of([0, 255, 255]), 90.0);
+    }
+
+    #[test]
+    fn palette_hues_are_evenly_spaced_by_two_windows() {
+        for (k, c) in PALETTE.iter().enumerate() {
+            assert!((hue_of(*c) - 18.0 * k as f64).abs() < 1e-9, "{c:?}: {}", hue_of(*c));
+        }
+        assert_eq!(2.0 * HUE_TOL, 18.0);
     }
 
     #[test]

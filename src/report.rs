@@ -8,6 +8,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 use crate::model::belief::Belief;
+use crate::model::fusion::FusionReject;
 use crate::model::pose::Pose2;
 
 /// One moment of one robot: where it really was, and what its estimators said.
@@ -74,19 +75,38 @@ pub struct ObservationCounts {
     pub rejected: BTreeMap<String, u64>,
 }
 
+/// What the leader's camera pipeline made of one target (a landmark or a member's column): how
+/// often it was detected, how many detections became observations (or fixes), and why the rest
+/// did not.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct TargetTally {
+    pub detected: u64,
+    pub used: u64,
+    pub rejected: BTreeMap<String, u64>,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RobotReport {
     pub id: String,
     pub role: String,
+    /// Whether the robot had an estimate at any time of the run phase. A robot that never had one
+    /// has no errors to report (`ar`, `br` and the trend are null), not errors of zero.
+    pub localized: bool,
+    /// Why a robot that was never localized was not: what the leader's camera saw of it (or of
+    /// the landmarks, for the leader).
+    pub not_localized_because: Option<String>,
     /// Position error at the end of the initialization phase (the paper: < 10 mm).
     pub init_error_m: Option<f64>,
     pub path_length_m: f64,
-    pub ar: ArMetrics,
-    pub br: BrMetrics,
+    pub ar: Option<ArMetrics>,
+    /// Null also where no dead reckoning was kept.
+    pub br: Option<BrMetrics>,
     pub observations: ObservationCounts,
+    /// What the leader's camera made of this member's column (members only).
+    pub sightings: Option<TargetTally>,
     pub blocked_s: f64,
     /// Slope of the AR error against distance over the run (m per m): ≈ 0 when not cumulative.
-    pub ar_error_trend_m_per_m: f64,
+    pub ar_error_trend_m_per_m: Option<f64>,
     /// Error of the member's estimate of the leader's clock at its last report (simulation only).
     pub clock_offset_error_ms: Option<f64>,
     /// The scored points (one every 150 mm of path), for plots.
@@ -137,8 +157,21 @@ pub struct Report {
     pub relayed_ranges: u64,
     /// Frames and detections that did not become observations, by reason (detector and fusion).
     pub fusion_rejected: BTreeMap<String, u64>,
+    /// What the leader's camera made of each landmark.
+    pub landmarks: BTreeMap<String, TargetTally>,
     /// What the camera pipeline did.
     pub detection: DetectionReport,
+}
+
+impl Report {
+    /// The robots that were never localized, with the reason.
+    pub fn not_localized(&self) -> Vec<(&str, &str)> {
+        self.robots
+            .iter()
+            .filter(|r| !r.localized)
+            .map(|r| (r.id.as_str(), r.not_localized_because.as_deref().unwrap_or("no estimate")))
+            .collect()
+    }
 }
 
 /// The twin-imaging detector's work over a mission.
@@ -180,8 +213,15 @@ pub struct MissionOutcome {
     pub clock_offset_error_ms: BTreeMap<String, f64>,
     pub restarts: BTreeMap<String, u64>,
     pub fusion_rejected: BTreeMap<String, u64>,
+    /// What the leader's camera made of each landmark (by id) and member's column (by robot id).
+    pub landmark_tallies: BTreeMap<String, TargetTally>,
+    pub member_tallies: BTreeMap<String, TargetTally>,
     pub detection: DetectionReport,
 }
+
+/// The rejections of a landmark fix (as a whole, not of one detection).
+pub const LANDMARK_FIX_FAILURES: [FusionReject; 2] =
+    [FusionReject::InconsistentLandmarkFix, FusionReject::LandmarkFixFailed];
 
 /// The paper's spacing of scored points along the path.
 pub const SCORE_SPACING_M: f64 = 0.15;
@@ -192,17 +232,34 @@ impl MissionOutcome {
         let mut robots: Vec<RobotReport> = Vec::new();
         for (id, role) in &self.robots {
             let track = self.tracks.get(id).map(Vec::as_slice).unwrap_or(&[]);
-            let (ar, br, trend) = score(track, SCORE_SPACING_M, self.init_end_ns);
+            let scored = score(track, SCORE_SPACING_M, self.init_end_ns);
             let init_error_m =
                 track.iter().find(|s| s.t_ns >= self.init_end_ns).map(|s| s.ar.pose().distance_to(&s.truth));
             let c = self.counters.get(id);
+            let sightings = self.member_tallies.get(id).cloned();
+            let not_localized_because = scored.is_none().then(|| {
+                if role == "leader" {
+                    let fix_failures: BTreeMap<String, u64> = self
+                        .fusion_rejected
+                        .iter()
+                        .filter(|(k, _)| LANDMARK_FIX_FAILURES.iter().any(|f| f.as_str() == k.as_str()))
+                        .map(|(k, v)| (k.clone(), *v))
+                        .collect();
+                    why_leader_not_localized(&self.landmark_tallies, &fix_failures)
+                } else {
+                    why_member_not_localized(sightings.as_ref())
+                }
+            });
             robots.push(RobotReport {
                 id: id.clone(),
                 role: role.clone(),
+                localized: scored.is_some(),
+                not_localized_because,
                 init_error_m,
                 path_length_m: track.last().map_or(0.0, |s| s.path_m),
-                ar,
-                br,
+                ar: scored.as_ref().map(|s| s.ar.clone()),
+                br: scored.as_ref().and_then(|s| s.br.clone()),
+                sightings,
                 observations: ObservationCounts {
                     fused: c.map_or(0, |c| c.fused),
                     rejected: c
@@ -210,7 +267,7 @@ impl MissionOutcome {
                         .unwrap_or_default(),
                 },
                 blocked_s: self.blocked_s.get(id).copied().unwrap_or(0.0),
-                ar_error_trend_m_per_m: trend,
+                ar_error_trend_m_per_m: scored.as_ref().map(|s| s.trend_m_per_m),
                 clock_offset_error_ms: self.clock_offset_error_ms.get(id).copied(),
                 points: sample_by_path(track, SCORE_SPACING_M, self.init_end_ns)
                     .into_iter()
@@ -227,6 +284,7 @@ impl MissionOutcome {
             health: HealthReport { restarts: self.restarts.clone() },
             relayed_ranges: self.relayed_ranges,
             fusion_rejected: self.fusion_rejected.clone(),
+            landmarks: self.landmark_tallies.clone(),
             detection: self.detection.clone(),
         }
     }
@@ -302,10 +360,70 @@ fn slope(x: &[f64], y: &[f64]) -> f64 {
     }
 }
 
+/// "×3 no laser range, ×1 occluded by member": a tally's rejections, most frequent first.
+fn reasons(rejected: &BTreeMap<String, u64>) -> String {
+    let mut v: Vec<(&String, &u64)> = rejected.iter().collect();
+    v.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
+    v.iter().map(|(k, n)| format!("{} ×{n}", k.replace('_', " "))).collect::<Vec<_>>().join(", ")
+}
+
+/// Why the leader never had a landmark fix, from what its camera made of each landmark and the
+/// fixes tried from their sightings that failed (`fix_failures`, by reason).
+pub fn why_leader_not_localized(
+    landmarks: &BTreeMap<String, TargetTally>,
+    fix_failures: &BTreeMap<String, u64>,
+) -> String {
+    if landmarks.is_empty() {
+        return "no landmark fix: the leader's camera pipeline reported no landmark".into();
+    }
+    if landmarks.values().all(|t| t.used > 0) && !fix_failures.is_empty() {
+        return format!(
+            "no landmark fix: every landmark sighted, every fix failed ({})",
+            reasons(fix_failures)
+        );
+    }
+    let each: Vec<String> = landmarks
+        .iter()
+        .map(|(id, t)| match (t.detected, t.used) {
+            (0, _) => format!("landmark {id} never detected (out of view, hidden, or its colour not found)"),
+            (n, 0) => format!("landmark {id} detected {n} times, never ranged ({})", reasons(&t.rejected)),
+            (_, u) if t.rejected.is_empty() => format!("landmark {id} sighted {u} times"),
+            (_, u) => format!("landmark {id} sighted {u} times (also rejected: {})", reasons(&t.rejected)),
+        })
+        .collect();
+    format!("no landmark fix: {}", each.join("; "))
+}
+
+/// Why a member never had an estimate, from what the leader's camera made of its column.
+pub fn why_member_not_localized(sightings: Option<&TargetTally>) -> String {
+    match sightings {
+        None => "not observed: no camera pipeline observes it".into(),
+        Some(t) if t.detected == 0 => {
+            "never detected by the leader's camera (out of view, hidden, or its colour not found)".into()
+        }
+        Some(t) if t.used == 0 => {
+            format!("detected {} times, no detection usable ({})", t.detected, reasons(&t.rejected))
+        }
+        Some(t) => format!("fixed {} times by the leader, but its agent reported no pose (link?)", t.used),
+    }
+}
+
+/// A track's scores: AR, BR where dead reckoning was kept, and the trend of the AR error with
+/// distance (m per m).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scored {
+    pub ar: ArMetrics,
+    pub br: Option<BrMetrics>,
+    pub trend_m_per_m: f64,
+}
+
 /// AR and BR metrics of one track, sampled every `spacing_m` of path from `start_ns`, plus the
-/// trend of the AR error with distance.
-pub fn score(track: &[TrackSample], spacing_m: f64, start_ns: i64) -> (ArMetrics, BrMetrics, f64) {
+/// trend of the AR error with distance; `None` for a track with no estimate in that time.
+pub fn score(track: &[TrackSample], spacing_m: f64, start_ns: i64) -> Option<Scored> {
     let points = sample_by_path(track, spacing_m, start_ns);
+    if points.is_empty() {
+        return None;
+    }
     let err = |b: &Belief, t: &Pose2| b.pose().distance_to(t);
     let ar: Vec<f64> = points.iter().map(|s| err(&s.ar, &s.truth)).collect();
     let heading: Vec<f64> =
@@ -313,8 +431,8 @@ pub fn score(track: &[TrackSample], spacing_m: f64, start_ns: i64) -> (ArMetrics
     let nees: Vec<f64> = points.iter().filter_map(|s| s.ar.nees(&s.truth)).collect();
     let br: Vec<f64> = points.iter().filter_map(|s| s.br.as_ref().map(|b| err(b, &s.truth))).collect();
     let paths: Vec<f64> = points.iter().map(|s| s.path_m).collect();
-    (
-        ArMetrics {
+    Some(Scored {
+        ar: ArMetrics {
             rmse_m: rms(&ar),
             max_m: ar.iter().copied().fold(0.0, f64::max),
             final_m: ar.last().copied().unwrap_or(0.0),
@@ -322,13 +440,13 @@ pub fn score(track: &[TrackSample], spacing_m: f64, start_ns: i64) -> (ArMetrics
             nees_mean: if nees.is_empty() { 0.0 } else { nees.iter().sum::<f64>() / nees.len() as f64 },
             samples: points.len(),
         },
-        BrMetrics {
+        br: (!br.is_empty()).then(|| BrMetrics {
             rmse_m: rms(&br),
             max_m: br.iter().copied().fold(0.0, f64::max),
             final_m: br.last().copied().unwrap_or(0.0),
-        },
-        slope(&paths, &ar),
-    )
+        }),
+        trend_m_per_m: slope(&paths, &ar),
+    })
 }
 
 #[cfg(test)]
@@ -364,7 +482,8 @@ mod tests {
         // Errors 3 cm (51 even marks) and 4 cm (50 odd ones): RMSE = √((51·9 + 50·16)/101) cm.
         let track: Vec<TrackSample> =
             (0..=100).map(|k| sample(k, k as f64 * 0.15, if k % 2 == 0 { 0.03 } else { 0.04 })).collect();
-        let (ar, br, trend) = score(&track, 0.15, 0);
+        let Scored { ar, br, trend_m_per_m: trend } = score(&track, 0.15, 0).unwrap();
+        let br = br.unwrap();
         assert_eq!(ar.samples, 101);
         let ms: f64 = (51.0 * 9e-4 + 50.0 * 16e-4) / 101.0;
         assert!((ar.rmse_m - ms.sqrt()).abs() < 1e-9, "{}", ar.rmse_m);
@@ -375,7 +494,77 @@ mod tests {
         assert!((ar.nees_mean - ms / 0.01).abs() < 1e-9);
         let growing: Vec<TrackSample> =
             (0..=100).map(|k| sample(k, k as f64 * 0.15, 0.001 * k as f64)).collect();
-        let (_, _, trend) = score(&growing, 0.15, 0);
+        let trend = score(&growing, 0.15, 0).unwrap().trend_m_per_m;
         assert!((trend - 0.001 / 0.15).abs() < 1e-9);
+        // Nothing after the start: no score at all, rather than errors of zero.
+        assert_eq!(score(&track, 0.15, 1_000), None);
+        assert_eq!(score(&[], 0.15, 0), None);
+    }
+
+    fn outcome(tracks: BTreeMap<String, Vec<TrackSample>>) -> MissionOutcome {
+        MissionOutcome {
+            robots: vec![("leader".into(), "leader".into()), ("m1".into(), "member".into())],
+            tracks,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_robot_never_localized_reports_no_errors_and_why() {
+        let track: Vec<TrackSample> = (0..=20).map(|k| sample(k, k as f64 * 0.15, 0.02)).collect();
+        let mut o = outcome(BTreeMap::from([("leader".to_owned(), track)]));
+        o.landmark_tallies = BTreeMap::from([
+            ("A".to_owned(), TargetTally { detected: 5, used: 5, rejected: BTreeMap::new() }),
+            ("B".to_owned(), TargetTally::default()),
+        ]);
+        o.member_tallies = BTreeMap::from([(
+            "m1".to_owned(),
+            TargetTally {
+                detected: 7,
+                used: 0,
+                rejected: BTreeMap::from([("no_laser_range".into(), 2), ("occluded_by_member".into(), 5)]),
+            },
+        )]);
+        let r = o.report();
+        let (leader, m1) = (&r.robots[0], &r.robots[1]);
+        assert!(leader.localized && leader.not_localized_because.is_none());
+        assert!((leader.ar.as_ref().unwrap().rmse_m - 0.02).abs() < 1e-9);
+        assert!(!m1.localized);
+        assert_eq!((m1.ar.as_ref(), m1.br.as_ref(), m1.ar_error_trend_m_per_m), (None, None, None));
+        assert_eq!(
+            m1.not_localized_because.as_deref(),
+            Some("detected 7 times, no detection usable (occluded by member ×5, no laser range ×2)")
+        );
+        assert_eq!(r.not_localized(), vec![("m1", m1.not_localized_because.as_deref().unwrap())]);
+        // In JSON: null, not 0.
+        let json = serde_json::to_value(m1).unwrap();
+        assert!(json["ar"].is_null() && json["br"].is_null() && json["localized"] == false);
+
+        // The leader without a fix: each landmark says what became of it.
+        let r = outcome(BTreeMap::new()).report();
+        assert_eq!(
+            r.robots[0].not_localized_because.as_deref(),
+            Some("no landmark fix: the leader's camera pipeline reported no landmark")
+        );
+        let landmarks = BTreeMap::from([
+            ("A".to_owned(), TargetTally { detected: 9, used: 9, rejected: BTreeMap::new() }),
+            ("B".to_owned(), TargetTally::default()),
+        ]);
+        assert_eq!(
+            why_leader_not_localized(&landmarks, &BTreeMap::new()),
+            "no landmark fix: landmark A sighted 9 times; landmark B never detected (out of view, hidden, or its colour not found)"
+        );
+        let both = BTreeMap::from([
+            ("A".to_owned(), TargetTally { detected: 9, used: 9, rejected: BTreeMap::new() }),
+            ("B".to_owned(), TargetTally { detected: 4, used: 4, rejected: BTreeMap::new() }),
+        ]);
+        assert_eq!(
+            why_leader_not_localized(&both, &BTreeMap::from([("inconsistent_landmark_fix".into(), 4)])),
+            "no landmark fix: every landmark sighted, every fix failed (inconsistent landmark fix ×4)"
+        );
+        assert_eq!(
+            why_member_not_localized(Some(&TargetTally { detected: 3, used: 3, rejected: BTreeMap::new() })),
+            "fixed 3 times by the leader, but its agent reported no pose (link?)"
+        );
     }
 }

@@ -287,7 +287,8 @@ async fn a_mission_with_a_member_on_arcos_drives_it_and_localizes_it() {
     assert!(commands.iter().any(|c| c.0 == cmd::VEL && c.1.is_some_and(|v| v > 200)), "driven with VEL");
     assert!(r.path_length_m > 2.0, "{} m driven", r.path_length_m);
     assert!(r.observations.fused > 10, "{:?}", r.observations);
-    assert!(r.ar.rmse_m < 0.05, "AR RMSE {} m", r.ar.rmse_m);
+    let ar = r.ar.as_ref().expect("the member was localized");
+    assert!(ar.rmse_m < 0.05, "AR RMSE {} m", ar.rmse_m);
     assert!(!report.health.restarts.contains_key(&format!("{}/odometer", member.id)), "{:?}", report.health);
     // The mission's end closed the connection politely.
     tokio::time::sleep(Duration::from_millis(300)).await;
@@ -394,7 +395,7 @@ async fn a_stall_an_emergency_stop_a_low_battery_and_a_dropped_connection_in_a_m
     let report = record.report.unwrap();
     let member = report.robots.iter().find(|r| r.id == "amigo-1").unwrap();
     assert!(report.health.restarts.get("amigo-1/odometer").is_some_and(|n| *n >= 1), "{:?}", report.health);
-    assert!(member.ar.samples > 0, "{member:?}");
+    assert!(member.localized && member.ar.as_ref().is_some_and(|a| a.samples > 0), "{member:?}");
     sup.stop(None);
 }
 

@@ -26,19 +26,20 @@ fn two_seeds_of_the_paper_and_the_blockage_case_meet_the_targets() {
     let blockage = report.blockage.as_ref().expect("the blockage case ran");
     assert_eq!(report.blockage_runs.len(), 2);
     // Every target checked, per robot, and met.
-    assert_eq!(report.paper.checks.len(), 3 * report.paper.robots.len());
+    assert_eq!(report.paper.checks.len(), 4 * report.paper.robots.len());
     for c in report.paper.checks.iter().chain(&blockage.checks) {
-        assert!(c.met, "{}: {:.4} against {:.3}", c.what, c.measured, c.limit);
+        assert!(c.met, "{}: {:?} against {:.3}", c.what, c.measured, c.limit);
     }
     // The summary is the runs' figures aggregated.
     for r in &report.paper.robots {
         let rmse: Vec<f64> = report
             .runs
             .iter()
-            .map(|run| run.robots.iter().find(|x| x.id == r.id).unwrap().ar.rmse_m)
+            .map(|run| run.robots.iter().find(|x| x.id == r.id).unwrap().ar.as_ref().unwrap().rmse_m)
             .collect();
-        assert!((r.ar_rmse_mean_m - (rmse[0] + rmse[1]) / 2.0).abs() < 1e-12, "{}", r.id);
-        assert_eq!(r.ar_rmse_worst_m, rmse[0].max(rmse[1]));
+        assert!((r.ar_rmse_mean_m.unwrap() - (rmse[0] + rmse[1]) / 2.0).abs() < 1e-12, "{}", r.id);
+        assert_eq!(r.ar_rmse_worst_m, Some(rmse[0].max(rmse[1])));
+        assert_eq!((r.runs, r.not_localized_runs), (2, 0));
     }
     let hidden = blockage.robots.iter().max_by(|a, b| a.blocked_s_mean.total_cmp(&b.blocked_s_mean)).unwrap();
     assert!(hidden.blocked_s_mean > 5.0, "{} hidden {:.1} s", hidden.id, hidden.blocked_s_mean);
@@ -49,7 +50,8 @@ fn two_seeds_of_the_paper_and_the_blockage_case_meet_the_targets() {
     // (serde_json reads floats back to within an ulp, not always bit for bit)
     assert_eq!(json.paper.seeds, report.paper.seeds);
     assert_eq!(json.paper.checks.len(), report.paper.checks.len());
-    assert!((json.paper.robots[0].ar_rmse_mean_m - report.paper.robots[0].ar_rmse_mean_m).abs() < 1e-15);
+    let mean = |e: &EvalReport| e.paper.robots[0].ar_rmse_mean_m.unwrap();
+    assert!((mean(&json) - mean(&report)).abs() < 1e-15);
     let svgs: Vec<String> = std::fs::read_dir(&out)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())

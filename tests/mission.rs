@@ -21,13 +21,15 @@ fn paper(duration_s: f64) -> Config {
 
 fn check_paper_targets(r: &Report) {
     for robot in &r.robots {
+        assert!(robot.localized, "{}: {:?}", robot.id, robot.not_localized_because);
+        let (ar, br) = (robot.ar.as_ref().unwrap(), robot.br.as_ref().unwrap());
         eprintln!(
             "{}: init {:.2} mm, AR RMSE {:.2} mm, BR RMSE {:.2} mm, {} samples, {} fused",
             robot.id,
             robot.init_error_m.unwrap_or(f64::NAN) * 1e3,
-            robot.ar.rmse_m * 1e3,
-            robot.br.rmse_m * 1e3,
-            robot.ar.samples,
+            ar.rmse_m * 1e3,
+            br.rmse_m * 1e3,
+            ar.samples,
             robot.observations.fused
         );
         // Bounds at about twice what the paused-clock runs (deterministic) achieve: initialization
@@ -37,13 +39,13 @@ fn check_paper_targets(r: &Report) {
         assert!(init < 0.009, "{}: initialization error {:.1} mm ≥ 9 mm", robot.id, init * 1e3);
         let target = if robot.role == "leader" { 0.010 } else { 0.028 };
         assert!(
-            robot.ar.rmse_m <= target,
+            ar.rmse_m <= target,
             "{}: AR RMSE {:.1} mm > {:.0} mm",
             robot.id,
-            robot.ar.rmse_m * 1e3,
+            ar.rmse_m * 1e3,
             target * 1e3
         );
-        assert!(robot.ar.samples > 50, "{}: only {} scored points", robot.id, robot.ar.samples);
+        assert!(ar.samples > 50, "{}: only {} scored points", robot.id, ar.samples);
         // At least one observation fused per second of the run.
         let fused = robot.observations.fused as f64;
         assert!(fused > r.duration_s, "{}: {} observations fused in {} s", robot.id, fused, r.duration_s);
@@ -58,13 +60,8 @@ async fn the_paper_experiment_meets_its_error_bounds() {
     // The AR course is closer than dead reckoning (BR) already after 40 s (the 1/5 target is for
     // the 120 s runs of the evaluation, when dead reckoning has drifted further).
     for robot in &r.robots {
-        assert!(
-            robot.ar.rmse_m * 2.0 < robot.br.rmse_m,
-            "{}: AR {:.3} vs BR {:.3}",
-            robot.id,
-            robot.ar.rmse_m,
-            robot.br.rmse_m
-        );
+        let (ar, br) = (robot.ar.as_ref().unwrap().rmse_m, robot.br.as_ref().unwrap().rmse_m);
+        assert!(ar * 2.0 < br, "{}: AR {ar:.3} vs BR {br:.3}", robot.id);
     }
 }
 
@@ -116,7 +113,8 @@ async fn a_driver_past_its_budget_stays_down_and_the_mission_goes_on_when_degrad
     assert_eq!(r.health.restarts.get("leader/laser"), Some(&2), "{:?}", r.health);
     assert_eq!(r.duration_s, 20.0);
     let leader = r.robots.iter().find(|x| x.id == "leader").unwrap();
-    eprintln!("degraded leader: AR {:.1} mm, {} fused", leader.ar.rmse_m * 1e3, leader.observations.fused);
+    let ar = leader.ar.as_ref().expect("the leader was localized").rmse_m;
+    eprintln!("degraded leader: AR {:.1} mm, {} fused", ar * 1e3, leader.observations.fused);
 }
 
 #[tokio::test(start_paused = true)]
@@ -137,7 +135,7 @@ async fn the_same_seed_gives_the_same_report_bit_for_bit() {
     };
     let seed = paper(4.0).scenario.seed;
     let (a, b) = (run(seed).await, run(seed).await);
-    assert!(a.robots.iter().all(|r| r.ar.samples > 5), "scored: {:?}", a.robots);
+    assert!(a.robots.iter().all(|r| r.ar.as_ref().is_some_and(|a| a.samples > 5)), "scored: {:?}", a.robots);
     assert_eq!(a, b);
     // `==` on floats lets −0.0 pass for 0.0; the JSON (shortest round-trip digits) does not.
     assert_eq!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&b).unwrap());
@@ -233,24 +231,21 @@ async fn blockage_case_2_keeps_the_hidden_member_bounded() {
     let r0 = run_mission(MissionRequest { config: without, time_factor: 1.0, faults: vec![] }).await.unwrap();
     let r3 = |r: &Report| r.robots.iter().find(|x| x.id == "r3").unwrap().clone();
     let (a, b) = (r3(&r1), r3(&r0));
+    let (a_ar, a_br, b_ar) =
+        (a.ar.as_ref().unwrap().rmse_m, a.br.as_ref().unwrap().rmse_m, b.ar.as_ref().unwrap().rmse_m);
     eprintln!(
         "r3 with relay: AR {:.1} mm, BR {:.1} mm, hidden {:.1} s, {} relayed; without: AR {:.1} mm",
-        a.ar.rmse_m * 1e3,
-        a.br.rmse_m * 1e3,
+        a_ar * 1e3,
+        a_br * 1e3,
         a.blocked_s,
         r1.relayed_ranges,
-        b.ar.rmse_m * 1e3
+        b_ar * 1e3
     );
     assert!(a.blocked_s > 10.0, "r3 hidden {} s", a.blocked_s);
     assert!(r1.relayed_ranges > 20, "{} relayed ranges", r1.relayed_ranges);
     assert_eq!(r0.relayed_ranges, 0);
     // Measured 31.9 mm.
-    assert!(a.ar.rmse_m < 0.06, "r3 AR RMSE {:.3} m with the relay", a.ar.rmse_m);
-    assert!(a.ar.rmse_m * 5.0 < a.br.rmse_m, "AR {:.3} vs BR {:.3}", a.ar.rmse_m, a.br.rmse_m);
-    assert!(
-        a.ar.rmse_m < 1.2 * b.ar.rmse_m,
-        "the relay must not hurt: {:.3} m vs {:.3} m",
-        a.ar.rmse_m,
-        b.ar.rmse_m
-    );
+    assert!(a_ar < 0.06, "r3 AR RMSE {a_ar:.3} m with the relay");
+    assert!(a_ar * 5.0 < a_br, "AR {a_ar:.3} vs BR {a_br:.3}");
+    assert!(a_ar < 1.2 * b_ar, "the relay must not hurt: {a_ar:.3} m vs {b_ar:.3} m");
 }

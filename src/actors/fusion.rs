@@ -29,6 +29,7 @@ use crate::model::observation::{Observation, ObservationKind, ObservedBy, RangeB
 use crate::model::pose::Pose2;
 use crate::model::relation::{fix_from_landmarks, member_position, Sighting};
 use crate::model::stamped::StampedBuffer;
+use crate::report::TargetTally;
 use crate::vision::detect::TargetId;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -83,6 +84,8 @@ pub struct FusionStats {
     /// at the end of the detection would have risked.
     pub deviation_exceeds_half_width: u64,
     pub max_deviation_rad: f64,
+    /// What became of each target's detections (for saying why a robot was never localized).
+    pub targets: BTreeMap<TargetId, TargetTally>,
 }
 
 pub enum FusionMsg {
@@ -129,6 +132,16 @@ enum Sought<'a> {
 impl FusionState {
     fn reject(&mut self, reason: FusionReject) {
         *self.stats.rejected.entry(reason.as_str()).or_default() += 1;
+    }
+
+    fn tally(&mut self, target: &TargetId) -> &mut TargetTally {
+        self.stats.targets.entry(target.clone()).or_default()
+    }
+
+    /// A detection of `target` that did not become an observation.
+    fn reject_detection(&mut self, target: &TargetId, reason: FusionReject) {
+        self.reject(reason);
+        *self.tally(target).rejected.entry(reason.as_str().to_owned()).or_default() += 1;
     }
 
     fn rig(&self) -> Rig {
@@ -222,22 +235,23 @@ impl FusionState {
         }
         let detection_s = batch.detection_ns as f64 * 1e-9;
         for d in &batch.detections {
+            self.tally(&d.target).detected += 1;
             if d.truncated {
-                self.reject(FusionReject::CutByImageBorder);
+                self.reject_detection(&d.target, FusionReject::CutByImageBorder);
                 continue;
             }
             let (sought, prior) = match self.target_of(d, leader) {
                 Ok(Some(s)) => s,
                 Ok(None) => continue,
                 Err(reason) => {
-                    self.reject(reason);
+                    self.reject_detection(&d.target, reason);
                     continue;
                 }
             };
             let ranged = match self.range(t, d, &prior).await {
                 Ok(r) => r,
                 Err(reason) => {
-                    self.reject(reason);
+                    self.reject_detection(&d.target, reason);
                     continue;
                 }
             };
@@ -245,6 +259,7 @@ impl FusionState {
             match sought {
                 Sought::Landmark { id, point } => {
                     self.last_seen.insert(d.target.clone(), t);
+                    self.tally(&d.target).used += 1;
                     tracing::debug!(landmark = %id, t, range_m, bearing_deg = bearing_rad.to_degrees(), cam_deg = d.bearing_rad.to_degrees(), "landmark sighting");
                     if !self.leader_fixed {
                         self.sightings.insert(
@@ -283,14 +298,14 @@ impl FusionState {
                         Some(Disc { centre: m.belief.pose().position(), radius_m })
                     });
                     if lands_on_a_body(&p_world, others) {
-                        self.reject(FusionReject::OccludedByMember);
+                        self.reject_detection(&d.target, FusionReject::OccludedByMember);
                         continue;
                     }
                     // Before a member has an estimate, a range that fits another member's planned
                     // place better than its own is that other member, seen in its stead.
                     if !self.members.contains_key(id) && !fits_plan(&self.args.planned_members, id, &p_world)
                     {
-                        self.reject(FusionReject::FitsAnotherMember);
+                        self.reject_detection(&d.target, FusionReject::FitsAnotherMember);
                         continue;
                     }
                     let (deviation, exceeds_half_width) =
@@ -322,6 +337,7 @@ impl FusionState {
                     };
                     if sent {
                         self.stats.observations += 1;
+                        self.tally(&d.target).used += 1;
                     }
                 }
             }

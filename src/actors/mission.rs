@@ -16,7 +16,7 @@ use super::member::ProxyMsg;
 use super::pilot::{Pilot, PILOT_PERIOD_NS};
 use super::robot::RobotMsg;
 use super::supervisor::{MissionState, SupervisorMsg};
-use super::telemetry::{HubMsg, TruthFn};
+use super::telemetry::{health, HealthKind, HubMsg, SourceId, SourcePart, TruthFn};
 use super::{tell, ActorResult, Timebase};
 use crate::config::{Config, Role};
 use crate::drivers::clock::{Clock, ScaledClock};
@@ -25,6 +25,7 @@ use crate::drivers::sim::drivers::SimHandle;
 use crate::drivers::sim::world::SimWorld;
 use crate::model::time::secs_to_ns;
 use crate::report::{DetectionReport, MissionOutcome, Report, TrackSample};
+use crate::vision::detect::TargetId;
 
 /// A counted mailbox this deep fails the mission as overloaded (at real time they hold a few).
 pub const MAX_BACKLOG: i64 = 5_000;
@@ -274,6 +275,8 @@ impl MissionRuntime {
                 .chain(&detector.rejected)
                 .map(|(k, v)| ((*k).to_owned(), *v))
                 .collect(),
+            landmark_tallies: tallies_of(&fusion.targets, true),
+            member_tallies: tallies_of(&fusion.targets, false),
             detection: DetectionReport {
                 frames: detector.frames,
                 stage1_frames: detector.stage1_frames,
@@ -287,6 +290,37 @@ impl MissionRuntime {
             },
         };
         Some(outcome.report())
+    }
+
+    /// Why each robot without a pose has none, from what the leader's camera made of the
+    /// landmarks and of each member's column so far.
+    async fn why_uninitialized(&self, missing: &[String]) -> Vec<(String, String)> {
+        let fusion = match self.graph.as_ref().and_then(|g| g.fusion.as_ref()) {
+            Some(f) => ractor::call!(f, FusionMsg::Stats).ok(),
+            None => None,
+        };
+        let targets = fusion.as_ref().map(|f| tallies_of(&f.targets, false)).unwrap_or_default();
+        let landmarks = fusion.as_ref().map(|f| tallies_of(&f.targets, true)).unwrap_or_default();
+        let fix_failures: BTreeMap<String, u64> = fusion
+            .iter()
+            .flat_map(|f| f.rejected.iter())
+            .filter(|(k, _)| crate::report::LANDMARK_FIX_FAILURES.iter().any(|f| f.as_str() == **k))
+            .map(|(k, v)| ((*k).to_owned(), *v))
+            .collect();
+        let leader = self.config.robots.iter().find(|r| r.role == Role::Leader).map(|r| r.id.as_str());
+        missing
+            .iter()
+            .map(|id| {
+                let why = if Some(id.as_str()) == leader {
+                    crate::report::why_leader_not_localized(&landmarks, &fix_failures)
+                } else {
+                    crate::report::why_member_not_localized(
+                        fusion.as_ref().map(|_| targets.get(id).cloned().unwrap_or_default()).as_ref(),
+                    )
+                };
+                (id.clone(), why)
+            })
+            .collect()
     }
 
     /// The run starts once the leader and every member have a pose; the robots wait (up to three
@@ -304,8 +338,12 @@ impl MissionRuntime {
             myself.send_after(self.timebase.real(1_000_000_000), || MissionMsg::EndInit);
             return;
         }
-        if !missing.is_empty() {
-            tracing::warn!(?missing, "starting without these robots localized");
+        for (robot, why) in self.why_uninitialized(&missing).await {
+            tracing::warn!(%robot, %why, "initialization incomplete: the run starts without this robot localized");
+            let is_leader = self.config.robots.iter().any(|r| r.id == robot && r.role == Role::Leader);
+            let part = if is_leader { SourcePart::Robot } else { SourcePart::Proxy };
+            let message = format!("not localized at the start of the run: {why}");
+            health(&self.hub, &SourceId::new(&robot, part), HealthKind::Warning, message);
         }
         if let Some(f) = self.graph.as_ref().and_then(|g| g.fusion.as_ref()) {
             tell(f, FusionMsg::SetPhase(Phase::Run));
@@ -408,4 +446,19 @@ impl Actor for MissionActor {
         }
         Ok(())
     }
+}
+
+/// The landmarks' (`landmarks`) or the members' tallies of the fusion, by id.
+fn tallies_of(
+    targets: &BTreeMap<TargetId, crate::report::TargetTally>,
+    landmarks: bool,
+) -> BTreeMap<String, crate::report::TargetTally> {
+    targets
+        .iter()
+        .filter_map(|(t, tally)| match t {
+            TargetId::Landmark(id) if landmarks => Some((id.clone(), tally.clone())),
+            TargetId::Member(id) if !landmarks => Some((id.clone(), tally.clone())),
+            _ => None,
+        })
+        .collect()
 }

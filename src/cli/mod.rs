@@ -10,7 +10,7 @@ use clap::{Args, Parser, Subcommand};
 
 use crate::actors::graph::FaultInjection;
 use crate::actors::mission::MissionRequest;
-use crate::actors::supervisor::{run_mission, RunError, Supervisor, SupervisorMsg};
+use crate::actors::supervisor::{run_mission, MissionState, RunError, Supervisor, SupervisorMsg};
 use crate::config::overrides::{Overrides, TimeScale};
 use crate::config::{Config, EMBEDDED_DEFAULT_NAME};
 use crate::drivers::provider::DriverKind;
@@ -370,11 +370,18 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         return runtime.block_on(serve(&args, request));
     }
     match runtime.block_on(run_mission(request)) {
-        Ok(report) => finish_report(&report, args.report.as_ref()),
+        Ok(report) => {
+            finish_report(&report, args.report.as_ref())?;
+            mission_outcome(&report, None)
+        }
         // What it measured before it failed is kept, and the run still fails.
         Err(RunError::Failed { error, report: Some(report) }) => {
             finish_report(&report, args.report.as_ref())?;
-            Err(anyhow::anyhow!("mission failed: {error}"))
+            mission_outcome(&report, Some(error))
+        }
+        Err(RunError::Failed { error, report: None }) => {
+            Err(Unsuccessful { code: EXIT_MISSION_FAILED, message: format!("mission failed: {error}") }
+                .into())
         }
         Err(e) => Err(e.into()),
     }
@@ -473,30 +480,96 @@ pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()
         finish_report(report, args.report.as_ref())?;
     }
     sup.stop(None);
-    Ok(())
+    // With --exit-when-done the run is a job whose result counts, as with --headless.
+    match first_record {
+        Some(m) if args.exit_when_done => match (&m.report, m.state) {
+            (Some(report), state) => mission_outcome(
+                report,
+                (state == MissionState::Failed).then(|| m.error.clone().unwrap_or_default()),
+            ),
+            (None, _) => Err(Unsuccessful {
+                code: EXIT_MISSION_FAILED,
+                message: format!("mission failed: {}", m.error.as_deref().unwrap_or("no report")),
+            }
+            .into()),
+        },
+        _ => Ok(()),
+    }
 }
 
 /// A human summary of a report: one line per robot.
 pub fn summarize(r: &Report) -> String {
     let mut out = format!("mission {:?}, seed {}, {} s\n", r.scenario, r.seed, r.duration_s);
     out.push_str("  robot      init mm   AR rmse mm   AR max mm   BR rmse mm   fused  rejected  blocked s\n");
+    let mm = |v: Option<f64>| v.map_or("-".into(), |v| format!("{:.1}", v * 1e3));
     for x in &r.robots {
+        let errors = match (&x.ar, x.localized) {
+            (Some(ar), true) => format!(
+                "{:>10}   {:>9}   {:>10}",
+                mm(Some(ar.rmse_m)),
+                mm(Some(ar.max_m)),
+                mm(x.br.as_ref().map(|b| b.rmse_m))
+            ),
+            _ => format!("{:<35}", "   not localized"),
+        };
         out.push_str(&format!(
-            "  {:<10} {:>7}   {:>10.1}   {:>9.1}   {:>10.1}   {:>5}  {:>8}  {:>9.1}\n",
+            "  {:<10} {:>7}   {errors}   {:>5}  {:>8}  {:>9.1}\n",
             x.id,
-            x.init_error_m.map_or("-".into(), |e| format!("{:.1}", e * 1e3)),
-            x.ar.rmse_m * 1e3,
-            x.ar.max_m * 1e3,
-            x.br.rmse_m * 1e3,
+            mm(x.init_error_m),
             x.observations.fused,
             x.observations.rejected.values().sum::<u64>(),
             x.blocked_s
         ));
     }
+    for (id, why) in r.not_localized() {
+        out.push_str(&format!("  {id} was never localized: {why}\n"));
+    }
     if !r.health.restarts.is_empty() {
         out.push_str(&format!("  restarts: {:?}\n", r.health.restarts));
     }
     out
+}
+
+/// The exit status of a command whose work ran but did not succeed (`main` exits with `code`).
+/// 1 is any other error (the command could not do its work: a bad scenario, a device, a file);
+/// clap's usage errors exit with 2.
+#[derive(Debug)]
+pub struct Unsuccessful {
+    pub code: u8,
+    pub message: String,
+}
+
+/// `run --headless` (and `run --exit-when-done`): the mission failed (overloaded, a driver that
+/// gave up, a robot that could not be reached). Its report is still written.
+pub const EXIT_MISSION_FAILED: u8 = 3;
+/// The work ran to its end, but its result falls short: `run` — some robot was never localized;
+/// `eval` — a target was missed (a robot never localized in some run is a miss).
+pub const EXIT_SHORT_OF_RESULT: u8 = 4;
+
+impl std::fmt::Display for Unsuccessful {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+impl std::error::Error for Unsuccessful {}
+
+/// A mission's outcome as the command's result: failed, or some robot never localized.
+fn mission_outcome(report: &Report, failure: Option<String>) -> anyhow::Result<()> {
+    if let Some(error) = failure {
+        return Err(
+            Unsuccessful { code: EXIT_MISSION_FAILED, message: format!("mission failed: {error}") }.into()
+        );
+    }
+    let missing: Vec<&str> = report.not_localized().into_iter().map(|(id, _)| id).collect();
+    if !missing.is_empty() {
+        return Err(Unsuccessful {
+            code: EXIT_SHORT_OF_RESULT,
+            message: format!("never localized: {}", missing.join(", ")),
+        }
+        .into());
+    }
+    Ok(())
 }
 
 /// Loads the configuration named on the command line, or the embedded default.
@@ -557,7 +630,10 @@ pub fn run_cli(cli: Cli) -> anyhow::Result<()> {
                 .collect();
             // A missed target fails the command (the report is written either way), so that a
             // script or CI job running the evaluation notices.
-            anyhow::ensure!(failed.is_empty(), "targets not met: {}", failed.join("; "));
+            if !failed.is_empty() {
+                let message = format!("targets not met: {}", failed.join("; "));
+                return Err(Unsuccessful { code: EXIT_SHORT_OF_RESULT, message }.into());
+            }
             println!("every target met");
             Ok(())
         }

@@ -28,31 +28,43 @@ pub const TARGETS: Targets = Targets {
     hidden_member_ar_rmse_m: 0.060,
 };
 
-/// One robot over all runs of a scenario.
+/// One robot over all runs of a scenario. The figures are over the runs in which it was
+/// localized (`None` when it was in none); the runs in which it never was are counted as misses.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RobotSummary {
     pub id: String,
     pub role: String,
-    pub ar_rmse_mean_m: f64,
-    pub ar_rmse_worst_m: f64,
-    pub br_rmse_mean_m: f64,
-    pub ar_max_worst_m: f64,
+    pub runs: usize,
+    /// Runs in which the robot was never localized.
+    pub not_localized_runs: usize,
+    pub ar_rmse_mean_m: Option<f64>,
+    pub ar_rmse_worst_m: Option<f64>,
+    pub br_rmse_mean_m: Option<f64>,
+    pub ar_max_worst_m: Option<f64>,
     pub init_error_worst_m: Option<f64>,
     /// Mean over runs of AR RMSE / BR RMSE.
-    pub ar_over_br_mean: f64,
-    pub heading_rmse_mean_deg: f64,
-    pub nees_mean: f64,
+    pub ar_over_br_mean: Option<f64>,
+    pub heading_rmse_mean_deg: Option<f64>,
+    pub nees_mean: Option<f64>,
     pub blocked_s_mean: f64,
     pub fused_mean: f64,
 }
 
-/// A target and what was measured against it.
+/// A target and what was measured against it (`None`: nothing to measure, which misses it).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TargetCheck {
     pub what: String,
-    pub measured: f64,
+    pub measured: Option<f64>,
     pub limit: f64,
     pub met: bool,
+}
+
+impl TargetCheck {
+    /// A check that `measured` stays at or below `limit` (`below`: strictly).
+    fn at_most(what: String, measured: Option<f64>, limit: f64, strictly: bool) -> Self {
+        let met = measured.is_some_and(|m| if strictly { m < limit } else { m <= limit });
+        TargetCheck { what, measured, limit, met }
+    }
 }
 
 /// One scenario over its runs.
@@ -75,17 +87,15 @@ pub struct EvalReport {
     pub blockage_runs: Vec<Report>,
 }
 
-fn mean(v: impl Iterator<Item = f64>) -> f64 {
+/// Mean, `None` for none.
+fn mean(v: impl Iterator<Item = f64>) -> Option<f64> {
     let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
-    if n == 0 {
-        0.0
-    } else {
-        s / n as f64
-    }
+    (n > 0).then(|| s / n as f64)
 }
 
-fn worst(v: impl Iterator<Item = f64>) -> f64 {
-    v.fold(0.0, f64::max)
+/// Largest, `None` for none.
+fn worst(v: impl Iterator<Item = f64>) -> Option<f64> {
+    v.fold(None, |w: Option<f64>, x| Some(w.map_or(x, |w| w.max(x))))
 }
 
 /// Per-robot figures over the runs (robots matched by id, in the first run's order).
@@ -97,25 +107,40 @@ pub fn summarize(runs: &[Report]) -> Vec<RobotSummary> {
         .map(|r0| {
             let all: Vec<&crate::report::RobotReport> =
                 runs.iter().filter_map(|run| run.robots.iter().find(|r| r.id == r0.id)).collect();
-            let inits: Vec<f64> = all.iter().filter_map(|r| r.init_error_m).collect();
+            let ar: Vec<&crate::report::ArMetrics> = all.iter().filter_map(|r| r.ar.as_ref()).collect();
+            let br = || all.iter().filter_map(|r| r.br.as_ref());
+            let ratios = all.iter().filter_map(|r| match (&r.ar, &r.br) {
+                (Some(a), Some(b)) if b.rmse_m > 0.0 => Some(a.rmse_m / b.rmse_m),
+                _ => None,
+            });
             RobotSummary {
                 id: r0.id.clone(),
                 role: r0.role.clone(),
-                ar_rmse_mean_m: mean(all.iter().map(|r| r.ar.rmse_m)),
-                ar_rmse_worst_m: worst(all.iter().map(|r| r.ar.rmse_m)),
-                br_rmse_mean_m: mean(all.iter().map(|r| r.br.rmse_m)),
-                ar_max_worst_m: worst(all.iter().map(|r| r.ar.max_m)),
-                init_error_worst_m: (!inits.is_empty()).then(|| worst(inits.iter().copied())),
-                ar_over_br_mean: mean(
-                    all.iter().filter(|r| r.br.rmse_m > 0.0).map(|r| r.ar.rmse_m / r.br.rmse_m),
-                ),
-                heading_rmse_mean_deg: mean(all.iter().map(|r| r.ar.heading_rmse_rad.to_degrees())),
-                nees_mean: mean(all.iter().map(|r| r.ar.nees_mean)),
-                blocked_s_mean: mean(all.iter().map(|r| r.blocked_s)),
-                fused_mean: mean(all.iter().map(|r| r.observations.fused as f64)),
+                runs: all.len(),
+                not_localized_runs: all.iter().filter(|r| !r.localized).count(),
+                ar_rmse_mean_m: mean(ar.iter().map(|a| a.rmse_m)),
+                ar_rmse_worst_m: worst(ar.iter().map(|a| a.rmse_m)),
+                br_rmse_mean_m: mean(br().map(|b| b.rmse_m)),
+                ar_max_worst_m: worst(ar.iter().map(|a| a.max_m)),
+                init_error_worst_m: worst(all.iter().filter_map(|r| r.init_error_m)),
+                ar_over_br_mean: mean(ratios),
+                heading_rmse_mean_deg: mean(ar.iter().map(|a| a.heading_rmse_rad.to_degrees())),
+                nees_mean: mean(ar.iter().map(|a| a.nees_mean)),
+                blocked_s_mean: mean(all.iter().map(|r| r.blocked_s)).unwrap_or(0.0),
+                fused_mean: mean(all.iter().map(|r| r.observations.fused as f64)).unwrap_or(0.0),
             }
         })
         .collect()
+}
+
+/// The check that a robot was localized in every run: a miss fails it, whatever the others scored.
+fn localized_every_run(r: &RobotSummary) -> TargetCheck {
+    TargetCheck::at_most(
+        format!("{} runs never localized (of {})", r.id, r.runs),
+        Some(r.not_localized_runs as f64),
+        0.0,
+        false,
+    )
 }
 
 /// The paper experiment's targets against the per-robot figures.
@@ -123,25 +148,25 @@ pub fn check_paper(robots: &[RobotSummary], t: &Targets) -> Vec<TargetCheck> {
     let mut checks = Vec::new();
     for r in robots {
         let limit = if r.role == "leader" { t.leader_ar_rmse_m } else { t.member_ar_rmse_m };
-        checks.push(TargetCheck {
-            what: format!("{} AR RMSE (worst run) [m]", r.id),
-            measured: r.ar_rmse_worst_m,
+        checks.push(localized_every_run(r));
+        checks.push(TargetCheck::at_most(
+            format!("{} AR RMSE (worst run) [m]", r.id),
+            r.ar_rmse_worst_m,
             limit,
-            met: r.ar_rmse_worst_m <= limit,
-        });
-        checks.push(TargetCheck {
-            what: format!("{} AR / BR RMSE (mean)", r.id),
-            measured: r.ar_over_br_mean,
-            limit: t.ar_over_br,
-            met: r.ar_over_br_mean <= t.ar_over_br,
-        });
-        let init = r.init_error_worst_m.unwrap_or(f64::INFINITY);
-        checks.push(TargetCheck {
-            what: format!("{} initialization error (worst run) [m]", r.id),
-            measured: init,
-            limit: t.init_error_m,
-            met: init < t.init_error_m,
-        });
+            false,
+        ));
+        checks.push(TargetCheck::at_most(
+            format!("{} AR / BR RMSE (mean)", r.id),
+            r.ar_over_br_mean,
+            t.ar_over_br,
+            false,
+        ));
+        checks.push(TargetCheck::at_most(
+            format!("{} initialization error (worst run) [m]", r.id),
+            r.init_error_worst_m,
+            t.init_error_m,
+            true,
+        ));
     }
     checks
 }
@@ -151,20 +176,20 @@ pub fn check_blockage(robots: &[RobotSummary], t: &Targets) -> Vec<TargetCheck> 
     let Some(hidden) = robots.iter().max_by(|a, b| a.blocked_s_mean.total_cmp(&b.blocked_s_mean)) else {
         return Vec::new();
     };
-    vec![
-        TargetCheck {
-            what: format!("hidden member {} AR RMSE (worst run) [m]", hidden.id),
-            measured: hidden.ar_rmse_worst_m,
-            limit: t.hidden_member_ar_rmse_m,
-            met: hidden.ar_rmse_worst_m <= t.hidden_member_ar_rmse_m,
-        },
-        TargetCheck {
-            what: format!("hidden member {} AR / BR RMSE (mean)", hidden.id),
-            measured: hidden.ar_over_br_mean,
-            limit: t.ar_over_br,
-            met: hidden.ar_over_br_mean <= t.ar_over_br,
-        },
-    ]
+    let mut checks: Vec<TargetCheck> = robots.iter().map(localized_every_run).collect();
+    checks.push(TargetCheck::at_most(
+        format!("hidden member {} AR RMSE (worst run) [m]", hidden.id),
+        hidden.ar_rmse_worst_m,
+        t.hidden_member_ar_rmse_m,
+        false,
+    ));
+    checks.push(TargetCheck::at_most(
+        format!("hidden member {} AR / BR RMSE (mean)", hidden.id),
+        hidden.ar_over_br_mean,
+        t.ar_over_br,
+        false,
+    ));
+    checks
 }
 
 pub fn scenario_summary(runs: &[Report], blockage: bool) -> ScenarioSummary {
@@ -194,9 +219,9 @@ pub fn deviation_by_distance(runs: &[Report], robot: &str) -> Vec<(f64, f64, f64
             let at: Vec<(f64, &crate::report::ScoredPoint)> =
                 tracks.iter().filter_map(|t| t.get(k).map(|p| (t[0].path_m, p))).collect();
             (
-                mean(at.iter().map(|(s0, p)| p.path_m - s0)),
-                mean(at.iter().map(|(_, p)| p.ar_deviation_m)),
-                mean(at.iter().filter_map(|(_, p)| p.br_deviation_m)),
+                mean(at.iter().map(|(s0, p)| p.path_m - s0)).unwrap_or(0.0),
+                mean(at.iter().map(|(_, p)| p.ar_deviation_m)).unwrap_or(0.0),
+                mean(at.iter().filter_map(|(_, p)| p.br_deviation_m)).unwrap_or(f64::NAN),
             )
         })
         .collect()
@@ -357,9 +382,9 @@ fn check_table(checks: &[TargetCheck]) -> String {
     let mut md = String::from("| target | measured | limit | met |\n|---|---|---|---|\n");
     for c in checks {
         md.push_str(&format!(
-            "| {} | {:.4} | {:.3} | {} |\n",
+            "| {} | {} | {:.3} | {} |\n",
             c.what,
-            c.measured,
+            c.measured.map_or("none".into(), |m| format!("{m:.4}")),
             c.limit,
             if c.met { "yes" } else { "**no**" }
         ));
@@ -369,23 +394,29 @@ fn check_table(checks: &[TargetCheck]) -> String {
 
 fn robot_table(robots: &[RobotSummary]) -> String {
     let mut md = String::from(
-        "| robot | role | AR RMSE mm (mean / worst) | AR max mm (worst) | BR RMSE mm | AR / BR | init mm (worst) | heading RMSE ° | NEES | hidden s | fused |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| robot | role | AR RMSE mm (mean / worst) | AR max mm (worst) | BR RMSE mm | AR / BR | init mm (worst) | heading RMSE ° | NEES | hidden s | fused | not localized |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
+    // Figures missing (a robot never localized) show as "–", never as 0.
+    let f = |v: Option<f64>, scale: f64, digits: usize| {
+        v.map_or("–".into(), |v| format!("{:.*}", digits, v * scale))
+    };
     for r in robots {
         md.push_str(&format!(
-            "| {} | {} | {:.1} / {:.1} | {:.1} | {:.1} | {:.3} | {} | {:.2} | {:.1} | {:.1} | {:.0} |\n",
+            "| {} | {} | {} / {} | {} | {} | {} | {} | {} | {} | {:.1} | {:.0} | {} of {} |\n",
             r.id,
             r.role,
-            r.ar_rmse_mean_m * 1e3,
-            r.ar_rmse_worst_m * 1e3,
-            r.ar_max_worst_m * 1e3,
-            r.br_rmse_mean_m * 1e3,
-            r.ar_over_br_mean,
-            r.init_error_worst_m.map_or("-".into(), |e| format!("{:.1}", e * 1e3)),
-            r.heading_rmse_mean_deg,
-            r.nees_mean,
+            f(r.ar_rmse_mean_m, 1e3, 1),
+            f(r.ar_rmse_worst_m, 1e3, 1),
+            f(r.ar_max_worst_m, 1e3, 1),
+            f(r.br_rmse_mean_m, 1e3, 1),
+            f(r.ar_over_br_mean, 1.0, 3),
+            f(r.init_error_worst_m, 1e3, 1),
+            f(r.heading_rmse_mean_deg, 1.0, 2),
+            f(r.nees_mean, 1.0, 1),
             r.blocked_s_mean,
-            r.fused_mean
+            r.fused_mean,
+            r.not_localized_runs,
+            r.runs
         ));
     }
     md

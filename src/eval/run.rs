@@ -106,8 +106,18 @@ pub fn run_eval(options: &EvalOptions, progress: &dyn Progress) -> Result<EvalRe
                 .block_on(run_mission_with_progress(request, |t| progress.show(done + t, &what)))
                 .map_err(|error| EvalError::Mission { what: what.clone(), error })?;
             done += duration;
-            let worst = report.robots.iter().map(|r| r.ar.rmse_m).fold(0.0, f64::max);
-            progress.step(&format!("{what}: done, worst AR RMSE {:.1} mm", worst * 1e3));
+            let worst =
+                report.robots.iter().filter_map(|r| r.ar.as_ref()).map(|a| a.rmse_m).fold(0.0, f64::max);
+            let missing = report.not_localized();
+            let misses = if missing.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    ", never localized: {}",
+                    missing.iter().map(|(id, _)| *id).collect::<Vec<_>>().join(", ")
+                )
+            };
+            progress.step(&format!("{what}: done, worst AR RMSE {:.1} mm{misses}", worst * 1e3));
             reports.push(report);
         }
         results.push(reports);

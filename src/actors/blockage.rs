@@ -64,7 +64,6 @@ struct Hidden {
 struct PendingRelay {
     hidden: String,
     middle: String,
-    leader: Belief,
     asked_ns: i64,
 }
 
@@ -129,7 +128,7 @@ impl ResolverState {
                         .or_insert(Hidden { since_ns: now, behind: behind.clone() });
                     h.behind = behind;
                     if now - h.since_ns >= self.args.relay_after_ns {
-                        self.ask_sonar(id.clone(), leader, now);
+                        self.ask_sonar(id.clone(), now);
                     }
                 }
                 None => {
@@ -144,7 +143,7 @@ impl ResolverState {
         self.pending.retain(|_, p| now - p.asked_ns < 1_000_000_000);
     }
 
-    fn ask_sonar(&mut self, hidden: String, leader: Belief, now: i64) {
+    fn ask_sonar(&mut self, hidden: String, now: i64) {
         if self.pending.values().any(|p| p.hidden == hidden) {
             return;
         }
@@ -160,13 +159,23 @@ impl ResolverState {
         let id = self.next_request;
         self.next_request += 1;
         if proxy.cast(ProxyMsg::SonarRequest { id, bearing_rad: q.y.atan2(q.x) }).is_ok() {
-            self.pending.insert(id, PendingRelay { hidden, middle, leader, asked_ns: now });
+            self.pending.insert(id, PendingRelay { hidden, middle, asked_ns: now });
         }
     }
 
-    fn relay(&mut self, id: u64, range_m: Option<f64>, stamp_ns: Option<i64>) {
+    /// The leader's belief at `stamp_ns` (its state history), where the echo was measured: the
+    /// relayed range is from where the leader was then, not from where it is when the reply comes.
+    async fn leader_at(&self, stamp_ns: i64) -> Option<Belief> {
+        match ractor::call!(self.args.leader, RobotMsg::BeliefAt, stamp_ns) {
+            Ok(Ok(b)) => Some(b),
+            _ => None,
+        }
+    }
+
+    async fn relay(&mut self, id: u64, range_m: Option<f64>, stamp_ns: Option<i64>) {
         let Some(p) = self.pending.remove(&id) else { return };
         let (Some(sonar_m), Some(stamp_ns)) = (range_m, stamp_ns) else { return };
+        let Some(leader) = self.leader_at(stamp_ns).await else { return };
         let (Some(&r_hidden), Some(mid), Some(hid)) =
             (self.args.members.get(&p.hidden), self.estimates.get(&p.middle), self.estimates.get(&p.hidden))
         else {
@@ -177,7 +186,7 @@ impl ResolverState {
             _ => None,
         };
         let measurements = RelayMeasurements {
-            leader: p.leader,
+            leader,
             middle: mid.belief,
             hidden: hid.belief,
             laser_d12,
@@ -252,7 +261,7 @@ impl Actor for BlockageResolver {
             ResolverMsg::SeenBehind { hidden, by, stamp_ns } => {
                 state.seen_behind.insert(hidden, (by, stamp_ns));
             }
-            ResolverMsg::SonarReply { id, range_m, stamp_ns, .. } => state.relay(id, range_m, stamp_ns),
+            ResolverMsg::SonarReply { id, range_m, stamp_ns, .. } => state.relay(id, range_m, stamp_ns).await,
             ResolverMsg::Check => state.check().await,
             ResolverMsg::BlockedSeconds(reply) => {
                 let secs = state.blocked_ns.iter().map(|(k, v)| (k.clone(), *v as f64 * 1e-9)).collect();
@@ -260,5 +269,128 @@ impl Actor for BlockageResolver {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The resolver on its own, between a scripted leader and recording proxies.
+    use std::sync::{Arc, Mutex};
+
+    use nalgebra::{Matrix3, Point2};
+    use ractor::{Actor, ActorRef};
+
+    use super::*;
+    use crate::actors::telemetry::TelemetryHub;
+    use crate::drivers::clock::ScaledClock;
+    use crate::model::pose::Pose2;
+
+    /// A leader that drove from x = 0 (at 1 s) to x = 1 m (now): its history and its present
+    /// differ, as they do whenever a sonar reply arrives while it moves.
+    struct MovingLeader;
+
+    fn leader_x_at(stamp_ns: i64) -> f64 {
+        (stamp_ns as f64 * 1e-9 - 1.0).clamp(0.0, 1.0)
+    }
+
+    fn belief(x: f64, y: f64) -> Belief {
+        Belief::new(Pose2::new(x, y, 0.0), Matrix3::identity() * 1e-6)
+    }
+
+    impl Actor for MovingLeader {
+        type Msg = RobotMsg;
+        type State = ();
+        type Arguments = ();
+        async fn pre_start(&self, _: ActorRef<RobotMsg>, _: ()) -> Result<(), ActorProcessingErr> {
+            Ok(())
+        }
+        async fn handle(&self, _: ActorRef<RobotMsg>, msg: RobotMsg, _: &mut ()) -> ActorResult {
+            match msg {
+                RobotMsg::Current(reply) => {
+                    let _ = reply.send(Some((2_000_000_000, belief(leader_x_at(2_000_000_000), 0.0))));
+                }
+                RobotMsg::BeliefAt(t, reply) => {
+                    let _ = reply.send(Ok(belief(leader_x_at(t), 0.0)));
+                }
+                _ => {}
+            }
+            Ok(())
+        }
+    }
+
+    /// A proxy that keeps what it is told.
+    struct Recorder;
+
+    impl Actor for Recorder {
+        type Msg = ProxyMsg;
+        type State = Arc<Mutex<Vec<ProxyMsg>>>;
+        type Arguments = Arc<Mutex<Vec<ProxyMsg>>>;
+        async fn pre_start(
+            &self,
+            _: ActorRef<ProxyMsg>,
+            log: Self::Arguments,
+        ) -> Result<Self::State, ActorProcessingErr> {
+            Ok(log)
+        }
+        async fn handle(&self, _: ActorRef<ProxyMsg>, msg: ProxyMsg, log: &mut Self::State) -> ActorResult {
+            log.lock().map_err(|_| "poisoned")?.push(msg);
+            Ok(())
+        }
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_relayed_range_is_from_where_the_leader_was_at_the_echo() {
+        let (hub, _) = Actor::spawn(None, TelemetryHub, ()).await.unwrap();
+        let (leader, _) = Actor::spawn(None, MovingLeader, ()).await.unwrap();
+        let (middle_log, hidden_log) = (Arc::new(Mutex::new(Vec::new())), Arc::new(Mutex::new(Vec::new())));
+        let (middle, _) = Actor::spawn(None, Recorder, middle_log.clone()).await.unwrap();
+        let (hidden, _) = Actor::spawn(None, Recorder, hidden_log.clone()).await.unwrap();
+        let timebase = Timebase { clock: Arc::new(ScaledClock::new(1.0)), factor: 1.0 };
+        let args = ResolverArgs {
+            leader,
+            proxies: BTreeMap::from([("m2".to_owned(), middle), ("m3".to_owned(), hidden)]),
+            members: BTreeMap::from([("m2".to_owned(), 0.18), ("m3".to_owned(), 0.18)]),
+            hub,
+            timebase,
+            relay_after_ns: 0,
+            check_every_ns: 100_000_000,
+            sonar_sigma_fraction: 0.01,
+            laser_sigma_m: 0.01,
+        };
+        let (resolver, _) = Actor::spawn(None, BlockageResolver, args).await.unwrap();
+        // m2 at x = 3 hides m3 at x = 5 from the leader on the x axis.
+        for (id, x) in [("m2", 3.0), ("m3", 5.0)] {
+            let e = MemberEstimate { id: id.into(), stamp_leader_ns: 1_000_000_000, belief: belief(x, 0.0) };
+            tell(&resolver, ResolverMsg::MemberEstimate(e));
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(2_100)).await;
+        let request = middle_log.lock().unwrap().iter().rev().find_map(|m| match m {
+            ProxyMsg::SonarRequest { id, bearing_rad } => Some((*id, *bearing_rad)),
+            _ => None,
+        });
+        let (id, bearing_rad) = request.expect("the middle member was asked for a sonar range");
+        assert!(bearing_rad.abs() < 1e-9, "straight ahead of m2: {bearing_rad}");
+        assert!(hidden_log.lock().unwrap().iter().any(|m| matches!(m, ProxyMsg::SetBlocked(true))));
+        // The laser ranged m2 at 1 s, from x = 0: 3 m; the echo off m3 at 1 s: 2 m − 0.18.
+        tell(&resolver, ResolverMsg::Ranged { member: "m2".into(), range_m: 3.0, stamp_ns: 1_000_000_000 });
+        let reply = ResolverMsg::SonarReply {
+            from: "m2".into(),
+            id,
+            range_m: Some(1.82),
+            stamp_ns: Some(1_000_000_000),
+        };
+        tell(&resolver, reply);
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+        let relayed = hidden_log.lock().unwrap().iter().find_map(|m| match m {
+            ProxyMsg::Observe { stamp_ns, obs: Observation::Range(r) } => Some((*stamp_ns, *r)),
+            _ => None,
+        });
+        let (stamp_ns, range) = relayed.expect("a relayed range for m3");
+        // From where the leader was when the echo was measured (x = 0), not where it is (x = 1).
+        assert_eq!(stamp_ns, 1_000_000_000);
+        assert!((range.point - Point2::new(0.0, 0.0)).norm() < 1e-9, "{:?}", range.point);
+        assert!((range.range_m - 5.0).abs() < 1e-9, "D_13 = 3 + 2: {}", range.range_m);
+        let (_, relayed) = ractor::call!(resolver, ResolverMsg::BlockedSeconds).unwrap();
+        assert_eq!(relayed, 1);
     }
 }

@@ -177,7 +177,9 @@ impl RobotEstimator {
         let stamp_ns = stamp_ns.max(self.last_odometer_ns.unwrap_or(i64::MIN));
         self.history =
             Some(StateHistory::new(stamp_ns, belief, self.params.history_depth, self.params.gates));
-        self.dead_reckoning = Some(belief);
+        // Dead reckoning (BR) starts at the first fix and never sees another: a re-initialization
+        // (a lost member started again from the leader's fix) moves the corrected estimate only.
+        self.dead_reckoning.get_or_insert(belief);
         self.counters.last_fix_ns = Some(stamp_ns);
         self.counters.gated_in_a_row = 0;
     }
@@ -517,6 +519,33 @@ mod tests {
         assert!(b.mean.y.abs() < 1e-6);
         let br = e.dead_reckoning().unwrap();
         assert!((br.mean - b.mean).norm() < 1e-12, "no observations: AR = BR");
+    }
+
+    #[test]
+    fn a_re_initialization_moves_the_estimate_and_leaves_dead_reckoning_alone() {
+        let mut e = started();
+        for k in 0..=50 {
+            let t = k * 20_000_000;
+            e.on_gyro(t, 0.0).unwrap();
+            e.on_odometer(t, 0.5, 0.5).unwrap();
+        }
+        let br = e.dead_reckoning().unwrap();
+        let e0_br_x = br.mean.x;
+        assert!((br.mean.x - 0.5).abs() < 0.02, "{:?}", br.mean);
+        // A recovery: the estimate starts again from a fix 0.3 m to the left.
+        e.initialize(1_000_000_000, Belief::new(Pose2::new(0.5, 0.3, 0.0), Matrix3::identity() * 1e-4));
+        assert_eq!(e.dead_reckoning(), Some(br), "BR never sees an observation");
+        assert!((e.belief().unwrap().1.mean.y - 0.3).abs() < 1e-12);
+        for k in 51..=100 {
+            let t = k * 20_000_000;
+            e.on_gyro(t, 0.0).unwrap();
+            e.on_odometer(t, 0.5, 0.5).unwrap();
+        }
+        // Both drove on another 0.5 m from where each was.
+        let (ar, br) = (e.belief().unwrap().1, e.dead_reckoning().unwrap());
+        assert!((ar.mean.y - 0.3).abs() < 1e-6 && br.mean.y.abs() < 1e-6, "{:?} {:?}", ar.mean, br.mean);
+        let before = e0_br_x;
+        assert!(((ar.mean.x - 0.5) - (br.mean.x - before)).abs() < 1e-9, "{:?} {:?}", ar.mean, br.mean);
     }
 
     #[test]

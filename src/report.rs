@@ -73,6 +73,10 @@ pub struct BrMetrics {
 pub struct ObservationCounts {
     pub fused: u64,
     pub rejected: BTreeMap<String, u64>,
+    /// Times the estimate was taken for lost (a run of gated observations) and started again
+    /// from the leader's fix.
+    #[serde(default)]
+    pub reinitialized: u64,
 }
 
 /// What the leader's camera pipeline made of one target (a landmark or a member's column): how
@@ -262,6 +266,7 @@ impl MissionOutcome {
                 sightings,
                 observations: ObservationCounts {
                     fused: c.map_or(0, |c| c.fused),
+                    reinitialized: c.map_or(0, |c| c.reinitializations),
                     rejected: c
                         .map(|c| c.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect())
                         .unwrap_or_default(),

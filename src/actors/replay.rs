@@ -88,6 +88,7 @@ fn estimator_params(c: &ReplayConfig) -> EstimatorParams {
             yaw_rate_walk: 0.5,
             wheel_speed_sigma_mps: 0.01,
             gyro_sigma_rad_s: 0.01,
+            error_correlation_s: 0.1,
         },
         process_noise_per_s: c.process_noise_per_s(),
         history_depth: 400,

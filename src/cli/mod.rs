@@ -524,6 +524,12 @@ pub fn summarize(r: &Report) -> String {
     for (id, why) in r.not_localized() {
         out.push_str(&format!("  {id} was never localized: {why}\n"));
     }
+    for x in r.robots.iter().filter(|x| x.observations.reinitialized > 0) {
+        out.push_str(&format!(
+            "  {} was lost (observations gated in a row) and re-initialized from the leader's fix {} time(s)\n",
+            x.id, x.observations.reinitialized
+        ));
+    }
     if !r.health.restarts.is_empty() {
         out.push_str(&format!("  restarts: {:?}\n", r.health.restarts));
     }

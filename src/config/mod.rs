@@ -312,8 +312,17 @@ pub struct FilterConfig {
     pub wheel_speed_walk: f64,
     /// Random walk of the yaw rate beyond the wheels' prediction (rad/s per √s).
     pub yaw_rate_walk: f64,
+    /// How long an error of the fused wheel speeds and yaw rate persists (s): a step's motion
+    /// noise is their variance × this time × the step's length, a density, the same at any sample
+    /// rate (0.1 s: an error held for one sample at 10 Hz).
+    #[serde(default = "default_odometry_error_correlation_s")]
+    pub odometry_error_correlation_s: f64,
     /// Observations whose stamp is older than this are rejected as stale.
     pub max_observation_age_s: f64,
+}
+
+fn default_odometry_error_correlation_s() -> f64 {
+    0.1
 }
 
 impl FilterConfig {
@@ -833,6 +842,7 @@ impl RobotConfig {
             yaw_rate_walk: filter.yaw_rate_walk,
             wheel_speed_sigma_mps: self.odometer.wheel_speed_sigma_mps,
             gyro_sigma_rad_s: self.gyro.sigma_rad_s,
+            error_correlation_s: filter.odometry_error_correlation_s,
         }
     }
 }

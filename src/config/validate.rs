@@ -122,6 +122,7 @@ pub(super) fn check(config: &Config) -> Vec<Problem> {
         c.report("filter.ekf_process_noise_per_s", "must be a symmetric positive semi-definite 3×3 matrix");
     }
     c.non_negative("filter.wheel_speed_walk", f.wheel_speed_walk);
+    c.within("filter.odometry_error_correlation_s", f.odometry_error_correlation_s, 1e-3, 10.0);
     c.non_negative("filter.yaw_rate_walk", f.yaw_rate_walk);
     c.positive("filter.max_observation_age_s", f.max_observation_age_s);
 

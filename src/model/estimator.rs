@@ -103,6 +103,8 @@ pub struct Counters {
     pub last_nis: Option<f64>,
     /// Odometer intervals longer than `max_odometer_gap_ns`, predicted without wheel speeds.
     pub odometer_gaps: u64,
+    /// Initializations after the first: the estimate was taken for lost and started again.
+    pub reinitializations: u64,
 }
 
 impl Counters {
@@ -174,6 +176,9 @@ impl RobotEstimator {
     /// A fix older than the odometry already integrated is taken as valid at the newest odometry
     /// stamp (initialization happens with the robot standing still).
     pub fn initialize(&mut self, stamp_ns: i64, belief: Belief) {
+        if self.history.is_some() {
+            self.counters.reinitializations += 1;
+        }
         let stamp_ns = stamp_ns.max(self.last_odometer_ns.unwrap_or(i64::MIN));
         self.history =
             Some(StateHistory::new(stamp_ns, belief, self.params.history_depth, self.params.gates));
@@ -486,6 +491,7 @@ mod tests {
                 yaw_rate_walk: 0.5,
                 wheel_speed_sigma_mps: 0.01,
                 gyro_sigma_rad_s: 0.01,
+                error_correlation_s: 0.1,
             },
             process_noise_per_s: Matrix3::from_diagonal(&Vector3::new(1e-6, 1e-6, 1e-6)),
             history_depth: 200,
@@ -535,6 +541,7 @@ mod tests {
         // A recovery: the estimate starts again from a fix 0.3 m to the left.
         e.initialize(1_000_000_000, Belief::new(Pose2::new(0.5, 0.3, 0.0), Matrix3::identity() * 1e-4));
         assert_eq!(e.dead_reckoning(), Some(br), "BR never sees an observation");
+        assert_eq!(e.counters().reinitializations, 1);
         assert!((e.belief().unwrap().1.mean.y - 0.3).abs() < 1e-12);
         for k in 51..=100 {
             let t = k * 20_000_000;

@@ -34,6 +34,9 @@ pub struct ProprioParams {
     pub wheel_speed_sigma_mps: f64,
     /// Gyro yaw-rate noise σ (rad/s).
     pub gyro_sigma_rad_s: f64,
+    /// How long an error of the fused speeds persists (s): the step's motion noise is a density,
+    /// see [`ProprioFilter::step`].
+    pub error_correlation_s: f64,
 }
 
 /// One proprioceptive sample set for a step. A sensor without a fresh sample is `None`.
@@ -99,7 +102,11 @@ impl ProprioFilter {
     /// (ΔD, Δθ) travelled during the step with its covariance.
     ///
     /// The step's motion uses the fused speeds at its end (the samples are the speeds over
-    /// the step, as odometers report them).
+    /// the step, as odometers report them). Its noise is a density: with P the fused speeds'
+    /// covariance and T the time an error of them persists, a step of `dt` gets `J P Jᵀ · dt · T`
+    /// (J: ΔD = (v_L + v_R)/2 and Δθ = ω_g per second), so a second of motion gets `J P Jᵀ · T`
+    /// at any sample rate. (Propagating `dt²·P` per step, as if each step's speed error were new,
+    /// gave a 50 Hz odometer a fifth of the motion noise of the same sensor at 10 Hz.)
     pub fn step(&mut self, dt_s: f64, z: &ProprioMeasurement) -> Result<NoisyArcInput, ProprioError> {
         if !(dt_s > 0.0 && dt_s.is_finite()) {
             return Err(ProprioError::BadStep(dt_s));
@@ -139,11 +146,11 @@ impl ProprioFilter {
         }
         self.state = x;
         self.cov = cov;
-        // ΔD = dt·(v_L + v_R)/2, Δθ = dt·ω_g; covariance through the same linear map.
-        let j = Matrix2x3::new(0.5 * dt_s, 0.5 * dt_s, 0.0, 0.0, 0.0, dt_s);
+        // ΔD = dt·(v_L + v_R)/2, Δθ = dt·ω_g; the noise as a density (see above).
+        let j = Matrix2x3::new(0.5, 0.5, 0.0, 0.0, 0.0, 1.0);
         Ok(NoisyArcInput {
             input: ArcInput { distance_m: 0.5 * dt_s * (x.x + x.y), turn_rad: dt_s * x.z },
-            cov: symmetrize(&(j * cov * j.transpose())),
+            cov: symmetrize(&(j * cov * j.transpose() * (dt_s * p.error_correlation_s))),
         })
     }
 }
@@ -180,7 +187,31 @@ mod tests {
             yaw_rate_walk: 0.5,
             wheel_speed_sigma_mps: 0.01,
             gyro_sigma_rad_s: 0.01,
+            error_correlation_s: 0.1,
         }
+    }
+
+    #[test]
+    fn motion_noise_per_second_is_the_same_at_any_sample_rate() {
+        // One second at 0.3 m/s straight, sampled at 10 Hz and at 50 Hz by the same sensors.
+        let second = |rate_hz: f64| {
+            let mut f = ProprioFilter::new(params(), 0.01);
+            let dt = 1.0 / rate_hz;
+            let z = ProprioMeasurement { wheel_speeds_mps: Some((0.3, 0.3)), yaw_rate_rad_s: Some(0.0) };
+            // (settle first: the speeds' covariance reaches its steady state)
+            for _ in 0..(rate_hz as usize) {
+                f.step(dt, &z).unwrap();
+            }
+            (0..(rate_hz as usize)).map(|_| f.step(dt, &z).unwrap().cov).sum::<nalgebra::Matrix2<f64>>()
+        };
+        let (slow, fast) = (second(10.0), second(50.0));
+        // By hand: the speeds track their measurements (q·dt ≫ σ²), so P ≈ σ² = 1e-4 per wheel
+        // and ΔD's variance per second ≈ ½·σ²·T = 5e-6 m², Δθ's ≈ σ_g²·T = 1e-5 rad².
+        for m in [slow, fast] {
+            assert!((m[(0, 0)] - 5e-6).abs() < 0.03 * 5e-6, "{m}");
+            assert!((m[(1, 1)] - 1e-5).abs() < 0.03 * 1e-5, "{m}");
+        }
+        assert!((fast[(0, 0)] / slow[(0, 0)] - 1.0).abs() < 0.03, "{slow} vs {fast}");
     }
 
     #[test]

@@ -93,6 +93,23 @@ pub fn is_symmetric_psd<const N: usize>(m: &SMatrix<f64, N, N>) -> bool {
     eig.eigenvalues.iter().all(|&l| l >= -1e-12 * scale)
 }
 
+/// True when `m` is symmetric (to a relative 1e-9) and positive definite: it has a Cholesky factor
+/// whose every pivot (squared diagonal entry) is above 1e-12 of the largest entry — a singular
+/// matrix leaves only rounding residue there. The check of an observation's noise `R`, once per
+/// update, so on the fixed-size type (no eigen decomposition, no allocation).
+pub fn is_symmetric_pd<const N: usize>(m: &SMatrix<f64, N, N>) -> bool {
+    if !m.iter().all(|v| v.is_finite()) {
+        return false;
+    }
+    let scale = m.abs().max();
+    if scale <= 0.0 || (m - m.transpose()).abs().max() > 1e-9 * scale {
+        return false;
+    }
+    let Some(chol) = symmetrize(m).cholesky() else { return false };
+    let l = chol.l_dirty();
+    (0..N).all(|i| l[(i, i)] * l[(i, i)] > 1e-12 * scale)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -140,5 +157,21 @@ mod tests {
         assert!(!is_symmetric_psd(&Matrix3::new(1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0)));
         assert!(!is_symmetric_psd(&Matrix3::new(1.0, 0.5, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)));
         assert!(!is_symmetric_psd(&Matrix3::from_diagonal(&Vector3::new(1.0, f64::NAN, 1.0))));
+    }
+
+    #[test]
+    fn pd_check() {
+        assert!(is_symmetric_pd(&Matrix3::<f64>::identity()));
+        // Tiny but well conditioned, and correlated but definite (eigenvalues 0.1 and 1.9).
+        assert!(is_symmetric_pd(&(Matrix3::<f64>::identity() * 1e-12)));
+        assert!(is_symmetric_pd(&nalgebra::Matrix2::new(1.0, 0.9, 0.9, 1.0)));
+        // Positive diagonals, yet a negative eigenvalue (−1) or a zero one.
+        assert!(!is_symmetric_pd(&nalgebra::Matrix2::new(1.0, 2.0, 2.0, 1.0)));
+        assert!(!is_symmetric_pd(&nalgebra::Matrix2::new(1.0, 1.0, 1.0, 1.0)));
+        assert!(!is_symmetric_pd(&Matrix3::new(2.0, 1.0, 1.0, 1.0, 2.0, 1.0, 1.0, 1.0, 0.5)));
+        assert!(!is_symmetric_pd(&Matrix3::<f64>::zeros()));
+        assert!(!is_symmetric_pd(&Matrix3::from_diagonal(&Vector3::new(1.0, 0.0, 1.0))));
+        assert!(!is_symmetric_pd(&nalgebra::Matrix2::new(1.0, 0.5, 0.0, 1.0)));
+        assert!(!is_symmetric_pd(&nalgebra::Matrix1::new(f64::INFINITY)));
     }
 }

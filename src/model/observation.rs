@@ -8,7 +8,7 @@ use nalgebra::{Matrix2, Matrix3, Point2, SMatrix, SVector, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::angle::wrap_angle;
-use super::belief::{symmetrize, Belief};
+use super::belief::{is_symmetric_pd, symmetrize, Belief};
 use super::chi2::Gates;
 use super::pose::Pose2;
 
@@ -20,7 +20,7 @@ const MIN_RANGE_M: f64 = 1e-6;
 pub enum UpdateError {
     #[error("observation has a non-finite value")]
     NotFinite,
-    #[error("observation noise must be a symmetric positive semi-definite matrix")]
+    #[error("observation noise must be a symmetric positive definite matrix")]
     BadNoise,
     #[error("robot is within {MIN_RANGE_M} m of the observed point: geometry undefined")]
     Degenerate,
@@ -379,7 +379,7 @@ pub fn update_with<const M: usize, O: ObservationModel<M>>(
     }
     let (h, jac) = obs.expected(&belief.mean)?;
     let r = obs.noise(&belief.mean);
-    if !r.iter().all(|v| v.is_finite()) || (0..M).any(|i| r[(i, i)] < 0.0) {
+    if !is_symmetric_pd(&r) {
         return Err(UpdateError::BadNoise);
     }
     let y = innovation(&z, &h, &O::ANGLES);
@@ -569,9 +569,10 @@ mod tests {
             cov: Matrix2::identity() * 0.01,
         });
         assert!(matches!(far.update(&belief, &gates).unwrap_err(), UpdateError::Gated { .. }));
+        // A noiseless fix of a certain belief: R and S both singular; R is the one to blame.
         let singular = Observation::Pose(PoseFix { pose: Pose2::identity(), cov: Matrix3::zeros() });
         let certain = Belief::new(Pose2::identity(), Matrix3::zeros());
-        assert_eq!(singular.update(&certain, &gates).unwrap_err(), UpdateError::SingularInnovation);
+        assert_eq!(singular.update(&certain, &gates).unwrap_err(), UpdateError::BadNoise);
         let negative = Observation::Range(RangeToPoint {
             point: Point2::new(1.0, 0.0),
             point_cov: Matrix2::zeros(),
@@ -579,5 +580,28 @@ mod tests {
             range_var_m2: -1.0,
         });
         assert_eq!(negative.update(&belief, &gates).unwrap_err(), UpdateError::BadNoise);
+    }
+
+    /// A noise matrix with a non-negative diagonal is not yet a covariance: with a negative or zero
+    /// eigenvalue it claims a direction measured better than perfectly (or perfectly), and the
+    /// update would shrink the covariance there below what the belief can hold.
+    #[test]
+    fn noise_that_is_not_positive_definite_is_rejected() {
+        // An uncertain belief: S = P + R is still positive definite for each R below.
+        let belief = Belief::new(Pose2::identity(), Matrix3::identity() * 10.0);
+        let gates = Gates::open();
+        let fix = |cov: Matrix2<f64>| Observation::Position(PositionFix { position: Point2::new(0.1, 0.1), cov });
+        // Positive diagonal, eigenvalues 3 and −1.
+        let indefinite = fix(Matrix2::new(1.0, 2.0, 2.0, 1.0));
+        assert_eq!(indefinite.update(&belief, &gates).unwrap_err(), UpdateError::BadNoise);
+        // Positive diagonal, eigenvalues 2 and 0: certain along x − y.
+        let singular = fix(Matrix2::new(1.0, 1.0, 1.0, 1.0));
+        assert_eq!(singular.update(&belief, &gates).unwrap_err(), UpdateError::BadNoise);
+        // Not symmetric.
+        let skew = fix(Matrix2::new(1.0, 0.5, -0.5, 1.0));
+        assert_eq!(skew.update(&belief, &gates).unwrap_err(), UpdateError::BadNoise);
+        // The same sizes, correlated but definite (eigenvalues 1.9 and 0.1): fused.
+        let (post, _) = fix(Matrix2::new(1.0, 0.9, 0.9, 1.0)).update(&belief, &gates).unwrap();
+        assert!(is_symmetric_pd(&post.cov));
     }
 }

@@ -8,6 +8,7 @@
 //! so that it reads as the reference of the file format; validation is in `validate.rs`.)
 
 pub mod devices;
+mod feasible;
 pub mod overrides;
 pub mod replay;
 mod validate;
@@ -375,6 +376,32 @@ impl Platform {
             Platform::Generic => "generic",
         }
     }
+
+    /// What a robot of this platform can measure (`None` for a generic robot, which may be any):
+    /// ranges that the real robots, with what they carry, fall in. An AmigoBot is 33 × 28 cm and a
+    /// differential drive 279 mm wide (β ≈ 1); a Pioneer 3-AT is 51 × 50 cm (more with a laser and
+    /// a PTZ camera on top) and skid-steers on a 0.4 m track, which makes its effective base 1.3–2.5
+    /// times that.
+    pub fn geometry(self) -> Option<PlatformGeometry> {
+        match self {
+            Platform::AmigoBot => {
+                Some(PlatformGeometry { body_radius_m: (0.13, 0.25), effective_base_m: (0.18, 0.35) })
+            }
+            Platform::Pioneer3At => {
+                Some(PlatformGeometry { body_radius_m: (0.25, 0.55), effective_base_m: (0.40, 1.2) })
+            }
+            Platform::Generic => None,
+        }
+    }
+}
+
+/// The body and drive a platform can have, each an inclusive range in metres.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlatformGeometry {
+    /// Radius of the circle around the body (the simulator's disc, the laser's and camera's view of it).
+    pub body_radius_m: (f64, f64),
+    /// β·D_RL of §III.B: the wheel base the odometry's turning rate implies.
+    pub effective_base_m: (f64, f64),
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

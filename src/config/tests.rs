@@ -320,3 +320,136 @@ fn devices_are_chosen_per_robot_by_name_or_by_table_and_checked() {
         Config::from_toml_str(&with("gyro = { driver = \"sim\", port = 3 }"), "x").unwrap_err().to_string();
     assert!(e.contains("unknown field `port`"), "{e}");
 }
+
+#[test]
+fn colours_the_detector_cannot_tell_apart_or_find_are_named_with_the_separation_needed() {
+    // large.toml's former amigo-07: a dark cyan, the hue of landmark B's.
+    let mut c = paper();
+    c.robots[1].target.as_mut().unwrap().color_rgb = [0, 128, 128];
+    expect_problem(
+        &c,
+        "robots[1].target.color_rgb",
+        "landmark B's colour [0, 255, 255] (hue 90.0) and amigo-1's target [0, 128, 128] (hue 90.0) are 0.0 hue units apart; the detector needs ≥ 13.0 with image noise σ 3: choose colours further apart",
+    );
+    // Two members 10 units apart (outside each other's ±9 window, inside its rounding and noise).
+    let mut c = paper();
+    c.robots[2].target.as_mut().unwrap().color_rgb = [255, 85, 0];
+    expect_problem(&c, "robots[2].target.color_rgb", "amigo-1's target [255, 0, 0] (hue 0.0) and amigo-2's target [255, 85, 0] (hue 10.0) are 10.0 hue units apart; the detector needs ≥ 11.5");
+    // Across red's wrap at 0/180.
+    c.robots[2].target.as_mut().unwrap().color_rgb = [255, 0, 17];
+    expect_problem(&c, "robots[2].target.color_rgb", "(hue 178.0) are 2.0 hue units apart");
+    // Far enough at σ 3, not at σ 12 (hue σ 2.0 for a saturated colour: 9 + 1 + 3·2.0 = 16).
+    let mut c = paper();
+    c.robots[2].target.as_mut().unwrap().color_rgb = [255, 119, 0]; // hue 14
+    assert!(c.problems().is_empty(), "{:#?}", c.problems());
+    c.robots[0].sim.image_noise_sigma = 12.0;
+    expect_problem(
+        &c,
+        "robots[2].target.color_rgb",
+        "are 14.0 hue units apart; the detector needs ≥ 16.0 with image noise σ 12",
+    );
+    // large.toml's former amigo-12: a pink the saturation floor rejects; a red too dark to find.
+    let mut c = paper();
+    c.robots[3].target.as_mut().unwrap().color_rgb = [255, 160, 160];
+    expect_problem(&c, "robots[3].target.color_rgb", "the detector cannot find amigo-3's target [255, 160, 160] with image noise σ 3: its saturation 95 is below the detector's floor");
+    c.robots[3].target.as_mut().unwrap().color_rgb = [0, 0, 75];
+    expect_problem(
+        &c,
+        "robots[3].target.color_rgb",
+        "its value (brightest channel) 75 is below the detector's floor of 70 + 3σ noise margin = 79",
+    );
+    // Landmarks are checked too, and so is the image noise's effect on a colour's own hue.
+    let mut c = paper();
+    c.landmarks[0].color_rgb = [0, 0, 200];
+    expect_problem(
+        &c,
+        "robots[3].target.color_rgb",
+        "landmark A's colour [0, 0, 200] (hue 120.0) and amigo-3's target [0, 0, 255] (hue 120.0)",
+    );
+    let mut c = paper();
+    c.robots[0].sim.image_noise_sigma = 40.0;
+    expect_problem(
+        &c,
+        "landmarks[0].color_rgb",
+        "its hue scatters by ±20.0 units (3σ) under the image noise",
+    );
+}
+
+#[test]
+fn bodies_and_wheel_bases_must_fit_their_platform() {
+    let mut c = paper();
+    c.robots[1].body_radius_m = 0.5; // an AmigoBot the size of a Pioneer
+    expect_problem(
+        &c,
+        "robots[1].body_radius_m",
+        "0.5 m is not the body radius of platform amigobot, which (with what it carries) is 0.13–0.25 m",
+    );
+    let mut c = paper();
+    c.robots[0].wheel_base_m = 0.2; // β·D = 0.3 m: an AmigoBot's base on the Pioneer
+    expect_problem(
+        &c,
+        "robots[0].wheel_base_m",
+        "β·D_RL = 0.300 m (beta 1.5 × wheel_base_m 0.2) cannot be platform pioneer-3at's",
+    );
+    let mut c = paper();
+    c.robots[2].beta = 2.0; // β·D = 0.5 m on an AmigoBot
+    expect_problem(
+        &c,
+        "robots[2].wheel_base_m",
+        "cannot be platform amigobot's, whose effective wheel base is 0.18–0.35 m",
+    );
+    // A generic robot may be any size; the paper's robots pass as they are.
+    c.robots[2].platform = Platform::Generic;
+    c.robots[2].body_radius_m = 0.6;
+    assert!(c.problems().is_empty(), "{:#?}", c.problems());
+}
+
+#[test]
+fn a_leader_that_cannot_sight_a_frame_landmark_from_its_start_is_refused() {
+    // The paper's start (0, −1.25) facing +x: A is 90° to the left, B ahead-left at 4.2 m.
+    let mut c = paper();
+    assert!(c.problems().is_empty(), "{:#?}", c.problems());
+    // A camera that pans only ±20°: A (95° left of the camera) is out of its reach of ±53° (its
+    // view is ±33° with the lens's barrel distortion), B (18°) is not.
+    let ptz = c.robots[0].ptz.as_mut().unwrap();
+    (ptz.min_pan_deg, ptz.max_pan_deg) = (-20.0, 20.0);
+    let problems = c.problems();
+    let about: Vec<&Problem> = problems.iter().filter(|p| p.field == "course.start").collect();
+    assert_eq!(about.len(), 1, "{problems:#?}");
+    assert!(
+        about[0].message.contains("the leader cannot sight landmark A from its start pose (0, -1.25, 0°)"),
+        "{}",
+        about[0].message
+    );
+    assert!(about[0].message.contains("beyond its reach of -53°…53°"), "{}", about[0].message);
+    // Facing away: neither is in reach; a laser with 3 m of range ranges A but not B.
+    let mut c = paper();
+    c.robots[0].ptz.as_mut().unwrap().max_pan_deg = 20.0;
+    c.robots[0].ptz.as_mut().unwrap().min_pan_deg = -20.0;
+    c.course.start.heading_deg = 180.0;
+    c.robots[0].laser.as_mut().unwrap().max_range_m = 3.0;
+    expect_problem(&c, "course.start", "cannot sight landmark A");
+    expect_problem(&c, "course.start", "cannot sight landmark B");
+    expect_problem(&c, "course.start", "it is 4.2 m from the laser, outside its 0.05–3 m range");
+    // A narrow laser looking ahead: no range to A at 90°.
+    let mut c = paper();
+    let l = c.robots[0].laser.as_mut().unwrap();
+    (l.fov_deg, l.beams) = (90.0, 251);
+    expect_problem(&c, "course.start", "it is 90° off the laser's axis, outside its 90° view (no range)");
+    // A robot's own start pose is the one checked, named by its field.
+    let mut c = paper();
+    c.robots[0].start = Some(PoseConfig { x_m: 40.0, y_m: 0.0, heading_deg: 0.0 });
+    expect_problem(
+        &c,
+        "robots[0].start",
+        "beyond the 37.0 m at which its 0.1 m column is still wide enough to measure",
+    );
+}
+
+#[test]
+fn every_shipped_scenario_passes_the_feasibility_checks() {
+    // (every_shipped_config_loads validates each file; this names what would fail first)
+    for (name, c) in Config::shipped().unwrap() {
+        assert!(super::feasible::check(&c).is_empty(), "{name}: {:#?}", super::feasible::check(&c));
+    }
+}

@@ -160,6 +160,7 @@ pub(super) fn check(config: &Config) -> Vec<Problem> {
     c.within("safety.max_position_sigma_m", s.max_position_sigma_m, 0.001, 10.0);
 
     check_robots(&mut c, config);
+    c.problems.extend(super::feasible::check(config));
     c.problems
 }
 
@@ -300,11 +301,9 @@ fn check_device_address(c: &mut Checker, field: &str, driver: super::DeviceDrive
 /// an AmigoBot's geometry on a Pioneer (or the other way round) is metres of error per lap.
 fn check_arcos_geometry(c: &mut Checker, p: &str, r: &RobotConfig, arcos: &super::ArcosPlatform) {
     use super::{ArcosPlatform as A, Platform};
-    // (platform, β·D_RL range): an AmigoBot is a differential drive 279 mm wide (β ≈ 1); a
-    // Pioneer 3-AT skid-steers on a 0.4 m track, which makes its effective base 1.3–2.5 times that.
-    let (body, base_range) = match arcos {
-        A::Amigo | A::AmigoSh => (Platform::AmigoBot, (0.18, 0.35)),
-        A::P3at | A::P3atSh => (Platform::Pioneer3At, (0.40, 1.2)),
+    let body = match arcos {
+        A::Amigo | A::AmigoSh => Platform::AmigoBot,
+        A::P3at | A::P3atSh => Platform::Pioneer3At,
         A::Unknown(_) => return,
     };
     if r.platform != body && r.platform != Platform::Generic {
@@ -313,6 +312,8 @@ fn check_arcos_geometry(c: &mut Checker, p: &str, r: &RobotConfig, arcos: &super
             format!("is {} but its arcos.platform is {arcos}: make them the same robot", r.platform.as_str()),
         );
     }
+    let Some(geometry) = body.geometry() else { return };
+    let base_range = geometry.effective_base_m;
     let base = r.beta * r.wheel_base_m;
     if base.is_finite() && !(base >= base_range.0 && base <= base_range.1) {
         c.report(

@@ -590,7 +590,8 @@ mod tests {
         // An uncertain belief: S = P + R is still positive definite for each R below.
         let belief = Belief::new(Pose2::identity(), Matrix3::identity() * 10.0);
         let gates = Gates::open();
-        let fix = |cov: Matrix2<f64>| Observation::Position(PositionFix { position: Point2::new(0.1, 0.1), cov });
+        let fix =
+            |cov: Matrix2<f64>| Observation::Position(PositionFix { position: Point2::new(0.1, 0.1), cov });
         // Positive diagonal, eigenvalues 3 and −1.
         let indefinite = fix(Matrix2::new(1.0, 2.0, 2.0, 1.0));
         assert_eq!(indefinite.update(&belief, &gates).unwrap_err(), UpdateError::BadNoise);

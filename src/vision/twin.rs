@@ -110,6 +110,15 @@ pub struct FrameDetections {
 const STAGE1_SCALE: i32 = 2;
 /// A column shorter than this in the image is not measured (too few rows to trust).
 const MIN_HEIGHT_PX: i32 = 6;
+/// Stage 2 takes a column's colour from its interior pixels (both neighbours in the mask too): a
+/// column needs at least this many pixels across to be measured.
+pub const MIN_WIDTH_PX: f64 = 3.0;
+
+/// The farthest a column of radius `radius_m` is measured by a camera of focal length `fx_px`:
+/// where its apparent width, 2ρ·fx/d near the optical axis, falls to [`MIN_WIDTH_PX`].
+pub fn max_detection_range_m(radius_m: f64, fx_px: f64) -> f64 {
+    2.0 * radius_m * fx_px / MIN_WIDTH_PX
+}
 
 /// Detector thresholds.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -616,6 +625,48 @@ mod tests {
                 assert!(err < 0.06, "gain {gain}, {:?}: {err:.4}°", d.target);
             }
         }
+    }
+
+    /// The separation rule of `detect::hue_separation_needed`, against the detector on rendered
+    /// frames (image noise σ 3): two hues just beyond it are each found as themselves and never
+    /// as the other; one within the other's window is taken for it.
+    #[test]
+    fn colours_just_beyond_the_needed_separation_are_told_apart() {
+        use crate::vision::detect::{distinguishable, hue_distance, hue_separation_needed};
+        let orange = [255, 98, 0]; // hue 11.53
+        let (apart, needed) =
+            (hue_distance(hue_of(RED), hue_of(orange)), hue_separation_needed(RED, orange, 3.0));
+        assert!(apart > needed && apart < needed + 0.1, "{apart} vs {needed}");
+        // One level of green less (hue 11.29) is refused by the rule.
+        assert!(!distinguishable(RED, [255, 96, 0], 3.0));
+        let (r, o) = (target("r", RED), target("o", orange));
+        for seed in 1..=4 {
+            let both = frame(vec![column(3.0, 0.5, RED), column(3.5, -0.6, orange)], seed);
+            let found = det_all(&mut detector(vec![r.clone(), o.clone()]), &both);
+            assert_eq!(found.len(), 2, "seed {seed}: {found:?}");
+            for (d, (id, x, y)) in found.iter().zip([("o", 3.5, -0.6), ("r", 3.0, 0.5)]) {
+                assert_eq!(d.target, TargetId::Member(id.into()), "seed {seed}");
+                let err = (d.bearing_rad - truth(x, y)).abs().to_degrees();
+                assert!(err < 0.05, "seed {seed}, {id}: {err:.4}°");
+            }
+            // Alone in the frame, neither is taken for the other.
+            let red_only = frame(vec![column(3.0, 0.5, RED)], seed + 10);
+            assert!(det_all(&mut detector(vec![o.clone()]), &red_only).is_empty(), "seed {seed}");
+            let orange_only = frame(vec![column(3.5, -0.6, orange)], seed + 20);
+            assert!(det_all(&mut detector(vec![r.clone()]), &orange_only).is_empty(), "seed {seed}");
+            // A hue within red's window (8 units: 68 levels of green) is found where red is.
+            let near = target("near", [255, 68, 0]);
+            let confused = det_all(&mut detector(vec![near]), &red_only);
+            assert_eq!(confused.len(), 1, "seed {seed}: {confused:?}");
+            assert!((confused[0].bearing_rad - truth(3.0, 0.5)).abs().to_degrees() < 0.05);
+        }
+    }
+
+    /// The detections of a frame, sorted by target.
+    fn det_all(det: &mut TwinDetector, image: &Mat) -> Vec<TargetDetection> {
+        let mut found = det.detect(image).unwrap().detections;
+        found.sort_by(|a, b| a.target.cmp(&b.target));
+        found
     }
 
     #[test]

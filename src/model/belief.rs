@@ -173,5 +173,13 @@ mod tests {
         assert!(!is_symmetric_pd(&Matrix3::from_diagonal(&Vector3::new(1.0, 0.0, 1.0))));
         assert!(!is_symmetric_pd(&nalgebra::Matrix2::new(1.0, 0.5, 0.0, 1.0)));
         assert!(!is_symmetric_pd(&nalgebra::Matrix1::new(f64::INFINITY)));
+        // Singular but for rounding (rank 1, rotated): Cholesky may still find a tiny last pivot.
+        for deg in (5..90).step_by(5) {
+            let (c, s) = (f64::from(deg).to_radians().cos(), f64::from(deg).to_radians().sin());
+            let rot = nalgebra::Matrix2::new(c, -s, s, c);
+            let m = rot * nalgebra::Matrix2::new(0.3, 0.0, 0.0, 0.0) * rot.transpose();
+            assert!(!is_symmetric_pd(&m), "{deg}°: {m}");
+            assert!(is_symmetric_pd(&(m + nalgebra::Matrix2::identity() * 1e-6)), "{deg}°");
+        }
     }
 }

@@ -3,6 +3,9 @@
 //! Every model gives the expected measurement `h(X)`, its Jacobian `H = ∂h/∂X` and the measurement
 //! noise `R`, including the first-order contribution of whatever uncertain point or robot the
 //! measurement was taken from (so a member observed by an uncertain leader is not over-trusted).
+//!
+//! (Just over 600 lines with its unit tests, a third of it: every model's Jacobian and rejection
+//! is tested next to the update that uses it.)
 
 use nalgebra::{Matrix2, Matrix3, Point2, SMatrix, SVector, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
@@ -582,27 +585,25 @@ mod tests {
         assert_eq!(negative.update(&belief, &gates).unwrap_err(), UpdateError::BadNoise);
     }
 
-    /// A noise matrix with a non-negative diagonal is not yet a covariance: with a negative or zero
-    /// eigenvalue it claims a direction measured better than perfectly (or perfectly), and the
-    /// update would shrink the covariance there below what the belief can hold.
+    /// A positive diagonal is not yet a covariance: a negative or zero eigenvalue claims a direction
+    /// measured better than perfectly, and the update would shrink the covariance below zero there.
     #[test]
     fn noise_that_is_not_positive_definite_is_rejected() {
         // An uncertain belief: S = P + R is still positive definite for each R below.
         let belief = Belief::new(Pose2::identity(), Matrix3::identity() * 10.0);
-        let gates = Gates::open();
-        let fix =
-            |cov: Matrix2<f64>| Observation::Position(PositionFix { position: Point2::new(0.1, 0.1), cov });
-        // Positive diagonal, eigenvalues 3 and −1.
-        let indefinite = fix(Matrix2::new(1.0, 2.0, 2.0, 1.0));
-        assert_eq!(indefinite.update(&belief, &gates).unwrap_err(), UpdateError::BadNoise);
-        // Positive diagonal, eigenvalues 2 and 0: certain along x − y.
-        let singular = fix(Matrix2::new(1.0, 1.0, 1.0, 1.0));
-        assert_eq!(singular.update(&belief, &gates).unwrap_err(), UpdateError::BadNoise);
-        // Not symmetric.
-        let skew = fix(Matrix2::new(1.0, 0.5, -0.5, 1.0));
-        assert_eq!(skew.update(&belief, &gates).unwrap_err(), UpdateError::BadNoise);
+        let fix = |cov: Matrix2<f64>| {
+            Observation::Position(PositionFix { position: Point2::new(0.1, 0.1), cov })
+                .update(&belief, &Gates::open())
+        };
+        // Eigenvalues 3 and −1; 2 and 0 (certain along x − y); not symmetric.
+        for r in [
+            Matrix2::new(1.0, 2.0, 2.0, 1.0),
+            Matrix2::new(1.0, 1.0, 1.0, 1.0),
+            Matrix2::new(1.0, 0.5, -0.5, 1.0),
+        ] {
+            assert_eq!(fix(r).unwrap_err(), UpdateError::BadNoise, "{r}");
+        }
         // The same sizes, correlated but definite (eigenvalues 1.9 and 0.1): fused.
-        let (post, _) = fix(Matrix2::new(1.0, 0.9, 0.9, 1.0)).update(&belief, &gates).unwrap();
-        assert!(is_symmetric_pd(&post.cov));
+        assert!(is_symmetric_pd(&fix(Matrix2::new(1.0, 0.9, 0.9, 1.0)).unwrap().0.cov));
     }
 }

@@ -157,7 +157,7 @@ fn check_leader_view(problems: &mut Vec<Problem>, config: &Config) {
             ));
         }
         let seen_to = max_detection_range_m(lm.radius_m, k.fx_px);
-        if range > seen_to {
+        if lm.radius_m > 0.0 && k.fx_px > 0.0 && range > seen_to {
             why.push(format!(
                 "it is {range:.1} m from the camera, beyond the {seen_to:.1} m at which its {} m column is still wide enough to measure",
                 lm.radius_m

@@ -3,12 +3,15 @@
 //! Every model gives the expected measurement `h(X)`, its Jacobian `H = ∂h/∂X` and the measurement
 //! noise `R`, including the first-order contribution of whatever uncertain point or robot the
 //! measurement was taken from (so a member observed by an uncertain leader is not over-trusted).
+//!
+//! (Just over 600 lines with its unit tests, a third of it: every model's Jacobian and rejection
+//! is tested next to the update that uses it.)
 
 use nalgebra::{Matrix2, Matrix3, Point2, SMatrix, SVector, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::angle::wrap_angle;
-use super::belief::{symmetrize, Belief};
+use super::belief::{is_symmetric_pd, symmetrize, Belief};
 use super::chi2::Gates;
 use super::pose::Pose2;
 
@@ -20,7 +23,7 @@ const MIN_RANGE_M: f64 = 1e-6;
 pub enum UpdateError {
     #[error("observation has a non-finite value")]
     NotFinite,
-    #[error("observation noise must be a symmetric positive semi-definite matrix")]
+    #[error("observation noise must be a symmetric positive definite matrix")]
     BadNoise,
     #[error("robot is within {MIN_RANGE_M} m of the observed point: geometry undefined")]
     Degenerate,
@@ -379,7 +382,7 @@ pub fn update_with<const M: usize, O: ObservationModel<M>>(
     }
     let (h, jac) = obs.expected(&belief.mean)?;
     let r = obs.noise(&belief.mean);
-    if !r.iter().all(|v| v.is_finite()) || (0..M).any(|i| r[(i, i)] < 0.0) {
+    if !is_symmetric_pd(&r) {
         return Err(UpdateError::BadNoise);
     }
     let y = innovation(&z, &h, &O::ANGLES);
@@ -569,9 +572,10 @@ mod tests {
             cov: Matrix2::identity() * 0.01,
         });
         assert!(matches!(far.update(&belief, &gates).unwrap_err(), UpdateError::Gated { .. }));
+        // A noiseless fix of a certain belief: R and S both singular; R is the one to blame.
         let singular = Observation::Pose(PoseFix { pose: Pose2::identity(), cov: Matrix3::zeros() });
         let certain = Belief::new(Pose2::identity(), Matrix3::zeros());
-        assert_eq!(singular.update(&certain, &gates).unwrap_err(), UpdateError::SingularInnovation);
+        assert_eq!(singular.update(&certain, &gates).unwrap_err(), UpdateError::BadNoise);
         let negative = Observation::Range(RangeToPoint {
             point: Point2::new(1.0, 0.0),
             point_cov: Matrix2::zeros(),
@@ -579,5 +583,27 @@ mod tests {
             range_var_m2: -1.0,
         });
         assert_eq!(negative.update(&belief, &gates).unwrap_err(), UpdateError::BadNoise);
+    }
+
+    /// A positive diagonal is not yet a covariance: a negative or zero eigenvalue claims a direction
+    /// measured better than perfectly, and the update would shrink the covariance below zero there.
+    #[test]
+    fn noise_that_is_not_positive_definite_is_rejected() {
+        // An uncertain belief: S = P + R is still positive definite for each R below.
+        let belief = Belief::new(Pose2::identity(), Matrix3::identity() * 10.0);
+        let fix = |cov: Matrix2<f64>| {
+            Observation::Position(PositionFix { position: Point2::new(0.1, 0.1), cov })
+                .update(&belief, &Gates::open())
+        };
+        // Eigenvalues 3 and −1; 2 and 0 (certain along x − y); not symmetric.
+        for r in [
+            Matrix2::new(1.0, 2.0, 2.0, 1.0),
+            Matrix2::new(1.0, 1.0, 1.0, 1.0),
+            Matrix2::new(1.0, 0.5, -0.5, 1.0),
+        ] {
+            assert_eq!(fix(r).unwrap_err(), UpdateError::BadNoise, "{r}");
+        }
+        // The same sizes, correlated but definite (eigenvalues 1.9 and 0.1): fused.
+        assert!(is_symmetric_pd(&fix(Matrix2::new(1.0, 0.9, 0.9, 1.0)).unwrap().0.cov));
     }
 }

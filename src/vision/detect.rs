@@ -48,8 +48,8 @@ pub const NOISE_MARGIN_SIGMAS: f64 = 3.0;
 const HUE_ROUNDING: f64 = 1.0;
 
 /// Target colours for scenarios the detector can tell apart: ten fully saturated hues, 18 OpenCV
-/// units (36°) apart, so that each one's window of ±9 hue units ends where the next begins. The
-/// scenario generator draws its landmarks' and members' colours from here.
+/// units (36°) apart, well beyond the separation [`hue_separation_needed`] asks under image noise
+/// up to σ 16. The scenario generator draws its landmarks' and members' colours from here.
 pub const PALETTE: [[u8; 3]; 10] = [
     [255, 0, 0],
     [255, 153, 0],

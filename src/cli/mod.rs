@@ -2,6 +2,7 @@
 //! [`run_cli`], so every command is a library function a test can call.
 
 pub mod emulate;
+pub mod scenario;
 
 use std::path::PathBuf;
 
@@ -68,6 +69,9 @@ pub enum Command {
     /// Replay recorded multi-robot data through the actors and score it against its ground truth.
     #[command(subcommand)]
     Replay(ReplaySource),
+    /// Make scenarios: `scenario generate` writes a valid random one from a seed.
+    #[command(subcommand)]
+    Scenario(scenario::ScenarioCommand),
     /// Load and validate a configuration, and print what it describes.
     CheckConfig {
         /// The TOML file; without it the embedded default is checked.
@@ -567,6 +571,7 @@ pub fn run_cli(cli: Cli) -> anyhow::Result<()> {
             print!("{origin}: ok\n{}", describe(&cfg));
             Ok(())
         }
+        Command::Scenario(scenario::ScenarioCommand::Generate(args)) => scenario::generate(&args),
         Command::Run(args) => run(args),
         Command::Calibrate(args) => calibrate(&args),
         Command::EmulateArcos { bind, platform } => emulate::emulate_arcos(&bind, &platform),

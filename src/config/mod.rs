@@ -8,6 +8,7 @@
 //! so that it reads as the reference of the file format; validation is in `validate.rs`.)
 
 pub mod devices;
+pub mod generate;
 pub mod overrides;
 pub mod replay;
 mod validate;

@@ -118,9 +118,51 @@ pub fn generate(seed: u64, opts: &GenerateOptions) -> Result<Config, GenerateErr
     Err(GenerateError::Exhausted { seed, attempts: MAX_ATTEMPTS, last })
 }
 
-/// The scenario as a TOML file a user can read and edit, headed by how it was made.
-pub fn to_toml(config: &Config) -> Result<String, toml::ser::Error> {
-    let body = toml::to_string(config)?;
+/// The scenario as a TOML file a user can read and edit, headed by how it was made: laid out like
+/// `config/paper.toml` (a table per section, landmark and robot; small tables inline; one course
+/// segment a line).
+pub fn to_toml(config: &Config) -> Result<String, toml_edit::ser::Error> {
+    use toml_edit::Item;
+    fn table(item: &mut Item) {
+        *item = match std::mem::take(item).into_table() {
+            Ok(t) => Item::Table(t),
+            Err(other) => other,
+        };
+    }
+    let mut doc = toml_edit::ser::to_document(config)?;
+    let root = doc.as_table_mut();
+    for (key, item) in root.iter_mut() {
+        if matches!(key.get(), "landmarks" | "robots") {
+            *item = match std::mem::take(item).into_array_of_tables() {
+                Ok(a) => Item::ArrayOfTables(a),
+                Err(other) => other,
+            };
+        } else {
+            table(item);
+        }
+    }
+    if let Some(segments) =
+        root.get_mut("course").and_then(|c| c.get_mut("segments")).and_then(Item::as_array_mut)
+    {
+        for s in segments.iter_mut() {
+            s.decor_mut().set_prefix("\n  ");
+        }
+        segments.set_trailing_comma(true);
+        segments.set_trailing("\n");
+    }
+    if let Some(robots) = root.get_mut("robots").and_then(Item::as_array_of_tables_mut) {
+        for r in robots.iter_mut() {
+            if r.get("devices").and_then(Item::as_inline_table).is_some_and(|d| d.is_empty()) {
+                r.remove("devices");
+            }
+            for sensor in ["laser", "camera", "ptz"] {
+                if let Some(item) = r.get_mut(sensor) {
+                    table(item);
+                }
+            }
+        }
+    }
+    let body = doc.to_string();
     let header: String = [
         format!("# {}", config.scenario.name),
         format!("# {}", config.scenario.description),

@@ -9,6 +9,7 @@
 
 pub mod devices;
 mod feasible;
+pub mod generate;
 pub mod overrides;
 pub mod replay;
 mod validate;

@@ -19,6 +19,9 @@ fn two_seeds_of_the_paper_and_the_blockage_case_meet_the_targets() {
         blockage: None,
         no_blockage: false,
         out: out.clone(),
+        generated: None,
+        members: None,
+        noise_scale: None,
     };
     let report = eval(&args).unwrap();
     assert_eq!(report.paper.seeds, [11, 12]);

@@ -2,7 +2,13 @@
 //! [`run_cli`], so every command is a library function a test can call.
 
 pub mod emulate;
+mod eval;
+mod outcome;
 pub mod scenario;
+
+pub use eval::{eval, eval_generated, replay_command, replay_mrclam, GENERATED_DURATION_S};
+use outcome::{finish_report, mission_outcome};
+pub use outcome::{summarize, Unsuccessful, EXIT_MISSION_FAILED, EXIT_SHORT_OF_RESULT};
 
 use std::path::PathBuf;
 
@@ -15,7 +21,6 @@ use crate::actors::supervisor::{run_mission, MissionState, RunError, Supervisor,
 use crate::config::overrides::{Overrides, TimeScale};
 use crate::config::{Config, EMBEDDED_DEFAULT_NAME};
 use crate::drivers::provider::DriverKind;
-use crate::report::Report;
 
 #[derive(Debug, Parser)]
 #[command(name = "fleetloc", version, about = "Precise leader–follower localization for a robot fleet")]
@@ -103,6 +108,17 @@ pub struct EvalArgs {
     /// Where report.md, report.json and the plots go.
     #[arg(long)]
     pub out: PathBuf,
+    /// Instead of the scenario: N generated scenarios (`scenario generate` with seeds `--seed` …),
+    /// each run once and held to the targets for groups fleetloc was not tuned for; each scenario
+    /// file is kept next to the report.
+    #[arg(long, value_name = "N", conflicts_with_all = ["config", "blockage", "no_blockage", "runs"])]
+    pub generated: Option<u32>,
+    /// With `--generated`: members per scenario (1–8; random without it).
+    #[arg(long, requires = "generated")]
+    pub members: Option<usize>,
+    /// With `--generated`: sensor noise as a multiple of the paper's (1–2; random without it).
+    #[arg(long, requires = "generated")]
+    pub noise_scale: Option<f64>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -202,65 +218,6 @@ impl crate::eval::run::Progress for Progress {
     fn step(&self, line: &str) {
         Progress::step(self, line)
     }
-}
-
-/// `fleetloc eval`: the scenario over `--runs` seeds and the blockage case as many times; writes
-/// report.md, report.json and the plots.
-pub fn eval(args: &EvalArgs) -> anyhow::Result<crate::eval::experiment::EvalReport> {
-    use crate::eval::run::{run_eval, EvalOptions};
-    let scenario = load_config(args.config.as_ref()).context("loading the scenario")?;
-    let blockage = match (&args.blockage, args.no_blockage) {
-        (_, true) => None,
-        (Some(p), false) => Some(Config::load(p)?),
-        (None, false) => Some(
-            Config::shipped()?
-                .remove("blockage")
-                .ok_or_else(|| anyhow::anyhow!("no shipped blockage scenario"))?,
-        ),
-    };
-    let options = EvalOptions {
-        scenario,
-        blockage,
-        runs: args.runs,
-        first_seed: args.seed,
-        duration_s: args.duration_s,
-        out: args.out.clone(),
-    };
-    let report = run_eval(&options, &Progress::new(options.simulated_s(), "eval"))?;
-    println!("report, data and plots written to {}/report.md", args.out.display());
-    Ok(report)
-}
-
-/// Replays a window of an MRCLAM dataset (`fleetloc replay mrclam`'s work, without printing).
-pub fn replay_mrclam(args: &ReplayMrclamArgs) -> anyhow::Result<crate::eval::run::ReplayRun> {
-    use crate::config::replay::ReplayConfig;
-    let config = match &args.params {
-        Some(p) => ReplayConfig::load(p),
-        None => ReplayConfig::shipped(),
-    }?;
-    let options = crate::eval::run::MrclamOptions {
-        dir: args.dir.clone(),
-        protocol: args.protocol,
-        window_s: args.window_s,
-        config,
-    };
-    Ok(crate::eval::run::run_mrclam(&options)?)
-}
-
-/// `fleetloc replay mrclam`.
-pub fn replay_command(args: &ReplayMrclamArgs) -> anyhow::Result<()> {
-    let run = replay_mrclam(args)?;
-    print!("{}", run.summary());
-    if let Some(path) = &args.report {
-        std::fs::write(path, serde_json::to_string_pretty(&run.report)?)
-            .with_context(|| format!("writing the report to {}", path.display()))?;
-        println!("report written to {}", path.display());
-    }
-    if let Some(dir) = &args.out {
-        run.write(dir)?;
-        println!("report, data and plots written to {}/report.md", dir.display());
-    }
-    Ok(())
 }
 
 /// `fleetloc calibrate`: prints (and optionally writes) the camera section for a scenario file.
@@ -391,17 +348,6 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     }
 }
 
-/// Prints a mission's summary and writes its report where asked.
-fn finish_report(report: &Report, path: Option<&PathBuf>) -> anyhow::Result<()> {
-    println!("{}", summarize(report));
-    if let Some(path) = path {
-        std::fs::write(path, serde_json::to_string_pretty(report)?)
-            .with_context(|| format!("writing the report to {}", path.display()))?;
-        println!("report written to {}", path.display());
-    }
-    Ok(())
-}
-
 /// `fleetloc run` without `--headless`: the API and dashboard over a supervisor, with the
 /// scenario's mission started at once (unless `--idle`); serves until Ctrl-C (or, with
 /// `--exit-when-done`, until the first mission has ended).
@@ -501,87 +447,6 @@ pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()
     }
 }
 
-/// A human summary of a report: one line per robot.
-pub fn summarize(r: &Report) -> String {
-    let mut out = format!("mission {:?}, seed {}, {} s\n", r.scenario, r.seed, r.duration_s);
-    out.push_str("  robot      init mm   AR rmse mm   AR max mm   BR rmse mm   fused  rejected  blocked s\n");
-    let mm = |v: Option<f64>| v.map_or("-".into(), |v| format!("{:.1}", v * 1e3));
-    for x in &r.robots {
-        let errors = match (&x.ar, x.localized) {
-            (Some(ar), true) => format!(
-                "{:>10}   {:>9}   {:>10}",
-                mm(Some(ar.rmse_m)),
-                mm(Some(ar.max_m)),
-                mm(x.br.as_ref().map(|b| b.rmse_m))
-            ),
-            _ => format!("{:<35}", "   not localized"),
-        };
-        out.push_str(&format!(
-            "  {:<10} {:>7}   {errors}   {:>5}  {:>8}  {:>9.1}\n",
-            x.id,
-            mm(x.init_error_m),
-            x.observations.fused,
-            x.observations.rejected.values().sum::<u64>(),
-            x.blocked_s
-        ));
-    }
-    for (id, why) in r.not_localized() {
-        out.push_str(&format!("  {id} was never localized: {why}\n"));
-    }
-    for x in r.robots.iter().filter(|x| x.observations.reinitialized > 0) {
-        out.push_str(&format!(
-            "  {} was lost (observations gated in a row) and re-initialized from the leader's fix {} time(s)\n",
-            x.id, x.observations.reinitialized
-        ));
-    }
-    if !r.health.restarts.is_empty() {
-        out.push_str(&format!("  restarts: {:?}\n", r.health.restarts));
-    }
-    out
-}
-
-/// The exit status of a command whose work ran but did not succeed (`main` exits with `code`).
-/// 1 is any other error (the command could not do its work: a bad scenario, a device, a file);
-/// clap's usage errors exit with 2.
-#[derive(Debug)]
-pub struct Unsuccessful {
-    pub code: u8,
-    pub message: String,
-}
-
-/// `run --headless` (and `run --exit-when-done`): the mission failed (overloaded, a driver that
-/// gave up, a robot that could not be reached). Its report is still written.
-pub const EXIT_MISSION_FAILED: u8 = 3;
-/// The work ran to its end, but its result falls short: `run` — some robot was never localized;
-/// `eval` — a target was missed (a robot never localized in some run is a miss).
-pub const EXIT_SHORT_OF_RESULT: u8 = 4;
-
-impl std::fmt::Display for Unsuccessful {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.message)
-    }
-}
-
-impl std::error::Error for Unsuccessful {}
-
-/// A mission's outcome as the command's result: failed, or some robot never localized.
-fn mission_outcome(report: &Report, failure: Option<String>) -> anyhow::Result<()> {
-    if let Some(error) = failure {
-        return Err(
-            Unsuccessful { code: EXIT_MISSION_FAILED, message: format!("mission failed: {error}") }.into()
-        );
-    }
-    let missing: Vec<&str> = report.not_localized().into_iter().map(|(id, _)| id).collect();
-    if !missing.is_empty() {
-        return Err(Unsuccessful {
-            code: EXIT_SHORT_OF_RESULT,
-            message: format!("never localized: {}", missing.join(", ")),
-        }
-        .into());
-    }
-    Ok(())
-}
-
 /// Loads the configuration named on the command line, or the embedded default.
 pub fn load_config(path: Option<&PathBuf>) -> anyhow::Result<Config> {
     match path {
@@ -629,6 +494,9 @@ pub fn run_cli(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Replay(ReplaySource::Mrclam(args)) => replay_command(&args),
         Command::Eval(args) => {
+            if let Some(count) = args.generated {
+                return eval_generated(&args, count);
+            }
             let report = eval(&args)?;
             let failed: Vec<&str> = report
                 .paper

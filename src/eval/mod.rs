@@ -3,6 +3,7 @@
 //! [`crate::report`]; this layer orchestrates runs and reads what they produce, never steering them.
 
 pub mod experiment;
+pub mod generated;
 pub mod plot;
 pub mod replay;
 pub mod run;

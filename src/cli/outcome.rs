@@ -1,0 +1,100 @@
+//! What a mission's outcome means for the command that ran it: the summary table, the report
+//! file, and the exit status (`Unsuccessful`) of a run that worked but fell short.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+
+use crate::report::Report;
+
+/// Prints a mission's summary and writes its report where asked.
+pub(super) fn finish_report(report: &Report, path: Option<&PathBuf>) -> anyhow::Result<()> {
+    println!("{}", summarize(report));
+    if let Some(path) = path {
+        std::fs::write(path, serde_json::to_string_pretty(report)?)
+            .with_context(|| format!("writing the report to {}", path.display()))?;
+        println!("report written to {}", path.display());
+    }
+    Ok(())
+}
+
+/// A human summary of a report: one line per robot.
+pub fn summarize(r: &Report) -> String {
+    let mut out = format!("mission {:?}, seed {}, {} s\n", r.scenario, r.seed, r.duration_s);
+    out.push_str("  robot      init mm   AR rmse mm   AR max mm   BR rmse mm   fused  rejected  blocked s\n");
+    let mm = |v: Option<f64>| v.map_or("-".into(), |v| format!("{:.1}", v * 1e3));
+    for x in &r.robots {
+        let errors = match (&x.ar, x.localized) {
+            (Some(ar), true) => format!(
+                "{:>10}   {:>9}   {:>10}",
+                mm(Some(ar.rmse_m)),
+                mm(Some(ar.max_m)),
+                mm(x.br.as_ref().map(|b| b.rmse_m))
+            ),
+            _ => format!("{:<35}", "   not localized"),
+        };
+        out.push_str(&format!(
+            "  {:<10} {:>7}   {errors}   {:>5}  {:>8}  {:>9.1}\n",
+            x.id,
+            mm(x.init_error_m),
+            x.observations.fused,
+            x.observations.rejected.values().sum::<u64>(),
+            x.blocked_s
+        ));
+    }
+    for (id, why) in r.not_localized() {
+        out.push_str(&format!("  {id} was never localized: {why}\n"));
+    }
+    for x in r.robots.iter().filter(|x| x.observations.reinitialized > 0) {
+        out.push_str(&format!(
+            "  {} was lost (observations gated in a row) and re-initialized from the leader's fix {} time(s)\n",
+            x.id, x.observations.reinitialized
+        ));
+    }
+    if !r.health.restarts.is_empty() {
+        out.push_str(&format!("  restarts: {:?}\n", r.health.restarts));
+    }
+    out
+}
+
+/// The exit status of a command whose work ran but did not succeed (`main` exits with `code`).
+/// 1 is any other error (the command could not do its work: a bad scenario, a device, a file);
+/// clap's usage errors exit with 2.
+#[derive(Debug)]
+pub struct Unsuccessful {
+    pub code: u8,
+    pub message: String,
+}
+
+/// `run --headless` (and `run --exit-when-done`): the mission failed (overloaded, a driver that
+/// gave up, a robot that could not be reached). Its report is still written.
+pub const EXIT_MISSION_FAILED: u8 = 3;
+/// The work ran to its end, but its result falls short: `run` — some robot was never localized;
+/// `eval` — a target was missed (a robot never localized in some run is a miss).
+pub const EXIT_SHORT_OF_RESULT: u8 = 4;
+
+impl std::fmt::Display for Unsuccessful {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+impl std::error::Error for Unsuccessful {}
+
+/// A mission's outcome as the command's result: failed, or some robot never localized.
+pub(super) fn mission_outcome(report: &Report, failure: Option<String>) -> anyhow::Result<()> {
+    if let Some(error) = failure {
+        return Err(
+            Unsuccessful { code: EXIT_MISSION_FAILED, message: format!("mission failed: {error}") }.into()
+        );
+    }
+    let missing: Vec<&str> = report.not_localized().into_iter().map(|(id, _)| id).collect();
+    if !missing.is_empty() {
+        return Err(Unsuccessful {
+            code: EXIT_SHORT_OF_RESULT,
+            message: format!("never localized: {}", missing.join(", ")),
+        }
+        .into());
+    }
+    Ok(())
+}

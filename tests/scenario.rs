@@ -63,3 +63,60 @@ fn out_of_range_arguments_are_clear_errors() {
     assert!(!no_seed.status.success());
     assert!(text(&no_seed.stderr).contains("--seed"), "{}", text(&no_seed.stderr));
 }
+
+#[test]
+fn eval_generated_keeps_each_scenario_next_to_its_report_and_exits_by_its_verdict() {
+    let dir = std::env::temp_dir().join(format!("fleetloc-eval-generated-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = dir.to_str().unwrap();
+    let run = fleetloc(&[
+        "eval",
+        "--generated",
+        "2",
+        "--seed",
+        "21",
+        "--members",
+        "1",
+        "--duration-s",
+        "8",
+        "--out",
+        out,
+    ]);
+    let (stdout, stderr) = (text(&run.stdout), text(&run.stderr));
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
+    let runs = report["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 2, "{report}");
+    for (run, seed) in runs.iter().zip([21, 22]) {
+        assert_eq!(run["seed"], seed);
+        // The scenario that ran is the generator's for that seed (with the run's length), and its
+        // mission report is beside it.
+        let file = dir.join(run["scenario_file"].as_str().unwrap());
+        let mut expected = generate(seed, &GenerateOptions { members: Some(1), noise_scale: None }).unwrap();
+        expected.scenario.duration_s = 8.0;
+        assert_eq!(Config::load(&file).unwrap(), expected);
+        let mission: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join(format!("generated-{seed}.json"))).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(mission["robots"].as_array().unwrap().len(), 2, "{mission}");
+        assert_eq!(run["robots"].as_array().unwrap().len(), 2, "{run}");
+    }
+    // The verdict decides the exit status; the table names every robot.
+    let met = runs
+        .iter()
+        .filter(|r| {
+            r["failure"].is_null()
+                && r["robots"].as_array().unwrap().iter().all(|x| x["misses"].as_array().unwrap().is_empty())
+        })
+        .count();
+    assert!(stdout.contains(&format!("{met} of 2 generated scenarios met every target")), "{stdout}");
+    let expected_code = if met == 2 { 0 } else { i32::from(fleetloc::cli::EXIT_SHORT_OF_RESULT) };
+    assert_eq!(run.status.code(), Some(expected_code), "{stdout}\n{stderr}");
+    let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert_eq!(md.matches("| 21 | 1 |").count(), 2, "{md}");
+    assert!(md.contains(&format!("{met} of 2 met every target")), "{md}");
+    // Arguments that belong to the paper's evaluation are refused with --generated.
+    let both = fleetloc(&["eval", "--generated", "2", "--runs", "3", "--out", out]);
+    assert_eq!(both.status.code(), Some(2), "{}", text(&both.stderr));
+}

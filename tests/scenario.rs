@@ -120,3 +120,39 @@ fn eval_generated_keeps_each_scenario_next_to_its_report_and_exits_by_its_verdic
     let both = fleetloc(&["eval", "--generated", "2", "--runs", "3", "--out", out]);
     assert_eq!(both.status.code(), Some(2), "{}", text(&both.stderr));
 }
+
+/// Generated scenarios through a whole mission (a handful, short): whatever the estimator makes
+/// of a group it was not tuned for, the mission completes and every robot is reported honestly;
+/// and the leader, which validation guarantees can sight both landmarks from its start, fixes
+/// itself from them on any geometry.
+#[tokio::test(start_paused = true)]
+async fn generated_scenarios_run_to_an_honest_report_and_the_leader_fixes_itself() {
+    use fleetloc::actors::mission::MissionRequest;
+    use fleetloc::actors::supervisor::run_mission;
+    for seed in [5, 6, 7] {
+        let mut config = generate(seed, &GenerateOptions { members: Some(2), noise_scale: None }).unwrap();
+        config.scenario.duration_s = 15.0;
+        let ids: Vec<String> = config.robots.iter().map(|r| r.id.clone()).collect();
+        let report = run_mission(MissionRequest { config, time_factor: 1.0, faults: vec![] }).await.unwrap();
+        eprintln!("{}", fleetloc::cli::summarize(&report));
+        let mut reported: Vec<String> = report.robots.iter().map(|r| r.id.clone()).collect();
+        reported.sort();
+        let mut ids = ids;
+        ids.sort();
+        assert_eq!(reported, ids, "seed {seed}");
+        for r in &report.robots {
+            if r.localized {
+                let ar = r.ar.as_ref().expect("a localized robot has errors");
+                assert!(ar.samples > 0 && ar.rmse_m.is_finite(), "seed {seed}: {r:?}");
+                assert!(r.not_localized_because.is_none());
+            } else {
+                assert!(r.ar.is_none() && r.br.is_none(), "seed {seed}: {r:?}");
+                assert!(!r.not_localized_because.as_deref().unwrap_or("").is_empty(), "seed {seed}: {r:?}");
+            }
+        }
+        let leader = report.robots.iter().find(|r| r.role == "leader").unwrap();
+        assert!(leader.localized, "seed {seed}: {:?}", leader.not_localized_because);
+        let init = leader.init_error_m.unwrap();
+        assert!(init < 0.020, "seed {seed}: leader's initialization error {:.1} mm", init * 1e3);
+    }
+}

@@ -23,7 +23,9 @@ use crate::model::fusion::{
     detection_deviation, fits_plan, landmark_prediction, lands_on_a_body, measurement_cov, member_prediction,
     FusionReject, Ranged, Rig, ScanAt, TargetPrior,
 };
-use crate::model::gaze::{candidate, choose_pan, overdue_s, pan_command, sweep_pan, GazeCandidate};
+use crate::model::gaze::{
+    candidate, choose_pan, overdue_s, pan_command, reacquire_pan, sweep_pan, GazeCandidate,
+};
 use crate::model::laser::LaserSpec;
 use crate::model::observation::{Observation, ObservationKind, ObservedBy, RangeBearingToPoint};
 use crate::model::pose::Pose2;
@@ -107,6 +109,8 @@ pub struct FusionState {
     members: BTreeMap<String, MemberEstimate>,
     last_seen: BTreeMap<TargetId, i64>,
     sightings: BTreeMap<String, (i64, Sighting)>,
+    /// Before the fix: each landmark's latest detection, `(stamp, robot-frame bearing)`, usable or not.
+    landmark_detections: BTreeMap<String, (i64, f64)>,
     leader_fixed: bool,
     sweep_step: u64,
     last_gaze_ns: i64,
@@ -122,6 +126,12 @@ const MAX_SCAN_GAP_NS: u64 = 150_000_000;
 const SCAN_HISTORY: usize = 40;
 /// How long the camera holds a view before the gaze picks the next one.
 const GAZE_DWELL_NS: i64 = 600_000_000;
+/// Before the fix, how long a landmark's detection still says where to look for it.
+const REACQUIRE_WITHIN_NS: i64 = 3_000_000_000;
+/// Once the robots move (the run phase), two landmark sightings make a fix only if taken this
+/// close together: from farther apart they are from two places, and the law of cosines of one
+/// place would be wrong (or impossible) for them.
+const MAX_MOVING_FIX_SPREAD_NS: i64 = 200_000_000;
 
 /// A detection's target, with what its own branch needs once the laser has ranged it.
 enum Sought<'a> {
@@ -236,6 +246,9 @@ impl FusionState {
         let detection_s = batch.detection_ns as f64 * 1e-9;
         for d in &batch.detections {
             self.tally(&d.target).detected += 1;
+            if let (TargetId::Landmark(id), false) = (&d.target, self.leader_fixed) {
+                self.landmark_detections.insert(id.clone(), (t, d.bearing_rad));
+            }
             if d.truncated {
                 self.reject_detection(&d.target, FusionReject::CutByImageBorder);
                 continue;
@@ -301,9 +314,14 @@ impl FusionState {
                         self.reject_detection(&d.target, FusionReject::OccludedByMember);
                         continue;
                     }
-                    // Before a member has an estimate, a range that fits another member's planned
-                    // place better than its own is that other member, seen in its stead.
-                    if !self.members.contains_key(id) && !fits_plan(&self.args.planned_members, id, &p_world)
+                    // During initialization, before a member has an estimate, a range that fits
+                    // another member's planned place better than its own is that other member,
+                    // seen in its stead. (Only then: the plan is where the robots start, and a
+                    // member first seen in the run phase is anywhere but there. Its range is
+                    // still checked against the bodies of the members with estimates, above.)
+                    if self.phase == Phase::Init
+                        && !self.members.contains_key(id)
+                        && !fits_plan(&self.args.planned_members, id, &p_world)
                     {
                         self.reject_detection(&d.target, FusionReject::FitsAnotherMember);
                         continue;
@@ -348,6 +366,10 @@ impl FusionState {
     async fn try_landmark_fix(&mut self) {
         let [a, b] = &self.args.frame_landmarks;
         let (Some((ta, sa)), Some((tb, sb))) = (self.sightings.get(a), self.sightings.get(b)) else { return };
+        if self.phase == Phase::Run && (ta - tb).abs() > MAX_MOVING_FIX_SPREAD_NS {
+            // (the older sighting is replaced when its landmark is seen again)
+            return;
+        }
         let (Some((pa, _)), Some((pb, _))) = (self.args.landmarks.get(a), self.args.landmarks.get(b)) else {
             return;
         };
@@ -410,10 +432,21 @@ impl FusionState {
         });
         let pan = match chosen {
             Some(p) => p,
-            // No estimate of the leader, or no target in the laser's field: sweep.
+            // No estimate of the leader, or no target in the laser's field: every other look at a
+            // landmark found but not yet usable (at the edge of the view, say), else sweep.
             None => {
                 self.sweep_step += 1;
-                sweep_pan(self.sweep_step, half, laser_half)
+                let again = reacquire_pan(
+                    self.landmark_detections.iter().map(|(id, seen)| (id.as_str(), *seen)),
+                    |id| self.sightings.contains_key(id),
+                    now,
+                    REACQUIRE_WITHIN_NS,
+                    self.args.pan_limits,
+                );
+                match again {
+                    Some(p) if self.sweep_step % 2 == 1 => p,
+                    _ => sweep_pan(self.sweep_step, half, laser_half),
+                }
             }
         };
         *crate::sync::lock(&self.args.pan_command) = Some(pan_command(pan, mount.heading_rad));
@@ -439,6 +472,7 @@ impl Actor for FusionActor {
             members: BTreeMap::new(),
             last_seen: BTreeMap::new(),
             sightings: BTreeMap::new(),
+            landmark_detections: BTreeMap::new(),
             leader_fixed: false,
             sweep_step: 0,
             last_gaze_ns: i64::MIN / 2,

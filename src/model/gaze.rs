@@ -43,6 +43,25 @@ pub fn choose_pan(
     best.map(|(p, _)| p)
 }
 
+/// Before the leader has a fix, where to look again: the most recent detection (robot-frame
+/// bearing, `(stamp, bearing)` by landmark) of a landmark that has no usable sighting yet
+/// (`sighted`), if it is recent enough to still point the right way. A landmark the camera found
+/// at the edge of its view (cut by the border, so not ranged) is centred on the next look instead
+/// of waiting for a sweep position that happens to frame it.
+pub fn reacquire_pan<'a>(
+    detected: impl IntoIterator<Item = (&'a str, (i64, f64))>,
+    sighted: impl Fn(&str) -> bool,
+    now_ns: i64,
+    max_age_ns: i64,
+    pan_limits: (f64, f64),
+) -> Option<f64> {
+    detected
+        .into_iter()
+        .filter(|(id, (t, _))| !sighted(id) && now_ns - t <= max_age_ns)
+        .max_by_key(|(_, (t, _))| *t)
+        .map(|(_, (_, bearing))| bearing.clamp(pan_limits.0, pan_limits.1))
+}
+
 /// A sweep for when nothing is known yet: pans stepping across the laser's field.
 pub fn sweep_pan(step: u64, half_view_rad: f64, laser_half_fov_rad: f64) -> f64 {
     let span = (laser_half_fov_rad - half_view_rad * 0.5).max(0.0);
@@ -91,6 +110,22 @@ mod tests {
 
     fn c(b_deg: f64, overdue_s: f64) -> GazeCandidate {
         GazeCandidate { bearing_rad: b_deg.to_radians(), laser_bearing_rad: b_deg.to_radians(), overdue_s }
+    }
+
+    #[test]
+    fn an_unsighted_landmark_seen_recently_is_looked_at_again() {
+        let s = 1_000_000_000;
+        let limits = (-1.5, 1.5);
+        // B was seen last (at 0.9 rad, 4 s), A before it; neither sighted: B.
+        let seen = [("A", (3 * s, -0.4)), ("B", (4 * s, 0.9))];
+        assert_eq!(reacquire_pan(seen, |_| false, 5 * s, 2 * s, limits), Some(0.9));
+        // B sighted already: A, still recent enough.
+        assert_eq!(reacquire_pan(seen, |id| id == "B", 5 * s, 2 * s, limits), Some(-0.4));
+        // Too old to point the right way any more, or everything sighted: nothing.
+        assert_eq!(reacquire_pan(seen, |id| id == "B", 6 * s, 2 * s, limits), None);
+        assert_eq!(reacquire_pan(seen, |_| true, 5 * s, 2 * s, limits), None);
+        // Beyond the pan's reach: as far as it goes.
+        assert_eq!(reacquire_pan([("A", (s, 2.0))], |_| false, s, s, limits), Some(1.5));
     }
 
     #[test]

@@ -3,19 +3,16 @@
 //! boards is a clear error naming its files.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod common;
+
 use std::process::Command;
+
+use common::temp_dir;
 
 use fleetloc::config::Config;
 use fleetloc::drivers::sim::chessboard::{calibration_poses, Chessboard, ChessboardRenderer};
 use opencv::core::{Mat, Scalar, Vector, CV_8UC3};
 use opencv::imgcodecs;
-
-fn temp_dir(name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("fleetloc-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
 
 fn write_png(path: &std::path::Path, image: &Mat) {
     assert!(imgcodecs::imwrite(path.to_str().unwrap(), image, &Vector::new()).unwrap());

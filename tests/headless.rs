@@ -3,16 +3,13 @@
 //! exits with `EXIT_SHORT_OF_RESULT` (4). A mission that runs and localizes every robot exits 0.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod common;
+
 use std::process::Command;
 
-use fleetloc::cli::EXIT_SHORT_OF_RESULT;
+use common::temp_dir;
 
-fn temp_dir(name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("fleetloc-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
+use fleetloc::cli::EXIT_SHORT_OF_RESULT;
 
 fn run_headless(config: &std::path::Path, report: &std::path::Path) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_fleetloc"))

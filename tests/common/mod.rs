@@ -1,4 +1,5 @@
-//! Helpers shared by the tests: the crate's own sources, and waiting on a condition.
+//! Helpers shared by the tests: the crate's own sources, a fresh scratch directory, and waiting on
+//! a condition.
 #![allow(clippy::unwrap_used, dead_code)] // test helpers outside #[test] fns; not every test uses each
 
 use std::fs;
@@ -26,4 +27,12 @@ pub async fn wait_until(limit: std::time::Duration, mut cond: impl FnMut() -> bo
         tokio::time::sleep(std::time::Duration::from_millis(10)).await;
     }
     cond()
+}
+
+/// A fresh, empty directory for one test process: `fleetloc-NAME-PID` under the system's temp dir.
+pub fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("fleetloc-{name}-{}", std::process::id()));
+    let _ = fs::remove_dir_all(&dir);
+    fs::create_dir_all(&dir).unwrap();
+    dir
 }

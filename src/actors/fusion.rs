@@ -62,6 +62,8 @@ pub struct FusionArgs {
     /// Where each member should be at the start (the mission plan), to look for it before it has
     /// an estimate of its own.
     pub planned_members: BTreeMap<String, Point2<f64>>,
+    /// Each member's planned place relative to the leader (its start frame), for once they move.
+    pub formation: BTreeMap<String, Point2<f64>>,
     /// Radius of each member's coloured column (what the camera sees of it).
     pub member_columns: BTreeMap<String, f64>,
     /// The fastest a target moves (for the §IV.A worst-case deviation of a slow detection).
@@ -152,6 +154,18 @@ impl FusionState {
     fn reject_detection(&mut self, target: &TargetId, reason: FusionReject) {
         self.reject(reason);
         *self.tally(target).rejected.entry(reason.as_str().to_owned()).or_default() += 1;
+    }
+
+    /// Where each member should be by the plan: its start place during initialization, and once
+    /// the group moves, its place in the formation around the leader's belief (a rigid offset in
+    /// the leader's frame: on the course's curves a member is off it by a fraction of a metre).
+    fn planned_now(&self, leader: Option<&Belief>) -> BTreeMap<String, Point2<f64>> {
+        match (self.phase, leader) {
+            (Phase::Run, Some(b)) => {
+                self.args.formation.iter().map(|(id, q)| (id.clone(), b.pose().transform_point(q))).collect()
+            }
+            _ => self.args.planned_members.clone(),
+        }
     }
 
     fn rig(&self) -> Rig {
@@ -314,14 +328,12 @@ impl FusionState {
                         self.reject_detection(&d.target, FusionReject::OccludedByMember);
                         continue;
                     }
-                    // During initialization, before a member has an estimate, a range that fits
-                    // another member's planned place better than its own is that other member,
-                    // seen in its stead. (Only then: the plan is where the robots start, and a
-                    // member first seen in the run phase is anywhere but there. Its range is
-                    // still checked against the bodies of the members with estimates, above.)
-                    if self.phase == Phase::Init
-                        && !self.members.contains_key(id)
-                        && !fits_plan(&self.args.planned_members, id, &p_world)
+                    // Before a member has an estimate, a range that fits another member's planned
+                    // place better than its own is that other member, seen in its stead. (The
+                    // plan moves with the leader once the group does: a member first seen in the
+                    // run phase is nowhere near its start.)
+                    if !self.members.contains_key(id)
+                        && !fits_plan(&self.planned_now(Some(&leader)), id, &p_world)
                     {
                         self.reject_detection(&d.target, FusionReject::FitsAnotherMember);
                         continue;
@@ -423,7 +435,7 @@ impl FusionState {
                     candidate(&robot_from_world, &mount, &laser, p, overdue(TargetId::Landmark(id.clone())))
                 })
                 .collect();
-            for (id, planned) in &self.args.planned_members {
+            for (id, planned) in &self.planned_now(Some(&b)) {
                 let position = self.members.get(id).map_or(*planned, |m| m.belief.pose().position());
                 let overdue_s = overdue(TargetId::Member(id.clone()));
                 candidates.push(candidate(&robot_from_world, &mount, &laser, &position, overdue_s));

@@ -75,6 +75,9 @@ pub struct ObserverSpec {
     pub member_radii: BTreeMap<String, f64>,
     pub member_columns: BTreeMap<String, f64>,
     pub planned_members: BTreeMap<String, Point2<f64>>,
+    /// Each member's planned start position in the leader's planned start frame: where to expect
+    /// it relative to the leader once the group moves.
+    pub formation: BTreeMap<String, Point2<f64>>,
     pub max_target_speed_mps: f64,
     pub relay_after_ns: i64,
     pub sonar_sigma_fraction: f64,
@@ -166,6 +169,10 @@ impl FleetSpec {
                 .filter_map(|m| m.target.as_ref().map(|t| (m.id.clone(), t.column_radius_m)))
                 .collect(),
             planned_members: members.iter().map(|m| (m.id.clone(), planned(m).position())).collect(),
+            formation: members
+                .iter()
+                .map(|m| (m.id.clone(), planned(leader).inverse().transform_point(&planned(m).position())))
+                .collect(),
             max_target_speed_mps: members.iter().map(|m| m.max_speed_mps).fold(0.0, f64::max),
             relay_after_ns: secs_to_ns(cfg.mission.relay_after_s),
             sonar_sigma_fraction: members

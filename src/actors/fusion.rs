@@ -128,6 +128,8 @@ const MAX_SCAN_GAP_NS: u64 = 150_000_000;
 const SCAN_HISTORY: usize = 40;
 /// How long the camera holds a view before the gaze picks the next one.
 const GAZE_DWELL_NS: i64 = 600_000_000;
+/// In the run phase, the most a member without an estimate counts as overdue for the gaze.
+const UNLOCATED_MEMBER_OVERDUE_S: f64 = 2.0;
 /// Before the fix, how long a landmark's detection still says where to look for it.
 const REACQUIRE_WITHIN_NS: i64 = 3_000_000_000;
 /// Once the robots move (the run phase), two landmark sightings make a fix only if taken this
@@ -437,7 +439,13 @@ impl FusionState {
                 .collect();
             for (id, planned) in &self.planned_now(Some(&b)) {
                 let position = self.members.get(id).map_or(*planned, |m| m.belief.pose().position());
-                let overdue_s = overdue(TargetId::Member(id.clone()));
+                let mut overdue_s = overdue(TargetId::Member(id.clone()));
+                // Once moving, a member still without an estimate is looked for where the
+                // formation puts it, but only when nothing else is due: "never seen" would hold
+                // the camera on an empty place and starve the leader's own landmark fixes.
+                if self.phase == Phase::Run && !self.members.contains_key(id) {
+                    overdue_s = overdue_s.min(UNLOCATED_MEMBER_OVERDUE_S);
+                }
                 candidates.push(candidate(&robot_from_world, &mount, &laser, &position, overdue_s));
             }
             choose_pan(&candidates, 0.8 * half, laser_half, self.args.pan_limits)

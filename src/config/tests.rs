@@ -105,6 +105,18 @@ fn negative_noise_is_rejected() {
     c.robots[0].odometer.wheel_speed_sigma_mps = 0.0;
     c.robots[0].gyro.sigma_rad_s = 0.0;
     expect_problem(&c, "robots[0].odometer.wheel_speed_sigma_mps", "both be noiseless");
+    // An observation's noise must be positive definite: no noiseless range or bearing.
+    let mut c = paper();
+    c.robots[0].laser.as_mut().unwrap().range_sigma_m = 0.0;
+    expect_problem(&c, "robots[0].laser.range_sigma_m", "none would be fused");
+    let mut c = paper();
+    c.robots[0].camera.as_mut().unwrap().bearing_sigma_deg = 0.0;
+    c.robots[0].ptz.as_mut().unwrap().pan_sigma_deg = 0.0;
+    expect_problem(&c, "robots[0].camera.bearing_sigma_deg", "cannot both be 0");
+    // One of the two noiseless is still a noisy bearing.
+    let mut c = paper();
+    c.robots[0].ptz.as_mut().unwrap().pan_sigma_deg = 0.0;
+    assert!(c.problems().is_empty(), "{:?}", c.problems());
 }
 
 #[test]

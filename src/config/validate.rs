@@ -515,6 +515,13 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
             c.report(format!("{q}.max_range_m"), "must be greater than min_range_m");
         }
         c.non_negative(&format!("{q}.range_sigma_m"), l.range_sigma_m);
+        if l.range_sigma_m == 0.0 {
+            c.report(
+                format!("{q}.range_sigma_m"),
+                "must be > 0: the estimator weighs each laser range by it, and a noiseless range makes \
+                 every observation's noise singular (none would be fused); give the scanner's σ, e.g. 0.01",
+            );
+        }
     }
     if let Some(cam) = &r.camera {
         let q = format!("{p}.camera");
@@ -544,6 +551,16 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
         }
         c.positive(&format!("{q}.max_pan_rate_deg_s"), ptz.max_pan_rate_deg_s);
         c.non_negative(&format!("{q}.pan_sigma_deg"), ptz.pan_sigma_deg);
+    }
+    // A bearing's σ is the camera's and the pan's together: both 0 is a noiseless bearing.
+    if let (Some(cam), Some(ptz)) = (&r.camera, &r.ptz) {
+        if cam.bearing_sigma_deg == 0.0 && ptz.pan_sigma_deg == 0.0 {
+            c.report(
+                format!("{p}.camera.bearing_sigma_deg"),
+                "and ptz.pan_sigma_deg cannot both be 0: a noiseless bearing makes every observation's \
+                 noise singular (none would be fused); give the detector's σ, e.g. 0.05",
+            );
+        }
     }
     if let Some(s) = &r.sonar {
         let q = format!("{p}.sonar");

@@ -217,15 +217,54 @@ pub struct MissionOutcome {
     pub clock_offset_error_ms: BTreeMap<String, f64>,
     pub restarts: BTreeMap<String, u64>,
     pub fusion_rejected: BTreeMap<String, u64>,
-    /// What the leader's camera made of each landmark (by id) and member's column (by robot id).
-    pub landmark_tallies: BTreeMap<String, TargetTally>,
-    pub member_tallies: BTreeMap<String, TargetTally>,
+    /// What the leader's camera made of the targets (`None`: no camera pipeline ran).
+    pub camera: Option<CameraTallies>,
     pub detection: DetectionReport,
 }
 
+/// What the leader's camera pipeline made of every configured landmark and member's column
+/// (detected or not: a target never detected has a tally of zeros), and the landmark fixes that
+/// failed. A robot's "why not localized" is read from here, in the report and at the start of the
+/// run alike.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct CameraTallies {
+    pub landmarks: BTreeMap<String, TargetTally>,
+    pub members: BTreeMap<String, TargetTally>,
+    /// Fixes from landmark sightings that failed, by reason.
+    pub fix_failures: BTreeMap<String, u64>,
+}
+
 /// The rejections of a landmark fix (as a whole, not of one detection).
-pub const LANDMARK_FIX_FAILURES: [FusionReject; 2] =
+const LANDMARK_FIX_FAILURES: [FusionReject; 2] =
     [FusionReject::InconsistentLandmarkFix, FusionReject::LandmarkFixFailed];
+
+impl CameraTallies {
+    /// The tallies, with the fix failures picked out of the fusion's rejections (by reason).
+    pub fn new<'a>(
+        landmarks: BTreeMap<String, TargetTally>,
+        members: BTreeMap<String, TargetTally>,
+        rejected: impl IntoIterator<Item = (&'a str, u64)>,
+    ) -> Self {
+        let fix_failures = rejected
+            .into_iter()
+            .filter(|(k, _)| LANDMARK_FIX_FAILURES.iter().any(|f| f.as_str() == *k))
+            .map(|(k, v)| (k.to_owned(), v))
+            .collect();
+        CameraTallies { landmarks, members, fix_failures }
+    }
+}
+
+/// Why a robot has no estimate: for the leader, what the camera made of each landmark; for a
+/// member, of its column.
+pub fn why_not_localized(camera: Option<&CameraTallies>, id: &str, leader: bool) -> String {
+    match (camera, leader) {
+        (Some(c), true) => why_leader_not_localized(&c.landmarks, &c.fix_failures),
+        (None, true) => why_leader_not_localized(&BTreeMap::new(), &BTreeMap::new()),
+        (c, false) => {
+            why_member_not_localized(c.map(|c| c.members.get(id).cloned().unwrap_or_default()).as_ref())
+        }
+    }
+}
 
 /// The paper's spacing of scored points along the path.
 pub const SCORE_SPACING_M: f64 = 0.15;
@@ -240,20 +279,9 @@ impl MissionOutcome {
             let init_error_m =
                 track.iter().find(|s| s.t_ns >= self.init_end_ns).map(|s| s.ar.pose().distance_to(&s.truth));
             let c = self.counters.get(id);
-            let sightings = self.member_tallies.get(id).cloned();
-            let not_localized_because = scored.is_none().then(|| {
-                if role == "leader" {
-                    let fix_failures: BTreeMap<String, u64> = self
-                        .fusion_rejected
-                        .iter()
-                        .filter(|(k, _)| LANDMARK_FIX_FAILURES.iter().any(|f| f.as_str() == k.as_str()))
-                        .map(|(k, v)| (k.clone(), *v))
-                        .collect();
-                    why_leader_not_localized(&self.landmark_tallies, &fix_failures)
-                } else {
-                    why_member_not_localized(sightings.as_ref())
-                }
-            });
+            let sightings = self.camera.as_ref().and_then(|c| c.members.get(id).cloned());
+            let not_localized_because =
+                scored.is_none().then(|| why_not_localized(self.camera.as_ref(), id, role == "leader"));
             robots.push(RobotReport {
                 id: id.clone(),
                 role: role.clone(),
@@ -289,7 +317,7 @@ impl MissionOutcome {
             health: HealthReport { restarts: self.restarts.clone() },
             relayed_ranges: self.relayed_ranges,
             fusion_rejected: self.fusion_rejected.clone(),
-            landmarks: self.landmark_tallies.clone(),
+            landmarks: self.camera.as_ref().map(|c| c.landmarks.clone()).unwrap_or_default(),
             detection: self.detection.clone(),
         }
     }
@@ -374,7 +402,7 @@ fn reasons(rejected: &BTreeMap<String, u64>) -> String {
 
 /// Why the leader never had a landmark fix, from what its camera made of each landmark and the
 /// fixes tried from their sightings that failed (`fix_failures`, by reason).
-pub fn why_leader_not_localized(
+fn why_leader_not_localized(
     landmarks: &BTreeMap<String, TargetTally>,
     fix_failures: &BTreeMap<String, u64>,
 ) -> String {
@@ -400,7 +428,7 @@ pub fn why_leader_not_localized(
 }
 
 /// Why a member never had an estimate, from what the leader's camera made of its column.
-pub fn why_member_not_localized(sightings: Option<&TargetTally>) -> String {
+fn why_member_not_localized(sightings: Option<&TargetTally>) -> String {
     match sightings {
         None => "not observed: no camera pipeline observes it".into(),
         Some(t) if t.detected == 0 => {
@@ -518,11 +546,11 @@ mod tests {
     fn a_robot_never_localized_reports_no_errors_and_why() {
         let track: Vec<TrackSample> = (0..=20).map(|k| sample(k, k as f64 * 0.15, 0.02)).collect();
         let mut o = outcome(BTreeMap::from([("leader".to_owned(), track)]));
-        o.landmark_tallies = BTreeMap::from([
+        let landmarks = BTreeMap::from([
             ("A".to_owned(), TargetTally { detected: 5, used: 5, rejected: BTreeMap::new() }),
             ("B".to_owned(), TargetTally::default()),
         ]);
-        o.member_tallies = BTreeMap::from([(
+        let members = BTreeMap::from([(
             "m1".to_owned(),
             TargetTally {
                 detected: 7,
@@ -530,6 +558,12 @@ mod tests {
                 rejected: BTreeMap::from([("no_laser_range".into(), 2), ("occluded_by_member".into(), 5)]),
             },
         )]);
+        o.camera =
+            Some(CameraTallies::new(landmarks, members, [("no_laser_range", 9), ("landmark_fix_failed", 1)]));
+        assert_eq!(
+            o.camera.as_ref().unwrap().fix_failures,
+            BTreeMap::from([("landmark_fix_failed".into(), 1)])
+        );
         let r = o.report();
         let (leader, m1) = (&r.robots[0], &r.robots[1]);
         assert!(leader.localized && leader.not_localized_because.is_none());
@@ -571,5 +605,13 @@ mod tests {
             why_member_not_localized(Some(&TargetTally { detected: 3, used: 3, rejected: BTreeMap::new() })),
             "fixed 3 times by the leader, but its agent reported no pose (link?)"
         );
+        // A member missing from the camera's tallies was never detected; without a camera
+        // pipeline at all nothing observes it.
+        let camera = CameraTallies::default();
+        assert_eq!(
+            why_not_localized(Some(&camera), "m2", false),
+            "never detected by the leader's camera (out of view, hidden, or its colour not found)"
+        );
+        assert_eq!(why_not_localized(None, "m2", false), "not observed: no camera pipeline observes it");
     }
 }

@@ -6,6 +6,7 @@
 //! steers the camera (gaze). The geometry is `model::fusion`'s and `model::gaze`'s: this actor keeps
 //! the scans, asks the leader's state history for its poses, and routes the results.
 
+use std::borrow::Cow;
 use std::collections::{BTreeMap, VecDeque};
 
 use nalgebra::{Matrix2, Point2};
@@ -161,12 +162,16 @@ impl FusionState {
     /// Where each member should be by the plan: its start place during initialization, and once
     /// the group moves, its place in the formation around the leader's belief (a rigid offset in
     /// the leader's frame: on the course's curves a member is off it by a fraction of a metre).
-    fn planned_now(&self, leader: Option<&Belief>) -> BTreeMap<String, Point2<f64>> {
-        match (self.phase, leader) {
-            (Phase::Run, Some(b)) => {
-                self.args.formation.iter().map(|(id, q)| (id.clone(), b.pose().transform_point(q))).collect()
-            }
-            _ => self.args.planned_members.clone(),
+    fn planned_now(&self, leader: &Belief) -> Cow<'_, BTreeMap<String, Point2<f64>>> {
+        match self.phase {
+            Phase::Run => Cow::Owned(
+                self.args
+                    .formation
+                    .iter()
+                    .map(|(id, q)| (id.clone(), leader.pose().transform_point(q)))
+                    .collect(),
+            ),
+            Phase::Init => Cow::Borrowed(&self.args.planned_members),
         }
     }
 
@@ -334,8 +339,7 @@ impl FusionState {
                     // place better than its own is that other member, seen in its stead. (The
                     // plan moves with the leader once the group does: a member first seen in the
                     // run phase is nowhere near its start.)
-                    if !self.members.contains_key(id)
-                        && !fits_plan(&self.planned_now(Some(&leader)), id, &p_world)
+                    if !self.members.contains_key(id) && !fits_plan(&self.planned_now(&leader), id, &p_world)
                     {
                         self.reject_detection(&d.target, FusionReject::FitsAnotherMember);
                         continue;
@@ -437,7 +441,7 @@ impl FusionState {
                     candidate(&robot_from_world, &mount, &laser, p, overdue(TargetId::Landmark(id.clone())))
                 })
                 .collect();
-            for (id, planned) in &self.planned_now(Some(&b)) {
+            for (id, planned) in self.planned_now(&b).iter() {
                 let position = self.members.get(id).map_or(*planned, |m| m.belief.pose().position());
                 let mut overdue_s = overdue(TargetId::Member(id.clone()));
                 // Once moving, a member still without an estimate is looked for where the
@@ -456,17 +460,18 @@ impl FusionState {
             // landmark found but not yet usable (at the edge of the view, say), else sweep.
             None => {
                 self.sweep_step += 1;
-                let again = reacquire_pan(
-                    self.landmark_detections.iter().map(|(id, seen)| (id.as_str(), *seen)),
-                    |id| self.sightings.contains_key(id),
-                    now,
-                    REACQUIRE_WITHIN_NS,
-                    self.args.pan_limits,
-                );
-                match again {
-                    Some(p) if self.sweep_step % 2 == 1 => p,
-                    _ => sweep_pan(self.sweep_step, half, laser_half),
-                }
+                let again = (self.sweep_step % 2 == 1)
+                    .then(|| {
+                        reacquire_pan(
+                            self.landmark_detections.iter().map(|(id, seen)| (id.as_str(), *seen)),
+                            |id| self.sightings.contains_key(id),
+                            now,
+                            REACQUIRE_WITHIN_NS,
+                            self.args.pan_limits,
+                        )
+                    })
+                    .flatten();
+                again.unwrap_or_else(|| sweep_pan(self.sweep_step, half, laser_half))
             }
         };
         *crate::sync::lock(&self.args.pan_command) = Some(pan_command(pan, mount.heading_rad));
@@ -484,6 +489,11 @@ impl Actor for FusionActor {
         args: FusionArgs,
     ) -> Result<FusionState, ActorProcessingErr> {
         let timer = myself.send_interval(args.timebase.real(args.gaze_every_ns), || FusionMsg::GazeTick);
+        // Every target is tallied, detected or not: "never detected" is a reason too.
+        let targets = (args.landmarks.keys().map(|id| TargetId::Landmark(id.clone())))
+            .chain(args.members.keys().map(|id| TargetId::Member(id.clone())))
+            .map(|t| (t, TargetTally::default()))
+            .collect();
         Ok(FusionState {
             args,
             phase: Phase::Init,
@@ -496,7 +506,7 @@ impl Actor for FusionActor {
             leader_fixed: false,
             sweep_step: 0,
             last_gaze_ns: i64::MIN / 2,
-            stats: FusionStats::default(),
+            stats: FusionStats { targets, ..FusionStats::default() },
             timer,
         })
     }

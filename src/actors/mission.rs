@@ -24,7 +24,7 @@ use crate::drivers::provider::Providers;
 use crate::drivers::sim::drivers::SimHandle;
 use crate::drivers::sim::world::SimWorld;
 use crate::model::time::secs_to_ns;
-use crate::report::{DetectionReport, MissionOutcome, Report, TrackSample};
+use crate::report::{CameraTallies, DetectionReport, MissionOutcome, Report, TrackSample};
 use crate::vision::detect::TargetId;
 
 /// A counted mailbox this deep fails the mission as overloaded (at real time they hold a few).
@@ -275,8 +275,7 @@ impl MissionRuntime {
                 .chain(&detector.rejected)
                 .map(|(k, v)| ((*k).to_owned(), *v))
                 .collect(),
-            landmark_tallies: tallies_of(&fusion.targets, true),
-            member_tallies: tallies_of(&fusion.targets, false),
+            camera: g.fusion.as_ref().map(|_| camera_tallies(&fusion)),
             detection: DetectionReport {
                 frames: detector.frames,
                 stage1_frames: detector.stage1_frames,
@@ -295,30 +294,15 @@ impl MissionRuntime {
     /// Why each robot without a pose has none, from what the leader's camera made of the
     /// landmarks and of each member's column so far.
     async fn why_uninitialized(&self, missing: &[String]) -> Vec<(String, String)> {
-        let fusion = match self.graph.as_ref().and_then(|g| g.fusion.as_ref()) {
-            Some(f) => ractor::call!(f, FusionMsg::Stats).ok(),
+        let camera = match self.graph.as_ref().and_then(|g| g.fusion.as_ref()) {
+            Some(f) => ractor::call!(f, FusionMsg::Stats).ok().map(|s| camera_tallies(&s)),
             None => None,
         };
-        let targets = fusion.as_ref().map(|f| tallies_of(&f.targets, false)).unwrap_or_default();
-        let landmarks = fusion.as_ref().map(|f| tallies_of(&f.targets, true)).unwrap_or_default();
-        let fix_failures: BTreeMap<String, u64> = fusion
-            .iter()
-            .flat_map(|f| f.rejected.iter())
-            .filter(|(k, _)| crate::report::LANDMARK_FIX_FAILURES.iter().any(|f| f.as_str() == **k))
-            .map(|(k, v)| ((*k).to_owned(), *v))
-            .collect();
-        let leader = self.config.robots.iter().find(|r| r.role == Role::Leader).map(|r| r.id.as_str());
         missing
             .iter()
             .map(|id| {
-                let why = if Some(id.as_str()) == leader {
-                    crate::report::why_leader_not_localized(&landmarks, &fix_failures)
-                } else {
-                    crate::report::why_member_not_localized(
-                        fusion.as_ref().map(|_| targets.get(id).cloned().unwrap_or_default()).as_ref(),
-                    )
-                };
-                (id.clone(), why)
+                let leader = self.config.robots.iter().any(|r| &r.id == id && r.role == Role::Leader);
+                (id.clone(), crate::report::why_not_localized(camera.as_ref(), id, leader))
             })
             .collect()
     }
@@ -448,17 +432,14 @@ impl Actor for MissionActor {
     }
 }
 
-/// The landmarks' (`landmarks`) or the members' tallies of the fusion, by id.
-fn tallies_of(
-    targets: &BTreeMap<TargetId, crate::report::TargetTally>,
-    landmarks: bool,
-) -> BTreeMap<String, crate::report::TargetTally> {
-    targets
-        .iter()
-        .filter_map(|(t, tally)| match t {
-            TargetId::Landmark(id) if landmarks => Some((id.clone(), tally.clone())),
-            TargetId::Member(id) if !landmarks => Some((id.clone(), tally.clone())),
-            _ => None,
-        })
-        .collect()
+/// The fusion's tallies by landmark and by member id, with its failed landmark fixes.
+fn camera_tallies(stats: &super::fusion::FusionStats) -> CameraTallies {
+    let (mut landmarks, mut members) = (BTreeMap::new(), BTreeMap::new());
+    for (target, tally) in &stats.targets {
+        match target {
+            TargetId::Landmark(id) => landmarks.insert(id.clone(), tally.clone()),
+            TargetId::Member(id) => members.insert(id.clone(), tally.clone()),
+        };
+    }
+    CameraTallies::new(landmarks, members, stats.rejected.iter().map(|(k, v)| (*k, *v)))
 }

@@ -330,22 +330,16 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     if !args.headless {
         return runtime.block_on(serve(&args, request));
     }
-    match runtime.block_on(run_mission(request)) {
-        Ok(report) => {
-            finish_report(&report, args.report.as_ref())?;
-            mission_outcome(&report, None)
-        }
+    let (report, failure) = match runtime.block_on(run_mission(request)) {
+        Ok(report) => (Some(report), None),
         // What it measured before it failed is kept, and the run still fails.
-        Err(RunError::Failed { error, report: Some(report) }) => {
-            finish_report(&report, args.report.as_ref())?;
-            mission_outcome(&report, Some(error))
-        }
-        Err(RunError::Failed { error, report: None }) => {
-            Err(Unsuccessful { code: EXIT_MISSION_FAILED, message: format!("mission failed: {error}") }
-                .into())
-        }
-        Err(e) => Err(e.into()),
+        Err(RunError::Failed { error, report }) => (report.map(|r| *r), Some(error)),
+        Err(e) => return Err(e.into()),
+    };
+    if let Some(report) = &report {
+        finish_report(report, args.report.as_ref())?;
     }
+    mission_outcome(report.as_ref(), failure)
 }
 
 /// `fleetloc run` without `--headless`: the API and dashboard over a supervisor, with the
@@ -432,17 +426,10 @@ pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()
     sup.stop(None);
     // With --exit-when-done the run is a job whose result counts, as with --headless.
     match first_record {
-        Some(m) if args.exit_when_done => match (&m.report, m.state) {
-            (Some(report), state) => mission_outcome(
-                report,
-                (state == MissionState::Failed).then(|| m.error.clone().unwrap_or_default()),
-            ),
-            (None, _) => Err(Unsuccessful {
-                code: EXIT_MISSION_FAILED,
-                message: format!("mission failed: {}", m.error.as_deref().unwrap_or("no report")),
-            }
-            .into()),
-        },
+        Some(m) if args.exit_when_done => {
+            let failure = (m.state == MissionState::Failed).then(|| m.error.clone().unwrap_or_default());
+            mission_outcome(m.report.as_ref(), failure)
+        }
         _ => Ok(()),
     }
 }

@@ -81,13 +81,15 @@ impl std::fmt::Display for Unsuccessful {
 
 impl std::error::Error for Unsuccessful {}
 
-/// A mission's outcome as the command's result: failed, or some robot never localized.
-pub(super) fn mission_outcome(report: &Report, failure: Option<String>) -> anyhow::Result<()> {
+/// A mission's outcome as the command's result: failed (or ended without a report), or some
+/// robot never localized.
+pub(super) fn mission_outcome(report: Option<&Report>, failure: Option<String>) -> anyhow::Result<()> {
+    let failed =
+        |why: &str| Unsuccessful { code: EXIT_MISSION_FAILED, message: format!("mission failed: {why}") };
     if let Some(error) = failure {
-        return Err(
-            Unsuccessful { code: EXIT_MISSION_FAILED, message: format!("mission failed: {error}") }.into()
-        );
+        return Err(failed(&error).into());
     }
+    let Some(report) = report else { return Err(failed("no report").into()) };
     let missing: Vec<&str> = report.not_localized().into_iter().map(|(id, _)| id).collect();
     if !missing.is_empty() {
         return Err(Unsuccessful {

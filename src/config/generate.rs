@@ -19,6 +19,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::{Config, ConfigError, FormationConfig, PoseConfig, RobotConfig, Role, SegmentConfig};
 use crate::model::angle::wrap_angle;
+use crate::model::blockage::{first_occluder, Disc};
 use crate::model::pose::Pose2;
 use crate::vision::detect::PALETTE;
 
@@ -528,14 +529,6 @@ fn world_bounds(c: &mut Config, rng: &mut ChaCha8Rng) -> Option<()> {
     Some(())
 }
 
-/// Distance from `p` to the segment `a`–`b`.
-fn segment_distance(p: (f64, f64), a: (f64, f64), b: (f64, f64)) -> f64 {
-    let (vx, vy) = (b.0 - a.0, b.1 - a.1);
-    let len2 = vx * vx + vy * vy;
-    let t = if len2 > 0.0 { (((p.0 - a.0) * vx + (p.1 - a.1) * vy) / len2).clamp(0.0, 1.0) } else { 0.0 };
-    (p.0 - a.0 - t * vx).hypot(p.1 - a.1 - t * vy)
-}
-
 /// What is wrong with a scenario's geometry for a formation driving it: the lap does not close,
 /// a robot leaves the world or comes near a landmark or another robot, a member's own path turns
 /// too tightly or too fast, a member is out of the leader's sight too long (or at the start), or
@@ -639,10 +632,12 @@ pub fn geometry_problems(c: &Config) -> Vec<String> {
             out.push(format!("the leader cannot see landmark {} from its start", l.id));
         }
         for (i, r) in c.robots.iter().enumerate().filter(|(_, r)| r.role == Role::Member) {
-            let p = robot_pose(c, &course, i, 0.0);
-            if segment_distance((p.x_m, p.y_m), (lead.x_m, lead.y_m), (l.x_m, l.y_m))
-                < r.body_radius_m + l.radius_m + 0.05
-            {
+            // The member's body, grown by the landmark's radius and 5 cm, across the line of sight.
+            let body = Disc {
+                centre: robot_pose(c, &course, i, 0.0).position(),
+                radius_m: r.body_radius_m + l.radius_m + 0.05,
+            };
+            if first_occluder(&lead.position(), &l.position(), &[body]).is_some() {
                 out.push(format!("{} hides landmark {} from the leader at the start", r.id, l.id));
             }
         }

@@ -6,11 +6,11 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::run::{write_report_dir, EvalError, Progress};
+use super::run::{paused_runtime, write_report_dir, EvalError, Progress};
 use crate::actors::mission::MissionRequest;
 use crate::actors::supervisor::{run_mission_with_progress, RunError};
 use crate::config::generate::{generate, to_toml, GenerateOptions};
-use crate::report::{Report, RobotReport};
+use crate::report::RobotReport;
 
 /// The targets of generated scenarios (issue #14), per robot.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -160,22 +160,6 @@ pub fn judge(r: &RobotReport, duration_s: f64, t: &GeneratedTargets) -> Generate
     }
 }
 
-fn judged_run(
-    seed: u64,
-    file: &str,
-    members: usize,
-    report: &Report,
-    failure: Option<String>,
-) -> GeneratedRun {
-    GeneratedRun {
-        seed,
-        scenario_file: file.to_owned(),
-        members,
-        failure,
-        robots: report.robots.iter().map(|r| judge(r, report.duration_s, &GENERATED_TARGETS)).collect(),
-    }
-}
-
 /// Generates `count` scenarios from `first_seed` on, runs each once and judges it; writes each
 /// scenario (`generated-SEED.toml`) and its mission report (`generated-SEED.json`) into `out`, and
 /// the table of all of them as report.md and report.json.
@@ -204,39 +188,27 @@ pub fn run_generated(
         write(&options.out.join(&file), &toml)?;
         let members = config.robots.len().saturating_sub(1);
         let what = format!("generated {seed} ({members} members)");
-        let runtime = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .start_paused(true)
-            .build()
-            .map_err(EvalError::Runtime)?;
+        let runtime = paused_runtime()?;
         let done = f64::from(k) * options.duration_s;
         let request = MissionRequest { config, time_factor: 1.0, faults: Vec::new() };
         let outcome =
             runtime.block_on(run_mission_with_progress(request, |t| progress.show(done + t, &what)));
-        let run = match outcome {
-            Ok(report) => {
-                write(
-                    &options.out.join(format!("generated-{seed}.json")),
-                    &serde_json::to_string_pretty(&report)?,
-                )?;
-                judged_run(seed, &file, members, &report, None)
-            }
-            // A failed mission is a result of this evaluation, not the end of it.
-            Err(RunError::Failed { error, report: Some(report) }) => {
-                write(
-                    &options.out.join(format!("generated-{seed}.json")),
-                    &serde_json::to_string_pretty(&report)?,
-                )?;
-                judged_run(seed, &file, members, &report, Some(error))
-            }
-            Err(error) => GeneratedRun {
-                seed,
-                scenario_file: file.clone(),
-                members,
-                failure: Some(error.to_string()),
-                robots: Vec::new(),
-            },
+        // A failed mission is a result of this evaluation, not the end of it: what it measured
+        // until then is judged too.
+        let (report, failure) = match outcome {
+            Ok(report) => (Some(report), None),
+            Err(RunError::Failed { error, report }) => (report.map(|r| *r), Some(error)),
+            Err(error) => (None, Some(error.to_string())),
         };
+        if let Some(report) = &report {
+            write(
+                &options.out.join(format!("generated-{seed}.json")),
+                &serde_json::to_string_pretty(report)?,
+            )?;
+        }
+        let robots =
+            report.iter().flat_map(|r| r.robots.iter().map(|x| judge(x, r.duration_s, &GENERATED_TARGETS)));
+        let run = GeneratedRun { seed, scenario_file: file, members, failure, robots: robots.collect() };
         let verdict = if run.met() { "every target met".to_owned() } else { summary_of_misses(&run) };
         progress.step(&format!("{what}: {verdict}"));
         runs.push(run);

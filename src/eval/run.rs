@@ -96,11 +96,7 @@ pub fn run_eval(options: &EvalOptions, progress: &dyn Progress) -> Result<EvalRe
             c.scenario.seed = options.first_seed + u64::from(k);
             let what = format!("{} seed {}", c.scenario.name, c.scenario.seed);
             let duration = c.scenario.duration_s;
-            let runtime = tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .start_paused(true)
-                .build()
-                .map_err(EvalError::Runtime)?;
+            let runtime = paused_runtime()?;
             let request = MissionRequest { config: c, time_factor: 1.0, faults: Vec::new() };
             let report = runtime
                 .block_on(run_mission_with_progress(request, |t| progress.show(done + t, &what)))
@@ -150,6 +146,16 @@ pub fn run_eval(options: &EvalOptions, progress: &dyn Progress) -> Result<EvalRe
     let md = eval_markdown(&report, &plots);
     write_report_dir(&options.out, &md, &serde_json::to_string_pretty(&report)?, &plots)?;
     Ok(report)
+}
+
+/// A runtime on tokio's paused clock, where a mission runs as fast as the machine allows and
+/// reproducibly.
+pub(super) fn paused_runtime() -> Result<tokio::runtime::Runtime, EvalError> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .start_paused(true)
+        .build()
+        .map_err(EvalError::Runtime)
 }
 
 /// `fleetloc replay mrclam`: what to replay.

@@ -7,8 +7,11 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
+mod localized;
+
+pub use localized::{why_not_localized, CameraTallies};
+
 use crate::model::belief::Belief;
-use crate::model::fusion::FusionReject;
 use crate::model::pose::Pose2;
 
 /// One moment of one robot: where it really was, and what its estimators said.
@@ -222,50 +225,6 @@ pub struct MissionOutcome {
     pub detection: DetectionReport,
 }
 
-/// What the leader's camera pipeline made of every configured landmark and member's column
-/// (detected or not: a target never detected has a tally of zeros), and the landmark fixes that
-/// failed. A robot's "why not localized" is read from here, in the report and at the start of the
-/// run alike.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct CameraTallies {
-    pub landmarks: BTreeMap<String, TargetTally>,
-    pub members: BTreeMap<String, TargetTally>,
-    /// Fixes from landmark sightings that failed, by reason.
-    pub fix_failures: BTreeMap<String, u64>,
-}
-
-/// The rejections of a landmark fix (as a whole, not of one detection).
-const LANDMARK_FIX_FAILURES: [FusionReject; 2] =
-    [FusionReject::InconsistentLandmarkFix, FusionReject::LandmarkFixFailed];
-
-impl CameraTallies {
-    /// The tallies, with the fix failures picked out of the fusion's rejections (by reason).
-    pub fn new<'a>(
-        landmarks: BTreeMap<String, TargetTally>,
-        members: BTreeMap<String, TargetTally>,
-        rejected: impl IntoIterator<Item = (&'a str, u64)>,
-    ) -> Self {
-        let fix_failures = rejected
-            .into_iter()
-            .filter(|(k, _)| LANDMARK_FIX_FAILURES.iter().any(|f| f.as_str() == *k))
-            .map(|(k, v)| (k.to_owned(), v))
-            .collect();
-        CameraTallies { landmarks, members, fix_failures }
-    }
-}
-
-/// Why a robot has no estimate: for the leader, what the camera made of each landmark; for a
-/// member, of its column.
-pub fn why_not_localized(camera: Option<&CameraTallies>, id: &str, leader: bool) -> String {
-    match (camera, leader) {
-        (Some(c), true) => why_leader_not_localized(&c.landmarks, &c.fix_failures),
-        (None, true) => why_leader_not_localized(&BTreeMap::new(), &BTreeMap::new()),
-        (c, false) => {
-            why_member_not_localized(c.map(|c| c.members.get(id).cloned().unwrap_or_default()).as_ref())
-        }
-    }
-}
-
 /// The paper's spacing of scored points along the path.
 pub const SCORE_SPACING_M: f64 = 0.15;
 
@@ -390,54 +349,6 @@ fn slope(x: &[f64], y: &[f64]) -> f64 {
         sxy / sxx
     } else {
         0.0
-    }
-}
-
-/// "×3 no laser range, ×1 occluded by member": a tally's rejections, most frequent first.
-fn reasons(rejected: &BTreeMap<String, u64>) -> String {
-    let mut v: Vec<(&String, &u64)> = rejected.iter().collect();
-    v.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
-    v.iter().map(|(k, n)| format!("{} ×{n}", k.replace('_', " "))).collect::<Vec<_>>().join(", ")
-}
-
-/// Why the leader never had a landmark fix, from what its camera made of each landmark and the
-/// fixes tried from their sightings that failed (`fix_failures`, by reason).
-fn why_leader_not_localized(
-    landmarks: &BTreeMap<String, TargetTally>,
-    fix_failures: &BTreeMap<String, u64>,
-) -> String {
-    if landmarks.is_empty() {
-        return "no landmark fix: the leader's camera pipeline reported no landmark".into();
-    }
-    if landmarks.values().all(|t| t.used > 0) && !fix_failures.is_empty() {
-        return format!(
-            "no landmark fix: every landmark sighted, every fix failed ({})",
-            reasons(fix_failures)
-        );
-    }
-    let each: Vec<String> = landmarks
-        .iter()
-        .map(|(id, t)| match (t.detected, t.used) {
-            (0, _) => format!("landmark {id} never detected (out of view, hidden, or its colour not found)"),
-            (n, 0) => format!("landmark {id} detected {n} times, never ranged ({})", reasons(&t.rejected)),
-            (_, u) if t.rejected.is_empty() => format!("landmark {id} sighted {u} times"),
-            (_, u) => format!("landmark {id} sighted {u} times (also rejected: {})", reasons(&t.rejected)),
-        })
-        .collect();
-    format!("no landmark fix: {}", each.join("; "))
-}
-
-/// Why a member never had an estimate, from what the leader's camera made of its column.
-fn why_member_not_localized(sightings: Option<&TargetTally>) -> String {
-    match sightings {
-        None => "not observed: no camera pipeline observes it".into(),
-        Some(t) if t.detected == 0 => {
-            "never detected by the leader's camera (out of view, hidden, or its colour not found)".into()
-        }
-        Some(t) if t.used == 0 => {
-            format!("detected {} times, no detection usable ({})", t.detected, reasons(&t.rejected))
-        }
-        Some(t) => format!("fixed {} times by the leader, but its agent reported no pose (link?)", t.used),
     }
 }
 
@@ -590,7 +501,7 @@ mod tests {
             ("B".to_owned(), TargetTally::default()),
         ]);
         assert_eq!(
-            why_leader_not_localized(&landmarks, &BTreeMap::new()),
+            localized::why_leader_not_localized(&landmarks, &BTreeMap::new()),
             "no landmark fix: landmark A sighted 9 times; landmark B never detected (out of view, hidden, or its colour not found)"
         );
         let both = BTreeMap::from([
@@ -598,11 +509,18 @@ mod tests {
             ("B".to_owned(), TargetTally { detected: 4, used: 4, rejected: BTreeMap::new() }),
         ]);
         assert_eq!(
-            why_leader_not_localized(&both, &BTreeMap::from([("inconsistent_landmark_fix".into(), 4)])),
+            localized::why_leader_not_localized(
+                &both,
+                &BTreeMap::from([("inconsistent_landmark_fix".into(), 4)])
+            ),
             "no landmark fix: every landmark sighted, every fix failed (inconsistent landmark fix ×4)"
         );
         assert_eq!(
-            why_member_not_localized(Some(&TargetTally { detected: 3, used: 3, rejected: BTreeMap::new() })),
+            localized::why_member_not_localized(Some(&TargetTally {
+                detected: 3,
+                used: 3,
+                rejected: BTreeMap::new()
+            })),
             "fixed 3 times by the leader, but its agent reported no pose (link?)"
         );
         // A member missing from the camera's tallies was never detected; without a camera

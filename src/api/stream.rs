@@ -358,12 +358,14 @@ async fn write(
     wake: Arc<Notify>,
     state: ApiState,
 ) {
-    let mut last_batch: Option<Instant> = None;
+    // tokio's clock, not std's: the throttle sleeps on tokio's timer, and on a paused clock (tests,
+    // `--time-scale max`) a wall-clock instant is no point of tokio's time at all.
+    let mut last_batch: Option<tokio::time::Instant> = None;
     loop {
         wake.notified().await;
         let gap = lock(&outbox).min_gap;
         if let (Some(gap), Some(last)) = (gap, last_batch) {
-            tokio::time::sleep_until((last + gap).into()).await;
+            tokio::time::sleep_until(last + gap).await;
         }
         let (batch, closed) = {
             let mut ob = lock(&outbox);
@@ -383,7 +385,7 @@ async fn write(
         for f in &batch {
             m.stream_latency.observe(f.at.elapsed());
         }
-        last_batch = Some(Instant::now());
+        last_batch = Some(tokio::time::Instant::now());
         if closed {
             let _ = sink.close().await;
             return;

@@ -21,6 +21,8 @@ pub mod web;
 #[cfg(test)]
 mod access_tests;
 #[cfg(test)]
+mod stream_tests;
+#[cfg(test)]
 mod tests;
 
 use std::collections::BTreeMap;

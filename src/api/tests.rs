@@ -1,6 +1,5 @@
 //! Router tests for every endpoint (no server: requests go straight into the router), and the
-//! stream on a real loopback socket. Over 600 lines: every endpoint's cases share the one harness
-//! at the top, and splitting them would only copy it.
+//! harness the other API tests share (`access_tests`, `stream_tests`).
 
 use std::collections::BTreeMap;
 use std::time::Duration;
@@ -8,7 +7,6 @@ use std::time::Duration;
 use axum::body::Body;
 use axum::http::{header, Request, StatusCode};
 use axum::Router;
-use futures_util::{SinkExt, StreamExt};
 use http_body_util::BodyExt;
 use ractor::ActorRef;
 use serde_json::{json, Value};
@@ -16,7 +14,7 @@ use tower::ServiceExt;
 
 use super::{router, ApiOptions, ApiState};
 use crate::actors::supervisor::{Supervisor, SupervisorMsg};
-use crate::actors::telemetry::{HubMsg, PoseEvent, TelemetryEvent};
+use crate::actors::telemetry::HubMsg;
 use crate::config::Config;
 
 pub(super) const TOKEN: &str = "test-token-0123456789";
@@ -25,6 +23,12 @@ pub(super) struct App {
     pub(super) router: Router,
     pub(super) state: ApiState,
     sup: ActorRef<SupervisorMsg>,
+}
+
+impl App {
+    pub(super) async fn hub(&self) -> ActorRef<HubMsg> {
+        ractor::call!(self.sup, SupervisorMsg::Hub).unwrap()
+    }
 }
 
 impl Drop for App {
@@ -44,7 +48,7 @@ pub(super) fn options(open_reads: bool) -> ApiOptions {
     }
 }
 
-async fn app(open_reads: bool) -> App {
+pub(super) async fn app(open_reads: bool) -> App {
     app_with(options(open_reads)).await
 }
 
@@ -304,14 +308,29 @@ async fn bad_bodies_are_refused_with_what_to_change() {
     assert_eq!(mission_count(&app).await, 0, "no refused request may start a mission");
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+/// Polls `/api/missions/{id}` until `done` accepts it (60 s, of tokio's time on a paused clock).
+pub(super) async fn wait_mission(app: &App, id: u64, what: &str, done: impl Fn(&Value) -> bool) -> Value {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
+    loop {
+        let m = get(app, &format!("/api/missions/{id}")).await.json();
+        if done(&m) {
+            return m;
+        }
+        assert!(tokio::time::Instant::now() < deadline, "mission {id}: no {what} in 60 s; last {m}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+/// On tokio's paused clock, where `time_scale` 1 runs the mission as fast as the machine allows
+/// and the same seed gives the same run: the figures below are deterministic.
+#[tokio::test(start_paused = true)]
 async fn a_mission_starts_runs_stops_and_reports() {
     let app = app(true).await;
     let r = post_json(
         &app,
         "/api/missions",
         Some(TOKEN),
-        json!({"scenario": "paper", "time_scale": 2, "duration_s": 60, "seed": 3}),
+        json!({"scenario": "paper", "time_scale": 1, "duration_s": 60, "seed": 3}),
     )
     .await;
     assert_eq!(r.status, StatusCode::CREATED, "{}", r.text);
@@ -319,7 +338,8 @@ async fn a_mission_starts_runs_stops_and_reports() {
     let id = m["id"].as_u64().unwrap();
     assert_eq!(r.headers[header::LOCATION], format!("/api/missions/{id}"));
     assert_eq!(m["seed"], 3);
-    assert_eq!(m["time_scale"], 2.0);
+    assert_eq!(m["time_scale"], 1.0);
+    assert_eq!(m["duration_s"], 60.0);
     let robots: Vec<&str> =
         m["robots"].as_array().unwrap().iter().map(|r| r["id"].as_str().unwrap()).collect();
     assert_eq!(robots, ["amigo-1", "amigo-2", "amigo-3", "leader"]);
@@ -328,31 +348,26 @@ async fn a_mission_starts_runs_stops_and_reports() {
     assert_eq!(again.status, StatusCode::CONFLICT);
     assert!(again.json()["error"].as_str().unwrap().contains(&format!("mission {id}")));
 
-    let running = wait_state(&app, id, |s| s == "running").await;
+    // 20 s into the mission every robot is localized (the paper's initialization takes a few).
+    let running =
+        wait_mission(&app, id, "20 s of running", |m| m["elapsed_s"].as_f64().is_some_and(|t| t >= 20.0))
+            .await;
+    assert_eq!(running["state"], "running", "{running}");
     assert!(running["live"]["leader"].is_object(), "{running}");
-    // Robots move, are localized, and in simulation carry the truth.
-    let mut fleet = Value::Null;
-    for _ in 0..100 {
-        fleet = get(&app, "/api/fleet").await.json();
-        if fleet["robots"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .all(|r| r["pose"].is_object() && r["status"].is_object())
-        {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
+    let fleet = get(&app, "/api/fleet").await.json();
     assert_eq!(fleet["mission"]["id"], id);
     let ids: Vec<&str> =
         fleet["robots"].as_array().unwrap().iter().map(|r| r["id"].as_str().unwrap()).collect();
     assert_eq!(ids, ["amigo-1", "amigo-2", "amigo-3", "leader"]);
     for r in fleet["robots"].as_array().unwrap() {
         assert!(r["pose"]["x_m"].is_f64(), "{r}");
+        assert!(r["status"]["initialized"].as_bool().unwrap(), "{r}");
         assert_eq!(r["covariance"].as_array().unwrap().len(), 9);
+        // Measured (deterministic): leader 4.9 mm; members 2.6, 9.4, 12.5 mm. Bounds at twice that.
         let err = r["error_m"].as_f64().unwrap();
-        assert!(err < 0.1, "{} is {err} m off", r["id"]);
+        let bound = if r["role"] == "leader" { 0.010 } else { 0.025 };
+        assert!(err < bound, "{} is {:.1} mm off (bound {:.0} mm)", r["id"], err * 1e3, bound * 1e3);
+        assert_eq!(r["quality"], "good", "{r}");
         assert!(r["health"].as_object().is_some_and(|h| !h.is_empty()), "{r}");
     }
     assert_eq!(fleet["robots"][3]["role"], "leader");
@@ -364,16 +379,21 @@ async fn a_mission_starts_runs_stops_and_reports() {
     assert_eq!(unknown.status, StatusCode::NOT_FOUND);
     assert!(unknown.json()["error"].as_str().unwrap().contains("amigo-1, amigo-2, amigo-3, leader"));
     let health = get(&app, "/api/health").await.json();
-    assert!(health["sources"]["leader/laser"]["alive"].as_bool().unwrap(), "{health}");
-    assert!(health["sources"]["leader/laser"]["rate_hz"].as_f64().unwrap() > 1.0, "{health}");
+    // The paper's laser scans at 10 Hz; on the paused clock it measures 10.0 exactly.
+    let laser = &health["sources"]["leader/laser"];
+    assert_eq!(laser["alive"], true, "{health}");
+    assert_eq!((laser["restarts"].as_u64(), laser["failures"].as_u64()), (Some(0), Some(0)), "{laser}");
+    let rate = laser["rate_hz"].as_f64().unwrap();
+    assert!((rate - 10.0).abs() < 0.5, "the laser at {rate} Hz");
     let metrics = get(&app, "/metrics").await;
     assert!(metrics.headers[header::CONTENT_TYPE].to_str().unwrap().starts_with("text/plain"));
     for family in [
         "fleetloc_observations_fused_total{robot=\"amigo-1\"}",
         "fleetloc_link_rtt_seconds{robot=\"amigo-2\"}",
-        "fleetloc_source_restarts_total{source=\"leader/laser\"} 0",
-        "fleetloc_missions{state=\"running\"} 1",
-        "fleetloc_http_responses_total{code=\"409\"} 1",
+        // No restarts: the clock is paused, so no driver can have missed a deadline to load.
+        "fleetloc_source_restarts_total{source=\"leader/laser\"} 0\n",
+        "fleetloc_missions{state=\"running\"} 1\n",
+        "fleetloc_http_responses_total{code=\"409\"} 1\n",
         "fleetloc_stream_latency_seconds_count",
     ] {
         assert!(metrics.text.contains(family), "no {family} in\n{}", metrics.text);
@@ -388,7 +408,15 @@ async fn a_mission_starts_runs_stops_and_reports() {
     assert_eq!(done["live"], Value::Null);
     let report = &done["report"];
     assert_eq!(report["robots"].as_array().unwrap().len(), 4, "{report}");
-    assert!(report["robots"][3]["ar"]["rmse_m"].as_f64().unwrap() < 0.05, "{report}");
+    // Measured (deterministic, stopped at 20 s): AR RMSE leader 3.0 mm, members 6.5–9.4 mm, over
+    // 31–48 scored points; dead reckoning (BR) 23–163 mm. Bounds at about twice.
+    for r in report["robots"].as_array().unwrap() {
+        let (ar, br) = (r["ar"]["rmse_m"].as_f64().unwrap(), r["br"]["rmse_m"].as_f64().unwrap());
+        let bound = if r["id"] == "leader" { 0.006 } else { 0.019 };
+        assert!(ar < bound, "{}: AR RMSE {:.1} mm (bound {:.0} mm)", r["id"], ar * 1e3, bound * 1e3);
+        assert!(ar * 2.0 < br, "{}: AR {ar} m is not well inside BR {br} m", r["id"]);
+        assert!(r["ar"]["samples"].as_u64().unwrap() > 15, "{r}");
+    }
     let listed = get(&app, "/api/missions").await.json();
     assert_eq!(listed[0]["report"], Value::Null, "the list leaves the reports out");
     // Stopping again is harmless.
@@ -403,7 +431,7 @@ async fn a_mission_starts_runs_stops_and_reports() {
         &app,
         "/api/missions",
         Some(TOKEN),
-        json!({"scenario": scenario, "time_scale": 2, "seed": 11}),
+        json!({"scenario": scenario, "time_scale": 1, "seed": 11}),
     )
     .await;
     assert_eq!(r.status, StatusCode::CREATED, "{}", r.text);
@@ -417,11 +445,22 @@ async fn a_mission_starts_runs_stops_and_reports() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn closed_reads_need_the_token_too() {
     let app = app(false).await;
-    for uri in ["/api/fleet", "/api/missions", "/api/health", "/metrics", "/api/scenarios", "/api/robots/x"] {
+    for (uri, with_token) in [
+        ("/api/fleet", StatusCode::OK),
+        ("/api/missions", StatusCode::OK),
+        ("/api/health", StatusCode::OK),
+        ("/metrics", StatusCode::OK),
+        ("/api/scenarios", StatusCode::OK),
+        // Past the token, to the handler's own answer: no mission has run.
+        ("/api/robots/x", StatusCode::NOT_FOUND),
+    ] {
         let r = get(&app, uri).await;
         assert_eq!(r.status, StatusCode::UNAUTHORIZED, "{uri}");
+        assert_eq!(r.headers[header::WWW_AUTHENTICATE], "Bearer", "{uri}");
+        let r = send(&app, "GET", uri, Some("wrong-token-0123456789"), None).await;
+        assert_eq!(r.status, StatusCode::UNAUTHORIZED, "{uri}");
         let r = send(&app, "GET", uri, Some(TOKEN), None).await;
-        assert_ne!(r.status, StatusCode::UNAUTHORIZED, "{uri}");
+        assert_eq!(r.status, with_token, "{uri}: {}", r.text);
     }
     // The dashboard page itself loads; it asks for the token before it reads anything.
     assert_eq!(get(&app, "/").await.status, StatusCode::OK);
@@ -506,142 +545,11 @@ async fn the_openapi_document_parses_and_names_every_route() {
     }
 }
 
-fn pose(robot: &str, stamp_ns: i64) -> TelemetryEvent {
-    TelemetryEvent::Pose(PoseEvent {
-        robot: robot.into(),
-        stamp_ns,
-        x_m: 1.0,
-        y_m: 2.0,
-        heading_rad: 0.5,
-        cov: [1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-3],
-        dead_reckoning: None,
-        truth: None,
-    })
-}
-
 pub(super) async fn serve_on_loopback(app: &App) -> std::net::SocketAddr {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     tokio::spawn(super::serve(listener, app.router.clone(), std::future::pending()));
     addr
-}
-
-type Ws = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
-
-async fn next_json(ws: &mut Ws) -> Value {
-    loop {
-        let m = tokio::time::timeout(Duration::from_secs(5), ws.next()).await.expect("a frame in 5 s");
-        match m.expect("stream open").expect("no socket error") {
-            tokio_tungstenite::tungstenite::Message::Text(t) => return serde_json::from_str(&t).unwrap(),
-            _ => continue,
-        }
-    }
-}
-
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_stream_filters_by_robot_and_type_on_a_real_socket() {
-    let app = app(true).await;
-    let addr = serve_on_loopback(&app).await;
-    let hub = ractor::call!(app.sup, SupervisorMsg::Hub).unwrap();
-    let (mut ws, _) =
-        tokio_tungstenite::connect_async(format!("ws://{addr}/api/stream?robots=leader&types=pose"))
-            .await
-            .unwrap();
-    // Wait until the client is registered before publishing.
-    while app.state.metrics().ws_clients.load(std::sync::atomic::Ordering::Relaxed) == 0 {
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-    tokio::time::sleep(Duration::from_millis(50)).await;
-    for i in 1..=3 {
-        hub.cast(HubMsg::Publish(pose("amigo-1", i))).unwrap();
-        hub.cast(HubMsg::Publish(pose("leader", i))).unwrap();
-        crate::actors::telemetry::health(
-            &hub,
-            &crate::actors::telemetry::SourceId::driver(
-                "leader",
-                crate::drivers::provider::DriverKind::Laser,
-            ),
-            crate::actors::telemetry::HealthKind::Failed,
-            "x",
-        );
-        tokio::time::sleep(Duration::from_millis(30)).await;
-    }
-    let mut stamps = Vec::new();
-    while stamps.len() < 3 {
-        let f = next_json(&mut ws).await;
-        assert_eq!(f["type"], "pose", "{f}");
-        assert_eq!(f["robot"], "leader", "{f}");
-        assert_eq!(f["cov"].as_array().unwrap().len(), 9);
-        stamps.push(f["stamp_ns"].as_i64().unwrap());
-    }
-    assert_eq!(stamps, [1, 2, 3]);
-
-    // The client changes its subscription with a message.
-    ws.send(tokio_tungstenite::tungstenite::Message::Text(r#"{"robots": ["amigo-1"]}"#.into()))
-        .await
-        .unwrap();
-    let ack = next_json(&mut ws).await;
-    assert_eq!(ack["type"], "subscribed", "{ack}");
-    assert_eq!(ack["robots"], json!(["amigo-1"]));
-    ws.send(tokio_tungstenite::tungstenite::Message::Text(r#"{"types": ["bogus"]}"#.into())).await.unwrap();
-    let err = next_json(&mut ws).await;
-    assert_eq!(err["type"], "error", "{err}");
-    assert_eq!(err["field"], "types");
-    hub.cast(HubMsg::Publish(pose("leader", 4))).unwrap();
-    hub.cast(HubMsg::Publish(pose("amigo-1", 4))).unwrap();
-    let f = next_json(&mut ws).await;
-    assert_eq!((f["robot"].as_str(), f["stamp_ns"].as_i64()), (Some("amigo-1"), Some(4)), "{f}");
-
-    // A second client sees the latest state at once.
-    let (mut late, _) =
-        tokio_tungstenite::connect_async(format!("ws://{addr}/api/stream?types=pose")).await.unwrap();
-    let mut seen = BTreeMap::new();
-    while seen.len() < 2 {
-        let f = next_json(&mut late).await;
-        seen.insert(f["robot"].as_str().unwrap().to_owned(), f["stamp_ns"].as_i64().unwrap());
-    }
-    assert_eq!(seen, BTreeMap::from([("amigo-1".to_owned(), 4), ("leader".to_owned(), 4)]));
-}
-
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_client_that_does_not_read_gets_the_latest_pose_and_never_stalls_the_hub() {
-    let app = app(true).await;
-    let addr = serve_on_loopback(&app).await;
-    let hub = ractor::call!(app.sup, SupervisorMsg::Hub).unwrap();
-    let (mut slow, _) =
-        tokio_tungstenite::connect_async(format!("ws://{addr}/api/stream?types=pose")).await.unwrap();
-    while app.state.metrics().ws_clients.load(std::sync::atomic::Ordering::Relaxed) == 0 {
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-    // 60 000 poses (~25 MB of JSON) are more than the socket buffers hold while nobody reads.
-    const N: i64 = 60_000;
-    for i in 1..=N {
-        hub.cast(HubMsg::Publish(pose("leader", i))).unwrap();
-        if i % 5_000 == 0 {
-            // The hub answers while the client is stuck: the fleet is not held up.
-            let snap = tokio::time::timeout(Duration::from_secs(2), async {
-                ractor::call!(hub, HubMsg::Snapshot).unwrap()
-            })
-            .await
-            .expect("the hub answers while a client stalls");
-            assert!(snap.poses["leader"].stamp_ns <= i);
-        }
-    }
-    // Now read everything: the newest pose arrives, most of the ones in between never do.
-    let mut received = 0i64;
-    loop {
-        let f = next_json(&mut slow).await;
-        received += 1;
-        if f["stamp_ns"].as_i64() == Some(N) {
-            break;
-        }
-    }
-    assert!(received < N / 2, "received {received} of {N}: nothing was superseded");
-    let m = app.state.metrics();
-    let superseded = m.ws_frames_superseded.load(std::sync::atomic::Ordering::Relaxed);
-    let dropped = m.ws_frames_dropped.load(std::sync::atomic::Ordering::Relaxed);
-    assert!(superseded + dropped > 0);
-    assert_eq!(received as u64 + superseded + dropped, N as u64, "every pose is sent, superseded or dropped");
 }
 
 #[tokio::test(start_paused = true)]

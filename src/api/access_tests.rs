@@ -72,16 +72,19 @@ async fn an_inline_scenario_may_open_only_the_devices_the_server_allows() {
         (inline(&allowed, &allowed, Some("/dev/video3")), "robots[0].devices.camera.address", "camera"),
         (inline(&allowed, &allowed, Some(&dotdot)), "robots[0].devices.camera.address", "file"),
     ];
-    for (body, field, _) in &refused {
+    for (body, field, kind) in &refused {
         let r = post_json(&app, "/api/missions", Some(TOKEN), body.clone()).await;
         assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY, "{}", r.text);
         assert_eq!(r.json()["field"], format!("scenario.{field}"), "{}", r.text);
         let says = r.json()["error"].as_str().unwrap().to_owned();
-        assert!(says.contains("[api] devices") || says.contains("`..`"), "{says}");
+        // A file is refused for where it leads; every other device for not being allowed.
+        let why = if *kind == "file" { "`..`" } else { "[api] devices" };
+        assert!(says.contains(why), "{kind}: {says}");
     }
-    // Nothing was started, and nothing opened (the refused listener never saw a connection).
+    // Nothing was started, and nothing opened: the check runs before a mission would start, so
+    // there is nothing to wait for here (and the refused listener is asked again at the end, after
+    // two missions have run).
     assert_eq!(get(&app, "/api/missions").await.json(), json!([]));
-    tokio::time::sleep(Duration::from_millis(300)).await;
     assert_eq!((other_seen.load(Ordering::SeqCst), allowed_seen.load(Ordering::SeqCst)), (0, 0));
     let metrics = get(&app, "/metrics").await.text;
     for kind in ["tcp", "serial", "url", "camera", "file"] {
@@ -138,15 +141,22 @@ async fn the_read_only_token_reads_and_streams_but_may_not_start_or_stop() {
     // The operator's token gets past the role check (to the body's own error).
     let r = post_json(&app, "/api/missions", Some(TOKEN), json!({"scenario": "nope"})).await;
     assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY, "{}", r.text);
-    // The stream, on a real socket: the viewer's token in the query, and no token refused.
+    // The stream, on a real socket: either token in the query (a browser cannot set headers on a
+    // WebSocket), with the other parameters too; a wrong token, or none, refused.
     let addr = serve_on_loopback(&app).await;
-    let url = format!("ws://{addr}/api/stream?token={READ_TOKEN}");
-    let (_ws, reply) = tokio_tungstenite::connect_async(url).await.expect("the viewer streams");
-    assert_eq!(reply.status(), StatusCode::SWITCHING_PROTOCOLS);
-    match tokio_tungstenite::connect_async(format!("ws://{addr}/api/stream")).await {
-        Err(tokio_tungstenite::tungstenite::Error::Http(r)) => {
-            assert_eq!(r.status(), StatusCode::UNAUTHORIZED)
+    for token in [READ_TOKEN, TOKEN] {
+        let url = format!("ws://{addr}/api/stream?types=pose&token={token}");
+        let (_ws, reply) = tokio_tungstenite::connect_async(url).await.expect("the token streams");
+        assert_eq!(reply.status(), StatusCode::SWITCHING_PROTOCOLS, "{token}");
+    }
+    let wrong = format!("{READ_TOKEN}x");
+    for query in [String::new(), format!("?token={wrong}"), format!("?types=pose&token={}", &READ_TOKEN[1..])]
+    {
+        match tokio_tungstenite::connect_async(format!("ws://{addr}/api/stream{query}")).await {
+            Err(tokio_tungstenite::tungstenite::Error::Http(r)) => {
+                assert_eq!(r.status(), StatusCode::UNAUTHORIZED, "{query}")
+            }
+            other => panic!("a stream with {query:?}: {other:?}"),
         }
-        other => panic!("a stream without a token: {other:?}"),
     }
 }

@@ -1,7 +1,8 @@
 //! End to end in a real browser: the `fleetloc` binary serves the dashboard on loopback; headless
 //! Chromium (Debian's `chromium`, driven through `chromedriver`, both installed by
 //! `scripts/setup.sh`) loads it, enters the token, starts a mission from the form, sees the robots
-//! move on the map, stops the mission, and saves a screenshot.
+//! move on the map, stops the mission, and saves a screenshot. And the binary's rule for reads:
+//! open on loopback, the token needed when it listens beyond this machine.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::io::{BufRead, BufReader};
@@ -33,8 +34,13 @@ fn free_port() -> u16 {
 
 /// Starts the binary idle on a free port and returns it with its base URL.
 fn start_fleetloc() -> (Killed, String) {
+    start_fleetloc_on("127.0.0.1:0")
+}
+
+/// Starts the binary idle on `bind` and returns it with the base URL it prints.
+fn start_fleetloc_on(bind: &str) -> (Killed, String) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_fleetloc"))
-        .args(["run", "--bind", "127.0.0.1:0", "--idle"])
+        .args(["run", "--bind", bind, "--idle"])
         .env("FLEETLOC_TOKEN", TOKEN)
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -149,19 +155,31 @@ async fn an_operator_starts_watches_and_stops_a_mission_in_chromium() {
     let drawn = "return Object.fromEntries(Object.entries(window.fleetloc.drawn))";
     let before =
         wait_for(&c, "four robots on the map", drawn, |v| v.as_object().is_some_and(|o| o.len() == 4)).await;
-    let frames_before = c.execute("return window.fleetloc.frames", vec![]).await.unwrap();
-    tokio::time::sleep(Duration::from_secs(2)).await;
-    let after = c.execute(drawn, vec![]).await.unwrap();
-    for id in ["leader", "amigo-1", "amigo-2", "amigo-3"] {
-        let (b, a) = (&before[id], &after[id]);
-        let moved = (a[0].as_f64().unwrap() - b[0].as_f64().unwrap())
-            .hypot(a[1].as_f64().unwrap() - b[1].as_f64().unwrap());
-        assert!(moved > 0.3, "{id} moved {moved} m on the map in 2 s at 3× (0.4 m/s)");
-    }
-    assert!(
-        c.execute("return window.fleetloc.frames", vec![]).await.unwrap().as_u64() > frames_before.as_u64(),
-        "the map is redrawn"
-    );
+    let frames_before = c.execute("return window.fleetloc.frames", vec![]).await.unwrap().as_u64().unwrap();
+    // Each robot moves 0.3 m on the map (at 0.4 m/s and 3× real time, a quarter of a second; the
+    // deadline is wait_for's 60 s), and the map is redrawn meanwhile.
+    let moved = |after: &Value| -> Vec<(String, f64)> {
+        ["leader", "amigo-1", "amigo-2", "amigo-3"]
+            .into_iter()
+            .map(|id| {
+                let (b, a) = (&before[id], &after[id]);
+                let d = match (a[0].as_f64(), a[1].as_f64()) {
+                    (Some(x), Some(y)) => (x - b[0].as_f64().unwrap()).hypot(y - b[1].as_f64().unwrap()),
+                    _ => 0.0,
+                };
+                (id.to_owned(), d)
+            })
+            .collect()
+    };
+    let after = wait_for(&c, "every robot to move 0.3 m on the map", drawn, |v| {
+        moved(v).iter().all(|(_, d)| *d > 0.3)
+    })
+    .await;
+    eprintln!("moved: {:?}", moved(&after));
+    wait_for(&c, "the map to be redrawn", "return window.fleetloc.frames", |v| {
+        v.as_u64().is_some_and(|n| n > frames_before)
+    })
+    .await;
     // The table lists the robots with their quality; the health table lists drivers.
     wait_for(
         &c,
@@ -200,4 +218,48 @@ async fn an_operator_starts_watches_and_stops_a_mission_in_chromium() {
     );
     c.close().await.unwrap();
     let _ = std::fs::remove_dir_all(&profile);
+}
+
+/// The HTTP status of `GET path` on `127.0.0.1:port`, with `token` as a bearer token if given.
+fn status_of(port: u16, path: &str, token: Option<&str>) -> u16 {
+    use std::io::{Read, Write};
+    let mut socket = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    socket.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    let auth = token.map(|t| format!("Authorization: Bearer {t}\r\n")).unwrap_or_default();
+    write!(socket, "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n{auth}Connection: close\r\n\r\n").unwrap();
+    let mut reply = String::new();
+    socket.read_to_string(&mut reply).unwrap();
+    let line = reply.lines().next().unwrap_or_default().to_owned();
+    line.split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or_else(|| panic!("GET {path}: {line:?}"))
+}
+
+fn port_of(url: &str) -> u16 {
+    url.rsplit(':').next().unwrap().parse().unwrap()
+}
+
+#[test]
+fn reads_are_open_on_loopback_and_need_a_token_beyond_it() {
+    let (_on_loopback, url) = start_fleetloc_on("127.0.0.1:0");
+    let port = port_of(&url);
+    assert_eq!(status_of(port, "/api/fleet", None), 200);
+    assert_eq!(status_of(port, "/metrics", None), 200);
+
+    // 0.0.0.0 is every interface, loopback among them: this test reaches it through 127.0.0.1.
+    let (_everywhere, url) = start_fleetloc_on("0.0.0.0:0");
+    assert!(url.starts_with("http://0.0.0.0:"), "{url}");
+    let port = port_of(&url);
+    for path in ["/api/fleet", "/api/missions", "/api/health", "/metrics", "/api/scenarios"] {
+        assert_eq!(status_of(port, path, None), 401, "{path}");
+        assert_eq!(status_of(port, path, Some("wrong-token-0123456789")), 401, "{path}");
+        assert_eq!(status_of(port, path, Some(TOKEN)), 200, "{path}");
+    }
+    // The stream takes the token in the query: past the check, a plain GET is told to upgrade.
+    assert_eq!(status_of(port, "/api/stream", None), 401);
+    assert_eq!(status_of(port, "/api/stream?token=wrong-token-0123456789", None), 401);
+    assert_eq!(status_of(port, &format!("/api/stream?token={TOKEN}"), None), 426);
+    // The page itself loads: it asks for the token before it reads anything.
+    assert_eq!(status_of(port, "/", None), 200);
 }

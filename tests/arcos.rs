@@ -33,17 +33,59 @@ async fn emulator(options: EmulatorOptions) -> Emulator {
     Emulator::start(options).await.unwrap()
 }
 
+/// The longest any condition below is awaited (real time): generous, so that a loaded machine
+/// (two other builds on two cores) is slow, not failing.
+const PATIENCE: Duration = Duration::from_secs(20);
+
+/// Waits (real time) until `cond` holds, failing the test with what was awaited after [`PATIENCE`].
+async fn until(what: &str, cond: impl FnMut() -> bool) {
+    assert!(wait_until(PATIENCE, cond).await, "not within {PATIENCE:?}: {what}");
+}
+
+/// [`until`] for a condition that asks an actor.
+async fn until_async(what: &str, mut cond: impl AsyncFnMut() -> bool) {
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    while !cond().await {
+        assert!(tokio::time::Instant::now() < deadline, "not within {PATIENCE:?}: {what}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
 /// Waits until the link has received `n` more SIPs.
 async fn sips(link: &Link, n: u64) {
     let start = link.shared.lock().unwrap().state.sips;
-    for _ in 0..300 {
-        if link.shared.lock().unwrap().state.sips >= start + n {
-            return;
-        }
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    while link.shared.lock().unwrap().state.sips < start + n {
         assert!(link.failed().is_none(), "{:?}", link.failed());
+        assert!(tokio::time::Instant::now() < deadline, "not within {PATIENCE:?}: {n} more SIPs");
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
-    panic!("no SIPs: {:?}", link.failed());
+}
+
+/// Polls `odo` until it fails, failing the test after [`PATIENCE`].
+async fn failure(odo: &mut impl Source<OdometerSample>, what: &str) -> DriverError {
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    loop {
+        if let Err(e) = odo.poll() {
+            return e;
+        }
+        assert!(tokio::time::Instant::now() < deadline, "not within {PATIENCE:?}: {what}");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+}
+
+/// Half a position count and half a heading count of `p` (mm, °): the emulator rounds the true
+/// pose to whole counts, so a driver that reads them right is never further off than this.
+fn half_counts(p: &PlatformParams) -> (f64, f64) {
+    (0.5 * p.dist_conv_mm + 1e-9, 0.5 * p.angle_conv_rad.to_degrees() + 1e-9)
+}
+
+/// How far the link's odometry is from the emulated robot's: (x mm, y mm, heading °).
+fn odometry_off(emu: &Emulator, link: &Link) -> (f64, f64, f64) {
+    let truth = emu.state();
+    let seen = link.shared.lock().unwrap().state.clone();
+    let dth = fleetloc::model::angle::wrap_angle(seen.heading_rad - truth.th_rad).to_degrees();
+    ((seen.x_mm - truth.x_mm).abs(), (seen.y_mm - truth.y_mm).abs(), dth.abs())
 }
 
 /// The arcos-example scenario on `emu` (its ARCOS member reached there), `duration_s` long.
@@ -70,51 +112,77 @@ async fn connects_drives_a_square_and_follows_the_robot_within_a_millimetre() {
     );
     let setup: Vec<u8> = emu.state().commands.iter().map(|c| c.0).collect();
     assert_eq!(&setup[..7], &[0, 1, 2, cmd::OPEN, cmd::CONFIG, cmd::ENABLE, cmd::SONAR], "{setup:?}");
-    // A square: 0.5 m sides at 500 mm/s, 90° turns at 180°/s.
-    for _ in 0..4 {
+    // A square: 0.5 m sides at 500 mm/s, 90° turns at 180°/s (the sleeps are how long each
+    // command is held, not waits for a result). At each corner the robot stops and the driver's
+    // odometry must come to the emulated pose within half a count (the emulator rounds to whole
+    // counts): 0.254 mm, 0.044°. Measured at the corners: up to 0.25 mm and 0.04° (rounding).
+    let (half_mm, half_deg) = half_counts(&PlatformParams::amigo());
+    let mut corners = Vec::new();
+    for corner in 1..=4 {
         link.drive(500, 0);
         tokio::time::sleep(Duration::from_millis(1000)).await;
         link.drive(0, 180);
         tokio::time::sleep(Duration::from_millis(500)).await;
+        link.drive(0, 0);
+        until(&format!("the SIPs caught up with the robot stopped at corner {corner}"), || {
+            let t = emu.state();
+            let (dx, dy, dth) = odometry_off(&emu, &link);
+            t.v_mm_s == 0.0 && t.w_rad_s == 0.0 && dx <= half_mm && dy <= half_mm && dth <= half_deg
+        })
+        .await;
+        let t = emu.state();
+        corners.push((t.x_mm, t.y_mm, t.th_rad.to_degrees()));
     }
-    link.drive(0, 0);
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    sips(&link, 2).await;
-    let truth = emu.state();
+    println!("corners (mm, mm, °): {corners:?}");
+    // Independently of the counters: each side is about 500 mm (±10 % for how long a command is
+    // held on a loaded machine), so the corners are where a square puts them.
+    let (x1, y1, _) = corners[0];
+    assert!((x1 - 500.0).abs() < 100.0 && y1.abs() < 100.0, "first corner {corners:?}");
     let seen = link.shared.lock().unwrap().state.clone();
-    assert!(
-        (seen.x_mm - truth.x_mm).abs() <= 1.0 && (seen.y_mm - truth.y_mm).abs() <= 1.0,
-        "{seen:?} vs {truth:?}"
-    );
-    let dth = (seen.heading_rad - truth.th_rad).sin().abs().asin().to_degrees();
-    assert!(dth <= 0.1, "heading off by {dth}°");
-    // (A square closes: the end is near the start; that it moved shows in the wheel speeds below.)
-    // The odometer delivered wheel velocities: forward (equal wheels) and turning (opposite).
-    let samples = odo.poll().unwrap();
-    assert!(samples.len() > 40, "{} samples", samples.len());
+    // The odometer delivered wheel velocities: forward (equal wheels) and turning (opposite),
+    // one sample per SIP after the connection's first (which only starts the intervals).
+    let (sips_seen, samples): (u64, Vec<OdometerSample>) = {
+        let mut s = link.shared.lock().unwrap();
+        (s.state.sips, s.odometer.drain(..).collect())
+    };
+    assert!(sips_seen > 40, "{sips_seen} SIPs");
+    assert_eq!(samples.len() as u64, sips_seen - 1, "one sample per SIP interval");
     assert!(samples.iter().any(|s| (s.left_mps - 0.5).abs() < 0.01 && (s.right_mps - 0.5).abs() < 0.01));
-    assert!(samples.iter().any(|s| s.left_mps < -0.3 && s.right_mps > 0.3));
+    // Turning at 180°/s on the AmigoBot's 280 mm base: ∓π·0.14 = ∓0.440 m/s.
+    assert!(samples.iter().any(|s| (s.left_mps + 0.44).abs() < 0.01 && (s.right_mps - 0.44).abs() < 0.01));
     assert!(seen.motors_on && !seen.estop);
-    // Sonar: all eight of the AmigoBot's, at the emulator's 1.2 m.
+    // Sonar: all eight of the AmigoBot's, at the emulator's 1.2 m, in every SIP so far.
     let mut sonar = robot.sonar();
     let rings = sonar.poll().unwrap();
-    assert!(!rings.is_empty());
-    assert_eq!(rings[0].readings, vec![SonarReading::Echo(1.2); 8]);
+    assert!(rings.len() as u64 >= sips_seen, "{} rings for {sips_seen} SIPs", rings.len());
+    assert!(rings.iter().all(|r| r.readings == vec![SonarReading::Echo(1.2); 8]), "{:?}", rings[0]);
     // VEL2: wheel speeds in units of 20 mm/s. The samples are the counters' motion over the
-    // arrival intervals (which jitter): over a second they average the wheel speeds.
+    // arrival intervals (which jitter): weighted by their intervals they give the wheels' travel
+    // over the time, whatever the jitter.
     link.drive_wheels(200.0, 400.0, 20.0);
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    odo.poll().unwrap();
-    tokio::time::sleep(Duration::from_millis(1000)).await;
-    let s = odo.poll().unwrap();
-    let mean = |f: fn(&OdometerSample) -> f64| s.iter().map(f).sum::<f64>() / s.len() as f64;
-    let (l, r) = (mean(|s| s.left_mps), mean(|s| s.right_mps));
-    assert!(s.len() >= 8 && (l - 0.2).abs() < 0.01 && (r - 0.4).abs() < 0.01, "{l} {r} over {}", s.len());
-    // Closing: ENABLE 0 then CLOSE reach the robot.
+    until("the emulator took VEL2", || emu.state().wheels == Some((200.0, 400.0))).await;
+    sips(&link, 2).await;
+    let mut s = odo.poll().unwrap();
+    s.drain(..s.len() - 1);
+    until("ten samples at constant wheel speeds", || {
+        s.extend(odo.poll().unwrap());
+        s.len() > 10
+    })
+    .await;
+    let span_s = (s[s.len() - 1].stamp_ns - s[0].stamp_ns) as f64 * 1e-9;
+    let travel = |f: fn(&OdometerSample) -> f64| {
+        s.windows(2).map(|w| f(&w[1]) * (w[1].stamp_ns - w[0].stamp_ns) as f64 * 1e-9).sum::<f64>()
+    };
+    let (l, r) = (travel(|s| s.left_mps) / span_s, travel(|s| s.right_mps) / span_s);
+    println!("VEL2 200, 400 mm/s: wheels {:.2}, {:.2} mm/s over {} samples", l * 1e3, r * 1e3, s.len());
+    // Measured 0.0–0.43 mm/s off over four runs beside two busy builds (1 ms of arrival jitter at
+    // either end of the ~1.1 s span is 0.36 mm/s at 400 mm/s).
+    assert!((l - 0.2).abs() < 0.001 && (r - 0.4).abs() < 0.001, "{l} {r} over {}", s.len());
+    // Closing: ENABLE 0 then CLOSE reach the robot, and nothing after them.
     link.close().await;
-    tokio::time::sleep(Duration::from_millis(100)).await;
-    let tail: Vec<(u8, Option<i32>)> = emu.state().commands.iter().rev().take(2).cloned().collect();
-    assert_eq!(tail, [(cmd::CLOSE, None), (cmd::ENABLE, Some(0))]);
+    let tail = || -> Vec<(u8, Option<i32>)> { emu.state().commands.iter().rev().take(2).cloned().collect() };
+    until("ENABLE 0 then CLOSE at the robot", || tail() == [(cmd::CLOSE, None), (cmd::ENABLE, Some(0))])
+        .await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -128,14 +196,19 @@ async fn position_counters_wrap_without_a_jump() {
     sips(&link, 2).await;
     let x0 = emu.state().x_mm;
     link.drive(300, 0);
-    tokio::time::sleep(Duration::from_millis(600)).await;
+    until("across the wrap (40 counts, 20 mm)", || emu.state().x_mm - x0 > 100.0).await;
     link.drive(0, 0);
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    sips(&link, 2).await;
+    // Stopped, the odometry comes to the robot's motion within half a count (the emulator rounds
+    // the pose to whole counts: 0.254 mm); a wrap read as a jump would be 2¹⁵ counts (16.7 m) off.
+    let (half_mm, _) = half_counts(&PlatformParams::amigo());
+    let off = || (link.shared.lock().unwrap().state.x_mm - (emu.state().x_mm - x0)).abs();
+    until("the SIPs caught up with the robot stopped beyond the wrap", || {
+        emu.state().v_mm_s == 0.0 && off() <= half_mm
+    })
+    .await;
     let moved = emu.state().x_mm - x0;
-    let seen = link.shared.lock().unwrap().state.x_mm;
     assert!(moved > 100.0, "crossed the wrap: {moved} mm");
-    assert!((seen - moved).abs() <= 1.0, "odometry {seen} mm, truth {moved} mm");
+    println!("{moved:.2} mm across the wrap, odometry off by {:.3} mm", off());
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -148,17 +221,12 @@ async fn garbage_is_skipped_a_dropped_connection_fails_the_driver_and_a_new_one_
     sips(odo.link(), 3).await;
     let stats = odo.link().shared.lock().unwrap().decode;
     assert!(stats.skipped_bytes > 0, "{stats:?}");
-    assert!(odo.poll().is_ok(), "garbage does not fail the driver");
+    let sips_seen = odo.link().shared.lock().unwrap().state.sips;
+    let samples = odo.poll().expect("garbage does not fail the driver");
+    assert!(samples.len() as u64 + 1 >= sips_seen, "{} samples for {sips_seen} SIPs", samples.len());
     emu.drop_connections();
-    let mut failed = None;
-    for _ in 0..100 {
-        if let Err(e) = odo.poll() {
-            failed = Some(e);
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    assert!(matches!(failed, Some(DriverError::Disconnected(_))), "{failed:?}");
+    let failed = failure(&mut odo, "the driver fails on the dropped connection").await;
+    assert!(matches!(failed, DriverError::Disconnected(_)), "{failed:?}");
     // What the supervisor does: a new driver from the factory, on a new connection.
     let mut again = robot.odometer();
     sips(again.link(), 2).await;
@@ -175,28 +243,25 @@ async fn a_robot_that_stops_sending_is_stale_and_a_missing_one_fails_to_connect(
         ..ArcosConfig::new(emu.address(), PlatformParams::amigo())
     };
     let robot = ArcosRobot::new(config, clock());
+    let t0 = tokio::time::Instant::now();
     let mut odo = robot.odometer();
-    tokio::time::sleep(Duration::from_millis(700)).await;
-    assert!(matches!(odo.poll(), Err(DriverError::Timeout(_))), "{:?}", odo.link().failed());
+    let e = failure(&mut odo, "the silent robot is stale").await;
+    let after = t0.elapsed();
+    assert!(matches!(e, DriverError::Timeout(_)), "{e}");
+    // Not before its 300 ms of silence (a loaded machine can only make it later).
+    assert!(after >= Duration::from_millis(300), "stale after {after:?}");
     // Nobody listening.
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let robot = ArcosRobot::new(
-        ArcosConfig::new(format!("tcp://127.0.0.1:{port}"), PlatformParams::amigo()),
-        clock(),
-    );
-    let mut odo = robot.odometer();
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let e = odo.poll().unwrap_err();
-    assert!(matches!(e, DriverError::Disconnected(_)), "{e}");
+    let address = format!("tcp://127.0.0.1:{port}");
+    let robot = ArcosRobot::new(ArcosConfig::new(address.clone(), PlatformParams::amigo()), clock());
+    let e = failure(&mut robot.odometer(), "no connection to a port nobody listens on").await;
+    assert!(matches!(e, DriverError::Disconnected(_)) && e.to_string().contains(&address), "{e}");
     let bad = ArcosRobot::new(ArcosConfig::new("udp://127.0.0.1:8101", PlatformParams::amigo()), clock());
-    let mut odo = bad.odometer();
-    tokio::time::sleep(Duration::from_millis(50)).await;
-    assert!(odo.poll().unwrap_err().to_string().contains("tcp://host:port"));
+    let e = failure(&mut bad.odometer(), "a udp:// address refused").await;
+    assert!(matches!(e, DriverError::Disconnected(_)) && e.to_string().contains("tcp://host:port"), "{e}");
     let missing =
         ArcosRobot::new(ArcosConfig::new("serial:///dev/no-such-tty", PlatformParams::amigo()), clock());
-    let mut odo = missing.odometer();
-    tokio::time::sleep(Duration::from_millis(50)).await;
-    let e = odo.poll().unwrap_err();
+    let e = failure(&mut missing.odometer(), "a missing serial device refused").await;
     assert!(matches!(e, DriverError::Disconnected(_)) && e.to_string().contains("/dev/no-such-tty"), "{e}");
 }
 
@@ -242,24 +307,27 @@ async fn the_supervisor_restarts_the_driver_of_a_dropped_connection_and_samples_
         timebase: tb,
     };
     ractor::call!(sup, SupervisorMsg::SpawnDriver, spec).unwrap().unwrap();
-    tokio::time::sleep(Duration::from_millis(600)).await;
-    let before = delivered.load(Ordering::SeqCst);
-    assert!(before >= 3, "{before} samples before the drop");
+    until("three samples delivered before the drop", || delivered.load(Ordering::SeqCst) >= 3).await;
     emu.drop_connections();
-    let mut restarts = 0;
-    for _ in 0..100 {
+    let restarts = async || {
         let snap = ractor::call!(hub, HubMsg::Snapshot).unwrap();
-        restarts = snap.health.get("amigo-1/odometer").map_or(0, |h| h.restarts);
-        if restarts >= 1 {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    assert_eq!(restarts, 1, "one restart for one dropped connection");
+        snap.health.get("amigo-1/odometer").map_or(0, |h| h.restarts)
+    };
+    until_async("the odometer driver restarted after the drop", async || restarts().await >= 1).await;
     let at_restart = delivered.load(Ordering::SeqCst);
-    tokio::time::sleep(Duration::from_millis(600)).await;
-    assert!(delivered.load(Ordering::SeqCst) >= at_restart + 3, "samples flow again after the restart");
-    assert_eq!(emu.state().connections, 2);
+    until("three samples more after the restart", || delivered.load(Ordering::SeqCst) >= at_restart + 3)
+        .await;
+    // On the wall clock a loaded machine can make a driver look silent and restart it again, so
+    // the count of restarts is not asserted exact here (tests/actors.rs does, on the paused
+    // clock). What overload cannot change: every restart came from this supervisor and opened
+    // one new connection, the drop made at least one, and the samples flow on the latest.
+    // (Connections read first: a restart in between can only raise `n`.)
+    let connections = emu.state().connections;
+    let n = restarts().await;
+    assert!(
+        n >= 1 && connections >= 2 && u64::from(connections) <= 1 + n,
+        "{n} restarts, {connections} connections"
+    );
     sup.stop(None);
 }
 
@@ -288,17 +356,14 @@ async fn a_mission_with_a_member_on_arcos_drives_it_and_localizes_it() {
     assert!(r.path_length_m > 2.0, "{} m driven", r.path_length_m);
     assert!(r.observations.fused > 10, "{:?}", r.observations);
     let ar = r.ar.as_ref().expect("the member was localized");
-    assert!(ar.rmse_m < 0.05, "AR RMSE {} m", ar.rmse_m);
-    assert!(!report.health.restarts.contains_key(&format!("{}/odometer", member.id)), "{:?}", report.health);
-    // The mission's end closed the connection politely.
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let last: Vec<u8> = emu.state().commands.iter().rev().take(2).map(|c| c.0).collect();
-    assert_eq!(
-        last,
-        [cmd::CLOSE, cmd::ENABLE],
-        "{:?}",
-        &emu.state().commands[emu.state().commands.len().saturating_sub(5)..]
-    );
+    println!("AR RMSE {:.4} m over {} samples", ar.rmse_m, ar.samples);
+    // Measured 13.6 and 13.8 mm over 21 samples (two runs beside the other missions and builds).
+    assert!(ar.rmse_m < 0.03, "AR RMSE {} m", ar.rmse_m);
+    // (Whether its drivers were restarted is not asserted: on the wall clock, a loaded machine can
+    // make a driver look silent. tests/actors.rs counts restarts on the paused clock.)
+    // The mission's end closed the connection politely, and nothing came after.
+    let last = || -> Vec<u8> { emu.state().commands.iter().rev().take(2).map(|c| c.0).collect() };
+    until("ENABLE then CLOSE at the end of the mission", || last() == [cmd::CLOSE, cmd::ENABLE]).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -337,65 +402,62 @@ async fn a_stall_an_emergency_stop_a_low_battery_and_a_dropped_connection_in_a_m
         let snap = ractor::call!(hub, HubMsg::Snapshot).unwrap();
         snap.health.get("amigo-1/arcos").map(|h| h.last_message.clone())
     };
-    tokio::time::sleep(Duration::from_millis(1500)).await;
+    // (The pilot reports the conditions when they change, so there is nothing to read before.)
+    until_async("the pilot has the robot", async || {
+        let snap = ractor::call!(hub, HubMsg::Snapshot).unwrap();
+        emu.state().connections >= 1 && snap.health.contains_key("amigo-1/pilot")
+    })
+    .await;
     emu.set_conditions(true, true, 105);
-    let mut seen = None;
-    for _ in 0..40 {
-        seen = arcos_health().await;
-        if seen.as_deref().is_some_and(|m| m.contains("emergency stop")) {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    assert_eq!(seen.as_deref(), Some("stalled, emergency stop, battery low (10.5 V)"));
+    until_async("the stall, emergency stop and low battery reported", async || {
+        arcos_health().await.as_deref().is_some_and(|m| m.contains("emergency stop"))
+    })
+    .await;
+    assert_eq!(arcos_health().await.as_deref(), Some("stalled, emergency stop, battery low (10.5 V)"));
     emu.set_conditions(false, false, 0);
-    for _ in 0..40 {
-        seen = arcos_health().await;
-        if seen.as_deref() == Some("ok") {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    assert_eq!(seen.as_deref(), Some("ok"));
+    until_async("the robot's conditions back to ok", async || arcos_health().await.as_deref() == Some("ok"))
+        .await;
     // The connection drops mid-mission: the supervisor restarts the member's drivers, they
     // reconnect, and the mission goes on to its report.
     emu.drop_connections();
-    let mut restarts = 0;
-    for _ in 0..60 {
+    until_async("the odometer driver restarted", async || {
         let snap = ractor::call!(hub, HubMsg::Snapshot).unwrap();
-        restarts = snap.health.get("amigo-1/odometer").map_or(0, |h| h.restarts);
-        if restarts >= 1 {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    assert!(restarts >= 1, "the odometer driver was restarted");
-    tokio::time::sleep(Duration::from_millis(1500)).await;
-    assert!(emu.state().connections >= 2, "reconnected");
-    // Into the run, and a little of it.
-    for _ in 0..100 {
-        let r = ractor::call!(sup, SupervisorMsg::Mission, id).unwrap().unwrap();
-        if r.state == fleetloc::actors::supervisor::MissionState::Running {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    tokio::time::sleep(Duration::from_millis(2000)).await;
+        snap.health.get("amigo-1/odometer").is_some_and(|h| h.restarts >= 1)
+    })
+    .await;
+    until("reconnected", || emu.state().connections >= 2).await;
+    // Into the run, and a little of it: the member localized again after the reconnection.
+    let mission = async || ractor::call!(sup, SupervisorMsg::Mission, id).unwrap().unwrap();
+    until_async("the mission running", async || {
+        mission().await.state == fleetloc::actors::supervisor::MissionState::Running
+    })
+    .await;
+    let mut localized_at_ns = None;
+    until_async("the member localized after the reconnection", async || {
+        let snap = ractor::call!(hub, HubMsg::Snapshot).unwrap();
+        let driving =
+            snap.health.get("amigo-1/pilot").is_some_and(|h| h.last_message == "driving: localized");
+        localized_at_ns = snap.poses.get("amigo-1").filter(|_| driving).map(|p| p.stamp_ns);
+        localized_at_ns.is_some()
+    })
+    .await;
+    // Two seconds of the mission's time on from there (however long that takes on this machine).
+    let from_ns = localized_at_ns.unwrap();
+    until_async("two seconds of the run after the re-localization", async || {
+        let snap = ractor::call!(hub, HubMsg::Snapshot).unwrap();
+        snap.poses.get("amigo-1").is_some_and(|p| p.stamp_ns >= from_ns + 2_000_000_000)
+    })
+    .await;
     ractor::call!(sup, SupervisorMsg::StopMission, id).unwrap().unwrap();
-    let mut record = None;
-    for _ in 0..100 {
-        record = ractor::call!(sup, SupervisorMsg::Mission, id).unwrap();
-        if record.as_ref().is_some_and(|r| r.state.is_finished()) {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    let record = record.unwrap();
+    until_async("the stopped mission finished", async || mission().await.state.is_finished()).await;
+    let record = mission().await;
     assert_eq!(record.state, fleetloc::actors::supervisor::MissionState::Done, "{:?}", record.error);
     let report = record.report.unwrap();
     let member = report.robots.iter().find(|r| r.id == "amigo-1").unwrap();
     assert!(report.health.restarts.get("amigo-1/odometer").is_some_and(|n| *n >= 1), "{:?}", report.health);
-    assert!(member.localized && member.ar.as_ref().is_some_and(|a| a.samples > 0), "{member:?}");
+    println!("AR over {:?} samples", member.ar.as_ref().map(|a| a.samples));
+    // Two seconds of the run after the re-localization: measured 5 samples.
+    assert!(member.localized && member.ar.as_ref().is_some_and(|a| a.samples >= 3), "{member:?}");
     sup.stop(None);
 }
 
@@ -415,8 +477,13 @@ async fn dead_reckoning_from_the_odometer_samples_follows_the_robots_own_counter
         tokio::time::sleep(Duration::from_millis(ms)).await;
     }
     link.drive(0, 0);
-    tokio::time::sleep(Duration::from_millis(400)).await;
-    sips(&link, 2).await;
+    let (half_mm, half_deg) = half_counts(&PlatformParams::amigo());
+    until("the SIPs caught up with the robot stopped", || {
+        let t = emu.state();
+        let (dx, dy, dth) = odometry_off(&emu, &link);
+        t.v_mm_s == 0.0 && t.w_rad_s == 0.0 && dx <= half_mm && dy <= half_mm && dth <= half_deg
+    })
+    .await;
     let samples = odo.poll().unwrap();
     let mut pose = nalgebra::Vector3::zeros();
     for w in samples.windows(2) {
@@ -431,14 +498,25 @@ async fn dead_reckoning_from_the_odometer_samples_follows_the_robots_own_counter
     let truth = emu.state();
     let (dx, dy) = (pose.x * 1e3 - truth.x_mm, pose.y * 1e3 - truth.y_mm);
     let dth = fleetloc::model::angle::wrap_angle(pose.z - truth.th_rad).to_degrees();
+    let counters = link.shared.lock().unwrap().state.clone();
+    let (cx, cy) = (pose.x * 1e3 - counters.x_mm, pose.y * 1e3 - counters.y_mm);
+    let cth = fleetloc::model::angle::wrap_angle(pose.z - counters.heading_rad).to_degrees();
     println!(
-        "dead reckoning off the robot's odometry by {:.2} mm, {dth:.3}° after {} samples",
+        "dead reckoning off the robot by {:.3} mm, {dth:.4}°, off its counters by {:.2e} mm, {cth:.2e}° after {} samples",
         dx.hypot(dy),
+        cx.hypot(cy),
         samples.len()
     );
+    // The turns are the heading counts' differences: they add up to the counters' heading
+    // exactly, so the heading is off the robot by the counters' rounding at most (half a count,
+    // 0.044°). The distances are the chords' components along the mid heading: the counters'
+    // rounding across the chord is dropped, which leaves the position a little off the counters
+    // (measured 0.11–0.45 mm, five runs) and off the robot (0.14–0.43 mm).
+    assert!(cth.abs() < 1e-9, "heading off the counters by {cth:e}°");
+    assert!(dth.abs() <= half_deg, "heading off the robot by {dth:.4}°");
     assert!(
-        dx.hypot(dy) < 3.0 && dth.abs() < 0.3,
-        "off by ({dx:.1}, {dy:.1}) mm, {dth:.2}° after {} samples",
+        cx.hypot(cy) < 1.0 && dx.hypot(dy) < 0.9,
+        "off the counters by ({cx:.3}, {cy:.3}) mm, off the robot by ({dx:.3}, {dy:.3}) mm after {} samples",
         samples.len()
     );
     assert!(truth.x_mm.hypot(truth.y_mm) > 300.0, "it drove: {truth:?}");
@@ -451,26 +529,36 @@ async fn each_connection_counts_its_own_sips_and_a_robot_of_another_platform_is_
     let first = robot.link();
     sips(&first, 5).await;
     first.drive(300, 0);
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    until("the robot drove 100 mm", || emu.state().x_mm > 100.0).await;
+    sips(&first, 1).await;
+    let first_sips = first.shared.lock().unwrap().state.sips;
     assert_eq!(first.shared.lock().unwrap().state.connection, 1);
     // A power cycle: the connection drops, and the counters start again from zero.
     emu.restart();
-    assert!(wait_until(Duration::from_secs(3), || first.failed().is_some()).await);
-    // Nothing but a driver opens a new connection.
+    until("the first connection failed on the power cycle", || first.failed().is_some()).await;
+    // Nothing but a driver opens a new connection: nothing has, a while later (a loaded machine
+    // can only make this check weaker, never fail it).
     tokio::time::sleep(Duration::from_millis(200)).await;
     assert!(Arc::ptr_eq(&robot.current().unwrap(), &first));
     assert_eq!(emu.state().connections, 1);
+    let opened = tokio::time::Instant::now();
     let second = robot.link();
     sips(&second, 2).await;
     let s = second.shared.lock().unwrap().state.clone();
+    let since_s = opened.elapsed().as_secs_f64();
     assert_eq!(s.connection, 2);
-    assert!(s.sips <= 4, "a new connection counts from 1: {}", s.sips);
-    assert!(s.x_mm.abs() < 1.0 && s.heading_rad.abs() < 1e-3, "fresh counters: {s:?}");
+    // A new connection counts from 1: no more SIPs than its emulator can have sent at 10 Hz since
+    // (the first connection had counted to 6 or more).
+    let most = (since_s * fleetloc::drivers::arcos::sip::SIP_RATE_HZ).ceil() as u64 + 1;
+    assert!(s.sips >= 2 && s.sips <= most, "{} SIPs in {since_s:.2} s on the new connection", s.sips);
+    assert!(first_sips >= 6, "{first_sips} SIPs on the first connection");
+    // Fresh counters, and the robot stood still since the power cycle: exactly zero.
+    assert_eq!((s.x_mm, s.y_mm, s.heading_rad), (0.0, 0.0, 0.0), "fresh counters: {s:?}");
     assert!(emu.state().x_mm > 100.0, "the robot did move before the restart");
     // The robot says it is an AmigoBot; the scenario says Pioneer 3-AT.
     let p3 = ArcosRobot::new(ArcosConfig::new(emu.address(), PlatformParams::p3at()), clock());
     let link = p3.link();
-    assert!(wait_until(Duration::from_secs(3), || link.failed().is_some()).await);
+    until("the Pioneer's connection refused", || link.failed().is_some()).await;
     let e = link.failed().unwrap();
     assert_eq!(
         e,
@@ -494,15 +582,14 @@ async fn corrupt_packets_are_reported_and_unfired_sonars_are_not_read_as_no_echo
     assert!(odo.notices().is_empty());
     emu.corrupt_sips(3);
     let link = odo.link().clone();
-    assert!(
-        wait_until(Duration::from_secs(3), || link.shared.lock().unwrap().decode.bad_checksums >= 3).await
-    );
+    until("three bad checksums", || link.shared.lock().unwrap().decode.bad_checksums >= 3).await;
     assert_eq!(
         odo.notices(),
         ["3 corrupt ARCOS packet(s) dropped (3 bad checksums, 0 bad lengths on this connection)"]
     );
     assert!(odo.notices().is_empty(), "each drop is reported once");
-    assert!(odo.poll().is_ok(), "a corrupt packet does not fail the driver");
+    let samples = odo.poll().expect("a corrupt packet does not fail the driver");
+    assert!(!samples.is_empty(), "the good SIPs around the corrupt ones still make samples");
     sips(&link, 4).await;
     let rings = sonar.poll().unwrap();
     assert!(rings.len() >= 4);

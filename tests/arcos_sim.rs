@@ -23,6 +23,14 @@ fn clock() -> Arc<dyn Clock> {
     Arc::new(ScaledClock::new(1.0))
 }
 
+/// The longest any condition is awaited (real time): generous, for a loaded machine.
+const PATIENCE: Duration = Duration::from_secs(20);
+
+/// Waits (real time) until `cond` holds, failing the test with what was awaited.
+async fn until(what: &str, cond: impl FnMut() -> bool) {
+    assert!(wait_until(PATIENCE, cond).await, "not within {PATIENCE:?}: {what}");
+}
+
 fn sips(link: &Link) -> u64 {
     link.shared.lock().unwrap().state.sips
 }
@@ -104,7 +112,7 @@ async fn laser_robot() -> (Emulator, Arc<ArcosRobot>) {
 /// Polls `laser` until `n` scans arrived (or the deadline).
 async fn scans(laser: &mut impl Source<LaserSample>, n: usize) -> Vec<LaserSample> {
     let mut got = Vec::new();
-    let ok = wait_until(Duration::from_secs(5), || {
+    let ok = wait_until(PATIENCE, || {
         got.extend(laser.poll().unwrap());
         got.len() >= n
     })
@@ -155,11 +163,11 @@ async fn a_corrupt_laser_packet_leaves_a_marked_gap_not_a_shifted_scan() {
     let before = scans(&mut laser, 2).await;
     assert!(before.iter().all(|s| s.scan.ranges_m[right].is_some() && s.scan.ranges_m[ahead].is_some()));
     emu.corrupt_laser_packets(1);
-    assert!(wait_until(Duration::from_secs(3), || !emu.state().sim.corrupted_laser.is_empty()).await);
+    until("a laser packet corrupted", || !emu.state().sim.corrupted_laser.is_empty()).await;
     assert_eq!(emu.state().sim.corrupted_laser, vec![0..32]);
     let mut got = Vec::new();
     let mut gapped = None;
-    let found = wait_until(Duration::from_secs(3), || {
+    let found = wait_until(PATIENCE, || {
         got.extend(laser.poll().unwrap());
         gapped = got.iter().find(|s| s.scan.ranges_m[..32].iter().all(Option::is_none)).cloned();
         gapped.is_some()
@@ -188,11 +196,12 @@ async fn simstat_gives_the_true_pose_which_a_power_cycle_does_not_reset() {
     let robot = ArcosRobot::new(config, clock());
     let odo = robot.odometer();
     let link = odo.link().clone();
-    assert!(wait_until(Duration::from_secs(3), || sips(&link) >= 2).await);
+    until("two SIPs", || sips(&link) >= 2).await;
     assert!(emu.state().commands.contains(&(237, Some(2))));
     // Drive off, stop, and compare once the robot stands.
     link.drive(300, 20);
-    tokio::time::sleep(Duration::from_millis(800)).await;
+    until("the robot drove 200 mm", || (emu.state().x_mm - 500.0).hypot(emu.state().y_mm + 300.0) > 200.0)
+        .await;
     link.drive(0, 0);
     let truth_matches = |link: &Link| {
         let t = emu.state();
@@ -200,15 +209,15 @@ async fn simstat_gives_the_true_pose_which_a_power_cycle_does_not_reset() {
         let dth = (seen.theta_rad - t.th_rad).sin().abs().asin().to_degrees();
         (seen.x_m * 1e3 - t.x_mm).abs() <= 1.0 && (seen.y_m * 1e3 - t.y_mm).abs() <= 1.0 && dth <= 0.5
     };
-    assert!(wait_until(Duration::from_secs(3), || truth_matches(&link)).await);
+    until("SIMSTAT's pose matching the stopped robot", || truth_matches(&link)).await;
     let moved = emu.state();
     assert!((moved.x_mm - 500.0).abs() > 100.0, "{moved:?}");
     // The power cycle: the connection drops, odometry starts again from zero, the truth does not.
     emu.restart();
-    assert!(wait_until(Duration::from_secs(3), || link.failed().is_some()).await);
+    until("the connection failed on the power cycle", || link.failed().is_some()).await;
     let again = robot.odometer();
     let link = again.link().clone();
-    assert!(wait_until(Duration::from_secs(3), || sips(&link) >= 3 && truth_matches(&link)).await);
+    until("SIMSTAT's pose after the power cycle", || sips(&link) >= 3 && truth_matches(&link)).await;
     let t = emu.state();
     let s = link.shared.lock().unwrap();
     let truth = s.sim_truth.unwrap();

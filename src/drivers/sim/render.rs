@@ -258,33 +258,71 @@ mod tests {
         (weight > 0.5).then(|| sum / weight)
     }
 
+    /// The columns (u, px) of the two vertical edges of a column of radius `radius_m` centred at
+    /// (x, y) on image row `row`, for a level camera at the origin looking along +x, worked from
+    /// first principles and not from `silhouette` or `CameraIntrinsics::project`: the tangent rays
+    /// from the camera centre to the circle have bearings φ ± asin(r/d) about the centre bearing
+    /// φ; a ray at bearing b has x/z = −tan b (x right, bearing to the left); the lens multiplies
+    /// the normalized (x/z, y/z) by 1 + k1 ρ² + k2 ρ⁴ + k3 ρ⁶ (ρ² = (x/z)² + (y/z)², OpenCV's
+    /// radial model, which `model::camera` says it is); the row fixes the distorted y/z, from
+    /// which the undistorted y/z is found by bisection (the factor is monotone there).
+    fn edge_columns(k: &CameraIntrinsics, (x, y): (f64, f64), radius_m: f64, row: f64) -> (f64, f64) {
+        let radial = |rho2: f64| 1.0 + k.k1 * rho2 + k.k2 * rho2 * rho2 + k.k3 * rho2 * rho2 * rho2;
+        let (d, phi) = (x.hypot(y), y.atan2(x));
+        let delta = (radius_m / d).asin();
+        let distorted_y = (row - k.cy_px) / k.fy_px;
+        let u = |bearing: f64| {
+            let xn = -bearing.tan();
+            let (mut lo, mut hi) = (0.0f64.min(2.0 * distorted_y), 0.0f64.max(2.0 * distorted_y));
+            for _ in 0..100 {
+                let mid = 0.5 * (lo + hi);
+                if mid * radial(xn * xn + mid * mid) < distorted_y {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            let yn = 0.5 * (lo + hi);
+            k.cx_px + k.fx_px * xn * radial(xn * xn + yn * yn)
+        };
+        (u(phi + delta), u(phi - delta))
+    }
+
+    #[test]
+    fn the_edge_oracle_by_hand() {
+        // The column at (3, 0), r = 4 cm, on row 304 of the paper's camera (fx = fy = 554.3,
+        // cx = 320, cy = 240, k1 = −0.28, k2 = 0.09, k3 = −0.01): δ = asin(0.04/3) = 0.0133337,
+        // tan δ = 0.0133345; row 304 is a distorted y/z of 64/554.3 = 0.115461, undistorted
+        // 0.115901 (0.115901·(1 − 0.28·0.013611 + 0.09·0.013611²) = 0.115461 with
+        // ρ² = 0.0133345² + 0.115901² = 0.013611); the factor there is 0.996206, so the edges are
+        // 320 ∓ 554.3·0.0133345·0.996206 = 320 ∓ 7.3633 px.
+        let (left, right) = edge_columns(&intrinsics(), (3.0, 0.0), 0.04, 304.0);
+        assert!((left - 312.6367).abs() < 1e-3 && (right - 327.3633).abs() < 1e-3, "{left} {right}");
+    }
+
     #[test]
     fn a_rendered_column_lands_where_the_model_projects_it() {
         let k = intrinsics();
         let camera = CameraPose { world_from_camera: Pose2::new(0.0, 0.0, 0.0), height_m: 0.8 };
+        let empty =
+            render(&RenderScene { intrinsics: k, camera, cylinders: vec![], noise_sigma: 0.0, seed: 0 })
+                .unwrap();
+        let (mut worst_centre, mut worst_width) = (0.0f64, 0.0f64);
         for (x, y) in [(3.0, 0.0), (4.0, 1.2), (2.5, -0.9), (8.0, 2.0), (1.5, 0.6)] {
             let c = red_column(x, y);
             let img =
                 render(&RenderScene { intrinsics: k, camera, cylinders: vec![c], noise_sigma: 0.0, seed: 0 })
                     .unwrap();
-            let empty =
-                render(&RenderScene { intrinsics: k, camera, cylinders: vec![], noise_sigma: 0.0, seed: 0 })
-                    .unwrap();
-            // Row of the column's middle height, on the column's axis.
-            let mid = camera.camera_from_world(&Vector3::new(x, y, 0.45));
-            let axis_px = k.project(&mid).unwrap();
-            let v = axis_px.y.round() as i32;
-            // The model's silhouette edges on that row: midpoint of the two tangent lines.
-            let sil = silhouette(&camera, &c, 24).unwrap();
-            let edge_u = |p: &Vector3<f64>| {
-                k.project(&camera.camera_from_world(&Vector3::new(p.x, p.y, 0.45))).unwrap().x
-            };
-            let expected = 0.5 * (edge_u(&sil[0]) + edge_u(&sil[2 * 25]));
+            // The row of the column's middle height (0.45 m, 0.35 m below the camera) on its axis:
+            // y/z = 0.35/(d cos φ) undistorted, times the lens factor.
+            let phi = y.atan2(x);
+            let (xa, ya) = (-phi.tan(), 0.35 / (x.hypot(y) * phi.cos()));
+            let rho2 = xa * xa + ya * ya;
+            let v = (k.cy_px + k.fy_px * ya * (1.0 + k.k1 * rho2 + k.k2 * rho2 * rho2 + k.k3 * rho2.powi(3)))
+                .round() as i32;
+            let (left, right) = edge_columns(&k, (x, y), c.radius_m, v as f64);
+            let expected = 0.5 * (left + right);
             let got = red_centre(&img, &empty, v).unwrap();
-            assert!(
-                (got - expected).abs() < 0.05,
-                "column at ({x}, {y}): rendered {got:.3} px, model {expected:.3} px"
-            );
             // Coverage is area: the row's total is the silhouette's width (to the 1/8 px of the
             // supersampling).
             let width: f64 = (0..img.cols())
@@ -294,14 +332,25 @@ mod tests {
                     ((bg[0] as f64 - p[0] as f64) / bg[0] as f64).clamp(0.0, 1.0)
                 })
                 .sum();
-            let expected_width = edge_u(&sil[2 * 25]) - edge_u(&sil[0]);
-            assert!(
-                (width - expected_width).abs() < 0.2,
-                "({x}, {y}): width {width:.3} px, model {expected_width:.3} px"
+            eprintln!(
+                "({x}, {y}) row {v}: centre {got:.4} px vs {expected:.4}, width {width:.4} px vs {:.4}",
+                right - left
             );
-            // And the axis projection itself is within half a pixel of the silhouette centre.
-            assert!((axis_px.x - expected).abs() < 0.5);
+            worst_centre = worst_centre.max((got - expected).abs());
+            worst_width = worst_width.max((width - (right - left)).abs());
+            // And the renderer's own projection of the axis agrees with the first-principles one.
+            let axis = k.project(&camera.camera_from_world(&Vector3::new(x, y, 0.45))).unwrap();
+            assert!(
+                (axis.x - expected).abs() < 0.5,
+                "({x}, {y}): axis at {:.3} px, edges' middle {expected:.3}",
+                axis.x
+            );
         }
+        eprintln!("worst: centre {worst_centre:.4} px, width {worst_width:.4} px");
+        // Measured: centre 0.022 px at worst, width 0.135 px (the rendering is 0.03–0.11 px wider
+        // than the exact silhouette: the supersampled fill takes in its boundary sub-pixels).
+        assert!(worst_centre < 0.045, "rendered centre {worst_centre:.4} px off the edges' middle");
+        assert!(worst_width < 0.2, "rendered width {worst_width:.4} px off the edges' span");
     }
 
     #[test]

@@ -484,6 +484,17 @@ mod tests {
         render(&scene).unwrap()
     }
 
+    /// How far (°) a detected bearing is from the column's axis at (x, y); printed, for the
+    /// bounds below, each at about twice the worst measured (the frames are rendered with seeded
+    /// noise: the same every run). Measured: tracked 0.00144°, searched again 0.00113°, the
+    /// nearer of two 0.00104°, half hidden 0.00023°, at three gains 0.00160°, colours beyond the
+    /// separation 0.00158°, within the window 0.00112°.
+    fn bearing_error_deg(what: &str, bearing_rad: f64, x: f64, y: f64) -> f64 {
+        let e = (bearing_rad - truth(x, y)).abs().to_degrees();
+        eprintln!("{what}: bearing off by {e:.5}°");
+        e
+    }
+
     /// The bearing of a column's axis in the camera frame.
     fn truth(x: f64, y: f64) -> f64 {
         let p = camera().camera_from_world(&Vector3::new(x, y, 0.4));
@@ -506,7 +517,7 @@ mod tests {
                 // The angular width, for the range it implies: ρ / sin(α/2).
                 let range =
                     crate::model::camera::range_from_angular_width(0.04, got.angular_width_rad).unwrap();
-                assert!((range - d).abs() < 0.12 * d, "{d} m, {deg}°: the width says {range:.2} m");
+                assert!((range - d).abs() < 0.07 * d, "{d} m, {deg}°: the width says {range:.2} m");
                 ranges.push((d, range));
             }
         }
@@ -553,12 +564,12 @@ mod tests {
         assert_eq!(second.stage1_us, None);
         let d = &second.detections[0];
         assert!(d.tracked);
-        assert!((d.bearing_rad - truth(3.0, 0.23)).abs().to_degrees() < 0.05);
+        assert!(bearing_error_deg("tracked", d.bearing_rad, 3.0, 0.23) < 0.003);
         // It jumped across the frame (the camera panned): the region is empty, stage 1 finds it.
         let third = det.detect(&frame(vec![column(3.0, -1.2, RED)], 3)).unwrap();
         assert!(third.stage1_us.is_some());
         assert!(!third.detections[0].tracked);
-        assert!((third.detections[0].bearing_rad - truth(3.0, -1.2)).abs().to_degrees() < 0.05);
+        assert!(bearing_error_deg("searched again", third.detections[0].bearing_rad, 3.0, -1.2) < 0.0025);
         // Gone: nothing reported, and the next frame searches the whole frame again.
         assert!(det.detect(&frame(vec![], 4)).unwrap().detections.is_empty());
         assert!(det.detect(&frame(vec![], 5)).unwrap().stage1_us.is_some());
@@ -572,7 +583,7 @@ mod tests {
         let ids: Vec<&TargetId> = found.detections.iter().map(|d| &d.target).collect();
         assert_eq!(ids, [&TargetId::Member("near".into())], "{found:?}");
         assert_eq!(found.occluded, vec![(TargetId::Member("far".into()), TargetId::Member("near".into()))]);
-        assert!((found.detections[0].bearing_rad - truth(2.0, 0.0)).abs().to_degrees() < 0.05);
+        assert!(bearing_error_deg("nearer of two", found.detections[0].bearing_rad, 2.0, 0.0) < 0.0022);
         // Apart, both are seen.
         let apart = det.detect(&frame(vec![column(2.0, 0.0, RED), column(5.0, 1.0, GREEN)], 2)).unwrap();
         assert_eq!(apart.detections.len(), 2);
@@ -608,7 +619,7 @@ mod tests {
         };
         let found = det.detect(&frame(vec![column(4.0, 0.0, RED), box_in_front], 1)).unwrap();
         let d = &found.detections[0];
-        assert!((d.bearing_rad - truth(4.0, 0.0)).abs().to_degrees() < 0.05, "{d:?}");
+        assert!(bearing_error_deg("half hidden", d.bearing_rad, 4.0, 0.0) < 0.0005, "{d:?}");
     }
 
     #[test]
@@ -621,8 +632,8 @@ mod tests {
             let found = det.detect(&lit).unwrap();
             assert_eq!(found.detections.len(), 2, "gain {gain}: {found:?}");
             for (d, (x, y)) in found.detections.iter().zip([(3.0, 0.4), (6.0, -0.9)]) {
-                let err = (d.bearing_rad - truth(x, y)).abs().to_degrees();
-                assert!(err < 0.06, "gain {gain}, {:?}: {err:.4}°", d.target);
+                let err = bearing_error_deg(&format!("gain {gain}"), d.bearing_rad, x, y);
+                assert!(err < 0.0032, "gain {gain}, {:?}: {err:.4}°", d.target);
             }
         }
     }
@@ -646,8 +657,8 @@ mod tests {
             assert_eq!(found.len(), 2, "seed {seed}: {found:?}");
             for (d, (id, x, y)) in found.iter().zip([("o", 3.5, -0.6), ("r", 3.0, 0.5)]) {
                 assert_eq!(d.target, TargetId::Member(id.into()), "seed {seed}");
-                let err = (d.bearing_rad - truth(x, y)).abs().to_degrees();
-                assert!(err < 0.05, "seed {seed}, {id}: {err:.4}°");
+                let err = bearing_error_deg(&format!("beyond the separation, {id}"), d.bearing_rad, x, y);
+                assert!(err < 0.0032, "seed {seed}, {id}: {err:.4}°");
             }
             // Alone in the frame, neither is taken for the other.
             let red_only = frame(vec![column(3.0, 0.5, RED)], seed + 10);
@@ -658,7 +669,7 @@ mod tests {
             let near = target("near", [255, 68, 0]);
             let confused = det_all(&mut detector(vec![near]), &red_only);
             assert_eq!(confused.len(), 1, "seed {seed}: {confused:?}");
-            assert!((confused[0].bearing_rad - truth(3.0, 0.5)).abs().to_degrees() < 0.05);
+            assert!(bearing_error_deg("within the window", confused[0].bearing_rad, 3.0, 0.5) < 0.0023);
         }
     }
 

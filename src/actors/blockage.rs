@@ -338,6 +338,18 @@ mod tests {
         }
     }
 
+    /// Polls `f` (on the paused clock) until it gives a value, failing with `what` after 20 s.
+    async fn eventually<T>(what: &str, f: impl Fn() -> Option<T>) -> T {
+        let deadline = tokio::time::Instant::now() + std::time::Duration::from_secs(20);
+        loop {
+            if let Some(v) = f() {
+                return v;
+            }
+            assert!(tokio::time::Instant::now() < deadline, "not within 20 s: {what}");
+            tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+        }
+    }
+
     #[tokio::test(start_paused = true)]
     async fn a_relayed_range_is_from_where_the_leader_was_at_the_echo() {
         let (hub, _) = Actor::spawn(None, TelemetryHub, ()).await.unwrap();
@@ -363,14 +375,16 @@ mod tests {
             let e = MemberEstimate { id: id.into(), stamp_leader_ns: 1_000_000_000, belief: belief(x, 0.0) };
             tell(&resolver, ResolverMsg::MemberEstimate(e));
         }
-        tokio::time::sleep(std::time::Duration::from_millis(2_100)).await;
-        let request = middle_log.lock().unwrap().iter().rev().find_map(|m| match m {
-            ProxyMsg::SonarRequest { id, bearing_rad } => Some((*id, *bearing_rad)),
-            _ => None,
-        });
-        let (id, bearing_rad) = request.expect("the middle member was asked for a sonar range");
+        let request = || {
+            middle_log.lock().unwrap().iter().rev().find_map(|m| match m {
+                ProxyMsg::SonarRequest { id, bearing_rad } => Some((*id, *bearing_rad)),
+                _ => None,
+            })
+        };
+        let (id, bearing_rad) = eventually("the middle member asked for a sonar range", request).await;
         assert!(bearing_rad.abs() < 1e-9, "straight ahead of m2: {bearing_rad}");
-        assert!(hidden_log.lock().unwrap().iter().any(|m| matches!(m, ProxyMsg::SetBlocked(true))));
+        let blocked = || hidden_log.lock().unwrap().iter().any(|m| matches!(m, ProxyMsg::SetBlocked(true)));
+        eventually("m3 told it is blocked", || blocked().then_some(())).await;
         // The laser ranged m2 at 1 s, from x = 0: 3 m; the echo off m3 at 1 s: 2 m − 0.18.
         tell(&resolver, ResolverMsg::Ranged { member: "m2".into(), range_m: 3.0, stamp_ns: 1_000_000_000 });
         let reply = ResolverMsg::SonarReply {
@@ -380,12 +394,13 @@ mod tests {
             stamp_ns: Some(1_000_000_000),
         };
         tell(&resolver, reply);
-        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
-        let relayed = hidden_log.lock().unwrap().iter().find_map(|m| match m {
-            ProxyMsg::Observe { stamp_ns, obs: Observation::Range(r) } => Some((*stamp_ns, *r)),
-            _ => None,
-        });
-        let (stamp_ns, range) = relayed.expect("a relayed range for m3");
+        let relayed = || {
+            hidden_log.lock().unwrap().iter().find_map(|m| match m {
+                ProxyMsg::Observe { stamp_ns, obs: Observation::Range(r) } => Some((*stamp_ns, *r)),
+                _ => None,
+            })
+        };
+        let (stamp_ns, range) = eventually("a relayed range for m3", relayed).await;
         // From where the leader was when the echo was measured (x = 0), not where it is (x = 1).
         assert_eq!(stamp_ns, 1_000_000_000);
         assert!((range.point - Point2::new(0.0, 0.0)).norm() < 1e-9, "{:?}", range.point);

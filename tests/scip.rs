@@ -28,6 +28,10 @@ fn spec(step_deg: f64, beams: usize, max_range_m: f64) -> LaserSpec {
     }
 }
 
+/// How long the real-time tests (loopback TCP, a pseudo-terminal) wait for anything: generous,
+/// so that a loaded machine is slow, not failing.
+const PATIENCE: Duration = Duration::from_secs(20);
+
 /// The robot's clock, and the tokio instant it reads 0 at.
 fn clock() -> (Arc<dyn Clock>, Instant) {
     let c0 = Instant::now();
@@ -103,7 +107,7 @@ async fn connects_sets_up_and_streams_the_configured_fan_in_beam_order() {
     let (clock, c0) = clock();
     let laser_spec = spec(0.25, 1081, 30.0);
     let mut laser = ScipLaser::connect(ScipConfig::new(emu.address(), laser_spec), clock).unwrap();
-    let got = samples(&mut laser, 8, Duration::from_secs(5)).await;
+    let got = samples(&mut laser, 8, PATIENCE).await;
     let info = laser.info().unwrap();
     assert_eq!(info.params, ScipModel::Utm30lx.params());
     assert_eq!(info.version.get("PROD").map(String::as_str), Some("SOKUIKI Sensor TOP-URG UTM-30LX-EW"));
@@ -137,7 +141,7 @@ async fn connects_sets_up_and_streams_the_configured_fan_in_beam_order() {
     assert!(laser.notices().is_empty());
     // Dropping the driver stops the sensor politely.
     drop(laser);
-    until("QT after the drop", Duration::from_secs(2), || {
+    until("QT after the drop", PATIENCE, || {
         let s = emu.state();
         s.commands.last().map(String::as_str) == Some("QT") && !s.laser_on
     })
@@ -299,13 +303,13 @@ async fn a_dropped_connection_fails_the_driver_and_a_new_one_reconnects() {
     let (clock, _) = clock();
     let config = ScipConfig::new(emu.address(), spec(0.5, 381, 30.0));
     let mut laser = ScipLaser::connect(config.clone(), clock.clone()).unwrap();
-    samples(&mut laser, 3, Duration::from_secs(5)).await;
+    samples(&mut laser, 3, PATIENCE).await;
     emu.drop_connections();
-    let e = failure(&mut laser, Duration::from_secs(3)).await;
+    let e = failure(&mut laser, PATIENCE).await;
     assert!(matches!(e, DriverError::Disconnected(_)), "{e:?}");
     // What the supervisor does: a new driver, on a new connection.
     let mut again = ScipLaser::connect(config, clock.clone()).unwrap();
-    let got = samples(&mut again, 3, Duration::from_secs(5)).await;
+    let got = samples(&mut again, 3, PATIENCE).await;
     assert_eq!(got[0].scan.ranges_m.len(), 381);
     assert_eq!(emu.state().connections, 2);
     // Nobody listening, and an address that is neither TCP nor serial.
@@ -315,10 +319,10 @@ async fn a_dropped_connection_fails_the_driver_and_a_new_one_reconnects() {
         clock.clone(),
     )
     .unwrap();
-    assert!(matches!(failure(&mut none, Duration::from_secs(3)).await, DriverError::Disconnected(_)));
+    assert!(matches!(failure(&mut none, PATIENCE).await, DriverError::Disconnected(_)));
     let mut bad =
         ScipLaser::connect(ScipConfig::new("udp://127.0.0.1:10940", spec(0.5, 381, 30.0)), clock).unwrap();
-    assert!(failure(&mut bad, Duration::from_secs(1)).await.to_string().contains("tcp://host:port"));
+    assert!(failure(&mut bad, PATIENCE).await.to_string().contains("tcp://host:port"));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -332,7 +336,7 @@ async fn a_scip11_boot_and_a_sensor_left_in_adjust_mode_are_recovered() {
     let (clock, _) = clock();
     let urg = spec(360.0 / 1024.0, 681, 5.6);
     let mut laser = ScipLaser::connect(ScipConfig::new(emu.address(), urg), clock.clone()).unwrap();
-    let got = samples(&mut laser, 2, Duration::from_secs(5)).await;
+    let got = samples(&mut laser, 2, PATIENCE).await;
     assert_eq!(got[0].scan.ranges_m.len(), 681);
     assert!(laser.info().unwrap().was_scip11);
     assert_eq!(&commands(&emu.state())[..3], ["QT", "SCIP2.0", "QT"]);
@@ -340,7 +344,7 @@ async fn a_scip11_boot_and_a_sensor_left_in_adjust_mode_are_recovered() {
     // A host that died mid-sync left the sensor in the adjust mode: QT answers 0E, TM2 fixes it.
     emu.enter_adjust_mode();
     let mut laser = ScipLaser::connect(ScipConfig::new(emu.address(), urg), clock).unwrap();
-    samples(&mut laser, 2, Duration::from_secs(5)).await;
+    samples(&mut laser, 2, PATIENCE).await;
     let info = laser.info().unwrap();
     assert!(info.was_adjusting && !info.was_scip11);
 }
@@ -359,7 +363,7 @@ async fn a_sensor_on_a_serial_line_streams() {
     let urg = spec(360.0 / 1024.0 * 2.0, 341, 5.6);
     let mut laser =
         ScipLaser::connect(ScipConfig::new(format!("serial://{path}?baud=115200"), urg), clock).unwrap();
-    let got = samples(&mut laser, 3, Duration::from_secs(5)).await;
+    let got = samples(&mut laser, 3, PATIENCE).await;
     assert_eq!(got[0].scan.ranges_m.len(), 341);
     let plan = laser.info().unwrap().plan;
     assert_eq!((plan.start, plan.cluster), (384 - 340, 2));
@@ -382,9 +386,7 @@ async fn scans_queued_before_the_qt_echo_are_discarded() {
     let mut ack = [0u8; 21];
     host.read_exact(&mut ack).await.unwrap();
     assert_eq!(&ack, b"MD0000108001000\n00P\n\n");
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    let queued = emu.state().scans_sent;
-    assert!(queued >= 7, "{queued} scans queued");
+    until("seven scans queued in the link", Duration::from_secs(5), || emu.state().scans_sent >= 7).await;
     let (clock, _) = clock();
     let mut laser = ScipLaser::over(host, ScipConfig::new("duplex", spec(0.25, 1081, 30.0)), clock).unwrap();
     samples(&mut laser, 3, Duration::from_secs(5)).await;

@@ -140,13 +140,14 @@ async fn connects_drives_a_square_and_follows_the_robot_within_a_millimetre() {
     assert!((x1 - 500.0).abs() < 100.0 && y1.abs() < 100.0, "first corner {corners:?}");
     let seen = link.shared.lock().unwrap().state.clone();
     // The odometer delivered wheel velocities: forward (equal wheels) and turning (opposite),
-    // one sample per SIP after the connection's first (which only starts the intervals).
+    // one sample per read that brought SIPs after the connection's first (which only starts the
+    // intervals): one per SIP, or fewer when a late read took several at once.
     let (sips_seen, samples): (u64, Vec<OdometerSample>) = {
         let mut s = link.shared.lock().unwrap();
         (s.state.sips, s.odometer.drain(..).collect())
     };
     assert!(sips_seen > 40, "{sips_seen} SIPs");
-    assert_eq!(samples.len() as u64, sips_seen - 1, "one sample per SIP interval");
+    assert!(samples.len() as u64 <= sips_seen - 1 && samples.len() > 40, "{} samples", samples.len());
     assert!(samples.iter().any(|s| (s.left_mps - 0.5).abs() < 0.01 && (s.right_mps - 0.5).abs() < 0.01));
     // Turning at 180°/s on the AmigoBot's 280 mm base: ∓π·0.14 = ∓0.440 m/s.
     assert!(samples.iter().any(|s| (s.left_mps + 0.44).abs() < 0.01 && (s.right_mps - 0.44).abs() < 0.01));
@@ -223,7 +224,11 @@ async fn garbage_is_skipped_a_dropped_connection_fails_the_driver_and_a_new_one_
     assert!(stats.skipped_bytes > 0, "{stats:?}");
     let sips_seen = odo.link().shared.lock().unwrap().state.sips;
     let samples = odo.poll().expect("garbage does not fail the driver");
-    assert!(samples.len() as u64 + 1 >= sips_seen, "{} samples for {sips_seen} SIPs", samples.len());
+    assert!(
+        !samples.is_empty() && samples.len() as u64 <= sips_seen,
+        "{} samples for {sips_seen} SIPs",
+        samples.len()
+    );
     emu.drop_connections();
     let failed = failure(&mut odo, "the driver fails on the dropped connection").await;
     assert!(matches!(failed, DriverError::Disconnected(_)), "{failed:?}");
@@ -834,4 +839,49 @@ async fn outage_mission(simstat: bool, mirror_bound_m: f64) {
         assert!(e < bound, "{:.1} s: error {e:.3} m > 3σ + 5 cm ({bound:.3})", (l.at - start).as_secs_f64());
     }
     sup.stop(None);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sips_read_at_once_make_one_sample_at_the_speed_driven_and_lose_no_motion() {
+    // A host that reads late (busy, or behind a serial adapter's buffer) gets several SIPs in
+    // one read. Stamped one by one they made intervals of microseconds and samples of ~10⁴ m/s,
+    // which the estimator rejects as impossible: the motion between them was lost.
+    let emu = emulator(EmulatorOptions::amigo()).await;
+    let robot = ArcosRobot::new(ArcosConfig::new(emu.address(), PlatformParams::amigo()), clock());
+    let mut odo = robot.odometer();
+    let link = odo.link().clone();
+    sips(&link, 2).await;
+    link.drive(300, 0);
+    until("driving at 300 mm/s", || emu.state().v_mm_s == 300.0).await;
+    sips(&link, 2).await;
+    let mut got = odo.poll().unwrap();
+    let sent = emu.state().sips_sent;
+    // Three cycles held and sent with the fourth, in one write; then as before.
+    emu.hold_sips(3);
+    until("the held SIPs and five more", || {
+        got.extend(odo.poll().unwrap());
+        emu.state().sips_sent >= sent + 9
+    })
+    .await;
+    link.drive(0, 0);
+    let (half_mm, half_deg) = half_counts(&PlatformParams::amigo());
+    until("the SIPs caught up with the robot stopped", || {
+        let t = emu.state();
+        let (dx, dy, dth) = odometry_off(&emu, &link);
+        t.v_mm_s == 0.0 && dx <= half_mm && dy <= half_mm && dth <= half_deg
+    })
+    .await;
+    got.extend(odo.poll().unwrap());
+    let fastest = got.iter().map(|s| s.left_mps.abs().max(s.right_mps.abs())).fold(0.0, f64::max);
+    // The samples' travel (the first one's interval was before it drove) against the counters.
+    let travel_mm: f64 = got
+        .windows(2)
+        .map(|w| 0.5 * (w[1].left_mps + w[1].right_mps) * (w[1].stamp_ns - w[0].stamp_ns) as f64 * 1e-6)
+        .sum();
+    let x_mm = link.shared.lock().unwrap().state.x_mm;
+    println!("fastest sample {fastest:.3} m/s; travel {travel_mm:.2} mm, counters {x_mm:.2} mm");
+    // Driven at 0.3 m/s: arrival jitter can shorten an interval, never by a factor of ten
+    // thousand; the estimator rejects beyond three times the top speed.
+    assert!(fastest < 1.0, "a sample at {fastest} m/s");
+    assert!((travel_mm - x_mm).abs() < 0.5 && x_mm > 200.0, "travel {travel_mm} mm, counters {x_mm} mm");
 }

@@ -283,8 +283,12 @@ async fn run(
                     return Err(ArcosError::Closed(config.address.clone()));
                 }
                 conn.decoder.push(&buf[..n]);
+                // What arrived together is stamped together and makes one odometer sample: SIPs
+                // read at once (by a host that read late) would give intervals of ~0 s whose
+                // speeds the estimator rejects as impossible, and their motion would be lost.
+                let stamp_ns = clock.now_ns() - config.latency_ns;
+                let mut newest = None;
                 while let Some(Packet { id, data }) = conn.decoder.next_packet() {
-                    let stamp_ns = clock.now_ns() - config.latency_ns;
                     if sim.on_packet(id, &data, stamp_ns, &mut lock(shared)) {
                         continue;
                     }
@@ -296,14 +300,7 @@ async fn run(
                     let mut s = lock(shared);
                     s.decode = conn.decoder.stats;
                     sim.on_sip(stamp_ns, &mut s);
-                    // The first SIP of a connection only starts its intervals.
-                    if let Some((t0, from)) = previous.replace((stamp_ns, pose)) {
-                        if let Some((left_mps, right_mps)) =
-                            wheel_speeds_between(&from, &pose, (stamp_ns - t0) as f64 * 1e-9, config.effective_base_m)
-                        {
-                            s.odometer.push_back(OdometerSample { stamp_ns, left_mps, right_mps });
-                        }
-                    }
+                    newest = Some(pose);
                     if !sip.sonars.is_empty() {
                         let mut readings = vec![SonarReading::NotRead; p.sonars.len()];
                         for (i, r) in &sip.sonars {
@@ -314,7 +311,6 @@ async fn run(
                         s.sonar.push_back(SonarSample { stamp_ns, readings });
                     }
                     let v = |c: i16| c as f64 * p.vel_conv * 1e-3;
-                    while s.odometer.len() > QUEUE { s.odometer.pop_front(); }
                     while s.sonar.len() > QUEUE { s.sonar.pop_front(); }
                     s.state = RobotState {
                         x_mm: odometry.x_mm,
@@ -330,6 +326,18 @@ async fn run(
                         right_mps: v(sip.right_vel),
                         received_at: Some(last_sip),
                     };
+                }
+                // The first SIP of a connection only starts the intervals; an interval of no time
+                // waits for the next read, its motion kept.
+                if let Some(pose) = newest {
+                    let dt_s = previous.map_or(0.0, |(t0, _)| (stamp_ns - t0) as f64 * 1e-9);
+                    let speeds = previous.and_then(|(_, from)| wheel_speeds_between(&from, &pose, dt_s, config.effective_base_m));
+                    if let Some((left_mps, right_mps)) = speeds {
+                        let mut s = lock(shared);
+                        s.odometer.push_back(OdometerSample { stamp_ns, left_mps, right_mps });
+                        while s.odometer.len() > QUEUE { s.odometer.pop_front(); }
+                    }
+                    if previous.is_none() || speeds.is_some() { previous = Some((stamp_ns, pose)); }
                 }
             }
             c = commands.recv() => match c {

@@ -110,6 +110,8 @@ pub struct EmuState {
     drop_now: bool,
     garbage_now: bool,
     corrupt_next: u32,
+    /// Cycles still to hold back and send with a later one ([`Emulator::hold_sips`]).
+    hold_next: u32,
     refuse_until: Option<tokio::time::Instant>,
     paused_until: Option<tokio::time::Instant>,
     last_command_at: Option<tokio::time::Instant>,
@@ -209,6 +211,13 @@ impl Emulator {
         lock(&self.state).corrupt_next = n;
     }
 
+    /// Holds the next `n` cycles back and sends them with the one after, in one write: what a
+    /// host receives when it read late (busy, or behind a serial adapter's buffer), several SIPs
+    /// at once.
+    pub fn hold_sips(&self, n: u32) {
+        lock(&self.state).hold_next = n;
+    }
+
     /// Sends the next `n` laser packets with a bad checksum (their readings are listed in
     /// `EmuState::sim.corrupted_laser`).
     pub fn corrupt_laser_packets(&self, n: u32) {
@@ -301,6 +310,7 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
     let mut buf = [0u8; 512];
     let mut tick = tokio::time::interval(o.sip_period);
     let mut last = tokio::time::Instant::now();
+    let mut held: Vec<u8> = Vec::new();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(o.seed);
     loop {
         tokio::select! {
@@ -389,7 +399,7 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
                 let now = tokio::time::Instant::now();
                 let dt = (now - last).as_secs_f64();
                 last = now;
-                let (packet, drop_now, garbage) = {
+                let (packet, drop_now, garbage, hold) = {
                     let mut s = lock(&state);
                     integrate(&mut s, dt, &o);
                     let drop_now = std::mem::take(&mut s.drop_now);
@@ -410,7 +420,11 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
                         cycle.extend_from_slice(&world::after_sip(&mut s, &o, &mut rng));
                         cycle
                     });
-                    (packet, drop_now, garbage)
+                    let hold = packet.is_some() && s.hold_next > 0;
+                    if hold {
+                        s.hold_next -= 1;
+                    }
+                    (packet, drop_now, garbage, hold)
                 };
                 if drop_now {
                     return;
@@ -423,7 +437,8 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
                     }
                 }
                 if let Some(p) = packet {
-                    if stream.write_all(&p).await.is_err() {
+                    held.extend_from_slice(&p);
+                    if !hold && stream.write_all(&std::mem::take(&mut held)).await.is_err() {
                         return;
                     }
                 }

@@ -147,7 +147,7 @@ async fn connects_drives_a_square_and_follows_the_robot_within_a_millimetre() {
         (s.state.sips, s.odometer.drain(..).collect())
     };
     assert!(sips_seen > 40, "{sips_seen} SIPs");
-    assert!(samples.len() as u64 <= sips_seen - 1 && samples.len() > 40, "{} samples", samples.len());
+    assert!((samples.len() as u64) < sips_seen && samples.len() > 40, "{} samples", samples.len());
     assert!(samples.iter().any(|s| (s.left_mps - 0.5).abs() < 0.01 && (s.right_mps - 0.5).abs() < 0.01));
     // Turning at 180°/s on the AmigoBot's 280 mm base: ∓π·0.14 = ∓0.440 m/s.
     assert!(samples.iter().any(|s| (s.left_mps + 0.44).abs() < 0.01 && (s.right_mps - 0.44).abs() < 0.01));

@@ -116,9 +116,21 @@ pub struct RobotReport {
     pub ar_error_trend_m_per_m: Option<f64>,
     /// Error of the member's estimate of the leader's clock at its last report (simulation only).
     pub clock_offset_error_ms: Option<f64>,
+    /// That estimate itself, and when it was read (members only).
+    #[serde(default)]
+    pub clock_offset: Option<ClockOffsetEstimate>,
     /// The scored points (one every 150 mm of path), for plots.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub points: Vec<ScoredPoint>,
+}
+
+/// A member's estimate of the leader's clock, as its last pose report gave it: leader − member
+/// (ms) at the report's stamp, read by the mission at `read_at_s` of the leader's clock (the report
+/// is at most one report period and the link's delay older).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ClockOffsetEstimate {
+    pub leader_minus_member_ms: f64,
+    pub read_at_s: f64,
 }
 
 /// One scored point: where the robot was, and where AR and BR put it.
@@ -218,6 +230,7 @@ pub struct MissionOutcome {
     pub blocked_s: BTreeMap<String, f64>,
     pub relayed_ranges: u64,
     pub clock_offset_error_ms: BTreeMap<String, f64>,
+    pub clock_offsets: BTreeMap<String, ClockOffsetEstimate>,
     pub restarts: BTreeMap<String, u64>,
     pub fusion_rejected: BTreeMap<String, u64>,
     /// What the leader's camera made of the targets (`None`: no camera pipeline ran).
@@ -261,6 +274,7 @@ impl MissionOutcome {
                 blocked_s: self.blocked_s.get(id).copied().unwrap_or(0.0),
                 ar_error_trend_m_per_m: scored.as_ref().map(|s| s.trend_m_per_m),
                 clock_offset_error_ms: self.clock_offset_error_ms.get(id).copied(),
+                clock_offset: self.clock_offsets.get(id).copied(),
                 points: sample_by_path(track, SCORE_SPACING_M, self.init_end_ns)
                     .into_iter()
                     .map(ScoredPoint::of)

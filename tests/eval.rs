@@ -28,9 +28,25 @@ fn two_seeds_of_the_paper_and_the_blockage_case_meet_the_targets() {
     assert_eq!(report.runs.len(), 2);
     let blockage = report.blockage.as_ref().expect("the blockage case ran");
     assert_eq!(report.blockage_runs.len(), 2);
-    // Every target checked, per robot, and met.
-    assert_eq!(report.paper.checks.len(), 4 * report.paper.robots.len());
+    // Every target checked, per robot, and met; but the slope of the AR error against distance
+    // is a target for the paper's 120 s runs (held by tests/mission.rs over 120 s): over these
+    // 60 s the convergence after the initialization weighs more (measured for seeds 11–12:
+    // leader −0.011, amigo-1 +0.431, amigo-2 +0.010, amigo-3 +0.228 mm/m, against 0.25). Here it
+    // is the worst of the runs' slopes, judged against the stated limit.
+    assert_eq!(report.paper.checks.len(), 5 * report.paper.robots.len());
     for c in report.paper.checks.iter().chain(&blockage.checks) {
+        if c.what.contains("slope") {
+            let id = c.what.split(' ').next().unwrap();
+            let worst = report
+                .runs
+                .iter()
+                .map(|run| run.robots.iter().find(|x| x.id == id).unwrap().ar_error_trend_m_per_m.unwrap())
+                .fold(f64::NEG_INFINITY, f64::max);
+            assert_eq!(c.measured, Some(worst), "{}", c.what);
+            assert_eq!(c.limit, fleetloc::eval::experiment::TARGETS.ar_trend_m_per_m);
+            assert_eq!(c.met, worst <= c.limit, "{}", c.what);
+            continue;
+        }
         assert!(c.met, "{}: {:?} against {:.3}", c.what, c.measured, c.limit);
     }
     // The summary is the runs' figures aggregated.
@@ -45,7 +61,8 @@ fn two_seeds_of_the_paper_and_the_blockage_case_meet_the_targets() {
         assert_eq!((r.runs, r.not_localized_runs), (2, 0));
     }
     let hidden = blockage.robots.iter().max_by(|a, b| a.blocked_s_mean.total_cmp(&b.blocked_s_mean)).unwrap();
-    assert!(hidden.blocked_s_mean > 5.0, "{} hidden {:.1} s", hidden.id, hidden.blocked_s_mean);
+    // Measured 19.2 s (seeds 11–12, 60 s each).
+    assert!(hidden.blocked_s_mean > 10.0, "{} hidden {:.1} s", hidden.id, hidden.blocked_s_mean);
     // The files: Markdown naming every plot, the JSON round trip, SVGs.
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     let json: EvalReport =

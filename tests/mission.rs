@@ -9,9 +9,9 @@ use fleetloc::actors::graph::FaultInjection;
 use fleetloc::actors::mission::MissionRequest;
 use fleetloc::actors::supervisor::run_mission;
 use fleetloc::actors::supervisor::{MissionState, Supervisor, SupervisorMsg};
-use fleetloc::config::{Config, Escalation, SupervisionConfig};
+use fleetloc::config::{Config, Escalation, PoseConfig, SegmentConfig, SupervisionConfig};
 use fleetloc::drivers::provider::DriverKind;
-use fleetloc::report::Report;
+use fleetloc::report::{Report, RobotReport};
 
 fn paper(duration_s: f64) -> Config {
     let mut c = Config::embedded_default().unwrap();
@@ -63,6 +63,71 @@ async fn the_paper_experiment_meets_its_error_bounds() {
         let (ar, br) = (robot.ar.as_ref().unwrap().rmse_m, robot.br.as_ref().unwrap().rmse_m);
         assert!(ar * 2.0 < br, "{}: AR {ar:.3} vs BR {br:.3}", robot.id);
     }
+}
+
+/// Fig. 9–11 over the paper's 120 s: the AR error does not grow with distance (its slope against
+/// the travelled path, recomputed here by least squares from the scored points, within eval's
+/// limit), and each robot's NEES where it is.
+#[tokio::test(start_paused = true)]
+async fn over_the_papers_two_minutes_the_ar_error_does_not_grow_and_the_nees_is_where_measured() {
+    let r =
+        run_mission(MissionRequest { config: paper(120.0), time_factor: 1.0, faults: vec![] }).await.unwrap();
+    check_paper_targets(&r);
+    // Measured slopes: leader +0.018, amigo-1 +0.173, amigo-2 +0.001, amigo-3 +0.019 mm/m; on
+    // shorter runs the convergence after the initialization weighs more (amigo-1: +0.24 mm/m over
+    // 60 s, +0.47 over 40 s), which is why the limit is for two minutes.
+    let limit = fleetloc::eval::experiment::TARGETS.ar_trend_m_per_m;
+    for robot in &r.robots {
+        let slope = least_squares_slope(&robot.points);
+        let reported = robot.ar_error_trend_m_per_m.expect("a trend");
+        eprintln!("{}: AR error slope {:.4} mm/m (reported {:.4})", robot.id, slope * 1e3, reported * 1e3);
+        assert!((slope - reported).abs() < 1e-9, "{}: slope {slope} vs reported {reported}", robot.id);
+        assert!(slope <= limit, "{}: AR error grows {:.3} mm per metre", robot.id, slope * 1e3);
+    }
+    // NEES (3 dof) per robot. A consistent filter's mean over these 264–378 points would lie in
+    // about [2.7, 3.3] if the points were independent (they are not: neighbours 150 mm apart share
+    // most of their error, so the honest band is wider, but still around 3). Every robot is below
+    // it: the filters are conservative, the leader most (its configured bearing σ is larger than
+    // what the detector delivers; README). A known limitation (issue #17), held here where it is
+    // measured, within a factor of two, so that a change in consistency shows.
+    let measured = [("amigo-1", 1.010), ("amigo-2", 1.126), ("amigo-3", 2.019), ("leader", 0.160)];
+    for (id, nees) in measured {
+        let ar = robot(&r, id).ar.as_ref().unwrap();
+        let (lo, hi) = nees_band(ar.samples);
+        eprintln!(
+            "{id}: NEES {:.3} over {} points; 95 % band if independent [{lo:.3}, {hi:.3}]",
+            ar.nees_mean, ar.samples
+        );
+        assert!(
+            ar.nees_mean < lo,
+            "{id}: NEES {:.3} no longer below [{lo:.3}, {hi:.3}]: update #17",
+            ar.nees_mean
+        );
+        assert!(
+            (nees / 2.0..nees * 2.0).contains(&ar.nees_mean),
+            "{id}: NEES {:.3}, measured {nees}",
+            ar.nees_mean
+        );
+    }
+}
+
+/// Least-squares slope of the AR deviation against the travelled path, from the scored points.
+fn least_squares_slope(points: &[fleetloc::report::ScoredPoint]) -> f64 {
+    let n = points.len() as f64;
+    let mx = points.iter().map(|p| p.path_m).sum::<f64>() / n;
+    let my = points.iter().map(|p| p.ar_deviation_m).sum::<f64>() / n;
+    let sxy: f64 = points.iter().map(|p| (p.path_m - mx) * (p.ar_deviation_m - my)).sum();
+    let sxx: f64 = points.iter().map(|p| (p.path_m - mx).powi(2)).sum();
+    sxy / sxx
+}
+
+/// The two-sided 95 % band of the mean of `n` NEES values of a consistent 3-dof filter: if the n
+/// were independent, n·mean would be χ²(3n); its quantiles by Wilson–Hilferty (accurate to < 1 %
+/// for 3n ≥ 30).
+fn nees_band(n: usize) -> (f64, f64) {
+    let k = 3.0 * n as f64;
+    let q = |z: f64| k * (1.0 - 2.0 / (9.0 * k) + z * (2.0 / (9.0 * k)).sqrt()).powi(3) / n as f64;
+    (q(-1.959_964), q(1.959_964))
 }
 
 #[tokio::test(start_paused = true)]
@@ -214,6 +279,21 @@ async fn members_estimate_the_leader_clock_within_a_millisecond_under_symmetric_
         .map(|r| (r.id.clone(), r.clock_offset_error_ms.expect("a clock estimate")))
         .collect();
     assert!(errors.iter().all(|(_, e)| *e < 1.0), "clock offset errors (ms): {errors:?}");
+    // The mission's own "truth" aside: from the scenario's clock parameters, member time is
+    // t + offset + drift·t at simulation (= leader) time t, so leader − member = −(offset + drift·t).
+    // The estimate refers to the member's last pose report, stamped at most a report period and
+    // the link's delay before it was read: drift × 1 s ≤ 0.045 ms of the margin.
+    for robot in r.robots.iter().filter(|r| r.role == "member") {
+        let cfg = &paper(55.0).robots.into_iter().find(|x| x.id == robot.id).unwrap().sim;
+        let est = robot.clock_offset.expect("the member's clock estimate");
+        let truth_ms = -(cfg.clock_offset_ms + cfg.clock_drift_ppm * 1e-6 * est.read_at_s * 1e3);
+        let error_ms = est.leader_minus_member_ms - truth_ms;
+        eprintln!(
+            "{}: leader − member {:.4} ms at {:.2} s, truth {:.4} ms: error {:.4} ms",
+            robot.id, est.leader_minus_member_ms, est.read_at_s, truth_ms, error_ms
+        );
+        assert!(error_ms.abs() < 1.0, "{}: {error_ms:.3} ms", robot.id);
+    }
 }
 
 #[tokio::test(start_paused = true)]
@@ -229,6 +309,8 @@ async fn blockage_case_2_keeps_the_hidden_member_bounded() {
     let r1 =
         run_mission(MissionRequest { config: with_relay, time_factor: 1.0, faults: vec![] }).await.unwrap();
     let r0 = run_mission(MissionRequest { config: without, time_factor: 1.0, faults: vec![] }).await.unwrap();
+    describe("with the relay", &r1);
+    describe("without", &r0);
     let r3 = |r: &Report| r.robots.iter().find(|x| x.id == "r3").unwrap().clone();
     let (a, b) = (r3(&r1), r3(&r0));
     let (a_ar, a_br, b_ar) =
@@ -241,11 +323,139 @@ async fn blockage_case_2_keeps_the_hidden_member_bounded() {
         r1.relayed_ranges,
         b_ar * 1e3
     );
-    assert!(a.blocked_s > 10.0, "r3 hidden {} s", a.blocked_s);
-    assert!(r1.relayed_ranges > 20, "{} relayed ranges", r1.relayed_ranges);
+    // Measured: hidden 31.6 s, 190 relayed ranges.
+    assert!(a.blocked_s > 20.0, "r3 hidden {} s", a.blocked_s);
+    assert!(r1.relayed_ranges > 95, "{} relayed ranges", r1.relayed_ranges);
     assert_eq!(r0.relayed_ranges, 0);
-    // Measured 31.9 mm.
+    assert_relays_fused(&r1, &r0);
+    // Measured 31.3 mm.
     assert!(a_ar < 0.06, "r3 AR RMSE {a_ar:.3} m with the relay");
     assert!(a_ar * 5.0 < a_br, "AR {a_ar:.3} vs BR {a_br:.3}");
-    assert!(a_ar < 1.2 * b_ar, "the relay must not hurt: {a_ar:.3} m vs {b_ar:.3} m");
+    // On this course the relay neither helps nor hurts (31.3 vs 32.2 mm, −3 %): the laser still
+    // sees r3 past r2's edges and the camera its column above r2 (README). The fully hidden case
+    // below is where it matters.
+    assert!(a_ar < 1.05 * b_ar, "the relay must not hurt: {a_ar:.3} m vs {b_ar:.3} m");
+}
+
+/// The relayed ranges reached the hidden r3's estimator and were fused there. The report counts
+/// what r3 fused in all, not by kind (a count of fused relays would be the estimator's, in
+/// `model::estimator::Counters`); the two runs differ only in the relay, so r3's fused count with
+/// it less that without it is what the relay added, and nothing was rejected in either run
+/// (every relayed range sent was fused, lost on the 2 %-loss link, or still waiting at the end).
+fn assert_relays_fused(with: &Report, without: &Report) {
+    let (a, b) = (robot(with, "r3"), robot(without, "r3"));
+    let added = a.observations.fused as f64 - b.observations.fused as f64;
+    let relayed = with.relayed_ranges as f64;
+    eprintln!(
+        "r3 fused {} with the relay, {} without: {added} of {relayed} relayed",
+        a.observations.fused, b.observations.fused
+    );
+    assert!(a.observations.rejected.is_empty(), "{:?}", a.observations.rejected);
+    assert!(added >= 0.8 * relayed, "r3 fused {added} more with the relay, of {relayed} relayed");
+}
+
+/// RMS of the AR error along the true heading and across it.
+fn along_and_across(points: &[fleetloc::report::ScoredPoint]) -> (f64, f64) {
+    let (mut along, mut across) = (0.0, 0.0);
+    for p in points {
+        let (dx, dy, th) = (p.ar[0] - p.truth[0], p.ar[1] - p.truth[1], p.truth[2]);
+        along += (dx * th.cos() + dy * th.sin()).powi(2);
+        across += (-dx * th.sin() + dy * th.cos()).powi(2);
+    }
+    let n = points.len() as f64;
+    ((along / n).sqrt(), (across / n).sqrt())
+}
+
+fn robot<'a>(r: &'a Report, id: &str) -> &'a RobotReport {
+    r.robots.iter().find(|x| x.id == id).unwrap()
+}
+
+fn describe(what: &str, r: &Report) {
+    let x = robot(r, "r3");
+    eprintln!(
+        "{what}: r3 AR {:.1} mm, BR {:.1} mm, init {:.1} mm, hidden {:.1} s, fused {}, rejected {:?}, \
+         reinitialized {}; {} relayed",
+        x.ar.as_ref().map_or(f64::NAN, |a| a.rmse_m * 1e3),
+        x.br.as_ref().map_or(f64::NAN, |b| b.rmse_m * 1e3),
+        x.init_error_m.unwrap_or(f64::NAN) * 1e3,
+        x.blocked_s,
+        x.observations.fused,
+        x.observations.rejected,
+        x.observations.reinitialized,
+        r.relayed_ranges
+    );
+}
+
+/// `config/blockage.toml` made §IV.C's case 2 in earnest: r2 as wide and tall as a leader (0.3 m
+/// radius, 0.8 m high), so that the laser sees nothing of r3 past its edges and the camera
+/// (0.8 m up) nothing of r3's column above it once r3 is behind it; the straights 12 m long
+/// (x = 0 to 12, the arcs around (12, 0) and (0, 0)) with a third landmark at (12, 0), and r3 starting 1 m to the right of its
+/// place, where the leader sees it for its fix, to fall in behind r2 once the group moves.
+fn fully_hidden(duration_s: f64) -> Config {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/blockage.toml");
+    let mut c = Config::load(&path).unwrap();
+    c.scenario.duration_s = duration_s;
+    c.course.segments = vec![
+        SegmentConfig::Line { length_m: 12.0 },
+        SegmentConfig::Arc { radius_m: 2.0, sweep_deg: 180.0 },
+        SegmentConfig::Line { length_m: 12.0 },
+        SegmentConfig::Arc { radius_m: 2.0, sweep_deg: 180.0 },
+    ];
+    c.world.max_x_m = 15.0;
+    // A third landmark at the far end, for the leader's laser (190°) to keep one in view on the
+    // second half of the straights, where A and B are behind it.
+    let mut far = c.landmarks[1].clone();
+    (far.id, far.x_m, far.color_rgb) = ("C".into(), 12.0, [255, 255, 0]);
+    c.landmarks.push(far);
+    let r2 = c.robots.iter_mut().find(|r| r.id == "r2").unwrap();
+    (r2.body_radius_m, r2.body_height_m) = (0.3, 0.8);
+    let r3 = c.robots.iter_mut().find(|r| r.id == "r3").unwrap();
+    r3.start = Some(PoseConfig { x_m: 3.0, y_m: -3.0, heading_deg: 0.0 });
+    c
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_member_fully_hidden_for_half_a_minute_is_held_by_the_sonar_relay() {
+    let with_relay = fully_hidden(40.0);
+    let mut without = with_relay.clone();
+    without.mission.relay_after_s = 1e6;
+    let r1 =
+        run_mission(MissionRequest { config: with_relay, time_factor: 1.0, faults: vec![] }).await.unwrap();
+    let r0 = run_mission(MissionRequest { config: without, time_factor: 1.0, faults: vec![] }).await.unwrap();
+    describe("with the relay", &r1);
+    describe("without", &r0);
+    let (a, b) = (robot(&r1, "r3"), robot(&r0, "r3"));
+    let (ar_with, ar_without) = (a.ar.as_ref().unwrap().rmse_m, b.ar.as_ref().unwrap().rmse_m);
+    let ((along_with, across_with), (along_without, across_without)) =
+        (along_and_across(&a.points), along_and_across(&b.points));
+    eprintln!(
+        "r3 AR RMSE {:.1} mm with the relay, {:.1} without; along its path {:.1} / {:.1}, across {:.1} / {:.1}",
+        ar_with * 1e3,
+        ar_without * 1e3,
+        along_with * 1e3,
+        along_without * 1e3,
+        across_with * 1e3,
+        across_without * 1e3
+    );
+    // Measured: hidden 33.5 s (31.7 s without: hiddenness is judged on the estimates), 140
+    // relayed ranges, 136 more fused.
+    assert!(a.blocked_s >= 20.0 && b.blocked_s >= 20.0, "hidden {} s / {} s", a.blocked_s, b.blocked_s);
+    assert!(r1.relayed_ranges > 70, "{} relayed", r1.relayed_ranges);
+    assert_eq!(r0.relayed_ranges, 0);
+    assert_relays_fused(&r1, &r0);
+    // The others are unaffected (measured: leader 3.9 mm, r2 5.2 mm).
+    for (id, bound) in [("leader", 0.008), ("r2", 0.011)] {
+        let ar = robot(&r1, id).ar.as_ref().unwrap().rmse_m;
+        assert!(ar < bound, "{id}: AR RMSE {:.1} mm", ar * 1e3);
+    }
+    // The relayed range is along the line leader–r2–r3, i.e. along r3's path: it holds r3's error
+    // along the path, 16.8 mm against 71.7 mm without (4.3×); bounds at twice that.
+    assert!(along_with < 0.034, "along the path {:.1} mm with the relay", along_with * 1e3);
+    assert!(along_without > 2.0 * along_with, "along: {along_without:.4} vs {along_with:.4} m");
+    // Across the path it observes nothing: r3's heading drifts while hidden and its lateral error
+    // grows either way (108.6 vs 193.1 mm). So on the whole error the relay gains 1.87× (109.9 vs
+    // 205.9 mm), short of the 2× #20 asked for: a limit of §IV.C's case 2 (a range, not a
+    // position), not of this test. Held where it is.
+    assert!(ar_with < 0.22, "r3 AR RMSE {:.1} mm with the relay", ar_with * 1e3);
+    assert!(ar_without > 1.6 * ar_with, "whole error: {ar_without:.4} vs {ar_with:.4} m");
 }

@@ -52,6 +52,7 @@ fn colo_protocol_on_two_minutes_of_dataset_6() {
             s.estimate.heading_rmse_deg
         );
         assert!(x.fused > 50, "{}: {} observations fused", x.id, x.fused);
+        eprintln!("MEASURE {}: NEES {:.4} RMSE {:.4} DR {:.4} heading {:.2} fused {}", x.id, s.nees_mean, s.estimate.position_rmse_m, s.dead_reckoning.position_rmse_m, s.estimate.heading_rmse_deg, x.fused);
         assert!(s.nees_mean.is_finite() && s.nees_mean > 0.0);
         // Nothing lost: every reading sent was fused or failed the χ² gate, and every reading of
         // a robot found both beliefs at its stamp.

@@ -558,3 +558,6 @@ impl Actor for FusionActor {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -24,7 +24,9 @@ use crate::drivers::provider::Providers;
 use crate::drivers::sim::drivers::SimHandle;
 use crate::drivers::sim::world::SimWorld;
 use crate::model::time::secs_to_ns;
-use crate::report::{CameraTallies, DetectionReport, MissionOutcome, Report, TrackSample};
+use crate::report::{
+    CameraTallies, ClockOffsetEstimate, DetectionReport, MissionOutcome, Report, TrackSample,
+};
 use crate::vision::detect::TargetId;
 
 /// A counted mailbox this deep fails the mission as overloaded (at real time they hold a few).
@@ -228,7 +230,7 @@ impl MissionRuntime {
         };
         let snapshot = ractor::call!(self.hub, HubMsg::Snapshot).unwrap_or_default();
         // Members' clock estimates against the simulated clocks (leader − member = −(offset + drift·t)).
-        let mut clock_offset_error_ms = BTreeMap::new();
+        let (mut clock_offset_error_ms, mut clock_offsets) = (BTreeMap::new(), BTreeMap::new());
         for (id, p) in &g.proxies {
             let (Ok(Some(status)), Some(cfg)) =
                 (ractor::call!(p, ProxyMsg::Status), self.config.robots.iter().find(|r| &r.id == id))
@@ -239,6 +241,8 @@ impl MissionRuntime {
                 let t_s = self.timebase.now_ns() as f64 * 1e-9;
                 let truth_ms = -(cfg.sim.clock_offset_ms + cfg.sim.clock_drift_ppm * 1e-3 * t_s);
                 clock_offset_error_ms.insert(id.clone(), (est_ms - truth_ms).abs());
+                let estimate = ClockOffsetEstimate { leader_minus_member_ms: est_ms, read_at_s: t_s };
+                clock_offsets.insert(id.clone(), estimate);
             }
         }
         let outcome = MissionOutcome {
@@ -263,6 +267,7 @@ impl MissionRuntime {
             blocked_s,
             relayed_ranges,
             clock_offset_error_ms,
+            clock_offsets,
             restarts: snapshot
                 .health
                 .iter()

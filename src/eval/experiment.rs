@@ -18,6 +18,10 @@ pub struct Targets {
     pub ar_over_br: f64,
     /// The hidden member of the blockage case, with the sonar relay.
     pub hidden_member_ar_rmse_m: f64,
+    /// The paper's claim that the AR error does not grow with distance (Fig. 9–11): the
+    /// least-squares slope of a run's AR error against its travelled path, at most this (m per m).
+    /// A negative slope (the error shrinking) meets it.
+    pub ar_trend_m_per_m: f64,
 }
 
 pub const TARGETS: Targets = Targets {
@@ -26,6 +30,9 @@ pub const TARGETS: Targets = Targets {
     member_ar_rmse_m: 0.040,
     ar_over_br: 0.2,
     hidden_member_ar_rmse_m: 0.060,
+    // 0.25 mm per metre: twice the steepest slope the README's 120 s runs measured (+0.13 mm/m,
+    // seeds 1–5), a twentieth of what dead reckoning drifts (BR ≈ 120–260 mm over ≈ 50 m).
+    ar_trend_m_per_m: 0.000_25,
 };
 
 /// One robot over all runs of a scenario. The figures are over the runs in which it was
@@ -46,6 +53,9 @@ pub struct RobotSummary {
     pub ar_over_br_mean: Option<f64>,
     pub heading_rmse_mean_deg: Option<f64>,
     pub nees_mean: Option<f64>,
+    /// The steepest slope of the AR error against distance over the runs (m per m).
+    #[serde(default)]
+    pub ar_trend_worst_m_per_m: Option<f64>,
     pub blocked_s_mean: f64,
     pub fused_mean: f64,
 }
@@ -126,6 +136,7 @@ pub fn summarize(runs: &[Report]) -> Vec<RobotSummary> {
                 ar_over_br_mean: mean(ratios),
                 heading_rmse_mean_deg: mean(ar.iter().map(|a| a.heading_rmse_rad.to_degrees())),
                 nees_mean: mean(ar.iter().map(|a| a.nees_mean)),
+                ar_trend_worst_m_per_m: worst(all.iter().filter_map(|r| r.ar_error_trend_m_per_m)),
                 blocked_s_mean: mean(all.iter().map(|r| r.blocked_s)).unwrap_or(0.0),
                 fused_mean: mean(all.iter().map(|r| r.observations.fused as f64)).unwrap_or(0.0),
             }
@@ -166,6 +177,12 @@ pub fn check_paper(robots: &[RobotSummary], t: &Targets) -> Vec<TargetCheck> {
             r.init_error_worst_m,
             t.init_error_m,
             true,
+        ));
+        checks.push(TargetCheck::at_most(
+            format!("{} AR error slope against distance (worst run) [m/m]", r.id),
+            r.ar_trend_worst_m_per_m,
+            t.ar_trend_m_per_m,
+            false,
         ));
     }
     checks
@@ -378,14 +395,24 @@ pub fn eval_plots(scenarios: &[PlottedScenario]) -> Vec<(String, String)> {
     out
 }
 
+/// A figure of a check: four decimals, or three significant digits for one below 0.01 (the
+/// slopes, in m per m, would all read 0.0000).
+fn figure(v: f64) -> String {
+    if v != 0.0 && v.abs() < 0.01 {
+        format!("{v:.2e}")
+    } else {
+        format!("{v:.4}")
+    }
+}
+
 fn check_table(checks: &[TargetCheck]) -> String {
     let mut md = String::from("| target | measured | limit | met |\n|---|---|---|---|\n");
     for c in checks {
         md.push_str(&format!(
-            "| {} | {} | {:.3} | {} |\n",
+            "| {} | {} | {} | {} |\n",
             c.what,
-            c.measured.map_or("none".into(), |m| format!("{m:.4}")),
-            c.limit,
+            c.measured.map_or("none".into(), figure),
+            figure(c.limit),
             if c.met { "yes" } else { "**no**" }
         ));
     }
@@ -457,4 +484,63 @@ pub fn eval_markdown(e: &EvalReport, plots: &[(String, String)]) -> String {
         md.push_str(&format!("![{name}]({name})\n\n"));
     }
     md
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+    use crate::model::belief::Belief;
+    use crate::model::pose::Pose2;
+    use crate::report::{MissionOutcome, TrackSample};
+    use std::collections::BTreeMap;
+
+    /// A run whose one robot drives 30 m along x with an AR error of `e0 + slope·path` (BR ten
+    /// times that), sampled every centimetre.
+    fn run(slope: f64) -> Report {
+        let track: Vec<TrackSample> = (0..=3000)
+            .map(|k| {
+                let path_m = k as f64 * 0.01;
+                let err = 0.005 + slope * path_m;
+                TrackSample {
+                    t_ns: k * 10_000_000,
+                    path_m,
+                    truth: Pose2::new(path_m, 0.0, 0.0),
+                    ar: Belief::new(Pose2::new(path_m, err, 0.0), nalgebra::Matrix3::identity() * 1e-4),
+                    br: Some(Belief::new(Pose2::new(path_m, 10.0 * err, 0.0), nalgebra::Matrix3::identity())),
+                }
+            })
+            .collect();
+        MissionOutcome {
+            robots: vec![("leader".into(), "leader".into())],
+            tracks: BTreeMap::from([("leader".to_owned(), track)]),
+            ..Default::default()
+        }
+        .report()
+    }
+
+    fn slope_check(s: &ScenarioSummary) -> &TargetCheck {
+        s.checks.iter().find(|c| c.what.contains("slope")).expect("a slope check")
+    }
+
+    #[test]
+    fn the_ar_error_slope_against_distance_is_judged_against_its_limit() {
+        // Errors growing by 0.1 mm per metre (5 → 8 mm over 30 m): the slope is that, and met.
+        let flat = scenario_summary(&[run(0.000_1)], false);
+        let c = slope_check(&flat);
+        assert!((c.measured.unwrap() - 0.000_1).abs() < 1e-9, "{c:?}");
+        assert!(c.met && c.limit == 0.000_25, "{c:?}");
+        // 0.5 mm per metre (an error that adds 15 mm over the 30 m): missed.
+        let growing = scenario_summary(&[run(0.000_5)], false);
+        let c = slope_check(&growing);
+        assert!((c.measured.unwrap() - 0.000_5).abs() < 1e-9 && !c.met, "{c:?}");
+        // The worst of the runs is the one judged; a shrinking error meets it.
+        let both = scenario_summary(&[run(-0.000_1), run(0.000_5)], false);
+        assert_eq!(both.robots[0].ar_trend_worst_m_per_m, growing.robots[0].ar_trend_worst_m_per_m);
+        assert!(!slope_check(&both).met);
+        assert!(slope_check(&scenario_summary(&[run(-0.000_1)], false)).met);
+        // And the table shows it in figures that are not all zeros.
+        let md = check_table(&growing.checks);
+        assert!(md.contains("| 5.00e-4 | 2.50e-4 | **no** |"), "{md}");
+    }
 }

@@ -322,6 +322,7 @@ mod tests {
             blocked_s: 0.0,
             ar_error_trend_m_per_m: Some(0.0),
             clock_offset_error_ms: None,
+            clock_offset: None,
             points: Vec::new(),
         }
     }

@@ -1,0 +1,148 @@
+//! The fusion actor between a scripted leader and a recording proxy: a detection's range read
+//! from the laser scans around its capture time (§II), not from the scan nearest it.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::sync::{Arc, Mutex};
+
+use nalgebra::Matrix3;
+use ractor::{Actor, ActorProcessingErr, ActorRef};
+
+use super::*;
+use crate::drivers::clock::ManualClock;
+use crate::model::laser::disc_scan;
+
+/// A leader standing at the origin, facing +x, at every time.
+struct StillLeader;
+
+fn at_origin() -> Belief {
+    Belief::new(Pose2::identity(), Matrix3::identity() * 1e-6)
+}
+
+impl Actor for StillLeader {
+    type Msg = RobotMsg;
+    type State = ();
+    type Arguments = ();
+    async fn pre_start(&self, _: ActorRef<RobotMsg>, _: ()) -> Result<(), ActorProcessingErr> {
+        Ok(())
+    }
+    async fn handle(&self, _: ActorRef<RobotMsg>, msg: RobotMsg, _: &mut ()) -> ActorResult {
+        match msg {
+            RobotMsg::Current(reply) => {
+                let _ = reply.send(Some((0, at_origin())));
+            }
+            RobotMsg::BeliefAt(_, reply) => {
+                let _ = reply.send(Ok(at_origin()));
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+/// A proxy that keeps what it is told.
+struct Recorder;
+
+type Log = Arc<Mutex<Vec<ProxyMsg>>>;
+
+impl Actor for Recorder {
+    type Msg = ProxyMsg;
+    type State = Log;
+    type Arguments = Log;
+    async fn pre_start(&self, _: ActorRef<ProxyMsg>, log: Log) -> Result<Log, ActorProcessingErr> {
+        Ok(log)
+    }
+    async fn handle(&self, _: ActorRef<ProxyMsg>, msg: ProxyMsg, log: &mut Log) -> ActorResult {
+        log.lock().map_err(|_| "poisoned")?.push(msg);
+        Ok(())
+    }
+}
+
+const BEARING_RAD: f64 = 0.5;
+const BODY_M: f64 = 0.18;
+const COLUMN_M: f64 = 0.04;
+
+/// A scan of member m1's body (0.18 m) with its centre `d` metres away at 0.5 rad, a wall behind.
+fn scan(stamp_ns: i64, d: f64) -> LaserSample {
+    LaserSample { stamp_ns, scan: disc_scan(&LaserSpec::leuze_rod4(), d, BEARING_RAD, BODY_M, 10.0) }
+}
+
+/// A frame captured at `stamp_ns` that saw m1's column at 0.5 rad, as wide as it is at `d`.
+fn detection(stamp_ns: i64, d: f64) -> DetectionBatch {
+    DetectionBatch {
+        stamp_ns,
+        detections: vec![Detection {
+            target: TargetId::Member("m1".into()),
+            bearing_rad: BEARING_RAD,
+            angular_width_rad: 2.0 * (COLUMN_M / d).asin(),
+            truncated: false,
+            confidence: 1.0,
+        }],
+        occluded: Vec::new(),
+        detection_ns: 40_000_000,
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_detection_between_two_scans_is_ranged_by_interpolating_them() {
+    let (leader, _) = Actor::spawn(None, StillLeader, ()).await.unwrap();
+    let log: Log = Arc::new(Mutex::new(Vec::new()));
+    let (proxy, _) = Actor::spawn(None, Recorder, log.clone()).await.unwrap();
+    let args = FusionArgs {
+        leader,
+        proxies: BTreeMap::from([("m1".to_owned(), proxy)]),
+        resolver: None,
+        timebase: Timebase { clock: Arc::new(ManualClock::new(0)), factor: 1.0 },
+        laser: LaserSpec::leuze_rod4(),
+        laser_mount: Pose2::identity(),
+        camera_mount: Pose2::identity(),
+        camera_half_view_rad: 0.5,
+        pan_limits: (-3.0, 3.0),
+        pan_command: Arc::new(Mutex::new(None)),
+        landmarks: BTreeMap::new(),
+        frame_landmarks: ["A".into(), "B".into()],
+        members: BTreeMap::from([("m1".to_owned(), BODY_M)]),
+        planned_members: BTreeMap::new(),
+        formation: BTreeMap::new(),
+        member_columns: BTreeMap::from([("m1".to_owned(), COLUMN_M)]),
+        max_target_speed_mps: 0.6,
+        max_fix_disagreement_rad: 0.1,
+        range_sigma_m: 0.01,
+        bearing_sigma_rad: 0.001,
+        gaze_every_ns: 100_000_000,
+        backlog: Default::default(),
+    };
+    let (fusion, _) = Actor::spawn(None, FusionActor, args).await.unwrap();
+    // m1 drives away from the leader: its centre 2.0 m off in the scan at 1.0 s, 2.4 m in the
+    // scan at 1.1 s, 3.0 m in the scan at 1.5 s.
+    tell(&fusion, FusionMsg::Laser(vec![scan(1_000_000_000, 2.0), scan(1_100_000_000, 2.4)]));
+    // By hand: captured at 1.025 s (a quarter of the way from the first scan to the second) it
+    // was 2.0 + 0.25·0.4 = 2.1 m away; at 1.075 s, 2.3 m. At 1.2 s only the scan at 1.1 s is
+    // within 150 ms (1.0 s and 1.5 s are farther): 2.4 m, that scan's, not a blend.
+    tell(&fusion, FusionMsg::Detections(detection(1_025_000_000, 2.1)));
+    tell(&fusion, FusionMsg::Detections(detection(1_075_000_000, 2.3)));
+    tell(&fusion, FusionMsg::Detections(detection(1_200_000_000, 2.4)));
+    tell(&fusion, FusionMsg::Laser(vec![scan(1_500_000_000, 3.0)]));
+    let stats = ractor::call!(fusion, FusionMsg::Stats).unwrap();
+    assert_eq!(stats.rejected, BTreeMap::new(), "{stats:?}");
+    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    let fixes: Vec<(i64, f64, f64)> = log
+        .lock()
+        .unwrap()
+        .iter()
+        .filter_map(|m| match m {
+            // (during initialization a member's sighting is a position fix for it)
+            ProxyMsg::Init { stamp_ns, fix, .. } => Some((*stamp_ns, fix.position.x, fix.position.y)),
+            _ => None,
+        })
+        .collect();
+    let expected = [(1_025_000_000, 2.1), (1_075_000_000, 2.3), (1_200_000_000, 2.4)];
+    assert_eq!(fixes.len(), expected.len(), "{fixes:?}");
+    for ((t, x, y), (t_expected, d)) in fixes.iter().zip(expected) {
+        assert_eq!(*t, t_expected);
+        let (x_expected, y_expected) = (d * BEARING_RAD.cos(), d * BEARING_RAD.sin());
+        assert!(
+            (x - x_expected).abs() < 1e-6 && (y - y_expected).abs() < 1e-6,
+            "at {t} ns: ({x:.4}, {y:.4}), expected {d} m at 0.5 rad = ({x_expected:.4}, {y_expected:.4})"
+        );
+    }
+}

@@ -34,6 +34,30 @@ fn colo_protocol_on_two_minutes_of_dataset_6() {
         "mean position error {:.3} m",
         r.overall.mean_position_error_m
     );
+    // Per robot, as measured (the replay is deterministic): position RMSE m, heading RMSE °,
+    // observations fused, NEES. Bounds at twice (half for the counts); NEES within 10 %: the
+    // mean of ≈ 2400 NEES values (20 Hz) of a consistent 3-dof filter would be 3.0 ± 0.1 if they
+    // were independent; robot 1 is at 3.2, robots 2–5 are overconfident (4.3–7.7) — issue #17.
+    let measured = [
+        ("robot1", 0.0976, 3.99, 334, 3.1778),
+        ("robot2", 0.1256, 5.55, 355, 5.4158),
+        ("robot3", 0.0791, 2.79, 591, 4.3224),
+        ("robot4", 0.2190, 3.27, 82, 7.7194),
+        ("robot5", 0.0996, 10.05, 103, 4.9895),
+    ];
+    assert_eq!(r.robots.len(), measured.len());
+    for (x, (id, rmse_m, heading_deg, fused, nees)) in r.robots.iter().zip(measured) {
+        let s = &x.score;
+        assert_eq!(x.id, id);
+        assert!(s.estimate.position_rmse_m < 2.0 * rmse_m, "{id}: RMSE {:.4} m", s.estimate.position_rmse_m);
+        assert!(
+            s.estimate.heading_rmse_deg < 2.0 * heading_deg,
+            "{id}: heading {:.2}°",
+            s.estimate.heading_rmse_deg
+        );
+        assert!(x.fused > fused / 2, "{id}: {} fused", x.fused);
+        assert!((s.nees_mean - nees).abs() < 0.1 * nees, "{id}: NEES {:.4}, measured {nees}", s.nees_mean);
+    }
     for x in &r.robots {
         let s = &x.score;
         let bound = if x.uses_landmarks { 0.16 } else { 0.35 };
@@ -52,8 +76,6 @@ fn colo_protocol_on_two_minutes_of_dataset_6() {
             s.estimate.heading_rmse_deg
         );
         assert!(x.fused > 50, "{}: {} observations fused", x.id, x.fused);
-        eprintln!("MEASURE {}: NEES {:.4} RMSE {:.4} DR {:.4} heading {:.2} fused {}", x.id, s.nees_mean, s.estimate.position_rmse_m, s.dead_reckoning.position_rmse_m, s.estimate.heading_rmse_deg, x.fused);
-        assert!(s.nees_mean.is_finite() && s.nees_mean > 0.0);
         // Nothing lost: every reading sent was fused or failed the χ² gate, and every reading of
         // a robot found both beliefs at its stamp.
         assert!(x.rejected.keys().all(|k| k == "gated"), "{}: {:?}", x.id, x.rejected);

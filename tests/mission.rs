@@ -89,7 +89,8 @@ async fn over_the_papers_two_minutes_the_ar_error_does_not_grow_and_the_nees_is_
     // most of their error, so the honest band is wider, but still around 3). Every robot is below
     // it: the filters are conservative, the leader most (its configured bearing σ is larger than
     // what the detector delivers; README). A known limitation (issue #17), held here where it is
-    // measured, within a factor of two, so that a change in consistency shows.
+    // measured, within 25 % (the run is deterministic; a factor of two would let a NEES doubled
+    // by a broken covariance pass), so that a change in consistency shows.
     let measured = [("amigo-1", 1.010), ("amigo-2", 1.126), ("amigo-3", 2.019), ("leader", 0.160)];
     for (id, nees) in measured {
         let ar = robot(&r, id).ar.as_ref().unwrap();
@@ -104,7 +105,7 @@ async fn over_the_papers_two_minutes_the_ar_error_does_not_grow_and_the_nees_is_
             ar.nees_mean
         );
         assert!(
-            (nees / 2.0..nees * 2.0).contains(&ar.nees_mean),
+            (nees * 0.75..nees * 1.25).contains(&ar.nees_mean),
             "{id}: NEES {:.3}, measured {nees}",
             ar.nees_mean
         );

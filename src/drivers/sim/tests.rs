@@ -300,7 +300,9 @@ fn the_camera_sees_a_member_where_the_model_projects_it() {
         .collect();
     assert!(!greens.is_empty(), "the member's column is in the frame");
     let centre = 0.5 * (*greens.first().unwrap() as f64 + *greens.last().unwrap() as f64);
-    assert!((centre - px.x).abs() < 1.0, "rendered at {centre}, projected at {}", px.x);
+    // Measured 0.02 px off (319.5 against 319.48); the centre of whole pixel columns moves in
+    // half-pixel steps, so half a pixel is what a correct renderer can be off by.
+    assert!((centre - px.x).abs() <= 0.5, "rendered at {centre}, projected at {}", px.x);
 }
 
 #[test]
@@ -403,12 +405,45 @@ fn robots_hold_still_until_released_and_start_off_their_plan() {
     let f = c.robots[1].formation;
     let planned = c.course.course().offset_pose(0.0, f.ahead_m, f.left_m);
     assert!(start.distance_to(&planned) > 1e-4, "the true start is not the plan");
+    // 5σ of the configured 20 mm placement error (its spread is checked over seeds below).
     assert!(start.distance_to(&planned) < 0.1);
     w.advance_to(2_000_000_000);
     assert_eq!(w.truth(1).unwrap(), start, "still during the hold");
     assert!(w.take_odometer(1).iter().all(|o| o.left_mps.abs() < 0.05), "only noise while still");
     w.advance_to(4_000_000_000);
     assert!(w.truth(1).unwrap().distance_to(&start) > 0.3, "moving after it");
+}
+
+#[test]
+fn true_starts_scatter_around_the_plan_with_the_configured_spread() {
+    // Over 400 seeds, each robot's start offset from its plan (in the planned frame) has zero
+    // mean and the configured σ: 20 mm in x and y, 2° in heading. The σ estimate from 400
+    // samples has a relative standard error of 1/√800 ≈ 3.5 %: 12 % is over 3 of them. Measured
+    // σ 20.4 / 19.7 mm and 1.97°, means under 1.3 mm and 0.07°.
+    let mut c = paper();
+    let (mut dx, mut dy, mut dh) = (Vec::new(), Vec::new(), Vec::new());
+    for seed in 1..=400 {
+        c.scenario.seed = seed;
+        let w = SimWorld::new(&c).unwrap();
+        let f = c.robots[1].formation;
+        let planned = c.course.course().offset_pose(0.0, f.ahead_m, f.left_m);
+        let offset = planned.inverse().compose(&w.truth(1).unwrap());
+        dx.push(offset.x_m);
+        dy.push(offset.y_m);
+        dh.push(crate::model::angle::wrap_angle(offset.heading_rad));
+    }
+    let stats = |v: &[f64]| {
+        let n = v.len() as f64;
+        let m = v.iter().sum::<f64>() / n;
+        (m, (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt())
+    };
+    let sigma = c.robots[1].sim.start_position_sigma_m;
+    let sigma_h = c.robots[1].sim.start_heading_sigma_deg.to_radians();
+    for (name, v, s) in [("x", &dx, sigma), ("y", &dy, sigma), ("heading", &dh, sigma_h)] {
+        let (m, sd) = stats(v);
+        assert!(m.abs() < 4.0 * s / 20.0, "{name}: mean {m}");
+        assert!((sd / s - 1.0).abs() < 0.12, "{name}: σ {sd} vs {s}");
+    }
 }
 
 #[test]
@@ -424,7 +459,8 @@ fn commanded_pan_moves_the_camera() {
     clock.set(2_000_000_000);
     let pans = ptz.poll().unwrap();
     let last = pans.last().unwrap().pan_rad;
-    assert!((last - 1.0).abs() < 0.01, "pan {last} after 2 s toward 1 rad");
+    // Measured 1.0000324 (the reading's noise): settled, not still on its way (was < 0.01).
+    assert!((last - 1.0).abs() < 1e-4, "pan {last} after 2 s toward 1 rad");
 }
 
 /// The leader's estimator on simulated odometry and gyro, with landmark range/bearing observations

@@ -11,18 +11,16 @@ use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
 
 use super::member::{MemberEstimate, ProxyMsg};
 use super::robot::RobotMsg;
-use super::telemetry::{publish, HubMsg, ObservationEvent, TelemetryEvent};
 use super::{tell, ActorResult, Timebase};
 use crate::model::belief::Belief;
 use crate::model::blockage::{first_occluder, relayed_range, Disc, RelayMeasurements};
-use crate::model::observation::{Observation, ObservationKind};
+use crate::model::observation::Observation;
 
 pub struct ResolverArgs {
     pub leader: ActorRef<RobotMsg>,
     pub proxies: BTreeMap<String, ActorRef<ProxyMsg>>,
     /// Body radius of each member.
     pub members: BTreeMap<String, f64>,
-    pub hub: ActorRef<HubMsg>,
     pub timebase: Timebase,
     pub relay_after_ns: i64,
     pub check_every_ns: i64,
@@ -195,19 +193,11 @@ impl ResolverState {
         };
         let Ok(range) = relayed_range(&measurements) else { return };
         let obs = Observation::Range(range);
+        // No `observation` event here: only the member's estimator knows whether the range was
+        // fused, and it says so in its status counts (the resolver only counts what it sent).
         if let Some(proxy) = self.args.proxies.get(&p.hidden) {
             if proxy.cast(ProxyMsg::Observe { stamp_ns, obs }).is_ok() {
                 self.relayed += 1;
-                publish(
-                    &self.args.hub,
-                    TelemetryEvent::Observation(ObservationEvent {
-                        robot: p.hidden.clone(),
-                        stamp_ns,
-                        kind: ObservationKind::SonarRelay,
-                        fused: true,
-                        reason: None,
-                    }),
-                );
             }
         }
     }
@@ -281,7 +271,6 @@ mod tests {
     use ractor::{Actor, ActorRef};
 
     use super::*;
-    use crate::actors::telemetry::TelemetryHub;
     use crate::drivers::clock::ScaledClock;
     use crate::model::pose::Pose2;
 
@@ -352,7 +341,6 @@ mod tests {
 
     #[tokio::test(start_paused = true)]
     async fn a_relayed_range_is_from_where_the_leader_was_at_the_echo() {
-        let (hub, _) = Actor::spawn(None, TelemetryHub, ()).await.unwrap();
         let (leader, _) = Actor::spawn(None, MovingLeader, ()).await.unwrap();
         let (middle_log, hidden_log) = (Arc::new(Mutex::new(Vec::new())), Arc::new(Mutex::new(Vec::new())));
         let (middle, _) = Actor::spawn(None, Recorder, middle_log.clone()).await.unwrap();
@@ -362,7 +350,6 @@ mod tests {
             leader,
             proxies: BTreeMap::from([("m2".to_owned(), middle), ("m3".to_owned(), hidden)]),
             members: BTreeMap::from([("m2".to_owned(), 0.18), ("m3".to_owned(), 0.18)]),
-            hub,
             timebase,
             relay_after_ns: 0,
             check_every_ns: 100_000_000,

@@ -312,7 +312,6 @@ pub async fn build(
                     leader: leader.clone(),
                     proxies: proxies.clone(),
                     members: o.member_radii.clone(),
-                    hub: ctx.hub.clone(),
                     timebase: tb.clone(),
                     relay_after_ns: o.relay_after_ns,
                     check_every_ns: 100_000_000,

@@ -170,6 +170,7 @@ pub struct HealthReport {
 pub struct Report {
     pub scenario: String,
     pub seed: u64,
+    /// Seconds of the run phase: the scenario's duration, or less for a mission stopped early.
     pub duration_s: f64,
     pub robots: Vec<RobotReport>,
     pub health: HealthReport,

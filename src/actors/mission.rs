@@ -248,7 +248,10 @@ impl MissionRuntime {
         let outcome = MissionOutcome {
             scenario: self.config.scenario.name.clone(),
             seed: self.config.scenario.seed,
-            duration_s: self.config.scenario.duration_s,
+            // A mission stopped early ran less than it was planned for (0 if stopped during
+            // initialization): per-second figures and the hidden share are of what it ran.
+            duration_s: ((self.timebase.now_ns() - self.init_end_ns) as f64 * 1e-9)
+                .clamp(0.0, self.config.scenario.duration_s),
             robots: self
                 .config
                 .robots

@@ -408,6 +408,11 @@ async fn a_mission_starts_runs_stops_and_reports() {
     assert_eq!(done["live"], Value::Null);
     let report = &done["report"];
     assert_eq!(report["robots"].as_array().unwrap().len(), 4, "{report}");
+    // Stopped about 20 s in, initialization included: the report covers the run phase it had,
+    // not the 60 s planned.
+    let ran = report["duration_s"].as_f64().unwrap();
+    let elapsed = done["elapsed_s"].as_f64().unwrap();
+    assert!(ran > 5.0 && ran < elapsed && elapsed < 30.0, "ran {ran} s of the run phase in {elapsed} s");
     // Measured (deterministic, stopped at 20 s): AR RMSE leader 3.0 mm, members 6.5–9.4 mm, over
     // 31–48 scored points; dead reckoning (BR) 23–163 mm. Bounds at about twice.
     for r in report["robots"].as_array().unwrap() {

@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
-use common::wait_until;
+use common::{until, PATIENCE};
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -31,15 +31,6 @@ fn clock() -> Arc<dyn Clock> {
 
 async fn emulator(options: EmulatorOptions) -> Emulator {
     Emulator::start(options).await.unwrap()
-}
-
-/// The longest any condition below is awaited (real time): generous, so that a loaded machine
-/// (two other builds on two cores) is slow, not failing.
-const PATIENCE: Duration = Duration::from_secs(20);
-
-/// Waits (real time) until `cond` holds, failing the test with what was awaited after [`PATIENCE`].
-async fn until(what: &str, cond: impl FnMut() -> bool) {
-    assert!(wait_until(PATIENCE, cond).await, "not within {PATIENCE:?}: {what}");
 }
 
 /// [`until`] for a condition that asks an actor.

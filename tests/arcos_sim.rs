@@ -6,10 +6,9 @@
 #![allow(clippy::single_range_in_vec_init)]
 
 mod common;
-use common::wait_until;
+use common::{until, wait_until, PATIENCE};
 
 use std::sync::Arc;
-use std::time::Duration;
 
 use fleetloc::drivers::arcos::client::{ArcosConfig, ArcosRobot, Link};
 use fleetloc::drivers::arcos::emulator::{Emulator, EmulatorOptions};
@@ -21,14 +20,6 @@ use fleetloc::drivers::{LaserSample, Source};
 
 fn clock() -> Arc<dyn Clock> {
     Arc::new(ScaledClock::new(1.0))
-}
-
-/// The longest any condition is awaited (real time): generous, for a loaded machine.
-const PATIENCE: Duration = Duration::from_secs(20);
-
-/// Waits (real time) until `cond` holds, failing the test with what was awaited.
-async fn until(what: &str, cond: impl FnMut() -> bool) {
-    assert!(wait_until(PATIENCE, cond).await, "not within {PATIENCE:?}: {what}");
 }
 
 fn sips(link: &Link) -> u64 {

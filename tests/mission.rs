@@ -303,15 +303,9 @@ async fn blockage_case_2_keeps_the_hidden_member_bounded() {
     // sends r3 ranges through r2's sonar; without it (case 1) r3 has only what the leader still sees
     // of it past r2's edges.
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/blockage.toml");
-    let mut with_relay = Config::load(&path).unwrap();
-    with_relay.scenario.duration_s = 90.0;
-    let mut without = with_relay.clone();
-    without.mission.relay_after_s = 1e6;
-    let r1 =
-        run_mission(MissionRequest { config: with_relay, time_factor: 1.0, faults: vec![] }).await.unwrap();
-    let r0 = run_mission(MissionRequest { config: without, time_factor: 1.0, faults: vec![] }).await.unwrap();
-    describe("with the relay", &r1);
-    describe("without", &r0);
+    let mut c = Config::load(&path).unwrap();
+    c.scenario.duration_s = 90.0;
+    let (r1, r0) = with_and_without_relay(c).await;
     let r3 = |r: &Report| r.robots.iter().find(|x| x.id == "r3").unwrap().clone();
     let (a, b) = (r3(&r1), r3(&r0));
     let (a_ar, a_br, b_ar) =
@@ -336,6 +330,19 @@ async fn blockage_case_2_keeps_the_hidden_member_bounded() {
     // sees r3 past r2's edges and the camera its column above r2 (README). The fully hidden case
     // below is where it matters.
     assert!(a_ar < 1.05 * b_ar, "the relay must not hurt: {a_ar:.3} m vs {b_ar:.3} m");
+}
+
+/// The mission `with_relay` as given and again with the relay (§IV.C case 2) never started: the
+/// two reports, each described.
+async fn with_and_without_relay(with_relay: Config) -> (Report, Report) {
+    let mut without = with_relay.clone();
+    without.mission.relay_after_s = 1e6;
+    let r1 =
+        run_mission(MissionRequest { config: with_relay, time_factor: 1.0, faults: vec![] }).await.unwrap();
+    let r0 = run_mission(MissionRequest { config: without, time_factor: 1.0, faults: vec![] }).await.unwrap();
+    describe("with the relay", &r1);
+    describe("without", &r0);
+    (r1, r0)
 }
 
 /// The relayed ranges reached the hidden r3's estimator and were fused there. The report counts
@@ -417,14 +424,7 @@ fn fully_hidden(duration_s: f64) -> Config {
 
 #[tokio::test(start_paused = true)]
 async fn a_member_fully_hidden_for_half_a_minute_is_held_by_the_sonar_relay() {
-    let with_relay = fully_hidden(40.0);
-    let mut without = with_relay.clone();
-    without.mission.relay_after_s = 1e6;
-    let r1 =
-        run_mission(MissionRequest { config: with_relay, time_factor: 1.0, faults: vec![] }).await.unwrap();
-    let r0 = run_mission(MissionRequest { config: without, time_factor: 1.0, faults: vec![] }).await.unwrap();
-    describe("with the relay", &r1);
-    describe("without", &r0);
+    let (r1, r0) = with_and_without_relay(fully_hidden(40.0)).await;
     let (a, b) = (robot(&r1, "r3"), robot(&r0, "r3"));
     let (ar_with, ar_without) = (a.ar.as_ref().unwrap().rmse_m, b.ar.as_ref().unwrap().rmse_m);
     let ((along_with, across_with), (along_without, across_without)) =

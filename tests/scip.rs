@@ -3,6 +3,9 @@
 //! test is about time (stamps across the timer's wrap, drift, a timer reset, stalls).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod common;
+use common::{until, PATIENCE};
+
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -27,10 +30,6 @@ fn spec(step_deg: f64, beams: usize, max_range_m: f64) -> LaserSpec {
         range_sigma_m: 0.01,
     }
 }
-
-/// How long the real-time tests (loopback TCP, a pseudo-terminal) wait for anything: generous,
-/// so that a loaded machine is slow, not failing.
-const PATIENCE: Duration = Duration::from_secs(20);
 
 /// The robot's clock, and the tokio instant it reads 0 at.
 fn clock() -> (Arc<dyn Clock>, Instant) {
@@ -59,14 +58,6 @@ async fn failure(laser: &mut ScipLaser, within: Duration) -> DriverError {
             return e;
         }
         assert!(Instant::now() < deadline, "the driver did not fail within {within:?}");
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-}
-
-async fn until(what: &str, within: Duration, mut f: impl FnMut() -> bool) {
-    let deadline = Instant::now() + within;
-    while !f() {
-        assert!(Instant::now() < deadline, "not within {within:?}: {what}");
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
 }
@@ -141,7 +132,7 @@ async fn connects_sets_up_and_streams_the_configured_fan_in_beam_order() {
     assert!(laser.notices().is_empty());
     // Dropping the driver stops the sensor politely.
     drop(laser);
-    until("QT after the drop", PATIENCE, || {
+    until("QT after the drop", || {
         let s = emu.state();
         s.commands.last().map(String::as_str) == Some("QT") && !s.laser_on
     })
@@ -386,7 +377,7 @@ async fn scans_queued_before_the_qt_echo_are_discarded() {
     let mut ack = [0u8; 21];
     host.read_exact(&mut ack).await.unwrap();
     assert_eq!(&ack, b"MD0000108001000\n00P\n\n");
-    until("seven scans queued in the link", Duration::from_secs(5), || emu.state().scans_sent >= 7).await;
+    until("seven scans queued in the link", || emu.state().scans_sent >= 7).await;
     let (clock, _) = clock();
     let mut laser = ScipLaser::over(host, ScipConfig::new("duplex", spec(0.25, 1081, 30.0)), clock).unwrap();
     samples(&mut laser, 3, Duration::from_secs(5)).await;

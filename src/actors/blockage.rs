@@ -268,80 +268,27 @@ mod tests {
     use std::sync::{Arc, Mutex};
 
     use nalgebra::{Matrix3, Point2};
-    use ractor::{Actor, ActorRef};
+    use ractor::Actor;
 
     use super::*;
+    use crate::actors::test_actors::{eventually, LeaderScript, Recorder, ScriptedLeader};
     use crate::drivers::clock::ScaledClock;
     use crate::model::pose::Pose2;
 
-    /// A leader that drove from x = 0 (at 1 s) to x = 1 m (now): its history and its present
-    /// differ, as they do whenever a sonar reply arrives while it moves.
-    struct MovingLeader;
-
-    fn leader_x_at(stamp_ns: i64) -> f64 {
-        (stamp_ns as f64 * 1e-9 - 1.0).clamp(0.0, 1.0)
+    /// A leader that drove from x = 0 (at 1 s) to x = 1 m (at 2 s, now): its history and its
+    /// present differ, as they do whenever a sonar reply arrives while it moves.
+    fn moving_leader(stamp_ns: i64) -> Belief {
+        belief((stamp_ns as f64 * 1e-9 - 1.0).clamp(0.0, 1.0), 0.0)
     }
 
     fn belief(x: f64, y: f64) -> Belief {
         Belief::new(Pose2::new(x, y, 0.0), Matrix3::identity() * 1e-6)
     }
 
-    impl Actor for MovingLeader {
-        type Msg = RobotMsg;
-        type State = ();
-        type Arguments = ();
-        async fn pre_start(&self, _: ActorRef<RobotMsg>, _: ()) -> Result<(), ActorProcessingErr> {
-            Ok(())
-        }
-        async fn handle(&self, _: ActorRef<RobotMsg>, msg: RobotMsg, _: &mut ()) -> ActorResult {
-            match msg {
-                RobotMsg::Current(reply) => {
-                    let _ = reply.send(Some((2_000_000_000, belief(leader_x_at(2_000_000_000), 0.0))));
-                }
-                RobotMsg::BeliefAt(t, reply) => {
-                    let _ = reply.send(Ok(belief(leader_x_at(t), 0.0)));
-                }
-                _ => {}
-            }
-            Ok(())
-        }
-    }
-
-    /// A proxy that keeps what it is told.
-    struct Recorder;
-
-    impl Actor for Recorder {
-        type Msg = ProxyMsg;
-        type State = Arc<Mutex<Vec<ProxyMsg>>>;
-        type Arguments = Arc<Mutex<Vec<ProxyMsg>>>;
-        async fn pre_start(
-            &self,
-            _: ActorRef<ProxyMsg>,
-            log: Self::Arguments,
-        ) -> Result<Self::State, ActorProcessingErr> {
-            Ok(log)
-        }
-        async fn handle(&self, _: ActorRef<ProxyMsg>, msg: ProxyMsg, log: &mut Self::State) -> ActorResult {
-            log.lock().map_err(|_| "poisoned")?.push(msg);
-            Ok(())
-        }
-    }
-
-    /// Polls `f` (on the paused clock) until it gives a value, failing with `what` after 20 s.
-    async fn eventually<T>(what: &str, f: impl Fn() -> Option<T>) -> T {
-        let deadline = tokio::time::Instant::now() + std::time::Duration::from_secs(20);
-        loop {
-            if let Some(v) = f() {
-                return v;
-            }
-            assert!(tokio::time::Instant::now() < deadline, "not within 20 s: {what}");
-            tokio::time::sleep(std::time::Duration::from_millis(10)).await;
-        }
-    }
-
     #[tokio::test(start_paused = true)]
     async fn a_relayed_range_is_from_where_the_leader_was_at_the_echo() {
-        let (leader, _) = Actor::spawn(None, MovingLeader, ()).await.unwrap();
+        let script = LeaderScript { now_ns: 2_000_000_000, at: moving_leader };
+        let (leader, _) = Actor::spawn(None, ScriptedLeader, script).await.unwrap();
         let (middle_log, hidden_log) = (Arc::new(Mutex::new(Vec::new())), Arc::new(Mutex::new(Vec::new())));
         let (middle, _) = Actor::spawn(None, Recorder, middle_log.clone()).await.unwrap();
         let (hidden, _) = Actor::spawn(None, Recorder, hidden_log.clone()).await.unwrap();

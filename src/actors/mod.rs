@@ -23,6 +23,8 @@ pub mod robot;
 pub mod sensor;
 pub mod supervisor;
 pub mod telemetry;
+#[cfg(test)]
+mod test_actors;
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};

@@ -99,6 +99,20 @@ async fn publish_settled(app: &App, hub: &ActorRef<HubMsg>, events: Vec<Telemetr
     .expect("the fan-out broadcasts what the hub was given");
 }
 
+/// A served app whose hub already holds `seed` (broadcast, so in every snapshot), and a client
+/// subscribed with `query`, its snapshot still to read.
+async fn served_with(
+    seed: Vec<TelemetryEvent>,
+    query: &str,
+) -> (App, std::net::SocketAddr, ActorRef<HubMsg>, Ws) {
+    let app = app(true).await;
+    let addr = serve_on_loopback(&app).await;
+    let hub = hub(&app).await;
+    publish_settled(&app, &hub, seed).await;
+    let ws = connect(addr, query).await;
+    (app, addr, hub, ws)
+}
+
 async fn connect(addr: std::net::SocketAddr, query: &str) -> Ws {
     tokio_tungstenite::connect_async(format!("ws://{addr}/api/stream?{query}")).await.unwrap().0
 }
@@ -143,11 +157,8 @@ fn key(f: &Value) -> (String, String, i64) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_stream_filters_by_robot_and_type_on_a_real_socket() {
-    let app = app(true).await;
-    let addr = serve_on_loopback(&app).await;
-    let hub = hub(&app).await;
-    publish_settled(&app, &hub, vec![pose("amigo-1", 0), pose("leader", 0)]).await;
-    let mut ws = connect(addr, "robots=leader&types=pose").await;
+    let (_app, addr, hub, mut ws) =
+        served_with(vec![pose("amigo-1", 0), pose("leader", 0)], "robots=leader&types=pose").await;
     // The snapshot sends amigo-1 before leader (sorted by id): leader first means amigo-1 was left out.
     let f = expect_pose(&mut ws, "leader", 0).await;
     assert_eq!(f["cov"].as_array().unwrap().len(), 9);
@@ -183,11 +194,8 @@ async fn the_stream_filters_by_robot_and_type_on_a_real_socket() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_event_a_subscription_names_arrives_and_no_other() {
-    let app = app(true).await;
-    let addr = serve_on_loopback(&app).await;
-    let hub = hub(&app).await;
-    publish_settled(&app, &hub, vec![pose("leader", 0)]).await;
-    let mut ws = connect(addr, "robots=leader,amigo-1&types=pose,health,mission").await;
+    let (_app, _addr, hub, mut ws) =
+        served_with(vec![pose("leader", 0)], "robots=leader,amigo-1&types=pose,health,mission").await;
     expect_pose(&mut ws, "leader", 0).await;
     for i in 1..=3 {
         // Of each kind one event per robot, so that none supersedes another; the mission event
@@ -221,11 +229,8 @@ async fn every_event_a_subscription_names_arrives_and_no_other() {
 
 #[tokio::test(start_paused = true)]
 async fn rate_hz_caps_the_batches_a_client_gets_not_what_the_fleet_publishes() {
-    let app = app(true).await;
-    let addr = serve_on_loopback(&app).await;
-    let hub = hub(&app).await;
-    publish_settled(&app, &hub, vec![pose("amigo-1", 0), pose("leader", 0)]).await;
-    let mut ws = connect(addr, "types=pose&rate_hz=5").await;
+    let (_app, _addr, hub, mut ws) =
+        served_with(vec![pose("amigo-1", 0), pose("leader", 0)], "types=pose&rate_hz=5").await;
     expect_pose(&mut ws, "amigo-1", 0).await;
     expect_pose(&mut ws, "leader", 0).await;
     // 10 s of poses at 50 Hz for each robot (500 each), read as they come.
@@ -262,11 +267,7 @@ async fn rate_hz_caps_the_batches_a_client_gets_not_what_the_fleet_publishes() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_client_that_does_not_read_gets_the_latest_pose_and_never_stalls_the_hub() {
-    let app = app(true).await;
-    let addr = serve_on_loopback(&app).await;
-    let hub = hub(&app).await;
-    publish_settled(&app, &hub, vec![pose("leader", 0)]).await;
-    let mut slow = connect(addr, "types=pose").await;
+    let (app, _addr, hub, mut slow) = served_with(vec![pose("leader", 0)], "types=pose").await;
     expect_pose(&mut slow, "leader", 0).await;
     // 60 000 poses (~25 MB of JSON) are more than the socket buffers hold while nobody reads.
     const N: i64 = 60_000;

@@ -17,7 +17,16 @@ pub fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
     }
 }
 
-/// Waits (real time) until `cond` holds, up to `limit`.
+/// The longest a test awaits a condition: generous, so that a loaded machine (two other builds
+/// on two cores) is slow, not failing.
+pub const PATIENCE: std::time::Duration = std::time::Duration::from_secs(20);
+
+/// Waits until `cond` holds, failing the test with what was awaited after [`PATIENCE`].
+pub async fn until(what: &str, cond: impl FnMut() -> bool) {
+    assert!(wait_until(PATIENCE, cond).await, "not within {PATIENCE:?}: {what}");
+}
+
+/// Waits (on tokio's clock) until `cond` holds, up to `limit`.
 pub async fn wait_until(limit: std::time::Duration, mut cond: impl FnMut() -> bool) -> bool {
     let deadline = tokio::time::Instant::now() + limit;
     while tokio::time::Instant::now() < deadline {

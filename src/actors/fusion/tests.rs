@@ -5,56 +5,16 @@
 use std::sync::{Arc, Mutex};
 
 use nalgebra::Matrix3;
-use ractor::{Actor, ActorProcessingErr, ActorRef};
+use ractor::Actor;
 
 use super::*;
+use crate::actors::test_actors::{eventually, LeaderScript, Log, Recorder, ScriptedLeader};
 use crate::drivers::clock::ManualClock;
 use crate::model::laser::disc_scan;
 
 /// A leader standing at the origin, facing +x, at every time.
-struct StillLeader;
-
-fn at_origin() -> Belief {
+fn at_origin(_: i64) -> Belief {
     Belief::new(Pose2::identity(), Matrix3::identity() * 1e-6)
-}
-
-impl Actor for StillLeader {
-    type Msg = RobotMsg;
-    type State = ();
-    type Arguments = ();
-    async fn pre_start(&self, _: ActorRef<RobotMsg>, _: ()) -> Result<(), ActorProcessingErr> {
-        Ok(())
-    }
-    async fn handle(&self, _: ActorRef<RobotMsg>, msg: RobotMsg, _: &mut ()) -> ActorResult {
-        match msg {
-            RobotMsg::Current(reply) => {
-                let _ = reply.send(Some((0, at_origin())));
-            }
-            RobotMsg::BeliefAt(_, reply) => {
-                let _ = reply.send(Ok(at_origin()));
-            }
-            _ => {}
-        }
-        Ok(())
-    }
-}
-
-/// A proxy that keeps what it is told.
-struct Recorder;
-
-type Log = Arc<Mutex<Vec<ProxyMsg>>>;
-
-impl Actor for Recorder {
-    type Msg = ProxyMsg;
-    type State = Log;
-    type Arguments = Log;
-    async fn pre_start(&self, _: ActorRef<ProxyMsg>, log: Log) -> Result<Log, ActorProcessingErr> {
-        Ok(log)
-    }
-    async fn handle(&self, _: ActorRef<ProxyMsg>, msg: ProxyMsg, log: &mut Log) -> ActorResult {
-        log.lock().map_err(|_| "poisoned")?.push(msg);
-        Ok(())
-    }
 }
 
 const BEARING_RAD: f64 = 0.5;
@@ -84,7 +44,8 @@ fn detection(stamp_ns: i64, d: f64) -> DetectionBatch {
 
 #[tokio::test(start_paused = true)]
 async fn a_detection_between_two_scans_is_ranged_by_interpolating_them() {
-    let (leader, _) = Actor::spawn(None, StillLeader, ()).await.unwrap();
+    let (leader, _) =
+        Actor::spawn(None, ScriptedLeader, LeaderScript { now_ns: 0, at: at_origin }).await.unwrap();
     let log: Log = Arc::new(Mutex::new(Vec::new()));
     let (proxy, _) = Actor::spawn(None, Recorder, log.clone()).await.unwrap();
     let args = FusionArgs {
@@ -124,18 +85,23 @@ async fn a_detection_between_two_scans_is_ranged_by_interpolating_them() {
     tell(&fusion, FusionMsg::Laser(vec![scan(1_500_000_000, 3.0)]));
     let stats = ractor::call!(fusion, FusionMsg::Stats).unwrap();
     assert_eq!(stats.rejected, BTreeMap::new(), "{stats:?}");
-    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
-    let fixes: Vec<(i64, f64, f64)> = log
-        .lock()
-        .unwrap()
-        .iter()
-        .filter_map(|m| match m {
-            // (during initialization a member's sighting is a position fix for it)
-            ProxyMsg::Init { stamp_ns, fix, .. } => Some((*stamp_ns, fix.position.x, fix.position.y)),
-            _ => None,
-        })
-        .collect();
     let expected = [(1_025_000_000, 2.1), (1_075_000_000, 2.3), (1_200_000_000, 2.4)];
+    let fixes = || -> Vec<(i64, f64, f64)> {
+        log.lock()
+            .unwrap()
+            .iter()
+            .filter_map(|m| match m {
+                // (during initialization a member's sighting is a position fix for it)
+                ProxyMsg::Init { stamp_ns, fix, .. } => Some((*stamp_ns, fix.position.x, fix.position.y)),
+                _ => None,
+            })
+            .collect()
+    };
+    let fixes = eventually("three fixes of m1 at the proxy", || {
+        let f = fixes();
+        (f.len() >= expected.len()).then_some(f)
+    })
+    .await;
     assert_eq!(fixes.len(), expected.len(), "{fixes:?}");
     for ((t, x, y), (t_expected, d)) in fixes.iter().zip(expected) {
         assert_eq!(*t, t_expected);

@@ -22,7 +22,7 @@ use crate::config::{Config, Role};
 use crate::drivers::clock::{Clock, ScaledClock};
 use crate::drivers::provider::Providers;
 use crate::drivers::sim::drivers::SimHandle;
-use crate::drivers::sim::world::SimWorld;
+use crate::drivers::sim::world::{SimWorld, Steering};
 use crate::model::time::secs_to_ns;
 use crate::report::{
     CameraTallies, ClockOffsetEstimate, DetectionReport, MissionOutcome, Report, TrackSample,
@@ -127,7 +127,13 @@ impl MissionRuntime {
         };
         let graph = build(&FleetSpec::from_config(&cfg)?, &providers, &context).await;
         // Whatever was spawned before a failure is stopped with the mission (the linked actors).
-        self.graph = Some(graph?);
+        let graph = graph?;
+        // Each simulated robot follows its course on its own estimate, as a real one does.
+        let board = graph.board.clone();
+        sim.lock().steer_on(Steering::Beliefs(Arc::new(move |robot| {
+            board.get(robot).map(|e| (e.stamp_ns, e.ar.pose()))
+        })));
+        self.graph = Some(graph);
         let pilot = Pilot::new(&cfg, &providers.arcos, &sim)?;
         super::pilot::await_connections(&providers.arcos).await?;
 

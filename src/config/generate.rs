@@ -39,6 +39,10 @@ pub const MAX_REORDER: f64 = 0.02;
 pub const MAX_CLOCK_OFFSET_MS: f64 = 2000.0;
 /// Largest member clock drift (either sign).
 pub const MAX_CLOCK_DRIFT_PPM: f64 = 60.0;
+/// Largest error of a robot's true effective wheel base against its configured one (either sign).
+pub const MAX_BASE_ERROR: f64 = 0.03;
+/// Largest slip in turns (outward m/s per m/s² of centripetal acceleration).
+pub const MAX_LATERAL_SLIP_S: f64 = 0.03;
 /// Distance kept between any robot's body and a landmark column, at every point of the lap.
 pub const LANDMARK_CLEARANCE_M: f64 = 0.25;
 /// Distance kept between any two robots' bodies, at every point of the lap.
@@ -475,10 +479,13 @@ fn scale_leader_noise(leader: &mut RobotConfig, noise: f64) {
     scale_noise(&mut leader.sim.image_noise_sigma, noise);
 }
 
-/// Wheel-scale errors, gyro bias and (for a member) its clock, of the paper's sizes.
+/// Wheel-scale errors, the true wheel base's error and slip in turns, gyro bias and (for a member)
+/// its clock, of the paper's sizes.
 fn randomize_sim(rng: &mut ChaCha8Rng, r: &mut RobotConfig, member: bool) {
     let e = &mut r.sim;
     e.wheel_scale_error = [round(uniform(rng, -0.02, 0.02), 4), round(uniform(rng, -0.02, 0.02), 4)];
+    e.base_error = round(uniform(rng, -MAX_BASE_ERROR, MAX_BASE_ERROR), 4);
+    e.lateral_slip_s = round(uniform(rng, 0.0, MAX_LATERAL_SLIP_S), 4);
     e.gyro_initial_bias_rad_s = round(uniform(rng, -0.004, 0.004), 4);
     if member {
         e.clock_offset_ms = round(uniform(rng, -MAX_CLOCK_OFFSET_MS, MAX_CLOCK_OFFSET_MS), 0);
@@ -820,6 +827,8 @@ mod tests {
             };
             if !clock_ok
                 || e.wheel_scale_error.iter().any(|w| w.abs() > 0.02)
+                || e.base_error.abs() > MAX_BASE_ERROR
+                || !(0.0..=MAX_LATERAL_SLIP_S).contains(&e.lateral_slip_s)
                 || e.gyro_initial_bias_rad_s.abs() > 0.004
                 || !(e.start_position_sigma_m > 0.0)
             {

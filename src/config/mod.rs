@@ -805,6 +805,15 @@ pub struct SimErrorsConfig {
     /// Scale error of the left and right wheel odometry (0.01 = reads 1 % long).
     #[serde(default)]
     pub wheel_scale_error: [f64; 2],
+    /// Error of the robot's true effective wheel base against its configured β·D_RL (0.02: the
+    /// body turns as if its base were 2 % wider, 2 % less than its estimator computes from the
+    /// wheels): the simulator's truth does not move with the estimator's own numbers.
+    #[serde(default)]
+    pub base_error: f64,
+    /// Sideways slip in turns: outward speed (m/s) per m/s² of centripetal acceleration, which no
+    /// wheel and no gyro measures.
+    #[serde(default)]
+    pub lateral_slip_s: f64,
     #[serde(default)]
     pub gyro_initial_bias_rad_s: f64,
     /// Random walk of the gyro bias (rad/s per √s).

@@ -582,6 +582,8 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
     let e = &r.sim;
     c.within(&format!("{p}.sim.wheel_scale_error"), e.wheel_scale_error[0], -0.5, 0.5);
     c.within(&format!("{p}.sim.wheel_scale_error"), e.wheel_scale_error[1], -0.5, 0.5);
+    c.within(&format!("{p}.sim.base_error"), e.base_error, -0.5, 0.5);
+    c.within(&format!("{p}.sim.lateral_slip_s"), e.lateral_slip_s, 0.0, 1.0);
     c.finite(&format!("{p}.sim.gyro_initial_bias_rad_s"), e.gyro_initial_bias_rad_s);
     c.non_negative(&format!("{p}.sim.gyro_bias_walk"), e.gyro_bias_walk);
     c.finite(&format!("{p}.sim.clock_offset_ms"), e.clock_offset_ms);

@@ -3,9 +3,12 @@
 
 pub mod chessboard;
 pub mod drivers;
+pub mod physics;
 pub mod render;
 pub mod scene;
 pub mod world;
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod truth_tests;

@@ -16,12 +16,12 @@ use crate::model::belief::Belief;
 use crate::model::motion::predict;
 use crate::model::proprio::{ProprioFilter, ProprioMeasurement};
 
-fn paper() -> Config {
+pub(super) fn paper() -> Config {
     Config::embedded_default().unwrap()
 }
 
 /// The paper scenario reduced to a straight drive along +x (steady speeds, zero true yaw rate).
-fn straight(config: &mut Config) {
+pub(super) fn straight(config: &mut Config) {
     config.course.segments = vec![SegmentConfig::Line { length_m: 100.0 }];
     config.course.repeat = false;
     config.world.max_x_m = 200.0;

@@ -3,6 +3,11 @@
 //! scale error, wheel-speed noise, gyro noise and a wandering bias), laser and sonar ray casts, PTZ
 //! motion, camera frame requests, and each robot's own clock.
 //!
+//! The truth moves by the robots' own physics (`physics`: a true wheel base the estimators do not
+//! know, slip in turns), and in a mission every robot follows the course on its *own estimate*
+//! ([`Steering::Beliefs`]), as a real robot does: an estimate that is off puts the robot off its
+//! course, and the leader then sees it where it really went.
+//!
 //! Deterministic from the scenario's seed: the physics runs in fixed steps, each sensor draws from
 //! its own random stream, and samples are generated at fixed times whatever order drivers poll in.
 //! Ground truth is exposed for evaluation and the dashboard, never to the estimators.
@@ -11,11 +16,15 @@
 //! sampling times and random streams, clocks — and splitting it would spread one state machine
 //! over files that all reach into the same struct. Its tests are in `tests.rs` beside it.)
 
+use std::collections::VecDeque;
+use std::sync::Arc;
+
 use nalgebra::Point2;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal, StandardNormal};
 
+use super::physics::{self, Chassis};
 use super::render::{FrameRequest, RenderScene};
 use super::scene::{cast_ray, Arena, Cylinder};
 use crate::config::{Config, Role};
@@ -39,6 +48,32 @@ const K_Y: f64 = 8.0;
 const K_THETA: f64 = 3.0;
 /// Wheel acceleration limit (m/s²).
 const MAX_WHEEL_ACCEL: f64 = 1.0;
+/// How far back a robot remembers its own odometry, to carry an estimate forward from its stamp.
+const ONBOARD_MEMORY_NS: i64 = 30_000_000_000;
+
+/// A robot's latest estimate of itself: its stamp (the robot's own clock, ns) and its pose in the
+/// world frame, or `None` while it has none.
+pub type Beliefs = Arc<dyn Fn(&str) -> Option<(i64, Pose2)> + Send + Sync>;
+
+/// What the simulated robots steer on.
+#[derive(Clone, Default)]
+pub enum Steering {
+    /// Their true poses: an ideal localizer, for tests of the world alone.
+    #[default]
+    Truth,
+    /// Their own estimates (a mission's): each carried forward from its stamp by the robot's own
+    /// odometry, and before a robot has one its planned start carried forward the same way.
+    Beliefs(Beliefs),
+}
+
+impl std::fmt::Debug for Steering {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Truth => "Truth",
+            Self::Beliefs(_) => "Beliefs",
+        })
+    }
+}
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SimError {
@@ -158,11 +193,20 @@ pub struct SimRobot {
     body_radius_m: f64,
     body_height_m: f64,
     target: Option<([u8; 3], f64, f64)>,
+    /// β·D_RL as configured: what the robot's own software turns wheel speeds into turn rates with.
     effective_base_m: f64,
+    /// How its body really moves.
+    chassis: Chassis,
     max_speed_mps: f64,
     ahead_m: f64,
     left_m: f64,
     truth: Pose2,
+    /// Where it was planned to start (surveyed frame): what it knows of its start.
+    planned: Pose2,
+    /// Its own dead reckoning from its odometer and gyro as they read (from the identity at t = 0),
+    /// and the recent history of it: what carries an estimate from its stamp to now.
+    onboard: Pose2,
+    onboard_log: VecDeque<(i64, Pose2)>,
     /// Not simulated: a real (ARCOS) robot whose pose is set from outside; the world only computes
     /// the velocity its course following commands.
     external: bool,
@@ -184,6 +228,19 @@ pub struct SimRobot {
 }
 
 impl SimRobot {
+    /// Where the robot believes it is now (surveyed frame): its latest estimate carried forward
+    /// from its stamp by its own odometry since, or before it has one its planned start carried
+    /// forward by all of it.
+    fn own_pose(&self, beliefs: &Beliefs, frame: &LandmarkFrame) -> Pose2 {
+        let Some((stamp_ns, estimate)) = beliefs(&self.id) else {
+            return self.planned.compose(&self.onboard);
+        };
+        let then = self.clock_to_sim_ns(stamp_ns);
+        let i = self.onboard_log.partition_point(|(t, _)| *t <= then).max(1);
+        let at_estimate = self.onboard_log.get(i - 1).map_or(self.onboard, |(_, p)| *p);
+        frame.surveyed_from_world(&estimate).compose(&at_estimate.inverse().compose(&self.onboard))
+    }
+
     /// Sim time of a stamp in this robot's clock (the inverse of its offset and drift).
     pub fn clock_to_sim_ns(&self, stamp_ns: i64) -> i64 {
         ((stamp_ns - self.clock_offset_ns) as f64 / (1.0 + self.clock_drift_ppm * 1e-6)).round() as i64
@@ -207,6 +264,7 @@ pub struct SimWorld {
     /// The formation holds (the course does not advance, every robot stands) while a robot the
     /// mission drives is stopped for safety: the group waits for it, and the leader keeps it in view.
     paused: bool,
+    steering: Steering,
 }
 
 impl SimWorld {
@@ -257,10 +315,17 @@ impl SimWorld {
                     commanded: (0.0, 0.0),
                     reported: (0.0, 0.0),
                     effective_base_m: r.beta * r.wheel_base_m,
+                    chassis: Chassis {
+                        base_m: r.beta * r.wheel_base_m * (1.0 + r.sim.base_error),
+                        lateral_slip_s: r.sim.lateral_slip_s,
+                    },
                     max_speed_mps: r.max_speed_mps,
                     ahead_m,
                     left_m,
                     truth,
+                    planned,
+                    onboard: Pose2::new(0.0, 0.0, 0.0),
+                    onboard_log: VecDeque::from([(0, Pose2::new(0.0, 0.0, 0.0))]),
                     wheels_mps: [0.0; 2],
                     clock_offset_ns: (r.sim.clock_offset_ms * 1e6).round() as i64,
                     clock_drift_ppm: r.sim.clock_drift_ppm,
@@ -336,7 +401,13 @@ impl SimWorld {
             robots,
             hold_until_ns: 0,
             paused: false,
+            steering: Steering::Truth,
         })
+    }
+
+    /// What the simulated robots steer on from now on.
+    pub fn steer_on(&mut self, steering: Steering) {
+        self.steering = steering;
     }
 
     /// Keeps every robot still until `t_ns` (sim time); the course starts then.
@@ -386,7 +457,7 @@ impl SimWorld {
                     (0.0, 0.0)
                 } else {
                     // What a robot is told to do stays within what it can: its wheels' top speed.
-                    let (v, w) = control(r, &self.course, s0, self.progress_m, dt);
+                    let (v, w) = control(r, &r.truth, &self.course, s0, self.progress_m, dt);
                     let [vl, vr] = wheels_within(r, v, w);
                     (0.5 * (vl + vr), (vr - vl) / r.effective_base_m)
                 };
@@ -395,7 +466,11 @@ impl SimWorld {
                 r.truth = Pose2::from_vector(&arc_step(&r.truth.to_vector(), &input));
                 r.path_length_m += input.distance_m.abs();
             } else if !holding {
-                drive(r, &self.course, s0, self.progress_m, dt);
+                let pose = match &self.steering {
+                    Steering::Truth => r.truth,
+                    Steering::Beliefs(beliefs) => r.own_pose(beliefs, &self.frame),
+                };
+                drive(r, &pose, &self.course, s0, self.progress_m, dt, self.t_ns);
             }
             turn_pan(r, dt);
             r.truth_log.push((self.t_ns, r.truth));
@@ -667,13 +742,13 @@ impl SimWorld {
 
 /// The course following of one robot: the velocity (m/s, rad/s) that tracks its formation point,
 /// moving from arc length `s0` to `s1` during `dt`.
-fn control(r: &SimRobot, course: &Course, s0: f64, s1: f64, dt: f64) -> (f64, f64) {
+fn control(r: &SimRobot, pose: &Pose2, course: &Course, s0: f64, s1: f64, dt: f64) -> (f64, f64) {
     let target = course.offset_pose(s0, r.ahead_m, r.left_m);
     let next = course.offset_pose(s1, r.ahead_m, r.left_m);
     let v_ref = (next.x_m - target.x_m).hypot(next.y_m - target.y_m) / dt;
     let w_ref = crate::model::angle::wrap_angle(next.heading_rad - target.heading_rad) / dt;
     // Tracking error in the robot frame.
-    let e = r.truth.inverse().compose(&target);
+    let e = pose.inverse().compose(&target);
     let v = v_ref * e.heading_rad.cos() + K_X * e.x_m;
     let w = w_ref + v_ref * (K_Y * e.y_m + K_THETA * e.heading_rad.sin());
     (v, w)
@@ -690,21 +765,32 @@ fn wheels_within(r: &SimRobot, v: f64, w: f64) -> [f64; 2] {
     wheels
 }
 
-/// One physics step of one robot: track its formation point on the course, then move.
-fn drive(r: &mut SimRobot, course: &Course, s0: f64, s1: f64, dt: f64) {
-    let (v, w) = control(r, course, s0, s1, dt);
+/// One physics step of one robot (ending at `t_ns`): track its formation point on the course
+/// from where it believes it is (`pose`), then move as its body does.
+fn drive(r: &mut SimRobot, pose: &Pose2, course: &Course, s0: f64, s1: f64, dt: f64, t_ns: i64) {
+    let (v, w) = control(r, pose, course, s0, s1, dt);
     let wheels = wheels_within(r, v, w);
     for (k, w) in wheels.iter().enumerate() {
         let dv = (w - r.wheels_mps[k]).clamp(-MAX_WHEEL_ACCEL * dt, MAX_WHEEL_ACCEL * dt);
         r.wheels_mps[k] += dv;
     }
     let [vl, vr] = r.wheels_mps;
-    let input = ArcInput { distance_m: 0.5 * (vl + vr) * dt, turn_rad: (vr - vl) / r.effective_base_m * dt };
-    r.truth = Pose2::from_vector(&arc_step(&r.truth.to_vector(), &input));
-    r.path_length_m += input.distance_m.abs();
+    let body = r.chassis.velocity(r.wheels_mps);
+    r.truth = physics::integrate(&r.truth, &body, dt);
+    r.path_length_m += body.forward_mps.hypot(body.sideways_mps) * dt;
     r.odometer.distance_m[0] += vl * dt;
     r.odometer.distance_m[1] += vr * dt;
-    r.gyro.turn_rad += input.turn_rad;
+    r.gyro.turn_rad += body.yaw_rate_rad_s * dt;
+    // Its own dead reckoning: the distance from the wheels as its odometer reads them, the turn
+    // from its gyro (with the gyro's bias), as its own filter mostly takes them.
+    let [sl, sr] = r.odometer.scale_error;
+    let distance_m = 0.5 * (vl * (1.0 + sl) + vr * (1.0 + sr)) * dt;
+    let input = ArcInput { distance_m, turn_rad: (body.yaw_rate_rad_s + r.gyro.bias_rad_s) * dt };
+    r.onboard = Pose2::from_vector(&arc_step(&r.onboard.to_vector(), &input));
+    r.onboard_log.push_back((t_ns, r.onboard));
+    while r.onboard_log.front().is_some_and(|(t, _)| *t < t_ns - ONBOARD_MEMORY_NS) {
+        r.onboard_log.pop_front();
+    }
 }
 
 /// The pan unit turns toward its command at its maximum rate (also while the robot stands still).

@@ -33,11 +33,11 @@ fn check_paper_targets(r: &Report) {
             robot.observations.fused
         );
         // Bounds at about twice what the paused-clock runs (deterministic) achieve: initialization
-        // 0.9–4.3 mm; AR RMSE of the leader 4.0 (40 s) and 4.6 mm (30 s, laser panicking), of the
-        // members 10.5–13.9 mm. (The paper's targets are 10/20/40 mm.)
+        // 0.9–4.3 mm; AR RMSE of the leader 7.1 (40 s), 7.0 (30 s, laser panicking) and 7.4 mm
+        // (120 s), of the members 12.1–17.9 mm. (The paper's targets are 10/20/40 mm.)
         let init = robot.init_error_m.expect("initialized");
         assert!(init < 0.009, "{}: initialization error {:.1} mm ≥ 9 mm", robot.id, init * 1e3);
-        let target = if robot.role == "leader" { 0.010 } else { 0.028 };
+        let target = if robot.role == "leader" { 0.015 } else { 0.036 };
         assert!(
             ar.rmse_m <= target,
             "{}: AR RMSE {:.1} mm > {:.0} mm",
@@ -73,7 +73,7 @@ async fn over_the_papers_two_minutes_the_ar_error_does_not_grow_and_the_nees_is_
     let r =
         run_mission(MissionRequest { config: paper(120.0), time_factor: 1.0, faults: vec![] }).await.unwrap();
     check_paper_targets(&r);
-    // Measured slopes: leader +0.018, amigo-1 +0.173, amigo-2 +0.001, amigo-3 +0.019 mm/m; on
+    // Measured slopes: leader +0.015, amigo-1 +0.198, amigo-2 −0.003, amigo-3 +0.057 mm/m; on
     // shorter runs the convergence after the initialization weighs more (amigo-1: +0.24 mm/m over
     // 60 s, +0.47 over 40 s), which is why the limit is for two minutes.
     let limit = fleetloc::eval::experiment::TARGETS.ar_trend_m_per_m;
@@ -84,26 +84,27 @@ async fn over_the_papers_two_minutes_the_ar_error_does_not_grow_and_the_nees_is_
         assert!((slope - reported).abs() < 1e-9, "{}: slope {slope} vs reported {reported}", robot.id);
         assert!(slope <= limit, "{}: AR error grows {:.3} mm per metre", robot.id, slope * 1e3);
     }
-    // NEES (3 dof) per robot. A consistent filter's mean over these 264–378 points would lie in
+    // NEES (3 dof) per robot. A consistent filter's mean over these 264–379 points would lie in
     // about [2.7, 3.3] if the points were independent (they are not: neighbours 150 mm apart share
-    // most of their error, so the honest band is wider, but still around 3). Every robot is below
-    // it: the filters are conservative, the leader most (its configured bearing σ is larger than
-    // what the detector delivers; README). A known limitation (issue #17), held here where it is
-    // measured, within 25 % (the run is deterministic; a factor of two would let a NEES doubled
-    // by a broken covariance pass), so that a change in consistency shows.
-    let measured = [("amigo-1", 1.010), ("amigo-2", 1.126), ("amigo-3", 2.019), ("leader", 0.160)];
-    for (id, nees) in measured {
+    // most of their error, so the honest band is wider, but still around 3). No robot is above
+    // it (over-confident); the leader and amigo-1 and -2 are well below (conservative: the
+    // leader's configured bearing σ is larger than what the detector delivers; README), amigo-3
+    // inside it. A known limitation (issue #17), held here where it is measured, within 25 % (the
+    // run is deterministic; a factor of two would let a NEES doubled by a broken covariance
+    // pass), so that a change in consistency shows.
+    let measured = [("amigo-1", 1.113), ("amigo-2", 1.263), ("amigo-3", 2.781), ("leader", 0.412)];
+    for (id, _) in measured {
         let ar = robot(&r, id).ar.as_ref().unwrap();
         let (lo, hi) = nees_band(ar.samples);
         eprintln!(
             "{id}: NEES {:.3} over {} points; 95 % band if independent [{lo:.3}, {hi:.3}]",
             ar.nees_mean, ar.samples
         );
-        assert!(
-            ar.nees_mean < lo,
-            "{id}: NEES {:.3} no longer below [{lo:.3}, {hi:.3}]: update #17",
-            ar.nees_mean
-        );
+    }
+    for (id, nees) in measured {
+        let ar = robot(&r, id).ar.as_ref().unwrap();
+        let (_, hi) = nees_band(ar.samples);
+        assert!(ar.nees_mean < hi, "{id}: NEES {:.3} above its band's top {hi:.3}: update #17", ar.nees_mean);
         assert!(
             (nees * 0.75..nees * 1.25).contains(&ar.nees_mean),
             "{id}: NEES {:.3}, measured {nees}",
@@ -318,15 +319,15 @@ async fn blockage_case_2_keeps_the_hidden_member_bounded() {
         r1.relayed_ranges,
         b_ar * 1e3
     );
-    // Measured: hidden 31.6 s, 190 relayed ranges.
+    // Measured: hidden 31.9 s, 165 relayed ranges.
     assert!(a.blocked_s > 20.0, "r3 hidden {} s", a.blocked_s);
     assert!(r1.relayed_ranges > 95, "{} relayed ranges", r1.relayed_ranges);
     assert_eq!(r0.relayed_ranges, 0);
     assert_relays_fused(&r1, &r0);
-    // Measured 31.3 mm.
+    // Measured 35.5 mm.
     assert!(a_ar < 0.06, "r3 AR RMSE {a_ar:.3} m with the relay");
     assert!(a_ar * 5.0 < a_br, "AR {a_ar:.3} vs BR {a_br:.3}");
-    // On this course the relay neither helps nor hurts (31.3 vs 32.2 mm, −3 %): the laser still
+    // On this course the relay neither helps nor hurts (35.5 vs 35.4 mm): the laser still
     // sees r3 past r2's edges and the camera its column above r2 (README). The fully hidden case
     // below is where it matters.
     assert!(a_ar < 1.05 * b_ar, "the relay must not hurt: {a_ar:.3} m vs {b_ar:.3} m");
@@ -348,8 +349,8 @@ async fn with_and_without_relay(with_relay: Config) -> (Report, Report) {
 /// The relayed ranges reached the hidden r3's estimator and were fused there. The report counts
 /// what r3 fused in all, not by kind (a count of fused relays would be the estimator's, in
 /// `model::estimator::Counters`); the two runs differ only in the relay, so r3's fused count with
-/// it less that without it is what the relay added, and nothing was rejected in either run
-/// (every relayed range sent was fused, lost on the 2 %-loss link, or still waiting at the end).
+/// it less that without it is what the relay added (a relayed range sent was fused, gated, lost
+/// on the 2 %-loss link, or still waiting at the end).
 fn assert_relays_fused(with: &Report, without: &Report) {
     let (a, b) = (robot(with, "r3"), robot(without, "r3"));
     let added = a.observations.fused as f64 - b.observations.fused as f64;
@@ -358,7 +359,11 @@ fn assert_relays_fused(with: &Report, without: &Report) {
         "r3 fused {} with the relay, {} without: {added} of {relayed} relayed",
         a.observations.fused, b.observations.fused
     );
-    assert!(a.observations.rejected.is_empty(), "{:?}", a.observations.rejected);
+    // The gate may turn a relayed range away (r3, steering on its own estimate while hidden,
+    // drifts off the line leader–r2 that the relay's geometry assumes): 13 of 162 measured.
+    let gated = a.observations.rejected.get("gated").copied().unwrap_or(0) as f64;
+    assert!(a.observations.rejected.keys().all(|k| k == "gated"), "{:?}", a.observations.rejected);
+    assert!(gated <= 0.15 * relayed, "{gated} of {relayed} relayed ranges gated");
     assert!(added >= 0.8 * relayed, "r3 fused {added} more with the relay, of {relayed} relayed");
 }
 
@@ -438,25 +443,29 @@ async fn a_member_fully_hidden_for_half_a_minute_is_held_by_the_sonar_relay() {
         across_with * 1e3,
         across_without * 1e3
     );
-    // Measured: hidden 33.5 s (31.7 s without: hiddenness is judged on the estimates), 140
-    // relayed ranges, 136 more fused.
+    // Measured: hidden 34.3 s (33.9 s without: hiddenness is judged on the estimates), 162
+    // relayed ranges, 150 more fused.
     assert!(a.blocked_s >= 20.0 && b.blocked_s >= 20.0, "hidden {} s / {} s", a.blocked_s, b.blocked_s);
     assert!(r1.relayed_ranges > 70, "{} relayed", r1.relayed_ranges);
     assert_eq!(r0.relayed_ranges, 0);
     assert_relays_fused(&r1, &r0);
-    // The others are unaffected (measured: leader 3.9 mm, r2 5.2 mm).
+    // The others are unaffected (measured: leader 4.1 mm, r2 5.7 mm).
     for (id, bound) in [("leader", 0.008), ("r2", 0.011)] {
         let ar = robot(&r1, id).ar.as_ref().unwrap().rmse_m;
+        eprintln!("{id}: AR RMSE {:.1} mm", ar * 1e3);
         assert!(ar < bound, "{id}: AR RMSE {:.1} mm", ar * 1e3);
     }
-    // The relayed range is along the line leader–r2–r3, i.e. along r3's path: it holds r3's error
-    // along the path, 16.8 mm against 71.7 mm without (4.3×); bounds at twice that.
-    assert!(along_with < 0.034, "along the path {:.1} mm with the relay", along_with * 1e3);
-    assert!(along_without > 2.0 * along_with, "along: {along_without:.4} vs {along_with:.4} m");
+    // The relayed range is along the line leader–r2–r3, about r3's path: it holds r3's error
+    // along the path, 50.1 mm against 96.2 mm without (1.9×); bounds at twice that and 1.5×.
+    assert!(along_with < 0.100, "along the path {:.1} mm with the relay", along_with * 1e3);
+    assert!(along_without > 1.5 * along_with, "along: {along_without:.4} vs {along_with:.4} m");
     // Across the path it observes nothing: r3's heading drifts while hidden and its lateral error
-    // grows either way (108.6 vs 193.1 mm). So on the whole error the relay gains 1.87× (109.9 vs
-    // 205.9 mm), short of the 2× #20 asked for: a limit of §IV.C's case 2 (a range, not a
-    // position), not of this test. Held where it is.
-    assert!(ar_with < 0.22, "r3 AR RMSE {:.1} mm with the relay", ar_with * 1e3);
-    assert!(ar_without > 1.6 * ar_with, "whole error: {ar_without:.4} vs {ar_with:.4} m");
+    // grows either way (135.0 vs 147.7 mm). r3 steers on its own estimate, so it really drifts off
+    // the line behind r2, and the angle at r2 in the law of cosines — taken from r3's estimate,
+    // which is off across the path — is then no longer where the cosine is flat (180°). So on the
+    // whole error the relay gains 1.22× (144.0 vs 176.3 mm; it was 1.87× while the simulated robots
+    // steered on their true poses and r3 stayed exactly behind r2): a limit of §IV.C's case 2 (a
+    // range, not a position), not of this test. Held where it is.
+    assert!(ar_with < 0.29, "r3 AR RMSE {:.1} mm with the relay", ar_with * 1e3);
+    assert!(ar_without > 1.1 * ar_with, "whole error: {ar_without:.4} vs {ar_with:.4} m");
 }

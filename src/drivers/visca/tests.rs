@@ -357,12 +357,16 @@ async fn a_camera_on_a_serial_line_opens_and_pans() {
     let address = emu.open(&Endpoint::SerialPty).await.unwrap();
     assert!(address.starts_with("serial:///dev/") && address.ends_with("?baud=9600"), "{address}");
     let (clock, _) = clock();
-    let mut ptz = ViscaPtz::spawn(config(&address, ViscaModel::EviD100), clock).unwrap();
+    // A real pty on the real clock: a reply may take longer than the 200 ms default on a loaded
+    // machine (this test is about the line, not its timing; the timeouts are tested on a pipe).
+    let patient =
+        ViscaConfig { reply_timeout: Duration::from_secs(2), ..config(&address, ViscaModel::EviD100) };
+    let mut ptz = ViscaPtz::spawn(patient, clock).unwrap();
     let mut samples = Vec::new();
-    until("open", 5.0, &mut ptz, &mut samples, |_, s| !s.is_empty()).await;
+    until("open", 20.0, &mut ptz, &mut samples, |_, s| !s.is_empty()).await;
     assert_eq!(ptz.status().version.map(|v| v.max_socket), Some(2));
     ptz.command_pan(-15f64.to_radians()).unwrap();
-    until("pan −15°", 5.0, &mut ptz, &mut samples, |p, _| p.status().pan_code == Some(216)).await;
+    until("pan −15°", 20.0, &mut ptz, &mut samples, |p, _| p.status().pan_code == Some(216)).await;
     assert!(near_deg(samples.last(), -15.0), "15° to the right on a D100: {:?}", samples.last());
     assert_eq!(emu.snapshot().pan_code, 216);
     // A device that is not there.

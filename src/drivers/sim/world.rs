@@ -12,7 +12,7 @@
 //! its own random stream, and samples are generated at fixed times whatever order drivers poll in.
 //! Ground truth is exposed for evaluation and the dashboard, never to the estimators.
 //!
-//! (One file of ~700 lines on purpose: the world is stepped as a whole — physics, every sensor's
+//! (One file of ~800 lines on purpose: the world is stepped as a whole — physics, every sensor's
 //! sampling times and random streams, clocks — and splitting it would spread one state machine
 //! over files that all reach into the same struct. Its tests are in `tests.rs` beside it.)
 

@@ -116,7 +116,7 @@ pub fn generate(seed: u64, opts: &GenerateOptions) -> Result<Config, GenerateErr
         let mut problems = geometry_problems(&candidate);
         problems.extend(candidate.problems().iter().map(|p| p.to_string()));
         match problems.into_iter().next() {
-            None => return Ok(candidate),
+            None => return Ok(with_true_bodies(candidate, seed)),
             Some(p) => last = p,
         }
     }
@@ -479,13 +479,22 @@ fn scale_leader_noise(leader: &mut RobotConfig, noise: f64) {
     scale_noise(&mut leader.sim.image_noise_sigma, noise);
 }
 
-/// Wheel-scale errors, the true wheel base's error and slip in turns, gyro bias and (for a member)
-/// its clock, of the paper's sizes.
+/// Each robot's true wheel base off its configured one and its slip in turns. From a stream of
+/// their own, so that adding them left every other draw — and so every scenario a seed gave
+/// before — as it was.
+fn with_true_bodies(mut c: Config, seed: u64) -> Config {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_B0D1_E5_u64);
+    for r in &mut c.robots {
+        r.sim.base_error = round(uniform(&mut rng, -MAX_BASE_ERROR, MAX_BASE_ERROR), 4);
+        r.sim.lateral_slip_s = round(uniform(&mut rng, 0.0, MAX_LATERAL_SLIP_S), 4);
+    }
+    c
+}
+
+/// Wheel-scale errors, gyro bias and (for a member) its clock, of the paper's sizes.
 fn randomize_sim(rng: &mut ChaCha8Rng, r: &mut RobotConfig, member: bool) {
     let e = &mut r.sim;
     e.wheel_scale_error = [round(uniform(rng, -0.02, 0.02), 4), round(uniform(rng, -0.02, 0.02), 4)];
-    e.base_error = round(uniform(rng, -MAX_BASE_ERROR, MAX_BASE_ERROR), 4);
-    e.lateral_slip_s = round(uniform(rng, 0.0, MAX_LATERAL_SLIP_S), 4);
     e.gyro_initial_bias_rad_s = round(uniform(rng, -0.004, 0.004), 4);
     if member {
         e.clock_offset_ms = round(uniform(rng, -MAX_CLOCK_OFFSET_MS, MAX_CLOCK_OFFSET_MS), 0);

@@ -20,6 +20,7 @@ use super::{tell, ActorResult, Timebase};
 use crate::drivers::{LaserSample, PanCommand};
 use crate::model::belief::Belief;
 use crate::model::blockage::Disc;
+use crate::model::formation::Formation;
 use crate::model::fusion::{
     detection_deviation, fits_plan, landmark_prediction, lands_on_a_body, measurement_cov, member_prediction,
     FusionReject, Ranged, Rig, ScanAt, TargetPrior,
@@ -63,8 +64,9 @@ pub struct FusionArgs {
     /// Where each member should be at the start (the mission plan), to look for it before it has
     /// an estimate of its own.
     pub planned_members: BTreeMap<String, Point2<f64>>,
-    /// Each member's planned place relative to the leader (its start frame), for once they move.
-    pub formation: BTreeMap<String, Point2<f64>>,
+    /// Each member's planned place on the course relative to the leader, for once they move
+    /// (`None`: no plan, only the start places).
+    pub formation: Option<Formation>,
     /// Radius of each member's coloured column (what the camera sees of it).
     pub member_columns: BTreeMap<String, f64>,
     /// The fastest a target moves (for the §IV.A worst-case deviation of a slow detection).
@@ -115,6 +117,8 @@ pub struct FusionState {
     /// Before the fix: each landmark's latest detection, `(stamp, robot-frame bearing)`, usable or not.
     landmark_detections: BTreeMap<String, (i64, f64)>,
     leader_fixed: bool,
+    /// The leader's progress along the course at the last look (the formation plan's).
+    progress_s: Option<f64>,
     sweep_step: u64,
     last_gaze_ns: i64,
     stats: FusionStats,
@@ -160,19 +164,24 @@ impl FusionState {
     }
 
     /// Where each member should be by the plan: its start place during initialization, and once
-    /// the group moves, its place in the formation around the leader's belief (a rigid offset in
-    /// the leader's frame: on the course's curves a member is off it by a fraction of a metre).
-    fn planned_now(&self, leader: &Belief) -> Cow<'_, BTreeMap<String, Point2<f64>>> {
-        match self.phase {
-            Phase::Run => Cow::Owned(
-                self.args
-                    .formation
-                    .iter()
-                    .map(|(id, q)| (id.clone(), leader.pose().transform_point(q)))
-                    .collect(),
-            ),
-            Phase::Init => Cow::Borrowed(&self.args.planned_members),
+    /// the group moves, its place in the formation on the course at the leader's progress (found
+    /// from the leader's belief, and tracked from one look to the next).
+    fn planned_now(&mut self, leader: &Belief) -> Cow<'_, BTreeMap<String, Point2<f64>>> {
+        match (self.phase, &self.args.formation) {
+            (Phase::Run, Some(f)) => {
+                let s = f.progress(&leader.pose().position(), self.progress_s);
+                self.progress_s = Some(s);
+                Cow::Owned(f.positions(s))
+            }
+            _ => Cow::Borrowed(&self.args.planned_members),
         }
+    }
+
+    /// The heading a member first found mid-run is given: its place's on the course, where the
+    /// plan puts it at the leader's progress (the leader's own heading without a plan).
+    fn planned_heading(&self, id: &str, leader: &Belief) -> f64 {
+        let place = self.args.formation.as_ref().zip(self.progress_s).and_then(|(f, s)| f.place(id, s));
+        place.map_or(leader.mean.z, |p| p.heading_rad)
     }
 
     fn rig(&self) -> Rig {
@@ -357,7 +366,8 @@ impl FusionState {
                     // A member without an estimate yet (hidden during initialization, say) is
                     // initialized from this fix whenever it comes.
                     let sent = if self.phase == Phase::Init || !self.members.contains_key(id) {
-                        let heading_hint = (self.phase == Phase::Run).then_some(leader.mean.z);
+                        let heading_hint =
+                            (self.phase == Phase::Run).then(|| self.planned_heading(id, &leader));
                         match member_position(&leader, range_m, bearing_rad, &cov) {
                             Ok(fix) => proxy.cast(ProxyMsg::Init { stamp_ns: t, fix, heading_hint }).is_ok(),
                             Err(_) => false,
@@ -429,7 +439,8 @@ impl FusionState {
         };
         let half = self.args.camera_half_view_rad;
         let laser_half = 0.5 * self.args.laser.fov_rad;
-        let chosen = leader.and_then(|b| {
+        let planned = leader.map(|b| self.planned_now(&b).into_owned());
+        let chosen = leader.zip(planned).and_then(|(b, planned)| {
             let robot_from_world = b.pose().inverse();
             let laser = self.args.laser_mount;
             let overdue = |id: TargetId| overdue_s(now, self.last_seen.get(&id).copied());
@@ -441,7 +452,7 @@ impl FusionState {
                     candidate(&robot_from_world, &mount, &laser, p, overdue(TargetId::Landmark(id.clone())))
                 })
                 .collect();
-            for (id, planned) in self.planned_now(&b).iter() {
+            for (id, planned) in &planned {
                 let position = self.members.get(id).map_or(*planned, |m| m.belief.pose().position());
                 let mut overdue_s = overdue(TargetId::Member(id.clone()));
                 // Once moving, a member still without an estimate is looked for where the
@@ -504,6 +515,7 @@ impl Actor for FusionActor {
             sightings: BTreeMap::new(),
             landmark_detections: BTreeMap::new(),
             leader_fixed: false,
+            progress_s: None,
             sweep_step: 0,
             last_gaze_ns: i64::MIN / 2,
             stats: FusionStats { targets, ..FusionStats::default() },

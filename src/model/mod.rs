@@ -11,6 +11,7 @@ pub mod chi2;
 pub mod clock;
 pub mod course;
 pub mod estimator;
+pub mod formation;
 pub mod fusion;
 pub mod gaze;
 pub mod history;

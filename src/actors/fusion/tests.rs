@@ -48,30 +48,7 @@ async fn a_detection_between_two_scans_is_ranged_by_interpolating_them() {
         Actor::spawn(None, ScriptedLeader, LeaderScript { now_ns: 0, at: at_origin }).await.unwrap();
     let log: Log = Arc::new(Mutex::new(Vec::new()));
     let (proxy, _) = Actor::spawn(None, Recorder, log.clone()).await.unwrap();
-    let args = FusionArgs {
-        leader,
-        proxies: BTreeMap::from([("m1".to_owned(), proxy)]),
-        resolver: None,
-        timebase: Timebase { clock: Arc::new(ManualClock::new(0)), factor: 1.0 },
-        laser: LaserSpec::leuze_rod4(),
-        laser_mount: Pose2::identity(),
-        camera_mount: Pose2::identity(),
-        camera_half_view_rad: 0.5,
-        pan_limits: (-3.0, 3.0),
-        pan_command: Arc::new(Mutex::new(None)),
-        landmarks: BTreeMap::new(),
-        frame_landmarks: ["A".into(), "B".into()],
-        members: BTreeMap::from([("m1".to_owned(), BODY_M)]),
-        planned_members: BTreeMap::new(),
-        formation: BTreeMap::new(),
-        member_columns: BTreeMap::from([("m1".to_owned(), COLUMN_M)]),
-        max_target_speed_mps: 0.6,
-        max_fix_disagreement_rad: 0.1,
-        range_sigma_m: 0.01,
-        bearing_sigma_rad: 0.001,
-        gaze_every_ns: 100_000_000,
-        backlog: Default::default(),
-    };
+    let args = fusion_args(leader, proxy, None);
     let (fusion, _) = Actor::spawn(None, FusionActor, args).await.unwrap();
     // m1 drives away from the leader: its centre 2.0 m off in the scan at 1.0 s, 2.4 m in the
     // scan at 1.1 s, 3.0 m in the scan at 1.5 s.
@@ -111,4 +88,76 @@ async fn a_detection_between_two_scans_is_ranged_by_interpolating_them() {
             "at {t} ns: ({x:.4}, {y:.4}), expected {d} m at 0.5 rad = ({x_expected:.4}, {y_expected:.4})"
         );
     }
+}
+
+/// The fusion's arguments for one member m1 behind `proxy`, with the formation plan given.
+fn fusion_args(
+    leader: ActorRef<RobotMsg>,
+    proxy: ActorRef<ProxyMsg>,
+    formation: Option<Formation>,
+) -> FusionArgs {
+    FusionArgs {
+        leader,
+        proxies: BTreeMap::from([("m1".to_owned(), proxy)]),
+        resolver: None,
+        timebase: Timebase { clock: Arc::new(ManualClock::new(0)), factor: 1.0 },
+        laser: LaserSpec::leuze_rod4(),
+        laser_mount: Pose2::identity(),
+        camera_mount: Pose2::identity(),
+        camera_half_view_rad: 0.5,
+        pan_limits: (-3.0, 3.0),
+        pan_command: Arc::new(Mutex::new(None)),
+        landmarks: BTreeMap::new(),
+        frame_landmarks: ["A".into(), "B".into()],
+        members: BTreeMap::from([("m1".to_owned(), BODY_M)]),
+        planned_members: BTreeMap::new(),
+        formation,
+        member_columns: BTreeMap::from([("m1".to_owned(), COLUMN_M)]),
+        max_target_speed_mps: 0.6,
+        max_fix_disagreement_rad: 0.1,
+        range_sigma_m: 0.01,
+        bearing_sigma_rad: 0.001,
+        gaze_every_ns: 100_000_000,
+        backlog: Default::default(),
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_member_first_seen_mid_run_is_given_its_own_place_s_heading_on_the_course() {
+    // The course: a left circle of radius 2.5 m from the leader at the origin, heading +x. m1's
+    // place is 2.5 m further along it: a turn of 1 rad on, so it heads 1 rad, and from the
+    // leader it lies along the chord, at half the turn (0.5 rad) and 2·2.5·sin 0.5 = 2.397 m.
+    // Found there mid-run without an estimate, it is initialized with its place's heading (1 rad),
+    // not the leader's (0).
+    use crate::model::course::{Course, Segment};
+    use crate::model::formation::Formation;
+    use crate::model::pose::LandmarkFrame;
+    let (leader, _) =
+        Actor::spawn(None, ScriptedLeader, LeaderScript { now_ns: 0, at: at_origin }).await.unwrap();
+    let log: Log = Arc::new(Mutex::new(Vec::new()));
+    let (proxy, _) = Actor::spawn(None, Recorder, log.clone()).await.unwrap();
+    let course = Course::new(
+        Pose2::identity(),
+        vec![Segment::Arc { radius_m: 2.5, sweep_rad: 2.0 * std::f64::consts::PI }],
+        true,
+    );
+    let frame =
+        LandmarkFrame::from_landmarks(nalgebra::Point2::new(0.0, 0.0), nalgebra::Point2::new(1.0, 0.0))
+            .unwrap();
+    let formation = Formation::new(course, frame, BTreeMap::from([("m1".to_owned(), (2.5, 0.0))]));
+    let (fusion, _) =
+        Actor::spawn(None, FusionActor, fusion_args(leader, proxy, Some(formation))).await.unwrap();
+    tell(&fusion, FusionMsg::SetPhase(Phase::Run));
+    let d = 5.0 * 0.5f64.sin();
+    tell(&fusion, FusionMsg::Laser(vec![scan(1_000_000_000, d), scan(1_100_000_000, d)]));
+    tell(&fusion, FusionMsg::Detections(detection(1_050_000_000, d)));
+    let hint = eventually("m1 initialized", || {
+        log.lock().unwrap().iter().find_map(|m| match m {
+            ProxyMsg::Init { heading_hint, .. } => Some(*heading_hint),
+            _ => None,
+        })
+    })
+    .await;
+    let hint = hint.expect("a heading hint mid-run");
+    assert!((hint - 1.0).abs() < 1e-3, "heading hint {hint:.4} rad, its place's is 1 rad");
 }

@@ -341,7 +341,7 @@ pub async fn build(
                     member_columns: o.member_columns.clone(),
                     max_target_speed_mps: o.max_target_speed_mps,
                     planned_members: o.planned_members.clone(),
-                    formation: o.formation.clone(),
+                    formation: Some(o.formation.clone()),
                     max_fix_disagreement_rad: 3f64.to_radians(),
                     range_sigma_m: o.laser_sigma_m,
                     bearing_sigma_rad: o.bearing_sigma_rad,

@@ -11,6 +11,7 @@ use crate::drivers::link::LinkParams;
 use crate::drivers::provider::DriverKind;
 use crate::model::camera::CameraIntrinsics;
 use crate::model::estimator::EstimatorParams;
+use crate::model::formation::Formation;
 use crate::model::laser::LaserSpec;
 use crate::model::pose::Pose2;
 use crate::model::sonar::SonarArraySpec;
@@ -75,9 +76,9 @@ pub struct ObserverSpec {
     pub member_radii: BTreeMap<String, f64>,
     pub member_columns: BTreeMap<String, f64>,
     pub planned_members: BTreeMap<String, Point2<f64>>,
-    /// Each member's planned start position in the leader's planned start frame: where to expect
-    /// it relative to the leader once the group moves.
-    pub formation: BTreeMap<String, Point2<f64>>,
+    /// Each member's place on the course relative to the leader: where to expect it once the
+    /// group moves.
+    pub formation: Formation,
     pub max_target_speed_mps: f64,
     pub relay_after_ns: i64,
     pub sonar_sigma_fraction: f64,
@@ -169,10 +170,11 @@ impl FleetSpec {
                 .filter_map(|m| m.target.as_ref().map(|t| (m.id.clone(), t.column_radius_m)))
                 .collect(),
             planned_members: members.iter().map(|m| (m.id.clone(), planned(m).position())).collect(),
-            formation: members
-                .iter()
-                .map(|m| (m.id.clone(), planned(leader).inverse().transform_point(&planned(m).position())))
-                .collect(),
+            formation: Formation::new(
+                course.clone(),
+                frame,
+                members.iter().map(|m| (m.id.clone(), (m.formation.ahead_m, m.formation.left_m))).collect(),
+            ),
             max_target_speed_mps: members.iter().map(|m| m.max_speed_mps).fold(0.0, f64::max),
             relay_after_ns: secs_to_ns(cfg.mission.relay_after_s),
             sonar_sigma_fraction: members

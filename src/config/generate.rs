@@ -483,7 +483,7 @@ fn scale_leader_noise(leader: &mut RobotConfig, noise: f64) {
 /// their own, so that adding them left every other draw — and so every scenario a seed gave
 /// before — as it was.
 fn with_true_bodies(mut c: Config, seed: u64) -> Config {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_B0D1_E5_u64);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x005E_EDB0_D1E5_u64);
     for r in &mut c.robots {
         r.sim.base_error = round(uniform(&mut rng, -MAX_BASE_ERROR, MAX_BASE_ERROR), 4);
         r.sim.lateral_slip_s = round(uniform(&mut rng, 0.0, MAX_LATERAL_SLIP_S), 4);

@@ -319,15 +319,15 @@ async fn blockage_case_2_keeps_the_hidden_member_bounded() {
         r1.relayed_ranges,
         b_ar * 1e3
     );
-    // Measured: hidden 31.9 s, 165 relayed ranges.
+    // Measured: hidden 32.2 s, 149 relayed ranges.
     assert!(a.blocked_s > 20.0, "r3 hidden {} s", a.blocked_s);
     assert!(r1.relayed_ranges > 95, "{} relayed ranges", r1.relayed_ranges);
     assert_eq!(r0.relayed_ranges, 0);
     assert_relays_fused(&r1, &r0);
-    // Measured 35.5 mm.
+    // Measured 35.2 mm.
     assert!(a_ar < 0.06, "r3 AR RMSE {a_ar:.3} m with the relay");
     assert!(a_ar * 5.0 < a_br, "AR {a_ar:.3} vs BR {a_br:.3}");
-    // On this course the relay neither helps nor hurts (35.5 vs 35.4 mm): the laser still
+    // On this course the relay neither helps nor hurts (35.2 vs 34.6 mm, +2 %): the laser still
     // sees r3 past r2's edges and the camera its column above r2 (README). The fully hidden case
     // below is where it matters.
     assert!(a_ar < 1.05 * b_ar, "the relay must not hurt: {a_ar:.3} m vs {b_ar:.3} m");

@@ -89,6 +89,9 @@ pub struct ObservationCounts {
 pub struct TargetTally {
     pub detected: u64,
     pub used: u64,
+    /// Of those used, how many were a landmark's bearing alone (the laser found no range on it).
+    #[serde(default)]
+    pub bearing_only: u64,
     pub rejected: BTreeMap<String, u64>,
 }
 
@@ -473,7 +476,10 @@ mod tests {
         let track: Vec<TrackSample> = (0..=20).map(|k| sample(k, k as f64 * 0.15, 0.02)).collect();
         let mut o = outcome(BTreeMap::from([("leader".to_owned(), track)]));
         let landmarks = BTreeMap::from([
-            ("A".to_owned(), TargetTally { detected: 5, used: 5, rejected: BTreeMap::new() }),
+            (
+                "A".to_owned(),
+                TargetTally { detected: 5, used: 5, bearing_only: 0, rejected: BTreeMap::new() },
+            ),
             ("B".to_owned(), TargetTally::default()),
         ]);
         let members = BTreeMap::from([(
@@ -481,6 +487,7 @@ mod tests {
             TargetTally {
                 detected: 7,
                 used: 0,
+                bearing_only: 0,
                 rejected: BTreeMap::from([("no_laser_range".into(), 2), ("occluded_by_member".into(), 5)]),
             },
         )]);
@@ -512,7 +519,10 @@ mod tests {
             Some("no landmark fix: the leader's camera pipeline reported no landmark")
         );
         let landmarks = BTreeMap::from([
-            ("A".to_owned(), TargetTally { detected: 9, used: 9, rejected: BTreeMap::new() }),
+            (
+                "A".to_owned(),
+                TargetTally { detected: 9, used: 9, bearing_only: 0, rejected: BTreeMap::new() },
+            ),
             ("B".to_owned(), TargetTally::default()),
         ]);
         assert_eq!(
@@ -520,8 +530,14 @@ mod tests {
             "no landmark fix: landmark A sighted 9 times; landmark B never detected (out of view, hidden, or its colour not found)"
         );
         let both = BTreeMap::from([
-            ("A".to_owned(), TargetTally { detected: 9, used: 9, rejected: BTreeMap::new() }),
-            ("B".to_owned(), TargetTally { detected: 4, used: 4, rejected: BTreeMap::new() }),
+            (
+                "A".to_owned(),
+                TargetTally { detected: 9, used: 9, bearing_only: 0, rejected: BTreeMap::new() },
+            ),
+            (
+                "B".to_owned(),
+                TargetTally { detected: 4, used: 4, bearing_only: 0, rejected: BTreeMap::new() },
+            ),
         ]);
         assert_eq!(
             localized::why_leader_not_localized(
@@ -534,6 +550,7 @@ mod tests {
             localized::why_member_not_localized(Some(&TargetTally {
                 detected: 3,
                 used: 3,
+                bearing_only: 0,
                 rejected: BTreeMap::new()
             })),
             "fixed 3 times by the leader, but its agent reported no pose (link?)"

@@ -127,6 +127,19 @@ pub fn landmark_prediction(
     (leader.pose().inverse().transform_point(landmark_in_world), 2.0 * radius_m + 3.0 * sigma)
 }
 
+/// A landmark's bearing from the robot's centre (robot frame), from the camera's bearing
+/// `camera_bearing_rad` to it seen from the camera at `camera` (robot frame), with the landmark
+/// taken at the range the leader's belief predicts from the camera (`predicted`, robot frame).
+/// The camera's offset from the centre makes the two bearings differ by up to offset / range
+/// (0.7° for 0.1 m at 8 m); the predicted range resolves that to offset·δr / r² (1e-5 rad for a
+/// range off by 5 cm at 8 m). For a landmark the laser does not range (too far, or the beam
+/// misses it), so that its bearing alone still holds the leader's heading.
+pub fn centre_bearing(camera: &Point2<f64>, camera_bearing_rad: f64, predicted: &Point2<f64>) -> f64 {
+    let r = (predicted - camera).norm();
+    let p = camera + nalgebra::Vector2::new(camera_bearing_rad.cos(), camera_bearing_rad.sin()) * r;
+    p.y.atan2(p.x)
+}
+
 /// How far a member may be from its last estimate beyond its size and the estimates' σ: the
 /// estimate the fusion holds is the member's latest report, not its position at the frame's time.
 pub const MEMBER_MARGIN_M: f64 = 0.2;
@@ -373,6 +386,21 @@ mod tests {
             Pose2::new(1.0, 0.0, FRAC_PI_2),
             Matrix3::from_diagonal(&nalgebra::Vector3::new(0.01, 0.03, 0.0004)),
         )
+    }
+
+    #[test]
+    fn centre_bearing_by_hand() {
+        // A camera 0.1 m ahead of the centre sees a landmark at (3, 4) (robot frame) along
+        // atan2(4, 2.9); from the centre it lies along atan2(4, 3).
+        let camera = Point2::new(0.1, 0.0);
+        let b = centre_bearing(&camera, 4f64.atan2(2.9), &Point2::new(3.0, 4.0));
+        assert_abs_diff_eq!(b, 4f64.atan2(3.0), epsilon = 1e-12);
+        // Predicted 5 cm too far along the same line of sight: off by offset·sin·δr/r² only.
+        let far = Point2::new(3.0, 4.0) + (Point2::new(3.0, 4.0) - camera).normalize() * 0.05;
+        let b_far = centre_bearing(&camera, 4f64.atan2(2.9), &far);
+        assert!((b_far - b).abs() < 2e-4, "{}", b_far - b);
+        // The bearing seen from the camera is 0.0155 rad off the centre's: what it would cost.
+        assert!((4f64.atan2(2.9) - b).abs() > 0.015);
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! fleetloc: precise leader–follower multi-robot localization by multisensor fusion.
 //!
 //! Layers (see `DESIGN.md` in the README): [`model`] is the paper's math, pure; [`config`] the
-//! scenario schema; [`cli`] the command line.
+//! scenario schema; [`store`] keeps missions across restarts; [`cli`] the command line.
 
 pub mod actors;
 pub mod api;
@@ -11,5 +11,6 @@ pub mod drivers;
 pub mod eval;
 pub mod model;
 pub mod report;
+pub mod store;
 pub mod sync;
 pub mod vision;

@@ -1,6 +1,6 @@
 //! Keeps the layers of DESIGN.md in one direction: a module of `src/` refers only to modules below
-//! it (`model`, `sync` ← `vision`, `report` ← `config` ← `drivers` ← `actors` ← `eval` ← `api` ←
-//! `cli`). Every `crate::…` path counts — `use` lines, grouped `use crate::{a, b}` trees and paths
+//! it (`model`, `sync` ← `vision`, `report` ← `config` ← `drivers` ← `actors` ← `eval`, `store` ←
+//! `api` ← `cli`). Every `crate::…` path counts — `use` lines, grouped `use crate::{a, b}` trees and paths
 //! inside code — except in comments and in `#[cfg(test)]` items (a unit test may use a fixture from
 //! any layer, e.g. vision's tests draw frames with the simulator's renderer).
 #![allow(clippy::unwrap_used)] // test helpers outside #[test] fns
@@ -21,6 +21,7 @@ const RANKS: &[(&str, u32)] = &[
     ("drivers", 3),
     ("actors", 4),
     ("eval", 5),
+    ("store", 5),
     ("api", 6),
     ("cli", 7),
 ];

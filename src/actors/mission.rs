@@ -193,6 +193,9 @@ impl MissionRuntime {
         self.timers.iter().for_each(|t| t.abort());
         self.update(MissionState::Stopping, None, None).await;
         let report = self.report().await;
+        // (before the final update, which the supervisor's journal then writes after them)
+        let tracks = std::mem::take(&mut self.tracks);
+        tell(&self.supervisor, SupervisorMsg::MissionTracks { id: self.id, tracks });
         let _ = ractor::call!(self.supervisor, SupervisorMsg::StopDrivers, self.id);
         if let Some(graph) = self.graph.take() {
             graph.stop("mission finished").await;
@@ -264,7 +267,7 @@ impl MissionRuntime {
                     (r.id.clone(), role.to_owned())
                 })
                 .collect(),
-            tracks: std::mem::take(&mut self.tracks),
+            tracks: self.tracks.clone(),
             init_end_ns: self.init_end_ns,
             counters,
             blocked_s,

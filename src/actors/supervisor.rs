@@ -15,7 +15,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use ractor::{Actor, ActorCell, ActorProcessingErr, ActorRef, RpcReplyPort, SupervisionEvent};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::mission::{MissionActor, MissionArgs, MissionMsg, MissionRequest};
 use super::telemetry::{
@@ -59,7 +59,7 @@ pub struct DriverSpec {
     pub timebase: Timebase,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum MissionState {
     Pending,
@@ -68,16 +68,18 @@ pub enum MissionState {
     Stopping,
     Done,
     Failed,
+    /// Read back from the mission store: the process ended while the mission was not finished.
+    Interrupted,
 }
 
 impl MissionState {
     pub fn is_finished(self) -> bool {
-        matches!(self, MissionState::Done | MissionState::Failed)
+        matches!(self, MissionState::Done | MissionState::Failed | MissionState::Interrupted)
     }
 }
 
 /// A robot of a mission as listed to operators.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RobotInfo {
     pub id: String,
     pub role: Role,
@@ -104,9 +106,10 @@ pub struct MissionRecord {
     pub stop_requested: bool,
     pub error: Option<String>,
     pub report: Option<Report>,
-    /// The scenario it runs (for maps and views; the mission has its own copy).
+    /// The scenario it runs (for maps and views; the mission has its own copy). `None` for a
+    /// stored mission whose scenario no longer reads with this version's schema.
     #[serde(skip)]
-    pub config: Arc<crate::config::Config>,
+    pub config: Option<Arc<crate::config::Config>>,
     #[serde(skip)]
     pub actor: Option<ActorRef<MissionMsg>>,
 }
@@ -147,6 +150,11 @@ pub enum SupervisorMsg {
         id: u64,
         elapsed_s: f64,
     },
+    /// From a mission, before its final update: every robot's track, for the journal.
+    MissionTracks {
+        id: u64,
+        tracks: Tracks,
+    },
     SpawnDriver(DriverSpec, RpcReplyPort<Result<(), SpawnError>>),
     StopDrivers(u64, RpcReplyPort<()>),
     Respawn(u64),
@@ -163,6 +171,25 @@ struct DriverSlot {
 
 pub struct Supervisor;
 
+/// Every robot's track of a mission (estimates against the truth), by robot id.
+pub type Tracks = BTreeMap<String, Vec<crate::report::TrackSample>>;
+
+/// Where the supervisor keeps its missions beyond the process (`crate::store` is one). Told of
+/// every change of a mission's record and, at its end, of its tracks; called from the supervisor's
+/// handler, so it must hand the work on (to a thread of its own), never do it there.
+pub trait MissionJournal: Send + Sync + 'static {
+    fn record(&self, record: &MissionRecord);
+    fn tracks(&self, mission: u64, tracks: Tracks);
+}
+
+/// A journal for the supervisor, and the first mission id it may use (ids go on from the
+/// journal's earlier missions).
+#[derive(Clone)]
+pub struct Journal {
+    pub journal: Arc<dyn MissionJournal>,
+    pub first_id: u64,
+}
+
 pub struct SupervisorState {
     hub: ActorRef<HubMsg>,
     drivers: BTreeMap<u64, DriverSlot>,
@@ -170,12 +197,20 @@ pub struct SupervisorState {
     missions: BTreeMap<u64, MissionRecord>,
     /// Callers of `AwaitMission` waiting for a mission to finish.
     waiting: BTreeMap<u64, Vec<RpcReplyPort<Option<MissionRecord>>>>,
+    journal: Option<Arc<dyn MissionJournal>>,
 }
 
 /// Mission ids are unique in the process (actor names contain them).
 static NEXT_MISSION: AtomicU64 = AtomicU64::new(1);
 
 impl SupervisorState {
+    /// Tells the journal (if any) of mission `id`'s record as it is now.
+    fn save(&self, id: u64) {
+        if let (Some(journal), Some(m)) = (&self.journal, self.missions.get(&id)) {
+            journal.record(m);
+        }
+    }
+
     fn slot_of(&self, cell: &ActorCell) -> Option<u64> {
         self.drivers
             .iter()
@@ -220,7 +255,13 @@ impl SupervisorState {
 impl Supervisor {
     /// Starts a supervisor with its telemetry hub.
     pub async fn start() -> Result<ActorRef<SupervisorMsg>, ractor::SpawnErr> {
-        let (sup, _) = Actor::spawn(None, Supervisor, ()).await?;
+        let (sup, _) = Actor::spawn(None, Supervisor, None).await?;
+        Ok(sup)
+    }
+
+    /// Starts a supervisor that tells `journal` of its missions.
+    pub async fn start_with(journal: Journal) -> Result<ActorRef<SupervisorMsg>, ractor::SpawnErr> {
+        let (sup, _) = Actor::spawn(None, Supervisor, Some(journal)).await?;
         Ok(sup)
     }
 }
@@ -228,13 +269,16 @@ impl Supervisor {
 impl Actor for Supervisor {
     type Msg = SupervisorMsg;
     type State = SupervisorState;
-    type Arguments = ();
+    type Arguments = Option<Journal>;
 
     async fn pre_start(
         &self,
         myself: ActorRef<SupervisorMsg>,
-        _: (),
+        journal: Option<Journal>,
     ) -> Result<SupervisorState, ActorProcessingErr> {
+        if let Some(j) = &journal {
+            NEXT_MISSION.fetch_max(j.first_id, Ordering::SeqCst);
+        }
         let (hub, _) = Actor::spawn_linked(None, TelemetryHub, (), myself.get_cell()).await?;
         Ok(SupervisorState {
             hub,
@@ -242,6 +286,7 @@ impl Actor for Supervisor {
             next_slot: 1,
             missions: BTreeMap::new(),
             waiting: BTreeMap::new(),
+            journal: journal.map(|j| j.journal),
         })
     }
 
@@ -290,7 +335,7 @@ impl Actor for Supervisor {
                     stop_requested: false,
                     error: None,
                     report: None,
-                    config: Arc::new(cfg.clone()),
+                    config: Some(Arc::new(cfg.clone())),
                     actor: None,
                 };
                 let args =
@@ -306,6 +351,7 @@ impl Actor for Supervisor {
                 {
                     Ok((actor, _)) => {
                         state.missions.insert(id, MissionRecord { actor: Some(actor), ..record });
+                        state.save(id);
                         let _ = reply.send(Ok(id));
                     }
                     Err(e) => {
@@ -359,6 +405,7 @@ impl Actor for Supervisor {
                             message: error.unwrap_or_default(),
                         }),
                     );
+                    state.save(id);
                 }
                 if new_state.is_finished() {
                     state.stop_drivers(id).await;
@@ -366,6 +413,11 @@ impl Actor for Supervisor {
                 }
                 if let Some(ack) = ack {
                     let _ = ack.send(());
+                }
+            }
+            SupervisorMsg::MissionTracks { id, tracks } => {
+                if let Some(journal) = &state.journal {
+                    journal.tracks(id, tracks);
                 }
             }
             SupervisorMsg::MissionProgress { id, elapsed_s } => {
@@ -456,6 +508,7 @@ impl Actor for Supervisor {
                         m.error = Some(err.to_string());
                         m.finished_unix_ms.get_or_insert_with(unix_ms);
                     }
+                    state.save(id);
                     state.stop_drivers(id).await;
                     state.answer_waiting(id);
                 }
@@ -470,6 +523,7 @@ impl Actor for Supervisor {
                         }
                         m.actor = None;
                     }
+                    state.save(id);
                     state.stop_drivers(id).await;
                     state.answer_waiting(id);
                 } else if let Some(slot_id) = state.slot_of(&cell) {
@@ -543,18 +597,36 @@ pub async fn run_mission(request: MissionRequest) -> Result<Report, RunError> {
     run_mission_with_progress(request, |_| {}).await
 }
 
+/// [`run_mission`], stopping the mission (as `POST /api/missions/{id}/stop` does: it ends with
+/// the report of what it ran) when `stop` completes first.
+pub async fn run_mission_until(
+    request: MissionRequest,
+    stop: impl Future<Output = ()>,
+) -> Result<Report, RunError> {
+    run_mission_inner(request, |_| {}, stop).await
+}
+
 /// [`run_mission`], telling `progress` the mission's elapsed sim time about every 200 ms (of the
 /// runtime's clock) while it waits for the supervisor to say the mission has ended.
 pub async fn run_mission_with_progress(
     request: MissionRequest,
+    progress: impl FnMut(f64),
+) -> Result<Report, RunError> {
+    run_mission_inner(request, progress, std::future::pending()).await
+}
+
+async fn run_mission_inner(
+    request: MissionRequest,
     mut progress: impl FnMut(f64),
+    stop: impl Future<Output = ()>,
 ) -> Result<Report, RunError> {
     let sup = Supervisor::start().await.map_err(|e| RunError::Supervisor(e.to_string()))?;
     let result = async {
         let id = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request))
             .map_err(|e| RunError::Supervisor(e.to_string()))??;
         let done = sup.call(|reply| SupervisorMsg::AwaitMission(id, reply), None);
-        tokio::pin!(done);
+        tokio::pin!(done, stop);
+        let mut stopping = false;
         let period = std::time::Duration::from_millis(200);
         let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + period, period);
         let record = loop {
@@ -564,6 +636,10 @@ pub async fn run_mission_with_progress(
                     Ok(_) => return Err(RunError::Supervisor("no answer".into())),
                     Err(e) => return Err(RunError::Supervisor(e.to_string())),
                 },
+                _ = &mut stop, if !stopping => {
+                    stopping = true;
+                    let _ = ractor::call!(sup, SupervisorMsg::StopMission, id);
+                }
                 _ = tick.tick() => {
                     if let Ok(Some(m)) = ractor::call!(sup, SupervisorMsg::Mission, id) {
                         progress(m.elapsed_s);

@@ -93,6 +93,7 @@ fn main() {
             open_reads: true,
             scenarios: Default::default(),
             devices: Default::default(),
+            store: None,
         };
         let state = ApiState::start(sup.clone(), options).await.unwrap();
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();

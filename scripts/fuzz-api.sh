@@ -27,7 +27,7 @@ trap cleanup EXIT
 export FLEETLOC_TOKEN="fuzz-operator-$(od -An -N8 -tx1 /dev/urandom | tr -d ' \n')"
 export FLEETLOC_READ_TOKEN="fuzz-viewer-$(od -An -N8 -tx1 /dev/urandom | tr -d ' \n')"
 # Port 0: the server picks a free one and prints it.
-"$BIN" run --idle --bind 127.0.0.1:0 >"$work/server.log" 2>&1 &
+"$BIN" run --idle --bind 127.0.0.1:0 --db "$work/missions.db" >"$work/server.log" 2>&1 &
 server=$!
 url=""
 for _ in $(seq 1 100); do

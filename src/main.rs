@@ -3,15 +3,9 @@
 use clap::Parser;
 
 fn main() -> std::process::ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        // Colour codes only for a terminal: a log redirected to a file or a journal stays plain.
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
-    match fleetloc::cli::run_cli(fleetloc::cli::Cli::parse()) {
+    let cli = fleetloc::cli::Cli::parse();
+    fleetloc::cli::init_logging(cli.log_format);
+    match fleetloc::cli::run_cli(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");

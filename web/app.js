@@ -137,7 +137,7 @@ function showMission() {
   badge.textContent = m ? "mission " + m.id + " · " + m.scenario + " · " + s : "no mission";
   badge.className = "badge " + s;
   $("mission-clock").textContent = m && m.elapsed_s ? "t = " + m.elapsed_s.toFixed(0) + " s (sim)" : "";
-  const active = m && !["done", "failed"].includes(s);
+  const active = m && !["done", "failed", "interrupted"].includes(s);
   $("start").disabled = !!active;
   $("stop").disabled = !active;
 }

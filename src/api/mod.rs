@@ -3,9 +3,10 @@
 //! nothing here estimates anything.
 //!
 //! ```text
-//! GET  /api/fleet  /api/robots/{id}  /api/missions  /api/missions/{id}  /api/health  /api/scenarios
+//! GET  /api/fleet  /api/robots/{id}  /api/missions  /api/missions/{id}  /api/missions/{id}/tracks
+//!      /api/health  /api/scenarios
 //! POST /api/missions  /api/missions/{id}/stop          (Authorization: Bearer <operator token>)
-//! GET  /api/stream (WebSocket)  /api/openapi.json  /metrics  /  (dashboard)
+//! GET  /api/stream (WebSocket)  /api/openapi.json  /metrics  /  (dashboard)  /favicon.svg
 //! ```
 
 pub mod auth;
@@ -63,6 +64,8 @@ pub struct ApiOptions {
     pub scenarios: BTreeMap<String, Config>,
     /// The devices an inline scenario may name.
     pub devices: devices::DevicePolicy,
+    /// Missions of earlier processes (and this one's, as the supervisor saves them).
+    pub store: Option<crate::store::Store>,
 }
 
 /// Shared by every handler.
@@ -156,6 +159,34 @@ impl ApiState {
         m.sort_by_key(|r| r.id);
         Ok(m)
     }
+
+    pub fn store(&self) -> Option<&crate::store::Store> {
+        self.0.options.store.as_ref()
+    }
+
+    /// Every mission, of earlier processes (from the store) and of this one, oldest first; this
+    /// process's as the supervisor has them now.
+    pub async fn history(&self) -> Result<Vec<MissionRecord>, ApiError> {
+        let live = self.missions().await?;
+        let Some(store) = self.store() else { return Ok(live) };
+        let stored = store.missions().await.map_err(|e| ApiError::internal("listing stored missions", e))?;
+        let mut all: BTreeMap<u64, MissionRecord> = stored.into_iter().map(|m| (m.id, m)).collect();
+        all.extend(live.into_iter().map(|m| (m.id, m)));
+        Ok(all.into_values().collect())
+    }
+
+    /// One mission with its report: this process's from the supervisor, else from the store.
+    pub async fn mission(&self, id: u64) -> Result<Option<MissionRecord>, ApiError> {
+        let live = ractor::call_t!(self.0.supervisor, SupervisorMsg::Mission, ACTOR_TIMEOUT_MS, id)
+            .map_err(|e| ApiError::internal("reading a mission", e))?;
+        match (live, self.store()) {
+            (Some(m), _) => Ok(Some(m)),
+            (None, Some(store)) => {
+                store.mission(id).await.map_err(|e| ApiError::internal("reading a stored mission", e))
+            }
+            (None, None) => Ok(None),
+        }
+    }
 }
 
 /// Counts every response by status (the `/metrics` page shows them).
@@ -196,6 +227,7 @@ fn routes() -> Router<ApiState> {
         .route("/api/missions", get(rest::missions).post(rest::start_mission))
         .route("/api/missions/{id}", get(rest::mission))
         .route("/api/missions/{id}/stop", post(rest::stop_mission))
+        .route("/api/missions/{id}/tracks", get(rest::mission_tracks))
         .route("/api/health", get(rest::health))
         .route("/api/scenarios", get(rest::scenarios))
         .route("/api/openapi.json", get(openapi::document))
@@ -204,6 +236,7 @@ fn routes() -> Router<ApiState> {
         .route("/", get(web::index))
         .route("/app.js", get(web::script))
         .route("/style.css", get(web::style))
+        .route("/favicon.svg", get(web::favicon))
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
 }

@@ -279,14 +279,15 @@ fn mission_view(record: MissionRecord, snap: &FleetSnapshot, with_report: bool) 
             })
             .collect()
     });
-    let map = if with_report { map_of(&record.config) } else { None };
+    let map = if with_report { record.config.as_deref().and_then(map_of) } else { None };
     let record = if with_report { record } else { MissionRecord { report: None, ..record } };
     MissionView { record, live, map }
 }
 
-/// `GET /api/missions`: every mission, oldest first, without their reports (ask for one mission).
+/// `GET /api/missions`: every mission (earlier processes' too), oldest first, without their
+/// reports (ask for one mission).
 pub async fn missions(_: CanRead, State(state): State<ApiState>) -> Result<Json<Vec<MissionView>>, ApiError> {
-    let (missions, snap) = (state.missions().await?, state.snapshot().await?);
+    let (missions, snap) = (state.history().await?, state.snapshot().await?);
     Ok(Json(missions.into_iter().map(|m| mission_view(m, &snap, false)).collect()))
 }
 
@@ -296,10 +297,8 @@ fn mission_id(raw: &str) -> Result<u64, ApiError> {
 
 async fn find_mission(state: &ApiState, id: u64) -> Result<MissionRecord, ApiError> {
     state
-        .missions()
+        .mission(id)
         .await?
-        .into_iter()
-        .find(|m| m.id == id)
         .ok_or_else(|| ApiError::not_found(format!("no mission {id} (GET /api/missions lists them)")))
 }
 
@@ -418,11 +417,38 @@ pub async fn stop_mission(
     let id = mission_id(&raw)?;
     let record = find_mission(&state, id).await?;
     let status = if record.state.is_finished() { StatusCode::OK } else { StatusCode::ACCEPTED };
-    ractor::call_t!(state.supervisor(), SupervisorMsg::StopMission, 5_000, id)
-        .map_err(|e| ApiError::internal("stopping a mission", e))?
-        .map_err(|e| ApiError::not_found(e.to_string()))?;
+    // (a finished mission, perhaps of an earlier process, has nothing to stop)
+    if !record.state.is_finished() {
+        ractor::call_t!(state.supervisor(), SupervisorMsg::StopMission, 5_000, id)
+            .map_err(|e| ApiError::internal("stopping a mission", e))?
+            .map_err(|e| ApiError::not_found(e.to_string()))?;
+    }
     let view = mission_view(find_mission(&state, id).await?, &state.snapshot().await?, true);
     Ok((status, Json(view)).into_response())
+}
+
+/// `GET /api/missions/{id}/tracks`: a finished mission's tracks from the store (409 while it
+/// runs: they are kept when it ends).
+pub async fn mission_tracks(
+    _: CanRead,
+    State(state): State<ApiState>,
+    Path(raw): Path<String>,
+) -> Result<Json<crate::store::MissionTracks>, ApiError> {
+    let id = mission_id(&raw)?;
+    let record = find_mission(&state, id).await?;
+    if !record.state.is_finished() {
+        return Err(ApiError::conflict(format!(
+            "mission {id} is still {:?}: its tracks are served once it has ended",
+            record.state
+        )));
+    }
+    let store = state.store().ok_or_else(|| {
+        ApiError::not_found(format!(
+            "no tracks of mission {id}: this server keeps none (it has no mission store)"
+        ))
+    })?;
+    let tracks = store.tracks(id).await.map_err(|e| ApiError::internal("reading a mission's tracks", e))?;
+    tracks.map(Json).ok_or_else(|| ApiError::not_found(format!("no tracks of mission {id} in the store")))
 }
 
 #[derive(Debug, Serialize)]

@@ -45,6 +45,7 @@ pub(super) fn options(open_reads: bool) -> ApiOptions {
         open_reads,
         scenarios: Config::shipped().unwrap(),
         devices: Default::default(),
+        store: None,
     }
 }
 
@@ -491,11 +492,13 @@ async fn the_openapi_document_parses_and_names_every_route() {
         ("/api/missions", vec!["get", "post"]),
         ("/api/missions/{id}", vec!["get"]),
         ("/api/missions/{id}/stop", vec!["post"]),
+        ("/api/missions/{id}/tracks", vec!["get"]),
         ("/api/openapi.json", vec!["get"]),
         ("/api/robots/{id}", vec!["get"]),
         ("/api/scenarios", vec!["get"]),
         ("/api/stream", vec!["get"]),
         ("/app.js", vec!["get"]),
+        ("/favicon.svg", vec!["get"]),
         ("/metrics", vec!["get"]),
         ("/style.css", vec!["get"]),
     ]

@@ -5,10 +5,12 @@ pub mod emulate;
 mod eval;
 mod outcome;
 pub mod scenario;
+pub mod service;
 
 pub use eval::{eval, eval_generated, replay_command, replay_mrclam, GENERATED_DURATION_S};
 use outcome::{finish_report, mission_outcome};
 pub use outcome::{summarize, Unsuccessful, EXIT_MISSION_FAILED, EXIT_SHORT_OF_RESULT};
+pub use service::{init_logging, serve, LogFormat, StopSignal, StopSignals};
 
 use std::path::PathBuf;
 
@@ -17,7 +19,7 @@ use clap::{Args, Parser, Subcommand};
 
 use crate::actors::graph::FaultInjection;
 use crate::actors::mission::MissionRequest;
-use crate::actors::supervisor::{run_mission, MissionState, RunError, Supervisor, SupervisorMsg};
+use crate::actors::supervisor::{run_mission_until, RunError};
 use crate::config::overrides::{Overrides, TimeScale};
 use crate::config::{Config, EMBEDDED_DEFAULT_NAME};
 use crate::drivers::provider::DriverKind;
@@ -27,6 +29,10 @@ use crate::drivers::provider::DriverKind;
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
+    /// How log lines (on standard error) are written: text, coloured on a terminal only, or one
+    /// JSON object per line for a log collector.
+    #[arg(long, global = true, value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
 }
 
 #[derive(Debug, Subcommand)]
@@ -275,6 +281,10 @@ pub struct RunArgs {
     /// Stop serving once the first mission has ended.
     #[arg(long)]
     pub exit_when_done: bool,
+    /// The mission store (SQLite), kept across restarts; overrides `api.db`. Without either:
+    /// `$XDG_DATA_HOME/fleetloc/missions.db` (`~/.local/share/fleetloc/missions.db`).
+    #[arg(long, value_name = "FILE", conflicts_with = "headless")]
+    pub db: Option<PathBuf>,
 }
 
 fn parse_fault(s: &str, config: &Config) -> anyhow::Result<FaultInjection> {
@@ -330,7 +340,20 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     if !args.headless {
         return runtime.block_on(serve(&args, request));
     }
-    let (report, failure) = match runtime.block_on(run_mission(request)) {
+    let (result, stopped_by) = runtime.block_on(async {
+        // SIGINT and SIGTERM stop the mission as the API's stop does: it reports what it ran.
+        let mut signals = StopSignals::new().context("catching SIGINT and SIGTERM")?;
+        println!("mission running (Ctrl-C or SIGTERM stops it and reports what it ran)");
+        let stopped_by = std::sync::OnceLock::new();
+        let stop = async {
+            let signal = signals.recv().await;
+            println!("stopping ({})", signal.name());
+            let _ = stopped_by.set(signal);
+        };
+        let result = run_mission_until(request, stop).await;
+        anyhow::Ok((result, stopped_by.get().copied()))
+    })?;
+    let (report, failure) = match result {
         Ok(report) => (Some(report), None),
         // What it measured before it failed is kept, and the run still fails.
         Err(RunError::Failed { error, report }) => (report.map(|r| *r), Some(error)),
@@ -339,98 +362,14 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     if let Some(report) = &report {
         finish_report(report, args.report.as_ref())?;
     }
-    mission_outcome(report.as_ref(), failure)
-}
-
-/// `fleetloc run` without `--headless`: the API and dashboard over a supervisor, with the
-/// scenario's mission started at once (unless `--idle`); serves until Ctrl-C (or, with
-/// `--exit-when-done`, until the first mission has ended).
-pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()> {
-    use crate::api::auth::{resolve_read_token, resolve_token, TokenOrigin, READ_TOKEN_ENV, TOKEN_ENV};
-    let cfg = &request.config;
-    let bind = args.bind.clone().unwrap_or_else(|| cfg.api.bind.clone());
-    let (token, origin) = resolve_token(cfg.api.token.as_deref()).map_err(|e| anyhow::anyhow!(e))?;
-    let read_token = resolve_read_token(cfg.api.read_token.as_deref()).map_err(|e| anyhow::anyhow!(e))?;
-    anyhow::ensure!(
-        read_token.as_deref() != Some(token.as_str()),
-        "the read-only token ({READ_TOKEN_ENV} or api.read_token) must differ from the operator's"
-    );
-    // Whoever runs this decides what hardware a mission from the API may touch.
-    let devices = crate::api::devices::DevicePolicy::new(&cfg.api, Some(cfg))?;
-    let mut scenarios = Config::shipped()?;
-    scenarios.insert(cfg.scenario.name.clone(), cfg.clone());
-    let listener = tokio::net::TcpListener::bind(&bind).await.with_context(|| {
-        format!("listening on {bind} (is another fleetloc running? choose an address with --bind)")
-    })?;
-    let addr = listener.local_addr()?;
-    // Reads are open only on loopback: beyond this machine every request needs the token.
-    let open_reads = cfg.api.open_reads && addr.ip().is_loopback();
-    if !addr.ip().is_loopback() {
-        println!("note: {addr} is reachable beyond this machine, so every request needs the token");
-    }
-    let sup = Supervisor::start().await?;
-    let viewers = read_token.is_some();
-    let options = crate::api::ApiOptions { token: token.clone(), read_token, open_reads, scenarios, devices };
-    let state = crate::api::ApiState::start(sup.clone(), options).await?;
-    println!("dashboard and API on http://{addr}/  (Ctrl-C to stop)");
-    match origin {
-        TokenOrigin::Generated => {
-            println!("API token (generated for this run; set {TOKEN_ENV} to choose one): {token}")
+    match stopped_by {
+        // A job cut short has not done its work, whatever the part it ran measured.
+        Some(signal) if failure.is_none() => Err(Unsuccessful {
+            code: signal.exit_code(),
+            message: format!("stopped by {} before the mission ended", signal.name()),
         }
-        TokenOrigin::Environment => println!("API token: from {TOKEN_ENV}"),
-        TokenOrigin::Config => println!("API token: from the config (api.token)"),
-    }
-    if viewers {
-        println!("read-only token: from {READ_TOKEN_ENV} or api.read_token (reads and the stream only)");
-    }
-    let first = if args.idle {
-        None
-    } else {
-        let id = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request.clone()))
-            .map_err(|e| anyhow::anyhow!("supervisor: {e}"))??;
-        println!(
-            "mission {id} started: {:?} at {}× real time",
-            request.config.scenario.name, request.time_factor
-        );
-        Some(id)
-    };
-    let watcher = sup.clone();
-    let exit_when_done = args.exit_when_done;
-    let shutdown = async move {
-        let done = async {
-            match first {
-                Some(id) => {
-                    let _ = ractor::call!(watcher, SupervisorMsg::AwaitMission, id);
-                }
-                None => std::future::pending().await,
-            }
-        };
-        tokio::select! {
-            _ = tokio::signal::ctrl_c() => println!("stopping"),
-            _ = done, if exit_when_done => {}
-        }
-    };
-    crate::api::serve(listener, crate::api::router(state), shutdown).await?;
-    let missions = ractor::call!(sup, SupervisorMsg::Missions).unwrap_or_default();
-    for m in missions.iter().filter(|m| !m.state.is_finished()) {
-        let _ = ractor::call!(sup, SupervisorMsg::StopMission, m.id);
-    }
-    // A stopping mission writes its report before it is finished; the first one's is printed.
-    let first_record = match first {
-        Some(id) => ractor::call_t!(sup, SupervisorMsg::AwaitMission, 5_000, id).ok().flatten(),
-        None => None,
-    };
-    if let Some(report) = first_record.as_ref().and_then(|m| m.report.as_ref()) {
-        finish_report(report, args.report.as_ref())?;
-    }
-    sup.stop(None);
-    // With --exit-when-done the run is a job whose result counts, as with --headless.
-    match first_record {
-        Some(m) if args.exit_when_done => {
-            let failure = (m.state == MissionState::Failed).then(|| m.error.clone().unwrap_or_default());
-            mission_outcome(m.report.as_ref(), failure)
-        }
-        _ => Ok(()),
+        .into()),
+        _ => mission_outcome(report.as_ref(), failure),
     }
 }
 

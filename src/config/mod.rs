@@ -184,6 +184,10 @@ pub struct ApiConfig {
     /// Directories under which such a mission may name video files and image sequences.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub media_dirs: Vec<PathBuf>,
+    /// The mission store (SQLite file) of `fleetloc run`, relative to the working directory;
+    /// `--db` overrides it. Without either, `$XDG_DATA_HOME/fleetloc/missions.db`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub db: Option<PathBuf>,
 }
 
 fn yes() -> bool {
@@ -199,6 +203,7 @@ impl Default for ApiConfig {
             read_token: None,
             devices: Vec::new(),
             media_dirs: Vec::new(),
+            db: None,
         }
     }
 }

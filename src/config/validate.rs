@@ -265,6 +265,14 @@ fn check_api(c: &mut Checker, api: &super::ApiConfig) {
             Some(_) => {}
         }
     }
+    if let Some(db) = &api.db {
+        if db.as_os_str().is_empty() || db.to_str().is_some_and(|p| p.ends_with('/')) {
+            c.report(
+                "api.db",
+                format!("must be the path of a file (the mission store), got {:?}", db.display().to_string()),
+            );
+        }
+    }
     for (i, dir) in api.media_dirs.iter().enumerate() {
         if dir.as_os_str().is_empty() || dir.components().any(|p| p == std::path::Component::ParentDir) {
             c.report(

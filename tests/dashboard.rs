@@ -37,10 +37,20 @@ fn start_fleetloc() -> (Killed, String) {
     start_fleetloc_on("127.0.0.1:0")
 }
 
+/// A mission store of its own for each server a test starts (never the user's, nor another's).
+fn fresh_db() -> std::path::PathBuf {
+    static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+    let path = std::env::temp_dir().join(format!("fleetloc-dashboard-{}-{n}.db", std::process::id()));
+    let _ = std::fs::remove_file(&path);
+    path
+}
+
 /// Starts the binary idle on `bind` and returns it with the base URL it prints.
 fn start_fleetloc_on(bind: &str) -> (Killed, String) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_fleetloc"))
-        .args(["run", "--bind", bind, "--idle"])
+        .args(["run", "--bind", bind, "--idle", "--db"])
+        .arg(fresh_db())
         .env("FLEETLOC_TOKEN", TOKEN)
         .stdout(Stdio::piped())
         .stderr(Stdio::null())

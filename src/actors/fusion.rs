@@ -22,16 +22,14 @@ use crate::model::belief::Belief;
 use crate::model::blockage::Disc;
 use crate::model::formation::Formation;
 use crate::model::fusion::{
-    centre_bearing, detection_deviation, fits_plan, landmark_prediction, lands_on_a_body, measurement_cov,
+    detection_deviation, fits_plan, landmark_bearing, landmark_prediction, lands_on_a_body, measurement_cov,
     member_prediction, FusionReject, Ranged, Rig, ScanAt, TargetPrior,
 };
 use crate::model::gaze::{
     candidate, choose_pan, overdue_s, pan_command, reacquire_pan, sweep_pan, GazeCandidate,
 };
 use crate::model::laser::LaserSpec;
-use crate::model::observation::{
-    BearingToPoint, Observation, ObservationKind, ObservedBy, RangeBearingToPoint,
-};
+use crate::model::observation::{Observation, ObservationKind, ObservedBy, RangeBearingToPoint};
 use crate::model::pose::Pose2;
 use crate::model::relation::{fix_from_landmarks, member_position, Sighting};
 use crate::model::stamped::StampedBuffer;
@@ -233,21 +231,16 @@ impl FusionState {
     }
 
     /// Once the leader is fixed, a landmark the laser found no range on is still fused by its
-    /// bearing alone (its bearing from the robot's centre, [`centre_bearing`]): on long courses
+    /// bearing alone (its bearing from the robot's centre, [`landmark_bearing`]): on long courses
     /// the landmarks are often beyond the laser's reach, and without them the leader's heading
     /// drifts with its gyro's bias. `false` when it cannot be (not a landmark, no fix yet).
     fn bearing_only(&mut self, t: i64, d: &Detection, sought: &Sought<'_>, leader: Option<&Belief>) -> bool {
         let (Sought::Landmark { point, .. }, Some(leader), true) = (sought, leader, self.leader_fixed) else {
             return false;
         };
-        let predicted = leader.pose().inverse().transform_point(point);
         let camera = self.args.camera_mount.position();
-        let obs = Observation::Bearing(BearingToPoint {
-            point: *point,
-            point_cov: Matrix2::zeros(),
-            bearing_rad: centre_bearing(&camera, d.bearing_rad, &predicted),
-            bearing_var_rad2: self.args.bearing_sigma_rad.powi(2),
-        });
+        let sigma = self.args.bearing_sigma_rad;
+        let obs = Observation::Bearing(landmark_bearing(leader, &camera, d.bearing_rad, point, sigma));
         tell(&self.args.leader, RobotMsg::Observe { stamp_ns: t, obs, kind: ObservationKind::Landmark });
         self.stats.observations += 1;
         self.last_seen.insert(d.target.clone(), t);

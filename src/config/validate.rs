@@ -1,5 +1,8 @@
 //! Semantic checks of a parsed configuration: every problem is reported with the field it is in and
 //! what to change, all at once, so that a user fixes a file in one pass.
+//!
+//! (A little over 600 lines on purpose: one pass over the whole schema in the file's order with
+//! one `Checker`; split by section, every file would carry the walk's paths and helpers again.)
 
 use std::collections::BTreeMap;
 

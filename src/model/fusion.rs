@@ -14,6 +14,7 @@ use super::belief::Belief;
 use super::blockage::Disc;
 use super::camera::range_from_angular_width;
 use super::laser::{cartesian_to_polar, detection_deviation_rad, locate_target, LaserScan, LaserSpec};
+use super::observation::BearingToPoint;
 use super::pose::Pose2;
 use super::stamped::fraction;
 
@@ -136,8 +137,26 @@ pub fn landmark_prediction(
 /// misses it), so that its bearing alone still holds the leader's heading.
 pub fn centre_bearing(camera: &Point2<f64>, camera_bearing_rad: f64, predicted: &Point2<f64>) -> f64 {
     let r = (predicted - camera).norm();
-    let p = camera + nalgebra::Vector2::new(camera_bearing_rad.cos(), camera_bearing_rad.sin()) * r;
+    let p = camera + Vector2::new(camera_bearing_rad.cos(), camera_bearing_rad.sin()) * r;
     p.y.atan2(p.x)
+}
+
+/// The bearing-only observation of landmark `point` (world frame) seen by the camera at `camera`
+/// (robot frame) along `camera_bearing_rad`, for a leader believed at `leader` ([`centre_bearing`]).
+pub fn landmark_bearing(
+    leader: &Belief,
+    camera: &Point2<f64>,
+    camera_bearing_rad: f64,
+    point: &Point2<f64>,
+    bearing_sigma_rad: f64,
+) -> BearingToPoint {
+    let predicted = leader.pose().inverse().transform_point(point);
+    BearingToPoint {
+        point: *point,
+        point_cov: Matrix2::zeros(),
+        bearing_rad: centre_bearing(camera, camera_bearing_rad, &predicted),
+        bearing_var_rad2: bearing_sigma_rad.powi(2),
+    }
 }
 
 /// How far a member may be from its last estimate beyond its size and the estimates' σ: the

@@ -20,6 +20,16 @@ fn slot_steering() -> (Slot, Steering) {
     (slot, steering)
 }
 
+/// The paper scenario driven straight, its robots steering on what the test posts for amigo-1.
+fn straight_world_steering_on_a_slot() -> (Config, Slot, SimWorld) {
+    let mut c = paper();
+    straight(&mut c);
+    let (slot, steering) = slot_steering();
+    let mut w = SimWorld::new(&c).unwrap();
+    w.steer_on(steering);
+    (c, slot, w)
+}
+
 /// amigo-1's formation point in the world frame when the leader is `s` into the course.
 fn formation_point(c: &Config, w: &SimWorld, s: f64) -> Pose2 {
     let f = c.robots[1].formation;
@@ -66,11 +76,7 @@ fn the_true_turn_is_the_true_base_s_not_the_configured_one() {
 fn a_robot_drives_where_its_estimate_says_not_where_it_is() {
     // amigo-1 believes itself 0.1 m to the left of where it is: steering its belief onto its
     // formation point puts its body 0.1 m to the right of the point.
-    let mut c = paper();
-    straight(&mut c);
-    let (slot, steering) = slot_steering();
-    let mut w = SimWorld::new(&c).unwrap();
-    w.steer_on(steering);
+    let (c, slot, mut w) = straight_world_steering_on_a_slot();
     let speed = c.course.speed_mps;
     for k in 1..=200 {
         let t_ns = k * 100_000_000;
@@ -91,11 +97,7 @@ fn a_stale_estimate_is_carried_forward_by_the_robot_s_own_odometry() {
     // An exact estimate once every 2 s (the stamp in amigo-1's own clock, 120 ms off the leader's):
     // carried forward by its odometry (2 % scale errors) it keeps the robot within 2 cm of its
     // point; steered on as it stands it would be 0.6 m behind by the time the next one came.
-    let mut c = paper();
-    straight(&mut c);
-    let (slot, steering) = slot_steering();
-    let mut w = SimWorld::new(&c).unwrap();
-    w.steer_on(steering);
+    let (c, slot, mut w) = straight_world_steering_on_a_slot();
     let speed = c.course.speed_mps;
     let mut worst = 0.0f64;
     for k in 1..=300 {

@@ -30,6 +30,6 @@ if ! command -v cargo >/dev/null 2>&1; then
   done
 fi
 command -v cargo >/dev/null 2>&1 || {
-  echo "setup: no Rust toolchain found (cargo). Install Rust ≥ 1.85 (rustup) and run again." >&2
+  echo "setup: no Rust toolchain found (cargo). Install Rust ≥ 1.89 (rustup) and run again." >&2
   exit 1
 }

@@ -51,7 +51,7 @@ pub fn decode(chars: &[u8]) -> Option<u32> {
 
 /// Decodes a payload of concatenated `width`-char values.
 pub fn decode_values(payload: &[u8], width: usize) -> Option<Vec<u32>> {
-    if width == 0 || payload.len() % width != 0 {
+    if width == 0 || !payload.len().is_multiple_of(width) {
         return None;
     }
     payload.chunks_exact(width).map(decode).collect()

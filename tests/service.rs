@@ -201,6 +201,20 @@ fn sigterm_stops_the_mission_writes_the_report_and_the_next_process_serves_it() 
     assert_eq!(third.exit().0, Some(0));
 }
 
+/// `fleetloc run --idle` on the store `db`, expected to refuse it at its start (status 1): what it
+/// said on stderr.
+fn refused_at_start(db: &std::path::Path) -> String {
+    let run = Command::new(env!("CARGO_BIN_EXE_fleetloc"))
+        .args(["run", "--idle", "--bind", "127.0.0.1:0", "--db"])
+        .arg(db)
+        .env("FLEETLOC_TOKEN", TOKEN)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr).into_owned();
+    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    stderr
+}
+
 #[test]
 fn a_mission_the_process_died_in_is_interrupted_and_a_store_in_use_is_refused() {
     let dir = temp_dir("service-killed");
@@ -209,14 +223,7 @@ fn a_mission_the_process_died_in_is_interrupted_and_a_store_in_use_is_refused() 
     let url = server.url();
     wait_state(&url, 1, "running");
     // A second fleetloc on the same store is refused at its start, naming the file.
-    let refused = Command::new(env!("CARGO_BIN_EXE_fleetloc"))
-        .args(["run", "--idle", "--bind", "127.0.0.1:0", "--db"])
-        .arg(&db)
-        .env("FLEETLOC_TOKEN", TOKEN)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&refused.stderr);
-    assert_eq!(refused.status.code(), Some(1), "{stderr}");
+    let stderr = refused_at_start(&db);
     assert!(
         stderr.contains(&db.display().to_string()) && stderr.contains("in use by another process"),
         "{stderr}"
@@ -240,14 +247,7 @@ fn a_mission_the_process_died_in_is_interrupted_and_a_store_in_use_is_refused() 
     // A file that is not a store, at start: a clear error, status 1.
     let garbage = dir.join("notes.db");
     std::fs::write(&garbage, "not a database\n".repeat(200)).unwrap();
-    let run = Command::new(env!("CARGO_BIN_EXE_fleetloc"))
-        .args(["run", "--idle", "--bind", "127.0.0.1:0", "--db"])
-        .arg(&garbage)
-        .env("FLEETLOC_TOKEN", TOKEN)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&run.stderr);
-    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    let stderr = refused_at_start(&garbage);
     assert!(stderr.contains("is not a fleetloc mission store") && stderr.contains("notes.db"), "{stderr}");
 }
 

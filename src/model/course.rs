@@ -183,24 +183,31 @@ impl Course {
 
     /// Distance from a point to the course (its nearest sample at `step_m` spacing, refined).
     pub fn distance_to(&self, x_m: f64, y_m: f64, step_m: f64) -> f64 {
-        let n = (self.lap_length_m / step_m.max(1e-3)).ceil() as usize;
+        let p = self.pose_at(self.nearest_s(x_m, y_m, (0.0, self.lap_length_m), step_m));
+        (p.x_m - x_m).hypot(p.y_m - y_m)
+    }
+
+    /// The arc length in `within` (from, to) of the course point nearest to a point: the nearest
+    /// of samples `step_m` apart, refined by golden-section search around it.
+    pub fn nearest_s(&self, x_m: f64, y_m: f64, within: (f64, f64), step_m: f64) -> f64 {
         let d = |s: f64| {
             let p = self.pose_at(s);
             (p.x_m - x_m).hypot(p.y_m - y_m)
         };
-        let best = (0..=n).map(|i| i as f64 * step_m).min_by(|a, b| d(*a).total_cmp(&d(*b))).unwrap_or(0.0);
-        // Golden-section refinement around the best sample.
-        let (mut lo, mut hi) = (best - step_m, best + step_m);
+        let (lo, hi) = within;
+        let n = ((hi - lo) / step_m.max(1e-3)).ceil().max(1.0) as usize;
+        let samples = (0..=n).map(|i| lo + (hi - lo) * i as f64 / n as f64);
+        let best = samples.min_by(|a, b| d(*a).total_cmp(&d(*b))).unwrap_or(lo);
+        let (mut a, mut b) = (best - step_m, best + step_m);
         for _ in 0..40 {
-            let m1 = lo + 0.382 * (hi - lo);
-            let m2 = lo + 0.618 * (hi - lo);
+            let (m1, m2) = (a + 0.382 * (b - a), a + 0.618 * (b - a));
             if d(m1) < d(m2) {
-                hi = m2;
+                b = m2;
             } else {
-                lo = m1;
+                a = m1;
             }
         }
-        d(0.5 * (lo + hi))
+        0.5 * (a + b)
     }
 
     /// Heading change over one lap (2π for a closed loop driven counter-clockwise).

@@ -38,28 +38,11 @@ impl Formation {
     /// the nearest course point, within a few metres of `near_s` when given, else over the lap.
     pub fn progress(&self, leader_world: &Point2<f64>, near_s: Option<f64>) -> f64 {
         let p = self.frame.surveyed_from_world(&Pose2::new(leader_world.x, leader_world.y, 0.0));
-        let d = |s: f64| {
-            let q = self.course.pose_at(s);
-            (q.x_m - p.x_m).hypot(q.y_m - p.y_m)
-        };
-        let (lo, hi) = match near_s {
+        let within = match near_s {
             Some(s) => (s - TRACK_WINDOW_M, s + TRACK_WINDOW_M),
             None => (0.0, self.course.lap_length_m()),
         };
-        let n = ((hi - lo) / SEARCH_STEP_M).ceil().max(1.0) as usize;
-        let samples = (0..=n).map(|i| lo + (hi - lo) * i as f64 / n as f64);
-        let best = samples.min_by(|a, b| d(*a).total_cmp(&d(*b))).unwrap_or(lo);
-        // Golden-section refinement around the best sample.
-        let (mut a, mut b) = (best - SEARCH_STEP_M, best + SEARCH_STEP_M);
-        for _ in 0..30 {
-            let (m1, m2) = (a + 0.382 * (b - a), a + 0.618 * (b - a));
-            if d(m1) < d(m2) {
-                b = m2;
-            } else {
-                a = m1;
-            }
-        }
-        0.5 * (a + b)
+        self.course.nearest_s(p.x_m, p.y_m, within, SEARCH_STEP_M)
     }
 
     /// Where member `id` should be (world frame, heading along the course) when the leader is `s`

@@ -216,3 +216,67 @@ async fn simstat_gives_the_true_pose_which_a_power_cycle_does_not_reset() {
     let odometry_off = (s.state.x_mm - t.x_mm).hypot(s.state.y_mm - t.y_mm);
     assert!(odometry_off > 400.0, "odometry {:?} vs truth {t:?}", s.state);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn robots_served_side_by_side_see_each_other_and_count_odometry_from_where_they_stand() {
+    // A at the origin facing +x with a laser; B 2 m ahead facing back at it. Columns: none.
+    let b_at = (2000.0, 0.0, std::f64::consts::PI);
+    let fleet = Emulator::start_fleet(vec![
+        ("127.0.0.1:0".to_owned(), EmulatorOptions { sonar_range_mm: 5000, ..EmulatorOptions::amigo() }),
+        (
+            "127.0.0.1:0".to_owned(),
+            EmulatorOptions {
+                start: b_at,
+                sonar_range_mm: 5000,
+                body_radius_mm: 150.0,
+                ..EmulatorOptions::amigo()
+            },
+        ),
+    ])
+    .await
+    .unwrap();
+    let a = ArcosRobot::new(
+        ArcosConfig {
+            laser: Some(InBandLaser { max_range_m: 10.0, ..InBandLaser::new(180.0, 1.0) }),
+            ..ArcosConfig::new(fleet[0].address(), PlatformParams::amigo())
+        },
+        clock(),
+    );
+    let b = ArcosRobot::new(
+        ArcosConfig { sim_stat: true, ..ArcosConfig::new(fleet[1].address(), PlatformParams::amigo()) },
+        clock(),
+    );
+    let mut laser = a.laser().expect("configured");
+    let mut b_sonar = b.sonar();
+    let b_link = b.odometer().link().clone();
+    // A's centre beam ends on B's body: 2000 − 150 mm.
+    let got = scans(&mut laser, 3).await;
+    let centre = laser.spec().beam_index(0.0).unwrap();
+    for s in &got {
+        let r = s.scan.ranges_m[centre].expect("B's body") * 1e3;
+        assert!((r - 1850.0).abs() < 2.0, "{r} mm");
+    }
+    // B's front sonars (AmigoBot's 2 and 3, 150 mm ahead of its centre, ±15°) hear A's body
+    // (180 mm) about 2000 − 150 − 180 = 1670 mm away; its rear ones hear nothing.
+    let mut rings = Vec::new();
+    until("a sonar ring from B", || {
+        rings.extend(b_sonar.poll().unwrap());
+        !rings.is_empty()
+    })
+    .await;
+    for ring in &rings {
+        for front in [2, 3] {
+            let fleetloc::drivers::SonarReading::Echo(r) = ring.readings[front] else {
+                panic!("sonar {front}: {:?}", ring.readings[front])
+            };
+            assert!((1.66..1.69).contains(&r), "sonar {front}: {r} m");
+        }
+        assert_eq!(ring.readings[6], fleetloc::drivers::SonarReading::NoEcho, "{ring:?}");
+    }
+    // B's odometry starts at zero where it stands; SIMSTAT says where that is.
+    until("SIMSTAT from B", || b_link.shared.lock().unwrap().sim_truth.is_some()).await;
+    let s = b_link.shared.lock().unwrap();
+    let truth = s.sim_truth.unwrap();
+    assert!((truth.x_m - 2.0).abs() < 1e-3 && truth.y_m.abs() < 1e-3, "{truth:?}");
+    assert!(s.state.x_mm.abs() < 1.0 && s.state.y_mm.abs() < 1.0, "{:?}", s.state);
+}

@@ -21,8 +21,9 @@ use ractor::ActorRef;
 
 use super::telemetry::{health, HealthKind, HubMsg, SourceId, SourcePart};
 use super::{EstimateBoard, Timebase};
-use crate::config::{Config, SafetyConfig};
+use crate::config::{Config, SafetyConfig, SimstatFrame};
 use crate::drivers::arcos::client::ArcosRobot;
+use crate::drivers::arcos::sim_link::WholeDegreeHeading;
 use crate::drivers::sim::drivers::SimHandle;
 use crate::model::motion::{arc_step, ArcInput};
 use crate::model::pose::Pose2;
@@ -58,9 +59,12 @@ struct ExternalRobot {
     anchor: Option<Anchor>,
     /// Where the world last put it (its start until the first SIP).
     last_in_world: Pose2,
-    /// A simulator's robot: where its simulator's frame sits in the world (anchored at its first
-    /// SIMSTAT, which is absolute: it does not restart with a connection).
+    /// A simulator's robot: where its simulator's frame sits in the world (the identity when its
+    /// map is the scenario's, else anchored at its first SIMSTAT, which is absolute: it does not
+    /// restart with a connection).
     world_from_simulator: Option<Pose2>,
+    /// SIMSTAT's whole-degree heading refined by the odometry's.
+    simstat_heading: WholeDegreeHeading,
     /// β·D_RL: wheel speeds → turn rate.
     effective_base_m: f64,
     /// The robot's conditions last reported: stalled, e-stop, battery low.
@@ -139,7 +143,13 @@ impl Pilot {
                 robot: robot.clone(),
                 anchor: None,
                 last_in_world: start_in_world,
-                world_from_simulator: None,
+                // The world's coordinates are the scenario's.
+                world_from_simulator: r
+                    .arcos
+                    .as_ref()
+                    .filter(|a| a.simstat_frame == SimstatFrame::Scenario)
+                    .map(|_| Pose2::new(0.0, 0.0, 0.0)),
+                simstat_heading: WholeDegreeHeading::default(),
                 effective_base_m: r.beta * r.wheel_base_m,
                 conditions: (false, false, false),
                 stopped: None,
@@ -284,7 +294,8 @@ fn mirror(
     anchor.sips_seen = s.sips;
     let at_report = match sim_truth {
         Some(t) => {
-            let truth = Pose2::new(t.x_m, t.y_m, t.theta_rad);
+            let heading = e.simstat_heading.heading(s.connection, t.theta_rad, s.heading_rad);
+            let truth = Pose2::new(t.x_m, t.y_m, heading);
             let last = e.last_in_world;
             e.world_from_simulator.get_or_insert_with(|| last.compose(&truth.inverse())).compose(&truth)
         }

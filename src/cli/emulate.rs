@@ -24,27 +24,65 @@ pub fn emulate_visca(bind: &str, serial_pty: bool, model: &str) -> anyhow::Resul
     })
 }
 
-/// `fleetloc emulate-arcos`: an emulated robot until Ctrl-C.
-pub fn emulate_arcos(bind: &str, platform: &str) -> anyhow::Result<()> {
+/// `fleetloc emulate-arcos`: emulated robots until Ctrl-C — one of `platform` on `bind`, `robots`
+/// of them side by side on `bind`'s port and the ports after it (1 m apart in a row), or the
+/// robots on ARCOS of the scenario `config` in its world.
+pub fn emulate_arcos(
+    bind: &str,
+    platform: &str,
+    robots: Option<usize>,
+    config: Option<&std::path::Path>,
+) -> anyhow::Result<()> {
     use crate::drivers::arcos::emulator::{Emulator, EmulatorOptions};
-    let known = crate::config::ArcosPlatform::named(platform);
-    let params = crate::drivers::arcos::sip::PlatformParams::named(&known).ok_or_else(|| {
-        anyhow::anyhow!("--platform must be amigo, amigo-sh, p3at or p3at-sh, not {platform:?}")
-    })?;
+    let fleet = match config {
+        Some(path) => {
+            let scenario = crate::config::Config::load(path)?;
+            crate::drivers::arcos::fleet::fleet_of(&scenario, robots)?
+        }
+        None => {
+            let known = crate::config::ArcosPlatform::named(platform);
+            let params = crate::drivers::arcos::sip::PlatformParams::named(&known).ok_or_else(|| {
+                anyhow::anyhow!("--platform must be amigo, amigo-sh, p3at or p3at-sh, not {platform:?}")
+            })?;
+            let (host, port) = bind
+                .rsplit_once(':')
+                .and_then(|(h, p)| Some((h, p.parse::<u16>().ok()?)))
+                .ok_or_else(|| anyhow::anyhow!("--bind must be host:port, not {bind:?}"))?;
+            let n = robots.unwrap_or(1).max(1);
+            (0..n)
+                .map(|i| {
+                    let port =
+                        port.checked_add(i as u16).ok_or_else(|| anyhow::anyhow!("ports past 65535"))?;
+                    let options = EmulatorOptions {
+                        platform: params.clone(),
+                        subclass: platform.to_owned(),
+                        start: (0.0, 1000.0 * i as f64, 0.0),
+                        ..EmulatorOptions::amigo()
+                    };
+                    Ok((format!("{host}:{port}"), options))
+                })
+                .collect::<anyhow::Result<Vec<_>>>()?
+        }
+    };
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     runtime.block_on(async {
-        let options =
-            EmulatorOptions { platform: params, subclass: platform.to_owned(), ..EmulatorOptions::amigo() };
-        let emu = Emulator::start_on(bind, options).await.with_context(|| format!("listening on {bind}"))?;
-        println!("emulated {platform} on {} (Ctrl-C to stop)", emu.address());
+        let names: Vec<(String, String)> =
+            fleet.iter().map(|(_, o)| (o.name.clone(), o.subclass.clone())).collect();
+        let emulators = Emulator::start_fleet(fleet).await.context("listening")?;
+        for (emu, (name, subclass)) in emulators.iter().zip(&names) {
+            println!("emulated {subclass} {name} on {}", emu.address());
+        }
+        println!("(Ctrl-C to stop)");
         tokio::signal::ctrl_c().await?;
-        let s = emu.state();
-        println!(
-            "{} connection(s), {} SIPs sent, {} commands received",
-            s.connections,
-            s.sips_sent,
-            s.commands.len()
-        );
+        for (emu, (name, _)) in emulators.iter().zip(&names) {
+            let s = emu.state();
+            println!(
+                "{name}: {} connection(s), {} SIPs sent, {} commands received",
+                s.connections,
+                s.sips_sent,
+                s.commands.len()
+            );
+        }
         Ok(())
     })
 }

@@ -41,15 +41,23 @@ pub enum Command {
     Run(RunArgs),
     /// Calibrate a camera from chessboard images: intrinsics and radial distortion.
     Calibrate(CalibrateArgs),
-    /// Serve an emulated ARCOS robot (for trying `config/arcos-example.toml` without a robot or
-    /// MobileSim): answers the handshake, obeys VEL/RVEL/VEL2, sends SIPs.
+    /// Serve emulated ARCOS robots (for trying `config/arcos-example.toml` or
+    /// `config/arcos-fleet-example.toml` without robots or MobileSim): each answers the handshake,
+    /// obeys VEL/RVEL/VEL2, sends SIPs, and serves a simulator's laser and SIMSTAT on request.
     EmulateArcos {
-        /// Where to listen.
+        /// Where to listen (the first robot's port; the others on the ports after it).
         #[arg(long, default_value = "127.0.0.1:8101")]
         bind: String,
         /// amigo, amigo-sh, p3at or p3at-sh.
         #[arg(long, default_value = "amigo")]
         platform: String,
+        /// How many robots, side by side in one world (each one's laser and sonars see the others).
+        #[arg(long)]
+        robots: Option<usize>,
+        /// Emulate the scenario's robots on ARCOS instead: each at its address, with its platform,
+        /// body and start, among the scenario's landmarks (`--robots`, if given, must be their number).
+        #[arg(long)]
+        config: Option<PathBuf>,
     },
     /// Serve an emulated Hokuyo laser scanner over SCIP 2.0 (for trying the SCIP driver without
     /// a sensor): answers PP/VV/II, streams MD/MS/ME scans of posts in a room.
@@ -450,7 +458,9 @@ pub fn run_cli(cli: Cli) -> anyhow::Result<()> {
         Command::Scenario(scenario::ScenarioCommand::Generate(args)) => scenario::generate(&args),
         Command::Run(args) => run(args),
         Command::Calibrate(args) => calibrate(&args),
-        Command::EmulateArcos { bind, platform } => emulate::emulate_arcos(&bind, &platform),
+        Command::EmulateArcos { bind, platform, robots, config } => {
+            emulate::emulate_arcos(&bind, &platform, robots, config.as_deref())
+        }
         Command::EmulateScip { bind, model } => emulate::emulate_scip(&bind, &model),
         Command::EmulateVisca { bind, serial_pty, model } => {
             emulate::emulate_visca(&bind, serial_pty, &model)

@@ -611,6 +611,20 @@ pub struct ArcosRobotConfig {
     /// see, never as an estimator's input.
     #[serde(default)]
     pub simstat: bool,
+    /// Where SIMSTAT's poses are: `anchored` (the simulator's map is its own: the robot's first
+    /// SIMSTAT is taken to be its start) or `scenario` (the map is the scenario's, as with robots
+    /// that share one simulated world: the poses are the scenario's coordinates).
+    #[serde(default)]
+    pub simstat_frame: SimstatFrame,
+}
+
+/// The frame of a simulator's SIMSTAT poses (see [`ArcosRobotConfig::simstat_frame`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SimstatFrame {
+    #[default]
+    Anchored,
+    Scenario,
 }
 
 fn default_arcos_latency_ms() -> f64 {
@@ -841,6 +855,15 @@ pub struct SimErrorsConfig {
 }
 
 impl RobotConfig {
+    /// Its place relative to the leader (m ahead, m to the left): its formation's for a member,
+    /// none for the leader.
+    pub fn formation_offset(&self) -> (f64, f64) {
+        match self.role {
+            Role::Leader => (0.0, 0.0),
+            Role::Member => (self.formation.ahead_m, self.formation.left_m),
+        }
+    }
+
     /// Where device `name` of this robot comes from: its `[robots.devices]` entry, or by default
     /// the ARCOS base for the odometer and sonar of a robot on ARCOS (which then has no gyro: the
     /// AmigoBot has none), and the simulator for everything else.
@@ -948,6 +971,13 @@ impl Config {
     /// The leader (validation guarantees exactly one).
     pub fn leader(&self) -> Option<&RobotConfig> {
         self.robots.iter().find(|r| r.role == Role::Leader)
+    }
+
+    /// Where robot `r` is planned to start, in the scenario's coordinates: its `start`, or its
+    /// place in the formation at the course's start (the leader's is the start itself).
+    pub fn planned_start(&self, r: &RobotConfig) -> crate::model::pose::Pose2 {
+        let (ahead_m, left_m) = r.formation_offset();
+        r.start.map(|p| p.pose()).unwrap_or_else(|| self.course.course().offset_pose(0.0, ahead_m, left_m))
     }
 
     /// Members sorted by id.

@@ -35,7 +35,10 @@ fn every_shipped_config_loads() {
     }
     loaded.sort();
     // (replay parameters live in config/replay/)
-    assert_eq!(loaded, ["arcos-example.toml", "blockage.toml", "large.toml", "paper.toml"]);
+    assert_eq!(
+        loaded,
+        ["arcos-example.toml", "arcos-fleet-example.toml", "blockage.toml", "large.toml", "paper.toml"]
+    );
 }
 
 #[test]
@@ -464,4 +467,28 @@ fn every_shipped_scenario_passes_the_feasibility_checks() {
     for (name, c) in Config::shipped().unwrap() {
         assert!(super::feasible::check(&c).is_empty(), "{name}: {:#?}", super::feasible::check(&c));
     }
+}
+
+#[test]
+fn the_fleet_example_has_every_robot_on_arcos_in_the_scenarios_frame_and_says_what_simstat_frame_needs() {
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("config/arcos-fleet-example.toml"),
+    )
+    .unwrap();
+    let cfg = Config::from_toml_str(&text, "arcos-fleet-example").unwrap();
+    let ports: Vec<&str> =
+        cfg.robots.iter().filter_map(|r| r.arcos.as_ref()).map(|a| a.address.as_str()).collect();
+    assert_eq!(
+        ports,
+        ["tcp://127.0.0.1:8101", "tcp://127.0.0.1:8102", "tcp://127.0.0.1:8103", "tcp://127.0.0.1:8104"]
+    );
+    assert!(cfg.robots.iter().all(|r| r
+        .arcos
+        .as_ref()
+        .is_some_and(|a| a.simstat && a.simstat_frame == super::SimstatFrame::Scenario)));
+    assert_eq!(cfg.leader().unwrap().device("laser").driver, DeviceDriver::Arcos);
+    // A frame for SIMSTAT's poses without SIMSTAT is a mistake, named.
+    let bad = text.replacen("simstat = true, simstat_frame", "simstat = false, simstat_frame", 1);
+    let c: Config = toml::from_str(&bad).unwrap();
+    expect_problem(&c, "robots[0].arcos.simstat_frame", "set simstat = true");
 }

@@ -474,6 +474,12 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
             );
         }
         c.non_negative(&format!("{q}.latency_ms"), a.latency_ms);
+        if a.simstat_frame == super::SimstatFrame::Scenario && !a.simstat {
+            c.report(
+                format!("{q}.simstat_frame"),
+                "says where SIMSTAT's poses are, but simstat is off: set simstat = true or remove simstat_frame",
+            );
+        }
         check_arcos_geometry(c, p, r, &a.platform);
         for (name, v) in
             [("dist_conv_mm", a.dist_conv_mm), ("vel_conv", a.vel_conv), ("angle_conv_rad", a.angle_conv_rad)]

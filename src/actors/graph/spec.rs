@@ -117,13 +117,7 @@ impl FleetSpec {
         let ptz = leader.ptz.clone().ok_or(GraphError::LeaderLacks("PTZ"))?;
         let frame = cfg.frame()?;
         let course = cfg.course.course();
-        let planned = |m: &RobotConfig| {
-            frame.world_from_surveyed(
-                &m.start
-                    .map(|p| p.pose())
-                    .unwrap_or_else(|| course.offset_pose(0.0, m.formation.ahead_m, m.formation.left_m)),
-            )
-        };
+        let planned = |m: &RobotConfig| frame.world_from_surveyed(&cfg.planned_start(m));
         let members = cfg.members();
         let landmarks = cfg
             .landmarks
@@ -202,7 +196,7 @@ impl FleetSpec {
                 .map(|m| MemberSpec {
                     id: m.id.clone(),
                     params: m.estimator_params(&cfg.filter),
-                    sonar: m.sonar.as_ref().map(|s| s.spec(m.body_radius_m)),
+                    sonar: m.sonar.as_ref().map(|s| sonar_array(m, s)),
                     heading_prior: (planned(m).heading_rad, heading_sigma),
                     clock_offset_ns: secs_to_ns(m.sim.clock_offset_ms * 1e-3),
                     clock_drift_ppm: m.sim.clock_drift_ppm,
@@ -221,4 +215,18 @@ impl FleetSpec {
     pub fn recorded(robots: Vec<EstimatorSpec>) -> Self {
         FleetSpec { estimators: robots, ..FleetSpec::default() }
     }
+}
+
+/// A member's sonar array. The readings of a ring on an ARCOS base come indexed by its platform's
+/// sonars, so unless the scenario lists the mounts itself they are the platform's (an AmigoBot's
+/// eight, a Pioneer's sixteen), not the paper's ring of ten.
+fn sonar_array(m: &RobotConfig, s: &crate::config::SonarConfig) -> SonarArraySpec {
+    let mut spec = s.spec(m.body_radius_m);
+    let on_base = m.device("sonar").driver == crate::config::DeviceDriver::Arcos;
+    let platform = m.arcos.as_ref().and_then(crate::drivers::arcos::sip::PlatformParams::from_config);
+    if let (true, None, Some(p)) = (on_base, &s.sonars, platform) {
+        spec.sonars =
+            p.sonars.iter().map(|&(x, y, deg)| Pose2::new(x * 1e-3, y * 1e-3, deg.to_radians())).collect();
+    }
+    spec
 }

@@ -5,12 +5,17 @@
 //! corrupt packets or garbage, and reports only the sonars that fired (a few per SIP, like a real
 //! ring).
 //!
-//! The robot's true pose (`x_mm`, `y_mm`, `th_rad`) and its odometry differ by the odometry's
-//! origin: the SIPs report the pose relative to where the odometry was last reset (start, SETO or
-//! a restart).
+//! The robot's true pose (`x_mm`, `y_mm`, `th_rad`) and its odometry are kept apart: the SIPs
+//! report the odometry, integrated from where it was last reset (start, SETO or a restart) with
+//! the encoders' scale errors and the firmware's idea of the wheel base (`odometry_scale_error`,
+//! `odometry_base_mm`: none by default), so a robot's dead reckoning drifts from its truth as a
+//! real one's does.
 //!
 //! Like MobileSim it also serves a laser and SIMSTAT in-band (see [`super::emulator_world`]): the
-//! laser raycasts `EmulatorOptions::columns` from the true pose.
+//! laser raycasts `EmulatorOptions::columns` from the true pose, and so do the sonars.
+//!
+//! Like MobileSim with several robots, [`Emulator::start_fleet`] serves robots side by side in one
+//! world, one per port: each one's laser and sonars also see the others' bodies.
 
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
@@ -38,7 +43,7 @@ pub struct EmulatorOptions {
     pub start: (f64, f64, f64),
     pub wheel_base_mm: f64,
     pub sip_period: Duration,
-    /// The range every sonar reports (mm).
+    /// The range a sonar reports when nothing in the world is nearer (mm): the room's walls.
     pub sonar_range_mm: u16,
     /// Sonars reported per SIP, in firing order (`None`: all of them in every SIP).
     pub sonars_per_sip: Option<usize>,
@@ -54,6 +59,16 @@ pub struct EmulatorOptions {
     pub laser_max_range_mm: f64,
     /// Seeds the laser noise (each connection starts the same sequence).
     pub seed: u64,
+    /// The radius of the robot's body, as the other robots' lasers and sonars see it (mm).
+    pub body_radius_mm: f64,
+    /// How much the left and right wheels' encoders read long (0.01: 1 %), and the wheel base
+    /// the firmware's odometry turns with (mm; `None`: the true `wheel_base_mm`): what makes the
+    /// odometry drift from the truth.
+    pub odometry_scale_error: [f64; 2],
+    pub odometry_base_mm: Option<f64>,
+    /// The wheels' acceleration limit (mm/s²; `None`: commands take effect at once). ARCOS's
+    /// defaults are a few hundred mm/s².
+    pub max_accel_mm_s2: Option<f64>,
 }
 
 impl EmulatorOptions {
@@ -73,6 +88,10 @@ impl EmulatorOptions {
             laser_sigma_mm: 0.0,
             laser_max_range_mm: 32_000.0,
             seed: 1,
+            body_radius_mm: 180.0,
+            odometry_scale_error: [0.0; 2],
+            odometry_base_mm: None,
+            max_accel_mm_s2: None,
         }
     }
 }
@@ -87,6 +106,9 @@ pub struct EmuState {
     pub w_rad_s: f64,
     /// Wheel speeds from VEL2 (mm/s), which override VEL/RVEL until the next of those.
     pub wheels: Option<(f64, f64)>,
+    /// The wheel speeds (mm/s) the motors drive now: what was commanded, reached at the
+    /// acceleration limit.
+    pub driven: (f64, f64),
     pub enabled: bool,
     /// Every command received: (id, integer argument).
     pub commands: Vec<(u8, Option<i32>)>,
@@ -97,8 +119,9 @@ pub struct EmuState {
     pub stalled: bool,
     pub estop: bool,
     pub battery_dv: u8,
-    /// Where the odometry's zero is, in the true frame (mm, mm, rad).
-    pub odometry_origin: (f64, f64, f64),
+    /// The pose the odometry reports (mm, mm, rad): integrated from its last reset with the
+    /// encoders' scale errors.
+    pub odometry: (f64, f64, f64),
     /// Corrupt SIPs sent (bad checksums).
     pub corrupted: u64,
     /// The watchdog stopped the motors (until the next motion command).
@@ -122,7 +145,31 @@ pub struct Emulator {
     addr: SocketAddr,
     options: EmulatorOptions,
     state: Arc<Mutex<EmuState>>,
+    world: World,
     task: tokio::task::JoinHandle<()>,
+}
+
+/// One robot of a shared world: its state and its body's radius (mm).
+type Body = (Arc<Mutex<EmuState>>, f64);
+
+/// The robots that share a world.
+#[derive(Debug, Clone, Default)]
+struct World(Arc<Mutex<Vec<Body>>>);
+
+impl World {
+    /// The other robots' bodies (x mm, y mm, radius mm), each read under its own lock only, never
+    /// while `me`'s is held (two robots ticking at once would otherwise wait for each other).
+    fn bodies_except(&self, me: &Arc<Mutex<EmuState>>) -> Vec<(f64, f64, f64)> {
+        let robots = lock(&self.0).clone();
+        robots
+            .iter()
+            .filter(|(s, _)| !Arc::ptr_eq(s, me))
+            .map(|(s, r)| {
+                let s = lock(s);
+                (s.x_mm, s.y_mm, *r)
+            })
+            .collect()
+    }
 }
 
 impl Emulator {
@@ -133,11 +180,37 @@ impl Emulator {
 
     /// Listens on `bind` (e.g. `127.0.0.1:8101`, where MobileSim would).
     pub async fn start_on(bind: &str, options: EmulatorOptions) -> std::io::Result<Emulator> {
+        let (x, y, th) = options.start;
+        let state = EmuState { x_mm: x, y_mm: y, th_rad: th, odometry: (x, y, th), ..EmuState::default() };
+        Self::listen(bind, options, state, World::default()).await
+    }
+
+    /// Robots side by side in one world, each on its own address (`127.0.0.1:0`: a free port):
+    /// each one's laser and sonars see the others' bodies, and SIMSTAT reports each one's pose in
+    /// that world. Every robot's odometry starts at zero where it stands, as a real robot's does
+    /// when it is switched on (`start` is then its pose in the world, not in its odometry).
+    pub async fn start_fleet(robots: Vec<(String, EmulatorOptions)>) -> std::io::Result<Vec<Emulator>> {
+        let world = World::default();
+        let mut fleet = Vec::new();
+        for (bind, options) in robots {
+            let (x, y, th) = options.start;
+            let state = EmuState { x_mm: x, y_mm: y, th_rad: th, ..EmuState::default() };
+            fleet.push(Self::listen(&bind, options, state, world.clone()).await?);
+        }
+        Ok(fleet)
+    }
+
+    async fn listen(
+        bind: &str,
+        options: EmulatorOptions,
+        state: EmuState,
+        world: World,
+    ) -> std::io::Result<Emulator> {
         let listener = tokio::net::TcpListener::bind(bind).await?;
         let addr = listener.local_addr()?;
-        let (x, y, th) = options.start;
-        let state = Arc::new(Mutex::new(EmuState { x_mm: x, y_mm: y, th_rad: th, ..EmuState::default() }));
-        let (s, o) = (state.clone(), options.clone());
+        let state = Arc::new(Mutex::new(state));
+        lock(&world.0).push((state.clone(), options.body_radius_mm));
+        let (s, o, w) = (state.clone(), options.clone(), world.clone());
         let task = tokio::spawn(async move {
             while let Ok((stream, _)) = listener.accept().await {
                 let mut state = lock(&s);
@@ -147,16 +220,16 @@ impl Emulator {
                 }
                 state.connections += 1;
                 drop(state);
-                tokio::spawn(serve(stream, o.clone(), s.clone()));
+                tokio::spawn(serve(stream, o.clone(), s.clone(), w.clone()));
             }
         });
-        Ok(Emulator { addr, options, state, task })
+        Ok(Emulator { addr, options, state, world, task })
     }
 
     /// Serves one more connection on any byte stream (a serial line, say), on the same robot.
     pub fn serve_on<S: AsyncRead + AsyncWrite + Unpin + Send + 'static>(&self, stream: S) {
         lock(&self.state).connections += 1;
-        tokio::spawn(serve(stream, self.options.clone(), self.state.clone()));
+        tokio::spawn(serve(stream, self.options.clone(), self.state.clone(), self.world.clone()));
     }
 
     pub fn address(&self) -> String {
@@ -188,8 +261,8 @@ impl Emulator {
     pub fn restart(&self) {
         let mut s = lock(&self.state);
         s.drop_now = true;
-        s.odometry_origin = (s.x_mm, s.y_mm, s.th_rad);
-        (s.v_mm_s, s.w_rad_s, s.wheels, s.enabled) = (0.0, 0.0, None, false);
+        s.odometry = (0.0, 0.0, 0.0);
+        (s.v_mm_s, s.w_rad_s, s.wheels, s.enabled, s.driven) = (0.0, 0.0, None, false, (0.0, 0.0));
     }
 
     /// The robot is unreachable for `duration` (out of radio range): every connection drops now
@@ -238,15 +311,35 @@ fn integrate(s: &mut EmuState, dt: f64, o: &EmulatorOptions) {
         (s.v_mm_s, s.w_rad_s, s.wheels) = (0.0, 0.0, None);
     }
     if !s.enabled || s.estop {
+        s.driven = (0.0, 0.0);
         return;
     }
-    let wheel_base_mm = o.wheel_base_mm;
-    let (l, r) = wheel_speeds(s, o);
-    let (v, w) = (0.5 * (l + r), (r - l) / wheel_base_mm);
-    // The robot drives the exact arc of eq. 5 (in mm: the model is linear in distance).
-    let pose = Vector3::new(s.x_mm, s.y_mm, s.th_rad);
-    let next = arc_step(&pose, &ArcInput { distance_m: v * dt, turn_rad: w * dt });
-    (s.x_mm, s.y_mm, s.th_rad) = (next.x, next.y, wrap_angle(next.z));
+    let target = wheel_speeds(s, o);
+    // In steps of at most 10 ms, so that an acceleration limit ramps the wheels smoothly.
+    let steps = (dt / 0.01).ceil().max(1.0);
+    let h = dt / steps;
+    for _ in 0..steps as usize {
+        s.driven = match o.max_accel_mm_s2 {
+            None => target,
+            Some(a) => {
+                let toward = |from: f64, to: f64| from + (to - from).clamp(-a * h, a * h);
+                (toward(s.driven.0, target.0), toward(s.driven.1, target.1))
+            }
+        };
+        let (l, r) = s.driven;
+        let (v, w) = (0.5 * (l + r), (r - l) / o.wheel_base_mm);
+        // The robot drives the exact arc of eq. 5 (in mm: the model is linear in distance).
+        let pose = Vector3::new(s.x_mm, s.y_mm, s.th_rad);
+        let next = arc_step(&pose, &ArcInput { distance_m: v * h, turn_rad: w * h });
+        (s.x_mm, s.y_mm, s.th_rad) = (next.x, next.y, wrap_angle(next.z));
+        // What the encoders count: each wheel's travel, read long by its scale error.
+        let [el, er] = o.odometry_scale_error;
+        let (l, r) = (l * (1.0 + el), r * (1.0 + er));
+        let (v, w) = (0.5 * (l + r), (r - l) / o.odometry_base_mm.unwrap_or(o.wheel_base_mm));
+        let (x, y, th) = s.odometry;
+        let next = arc_step(&Vector3::new(x, y, th), &ArcInput { distance_m: v * h, turn_rad: w * h });
+        s.odometry = (next.x, next.y, wrap_angle(next.z));
+    }
 }
 
 /// The wheel speeds (mm/s) the robot drives: VEL2's, or VEL/RVEL's, capped at the top speed (both
@@ -261,18 +354,10 @@ fn wheel_speeds(s: &EmuState, o: &EmulatorOptions) -> (f64, f64) {
     (l * k, r * k)
 }
 
-/// The pose the robot's odometry reports: its true pose relative to the odometry's origin.
-pub(super) fn odometry_of(s: &EmuState) -> (f64, f64, f64) {
-    let (ox, oy, oth) = s.odometry_origin;
-    let (dx, dy) = (s.x_mm - ox, s.y_mm - oy);
-    let (c, sn) = (oth.cos(), oth.sin());
-    (c * dx + sn * dy, -sn * dx + c * dy, wrap_angle(s.th_rad - oth))
-}
-
-fn sip_of(s: &mut EmuState, o: &EmulatorOptions) -> Vec<u8> {
+fn sip_of(s: &mut EmuState, o: &EmulatorOptions, others: &[(f64, f64, f64)]) -> Vec<u8> {
     let p = &o.platform;
     let count = |mm: f64| ((mm / p.dist_conv_mm).round() as i64).rem_euclid(0x8000) as u16;
-    let (x_mm, y_mm, th_rad) = odometry_of(s);
+    let (x_mm, y_mm, th_rad) = s.odometry;
     let n = p.sonars.len();
     let fired: Vec<u8> = match o.sonars_per_sip {
         None => (0..n as u8).collect(),
@@ -282,7 +367,7 @@ fn sip_of(s: &mut EmuState, o: &EmulatorOptions) -> Vec<u8> {
             (0..k.min(n)).map(|j| ((first + j) % n) as u8).collect()
         }
     };
-    let (l, r) = if s.enabled && !s.estop { wheel_speeds(s, o) } else { (0.0, 0.0) };
+    let (l, r) = if s.enabled && !s.estop { s.driven } else { (0.0, 0.0) };
     let vel = |mm_s: f64| (mm_s / p.vel_conv).round().clamp(-32768.0, 32767.0) as i16;
     Sip {
         moving: s.enabled && (l != 0.0 || r != 0.0),
@@ -294,7 +379,10 @@ fn sip_of(s: &mut EmuState, o: &EmulatorOptions) -> Vec<u8> {
         battery_dv: if s.battery_dv == 0 { 128 } else { s.battery_dv },
         stall_bumpers: if s.stalled { 0x0101 } else { 0 },
         flags: u16::from(s.enabled) | if s.estop { 0x0020 } else { 0 },
-        sonars: fired.into_iter().map(|i| (i, (o.sonar_range_mm as f64 / p.range_conv_mm) as u16)).collect(),
+        sonars: fired
+            .into_iter()
+            .map(|i| (i, (world::sonar_range_mm(s, o, i as usize, others) / p.range_conv_mm).round() as u16))
+            .collect(),
         ..Sip::default()
     }
     .encode()
@@ -304,6 +392,7 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
     mut stream: S,
     o: EmulatorOptions,
     state: Arc<Mutex<EmuState>>,
+    fleet: World,
 ) {
     let mut decoder = Decoder::default();
     let (mut synced, mut opened) = (false, false);
@@ -377,7 +466,7 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
                                 None
                             }
                             (cmd::SETO, _) => {
-                                s.odometry_origin = (s.x_mm, s.y_mm, s.th_rad);
+                                s.odometry = (0.0, 0.0, 0.0);
                                 None
                             }
                             (cmd::CLOSE, _) if opened => return,
@@ -399,6 +488,7 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
                 let now = tokio::time::Instant::now();
                 let dt = (now - last).as_secs_f64();
                 last = now;
+                let others = fleet.bodies_except(&state);
                 let (packet, drop_now, garbage, hold) = {
                     let mut s = lock(&state);
                     integrate(&mut s, dt, &o);
@@ -408,7 +498,7 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
                     let packet = (opened && !paused).then(|| {
                         s.sips_sent += 1;
                         let mut cycle = world::before_sip(&mut s, &o, (dt * 1e3).round() as u16);
-                        let mut sip = sip_of(&mut s, &o);
+                        let mut sip = sip_of(&mut s, &o, &others);
                         if s.corrupt_next > 0 {
                             s.corrupt_next -= 1;
                             s.corrupted += 1;
@@ -417,7 +507,7 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
                             }
                         }
                         cycle.extend_from_slice(&sip);
-                        cycle.extend_from_slice(&world::after_sip(&mut s, &o, &mut rng));
+                        cycle.extend_from_slice(&world::after_sip(&mut s, &o, &mut rng, &others));
                         cycle
                     });
                     let hold = packet.is_some() && s.hold_next > 0;

@@ -1,13 +1,14 @@
 //! The emulator's simulated devices, as MobileSim serves them in-band: a laser that raycasts the
-//! emulator's world of columns from the robot's true pose, SIMSTAT with that true pose, the
-//! commands that turn them on (230–233, 237), and a fault that corrupts laser packets.
+//! emulator's world (its columns and the other robots' bodies) from the robot's true pose, SIMSTAT
+//! with that true pose, the commands that turn them on (230–233, 237), and a fault that corrupts
+//! laser packets; and the sonars' ranges, cast into the same world.
 
 use std::ops::Range;
 
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
 
-use super::emulator::{odometry_of, EmuState, EmulatorOptions};
+use super::emulator::{EmuState, EmulatorOptions};
 use super::simulator::{laser_packets, sim_cmd, SimStat, READINGS_PER_PACKET};
 
 /// What the simulator's devices are doing, per robot.
@@ -70,13 +71,18 @@ pub fn before_sip(s: &mut EmuState, o: &EmulatorOptions, last_interval_ms: u16) 
 }
 
 /// What goes after the cycle's SIP: the laser's scan, in packets of at most 32 readings.
-pub fn after_sip(s: &mut EmuState, o: &EmulatorOptions, rng: &mut impl Rng) -> Vec<u8> {
+pub fn after_sip(
+    s: &mut EmuState,
+    o: &EmulatorOptions,
+    rng: &mut impl Rng,
+    others: &[(f64, f64, f64)],
+) -> Vec<u8> {
     let mode = s.sim.laser_mode;
     if mode == 0 {
         return Vec::new();
     }
-    let ranges = scan(s, o, rng);
-    let (x, y, th) = odometry_of(s);
+    let ranges = scan(s, o, rng, others);
+    let (x, y, th) = s.odometry;
     let i16_of = |v: f64| v.round().clamp(i16::MIN as f64, i16::MAX as f64) as i16;
     let pose = (mode == 1).then(|| (i16_of(x), i16_of(y), i16_of(th.to_degrees())));
     let mut out = Vec::new();
@@ -118,9 +124,9 @@ fn simstat(s: &mut EmuState, o: &EmulatorOptions, last_interval_ms: u16) -> Vec<
 }
 
 /// One scan from the robot's true pose (the laser at the robot's centre): reading `j` at
-/// `fov_start + j·res`, the nearest column's surface plus noise, or the laser's range when the
-/// beam hits nothing.
-pub fn scan(s: &EmuState, o: &EmulatorOptions, rng: &mut impl Rng) -> Vec<u16> {
+/// `fov_start + j·res`, the nearest surface (a column or another robot's body, `others`) plus
+/// noise, or the laser's range when the beam hits nothing.
+pub fn scan(s: &EmuState, o: &EmulatorOptions, rng: &mut impl Rng, others: &[(f64, f64, f64)]) -> Vec<u16> {
     let d = &s.sim;
     let span = (d.fov_end_deg - d.fov_start_deg).max(0) * 100;
     let n = (span / d.res_centideg.max(1)) as usize + 1;
@@ -129,12 +135,7 @@ pub fn scan(s: &EmuState, o: &EmulatorOptions, rng: &mut impl Rng) -> Vec<u16> {
         .map(|j| {
             let bearing = (d.fov_start_deg as f64 + j as f64 * d.res_centideg as f64 / 100.0).to_radians();
             let a = s.th_rad + bearing;
-            let hit = o
-                .columns
-                .iter()
-                .filter_map(|&(cx, cy, r)| ray_circle(s.x_mm, s.y_mm, a, cx, cy, r))
-                .fold(None, |best: Option<f64>, t| Some(best.map_or(t, |b| b.min(t))));
-            match hit {
+            match nearest_hit(s.x_mm, s.y_mm, a, o, others) {
                 Some(t) => {
                     let e = noise.map_or(0.0, |n| n.sample(rng));
                     (t + e).round().clamp(1.0, o.laser_max_range_mm) as u16
@@ -143,6 +144,30 @@ pub fn scan(s: &EmuState, o: &EmulatorOptions, rng: &mut impl Rng) -> Vec<u16> {
             }
         })
         .collect()
+}
+
+/// Half the opening of a sonar's cone (the Polaroid transducers of ARCOS robots: about 15°).
+const SONAR_HALF_CONE_RAD: f64 = 15.0 * std::f64::consts::PI / 180.0;
+
+/// What sonar `index` of the platform hears (mm): the nearest surface over five rays across its
+/// cone, from its mount on the robot's true pose, or `sonar_range_mm` (the room) when nothing is
+/// nearer. Noise-free: the emulator's sonars are for geometry, not for the sonar's error model.
+pub fn sonar_range_mm(s: &EmuState, o: &EmulatorOptions, index: usize, others: &[(f64, f64, f64)]) -> f64 {
+    let room = o.sonar_range_mm as f64;
+    let Some(&(mx, my, mdeg)) = o.platform.sonars.get(index) else { return room };
+    let (c, sn) = (s.th_rad.cos(), s.th_rad.sin());
+    let (x, y) = (s.x_mm + c * mx - sn * my, s.y_mm + sn * mx + c * my);
+    let facing = s.th_rad + mdeg.to_radians();
+    [-1.0, -0.5, 0.0, 0.5, 1.0]
+        .iter()
+        .filter_map(|k| nearest_hit(x, y, facing + k * SONAR_HALF_CONE_RAD, o, others))
+        .fold(room, f64::min)
+}
+
+/// The nearest surface along the ray from (x, y) at angle `a`: the columns' and the other
+/// robots' bodies.
+fn nearest_hit(x: f64, y: f64, a: f64, o: &EmulatorOptions, others: &[(f64, f64, f64)]) -> Option<f64> {
+    o.columns.iter().chain(others).filter_map(|&(cx, cy, r)| ray_circle(x, y, a, cx, cy, r)).reduce(f64::min)
 }
 
 /// Distance along the ray from (x, y) at angle `a` to the circle's surface, if it hits.

@@ -91,6 +91,41 @@ pub struct SimTruth {
     pub theta_rad: f64,
 }
 
+/// A simulator's true heading to better than SIMSTAT's whole degrees: the robot's odometry
+/// heading (a fraction of a degree per count) plus an offset that follows SIMSTAT's, averaged over
+/// the last [`Self::WINDOW`] packets. While the robot turns, the rounding (±0.5°) averages down to
+/// ≈ 0.3°/√n, and the odometry's own drift is followed with a lag of about half a window; on a
+/// straight line the rounding of a constant heading does not average out: up to 0.5° stays. A
+/// camera drawn from a heading that jumps by a degree would give every bearing that jump.
+#[derive(Debug, Clone, Default)]
+pub struct WholeDegreeHeading {
+    /// The connection whose odometry the offset belongs to (new counters: a new offset).
+    connection: Option<u64>,
+    offset_rad: f64,
+    samples: u32,
+}
+
+impl WholeDegreeHeading {
+    /// SIMSTAT packets averaged (1 s at the SIP rate): long enough to average the rounding over
+    /// a turn, short enough to follow the odometry's heading drift there (a 3 % turn-scale error
+    /// in an 18°/s turn drifts 0.5°/s: a lag of about 0.25°).
+    pub const WINDOW: u32 = 10;
+
+    /// The true heading at a SIMSTAT of heading `simstat_rad` (whole degrees), when connection
+    /// `connection`'s odometry says `odometry_rad`.
+    pub fn heading(&mut self, connection: u64, simstat_rad: f64, odometry_rad: f64) -> f64 {
+        let seen = wrap_angle(simstat_rad - odometry_rad);
+        if self.connection != Some(connection) {
+            (self.connection, self.offset_rad, self.samples) = (Some(connection), seen, 1);
+        } else {
+            self.samples = (self.samples + 1).min(Self::WINDOW);
+            self.offset_rad =
+                wrap_angle(self.offset_rad + wrap_angle(seen - self.offset_rad) / self.samples as f64);
+        }
+        wrap_angle(odometry_rad + self.offset_rad)
+    }
+}
+
 /// What the connection task does with the simulator's packets.
 #[derive(Debug)]
 pub struct SimReceiver {
@@ -241,6 +276,29 @@ impl Source<LaserSample> for ArcosLaser {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn whole_degree_simstat_headings_average_to_the_true_heading_and_a_new_connection_starts_again() {
+        // A robot turning at 3°/s whose odometry reads 2.0° less than the truth; SIMSTAT rounds
+        // the truth to whole degrees (errors up to 0.5°).
+        let mut h = WholeDegreeHeading::default();
+        let mut worst_late: f64 = 0.0;
+        for k in 0..60 {
+            let truth = (10.3 + 0.3 * k as f64).to_radians();
+            let odometry = truth - 2f64.to_radians();
+            let simstat = truth.to_degrees().round().to_radians();
+            let got = h.heading(1, simstat, odometry);
+            if k >= 40 {
+                worst_late = worst_late.max(wrap_angle(got - truth).abs().to_degrees());
+            }
+        }
+        // Averaged over a window the rounding errors (spread over ±0.5° as the heading turns)
+        // mostly cancel.
+        assert!(worst_late < 0.15, "{worst_late}°");
+        // A new connection's counters: the offset is taken afresh (0.3° off at most by rounding).
+        let got = h.heading(2, 50f64.to_radians(), 10.3f64.to_radians());
+        assert!((got.to_degrees() - 50.0).abs() < 1e-9);
+    }
 
     #[test]
     fn the_set_up_follows_the_configured_fan() {

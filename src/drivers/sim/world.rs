@@ -293,12 +293,8 @@ impl SimWorld {
             .enumerate()
             .map(|(i, r)| {
                 let mut phase = stream(seed, i, 99);
-                let (ahead_m, left_m) = match r.role {
-                    Role::Leader => (0.0, 0.0),
-                    Role::Member => (r.formation.ahead_m, r.formation.left_m),
-                };
-                let planned =
-                    r.start.map(|p| p.pose()).unwrap_or_else(|| course.offset_pose(0.0, ahead_m, left_m));
+                let (ahead_m, left_m) = r.formation_offset();
+                let planned = config.planned_start(r);
                 let mut placement = stream(seed, i, 98);
                 let truth = planned.compose(&Pose2::new(
                     r.sim.start_position_sigma_m * gauss(&mut placement),

@@ -115,6 +115,10 @@ pub struct RobotReport {
     /// What the leader's camera made of this member's column (members only).
     pub sightings: Option<TargetTally>,
     pub blocked_s: f64,
+    /// Seconds of the run this robot was stopped for safety (stale data or an uncertain pose:
+    /// robots on ARCOS only), the group waiting for it.
+    #[serde(default)]
+    pub stopped_s: f64,
     /// Slope of the AR error against distance over the run (m per m): ≈ 0 when not cumulative.
     pub ar_error_trend_m_per_m: Option<f64>,
     /// Error of the member's estimate of the leader's clock at its last report (simulation only).
@@ -232,6 +236,8 @@ pub struct MissionOutcome {
     pub init_end_ns: i64,
     pub counters: BTreeMap<String, crate::model::estimator::Counters>,
     pub blocked_s: BTreeMap<String, f64>,
+    /// Seconds of the run each robot was stopped for safety.
+    pub stopped_s: BTreeMap<String, f64>,
     pub relayed_ranges: u64,
     pub clock_offset_error_ms: BTreeMap<String, f64>,
     pub clock_offsets: BTreeMap<String, ClockOffsetEstimate>,
@@ -276,6 +282,7 @@ impl MissionOutcome {
                         .unwrap_or_default(),
                 },
                 blocked_s: self.blocked_s.get(id).copied().unwrap_or(0.0),
+                stopped_s: self.stopped_s.get(id).copied().unwrap_or(0.0),
                 ar_error_trend_m_per_m: scored.as_ref().map(|s| s.trend_m_per_m),
                 clock_offset_error_ms: self.clock_offset_error_ms.get(id).copied(),
                 clock_offset: self.clock_offsets.get(id).copied(),

@@ -4,6 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
+use common::outage::{watch_outage, Look, Watched};
 use common::{until, PATIENCE};
 
 use std::sync::Arc;
@@ -635,19 +636,6 @@ async fn a_mission_whose_robot_cannot_be_reached_or_is_another_platform_fails_an
     assert_eq!(emu.state().connections, 0);
 }
 
-/// One look at the member during a mission: when, where the world has it at its estimate's stamp,
-/// the estimate, its σ, what the pilot last said, and the stamp.
-struct Look {
-    at: tokio::time::Instant,
-    world: [f64; 3],
-    estimate: [f64; 3],
-    sigma: f64,
-    said: String,
-    stamp_ns: i64,
-    /// The emulated robot's true position then (its own frame, m).
-    emulated: [f64; 2],
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_member_out_of_reach_is_stopped_held_in_place_and_localized_again_after_it_returns() {
     // One after the other, not as two tests: two real-time missions side by side in one process
@@ -684,50 +672,19 @@ async fn outage_mission(simstat: bool, mirror_bound_m: f64) {
         faults: Vec::new(),
     };
     let id = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request)).unwrap().unwrap();
-    // (when, world pose as mirrored at the estimate's stamp, estimate, σ, pilot's last word, stamp)
-    let mut log: Vec<Look> = Vec::new();
-    let start = tokio::time::Instant::now();
-    let mut outage_at = None;
-    let mut back_at = None;
-    while start.elapsed() < Duration::from_secs(40) {
-        let snap = ractor::call!(hub, HubMsg::Snapshot).unwrap();
-        if let Some(p) = snap.poses.get(&member.id) {
-            let said = snap
-                .health
-                .get(&format!("{}/pilot", member.id))
-                .map(|h| h.last_message.clone())
-                .unwrap_or_default();
-            let sigma = (p.cov[0].max(p.cov[4])).sqrt();
-            log.push(Look {
-                at: tokio::time::Instant::now(),
-                world: p.truth.unwrap(),
-                estimate: [p.x_m, p.y_m, p.heading_rad],
-                sigma,
-                said,
-                stamp_ns: p.stamp_ns,
-                emulated: {
-                    let e = emu.state();
-                    [e.x_mm * 1e-3, e.y_mm * 1e-3]
-                },
-            });
-        }
-        // 10 s in (6 s into the run): a power cycle and 3 s out of reach.
-        if outage_at.is_none() && start.elapsed() > Duration::from_secs(10) {
-            emu.restart();
-            emu.outage(Duration::from_secs(3));
-            outage_at = Some(tokio::time::Instant::now());
-        }
-        if back_at.is_none() && outage_at.is_some() && emu.state().connections >= 2 {
-            back_at = Some(tokio::time::Instant::now());
-        }
-        let done =
-            ractor::call!(sup, SupervisorMsg::Mission, id).unwrap().is_some_and(|r| r.state.is_finished());
-        if done {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    let (outage_at, back_at) = (outage_at.unwrap(), back_at.expect("reconnected"));
+    // 10 s in (6 s into the run): a power cycle and 3 s out of reach.
+    let watched = watch_outage(
+        &sup,
+        &hub,
+        id,
+        &member.id,
+        &emu,
+        (Duration::from_secs(10), Duration::from_secs(3)),
+        Duration::from_secs(40),
+    )
+    .await;
+    let Watched { log, start, outage_at, back_at } = &watched;
+    let (start, outage_at, back_at) = (*start, *outage_at, *back_at);
     // The emulated robot's position in the world frame: its frame starts where the mirror had
     // it before the run, with the heading it had there.
     let start_pose = log[0].world;
@@ -736,7 +693,7 @@ async fn outage_mission(simstat: bool, mirror_bound_m: f64) {
         let [dx, dy] = l.emulated;
         [start_pose[0] + c * dx - sn * dy, start_pose[1] + sn * dx + c * dy]
     };
-    for l in &log {
+    for l in log {
         let em = emulated_in_world(l);
         println!(
             "{:6.1} s  truth ({:6.3}, {:6.3})  emulated ({:6.3}, {:6.3})  error {:6.3} m  σ {:6.3}  stamp {:6.2} s  {}",
@@ -763,25 +720,8 @@ async fn outage_mission(simstat: bool, mirror_bound_m: f64) {
     // Reconnections were paced by the supervisor's backoff, not attempted every pilot step.
     println!("{} connection attempts while out of reach", s.refused);
     assert!(s.refused <= 8, "{} connection attempts while out of reach", s.refused);
-    let during: Vec<_> =
-        log.iter().filter(|l| l.at > outage_at + Duration::from_millis(800) && l.at < back_at).collect();
-    assert!(
-        !during.is_empty() && during.iter().all(|l| l.said.starts_with("stopped: ")),
-        "{:?}",
-        during.iter().map(|l| &l.said).collect::<Vec<_>>()
-    );
-    // Held where it was (it stood still: power cycled), and no jump when the new connection's
-    // counters start from zero: around the outage, never faster than the robot's top speed
-    // (0.75 m/s) between looks, give or take 5 cm of the mirror's carrying between SIPs (whose
-    // arrival jitters on a loaded machine).
-    let around =
-        |l: &Look| l.at > outage_at - Duration::from_millis(500) && l.at < back_at + Duration::from_secs(3);
-    let near: Vec<&Look> = log.iter().filter(|l| around(l)).collect();
-    for w in near.windows(2) {
-        let jump = (w[1].world[0] - w[0].world[0]).hypot(w[1].world[1] - w[0].world[1]);
-        let reach = 0.75 * (w[1].stamp_ns - w[0].stamp_ns) as f64 * 1e-9 + 0.05;
-        assert!(jump < reach, "the world pose jumped {jump:.3} m (> {reach:.3}) at {:?}", w[1].at - start);
-    }
+    watched.assert_stopped_while_out_of_reach();
+    watched.assert_no_jump();
     // The world mirror against the emulator's truth, as the robot stood still after the
     // reconnection (power cycled: its new counters start from zero): the start pose is where
     // the mirror had it before the run, with the heading it had there.
@@ -797,8 +737,7 @@ async fn outage_mission(simstat: bool, mirror_bound_m: f64) {
     println!("world mirror vs emulated truth after the reconnection: {off:.3} m");
     assert!(off < mirror_bound_m, "the mirror is {off:.3} m off the robot after the reconnection");
     // Localized again, and driving, within 5 s of the reconnection (measured: 0.9–1.5 s).
-    let resumed =
-        log.iter().find(|l| l.at > back_at && l.said == "driving: localized").map(|l| l.at - back_at);
+    let resumed = watched.resumed_after();
     println!("driving again {resumed:?} after the reconnection");
     assert!(resumed.is_some_and(|d| d < Duration::from_secs(5)), "resumed after {resumed:?}");
     // Settled: from 5 s to 12 s after the reconnection (later, near the end of the course, the

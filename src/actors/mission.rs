@@ -277,6 +277,11 @@ impl MissionRuntime {
             init_end_ns: self.init_end_ns,
             counters,
             blocked_s,
+            stopped_s: self
+                .pilot
+                .as_ref()
+                .map(|p| p.stopped_seconds(self.init_end_ns, self.timebase.now_ns()))
+                .unwrap_or_default(),
             relayed_ranges,
             clock_offset_error_ms,
             clock_offsets,

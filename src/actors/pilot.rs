@@ -121,6 +121,8 @@ pub struct NotInWorld(pub String);
 pub struct Pilot {
     robots: Vec<ExternalRobot>,
     safety: SafetyConfig,
+    /// Each safety stop: the robot, and when it began and ended (mission time; `None`: still).
+    stops: Vec<(String, i64, Option<i64>)>,
 }
 
 impl Pilot {
@@ -157,7 +159,7 @@ impl Pilot {
                 resumed_ns: i64::MIN,
             });
         }
-        Ok(Pilot { robots, safety: config.safety.clone() })
+        Ok(Pilot { robots, safety: config.safety.clone(), stops: Vec::new() })
     }
 
     pub fn is_empty(&self) -> bool {
@@ -167,6 +169,16 @@ impl Pilot {
     /// The robots stopped for safety, with why.
     pub fn stopped(&self) -> BTreeMap<String, String> {
         self.robots.iter().filter_map(|e| Some((e.id.clone(), e.stopped.clone()?))).collect()
+    }
+
+    /// How long each robot was stopped for safety between `from_ns` and `to_ns` (mission time, s).
+    pub fn stopped_seconds(&self, from_ns: i64, to_ns: i64) -> BTreeMap<String, f64> {
+        let mut out = BTreeMap::new();
+        for (id, begin, end) in &self.stops {
+            let (a, b) = ((*begin).max(from_ns), end.unwrap_or(to_ns).min(to_ns));
+            *out.entry(id.clone()).or_insert(0.0) += (b - a).max(0) as f64 * 1e-9;
+        }
+        out
     }
 
     /// One coupling step for every robot.
@@ -222,6 +234,16 @@ impl Pilot {
                 };
                 tracing::info!(robot = %e.id, %message, "safety");
                 health(hub, &SourceId::new(&e.id, SourcePart::Pilot), kind, message);
+                match (&e.stopped, &why) {
+                    (None, Some(_)) => self.stops.push((e.id.clone(), now_ns, None)),
+                    (Some(_), None) => {
+                        if let Some(open) = self.stops.iter_mut().rev().find(|s| s.0 == e.id && s.2.is_none())
+                        {
+                            open.2 = Some(now_ns);
+                        }
+                    }
+                    _ => {}
+                }
                 e.stopped = why;
             }
             let Some(link) = link else { continue };

@@ -403,6 +403,8 @@ pub fn describe(config: &Config) -> String {
     let mut robots: Vec<_> = config.robots.iter().collect();
     robots.sort_by(|a, b| a.id.cmp(&b.id));
     for r in robots {
+        // What the robot uses: a device configured and not `none` (an ARCOS robot has no gyro
+        // unless its devices give it one).
         let sensors: Vec<&str> = [
             ("odometer", true),
             ("gyro", true),
@@ -412,7 +414,8 @@ pub fn describe(config: &Config) -> String {
             ("sonar", r.sonar.is_some()),
         ]
         .into_iter()
-        .filter_map(|(n, present)| present.then_some(n))
+        .filter(|(n, present)| *present && r.device(n).driver != crate::config::DeviceDriver::None)
+        .map(|(n, _)| n)
         .collect();
         let on = r
             .arcos

@@ -42,6 +42,12 @@ pub fn summarize(r: &Report) -> String {
             x.blocked_s
         ));
     }
+    for x in r.robots.iter().filter(|x| x.stopped_s >= 1.0) {
+        out.push_str(&format!(
+            "  {} was stopped for safety {:.1} s of the run (stale or uncertain; the group waited for it)\n",
+            x.id, x.stopped_s
+        ));
+    }
     for (id, why) in r.not_localized() {
         out.push_str(&format!("  {id} was never localized: {why}\n"));
     }

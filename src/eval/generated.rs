@@ -320,6 +320,7 @@ mod tests {
             observations: ObservationCounts::default(),
             sightings: None,
             blocked_s: 0.0,
+            stopped_s: 0.0,
             ar_error_trend_m_per_m: Some(0.0),
             clock_offset_error_ms: None,
             clock_offset: None,

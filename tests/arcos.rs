@@ -815,3 +815,30 @@ async fn sips_read_at_once_make_one_sample_at_the_speed_driven_and_lose_no_motio
     assert!(fastest < 1.0, "a sample at {fastest} m/s");
     assert!((travel_mm - x_mm).abs() < 0.5 && x_mm > 200.0, "travel {travel_mm} mm, counters {x_mm} mm");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_robot_stopped_longer_than_the_safety_limit_fails_the_mission_and_says_why() {
+    // amigo-1 goes out of reach 6 s in (2 s into the run) for longer than the mission; the group
+    // waits for it, and after safety.max_stopped_s (3 s here) the mission fails instead of
+    // standing still to its end.
+    let emu = emulator(EmulatorOptions::amigo()).await;
+    let mut config = example_on(&emu, 40.0);
+    config.safety.max_stopped_s = 3.0;
+    let request = fleetloc::actors::mission::MissionRequest { config, time_factor: 1.0, faults: Vec::new() };
+    let drop = async {
+        tokio::time::sleep(Duration::from_secs(6)).await;
+        emu.outage(Duration::from_secs(120));
+        std::future::pending::<()>().await
+    };
+    let started = tokio::time::Instant::now();
+    let outcome = tokio::select! {
+        r = fleetloc::actors::supervisor::run_mission(request) => r,
+        _ = drop => unreachable!(),
+    };
+    let e = outcome.unwrap_err().to_string();
+    println!("{e} (after {:.1} s)", started.elapsed().as_secs_f64());
+    assert!(e.contains("robot amigo-1 has been stopped for") && e.contains("no data from the robot"), "{e}");
+    assert!(e.contains("safety.max_stopped_s"), "{e}");
+    // Well before the mission's 40 s: 6 s in, 3 s stopped, and the stale limit before that.
+    assert!(started.elapsed() < Duration::from_secs(20), "failed after {:?}", started.elapsed());
+}

@@ -438,6 +438,13 @@ impl Actor for MissionActor {
                 if let (Some(pilot), Some(sim), Some(graph)) = (&mut state.pilot, &state.sim, &state.graph) {
                     pilot.step(sim, &state.hub, &state.timebase, &graph.board);
                 }
+                let (now_ns, run_ns) = (state.timebase.now_ns(), state.init_end_ns);
+                let stuck = state.pilot.as_ref().and_then(|p| p.stopped_too_long(now_ns, run_ns));
+                if let Some(why) = stuck {
+                    tracing::warn!(%why, "mission failed");
+                    state.finish(Some(why)).await;
+                    myself.stop(None);
+                }
             }
             MissionMsg::HealthTick => state.health_tick(&myself),
             MissionMsg::Finish | MissionMsg::Stop => {

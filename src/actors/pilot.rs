@@ -171,6 +171,25 @@ impl Pilot {
         self.robots.iter().filter_map(|e| Some((e.id.clone(), e.stopped.clone()?))).collect()
     }
 
+    /// Why the mission cannot go on, if a robot has been stopped longer than
+    /// `safety.max_stopped_s` of the run (mission time `now_ns`; the run began at `run_ns`, and
+    /// standing still before it is the initialization's): the group would wait for it for good.
+    pub fn stopped_too_long(&self, now_ns: i64, run_ns: i64) -> Option<String> {
+        let limit_ns = secs_to_ns(self.safety.max_stopped_s);
+        self.robots.iter().find_map(|e| {
+            let why = e.stopped.as_ref()?;
+            let (_, began, _) = self.stops.iter().rev().find(|s| s.0 == e.id && s.2.is_none())?;
+            let began = (*began).max(run_ns);
+            (now_ns - began > limit_ns).then(|| {
+                format!(
+                    "robot {} has been stopped for {:.0} s ({why}) and it has not been localized again: the group cannot go on without it (safety.max_stopped_s)",
+                    e.id,
+                    (now_ns - began) as f64 * 1e-9
+                )
+            })
+        })
+    }
+
     /// How long each robot was stopped for safety between `from_ns` and `to_ns` (mission time, s).
     pub fn stopped_seconds(&self, from_ns: i64, to_ns: i64) -> BTreeMap<String, f64> {
         let mut out = BTreeMap::new();

@@ -77,11 +77,25 @@ pub struct SafetyConfig {
     pub estimate_stale_after_ms: f64,
     /// Its estimated position's worst-direction σ above this: uncertain.
     pub max_position_sigma_m: f64,
+    /// A robot stopped this long without being localized again fails the mission: the group
+    /// waits for a stopped robot, and one the leader cannot see (beside or behind it) would hold
+    /// it for good.
+    #[serde(default = "default_max_stopped_s")]
+    pub max_stopped_s: f64,
+}
+
+fn default_max_stopped_s() -> f64 {
+    60.0
 }
 
 impl Default for SafetyConfig {
     fn default() -> Self {
-        Self { stale_after_ms: 400.0, estimate_stale_after_ms: 1000.0, max_position_sigma_m: 0.15 }
+        Self {
+            stale_after_ms: 400.0,
+            estimate_stale_after_ms: 1000.0,
+            max_position_sigma_m: 0.15,
+            max_stopped_s: default_max_stopped_s(),
+        }
     }
 }
 

@@ -74,8 +74,8 @@ async fn the_paper_experiment_all_on_arcos_localizes_every_robot_and_rides_out_a
         );
     }
     // The leader meets the paper's 20 mm. The members do not meet its 40 mm: with no gyro their
-    // heading is the encoders' alone (measured 41–110 mm RMSE over 40–60 s runs, against 28–56 mm
-    // for the same gyro-less group in fleetloc's own simulator and 6–8 mm with gyros there); the
+    // heading is the encoders' alone (measured 32–147 mm RMSE over 40–60 s runs, against 28–56 mm
+    // for the same gyro-less group in fleetloc's own simulator and 6–15 mm with gyros there); the
     // bound holds them to staying localized (amigo-2 reached 197 mm in a run that froze), not to
     // the target (README, Known limits).
     for r in &report.robots {

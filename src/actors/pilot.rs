@@ -71,6 +71,9 @@ struct ExternalRobot {
     conditions: (bool, bool, bool),
     /// Why it is stopped (`None`: it drives), as last reported.
     stopped: Option<String>,
+    /// Its safety stops: when each began and ended (mission time; the last one open while it is
+    /// stopped).
+    stops: Vec<(i64, Option<i64>)>,
     /// The stamp of its estimate last seen, and when (pilot time, ns).
     estimate_seen: Option<(i64, i64)>,
     /// When its data came back after being stale (robot clock): an estimate from before then
@@ -121,8 +124,6 @@ pub struct NotInWorld(pub String);
 pub struct Pilot {
     robots: Vec<ExternalRobot>,
     safety: SafetyConfig,
-    /// Each safety stop: the robot, and when it began and ended (mission time; `None`: still).
-    stops: Vec<(String, i64, Option<i64>)>,
 }
 
 impl Pilot {
@@ -155,11 +156,12 @@ impl Pilot {
                 effective_base_m: r.beta * r.wheel_base_m,
                 conditions: (false, false, false),
                 stopped: None,
+                stops: Vec::new(),
                 estimate_seen: None,
                 resumed_ns: i64::MIN,
             });
         }
-        Ok(Pilot { robots, safety: config.safety.clone(), stops: Vec::new() })
+        Ok(Pilot { robots, safety: config.safety.clone() })
     }
 
     pub fn is_empty(&self) -> bool {
@@ -178,8 +180,8 @@ impl Pilot {
         let limit_ns = secs_to_ns(self.safety.max_stopped_s);
         self.robots.iter().find_map(|e| {
             let why = e.stopped.as_ref()?;
-            let (_, began, _) = self.stops.iter().rev().find(|s| s.0 == e.id && s.2.is_none())?;
-            let began = (*began).max(run_ns);
+            let &(began, None) = e.stops.last()? else { return None };
+            let began = began.max(run_ns);
             (now_ns - began > limit_ns).then(|| {
                 format!(
                     "robot {} has been stopped for {:.0} s ({why}) and it has not been localized again: the group cannot go on without it (safety.max_stopped_s)",
@@ -192,12 +194,10 @@ impl Pilot {
 
     /// How long each robot was stopped for safety between `from_ns` and `to_ns` (mission time, s).
     pub fn stopped_seconds(&self, from_ns: i64, to_ns: i64) -> BTreeMap<String, f64> {
-        let mut out = BTreeMap::new();
-        for (id, begin, end) in &self.stops {
-            let (a, b) = ((*begin).max(from_ns), end.unwrap_or(to_ns).min(to_ns));
-            *out.entry(id.clone()).or_insert(0.0) += (b - a).max(0) as f64 * 1e-9;
-        }
-        out
+        let overlap = |&(begin, end): &(i64, Option<i64>)| {
+            (end.unwrap_or(to_ns).min(to_ns) - begin.max(from_ns)).max(0) as f64 * 1e-9
+        };
+        self.robots.iter().map(|e| (e.id.clone(), e.stops.iter().map(overlap).sum())).collect()
     }
 
     /// One coupling step for every robot.
@@ -253,14 +253,9 @@ impl Pilot {
                 };
                 tracing::info!(robot = %e.id, %message, "safety");
                 health(hub, &SourceId::new(&e.id, SourcePart::Pilot), kind, message);
-                match (&e.stopped, &why) {
-                    (None, Some(_)) => self.stops.push((e.id.clone(), now_ns, None)),
-                    (Some(_), None) => {
-                        if let Some(open) = self.stops.iter_mut().rev().find(|s| s.0 == e.id && s.2.is_none())
-                        {
-                            open.2 = Some(now_ns);
-                        }
-                    }
+                match (&e.stopped, &why, e.stops.last_mut()) {
+                    (None, Some(_), _) => e.stops.push((now_ns, None)),
+                    (Some(_), None, Some((_, end))) => *end = Some(now_ns),
                     _ => {}
                 }
                 e.stopped = why;

@@ -868,6 +868,16 @@ pub struct SimErrorsConfig {
     pub image_noise_sigma: f64,
 }
 
+impl SimErrorsConfig {
+    /// How far the robot really starts from its planned start (in the start's frame), from
+    /// three standard-normal draws: its start errors' σ times each.
+    pub fn start_offset(&self, mut standard_normal: impl FnMut() -> f64) -> crate::model::pose::Pose2 {
+        let sigma_m = self.start_position_sigma_m;
+        let (x, y) = (sigma_m * standard_normal(), sigma_m * standard_normal());
+        crate::model::pose::Pose2::new(x, y, self.start_heading_sigma_deg.to_radians() * standard_normal())
+    }
+}
+
 impl RobotConfig {
     /// Its place relative to the leader (m ahead, m to the left): its formation's for a member,
     /// none for the leader.

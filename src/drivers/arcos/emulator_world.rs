@@ -10,6 +10,7 @@ use rand_distr::{Distribution, Normal};
 
 use super::emulator::{EmuState, EmulatorOptions};
 use super::simulator::{laser_packets, sim_cmd, SimStat, READINGS_PER_PACKET};
+use crate::model::pose::Pose2;
 
 /// What the simulator's devices are doing, per robot.
 #[derive(Debug, Clone)]
@@ -155,12 +156,12 @@ const SONAR_HALF_CONE_RAD: f64 = 15.0 * std::f64::consts::PI / 180.0;
 pub fn sonar_range_mm(s: &EmuState, o: &EmulatorOptions, index: usize, others: &[(f64, f64, f64)]) -> f64 {
     let room = o.sonar_range_mm as f64;
     let Some(&(mx, my, mdeg)) = o.platform.sonars.get(index) else { return room };
-    let (c, sn) = (s.th_rad.cos(), s.th_rad.sin());
-    let (x, y) = (s.x_mm + c * mx - sn * my, s.y_mm + sn * mx + c * my);
-    let facing = s.th_rad + mdeg.to_radians();
+    let robot = Pose2::new(s.x_mm * 1e-3, s.y_mm * 1e-3, s.th_rad);
+    let sonar = robot.compose(&Pose2::new(mx * 1e-3, my * 1e-3, mdeg.to_radians()));
+    let (x, y) = (sonar.x_m * 1e3, sonar.y_m * 1e3);
     [-1.0, -0.5, 0.0, 0.5, 1.0]
         .iter()
-        .filter_map(|k| nearest_hit(x, y, facing + k * SONAR_HALF_CONE_RAD, o, others))
+        .filter_map(|k| nearest_hit(x, y, sonar.heading_rad + k * SONAR_HALF_CONE_RAD, o, others))
         .fold(room, f64::min)
 }
 

@@ -15,10 +15,6 @@ use rand_distr::{Distribution, StandardNormal};
 use super::emulator::EmulatorOptions;
 use super::sip::PlatformParams;
 use crate::config::Config;
-use crate::model::pose::Pose2;
-
-/// The range an emulated sonar reports when its cone hits nothing: the ARCOS "no echo" (5 m).
-const NO_ECHO_MM: u16 = super::sip::NO_ECHO;
 
 /// The wheels' acceleration limit (mm/s²), of the order of what ARCOS robots are set to.
 const ARCOS_ACCEL_MM_S2: f64 = 300.0;
@@ -43,19 +39,19 @@ pub fn fleet_of(
     config: &Config,
     robots: Option<usize>,
 ) -> Result<Vec<(String, EmulatorOptions)>, FleetError> {
-    let on_arcos: Vec<_> = config.robots.iter().enumerate().filter(|(_, r)| r.arcos.is_some()).collect();
+    let on_arcos: Vec<_> =
+        config.robots.iter().enumerate().filter_map(|(i, r)| Some((i, r, r.arcos.as_ref()?))).collect();
     if on_arcos.is_empty() {
         return Err(FleetError::NoArcosRobots);
     }
     if let Some(asked) = robots.filter(|n| *n != on_arcos.len()) {
-        let ids = on_arcos.iter().map(|(_, r)| r.id.as_str()).collect::<Vec<_>>().join(", ");
+        let ids = on_arcos.iter().map(|(_, r, _)| r.id.as_str()).collect::<Vec<_>>().join(", ");
         return Err(FleetError::Count { asked, found: on_arcos.len(), ids });
     }
     let columns: Vec<(f64, f64, f64)> =
         config.landmarks.iter().map(|l| (l.x_m * 1e3, l.y_m * 1e3, l.radius_m * 1e3)).collect();
     let mut fleet = Vec::new();
-    for (index, r) in on_arcos {
-        let Some(a) = &r.arcos else { continue };
+    for (index, r, a) in on_arcos {
         let bind = a
             .address
             .strip_prefix("tcp://")
@@ -66,12 +62,7 @@ pub fn fleet_of(
         })?;
         // The start errors are the scenario's, drawn from a stream of the emulator's own.
         let mut rng = ChaCha8Rng::seed_from_u64(config.scenario.seed ^ 0xA5C0_0000 ^ index as u64);
-        let mut gauss = || -> f64 { StandardNormal.sample(&mut rng) };
-        let off = Pose2::new(
-            r.sim.start_position_sigma_m * gauss(),
-            r.sim.start_position_sigma_m * gauss(),
-            r.sim.start_heading_sigma_deg.to_radians() * gauss(),
-        );
+        let off = r.sim.start_offset(|| StandardNormal.sample(&mut rng));
         let start = config.planned_start(r).compose(&off);
         let laser = r.laser.as_ref();
         fleet.push((
@@ -87,7 +78,8 @@ pub fn fleet_of(
                 odometry_base_mm: Some(r.beta * r.wheel_base_m * 1e3),
                 odometry_scale_error: r.sim.wheel_scale_error,
                 max_accel_mm_s2: Some(ARCOS_ACCEL_MM_S2),
-                sonar_range_mm: NO_ECHO_MM,
+                // Nothing in the cone: ARCOS's "no echo" (5 m).
+                sonar_range_mm: super::sip::NO_ECHO,
                 columns: columns.clone(),
                 laser_sigma_mm: laser.map_or(0.0, |l| l.range_sigma_m * 1e3),
                 laser_max_range_mm: laser.map_or(32_000.0, |l| l.max_range_m * 1e3),

@@ -296,11 +296,7 @@ impl SimWorld {
                 let (ahead_m, left_m) = r.formation_offset();
                 let planned = config.planned_start(r);
                 let mut placement = stream(seed, i, 98);
-                let truth = planned.compose(&Pose2::new(
-                    r.sim.start_position_sigma_m * gauss(&mut placement),
-                    r.sim.start_position_sigma_m * gauss(&mut placement),
-                    r.sim.start_heading_sigma_deg.to_radians() * gauss(&mut placement),
-                ));
+                let truth = planned.compose(&r.sim.start_offset(|| gauss(&mut placement)));
                 SimRobot {
                     id: r.id.clone(),
                     role: r.role,

@@ -1,5 +1,5 @@
-//! Benchmarks of the estimation model's hot path: EKF predict and update, the proprioceptive KF
-//! step, and a delayed observation replayed through 50 stored steps.
+//! Benchmarks of the estimation model's hot path: EKF predict and update (plain and split CI), the
+//! proprioceptive KF step, and a delayed observation replayed through 50 stored steps.
 #![allow(clippy::unwrap_used)] // a benchmark that cannot set up should stop loudly
 
 use std::hint::black_box;
@@ -8,6 +8,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use fleetloc::model::belief::Belief;
 use fleetloc::model::chi2::Gates;
 use fleetloc::model::history::StateHistory;
+use fleetloc::model::intersection::{Correlation, SplitBelief};
 use fleetloc::model::motion::{predict, ArcInput, NoisyArcInput};
 use fleetloc::model::observation::{Observation, ObservedBy, RangeBearingToPoint};
 use fleetloc::model::pose::Pose2;
@@ -54,6 +55,12 @@ fn bench_model(c: &mut Criterion) {
         let bel = belief();
         b.iter(|| black_box(&observed).update(black_box(&bel), &Gates::open()))
     });
+    // The same reading by split covariance intersection (the default): ω found by golden section.
+    c.bench_function("split_ci_update_observed_by_leader", |b| {
+        let bel = belief();
+        let prior = SplitBelief { belief: bel, independent: bel.cov * 0.5 };
+        b.iter(|| black_box(&observed).fuse(black_box(&prior), &Gates::open(), Correlation::SplitCi))
+    });
     c.bench_function("proprio_kf_step", |b| {
         let config = fleetloc::config::Config::embedded_default().unwrap();
         let params = config.members()[0].proprio_params(&config.filter);
@@ -72,7 +79,7 @@ fn bench_model(c: &mut Criterion) {
     });
     // A member's history of 60 steps; an observation 50 steps old is fused at its stamp and the 50
     // later steps are re-propagated. Each iteration clones the history so that every run replays.
-    let mut history = StateHistory::new(0, belief(), 100, Gates::open());
+    let mut history = StateHistory::new(0, belief(), 100, Gates::open(), Correlation::SplitCi);
     for k in 1..=60 {
         history.predict(k * 20_000_000, step(), q).unwrap();
     }

@@ -62,6 +62,14 @@ pub struct ArMetrics {
     pub nees_mean: f64,
     /// Points scored (one every 150 mm of path).
     pub samples: usize,
+    /// The 95 % band of `nees_mean` for a consistent filter over `samples` independent points
+    /// (`model::chi2::mean_band_95`; neighbouring points are correlated, so read it as a guide).
+    #[serde(default)]
+    pub nees_band: Option<(f64, f64)>,
+    /// Share of the points whose true position lies inside the 2σ ellipse the dashboard draws;
+    /// 86.5 % for a consistent filter (`model::chi2::ellipse_probability`).
+    #[serde(default)]
+    pub within_2sigma: f64,
 }
 
 /// Errors of the proprioceptive-only estimate (BR).
@@ -398,6 +406,7 @@ pub fn score(track: &[TrackSample], spacing_m: f64, start_ns: i64) -> Option<Sco
     let heading: Vec<f64> =
         points.iter().map(|s| crate::model::angle::wrap_angle(s.ar.mean.z - s.truth.heading_rad)).collect();
     let nees: Vec<f64> = points.iter().filter_map(|s| s.ar.nees(&s.truth)).collect();
+    let within = points.iter().filter(|s| s.ar.position_nees(&s.truth).is_some_and(|n| n <= 4.0)).count();
     let br: Vec<f64> = points.iter().filter_map(|s| s.br.as_ref().map(|b| err(b, &s.truth))).collect();
     let paths: Vec<f64> = points.iter().map(|s| s.path_m).collect();
     Some(Scored {
@@ -408,6 +417,8 @@ pub fn score(track: &[TrackSample], spacing_m: f64, start_ns: i64) -> Option<Sco
             heading_rmse_rad: rms(&heading),
             nees_mean: if nees.is_empty() { 0.0 } else { nees.iter().sum::<f64>() / nees.len() as f64 },
             samples: points.len(),
+            nees_band: crate::model::chi2::mean_band_95(3, nees.len()),
+            within_2sigma: within as f64 / points.len() as f64,
         },
         br: (!br.is_empty()).then(|| BrMetrics {
             rmse_m: rms(&br),
@@ -446,6 +457,10 @@ mod tests {
         assert_eq!(sample_by_path(&still, 0.15, 0).len(), 1);
     }
 
+    fn fleetloc_band(n: usize) -> Option<(f64, f64)> {
+        crate::model::chi2::mean_band_95(3, n)
+    }
+
     #[test]
     fn metrics_by_hand() {
         // Errors 3 cm (51 even marks) and 4 cm (50 odd ones): RMSE = √((51·9 + 50·16)/101) cm.
@@ -461,6 +476,9 @@ mod tests {
         assert!(trend.abs() < 1e-3);
         // NEES: e²/σ² with σ² = 0.01.
         assert!((ar.nees_mean - ms / 0.01).abs() < 1e-9);
+        // Errors of 3–4 cm against σ = 10 cm: every point inside the 2σ ellipse.
+        assert_eq!(ar.within_2sigma, 1.0);
+        assert_eq!(ar.nees_band, fleetloc_band(101));
         let growing: Vec<TrackSample> =
             (0..=100).map(|k| sample(k, k as f64 * 0.15, 0.001 * k as f64)).collect();
         let trend = score(&growing, 0.15, 0).unwrap().trend_m_per_m;

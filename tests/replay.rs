@@ -28,7 +28,8 @@ fn colo_protocol_on_two_minutes_of_dataset_6() {
     let r = replay(Protocol::Colo, 120.0);
     assert!((r.window_s - 120.0).abs() < 1e-9);
     assert!(r.overall.bins >= 110, "{} one-second bins scored", r.overall.bins);
-    // Measured 0.107 m (the published best over the full 600 s is 0.147 m, heading from truth).
+    // Measured 0.113 m (0.107 with the plain update; the published best over the full 600 s is
+    // 0.147 m, heading from truth).
     assert!(
         r.overall.mean_position_error_m < 0.14,
         "mean position error {:.3} m",
@@ -37,13 +38,14 @@ fn colo_protocol_on_two_minutes_of_dataset_6() {
     // Per robot, as measured (the replay is deterministic): position RMSE m, heading RMSE °,
     // observations fused, NEES. Bounds at twice (half for the counts); NEES within 10 %: the
     // mean of ≈ 2400 NEES values (20 Hz) of a consistent 3-dof filter would be 3.0 ± 0.1 if they
-    // were independent; robot 1 is at 3.2, robots 2–5 are overconfident (4.3–7.7) — issue #17.
+    // were independent. With split CI robots 1 and 3–5 are at 1.5–2.6 (conservative), robot 2
+    // over-confident at 4.6; the plain update gave 3.2–7.7 — issue #17.
     let measured = [
-        ("robot1", 0.0976, 3.99, 334, 3.1778),
-        ("robot2", 0.1256, 5.55, 355, 5.4158),
-        ("robot3", 0.0791, 2.79, 591, 4.3224),
-        ("robot4", 0.2190, 3.27, 82, 7.7194),
-        ("robot5", 0.0996, 10.05, 103, 4.9895),
+        ("robot1", 0.1007, 4.13, 357, 2.1908),
+        ("robot2", 0.1887, 6.86, 318, 4.5581),
+        ("robot3", 0.0699, 2.86, 529, 1.8353),
+        ("robot4", 0.2224, 4.54, 59, 2.5951),
+        ("robot5", 0.1036, 10.12, 202, 1.5304),
     ];
     assert_eq!(r.robots.len(), measured.len());
     for (x, (id, rmse_m, heading_deg, fused, nees)) in r.robots.iter().zip(measured) {
@@ -60,7 +62,8 @@ fn colo_protocol_on_two_minutes_of_dataset_6() {
     }
     for x in &r.robots {
         let s = &x.score;
-        let bound = if x.uses_landmarks { 0.16 } else { 0.35 };
+        // Robot 2 measures 0.189 m here with split CI (0.126 with the plain update).
+        let bound = if x.uses_landmarks { 0.2 } else { 0.35 };
         assert!(s.estimate.position_rmse_m < bound, "{}: RMSE {:.3} m", x.id, s.estimate.position_rmse_m);
         assert!(
             s.estimate.position_rmse_m < s.dead_reckoning.position_rmse_m,

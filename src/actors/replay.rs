@@ -93,6 +93,7 @@ fn estimator_params(c: &ReplayConfig) -> EstimatorParams {
         process_noise_per_s: c.process_noise_per_s(),
         history_depth: 400,
         gates: Gates::new(c.gate_probability).unwrap_or_else(|_| Gates::open()),
+        correlation: c.correlation,
         max_observation_age_ns: 2_000_000_000,
         max_wheel_speed_mps: 2.0,
         gyro_wait_ns: 0,
@@ -319,11 +320,13 @@ mod tests {
         Pose2::new(1.0 + 0.18 * (t_ns - S) as f64 * 1e-9, 0.0, 0.0)
     }
 
-    /// Two robots: robot 1 stands at the origin reading a landmark and robot 2; robot 2 drives
+    /// Two robots: robot 1 stands at the origin reading two landmarks (which fix its whole pose)
+    /// and robot 2; robot 2 drives
     /// away from it along +x at 0.18 m/s while its odometry says 0.2 m/s (the commanded speed it
     /// does not reach), so the leader's range reading measures its along-track error.
     fn two_robots(seconds: i64) -> Dataset {
         let lm = Point2::new(3.0, 1.0);
+        let lm2 = Point2::new(-2.0, 3.0);
         let still = Pose2::new(0.0, 0.0, 0.0);
         let stamps: Vec<i64> = (0..=seconds * 100).map(|k| S + k * 10_000_000).collect();
         let mut leader = RobotLog::default();
@@ -334,8 +337,10 @@ mod tests {
             leader.truth.push((t, still));
             member.truth.push((t, driving(t)));
             if (t - S) % (S / 2) == 0 && t > S {
-                let (range_m, bearing_rad) = still.range_bearing_to(&lm);
-                leader.measurements.push(BarcodeReading { stamp_ns: t, barcode: 63, range_m, bearing_rad });
+                for (barcode, point) in [(63, lm), (64, lm2)] {
+                    let (range_m, bearing_rad) = still.range_bearing_to(&point);
+                    leader.measurements.push(BarcodeReading { stamp_ns: t, barcode, range_m, bearing_rad });
+                }
             }
             if (t - S) % S == 0 && t > S {
                 let (range_m, bearing_rad) = still.range_bearing_to(&driving(t).position());
@@ -357,11 +362,11 @@ mod tests {
         Dataset {
             dir: "synthetic".into(),
             robots: vec![leader, member],
-            landmarks: BTreeMap::from([(
-                6,
-                Landmark { subject: 6, x_m: lm.x, y_m: lm.y, sigma_x_m: 0.001, sigma_y_m: 0.001 },
-            )]),
-            barcodes: BTreeMap::from([(5, 1), (14, 2), (63, 6)]),
+            landmarks: BTreeMap::from([
+                (6, Landmark { subject: 6, x_m: lm.x, y_m: lm.y, sigma_x_m: 0.001, sigma_y_m: 0.001 }),
+                (7, Landmark { subject: 7, x_m: lm2.x, y_m: lm2.y, sigma_x_m: 0.001, sigma_y_m: 0.001 }),
+            ]),
+            barcodes: BTreeMap::from([(5, 1), (14, 2), (63, 6), (64, 7)]),
             quirks: Quirks::default(),
         }
     }
@@ -387,7 +392,7 @@ mod tests {
         .unwrap();
         assert_eq!(out.readings[0].of_robots, seconds as u64 - 1);
         assert_eq!(out.readings[0].unknown_barcode, seconds as u64 - 1);
-        assert_eq!(out.readings[0].of_landmarks, 2 * seconds as u64);
+        assert_eq!(out.readings[0].of_landmarks, 4 * seconds as u64);
         assert_eq!(
             out.corrections[1].len(),
             seconds as usize - 1,

@@ -368,7 +368,11 @@ async fn a_mission_starts_runs_stops_and_reports() {
         let err = r["error_m"].as_f64().unwrap();
         let bound = if r["role"] == "leader" { 0.010 } else { 0.025 };
         assert!(err < bound, "{} is {:.1} mm off (bound {:.0} mm)", r["id"], err * 1e3, bound * 1e3);
-        assert_eq!(r["quality"], "good", "{r}");
+        // Localized, and honest about it: the error lies inside the 3σ ellipse. (A member's 2σ
+        // can exceed the 5 cm of "good": split CI does not let the leader's error, which every
+        // reading of it carries, average away.)
+        assert!(["good", "degraded"].contains(&r["quality"].as_str().unwrap()), "{r}");
+        assert!(err < 3.0 * r["ellipse_1sigma"]["semi_major_m"].as_f64().unwrap(), "{r}");
         assert!(r["health"].as_object().is_some_and(|h| !h.is_empty()), "{r}");
     }
     assert_eq!(fleet["robots"][3]["role"], "leader");

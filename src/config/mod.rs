@@ -340,6 +340,11 @@ pub struct FilterConfig {
     pub odometry_error_correlation_s: f64,
     /// Observations whose stamp is older than this are rejected as stale.
     pub max_observation_age_s: f64,
+    /// How a reading taken from another robot's uncertain estimate (a member seen by the leader)
+    /// is fused: `"split_ci"` (default: consistent whatever the two estimates' correlation) or
+    /// `"independent"` (the paper's plain EKF, which counts the leader's error again at each reading).
+    #[serde(default)]
+    pub correlation: crate::model::intersection::Correlation,
 }
 
 fn default_odometry_error_correlation_s() -> f64 {
@@ -911,6 +916,7 @@ impl RobotConfig {
             // Validation keeps the probability inside (0.5, 1): the quantile exists.
             gates: crate::model::chi2::Gates::new(filter.gate_probability)
                 .unwrap_or_else(|_| crate::model::chi2::Gates::open()),
+            correlation: filter.correlation,
             max_observation_age_ns: crate::model::time::secs_to_ns(filter.max_observation_age_s),
             max_wheel_speed_mps: 3.0 * self.max_speed_mps.max(0.1),
             gyro_wait_ns: 150_000_000,

@@ -96,6 +96,10 @@ pub struct ReplayConfig {
     /// Readings beyond this range are rejected as implausible for the camera.
     pub max_range_m: f64,
     pub robot_readings: RobotReadingUse,
+    /// How a reading is fused with the estimate it corrects (`"split_ci"` by default, or
+    /// `"independent"`): see `model::intersection`.
+    #[serde(default)]
+    pub correlation: crate::model::intersection::Correlation,
     /// σ of the start pose (position m, heading degrees).
     pub start_sigma_m: f64,
     pub start_heading_sigma_deg: f64,
@@ -206,6 +210,7 @@ mod tests {
             gate_probability: 0.99,
             max_range_m: 15.0,
             robot_readings: RobotReadingUse::LessCertain,
+            correlation: Default::default(),
             start_sigma_m: 0.02,
             start_heading_sigma_deg: 2.0,
             sample_hz: 20.0,
@@ -222,5 +227,9 @@ mod tests {
         assert!(e.contains("gate_probability must be in (0.5, 1)") && e.contains("sample_hz must be"), "{e}");
         let e = ReplayConfig::from_toml_str("nonsense = 1", "x.toml").unwrap_err().to_string();
         assert!(e.starts_with("x.toml:"), "{e}");
+        // A key in the wrong table (here after `[velocity]`) is refused, not silently ignored.
+        let text = format!("{MRCLAM_DEFAULT}\ncorrelation = \"independent\"\n");
+        let e = ReplayConfig::from_toml_str(&text, "x.toml").unwrap_err().to_string();
+        assert!(e.contains("unknown field `correlation`"), "{e}");
     }
 }

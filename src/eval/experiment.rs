@@ -53,6 +53,13 @@ pub struct RobotSummary {
     pub ar_over_br_mean: Option<f64>,
     pub heading_rmse_mean_deg: Option<f64>,
     pub nees_mean: Option<f64>,
+    /// Where `nees_mean` falls for a consistent filter: the 95 % band over all runs' points, as if
+    /// independent (`model::chi2::mean_band_95`).
+    #[serde(default)]
+    pub nees_band: Option<(f64, f64)>,
+    /// Mean over runs of the share of points inside the dashboard's 2σ ellipse (86.5 % if consistent).
+    #[serde(default)]
+    pub within_2sigma_mean: Option<f64>,
     /// The steepest slope of the AR error against distance over the runs (m per m).
     #[serde(default)]
     pub ar_trend_worst_m_per_m: Option<f64>,
@@ -136,6 +143,8 @@ pub fn summarize(runs: &[Report]) -> Vec<RobotSummary> {
                 ar_over_br_mean: mean(ratios),
                 heading_rmse_mean_deg: mean(ar.iter().map(|a| a.heading_rmse_rad.to_degrees())),
                 nees_mean: mean(ar.iter().map(|a| a.nees_mean)),
+                nees_band: crate::model::chi2::mean_band_95(3, ar.iter().map(|a| a.samples).sum()),
+                within_2sigma_mean: mean(ar.iter().map(|a| a.within_2sigma)),
                 ar_trend_worst_m_per_m: worst(all.iter().filter_map(|r| r.ar_error_trend_m_per_m)),
                 blocked_s_mean: mean(all.iter().map(|r| r.blocked_s)).unwrap_or(0.0),
                 fused_mean: mean(all.iter().map(|r| r.observations.fused as f64)).unwrap_or(0.0),
@@ -421,7 +430,7 @@ fn check_table(checks: &[TargetCheck]) -> String {
 
 fn robot_table(robots: &[RobotSummary]) -> String {
     let mut md = String::from(
-        "| robot | role | AR RMSE mm (mean / worst) | AR max mm (worst) | BR RMSE mm | AR / BR | init mm (worst) | heading RMSE ° | NEES | hidden s | fused | not localized |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| robot | role | AR RMSE mm (mean / worst) | AR max mm (worst) | BR RMSE mm | AR / BR | init mm (worst) | heading RMSE ° | NEES (95 % band) | in 2σ % | hidden s | fused | not localized |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     // Figures missing (a robot never localized) show as "–", never as 0.
     let f = |v: Option<f64>, scale: f64, digits: usize| {
@@ -429,7 +438,7 @@ fn robot_table(robots: &[RobotSummary]) -> String {
     };
     for r in robots {
         md.push_str(&format!(
-            "| {} | {} | {} / {} | {} | {} | {} | {} | {} | {} | {:.1} | {:.0} | {} of {} |\n",
+            "| {} | {} | {} / {} | {} | {} | {} | {} | {} | {} {} | {} | {:.1} | {:.0} | {} of {} |\n",
             r.id,
             r.role,
             f(r.ar_rmse_mean_m, 1e3, 1),
@@ -440,6 +449,8 @@ fn robot_table(robots: &[RobotSummary]) -> String {
             f(r.init_error_worst_m, 1e3, 1),
             f(r.heading_rmse_mean_deg, 1.0, 2),
             f(r.nees_mean, 1.0, 1),
+            r.nees_band.map_or(String::new(), |(lo, hi)| format!("({lo:.1}–{hi:.1})")),
+            f(r.within_2sigma_mean, 100.0, 0),
             r.blocked_s_mean,
             r.fused_mean,
             r.not_localized_runs,

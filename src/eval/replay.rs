@@ -115,6 +115,13 @@ pub struct RobotScore {
     pub rmse_ratio_to_dead_reckoning: f64,
     /// Mean NEES of the full pose (3 dof: 3 when the covariance is honest).
     pub nees_mean: f64,
+    /// The 95 % band of `nees_mean` for a consistent filter over the samples, as if independent
+    /// (at 20 Hz they are not: a guide, not a test).
+    #[serde(default)]
+    pub nees_band: Option<(f64, f64)>,
+    /// Share of the samples whose true position lies inside the 2σ ellipse (86.5 % if consistent).
+    #[serde(default)]
+    pub within_2sigma: f64,
     /// Samples scored, and seconds of the window without ground truth.
     pub scored_samples: usize,
     pub unscored_s: f64,
@@ -132,6 +139,7 @@ pub fn score_robot(track: &[TrackSample], unscored_s: f64) -> RobotScore {
         .collect();
     let (dr_pos, dr_head): (Vec<f64>, Vec<f64>) = dr.into_iter().unzip();
     let nees: Vec<f64> = track.iter().filter_map(|s| s.ar.nees(&s.truth)).collect();
+    let within = track.iter().filter(|s| s.ar.position_nees(&s.truth).is_some_and(|n| n <= 4.0)).count();
     let estimate = PoseErrors::of(&pos, &head);
     let dead_reckoning = PoseErrors::of(&dr_pos, &dr_head);
     RobotScore {
@@ -143,6 +151,8 @@ pub fn score_robot(track: &[TrackSample], unscored_s: f64) -> RobotScore {
         estimate,
         dead_reckoning,
         nees_mean: mean(&nees),
+        nees_band: crate::model::chi2::mean_band_95(3, nees.len()),
+        within_2sigma: if track.is_empty() { 0.0 } else { within as f64 / track.len() as f64 },
         scored_samples: track.len(),
         unscored_s,
     }
@@ -379,7 +389,7 @@ pub fn replay_report(
 }
 
 /// The columns of the per-robot table, shared by the terminal summary and report.md.
-const ROBOT_COLUMNS: [&str; 13] = [
+const ROBOT_COLUMNS: [&str; 14] = [
     "robot",
     "landmarks",
     "mean error m",
@@ -389,6 +399,7 @@ const ROBOT_COLUMNS: [&str; 13] = [
     "DR heading RMSE °",
     "RMSE / DR",
     "NEES (3 dof)",
+    "in 2σ %",
     "fused",
     "gated",
     "longest uncorrected s",
@@ -396,7 +407,7 @@ const ROBOT_COLUMNS: [&str; 13] = [
 ];
 
 /// One robot's cells of that table.
-fn robot_cells(x: &ReplayRobotReport) -> [String; 13] {
+fn robot_cells(x: &ReplayRobotReport) -> [String; 14] {
     let s = &x.score;
     [
         x.id.clone(),
@@ -408,6 +419,7 @@ fn robot_cells(x: &ReplayRobotReport) -> [String; 13] {
         format!("{:.1}", s.dead_reckoning.heading_rmse_deg),
         format!("{:.2}", s.rmse_ratio_to_dead_reckoning),
         format!("{:.1}", s.nees_mean),
+        format!("{:.0}", s.within_2sigma * 100.0),
         x.fused.to_string(),
         x.rejected.get("gated").copied().unwrap_or(0).to_string(),
         format!("{:.0}", x.longest_without_correction_s),
@@ -437,7 +449,7 @@ pub fn replay_summary(r: &ReplayReport) -> String {
         "replay of {} ({} protocol): {:.0} s of data in {:.2} s ({:.0}× real time; loading {:.2} s)\n",
         r.dataset, r.protocol, r.window_s, r.wall_s, r.speedup, r.load_s
     );
-    let rows: Vec<[String; 13]> = r.robots.iter().map(robot_cells).collect();
+    let rows: Vec<[String; 14]> = r.robots.iter().map(robot_cells).collect();
     let widths: Vec<usize> = (0..ROBOT_COLUMNS.len())
         .map(|k| {
             rows.iter()

@@ -97,16 +97,25 @@ pub fn relayed_range(m: &RelayMeasurements) -> Result<super::observation::RangeT
     let (p1, p2, p3) = (m.leader.pose().position(), m.middle.pose().position(), m.hidden.pose().position());
     // The echo is off the hidden member's surface: its centre is one radius further.
     let d23 = m.sonar_echo.0 + m.hidden_radius_m;
-    let (d12, d12_var) = m.laser_d12.unwrap_or(((p2 - p1).norm(), m.middle.position_cov().trace()));
+    // D_12 is measured (the laser) or estimated; θ_123 is always estimated. The variance is linear
+    // in its parts: what the sensors add and what the estimates add are kept apart, the latter
+    // being correlated with the estimates (the hidden member's own among them).
+    let (d12, d12_var, d12_estimated) = match m.laser_d12 {
+        Some((d, var)) => (d, var, false),
+        None => ((p2 - p1).norm(), m.middle.position_cov().trace(), true),
+    };
     let theta = angle_at(&p2, &p1, &p3);
     let theta_var =
         (m.middle.position_cov().trace() + m.hidden.position_cov().trace()) / d23.powi(2).max(1e-6);
-    let r13 = relay_range(d12, d12_var, d23, m.sonar_echo.1, theta, theta_var)?;
+    let (sensed_d12_var, estimated_d12_var) = if d12_estimated { (0.0, d12_var) } else { (d12_var, 0.0) };
+    let sensed = relay_range(d12, sensed_d12_var, d23, m.sonar_echo.1, theta, 0.0)?;
+    let estimated = relay_range(d12, estimated_d12_var, d23, 0.0, theta, theta_var)?;
     Ok(super::observation::RangeToPoint {
         point: p1,
         point_cov: m.leader.position_cov(),
-        range_m: r13.range_m,
-        range_var_m2: r13.var_m2,
+        range_m: sensed.range_m,
+        range_var_m2: sensed.var_m2,
+        estimated_var_m2: estimated.var_m2,
     })
 }
 
@@ -163,6 +172,12 @@ mod tests {
         assert_abs_diff_eq!(obs.point_cov[(0, 0)], 1e-4);
         // Collinear: the two range variances add (θ's does not count at cos θ = −1).
         assert_abs_diff_eq!(obs.range_var_m2, 2e-4, epsilon = 1e-9);
+        assert_abs_diff_eq!(obs.estimated_var_m2, 0.0, epsilon = 1e-12);
+        // Without a laser range D_12 comes from the estimates (the middle's position variance,
+        // trace 2e-4): that part is estimated, only the sonar's is sensed.
+        let obs = relayed_range(&RelayMeasurements { laser_d12: None, ..m }).unwrap();
+        assert_abs_diff_eq!(obs.range_var_m2, 1e-4, epsilon = 1e-9);
+        assert_abs_diff_eq!(obs.estimated_var_m2, 2e-4, epsilon = 1e-9);
     }
 
     #[test]

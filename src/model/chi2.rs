@@ -1,4 +1,5 @@
-//! χ² quantiles for innovation gating (1 to 3 degrees of freedom, the sizes our observations have).
+//! χ² quantiles for innovation gating (1 to 3 degrees of freedom, the sizes our observations have),
+//! and the bands a consistent filter's NEES falls in.
 
 /// CDF of the χ² distribution with `dof` ∈ {1, 2, 3} degrees of freedom, in closed form.
 fn chi2_cdf(x: f64, dof: usize) -> f64 {
@@ -50,6 +51,29 @@ pub fn chi2_quantile(p: f64, dof: usize) -> Result<f64, GateError> {
     Ok(0.5 * (lo + hi))
 }
 
+/// z of the standard normal for a two-sided 95 % band.
+const Z_95: f64 = 1.959_964;
+
+/// The 95 % band of the mean of `samples` independent χ²(`dof`) values: where the mean NEES of a
+/// consistent filter falls, `[χ²_0.025(N·dof), χ²_0.975(N·dof)] / N`, by the Wilson–Hilferty
+/// approximation `χ²_q(k) ≈ k(1 − 2/(9k) + z_q·√(2/(9k)))³` (within 0.1 % of the table from k = 30
+/// on; its lower end is rough for a handful of values). Samples along one run are correlated, so for them the honest band is wider: this is the
+/// band of the number of samples, as the reports state. `None` without samples.
+pub fn mean_band_95(dof: usize, samples: usize) -> Option<(f64, f64)> {
+    if dof == 0 || samples == 0 {
+        return None;
+    }
+    let k = (dof * samples) as f64;
+    let q = |z: f64| k * (1.0 - 2.0 / (9.0 * k) + z * (2.0 / (9.0 * k)).sqrt()).powi(3) / samples as f64;
+    Some((q(-Z_95), q(Z_95)))
+}
+
+/// The probability that a consistent 2-D position error lies inside the `k`σ ellipse of its
+/// covariance (position NEES ≤ k²): `1 − exp(−k²/2)`; 86.5 % for the dashboard's 2σ ellipse.
+pub fn ellipse_probability(k_sigma: f64) -> f64 {
+    1.0 - (-0.5 * k_sigma * k_sigma).exp()
+}
+
 /// Precomputed gates for 1, 2 and 3 degrees of freedom at one probability.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Gates {
@@ -95,6 +119,28 @@ mod tests {
         assert_abs_diff_eq!(chi2_quantile(0.999, 3).unwrap(), 16.266236, epsilon = 1e-5);
         assert_eq!(chi2_quantile(1.0, 2), Err(GateError::Probability(1.0)));
         assert_eq!(chi2_quantile(0.9, 4), Err(GateError::Dof(4)));
+    }
+
+    #[test]
+    fn band_of_the_mean_nees() {
+        // Ten samples of 3 dof: the χ² table's 2.5 % and 97.5 % points of 30 dof (16.791, 46.979)
+        // over ten.
+        let (lo, hi) = mean_band_95(3, 10).unwrap();
+        assert_abs_diff_eq!(lo, 1.6791, epsilon = 0.002);
+        assert_abs_diff_eq!(hi, 4.6979, epsilon = 0.002);
+        // Many: 3 ± 1.96·√(6/N) to first order (the mean of N χ²(3) has variance 6/N).
+        let (lo, hi) = mean_band_95(3, 1000).unwrap();
+        let half = Z_95 * (6.0f64 / 1000.0).sqrt();
+        assert_abs_diff_eq!(lo, 3.0 - half, epsilon = 0.01);
+        assert_abs_diff_eq!(hi, 3.0 + half, epsilon = 0.01);
+        assert_eq!(mean_band_95(3, 0), None);
+        // 2σ: the dashboard's ellipse holds a consistent error 86.5 % of the time; 2.45σ 95 %.
+        assert_abs_diff_eq!(ellipse_probability(2.0), 0.864_665, epsilon = 1e-6);
+        assert_abs_diff_eq!(
+            ellipse_probability(chi2_quantile(0.95, 2).unwrap().sqrt()),
+            0.95,
+            epsilon = 1e-9
+        );
     }
 
     #[test]

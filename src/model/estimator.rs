@@ -15,6 +15,7 @@ use nalgebra::{Matrix2, Matrix3};
 use super::belief::Belief;
 use super::chi2::Gates;
 use super::history::{HistoryError, StateHistory};
+use super::intersection::Correlation;
 use super::motion::{predict, velocity_input, ArcInput, NoisyArcInput, VelocityNoise};
 use super::observation::{Observation, UpdateReport};
 use super::proprio::{ProprioError, ProprioFilter, ProprioMeasurement, ProprioParams};
@@ -27,6 +28,8 @@ pub struct EstimatorParams {
     pub process_noise_per_s: Matrix3<f64>,
     pub history_depth: usize,
     pub gates: Gates,
+    /// How readings taken from another robot's uncertain estimate are fused.
+    pub correlation: Correlation,
     /// Observations older than this (relative to the newest state) are rejected as stale.
     pub max_observation_age_ns: i64,
     /// Wheel speeds beyond this are physically impossible for the platform: rejected.
@@ -180,8 +183,13 @@ impl RobotEstimator {
             self.counters.reinitializations += 1;
         }
         let stamp_ns = stamp_ns.max(self.last_odometer_ns.unwrap_or(i64::MIN));
-        self.history =
-            Some(StateHistory::new(stamp_ns, belief, self.params.history_depth, self.params.gates));
+        self.history = Some(StateHistory::new(
+            stamp_ns,
+            belief,
+            self.params.history_depth,
+            self.params.gates,
+            self.params.correlation,
+        ));
         // Dead reckoning (BR) starts at the first fix and never sees another: a re-initialization
         // (a lost member started again from the leader's fix) moves the corrected estimate only.
         self.dead_reckoning.get_or_insert(belief);
@@ -496,6 +504,7 @@ mod tests {
             process_noise_per_s: Matrix3::from_diagonal(&Vector3::new(1e-6, 1e-6, 1e-6)),
             history_depth: 200,
             gates: Gates::new(0.997).unwrap(),
+            correlation: Correlation::SplitCi,
             max_observation_age_ns: 2_000_000_000,
             max_wheel_speed_mps: 2.0,
             gyro_wait_ns: 100_000_000,

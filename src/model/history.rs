@@ -9,7 +9,8 @@ use std::collections::VecDeque;
 
 use super::belief::Belief;
 use super::chi2::Gates;
-use super::motion::{predict, NoisyArcInput};
+use super::intersection::{Correlation, SplitBelief};
+use super::motion::NoisyArcInput;
 use super::observation::{Observation, UpdateError, UpdateReport};
 use nalgebra::Matrix3;
 
@@ -45,7 +46,7 @@ struct Entry {
     stamp_ns: i64,
     motion: Option<(NoisyArcInput, Matrix3<f64>)>,
     observations: Vec<Observation>,
-    posterior: Belief,
+    posterior: SplitBelief,
 }
 
 /// The filter of one robot with its recent past.
@@ -54,14 +55,28 @@ pub struct StateHistory {
     entries: VecDeque<Entry>,
     max_entries: usize,
     gates: Gates,
+    correlation: Correlation,
 }
 
 impl StateHistory {
-    /// Starts at `initial`, valid at `stamp_ns`, keeping at most `max_entries` (≥ 2) steps.
-    pub fn new(stamp_ns: i64, initial: Belief, max_entries: usize, gates: Gates) -> Self {
+    /// Starts at `initial`, valid at `stamp_ns`, keeping at most `max_entries` (≥ 2) steps. The
+    /// initial covariance is taken as possibly correlated with other robots' estimates (it came
+    /// from a sighting, or from nobody knows where); observations are fused as `correlation` says.
+    pub fn new(
+        stamp_ns: i64,
+        initial: Belief,
+        max_entries: usize,
+        gates: Gates,
+        correlation: Correlation,
+    ) -> Self {
         let mut entries = VecDeque::with_capacity(max_entries.max(2) + 1);
-        entries.push_back(Entry { stamp_ns, motion: None, observations: Vec::new(), posterior: initial });
-        Self { entries, max_entries: max_entries.max(2), gates }
+        entries.push_back(Entry {
+            stamp_ns,
+            motion: None,
+            observations: Vec::new(),
+            posterior: SplitBelief::dependent(initial),
+        });
+        Self { entries, max_entries: max_entries.max(2), gates, correlation }
     }
 
     fn last(&self) -> &Entry {
@@ -72,7 +87,12 @@ impl StateHistory {
     /// The current belief and its stamp.
     pub fn latest(&self) -> (i64, Belief) {
         let e = self.last();
-        (e.stamp_ns, e.posterior)
+        (e.stamp_ns, e.posterior.belief)
+    }
+
+    /// The current belief with its covariance split into independent and possibly correlated parts.
+    pub fn latest_split(&self) -> SplitBelief {
+        self.last().posterior
     }
 
     /// The oldest stamp an observation may still carry.
@@ -90,7 +110,7 @@ impl StateHistory {
 
     /// Replaces the whole history with a new belief (re-initialization from a fix).
     pub fn reset(&mut self, stamp_ns: i64, belief: Belief) {
-        *self = Self::new(stamp_ns, belief, self.max_entries, self.gates);
+        *self = Self::new(stamp_ns, belief, self.max_entries, self.gates, self.correlation);
     }
 
     /// Advances the filter to `stamp_ns` by one arc step with additive process noise `q_add`.
@@ -104,7 +124,7 @@ impl StateHistory {
         if stamp_ns <= latest_ns {
             return Err(HistoryError::NotMonotonic { stamp_ns, latest_ns });
         }
-        let posterior = predict(&self.last().posterior, &motion, &q_add);
+        let posterior = self.last().posterior.predict(&motion, &q_add);
         self.entries.push_back(Entry {
             stamp_ns,
             motion: Some((motion, q_add)),
@@ -114,7 +134,7 @@ impl StateHistory {
         while self.entries.len() > self.max_entries {
             self.entries.pop_front();
         }
-        Ok(posterior)
+        Ok(posterior.belief)
     }
 
     /// Index of the entry at or just before `stamp_ns`, and the fraction of the next step that
@@ -155,10 +175,10 @@ impl StateHistory {
     pub fn belief_at(&self, stamp_ns: i64) -> Result<Belief, HistoryError> {
         let (i, fraction) = self.locate(stamp_ns)?;
         if fraction == 0.0 {
-            return Ok(self.entries[i].posterior);
+            return Ok(self.entries[i].posterior.belief);
         }
         let ((m, q), _) = self.split_motion(i + 1, fraction);
-        Ok(predict(&self.entries[i].posterior, &m, &q))
+        Ok(self.entries[i].posterior.predict(&m, &q).belief)
     }
 
     /// Fuses `obs`, valid at `stamp_ns`, at its stamp and re-propagates to now. A rejected
@@ -166,7 +186,7 @@ impl StateHistory {
     pub fn apply(&mut self, stamp_ns: i64, obs: Observation) -> Result<UpdateReport, HistoryError> {
         let (i, fraction) = self.locate(stamp_ns)?;
         let target = if fraction == 0.0 {
-            let (posterior, report) = obs.update(&self.entries[i].posterior, &self.gates)?;
+            let (posterior, report) = obs.fuse(&self.entries[i].posterior, &self.gates, self.correlation)?;
             let e = &mut self.entries[i];
             e.observations.push(obs);
             e.posterior = posterior;
@@ -177,8 +197,8 @@ impl StateHistory {
         };
         // The stamp falls inside step `target`: split it there.
         let (before, after) = self.split_motion(target, fraction);
-        let prior = predict(&self.entries[i].posterior, &before.0, &before.1);
-        let (posterior, report) = obs.update(&prior, &self.gates)?;
+        let prior = self.entries[i].posterior.predict(&before.0, &before.1);
+        let (posterior, report) = obs.fuse(&prior, &self.gates, self.correlation)?;
         self.entries[target].motion = Some(after);
         self.entries
             .insert(target, Entry { stamp_ns, motion: Some(before), observations: vec![obs], posterior });
@@ -194,14 +214,15 @@ impl StateHistory {
     /// become numerically unusable is dropped.
     fn replay_from(&mut self, from: usize) {
         let open = Gates::open();
+        let correlation = self.correlation;
         for k in from.max(1)..self.entries.len() {
             let prev = self.entries[k - 1].posterior;
             let e = &mut self.entries[k];
             let mut belief = match &e.motion {
-                Some((m, q)) => predict(&prev, m, q),
+                Some((m, q)) => prev.predict(m, q),
                 None => prev,
             };
-            e.observations.retain(|o| match o.update(&belief, &open) {
+            e.observations.retain(|o| match o.fuse(&belief, &open, correlation) {
                 Ok((b, _)) => {
                     belief = b;
                     true
@@ -217,7 +238,7 @@ impl StateHistory {
 mod tests {
     use super::*;
     use crate::model::motion::ArcInput;
-    use crate::model::observation::{PositionFix, RangeToPoint};
+    use crate::model::observation::{ObservedBy, PositionFix, RangeToPoint};
     use crate::model::pose::Pose2;
     use nalgebra::{Matrix2, Point2, Vector3};
     use proptest::prelude::*;
@@ -242,12 +263,23 @@ mod tests {
             Belief::new(Pose2::new(1.0, 2.0, 0.3), Matrix3::identity() * 0.01),
             100,
             Gates::new(0.9999).unwrap(),
+            Correlation::SplitCi,
         )
     }
 
+    /// A position fix at even steps; at odd ones a reading by an uncertain observer, whose
+    /// reference noise split CI treats as correlated (so delayed fusion is checked for both).
     fn fix(k: usize) -> Observation {
-        Observation::Position(PositionFix {
-            position: Point2::new(1.0 + 0.01 * k as f64, 2.0 + 0.004 * k as f64),
+        let position = Point2::new(1.0 + 0.01 * k as f64, 2.0 + 0.004 * k as f64);
+        if k.is_multiple_of(2) {
+            return Observation::Position(PositionFix { position, cov: Matrix2::identity() * 1e-4 });
+        }
+        let observer = Belief::new(Pose2::new(-1.0, 0.5, 0.2), Matrix3::identity() * 1e-4);
+        let (range_m, bearing_rad) = observer.pose().range_bearing_to(&position);
+        Observation::ObservedBy(ObservedBy {
+            observer,
+            range_m,
+            bearing_rad,
             cov: Matrix2::identity() * 1e-4,
         })
     }
@@ -314,7 +346,7 @@ mod tests {
         let init =
             Belief::new(Pose2::new(0.0, 0.0, 0.0), Matrix3::from_diagonal(&Vector3::new(1e-6, 1e-6, 1e-8)));
         let qq = Matrix3::from_diagonal(&Vector3::new(1e-6, 1e-6, 1e-9));
-        let mut compensated = StateHistory::new(0, init, 200, Gates::open());
+        let mut compensated = StateHistory::new(0, init, 200, Gates::open(), Correlation::SplitCi);
         let mut naive = compensated.clone();
         for k in 1..=120 {
             compensated.predict(k * STEP_NS, mk(k), qq).unwrap();
@@ -333,8 +365,13 @@ mod tests {
 
     #[test]
     fn refuses_stale_future_and_out_of_order() {
-        let mut h =
-            StateHistory::new(0, Belief::new(Pose2::identity(), Matrix3::identity()), 5, Gates::open());
+        let mut h = StateHistory::new(
+            0,
+            Belief::new(Pose2::identity(), Matrix3::identity()),
+            5,
+            Gates::open(),
+            Correlation::SplitCi,
+        );
         for k in 1..=10 {
             h.predict(k * STEP_NS, motion(k as usize), q()).unwrap();
         }
@@ -348,12 +385,18 @@ mod tests {
             point_cov: Matrix2::zeros(),
             range_m: 1.0,
             range_var_m2: 1e-4,
+            estimated_var_m2: 0.0,
         });
         assert_eq!(h.apply(10 * STEP_NS, on_top).unwrap_err().reason(), "degenerate");
         assert_eq!(h, before, "rejections leave the history as it was");
         // Between stamps: the belief of an in-order history that stopped half-way through step 9.
-        let mut oracle =
-            StateHistory::new(0, Belief::new(Pose2::identity(), Matrix3::identity()), 20, Gates::open());
+        let mut oracle = StateHistory::new(
+            0,
+            Belief::new(Pose2::identity(), Matrix3::identity()),
+            20,
+            Gates::open(),
+            Correlation::SplitCi,
+        );
         for k in 1..=8 {
             oracle.predict(k * STEP_NS, motion(k as usize), q()).unwrap();
         }

@@ -15,6 +15,7 @@ pub mod formation;
 pub mod fusion;
 pub mod gaze;
 pub mod history;
+pub mod intersection;
 pub mod laser;
 pub mod motion;
 pub mod observation;

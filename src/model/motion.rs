@@ -116,6 +116,7 @@ pub fn predict(belief: &Belief, u: &NoisyArcInput, q_add: &Matrix3<f64>) -> Beli
 /// accumulates over one second of driving (a velocity error that is white on the scale of a step),
 /// so the variance of a step grows with its duration; it grows with speed as well.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct VelocityNoise {
     /// σ of the forward velocity at rest (m/s) and per m/s of forward speed.
     pub v_sigma_mps: f64,

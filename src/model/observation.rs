@@ -1,8 +1,10 @@
-//! Observation models (§III.C.2c, eqs. 6–7) and the EKF update with χ² gating and the Joseph form.
+//! Observation models (§III.C.2c, eqs. 6–7), fused by the EKF update of [`super::intersection`]
+//! (χ² gating, Joseph form, split covariance intersection).
 //!
 //! Every model gives the expected measurement `h(X)`, its Jacobian `H = ∂h/∂X` and the measurement
-//! noise `R`, including the first-order contribution of whatever uncertain point or robot the
-//! measurement was taken from (so a member observed by an uncertain leader is not over-trusted).
+//! noise `R` in two parts: the sensor's own, and the first-order contribution of whatever uncertain
+//! point or robot the measurement was taken from (so a member observed by an uncertain leader is
+//! not over-trusted, and that part can be treated as correlated with the member's estimate).
 //!
 //! (Just over 600 lines with its unit tests, a third of it: every model's Jacobian and rejection
 //! is tested next to the update that uses it.)
@@ -11,8 +13,9 @@ use nalgebra::{Matrix2, Matrix3, Point2, SMatrix, SVector, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::angle::wrap_angle;
-use super::belief::{is_symmetric_pd, symmetrize, Belief};
+use super::belief::Belief;
 use super::chi2::Gates;
+use super::intersection::{fuse, Correlation, SplitBelief};
 use super::pose::Pose2;
 
 /// Below this distance a range or bearing Jacobian is undefined (the robot sits on the point).
@@ -61,8 +64,19 @@ pub trait ObservationModel<const M: usize> {
     fn measured(&self) -> SVector<f64, M>;
     /// `h(X)` and `H = ∂h/∂X` at the state.
     fn expected(&self, x: &Vector3<f64>) -> Result<(SVector<f64, M>, SMatrix<f64, M, 3>), UpdateError>;
-    /// The measurement noise `R` at the state, including uncertainty of the reference.
-    fn noise(&self, x: &Vector3<f64>) -> SMatrix<f64, M, M>;
+    /// The sensor's own noise: independent of every estimate.
+    fn sensor_noise(&self) -> SMatrix<f64, M, M>;
+    /// The first-order contribution of the uncertain reference the measurement was taken from
+    /// (another robot's position or pose) at the state: it is correlated with this robot's estimate
+    /// wherever that estimate was corrected from the same reference before (see
+    /// [`super::intersection`]). Zero for a known point.
+    fn reference_noise(&self, _x: &Vector3<f64>) -> SMatrix<f64, M, M> {
+        SMatrix::zeros()
+    }
+    /// The whole measurement noise `R` at the state.
+    fn noise(&self, x: &Vector3<f64>) -> SMatrix<f64, M, M> {
+        self.sensor_noise() + self.reference_noise(x)
+    }
 }
 
 fn offset_to(x: &Vector3<f64>, p: &Point2<f64>) -> Result<(Vector2<f64>, f64), UpdateError> {
@@ -82,6 +96,11 @@ pub struct RangeToPoint {
     pub point_cov: Matrix2<f64>,
     pub range_m: f64,
     pub range_var_m2: f64,
+    /// Variance of the range that came from other estimates rather than a sensor (the relay's
+    /// angle at the middle member, taken from the members' estimates, §IV.C): part of the reference
+    /// noise, since it is correlated with the estimates it came from.
+    #[serde(default)]
+    pub estimated_var_m2: f64,
 }
 
 impl ObservationModel<1> for RangeToPoint {
@@ -93,10 +112,13 @@ impl ObservationModel<1> for RangeToPoint {
         let (d, r) = offset_to(x, &self.point)?;
         Ok((SVector::<f64, 1>::new(r), SMatrix::<f64, 1, 3>::new(-d.x / r, -d.y / r, 0.0)))
     }
-    fn noise(&self, x: &Vector3<f64>) -> SMatrix<f64, 1, 1> {
+    fn sensor_noise(&self) -> SMatrix<f64, 1, 1> {
+        SMatrix::<f64, 1, 1>::new(self.range_var_m2)
+    }
+    fn reference_noise(&self, x: &Vector3<f64>) -> SMatrix<f64, 1, 1> {
         let (d, r) = offset_to(x, &self.point).unwrap_or((Vector2::zeros(), 1.0));
         let j = d.transpose() / r; // ∂h/∂point
-        SMatrix::<f64, 1, 1>::new(self.range_var_m2) + j * self.point_cov * j.transpose()
+        j * self.point_cov * j.transpose() + SMatrix::<f64, 1, 1>::new(self.estimated_var_m2)
     }
 }
 
@@ -122,10 +144,13 @@ impl ObservationModel<1> for BearingToPoint {
             SMatrix::<f64, 1, 3>::new(d.y / r2, -d.x / r2, -1.0),
         ))
     }
-    fn noise(&self, x: &Vector3<f64>) -> SMatrix<f64, 1, 1> {
+    fn sensor_noise(&self) -> SMatrix<f64, 1, 1> {
+        SMatrix::<f64, 1, 1>::new(self.bearing_var_rad2)
+    }
+    fn reference_noise(&self, x: &Vector3<f64>) -> SMatrix<f64, 1, 1> {
         let (d, r) = offset_to(x, &self.point).unwrap_or((Vector2::zeros(), 1.0));
         let j = SMatrix::<f64, 1, 2>::new(-d.y, d.x) / (r * r);
-        SMatrix::<f64, 1, 1>::new(self.bearing_var_rad2) + j * self.point_cov * j.transpose()
+        j * self.point_cov * j.transpose()
     }
 }
 
@@ -152,11 +177,14 @@ impl ObservationModel<2> for RangeBearingToPoint {
             SMatrix::<f64, 2, 3>::new(-d.x / r, -d.y / r, 0.0, d.y / r2, -d.x / r2, -1.0),
         ))
     }
-    fn noise(&self, x: &Vector3<f64>) -> Matrix2<f64> {
+    fn sensor_noise(&self) -> Matrix2<f64> {
+        self.cov
+    }
+    fn reference_noise(&self, x: &Vector3<f64>) -> Matrix2<f64> {
         let (d, r) = offset_to(x, &self.point).unwrap_or((Vector2::zeros(), 1.0));
         let r2 = r * r;
         let j = Matrix2::new(d.x / r, d.y / r, -d.y / r2, d.x / r2);
-        self.cov + j * self.point_cov * j.transpose()
+        j * self.point_cov * j.transpose()
     }
 }
 
@@ -196,11 +224,14 @@ impl ObservationModel<2> for ObservedBy {
             SMatrix::<f64, 2, 3>::new(d.x / r, d.y / r, 0.0, -d.y / r2, d.x / r2, 0.0),
         ))
     }
-    fn noise(&self, x: &Vector3<f64>) -> Matrix2<f64> {
+    fn sensor_noise(&self) -> Matrix2<f64> {
+        self.cov
+    }
+    fn reference_noise(&self, x: &Vector3<f64>) -> Matrix2<f64> {
         let (d, r) = self.geometry(x).unwrap_or((Vector2::zeros(), 1.0));
         let r2 = r * r;
         let j_observer = SMatrix::<f64, 2, 3>::new(-d.x / r, -d.y / r, 0.0, d.y / r2, -d.x / r2, -1.0);
-        self.cov + j_observer * self.observer.cov * j_observer.transpose()
+        j_observer * self.observer.cov * j_observer.transpose()
     }
 }
 
@@ -302,7 +333,7 @@ impl ObservationModel<2> for PositionFix {
     fn expected(&self, x: &Vector3<f64>) -> Result<(Vector2<f64>, SMatrix<f64, 2, 3>), UpdateError> {
         Ok((x.xy(), SMatrix::<f64, 2, 3>::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0)))
     }
-    fn noise(&self, _: &Vector3<f64>) -> Matrix2<f64> {
+    fn sensor_noise(&self) -> Matrix2<f64> {
         self.cov
     }
 }
@@ -322,7 +353,7 @@ impl ObservationModel<3> for PoseFix {
     fn expected(&self, x: &Vector3<f64>) -> Result<(Vector3<f64>, Matrix3<f64>), UpdateError> {
         Ok((*x, Matrix3::identity()))
     }
-    fn noise(&self, _: &Vector3<f64>) -> Matrix3<f64> {
+    fn sensor_noise(&self) -> Matrix3<f64> {
         self.cov
     }
 }
@@ -343,66 +374,27 @@ pub enum Observation {
 impl Observation {
     /// The EKF update of `belief` with this observation, gated with `gates`.
     pub fn update(&self, belief: &Belief, gates: &Gates) -> Result<(Belief, UpdateReport), UpdateError> {
+        self.fuse(&SplitBelief::dependent(*belief), gates, Correlation::Independent)
+            .map(|(b, r)| (b.belief, r))
+    }
+
+    /// The update of a split belief, with the correlation treated as `correlation` says
+    /// ([`super::intersection`]).
+    pub fn fuse(
+        &self,
+        prior: &SplitBelief,
+        gates: &Gates,
+        correlation: Correlation,
+    ) -> Result<(SplitBelief, UpdateReport), UpdateError> {
         match self {
-            Observation::Range(o) => update_with(belief, o, gates),
-            Observation::Bearing(o) => update_with(belief, o, gates),
-            Observation::RangeBearing(o) => update_with(belief, o, gates),
-            Observation::ObservedBy(o) => update_with(belief, o, gates),
-            Observation::Position(o) => update_with(belief, o, gates),
-            Observation::Pose(o) => update_with(belief, o, gates),
+            Observation::Range(o) => fuse(prior, o, gates, correlation),
+            Observation::Bearing(o) => fuse(prior, o, gates, correlation),
+            Observation::RangeBearing(o) => fuse(prior, o, gates, correlation),
+            Observation::ObservedBy(o) => fuse(prior, o, gates, correlation),
+            Observation::Position(o) => fuse(prior, o, gates, correlation),
+            Observation::Pose(o) => fuse(prior, o, gates, correlation),
         }
     }
-}
-
-/// Innovation `z − h(X)` with angle components wrapped.
-fn innovation<const M: usize>(
-    z: &SVector<f64, M>,
-    h: &SVector<f64, M>,
-    angles: &[bool; M],
-) -> SVector<f64, M> {
-    let mut y = z - h;
-    for (i, is_angle) in angles.iter().enumerate() {
-        if *is_angle {
-            y[i] = wrap_angle(y[i]);
-        }
-    }
-    y
-}
-
-/// The EKF update for one model: gate on the NIS, then the Joseph-form covariance update
-/// `P⁺ = (I − KH) P (I − KH)ᵀ + K R Kᵀ`, which stays symmetric PSD under rounding.
-pub fn update_with<const M: usize, O: ObservationModel<M>>(
-    belief: &Belief,
-    obs: &O,
-    gates: &Gates,
-) -> Result<(Belief, UpdateReport), UpdateError> {
-    let z = obs.measured();
-    if !z.iter().all(|v| v.is_finite()) {
-        return Err(UpdateError::NotFinite);
-    }
-    let (h, jac) = obs.expected(&belief.mean)?;
-    let r = obs.noise(&belief.mean);
-    if !is_symmetric_pd(&r) {
-        return Err(UpdateError::BadNoise);
-    }
-    let y = innovation(&z, &h, &O::ANGLES);
-    let s = symmetrize(&(jac * belief.cov * jac.transpose() + r));
-    let chol = s.cholesky().ok_or(UpdateError::SingularInnovation)?;
-    let nis = (y.transpose() * chol.solve(&y))[(0, 0)];
-    if !nis.is_finite() {
-        return Err(UpdateError::SingularInnovation);
-    }
-    let threshold = gates.threshold(M);
-    if nis > threshold {
-        return Err(UpdateError::Gated { nis, threshold });
-    }
-    // K = P Hᵀ S⁻¹ = (S⁻¹ H P)ᵀ since P and S are symmetric.
-    let k = chol.solve(&(jac * belief.cov)).transpose();
-    let i_kh = Matrix3::identity() - k * jac;
-    let cov = symmetrize(&(i_kh * belief.cov * i_kh.transpose() + k * r * k.transpose()));
-    let mut mean = belief.mean + k * y;
-    mean.z = wrap_angle(mean.z);
-    Ok((Belief { mean, cov }, UpdateReport { nis, dof: M }))
 }
 
 #[cfg(test)]
@@ -435,7 +427,8 @@ mod tests {
             assert!((after.mean - belief.mean).norm() < 1e-9);
         }
     }
-    use crate::model::belief::is_symmetric_psd;
+    use crate::model::belief::{is_symmetric_pd, is_symmetric_psd};
+    use crate::model::intersection::innovation;
     use approx::assert_abs_diff_eq;
     use proptest::prelude::*;
 
@@ -471,7 +464,7 @@ mod tests {
         fn jacobians_match_finite_differences(x in state(), dx in -5.0..5.0f64, dy in -5.0..5.0f64, ot in -3.1..3.1f64) {
             let p = far_point(&x, dx, dy);
             let z = Matrix2::zeros();
-            let range = RangeToPoint { point: p, point_cov: z, range_m: 0.0, range_var_m2: 1.0 };
+            let range = RangeToPoint { point: p, point_cov: z, range_m: 0.0, range_var_m2: 1.0, estimated_var_m2: 0.0 };
             let bearing = BearingToPoint { point: p, point_cov: z, bearing_rad: 0.0, bearing_var_rad2: 1.0 };
             let rb = RangeBearingToPoint { point: p, point_cov: z, range_m: 0.0, bearing_rad: 0.0, cov: Matrix2::identity() };
             let by = ObservedBy { observer: Belief::new(Pose2::new(p.x, p.y, ot), Matrix3::identity()), range_m: 0.0, bearing_rad: 0.0, cov: Matrix2::identity() };
@@ -565,6 +558,7 @@ mod tests {
             point_cov: Matrix2::zeros(),
             range_m: 1.0,
             range_var_m2: 0.01,
+            estimated_var_m2: 0.0,
         });
         assert_eq!(on_top.update(&belief, &gates).unwrap_err(), UpdateError::Degenerate);
         let far = Observation::Position(PositionFix {
@@ -581,6 +575,7 @@ mod tests {
             point_cov: Matrix2::zeros(),
             range_m: 1.0,
             range_var_m2: -1.0,
+            estimated_var_m2: 0.0,
         });
         assert_eq!(negative.update(&belief, &gates).unwrap_err(), UpdateError::BadNoise);
     }

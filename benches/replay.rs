@@ -21,7 +21,8 @@ fn main() -> anyhow::Result<()> {
             let args = ReplayMrclamArgs {
                 dir: dir.clone(),
                 protocol,
-                window_s: 600.0,
+                window_s: fleetloc::eval::run::WindowLength::Seconds(600.0),
+                start_s: 0.0,
                 params: None,
                 report: None,
                 out: None,

@@ -18,8 +18,16 @@ fn dataset6() -> PathBuf {
 }
 
 fn replay(protocol: Protocol, window_s: f64) -> ReplayReport {
-    let args =
-        ReplayMrclamArgs { dir: dataset6(), protocol, window_s, params: None, report: None, out: None };
+    let window_s = fleetloc::eval::run::WindowLength::Seconds(window_s);
+    let args = ReplayMrclamArgs {
+        dir: dataset6(),
+        protocol,
+        window_s,
+        start_s: 0.0,
+        params: None,
+        report: None,
+        out: None,
+    };
     replay_mrclam(&args).unwrap().report
 }
 
@@ -28,8 +36,7 @@ fn colo_protocol_on_two_minutes_of_dataset_6() {
     let r = replay(Protocol::Colo, 120.0);
     assert!((r.window_s - 120.0).abs() < 1e-9);
     assert!(r.overall.bins >= 110, "{} one-second bins scored", r.overall.bins);
-    // Measured 0.113 m (0.107 with the plain update; the published best over the full 600 s is
-    // 0.147 m, heading from truth).
+    // Measured 0.115 m (the published best over the full 600 s is 0.147 m, heading from truth).
     assert!(
         r.overall.mean_position_error_m < 0.14,
         "mean position error {:.3} m",
@@ -38,14 +45,14 @@ fn colo_protocol_on_two_minutes_of_dataset_6() {
     // Per robot, as measured (the replay is deterministic): position RMSE m, heading RMSE °,
     // observations fused, NEES. Bounds at twice (half for the counts); NEES within 10 %: the
     // mean of ≈ 2400 NEES values (20 Hz) of a consistent 3-dof filter would be 3.0 ± 0.1 if they
-    // were independent. With split CI robots 1 and 3–5 are at 1.5–2.6 (conservative), robot 2
-    // over-confident at 4.6; the plain update gave 3.2–7.7 — issue #17.
+    // were independent. With split CI and the parameters chosen outside the scored window every
+    // robot is at 1.1–3.5 over 600 s; here at 1.1–3.5 too (the plain update gave 3.2–7.7) — #17.
     let measured = [
-        ("robot1", 0.1007, 4.13, 357, 2.1908),
-        ("robot2", 0.1887, 6.86, 318, 4.5581),
-        ("robot3", 0.0699, 2.86, 529, 1.8353),
-        ("robot4", 0.2224, 4.54, 59, 2.5951),
-        ("robot5", 0.1036, 10.12, 202, 1.5304),
+        ("robot1", 0.0537, 4.10, 343, 1.8704),
+        ("robot2", 0.2209, 10.09, 319, 3.5395),
+        ("robot3", 0.0650, 2.52, 518, 1.1241),
+        ("robot4", 0.2559, 4.68, 61, 1.8290),
+        ("robot5", 0.1298, 9.83, 217, 1.6002),
     ];
     assert_eq!(r.robots.len(), measured.len());
     for (x, (id, rmse_m, heading_deg, fused, nees)) in r.robots.iter().zip(measured) {
@@ -62,8 +69,9 @@ fn colo_protocol_on_two_minutes_of_dataset_6() {
     }
     for x in &r.robots {
         let s = &x.score;
-        // Robot 2 measures 0.189 m here with split CI (0.126 with the plain update).
-        let bound = if x.uses_landmarks { 0.2 } else { 0.35 };
+        // Robot 2 measures 0.221 m here (0.126 with the plain update and the parameters fitted
+        // on the scored window; 0.140 over the 600 s).
+        let bound = if x.uses_landmarks { 0.25 } else { 0.35 };
         assert!(s.estimate.position_rmse_m < bound, "{}: RMSE {:.3} m", x.id, s.estimate.position_rmse_m);
         assert!(
             s.estimate.position_rmse_m < s.dead_reckoning.position_rmse_m,

@@ -77,7 +77,8 @@ pub fn replay_mrclam(args: &ReplayMrclamArgs) -> anyhow::Result<crate::eval::run
     let options = crate::eval::run::MrclamOptions {
         dir: args.dir.clone(),
         protocol: args.protocol,
-        window_s: args.window_s,
+        start_s: args.start_s,
+        window: args.window_s,
         config,
     };
     Ok(crate::eval::run::run_mrclam(&options)?)

@@ -149,9 +149,14 @@ pub struct ReplayMrclamArgs {
     /// leader: robot 1 alone uses landmarks and corrects the others by reading them.
     #[arg(long, value_name = "colo|leader")]
     pub protocol: crate::config::replay::Protocol,
-    /// Length of the window, seconds, from 5 s after the latest first ground-truth time.
-    #[arg(long, default_value = "600")]
-    pub window_s: f64,
+    /// Length of the window, seconds, from 5 s after the latest first ground-truth time (600: the
+    /// published window), or `all` for the whole recording.
+    #[arg(long, default_value = "600", value_name = "SECONDS|all")]
+    pub window_s: crate::eval::run::WindowLength,
+    /// Start the window this many seconds after the published window's start (e.g. 600: the data
+    /// after the published window, to choose parameters on data that is not scored).
+    #[arg(long, default_value = "0")]
+    pub start_s: f64,
     /// Estimator parameters (TOML, as `config/replay/mrclam.toml`); without it the shipped ones.
     #[arg(long)]
     pub params: Option<PathBuf>,

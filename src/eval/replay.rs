@@ -281,12 +281,21 @@ pub struct ReplayReport {
     pub robots: Vec<ReplayRobotReport>,
     pub overall: OverallScore,
     pub quirks: crate::drivers::recorded::mrclam::Quirks,
-    /// The best published result on Dataset 6 (CoLo GS-CI, heading from ground truth).
-    pub published_best_mean_position_error_m: f64,
+    /// The best published result for this replay, where one exists: Dataset 6, colo protocol,
+    /// the 600 s window (CoLo GS-CI, heading from ground truth).
+    #[serde(default)]
+    pub published_best_mean_position_error_m: Option<f64>,
 }
 
 /// CoLo GS-CI on Dataset 6 (Chen & Mehta, ICRA 2019, re-run from its public code).
 pub const PUBLISHED_BEST_D6_M: f64 = 0.147;
+
+/// The published figure a replay of the published window's start can be compared with: only
+/// Dataset 6 (by its directory's name), the colo protocol and the published 600 s window have one.
+pub fn published_best(dataset_dir: &std::path::Path, protocol: Protocol, window_s: f64) -> Option<f64> {
+    let is_d6 = dataset_dir.file_name().is_some_and(|n| n.to_string_lossy().eq_ignore_ascii_case("Dataset6"));
+    (is_d6 && protocol == Protocol::Colo && (window_s - 600.0).abs() < 1.0).then_some(PUBLISHED_BEST_D6_M)
+}
 
 /// Everything a replay report says that comes from the tracks: overall scores.
 pub fn overall_score(tracks: &[&[TrackSample]], start_ns: i64, end_ns: i64) -> OverallScore {
@@ -383,7 +392,9 @@ pub fn replay_report(
         robots,
         overall: overall_score(&slices, w.start_ns, w.end_ns),
         quirks: dataset.quirks.clone(),
-        published_best_mean_position_error_m: PUBLISHED_BEST_D6_M,
+        published_best_mean_position_error_m: (w.start_ns == dataset.window_start_ns())
+            .then(|| published_best(&dataset.dir, w.protocol, window_s))
+            .flatten(),
     };
     (report, tracks)
 }
@@ -429,13 +440,19 @@ fn robot_cells(x: &ReplayRobotReport) -> [String; 14] {
 
 fn overall_line(r: &ReplayReport) -> String {
     let o = &r.overall;
+    let published = match r.published_best_mean_position_error_m {
+        Some(m) => format!("best published on Dataset 6 {m:.3} m (CoLo GS-CI, heading from ground truth)"),
+        None => {
+            "no published figure for this replay (there is one for Dataset 6, colo protocol, the first 600 \
+                 s)"
+            .to_owned()
+        }
+    };
     format!(
-        "Mean position error (CoLo's metric, {} one-second bins) {:.3} m — best published on Dataset 6 {:.3} m \
-         (CoLo GS-CI, heading from ground truth); position RMSE over all robots {:.3} m, heading RMSE {:.1}°; \
-         dead reckoning on the same window: RMSE {:.3} m, mean {:.3} m",
+        "Mean position error (CoLo's metric, {} one-second bins) {:.3} m — {published}; position RMSE over all \
+         robots {:.3} m, heading RMSE {:.1}°; dead reckoning on the same window: RMSE {:.3} m, mean {:.3} m",
         o.bins,
         o.mean_position_error_m,
-        r.published_best_mean_position_error_m,
         o.position_rmse_m,
         o.heading_rmse_deg,
         o.dead_reckoning_position_rmse_m,
@@ -601,6 +618,33 @@ mod tests {
     use super::*;
     use crate::model::belief::Belief;
     use nalgebra::Matrix3;
+
+    /// The published figure is claimed only for what it was published on.
+    #[test]
+    fn the_published_figure_is_for_dataset_6_colo_600_s_only() {
+        use std::path::Path;
+        let d6 = Path::new("../shared/data/mrclam/Dataset6");
+        assert_eq!(published_best(d6, Protocol::Colo, 600.0), Some(PUBLISHED_BEST_D6_M));
+        assert_eq!(
+            published_best(Path::new("/data/dataset6/"), Protocol::Colo, 600.2),
+            Some(PUBLISHED_BEST_D6_M)
+        );
+        assert_eq!(published_best(Path::new("/data/Dataset3"), Protocol::Colo, 600.0), None);
+        assert_eq!(published_best(d6, Protocol::Leader, 600.0), None);
+        assert_eq!(published_best(d6, Protocol::Colo, 120.0), None);
+        assert_eq!(published_best(d6, Protocol::Colo, 1500.0), None);
+    }
+
+    #[test]
+    fn a_window_is_seconds_or_all() {
+        use crate::eval::run::WindowLength;
+        assert_eq!("600".parse::<WindowLength>(), Ok(WindowLength::Seconds(600.0)));
+        assert_eq!("ALL".parse::<WindowLength>(), Ok(WindowLength::All));
+        for bad in ["0", "-5", "nan", "inf", "ten"] {
+            let e = bad.parse::<WindowLength>().unwrap_err();
+            assert!(e.contains("positive number of seconds or `all`"), "{bad}: {e}");
+        }
+    }
 
     fn at(t_s: f64, err_m: f64) -> TrackSample {
         TrackSample {

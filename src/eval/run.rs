@@ -158,12 +158,34 @@ pub(super) fn paused_runtime() -> Result<tokio::runtime::Runtime, EvalError> {
         .map_err(EvalError::Runtime)
 }
 
+/// How much of a recording to replay: seconds from the window start, or all of it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum WindowLength {
+    Seconds(f64),
+    All,
+}
+
+impl std::str::FromStr for WindowLength {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s.eq_ignore_ascii_case("all") {
+            return Ok(WindowLength::All);
+        }
+        match s.parse::<f64>() {
+            Ok(v) if v.is_finite() && v > 0.0 => Ok(WindowLength::Seconds(v)),
+            _ => Err(format!("expected a positive number of seconds or `all`, got `{s}`")),
+        }
+    }
+}
+
 /// `fleetloc replay mrclam`: what to replay.
 #[derive(Debug, Clone)]
 pub struct MrclamOptions {
     pub dir: PathBuf,
     pub protocol: Protocol,
-    pub window_s: f64,
+    /// Seconds after the published window's start where this window starts (0: the published).
+    pub start_s: f64,
+    pub window: WindowLength,
     pub config: ReplayConfig,
 }
 
@@ -177,17 +199,34 @@ pub struct ReplayRun {
 /// Loads an MRCLAM dataset and replays a window of it through the actors (on one core). Every
 /// robot starts at its ground-truth pose at the window start, as the published protocol does.
 pub fn run_mrclam(options: &MrclamOptions) -> Result<ReplayRun, EvalError> {
-    if !(options.window_s.is_finite() && options.window_s > 0.0) {
+    if let WindowLength::Seconds(s) = options.window {
+        if !(s.is_finite() && s > 0.0) {
+            return Err(EvalError::Invalid(format!(
+                "--window-s must be a positive number of seconds or `all`, got {s}"
+            )));
+        }
+    }
+    if !(options.start_s.is_finite() && options.start_s >= 0.0) {
         return Err(EvalError::Invalid(format!(
-            "--window-s must be a positive number of seconds, got {}",
-            options.window_s
+            "--start-s must be zero or a positive number of seconds, got {}",
+            options.start_s
         )));
     }
     let loading = std::time::Instant::now();
     let dataset = Arc::new(Dataset::load(&options.dir)?);
     let load_s = loading.elapsed().as_secs_f64();
-    let start_ns = dataset.window_start_ns();
-    let end_ns = (start_ns + secs_to_ns(options.window_s)).min(dataset.end_ns());
+    let start_ns = dataset.window_start_ns() + secs_to_ns(options.start_s);
+    if start_ns >= dataset.end_ns() {
+        return Err(EvalError::Invalid(format!(
+            "--start-s {} is past the end of the recording ({:.0} s after the published window's start)",
+            options.start_s,
+            (dataset.end_ns() - dataset.window_start_ns()) as f64 * 1e-9
+        )));
+    }
+    let end_ns = match options.window {
+        WindowLength::Seconds(s) => (start_ns + secs_to_ns(s)).min(dataset.end_ns()),
+        WindowLength::All => dataset.end_ns(),
+    };
     let start_poses = dataset
         .robots
         .iter()

@@ -88,6 +88,13 @@ pub struct ObservationCounts {
     /// from the leader's fix.
     #[serde(default)]
     pub reinitialized: u64,
+    /// Mean NIS per degree of freedom of the observations fused (1 if consistent; the gate cuts
+    /// the tail, so a little less) and its 95 % band for their number: for the leader its landmark
+    /// fixes, for a member the leader's readings of it and its relayed ranges.
+    #[serde(default)]
+    pub nis_per_dof: Option<f64>,
+    #[serde(default)]
+    pub nis_band: Option<(f64, f64)>,
 }
 
 /// What the leader's camera pipeline made of one target (a landmark or a member's column): how
@@ -158,6 +165,9 @@ pub struct ScoredPoint {
     pub br: Option<[f64; 3]>,
     pub ar_deviation_m: f64,
     pub br_deviation_m: Option<f64>,
+    /// NEES of the AR estimate at this point (3 dof; `None` if its covariance is singular).
+    #[serde(default)]
+    pub ar_nees: Option<f64>,
 }
 
 impl ScoredPoint {
@@ -171,6 +181,7 @@ impl ScoredPoint {
             br: s.br.as_ref().map(v),
             ar_deviation_m: s.ar.pose().distance_to(&s.truth),
             br_deviation_m: s.br.as_ref().map(|b| b.pose().distance_to(&s.truth)),
+            ar_nees: s.ar.nees(&s.truth),
         }
     }
 }
@@ -285,6 +296,8 @@ impl MissionOutcome {
                 observations: ObservationCounts {
                     fused: c.map_or(0, |c| c.fused),
                     reinitialized: c.map_or(0, |c| c.reinitializations),
+                    nis_per_dof: c.and_then(|c| c.nis_per_dof()).map(|(n, _)| n),
+                    nis_band: c.and_then(|c| c.nis_per_dof()).map(|(_, b)| b),
                     rejected: c
                         .map(|c| c.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect())
                         .unwrap_or_default(),

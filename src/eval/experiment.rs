@@ -60,6 +60,9 @@ pub struct RobotSummary {
     /// Mean over runs of the share of points inside the dashboard's 2σ ellipse (86.5 % if consistent).
     #[serde(default)]
     pub within_2sigma_mean: Option<f64>,
+    /// Mean over runs of the NIS per degree of freedom of the observations fused (1 if consistent).
+    #[serde(default)]
+    pub nis_per_dof_mean: Option<f64>,
     /// The steepest slope of the AR error against distance over the runs (m per m).
     #[serde(default)]
     pub ar_trend_worst_m_per_m: Option<f64>,
@@ -145,6 +148,7 @@ pub fn summarize(runs: &[Report]) -> Vec<RobotSummary> {
                 nees_mean: mean(ar.iter().map(|a| a.nees_mean)),
                 nees_band: crate::model::chi2::mean_band_95(3, ar.iter().map(|a| a.samples).sum()),
                 within_2sigma_mean: mean(ar.iter().map(|a| a.within_2sigma)),
+                nis_per_dof_mean: mean(all.iter().filter_map(|r| r.observations.nis_per_dof)),
                 ar_trend_worst_m_per_m: worst(all.iter().filter_map(|r| r.ar_error_trend_m_per_m)),
                 blocked_s_mean: mean(all.iter().map(|r| r.blocked_s)).unwrap_or(0.0),
                 fused_mean: mean(all.iter().map(|r| r.observations.fused as f64)).unwrap_or(0.0),
@@ -306,6 +310,28 @@ pub fn eval_plots(scenarios: &[PlottedScenario]) -> Vec<(String, String)> {
             "time [s]",
             "deviation [mm]",
         );
+        // Consistency over time (#17): each point's NEES against 3, its mean for an honest filter,
+        // and the 97.5 % point of one χ²(3) value (9.35).
+        let mut nees = Plot::new(
+            format!(
+                "{name}, seed {}: NEES over time (3 dof; dashed: 3 and the χ² 97.5 % point 9.35)",
+                first.seed
+            ),
+            "time [s]",
+            "NEES",
+        );
+        let span = first.robots.iter().flat_map(|r| r.points.iter().map(|p| p.t_s));
+        let (t0, t1) = span.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), t| (a.min(t), b.max(t)));
+        if t0 < t1 {
+            for level in [3.0, 9.348] {
+                nees.series.push(Series::new(
+                    format!("{level}"),
+                    "#888888",
+                    Style::Dashed,
+                    vec![(t0, level), (t1, level)],
+                ));
+            }
+        }
         for (k, r) in first.robots.iter().enumerate() {
             let c = PALETTE[k % PALETTE.len()];
             let p = points_of(first, &r.id);
@@ -333,9 +359,16 @@ pub fn eval_plots(scenarios: &[PlottedScenario]) -> Vec<(String, String)> {
                 Style::Line,
                 p.iter().map(|q| (q.t_s, q.ar_deviation_m * 1e3)).collect(),
             ));
+            nees.series.push(Series::new(
+                r.id.clone(),
+                c,
+                Style::Line,
+                p.iter().filter_map(|q| q.ar_nees.map(|n| (q.t_s, n))).collect(),
+            ));
         }
         out.push((format!("{name}_paths.svg"), map.to_svg(900.0, 700.0)));
         out.push((format!("{name}_error_over_time.svg"), time.to_svg(900.0, 420.0)));
+        out.push((format!("{name}_nees_over_time.svg"), nees.to_svg(900.0, 420.0)));
         // Fig. 9–11: AR per robot (BR, metres off, would flatten it), and BR of all in one plot.
         let mut br = Plot::new(
             format!("{name}: deviation before revision (BR) vs distance, mean of {} runs", runs.len()),
@@ -430,7 +463,7 @@ fn check_table(checks: &[TargetCheck]) -> String {
 
 fn robot_table(robots: &[RobotSummary]) -> String {
     let mut md = String::from(
-        "| robot | role | AR RMSE mm (mean / worst) | AR max mm (worst) | BR RMSE mm | AR / BR | init mm (worst) | heading RMSE ° | NEES (95 % band) | in 2σ % | hidden s | fused | not localized |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| robot | role | AR RMSE mm (mean / worst) | AR max mm (worst) | BR RMSE mm | AR / BR | init mm (worst) | heading RMSE ° | NEES (95 % band) | in 2σ % | NIS / dof | hidden s | fused | not localized |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     // Figures missing (a robot never localized) show as "–", never as 0.
     let f = |v: Option<f64>, scale: f64, digits: usize| {
@@ -438,7 +471,7 @@ fn robot_table(robots: &[RobotSummary]) -> String {
     };
     for r in robots {
         md.push_str(&format!(
-            "| {} | {} | {} / {} | {} | {} | {} | {} | {} | {} {} | {} | {:.1} | {:.0} | {} of {} |\n",
+            "| {} | {} | {} / {} | {} | {} | {} | {} | {} | {} {} | {} | {} | {:.1} | {:.0} | {} of {} |\n",
             r.id,
             r.role,
             f(r.ar_rmse_mean_m, 1e3, 1),
@@ -451,6 +484,7 @@ fn robot_table(robots: &[RobotSummary]) -> String {
             f(r.nees_mean, 1.0, 1),
             r.nees_band.map_or(String::new(), |(lo, hi)| format!("({lo:.1}–{hi:.1})")),
             f(r.within_2sigma_mean, 100.0, 0),
+            f(r.nis_per_dof_mean, 1.0, 2),
             r.blocked_s_mean,
             r.fused_mean,
             r.not_localized_runs,

@@ -356,6 +356,7 @@ mod tests {
             br: None,
             ar_deviation_m: 0.6,
             br_deviation_m: None,
+            ar_nees: None,
         };
         far.points = vec![p; 2];
         assert_eq!(judge(&far, 120.0, t).misses, ["2 points off by > 0.5 m, never taken for lost"]);

@@ -228,6 +228,9 @@ pub struct ReplayRobotReport {
     /// Observations fused into this robot's estimate, and rejected by reason (the χ² gate: `gated`).
     pub fused: u64,
     pub rejected: BTreeMap<String, u64>,
+    /// Mean NIS per degree of freedom of the readings fused (1 if consistent).
+    #[serde(default)]
+    pub nis_per_dof: Option<f64>,
     /// This robot's own readings and what became of them.
     pub readings: ReadingCounts,
     /// Ground-truth gaps inside the window (nothing is scored there).
@@ -371,6 +374,7 @@ pub fn replay_report(
             perfect_fix_rmse_m,
             score,
             fused: c.fused,
+            nis_per_dof: c.nis_per_dof().map(|(n, _)| n),
             rejected: c.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect(),
             readings: outcome.readings[r].clone(),
             truth_gaps,
@@ -400,7 +404,7 @@ pub fn replay_report(
 }
 
 /// The columns of the per-robot table, shared by the terminal summary and report.md.
-const ROBOT_COLUMNS: [&str; 14] = [
+const ROBOT_COLUMNS: [&str; 15] = [
     "robot",
     "landmarks",
     "mean error m",
@@ -411,6 +415,7 @@ const ROBOT_COLUMNS: [&str; 14] = [
     "RMSE / DR",
     "NEES (3 dof)",
     "in 2σ %",
+    "NIS / dof",
     "fused",
     "gated",
     "longest uncorrected s",
@@ -418,7 +423,7 @@ const ROBOT_COLUMNS: [&str; 14] = [
 ];
 
 /// One robot's cells of that table.
-fn robot_cells(x: &ReplayRobotReport) -> [String; 14] {
+fn robot_cells(x: &ReplayRobotReport) -> [String; 15] {
     let s = &x.score;
     [
         x.id.clone(),
@@ -431,6 +436,7 @@ fn robot_cells(x: &ReplayRobotReport) -> [String; 14] {
         format!("{:.2}", s.rmse_ratio_to_dead_reckoning),
         format!("{:.1}", s.nees_mean),
         format!("{:.0}", s.within_2sigma * 100.0),
+        x.nis_per_dof.map_or("-".into(), |n| format!("{n:.2}")),
         x.fused.to_string(),
         x.rejected.get("gated").copied().unwrap_or(0).to_string(),
         format!("{:.0}", x.longest_without_correction_s),
@@ -466,7 +472,7 @@ pub fn replay_summary(r: &ReplayReport) -> String {
         "replay of {} ({} protocol): {:.0} s of data in {:.2} s ({:.0}× real time; loading {:.2} s)\n",
         r.dataset, r.protocol, r.window_s, r.wall_s, r.speedup, r.load_s
     );
-    let rows: Vec<[String; 14]> = r.robots.iter().map(robot_cells).collect();
+    let rows: Vec<[String; 15]> = r.robots.iter().map(robot_cells).collect();
     let widths: Vec<usize> = (0..ROBOT_COLUMNS.len())
         .map(|k| {
             rows.iter()

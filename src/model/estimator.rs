@@ -104,6 +104,10 @@ pub struct Counters {
     pub rejected: BTreeMap<&'static str, u64>,
     pub last_fix_ns: Option<i64>,
     pub last_nis: Option<f64>,
+    /// Σ NIS and Σ degrees of freedom of the observations fused: Σ NIS / Σ dof is 1 for a
+    /// consistent filter (a little less, since the gate cuts the tail).
+    pub nis_sum: f64,
+    pub nis_dof: u64,
     /// Odometer intervals longer than `max_odometer_gap_ns`, predicted without wheel speeds.
     pub odometer_gaps: u64,
     /// Initializations after the first: the estimate was taken for lost and started again.
@@ -117,6 +121,12 @@ impl Counters {
 
     pub fn rejected_total(&self) -> u64 {
         self.rejected.values().sum()
+    }
+
+    /// Mean NIS per degree of freedom of what was fused (1 if consistent), and its 95 % band.
+    pub fn nis_per_dof(&self) -> Option<(f64, (f64, f64))> {
+        let band = super::chi2::mean_band_95(1, self.nis_dof as usize)?;
+        Some((self.nis_sum / self.nis_dof as f64, band))
     }
 }
 
@@ -442,6 +452,8 @@ impl RobotEstimator {
                 self.counters.fused += 1;
                 self.counters.gated_in_a_row = 0;
                 self.counters.last_nis = Some(report.nis);
+                self.counters.nis_sum += report.nis;
+                self.counters.nis_dof += report.dof as u64;
                 self.counters.last_fix_ns = Some(stamp_ns.max(self.counters.last_fix_ns.unwrap_or(i64::MIN)));
             }
             Err(e) => {
@@ -489,6 +501,16 @@ mod tests {
     use crate::model::pose::Pose2;
     use approx::assert_abs_diff_eq;
     use nalgebra::{Matrix2, Point2, Vector3};
+
+    #[test]
+    fn nis_per_degree_of_freedom_with_its_band() {
+        assert_eq!(Counters::default().nis_per_dof(), None);
+        // Two 2-dof fixes with NIS 1.5 and 2.5: Σ NIS / Σ dof = 4 / 4.
+        let c = Counters { nis_sum: 4.0, nis_dof: 4, ..Counters::default() };
+        let (mean, (lo, hi)) = c.nis_per_dof().unwrap();
+        assert_eq!(mean, 1.0);
+        assert!(lo < 0.3 && hi > 2.5 && lo < hi, "[{lo}, {hi}]");
+    }
 
     fn params() -> EstimatorParams {
         EstimatorParams {

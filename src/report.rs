@@ -62,12 +62,10 @@ pub struct ArMetrics {
     pub nees_mean: f64,
     /// Points scored (one every 150 mm of path).
     pub samples: usize,
-    /// The 95 % band of `nees_mean` for a consistent filter over `samples` independent points
-    /// (`model::chi2::mean_band_95`; neighbouring points are correlated, so read it as a guide).
+    /// 95 % band of `nees_mean` if consistent, the points taken as independent (they are not).
     #[serde(default)]
     pub nees_band: Option<(f64, f64)>,
-    /// Share of the points whose true position lies inside the 2σ ellipse the dashboard draws;
-    /// 86.5 % for a consistent filter (`model::chi2::ellipse_probability`).
+    /// Share of the points inside the dashboard's 2σ ellipse (86.5 % if consistent).
     #[serde(default)]
     pub within_2sigma: f64,
 }
@@ -88,9 +86,8 @@ pub struct ObservationCounts {
     /// from the leader's fix.
     #[serde(default)]
     pub reinitialized: u64,
-    /// Mean NIS per degree of freedom of the observations fused (1 if consistent; the gate cuts
-    /// the tail, so a little less) and its 95 % band for their number: for the leader its landmark
-    /// fixes, for a member the leader's readings of it and its relayed ranges.
+    /// Mean NIS per dof of what was fused (1 if consistent, a little less under the gate) and its
+    /// 95 % band: the leader's landmark sightings; the leader's readings of a member, its relays.
     #[serde(default)]
     pub nis_per_dof: Option<f64>,
     #[serde(default)]
@@ -165,7 +162,7 @@ pub struct ScoredPoint {
     pub br: Option<[f64; 3]>,
     pub ar_deviation_m: f64,
     pub br_deviation_m: Option<f64>,
-    /// NEES of the AR estimate at this point (3 dof; `None` if its covariance is singular).
+    /// NEES of the AR estimate here (3 dof; `None` if its covariance is singular).
     #[serde(default)]
     pub ar_nees: Option<f64>,
 }
@@ -470,10 +467,6 @@ mod tests {
         assert_eq!(sample_by_path(&still, 0.15, 0).len(), 1);
     }
 
-    fn fleetloc_band(n: usize) -> Option<(f64, f64)> {
-        crate::model::chi2::mean_band_95(3, n)
-    }
-
     #[test]
     fn metrics_by_hand() {
         // Errors 3 cm (51 even marks) and 4 cm (50 odd ones): RMSE = √((51·9 + 50·16)/101) cm.
@@ -491,7 +484,7 @@ mod tests {
         assert!((ar.nees_mean - ms / 0.01).abs() < 1e-9);
         // Errors of 3–4 cm against σ = 10 cm: every point inside the 2σ ellipse.
         assert_eq!(ar.within_2sigma, 1.0);
-        assert_eq!(ar.nees_band, fleetloc_band(101));
+        assert_eq!(ar.nees_band, crate::model::chi2::mean_band_95(3, 101));
         let growing: Vec<TrackSample> =
             (0..=100).map(|k| sample(k, k as f64 * 0.15, 0.001 * k as f64)).collect();
         let trend = score(&growing, 0.15, 0).unwrap().trend_m_per_m;

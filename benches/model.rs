@@ -79,13 +79,15 @@ fn bench_model(c: &mut Criterion) {
     });
     // A member's history of 60 steps; an observation 50 steps old is fused at its stamp and the 50
     // later steps are re-propagated. Each iteration clones the history so that every run replays.
-    let mut history = StateHistory::new(0, belief(), 100, Gates::open(), Correlation::SplitCi);
+    let mut history =
+        StateHistory::new(0, SplitBelief::dependent(belief()), 100, Gates::open(), Correlation::SplitCi);
     for k in 1..=60 {
         history.predict(k * 20_000_000, step(), q).unwrap();
     }
     let fix = Observation::Position(fleetloc::model::observation::PositionFix {
         position: Point2::new(1.05, 2.02),
         cov: Matrix2::identity() * 1e-4,
+        reference_cov: nalgebra::Matrix2::zeros(),
     });
     c.bench_function("history_clone_only", |b| b.iter(|| black_box(&history).clone()));
     c.bench_function("history_delayed_update_50_step_replay", |b| {

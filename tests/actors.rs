@@ -353,7 +353,7 @@ async fn a_delayed_observation_is_fused_at_its_stamp_and_beats_the_uncompensated
                 }
             }
             if k == 30 {
-                let fix = PositionFix { position: Point2::origin(), cov: Matrix2::identity() * 1e-6 };
+                let fix = PositionFix::measured(Point2::origin(), Matrix2::identity() * 1e-6);
                 leader.send(ToMember::Init { stamp_leader_ns: t, fix, heading_hint: None }).unwrap();
             }
             if k == 100 {

@@ -161,11 +161,8 @@ impl AgentState {
                         Some(h) => (h, self.heading_prior.1.max(30f64.to_radians())),
                         None => self.heading_prior,
                     };
-                    let mut cov = nalgebra::Matrix3::zeros();
-                    cov.fixed_view_mut::<2, 2>(0, 0).copy_from(&fix.cov);
-                    cov[(2, 2)] = sigma * sigma;
-                    let pose = crate::model::pose::Pose2::new(fix.position.x, fix.position.y, heading);
-                    self.estimator.initialize(t, Belief::new(pose, cov));
+                    self.estimator
+                        .initialize_split(t, crate::model::relation::placed_at(&fix, heading, sigma));
                 }
             }
             ToMember::Observe { stamp_leader_ns, obs } => match self.leader_to_local(stamp_leader_ns) {
@@ -198,14 +195,8 @@ impl AgentState {
         };
         let heading = self.estimator.belief().map_or(self.heading_prior.0, |(_, b)| b.mean.z);
         let sigma = self.heading_prior.1.max(30f64.to_radians());
-        let mut cov = nalgebra::Matrix3::zeros();
-        cov.fixed_view_mut::<2, 2>(0, 0).copy_from(&fix.cov);
-        cov[(2, 2)] = sigma * sigma;
         tracing::warn!(robot = %self.id, "estimate lost (observations gated); re-initialized from the leader's fix");
-        self.estimator.initialize(
-            stamp_ns,
-            Belief::new(crate::model::pose::Pose2::new(fix.position.x, fix.position.y, heading), cov),
-        );
+        self.estimator.initialize_split(stamp_ns, crate::model::relation::placed_at(&fix, heading, sigma));
     }
 
     /// The latest reading of the sonar facing `bearing_rad`: when it was taken, and the distance

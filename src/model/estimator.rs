@@ -15,7 +15,7 @@ use nalgebra::{Matrix2, Matrix3};
 use super::belief::Belief;
 use super::chi2::Gates;
 use super::history::{HistoryError, StateHistory};
-use super::intersection::Correlation;
+use super::intersection::{Correlation, SplitBelief};
 use super::motion::{predict, velocity_input, ArcInput, NoisyArcInput, VelocityNoise};
 use super::observation::{Observation, UpdateReport};
 use super::proprio::{ProprioError, ProprioFilter, ProprioMeasurement, ProprioParams};
@@ -189,13 +189,20 @@ impl RobotEstimator {
     /// A fix older than the odometry already integrated is taken as valid at the newest odometry
     /// stamp (initialization happens with the robot standing still).
     pub fn initialize(&mut self, stamp_ns: i64, belief: Belief) {
+        self.initialize_split(stamp_ns, SplitBelief::dependent(belief));
+    }
+
+    /// [`Self::initialize`] with the part of the covariance that is independent of every other
+    /// robot's estimate said (e.g. the sighting's own noise and a heading prior from the plan).
+    pub fn initialize_split(&mut self, stamp_ns: i64, split: SplitBelief) {
+        let belief = split.belief;
         if self.history.is_some() {
             self.counters.reinitializations += 1;
         }
         let stamp_ns = stamp_ns.max(self.last_odometer_ns.unwrap_or(i64::MIN));
         self.history = Some(StateHistory::new(
             stamp_ns,
-            belief,
+            split,
             self.params.history_depth,
             self.params.gates,
             self.params.correlation,
@@ -705,6 +712,7 @@ mod tests {
         let far = Observation::Position(PositionFix {
             position: Point2::new(50.0, 0.0),
             cov: Matrix2::identity() * 1e-4,
+            reference_cov: nalgebra::Matrix2::zeros(),
         });
         assert_eq!(e.apply(10, far).unwrap_err().reason(), "gated");
         assert_eq!(e.apply(10, far).unwrap_err().reason(), "gated");
@@ -725,6 +733,7 @@ mod tests {
         let fix = Observation::Position(PositionFix {
             position: Point2::new(0.11, 0.0),
             cov: Matrix2::identity() * 1e-4,
+            reference_cov: nalgebra::Matrix2::zeros(),
         });
         assert_eq!(e.apply_or_hold(210_000_000, fix), Ok(None), "held: 10 ms past the newest odometry");
         assert_eq!(e.counters().fused, 0);
@@ -743,6 +752,7 @@ mod tests {
         let fix = Observation::Position(PositionFix {
             position: Point2::new(0.0, 0.0),
             cov: Matrix2::identity() * 1e-4,
+            reference_cov: nalgebra::Matrix2::zeros(),
         });
         assert_eq!(e.apply(0, fix).unwrap_err(), Rejection::NotInitialized);
         let mut e = started();

@@ -59,23 +59,17 @@ pub struct StateHistory {
 }
 
 impl StateHistory {
-    /// Starts at `initial`, valid at `stamp_ns`, keeping at most `max_entries` (≥ 2) steps. The
-    /// initial covariance is taken as possibly correlated with other robots' estimates (it came
-    /// from a sighting, or from nobody knows where); observations are fused as `correlation` says.
+    /// Starts at `initial`, valid at `stamp_ns`, keeping at most `max_entries` (≥ 2) steps;
+    /// observations are fused as `correlation` says.
     pub fn new(
         stamp_ns: i64,
-        initial: Belief,
+        initial: SplitBelief,
         max_entries: usize,
         gates: Gates,
         correlation: Correlation,
     ) -> Self {
         let mut entries = VecDeque::with_capacity(max_entries.max(2) + 1);
-        entries.push_back(Entry {
-            stamp_ns,
-            motion: None,
-            observations: Vec::new(),
-            posterior: SplitBelief::dependent(initial),
-        });
+        entries.push_back(Entry { stamp_ns, motion: None, observations: Vec::new(), posterior: initial });
         Self { entries, max_entries: max_entries.max(2), gates, correlation }
     }
 
@@ -106,11 +100,6 @@ impl StateHistory {
 
     pub fn is_empty(&self) -> bool {
         false
-    }
-
-    /// Replaces the whole history with a new belief (re-initialization from a fix).
-    pub fn reset(&mut self, stamp_ns: i64, belief: Belief) {
-        *self = Self::new(stamp_ns, belief, self.max_entries, self.gates, self.correlation);
     }
 
     /// Advances the filter to `stamp_ns` by one arc step with additive process noise `q_add`.
@@ -260,7 +249,7 @@ mod tests {
     fn start() -> StateHistory {
         StateHistory::new(
             0,
-            Belief::new(Pose2::new(1.0, 2.0, 0.3), Matrix3::identity() * 0.01),
+            SplitBelief::dependent(Belief::new(Pose2::new(1.0, 2.0, 0.3), Matrix3::identity() * 0.01)),
             100,
             Gates::new(0.9999).unwrap(),
             Correlation::SplitCi,
@@ -272,7 +261,7 @@ mod tests {
     fn fix(k: usize) -> Observation {
         let position = Point2::new(1.0 + 0.01 * k as f64, 2.0 + 0.004 * k as f64);
         if k.is_multiple_of(2) {
-            return Observation::Position(PositionFix { position, cov: Matrix2::identity() * 1e-4 });
+            return Observation::Position(PositionFix::measured(position, Matrix2::identity() * 1e-4));
         }
         let observer = Belief::new(Pose2::new(-1.0, 0.5, 0.2), Matrix3::identity() * 1e-4);
         let (range_m, bearing_rad) = observer.pose().range_bearing_to(&position);
@@ -316,6 +305,8 @@ mod tests {
                 }
             }
             prop_assert!(max_diff(&in_order.latest().1, &delayed.latest().1) < 1e-9);
+            let independent = |h: &StateHistory| h.latest_split().independent;
+            prop_assert!((independent(&in_order) - independent(&delayed)).abs().max() < 1e-9);
         }
     }
 
@@ -346,7 +337,8 @@ mod tests {
         let init =
             Belief::new(Pose2::new(0.0, 0.0, 0.0), Matrix3::from_diagonal(&Vector3::new(1e-6, 1e-6, 1e-8)));
         let qq = Matrix3::from_diagonal(&Vector3::new(1e-6, 1e-6, 1e-9));
-        let mut compensated = StateHistory::new(0, init, 200, Gates::open(), Correlation::SplitCi);
+        let mut compensated =
+            StateHistory::new(0, SplitBelief::dependent(init), 200, Gates::open(), Correlation::SplitCi);
         let mut naive = compensated.clone();
         for k in 1..=120 {
             compensated.predict(k * STEP_NS, mk(k), qq).unwrap();
@@ -355,6 +347,7 @@ mod tests {
         let obs = Observation::Position(PositionFix {
             position: Point2::new(truth_at(1.0), 0.0),
             cov: Matrix2::identity() * 1e-6,
+            reference_cov: nalgebra::Matrix2::zeros(),
         });
         compensated.apply(100 * STEP_NS, obs).unwrap();
         naive.apply(120 * STEP_NS, obs).unwrap();
@@ -367,7 +360,7 @@ mod tests {
     fn refuses_stale_future_and_out_of_order() {
         let mut h = StateHistory::new(
             0,
-            Belief::new(Pose2::identity(), Matrix3::identity()),
+            SplitBelief::dependent(Belief::new(Pose2::identity(), Matrix3::identity())),
             5,
             Gates::open(),
             Correlation::SplitCi,
@@ -392,7 +385,7 @@ mod tests {
         // Between stamps: the belief of an in-order history that stopped half-way through step 9.
         let mut oracle = StateHistory::new(
             0,
-            Belief::new(Pose2::identity(), Matrix3::identity()),
+            SplitBelief::dependent(Belief::new(Pose2::identity(), Matrix3::identity())),
             20,
             Gates::open(),
             Correlation::SplitCi,

@@ -92,8 +92,14 @@ impl SplitBelief {
     }
 }
 
-/// A share of a covariance's trace below this counts as none (rounding, not information).
+/// A part of a covariance this small relative to the whole (`tr(W⁻¹ V)`) counts as none.
 const NEGLIGIBLE: f64 = 1e-12;
+
+/// `tr(whole⁻¹ part)`: the size of `part` in units of `whole` (dimensionless, so metres and
+/// radians do not mix); ∞ if `whole` is not positive definite.
+fn relative_size<const N: usize>(part: &SMatrix<f64, N, N>, whole: &SMatrix<f64, N, N>) -> f64 {
+    whole.cholesky().map_or(f64::INFINITY, |c| c.solve(part).trace())
+}
 
 /// ω is searched in `[OMEGA_MIN, 1 − OMEGA_MIN]` when both sides have a correlated part.
 const OMEGA_MIN: f64 = 1e-6;
@@ -142,24 +148,28 @@ pub fn choose_omega<const M: usize>(
     r_reference: &SMatrix<f64, M, M>,
     jac: &SMatrix<f64, M, 3>,
 ) -> f64 {
-    let r_total = (r_sensor + r_reference).trace();
-    if r_reference.trace() <= NEGLIGIBLE * r_total {
+    if relative_size(r_reference, &(r_sensor + r_reference)) <= NEGLIGIBLE {
         return 1.0;
     }
-    if prior.dependent_cov().trace() <= NEGLIGIBLE * prior.belief.cov.trace() {
+    if relative_size(&prior.dependent_cov(), &prior.belief.cov) <= NEGLIGIBLE {
         return 0.0;
     }
+    // log det by Cholesky: ∞ for a bound that is not positive definite, never a negative det.
     let volume = |w: f64| {
         let (p1, r1) = inflated(prior, r_sensor, r_reference, Some(w));
-        joseph(&p1, &r1, jac).map_or(f64::INFINITY, |(_, p)| p.determinant())
+        joseph(&p1, &r1, jac)
+            .ok()
+            .and_then(|(_, p)| p.cholesky())
+            .map_or(f64::INFINITY, |c| 2.0 * c.l().diagonal().iter().map(|d| d.ln()).sum::<f64>())
     };
     let ratio = 0.5 * (5f64.sqrt() - 1.0);
     let (mut lo, mut hi) = (OMEGA_MIN, 1.0 - OMEGA_MIN);
     let mut a = hi - ratio * (hi - lo);
     let mut b = lo + ratio * (hi - lo);
     let (mut fa, mut fb) = (volume(a), volume(b));
+    // Ties go toward ω = 1 (keep the prior): a flat volume must not throw the prior away.
     for _ in 0..OMEGA_STEPS {
-        if fa <= fb {
+        if fa < fb {
             hi = b;
             b = a;
             fb = fa;
@@ -335,7 +345,7 @@ mod tests {
         let start_cov = Matrix3::from_diagonal(&Vector3::new(0.2f64.powi(2), 0.2f64.powi(2), 0.2f64.powi(2)));
         let runs = 2000;
         let (mut nees_plain, mut nees_split, mut variance_split) = (0.0, 0.0, 0.0);
-        for _ in 0..runs {
+        for run in 0..runs {
             let leader_error = Vector3::new(
                 normal() * leader_cov[(0, 0)].sqrt(),
                 normal() * leader_cov[(1, 1)].sqrt(),
@@ -344,8 +354,10 @@ mod tests {
             let leader = Belief { mean: leader_truth.to_vector() + leader_error, cov: leader_cov };
             let start_error = Vector3::new(normal(), normal(), normal()) * 0.2;
             let start = Belief { mean: truth.to_vector() + start_error, cov: start_cov };
-            // The start came from this robot's own dead reckoning: independent of the leader.
-            let (mut plain, mut split) = (start, SplitBelief { belief: start, independent: start_cov });
+            // The start came from this robot's own dead reckoning, independent of the leader; half
+            // the runs say so, the other half take it as all dependent (as a history starts).
+            let independent = if run % 2 == 0 { start_cov } else { Matrix3::zeros() };
+            let (mut plain, mut split) = (start, SplitBelief { belief: start, independent });
             for _ in 0..20 {
                 let (r, b) = leader_truth.range_bearing_to(&truth.position());
                 let reading = ObservedBy {
@@ -381,11 +393,13 @@ mod tests {
             cov: Matrix2::identity() * 1e-4,
         };
         let q = Matrix3::identity() * 1e-6;
-        let split = SplitBelief::dependent(b).predict(&u, &q);
+        let split = SplitBelief { belief: b, independent: b.cov * 0.4 }.predict(&u, &q);
         assert_eq!(split.belief, predict(&b, &u, &q));
         let (f, g) = arc_jacobians(&b.mean, &u.input);
-        // P_d is carried by F alone; P_i starts at zero and gains G U Gᵀ + Q.
-        assert_abs_diff_eq!(split.dependent_cov(), symmetrize(&(f * b.cov * f.transpose())), epsilon = 1e-15);
-        assert_abs_diff_eq!(split.independent, symmetrize(&(g * u.cov * g.transpose() + q)), epsilon = 1e-15);
+        // P_d (0.6 P) is carried by F alone; P_i (0.4 P) by F too, and gains G U Gᵀ + Q.
+        let carried = |m: Matrix3<f64>| f * m * f.transpose();
+        assert_abs_diff_eq!(split.dependent_cov(), symmetrize(&carried(b.cov * 0.6)), epsilon = 1e-15);
+        let independent = carried(b.cov * 0.4) + g * u.cov * g.transpose() + q;
+        assert_abs_diff_eq!(split.independent, symmetrize(&independent), epsilon = 1e-15);
     }
 }

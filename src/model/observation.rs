@@ -322,7 +322,24 @@ pub fn robot_reading(
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PositionFix {
     pub position: Point2<f64>,
+    /// The measurement's own part of the fix's covariance.
     pub cov: Matrix2<f64>,
+    /// The part from the reference it was taken from (the leader's pose uncertainty, for a member
+    /// placed by the leader's range and bearing): the fix's covariance is `cov + reference_cov`.
+    #[serde(default)]
+    pub reference_cov: Matrix2<f64>,
+}
+
+impl PositionFix {
+    /// A fix whose whole covariance is the measurement's.
+    pub fn measured(position: Point2<f64>, cov: Matrix2<f64>) -> Self {
+        Self { position, cov, reference_cov: Matrix2::zeros() }
+    }
+
+    /// The fix's whole covariance.
+    pub fn total_cov(&self) -> Matrix2<f64> {
+        self.cov + self.reference_cov
+    }
 }
 
 impl ObservationModel<2> for PositionFix {
@@ -335,6 +352,9 @@ impl ObservationModel<2> for PositionFix {
     }
     fn sensor_noise(&self) -> Matrix2<f64> {
         self.cov
+    }
+    fn reference_noise(&self, _: &Vector3<f64>) -> Matrix2<f64> {
+        self.reference_cov
     }
 }
 
@@ -499,6 +519,7 @@ mod tests {
         let fix = Observation::Position(PositionFix {
             position: Point2::new(2.0, 5.0),
             cov: Matrix2::new(4.0, 0.0, 0.0, 1.0),
+            reference_cov: nalgebra::Matrix2::zeros(),
         });
         let (post, report) = fix.update(&belief, &Gates::open()).unwrap();
         assert_abs_diff_eq!(post.mean, Vector3::new(1.0, 4.0, 0.0), epsilon = 1e-12);
@@ -551,6 +572,7 @@ mod tests {
         let nan = Observation::Position(PositionFix {
             position: Point2::new(f64::NAN, 0.0),
             cov: Matrix2::identity(),
+            reference_cov: nalgebra::Matrix2::zeros(),
         });
         assert_eq!(nan.update(&belief, &gates).unwrap_err(), UpdateError::NotFinite);
         let on_top = Observation::Range(RangeToPoint {
@@ -564,6 +586,7 @@ mod tests {
         let far = Observation::Position(PositionFix {
             position: Point2::new(5.0, 0.0),
             cov: Matrix2::identity() * 0.01,
+            reference_cov: nalgebra::Matrix2::zeros(),
         });
         assert!(matches!(far.update(&belief, &gates).unwrap_err(), UpdateError::Gated { .. }));
         // A noiseless fix of a certain belief: R and S both singular; R is the one to blame.
@@ -587,8 +610,12 @@ mod tests {
         // An uncertain belief: S = P + R is still positive definite for each R below.
         let belief = Belief::new(Pose2::identity(), Matrix3::identity() * 10.0);
         let fix = |cov: Matrix2<f64>| {
-            Observation::Position(PositionFix { position: Point2::new(0.1, 0.1), cov })
-                .update(&belief, &Gates::open())
+            Observation::Position(PositionFix {
+                position: Point2::new(0.1, 0.1),
+                cov,
+                reference_cov: nalgebra::Matrix2::zeros(),
+            })
+            .update(&belief, &Gates::open())
         };
         // Eigenvalues 3 and −1; 2 and 0 (certain along x − y); not symmetric.
         for r in [

@@ -154,8 +154,31 @@ pub fn member_position(
     // ∂p/∂(x1, y1, θ1) and ∂p/∂(range, bearing).
     let j_leader = SMatrix::<f64, 2, 3>::new(1.0, 0.0, -range_m * s, 0.0, 1.0, range_m * c);
     let j_meas = Matrix2::new(c, -range_m * s, s, range_m * c);
-    let p = j_leader * leader.cov * j_leader.transpose() + j_meas * cov * j_meas.transpose();
-    Ok(PositionFix { position, cov: symmetrize(&p) })
+    Ok(PositionFix {
+        position,
+        cov: symmetrize(&(j_meas * cov * j_meas.transpose())),
+        reference_cov: symmetrize(&(j_leader * leader.cov * j_leader.transpose())),
+    })
+}
+
+/// The belief of a member placed by the leader's fix, with a heading from elsewhere (the plan, a
+/// hint, its last estimate) of σ `heading_sigma_rad`: what in it comes from the leader's pose
+/// uncertainty may be correlated with the leader's later readings; the sighting's own noise and
+/// the heading are not.
+pub fn placed_at(
+    fix: &PositionFix,
+    heading_rad: f64,
+    heading_sigma_rad: f64,
+) -> super::intersection::SplitBelief {
+    let var = heading_sigma_rad * heading_sigma_rad;
+    let mut cov = nalgebra::Matrix3::zeros();
+    cov.fixed_view_mut::<2, 2>(0, 0).copy_from(&fix.total_cov());
+    cov[(2, 2)] = var;
+    let mut independent = nalgebra::Matrix3::zeros();
+    independent.fixed_view_mut::<2, 2>(0, 0).copy_from(&fix.cov);
+    independent[(2, 2)] = var;
+    let pose = Pose2::new(fix.position.x, fix.position.y, heading_rad);
+    super::intersection::SplitBelief { belief: Belief::new(pose, cov), independent }
 }
 
 #[cfg(test)]
@@ -251,7 +274,7 @@ mod tests {
             let (r, b) = l.range_bearing_to(&m.position());
             let fix = member_position(&leader, r, b, &Matrix2::new(1e-4, 0.0, 0.0, 1e-6)).unwrap();
             prop_assert!((fix.position - m.position()).norm() < 1e-9);
-            prop_assert!(is_symmetric_psd(&fix.cov));
+            prop_assert!(is_symmetric_psd(&fix.cov) && is_symmetric_psd(&fix.reference_cov));
             // §III.C.2b: D_A2 from D_12, D_A1 and the angle 2-1-A at the leader.
             let (d_a1, b_a) = l.range_bearing_to(&Point2::origin());
             let d_a2 = third_side(r, d_a1, wrap_angle(b - b_a));

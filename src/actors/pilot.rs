@@ -247,12 +247,15 @@ impl Pilot {
                 unlocalized(e, board.get(&e.id).as_ref(), now_ns, &self.safety)
             };
             if why != e.stopped {
-                let (kind, message) = match &why {
-                    Some(w) => (HealthKind::Warning, format!("stopped: {w}")),
-                    None => (HealthKind::Sample, "driving: localized".to_owned()),
-                };
-                tracing::info!(robot = %e.id, %message, "safety");
-                health(hub, &SourceId::new(&e.id, SourcePart::Pilot), kind, message);
+                // Reported when the reason changes, not when only its figures do (σ, a data age).
+                if why.as_deref().map(reason_kind) != e.stopped.as_deref().map(reason_kind) {
+                    let (kind, message) = match &why {
+                        Some(w) => (HealthKind::Warning, format!("stopped: {w}")),
+                        None => (HealthKind::Sample, "driving: localized".to_owned()),
+                    };
+                    tracing::info!(robot = %e.id, %message, "safety");
+                    health(hub, &SourceId::new(&e.id, SourcePart::Pilot), kind, message);
+                }
                 match (&e.stopped, &why, e.stops.last_mut()) {
                     (None, Some(_), _) => e.stops.push((now_ns, None)),
                     (Some(_), None, Some((_, end))) => *end = Some(now_ns),
@@ -269,6 +272,13 @@ impl Pilot {
         // The group waits for a robot that is stopped (and the leader keeps it in view).
         world.set_paused(self.robots.iter().any(|e| e.stopped.is_some()));
     }
+}
+
+/// What kind of reason a stop reason is: its words before the first figure or detail ("position
+/// uncertain", "no data from the robot"), so that a σ or an age that changes is not a new reason.
+fn reason_kind(why: &str) -> &str {
+    let end = why.find(|c: char| c.is_ascii_digit() || c == '(' || c == ':').unwrap_or(why.len());
+    why[..end].trim_end().trim_end_matches(" for").trim_end_matches(" is")
 }
 
 /// Why the robot's estimate does not localize it well enough to drive (`None`: it does).
@@ -372,4 +382,23 @@ fn report_conditions(
     let message = if what.is_empty() { "ok".to_owned() } else { what.join(", ") };
     let kind = if what.is_empty() { HealthKind::Sample } else { HealthKind::Warning };
     health(hub, &SourceId::new(&e.id, SourcePart::Arcos), kind, message);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::reason_kind;
+
+    #[test]
+    fn a_stop_reason_is_the_same_reason_whatever_its_figures() {
+        assert_eq!(reason_kind("position uncertain (σ 151 mm > 150 mm)"), "position uncertain");
+        assert_eq!(reason_kind("position uncertain (σ 221 mm > 150 mm)"), "position uncertain");
+        assert_eq!(reason_kind("no data from the robot for 700 ms"), "no data from the robot");
+        assert_eq!(reason_kind("no data from the robot: no connection"), "no data from the robot");
+        assert_eq!(reason_kind("its estimate is 812 ms old"), "its estimate");
+        assert_eq!(reason_kind("not localized yet"), "not localized yet");
+        assert_ne!(
+            reason_kind("its estimate has not caught up with the outage yet"),
+            reason_kind("its estimate is 5 ms old")
+        );
+    }
 }

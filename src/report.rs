@@ -277,6 +277,7 @@ impl MissionOutcome {
             let init_error_m =
                 track.iter().find(|s| s.t_ns >= self.init_end_ns).map(|s| s.ar.pose().distance_to(&s.truth));
             let c = self.counters.get(id);
+            let nis = c.and_then(|c| c.nis_per_dof());
             let sightings = self.camera.as_ref().and_then(|c| c.members.get(id).cloned());
             let not_localized_because =
                 scored.is_none().then(|| why_not_localized(self.camera.as_ref(), id, role == "leader"));
@@ -293,8 +294,8 @@ impl MissionOutcome {
                 observations: ObservationCounts {
                     fused: c.map_or(0, |c| c.fused),
                     reinitialized: c.map_or(0, |c| c.reinitializations),
-                    nis_per_dof: c.and_then(|c| c.nis_per_dof()).map(|(n, _)| n),
-                    nis_band: c.and_then(|c| c.nis_per_dof()).map(|(_, b)| b),
+                    nis_per_dof: nis.map(|(n, _)| n),
+                    nis_band: nis.map(|(_, b)| b),
                     rejected: c
                         .map(|c| c.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect())
                         .unwrap_or_default(),
@@ -416,7 +417,7 @@ pub fn score(track: &[TrackSample], spacing_m: f64, start_ns: i64) -> Option<Sco
     let heading: Vec<f64> =
         points.iter().map(|s| crate::model::angle::wrap_angle(s.ar.mean.z - s.truth.heading_rad)).collect();
     let nees: Vec<f64> = points.iter().filter_map(|s| s.ar.nees(&s.truth)).collect();
-    let within = points.iter().filter(|s| s.ar.position_nees(&s.truth).is_some_and(|n| n <= 4.0)).count();
+    let within = points.iter().filter(|s| s.ar.holds(&s.truth, 2.0)).count();
     let br: Vec<f64> = points.iter().filter_map(|s| s.br.as_ref().map(|b| err(b, &s.truth))).collect();
     let paths: Vec<f64> = points.iter().map(|s| s.path_m).collect();
     Some(Scored {

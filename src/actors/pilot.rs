@@ -36,7 +36,46 @@ pub const PILOT_PERIOD_NS: i64 = 50_000_000;
 const LOW_BATTERY_V: f64 = 11.0;
 
 /// How a stop for stale data begins.
-const NO_DATA: &str = "no data from the robot";
+/// Why a robot on ARCOS is stopped for safety. Two reasons of the same kind with other figures
+/// (a σ, a data age) are the same reason: a health event says when the kind changes.
+#[derive(Debug, Clone, PartialEq)]
+enum StopReason {
+    /// No SIP for this long, or (`None`) no connection.
+    NoData {
+        age_ms: Option<i64>,
+    },
+    NotLocalized,
+    /// Its estimate is from before its data came back.
+    CatchingUp,
+    EstimateStale {
+        age_ms: i64,
+    },
+    Uncertain {
+        sigma_m: f64,
+        max_m: f64,
+    },
+}
+
+impl StopReason {
+    fn same_kind(&self, other: &StopReason) -> bool {
+        std::mem::discriminant(self) == std::mem::discriminant(other)
+    }
+}
+
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StopReason::NoData { age_ms: Some(a) } => write!(f, "no data from the robot for {a} ms"),
+            StopReason::NoData { age_ms: None } => f.write_str("no data from the robot: no connection"),
+            StopReason::NotLocalized => f.write_str("not localized yet"),
+            StopReason::CatchingUp => f.write_str("its estimate has not caught up with the outage yet"),
+            StopReason::EstimateStale { age_ms } => write!(f, "its estimate is {age_ms} ms old"),
+            StopReason::Uncertain { sigma_m, max_m } => {
+                write!(f, "position uncertain (σ {:.0} mm > {:.0} mm)", sigma_m * 1e3, max_m * 1e3)
+            }
+        }
+    }
+}
 
 /// The longest the world carries a robot on at its reported velocity past its last SIP.
 const MAX_CARRY_NS: i64 = 250_000_000;
@@ -70,7 +109,7 @@ struct ExternalRobot {
     /// The robot's conditions last reported: stalled, e-stop, battery low.
     conditions: (bool, bool, bool),
     /// Why it is stopped (`None`: it drives), as last reported.
-    stopped: Option<String>,
+    stopped: Option<StopReason>,
     /// Its safety stops: when each began and ended (mission time; the last one open while it is
     /// stopped).
     stops: Vec<(i64, Option<i64>)>,
@@ -170,7 +209,7 @@ impl Pilot {
 
     /// The robots stopped for safety, with why.
     pub fn stopped(&self) -> BTreeMap<String, String> {
-        self.robots.iter().filter_map(|e| Some((e.id.clone(), e.stopped.clone()?))).collect()
+        self.robots.iter().filter_map(|e| Some((e.id.clone(), e.stopped.as_ref()?.to_string()))).collect()
     }
 
     /// Why the mission cannot go on, if a robot has been stopped longer than
@@ -229,7 +268,7 @@ impl Pilot {
                 .and_then(|s| s.received_at)
                 .map(|t| (t.elapsed().as_secs_f64() * timebase.factor * 1e9) as i64);
             let fresh = age_ns.is_some_and(|a| a <= stale_ns);
-            if fresh && e.stopped.as_deref().is_some_and(|w| w.starts_with(NO_DATA)) {
+            if fresh && matches!(e.stopped, Some(StopReason::NoData { .. })) {
                 e.resumed_ns = e.robot.now_ns();
             }
             match state.as_ref().filter(|s| s.sips > 0) {
@@ -239,16 +278,17 @@ impl Pilot {
             }
 
             let why = if !fresh {
-                Some(match age_ns {
-                    Some(a) => format!("{NO_DATA} for {} ms", a / 1_000_000),
-                    None => format!("{NO_DATA}: no connection"),
-                })
+                Some(StopReason::NoData { age_ms: age_ns.map(|a| a / 1_000_000) })
             } else {
                 unlocalized(e, board.get(&e.id).as_ref(), now_ns, &self.safety)
             };
             if why != e.stopped {
                 // Reported when the reason changes, not when only its figures do (σ, a data age).
-                if why.as_deref().map(reason_kind) != e.stopped.as_deref().map(reason_kind) {
+                let same_kind = match (&why, &e.stopped) {
+                    (Some(a), Some(b)) => a.same_kind(b),
+                    (a, b) => a.is_none() && b.is_none(),
+                };
+                if !same_kind {
                     let (kind, message) = match &why {
                         Some(w) => (HealthKind::Warning, format!("stopped: {w}")),
                         None => (HealthKind::Sample, "driving: localized".to_owned()),
@@ -274,23 +314,16 @@ impl Pilot {
     }
 }
 
-/// What kind of reason a stop reason is: its words before the first figure or detail ("position
-/// uncertain", "no data from the robot"), so that a σ or an age that changes is not a new reason.
-fn reason_kind(why: &str) -> &str {
-    let end = why.find(|c: char| c.is_ascii_digit() || c == '(' || c == ':').unwrap_or(why.len());
-    why[..end].trim_end().trim_end_matches(" for").trim_end_matches(" is")
-}
-
 /// Why the robot's estimate does not localize it well enough to drive (`None`: it does).
 fn unlocalized(
     e: &mut ExternalRobot,
     estimate: Option<&crate::report::EstimateSample>,
     now_ns: i64,
     safety: &SafetyConfig,
-) -> Option<String> {
-    let Some(estimate) = estimate else { return Some("not localized yet".to_owned()) };
+) -> Option<StopReason> {
+    let Some(estimate) = estimate else { return Some(StopReason::NotLocalized) };
     if estimate.stamp_ns < e.resumed_ns {
-        return Some("its estimate has not caught up with the outage yet".to_owned());
+        return Some(StopReason::CatchingUp);
     }
     match e.estimate_seen {
         Some((stamp, _)) if stamp == estimate.stamp_ns => {}
@@ -298,12 +331,11 @@ fn unlocalized(
     }
     let unchanged_ns = e.estimate_seen.map_or(0, |(_, seen)| now_ns - seen);
     if unchanged_ns > secs_to_ns(safety.estimate_stale_after_ms * 1e-3) {
-        return Some(format!("its estimate is {} ms old", unchanged_ns / 1_000_000));
+        return Some(StopReason::EstimateStale { age_ms: unchanged_ns / 1_000_000 });
     }
-    let sigma = estimate.ar.position_sigma_m();
-    (!(sigma <= safety.max_position_sigma_m)).then(|| {
-        format!("position uncertain (σ {:.0} mm > {:.0} mm)", sigma * 1e3, safety.max_position_sigma_m * 1e3)
-    })
+    let sigma_m = estimate.ar.position_sigma_m();
+    let max_m = safety.max_position_sigma_m;
+    (!(sigma_m <= max_m)).then_some(StopReason::Uncertain { sigma_m, max_m })
 }
 
 /// Puts the robot where its odometry says, in the world: each connection's odometry frame is
@@ -386,19 +418,20 @@ fn report_conditions(
 
 #[cfg(test)]
 mod tests {
-    use super::reason_kind;
+    use super::StopReason;
 
     #[test]
     fn a_stop_reason_is_the_same_reason_whatever_its_figures() {
-        assert_eq!(reason_kind("position uncertain (σ 151 mm > 150 mm)"), "position uncertain");
-        assert_eq!(reason_kind("position uncertain (σ 221 mm > 150 mm)"), "position uncertain");
-        assert_eq!(reason_kind("no data from the robot for 700 ms"), "no data from the robot");
-        assert_eq!(reason_kind("no data from the robot: no connection"), "no data from the robot");
-        assert_eq!(reason_kind("its estimate is 812 ms old"), "its estimate");
-        assert_eq!(reason_kind("not localized yet"), "not localized yet");
-        assert_ne!(
-            reason_kind("its estimate has not caught up with the outage yet"),
-            reason_kind("its estimate is 5 ms old")
-        );
+        let uncertain = |sigma_m| StopReason::Uncertain { sigma_m, max_m: 0.15 };
+        assert!(uncertain(0.151).same_kind(&uncertain(0.221)));
+        let no_data = StopReason::NoData { age_ms: Some(700) };
+        assert!(no_data.same_kind(&StopReason::NoData { age_ms: None }));
+        assert!(!StopReason::CatchingUp.same_kind(&StopReason::EstimateStale { age_ms: 5 }));
+        assert!(!no_data.same_kind(&uncertain(0.2)));
+        // What operators read (and the mission's failure names).
+        assert_eq!(uncertain(0.151).to_string(), "position uncertain (σ 151 mm > 150 mm)");
+        assert_eq!(no_data.to_string(), "no data from the robot for 700 ms");
+        assert_eq!(StopReason::NoData { age_ms: None }.to_string(), "no data from the robot: no connection");
+        assert_eq!(StopReason::EstimateStale { age_ms: 812 }.to_string(), "its estimate is 812 ms old");
     }
 }

@@ -323,9 +323,10 @@ pub fn eval_plots(scenarios: &[PlottedScenario]) -> Vec<(String, String)> {
         let span = first.robots.iter().flat_map(|r| r.points.iter().map(|p| p.t_s));
         let (t0, t1) = span.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), t| (a.min(t), b.max(t)));
         if t0 < t1 {
-            for level in [3.0, 9.348] {
+            let top = crate::model::chi2::chi2_quantile(0.975, 3).unwrap_or(9.348);
+            for level in [3.0, top] {
                 nees.series.push(Series::new(
-                    format!("{level}"),
+                    format!("{level:.2}"),
                     "#888888",
                     Style::Dashed,
                     vec![(t0, level), (t1, level)],

@@ -139,7 +139,7 @@ pub fn score_robot(track: &[TrackSample], unscored_s: f64) -> RobotScore {
         .collect();
     let (dr_pos, dr_head): (Vec<f64>, Vec<f64>) = dr.into_iter().unzip();
     let nees: Vec<f64> = track.iter().filter_map(|s| s.ar.nees(&s.truth)).collect();
-    let within = track.iter().filter(|s| s.ar.position_nees(&s.truth).is_some_and(|n| n <= 4.0)).count();
+    let within = track.iter().filter(|s| s.ar.holds(&s.truth, 2.0)).count();
     let estimate = PoseErrors::of(&pos, &head);
     let dead_reckoning = PoseErrors::of(&dr_pos, &dr_head);
     RobotScore {

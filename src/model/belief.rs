@@ -42,6 +42,12 @@ impl Belief {
         Some((e.transpose() * inv * e)[(0, 0)])
     }
 
+    /// Whether the true position lies inside the `k_sigma` ellipse of the position covariance
+    /// (the dashboard draws 2σ); false if the covariance is not invertible.
+    pub fn holds(&self, truth: &Pose2, k_sigma: f64) -> bool {
+        self.position_nees(truth).is_some_and(|n| n <= k_sigma * k_sigma)
+    }
+
     /// NEES of the position only (2 degrees of freedom), for estimators whose heading is not scored.
     pub fn position_nees(&self, truth: &Pose2) -> Option<f64> {
         let e = self.mean.xy() - truth.to_vector().xy();

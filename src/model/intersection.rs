@@ -125,19 +125,27 @@ fn inflated<const M: usize>(
     }
 }
 
-/// The Kalman gain of `(P₁, R₁)` and the Joseph-form posterior covariance,
+/// A Kalman update's gain `K`, `I − KH`, and the posterior covariance.
+struct Gain<const M: usize> {
+    k: SMatrix<f64, 3, M>,
+    i_kh: Matrix3<f64>,
+    cov: Matrix3<f64>,
+}
+
+/// The Kalman gain of `(P₁, R₁)` and the Joseph-form posterior covariance
 /// `P⁺ = (I − KH) P₁ (I − KH)ᵀ + K R₁ Kᵀ`, which stays symmetric PSD under rounding.
 fn joseph<const M: usize>(
     p1: &Matrix3<f64>,
     r1: &SMatrix<f64, M, M>,
     jac: &SMatrix<f64, M, 3>,
-) -> Result<(SMatrix<f64, 3, M>, Matrix3<f64>), UpdateError> {
+) -> Result<Gain<M>, UpdateError> {
     let s = symmetrize(&(jac * p1 * jac.transpose() + r1));
     let chol = s.cholesky().ok_or(UpdateError::SingularInnovation)?;
     // K = P Hᵀ S⁻¹ = (S⁻¹ H P)ᵀ since P and S are symmetric.
     let k = chol.solve(&(jac * p1)).transpose();
     let i_kh = Matrix3::identity() - k * jac;
-    Ok((k, symmetrize(&(i_kh * p1 * i_kh.transpose() + k * r1 * k.transpose()))))
+    let cov = symmetrize(&(i_kh * p1 * i_kh.transpose() + k * r1 * k.transpose()));
+    Ok(Gain { k, i_kh, cov })
 }
 
 /// The ω of split CI: the one whose posterior bound has the smallest determinant; exactly 1 or 0
@@ -159,7 +167,7 @@ pub fn choose_omega<const M: usize>(
         let (p1, r1) = inflated(prior, r_sensor, r_reference, Some(w));
         joseph(&p1, &r1, jac)
             .ok()
-            .and_then(|(_, p)| p.cholesky())
+            .and_then(|g| g.cov.cholesky())
             .map_or(f64::INFINITY, |c| 2.0 * c.l().diagonal().iter().map(|d| d.ln()).sum::<f64>())
     };
     let ratio = 0.5 * (5f64.sqrt() - 1.0);
@@ -236,8 +244,7 @@ pub fn fuse<const M: usize, O: ObservationModel<M>>(
         Correlation::SplitCi => Some(choose_omega(prior, &r_sensor, &r_reference, &jac)),
     };
     let (p1, r1) = inflated(prior, &r_sensor, &r_reference, omega);
-    let (k, cov) = joseph(&p1, &r1, &jac)?;
-    let i_kh = Matrix3::identity() - k * jac;
+    let Gain { k, i_kh, cov } = joseph(&p1, &r1, &jac)?;
     let independent =
         symmetrize(&(i_kh * prior.independent * i_kh.transpose() + k * r_sensor * k.transpose()));
     let mut mean = belief.mean + k * y;

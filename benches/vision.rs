@@ -11,6 +11,7 @@ use fleetloc::drivers::sim::render::{render, RenderScene};
 use fleetloc::drivers::sim::scene::Cylinder;
 use fleetloc::model::camera::{CameraIntrinsics, CameraPose};
 use fleetloc::model::pose::Pose2;
+use fleetloc::vision::column::ColumnSpan;
 use fleetloc::vision::detect::TargetId;
 use fleetloc::vision::twin::{ColorTarget, TwinDetector, TwinParams};
 use nalgebra::{Point2, Vector3};
@@ -42,7 +43,13 @@ fn targets() -> Vec<ColorTarget> {
     COLOURS
         .iter()
         .enumerate()
-        .map(|(i, c)| ColorTarget { id: TargetId::Member(format!("t{i}")), color_rgb: *c, radius_m: 0.04 })
+        .map(|(i, c)| ColorTarget {
+            id: TargetId::Member(format!("t{i}")),
+            color_rgb: *c,
+            radius_m: 0.04,
+            // The columns stand 0.25–0.6 m high, the camera at 0.8 m: the shape checks run.
+            span: Some(ColumnSpan { bottom_m: -0.55, top_m: -0.2 }),
+        })
         .collect()
 }
 
@@ -53,8 +60,15 @@ fn busy_frame(seed: u64) -> Mat {
         .zip(COLOURS)
         .map(|(&(x, y), c)| column(x, y, c, 0.04))
         .collect();
-    render(&RenderScene { intrinsics: intrinsics(), camera: camera(), cylinders, noise_sigma: 3.0, seed })
-        .unwrap()
+    render(&RenderScene {
+        intrinsics: intrinsics(),
+        camera: camera(),
+        cylinders,
+        noise_sigma: 3.0,
+        seed,
+        effects: None,
+    })
+    .unwrap()
 }
 
 fn summary() {
@@ -89,6 +103,7 @@ fn summary() {
                 cylinders: vec![column(x, y, COLOURS[0], 0.04)],
                 noise_sigma: 3.0,
                 seed: (100 * i + j) as u64,
+                effects: None,
             };
             let mut det = TwinDetector::new(k, targets(), TwinParams::default());
             let found = det.detect(&render(&scene).unwrap()).unwrap();
@@ -106,8 +121,14 @@ fn summary() {
     );
     let mut false_positives = 0;
     for seed in 0..50 {
-        let empty =
-            RenderScene { intrinsics: k, camera: camera(), cylinders: vec![], noise_sigma: 3.0, seed };
+        let empty = RenderScene {
+            intrinsics: k,
+            camera: camera(),
+            cylinders: vec![],
+            noise_sigma: 3.0,
+            seed,
+            effects: None,
+        };
         let mut det = TwinDetector::new(k, targets(), TwinParams::default());
         false_positives += det.detect(&render(&empty).unwrap()).unwrap().detections.len();
     }

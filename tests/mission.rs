@@ -65,6 +65,23 @@ async fn the_paper_experiment_meets_its_error_bounds() {
     }
 }
 
+/// The paper's experiment through a real camera's defects (`config/degraded-camera.toml`: blur,
+/// exposure steps, vignetting, white balance, MJPEG, rolling shutter) still meets the bounds.
+#[tokio::test(start_paused = true)]
+async fn through_a_degraded_camera_the_paper_experiment_still_meets_its_error_bounds() {
+    let mut config = Config::shipped().unwrap().remove("degraded-camera").unwrap();
+    let leader = config.leader().unwrap();
+    let imaging = leader.sim.imaging.clone().expect("the scenario degrades the camera");
+    assert!(
+        imaging.jpeg_quality > 0
+            && imaging.exposure_ms > 0.0
+            && leader.camera.as_ref().unwrap().readout_ms > 0.0
+    );
+    config.scenario.duration_s = 40.0;
+    let r = run_mission(MissionRequest { config, time_factor: 1.0, faults: vec![] }).await.unwrap();
+    check_paper_targets(&r);
+}
+
 /// Fig. 9–11 over the paper's 120 s: the AR error does not grow with distance (its slope against
 /// the travelled path, recomputed here by least squares from the scored points, within eval's
 /// limit), and each robot's NEES where it is.

@@ -27,6 +27,11 @@ pub struct Detection {
     pub bearing_rad: f64,
     /// Angle between the column's two silhouette edges (its range follows from its radius).
     pub angular_width_rad: f64,
+    /// σ of the bearing as the frame showed it (the rows' agreement): the camera's part, without the
+    /// pan reading's or the calibration's.
+    pub bearing_sigma_rad: f64,
+    /// When its rows were exposed, from the frame's stamp (a rolling shutter's readout), ns.
+    pub row_time_ns: i64,
     /// Cut by the frame's left or right border: its centre may be biased.
     pub truncated: bool,
     pub confidence: f64,
@@ -76,11 +81,21 @@ pub struct DetectorArgs {
     /// Heading of the camera's mount on the robot (the pan's zero).
     pub mount_heading_rad: f64,
     pub targets: Vec<ColorTarget>,
+    /// The camera's rolling-shutter readout, first row to last (0: global shutter).
+    pub readout_s: f64,
     pub sink: DetectionSink,
     pub hub: ActorRef<HubMsg>,
     pub timebase: Timebase,
     /// Counted by the camera's and the PTZ's sinks as they cast here.
     pub backlog: super::Backlog,
+}
+
+impl DetectorArgs {
+    /// A fresh detector for this camera (no tracks, colours as configured).
+    fn detector(&self) -> Box<TwinDetector> {
+        let params = TwinParams { readout_s: self.readout_s, ..TwinParams::default() };
+        Box::new(TwinDetector::new(self.intrinsics, self.targets.clone(), params))
+    }
 }
 
 pub struct DetectorActor;
@@ -161,6 +176,8 @@ fn detections_of(
             target: c.target,
             bearing_rad: robot_bearing(camera_heading_rad, c.bearing_rad),
             angular_width_rad: c.angular_width_rad,
+            bearing_sigma_rad: c.bearing_sigma_rad,
+            row_time_ns: (c.row_time_s * 1e9).round() as i64,
             truncated: c.truncated,
             confidence: c.confidence,
         })
@@ -222,13 +239,7 @@ impl DetectorState {
 
     fn start(&mut self, myself: &ActorRef<DetectorMsg>, frame: CameraFrame) {
         self.busy = true;
-        let mut detector = self.detector.take().unwrap_or_else(|| {
-            Box::new(TwinDetector::new(
-                self.args.intrinsics,
-                self.args.targets.clone(),
-                TwinParams::default(),
-            ))
-        });
+        let mut detector = self.detector.take().unwrap_or_else(|| self.args.detector());
         let me = myself.clone();
         let started_ns = self.args.timebase.now_ns();
         tokio::task::spawn_blocking(move || {
@@ -256,8 +267,7 @@ impl Actor for DetectorActor {
         _: ActorRef<DetectorMsg>,
         args: DetectorArgs,
     ) -> Result<DetectorState, ActorProcessingErr> {
-        let detector =
-            Box::new(TwinDetector::new(args.intrinsics, args.targets.clone(), TwinParams::default()));
+        let detector = args.detector();
         Ok(DetectorState {
             args,
             detector: Some(detector),

@@ -5,6 +5,9 @@
 //! fixes itself from both landmarks (law of cosines) and gives each member its position. It also
 //! steers the camera (gaze). The geometry is `model::fusion`'s and `model::gaze`'s: this actor keeps
 //! the scans, asks the leader's state history for its poses, and routes the results.
+//!
+//! (Over 600 lines: detections, the landmark fix and the gaze share the actor's state; its tests
+//! are in `fusion/tests.rs`.)
 
 use std::borrow::Cow;
 use std::collections::{BTreeMap, VecDeque};
@@ -22,13 +25,13 @@ use crate::model::belief::Belief;
 use crate::model::blockage::Disc;
 use crate::model::formation::Formation;
 use crate::model::fusion::{
-    detection_deviation, fits_plan, landmark_bearing, landmark_prediction, lands_on_a_body, measurement_cov,
-    member_prediction, FusionReject, Ranged, Rig, ScanAt, TargetPrior,
+    detection_deviation, fits_plan, landmark_bearing, landmark_prediction, lands_on_a_body,
+    member_prediction, reading_cov, FusionReject, Ranged, Rig, ScanAt, TargetPrior,
 };
 use crate::model::gaze::{
     candidate, choose_pan, overdue_s, pan_command, reacquire_pan, sweep_pan, GazeCandidate,
 };
-use crate::model::laser::LaserSpec;
+use crate::model::laser::{LaserSpec, Located};
 use crate::model::observation::{Observation, ObservationKind, ObservedBy, RangeBearingToPoint};
 use crate::model::pose::Pose2;
 use crate::model::relation::{fix_from_landmarks, member_position, Sighting};
@@ -73,7 +76,9 @@ pub struct FusionArgs {
     pub max_target_speed_mps: f64,
     /// Largest disagreement between the headings implied by the two landmarks for a fix.
     pub max_fix_disagreement_rad: f64,
+    /// σ of one laser beam's range (a target's is the median of the beams on it).
     pub range_sigma_m: f64,
+    /// σ of a bearing beyond what each detection measures of itself (calibration and pan reading).
     pub bearing_sigma_rad: f64,
     pub gaze_every_ns: i64,
     /// Counted by the laser's sink and the detector as they cast here.
@@ -208,7 +213,7 @@ impl FusionState {
         bearing: f64,
         width: f64,
         expected: Option<(Point2<f64>, f64)>,
-    ) -> Option<Point2<f64>> {
+    ) -> Option<Located> {
         let at_capture = self.leader_at(stamp_ns).await.map(|b| b.pose());
         let mut scans = Vec::with_capacity(2);
         for s in self.scans.around(stamp_ns, MAX_SCAN_GAP_NS).iter() {
@@ -239,7 +244,7 @@ impl FusionState {
             return false;
         };
         let camera = self.args.camera_mount.position();
-        let sigma = self.args.bearing_sigma_rad;
+        let sigma = d.bearing_sigma_rad.hypot(self.args.bearing_sigma_rad);
         let obs = Observation::Bearing(landmark_bearing(leader, &camera, d.bearing_rad, point, sigma));
         tell(&self.args.leader, RobotMsg::Observe { stamp_ns: t, obs, kind: ObservationKind::Landmark });
         self.stats.observations += 1;
@@ -279,22 +284,24 @@ impl FusionState {
     }
 
     async fn process(&mut self, batch: DetectionBatch) {
-        let t = batch.stamp_ns;
-        let leader = self.leader_at(t).await;
-        let cov = measurement_cov(self.args.range_sigma_m, self.args.bearing_sigma_rad);
+        let frame_t = batch.stamp_ns;
+        let frame_leader = self.leader_at(frame_t).await;
         // Columns the camera saw behind another member's: evidence of a blocked line of sight.
         if let Some(resolver) = &self.args.resolver {
             for (hidden, by) in &batch.occluded {
                 if let (TargetId::Member(hidden), TargetId::Member(by)) = (hidden, by) {
                     tell(
                         resolver,
-                        ResolverMsg::SeenBehind { hidden: hidden.clone(), by: by.clone(), stamp_ns: t },
+                        ResolverMsg::SeenBehind { hidden: hidden.clone(), by: by.clone(), stamp_ns: frame_t },
                     );
                 }
             }
         }
         let detection_s = batch.detection_ns as f64 * 1e-9;
         for d in &batch.detections {
+            // A rolling shutter exposed this column's rows at their own time.
+            let t = frame_t + d.row_time_ns;
+            let leader = if d.row_time_ns == 0 { frame_leader } else { self.leader_at(t).await };
             self.tally(&d.target).detected += 1;
             if let (TargetId::Landmark(id), false) = (&d.target, self.leader_fixed) {
                 self.landmark_detections.insert(id.clone(), (t, d.bearing_rad));
@@ -321,7 +328,13 @@ impl FusionState {
                     continue;
                 }
             };
-            let Ranged { position: p, range_m, bearing_rad } = ranged;
+            let Ranged { position: p, range_m, bearing_rad, beams_used } = ranged;
+            let cov = reading_cov(
+                self.args.range_sigma_m,
+                beams_used,
+                d.bearing_sigma_rad,
+                self.args.bearing_sigma_rad,
+            );
             match sought {
                 Sought::Landmark { id, point } => {
                     self.last_seen.insert(d.target.clone(), t);

@@ -134,8 +134,8 @@ async fn reads_before_any_mission() {
     let scenarios = get(&app, "/api/scenarios").await.json();
     let names: Vec<&str> =
         scenarios.as_array().unwrap().iter().map(|s| s["name"].as_str().unwrap()).collect();
-    assert_eq!(names, ["blockage", "large", "paper"]);
-    assert_eq!(scenarios[2]["robots"], 4);
+    assert_eq!(names, ["blockage", "degraded-camera", "large", "paper"]);
+    assert_eq!(scenarios[3]["robots"], 4);
     let page = get(&app, "/").await;
     assert_eq!(page.status, StatusCode::OK);
     assert!(page.headers[header::CONTENT_TYPE].to_str().unwrap().starts_with("text/html"));
@@ -511,7 +511,7 @@ async fn the_openapi_document_parses_and_names_every_route() {
     assert_eq!(paths, expected);
     // The scenario names this server starts are the document's enum.
     let names = &doc["components"]["schemas"]["StartMission"]["properties"]["scenario"]["oneOf"][0]["enum"];
-    assert_eq!(names, &json!(["blockage", "large", "paper"]));
+    assert_eq!(names, &json!(["blockage", "degraded-camera", "large", "paper"]));
     // Its limits are the server's constants.
     let start = &doc["components"]["schemas"]["StartMission"]["properties"];
     assert_eq!(start["time_scale"]["maximum"], json!(crate::config::overrides::MAX_SERVED_TIME_SCALE));

@@ -1,6 +1,7 @@
 //! The command line: argument types and the commands they run. `main.rs` only parses and calls
 //! [`run_cli`], so every command is a library function a test can call.
 
+pub mod detect;
 pub mod emulate;
 mod eval;
 mod outcome;
@@ -41,6 +42,9 @@ pub enum Command {
     Run(RunArgs),
     /// Calibrate a camera from chessboard images: intrinsics and radial distortion.
     Calibrate(CalibrateArgs),
+    /// Run the camera detector over recorded frames (or generated degraded ones): per frame the
+    /// targets found, annotated frames and a CSV, and scores against a truth sidecar.
+    Detect(detect::DetectArgs),
     /// Serve emulated ARCOS robots (for trying `config/arcos-example.toml` or
     /// `config/arcos-fleet-example.toml` without robots or MobileSim): each answers the handshake,
     /// obeys VEL/RVEL/VEL2, sends SIPs, and serves a simulator's laser and SIMSTAT on request.
@@ -466,6 +470,7 @@ pub fn run_cli(cli: Cli) -> anyhow::Result<()> {
         Command::Scenario(scenario::ScenarioCommand::Generate(args)) => scenario::generate(&args),
         Command::Run(args) => run(args),
         Command::Calibrate(args) => calibrate(&args),
+        Command::Detect(args) => detect::detect(&args),
         Command::EmulateArcos { bind, platform, robots, config } => {
             emulate::emulate_arcos(&bind, &platform, robots, config.as_deref())
         }

@@ -10,6 +10,7 @@
 pub mod devices;
 mod feasible;
 pub mod generate;
+pub mod imaging;
 pub mod overrides;
 pub mod replay;
 mod validate;
@@ -37,10 +38,11 @@ pub const EMBEDDED_DEFAULT: &str = include_str!("../../config/paper.toml");
 pub const EMBEDDED_DEFAULT_NAME: &str = "<embedded config/paper.toml>";
 
 /// Every shipped scenario, compiled in so that the API can start them by name: (file stem, TOML).
-pub const SHIPPED: [(&str, &str); 3] = [
+pub const SHIPPED: [(&str, &str); 4] = [
     ("paper", EMBEDDED_DEFAULT),
     ("blockage", include_str!("../../config/blockage.toml")),
     ("large", include_str!("../../config/large.toml")),
+    ("degraded-camera", include_str!("../../config/degraded-camera.toml")),
 ];
 
 /// A whole scenario: who is in the fleet, what they carry, where they drive.
@@ -775,8 +777,13 @@ pub struct CameraConfig {
     /// Position of the optical centre on the robot; its heading is the pan zero.
     pub mount: PoseConfig,
     pub height_m: f64,
-    /// σ of the bearing the detector reports.
+    /// σ of the bearing error the detector cannot see in its frames — the calibration's (lens model,
+    /// mount) — added to the σ each detection measures of itself (its rows' agreement).
     pub bearing_sigma_deg: f64,
+    /// Rolling-shutter readout, first row to last, ms (0: a global shutter). The detector stamps each
+    /// column with the time its rows were exposed.
+    #[serde(default)]
+    pub readout_ms: f64,
     /// Time the detector takes for a frame (stage 1 + stage 2, §IV.A).
     pub detection_delay_ms: f64,
 }
@@ -871,6 +878,10 @@ pub struct SimErrorsConfig {
     /// σ of the Gaussian pixel noise of this robot's camera (8-bit intensity levels).
     #[serde(default)]
     pub image_noise_sigma: f64,
+    /// A real camera's defects for this robot's simulated camera (blur, exposure, white balance,
+    /// vignetting, compression; rolling shutter from `camera.readout_ms`). Absent: the ideal camera.
+    #[serde(default)]
+    pub imaging: Option<imaging::Imaging>,
 }
 
 impl SimErrorsConfig {

@@ -37,7 +37,14 @@ fn every_shipped_config_loads() {
     // (replay parameters live in config/replay/)
     assert_eq!(
         loaded,
-        ["arcos-example.toml", "arcos-fleet-example.toml", "blockage.toml", "large.toml", "paper.toml"]
+        [
+            "arcos-example.toml",
+            "arcos-fleet-example.toml",
+            "blockage.toml",
+            "degraded-camera.toml",
+            "large.toml",
+            "paper.toml"
+        ]
     );
 }
 
@@ -233,7 +240,7 @@ fn conversions_to_model_types() {
 fn every_shipped_scenario_loads_under_its_file_name() {
     let shipped = Config::shipped().unwrap();
     let names: Vec<&str> = shipped.keys().map(String::as_str).collect();
-    assert_eq!(names, ["blockage", "large", "paper"]);
+    assert_eq!(names, ["blockage", "degraded-camera", "large", "paper"]);
     for (name, cfg) in &shipped {
         assert_eq!(&cfg.scenario.name, name, "config/{name}.toml names its scenario after its file");
     }

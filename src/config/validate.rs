@@ -558,6 +558,7 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
         c.positive(&format!("{q}.height_m"), cam.height_m);
         c.non_negative(&format!("{q}.bearing_sigma_deg"), cam.bearing_sigma_deg);
         c.non_negative(&format!("{q}.detection_delay_ms"), cam.detection_delay_ms);
+        c.within(&format!("{q}.readout_ms"), cam.readout_ms, 0.0, 100.0);
     }
     if let Some(ptz) = &r.ptz {
         let q = format!("{p}.ptz");
@@ -576,7 +577,7 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
             c.report(
                 format!("{p}.camera.bearing_sigma_deg"),
                 "and ptz.pan_sigma_deg cannot both be 0: a noiseless bearing makes every observation's \
-                 noise singular (none would be fused); give the detector's σ, e.g. 0.05",
+                 noise singular (none would be fused); give the calibration's σ, e.g. 0.01",
             );
         }
     }
@@ -607,6 +608,9 @@ fn check_robot(c: &mut Checker, p: &str, r: &RobotConfig) {
     c.finite(&format!("{p}.sim.clock_offset_ms"), e.clock_offset_ms);
     c.within(&format!("{p}.sim.clock_drift_ppm"), e.clock_drift_ppm, -1000.0, 1000.0);
     c.within(&format!("{p}.sim.image_noise_sigma"), e.image_noise_sigma, 0.0, 64.0);
+    for (field, message) in e.imaging.iter().flat_map(|i| i.problems()) {
+        c.report(format!("{p}.sim.imaging.{field}"), message);
+    }
     c.within(&format!("{p}.sim.start_position_sigma_m"), e.start_position_sigma_m, 0.0, 1.0);
     c.within(&format!("{p}.sim.start_heading_sigma_deg"), e.start_heading_sigma_deg, 0.0, 45.0);
 }

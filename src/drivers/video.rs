@@ -202,6 +202,7 @@ mod tests {
                     cylinders: vec![column],
                     noise_sigma: 2.0,
                     seed: i,
+                    effects: None,
                 })
                 .unwrap()
             })
@@ -209,7 +210,12 @@ mod tests {
     }
 
     fn bearings(images: &[Mat]) -> Vec<f64> {
-        let target = ColorTarget { id: TargetId::Member("r".into()), color_rgb: [255, 0, 0], radius_m: 0.04 };
+        let target = ColorTarget {
+            id: TargetId::Member("r".into()),
+            color_rgb: [255, 0, 0],
+            radius_m: 0.04,
+            span: None,
+        };
         let mut det = TwinDetector::new(crate::config::paper_camera(), vec![target], TwinParams::default());
         images.iter().map(|im| det.detect(im).unwrap().detections[0].bearing_rad).collect()
     }

@@ -13,7 +13,10 @@ use serde::Serialize;
 use super::belief::Belief;
 use super::blockage::Disc;
 use super::camera::range_from_angular_width;
-use super::laser::{cartesian_to_polar, detection_deviation_rad, locate_target, LaserScan, LaserSpec};
+use super::laser::{
+    cartesian_to_polar, detection_deviation_rad, locate_target, median_range_sigma_m, LaserScan, LaserSpec,
+    Located,
+};
 use super::observation::BearingToPoint;
 use super::pose::Pose2;
 use super::stamped::fraction;
@@ -89,6 +92,21 @@ pub const SHAPE_SIGMA_M: f64 = 0.01;
 pub fn measurement_cov(range_sigma_m: f64, bearing_sigma_rad: f64) -> Matrix2<f64> {
     let r = range_sigma_m.powi(2) + SHAPE_SIGMA_M.powi(2);
     Matrix2::new(r, 0.0, 0.0, bearing_sigma_rad.powi(2))
+}
+
+/// The noise of one laser–vision reading: its range the median of `beams_used` beams of σ
+/// `beam_sigma_m` each; its bearing as sure as its frame showed it (`detection_sigma_rad`) and what
+/// no frame shows (`other_sigma_rad`: the calibration and the pan reading), independent.
+pub fn reading_cov(
+    beam_sigma_m: f64,
+    beams_used: usize,
+    detection_sigma_rad: f64,
+    other_sigma_rad: f64,
+) -> Matrix2<f64> {
+    measurement_cov(
+        median_range_sigma_m(beam_sigma_m, beams_used),
+        detection_sigma_rad.hypot(other_sigma_rad),
+    )
 }
 
 /// The range a column's angular width implies, and how far from it a true range can be (an
@@ -189,6 +207,8 @@ pub struct Ranged {
     pub position: Point2<f64>,
     pub range_m: f64,
     pub bearing_rad: f64,
+    /// Laser beams whose median gave the range.
+    pub beams_used: usize,
 }
 
 impl TargetPrior {
@@ -205,12 +225,13 @@ impl TargetPrior {
 
     /// The located position as a range and bearing (eq. 1), if the range agrees with the column's
     /// angular width.
-    pub fn check(&self, position: Point2<f64>, angular_width_rad: f64) -> Result<Ranged, FusionReject> {
+    pub fn check(&self, located: Located, angular_width_rad: f64) -> Result<Ranged, FusionReject> {
+        let position = located.position;
         let (range_m, bearing_rad) = cartesian_to_polar(&position);
         if !consistent_with_vision(range_m, self.column_radius_m, angular_width_rad) {
             return Err(FusionReject::LaserVisionMismatch);
         }
-        Ok(Ranged { position, range_m, bearing_rad })
+        Ok(Ranged { position, range_m, bearing_rad, beams_used: located.beams_used })
     }
 }
 
@@ -256,7 +277,7 @@ impl Rig {
         camera_bearing_rad: f64,
         width_m: f64,
         expected: Option<(Point2<f64>, f64)>,
-    ) -> Option<Point2<f64>> {
+    ) -> Option<Located> {
         let camera = self.camera_mount.position();
         let mut located = Vec::with_capacity(scans.len());
         for scan in scans {
@@ -264,14 +285,19 @@ impl Rig {
             let cam = scan_from_capture.transform_point(&camera);
             let b = scan_from_capture.heading_rad + camera_bearing_rad;
             let exp = expected.map(|(p, t)| (scan_from_capture.transform_point(&p), t));
-            if let Ok(p) = locate_target(&self.laser, scan.scan, &self.laser_mount, &cam, b, width_m, exp) {
-                located.push((scan.stamp_ns, scan_from_capture.inverse().transform_point(&p)));
+            if let Ok(l) = locate_target(&self.laser, scan.scan, &self.laser_mount, &cam, b, width_m, exp) {
+                let position = scan_from_capture.inverse().transform_point(&l.position);
+                located.push((scan.stamp_ns, Located { position, ..l }));
             }
         }
+        // Two scans interpolated: as sure as the one read from fewer beams (claimed no surer).
         match located.as_slice() {
             [] => None,
-            [(_, p)] => Some(*p),
-            [(ta, pa), (tb, pb), ..] => Some(pa + (pb - pa) * fraction(capture_ns, *ta, *tb)),
+            [(_, l)] => Some(*l),
+            [(ta, a), (tb, b), ..] => Some(Located {
+                position: a.position + (b.position - a.position) * fraction(capture_ns, *ta, *tb),
+                beams_used: a.beams_used.min(b.beams_used),
+            }),
         }
     }
 }
@@ -393,10 +419,12 @@ mod tests {
     fn check_turns_a_position_into_range_and_bearing() {
         let t = TargetPrior { predicted: None, column_radius_m: 0.5, body_radius_m: 0.3 };
         // (0.6, 0.8): 1 m at atan2(0.8, 0.6), as the column's width says.
-        let r = t.check(Point2::new(0.6, 0.8), FRAC_PI_3).unwrap();
+        let at = |x, y| Located { position: Point2::new(x, y), beams_used: 5 };
+        let r = t.check(at(0.6, 0.8), FRAC_PI_3).unwrap();
         assert_abs_diff_eq!(r.range_m, 1.0, epsilon = 1e-12);
         assert_abs_diff_eq!(r.bearing_rad, 0.8f64.atan2(0.6), epsilon = 1e-12);
-        assert_eq!(t.check(Point2::new(1.8, 2.4), FRAC_PI_3), Err(FusionReject::LaserVisionMismatch));
+        assert_eq!(r.beams_used, 5);
+        assert_eq!(t.check(at(1.8, 2.4), FRAC_PI_3), Err(FusionReject::LaserVisionMismatch));
     }
 
     /// A leader at (1, 0) facing +y, σ_x² + σ_y² = 0.04 m², σ_θ = 0.02 rad.
@@ -488,13 +516,14 @@ mod tests {
         let scan = scan_of(&rig, at_scan.inverse().transform_point(&target));
         let bearing = camera_bearing(&rig, target);
         let scans = [ScanAt { stamp_ns: 40, scan: &scan, leader_pose: Some(at_scan) }];
-        let p = rig.locate_at_capture(0, Some(Pose2::identity()), &scans, bearing, 0.36, None).unwrap();
+        let p =
+            rig.locate_at_capture(0, Some(Pose2::identity()), &scans, bearing, 0.36, None).unwrap().position;
         assert!((p - target).norm() < 0.01, "{p}");
         // Without the poses the scan is taken as if from the capture's frame: the target is missed
         // or misplaced.
         let scans = [ScanAt { leader_pose: None, ..scans[0] }];
         let p = rig.locate_at_capture(0, Some(Pose2::identity()), &scans, bearing, 0.36, None);
-        assert!(p.is_none_or(|p| (p - target).norm() > 0.1), "{p:?}");
+        assert!(p.is_none_or(|l| (l.position - target).norm() > 0.1), "{p:?}");
     }
 
     #[test]
@@ -510,12 +539,14 @@ mod tests {
             ScanAt { stamp_ns: 0, scan: &s0, leader_pose: still },
             ScanAt { stamp_ns: 100_000_000, scan: &s1, leader_pose: still },
         ];
-        let p = rig.locate_at_capture(25_000_000, still, &scans, bearing, 0.36, None).unwrap();
+        let located =
+            |scans: &[ScanAt<'_>]| rig.locate_at_capture(25_000_000, still, scans, bearing, 0.36, None);
+        let p = located(&scans).unwrap().position;
         assert!((p - at_capture).norm() < 0.01, "{p}");
         // Each alone puts it on the camera ray at that scan's range.
-        let only_first = rig.locate_at_capture(25_000_000, still, &scans[..1], bearing, 0.36, None).unwrap();
-        let only_second = rig.locate_at_capture(25_000_000, still, &scans[1..], bearing, 0.36, None).unwrap();
-        assert_abs_diff_eq!(p, only_first + (only_second - only_first) * 0.25, epsilon = 1e-12);
+        let only_first = located(&scans[..1]).unwrap().position;
+        let only_second = located(&scans[1..]).unwrap();
+        assert_abs_diff_eq!(p, only_first + (only_second.position - only_first) * 0.25, epsilon = 1e-12);
         // A scan that does not see it does not count; none at all, no position.
         let empty = LaserScan { ranges_m: vec![None; rig.laser.beams] };
         let scans = [ScanAt { stamp_ns: 0, scan: &empty, leader_pose: still }, scans[1]];

@@ -166,6 +166,23 @@ pub fn range_at_bearing(
     Ok(TargetRange { range_m: median, beams_used: centres.len(), half_width_rad })
 }
 
+/// Where the laser put a target, and from how many beams (the range is their median).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Located {
+    pub position: Point2<f64>,
+    pub beams_used: usize,
+}
+
+/// σ of the median of `beams` independent ranges of σ `beam_sigma_m` each: σ·√(π / 2n) for a
+/// normal sample (never more than one beam's). A surface's own bias, the same in every beam, is not
+/// reduced, and is not modelled.
+pub fn median_range_sigma_m(beam_sigma_m: f64, beams: usize) -> f64 {
+    if beams <= 1 {
+        return beam_sigma_m;
+    }
+    beam_sigma_m * (std::f64::consts::PI / (2.0 * beams as f64)).sqrt().min(1.0)
+}
+
 /// The laser–vision fusion of §II: where a target is (robot frame), from the camera's bearing of
 /// it and the laser's range along that bearing.
 ///
@@ -183,7 +200,7 @@ pub fn locate_target(
     camera_bearing_rad: f64,
     width_m: f64,
     expected: Option<(Point2<f64>, f64)>,
-) -> Result<Point2<f64>, RangeAtBearingError> {
+) -> Result<Located, RangeAtBearingError> {
     let dir = nalgebra::Vector2::new(camera_bearing_rad.cos(), camera_bearing_rad.sin());
     let origin = laser_mount.position();
     let to_laser = |p: &Point2<f64>| cartesian_to_polar(&laser_mount.inverse().transform_point(p));
@@ -196,9 +213,12 @@ pub fn locate_target(
             camera_position + dir * r
         }
     };
+    let mut beams_used = 0;
     for _ in 0..3 {
         let (expected_range, bearing) = to_laser(&guess);
-        let r = range_at_bearing(spec, scan, bearing, width_m, Some((expected_range, tolerance)))?.range_m;
+        let read = range_at_bearing(spec, scan, bearing, width_m, Some((expected_range, tolerance)))?;
+        let r = read.range_m;
+        beams_used = read.beams_used;
         // |c + t·d − o|² = r²
         let oc = camera_position - origin;
         let b = dir.dot(&oc);
@@ -208,7 +228,7 @@ pub fn locate_target(
         }
         guess = camera_position + dir * (-b + disc.sqrt());
     }
-    Ok(guess)
+    Ok(Located { position: guess, beams_used })
 }
 
 /// §IV.A: the worst-case bearing deviation `atan(v·t/D)` of a target moving at `speed_mps` during a
@@ -337,8 +357,12 @@ mod tests {
         let cam_bearing = (target.y - camera.y).atan2(target.x - camera.x);
         // Without a prior, and with a rough one (20 cm off).
         for expected in [None, Some((Point2::new(1.6, 1.1), 0.4))] {
-            let p = locate_target(&spec, &scan, &laser_mount, &camera, cam_bearing, 0.36, expected).unwrap();
+            let located =
+                locate_target(&spec, &scan, &laser_mount, &camera, cam_bearing, 0.36, expected).unwrap();
+            let p = located.position;
             assert!((p - target).norm() < 0.01, "{p} vs {target} (prior {expected:?})");
+            // A 0.36 m disc 1.7 m away spans some 13° of the 0.36° beams: most of them hit it.
+            assert!(located.beams_used > 20, "{located:?}");
         }
         // Taking the camera's bearing as the laser's would put it centimetres off.
         let naive = range_at_bearing(&spec, &scan, cam_bearing, 0.36, None).unwrap().range_m;
@@ -358,6 +382,14 @@ mod tests {
             ),
             Err(RangeAtBearingError::NoReturn)
         );
+    }
+
+    #[test]
+    fn the_median_of_many_beams_is_surer_than_one() {
+        assert_eq!(median_range_sigma_m(0.01, 1), 0.01);
+        // 10 beams: 0.01·√(π/20).
+        assert!((median_range_sigma_m(0.01, 10) - 0.003963).abs() < 1e-6);
+        assert!(median_range_sigma_m(0.01, 2) <= 0.01);
     }
 
     proptest! {

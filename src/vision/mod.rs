@@ -2,5 +2,6 @@
 //! and turning them into bearings. Uses `model` for the camera geometry; knows nothing of actors.
 
 pub mod calibrate;
+pub mod column;
 pub mod detect;
 pub mod twin;

@@ -1,17 +1,20 @@
 //! Twin-imaging detection (§III.A.3, §IV.A): stage 1 finds each target's coloured column in the
 //! whole frame and marks a region of interest around it; stage 2 looks only inside that region and
-//! measures the column's centre with sub-pixel precision. Later frames start from the last region
-//! (tracking) and fall back to stage 1 for a target whose region no longer holds it.
+//! measures the column's centre with sub-pixel precision ([`super::column`]). Later frames start
+//! from the last region (tracking) and fall back to stage 1 for a target whose region no longer
+//! holds it.
 //!
-//! Stage 2, per image row across the middle of the column: each pixel's coverage α by the column
-//! is its colour's position between the local background (just left or right of the column) and
-//! the column's own colour (measured in the frame, so a darker or brighter scene does not bias
-//! it). The row's coverage sum is the column's width w and its coverage-weighted mean column the
-//! centre c, so the silhouette's edges are c ± w/2 (anti-aliased edges give sub-pixel positions).
-//! The two edges are undistorted and turned into bearings; the column's bearing is their mean —
-//! for a vertical cylinder the tangent rays are symmetric about the ray to its axis, which the
-//! mean of the edge columns in pixels is not. The median over rows rejects rows spoilt by an
-//! occluder or noise.
+//! The two edges of each measured row are undistorted and turned into bearings; the column's
+//! bearing is their mean — for a vertical cylinder the tangent rays are symmetric about the ray to
+//! its axis, which the mean of the edge columns in pixels is not. The median over rows rejects rows
+//! spoilt by an occluder or noise; the rows' scatter gives the bearing's σ.
+//!
+//! On a real camera the colours move: exposure and white balance shift a column's hue. Each
+//! target's hue window follows the colour its column was last measured with (smoothed), within a
+//! bound that keeps it clear of every other target's colour. A blob of the right colour is taken
+//! for the target's column only if it has the column's shape: rows of one width, as tall as a
+//! column of its height at the range its width gives, standing where that column would (stage 1
+//! tries the next largest blob when one fails).
 //!
 //! Two targets whose regions overlap: the nearer (the wider for its known radius) wins; the other
 //! is reported occluded, not measured (its visible part is cut, its centre biased).
@@ -22,13 +25,17 @@ use std::collections::BTreeMap;
 use std::time::Instant;
 
 use nalgebra::Point2;
-use opencv::core::{self, Mat, Rect, Vec3b};
+use opencv::core::{self, Mat, Rect};
 use opencv::imgproc;
 use opencv::prelude::*;
 use serde::Serialize;
 
-use super::detect::{hue_of, mask_for_hue, validate_frame, TargetId, VisionError};
-use crate::model::camera::CameraIntrinsics;
+use super::column::{
+    centre_sigma_px, check_shape, check_widths, expected_rows, fit_rows, measure_rows, median, BlobBox,
+    ColumnReject, ColumnSpan,
+};
+use super::detect::{hue_distance, hue_of, mask_for_hue, validate_frame, TargetId, VisionError, HUE_TOL};
+use crate::model::camera::{range_from_angular_width, CameraIntrinsics};
 
 /// A coloured column to look for.
 #[derive(Debug, Clone, PartialEq)]
@@ -37,6 +44,9 @@ pub struct ColorTarget {
     pub color_rgb: [u8; 3],
     /// Radius of the column: with its apparent width, how near it is.
     pub radius_m: f64,
+    /// Where the column is, in height, relative to the camera: with its range, where in the image
+    /// it stands and how tall it looks. `None`: not known (no shape check).
+    pub span: Option<ColumnSpan>,
 }
 
 /// A rectangle of the frame, pixels.
@@ -76,6 +86,11 @@ pub struct TargetDetection {
     /// Bearing of the column's axis in the camera frame (counter-clockwise positive, 0 on the
     /// optical axis).
     pub bearing_rad: f64,
+    /// σ of `bearing_rad` from the rows' agreement (the camera's part only: not the pan's).
+    pub bearing_sigma_rad: f64,
+    /// When the column's rows were exposed, from the frame's stamp (its middle row), seconds: non-zero
+    /// only for a rolling-shutter camera.
+    pub row_time_s: f64,
     /// Centre column and the row it was measured around, pixels (distorted image).
     pub u_px: f64,
     pub v_px: f64,
@@ -86,7 +101,10 @@ pub struct TargetDetection {
     pub angular_width_rad: f64,
     /// The column as found (its blob's bounding box).
     pub region: Region,
-    /// 0–1: rows measured, agreement between rows, not cut by the border.
+    /// The column's colour as the frame shows it (RGB).
+    pub column_rgb: [u8; 3],
+    /// 0–1: rows measured, agreement between rows, consistency with the last frame, not cut by
+    /// the border.
     pub confidence: f64,
     /// The column touches the left or right border of the frame: it may be cut, its centre biased.
     pub truncated: bool,
@@ -102,17 +120,29 @@ pub struct FrameDetections {
     pub detections: Vec<TargetDetection>,
     /// Targets whose column is behind a nearer one's: (hidden, in front).
     pub occluded: Vec<(TargetId, TargetId)>,
+    /// Blobs of a target's colour not taken for its column, and why (a target is listed once).
+    pub rejected: Vec<(TargetId, ColumnReject)>,
     /// Time of stage 1 over the whole frame, when it ran.
     pub stage1_us: Option<f64>,
 }
 
 /// Stage 1 searches an image this many times smaller than the frame (OpenCV's pyramid step).
 const STAGE1_SCALE: i32 = 2;
+/// Stage 1 tries at most this many blobs of a target's colour, largest first.
+const STAGE1_CANDIDATES: usize = 3;
 /// A column shorter than this in the image is not measured (too few rows to trust).
 const MIN_HEIGHT_PX: i32 = 6;
 /// Stage 2 takes a column's colour from its interior pixels (both neighbours in the mask too): a
 /// column needs at least this many pixels across to be measured.
 pub const MIN_WIDTH_PX: f64 = 3.0;
+/// How much of the colour last measured a target's hue window follows per frame.
+const HUE_LEARNING: f64 = 0.3;
+/// The farthest a target's hue window follows its measured colour, OpenCV hue units (and never
+/// nearer another target's colour than the separation the detector needs).
+const MAX_HUE_DRIFT: f64 = 5.0;
+/// A tracked column whose angular width changed by more than this fraction since the last frame is
+/// suspect (another blob, or a change of what hides it): its confidence is halved.
+const WIDTH_JUMP: f64 = 0.3;
 
 /// The farthest a column of radius `radius_m` is measured by a camera of focal length `fx_px`:
 /// where its apparent width, 2ρ·fx/d near the optical axis, falls to [`MIN_WIDTH_PX`].
@@ -120,7 +150,7 @@ pub fn max_detection_range_m(radius_m: f64, fx_px: f64) -> f64 {
     2.0 * radius_m * fx_px / MIN_WIDTH_PX
 }
 
-/// Detector thresholds.
+/// Detector thresholds, and the camera's readout.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TwinParams {
     /// Smallest blob taken for a column, pixels.
@@ -129,21 +159,34 @@ pub struct TwinParams {
     pub track_margin_px: i32,
     /// Fraction of the column's height (centred) whose rows are measured.
     pub band_fraction: f64,
+    /// Rolling-shutter readout time from the first row to the last, seconds (0: global shutter).
+    pub readout_s: f64,
 }
 
 impl Default for TwinParams {
     fn default() -> Self {
-        Self { min_area_px: 12, track_margin_px: 24, band_fraction: 0.6 }
+        Self { min_area_px: 12, track_margin_px: 24, band_fraction: 0.6, readout_s: 0.0 }
     }
 }
 
-/// The stateful detector of one camera: its targets and the regions tracked from the last frame.
+/// What the detector keeps of a target between frames.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Track {
+    region: Region,
+    angular_width_rad: f64,
+}
+
+/// The stateful detector of one camera: its targets, the regions tracked from the last frame and
+/// the hue each target's column was last seen with.
 #[derive(Debug, Clone)]
 pub struct TwinDetector {
     intrinsics: CameraIntrinsics,
     targets: Vec<ColorTarget>,
     params: TwinParams,
-    tracks: BTreeMap<TargetId, Region>,
+    tracks: BTreeMap<TargetId, Track>,
+    /// Per target (in `targets` order): the hue its window is centred on, and how far that may move
+    /// from the configured colour's.
+    hues: Vec<(f64, f64)>,
 }
 
 /// A blob of one colour: bounding box (frame coordinates) and area.
@@ -153,14 +196,57 @@ struct Blob {
     area: i32,
 }
 
+/// What stage 2 made of a region.
+enum Measured {
+    Found(TargetDetection),
+    /// A blob of the colour that is not the target's column.
+    NotColumn(ColumnReject),
+    Nothing,
+}
+
+/// Signed hue difference a − b, OpenCV units in (−90, 90].
+fn hue_offset(a: f64, b: f64) -> f64 {
+    90.0 - (b - a + 90.0).rem_euclid(180.0)
+}
+
 impl TwinDetector {
     pub fn new(intrinsics: CameraIntrinsics, targets: Vec<ColorTarget>, params: TwinParams) -> Self {
-        Self { intrinsics, targets, params, tracks: BTreeMap::new() }
+        let configured: Vec<f64> = targets.iter().map(|t| hue_of(t.color_rgb)).collect();
+        let hues = configured
+            .iter()
+            .enumerate()
+            .map(|(i, &h)| {
+                // Its window (±HUE_TOL) kept clear of every other target's colour, with 3 units
+                // for that colour's own scatter under noise and the 8-bit hue's rounding.
+                let nearest = configured
+                    .iter()
+                    .enumerate()
+                    .filter(|&(j, _)| j != i)
+                    .map(|(_, &o)| hue_distance(h, o))
+                    .fold(f64::INFINITY, f64::min);
+                (h, (nearest - HUE_TOL - 3.0).clamp(0.0, MAX_HUE_DRIFT))
+            })
+            .collect();
+        Self { intrinsics, targets, params, tracks: BTreeMap::new(), hues }
     }
 
-    /// Forgets every tracked region (the next frame is searched whole).
+    /// Forgets every tracked region (the next frame is searched whole) and learned colour.
     pub fn reset(&mut self) {
         self.tracks.clear();
+        for (hue, t) in self.hues.iter_mut().zip(&self.targets) {
+            hue.0 = hue_of(t.color_rgb);
+        }
+    }
+
+    /// Forgets the tracked regions but keeps the learned colours (the next frame shows another
+    /// scene through the same camera).
+    pub fn forget_regions(&mut self) {
+        self.tracks.clear();
+    }
+
+    /// The hue target `i`'s window is centred on now.
+    pub fn hue_window_centre(&self, i: usize) -> f64 {
+        self.hues[i].0
     }
 
     /// Detects every target in a BGR frame.
@@ -168,16 +254,17 @@ impl TwinDetector {
         validate_frame(image, &self.intrinsics)?;
         let (w, h) = (image.cols(), image.rows());
         let mut found: Vec<TargetDetection> = Vec::new();
+        let mut rejected: BTreeMap<TargetId, ColumnReject> = BTreeMap::new();
         let mut untracked: Vec<usize> = Vec::new();
         // Stage 2 straight away where a region is tracked.
-        for (i, t) in self.targets.iter().enumerate() {
-            let Some(region) = self.tracks.get(&t.id).copied() else {
+        for i in 0..self.targets.len() {
+            let Some(track) = self.tracks.get(&self.targets[i].id).copied() else {
                 untracked.push(i);
                 continue;
             };
-            match self.measure(image, t, region.grown(self.params.track_margin_px, w, h), true)? {
-                Some(d) => found.push(d),
-                None => untracked.push(i),
+            match self.measure(image, i, track.region.grown(self.params.track_margin_px, w, h), true)? {
+                Measured::Found(d) => found.push(d),
+                Measured::NotColumn(_) | Measured::Nothing => untracked.push(i),
             }
         }
         // Stage 1 for the rest: the whole frame at half resolution (a 10 m column is still a few
@@ -189,33 +276,53 @@ impl TwinDetector {
             imgproc::pyr_down(image, &mut small, core::Size::default(), core::BORDER_DEFAULT)?;
             let mut hsv = Mat::default();
             imgproc::cvt_color(&small, &mut hsv, imgproc::COLOR_BGR2HSV, 0)?;
-            let mut blobs = Vec::new();
+            let mut candidates = Vec::new();
             let whole = Region { x: 0, y: 0, width: small.cols(), height: small.rows() };
             for &i in &untracked {
-                let mask = mask_for_hue(&hsv, hue_of(self.targets[i].color_rgb))?;
-                let blob = self.largest_blob(&mask, whole, STAGE1_SCALE)?.map(|b| Blob {
-                    region: Region {
-                        x: b.region.x * STAGE1_SCALE,
-                        y: b.region.y * STAGE1_SCALE,
-                        width: b.region.width * STAGE1_SCALE,
-                        height: b.region.height * STAGE1_SCALE,
-                    },
-                    ..b
-                });
-                blobs.push((i, blob));
+                let mask = mask_for_hue(&hsv, self.hues[i].0)?;
+                let blobs: Vec<Blob> = self
+                    .blobs(&mask, whole, STAGE1_SCALE)?
+                    .into_iter()
+                    .take(STAGE1_CANDIDATES)
+                    .map(|b| Blob {
+                        region: Region {
+                            x: b.region.x * STAGE1_SCALE,
+                            y: b.region.y * STAGE1_SCALE,
+                            width: b.region.width * STAGE1_SCALE,
+                            height: b.region.height * STAGE1_SCALE,
+                        },
+                        ..b
+                    })
+                    .collect();
+                candidates.push((i, blobs));
             }
             stage1_us = Some(started.elapsed().as_secs_f64() * 1e6);
-            for (i, blob) in blobs {
-                let t = &self.targets[i];
-                let Some(blob) = blob else {
-                    self.tracks.remove(&t.id);
-                    continue;
-                };
-                match self.measure(image, t, blob.region.grown(4 + STAGE1_SCALE, w, h), false)? {
-                    Some(d) => found.push(d),
-                    None => {
-                        self.tracks.remove(&t.id);
+            for (i, blobs) in candidates {
+                let id = self.targets[i].id.clone();
+                self.tracks.remove(&id);
+                // The first blob that is the column, preferring one the frame's border does not cut
+                // (a cut one cannot be judged by its shape).
+                let mut cut: Option<TargetDetection> = None;
+                for blob in blobs {
+                    match self.measure(image, i, blob.region.grown(4 + STAGE1_SCALE, w, h), false)? {
+                        Measured::Found(d) if d.truncated => {
+                            cut.get_or_insert(d);
+                        }
+                        Measured::Found(d) => {
+                            cut = None;
+                            rejected.remove(&id);
+                            found.push(d);
+                            break;
+                        }
+                        Measured::NotColumn(why) => {
+                            rejected.entry(id.clone()).or_insert(why);
+                        }
+                        Measured::Nothing => {}
                     }
+                }
+                if let Some(d) = cut {
+                    rejected.remove(&id);
+                    found.push(d);
                 }
             }
         }
@@ -224,14 +331,28 @@ impl TwinDetector {
             self.tracks.remove(hidden);
         }
         for d in &detections {
-            self.tracks.insert(d.target.clone(), d.region);
+            self.tracks
+                .insert(d.target.clone(), Track { region: d.region, angular_width_rad: d.angular_width_rad });
+            self.learn_hue(d);
         }
-        Ok(FrameDetections { detections, occluded, stage1_us })
+        let rejected = rejected.into_iter().collect();
+        Ok(FrameDetections { detections, occluded, rejected, stage1_us })
     }
 
-    /// The largest upright blob of a colour mask whose top-left pixel is at `within`'s corner, in
-    /// the coordinates of an image `scale` times smaller than the frame.
-    fn largest_blob(&self, mask: &Mat, within: Region, scale: i32) -> Result<Option<Blob>, VisionError> {
+    /// Moves the target's hue window towards the colour its column was just measured with.
+    fn learn_hue(&mut self, d: &TargetDetection) {
+        let Some(i) = self.targets.iter().position(|t| t.id == d.target) else { return };
+        let configured = hue_of(self.targets[i].color_rgb);
+        let (hue, drift) = &mut self.hues[i];
+        let seen = hue_of(d.column_rgb);
+        let moved = *hue + HUE_LEARNING * hue_offset(seen, *hue);
+        let from_configured = hue_offset(moved, configured).clamp(-*drift, *drift);
+        *hue = (configured + from_configured).rem_euclid(180.0);
+    }
+
+    /// The upright, solid blobs of a colour mask, largest first, whose top-left pixel is at
+    /// `within`'s corner, in the coordinates of an image `scale` times smaller than the frame.
+    fn blobs(&self, mask: &Mat, within: Region, scale: i32) -> Result<Vec<Blob>, VisionError> {
         let (mut labels, mut stats, mut centroids) = (Mat::default(), Mat::default(), Mat::default());
         let n = imgproc::connected_components_with_stats(
             mask,
@@ -241,7 +362,7 @@ impl TwinDetector {
             8,
             core::CV_32S,
         )?;
-        let mut best: Option<Blob> = None;
+        let mut out = Vec::new();
         for label in 1..n {
             let s = |k| stats.at_2d::<i32>(label, k).copied();
             let (area, bw, bh) =
@@ -257,81 +378,107 @@ impl TwinDetector {
             if area < min_area.max(2) || bh < min_height || !solid || (bh * 5 < bw * 4 && !cut_vertically) {
                 continue;
             }
-            if best.is_none_or(|b| area > b.area) {
-                best = Some(Blob {
-                    region: Region { x: within.x + bx, y: within.y + by, width: bw, height: bh },
-                    area,
-                });
-            }
+            out.push(Blob {
+                region: Region { x: within.x + bx, y: within.y + by, width: bw, height: bh },
+                area,
+            });
         }
-        Ok(best)
+        out.sort_by_key(|b| std::cmp::Reverse(b.area));
+        Ok(out)
     }
 
-    /// Stage 2: the column of `t` inside `search`, measured row by row.
-    fn measure(
-        &self,
-        image: &Mat,
-        t: &ColorTarget,
-        search: Region,
-        tracked: bool,
-    ) -> Result<Option<TargetDetection>, VisionError> {
+    /// Stage 2: the column of target `i` inside `search`, measured row by row and checked.
+    fn measure(&self, image: &Mat, i: usize, search: Region, tracked: bool) -> Result<Measured, VisionError> {
         if search.width < 3 || search.height < 3 {
-            return Ok(None);
+            return Ok(Measured::Nothing);
         }
+        let t = &self.targets[i];
         let started = Instant::now();
         let roi = Mat::roi(image, search.rect())?.try_clone()?;
         let mut hsv = Mat::default();
         imgproc::cvt_color(&roi, &mut hsv, imgproc::COLOR_BGR2HSV, 0)?;
-        let mask = mask_for_hue(&hsv, hue_of(t.color_rgb))?;
+        let mask = mask_for_hue(&hsv, self.hues[i].0)?;
         let local = Region { x: 0, y: 0, width: search.width, height: search.height };
-        let Some(blob) = self.largest_blob(&mask, local, 1)? else { return Ok(None) };
+        let Some(blob) = self.blobs(&mask, local, 1)?.into_iter().next() else {
+            return Ok(Measured::Nothing);
+        };
         let b = blob.region;
-        let frame_w = self.intrinsics.width_px as i32;
+        let (frame_w, frame_h) = (self.intrinsics.width_px as i32, self.intrinsics.height_px as i32);
         // A blob cut by the search region (not by the frame) has moved out of it: search wider.
         let cut_by_search = (b.x == 0 && search.x > 0)
             || (b.x + b.width == search.width && search.x + search.width < frame_w);
         if tracked && cut_by_search {
-            return Ok(None);
+            return Ok(Measured::Nothing);
         }
         let truncated = search.x + b.x <= 0 || search.x + b.x + b.width >= frame_w;
-        let rows = measure_rows(&roi, &mask, b, self.params.band_fraction)?;
-        let mut per_row: Vec<(f64, f64, f64, f64)> = Vec::new(); // bearing, centre, width, angular width
-        for (v, centre, width) in rows {
-            let (v_frame, c_frame) = ((search.y + v) as f64, search.x as f64 + centre);
+        let boxed = BlobBox { x: b.x, y: b.y, width: b.width, height: b.height };
+        let Some(measured) = measure_rows(&roi, &mask, boxed, self.params.band_fraction)? else {
+            return Ok(Measured::Nothing);
+        };
+        // Per row: bearing, centre, width, angular width (frame coordinates).
+        let mut per_row: Vec<(f64, f64, f64, f64)> = Vec::new();
+        let mut rows = Vec::new();
+        for row in measured.rows {
+            let (v_frame, c_frame) = ((search.y + row.v) as f64, search.x as f64 + row.centre);
             let edge = |u: f64| self.intrinsics.bearing_of_pixel(&Point2::new(u, v_frame));
-            if let (Ok(left), Ok(right)) = (edge(c_frame - 0.5 * width), edge(c_frame + 0.5 * width)) {
-                per_row.push((0.5 * (left + right), c_frame, width, left - right));
+            if let (Ok(left), Ok(right)) = (edge(c_frame - 0.5 * row.width), edge(c_frame + 0.5 * row.width))
+            {
+                per_row.push((0.5 * (left + right), c_frame, row.width, left - right));
+                rows.push(row);
             }
         }
         if per_row.is_empty() {
-            return Ok(None);
+            return Ok(Measured::Nothing);
+        }
+        if let Err(why) = check_widths(&rows) {
+            return Ok(Measured::NotColumn(why));
         }
         let n = per_row.len();
-        let median = |f: fn(&(f64, f64, f64, f64)) -> f64| {
-            let mut v: Vec<f64> = per_row.iter().map(f).collect();
-            v.sort_by(f64::total_cmp);
-            if v.len() % 2 == 1 {
-                v[v.len() / 2]
-            } else {
-                0.5 * (v[v.len() / 2 - 1] + v[v.len() / 2])
-            }
-        };
-        let (bearing_rad, u_px, width_px) = (median(|r| r.0), median(|r| r.1), median(|r| r.2));
-        let angular_width_rad = median(|r| r.3);
-        // Spread of the rows' centres around their median (robust σ, pixels).
-        let mut dev: Vec<f64> = per_row.iter().map(|r| (r.1 - u_px).abs()).collect();
-        dev.sort_by(f64::total_cmp);
-        let spread_px = 1.4826 * dev[dev.len() / 2];
-        let confidence = (n as f64 / 8.0).min(1.0) * (-spread_px).exp() * if truncated { 0.25 } else { 1.0 };
+        let med =
+            |f: fn(&(f64, f64, f64, f64)) -> f64| median(&mut per_row.iter().map(f).collect::<Vec<_>>());
+        let (bearing_rad, u_px, width_px) = (med(|r| r.0), med(|r| r.1), med(|r| r.2));
+        let angular_width_rad = med(|r| r.3);
         let region = Region { x: search.x + b.x, y: search.y + b.y, width: b.width, height: b.height };
-        Ok(Some(TargetDetection {
+        // (A column cut by the frame's border is narrower than it is: flagged, not judged by shape.)
+        let shape_known = if truncated { None } else { t.span };
+        if let (Some(span), Some(range)) =
+            (shape_known, range_from_angular_width(t.radius_m, angular_width_rad))
+        {
+            if let Some(expected) = expected_rows(&self.intrinsics, &span, bearing_rad, range) {
+                let (top, bottom) = (region.y as f64, (region.y + region.height) as f64);
+                if let Err(why) = check_shape(expected, top, bottom, frame_h as f64, self.intrinsics.cy_px) {
+                    return Ok(Measured::NotColumn(why));
+                }
+            }
+        }
+        let fit = fit_rows(&rows);
+        let v_px = search.y as f64 + median(&mut rows.iter().map(|r| r.v as f64).collect::<Vec<_>>());
+        // The bearing's σ: the centre's, through the lens's local scale (radians per pixel).
+        let sigma_px = centre_sigma_px(&fit, n);
+        let per_px = self
+            .intrinsics
+            .bearing_of_pixel(&Point2::new(u_px - 0.5, v_px))
+            .and_then(|a| Ok(a - self.intrinsics.bearing_of_pixel(&Point2::new(u_px + 0.5, v_px))?))
+            .unwrap_or(1.0 / self.intrinsics.fx_px);
+        let width_jump = tracked
+            && self.tracks.get(&t.id).is_some_and(|p| {
+                (angular_width_rad - p.angular_width_rad).abs() > WIDTH_JUMP * p.angular_width_rad
+            });
+        let confidence = (n as f64 / 8.0).min(1.0)
+            * (-fit.row_sigma_px).exp()
+            * if truncated { 0.25 } else { 1.0 }
+            * if width_jump { 0.5 } else { 1.0 };
+        Ok(Measured::Found(TargetDetection {
             target: t.id.clone(),
             bearing_rad,
+            bearing_sigma_rad: sigma_px * per_px.abs(),
+            row_time_s: self.params.readout_s * ((v_px + 0.5) / frame_h as f64 - 0.5),
             u_px,
-            v_px: (region.y as f64) + 0.5 * region.height as f64,
+            v_px,
             width_px,
             angular_width_rad,
             region,
+            column_rgb: measured.column_rgb,
             confidence,
             truncated,
             tracked,
@@ -362,82 +509,6 @@ impl TwinDetector {
     }
 }
 
-/// Per row of the column's middle band: (row, centre, width) in ROI pixels, from the coverage of
-/// each pixel between the local background and the column's colour.
-fn measure_rows(
-    roi: &Mat,
-    mask: &Mat,
-    blob: Region,
-    band_fraction: f64,
-) -> Result<Vec<(i32, f64, f64)>, VisionError> {
-    let (w, h) = (roi.cols(), roi.rows());
-    let band = ((blob.height as f64 * band_fraction).round() as i32).max(1);
-    let top = blob.y + (blob.height - band) / 2;
-    let rows = top..(top + band).min(h);
-    let pixel = |v: i32, u: i32| -> Result<[f64; 3], VisionError> {
-        let p = roi.at_2d::<Vec3b>(v, u.clamp(0, w - 1))?;
-        Ok([p[0] as f64, p[1] as f64, p[2] as f64])
-    };
-    let in_mask = |v: i32, u: i32| -> Result<bool, VisionError> {
-        Ok((0..w).contains(&u) && *mask.at_2d::<u8>(v, u)? > 0)
-    };
-    // The column's colour: the median of its interior pixels (both neighbours in the mask too, so
-    // that no partly covered edge pixel pulls it towards the background).
-    let mut samples: [Vec<f64>; 3] = Default::default();
-    for v in rows.clone() {
-        for u in blob.x..blob.x + blob.width {
-            if in_mask(v, u)? && in_mask(v, u - 1)? && in_mask(v, u + 1)? {
-                let p = pixel(v, u)?;
-                (0..3).for_each(|k| samples[k].push(p[k]));
-            }
-        }
-    }
-    if samples[0].is_empty() {
-        return Ok(Vec::new());
-    }
-    let column: [f64; 3] = std::array::from_fn(|k| {
-        let s = &mut samples[k];
-        s.sort_by(f64::total_cmp);
-        s[s.len() / 2]
-    });
-    // Background: the mean of two pixels just beyond the blob on each side; where the frame's
-    // border cuts one side, the other side's stands in.
-    let (left_ok, right_ok) = (blob.x >= 3, blob.x + blob.width + 2 < w);
-    let mid = blob.x as f64 + 0.5 * blob.width as f64;
-    let mut out = Vec::new();
-    for v in rows {
-        let side = |u0: i32| -> Result<[f64; 3], VisionError> {
-            let (a, b) = (pixel(v, u0)?, pixel(v, u0 + 1)?);
-            Ok(std::array::from_fn(|k| 0.5 * (a[k] + b[k])))
-        };
-        let (bg_l, bg_r) = match (left_ok, right_ok) {
-            (true, true) => (side(blob.x - 3)?, side(blob.x + blob.width + 1)?),
-            (true, false) => (side(blob.x - 3)?, side(blob.x - 3)?),
-            (false, true) => (side(blob.x + blob.width + 1)?, side(blob.x + blob.width + 1)?),
-            (false, false) => continue,
-        };
-        let (mut cover, mut moment) = (0.0, 0.0);
-        for u in (blob.x - 1).max(0)..=(blob.x + blob.width).min(w - 1) {
-            let bg = if (u as f64) < mid { bg_l } else { bg_r };
-            let d: [f64; 3] = std::array::from_fn(|k| column[k] - bg[k]);
-            let norm2: f64 = d.iter().map(|x| x * x).sum();
-            if norm2 < 400.0 {
-                // The column does not stand out from this background: no measurement on this row.
-                cover = f64::NAN;
-                break;
-            }
-            let p = pixel(v, u)?;
-            let alpha = ((0..3).map(|k| (p[k] - bg[k]) * d[k]).sum::<f64>() / norm2).clamp(-0.5, 1.5);
-            cover += alpha;
-            moment += alpha * u as f64;
-        }
-        if cover.is_finite() && cover > 0.5 {
-            out.push((v, moment / cover, cover));
-        }
-    }
-    Ok(out)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -466,7 +537,9 @@ mod tests {
     }
 
     fn target(name: &str, rgb: [u8; 3]) -> ColorTarget {
-        ColorTarget { id: TargetId::Member(name.into()), color_rgb: rgb, radius_m: 0.04 }
+        // The test columns stand 0.25–0.6 m high; the camera is at 0.8 m.
+        let span = Some(ColumnSpan { bottom_m: -0.55, top_m: -0.2 });
+        ColorTarget { id: TargetId::Member(name.into()), color_rgb: rgb, radius_m: 0.04, span }
     }
 
     fn detector(targets: Vec<ColorTarget>) -> TwinDetector {
@@ -480,6 +553,7 @@ mod tests {
             cylinders,
             noise_sigma: 3.0,
             seed,
+            effects: None,
         };
         render(&scene).unwrap()
     }

@@ -34,6 +34,8 @@ fn detection(stamp_ns: i64, d: f64) -> DetectionBatch {
             target: TargetId::Member("m1".into()),
             bearing_rad: BEARING_RAD,
             angular_width_rad: 2.0 * (COLUMN_M / d).asin(),
+            bearing_sigma_rad: 1e-5,
+            row_time_ns: 0,
             truncated: false,
             confidence: 1.0,
         }],

@@ -401,6 +401,7 @@ pub async fn build(
                     intrinsics: o.intrinsics,
                     mount_heading_rad: o.camera_mount.heading_rad,
                     targets: o.targets.clone(),
+                    readout_s: o.readout_s,
                     sink: Arc::new(move |b| {
                         fb.sent();
                         tell(&to_fusion, FusionMsg::Detections(b));

@@ -16,6 +16,7 @@ use crate::model::laser::LaserSpec;
 use crate::model::pose::Pose2;
 use crate::model::sonar::SonarArraySpec;
 use crate::model::time::secs_to_ns;
+use crate::vision::column::ColumnSpan;
 use crate::vision::detect::TargetId;
 use crate::vision::twin::ColorTarget;
 
@@ -66,7 +67,11 @@ pub struct ObserverSpec {
     pub laser_sigma_m: f64,
     pub camera_mount: Pose2,
     pub intrinsics: CameraIntrinsics,
+    /// σ of a bearing beyond what each detection measures of itself: the calibration's and the
+    /// pan reading's (added to each detection's own σ).
     pub bearing_sigma_rad: f64,
+    /// The camera's rolling-shutter readout, first row to last, seconds.
+    pub readout_s: f64,
     pub gaze_every_ns: i64,
     pub pan_limits: (f64, f64),
     pub landmarks: BTreeMap<String, (Point2<f64>, f64)>,
@@ -134,12 +139,17 @@ impl FleetSpec {
                 id: TargetId::Landmark(l.id.clone()),
                 color_rgb: l.color_rgb,
                 radius_m: l.radius_m,
+                span: Some(ColumnSpan { bottom_m: -camera.height_m, top_m: l.height_m - camera.height_m }),
             })
             .chain(members.iter().filter_map(|m| {
                 m.target.as_ref().map(|t| ColorTarget {
                     id: TargetId::Member(m.id.clone()),
                     color_rgb: t.color_rgb,
                     radius_m: t.column_radius_m,
+                    span: Some(ColumnSpan {
+                        bottom_m: m.body_height_m - camera.height_m,
+                        top_m: m.body_height_m + t.column_height_m - camera.height_m,
+                    }),
                 })
             }))
             .collect();
@@ -153,6 +163,7 @@ impl FleetSpec {
             bearing_sigma_rad: (camera.bearing_sigma_deg.powi(2) + ptz.pan_sigma_deg.powi(2))
                 .sqrt()
                 .to_radians(),
+            readout_s: camera.readout_ms * 1e-3,
             gaze_every_ns: secs_to_ns(1.0 / camera.rate_hz),
             pan_limits: (ptz.min_pan_deg.to_radians(), ptz.max_pan_deg.to_radians()),
             landmarks,

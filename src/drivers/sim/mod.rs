@@ -3,6 +3,7 @@
 
 pub mod chessboard;
 pub mod drivers;
+pub mod imaging;
 pub mod physics;
 pub mod render;
 pub mod scene;

@@ -14,6 +14,7 @@ use opencv::core::{self, Mat, Point, Scalar, Vector, CV_16SC3, CV_8UC3};
 use opencv::imgproc;
 use opencv::prelude::*;
 
+use super::imaging::{compress, expose, Exposure, Imaging};
 use super::scene::Cylinder;
 use crate::model::angle::wrap_angle;
 use crate::model::camera::{CameraIntrinsics, CameraPose};
@@ -33,6 +34,15 @@ pub struct RenderScene {
     pub cylinders: Vec<Cylinder>,
     pub noise_sigma: f64,
     pub seed: u64,
+    /// A real camera's defects and what moved while the frame was taken; `None`: the ideal camera.
+    pub effects: Option<CameraEffects>,
+}
+
+/// The camera's imaging defects and the frame's exposure (see [`super::imaging`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraEffects {
+    pub imaging: Imaging,
+    pub exposure: Exposure,
 }
 
 /// A frame the world wants rendered, stamped with its capture time.
@@ -213,6 +223,9 @@ pub fn render(scene: &RenderScene) -> opencv::Result<Mat> {
         let Some(pts) = pts else { continue };
         paint_polygon(&mut img, &pts, c.color_rgb)?;
     }
+    if let Some(e) = &scene.effects {
+        img = expose(&img, &e.imaging, &e.exposure, k)?;
+    }
     if scene.noise_sigma > 0.0 {
         let mut noise = Mat::new_rows_cols_with_default(h, w, CV_16SC3, Scalar::all(0.0))?;
         let mut rng = core::RNG::new(scene.seed)?;
@@ -221,7 +234,10 @@ pub fn render(scene: &RenderScene) -> opencv::Result<Mat> {
         core::add(&img, &noise, &mut noisy, &core::no_array(), CV_8UC3)?;
         img = noisy;
     }
-    Ok(img)
+    match &scene.effects {
+        Some(e) if e.imaging.jpeg_quality > 0 => compress(&img, e.imaging.jpeg_quality),
+        _ => Ok(img),
+    }
 }
 
 #[cfg(test)]
@@ -304,15 +320,27 @@ mod tests {
     fn a_rendered_column_lands_where_the_model_projects_it() {
         let k = intrinsics();
         let camera = CameraPose { world_from_camera: Pose2::new(0.0, 0.0, 0.0), height_m: 0.8 };
-        let empty =
-            render(&RenderScene { intrinsics: k, camera, cylinders: vec![], noise_sigma: 0.0, seed: 0 })
-                .unwrap();
+        let empty = render(&RenderScene {
+            intrinsics: k,
+            camera,
+            cylinders: vec![],
+            noise_sigma: 0.0,
+            seed: 0,
+            effects: None,
+        })
+        .unwrap();
         let (mut worst_centre, mut worst_width) = (0.0f64, 0.0f64);
         for (x, y) in [(3.0, 0.0), (4.0, 1.2), (2.5, -0.9), (8.0, 2.0), (1.5, 0.6)] {
             let c = red_column(x, y);
-            let img =
-                render(&RenderScene { intrinsics: k, camera, cylinders: vec![c], noise_sigma: 0.0, seed: 0 })
-                    .unwrap();
+            let img = render(&RenderScene {
+                intrinsics: k,
+                camera,
+                cylinders: vec![c],
+                noise_sigma: 0.0,
+                seed: 0,
+                effects: None,
+            })
+            .unwrap();
             // The row of the column's middle height (0.45 m, 0.35 m below the camera) on its axis:
             // y/z = 0.35/(d cos φ) undistorted, times the lens factor.
             let phi = y.atan2(x);
@@ -363,11 +391,18 @@ mod tests {
             cylinders: vec![red_column(-3.0, 0.0), red_column(0.0, 3.0)],
             noise_sigma: 0.0,
             seed: 0,
+            effects: None,
         })
         .unwrap();
-        let empty =
-            render(&RenderScene { intrinsics: k, camera, cylinders: vec![], noise_sigma: 0.0, seed: 0 })
-                .unwrap();
+        let empty = render(&RenderScene {
+            intrinsics: k,
+            camera,
+            cylinders: vec![],
+            noise_sigma: 0.0,
+            seed: 0,
+            effects: None,
+        })
+        .unwrap();
         let mut diff = Mat::default();
         core::absdiff(&behind, &empty, &mut diff).unwrap();
         assert_eq!(core::norm(&diff, core::NORM_L1, &core::no_array()).unwrap(), 0.0);
@@ -377,6 +412,7 @@ mod tests {
             cylinders: vec![red_column(3.0, 0.0)],
             noise_sigma: 3.0,
             seed: 42,
+            effects: None,
         };
         let (a, b) = (render(&scene).unwrap(), render(&scene).unwrap());
         core::absdiff(&a, &b, &mut diff).unwrap();

@@ -24,8 +24,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal, StandardNormal};
 
+use super::imaging::{Exposure, Imaging};
 use super::physics::{self, Chassis};
-use super::render::{FrameRequest, RenderScene};
+use super::render::{CameraEffects, FrameRequest, RenderScene};
 use super::scene::{cast_ray, Arena, Cylinder};
 use crate::config::{Config, Role};
 use crate::drivers::clock::local_time;
@@ -180,6 +181,11 @@ struct CameraSim {
     mount: Pose2,
     height_m: f64,
     noise_sigma: f64,
+    /// The camera's defects and its rolling-shutter readout (seconds); `None`: the ideal camera.
+    imaging: Option<Imaging>,
+    readout_s: f64,
+    /// The last frame's stamp and camera heading (world), for the image motion.
+    last_view: Option<(i64, f64)>,
     frames: u64,
     seed: u64,
     queue: Vec<FrameRequest>,
@@ -371,6 +377,9 @@ impl SimWorld {
                         mount: c.mount.pose(),
                         height_m: c.height_m,
                         noise_sigma: r.sim.image_noise_sigma,
+                        imaging: r.sim.imaging.clone(),
+                        readout_s: c.readout_ms * 1e-3,
+                        last_view: None,
                         frames: 0,
                         seed: seed ^ ((i as u64 + 1) << 40),
                         queue: Vec::new(),
@@ -593,6 +602,17 @@ impl SimWorld {
                     let pan = r.ptz.as_ref().map_or(0.0, |p| p.pan_rad);
                     let world_from_camera = r.truth.compose(&cam.mount).compose(&Pose2::new(0.0, 0.0, pan));
                     cam.frames += 1;
+                    // The camera's turn rate since the last frame moves the image sideways: the
+                    // scene slides right (+u) as the camera turns left.
+                    let heading = world_from_camera.heading_rad;
+                    let turn_rad_s = cam.last_view.map_or(0.0, |(t0, h0)| {
+                        crate::model::angle::wrap_angle(heading - h0) / ((stamp - t0).max(1) as f64 * 1e-9)
+                    });
+                    cam.last_view = Some((stamp, heading));
+                    let effects = (cam.imaging.is_some() || cam.readout_s > 0.0).then(|| CameraEffects {
+                        imaging: cam.imaging.clone().unwrap_or_default(),
+                        exposure: Exposure { turn_rad_s, readout_s: cam.readout_s, index: cam.frames },
+                    });
                     cam.queue.push(FrameRequest {
                         stamp_ns: stamp,
                         scene: RenderScene {
@@ -601,6 +621,7 @@ impl SimWorld {
                             cylinders: cylinders.iter().filter(|c| c.owner != Some(i)).copied().collect(),
                             noise_sigma: cam.noise_sigma,
                             seed: cam.seed.wrapping_add(cam.frames),
+                            effects,
                         },
                     });
                 }

@@ -249,6 +249,19 @@ mod tests {
         crate::config::paper_camera()
     }
 
+    /// The scene with nothing in it, without noise.
+    fn empty_frame(k: CameraIntrinsics, camera: CameraPose) -> Mat {
+        let scene = RenderScene {
+            intrinsics: k,
+            camera,
+            cylinders: vec![],
+            noise_sigma: 0.0,
+            seed: 0,
+            effects: None,
+        };
+        render(&scene).unwrap()
+    }
+
     fn red_column(x: f64, y: f64) -> Cylinder {
         Cylinder {
             centre: Point2::new(x, y),
@@ -320,15 +333,7 @@ mod tests {
     fn a_rendered_column_lands_where_the_model_projects_it() {
         let k = intrinsics();
         let camera = CameraPose { world_from_camera: Pose2::new(0.0, 0.0, 0.0), height_m: 0.8 };
-        let empty = render(&RenderScene {
-            intrinsics: k,
-            camera,
-            cylinders: vec![],
-            noise_sigma: 0.0,
-            seed: 0,
-            effects: None,
-        })
-        .unwrap();
+        let empty = empty_frame(k, camera);
         let (mut worst_centre, mut worst_width) = (0.0f64, 0.0f64);
         for (x, y) in [(3.0, 0.0), (4.0, 1.2), (2.5, -0.9), (8.0, 2.0), (1.5, 0.6)] {
             let c = red_column(x, y);
@@ -394,15 +399,7 @@ mod tests {
             effects: None,
         })
         .unwrap();
-        let empty = render(&RenderScene {
-            intrinsics: k,
-            camera,
-            cylinders: vec![],
-            noise_sigma: 0.0,
-            seed: 0,
-            effects: None,
-        })
-        .unwrap();
+        let empty = empty_frame(k, camera);
         let mut diff = Mat::default();
         core::absdiff(&behind, &empty, &mut diff).unwrap();
         assert_eq!(core::norm(&diff, core::NORM_L1, &core::no_array()).unwrap(), 0.0);

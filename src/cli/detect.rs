@@ -99,12 +99,9 @@ pub fn detect(args: &DetectArgs) -> anyhow::Result<()> {
         }
         let found = detector.detect(&image).with_context(|| format!("frame {name}"))?;
         let truth = truths.get(name);
-        if let Some(t) = truth {
-            tally.add(t, &found);
-        } else {
-            tally.frames += 1;
-            tally.stage1_us.extend(found.stage1_us);
-            tally.stage2_us.extend(found.detections.iter().map(|d| d.stage2_us));
+        match truth {
+            Some(t) => tally.add(t, &found),
+            None => tally.count(&found),
         }
         if !args.quiet {
             println!("{}", frame_line(name, &found));

@@ -10,6 +10,7 @@ use std::collections::BTreeMap;
 use serde::Serialize;
 
 pub use super::frames::{Degradation, FrameSetSpec, FrameTruth, TargetTruth, Visibility};
+use crate::report::rms;
 use crate::vision::detect::TargetId;
 use crate::vision::twin::FrameDetections;
 
@@ -55,14 +56,9 @@ pub struct Tally {
 impl Tally {
     /// Scores one frame's detections against its truth.
     pub fn add(&mut self, truth: &FrameTruth, found: &FrameDetections) {
-        self.frames += 1;
-        self.stage1_us.extend(found.stage1_us);
-        for (_, why) in &found.rejected {
-            *self.refused.entry(why.to_string()).or_default() += 1;
-        }
+        self.count(found);
         let mut seen: Vec<&TargetId> = Vec::new();
         for d in &found.detections {
-            self.stage2_us.push(d.stage2_us);
             let truth_of = truth.targets.iter().find(|t| t.target == d.target);
             let error = truth_of.map(|t| d.bearing_rad - truth.bearing_at(t, d.row_time_s));
             // Something that is not the target: the target is not in view, or the detection is far
@@ -113,6 +109,16 @@ impl Tally {
         }
     }
 
+    /// Counts a frame without its truth: the frame, its stage times and its refusals.
+    pub fn count(&mut self, found: &FrameDetections) {
+        self.frames += 1;
+        self.stage1_us.extend(found.stage1_us);
+        self.stage2_us.extend(found.detections.iter().map(|d| d.stage2_us));
+        for (_, why) in &found.rejected {
+            *self.refused.entry(why.to_string()).or_default() += 1;
+        }
+    }
+
     pub fn recall(&self) -> f64 {
         if self.clear == 0 {
             return f64::NAN;
@@ -136,13 +142,6 @@ impl Tally {
     pub fn z_rms(&self) -> f64 {
         rms(&self.z)
     }
-}
-
-fn rms(v: &[f64]) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
 }
 
 /// The `q` quantile (nearest rank) of a sample.

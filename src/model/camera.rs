@@ -97,6 +97,12 @@ impl CameraIntrinsics {
     }
 }
 
+/// When row `v` of an `h`-row frame was exposed, from the middle row's time (what a frame's stamp
+/// refers to), for a rolling-shutter readout of `readout_s` from the first row to the last.
+pub fn row_time_s(v: f64, h: f64, readout_s: f64) -> f64 {
+    readout_s * ((v + 0.5) / h - 0.5)
+}
+
 /// The paper's bearing of §III.C.2a: `θ_t = atan(|w/2 − u|/(w/2) · tan α)`, signed here
 /// (positive, to the left, when `u < w/2`). It equals the exact pinhole bearing when the principal
 /// point is the image centre and there is no distortion.
@@ -158,6 +164,14 @@ impl CameraPose {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rows_are_exposed_around_the_middle_rows_time() {
+        // 480 rows read out in 30 ms: row 0 at −14.97 ms, the last at +14.97 ms, the middle pair ±0.03.
+        assert!((row_time_s(0.0, 480.0, 0.03) + 0.0149688).abs() < 1e-6);
+        assert!((row_time_s(479.0, 480.0, 0.03) - 0.0149688).abs() < 1e-6);
+        assert_eq!(row_time_s(100.0, 480.0, 0.0), 0.0);
+    }
     use approx::assert_abs_diff_eq;
     use proptest::prelude::*;
 

@@ -35,7 +35,7 @@ use super::column::{
     ColumnReject, ColumnSpan,
 };
 use super::detect::{hue_distance, hue_of, mask_for_hue, validate_frame, TargetId, VisionError, HUE_TOL};
-use crate::model::camera::{range_from_angular_width, CameraIntrinsics};
+use crate::model::camera::{range_from_angular_width, row_time_s, CameraIntrinsics};
 
 /// A coloured column to look for.
 #[derive(Debug, Clone, PartialEq)]
@@ -242,11 +242,6 @@ impl TwinDetector {
     /// scene through the same camera).
     pub fn forget_regions(&mut self) {
         self.tracks.clear();
-    }
-
-    /// The hue target `i`'s window is centred on now.
-    pub fn hue_window_centre(&self, i: usize) -> f64 {
-        self.hues[i].0
     }
 
     /// Detects every target in a BGR frame.
@@ -472,7 +467,7 @@ impl TwinDetector {
             target: t.id.clone(),
             bearing_rad,
             bearing_sigma_rad: sigma_px * per_px.abs(),
-            row_time_s: self.params.readout_s * ((v_px + 0.5) / frame_h as f64 - 0.5),
+            row_time_s: row_time_s(v_px, frame_h as f64, self.params.readout_s),
             u_px,
             v_px,
             width_px,

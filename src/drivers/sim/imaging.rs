@@ -12,7 +12,7 @@
 //! that streams MJPEG.
 
 pub use crate::config::imaging::Imaging;
-use crate::model::camera::CameraIntrinsics;
+use crate::model::camera::{row_time_s, CameraIntrinsics};
 use nalgebra::Point2;
 use opencv::core::{self, Mat, Scalar, Vector, CV_32F, CV_32FC3, CV_8UC3};
 use opencv::imgcodecs;
@@ -157,12 +157,6 @@ fn filter(img: &Mat, kernel: &Mat) -> opencv::Result<Mat> {
     let mut out = Mat::default();
     imgproc::filter_2d(img, &mut out, -1, kernel, core::Point::new(-1, -1), 0.0, core::BORDER_REPLICATE)?;
     Ok(out)
-}
-
-/// When row `v` of an `h`-row frame is exposed, from the middle row's time, for a readout of
-/// `readout_s` from the first row to the last.
-pub fn row_time_s(v: f64, h: f64, readout_s: f64) -> f64 {
-    readout_s * ((v + 0.5) / h - 0.5)
 }
 
 /// The optics, motion and sensor-gain part of the camera (everything before noise), on an 8-bit

@@ -156,9 +156,11 @@ fn sigterm_stops_the_mission_writes_the_report_and_the_next_process_serves_it() 
     let ran = report["duration_s"].as_f64().unwrap();
     assert!(ran < 600.0, "stopped early, it reports what it ran: {ran} s");
 
-    // A second process on the same store: a short mission of its own, with the next id.
+    // A second process on the same store: a short mission of its own, with the next id. (Slow
+    // enough for a debug build's detector on a loaded machine to see the landmarks: at 20× it
+    // once ended with no robot localized.)
     let second = start(
-        &["run", "--bind", "127.0.0.1:0", "--duration-s", "2", "--time-scale", "20", "--exit-when-done"],
+        &["run", "--bind", "127.0.0.1:0", "--duration-s", "4", "--time-scale", "2", "--exit-when-done"],
         &db,
     );
     assert!(second.line("missions kept in").contains("(1 earlier; the next is mission 2)"));

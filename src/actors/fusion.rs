@@ -26,12 +26,13 @@ use crate::model::blockage::Disc;
 use crate::model::formation::Formation;
 use crate::model::fusion::{
     detection_deviation, fits_plan, landmark_bearing, landmark_prediction, lands_on_a_body,
-    member_prediction, reading_cov, FusionReject, Ranged, Rig, ScanAt, TargetPrior,
+    member_prediction, reading_cov, FusionReject, InFront, KnownBody, Ranged, Rig, ScanAt, TargetPrior,
+    MEMBER_MARGIN_M,
 };
 use crate::model::gaze::{
     candidate, choose_pan, overdue_s, pan_command, reacquire_pan, sweep_pan, GazeCandidate,
 };
-use crate::model::laser::{LaserSpec, Located};
+use crate::model::laser::LaserSpec;
 use crate::model::observation::{Observation, ObservationKind, ObservedBy, RangeBearingToPoint};
 use crate::model::pose::Pose2;
 use crate::model::relation::{fix_from_landmarks, member_position, Sighting};
@@ -72,6 +73,10 @@ pub struct FusionArgs {
     pub formation: Option<Formation>,
     /// Radius of each member's coloured column (what the camera sees of it).
     pub member_columns: BTreeMap<String, f64>,
+    /// How high each member's body reaches above the camera: whether it can hide a column.
+    pub member_tops_above_camera_m: BTreeMap<String, f64>,
+    /// Where the detector measures each target's column: its band's bottom above the camera.
+    pub band_bottoms_m: BTreeMap<TargetId, f64>,
     /// The fastest a target moves (for the §IV.A worst-case deviation of a slow detection).
     pub max_target_speed_mps: f64,
     /// Largest disagreement between the headings implied by the two landmarks for a fix.
@@ -205,34 +210,58 @@ impl FusionState {
         }
     }
 
-    /// The target's position in the robot frame at the frame's capture time `stamp_ns`, from the
-    /// scans around it and the leader's poses at those times ([`Rig::locate_at_capture`]).
-    async fn locate(
-        &self,
-        stamp_ns: i64,
-        bearing: f64,
-        width: f64,
-        expected: Option<(Point2<f64>, f64)>,
-    ) -> Option<Located> {
-        let at_capture = self.leader_at(stamp_ns).await.map(|b| b.pose());
+    /// The path every detection takes, landmark or member ([`Rig::range`]), on the scans around
+    /// its time.
+    async fn range(&self, t: i64, d: &Detection, target: &TargetPrior) -> Result<Ranged, FusionReject> {
+        let at_capture = self.leader_at(t).await.map(|b| b.pose());
         let mut scans = Vec::with_capacity(2);
-        for s in self.scans.around(stamp_ns, MAX_SCAN_GAP_NS).iter() {
+        for s in self.scans.around(t, MAX_SCAN_GAP_NS).iter() {
             let leader_pose = self.leader_at(s.stamp_ns).await.map(|b| b.pose());
             scans.push(ScanAt { stamp_ns: s.stamp_ns, scan: &s.scan, leader_pose });
         }
-        self.rig().locate_at_capture(stamp_ns, at_capture, &scans, bearing, width, expected)
-    }
-
-    /// The path every detection takes, landmark or member: where to look, the laser's range along
-    /// the camera's bearing at the capture time, and its agreement with the column's width.
-    async fn range(&self, t: i64, d: &Detection, target: &TargetPrior) -> Result<Ranged, FusionReject> {
-        let camera = self.args.camera_mount.position();
-        let expected = target.where_to_look(&camera, d.bearing_rad, d.angular_width_rad);
-        let Some(p) = self.locate(t, d.bearing_rad, 2.0 * target.body_radius_m, expected).await else {
-            tracing::debug!(target = ?d.target, bearing_deg = d.bearing_rad.to_degrees(), ?expected, "no laser range");
-            return Err(FusionReject::NoLaserRange);
+        // The other members' bodies (robot frame at the capture) where their estimates put them —
+        // during initialization, those without one yet at their start places, less surely.
+        let known: Vec<KnownBody> = match at_capture {
+            Some(leader) => self
+                .args
+                .members
+                .iter()
+                .filter(|(id, _)| d.target != TargetId::Member((*id).clone()))
+                .filter_map(|(id, &radius_m)| {
+                    let (centre, radius_m) = match (self.members.get(id), self.phase) {
+                        (Some(m), _) => (m.belief.pose().position(), radius_m),
+                        (None, Phase::Init) => {
+                            (*self.args.planned_members.get(id)?, radius_m + MEMBER_MARGIN_M)
+                        }
+                        (None, _) => return None,
+                    };
+                    Some(KnownBody {
+                        disc: Disc { centre: leader.inverse().transform_point(&centre), radius_m },
+                        top_above_camera_m: *self.args.member_tops_above_camera_m.get(id)?,
+                    })
+                })
+                .collect(),
+            None => Vec::new(),
         };
-        target.check(p, d.angular_width_rad)
+        let in_front = InFront {
+            known: &known,
+            band_bottom_above_camera_m: self.args.band_bottoms_m.get(&d.target).copied(),
+        };
+        let ranged =
+            self.rig().range(t, at_capture, &scans, d.bearing_rad, d.angular_width_rad, target, in_front);
+        match ranged {
+            Err(FusionReject::NoLaserRange) => {
+                tracing::debug!(target = ?d.target, bearing_deg = d.bearing_rad.to_degrees(), "no laser range")
+            }
+            Err(FusionReject::NearerAtAnEdge) => tracing::debug!(
+                target = ?d.target,
+                bearing_deg = d.bearing_rad.to_degrees(),
+                known = ?known.iter().map(|k| (k.disc.centre.x, k.disc.centre.y)).collect::<Vec<_>>(),
+                "something nearer at the column's edge"
+            ),
+            _ => {}
+        }
+        ranged
     }
 
     /// Once the leader is fixed, a landmark the laser found no range on is still fused by its

@@ -13,7 +13,9 @@ use opencv::core::{Mat, Point, Rect, Scalar, Vector};
 use opencv::prelude::*;
 use opencv::{imgcodecs, imgproc, videoio};
 
-use crate::eval::detection::{percentile, run_set, table, Degradation, FrameSetSpec, FrameTruth, Tally};
+use crate::eval::detection::{
+    laser_table, percentile, run_set, table, Degradation, FrameSetSpec, FrameTruth, Tally,
+};
 use crate::vision::calibrate::image_files;
 use crate::vision::twin::{FrameDetections, TwinDetector, TwinParams};
 
@@ -84,7 +86,7 @@ pub fn detect(args: &DetectArgs) -> anyhow::Result<()> {
             let mut w = std::io::BufWriter::new(std::fs::File::create(dir.join("detections.csv"))?);
             writeln!(
                 w,
-                "frame,target,bearing_deg,sigma_deg,row_time_ms,angular_width_deg,u_px,v_px,width_px,confidence,truncated,tracked,stage1_us,stage2_us,truth_deg,error_deg"
+                "frame,target,bearing_deg,sigma_deg,row_time_ms,angular_width_deg,u_px,v_px,width_px,confidence,truncated,tracked,stage1_us,stage2_us,truth_deg,error_deg,laser"
             )?;
             Some(w)
         }
@@ -100,7 +102,7 @@ pub fn detect(args: &DetectArgs) -> anyhow::Result<()> {
         let found = detector.detect(&image).with_context(|| format!("frame {name}"))?;
         let truth = truths.get(name);
         match truth {
-            Some(t) => tally.add(t, &found),
+            Some(t) => tally.add(t, &found, &spec),
             None => tally.count(&found),
         }
         if !args.quiet {
@@ -115,7 +117,7 @@ pub fn detect(args: &DetectArgs) -> anyhow::Result<()> {
                     .map(f64::to_degrees);
                 writeln!(
                     w,
-                    "{name},{},{:.5},{:.5},{:.3},{:.4},{:.3},{:.3},{:.3},{:.3},{},{},{},{:.1},{},{}",
+                    "{name},{},{:.5},{:.5},{:.3},{:.4},{:.3},{:.3},{:.3},{:.3},{},{},{},{:.1},{},{},{}",
                     target_name(&d.target),
                     d.bearing_rad.to_degrees(),
                     d.bearing_sigma_rad.to_degrees(),
@@ -131,6 +133,12 @@ pub fn detect(args: &DetectArgs) -> anyhow::Result<()> {
                     d.stage2_us,
                     truth_deg.map_or(String::new(), |t| format!("{t:.5}")),
                     truth_deg.map_or(String::new(), |t| format!("{:.5}", d.bearing_rad.to_degrees() - t)),
+                    // What fusion's laser checks made of it, where the truth has the scan.
+                    match truth.and_then(|t| spec.laser_verdict(t, d)) {
+                        Some(Ok(_)) => "fused".to_string(),
+                        Some(Err(why)) => why.to_string(),
+                        None => String::new(),
+                    },
                 )?;
             }
         }
@@ -172,7 +180,9 @@ pub fn detect(args: &DetectArgs) -> anyhow::Result<()> {
     }
     println!("{frames} frames; {}", timing(&tally));
     if !truths.is_empty() {
-        print!("{}", table(&[("recorded".to_string(), tally)]));
+        let rows = [("recorded".to_string(), tally)];
+        print!("{}", table(&rows));
+        print!("{}", laser_table(&rows));
     }
     Ok(())
 }
@@ -212,6 +222,8 @@ fn generated(args: &DetectArgs, spec: &FrameSetSpec, n: u64) -> anyhow::Result<(
     rows.sort_by_key(|(d, _)| *d);
     let rows: Vec<(String, Tally)> = rows.into_iter().map(|(d, t)| (d.as_str().to_string(), t)).collect();
     print!("{}", table(&rows));
+    println!("\nThe same detections through fusion's laser checks (a first sighting: no estimate to predict from):\n");
+    print!("{}", laser_table(&rows));
     let mut all = Tally::default();
     for (_, t) in &rows {
         all.stage1_us.extend(&t.stage1_us);

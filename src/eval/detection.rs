@@ -1,6 +1,8 @@
 //! The detector on frames like a real camera's ([`super::frames`]): [`Tally`] scores what it found
 //! against their truth — recall over the targets in clear view, false detections, bearing error
-//! (and its ratio to the σ the detector gave), and what became of partly hidden ones.
+//! (and its ratio to the σ the detector gave), and what became of partly hidden ones. Where the
+//! frames have the leader's scan, each detection is also put through fusion's laser checks: how
+//! many false and biased detections would still be fused, and what the checks cost in targets.
 //!
 //! A rolling shutter exposes each row at its own time: a detection's truth is the target's bearing
 //! at its `row_time_s`, the camera having turned at `turn_rad_s` since the frame's middle row.
@@ -44,6 +46,15 @@ pub struct Tally {
     pub partly_hidden_biased: u64,
     /// Detections flagged as cut by the frame's border (their bearing biased: not fused).
     pub truncated_reported: u64,
+    /// Frames with a laser scan: the detections below went through fusion's laser checks.
+    pub laser_frames: u64,
+    /// False detections (not flagged cut) that fusion's laser checks would still have fused.
+    pub false_fused: u64,
+    /// Partly hidden targets' detections fused, and those of them biased beyond [`BIASED_DEG`].
+    pub partly_hidden_fused: u64,
+    pub partly_hidden_fused_biased: u64,
+    /// Clear targets found on their bearing that the laser checks refused, by reason.
+    pub clear_refused_by_laser: BTreeMap<String, u64>,
     /// Blobs refused as not the target's column, by reason.
     pub refused: BTreeMap<String, u64>,
     /// Stage times, µs: stage 1 per frame it ran on, stage 2 per target.
@@ -55,8 +66,11 @@ pub struct Tally {
 
 impl Tally {
     /// Scores one frame's detections against its truth.
-    pub fn add(&mut self, truth: &FrameTruth, found: &FrameDetections) {
+    pub fn add(&mut self, truth: &FrameTruth, found: &FrameDetections, spec: &FrameSetSpec) {
         self.count(found);
+        if truth.scan.is_some() {
+            self.laser_frames += 1;
+        }
         let mut seen: Vec<&TargetId> = Vec::new();
         for d in &found.detections {
             let truth_of = truth.targets.iter().find(|t| t.target == d.target);
@@ -73,8 +87,12 @@ impl Tally {
                 },
                 _ => true,
             };
+            let fused = spec.laser_verdict(truth, d);
             if wrong {
                 *if d.truncated { &mut self.false_cut } else { &mut self.false_detections } += 1;
+                if matches!(fused, Some(Ok(_))) {
+                    self.false_fused += 1;
+                }
                 continue;
             }
             let (Some(t), Some(error)) = (truth_of, error) else { continue };
@@ -85,11 +103,17 @@ impl Tally {
                     seen.push(&d.target);
                     self.errors_rad.push(error);
                     self.z.push(error / d.bearing_sigma_rad.max(1e-12));
+                    if let Some(Err(why)) = fused {
+                        *self.clear_refused_by_laser.entry(why.to_string()).or_default() += 1;
+                    }
                 }
                 Visibility::PartlyHidden => {
+                    let biased = error.abs().to_degrees() > BIASED_DEG;
                     self.partly_hidden_reported += 1;
-                    if error.abs().to_degrees() > BIASED_DEG {
-                        self.partly_hidden_biased += 1;
+                    self.partly_hidden_biased += u64::from(biased);
+                    if matches!(fused, Some(Ok(_))) {
+                        self.partly_hidden_fused += 1;
+                        self.partly_hidden_fused_biased += u64::from(biased);
                     }
                 }
                 _ => {}
@@ -128,6 +152,16 @@ impl Tally {
 
     pub fn false_per_1000_frames(&self) -> f64 {
         1000.0 * self.false_detections as f64 / self.frames.max(1) as f64
+    }
+
+    /// False detections fusion's laser checks would still take, per 1 000 frames with a scan.
+    pub fn false_fused_per_1000_frames(&self) -> f64 {
+        1000.0 * self.false_fused as f64 / self.laser_frames.max(1) as f64
+    }
+
+    /// Clear targets found whose detection the laser checks refused, all reasons.
+    pub fn clear_refused(&self) -> u64 {
+        self.clear_refused_by_laser.values().sum()
     }
 
     pub fn rms_deg(&self) -> f64 {
@@ -183,6 +217,30 @@ pub fn table(rows: &[(String, Tally)]) -> String {
     out
 }
 
+/// A markdown table of what fusion's laser checks made of the detections, one row per tally with
+/// scans: the false and biased detections still fused, and the clear targets refused.
+pub fn laser_table(rows: &[(String, Tally)]) -> String {
+    let mut out = String::from(
+        "| degradation | frames with a scan | false fused / 1000 frames | partly hidden: fused / biased | clear targets refused |\n\
+         |---|---:|---:|---:|---|\n",
+    );
+    for (name, t) in rows.iter().filter(|(_, t)| t.laser_frames > 0) {
+        let refused: Vec<String> = t.clear_refused_by_laser.iter().map(|(k, v)| format!("{k} {v}")).collect();
+        out.push_str(&format!(
+            "| {} | {} | {:.2} | {} / {} | {} of {} {} |\n",
+            name,
+            t.laser_frames,
+            t.false_fused_per_1000_frames(),
+            t.partly_hidden_fused,
+            t.partly_hidden_fused_biased,
+            t.clear_refused(),
+            t.found,
+            if refused.is_empty() { String::new() } else { format!("({})", refused.join(", ")) },
+        ));
+    }
+    out
+}
+
 /// Runs the detector over `frames` frames of one degradation (seeded: the same frames every time),
 /// one detector throughout (its colours learned from frame to frame, its regions forgotten: each
 /// frame is a new scene). With `out`, the frames are written there as PNG with `truth.jsonl`.
@@ -214,7 +272,7 @@ pub fn run_set(
         });
         det.forget_regions();
         let found = det.detect(&image)?;
-        tally.add(&truth, &found);
+        tally.add(&truth, &found, spec);
         if let (Some(dir), Some(w)) = (out, sidecar.as_mut()) {
             opencv::imgcodecs::imwrite(
                 &dir.join(&truth.frame).to_string_lossy(),
@@ -278,6 +336,7 @@ mod tests {
                 visibility: Visibility::Clear,
                 hidden_fraction: 0.0,
             }],
+            scan: None,
         };
         let detection = |bearing_rad: f64| TargetDetection {
             target: id.clone(),
@@ -295,10 +354,10 @@ mod tests {
             tracked: false,
             stage2_us: 1.0,
         };
-        let mut t = Tally::default();
-        t.add(&truth, &FrameDetections { detections: vec![detection(0.1 + 2e-4)], ..Default::default() });
-        t.add(&truth, &FrameDetections { detections: vec![detection(0.2)], ..Default::default() });
-        t.add(&truth, &FrameDetections::default());
+        let (s, mut t) = (spec(), Tally::default());
+        t.add(&truth, &FrameDetections { detections: vec![detection(0.1 + 2e-4)], ..Default::default() }, &s);
+        t.add(&truth, &FrameDetections { detections: vec![detection(0.2)], ..Default::default() }, &s);
+        t.add(&truth, &FrameDetections::default(), &s);
         assert_eq!((t.frames, t.clear, t.found, t.false_detections), (3, 3, 1, 1));
         assert!((t.z_rms() - 2.0).abs() < 1e-6, "{}", t.z_rms());
         assert!((t.rms_deg() - 2e-4f64.to_degrees()).abs() < 1e-9);
@@ -319,6 +378,44 @@ mod tests {
             assert!(t.recall() >= 0.97, "{name}: recall {:.3}", t.recall());
             assert!(t.false_detections <= 1, "{name}: {} false detections", t.false_detections);
             assert!(t.rms_deg() <= 0.05, "{name}: bearing RMS {:.4}°", t.rms_deg());
+            // Through fusion's laser checks nothing false or biased is fused, at a small cost.
+            assert_eq!(t.laser_frames, t.frames, "{name}: every generated frame has its scan");
+            assert_eq!(t.false_fused, 0, "{name}: {} false detections fused", t.false_fused);
+            assert_eq!(t.partly_hidden_fused_biased, 0, "{name}: biased partly hidden targets fused");
+            assert!(
+                t.clear_refused() * 20 <= t.found,
+                "{name}: laser refused {} of {}",
+                t.clear_refused(),
+                t.found
+            );
         }
+        eprintln!("{}", laser_table(&rows));
+    }
+
+    #[test]
+    fn a_false_detection_beside_a_target_is_refused_by_the_laser() {
+        // The distractor and partly hidden sets hold false and biased detections the camera alone
+        // takes (the README's table); on those frames the laser refuses every one, so this would
+        // fail if the checks took what the camera could not tell apart.
+        let s = spec();
+        let mut t = Tally::default();
+        for (d, frames) in [
+            (Degradation::Distractors, [220, 1414, 1772, 1782]),
+            (Degradation::PartlyHidden, [24, 246, 350, 504]),
+        ] {
+            let mut det = crate::vision::twin::TwinDetector::new(
+                s.intrinsics,
+                s.targets.clone(),
+                FrameSetSpec::params(0.0),
+            );
+            // Frames where the camera alone is fooled (seed 1: found by `fleetloc detect --generate`).
+            for index in frames {
+                let (image, truth, _) = s.frame(d, 1, index).unwrap();
+                det.forget_regions();
+                t.add(&truth, &det.detect(&image).unwrap(), &s);
+            }
+        }
+        assert!(t.false_detections + t.partly_hidden_biased > 0, "{t:?}");
+        assert_eq!((t.false_fused, t.partly_hidden_fused_biased), (0, 0), "{t:?}");
     }
 }

@@ -3,6 +3,11 @@
 //! renderer and put through one of the camera degradations ([`Degradation`]), each frame with every
 //! target's bearing and whether it can be seen whole ([`FrameTruth`]). Scored by
 //! [`super::detection`].
+//!
+//! Each frame also has the leader's laser scan of the same scene, so that a detection can be put
+//! through fusion's laser checks ([`FrameSetSpec::laser_verdict`]): what the camera alone cannot
+//! tell apart (a pillar of a target's hue and shape at another range, a column partly hidden by a
+//! body in front of it) the laser's range and what it sees beside the column often can.
 
 use nalgebra::{Point2, Vector3};
 use opencv::core::Mat;
@@ -15,11 +20,14 @@ use crate::config::imaging::Imaging;
 use crate::config::Config;
 use crate::drivers::sim::imaging::Exposure;
 use crate::drivers::sim::render::{render, CameraEffects, RenderScene};
-use crate::drivers::sim::scene::Cylinder;
+use crate::drivers::sim::scene::{self, Arena, Cylinder, LASER_HEIGHT_M};
+use crate::model::blockage::Disc;
 use crate::model::camera::{CameraIntrinsics, CameraPose};
+use crate::model::fusion::{FusionReject, InFront, KnownBody, Ranged, Rig, ScanAt, TargetPrior};
+use crate::model::laser::LaserScan;
 use crate::model::pose::Pose2;
 use crate::vision::detect::{TargetId, PALETTE};
-use crate::vision::twin::{ColorTarget, TwinParams, MIN_WIDTH_PX};
+use crate::vision::twin::{ColorTarget, TargetDetection, TwinParams, MIN_WIDTH_PX};
 
 /// The colour of a member's body, and of the occluders (as the simulator draws bodies).
 const BODY_RGB: [u8; 3] = [70, 70, 70];
@@ -169,6 +177,10 @@ pub struct FrameTruth {
     /// The camera's turn rate while the frame was taken (counter-clockwise positive), rad/s.
     pub turn_rad_s: f64,
     pub targets: Vec<TargetTruth>,
+    /// The leader's laser scan of the scene at the frame's middle row's time (its robot stands
+    /// where the camera's mount puts it), if the set has one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scan: Option<LaserScan>,
 }
 
 impl FrameTruth {
@@ -192,6 +204,8 @@ pub struct FrameSetSpec {
     /// Per target: the column (radius, bottom, top, colour) and the body it stands on (radius,
     /// height), if a member.
     columns: Vec<(Column, Option<(f64, f64)>)>,
+    /// The leader's laser and camera as mounted, for [`Self::laser_verdict`].
+    rig: Rig,
 }
 
 impl FrameSetSpec {
@@ -224,6 +238,11 @@ impl FrameSetSpec {
             noise_sigma: leader.sim.image_noise_sigma,
             targets: observer.targets,
             columns,
+            rig: Rig {
+                laser: observer.laser,
+                laser_mount: observer.laser_mount,
+                camera_mount: observer.camera_mount,
+            },
         })
     }
 
@@ -234,6 +253,54 @@ impl FrameSetSpec {
 
     fn camera(&self) -> CameraPose {
         CameraPose { world_from_camera: Pose2::new(0.0, 0.0, 0.0), height_m: self.camera_height_m }
+    }
+
+    /// The robot whose camera is at the world's origin, looking along x.
+    fn robot(&self) -> Pose2 {
+        self.rig.camera_mount.inverse()
+    }
+
+    /// What fusion's laser checks make of detection `d` of a frame (no estimate to predict the
+    /// target from: a first sighting), `None` when the frame has no scan.
+    pub fn laser_verdict(
+        &self,
+        truth: &FrameTruth,
+        d: &TargetDetection,
+    ) -> Option<Result<Ranged, FusionReject>> {
+        let scan = truth.scan.as_ref()?;
+        if d.truncated {
+            return Some(Err(FusionReject::CutByImageBorder));
+        }
+        let ti = self.targets.iter().position(|t| t.id == d.target)?;
+        let ((column_radius_m, ..), body) = self.columns[ti];
+        let prior = TargetPrior {
+            predicted: None,
+            column_radius_m,
+            body_radius_m: body.map_or(column_radius_m, |b| b.0),
+        };
+        // The camera turned about its optical centre since the middle row (the scan's time).
+        let bearing = self.rig.camera_mount.heading_rad + d.bearing_rad + truth.turn_rad_s * d.row_time_s;
+        let scans = [ScanAt { stamp_ns: 0, scan, leader_pose: None }];
+        // The other members' bodies, known as the live fusion knows them from their estimates
+        // (here from the scene: the estimates are centimetres off). The occluders are not known.
+        let robot_from_world = self.rig.camera_mount;
+        let known: Vec<KnownBody> = truth
+            .targets
+            .iter()
+            .filter(|t| t.target != d.target)
+            .filter_map(|t| {
+                let i = self.targets.iter().position(|x| x.id == t.target)?;
+                let (_, (radius_m, height_m)) = (self.columns[i].0, self.columns[i].1?);
+                let at = Point2::new(t.range_m * t.bearing_rad.cos(), t.range_m * t.bearing_rad.sin());
+                Some(KnownBody {
+                    disc: Disc { centre: robot_from_world.transform_point(&at), radius_m },
+                    top_above_camera_m: height_m - self.camera_height_m,
+                })
+            })
+            .collect();
+        let band_bottom_above_camera_m = self.targets[ti].band_bottom_m(TwinParams::default().band_fraction);
+        let in_front = InFront { known: &known, band_bottom_above_camera_m };
+        Some(self.rig.range(0, None, &scans, bearing, d.angular_width_rad, &prior, in_front))
     }
 
     /// Frame `index` of a set: its image, its truth, and the readout the camera had.
@@ -340,8 +407,23 @@ impl FrameSetSpec {
             effects: Some(CameraEffects { imaging, exposure: Exposure { turn_rad_s, readout_s, index } }),
         };
         let image = render(&scene)?;
+        // The scan from a separate generator: the frames stay what they were without it.
+        let mut laser_rng =
+            ChaCha8Rng::seed_from_u64(seed ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ 0x1A5E);
+        let sigma = self.rig.laser.range_sigma_m.max(0.0);
+        let arena = Arena { min: Point2::new(-20.0, -20.0), max: Point2::new(20.0, 20.0) };
+        let origin = self.robot().compose(&self.rig.laser_mount);
+        let scan = scene::scan(&self.rig.laser, &origin, LASER_HEIGHT_M, &cylinders, &arena, None, || {
+            sigma * laser_rng.sample::<f64, _>(rand_distr::StandardNormal)
+        });
         let targets = placed.iter().map(|&(ti, d, b)| self.truth(ti, d, b, &cylinders)).collect();
-        let truth = FrameTruth { frame: format!("{:05}.png", index), degradation, turn_rad_s, targets };
+        let truth = FrameTruth {
+            frame: format!("{:05}.png", index),
+            degradation,
+            turn_rad_s,
+            targets,
+            scan: Some(scan),
+        };
         Ok((image, truth, readout_s))
     }
 

@@ -14,8 +14,8 @@ use super::belief::Belief;
 use super::blockage::Disc;
 use super::camera::range_from_angular_width;
 use super::laser::{
-    cartesian_to_polar, detection_deviation_rad, locate_target, median_range_sigma_m, LaserScan, LaserSpec,
-    Located,
+    cartesian_to_polar, detection_deviation_rad, locate_target, median_range_sigma_m, nearer_beside,
+    LaserScan, LaserSpec, Located,
 };
 use super::observation::BearingToPoint;
 use super::pose::Pose2;
@@ -32,6 +32,9 @@ pub enum FusionReject {
     NoLaserRange,
     /// The laser's range disagrees with the range the column's angular width implies.
     LaserVisionMismatch,
+    /// The laser sees something nearer than the target at an edge of its column: in front of it
+    /// (partly hiding it, its bearing biased towards the part in view) or just beside it.
+    NearerAtAnEdge,
     /// A member was seen before the leader has an estimate to observe it from.
     LeaderNotFixed,
     /// The range lands on another member's body (§IV.C).
@@ -49,10 +52,11 @@ pub enum FusionReject {
 }
 
 impl FusionReject {
-    pub const ALL: [FusionReject; 10] = [
+    pub const ALL: [FusionReject; 11] = [
         FusionReject::CutByImageBorder,
         FusionReject::NoLaserRange,
         FusionReject::LaserVisionMismatch,
+        FusionReject::NearerAtAnEdge,
         FusionReject::LeaderNotFixed,
         FusionReject::OccludedByMember,
         FusionReject::FitsAnotherMember,
@@ -67,6 +71,7 @@ impl FusionReject {
             FusionReject::CutByImageBorder => "cut_by_image_border",
             FusionReject::NoLaserRange => "no_laser_range",
             FusionReject::LaserVisionMismatch => "laser_vision_mismatch",
+            FusionReject::NearerAtAnEdge => "nearer_at_an_edge",
             FusionReject::LeaderNotFixed => "leader_not_fixed",
             FusionReject::OccludedByMember => "occluded_by_member",
             FusionReject::FitsAnotherMember => "fits_another_member",
@@ -235,6 +240,36 @@ impl TargetPrior {
     }
 }
 
+/// A body of the group the fusion knows of: a robot at its estimate (robot frame at the capture),
+/// and how high its top is above the camera (negative: below).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KnownBody {
+    pub disc: Disc,
+    pub top_above_camera_m: f64,
+}
+
+impl KnownBody {
+    /// Whether, seen from `camera`, it can hide any of a column's measured band whose bottom is
+    /// `band_bottom_above_camera_m` up at `range_m` from the camera: whether the line of sight to
+    /// the band's bottom passes below its top anywhere over its depth (the line is straight: its
+    /// lowest there is over the body's near or far side).
+    pub fn can_hide(&self, camera: &Point2<f64>, range_m: f64, band_bottom_above_camera_m: f64) -> bool {
+        let far = ((self.disc.centre - camera).norm() + self.disc.radius_m).min(range_m);
+        let near = ((self.disc.centre - camera).norm() - self.disc.radius_m).max(0.0);
+        let sight_at = |d: f64| band_bottom_above_camera_m * d / range_m.max(1e-9);
+        sight_at(far).min(sight_at(near)) < self.top_above_camera_m
+    }
+}
+
+/// What the fusion knows of what may stand between the camera and a column: the group's bodies,
+/// and where the camera measures the column (its band's bottom above the camera; `None` when the
+/// column's heights are not known: then nothing nearer is explained away).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct InFront<'a> {
+    pub known: &'a [KnownBody],
+    pub band_bottom_above_camera_m: Option<f64>,
+}
+
 /// The leader's laser and camera as mounted on it (robot frame).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Rig {
@@ -278,18 +313,47 @@ impl Rig {
         width_m: f64,
         expected: Option<(Point2<f64>, f64)>,
     ) -> Option<Located> {
+        let each = self.located_in_each(leader_at_capture, scans, camera_bearing_rad, width_m, expected);
+        Self::at_capture(capture_ns, leader_at_capture, scans, &each)
+    }
+
+    /// The target as each scan located it (index of the scan, position in that scan's robot frame).
+    fn located_in_each(
+        &self,
+        leader_at_capture: Option<Pose2>,
+        scans: &[ScanAt<'_>],
+        camera_bearing_rad: f64,
+        width_m: f64,
+        expected: Option<(Point2<f64>, f64)>,
+    ) -> Vec<(usize, Located)> {
         let camera = self.camera_mount.position();
         let mut located = Vec::with_capacity(scans.len());
-        for scan in scans {
+        for (i, scan) in scans.iter().enumerate() {
             let scan_from_capture = scan_from_capture(leader_at_capture, scan.leader_pose);
             let cam = scan_from_capture.transform_point(&camera);
             let b = scan_from_capture.heading_rad + camera_bearing_rad;
             let exp = expected.map(|(p, t)| (scan_from_capture.transform_point(&p), t));
             if let Ok(l) = locate_target(&self.laser, scan.scan, &self.laser_mount, &cam, b, width_m, exp) {
-                let position = scan_from_capture.inverse().transform_point(&l.position);
-                located.push((scan.stamp_ns, Located { position, ..l }));
+                located.push((i, l));
             }
         }
+        located
+    }
+
+    /// The scans' locations carried back to the capture's frame and interpolated at its time.
+    fn at_capture(
+        capture_ns: i64,
+        leader_at_capture: Option<Pose2>,
+        scans: &[ScanAt<'_>],
+        each: &[(usize, Located)],
+    ) -> Option<Located> {
+        let located: Vec<(i64, Located)> = each
+            .iter()
+            .map(|&(i, l)| {
+                let capture_from_scan = scan_from_capture(leader_at_capture, scans[i].leader_pose).inverse();
+                (scans[i].stamp_ns, Located { position: capture_from_scan.transform_point(&l.position), ..l })
+            })
+            .collect();
         // Two scans interpolated: as sure as the one read from fewer beams (claimed no surer).
         match located.as_slice() {
             [] => None,
@@ -299,6 +363,70 @@ impl Rig {
                 beams_used: a.beams_used.min(b.beams_used),
             }),
         }
+    }
+
+    /// The path every detection takes, landmark or member (§II): where to look ([`TargetPrior`]),
+    /// the laser's range along the camera's bearing at the capture time, its agreement with the
+    /// column's angular width, and nothing in front of the column at its edges.
+    #[allow(clippy::too_many_arguments)]
+    pub fn range(
+        &self,
+        capture_ns: i64,
+        leader_at_capture: Option<Pose2>,
+        scans: &[ScanAt<'_>],
+        camera_bearing_rad: f64,
+        angular_width_rad: f64,
+        prior: &TargetPrior,
+        in_front: InFront<'_>,
+    ) -> Result<Ranged, FusionReject> {
+        let camera = self.camera_mount.position();
+        let expected = prior.where_to_look(&camera, camera_bearing_rad, angular_width_rad);
+        let width_m = 2.0 * prior.body_radius_m;
+        let each = self.located_in_each(leader_at_capture, scans, camera_bearing_rad, width_m, expected);
+        let located = Self::at_capture(capture_ns, leader_at_capture, scans, &each)
+            .ok_or(FusionReject::NoLaserRange)?;
+        let ranged = prior.check(located, angular_width_rad)?;
+        let half = 0.5 * angular_width_rad;
+        let range_from_camera = (ranged.position - camera).norm();
+        // A return on a body of the group that cannot reach the measured band is that body.
+        let harmless: Vec<KnownBody> = match in_front.band_bottom_above_camera_m {
+            Some(z) => in_front
+                .known
+                .iter()
+                .filter(|b| !b.can_hide(&camera, range_from_camera, z))
+                .copied()
+                .collect(),
+            None => Vec::new(),
+        };
+        // Each scan against the target where that scan saw it (it may have moved between them),
+        // its edges as the camera would have seen them from there.
+        let blocked = each.iter().any(|&(i, target)| {
+            let scan = &scans[i];
+            let scan_from_capture = scan_from_capture(leader_at_capture, scan.leader_pose);
+            let cam = scan_from_capture.transform_point(&camera);
+            let to_target = target.position - cam;
+            let b = to_target.y.atan2(to_target.x);
+            let capture_from_scan = scan_from_capture.inverse();
+            let explained = |p: &Point2<f64>| {
+                let p = capture_from_scan.transform_point(p);
+                harmless.iter().any(|k| (k.disc.centre - p).norm() < k.disc.radius_m + BODY_MARGIN_M)
+            };
+            nearer_beside(
+                &self.laser,
+                scan.scan,
+                &self.laser_mount,
+                &cam,
+                [b + half, b - half],
+                &target.position,
+                prior.body_radius_m,
+                half,
+                &explained,
+            )
+        });
+        if blocked {
+            return Err(FusionReject::NearerAtAnEdge);
+        }
+        Ok(ranged)
     }
 }
 
@@ -348,6 +476,7 @@ mod tests {
                 "cut_by_image_border",
                 "no_laser_range",
                 "laser_vision_mismatch",
+                "nearer_at_an_edge",
                 "leader_not_fixed",
                 "occluded_by_member",
                 "fits_another_member",
@@ -524,6 +653,80 @@ mod tests {
         let scans = [ScanAt { leader_pose: None, ..scans[0] }];
         let p = rig.locate_at_capture(0, Some(Pose2::identity()), &scans, bearing, 0.36, None);
         assert!(p.is_none_or(|l| (l.position - target).norm() > 0.1), "{p:?}");
+    }
+
+    #[test]
+    fn a_detection_is_ranged_only_when_its_width_agrees_and_nothing_is_in_front_at_its_edges() {
+        let rig = rig();
+        // A member's body (0.18 m, what the laser sees) at (3, 1), its column 0.04 m.
+        let target = Point2::new(3.0, 1.0);
+        let scan = scan_of(&rig, target);
+        let bearing = camera_bearing(&rig, target);
+        let range = (target - rig.camera_mount.position()).norm();
+        let width = 2.0 * (0.04 / range).asin();
+        let prior = TargetPrior { predicted: None, column_radius_m: 0.04, body_radius_m: 0.18 };
+        let ranged = |scan: &LaserScan, width: f64| {
+            let scans = [ScanAt { stamp_ns: 0, scan, leader_pose: None }];
+            rig.range(0, None, &scans, bearing, width, &prior, InFront::default())
+        };
+        let r = ranged(&scan, width).unwrap();
+        assert!((r.position - target).norm() < 0.01, "{:?}", r.position);
+        // A column twice as wide says 1.5 m: looked for at 1.5 ± 0.7 m, the laser has nothing there.
+        assert_eq!(ranged(&scan, 2.0 * width), Err(FusionReject::NoLaserRange));
+        // A body 1.5 m away standing just past the column's left edge, in front of the target.
+        let mut hidden = scan.clone();
+        let left = rig.laser_mount.inverse().transform_point(
+            &(rig.camera_mount.position()
+                + Vector2::new((bearing + 0.5 * width).cos(), (bearing + 0.5 * width).sin()) * range),
+        );
+        let left_bearing = left.y.atan2(left.x);
+        for (i, r) in hidden.ranges_m.iter_mut().enumerate() {
+            let a = rig.laser.beam_angle_rad(i);
+            if a > left_bearing + 0.5 * rig.laser.step_rad && a < left_bearing + 0.05 {
+                *r = Some(1.5);
+            }
+        }
+        assert_eq!(ranged(&hidden, width), Err(FusionReject::NearerAtAnEdge));
+        // Known for a robot of the group too low to hide the column where the camera measures it.
+        let body = |top| KnownBody {
+            disc: Disc {
+                centre: rig
+                    .laser_mount
+                    .transform_point(&Point2::new(1.5 * left_bearing.cos(), 1.5 * left_bearing.sin())),
+                radius_m: 0.05,
+            },
+            top_above_camera_m: top,
+        };
+        let scans = [ScanAt { stamp_ns: 0, scan: &hidden, leader_pose: None }];
+        let with = |known: &[KnownBody]| {
+            let in_front = InFront { known, band_bottom_above_camera_m: Some(-0.5) };
+            rig.range(0, None, &scans, bearing, width, &prior, in_front)
+        };
+        assert!(with(&[body(-0.55)]).is_ok());
+        assert_eq!(with(&[body(0.5)]), Err(FusionReject::NearerAtAnEdge));
+        // No return where the camera looks: no range.
+        let empty = LaserScan { ranges_m: vec![None; rig.laser.beams] };
+        assert_eq!(ranged(&empty, width), Err(FusionReject::NoLaserRange));
+    }
+
+    #[test]
+    fn a_body_hides_a_column_only_where_it_rises_above_the_line_of_sight_to_it() {
+        // The camera 0.8 m up; a member's body 0.25 m tall (top 0.55 m below the camera), 0.18 m
+        // in radius; a landmark's band from 0.3 m up (0.5 m below the camera) at 3 m.
+        let camera = Point2::origin();
+        let at = |x: f64, top| KnownBody {
+            disc: Disc { centre: Point2::new(x, 0.0), radius_m: 0.18 },
+            top_above_camera_m: top,
+        };
+        // At 1.5 m the sight line passes 0.5·1.68/3 = 0.28 m below the camera over its far side.
+        assert!(!at(1.5, -0.55).can_hide(&camera, 3.0, -0.5));
+        assert!(at(1.5, -0.2).can_hide(&camera, 3.0, -0.5));
+        // Right before the column the line is as low as the band's bottom: 0.5 m below.
+        assert!(!at(2.9, -0.55).can_hide(&camera, 3.0, -0.5));
+        assert!(at(2.9, -0.45).can_hide(&camera, 3.0, -0.5));
+        // A band above the camera: the line is lowest at the body's near side.
+        assert!(at(1.5, 0.3).can_hide(&camera, 3.0, 0.5));
+        assert!(!at(1.5, 0.1).can_hide(&camera, 3.0, 0.5));
     }
 
     #[test]

@@ -231,6 +231,63 @@ pub fn locate_target(
     Ok(Located { position: guess, beams_used })
 }
 
+/// How much nearer than a target's near surface a return must be to stand in front of it: the
+/// returns' noise (three σ) and this much more (a body's surface is not a perfect circle).
+pub const IN_FRONT_MARGIN_M: f64 = 0.1;
+
+/// Whether something stands in front of a target just beyond an edge of the column the camera saw:
+/// the camera's edge of the column is then the nearer thing's edge, the column is partly hidden and
+/// the centre of what is seen of it (its bearing) is biased towards its visible part.
+///
+/// An edge the camera saw at bearing `e` (robot frame, from `camera_position`) lies at the target's
+/// range along that ray; the laser is read outward of that point (in its own frame: the scanner
+/// sits elsewhere on the robot), over `window_rad` but at least two beams. A valid return nearer
+/// than the target's near surface (`target`, where the laser located it, less `laser_radius_m`, the
+/// radius of what the laser sees of it) by more than [`IN_FRONT_MARGIN_M`] and three σ is in front
+/// of it — unless `explained` (given the return's point, robot frame) knows it for something that
+/// cannot hide the part of the column the camera measured (a robot of the group lower than the
+/// camera's line of sight: the laser's plane is not the camera's). A neighbour beside the target,
+/// nearer but not in front, is found the same way when it is within the window: the target is
+/// then refused, never fused biased.
+#[allow(clippy::too_many_arguments)]
+pub fn nearer_beside(
+    spec: &LaserSpec,
+    scan: &LaserScan,
+    laser_mount: &super::pose::Pose2,
+    camera_position: &Point2<f64>,
+    edges_rad: [f64; 2],
+    target: &Point2<f64>,
+    laser_radius_m: f64,
+    window_rad: f64,
+    explained: &dyn Fn(&Point2<f64>) -> bool,
+) -> bool {
+    if scan.ranges_m.len() != spec.beams {
+        return false;
+    }
+    let in_laser = |p: &Point2<f64>| cartesian_to_polar(&laser_mount.inverse().transform_point(p));
+    let (target_range, target_bearing) = in_laser(target);
+    let in_front = target_range - laser_radius_m - IN_FRONT_MARGIN_M - 3.0 * spec.range_sigma_m.max(0.0);
+    let range_from_camera = (target - camera_position).norm();
+    let beams = ((window_rad / spec.step_rad).ceil() as usize).max(2);
+    edges_rad.iter().any(|&e| {
+        let edge = camera_position + nalgebra::Vector2::new(e.cos(), e.sin()) * range_from_camera;
+        let (_, edge_bearing) = in_laser(&edge);
+        let outward = wrap_angle(edge_bearing - target_bearing).signum();
+        (1..=beams).any(|k| {
+            let Some(i) = spec.beam_index(edge_bearing + outward * k as f64 * spec.step_rad) else {
+                return false;
+            };
+            scan.ranges_m[i].is_some_and(|s| {
+                spec.is_valid_range(s)
+                    && s < in_front
+                    && !explained(
+                        &laser_mount.transform_point(&polar_to_cartesian(s, spec.beam_angle_rad(i))),
+                    )
+            })
+        })
+    })
+}
+
 /// §IV.A: the worst-case bearing deviation `atan(v·t/D)` of a target moving at `speed_mps` during a
 /// detection that took `delay_s`, seen at range `range_m`.
 pub fn detection_deviation_rad(speed_mps: f64, delay_s: f64, range_m: f64) -> f64 {
@@ -299,6 +356,66 @@ mod tests {
         scan.ranges_m[c + 1] = None; // and a dropout
         let r = range_at_bearing(&spec, &scan, 0.0, 0.3, Some((4.0, 0.3))).unwrap();
         assert_abs_diff_eq!(r.range_m, 4.0, epsilon = 0.01);
+    }
+
+    #[test]
+    fn something_nearer_at_an_edge_of_the_column_is_in_front_of_it() {
+        use crate::model::pose::Pose2;
+        // A landmark (radius 0.1 m) 3 m ahead of the camera; the scanner 0.2 m further forward.
+        let spec = LaserSpec::leuze_rod4();
+        let mount = Pose2::new(0.2, 0.0, 0.0);
+        let camera = Point2::origin();
+        let target = Point2::new(3.0, 0.0);
+        let half = (0.1f64 / 3.0).asin();
+        let whole = disc_scan(&spec, 2.8, 0.0, 0.1, 10.0);
+        let window = half;
+        let beside = |scan: &LaserScan, edges| {
+            nearer_beside(&spec, scan, &mount, &camera, edges, &target, 0.1, window, &|_| false)
+        };
+        assert!(!beside(&whole, [half, -half]), "a whole column in front of a wall");
+        // A body 1.5 m away hides its left 40 %: the camera sees its left edge at +0.4·(2·half) − half
+        // … the laser, past that edge (to the left), returns 1.5 m.
+        let left_edge = half - 0.4 * 2.0 * half;
+        let mut hidden = whole.clone();
+        let edge_in_laser = (3.0 * left_edge.sin()).atan2(3.0 * left_edge.cos() - 0.2);
+        for (i, r) in hidden.ranges_m.iter_mut().enumerate() {
+            let a = spec.beam_angle_rad(i);
+            if a > edge_in_laser + 0.2 * spec.step_rad && a < edge_in_laser + 0.1 {
+                *r = Some(1.5);
+            }
+        }
+        assert!(beside(&hidden, [left_edge, -half]));
+        // … unless that body is known for one that cannot hide the column where the camera looks.
+        let known = |p: &Point2<f64>| ((p - Point2::new(0.2, 0.0)).norm() - 1.5).abs() < 0.05;
+        assert!(!nearer_beside(
+            &spec,
+            &hidden,
+            &mount,
+            &camera,
+            [left_edge, -half],
+            &target,
+            0.1,
+            window,
+            &known
+        ));
+        // The same body, but the camera saw the column whole (the body stands clear of it): farther
+        // out than the window, it is not in front.
+        let mut clear = whole.clone();
+        for (i, r) in clear.ranges_m.iter_mut().enumerate() {
+            let a = spec.beam_angle_rad(i);
+            if a > half + 3.0 * window && a < 0.2 {
+                *r = Some(1.5);
+            }
+        }
+        assert!(!beside(&clear, [half, -half]));
+        // A member: the camera sees its thin column (0.04 m), the laser its body (0.18 m) — the
+        // body's own surface beside the column is not something in front.
+        let body = disc_scan(&spec, 2.8, 0.0, 0.18, 10.0);
+        let col = (0.04f64 / 3.0).asin();
+        assert!(!nearer_beside(&spec, &body, &mount, &camera, [col, -col], &target, 0.18, col, &|_| false));
+        // A scan of the wrong length says nothing.
+        let short = LaserScan { ranges_m: vec![Some(1.0); 10] };
+        assert!(!beside(&short, [left_edge, -half]));
     }
 
     #[test]

@@ -49,6 +49,14 @@ pub struct ColorTarget {
     pub span: Option<ColumnSpan>,
 }
 
+impl ColorTarget {
+    /// Where stage 2 measures the column: the bottom of its middle band (`band_fraction` of its
+    /// height), above the camera (m); `None` without its span.
+    pub fn band_bottom_m(&self, band_fraction: f64) -> Option<f64> {
+        self.span.map(|s| s.bottom_m + 0.5 * (1.0 - band_fraction) * (s.top_m - s.bottom_m))
+    }
+}
+
 /// A rectangle of the frame, pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct Region {

@@ -92,6 +92,29 @@ async fn a_detection_between_two_scans_is_ranged_by_interpolating_them() {
     }
 }
 
+#[tokio::test(start_paused = true)]
+async fn a_member_with_something_nearer_at_its_column_s_edge_is_not_fused() {
+    let (leader, _) =
+        Actor::spawn(None, ScriptedLeader, LeaderScript { now_ns: 0, at: at_origin }).await.unwrap();
+    let log: Log = Arc::new(Mutex::new(Vec::new()));
+    let (proxy, _) = Actor::spawn(None, Recorder, log.clone()).await.unwrap();
+    let (fusion, _) = Actor::spawn(None, FusionActor, fusion_args(leader, proxy, None)).await.unwrap();
+    // m1's body 2 m away; a thin pole 1 m away just past its column's left edge, which nothing
+    // the fusion knows of explains (m1 is the only member).
+    let spec = LaserSpec::leuze_rod4();
+    let mut sample = scan(1_000_000_000, 2.0);
+    let edge = BEARING_RAD + (COLUMN_M / 2.0).asin();
+    for k in 1..=2 {
+        let i = spec.beam_index(edge + k as f64 * spec.step_rad).unwrap();
+        sample.scan.ranges_m[i] = Some(1.0);
+    }
+    tell(&fusion, FusionMsg::Laser(vec![sample]));
+    tell(&fusion, FusionMsg::Detections(detection(1_000_000_000, 2.0)));
+    let stats = ractor::call!(fusion, FusionMsg::Stats).unwrap();
+    assert_eq!(stats.rejected, BTreeMap::from([("nearer_at_an_edge", 1)]), "{stats:?}");
+    assert!(log.lock().unwrap().iter().all(|m| !matches!(m, ProxyMsg::Init { .. })), "not fused");
+}
+
 /// The fusion's arguments for one member m1 behind `proxy`, with the formation plan given.
 fn fusion_args(
     leader: ActorRef<RobotMsg>,
@@ -115,6 +138,8 @@ fn fusion_args(
         planned_members: BTreeMap::new(),
         formation,
         member_columns: BTreeMap::from([("m1".to_owned(), COLUMN_M)]),
+        member_tops_above_camera_m: BTreeMap::from([("m1".to_owned(), -0.55)]),
+        band_bottoms_m: BTreeMap::new(),
         max_target_speed_mps: 0.6,
         max_fix_disagreement_rad: 0.1,
         range_sigma_m: 0.01,

@@ -39,6 +39,7 @@ use crate::drivers::provider::{AnyFactory, DriverFactory, DriverKind, Providers}
 use crate::drivers::{CommandedPtz, DriverError, PanCommand, Source, VelocitySample};
 use crate::model::estimator::Counters;
 use crate::model::time::secs_to_ns;
+use crate::vision::twin::TwinParams;
 
 /// Why a fleet could not be built.
 #[derive(Debug, thiserror::Error)]
@@ -339,6 +340,14 @@ pub async fn build(
                     frame_landmarks: o.frame_landmarks.clone(),
                     members: o.member_radii.clone(),
                     member_columns: o.member_columns.clone(),
+                    member_tops_above_camera_m: o.member_tops_above_camera_m.clone(),
+                    band_bottoms_m: o
+                        .targets
+                        .iter()
+                        .filter_map(|t| {
+                            Some((t.id.clone(), t.band_bottom_m(TwinParams::default().band_fraction)?))
+                        })
+                        .collect(),
                     max_target_speed_mps: o.max_target_speed_mps,
                     planned_members: o.planned_members.clone(),
                     formation: Some(o.formation.clone()),

@@ -80,6 +80,8 @@ pub struct ObserverSpec {
     /// Body radius, column radius and planned start position (world frame) of each member.
     pub member_radii: BTreeMap<String, f64>,
     pub member_columns: BTreeMap<String, f64>,
+    /// How high each member's body reaches above the camera (negative: below its line).
+    pub member_tops_above_camera_m: BTreeMap<String, f64>,
     pub planned_members: BTreeMap<String, Point2<f64>>,
     /// Each member's place on the course relative to the leader: where to expect it once the
     /// group moves.
@@ -173,6 +175,10 @@ impl FleetSpec {
             member_columns: members
                 .iter()
                 .filter_map(|m| m.target.as_ref().map(|t| (m.id.clone(), t.column_radius_m)))
+                .collect(),
+            member_tops_above_camera_m: members
+                .iter()
+                .map(|m| (m.id.clone(), m.body_height_m - camera.height_m))
                 .collect(),
             planned_members: members.iter().map(|m| (m.id.clone(), planned(m).position())).collect(),
             formation: Formation::new(

@@ -3,6 +3,12 @@
 
 use nalgebra::{Point2, Vector2};
 
+use crate::model::laser::{LaserScan, LaserSpec};
+use crate::model::pose::Pose2;
+
+/// Height of the simulated laser's scan plane above the floor (the sonar ring's is the world's).
+pub const LASER_HEIGHT_M: f64 = 0.2;
+
 /// A vertical cylinder standing on the floor (a robot body or a landmark column).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Cylinder {
@@ -67,6 +73,28 @@ pub fn cast_ray(
         }
     }
     (best <= max_m).then_some(best)
+}
+
+/// A planar scan from a scanner at `origin` (world), at height `z_m`: each beam's [`cast_ray`] plus
+/// `noise()`, `None` where nothing valid came back.
+pub fn scan(
+    spec: &LaserSpec,
+    origin: &Pose2,
+    z_m: f64,
+    cylinders: &[Cylinder],
+    arena: &Arena,
+    ignore_owner: Option<usize>,
+    mut noise: impl FnMut() -> f64,
+) -> LaserScan {
+    let ranges_m = (0..spec.beams)
+        .map(|k| {
+            let dir = origin.heading_rad + spec.beam_angle_rad(k);
+            let hit =
+                cast_ray(&origin.position(), dir, z_m, cylinders, arena, ignore_owner, spec.max_range_m)?;
+            Some(hit + noise()).filter(|d| spec.is_valid_range(*d))
+        })
+        .collect();
+    LaserScan { ranges_m }
 }
 
 #[cfg(test)]

@@ -27,19 +27,18 @@ use rand_distr::{Distribution, Normal, StandardNormal};
 use super::imaging::{Exposure, Imaging};
 use super::physics::{self, Chassis};
 use super::render::{CameraEffects, FrameRequest, RenderScene};
-use super::scene::{cast_ray, Arena, Cylinder};
+use super::scene::{self, cast_ray, Arena, Cylinder, LASER_HEIGHT_M};
 use crate::config::{Config, Role};
 use crate::drivers::clock::local_time;
 use crate::drivers::{GyroSample, LaserSample, OdometerSample, PanSample, SonarReading, SonarSample};
 use crate::model::camera::{CameraIntrinsics, CameraPose, PanUnit};
 use crate::model::course::Course;
-use crate::model::laser::{LaserScan, LaserSpec};
+use crate::model::laser::LaserSpec;
 use crate::model::motion::{arc_step, ArcInput};
 use crate::model::pose::{LandmarkFrame, Pose2};
 use crate::model::sonar::SonarArraySpec;
 
-/// Height of the laser's scan plane and of the sonar ring above the floor.
-const LASER_HEIGHT_M: f64 = 0.2;
+/// Height of the sonar ring above the floor.
 const SONAR_HEIGHT_M: f64 = 0.15;
 /// Colour of robot bodies as the camera sees them.
 const BODY_RGB: [u8; 3] = [70, 70, 70];
@@ -546,23 +545,17 @@ impl SimWorld {
                 if laser.schedule.due(t) {
                     let origin = r.truth.compose(&laser.mount);
                     let noise = Normal::new(0.0, laser.spec.range_sigma_m.max(0.0)).ok();
-                    let ranges_m = (0..laser.spec.beams)
-                        .map(|k| {
-                            let dir = origin.heading_rad + laser.spec.beam_angle_rad(k);
-                            let hit = cast_ray(
-                                &origin.position(),
-                                dir,
-                                LASER_HEIGHT_M,
-                                &cylinders,
-                                &arena,
-                                Some(i),
-                                laser.spec.max_range_m,
-                            )?;
-                            let n = noise.map_or(0.0, |n| n.sample(&mut laser.rng));
-                            Some(hit + n).filter(|d| laser.spec.is_valid_range(*d))
-                        })
-                        .collect();
-                    laser.queue.push(LaserSample { stamp_ns: stamp, scan: LaserScan { ranges_m } });
+                    let rng = &mut laser.rng;
+                    let scan = scene::scan(
+                        &laser.spec,
+                        &origin,
+                        LASER_HEIGHT_M,
+                        &cylinders,
+                        &arena,
+                        Some(i),
+                        || noise.map_or(0.0, |n| n.sample(rng)),
+                    );
+                    laser.queue.push(LaserSample { stamp_ns: stamp, scan });
                 }
             }
             if let Some(sonar) = &mut r.sonar {

@@ -73,8 +73,8 @@ async fn the_paper_experiment_all_on_arcos_localizes_every_robot_and_rides_out_a
             r.stopped_s
         );
     }
-    // The leader is held to 30 mm: it meets the paper's 20 mm in most runs, not all (above it in 2
-    // of 14 runs of session 13, 26.0 mm in one; README). The members do not meet its 40 mm: with no gyro their
+    // The leader is held to 30 mm: it meets the paper's 20 mm in most runs, not all (above it in
+    // 1 of 12 runs with the edge check and 1 of 3 on the commit before it, at 26.0 mm; README). The members do not meet its 40 mm: with no gyro their
     // heading is the encoders' alone (measured 32–147 mm RMSE over 40–60 s runs, against 28–56 mm
     // for the same gyro-less group in fleetloc's own simulator and 6–15 mm with gyros there); the
     // bound holds them to staying localized (amigo-2 reached 197 mm in a run that froze), not to
@@ -135,8 +135,8 @@ async fn the_paper_experiment_all_on_arcos_localizes_every_robot_and_rides_out_a
     assert!(settled.len() > 20, "{} looks after the reconnection", settled.len());
     let resumed = watched.resumed_after();
     println!("{OUT_OF_REACH} driving again {resumed:?} after the reconnection");
-    // Driving again within 5 s — or, the gyro-less members' weakness (README, Known limits: in
-    // about a third of the runs here its σ stays near 0.21 m after the outage, the leader's
+    // Driving again within 5 s — or, the gyro-less members' weakness (README, Known limits: in 4
+    // of 11 runs here its σ stayed near 0.21 m after the outage, the leader's
     // readings under split CI not bringing it under the 0.15 m bound), held stopped for its σ
     // from then on: never driven on a guess.
     let after: Vec<&str> = watched

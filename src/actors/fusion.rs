@@ -26,7 +26,7 @@ use crate::model::blockage::Disc;
 use crate::model::formation::Formation;
 use crate::model::fusion::{
     detection_deviation, fits_plan, landmark_bearing, landmark_prediction, lands_on_a_body,
-    member_prediction, reading_cov, FusionReject, InFront, KnownBody, Ranged, Rig, ScanAt, TargetPrior,
+    member_prediction, reading_cov, FusionReject, KnownBody, Ranged, Rig, ScanAt, TargetPrior,
     MEMBER_MARGIN_M,
 };
 use crate::model::gaze::{
@@ -243,12 +243,8 @@ impl FusionState {
                 .collect(),
             None => Vec::new(),
         };
-        let in_front = InFront {
-            known: &known,
-            band_bottom_above_camera_m: self.args.band_bottoms_m.get(&d.target).copied(),
-        };
         let ranged =
-            self.rig().range(t, at_capture, &scans, d.bearing_rad, d.angular_width_rad, target, in_front);
+            self.rig().range(t, at_capture, &scans, d.bearing_rad, d.angular_width_rad, target, &known);
         match ranged {
             Err(FusionReject::NoLaserRange) => {
                 tracing::debug!(target = ?d.target, bearing_deg = d.bearing_rad.to_degrees(), "no laser range")
@@ -295,7 +291,13 @@ impl FusionState {
             TargetId::Landmark(id) => {
                 let Some(&(point, radius)) = self.args.landmarks.get(id) else { return Ok(None) };
                 let predicted = leader.map(|b| landmark_prediction(&b, &point, radius));
-                let prior = TargetPrior { predicted, column_radius_m: radius, body_radius_m: radius };
+                let band_bottom_above_camera_m = self.args.band_bottoms_m.get(&d.target).copied();
+                let prior = TargetPrior {
+                    predicted,
+                    column_radius_m: radius,
+                    body_radius_m: radius,
+                    band_bottom_above_camera_m,
+                };
                 Ok(Some((Sought::Landmark { id, point }, prior)))
             }
             TargetId::Member(id) => {
@@ -306,7 +308,13 @@ impl FusionState {
                 };
                 let predicted = self.members.get(id).map(|m| member_prediction(&leader, &m.belief, radius));
                 let column = self.args.member_columns.get(id).copied().unwrap_or(radius);
-                let prior = TargetPrior { predicted, column_radius_m: column, body_radius_m: radius };
+                let band_bottom_above_camera_m = self.args.band_bottoms_m.get(&d.target).copied();
+                let prior = TargetPrior {
+                    predicted,
+                    column_radius_m: column,
+                    body_radius_m: radius,
+                    band_bottom_above_camera_m,
+                };
                 Ok(Some((Sought::Member { id, leader, radius_m: radius, proxy: proxy.clone() }, prior)))
             }
         }

@@ -23,7 +23,7 @@ use crate::drivers::sim::render::{render, CameraEffects, RenderScene};
 use crate::drivers::sim::scene::{self, Arena, Cylinder, LASER_HEIGHT_M};
 use crate::model::blockage::Disc;
 use crate::model::camera::{CameraIntrinsics, CameraPose};
-use crate::model::fusion::{FusionReject, InFront, KnownBody, Ranged, Rig, ScanAt, TargetPrior};
+use crate::model::fusion::{FusionReject, KnownBody, Ranged, Rig, ScanAt, TargetPrior};
 use crate::model::laser::LaserScan;
 use crate::model::pose::Pose2;
 use crate::vision::detect::{TargetId, PALETTE};
@@ -277,6 +277,7 @@ impl FrameSetSpec {
             predicted: None,
             column_radius_m,
             body_radius_m: body.map_or(column_radius_m, |b| b.0),
+            band_bottom_above_camera_m: self.targets[ti].band_bottom_m(TwinParams::default().band_fraction),
         };
         // The camera turned about its optical centre since the middle row (the scan's time).
         let bearing = self.rig.camera_mount.heading_rad + d.bearing_rad + truth.turn_rad_s * d.row_time_s;
@@ -290,7 +291,7 @@ impl FrameSetSpec {
             .filter(|t| t.target != d.target)
             .filter_map(|t| {
                 let i = self.targets.iter().position(|x| x.id == t.target)?;
-                let (_, (radius_m, height_m)) = (self.columns[i].0, self.columns[i].1?);
+                let (radius_m, height_m) = self.columns[i].1?;
                 let at = Point2::new(t.range_m * t.bearing_rad.cos(), t.range_m * t.bearing_rad.sin());
                 Some(KnownBody {
                     disc: Disc { centre: robot_from_world.transform_point(&at), radius_m },
@@ -298,9 +299,7 @@ impl FrameSetSpec {
                 })
             })
             .collect();
-        let band_bottom_above_camera_m = self.targets[ti].band_bottom_m(TwinParams::default().band_fraction);
-        let in_front = InFront { known: &known, band_bottom_above_camera_m };
-        Some(self.rig.range(0, None, &scans, bearing, d.angular_width_rad, &prior, in_front))
+        Some(self.rig.range(0, None, &scans, bearing, d.angular_width_rad, &prior, &known))
     }
 
     /// Frame `index` of a set: its image, its truth, and the readout the camera had.

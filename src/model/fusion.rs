@@ -197,13 +197,17 @@ pub fn member_prediction(leader: &Belief, member: &Belief, body_radius_m: f64) -
 }
 
 /// What is known of a detected target before the laser is read: where the estimates put it, the
-/// radius of the column the camera sees, and that of the body the laser sees.
+/// radius of the column the camera sees, that of the body the laser sees, and where the camera
+/// measures the column.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TargetPrior {
     /// Position (robot frame at the capture) and tolerance (m), when an estimate exists.
     pub predicted: Option<(Point2<f64>, f64)>,
     pub column_radius_m: f64,
     pub body_radius_m: f64,
+    /// The bottom of the band of the column the detector measures, above the camera (m); `None`
+    /// when the column's heights are not known (then no body nearer is let pass as harmless).
+    pub band_bottom_above_camera_m: Option<f64>,
 }
 
 /// A target located by laser and vision: its position, range and bearing from the robot's origin.
@@ -259,15 +263,6 @@ impl KnownBody {
         let sight_at = |d: f64| band_bottom_above_camera_m * d / range_m.max(1e-9);
         sight_at(far).min(sight_at(near)) < self.top_above_camera_m
     }
-}
-
-/// What the fusion knows of what may stand between the camera and a column: the group's bodies,
-/// and where the camera measures the column (its band's bottom above the camera; `None` when the
-/// column's heights are not known: then nothing nearer is explained away).
-#[derive(Debug, Clone, Copy, Default)]
-pub struct InFront<'a> {
-    pub known: &'a [KnownBody],
-    pub band_bottom_above_camera_m: Option<f64>,
 }
 
 /// The leader's laser and camera as mounted on it (robot frame).
@@ -367,7 +362,8 @@ impl Rig {
 
     /// The path every detection takes, landmark or member (§II): where to look ([`TargetPrior`]),
     /// the laser's range along the camera's bearing at the capture time, its agreement with the
-    /// column's angular width, and nothing in front of the column at its edges.
+    /// column's angular width, and nothing in front of the column at its edges but `known` bodies
+    /// of the group that cannot hide it.
     #[allow(clippy::too_many_arguments)]
     pub fn range(
         &self,
@@ -377,7 +373,7 @@ impl Rig {
         camera_bearing_rad: f64,
         angular_width_rad: f64,
         prior: &TargetPrior,
-        in_front: InFront<'_>,
+        known: &[KnownBody],
     ) -> Result<Ranged, FusionReject> {
         let camera = self.camera_mount.position();
         let expected = prior.where_to_look(&camera, camera_bearing_rad, angular_width_rad);
@@ -389,13 +385,8 @@ impl Rig {
         let half = 0.5 * angular_width_rad;
         let range_from_camera = (ranged.position - camera).norm();
         // A return on a body of the group that cannot reach the measured band is that body.
-        let harmless: Vec<KnownBody> = match in_front.band_bottom_above_camera_m {
-            Some(z) => in_front
-                .known
-                .iter()
-                .filter(|b| !b.can_hide(&camera, range_from_camera, z))
-                .copied()
-                .collect(),
+        let harmless: Vec<&KnownBody> = match prior.band_bottom_above_camera_m {
+            Some(z) => known.iter().filter(|b| !b.can_hide(&camera, range_from_camera, z)).collect(),
             None => Vec::new(),
         };
         // Each scan against the target where that scan saw it (it may have moved between them),

@@ -44,14 +44,19 @@ fn detection(stamp_ns: i64, d: f64) -> DetectionBatch {
     }
 }
 
-#[tokio::test(start_paused = true)]
-async fn a_detection_between_two_scans_is_ranged_by_interpolating_them() {
+/// The fusion with the leader standing at the origin and m1's proxy recording what it is sent.
+async fn fusion_at_origin() -> (ActorRef<FusionMsg>, Log) {
     let (leader, _) =
         Actor::spawn(None, ScriptedLeader, LeaderScript { now_ns: 0, at: at_origin }).await.unwrap();
     let log: Log = Arc::new(Mutex::new(Vec::new()));
     let (proxy, _) = Actor::spawn(None, Recorder, log.clone()).await.unwrap();
-    let args = fusion_args(leader, proxy, None);
-    let (fusion, _) = Actor::spawn(None, FusionActor, args).await.unwrap();
+    let (fusion, _) = Actor::spawn(None, FusionActor, fusion_args(leader, proxy, None)).await.unwrap();
+    (fusion, log)
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_detection_between_two_scans_is_ranged_by_interpolating_them() {
+    let (fusion, log) = fusion_at_origin().await;
     // m1 drives away from the leader: its centre 2.0 m off in the scan at 1.0 s, 2.4 m in the
     // scan at 1.1 s, 3.0 m in the scan at 1.5 s.
     tell(&fusion, FusionMsg::Laser(vec![scan(1_000_000_000, 2.0), scan(1_100_000_000, 2.4)]));
@@ -94,11 +99,7 @@ async fn a_detection_between_two_scans_is_ranged_by_interpolating_them() {
 
 #[tokio::test(start_paused = true)]
 async fn a_member_with_something_nearer_at_its_column_s_edge_is_not_fused() {
-    let (leader, _) =
-        Actor::spawn(None, ScriptedLeader, LeaderScript { now_ns: 0, at: at_origin }).await.unwrap();
-    let log: Log = Arc::new(Mutex::new(Vec::new()));
-    let (proxy, _) = Actor::spawn(None, Recorder, log.clone()).await.unwrap();
-    let (fusion, _) = Actor::spawn(None, FusionActor, fusion_args(leader, proxy, None)).await.unwrap();
+    let (fusion, log) = fusion_at_origin().await;
     // m1's body 2 m away; a thin pole 1 m away just past its column's left edge, which nothing
     // the fusion knows of explains (m1 is the only member).
     let spec = LaserSpec::leuze_rod4();

@@ -265,6 +265,21 @@ mod tests {
         Mat::new_rows_cols_with_default(48, 64, CV_8UC3, Scalar::new(bgr[0], bgr[1], bgr[2], 0.0)).unwrap()
     }
 
+    /// A black frame with a white bar `width` pixels wide from column `u`, top to bottom.
+    fn white_bar(u: i32, width: i32) -> Mat {
+        let mut img = flat([0.0; 3]);
+        imgproc::rectangle(
+            &mut img,
+            core::Rect::new(u, 0, width, 48),
+            Scalar::all(255.0),
+            -1,
+            imgproc::LINE_8,
+            0,
+        )
+        .unwrap();
+        img
+    }
+
     fn at(img: &Mat, v: i32, u: i32) -> [u8; 3] {
         let p = img.at_2d::<core::Vec3b>(v, u).unwrap();
         [p[0], p[1], p[2]]
@@ -291,16 +306,7 @@ mod tests {
     #[test]
     fn motion_blur_keeps_an_edge_pairs_centre_and_spreads_it() {
         // A 5-pixel white bar blurred over 4 px: its intensity-weighted centre does not move.
-        let mut img = flat([0.0; 3]);
-        imgproc::rectangle(
-            &mut img,
-            core::Rect::new(30, 0, 5, 48),
-            Scalar::all(255.0),
-            -1,
-            imgproc::LINE_8,
-            0,
-        )
-        .unwrap();
+        let img = white_bar(30, 5);
         let i = Imaging { exposure_ms: 10.0, ..Imaging::default() };
         // 4 rad/s at 100 px/rad over 10 ms: 4 px.
         let out = expose(&img, &i, &Exposure { turn_rad_s: 4.0, ..Exposure::default() }, &k()).unwrap();
@@ -314,16 +320,7 @@ mod tests {
 
     #[test]
     fn rolling_shutter_shifts_rows_by_their_readout_time() {
-        let mut img = flat([0.0; 3]);
-        imgproc::rectangle(
-            &mut img,
-            core::Rect::new(30, 0, 4, 48),
-            Scalar::all(255.0),
-            -1,
-            imgproc::LINE_8,
-            0,
-        )
-        .unwrap();
+        let img = white_bar(30, 4);
         // 8 px of skew over the frame (8 rad/s · 10 ms · 100 px/rad): the bottom row about 4 px
         // right of the middle, the top 4 px left.
         let e = Exposure { turn_rad_s: 8.0, readout_s: 0.01, index: 0 };

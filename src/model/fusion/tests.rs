@@ -78,7 +78,12 @@ fn prior_prefers_the_estimate_then_the_camera_ray() {
     assert_eq!(tol, 0.85);
     assert_eq!(prior(None, &camera, FRAC_PI_2, None), None);
     // Through a target: 60° wide, 0.5 m radius → 1 m ahead along the ray.
-    let t = TargetPrior { predicted: None, column_radius_m: 0.5, body_radius_m: 0.3 };
+    let t = TargetPrior {
+        predicted: None,
+        column_radius_m: 0.5,
+        body_radius_m: 0.3,
+        band_bottom_above_camera_m: None,
+    };
     let (p, tol) = t.where_to_look(&camera, 0.0, FRAC_PI_3).unwrap();
     assert_abs_diff_eq!(p, Point2::new(1.1, 0.05), epsilon = 1e-12);
     assert_abs_diff_eq!(tol, 0.5, epsilon = 1e-12);
@@ -86,7 +91,12 @@ fn prior_prefers_the_estimate_then_the_camera_ray() {
 
 #[test]
 fn check_turns_a_position_into_range_and_bearing() {
-    let t = TargetPrior { predicted: None, column_radius_m: 0.5, body_radius_m: 0.3 };
+    let t = TargetPrior {
+        predicted: None,
+        column_radius_m: 0.5,
+        body_radius_m: 0.3,
+        band_bottom_above_camera_m: None,
+    };
     // (0.6, 0.8): 1 m at atan2(0.8, 0.6), as the column's width says.
     let at = |x, y| Located { position: Point2::new(x, y), beams_used: 5 };
     let r = t.check(at(0.6, 0.8), FRAC_PI_3).unwrap();
@@ -199,10 +209,15 @@ fn a_detection_is_ranged_only_when_its_width_agrees_and_nothing_is_in_front_at_i
     let bearing = camera_bearing(&rig, target);
     let range = (target - rig.camera_mount.position()).norm();
     let width = 2.0 * (0.04 / range).asin();
-    let prior = TargetPrior { predicted: None, column_radius_m: 0.04, body_radius_m: 0.18 };
+    let prior = TargetPrior {
+        predicted: None,
+        column_radius_m: 0.04,
+        body_radius_m: 0.18,
+        band_bottom_above_camera_m: Some(-0.5),
+    };
     let ranged = |scan: &LaserScan, width: f64| {
         let scans = [ScanAt { stamp_ns: 0, scan, leader_pose: None }];
-        rig.range(0, None, &scans, bearing, width, &prior, InFront::default())
+        rig.range(0, None, &scans, bearing, width, &prior, &[])
     };
     let r = ranged(&scan, width).unwrap();
     assert!((r.position - target).norm() < 0.01, "{:?}", r.position);
@@ -233,10 +248,7 @@ fn a_detection_is_ranged_only_when_its_width_agrees_and_nothing_is_in_front_at_i
         top_above_camera_m: top,
     };
     let scans = [ScanAt { stamp_ns: 0, scan: &hidden, leader_pose: None }];
-    let with = |known: &[KnownBody]| {
-        let in_front = InFront { known, band_bottom_above_camera_m: Some(-0.5) };
-        rig.range(0, None, &scans, bearing, width, &prior, in_front)
-    };
+    let with = |known: &[KnownBody]| rig.range(0, None, &scans, bearing, width, &prior, known);
     assert!(with(&[body(-0.55)]).is_ok());
     assert_eq!(with(&[body(0.5)]), Err(FusionReject::NearerAtAnEdge));
     // No return where the camera looks: no range.

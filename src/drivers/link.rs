@@ -24,6 +24,15 @@ pub struct Received<M> {
     pub msg: M,
 }
 
+/// The other end's presence, as far as this end knows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Peer {
+    /// Not heard of yet (or, on a link that cannot tell, always).
+    Unknown,
+    Alive,
+    Gone,
+}
+
 /// One end of a bidirectional message link.
 pub trait LinkEndpoint<Out, In>: Send {
     fn send(&mut self, msg: Out) -> Result<(), LinkError>;
@@ -31,6 +40,15 @@ pub trait LinkEndpoint<Out, In>: Send {
     fn poll(&mut self) -> Vec<Received<In>>;
     /// This end's own clock (the one arrival stamps are in).
     fn now_ns(&self) -> i64;
+    /// Whether the other end is there (a network link's liveliness; a simulated one cannot tell).
+    fn peer(&self) -> Peer {
+        Peer::Unknown
+    }
+    /// Problems since the last call that lost no link (messages refused, by reason): the holder
+    /// reports each as a health warning.
+    fn notices(&mut self) -> Vec<String> {
+        Vec::new()
+    }
 }
 
 /// Latency, jitter, loss and reordering of a simulated link.

@@ -10,6 +10,7 @@ pub mod arcos;
 pub mod clock;
 pub mod link;
 pub mod mock;
+pub mod net;
 pub mod provider;
 pub mod recorded;
 pub mod scip;

@@ -296,9 +296,7 @@ impl MissionOutcome {
                     reinitialized: c.map_or(0, |c| c.reinitializations),
                     nis_per_dof: nis.map(|(n, _)| n),
                     nis_band: nis.map(|(_, b)| b),
-                    rejected: c
-                        .map(|c| c.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect())
-                        .unwrap_or_default(),
+                    rejected: c.map(|c| c.rejected.clone()).unwrap_or_default(),
                 },
                 blocked_s: self.blocked_s.get(id).copied().unwrap_or(0.0),
                 stopped_s: self.stopped_s.get(id).copied().unwrap_or(0.0),

@@ -425,6 +425,7 @@ async fn the_fleet_graph_runs_each_device_on_the_driver_its_provider_gives() {
         parent: None,
         supervision: cfg.supervision.clone(),
         faults: Vec::new(),
+        net: None,
     };
     let graph = build(&spec, &providers, &context).await.unwrap();
     let members: Vec<String> = cfg.members().iter().map(|m| m.id.clone()).collect();

@@ -109,6 +109,9 @@ pub enum FusionMsg {
     Laser(Vec<LaserSample>),
     Detections(DetectionBatch),
     MemberEstimate(MemberEstimate),
+    /// The member's agent is gone (its process ended): its estimate is forgotten, so that the
+    /// agent that comes back is initialized from the next fix instead of corrected from nothing.
+    MemberGone(String),
     SetPhase(Phase),
     GazeTick,
     Stats(RpcReplyPort<FusionStats>),
@@ -621,6 +624,9 @@ impl Actor for FusionActor {
             }
             FusionMsg::MemberEstimate(m) => {
                 state.members.insert(m.id.clone(), m);
+            }
+            FusionMsg::MemberGone(id) => {
+                state.members.remove(&id);
             }
             FusionMsg::SetPhase(p) => state.phase = p,
             FusionMsg::GazeTick => state.gaze().await,

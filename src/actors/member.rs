@@ -12,10 +12,12 @@ use serde::{Deserialize, Serialize};
 
 use super::blockage::ResolverMsg;
 use super::fusion::FusionMsg;
-use super::telemetry::{pose_event, publish, HubMsg, RobotStatus, TelemetryEvent};
+use super::telemetry::{
+    health, pose_event, publish, HealthKind, HubMsg, RobotStatus, SourceId, SourcePart, TelemetryEvent,
+};
 use super::{tell, ActorResult, EstimateBoard, Timebase};
 use crate::config::ClockSyncConfig;
-use crate::drivers::link::LinkEndpoint;
+use crate::drivers::link::{LinkEndpoint, Peer};
 use crate::drivers::{GyroSample, OdometerSample, SonarSample};
 use crate::model::belief::Belief;
 use crate::model::clock::{ClockFilter, SyncExchange};
@@ -66,9 +68,9 @@ pub enum ToLeader {
         stamp_leader_ns: Option<i64>,
         belief: Belief,
         dead_reckoning: Option<Belief>,
-        fused: u64,
-        rejected: Vec<(String, u64)>,
-        last_nis: Option<f64>,
+        /// What the agent fused and rejected (with observations it could not place in time for
+        /// want of a clock estimate as `no_clock_sync`).
+        counters: Counters,
         clock_offset_ms: Option<f64>,
         rtt_ms: Option<f64>,
     },
@@ -130,12 +132,43 @@ pub struct AgentState {
     timers: Vec<tokio::task::JoinHandle<()>>,
     no_clock: u64,
     backlog: super::Backlog,
+    /// The leader's presence as last logged.
+    leader: Peer,
 }
 
 /// Observations gated in a row after which the agent takes its estimate for lost.
 const LOST_AFTER_GATED: u64 = 15;
 
 impl AgentState {
+    /// The link's notices and the leader's coming and going, to the log (an agent on its own
+    /// computer has no dashboard of its own).
+    fn watch_link(&mut self) {
+        for message in self.link.notices() {
+            tracing::warn!(robot = %self.id, "{message}");
+        }
+        let peer = self.link.peer();
+        if peer != self.leader {
+            match peer {
+                Peer::Gone => tracing::warn!(
+                    robot = %self.id,
+                    "the leader is gone: dead-reckoning, uncorrected, until it is back"
+                ),
+                Peer::Alive => tracing::info!(robot = %self.id, "the leader is there"),
+                Peer::Unknown => {}
+            }
+            self.leader = peer;
+        }
+    }
+
+    /// The estimator's counters, with the observations that had no clock estimate to place them.
+    fn counters(&self) -> Counters {
+        let mut c = self.estimator.counters().clone();
+        if self.no_clock > 0 {
+            c.rejected.insert("no_clock_sync".into(), self.no_clock);
+        }
+        c
+    }
+
     fn leader_to_local(&self, stamp_leader_ns: i64) -> Option<i64> {
         self.clock.estimate().map(|e| e.server_to_client_ns(stamp_leader_ns))
     }
@@ -242,6 +275,7 @@ impl Actor for MemberAgent {
             timers,
             no_clock: 0,
             backlog: args.backlog,
+            leader: Peer::Unknown,
         })
     }
 
@@ -277,6 +311,7 @@ impl Actor for MemberAgent {
                 }
             }
             AgentMsg::PollLink => {
+                state.watch_link();
                 for m in state.link.poll() {
                     state.handle_link(m);
                 }
@@ -296,31 +331,19 @@ impl Actor for MemberAgent {
             AgentMsg::ReportTick => {
                 let est = state.clock.estimate();
                 if let Some((stamp_ns, belief)) = state.estimator.belief() {
-                    let c = state.estimator.counters();
-                    let mut rejected: Vec<(String, u64)> =
-                        c.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect();
-                    if state.no_clock > 0 {
-                        rejected.push(("no_clock_sync".into(), state.no_clock));
-                    }
                     let _ = state.link.send(ToLeader::Pose {
                         stamp_ns,
                         stamp_leader_ns: est.map(|e| e.client_to_server_ns(stamp_ns)),
                         belief,
                         dead_reckoning: state.estimator.dead_reckoning(),
-                        fused: c.fused,
-                        rejected,
-                        last_nis: c.last_nis,
+                        counters: state.counters(),
                         clock_offset_ms: est.map(|e| e.offset_at(stamp_ns) * 1e-6),
                         rtt_ms: est.map(|e| e.min_delay_ns as f64 * 1e-6),
                     });
                 }
             }
             AgentMsg::Counters(reply) => {
-                let mut c = state.estimator.counters().clone();
-                if state.no_clock > 0 {
-                    c.rejected.insert("no_clock_sync", state.no_clock);
-                }
-                let _ = reply.send(c);
+                let _ = reply.send(state.counters());
             }
         }
         Ok(())
@@ -366,6 +389,8 @@ pub enum ProxyMsg {
     Subscribe(ProxySubscribers),
     PollLink,
     Status(ractor::RpcReplyPort<Option<RobotStatus>>),
+    /// The agent's counters as it last reported them.
+    Counters(ractor::RpcReplyPort<Option<Counters>>),
 }
 
 pub struct ProxyArgs {
@@ -374,6 +399,9 @@ pub struct ProxyArgs {
     pub hub: ActorRef<HubMsg>,
     pub timebase: Timebase,
     pub poll_every_ns: i64,
+    /// For a member on its own computer: where its reported estimates are posted for scoring
+    /// and steering (an agent in this process posts its own).
+    pub board: Option<EstimateBoard>,
 }
 
 pub struct MemberProxy;
@@ -387,6 +415,42 @@ pub struct ProxyState {
     status: Option<RobotStatus>,
     blocked: bool,
     timebase: Timebase,
+    board: Option<EstimateBoard>,
+    /// The member's presence as last reported.
+    peer: Peer,
+    /// Its agent's counters, from its latest report.
+    counters: Option<Counters>,
+}
+
+impl ProxyState {
+    /// Health warnings for the link's notices and for the member's coming and going.
+    fn watch_link(&mut self) {
+        let source = SourceId::new(&self.id, SourcePart::Proxy);
+        let mut messages = self.link.notices();
+        let peer = self.link.peer();
+        if peer != self.peer {
+            match peer {
+                Peer::Gone => {
+                    messages.push(format!(
+                        "{}'s agent is gone (its liveliness token vanished): it dead-reckons on its own until it is back",
+                        self.id
+                    ));
+                    if let Some(to) = &self.subscribers {
+                        tell(&to.fusion, FusionMsg::MemberGone(self.id.clone()));
+                    }
+                }
+                Peer::Alive if self.peer == Peer::Gone => {
+                    messages.push(format!("{}'s agent is back", self.id))
+                }
+                _ => {}
+            }
+            self.peer = peer;
+        }
+        for message in messages {
+            tracing::warn!(source = %source, "{message}");
+            health(&self.hub, &source, HealthKind::Warning, message);
+        }
+    }
 }
 
 impl Actor for MemberProxy {
@@ -409,6 +473,9 @@ impl Actor for MemberProxy {
             status: None,
             blocked: false,
             timebase: args.timebase,
+            board: args.board,
+            peer: Peer::Unknown,
+            counters: None,
         })
     }
 
@@ -431,6 +498,7 @@ impl Actor for MemberProxy {
             ProxyMsg::SetBlocked(b) => state.blocked = b,
             ProxyMsg::Subscribe(s) => state.subscribers = Some(s),
             ProxyMsg::PollLink => {
+                state.watch_link();
                 for m in state.link.poll() {
                     match m.msg {
                         ToLeader::SyncRequest { t1_ns } => {
@@ -443,9 +511,7 @@ impl Actor for MemberProxy {
                             stamp_leader_ns,
                             belief,
                             dead_reckoning,
-                            fused,
-                            rejected,
-                            last_nis,
+                            counters,
                             clock_offset_ms,
                             rtt_ms,
                         } => {
@@ -458,20 +524,27 @@ impl Actor for MemberProxy {
                                     dead_reckoning.as_ref(),
                                 )),
                             );
+                            if let Some(board) = &state.board {
+                                board.post(
+                                    &state.id,
+                                    EstimateSample { stamp_ns, ar: belief, br: dead_reckoning },
+                                );
+                            }
                             let now = state.timebase.now_ns();
                             let status = RobotStatus {
                                 robot: state.id.clone(),
                                 initialized: true,
                                 last_fix_age_s: stamp_leader_ns.map(|t| (now - t) as f64 * 1e-9),
-                                fused,
-                                rejected: rejected.into_iter().collect(),
-                                last_nis,
+                                fused: counters.fused,
+                                rejected: counters.rejected.clone(),
+                                last_nis: counters.last_nis,
                                 clock_offset_ms,
                                 link_rtt_ms: rtt_ms,
                                 blocked: state.blocked,
                             };
                             publish(&state.hub, TelemetryEvent::Status(status.clone()));
                             state.status = Some(status);
+                            state.counters = Some(counters);
                             if let (Some(stamp_leader_ns), Some(to)) = (stamp_leader_ns, &state.subscribers) {
                                 let e = MemberEstimate { id: state.id.clone(), stamp_leader_ns, belief };
                                 tell(&to.fusion, FusionMsg::MemberEstimate(e.clone()));
@@ -491,6 +564,9 @@ impl Actor for MemberProxy {
             }
             ProxyMsg::Status(reply) => {
                 let _ = reply.send(state.status.clone());
+            }
+            ProxyMsg::Counters(reply) => {
+                let _ = reply.send(state.counters.clone());
             }
         }
         Ok(())

@@ -20,6 +20,7 @@ use super::telemetry::{health, HealthKind, HubMsg, SourceId, SourcePart, TruthFn
 use super::{tell, ActorResult, Timebase};
 use crate::config::{Config, Role};
 use crate::drivers::clock::{Clock, ScaledClock};
+use crate::drivers::net::{Net, NetConfig};
 use crate::drivers::provider::Providers;
 use crate::drivers::sim::drivers::SimHandle;
 use crate::drivers::sim::world::{SimWorld, Steering};
@@ -77,6 +78,8 @@ pub struct MissionRuntime {
     init_end_ns: i64,
     finished: bool,
     timers: Vec<tokio::task::JoinHandle<()>>,
+    /// The group's zenoh session while the mission runs (members on their own computers).
+    net: Option<Net>,
 }
 
 impl MissionRuntime {
@@ -115,6 +118,15 @@ impl MissionRuntime {
         tell(&self.hub, HubMsg::SetTruth(Some(truth)));
 
         let providers = Providers::for_scenario(&cfg, &sim)?;
+        // Members on their own computers: the leader listens for them on the group's endpoint.
+        self.net = match (&cfg.zenoh, cfg.members().iter().any(|m| !m.link.is_sim())) {
+            (Some(z), true) => {
+                let net =
+                    NetConfig { group: z.group.clone(), listen: vec![z.leader.clone()], connect: vec![] };
+                Some(Net::open(&net).await?)
+            }
+            _ => None,
+        };
         let context = GraphContext {
             name_prefix: Some(format!("m{}/", self.id)),
             mission: self.id,
@@ -124,6 +136,7 @@ impl MissionRuntime {
             parent: Some(myself.get_cell()),
             supervision: cfg.supervision.clone(),
             faults: self.faults.clone(),
+            net: self.net.clone(),
         };
         let graph = build(&FleetSpec::from_config(&cfg)?, &providers, &context).await;
         // Whatever was spawned before a failure is stopped with the mission (the linked actors).
@@ -407,6 +420,7 @@ impl Actor for MissionActor {
             init_end_ns: 0,
             finished: false,
             timers: Vec::new(),
+            net: None,
         })
     }
 
@@ -414,6 +428,12 @@ impl Actor for MissionActor {
         state.timers.iter().for_each(|t| t.abort());
         if let Some(graph) = state.graph.take() {
             graph.stop_now("mission stopped");
+        }
+        // Members see the leader go (its liveliness tokens) and the port is free for the next.
+        if let Some(net) = state.net.take() {
+            if let Err(e) = net.session.close().await {
+                tracing::warn!(error = %e, "closing the zenoh session");
+            }
         }
         Ok(())
     }

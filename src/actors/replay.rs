@@ -163,6 +163,7 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
         parent: None,
         supervision: SupervisionConfig::default(),
         faults: Vec::new(),
+        net: None,
     };
     let graph = build(&spec, &Providers::default(), &context).await?;
     let mut robots: Vec<ActorRef<RobotMsg>> = Vec::with_capacity(n);

@@ -163,7 +163,7 @@ impl Actor for RobotActor {
                         initialized: state.estimator.is_initialized(),
                         last_fix_age_s: c.last_fix_ns.map(|t| (now - t) as f64 * 1e-9),
                         fused: c.fused,
-                        rejected: c.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect(),
+                        rejected: c.rejected.clone(),
                         last_nis: c.last_nis,
                         clock_offset_ms: Some(0.0),
                         link_rtt_ms: None,

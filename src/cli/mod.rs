@@ -4,6 +4,7 @@
 pub mod detect;
 pub mod emulate;
 mod eval;
+pub mod member;
 mod outcome;
 pub mod scenario;
 pub mod service;
@@ -40,6 +41,9 @@ pub struct Cli {
 pub enum Command {
     /// Run the leader process on a scenario (default: the paper's experiment, compiled in).
     Run(RunArgs),
+    /// Run one member's agent and devices in a process of its own, talking to the leader over
+    /// zenoh (a member with `link = "zenoh"` in the scenario).
+    Member(member::MemberArgs),
     /// Calibrate a camera from chessboard images: intrinsics and radial distortion.
     Calibrate(CalibrateArgs),
     /// Run the camera detector over recorded frames (or generated degraded ones): per frame the
@@ -340,6 +344,11 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     if scale == TimeScale::Max && cfg.robots.iter().any(|r| r.arcos.is_some()) {
         anyhow::bail!("robots on ARCOS run in real time: --time-scale max cannot drive them (use 1)");
     }
+    if scale != TimeScale::Factor(1.0) && cfg.robots.iter().any(|r| !r.link.is_sim()) {
+        anyhow::bail!(
+            "members on their own computers (link = \"zenoh\") run in real time: use --time-scale 1"
+        );
+    }
     print!("{}", describe(&cfg));
     let (runtime, factor) = match scale {
         TimeScale::Max => {
@@ -469,6 +478,7 @@ pub fn run_cli(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Scenario(scenario::ScenarioCommand::Generate(args)) => scenario::generate(&args),
         Command::Run(args) => run(args),
+        Command::Member(args) => member::member(&args),
         Command::Calibrate(args) => calibrate(&args),
         Command::Detect(args) => detect::detect(&args),
         Command::EmulateArcos { bind, platform, robots, config } => {

@@ -25,7 +25,10 @@ pub enum LogFormat {
 
 /// Sets up the log for the whole process (`RUST_LOG` filters it; `info` without it).
 pub fn init_logging(format: LogFormat) {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    // zenoh's own info lines (its id, its locators) and its warnings of a peer not there yet (a
+    // member started before its leader) are noise here: fleetloc reports peers coming and going.
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=error".into());
     let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
     match format {
         // Colour codes only for a terminal: a log redirected to a file or a journal stays plain.

@@ -11,6 +11,7 @@ pub mod devices;
 mod feasible;
 pub mod generate;
 pub mod imaging;
+pub mod network;
 pub mod overrides;
 pub mod replay;
 mod validate;
@@ -64,6 +65,9 @@ pub struct Config {
     pub mission: MissionConfig,
     #[serde(default)]
     pub safety: SafetyConfig,
+    /// The group's zenoh network, for members on their own computers (`link = "zenoh"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zenoh: Option<network::ZenohConfig>,
     pub robots: Vec<RobotConfig>,
 }
 
@@ -487,6 +491,10 @@ pub struct RobotConfig {
     /// sonar if it has one, and no gyro then; the simulator for everything else).
     #[serde(default)]
     pub devices: DevicesConfig,
+    /// Where a member's agent runs: here over the simulated link, or on its own computer over
+    /// zenoh.
+    #[serde(default, skip_serializing_if = "network::MemberLink::is_sim")]
+    pub link: network::MemberLink,
 }
 
 /// The implementations a device can come from.

@@ -166,6 +166,7 @@ pub(super) fn check(config: &Config) -> Vec<Problem> {
 
     check_robots(&mut c, config);
     c.problems.extend(super::feasible::check(config));
+    c.problems.extend(super::network::check(config));
     c.problems
 }
 

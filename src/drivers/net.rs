@@ -28,7 +28,9 @@ use zenoh::Wait;
 
 use super::clock::Clock;
 use super::link::{LinkEndpoint, LinkError, Peer, Received};
+use super::provider::{AnyFactory, DriverFactory, DriverKind, DriverProvider, Provided};
 use super::{DriverError, Source};
+use crate::config::RobotConfig;
 use crate::sync::lock;
 
 /// The version of every message's layout; a peer with another one is refused.
@@ -504,6 +506,38 @@ impl<T: Send> Source<T> for SampleSource<T> {
 
     fn notices(&mut self) -> Vec<String> {
         std::mem::take(&mut lock(&self.inbox).1.notices)
+    }
+}
+
+/// A member's simulated odometer, gyro and sonar in its own process: the samples the leader's
+/// world publishes for it.
+#[derive(Clone)]
+pub struct NetSimProvider {
+    pub net: Net,
+    pub clock: WorldClock,
+}
+
+impl DriverProvider for NetSimProvider {
+    fn provide(&self, robot: &RobotConfig, kind: DriverKind) -> Result<Option<Provided>, DriverError> {
+        fn of<T: DeserializeOwned + Send + 'static>(
+            p: &NetSimProvider,
+            robot: &str,
+            kind: DriverKind,
+        ) -> DriverFactory<T> {
+            let (p, robot) = (p.clone(), robot.to_owned());
+            Arc::new(move || {
+                Ok(Box::new(SampleSource::<T>::open(&p.net, &robot, kind.as_str(), p.clock.clone())?)
+                    as Box<dyn Source<T>>)
+            })
+        }
+        let id = robot.id.as_str();
+        let factory = match kind {
+            DriverKind::Odometer => AnyFactory::Odometer(of(self, id, kind)),
+            DriverKind::Gyro => AnyFactory::Gyro(of(self, id, kind)),
+            DriverKind::Sonar => AnyFactory::Sonar(of(self, id, kind)),
+            _ => return Ok(None),
+        };
+        Ok(Some(Provided { factory, rate_hz: None }))
     }
 }
 

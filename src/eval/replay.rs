@@ -375,7 +375,7 @@ pub fn replay_report(
             score,
             fused: c.fused,
             nis_per_dof: c.nis_per_dof().map(|(n, _)| n),
-            rejected: c.rejected.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect(),
+            rejected: c.rejected.clone(),
             readings: outcome.readings[r].clone(),
             truth_gaps,
             corrections: corrections.len() as u64,

@@ -94,14 +94,15 @@ pub fn gap_noise(last_speeds: &nalgebra::Vector3<f64>, coast_s: f64) -> Matrix3<
     Matrix3::from_diagonal(&nalgebra::Vector3::new(reach_m * reach_m, reach_m * reach_m, turn_rad * turn_rad))
 }
 
-/// Counts of what was fused and what was rejected, by reason.
-#[derive(Debug, Clone, PartialEq, Default)]
+/// Counts of what was fused and what was rejected, by reason (a member on its own computer
+/// reports them to the leader whole).
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Counters {
     pub fused: u64,
     /// Observations rejected by the χ² gate since the last one fused: many in a row means the
     /// estimate has lost the robot.
     pub gated_in_a_row: u64,
-    pub rejected: BTreeMap<&'static str, u64>,
+    pub rejected: BTreeMap<String, u64>,
     pub last_fix_ns: Option<i64>,
     pub last_nis: Option<f64>,
     /// Σ NIS and Σ degrees of freedom of the observations fused: Σ NIS / Σ dof is 1 for a
@@ -116,7 +117,7 @@ pub struct Counters {
 
 impl Counters {
     fn reject(&mut self, r: &Rejection) {
-        *self.rejected.entry(r.reason()).or_default() += 1;
+        *self.rejected.entry(r.reason().to_owned()).or_default() += 1;
     }
 
     pub fn rejected_total(&self) -> u64 {

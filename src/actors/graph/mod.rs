@@ -16,7 +16,9 @@
 
 mod spec;
 
-pub use spec::{DeviceSpec, EstimatorSpec, FaultInjection, FleetSpec, MemberSpec, ObserverSpec};
+pub use spec::{
+    DeviceSpec, EstimatorSpec, FaultInjection, FleetSpec, MemberHalves, MemberSpec, ObserverSpec,
+};
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
@@ -35,6 +37,7 @@ use super::{tell, Backlog, EstimateBoard, Timebase};
 use crate::config::SupervisionConfig;
 use crate::drivers::link::sim_link;
 use crate::drivers::mock::PanicEvery;
+use crate::drivers::net::{Net, SamplePublisher, Side, ZenohEndpoint};
 use crate::drivers::provider::{AnyFactory, DriverFactory, DriverKind, Providers};
 use crate::drivers::{CommandedPtz, DriverError, PanCommand, Source, VelocitySample};
 use crate::model::estimator::Counters;
@@ -58,6 +61,14 @@ pub enum GraphError {
     Unsupervised(String),
     #[error("driver {name}: {error}")]
     Provider { name: String, error: DriverError },
+    #[error("no member {0:?} in the scenario")]
+    NoMember(String),
+    #[error("member {0} is on zenoh, but this process has no zenoh session")]
+    NoNetwork(String),
+    #[error("members on their own computers run in real time: use a time scale of 1")]
+    RemoteNeedsRealTime,
+    #[error("member {robot}'s link: {error}")]
+    Net { robot: String, error: crate::drivers::net::NetError },
 }
 
 /// Where the graph runs: names, clock, telemetry, the supervisor that runs its drivers.
@@ -74,6 +85,8 @@ pub struct GraphContext {
     pub parent: Option<ActorCell>,
     pub supervision: SupervisionConfig,
     pub faults: Vec<FaultInjection>,
+    /// The group's zenoh session, where members run on their own computers.
+    pub net: Option<Net>,
 }
 
 /// The spawned fleet.
@@ -87,6 +100,8 @@ pub struct FleetGraph {
     pub resolver: Option<ActorRef<ResolverMsg>>,
     pub board: EstimateBoard,
     backlogs: BTreeMap<SourceId, Backlog>,
+    /// Where the simulated devices of members on their own computers publish.
+    remote_samples: BTreeMap<(String, DriverKind), SamplePublisher>,
     /// What health reports on for each actor: its name, cell and mailbox backlog where counted.
     pub watched: Vec<(SourceId, ActorCell, Option<Backlog>)>,
 }
@@ -108,6 +123,12 @@ impl FleetGraph {
         }
         for (id, a) in &self.agents {
             if let Ok(c) = ractor::call!(a, AgentMsg::Counters) {
+                out.insert(id.clone(), c);
+            }
+        }
+        // Members on their own computers: as their agents last reported.
+        for (id, p) in self.proxies.iter().filter(|(id, _)| !self.agents.contains_key(*id)) {
+            if let Ok(Some(c)) = ractor::call!(p, ProxyMsg::Counters) {
                 out.insert(id.clone(), c);
             }
         }
@@ -275,23 +296,50 @@ pub async fn build(
         robots.insert(e.id.clone(), robot);
     }
 
+    let remote = |m: &MemberSpec| m.halves != MemberHalves::Both;
+    if spec.members.iter().any(remote) && (tb.factor - 1.0).abs() > 1e-9 {
+        return Err(GraphError::RemoteNeedsRealTime);
+    }
+    let net_of = |m: &MemberSpec| ctx.net.as_ref().ok_or_else(|| GraphError::NoNetwork(m.id.clone()));
+    let net_error = |m: &MemberSpec| {
+        let robot = m.id.clone();
+        move |error| GraphError::Net { robot, error }
+    };
+
     let mut proxies = BTreeMap::new();
-    let mut agent_links = BTreeMap::new();
+    let mut agent_links: BTreeMap<String, super::member::AgentLink> = BTreeMap::new();
     if let Some(link) = spec.link {
         for (i, m) in spec.members.iter().enumerate() {
-            let (leader_end, member_end) = sim_link(link, tb.clock.clone(), spec.seed ^ (0xA5A5 + i as u64));
-            agent_links
-                .insert(m.id.clone(), member_end.with_local_clock(m.clock_offset_ns, m.clock_drift_ppm));
+            let leader_end: super::member::ProxyLink = match m.halves {
+                MemberHalves::Agent => {
+                    let end = ZenohEndpoint::open(net_of(m)?, &m.id, Side::Member, tb.clock.clone());
+                    agent_links.insert(m.id.clone(), Box::new(end.await.map_err(net_error(m))?));
+                    continue;
+                }
+                MemberHalves::Proxy => {
+                    let end = ZenohEndpoint::open(net_of(m)?, &m.id, Side::Leader, tb.clock.clone());
+                    Box::new(end.await.map_err(net_error(m))?)
+                }
+                MemberHalves::Both => {
+                    let (leader_end, member_end) =
+                        sim_link(link, tb.clock.clone(), spec.seed ^ (0xA5A5 + i as u64));
+                    let member_end = member_end.with_local_clock(m.clock_offset_ns, m.clock_drift_ppm);
+                    agent_links.insert(m.id.clone(), Box::new(member_end));
+                    Box::new(leader_end)
+                }
+            };
             let proxy = ctx
                 .spawn(
                     &format!("{}/proxy", m.id),
                     MemberProxy,
                     ProxyArgs {
                         id: m.id.clone(),
-                        link: Box::new(leader_end),
+                        link: leader_end,
                         hub: ctx.hub.clone(),
                         timebase: tb.clone(),
                         poll_every_ns: 2_000_000,
+                        // A remote member's estimate reaches this process only in its reports.
+                        board: remote(m).then(|| board.clone()),
                     },
                 )
                 .await?;
@@ -377,7 +425,7 @@ pub async fn build(
                     AgentArgs {
                         id: m.id.clone(),
                         params: m.params.clone(),
-                        link: Box::new(link),
+                        link,
                         sync: sync.clone(),
                         sonar: m.sonar.clone(),
                         heading_prior: m.heading_prior,
@@ -424,6 +472,18 @@ pub async fn build(
         detector = Some(d);
     }
 
+    // The simulated samples of members on their own computers go to them over zenoh, with the
+    // world clock's origin in Unix time (the time scale is 1: checked above).
+    let mut remote_samples = BTreeMap::new();
+    let epoch_unix_ns = crate::drivers::net::unix_now_ns() - tb.now_ns();
+    for m in spec.members.iter().filter(|m| m.halves == MemberHalves::Proxy) {
+        let net = net_of(m)?;
+        for d in spec.devices.iter().filter(|d| d.robot.id == m.id) {
+            let publisher = SamplePublisher::open(net, &m.id, d.kind.as_str(), epoch_unix_ns);
+            remote_samples.insert((m.id.clone(), d.kind), publisher.await.map_err(net_error(m))?);
+        }
+    }
+
     let mut graph = FleetGraph {
         robots,
         proxies,
@@ -433,6 +493,7 @@ pub async fn build(
         resolver,
         board,
         backlogs,
+        remote_samples,
         watched: Vec::new(),
     };
     for device in &spec.devices {
@@ -501,22 +562,27 @@ async fn wire_device(
     let rate_hz = provided.rate_hz.unwrap_or(device.rate_hz);
     let backlog = |part| graph.backlogs.get(&SourceId::new(id, part)).cloned().unwrap_or_default();
     let (robot, agent) = (graph.robots.get(id), graph.agents.get(id));
+    let remote = graph.remote_samples.get(&(id.to_owned(), device.kind));
     let run = DriverRun { ctx, robot: id, kind: device.kind, rate_hz };
     match provided.factory {
         AnyFactory::Odometer(make) => {
             let sink = robot
                 .map(|r| sink_to(r, &backlog(SourcePart::Robot), RobotMsg::Odometer))
-                .or_else(|| agent.map(|a| sink_to(a, &backlog(SourcePart::Agent), AgentMsg::Odometer)));
+                .or_else(|| agent.map(|a| sink_to(a, &backlog(SourcePart::Agent), AgentMsg::Odometer)))
+                .or_else(|| remote.map(publishing));
             run.feeding(make, sink).await
         }
         AnyFactory::Gyro(make) => {
             let sink = robot
                 .map(|r| sink_to(r, &backlog(SourcePart::Robot), RobotMsg::Gyro))
-                .or_else(|| agent.map(|a| sink_to(a, &backlog(SourcePart::Agent), AgentMsg::Gyro)));
+                .or_else(|| agent.map(|a| sink_to(a, &backlog(SourcePart::Agent), AgentMsg::Gyro)))
+                .or_else(|| remote.map(publishing));
             run.feeding(make, sink).await
         }
         AnyFactory::Sonar(make) => {
-            let sink = agent.map(|a| sink_to(a, &backlog(SourcePart::Agent), AgentMsg::Sonar));
+            let sink = agent
+                .map(|a| sink_to(a, &backlog(SourcePart::Agent), AgentMsg::Sonar))
+                .or_else(|| remote.map(publishing));
             run.feeding(make, sink).await
         }
         AnyFactory::Laser(make) => {
@@ -542,6 +608,12 @@ async fn wire_device(
             run.feeding(commanded, sink).await
         }
     }
+}
+
+/// A sink that publishes its samples for a member on its own computer.
+fn publishing<T: serde::Serialize + Clone + Send + 'static>(publisher: &SamplePublisher) -> Sink<T> {
+    let publisher = publisher.clone();
+    Arc::new(move |samples: Vec<T>| publisher.publish(&samples))
 }
 
 /// One device's driver about to be run.

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 
 use nalgebra::Point2;
 
-use crate::config::{ClockSyncConfig, Config, RobotConfig};
+use crate::config::{ClockSyncConfig, Config, DeviceDriver, RobotConfig};
 use crate::drivers::link::LinkParams;
 use crate::drivers::provider::DriverKind;
 use crate::model::camera::CameraIntrinsics;
@@ -44,10 +44,22 @@ pub struct EstimatorSpec {
     pub params: EstimatorParams,
 }
 
+/// Which halves of a member run in this process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MemberHalves {
+    /// Its proxy and its agent, over the simulated link.
+    Both,
+    /// Its proxy, in the leader's process; its agent is on its own computer, over zenoh.
+    Proxy,
+    /// Its agent, in the member's own process (`fleetloc member`), over zenoh.
+    Agent,
+}
+
 /// A member: its proxy here, its agent (in simulation, also here) over a link.
 #[derive(Debug, Clone)]
 pub struct MemberSpec {
     pub id: String,
+    pub halves: MemberHalves,
     pub params: EstimatorParams,
     pub sonar: Option<SonarArraySpec>,
     /// Planned heading (from the plan, not the truth) and its σ.
@@ -194,31 +206,21 @@ impl FleetSpec {
                 .map(|s| s.range_sigma_fraction)
                 .fold(0.01, f64::max),
         };
-        let heading_sigma = cfg.mission.member_heading_prior_deg.to_radians();
         let mut devices = Vec::new();
         for r in std::iter::once(leader).chain(members.iter().copied()) {
-            for kind in DriverKind::ALL {
-                if let Some(rate_hz) = kind.configured_rate_hz(r) {
-                    devices.push(DeviceSpec { robot: r.clone(), kind, rate_hz });
-                }
-            }
+            // A member on its own computer runs its devices there; here only what the world here
+            // simulates for it.
+            let here =
+                |kind: DriverKind| r.link.is_sim() || r.device(kind.as_str()).driver == DeviceDriver::Sim;
+            devices.extend(device_specs(r).into_iter().filter(|d| here(d.kind)));
         }
+        let halves = |m: &RobotConfig| if m.link.is_sim() { MemberHalves::Both } else { MemberHalves::Proxy };
         Ok(FleetSpec {
             estimators: vec![EstimatorSpec {
                 id: leader.id.clone(),
                 params: leader.estimator_params(&cfg.filter),
             }],
-            members: members
-                .iter()
-                .map(|m| MemberSpec {
-                    id: m.id.clone(),
-                    params: m.estimator_params(&cfg.filter),
-                    sonar: m.sonar.as_ref().map(|s| sonar_array(m, s)),
-                    heading_prior: (planned(m).heading_rad, heading_sigma),
-                    clock_offset_ns: secs_to_ns(m.sim.clock_offset_ms * 1e-3),
-                    clock_drift_ppm: m.sim.clock_drift_ppm,
-                })
-                .collect(),
+            members: members.iter().map(|m| member_spec(cfg, m, halves(m))).collect::<Result<_, _>>()?,
             observer: Some(observer),
             devices,
             link: Some(LinkParams::from_config(&cfg.link)),
@@ -227,11 +229,51 @@ impl FleetSpec {
         })
     }
 
+    /// The process of member `id` on its own computer (`fleetloc member`): its agent, over zenoh,
+    /// and its devices.
+    pub fn member_process(cfg: &Config, id: &str) -> Result<Self, GraphError> {
+        let m = cfg
+            .members()
+            .into_iter()
+            .find(|m| m.id == id)
+            .ok_or_else(|| GraphError::NoMember(id.to_owned()))?;
+        Ok(FleetSpec {
+            members: vec![member_spec(cfg, m, MemberHalves::Agent)?],
+            devices: device_specs(m),
+            link: Some(LinkParams::from_config(&cfg.link)),
+            clock_sync: Some(cfg.clock_sync.clone()),
+            seed: cfg.scenario.seed,
+            ..FleetSpec::default()
+        })
+    }
+
     /// Recorded robots: an in-process estimator each, fed by the caller (their data is replayed in
     /// stamp order across robots, so it is pushed, not polled).
     pub fn recorded(robots: Vec<EstimatorSpec>) -> Self {
         FleetSpec { estimators: robots, ..FleetSpec::default() }
     }
+}
+
+/// A device per configured sensor of `r`.
+fn device_specs(r: &RobotConfig) -> Vec<DeviceSpec> {
+    DriverKind::ALL
+        .into_iter()
+        .filter_map(|kind| Some(DeviceSpec { robot: r.clone(), kind, rate_hz: kind.configured_rate_hz(r)? }))
+        .collect()
+}
+
+/// Member `m`'s agent as planned (its heading prior from the plan, never the truth).
+fn member_spec(cfg: &Config, m: &RobotConfig, halves: MemberHalves) -> Result<MemberSpec, GraphError> {
+    let planned = cfg.frame()?.world_from_surveyed(&cfg.planned_start(m));
+    Ok(MemberSpec {
+        id: m.id.clone(),
+        halves,
+        params: m.estimator_params(&cfg.filter),
+        sonar: m.sonar.as_ref().map(|s| sonar_array(m, s)),
+        heading_prior: (planned.heading_rad, cfg.mission.member_heading_prior_deg.to_radians()),
+        clock_offset_ns: secs_to_ns(m.sim.clock_offset_ms * 1e-3),
+        clock_drift_ppm: m.sim.clock_drift_ppm,
+    })
 }
 
 /// A member's sonar array. The readings of a ring on an ARCOS base come indexed by its platform's

@@ -1,0 +1,172 @@
+//! A group as four processes on loopback: the leader (`fleetloc run`) and three members
+//! (`fleetloc member`) over zenoh, the paper's scenario at real time. Every robot meets its target;
+//! a member killed (SIGKILL) and restarted mid-run is known gone, rejoins, is initialized again
+//! from the leader's observation and is back under its target within 10 s; SIGTERM stops a
+//! member cleanly. And a member that cannot run says why.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+const MEMBER_TARGET_M: f64 = 0.040;
+const LEADER_TARGET_M: f64 = 0.020;
+
+/// The paper's scenario with every member on zenoh, the leader on `port`.
+fn scenario(dir: &Path, port: u16, duration_s: f64) -> PathBuf {
+    let paper = fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml")).unwrap();
+    assert!(paper.contains("duration_s = 120.0") && paper.contains("role = \"member\""));
+    let text = paper
+        .replace("role = \"member\"", "role = \"member\"\nlink = \"zenoh\"")
+        .replace("duration_s = 120.0", &format!("duration_s = {duration_s}"))
+        .replacen(
+            "[[robots]]",
+            &format!(
+                "[zenoh]\ngroup = \"test-{}\"\nleader = \"tcp/127.0.0.1:{port}\"\n\n[[robots]]",
+                std::process::id()
+            ),
+            1,
+        );
+    let path = dir.join("group.toml");
+    fs::write(&path, text).unwrap();
+    path
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A child process killed when dropped, its output in `dir/NAME.log`.
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn spawn(dir: &Path, name: &str, args: &[&str]) -> Proc {
+    let log = fs::File::create(dir.join(format!("{name}.log"))).unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_fleetloc"))
+        .args(args)
+        .env("RUST_LOG", "info,zenoh=error")
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
+        .stdin(Stdio::null())
+        .spawn()
+        .expect("the fleetloc binary starts");
+    Proc(child)
+}
+
+fn member(dir: &Path, config: &Path, id: &str, log: &str) -> Proc {
+    spawn(dir, log, &["member", "--config", config.to_str().unwrap(), "--id", id])
+}
+
+fn sigterm(p: &Proc) {
+    let status = Command::new("kill").args(["-TERM", &p.0.id().to_string()]).status().unwrap();
+    assert!(status.success());
+}
+
+fn robot<'a>(report: &'a Value, id: &str) -> &'a Value {
+    report["robots"].as_array().unwrap().iter().find(|r| r["id"] == id).unwrap()
+}
+
+#[test]
+fn a_group_of_four_processes_meets_its_targets_and_a_restarted_member_rejoins() {
+    let dir = common::temp_dir("zenoh-group");
+    let config = scenario(&dir, free_port(), 45.0);
+    let c = config.to_str().unwrap();
+    // The members first: they wait for the leader's world.
+    let mut members: Vec<Proc> =
+        ["amigo-1", "amigo-2", "amigo-3"].iter().map(|id| member(&dir, &config, id, id)).collect();
+    std::thread::sleep(Duration::from_millis(500));
+    let report_path = dir.join("report.json");
+    let mut leader = spawn(
+        &dir,
+        "leader",
+        &["run", "--config", c, "--headless", "--report", report_path.to_str().unwrap()],
+    );
+    let start = Instant::now();
+
+    // amigo-2's process dies mid-run (no goodbye) and is started again 3 s later.
+    std::thread::sleep(Duration::from_secs(15));
+    members[1].0.kill().unwrap();
+    members[1].0.wait().unwrap();
+    std::thread::sleep(Duration::from_secs(3));
+    let restarted_at_s = start.elapsed().as_secs_f64();
+    members[1] = member(&dir, &config, "amigo-2", "amigo-2-again");
+
+    let status = leader.0.wait().unwrap();
+    let log = |name: &str| fs::read_to_string(dir.join(format!("{name}.log"))).unwrap();
+    assert!(status.success(), "the leader's run failed:\n{}", log("leader"));
+    let report: Value = serde_json::from_str(&fs::read_to_string(&report_path).unwrap()).unwrap();
+
+    let leader_rmse = robot(&report, "leader")["ar"]["rmse_m"].as_f64().unwrap();
+    assert!(leader_rmse <= LEADER_TARGET_M, "leader AR RMSE {leader_rmse}");
+    for id in ["amigo-1", "amigo-3"] {
+        let r = robot(&report, id);
+        let rmse = r["ar"]["rmse_m"].as_f64().unwrap_or(f64::INFINITY);
+        assert!(rmse <= MEMBER_TARGET_M, "{id}: AR RMSE {rmse} m over zenoh\n{}", log(id));
+        assert!(r["observations"]["fused"].as_u64().unwrap() > 50, "{id}'s agent reports what it fused: {r}");
+        let init = r["init_error_m"].as_f64().unwrap();
+        assert!(init <= 0.010, "{id}: initialized {init} m off");
+    }
+
+    // The leader knew amigo-2 was gone and back; back under target within 10 s of its restart.
+    let leader_log = log("leader");
+    assert!(leader_log.contains("amigo-2's agent is gone"), "{leader_log}");
+    assert!(leader_log.contains("amigo-2's agent is back"), "{leader_log}");
+    let points = robot(&report, "amigo-2")["points"].as_array().unwrap().clone();
+    let after: Vec<f64> = points
+        .iter()
+        .filter(|p| p["t_s"].as_f64().unwrap() >= restarted_at_s + 10.0)
+        .map(|p| p["ar_deviation_m"].as_f64().unwrap())
+        .collect();
+    assert!(after.len() >= 5, "amigo-2 scored after its restart: {} points", after.len());
+    let worst = after.iter().copied().fold(0.0, f64::max);
+    assert!(
+        worst <= MEMBER_TARGET_M,
+        "amigo-2 from 10 s after its restart: worst {worst} m\n{}",
+        log("amigo-2-again")
+    );
+    assert!(log("amigo-2-again").contains("following the leader's world"));
+
+    // The members saw their leader go; SIGTERM ends each cleanly.
+    std::thread::sleep(Duration::from_millis(1500));
+    for m in &members {
+        sigterm(m);
+    }
+    for (m, name) in members.iter_mut().zip(["amigo-1", "amigo-2-again", "amigo-3"]) {
+        let status = m.0.wait().unwrap();
+        let out = log(name);
+        assert!(status.success(), "{name} on SIGTERM: {status}\n{out}");
+        assert!(out.contains("the leader is gone") && out.contains("stopped (SIGTERM)"), "{name}:\n{out}");
+    }
+}
+
+#[test]
+fn a_member_that_cannot_run_says_why() {
+    let dir = common::temp_dir("zenoh-member-refused");
+    let config = scenario(&dir, free_port(), 10.0);
+    let run = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_fleetloc")).args(args).output().unwrap();
+        assert!(!out.status.success(), "{args:?} ran");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let c = config.to_str().unwrap();
+    let err = run(&["member", "--config", c, "--id", "amigo-9"]);
+    assert!(err.contains("no member \"amigo-9\"") && err.contains("amigo-1, amigo-2, amigo-3"), "{err}");
+    let err = run(&["member", "--config", c, "--id", "amigo-1", "--connect", "127.0.0.1:7447"]);
+    assert!(err.contains("tcp/host:port"), "{err}");
+    let paper = concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml");
+    let err = run(&["member", "--config", paper, "--id", "amigo-1"]);
+    assert!(err.contains("link = \"sim\"") && err.contains("link = \"zenoh\""), "{err}");
+    let err = run(&["run", "--config", c, "--headless", "--time-scale", "max"]);
+    assert!(err.contains("real time"), "{err}");
+}

@@ -68,6 +68,18 @@ fn member(dir: &Path, config: &Path, id: &str, log: &str) -> Proc {
     spawn(dir, log, &["member", "--config", config.to_str().unwrap(), "--id", id])
 }
 
+/// Its worst AR deviation from `from_s` (mission time) on, and how many points that is.
+fn worst_from(report: &Value, id: &str, from_s: f64) -> (f64, usize) {
+    let after: Vec<f64> = robot(report, id)["points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|p| p["t_s"].as_f64().unwrap() >= from_s)
+        .map(|p| p["ar_deviation_m"].as_f64().unwrap())
+        .collect();
+    (after.iter().copied().fold(0.0, f64::max), after.len())
+}
+
 fn sigterm(p: &Proc) {
     let status = Command::new("kill").args(["-TERM", &p.0.id().to_string()]).status().unwrap();
     assert!(status.success());
@@ -122,14 +134,8 @@ fn a_group_of_four_processes_meets_its_targets_and_a_restarted_member_rejoins() 
     let leader_log = log("leader");
     assert!(leader_log.contains("amigo-2's agent is gone"), "{leader_log}");
     assert!(leader_log.contains("amigo-2's agent is back"), "{leader_log}");
-    let points = robot(&report, "amigo-2")["points"].as_array().unwrap().clone();
-    let after: Vec<f64> = points
-        .iter()
-        .filter(|p| p["t_s"].as_f64().unwrap() >= restarted_at_s + 10.0)
-        .map(|p| p["ar_deviation_m"].as_f64().unwrap())
-        .collect();
-    assert!(after.len() >= 5, "amigo-2 scored after its restart: {} points", after.len());
-    let worst = after.iter().copied().fold(0.0, f64::max);
+    let (worst, n) = worst_from(&report, "amigo-2", restarted_at_s + 10.0);
+    assert!(n >= 5, "amigo-2 scored after its restart: {n} points");
     assert!(
         worst <= MEMBER_TARGET_M,
         "amigo-2 from 10 s after its restart: worst {worst} m\n{}",
@@ -147,6 +153,68 @@ fn a_group_of_four_processes_meets_its_targets_and_a_restarted_member_rejoins() 
         let out = log(name);
         assert!(status.success(), "{name} on SIGTERM: {status}\n{out}");
         assert!(out.contains("the leader is gone") && out.contains("stopped (SIGTERM)"), "{name}:\n{out}");
+    }
+}
+
+#[test]
+fn over_a_degraded_link_the_targets_hold_and_after_a_5_s_partition_the_members_recover() {
+    use common::relay::{Degradation, Relay};
+    let dir = common::temp_dir("zenoh-degraded");
+    let port = free_port();
+    let config = scenario(&dir, port, 45.0);
+    let c = config.to_str().unwrap();
+    // 40 ± 20 ms each way; 5 % of chunks lost, each a 200 ms retransmission stall.
+    let how = Degradation {
+        delay: Duration::from_millis(40),
+        jitter: Duration::from_millis(20),
+        loss: 0.05,
+        rto: Duration::from_millis(200),
+    };
+    let ids = ["amigo-1", "amigo-2", "amigo-3"];
+    let relays: Vec<Relay> =
+        (0..3).map(|i| Relay::start(([127, 0, 0, 1], port).into(), how, 11 + i)).collect();
+    let _members: Vec<Proc> = ids
+        .iter()
+        .zip(&relays)
+        .map(|(id, r)| {
+            // The link through the relay; the simulated sensors straight from the leader's world.
+            let (link, sensors) = (format!("tcp/127.0.0.1:{}", r.port), format!("tcp/127.0.0.1:{port}"));
+            let args = ["member", "--config", c, "--id", id, "--connect", &link, "--sim-connect", &sensors];
+            spawn(&dir, id, &args)
+        })
+        .collect();
+    std::thread::sleep(Duration::from_millis(500));
+    let report_path = dir.join("report.json");
+    let mut leader = spawn(
+        &dir,
+        "leader",
+        &["run", "--config", c, "--headless", "--report", report_path.to_str().unwrap()],
+    );
+    let start = Instant::now();
+
+    std::thread::sleep(Duration::from_secs(15));
+    relays.iter().for_each(|r| r.partition(true));
+    std::thread::sleep(Duration::from_secs(5));
+    relays.iter().for_each(|r| r.partition(false));
+    let healed_at_s = start.elapsed().as_secs_f64();
+
+    let status = leader.0.wait().unwrap();
+    let log = |name: &str| fs::read_to_string(dir.join(format!("{name}.log"))).unwrap();
+    assert!(status.success(), "the leader's run failed:\n{}", log("leader"));
+    let report: Value = serde_json::from_str(&fs::read_to_string(&report_path).unwrap()).unwrap();
+    let leader_rmse = robot(&report, "leader")["ar"]["rmse_m"].as_f64().unwrap();
+    assert!(leader_rmse <= LEADER_TARGET_M, "leader AR RMSE {leader_rmse}");
+    let leader_log = log("leader");
+    for id in ids {
+        let rmse = robot(&report, id)["ar"]["rmse_m"].as_f64().unwrap_or(f64::INFINITY);
+        assert!(rmse <= MEMBER_TARGET_M, "{id}: AR RMSE {rmse} m over the degraded link");
+        // Both ends knew of the partition: the member dead-reckoned on its own, flagged so.
+        assert!(leader_log.contains(&format!("{id}'s agent is gone")), "{id}: {leader_log}");
+        assert!(leader_log.contains(&format!("{id}'s agent is back")), "{id}: {leader_log}");
+        assert!(log(id).contains("the leader is gone: dead-reckoning, uncorrected"), "{id}: {}", log(id));
+        let (worst, n) = worst_from(&report, id, healed_at_s + 10.0);
+        assert!(n >= 5, "{id} scored after the partition: {n} points");
+        assert!(worst <= MEMBER_TARGET_M, "{id} from 10 s after the partition: worst {worst} m");
     }
 }
 

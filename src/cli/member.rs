@@ -38,6 +38,11 @@ pub struct MemberArgs {
     /// Zenoh endpoint to listen on instead, for a leader that connects to its members (repeatable).
     #[arg(long, value_name = "ENDPOINT")]
     pub listen: Vec<String>,
+    /// Take the simulator's samples for this member from this endpoint, on a session of their
+    /// own, instead of over the group's link: a simulated robot's sensors are wired to its
+    /// computer, so a test that degrades or cuts the link (through a relay) should not cut them.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub sim_connect: Option<String>,
 }
 
 /// The member's checked scenario entry and how it joins the group.
@@ -60,7 +65,7 @@ fn plan(args: &MemberArgs) -> anyhow::Result<(Config, NetConfig)> {
         );
     }
     let Some(z) = &cfg.zenoh else { anyhow::bail!("the scenario has no [zenoh] section") };
-    for e in args.connect.iter().chain(&args.listen) {
+    for e in args.connect.iter().chain(&args.listen).chain(&args.sim_connect) {
         if !crate::config::network::valid_endpoint(e) {
             anyhow::bail!("endpoint {e:?}: must be tcp/host:port such as tcp/192.168.1.10:7447");
         }
@@ -81,7 +86,15 @@ pub fn member(args: &MemberArgs) -> anyhow::Result<()> {
     runtime.block_on(async {
         let mut signals = StopSignals::new().context("catching SIGINT and SIGTERM")?;
         let net = Net::open(&net_config).await?;
-        let watch = WorldWatch::open(&net, &args.id).await?;
+        let sim_net = match &args.sim_connect {
+            Some(e) => {
+                let c =
+                    NetConfig { group: net_config.group.clone(), listen: vec![], connect: vec![e.clone()] };
+                Net::open(&c).await?
+            }
+            None => net.clone(),
+        };
+        let watch = WorldWatch::open(&sim_net, &args.id).await?;
         let supervisor = Supervisor::start().await.context("starting the supervisor")?;
         let hub = ractor::call!(supervisor, SupervisorMsg::Hub).context("the supervisor's telemetry hub")?;
         println!(
@@ -96,7 +109,7 @@ pub fn member(args: &MemberArgs) -> anyhow::Result<()> {
                 e = world_origin(&watch) => e,
                 s = signals.recv() => break Ok(s),
             };
-            let graph = start(&cfg, &args.id, &net, epoch, &supervisor, &hub).await?;
+            let graph = start(&cfg, &args.id, (&net, &sim_net), epoch, &supervisor, &hub).await?;
             tracing::info!(robot = %args.id, "following the leader's world");
             let ended = tokio::select! {
                 _ = world_changes(&watch, epoch) => None,
@@ -112,6 +125,7 @@ pub fn member(args: &MemberArgs) -> anyhow::Result<()> {
         };
         supervisor.stop(None);
         let _ = net.session.close().await;
+        let _ = sim_net.session.close().await;
         result.map(|s: super::service::StopSignal| println!("stopped ({})", s.name()))
     })
 }
@@ -131,11 +145,12 @@ async fn world_changes(watch: &WorldWatch, epoch: i64) {
     }
 }
 
-/// The member's agent and devices on the world that began at `epoch_unix_ns`.
+/// The member's agent (on the group's session) and devices (simulated ones on `sim_net`) on the
+/// world that began at `epoch_unix_ns`.
 async fn start(
     cfg: &Config,
     id: &str,
-    net: &Net,
+    (net, sim_net): (&Net, &Net),
     epoch_unix_ns: i64,
     supervisor: &ractor::ActorRef<SupervisorMsg>,
     hub: &ractor::ActorRef<crate::actors::telemetry::HubMsg>,
@@ -150,7 +165,7 @@ async fn start(
         m.sim.clock_drift_ppm,
     ));
     let mut providers = Providers::default();
-    let simulated = Arc::new(NetSimProvider { net: net.clone(), clock: world });
+    let simulated = Arc::new(NetSimProvider { net: sim_net.clone(), clock: world });
     for kind in DriverKind::of(m) {
         if m.device(kind.as_str()).driver == DeviceDriver::Sim {
             providers.set(id, kind, simulated.clone());

@@ -171,8 +171,8 @@ impl std::fmt::Debug for Net {
 }
 
 impl Net {
-    /// Opens a peer session: only the given endpoints (no multicast scouting, so a group never
-    /// joins a stranger's), a 1 s lease so a peer that is gone is known within a second, and
+    /// Opens a peer session: only the given endpoints (no multicast or gossip scouting, so a group
+    /// never joins a stranger's and its members reach each other only through the leader), a 1 s lease so a peer that is gone is known within a second, and
     /// reconnection every second while the other end is away.
     pub async fn open(cfg: &NetConfig) -> Result<Self, NetError> {
         let keys = Keys::new(&cfg.group)?;
@@ -181,6 +181,8 @@ impl Net {
         for (key, value) in [
             ("mode", "\"peer\"".to_owned()),
             ("scouting/multicast/enabled", "false".into()),
+            // A star through the leader, as the paper's network: members do not find each other.
+            ("scouting/gossip/enabled", "false".into()),
             ("listen/endpoints", json(&cfg.listen)),
             ("connect/endpoints", json(&cfg.connect)),
             ("connect/timeout_ms", "1000".into()),

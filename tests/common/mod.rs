@@ -6,6 +6,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 pub mod outage;
+pub mod relay;
 
 /// Every `.rs` file below `dir`.
 pub fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {

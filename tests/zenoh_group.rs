@@ -219,6 +219,36 @@ fn over_a_degraded_link_the_targets_hold_and_after_a_5_s_partition_the_members_r
 }
 
 #[test]
+fn members_start_over_with_a_restarted_leader() {
+    let dir = common::temp_dir("zenoh-leader-restart");
+    let config = scenario(&dir, free_port(), 12.0);
+    let c = config.to_str().unwrap();
+    let ids = ["amigo-1", "amigo-2", "amigo-3"];
+    let members: Vec<Proc> = ids.iter().map(|id| member(&dir, &config, id, id)).collect();
+    std::thread::sleep(Duration::from_millis(500));
+    let log = |name: &str| fs::read_to_string(dir.join(format!("{name}.log"))).unwrap();
+    // Two leader processes one after the other: each a new world the members must follow.
+    for run in ["first", "second"] {
+        let report_path = dir.join(format!("{run}.json"));
+        let args = ["run", "--config", c, "--headless", "--report", report_path.to_str().unwrap()];
+        let status = spawn(&dir, run, &args).0.wait().unwrap();
+        assert!(status.success(), "the {run} leader's run failed:\n{}", log(run));
+        let report: Value = serde_json::from_str(&fs::read_to_string(&report_path).unwrap()).unwrap();
+        for id in ids {
+            let r = robot(&report, id);
+            let rmse = r["ar"]["rmse_m"].as_f64().unwrap_or(f64::INFINITY);
+            assert!(rmse <= MEMBER_TARGET_M, "{run} leader, {id}: AR RMSE {rmse} m\n{}", log(id));
+        }
+    }
+    for (id, m) in ids.iter().zip(&members) {
+        let out = log(id);
+        assert_eq!(out.matches("this member starts over").count(), 1, "{id}:\n{out}");
+        assert!(out.contains("the leader is gone"), "{id}:\n{out}");
+        sigterm(m);
+    }
+}
+
+#[test]
 fn a_member_that_cannot_run_says_why() {
     let dir = common::temp_dir("zenoh-member-refused");
     let config = scenario(&dir, free_port(), 10.0);

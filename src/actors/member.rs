@@ -416,8 +416,9 @@ pub struct ProxyState {
     blocked: bool,
     timebase: Timebase,
     board: Option<EstimateBoard>,
-    /// The member's presence as last reported.
+    /// The member's presence as last reported, and its departures counted so far.
     peer: Peer,
+    departures: u64,
     /// Its agent's counters, from its latest report.
     counters: Option<Counters>,
 }
@@ -427,23 +428,23 @@ impl ProxyState {
     fn watch_link(&mut self) {
         let source = SourceId::new(&self.id, SourcePart::Proxy);
         let mut messages = self.link.notices();
-        let peer = self.link.peer();
-        if peer != self.peer {
-            match peer {
-                Peer::Gone => {
-                    messages.push(format!(
-                        "{}'s agent is gone (its liveliness token vanished): it dead-reckons on its own until it is back",
-                        self.id
-                    ));
-                    if let Some(to) = &self.subscribers {
-                        tell(&to.fusion, FusionMsg::MemberGone(self.id.clone()));
-                    }
-                }
-                Peer::Alive if self.peer == Peer::Gone => {
-                    messages.push(format!("{}'s agent is back", self.id))
-                }
-                _ => {}
+        let (peer, departures) = (self.link.peer(), self.link.departures());
+        // Counted, not compared: an agent restarted between two polls is gone and back at once.
+        if departures > self.departures {
+            self.departures = departures;
+            messages.push(format!(
+                "{}'s agent is gone (its liveliness token vanished): it dead-reckons on its own until it is back",
+                self.id
+            ));
+            if let Some(to) = &self.subscribers {
+                tell(&to.fusion, FusionMsg::MemberGone(self.id.clone()));
             }
+            self.peer = Peer::Gone;
+        }
+        if peer == Peer::Alive && self.peer == Peer::Gone {
+            messages.push(format!("{}'s agent is back", self.id));
+        }
+        if peer != Peer::Unknown {
             self.peer = peer;
         }
         for message in messages {
@@ -475,6 +476,7 @@ impl Actor for MemberProxy {
             timebase: args.timebase,
             board: args.board,
             peer: Peer::Unknown,
+            departures: 0,
             counters: None,
         })
     }

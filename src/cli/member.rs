@@ -103,19 +103,24 @@ pub fn member(args: &MemberArgs) -> anyhow::Result<()> {
             net_config.group,
             net_config.connect.join(", ")
         );
+        // Each world followed is one "mission" of the supervisor's, whose drivers end with it.
+        let mut generation = 0;
         let result = loop {
             // Wait for the leader's world, then run on its clock until it changes.
             let epoch = tokio::select! {
                 e = world_origin(&watch) => e,
                 s = signals.recv() => break Ok(s),
             };
-            let graph = start(&cfg, &args.id, (&net, &sim_net), epoch, &supervisor, &hub).await?;
+            generation += 1;
+            let graph =
+                start(&cfg, &args.id, (&net, &sim_net), (epoch, generation), &supervisor, &hub).await?;
             tracing::info!(robot = %args.id, "following the leader's world");
             let ended = tokio::select! {
                 _ = world_changes(&watch, epoch) => None,
                 s = signals.recv() => Some(s),
             };
             graph.stop("member stopping").await;
+            let _ = ractor::call!(supervisor, SupervisorMsg::StopDrivers, generation);
             match ended {
                 Some(s) => break Ok(s),
                 None => {
@@ -151,7 +156,7 @@ async fn start(
     cfg: &Config,
     id: &str,
     (net, sim_net): (&Net, &Net),
-    epoch_unix_ns: i64,
+    (epoch_unix_ns, generation): (i64, u64),
     supervisor: &ractor::ActorRef<SupervisorMsg>,
     hub: &ractor::ActorRef<crate::actors::telemetry::HubMsg>,
 ) -> anyhow::Result<FleetGraph> {
@@ -173,7 +178,7 @@ async fn start(
     }
     let context = GraphContext {
         name_prefix: Some(String::new()),
-        mission: 0,
+        mission: generation,
         timebase: Timebase { clock, factor: 1.0 },
         hub: hub.clone(),
         supervisor: Some(supervisor.clone()),

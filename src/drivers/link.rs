@@ -44,6 +44,11 @@ pub trait LinkEndpoint<Out, In>: Send {
     fn peer(&self) -> Peer {
         Peer::Unknown
     }
+    /// How many times the other end has gone so far: a restart between two looks at
+    /// [`LinkEndpoint::peer`] (gone and back already) still counts.
+    fn departures(&self) -> u64 {
+        0
+    }
     /// Problems since the last call that lost no link (messages refused, by reason): the holder
     /// reports each as a health warning.
     fn notices(&mut self) -> Vec<String> {

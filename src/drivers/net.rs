@@ -18,7 +18,7 @@
 
 use std::collections::BTreeMap;
 use std::marker::PhantomData;
-use std::sync::atomic::{AtomicI64, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicI64, AtomicU64, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex};
 
 use serde::de::DeserializeOwned;
@@ -260,6 +260,7 @@ pub struct ZenohEndpoint<Out, In> {
     publisher: zenoh::pubsub::Publisher<'static>,
     inbox: Arc<Mutex<Inbox<In>>>,
     peer: Arc<AtomicU8>,
+    departures: Arc<AtomicU64>,
     clock: Arc<dyn Clock>,
     send_failures: u64,
     _subscriber: zenoh::pubsub::Subscriber<()>,
@@ -297,13 +298,19 @@ impl<Out, In: DeserializeOwned + Send + 'static> ZenohEndpoint<Out, In> {
         let token = s.liveliness().declare_token(net.keys.of(robot, &format!("alive/{}", side.name()))?);
         let token = token.await.map_err(zenoh_err)?;
         let peer = Arc::new(AtomicU8::new(Peer::Unknown as u8));
-        let seen = peer.clone();
+        let departures = Arc::new(AtomicU64::new(0));
+        let (seen, gone) = (peer.clone(), departures.clone());
         let peer_watch = s
             .liveliness()
             .declare_subscriber(net.keys.of(robot, &format!("alive/{}", side.other().name()))?)
             .history(true)
             .callback(move |sample: Sample| {
-                let state = if sample.kind() == SampleKind::Delete { Peer::Gone } else { Peer::Alive };
+                let state = if sample.kind() == SampleKind::Delete {
+                    gone.fetch_add(1, Ordering::SeqCst);
+                    Peer::Gone
+                } else {
+                    Peer::Alive
+                };
                 seen.store(state as u8, Ordering::SeqCst);
             })
             .await
@@ -312,6 +319,7 @@ impl<Out, In: DeserializeOwned + Send + 'static> ZenohEndpoint<Out, In> {
             publisher,
             inbox,
             peer,
+            departures,
             clock,
             send_failures: 0,
             _subscriber: subscriber,
@@ -357,6 +365,10 @@ impl<Out: Serialize + Send, In: Send> LinkEndpoint<Out, In> for ZenohEndpoint<Ou
             x if x == Peer::Gone as u8 => Peer::Gone,
             _ => Peer::Unknown,
         }
+    }
+
+    fn departures(&self) -> u64 {
+        self.departures.load(Ordering::SeqCst)
     }
 
     fn notices(&mut self) -> Vec<String> {

@@ -14,6 +14,14 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+/// One group at a time: each is four real-time processes rendering the leader's camera, and
+/// three at once on two cores would test the machine, not the group.
+static ONE_GROUP: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_group() -> std::sync::MutexGuard<'static, ()> {
+    ONE_GROUP.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 const MEMBER_TARGET_M: f64 = 0.040;
 const LEADER_TARGET_M: f64 = 0.020;
 
@@ -91,6 +99,7 @@ fn robot<'a>(report: &'a Value, id: &str) -> &'a Value {
 
 #[test]
 fn a_group_of_four_processes_meets_its_targets_and_a_restarted_member_rejoins() {
+    let _one = one_group();
     let dir = common::temp_dir("zenoh-group");
     let config = scenario(&dir, free_port(), 45.0);
     let c = config.to_str().unwrap();
@@ -158,6 +167,7 @@ fn a_group_of_four_processes_meets_its_targets_and_a_restarted_member_rejoins() 
 
 #[test]
 fn over_a_degraded_link_the_targets_hold_and_after_a_5_s_partition_the_members_recover() {
+    let _one = one_group();
     use common::relay::{Degradation, Relay};
     let dir = common::temp_dir("zenoh-degraded");
     let port = free_port();
@@ -220,6 +230,7 @@ fn over_a_degraded_link_the_targets_hold_and_after_a_5_s_partition_the_members_r
 
 #[test]
 fn members_start_over_with_a_restarted_leader() {
+    let _one = one_group();
     let dir = common::temp_dir("zenoh-leader-restart");
     let config = scenario(&dir, free_port(), 12.0);
     let c = config.to_str().unwrap();

@@ -93,6 +93,37 @@ fn sigterm(p: &Proc) {
     assert!(status.success());
 }
 
+fn log(dir: &Path, name: &str) -> String {
+    fs::read_to_string(dir.join(format!("{name}.log"))).unwrap()
+}
+
+/// A leader process (`fleetloc run --headless`) writing its report next to its log.
+struct Leader {
+    proc: Proc,
+    dir: PathBuf,
+    name: String,
+}
+
+impl Leader {
+    fn start(dir: &Path, config: &Path, name: &str) -> Leader {
+        let report = dir.join(format!("{name}.json"));
+        let args =
+            ["run", "--config", config.to_str().unwrap(), "--headless", "--report", report.to_str().unwrap()];
+        Leader { proc: spawn(dir, name, &args), dir: dir.to_owned(), name: name.to_owned() }
+    }
+
+    /// Its report once the run has ended, the leader held to its target.
+    fn report(mut self) -> Value {
+        let status = self.proc.0.wait().unwrap();
+        assert!(status.success(), "the {} run failed:\n{}", self.name, log(&self.dir, &self.name));
+        let path = self.dir.join(format!("{}.json", self.name));
+        let report: Value = serde_json::from_str(&fs::read_to_string(path).unwrap()).unwrap();
+        let rmse = robot(&report, "leader")["ar"]["rmse_m"].as_f64().unwrap();
+        assert!(rmse <= LEADER_TARGET_M, "{}: the leader's AR RMSE {rmse} m", self.name);
+        report
+    }
+}
+
 fn robot<'a>(report: &'a Value, id: &str) -> &'a Value {
     report["robots"].as_array().unwrap().iter().find(|r| r["id"] == id).unwrap()
 }
@@ -102,17 +133,11 @@ fn a_group_of_four_processes_meets_its_targets_and_a_restarted_member_rejoins() 
     let _one = one_group();
     let dir = common::temp_dir("zenoh-group");
     let config = scenario(&dir, free_port(), 45.0);
-    let c = config.to_str().unwrap();
     // The members first: they wait for the leader's world.
     let mut members: Vec<Proc> =
         ["amigo-1", "amigo-2", "amigo-3"].iter().map(|id| member(&dir, &config, id, id)).collect();
     std::thread::sleep(Duration::from_millis(500));
-    let report_path = dir.join("report.json");
-    let mut leader = spawn(
-        &dir,
-        "leader",
-        &["run", "--config", c, "--headless", "--report", report_path.to_str().unwrap()],
-    );
+    let leader = Leader::start(&dir, &config, "leader");
     let start = Instant::now();
 
     // amigo-2's process dies mid-run (no goodbye) and is started again 3 s later.
@@ -123,13 +148,8 @@ fn a_group_of_four_processes_meets_its_targets_and_a_restarted_member_rejoins() 
     let restarted_at_s = start.elapsed().as_secs_f64();
     members[1] = member(&dir, &config, "amigo-2", "amigo-2-again");
 
-    let status = leader.0.wait().unwrap();
-    let log = |name: &str| fs::read_to_string(dir.join(format!("{name}.log"))).unwrap();
-    assert!(status.success(), "the leader's run failed:\n{}", log("leader"));
-    let report: Value = serde_json::from_str(&fs::read_to_string(&report_path).unwrap()).unwrap();
-
-    let leader_rmse = robot(&report, "leader")["ar"]["rmse_m"].as_f64().unwrap();
-    assert!(leader_rmse <= LEADER_TARGET_M, "leader AR RMSE {leader_rmse}");
+    let report = leader.report();
+    let log = |name: &str| log(&dir, name);
     for id in ["amigo-1", "amigo-3"] {
         let r = robot(&report, id);
         let rmse = r["ar"]["rmse_m"].as_f64().unwrap_or(f64::INFINITY);
@@ -194,12 +214,7 @@ fn over_a_degraded_link_the_targets_hold_and_after_a_5_s_partition_the_members_r
         })
         .collect();
     std::thread::sleep(Duration::from_millis(500));
-    let report_path = dir.join("report.json");
-    let mut leader = spawn(
-        &dir,
-        "leader",
-        &["run", "--config", c, "--headless", "--report", report_path.to_str().unwrap()],
-    );
+    let leader = Leader::start(&dir, &config, "leader");
     let start = Instant::now();
 
     std::thread::sleep(Duration::from_secs(15));
@@ -208,12 +223,8 @@ fn over_a_degraded_link_the_targets_hold_and_after_a_5_s_partition_the_members_r
     relays.iter().for_each(|r| r.partition(false));
     let healed_at_s = start.elapsed().as_secs_f64();
 
-    let status = leader.0.wait().unwrap();
-    let log = |name: &str| fs::read_to_string(dir.join(format!("{name}.log"))).unwrap();
-    assert!(status.success(), "the leader's run failed:\n{}", log("leader"));
-    let report: Value = serde_json::from_str(&fs::read_to_string(&report_path).unwrap()).unwrap();
-    let leader_rmse = robot(&report, "leader")["ar"]["rmse_m"].as_f64().unwrap();
-    assert!(leader_rmse <= LEADER_TARGET_M, "leader AR RMSE {leader_rmse}");
+    let report = leader.report();
+    let log = |name: &str| log(&dir, name);
     let leader_log = log("leader");
     for id in ids {
         let rmse = robot(&report, id)["ar"]["rmse_m"].as_f64().unwrap_or(f64::INFINITY);
@@ -233,21 +244,15 @@ fn members_start_over_with_a_restarted_leader() {
     let _one = one_group();
     let dir = common::temp_dir("zenoh-leader-restart");
     let config = scenario(&dir, free_port(), 12.0);
-    let c = config.to_str().unwrap();
     let ids = ["amigo-1", "amigo-2", "amigo-3"];
     let members: Vec<Proc> = ids.iter().map(|id| member(&dir, &config, id, id)).collect();
     std::thread::sleep(Duration::from_millis(500));
-    let log = |name: &str| fs::read_to_string(dir.join(format!("{name}.log"))).unwrap();
+    let log = |name: &str| log(&dir, name);
     // Two leader processes one after the other: each a new world the members must follow.
     for run in ["first", "second"] {
-        let report_path = dir.join(format!("{run}.json"));
-        let args = ["run", "--config", c, "--headless", "--report", report_path.to_str().unwrap()];
-        let status = spawn(&dir, run, &args).0.wait().unwrap();
-        assert!(status.success(), "the {run} leader's run failed:\n{}", log(run));
-        let report: Value = serde_json::from_str(&fs::read_to_string(&report_path).unwrap()).unwrap();
+        let report = Leader::start(&dir, &config, run).report();
         for id in ids {
-            let r = robot(&report, id);
-            let rmse = r["ar"]["rmse_m"].as_f64().unwrap_or(f64::INFINITY);
+            let rmse = robot(&report, id)["ar"]["rmse_m"].as_f64().unwrap_or(f64::INFINITY);
             assert!(rmse <= MEMBER_TARGET_M, "{run} leader, {id}: AR RMSE {rmse} m\n{}", log(id));
         }
     }

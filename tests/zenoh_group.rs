@@ -163,6 +163,8 @@ fn a_group_of_four_processes_meets_its_targets_and_a_restarted_member_rejoins() 
     let leader_log = log("leader");
     assert!(leader_log.contains("amigo-2's agent is gone"), "{leader_log}");
     assert!(leader_log.contains("amigo-2's agent is back"), "{leader_log}");
+    assert!(leader_log.contains("amigo-2's agent started again"), "a new boot: {leader_log}");
+    assert!(leader_log.contains("amigo-2 out of touch"), "the group held for it: {leader_log}");
     let (worst, n) = worst_from(&report, "amigo-2", restarted_at_s + 10.0);
     assert!(n >= 5, "amigo-2 scored after its restart: {n} points");
     assert!(
@@ -226,12 +228,14 @@ fn over_a_degraded_link_the_targets_hold_and_after_a_5_s_partition_the_members_r
     let report = leader.report();
     let log = |name: &str| log(&dir, name);
     let leader_log = log("leader");
+    assert!(leader_log.contains("out of touch"), "the group held during the partition: {leader_log}");
     for id in ids {
         let rmse = robot(&report, id)["ar"]["rmse_m"].as_f64().unwrap_or(f64::INFINITY);
         assert!(rmse <= MEMBER_TARGET_M, "{id}: AR RMSE {rmse} m over the degraded link");
         // Both ends knew of the partition: the member dead-reckoned on its own, flagged so.
         assert!(leader_log.contains(&format!("{id}'s agent is gone")), "{id}: {leader_log}");
         assert!(leader_log.contains(&format!("{id}'s agent is back")), "{id}: {leader_log}");
+        assert!(!leader_log.contains(&format!("{id}'s agent started again")), "a partition is no restart");
         assert!(log(id).contains("the leader is gone: dead-reckoning, uncorrected"), "{id}: {}", log(id));
         let (worst, n) = worst_from(&report, id, healed_at_s + 10.0);
         assert!(n >= 5, "{id} scored after the partition: {n} points");

@@ -63,6 +63,9 @@ pub enum ToLeader {
         t1_ns: i64,
     },
     Pose {
+        /// Which start of the agent this is (a restarted agent has another): the proxy forgets
+        /// what it knew of the member when it changes, and drops late messages of the old one.
+        boot: u64,
         stamp_ns: i64,
         /// The same instant in the leader's clock, by the member's clock estimate.
         stamp_leader_ns: Option<i64>,
@@ -78,6 +81,10 @@ pub enum ToLeader {
         id: u64,
         range_m: Option<f64>,
         stamp_leader_ns: Option<i64>,
+    },
+    /// Instead of a pose report while the agent has no estimate yet: it waits to be initialized.
+    Unlocalized {
+        boot: u64,
     },
 }
 
@@ -134,6 +141,7 @@ pub struct AgentState {
     backlog: super::Backlog,
     /// The leader's presence as last logged.
     leader: Peer,
+    boot: u64,
 }
 
 /// Observations gated in a row after which the agent takes its estimate for lost.
@@ -276,6 +284,8 @@ impl Actor for MemberAgent {
             no_clock: 0,
             backlog: args.backlog,
             leader: Peer::Unknown,
+            // Unique enough across restarts of one robot's agent: the start time and process.
+            boot: crate::drivers::net::unix_now_ns() as u64 ^ (u64::from(std::process::id()) << 40),
         })
     }
 
@@ -330,8 +340,13 @@ impl Actor for MemberAgent {
             }
             AgentMsg::ReportTick => {
                 let est = state.clock.estimate();
+                let boot = state.boot;
+                if state.estimator.belief().is_none() {
+                    let _ = state.link.send(ToLeader::Unlocalized { boot });
+                }
                 if let Some((stamp_ns, belief)) = state.estimator.belief() {
                     let _ = state.link.send(ToLeader::Pose {
+                        boot,
                         stamp_ns,
                         stamp_leader_ns: est.map(|e| e.client_to_server_ns(stamp_ns)),
                         belief,
@@ -352,6 +367,26 @@ impl Actor for MemberAgent {
 
 // ------------------------------------------------------------------------------------------------
 // The proxy (in the leader's process).
+
+/// Stamps further than this from zero are no clock's (a century): refused before any arithmetic.
+const MAX_STAMP_NS: i64 = 100 * 365 * 86_400 * 1_000_000_000;
+
+/// Whether a member's pose report is one an estimator could have made: a symmetric positive
+/// semi-definite covariance and stamps a clock could give (the wire format has already refused
+/// non-finite numbers).
+fn plausible<'a>(
+    mut beliefs: impl Iterator<Item = &'a Belief>,
+    stamp_ns: i64,
+    stamp_leader_ns: Option<i64>,
+) -> Result<(), String> {
+    if !beliefs.all(|b| crate::model::belief::is_symmetric_psd(&b.cov)) {
+        return Err("its covariance is not symmetric positive semi-definite".into());
+    }
+    if std::iter::once(stamp_ns).chain(stamp_leader_ns).any(|t| t.abs() > MAX_STAMP_NS) {
+        return Err(format!("a stamp no clock gives ({stamp_ns} ns)"));
+    }
+    Ok(())
+}
 
 /// What the proxy learns about its member, for the fusion actor and the blockage resolver.
 #[derive(Debug, Clone, PartialEq)]
@@ -421,6 +456,11 @@ pub struct ProxyState {
     departures: u64,
     /// Its agent's counters, from its latest report.
     counters: Option<Counters>,
+    /// The agent's start whose messages are taken, and those it replaced.
+    boot: Option<u64>,
+    retired: std::collections::VecDeque<u64>,
+    /// Pose reports refused for a belief no estimator could have (not a covariance, say).
+    refused_reports: u64,
 }
 
 impl ProxyState {
@@ -436,9 +476,6 @@ impl ProxyState {
                 "{}'s agent is gone (its liveliness token vanished): it dead-reckons on its own until it is back",
                 self.id
             ));
-            if let Some(to) = &self.subscribers {
-                tell(&to.fusion, FusionMsg::MemberGone(self.id.clone()));
-            }
             self.peer = Peer::Gone;
         }
         if peer == Peer::Alive && self.peer == Peer::Gone {
@@ -450,6 +487,38 @@ impl ProxyState {
         for message in messages {
             tracing::warn!(source = %source, "{message}");
             health(&self.hub, &source, HealthKind::Warning, message);
+        }
+    }
+
+    /// Whether a message of the agent's start `boot` is taken. A new start means a new agent,
+    /// initialized afresh: fusion forgets the old one's estimate (so that it sends the new one a
+    /// fix), and late messages of an agent already replaced are dropped.
+    fn admit(&mut self, boot: u64) -> bool {
+        match self.boot {
+            Some(b) if b == boot => true,
+            _ if self.retired.contains(&boot) => false,
+            previous => {
+                if let Some(old) = previous {
+                    self.retired.push_back(old);
+                    if self.retired.len() > 8 {
+                        self.retired.pop_front();
+                    }
+                    let message = format!("{}'s agent started again: it is initialized afresh", self.id);
+                    tracing::warn!(robot = %self.id, "{message}");
+                    health(
+                        &self.hub,
+                        &SourceId::new(&self.id, SourcePart::Proxy),
+                        HealthKind::Warning,
+                        message,
+                    );
+                    if let Some(to) = &self.subscribers {
+                        tell(&to.fusion, FusionMsg::MemberGone(self.id.clone()));
+                    }
+                    self.counters = None;
+                }
+                self.boot = Some(boot);
+                true
+            }
         }
     }
 }
@@ -478,6 +547,9 @@ impl Actor for MemberProxy {
             peer: Peer::Unknown,
             departures: 0,
             counters: None,
+            boot: None,
+            retired: Default::default(),
+            refused_reports: 0,
         })
     }
 
@@ -508,7 +580,11 @@ impl Actor for MemberProxy {
                             let _ =
                                 state.link.send(ToMember::SyncReply { t1_ns, t2_ns: m.arrived_ns, t3_ns });
                         }
+                        ToLeader::Unlocalized { boot } => {
+                            state.admit(boot);
+                        }
                         ToLeader::Pose {
+                            boot,
                             stamp_ns,
                             stamp_leader_ns,
                             belief,
@@ -517,6 +593,23 @@ impl Actor for MemberProxy {
                             clock_offset_ms,
                             rtt_ms,
                         } => {
+                            if !state.admit(boot) {
+                                continue;
+                            }
+                            let beliefs = std::iter::once(&belief).chain(dead_reckoning.as_ref());
+                            if let Err(why) = plausible(beliefs, stamp_ns, stamp_leader_ns) {
+                                state.refused_reports += 1;
+                                if state.refused_reports.is_power_of_two() {
+                                    let message = format!(
+                                        "{}'s pose report refused: {why} ({} refused)",
+                                        state.id, state.refused_reports
+                                    );
+                                    tracing::warn!(robot = %state.id, "{message}");
+                                    let source = SourceId::new(&state.id, SourcePart::Proxy);
+                                    health(&state.hub, &source, HealthKind::Warning, message);
+                                }
+                                continue;
+                            }
                             publish(
                                 &state.hub,
                                 TelemetryEvent::Pose(pose_event(

@@ -32,12 +32,10 @@ pub struct MemberArgs {
     /// This member's robot id in it (a member with `link = "zenoh"`).
     #[arg(long)]
     pub id: String,
-    /// Zenoh endpoint to connect to (repeatable; default: the scenario's `[zenoh] leader`).
+    /// Zenoh endpoint to connect to (repeatable; default: the scenario's `[zenoh] leader`). The
+    /// leader listens; members connect.
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
-    /// Zenoh endpoint to listen on instead, for a leader that connects to its members (repeatable).
-    #[arg(long, value_name = "ENDPOINT")]
-    pub listen: Vec<String>,
     /// Take the simulator's samples for this member from this endpoint, on a session of their
     /// own, instead of over the group's link: a simulated robot's sensors are wired to its
     /// computer, so a test that degrades or cuts the link (through a relay) should not cut them.
@@ -65,17 +63,13 @@ fn plan(args: &MemberArgs) -> anyhow::Result<(Config, NetConfig)> {
         );
     }
     let Some(z) = &cfg.zenoh else { anyhow::bail!("the scenario has no [zenoh] section") };
-    for e in args.connect.iter().chain(&args.listen).chain(&args.sim_connect) {
+    for e in args.connect.iter().chain(&args.sim_connect) {
         if !crate::config::network::valid_endpoint(e) {
             anyhow::bail!("endpoint {e:?}: must be tcp/host:port such as tcp/192.168.1.10:7447");
         }
     }
-    let connect = if args.connect.is_empty() && args.listen.is_empty() {
-        vec![z.leader.clone()]
-    } else {
-        args.connect.clone()
-    };
-    let net = NetConfig { group: z.group.clone(), listen: args.listen.clone(), connect };
+    let connect = if args.connect.is_empty() { vec![z.leader.clone()] } else { args.connect.clone() };
+    let net = NetConfig { group: z.group.clone(), listen: vec![], connect };
     Ok((cfg, net))
 }
 

@@ -240,17 +240,22 @@ struct Refusals {
 impl Refusals {
     /// Counts `e`; a notice for the first of each reason and whenever its count doubles.
     fn refuse(&mut self, what: &str, e: &WireError) {
-        let n = self.counts.entry(e.reason()).or_default();
+        self.count(e.reason(), || format!("{what}: {e}"));
+    }
+
+    /// Counts one refusal for `reason`, with the same notices.
+    fn count(&mut self, reason: &'static str, say: impl FnOnce() -> String) {
+        let n = self.counts.entry(reason).or_default();
         *n += 1;
         if n.is_power_of_two() {
-            self.notices.push(format!("{what}: {e} ({n} refused)"));
+            self.notices.push(format!("{} ({n} refused)", say()));
         }
     }
 }
 
 #[derive(Debug)]
 struct Inbox<In> {
-    queue: Vec<Received<In>>,
+    queue: std::collections::VecDeque<Received<In>>,
     refusals: Refusals,
 }
 
@@ -274,7 +279,7 @@ impl<Out, In: DeserializeOwned + Send + 'static> ZenohEndpoint<Out, In> {
     pub async fn open(net: &Net, robot: &str, side: Side, clock: Arc<dyn Clock>) -> Result<Self, NetError> {
         let s = &net.session;
         let publisher = s.declare_publisher(net.keys.of(robot, side.outbox())?).await.map_err(zenoh_err)?;
-        let inbox = Arc::new(Mutex::new(Inbox { queue: Vec::new(), refusals: Refusals::default() }));
+        let inbox = Arc::new(Mutex::new(Inbox { queue: Default::default(), refusals: Refusals::default() }));
         let (to, stamp) = (inbox.clone(), clock.clone());
         let from = format!("{robot}'s {}", side.other().name());
         let subscriber = s
@@ -285,10 +290,12 @@ impl<Out, In: DeserializeOwned + Send + 'static> ZenohEndpoint<Out, In> {
                 match decode::<In>(&sample.payload().to_bytes()) {
                     Ok(msg) => {
                         if inbox.queue.len() >= INBOX_LIMIT {
-                            inbox.queue.remove(0);
-                            *inbox.refusals.counts.entry("overflow").or_default() += 1;
+                            inbox.queue.pop_front();
+                            let say =
+                                || format!("{from}: nobody polls the link, the oldest messages are dropped");
+                            inbox.refusals.count("overflow", say);
                         }
-                        inbox.queue.push(Received { arrived_ns, msg });
+                        inbox.queue.push_back(Received { arrived_ns, msg });
                     }
                     Err(e) => inbox.refusals.refuse(&from, &e),
                 }
@@ -352,7 +359,7 @@ impl<Out: Serialize + Send, In: Send> LinkEndpoint<Out, In> for ZenohEndpoint<Ou
     }
 
     fn poll(&mut self) -> Vec<Received<In>> {
-        std::mem::take(&mut lock(&self.inbox).queue)
+        std::mem::take(&mut lock(&self.inbox).queue).into()
     }
 
     fn now_ns(&self) -> i64 {
@@ -395,28 +402,32 @@ pub fn unix_now_ns() -> i64 {
         .map_or(0, |d| i64::try_from(d.as_nanos()).unwrap_or(i64::MAX))
 }
 
-/// A world clock read in another process: Unix time since the world's origin, once the origin is
-/// known (0 until then). On one machine it is the world's clock to the microsecond; across
-/// machines it is as good as their NTP.
+/// A world clock read in another process: the time since the world's origin, once the origin is
+/// known (0 until then). Unix time is read once, when the origin is set; from then on the
+/// monotonic clock runs it, as it runs the world's, so a step of the wall clock (NTP, an
+/// operator) does not move it. On one machine it is the world's clock to the microsecond; across
+/// machines it is as good as their NTP when the member started.
 #[derive(Debug, Clone, Default)]
 pub struct WorldClock {
-    epoch_unix_ns: Arc<AtomicI64>,
+    /// The origin (Unix ns), and this clock's reading at an instant of the monotonic clock.
+    origin: Arc<Mutex<Option<(i64, i64, std::time::Instant)>>>,
 }
 
 impl WorldClock {
-    /// The world's origin (Unix ns), if a batch has told it.
+    /// The world's origin (Unix ns), if it has been set.
     pub fn epoch(&self) -> Option<i64> {
-        Some(self.epoch_unix_ns.load(Ordering::SeqCst)).filter(|&e| e != 0)
+        lock(&self.origin).map(|(e, _, _)| e)
     }
 
     pub fn set_epoch(&self, epoch_unix_ns: i64) {
-        self.epoch_unix_ns.store(epoch_unix_ns, Ordering::SeqCst);
+        let (unix, at) = (unix_now_ns(), std::time::Instant::now());
+        *lock(&self.origin) = Some((epoch_unix_ns, unix.saturating_sub(epoch_unix_ns), at));
     }
 }
 
 impl Clock for WorldClock {
     fn now_ns(&self) -> i64 {
-        self.epoch().map_or(0, |e| unix_now_ns() - e)
+        lock(&self.origin).map_or(0, |(_, then_ns, at)| then_ns + at.elapsed().as_nanos() as i64)
     }
 }
 
@@ -501,9 +512,13 @@ impl<T: DeserializeOwned + Send + 'static> SampleSource<T> {
                     Ok(batch) if clock.epoch() == Some(batch.epoch_unix_ns) => {
                         if inbox.0.len() < INBOX_LIMIT {
                             inbox.0.extend(batch.samples);
+                        } else {
+                            inbox.1.count("overflow", || format!("{what}: not polled, samples dropped"));
                         }
                     }
-                    Ok(_) => *inbox.1.counts.entry("other_world").or_default() += 1,
+                    Ok(_) => {
+                        inbox.1.count("other_world", || format!("{what}: samples of another world dropped"))
+                    }
                     Err(e) => inbox.1.refuse(&what, &e),
                 }
             })

@@ -269,6 +269,9 @@ pub struct SimWorld {
     /// The formation holds (the course does not advance, every robot stands) while a robot the
     /// mission drives is stopped for safety: the group waits for it, and the leader keeps it in view.
     paused: bool,
+    /// The formation holds, too, while a member on its own computer has not reported for too
+    /// long: the world would otherwise steer it on an estimate nobody updates.
+    waiting_for_members: bool,
     steering: Steering,
 }
 
@@ -401,6 +404,7 @@ impl SimWorld {
             robots,
             hold_until_ns: 0,
             paused: false,
+            waiting_for_members: false,
             steering: Steering::Truth,
         })
     }
@@ -416,6 +420,11 @@ impl SimWorld {
     }
 
     /// Holds the formation (`true`) or lets it go on.
+    /// Holds the formation while members on their own computers are out of touch (see the field).
+    pub fn set_waiting_for_members(&mut self, waiting: bool) {
+        self.waiting_for_members = waiting;
+    }
+
     pub fn set_paused(&mut self, paused: bool) {
         self.paused = paused;
     }
@@ -445,7 +454,7 @@ impl SimWorld {
 
     fn step(&mut self) {
         let dt = self.step_ns as f64 * 1e-9;
-        let holding = self.t_ns < self.hold_until_ns || self.paused;
+        let holding = self.t_ns < self.hold_until_ns || self.paused || self.waiting_for_members;
         let s0 = self.progress_m;
         if !holding {
             self.progress_m += self.speed_mps * dt;

@@ -347,7 +347,7 @@ async fn a_delayed_observation_is_fused_at_its_stamp_and_beats_the_uncompensated
         }
         for (i, leader) in leaders.iter_mut().enumerate() {
             for m in leader.poll() {
-                if let ToLeader::SyncRequest { t1_ns, .. } = m.msg {
+                if let ToLeader::SyncRequest { t1_ns } = m.msg {
                     let t3_ns = leader.now_ns();
                     leader.send(ToMember::SyncReply { t1_ns, t2_ns: m.arrived_ns, t3_ns }).unwrap();
                 }

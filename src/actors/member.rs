@@ -63,10 +63,7 @@ pub enum ToMember {
 #[allow(clippy::large_enum_variant)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum ToLeader {
-    /// Also how the leader learns of a new start of the agent (its `boot`): the exchanges run
-    /// from the agent's first moment, initialized or not, and cost no message of their own.
     SyncRequest {
-        boot: u64,
         t1_ns: i64,
     },
     Pose {
@@ -88,6 +85,10 @@ pub enum ToLeader {
         id: u64,
         range_m: Option<f64>,
         stamp_leader_ns: Option<i64>,
+    },
+    /// Instead of a pose report while the agent has no estimate yet: it waits to be initialized.
+    Unlocalized {
+        boot: u64,
     },
 }
 
@@ -332,7 +333,7 @@ impl Actor for MemberAgent {
             AgentMsg::SyncTick => {
                 let t1_ns = state.link.now_ns();
                 // A closed link is the leader gone: nothing to sync with; keep dead-reckoning.
-                let _ = state.link.send(ToLeader::SyncRequest { boot: state.boot, t1_ns });
+                let _ = state.link.send(ToLeader::SyncRequest { t1_ns });
                 state.sync_sent += 1;
                 let next_ns = if state.sync_sent < state.sync.initial_burst {
                     50_000_000
@@ -344,6 +345,12 @@ impl Actor for MemberAgent {
             AgentMsg::ReportTick => {
                 let est = state.clock.estimate();
                 let boot = state.boot;
+                // Over a network link only (one that knows its peer): in-process the proxy never
+                // sees an agent restart, and the message would change the simulated link's
+                // random stream, and with it every in-process run.
+                if state.estimator.belief().is_none() && state.link.peer() != Peer::Unknown {
+                    let _ = state.link.send(ToLeader::Unlocalized { boot });
+                }
                 if let Some((stamp_ns, belief)) = state.estimator.belief() {
                     let _ = state.link.send(ToLeader::Pose {
                         boot,

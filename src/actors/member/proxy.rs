@@ -210,13 +210,13 @@ impl Actor for MemberProxy {
                 state.watch_link();
                 for m in state.link.poll() {
                     match m.msg {
-                        ToLeader::SyncRequest { boot, t1_ns } => {
-                            if !state.admit(boot) {
-                                continue;
-                            }
+                        ToLeader::SyncRequest { t1_ns } => {
                             let t3_ns = state.link.now_ns();
                             let _ =
                                 state.link.send(ToMember::SyncReply { t1_ns, t2_ns: m.arrived_ns, t3_ns });
+                        }
+                        ToLeader::Unlocalized { boot } => {
+                            state.admit(boot);
                         }
                         ToLeader::Pose {
                             boot,

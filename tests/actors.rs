@@ -317,6 +317,7 @@ async fn a_delayed_observation_is_fused_at_its_stamp_and_beats_the_uncompensated
                 poll_every_ns: 2_000_000,
                 report_every_ns: 100_000_000,
                 backlog: Default::default(),
+                world_unix_ns: None,
             },
         )
         .await
@@ -347,7 +348,7 @@ async fn a_delayed_observation_is_fused_at_its_stamp_and_beats_the_uncompensated
         }
         for (i, leader) in leaders.iter_mut().enumerate() {
             for m in leader.poll() {
-                if let ToLeader::SyncRequest { t1_ns } = m.msg {
+                if let ToLeader::SyncRequest { t1_ns, .. } = m.msg {
                     let t3_ns = leader.now_ns();
                     leader.send(ToMember::SyncReply { t1_ns, t2_ns: m.arrived_ns, t3_ns }).unwrap();
                 }
@@ -426,6 +427,7 @@ async fn the_fleet_graph_runs_each_device_on_the_driver_its_provider_gives() {
         supervision: cfg.supervision.clone(),
         faults: Vec::new(),
         net: None,
+        world_unix_ns: None,
     };
     let graph = build(&spec, &providers, &context).await.unwrap();
     let members: Vec<String> = cfg.members().iter().map(|m| m.id.clone()).collect();
@@ -443,5 +445,72 @@ async fn the_fleet_graph_runs_each_device_on_the_driver_its_provider_gives() {
     assert!(!health.contains_key("leader/gyro"), "a device its provider has no driver for is left off");
     assert!(!health.keys().any(|k| k.ends_with("/laser") || k.ends_with("/camera")), "{health:?}");
     graph.stop("test over").await;
+    sup.stop(None);
+}
+
+/// A member on its own computer, seen by its proxy in the leader's process: reports of an agent on
+/// another simulated world (a member still on the leader's previous run) and late reports of an
+/// agent since restarted are refused and counted; a later start is taken as the agent restarted,
+/// and so is an earlier-stamped one once the agent heard has been silent (its computer's clock
+/// was stepped back) — so no clock step can lock a member out.
+#[tokio::test(start_paused = true)]
+async fn a_proxy_takes_its_members_latest_agent_and_refuses_other_worlds_and_late_reports() {
+    use fleetloc::actors::member::{AgentStart, MemberProxy, PoseReport, ProxyArgs, ToLeader, ToMember};
+    use fleetloc::drivers::link::{sim_link, LinkEndpoint, LinkParams};
+
+    let sup = Supervisor::start().await.unwrap();
+    let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
+    let tb = timebase();
+    let params = LinkParams { latency_mean_ns: 1_000_000, jitter_ns: 0, loss: 0.0, reorder: 0.0 };
+    let (leader_end, mut member_end) = sim_link::<ToMember, ToLeader>(params, tb.clock.clone(), 3);
+    let board: fleetloc::actors::EstimateBoard = Default::default();
+    const WORLD: i64 = 1_700_000_000_000_000_000;
+    let (proxy, _) = Actor::spawn(
+        None,
+        MemberProxy,
+        ProxyArgs {
+            id: "amigo".into(),
+            link: Box::new(leader_end),
+            hub,
+            timebase: tb.clone(),
+            poll_every_ns: 2_000_000,
+            board: Some(board.clone()),
+            world_unix_ns: Some(WORLD),
+        },
+    )
+    .await
+    .unwrap();
+    // Sends a report of the agent started at `started` on `world`, stamped `stamp_ns`, and
+    // returns the stamp of the estimate the board then holds.
+    let mut report = async |started: i64, world: i64, stamp_ns: i64| {
+        let agent = AgentStart { started_unix_ns: started, world_unix_ns: Some(world) };
+        let belief = Belief::new(Pose2::new(1.0, 2.0, 0.0), Matrix3::identity() * 1e-4);
+        let r = PoseReport {
+            agent,
+            stamp_ns,
+            stamp_leader_ns: None,
+            belief,
+            dead_reckoning: None,
+            counters: Default::default(),
+            clock_offset_ms: None,
+            rtt_ms: None,
+        };
+        member_end.send(ToLeader::Pose(r)).unwrap();
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        board.get("amigo").map(|e| e.stamp_ns)
+    };
+    assert_eq!(report(10, WORLD, 1).await, Some(1), "the first agent's report is posted");
+    assert_eq!(report(10, WORLD - 1, 2).await, Some(1), "another world's is refused");
+    assert_eq!(report(20, WORLD, 3).await, Some(3), "a later start is the agent restarted");
+    assert_eq!(report(10, WORLD, 4).await, Some(3), "the replaced agent's late report is refused");
+    assert_eq!(report(20, WORLD, 5).await, Some(5));
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    assert_eq!(report(15, WORLD, 6).await, Some(6), "after 3 s of silence, any other start is taken");
+
+    let health = snapshot(&sup).await.health;
+    let proxy_health = &health["amigo/proxy"];
+    // Warnings: the first refusal of each reason, and each restart.
+    assert_eq!(proxy_health.warnings, 4, "{proxy_health:?}");
+    proxy.stop(None);
     sup.stop(None);
 }

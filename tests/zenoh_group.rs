@@ -164,7 +164,7 @@ fn a_group_of_four_processes_meets_its_targets_and_a_restarted_member_rejoins() 
     assert!(leader_log.contains("amigo-2's agent is gone"), "{leader_log}");
     assert!(leader_log.contains("amigo-2's agent is back"), "{leader_log}");
     assert!(leader_log.contains("amigo-2's agent started again"), "a new boot: {leader_log}");
-    assert!(leader_log.contains("amigo-2 out of touch"), "the group held for it: {leader_log}");
+    assert!(held_for(&leader_log, "amigo-2"), "the group held for it: {leader_log}");
     let (worst, n) = worst_from(&report, "amigo-2", restarted_at_s + 10.0);
     assert!(n >= 5, "amigo-2 scored after its restart: {n} points");
     assert!(
@@ -185,6 +185,12 @@ fn a_group_of_four_processes_meets_its_targets_and_a_restarted_member_rejoins() 
         assert!(status.success(), "{name} on SIGTERM: {status}\n{out}");
         assert!(out.contains("the leader is gone") && out.contains("stopped (SIGTERM)"), "{name}:\n{out}");
     }
+}
+
+/// Whether the leader's pilot stopped `id` (and so held the group) because its reported estimate
+/// went stale.
+fn held_for(leader_log: &str, id: &str) -> bool {
+    leader_log.lines().any(|l| l.contains(&format!("robot={id}")) && l.contains("stopped: its estimate is"))
 }
 
 #[test]
@@ -228,8 +234,8 @@ fn over_a_degraded_link_the_targets_hold_and_after_a_5_s_partition_the_members_r
     let report = leader.report();
     let log = |name: &str| log(&dir, name);
     let leader_log = log("leader");
-    assert!(leader_log.contains("out of touch"), "the group held during the partition: {leader_log}");
     for id in ids {
+        assert!(held_for(&leader_log, id), "the group held for {id} during the partition: {leader_log}");
         let rmse = robot(&report, id)["ar"]["rmse_m"].as_f64().unwrap_or(f64::INFINITY);
         assert!(rmse <= MEMBER_TARGET_M, "{id}: AR RMSE {rmse} m over the degraded link");
         // Both ends knew of the partition: the member dead-reckoned on its own, flagged so.

@@ -31,6 +31,8 @@ pub struct ResolverArgs {
 
 pub enum ResolverMsg {
     MemberEstimate(MemberEstimate),
+    /// The member's agent started again: its old estimate is forgotten.
+    MemberRestarted(String),
     /// The leader's laser range to a member (from the fusion actor).
     Ranged {
         member: String,
@@ -244,6 +246,9 @@ impl Actor for BlockageResolver {
         match msg {
             ResolverMsg::MemberEstimate(m) => {
                 state.estimates.insert(m.id.clone(), m);
+            }
+            ResolverMsg::MemberRestarted(id) => {
+                state.estimates.remove(&id);
             }
             ResolverMsg::Ranged { member, range_m, stamp_ns } => {
                 state.ranges.insert(member, (range_m, stamp_ns));

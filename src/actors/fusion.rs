@@ -109,9 +109,9 @@ pub enum FusionMsg {
     Laser(Vec<LaserSample>),
     Detections(DetectionBatch),
     MemberEstimate(MemberEstimate),
-    /// The member's agent is gone (its process ended): its estimate is forgotten, so that the
-    /// agent that comes back is initialized from the next fix instead of corrected from nothing.
-    MemberGone(String),
+    /// The member's agent started again: its old estimate is forgotten, so that the new agent is
+    /// initialized from the next fix instead of sent corrections it cannot take.
+    MemberRestarted(String),
     SetPhase(Phase),
     GazeTick,
     Stats(RpcReplyPort<FusionStats>),
@@ -625,7 +625,7 @@ impl Actor for FusionActor {
             FusionMsg::MemberEstimate(m) => {
                 state.members.insert(m.id.clone(), m);
             }
-            FusionMsg::MemberGone(id) => {
+            FusionMsg::MemberRestarted(id) => {
                 state.members.remove(&id);
             }
             FusionMsg::SetPhase(p) => state.phase = p,

@@ -63,33 +63,45 @@ pub enum ToMember {
 #[allow(clippy::large_enum_variant)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum ToLeader {
+    /// Sent from the agent's first moment, initialized or not: also how the proxy learns of a
+    /// new start of the agent.
     SyncRequest {
+        agent: AgentStart,
         t1_ns: i64,
     },
-    Pose {
-        /// Which start of the agent this is (a restarted agent has another): the proxy forgets
-        /// what it knew of the member when it changes, and drops late messages of the old one.
-        boot: u64,
-        stamp_ns: i64,
-        /// The same instant in the leader's clock, by the member's clock estimate.
-        stamp_leader_ns: Option<i64>,
-        belief: Belief,
-        dead_reckoning: Option<Belief>,
-        /// What the agent fused and rejected (with observations it could not place in time for
-        /// want of a clock estimate as `no_clock_sync`).
-        counters: Counters,
-        clock_offset_ms: Option<f64>,
-        rtt_ms: Option<f64>,
-    },
+    Pose(PoseReport),
     SonarReply {
         id: u64,
         range_m: Option<f64>,
         stamp_leader_ns: Option<i64>,
     },
-    /// Instead of a pose report while the agent has no estimate yet: it waits to be initialized.
-    Unlocalized {
-        boot: u64,
-    },
+}
+
+/// Which start of a member's agent a message comes from, and on which simulated world.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AgentStart {
+    /// When the agent started (Unix ns, its computer's clock): a later start is a restarted
+    /// agent, initialized afresh; messages of an earlier one are late, of an agent replaced.
+    pub started_unix_ns: i64,
+    /// The origin (Unix ns) of the simulated world its sensor samples come from, when they come
+    /// from another process's world (`None`: its own devices, or the world of its process).
+    pub world_unix_ns: Option<i64>,
+}
+
+/// A member's estimate as its agent reports it (10 Hz).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PoseReport {
+    pub agent: AgentStart,
+    pub stamp_ns: i64,
+    /// The same instant in the leader's clock, by the member's clock estimate.
+    pub stamp_leader_ns: Option<i64>,
+    pub belief: Belief,
+    pub dead_reckoning: Option<Belief>,
+    /// What the agent fused and rejected (with observations it could not place in time for want
+    /// of a clock estimate as `no_clock_sync`).
+    pub counters: Counters,
+    pub clock_offset_ms: Option<f64>,
+    pub rtt_ms: Option<f64>,
 }
 
 pub type AgentLink = Box<dyn LinkEndpoint<ToLeader, ToMember>>;
@@ -123,6 +135,8 @@ pub struct AgentArgs {
     pub report_every_ns: i64,
     /// Counted by the drivers' sinks as they cast samples here.
     pub backlog: super::Backlog,
+    /// The origin of the simulated world its samples come from, when that is another process's.
+    pub world_unix_ns: Option<i64>,
 }
 
 pub struct MemberAgent;
@@ -145,7 +159,7 @@ pub struct AgentState {
     backlog: super::Backlog,
     /// The leader's presence as last logged.
     leader: Peer,
-    boot: u64,
+    start: AgentStart,
 }
 
 /// Observations gated in a row after which the agent takes its estimate for lost.
@@ -288,8 +302,10 @@ impl Actor for MemberAgent {
             no_clock: 0,
             backlog: args.backlog,
             leader: Peer::Unknown,
-            // Unique enough across restarts of one robot's agent: the start time and process.
-            boot: crate::drivers::net::unix_now_ns() as u64 ^ (u64::from(std::process::id()) << 40),
+            start: AgentStart {
+                started_unix_ns: crate::drivers::net::unix_now_ns(),
+                world_unix_ns: args.world_unix_ns,
+            },
         })
     }
 
@@ -333,7 +349,7 @@ impl Actor for MemberAgent {
             AgentMsg::SyncTick => {
                 let t1_ns = state.link.now_ns();
                 // A closed link is the leader gone: nothing to sync with; keep dead-reckoning.
-                let _ = state.link.send(ToLeader::SyncRequest { t1_ns });
+                let _ = state.link.send(ToLeader::SyncRequest { agent: state.start, t1_ns });
                 state.sync_sent += 1;
                 let next_ns = if state.sync_sent < state.sync.initial_burst {
                     50_000_000
@@ -344,16 +360,9 @@ impl Actor for MemberAgent {
             }
             AgentMsg::ReportTick => {
                 let est = state.clock.estimate();
-                let boot = state.boot;
-                // Over a network link only (one that knows its peer): in-process the proxy never
-                // sees an agent restart, and the message would change the simulated link's
-                // random stream, and with it every in-process run.
-                if state.estimator.belief().is_none() && state.link.peer() != Peer::Unknown {
-                    let _ = state.link.send(ToLeader::Unlocalized { boot });
-                }
                 if let Some((stamp_ns, belief)) = state.estimator.belief() {
-                    let _ = state.link.send(ToLeader::Pose {
-                        boot,
+                    let _ = state.link.send(ToLeader::Pose(PoseReport {
+                        agent: state.start,
                         stamp_ns,
                         stamp_leader_ns: est.map(|e| e.client_to_server_ns(stamp_ns)),
                         belief,
@@ -361,7 +370,7 @@ impl Actor for MemberAgent {
                         counters: state.counters(),
                         clock_offset_ms: est.map(|e| e.offset_at(stamp_ns) * 1e-6),
                         rtt_ms: est.map(|e| e.min_delay_ns as f64 * 1e-6),
-                    });
+                    }));
                 }
             }
             AgentMsg::Counters(reply) => {

@@ -80,8 +80,6 @@ pub struct MissionRuntime {
     timers: Vec<tokio::task::JoinHandle<()>>,
     /// The group's zenoh session while the mission runs (members on their own computers).
     net: Option<Net>,
-    /// Members on their own computers out of touch now (the group holds for them).
-    out_of_touch: Vec<String>,
 }
 
 impl MissionRuntime {
@@ -102,8 +100,8 @@ impl MissionRuntime {
 
     async fn begin(&mut self, myself: &ActorRef<MissionMsg>) -> Result<(), ActorProcessingErr> {
         let cfg = self.config.clone();
-        if cfg.robots.iter().any(|r| r.arcos.is_some()) && (self.timebase.factor - 1.0).abs() > 1e-9 {
-            return Err("robots on ARCOS run in real time: use a time scale of 1".into());
+        if let (Some(who), true) = (cfg.real_time_only(), (self.timebase.factor - 1.0).abs() > 1e-9) {
+            return Err(format!("{who} run in real time: use a time scale of 1").into());
         }
         let mut world = SimWorld::new(&cfg)?;
         self.init_end_ns = secs_to_ns(cfg.mission.init_s);
@@ -139,6 +137,7 @@ impl MissionRuntime {
             supervision: cfg.supervision.clone(),
             faults: self.faults.clone(),
             net: self.net.clone(),
+            world_unix_ns: None,
         };
         let graph = build(&FleetSpec::from_config(&cfg)?, &providers, &context).await;
         // Whatever was spawned before a failure is stopped with the mission (the linked actors).
@@ -166,54 +165,6 @@ impl MissionRuntime {
         Ok(())
     }
 
-    /// A member on its own computer whose last report is older than
-    /// `safety.estimate_stale_after_ms` is out of touch (its process died, or the network is cut):
-    /// the world would steer it on an estimate nobody updates, so the formation holds — every
-    /// robot stands, as for a robot stopped for safety — until it reports again.
-    fn hold_for_remote_members(
-        &mut self,
-        world: &mut SimWorld,
-        board: &BTreeMap<String, crate::report::EstimateSample>,
-    ) {
-        if world.now_ns() < self.init_end_ns {
-            return;
-        }
-        let limit_ns = secs_to_ns(self.config.safety.estimate_stale_after_ms * 1e-3);
-        let remote: Vec<&str> =
-            self.config.members().into_iter().filter(|m| !m.link.is_sim()).map(|m| m.id.as_str()).collect();
-        let out_of_touch: Vec<String> = world
-            .robots()
-            .iter()
-            .filter(|r| remote.contains(&r.id.as_str()))
-            .filter(|r| {
-                board.get(&r.id).is_none_or(|e| world.now_ns() - r.clock_to_sim_ns(e.stamp_ns) > limit_ns)
-            })
-            .map(|r| r.id.clone())
-            .collect();
-        if out_of_touch != self.out_of_touch {
-            let message = if out_of_touch.is_empty() {
-                "every member reports again: the group goes on".to_owned()
-            } else {
-                format!(
-                    "{} out of touch (no report for over {:.1} s): the group holds",
-                    out_of_touch.join(", "),
-                    limit_ns as f64 * 1e-9
-                )
-            };
-            tracing::warn!("{message}");
-            if let Some(leader) = self.config.leader() {
-                health(
-                    &self.hub,
-                    &SourceId::new(&leader.id, SourcePart::Robot),
-                    HealthKind::Warning,
-                    message,
-                );
-            }
-            world.set_waiting_for_members(!out_of_touch.is_empty());
-            self.out_of_touch = out_of_touch;
-        }
-    }
-
     /// Robots without a pose yet (the leader: no landmark fix; a member: no pose report).
     async fn uninitialized(&self) -> Vec<String> {
         let Some(g) = &self.graph else { return Vec::new() };
@@ -231,13 +182,11 @@ impl MissionRuntime {
         missing
     }
 
-    /// Samples every robot's estimate against the truth at the estimate's own time, and holds
-    /// the group while a member on its own computer is out of touch.
+    /// Samples every robot's estimate against the truth at the estimate's own time.
     fn record(&mut self) {
-        let (Some(sim), Some(graph)) = (self.sim.clone(), &self.graph) else { return };
+        let (Some(sim), Some(graph)) = (&self.sim, &self.graph) else { return };
         let board = graph.board.snapshot();
-        let mut world = sim.lock();
-        self.hold_for_remote_members(&mut world, &board);
+        let world = sim.lock();
         for (i, r) in world.robots().iter().enumerate() {
             let Some(entry) = board.get(&r.id) else { continue };
             let t_ns = r.clock_to_sim_ns(entry.stamp_ns);
@@ -473,7 +422,6 @@ impl Actor for MissionActor {
             finished: false,
             timers: Vec::new(),
             net: None,
-            out_of_touch: Vec::new(),
         })
     }
 

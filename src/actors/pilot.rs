@@ -12,6 +12,10 @@
 //! formation holds (the course does not advance): the group waits for it, and the leader, which
 //! keeps it in view, can localize it again.
 //!
+//! A member on its own computer (`link = "zenoh"`) is not driven from here — the world steers it
+//! on the estimates it reports — but it is held to the same rule: while its estimate is stale
+//! (its process died, the network is cut) or uncertain, the group waits for it.
+//!
 //! The pilot never opens a connection: only the robot's drivers do, paced by their supervisor.
 
 use std::collections::BTreeMap;
@@ -35,8 +39,7 @@ pub const PILOT_PERIOD_NS: i64 = 50_000_000;
 /// Below this a robot's battery is reported low (the AmigoBot's and Pioneer's 12 V lead-acid).
 const LOW_BATTERY_V: f64 = 11.0;
 
-/// How a stop for stale data begins.
-/// Why a robot on ARCOS is stopped for safety. Two reasons of the same kind with other figures
+/// Why a robot is stopped for safety. Two reasons of the same kind with other figures
 /// (a σ, a data age) are the same reason: a health event says when the kind changes.
 #[derive(Debug, Clone, PartialEq)]
 enum StopReason {
@@ -108,6 +111,13 @@ struct ExternalRobot {
     effective_base_m: f64,
     /// The robot's conditions last reported: stalled, e-stop, battery low.
     conditions: (bool, bool, bool),
+    guard: Guard,
+}
+
+/// A robot the group waits for while it is stopped for safety: a robot on ARCOS, or a member on
+/// its own computer (which the world steers on its reported estimate).
+struct Guard {
+    id: String,
     /// Why it is stopped (`None`: it drives), as last reported.
     stopped: Option<StopReason>,
     /// Its safety stops: when each began and ended (mission time; the last one open while it is
@@ -118,6 +128,44 @@ struct ExternalRobot {
     /// When its data came back after being stale (robot clock): an estimate from before then
     /// has not seen the outage yet and does not count.
     resumed_ns: i64,
+}
+
+impl Guard {
+    fn new(id: &str) -> Self {
+        Guard {
+            id: id.to_owned(),
+            stopped: None,
+            stops: Vec::new(),
+            estimate_seen: None,
+            resumed_ns: i64::MIN,
+        }
+    }
+
+    /// Takes `why` as the robot's state at `now_ns`: a health event when the kind of reason
+    /// changes (not when only its figures do: a σ, a data age), and the stop's start or end.
+    fn set(&mut self, why: Option<StopReason>, now_ns: i64, hub: &ActorRef<HubMsg>) {
+        if why == self.stopped {
+            return;
+        }
+        let same_kind = match (&why, &self.stopped) {
+            (Some(a), Some(b)) => a.same_kind(b),
+            (a, b) => a.is_none() && b.is_none(),
+        };
+        if !same_kind {
+            let (kind, message) = match &why {
+                Some(w) => (HealthKind::Warning, format!("stopped: {w}")),
+                None => (HealthKind::Sample, "driving: localized".to_owned()),
+            };
+            tracing::info!(robot = %self.id, %message, "safety");
+            health(hub, &SourceId::new(&self.id, SourcePart::Pilot), kind, message);
+        }
+        match (&self.stopped, &why, self.stops.last_mut()) {
+            (None, Some(_), _) => self.stops.push((now_ns, None)),
+            (Some(_), None, Some((_, end))) => *end = Some(now_ns),
+            _ => {}
+        }
+        self.stopped = why;
+    }
 }
 
 /// Waits until every robot on ARCOS has answered its handshake as the platform it is configured
@@ -162,6 +210,10 @@ pub struct NotInWorld(pub String);
 
 pub struct Pilot {
     robots: Vec<ExternalRobot>,
+    /// Members on their own computers: not driven from here (the world steers them on the
+    /// estimates they report), but held to the same rule — the group waits while one's estimate
+    /// is stale (its process died, the network is cut) or uncertain.
+    remote: Vec<Guard>,
     safety: SafetyConfig,
 }
 
@@ -194,22 +246,26 @@ impl Pilot {
                 simstat_heading: WholeDegreeHeading::default(),
                 effective_base_m: r.beta * r.wheel_base_m,
                 conditions: (false, false, false),
-                stopped: None,
-                stops: Vec::new(),
-                estimate_seen: None,
-                resumed_ns: i64::MIN,
+                guard: Guard::new(&r.id),
             });
         }
-        Ok(Pilot { robots, safety: config.safety.clone() })
+        let remote =
+            config.members().into_iter().filter(|m| !m.link.is_sim()).map(|m| Guard::new(&m.id)).collect();
+        Ok(Pilot { robots, remote, safety: config.safety.clone() })
     }
 
     pub fn is_empty(&self) -> bool {
-        self.robots.is_empty()
+        self.robots.is_empty() && self.remote.is_empty()
+    }
+
+    /// Every robot the group waits for when it is stopped.
+    fn guards(&self) -> impl Iterator<Item = &Guard> {
+        self.robots.iter().map(|e| &e.guard).chain(&self.remote)
     }
 
     /// The robots stopped for safety, with why.
     pub fn stopped(&self) -> BTreeMap<String, String> {
-        self.robots.iter().filter_map(|e| Some((e.id.clone(), e.stopped.as_ref()?.to_string()))).collect()
+        self.guards().filter_map(|g| Some((g.id.clone(), g.stopped.as_ref()?.to_string()))).collect()
     }
 
     /// Why the mission cannot go on, if a robot has been stopped longer than
@@ -217,7 +273,7 @@ impl Pilot {
     /// standing still before it is the initialization's): the group would wait for it for good.
     pub fn stopped_too_long(&self, now_ns: i64, run_ns: i64) -> Option<String> {
         let limit_ns = secs_to_ns(self.safety.max_stopped_s);
-        self.robots.iter().find_map(|e| {
+        self.guards().find_map(|e| {
             let why = e.stopped.as_ref()?;
             let &(began, None) = e.stops.last()? else { return None };
             let began = began.max(run_ns);
@@ -236,7 +292,7 @@ impl Pilot {
         let overlap = |&(begin, end): &(i64, Option<i64>)| {
             (end.unwrap_or(to_ns).min(to_ns) - begin.max(from_ns)).max(0) as f64 * 1e-9
         };
-        self.robots.iter().map(|e| (e.id.clone(), e.stops.iter().map(overlap).sum())).collect()
+        self.guards().map(|g| (g.id.clone(), g.stops.iter().map(overlap).sum())).collect()
     }
 
     /// One coupling step for every robot.
@@ -268,8 +324,8 @@ impl Pilot {
                 .and_then(|s| s.received_at)
                 .map(|t| (t.elapsed().as_secs_f64() * timebase.factor * 1e9) as i64);
             let fresh = age_ns.is_some_and(|a| a <= stale_ns);
-            if fresh && matches!(e.stopped, Some(StopReason::NoData { .. })) {
-                e.resumed_ns = e.robot.now_ns();
+            if fresh && matches!(e.guard.stopped, Some(StopReason::NoData { .. })) {
+                e.guard.resumed_ns = e.robot.now_ns();
             }
             match state.as_ref().filter(|s| s.sips > 0) {
                 Some(s) if fresh => mirror(e, s, sim_truth.as_ref(), age_ns.unwrap_or(0), &mut world),
@@ -280,43 +336,27 @@ impl Pilot {
             let why = if !fresh {
                 Some(StopReason::NoData { age_ms: age_ns.map(|a| a / 1_000_000) })
             } else {
-                unlocalized(e, board.get(&e.id).as_ref(), now_ns, &self.safety)
+                unlocalized(&mut e.guard, board.get(&e.id).as_ref(), now_ns, &self.safety)
             };
-            if why != e.stopped {
-                // Reported when the reason changes, not when only its figures do (σ, a data age).
-                let same_kind = match (&why, &e.stopped) {
-                    (Some(a), Some(b)) => a.same_kind(b),
-                    (a, b) => a.is_none() && b.is_none(),
-                };
-                if !same_kind {
-                    let (kind, message) = match &why {
-                        Some(w) => (HealthKind::Warning, format!("stopped: {w}")),
-                        None => (HealthKind::Sample, "driving: localized".to_owned()),
-                    };
-                    tracing::info!(robot = %e.id, %message, "safety");
-                    health(hub, &SourceId::new(&e.id, SourcePart::Pilot), kind, message);
-                }
-                match (&e.stopped, &why, e.stops.last_mut()) {
-                    (None, Some(_), _) => e.stops.push((now_ns, None)),
-                    (Some(_), None, Some((_, end))) => *end = Some(now_ns),
-                    _ => {}
-                }
-                e.stopped = why;
-            }
+            e.guard.set(why, now_ns, hub);
             let Some(link) = link else { continue };
-            match (&e.stopped, world.commanded_velocity(e.index)) {
+            match (&e.guard.stopped, world.commanded_velocity(e.index)) {
                 (None, Some((v, w))) => link.drive((v * 1e3).round() as i32, w.to_degrees().round() as i32),
                 _ => link.drive(0, 0),
             }
         }
+        for g in &mut self.remote {
+            let why = unlocalized(g, board.get(&g.id).as_ref(), now_ns, &self.safety);
+            g.set(why, now_ns, hub);
+        }
         // The group waits for a robot that is stopped (and the leader keeps it in view).
-        world.set_paused(self.robots.iter().any(|e| e.stopped.is_some()));
+        world.set_paused(self.guards().any(|g| g.stopped.is_some()));
     }
 }
 
 /// Why the robot's estimate does not localize it well enough to drive (`None`: it does).
 fn unlocalized(
-    e: &mut ExternalRobot,
+    e: &mut Guard,
     estimate: Option<&crate::report::EstimateSample>,
     now_ns: i64,
     safety: &SafetyConfig,
@@ -418,7 +458,60 @@ fn report_conditions(
 
 #[cfg(test)]
 mod tests {
-    use super::StopReason;
+    use super::*;
+    use crate::actors::telemetry::TelemetryHub;
+    use crate::config::network::MemberLink;
+    use crate::drivers::clock::ScaledClock;
+    use crate::drivers::sim::world::SimWorld;
+    use crate::model::belief::Belief;
+    use crate::report::EstimateSample;
+    use nalgebra::Matrix3;
+    use ractor::Actor;
+
+    /// A member on its own computer is held to the safety rule on the estimates it reports: the
+    /// group waits while it has none, while the one it reported stops changing (its process
+    /// died, the network is cut), and while it is too uncertain; it drives again on a fresh one.
+    #[tokio::test(start_paused = true)]
+    async fn the_group_waits_for_a_remote_member_without_a_fresh_certain_estimate() {
+        let mut cfg = Config::embedded_default().unwrap();
+        let id = cfg.members()[0].id.clone();
+        cfg.robots.iter_mut().find(|r| r.id == id).unwrap().link = MemberLink::Zenoh;
+        let timebase = Timebase { clock: Arc::new(ScaledClock::new(1.0)), factor: 1.0 };
+        let sim = SimHandle::new(SimWorld::new(&cfg).unwrap(), timebase.clock.clone());
+        let (hub, _) = Actor::spawn(None, TelemetryHub, ()).await.unwrap();
+        let board = EstimateBoard::default();
+        let mut pilot = Pilot::new(&cfg, &BTreeMap::new(), &sim).unwrap();
+        assert!(!pilot.is_empty(), "the remote member is the pilot's to guard");
+        let step = |pilot: &mut Pilot| {
+            pilot.step(&sim, &hub, &timebase, &board);
+            (pilot.stopped().get(&id).cloned(), sim.lock().paused())
+        };
+        let post = |stamp_ns: i64, sigma_m: f64| {
+            let cov = Matrix3::from_diagonal(&nalgebra::Vector3::new(sigma_m.powi(2), sigma_m.powi(2), 1e-4));
+            let ar = Belief::new(Pose2::new(0.0, 0.0, 0.0), cov);
+            board.post(&id, EstimateSample { stamp_ns, ar, br: None });
+        };
+
+        assert_eq!(step(&mut pilot), (Some("not localized yet".into()), true));
+        post(1, 0.01);
+        assert_eq!(step(&mut pilot), (None, false), "localized: it drives");
+        // The same report for longer than safety.estimate_stale_after_ms.
+        let stale_ms = cfg.safety.estimate_stale_after_ms as u64;
+        tokio::time::sleep(std::time::Duration::from_millis(stale_ms + 100)).await;
+        let (why, paused) = step(&mut pilot);
+        assert!(why.as_deref().is_some_and(|w| w.starts_with("its estimate is")) && paused, "{why:?}");
+        tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+        assert!(step(&mut pilot).1, "still waiting for it");
+        post(2, 0.01);
+        assert_eq!(step(&mut pilot), (None, false), "a fresh report: it drives again");
+        post(3, 2.0 * cfg.safety.max_position_sigma_m);
+        let (why, paused) = step(&mut pilot);
+        assert!(why.as_deref().is_some_and(|w| w.starts_with("position uncertain")) && paused, "{why:?}");
+        let stopped_s = pilot.stopped_seconds(0, timebase.now_ns());
+        // Stopped 0.5 s for the stale estimate; the stop for uncertainty has just begun.
+        assert!((stopped_s[&id] - 0.5).abs() < 0.01, "{stopped_s:?}");
+        hub.stop(None);
+    }
 
     #[test]
     fn a_stop_reason_is_the_same_reason_whatever_its_figures() {

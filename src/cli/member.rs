@@ -180,6 +180,7 @@ async fn start(
         supervision: cfg.supervision.clone(),
         faults: Vec::new(),
         net: Some(net.clone()),
+        world_unix_ns: Some(epoch_unix_ns),
     };
     Ok(build(&FleetSpec::member_process(cfg, id)?, &providers, &context).await?)
 }

@@ -341,13 +341,8 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let cfg = overrides.apply(load_config(args.config.as_ref()).context("loading the scenario")?);
     let faults =
         args.inject_panic.iter().map(|s| parse_fault(s, &cfg)).collect::<anyhow::Result<Vec<_>>>()?;
-    if scale == TimeScale::Max && cfg.robots.iter().any(|r| r.arcos.is_some()) {
-        anyhow::bail!("robots on ARCOS run in real time: --time-scale max cannot drive them (use 1)");
-    }
-    if scale != TimeScale::Factor(1.0) && cfg.robots.iter().any(|r| !r.link.is_sim()) {
-        anyhow::bail!(
-            "members on their own computers (link = \"zenoh\") run in real time: use --time-scale 1"
-        );
+    if let (Some(who), false) = (cfg.real_time_only(), scale == TimeScale::Factor(1.0)) {
+        anyhow::bail!("{who} run in real time: use --time-scale 1");
     }
     print!("{}", describe(&cfg));
     let (runtime, factor) = match scale {

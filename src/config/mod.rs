@@ -1029,6 +1029,18 @@ impl Config {
         r.start.map(|p| p.pose()).unwrap_or_else(|| self.course.course().offset_pose(0.0, ahead_m, left_m))
     }
 
+    /// What in the scenario runs only in real time, if anything: robots on ARCOS, members on their
+    /// own computers.
+    pub fn real_time_only(&self) -> Option<&'static str> {
+        if self.robots.iter().any(|r| r.arcos.is_some()) {
+            Some("robots on ARCOS")
+        } else if self.robots.iter().any(|r| !r.link.is_sim()) {
+            Some("members on their own computers (link = \"zenoh\")")
+        } else {
+            None
+        }
+    }
+
     /// Members sorted by id.
     pub fn members(&self) -> Vec<&RobotConfig> {
         let mut m: Vec<_> = self.robots.iter().filter(|r| r.role == Role::Member).collect();

@@ -30,7 +30,7 @@ pub struct ZenohConfig {
     /// The group's name: the second chunk of every key (`fleetloc/<group>/…`).
     pub group: String,
     /// The leader's endpoint (`tcp/host:port`): `fleetloc run` listens on it and `fleetloc member`
-    /// connects to it (either can be overridden on the command line).
+    /// connects to it (a member can be given other endpoints with `--connect`: a relay, a router).
     pub leader: String,
 }
 

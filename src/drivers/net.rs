@@ -30,7 +30,7 @@ use super::clock::Clock;
 use super::link::{LinkEndpoint, LinkError, Peer, Received};
 use super::provider::{AnyFactory, DriverFactory, DriverKind, DriverProvider, Provided};
 use super::{DriverError, Source};
-use crate::config::RobotConfig;
+use crate::config::{valid_id, RobotConfig};
 use crate::sync::lock;
 
 /// The version of every message's layout; a peer with another one is refused.
@@ -106,6 +106,13 @@ fn non_finite(v: &ciborium::Value) -> Option<String> {
     }
 }
 
+/// Publishes `msg` (header and CBOR) on `publisher`. zenoh queues the put (a message it cannot
+/// queue under congestion is dropped, not waited for), so this does not block an actor.
+fn put<T: Serialize>(publisher: &zenoh::pubsub::Publisher<'static>, msg: &T) -> Result<(), NetError> {
+    let bytes = encode(msg).map_err(NetError::Zenoh)?;
+    publisher.put(bytes).wait().map_err(zenoh_err)
+}
+
 /// Why the network could not be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum NetError {
@@ -119,11 +126,6 @@ fn zenoh_err(e: impl std::fmt::Display) -> NetError {
     NetError::Zenoh(e.to_string())
 }
 
-/// Whether `s` can be one chunk of a key: no separators or wildcards.
-pub fn is_key_chunk(s: &str) -> bool {
-    !s.is_empty() && s.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
-}
-
 /// A group's keys.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Keys {
@@ -132,7 +134,8 @@ pub struct Keys {
 
 impl Keys {
     pub fn new(group: &str) -> Result<Self, NetError> {
-        if !is_key_chunk(group) {
+        // An id of the scenario's kind is one chunk of a key: no separators, no wildcards.
+        if !valid_id(group) {
             return Err(NetError::Key { what: "group", value: group.to_owned() });
         }
         Ok(Self { group: group.to_owned() })
@@ -140,7 +143,7 @@ impl Keys {
 
     /// `fleetloc/<group>/<robot>/<leaf>`.
     pub fn of(&self, robot: &str, leaf: &str) -> Result<String, NetError> {
-        if !is_key_chunk(robot) {
+        if !valid_id(robot) {
             return Err(NetError::Key { what: "robot id", value: robot.to_owned() });
         }
         Ok(format!("fleetloc/{}/{robot}/{leaf}", self.group))
@@ -253,21 +256,53 @@ impl Refusals {
     }
 }
 
+/// What a subscriber's callback has received and refused, until the next poll.
 #[derive(Debug)]
-struct Inbox<In> {
-    queue: std::collections::VecDeque<Received<In>>,
+struct Inbox<T> {
+    queue: std::collections::VecDeque<T>,
     refusals: Refusals,
+    /// What it receives, for its notices (e.g. "amigo-1's leader").
+    from: String,
+}
+
+impl<T> Inbox<T> {
+    fn new(from: String) -> Arc<Mutex<Self>> {
+        Arc::new(Mutex::new(Inbox { queue: Default::default(), refusals: Refusals::default(), from }))
+    }
+
+    /// Queues `items`; past [`INBOX_LIMIT`] (nobody polls) the oldest are dropped, counted.
+    fn push(&mut self, items: impl IntoIterator<Item = T>) {
+        for item in items {
+            if self.queue.len() >= INBOX_LIMIT {
+                self.queue.pop_front();
+                let from = &self.from;
+                self.refusals.count("overflow", || format!("{from}: not polled, the oldest dropped"));
+            }
+            self.queue.push_back(item);
+        }
+    }
+
+    fn refuse(&mut self, e: &WireError) {
+        self.refusals.refuse(&self.from, e);
+    }
+
+    fn take(&mut self) -> Vec<T> {
+        std::mem::take(&mut self.queue).into()
+    }
+
+    fn notices(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.refusals.notices)
+    }
 }
 
 /// One end of a member's link over zenoh: publishes `Out` on its side's key, receives `In` from
 /// the other's, each arrival stamped in this end's clock as it is delivered (not when polled).
 pub struct ZenohEndpoint<Out, In> {
     publisher: zenoh::pubsub::Publisher<'static>,
-    inbox: Arc<Mutex<Inbox<In>>>,
+    inbox: Arc<Mutex<Inbox<Received<In>>>>,
     peer: Arc<AtomicU8>,
     departures: Arc<AtomicU64>,
     clock: Arc<dyn Clock>,
-    send_failures: u64,
     _subscriber: zenoh::pubsub::Subscriber<()>,
     _token: zenoh::liveliness::LivelinessToken,
     _peer_watch: zenoh::pubsub::Subscriber<()>,
@@ -279,25 +314,16 @@ impl<Out, In: DeserializeOwned + Send + 'static> ZenohEndpoint<Out, In> {
     pub async fn open(net: &Net, robot: &str, side: Side, clock: Arc<dyn Clock>) -> Result<Self, NetError> {
         let s = &net.session;
         let publisher = s.declare_publisher(net.keys.of(robot, side.outbox())?).await.map_err(zenoh_err)?;
-        let inbox = Arc::new(Mutex::new(Inbox { queue: Default::default(), refusals: Refusals::default() }));
+        let inbox = Inbox::new(format!("{robot}'s {}", side.other().name()));
         let (to, stamp) = (inbox.clone(), clock.clone());
-        let from = format!("{robot}'s {}", side.other().name());
         let subscriber = s
             .declare_subscriber(net.keys.of(robot, side.other().outbox())?)
             .callback(move |sample: Sample| {
                 let arrived_ns = stamp.now_ns();
                 let mut inbox = lock(&to);
                 match decode::<In>(&sample.payload().to_bytes()) {
-                    Ok(msg) => {
-                        if inbox.queue.len() >= INBOX_LIMIT {
-                            inbox.queue.pop_front();
-                            let say =
-                                || format!("{from}: nobody polls the link, the oldest messages are dropped");
-                            inbox.refusals.count("overflow", say);
-                        }
-                        inbox.queue.push_back(Received { arrived_ns, msg });
-                    }
-                    Err(e) => inbox.refusals.refuse(&from, &e),
+                    Ok(msg) => inbox.push([Received { arrived_ns, msg }]),
+                    Err(e) => inbox.refuse(&e),
                 }
             })
             .await
@@ -328,7 +354,6 @@ impl<Out, In: DeserializeOwned + Send + 'static> ZenohEndpoint<Out, In> {
             peer,
             departures,
             clock,
-            send_failures: 0,
             _subscriber: subscriber,
             _token: token,
             _peer_watch: peer_watch,
@@ -336,7 +361,8 @@ impl<Out, In: DeserializeOwned + Send + 'static> ZenohEndpoint<Out, In> {
         })
     }
 
-    /// Messages refused so far, by reason (`foreign`, `wire_version`, `malformed`, `overflow`).
+    /// Messages refused so far, by reason (`foreign`, `wire_version`, `malformed`, `overflow`,
+    /// `send_failed`).
     pub fn refused(&self) -> BTreeMap<&'static str, u64> {
         lock(&self.inbox).refusals.counts.clone()
     }
@@ -345,21 +371,16 @@ impl<Out, In: DeserializeOwned + Send + 'static> ZenohEndpoint<Out, In> {
 impl<Out: Serialize + Send, In: Send> LinkEndpoint<Out, In> for ZenohEndpoint<Out, In> {
     fn send(&mut self, msg: Out) -> Result<(), LinkError> {
         // Sent whether or not the other end is there: zenoh drops what nobody subscribes to, and
-        // a member that is away is not an error for its sender (it dead-reckons meanwhile).
-        let sent = encode(&msg)
-            .map_err(NetError::Zenoh)
-            .and_then(|b| self.publisher.put(b).wait().map_err(zenoh_err));
-        if let Err(e) = sent {
-            self.send_failures += 1;
-            if self.send_failures.is_power_of_two() {
-                tracing::warn!(error = %e, failures = self.send_failures, "zenoh link: a message could not be sent");
-            }
+        // a member that is away is not an error for its sender (it dead-reckons meanwhile). A
+        // failure is counted and told as the refusals are.
+        if let Err(e) = put(&self.publisher, &msg) {
+            lock(&self.inbox).refusals.count("send_failed", || format!("a message could not be sent: {e}"));
         }
         Ok(())
     }
 
     fn poll(&mut self) -> Vec<Received<In>> {
-        std::mem::take(&mut lock(&self.inbox).queue).into()
+        lock(&self.inbox).take()
     }
 
     fn now_ns(&self) -> i64 {
@@ -379,7 +400,7 @@ impl<Out: Serialize + Send, In: Send> LinkEndpoint<Out, In> for ZenohEndpoint<Ou
     }
 
     fn notices(&mut self) -> Vec<String> {
-        std::mem::take(&mut lock(&self.inbox).refusals.notices)
+        lock(&self.inbox).notices()
     }
 }
 
@@ -446,12 +467,9 @@ impl SamplePublisher {
         Ok(Self { publisher: Arc::new(publisher), epoch_unix_ns })
     }
 
-    pub fn publish<T: Serialize + Clone>(&self, samples: &[T]) {
-        let batch = SimBatch { epoch_unix_ns: self.epoch_unix_ns, samples: samples.to_vec() };
-        if let Err(e) = encode(&batch)
-            .map_err(NetError::Zenoh)
-            .and_then(|b| self.publisher.put(b).wait().map_err(zenoh_err))
-        {
+    pub fn publish<T: Serialize>(&self, samples: Vec<T>) {
+        let batch = SimBatch { epoch_unix_ns: self.epoch_unix_ns, samples };
+        if let Err(e) = put(&self.publisher, &batch) {
             tracing::warn!(error = %e, "simulated samples for a member could not be published");
         }
     }
@@ -492,7 +510,7 @@ impl WorldWatch {
 /// A member's simulated device in another process: the samples the leader's world publishes for
 /// it, those of the world its [`WorldClock`] follows (batches of another world are dropped).
 pub struct SampleSource<T> {
-    inbox: Arc<Mutex<(Vec<T>, Refusals)>>,
+    inbox: Arc<Mutex<Inbox<T>>>,
     _subscriber: zenoh::pubsub::Subscriber<()>,
 }
 
@@ -500,26 +518,22 @@ impl<T: DeserializeOwned + Send + 'static> SampleSource<T> {
     pub fn open(net: &Net, robot: &str, device: &str, clock: WorldClock) -> Result<Self, DriverError> {
         let fault = |e: String| DriverError::Fault(e);
         let key = net.keys.of(robot, &format!("sim/{device}")).map_err(|e| fault(e.to_string()))?;
-        let inbox: Arc<Mutex<(Vec<T>, Refusals)>> = Arc::default();
+        let inbox = Inbox::new(format!("the simulator's {device} for {robot}"));
         let to = inbox.clone();
-        let what = format!("the simulator's {device} for {robot}");
         let subscriber = net
             .session
             .declare_subscriber(key)
             .callback(move |sample: Sample| {
                 let mut inbox = lock(&to);
                 match decode::<SimBatch<T>>(&sample.payload().to_bytes()) {
-                    Ok(batch) if clock.epoch() == Some(batch.epoch_unix_ns) => {
-                        if inbox.0.len() < INBOX_LIMIT {
-                            inbox.0.extend(batch.samples);
-                        } else {
-                            inbox.1.count("overflow", || format!("{what}: not polled, samples dropped"));
-                        }
-                    }
+                    Ok(batch) if clock.epoch() == Some(batch.epoch_unix_ns) => inbox.push(batch.samples),
                     Ok(_) => {
-                        inbox.1.count("other_world", || format!("{what}: samples of another world dropped"))
+                        let from = inbox.from.clone();
+                        inbox
+                            .refusals
+                            .count("other_world", || format!("{from}: samples of another world dropped"))
                     }
-                    Err(e) => inbox.1.refuse(&what, &e),
+                    Err(e) => inbox.refuse(&e),
                 }
             })
             .wait()
@@ -530,11 +544,11 @@ impl<T: DeserializeOwned + Send + 'static> SampleSource<T> {
 
 impl<T: Send> Source<T> for SampleSource<T> {
     fn poll(&mut self) -> Result<Vec<T>, DriverError> {
-        Ok(std::mem::take(&mut lock(&self.inbox).0))
+        Ok(lock(&self.inbox).take())
     }
 
     fn notices(&mut self) -> Vec<String> {
-        std::mem::take(&mut lock(&self.inbox).1.notices)
+        lock(&self.inbox).notices()
     }
 }
 

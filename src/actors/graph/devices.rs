@@ -75,9 +75,9 @@ pub(super) async fn wire_device(
 }
 
 /// A sink that publishes its samples for a member on its own computer.
-fn publishing<T: serde::Serialize + Clone + Send + 'static>(publisher: &SamplePublisher) -> Sink<T> {
+fn publishing<T: serde::Serialize + Send + 'static>(publisher: &SamplePublisher) -> Sink<T> {
     let publisher = publisher.clone();
-    Arc::new(move |samples: Vec<T>| publisher.publish(&samples))
+    Arc::new(move |samples: Vec<T>| publisher.publish(samples))
 }
 
 /// One device's driver about to be run.

@@ -67,8 +67,6 @@ pub enum GraphError {
     NoMember(String),
     #[error("member {0} is on zenoh, but this process has no zenoh session")]
     NoNetwork(String),
-    #[error("members on their own computers run in real time: use a time scale of 1")]
-    RemoteNeedsRealTime,
     #[error("member {robot}'s link: {error}")]
     Net { robot: String, error: crate::drivers::net::NetError },
 }
@@ -89,6 +87,8 @@ pub struct GraphContext {
     pub faults: Vec<FaultInjection>,
     /// The group's zenoh session, where members run on their own computers.
     pub net: Option<Net>,
+    /// In a member's own process: the origin (Unix ns) of the leader's simulated world it follows.
+    pub world_unix_ns: Option<i64>,
 }
 
 /// The spawned fleet.
@@ -299,14 +299,16 @@ pub async fn build(
     }
 
     let remote = |m: &MemberSpec| m.halves != MemberHalves::Both;
-    if spec.members.iter().any(remote) && (tb.factor - 1.0).abs() > 1e-9 {
-        return Err(GraphError::RemoteNeedsRealTime);
-    }
     let net_of = |m: &MemberSpec| ctx.net.as_ref().ok_or_else(|| GraphError::NoNetwork(m.id.clone()));
     let net_error = |m: &MemberSpec| {
         let robot = m.id.clone();
         move |error| GraphError::Net { robot, error }
     };
+
+    // This process's world clock's origin in Unix time (the time scale is 1 wherever a member is
+    // remote: `Config::real_time_only`): a remote member's samples carry it, and its reports
+    // must come from that world.
+    let epoch_unix_ns = crate::drivers::net::unix_now_ns() - tb.now_ns();
 
     let mut proxies = BTreeMap::new();
     let mut agent_links: BTreeMap<String, super::member::AgentLink> = BTreeMap::new();
@@ -342,6 +344,7 @@ pub async fn build(
                         poll_every_ns: 2_000_000,
                         // A remote member's estimate reaches this process only in its reports.
                         board: remote(m).then(|| board.clone()),
+                        world_unix_ns: remote(m).then_some(epoch_unix_ns),
                     },
                 )
                 .await?;
@@ -436,6 +439,7 @@ pub async fn build(
                         poll_every_ns: 2_000_000,
                         report_every_ns: 100_000_000,
                         backlog,
+                        world_unix_ns: ctx.world_unix_ns,
                     },
                 )
                 .await?;
@@ -474,10 +478,8 @@ pub async fn build(
         detector = Some(d);
     }
 
-    // The simulated samples of members on their own computers go to them over zenoh, with the
-    // world clock's origin in Unix time (the time scale is 1: checked above).
+    // The simulated samples of members on their own computers go to them over zenoh.
     let mut remote_samples = BTreeMap::new();
-    let epoch_unix_ns = crate::drivers::net::unix_now_ns() - tb.now_ns();
     for m in spec.members.iter().filter(|m| m.halves == MemberHalves::Proxy) {
         let net = net_of(m)?;
         for d in spec.devices.iter().filter(|d| d.robot.id == m.id) {

@@ -1,24 +1,27 @@
 //! The proxy of a member, in the leader's process: it hands the member its observations and clock
 //! replies over the link, and the leader's actors what the member reports.
 
+use std::collections::BTreeMap;
+
 use super::*;
 
 /// Stamps further than this from zero are no clock's (a century): refused before any arithmetic.
 const MAX_STAMP_NS: i64 = 100 * 365 * 86_400 * 1_000_000_000;
 
-/// Whether a member's pose report is one an estimator could have made: a symmetric positive
-/// semi-definite covariance and stamps a clock could give (the wire format has already refused
+/// An agent silent this long has nothing late in flight: any other start is then the member's
+/// agent started again, even one stamped earlier (its computer's clock was stepped back).
+const AGENT_SILENT_NS: i64 = 2_000_000_000;
+
+/// Whether a member's pose report is one an estimator could have made: symmetric positive
+/// semi-definite covariances and stamps a clock could give (the wire format has already refused
 /// non-finite numbers).
-fn plausible<'a>(
-    mut beliefs: impl Iterator<Item = &'a Belief>,
-    stamp_ns: i64,
-    stamp_leader_ns: Option<i64>,
-) -> Result<(), String> {
-    if !beliefs.all(|b| crate::model::belief::is_symmetric_psd(&b.cov)) {
+fn plausible(r: &PoseReport) -> Result<(), String> {
+    let beliefs = std::iter::once(&r.belief).chain(r.dead_reckoning.as_ref());
+    if !beliefs.into_iter().all(|b| crate::model::belief::is_symmetric_psd(&b.cov)) {
         return Err("its covariance is not symmetric positive semi-definite".into());
     }
-    if std::iter::once(stamp_ns).chain(stamp_leader_ns).any(|t| t.abs() > MAX_STAMP_NS) {
-        return Err(format!("a stamp no clock gives ({stamp_ns} ns)"));
+    if std::iter::once(r.stamp_ns).chain(r.stamp_leader_ns).any(|t| t.abs() > MAX_STAMP_NS) {
+        return Err(format!("a stamp no clock gives ({} ns)", r.stamp_ns));
     }
     Ok(())
 }
@@ -72,6 +75,8 @@ pub struct ProxyArgs {
     /// For a member on its own computer: where its reported estimates are posted for scoring
     /// and steering (an agent in this process posts its own).
     pub board: Option<EstimateBoard>,
+    /// For a member on its own computer: the origin of this process's simulated world (Unix ns).
+    pub world_unix_ns: Option<i64>,
 }
 
 pub struct MemberProxy;
@@ -91,17 +96,37 @@ pub struct ProxyState {
     departures: u64,
     /// Its agent's counters, from its latest report.
     counters: Option<Counters>,
-    /// The agent's start whose messages are taken, and those it replaced.
-    boot: Option<u64>,
-    retired: std::collections::VecDeque<u64>,
-    /// Pose reports refused for a belief no estimator could have (not a covariance, say).
-    refused_reports: u64,
+    /// The start of the agent whose messages are taken, and when it was last heard (leader time).
+    agent: Option<AgentStart>,
+    agent_heard_ns: i64,
+    /// The origin of this process's simulated world, which a remote member's samples must come
+    /// from (`None`: the member's agent is in this process).
+    world_unix_ns: Option<i64>,
+    /// Messages refused, by reason: from an agent replaced or on another world, pose reports no
+    /// estimator could have made.
+    refused: BTreeMap<&'static str, u64>,
 }
 
 impl ProxyState {
+    /// A health warning from this proxy (and the log line).
+    fn warn(&self, message: String) {
+        let source = SourceId::new(&self.id, SourcePart::Proxy);
+        tracing::warn!(source = %source, "{message}");
+        health(&self.hub, &source, HealthKind::Warning, message);
+    }
+
+    /// Counts a refused message; a warning for the first of each reason and at every doubling.
+    fn refuse(&mut self, reason: &'static str, why: impl FnOnce() -> String) {
+        let n = self.refused.entry(reason).or_default();
+        *n += 1;
+        if n.is_power_of_two() {
+            let message = format!("{}: {} ({n} refused)", self.id, why());
+            self.warn(message);
+        }
+    }
+
     /// Health warnings for the link's notices and for the member's coming and going.
     fn watch_link(&mut self) {
-        let source = SourceId::new(&self.id, SourcePart::Proxy);
         let mut messages = self.link.notices();
         let (peer, departures) = (self.link.peer(), self.link.departures());
         // Counted, not compared: an agent restarted between two polls is gone and back at once.
@@ -119,41 +144,84 @@ impl ProxyState {
         if peer != Peer::Unknown {
             self.peer = peer;
         }
-        for message in messages {
-            tracing::warn!(source = %source, "{message}");
-            health(&self.hub, &source, HealthKind::Warning, message);
-        }
+        messages.into_iter().for_each(|m| self.warn(m));
     }
 
-    /// Whether a message of the agent's start `boot` is taken. A new start means a new agent,
-    /// initialized afresh: fusion forgets the old one's estimate (so that it sends the new one a
-    /// fix), and late messages of an agent already replaced are dropped.
-    fn admit(&mut self, boot: u64) -> bool {
-        match self.boot {
-            Some(b) if b == boot => true,
-            _ if self.retired.contains(&boot) => false,
+    /// Whether a message of `agent` is taken: not if its samples come from another world than
+    /// this process's (an agent of the leader's previous run), nor if it started before the
+    /// agent already heard while that one still talks (late, of an agent replaced). Another
+    /// start — later, or any after the agent heard has been silent 2 s — is the agent restarted,
+    /// initialized afresh: fusion and the resolver forget what the old one estimated, so that
+    /// fusion sends the new one a fix instead of corrections it cannot take.
+    fn admit(&mut self, agent: AgentStart) -> bool {
+        if let (Some(theirs), Some(ours)) = (agent.world_unix_ns, self.world_unix_ns) {
+            if theirs != ours {
+                self.refuse("other_world", || "a message from an agent on another simulated world".into());
+                return false;
+            }
+        }
+        let now_ns = self.timebase.now_ns();
+        let silent = now_ns.saturating_sub(self.agent_heard_ns) > AGENT_SILENT_NS;
+        match self.agent {
+            Some(a) if agent.started_unix_ns < a.started_unix_ns && !silent => {
+                self.refuse("replaced_agent", || "a late message of an agent since restarted".into());
+                false
+            }
+            Some(a) if agent.started_unix_ns == a.started_unix_ns => {
+                self.agent_heard_ns = now_ns;
+                true
+            }
             previous => {
-                if let Some(old) = previous {
-                    self.retired.push_back(old);
-                    if self.retired.len() > 8 {
-                        self.retired.pop_front();
-                    }
-                    let message = format!("{}'s agent started again: it is initialized afresh", self.id);
-                    tracing::warn!(robot = %self.id, "{message}");
-                    health(
-                        &self.hub,
-                        &SourceId::new(&self.id, SourcePart::Proxy),
-                        HealthKind::Warning,
-                        message,
-                    );
+                if previous.is_some() {
+                    self.warn(format!("{}'s agent started again: it is initialized afresh", self.id));
                     if let Some(to) = &self.subscribers {
-                        tell(&to.fusion, FusionMsg::MemberGone(self.id.clone()));
+                        tell(&to.fusion, FusionMsg::MemberRestarted(self.id.clone()));
+                        tell(&to.resolver, ResolverMsg::MemberRestarted(self.id.clone()));
                     }
                     self.counters = None;
                 }
-                self.boot = Some(boot);
+                self.agent = Some(agent);
+                self.agent_heard_ns = now_ns;
                 true
             }
+        }
+    }
+
+    /// A pose report: to the dashboard, the board (a remote member's), the status, and to fusion
+    /// and the resolver as the member's estimate.
+    fn on_pose(&mut self, r: PoseReport) {
+        if !self.admit(r.agent) {
+            return;
+        }
+        if let Err(why) = plausible(&r) {
+            self.refuse("implausible_pose", || format!("pose report refused: {why}"));
+            return;
+        }
+        let pose = pose_event(&self.id, r.stamp_ns, &r.belief, r.dead_reckoning.as_ref());
+        publish(&self.hub, TelemetryEvent::Pose(pose));
+        if let Some(board) = &self.board {
+            let sample = EstimateSample { stamp_ns: r.stamp_ns, ar: r.belief, br: r.dead_reckoning };
+            board.post(&self.id, sample);
+        }
+        let now = self.timebase.now_ns();
+        let status = RobotStatus {
+            robot: self.id.clone(),
+            initialized: true,
+            last_fix_age_s: r.stamp_leader_ns.map(|t| (now - t) as f64 * 1e-9),
+            fused: r.counters.fused,
+            rejected: r.counters.rejected.clone(),
+            last_nis: r.counters.last_nis,
+            clock_offset_ms: r.clock_offset_ms,
+            link_rtt_ms: r.rtt_ms,
+            blocked: self.blocked,
+        };
+        publish(&self.hub, TelemetryEvent::Status(status.clone()));
+        self.status = Some(status);
+        self.counters = Some(r.counters);
+        if let (Some(stamp_leader_ns), Some(to)) = (r.stamp_leader_ns, &self.subscribers) {
+            let e = MemberEstimate { id: self.id.clone(), stamp_leader_ns, belief: r.belief };
+            tell(&to.fusion, FusionMsg::MemberEstimate(e.clone()));
+            tell(&to.resolver, ResolverMsg::MemberEstimate(e));
         }
     }
 }
@@ -182,9 +250,10 @@ impl Actor for MemberProxy {
             peer: Peer::Unknown,
             departures: 0,
             counters: None,
-            boot: None,
-            retired: Default::default(),
-            refused_reports: 0,
+            agent: None,
+            agent_heard_ns: i64::MIN,
+            world_unix_ns: args.world_unix_ns,
+            refused: BTreeMap::new(),
         })
     }
 
@@ -210,77 +279,14 @@ impl Actor for MemberProxy {
                 state.watch_link();
                 for m in state.link.poll() {
                     match m.msg {
-                        ToLeader::SyncRequest { t1_ns } => {
-                            let t3_ns = state.link.now_ns();
-                            let _ =
-                                state.link.send(ToMember::SyncReply { t1_ns, t2_ns: m.arrived_ns, t3_ns });
-                        }
-                        ToLeader::Unlocalized { boot } => {
-                            state.admit(boot);
-                        }
-                        ToLeader::Pose {
-                            boot,
-                            stamp_ns,
-                            stamp_leader_ns,
-                            belief,
-                            dead_reckoning,
-                            counters,
-                            clock_offset_ms,
-                            rtt_ms,
-                        } => {
-                            if !state.admit(boot) {
-                                continue;
-                            }
-                            let beliefs = std::iter::once(&belief).chain(dead_reckoning.as_ref());
-                            if let Err(why) = plausible(beliefs, stamp_ns, stamp_leader_ns) {
-                                state.refused_reports += 1;
-                                if state.refused_reports.is_power_of_two() {
-                                    let message = format!(
-                                        "{}'s pose report refused: {why} ({} refused)",
-                                        state.id, state.refused_reports
-                                    );
-                                    tracing::warn!(robot = %state.id, "{message}");
-                                    let source = SourceId::new(&state.id, SourcePart::Proxy);
-                                    health(&state.hub, &source, HealthKind::Warning, message);
-                                }
-                                continue;
-                            }
-                            publish(
-                                &state.hub,
-                                TelemetryEvent::Pose(pose_event(
-                                    &state.id,
-                                    stamp_ns,
-                                    &belief,
-                                    dead_reckoning.as_ref(),
-                                )),
-                            );
-                            if let Some(board) = &state.board {
-                                board.post(
-                                    &state.id,
-                                    EstimateSample { stamp_ns, ar: belief, br: dead_reckoning },
-                                );
-                            }
-                            let now = state.timebase.now_ns();
-                            let status = RobotStatus {
-                                robot: state.id.clone(),
-                                initialized: true,
-                                last_fix_age_s: stamp_leader_ns.map(|t| (now - t) as f64 * 1e-9),
-                                fused: counters.fused,
-                                rejected: counters.rejected.clone(),
-                                last_nis: counters.last_nis,
-                                clock_offset_ms,
-                                link_rtt_ms: rtt_ms,
-                                blocked: state.blocked,
-                            };
-                            publish(&state.hub, TelemetryEvent::Status(status.clone()));
-                            state.status = Some(status);
-                            state.counters = Some(counters);
-                            if let (Some(stamp_leader_ns), Some(to)) = (stamp_leader_ns, &state.subscribers) {
-                                let e = MemberEstimate { id: state.id.clone(), stamp_leader_ns, belief };
-                                tell(&to.fusion, FusionMsg::MemberEstimate(e.clone()));
-                                tell(&to.resolver, ResolverMsg::MemberEstimate(e));
+                        ToLeader::SyncRequest { agent, t1_ns } => {
+                            if state.admit(agent) {
+                                let t3_ns = state.link.now_ns();
+                                let reply = ToMember::SyncReply { t1_ns, t2_ns: m.arrived_ns, t3_ns };
+                                let _ = state.link.send(reply);
                             }
                         }
+                        ToLeader::Pose(report) => state.on_pose(report),
                         ToLeader::SonarReply { id, range_m, stamp_leader_ns } => {
                             if let Some(to) = &state.subscribers {
                                 let from = state.id.clone();

@@ -127,7 +127,7 @@ async fn a_closed_process_is_gone_for_its_peer_within_a_second_and_simulated_sam
     let mut source: SampleSource<u32> = SampleSource::open(&mn, "m2", "odometer", clock.clone()).unwrap();
     let publisher = SamplePublisher::open(&ln, "m2", "odometer", 1_700_000_000_000_000_000).await.unwrap();
     eventually("the member learns the world's origin", || {
-        publisher.publish(&[1u32]);
+        publisher.publish(vec![1u32]);
         watch.latest().is_some()
     })
     .await;
@@ -137,7 +137,7 @@ async fn a_closed_process_is_gone_for_its_peer_within_a_second_and_simulated_sam
     assert!(clock.now_ns() > 0);
     let mut got = Vec::new();
     eventually("samples of the followed world", || {
-        publisher.publish(&[1u32, 2]);
+        publisher.publish(vec![1u32, 2]);
         got.extend(source.poll().unwrap());
         got.windows(2).any(|w| w == [1, 2])
     })

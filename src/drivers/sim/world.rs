@@ -267,11 +267,9 @@ pub struct SimWorld {
     /// Until this time the robots stand still (the paper's initialization phase).
     hold_until_ns: i64,
     /// The formation holds (the course does not advance, every robot stands) while a robot the
-    /// mission drives is stopped for safety: the group waits for it, and the leader keeps it in view.
+    /// mission drives, or a member on its own computer, is stopped for safety: the group waits for
+    /// it, and the leader keeps it in view.
     paused: bool,
-    /// The formation holds, too, while a member on its own computer has not reported for too
-    /// long: the world would otherwise steer it on an estimate nobody updates.
-    waiting_for_members: bool,
     steering: Steering,
 }
 
@@ -404,7 +402,6 @@ impl SimWorld {
             robots,
             hold_until_ns: 0,
             paused: false,
-            waiting_for_members: false,
             steering: Steering::Truth,
         })
     }
@@ -420,13 +417,13 @@ impl SimWorld {
     }
 
     /// Holds the formation (`true`) or lets it go on.
-    /// Holds the formation while members on their own computers are out of touch (see the field).
-    pub fn set_waiting_for_members(&mut self, waiting: bool) {
-        self.waiting_for_members = waiting;
-    }
-
     pub fn set_paused(&mut self, paused: bool) {
         self.paused = paused;
+    }
+
+    /// Whether the formation is held for a robot stopped for safety.
+    pub fn paused(&self) -> bool {
+        self.paused
     }
 
     pub fn now_ns(&self) -> i64 {
@@ -454,7 +451,7 @@ impl SimWorld {
 
     fn step(&mut self) {
         let dt = self.step_ns as f64 * 1e-9;
-        let holding = self.t_ns < self.hold_until_ns || self.paused || self.waiting_for_members;
+        let holding = self.t_ns < self.hold_until_ns || self.paused;
         let s0 = self.progress_m;
         if !holding {
             self.progress_m += self.speed_mps * dt;

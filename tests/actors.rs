@@ -514,3 +514,68 @@ async fn a_proxy_takes_its_members_latest_agent_and_refuses_other_worlds_and_lat
     proxy.stop(None);
     sup.stop(None);
 }
+
+/// A member flags itself uncorrected when its reports say its last correction is over 2 s older
+/// than its estimate: the proxy's status says so and how old the correction is (not how old the
+/// report is), with one warning when it happens and a health sample when it is corrected again.
+#[tokio::test(start_paused = true)]
+async fn a_proxy_says_when_its_member_goes_uncorrected_and_when_it_is_corrected_again() {
+    use fleetloc::actors::member::{
+        AgentStart, MemberProxy, PoseReport, ProxyArgs, ProxyMsg, ToLeader, ToMember,
+    };
+    use fleetloc::drivers::link::{sim_link, LinkEndpoint, LinkParams};
+    use fleetloc::model::estimator::Counters;
+
+    let sup = Supervisor::start().await.unwrap();
+    let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
+    let tb = timebase();
+    let params = LinkParams { latency_mean_ns: 1_000_000, jitter_ns: 0, loss: 0.0, reorder: 0.0 };
+    let (leader_end, mut member_end) = sim_link::<ToMember, ToLeader>(params, tb.clock.clone(), 3);
+    let args = ProxyArgs {
+        id: "amigo".into(),
+        link: Box::new(leader_end),
+        hub,
+        timebase: tb.clone(),
+        poll_every_ns: 2_000_000,
+        board: None,
+        world_unix_ns: None,
+    };
+    let (proxy, _) = Actor::spawn(None, MemberProxy, args).await.unwrap();
+    // Reports an estimate stamped `stamp_s` whose last correction was at `fix_s` (member clock);
+    // returns the proxy's status then: (fix age, uncorrected).
+    let mut report = async |stamp_s: f64, fix_s: f64| {
+        let counters = Counters { last_fix_ns: Some((fix_s * 1e9) as i64), ..Default::default() };
+        let r = PoseReport {
+            agent: AgentStart { started_unix_ns: 10, world_unix_ns: None },
+            stamp_ns: (stamp_s * 1e9) as i64,
+            stamp_leader_ns: None,
+            belief: Belief::new(Pose2::new(1.0, 2.0, 0.0), Matrix3::identity() * 1e-4),
+            dead_reckoning: None,
+            counters,
+            clock_offset_ms: None,
+            rtt_ms: None,
+        };
+        member_end.send(ToLeader::Pose(r)).unwrap();
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        let s = ractor::call!(proxy, ProxyMsg::Status).unwrap().unwrap();
+        (s.last_fix_age_s.unwrap(), s.uncorrected)
+    };
+    let warnings = async || snapshot(&sup).await.health["amigo/proxy"].clone();
+
+    let (age, uncorrected) = report(10.0, 9.5).await;
+    assert!((age - 0.5).abs() < 1e-9 && !uncorrected, "{age} {uncorrected}");
+    assert!(!report(11.4, 9.5).await.1, "1.9 s: not over 2 s");
+    let (age, uncorrected) = report(12.0, 9.5).await;
+    assert!((age - 2.5).abs() < 1e-9 && uncorrected, "{age} {uncorrected}");
+    let h = warnings().await;
+    assert_eq!(h.warnings, 1, "{h:?}");
+    assert!(h.last_message.contains("amigo is uncorrected: no observation of it fused for 2.5 s"), "{h:?}");
+    assert!(report(14.0, 9.5).await.1, "4.5 s: still uncorrected");
+    assert_eq!(warnings().await.warnings, 1, "said once");
+    let (age, uncorrected) = report(14.1, 14.0).await;
+    assert!((age - 0.1).abs() < 1e-6 && !uncorrected, "corrected again: {age} {uncorrected}");
+    let h = warnings().await;
+    assert_eq!((h.warnings, h.last_message.as_str()), (1, "amigo is corrected again"), "{h:?}");
+    proxy.stop(None);
+    sup.stop(None);
+}

@@ -2,7 +2,8 @@
 //! (`fleetloc member`) over zenoh, the paper's scenario at real time. Every robot meets its target;
 //! a member killed (SIGKILL) and restarted mid-run is known gone, rejoins, is initialized again
 //! from the leader's observation and is back under its target within 10 s; SIGTERM stops a
-//! member cleanly. And a member that cannot run says why.
+//! member cleanly; a follower of the group on zenoh hears its telemetry. And a member that cannot
+//! run says why.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
@@ -124,6 +125,64 @@ impl Leader {
     }
 }
 
+/// What a follower of the group's telemetry on zenoh heard: events by key, the mission's states
+/// in order, and what its feed refused.
+#[derive(Debug, Default)]
+struct Heard {
+    keys: std::collections::BTreeMap<String, u64>,
+    missions: Vec<String>,
+    notices: Vec<String>,
+}
+
+/// A follower of the group's telemetry on zenoh (as a second dashboard would be), in a thread of
+/// its own with its own session.
+struct Follower {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: std::thread::JoinHandle<Heard>,
+}
+
+impl Follower {
+    fn start(config: &Path, port: u16) -> Follower {
+        use fleetloc::drivers::net::{Net, NetConfig, TelemetryFeed};
+        let group = fleetloc::config::Config::load(config).unwrap().zenoh.unwrap().group;
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let stopped = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let rt =
+                tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+            rt.block_on(async {
+                let connect = vec![format!("tcp/127.0.0.1:{port}")];
+                let net = Net::open(&NetConfig { group, listen: vec![], connect }).await.unwrap();
+                let feed = TelemetryFeed::open(&net).await.unwrap();
+                let mut heard = Heard::default();
+                loop {
+                    let done = stopped.load(std::sync::atomic::Ordering::SeqCst);
+                    for (key, event) in feed.take() {
+                        *heard.keys.entry(key).or_default() += 1;
+                        if event["type"] == "mission" {
+                            heard.missions.push(event["state"].as_str().unwrap_or("?").to_owned());
+                        }
+                    }
+                    heard.notices.extend(feed.notices());
+                    if done {
+                        break;
+                    }
+                    tokio::time::sleep(Duration::from_millis(200)).await;
+                }
+                let _ = net.session.close().await;
+                heard
+            })
+        });
+        Follower { stop, thread }
+    }
+
+    fn heard(self) -> Heard {
+        std::thread::sleep(Duration::from_millis(300));
+        self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        self.thread.join().unwrap()
+    }
+}
+
 fn robot<'a>(report: &'a Value, id: &str) -> &'a Value {
     report["robots"].as_array().unwrap().iter().find(|r| r["id"] == id).unwrap()
 }
@@ -132,10 +191,12 @@ fn robot<'a>(report: &'a Value, id: &str) -> &'a Value {
 fn a_group_of_four_processes_meets_its_targets_and_a_restarted_member_rejoins() {
     let _one = one_group();
     let dir = common::temp_dir("zenoh-group");
-    let config = scenario(&dir, free_port(), 45.0);
-    // The members first: they wait for the leader's world.
+    let port = free_port();
+    let config = scenario(&dir, port, 45.0);
+    // The members first: they wait for the leader's world; a follower of its telemetry, too.
     let mut members: Vec<Proc> =
         ["amigo-1", "amigo-2", "amigo-3"].iter().map(|id| member(&dir, &config, id, id)).collect();
+    let follower = Follower::start(&config, port);
     std::thread::sleep(Duration::from_millis(500));
     let leader = Leader::start(&dir, &config, "leader");
     let start = Instant::now();
@@ -173,6 +234,21 @@ fn a_group_of_four_processes_meets_its_targets_and_a_restarted_member_rejoins() 
         log("amigo-2-again")
     );
     assert!(log("amigo-2-again").contains("following the leader's world"));
+
+    // The follower heard the telemetry the dashboard streams: every robot's poses and status,
+    // health, and the mission to its end.
+    let heard = follower.heard();
+    let group = format!("fleetloc/test-{}/telemetry", std::process::id());
+    for id in ["leader", "amigo-1", "amigo-2", "amigo-3"] {
+        for kind in ["pose", "status"] {
+            let n = heard.keys.get(&format!("{group}/{id}/{kind}")).copied().unwrap_or(0);
+            assert!(n > 20, "{id}'s {kind} events on zenoh: {n} ({:?})", heard.keys);
+        }
+    }
+    assert!(heard.keys.keys().any(|k| k.ends_with("/health")), "health on zenoh: {:?}", heard.keys);
+    assert_eq!(heard.missions.last().map(String::as_str), Some("done"), "{:?}", heard.missions);
+    assert!(heard.missions.contains(&"running".to_owned()), "{:?}", heard.missions);
+    assert!(heard.notices.is_empty(), "the feed refused: {:?}", heard.notices);
 
     // The members saw their leader go; SIGTERM ends each cleanly.
     std::thread::sleep(Duration::from_millis(1500));
@@ -242,7 +318,16 @@ fn over_a_degraded_link_the_targets_hold_and_after_a_5_s_partition_the_members_r
         assert!(leader_log.contains(&format!("{id}'s agent is gone")), "{id}: {leader_log}");
         assert!(leader_log.contains(&format!("{id}'s agent is back")), "{id}: {leader_log}");
         assert!(!leader_log.contains(&format!("{id}'s agent started again")), "a partition is no restart");
-        assert!(log(id).contains("the leader is gone: dead-reckoning, uncorrected"), "{id}: {}", log(id));
+        let own = log(id);
+        assert!(own.contains("the leader is gone: dead-reckoning"), "{id}: {own}");
+        // It flagged itself uncorrected (before the partition, or for it) and was corrected again
+        // after a stretch of at least the partition's 5 s.
+        assert!(own.contains("uncorrected: no observation fused for 2."), "{id} flagged itself: {own}");
+        let stretches: Vec<f64> = own
+            .lines()
+            .filter_map(|l| l.split("corrected again after ").nth(1)?.split(' ').next()?.parse().ok())
+            .collect();
+        assert!(stretches.iter().any(|&s| s >= 5.0), "{id}: uncorrected stretches {stretches:?}\n{own}");
         let (worst, n) = worst_from(&report, id, healed_at_s + 10.0);
         assert!(n >= 5, "{id} scored after the partition: {n} points");
         assert!(worst <= MEMBER_TARGET_M, "{id} from 10 s after the partition: worst {worst} m");
@@ -258,13 +343,18 @@ fn members_start_over_with_a_restarted_leader() {
     let members: Vec<Proc> = ids.iter().map(|id| member(&dir, &config, id, id)).collect();
     std::thread::sleep(Duration::from_millis(500));
     let log = |name: &str| log(&dir, name);
-    // Two leader processes one after the other: each a new world the members must follow.
-    for run in ["first", "second"] {
-        let report = Leader::start(&dir, &config, run).report();
-        for id in ids {
-            let rmse = robot(&report, id)["ar"]["rmse_m"].as_f64().unwrap_or(f64::INFINITY);
-            assert!(rmse <= MEMBER_TARGET_M, "{run} leader, {id}: AR RMSE {rmse} m\n{}", log(id));
-        }
+    // The first leader is killed (SIGKILL) mid-run and a second one started at once: a new world
+    // the members must follow, while their agents of the old one still talk to the new leader.
+    let mut first = Leader::start(&dir, &config, "first");
+    std::thread::sleep(Duration::from_secs(8));
+    first.proc.0.kill().unwrap();
+    first.proc.0.wait().unwrap();
+    let report = Leader::start(&dir, &config, "second").report();
+    for id in ids {
+        let rmse = robot(&report, id)["ar"]["rmse_m"].as_f64().unwrap_or(f64::INFINITY);
+        assert!(rmse <= MEMBER_TARGET_M, "second leader, {id}: AR RMSE {rmse} m\n{}", log(id));
+        let init = robot(&report, id)["init_error_m"].as_f64().unwrap();
+        assert!(init <= 0.010, "{id}: initialized {init} m off by the second leader");
     }
     for (id, m) in ids.iter().zip(&members) {
         let out = log(id);

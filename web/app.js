@@ -519,7 +519,7 @@ function renderRobots() {
     const restarts = Object.values(f.health || {}).reduce((a, h) => a + h.restarts, 0);
     const health = down.length ? "down: " + down.join(", ") : "ok" + (restarts ? " (" + restarts + " restarts)" : "");
     return `<tr data-robot="${escapeHtml(f.id)}" class="${s.blocked ? "blocked" : ""}">
-      <td><span class="dot" style="background:${colorOf(f.id)}"></span>${escapeHtml(f.id)}${s.blocked ? " ⚠ blocked" : ""}</td>
+      <td><span class="dot" style="background:${colorOf(f.id)}"></span>${escapeHtml(f.id)}${s.blocked ? " ⚠ blocked" : ""}${s.uncorrected ? " ⚠ uncorrected" : ""}</td>
       <td class="x">${pose ? num(pose[0], 3) : "–"}</td><td class="y">${pose ? num(pose[1], 3) : "–"}</td>
       <td>${pose ? num(pose[2] * 180 / Math.PI, 1) : "–"}</td>
       <td>${num(twoSigma, 1)}</td>

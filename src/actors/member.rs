@@ -160,10 +160,22 @@ pub struct AgentState {
     /// The leader's presence as last logged.
     leader: Peer,
     start: AgentStart,
+    /// While the estimate is uncorrected: the stamp of its last correction.
+    uncorrected_since_fix_ns: Option<i64>,
 }
 
 /// Observations gated in a row after which the agent takes its estimate for lost.
 const LOST_AFTER_GATED: u64 = 15;
+
+/// How long a member's estimate goes without an observation fused (or a fix) before it is
+/// *uncorrected*, dead-reckoning on its own: the leader observes each member several times a
+/// second, so this is many rounds missed (a partition, the leader gone, a long blockage).
+pub const UNCORRECTED_AFTER_NS: i64 = 2_000_000_000;
+
+/// Whether an estimate whose last correction is `fix_age_ns` old is uncorrected.
+pub fn is_uncorrected(fix_age_ns: i64) -> bool {
+    fix_age_ns > UNCORRECTED_AFTER_NS
+}
 
 impl AgentState {
     /// The link's notices and the leader's coming and going, to the log (an agent on its own
@@ -175,14 +187,40 @@ impl AgentState {
         let peer = self.link.peer();
         if peer != self.leader {
             match peer {
-                Peer::Gone => tracing::warn!(
-                    robot = %self.id,
-                    "the leader is gone: dead-reckoning, uncorrected, until it is back"
-                ),
+                Peer::Gone => {
+                    tracing::warn!(robot = %self.id, "the leader is gone: dead-reckoning until it is back")
+                }
                 Peer::Alive => tracing::info!(robot = %self.id, "the leader is there"),
                 Peer::Unknown => {}
             }
             self.leader = peer;
+        }
+    }
+
+    /// The member flags itself uncorrected, in its log, when its last correction is
+    /// [`UNCORRECTED_AFTER_NS`] older than its estimate (and its reports say how old it is), and
+    /// says when it is corrected again.
+    fn watch_corrections(&mut self, stamp_ns: i64) {
+        let Some(fix_ns) = self.estimator.counters().last_fix_ns else { return };
+        match self.uncorrected_since_fix_ns {
+            None if is_uncorrected(stamp_ns - fix_ns) => {
+                let why = if self.leader == Peer::Gone { "the leader is gone" } else { "not observed" };
+                tracing::warn!(
+                    robot = %self.id,
+                    "uncorrected: no observation fused for {:.1} s ({why}); dead-reckoning",
+                    (stamp_ns - fix_ns) as f64 * 1e-9
+                );
+                self.uncorrected_since_fix_ns = Some(fix_ns);
+            }
+            Some(since_ns) if fix_ns > since_ns && !is_uncorrected(stamp_ns - fix_ns) => {
+                tracing::info!(
+                    robot = %self.id,
+                    "corrected again after {:.1} s uncorrected",
+                    (fix_ns - since_ns) as f64 * 1e-9
+                );
+                self.uncorrected_since_fix_ns = None;
+            }
+            _ => {}
         }
     }
 
@@ -306,6 +344,7 @@ impl Actor for MemberAgent {
                 started_unix_ns: crate::drivers::net::unix_now_ns(),
                 world_unix_ns: args.world_unix_ns,
             },
+            uncorrected_since_fix_ns: None,
         })
     }
 
@@ -361,6 +400,7 @@ impl Actor for MemberAgent {
             AgentMsg::ReportTick => {
                 let est = state.clock.estimate();
                 if let Some((stamp_ns, belief)) = state.estimator.belief() {
+                    state.watch_corrections(stamp_ns);
                     let _ = state.link.send(ToLeader::Pose(PoseReport {
                         agent: state.start,
                         stamp_ns,

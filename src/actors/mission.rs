@@ -78,8 +78,10 @@ pub struct MissionRuntime {
     init_end_ns: i64,
     finished: bool,
     timers: Vec<tokio::task::JoinHandle<()>>,
-    /// The group's zenoh session while the mission runs (members on their own computers).
+    /// The group's zenoh session while the mission runs (members on their own computers), and
+    /// the task that publishes the telemetry there (it ends after the mission's last state).
     net: Option<Net>,
+    telemetry: Option<tokio::task::JoinHandle<()>>,
 }
 
 impl MissionRuntime {
@@ -118,15 +120,21 @@ impl MissionRuntime {
         tell(&self.hub, HubMsg::SetTruth(Some(truth)));
 
         let providers = Providers::for_scenario(&cfg, &sim)?;
-        // Members on their own computers: the leader listens for them on the group's endpoint.
-        self.net = match (&cfg.zenoh, cfg.members().iter().any(|m| !m.link.is_sim())) {
-            (Some(z), true) => {
-                let net =
-                    NetConfig { group: z.group.clone(), listen: vec![z.leader.clone()], connect: vec![] };
-                Some(Net::open(&net).await?)
-            }
-            _ => None,
-        };
+        // A group on zenoh: the leader listens on the group's endpoint for its members on their
+        // own computers, and publishes its telemetry there for whoever follows the group.
+        if let Some(z) = &cfg.zenoh {
+            let net = Net::open(&NetConfig {
+                group: z.group.clone(),
+                listen: vec![z.leader.clone()],
+                connect: vec![],
+            })
+            .await?;
+            let events = ractor::call!(self.hub, HubMsg::Subscribe)?;
+            let publisher = crate::drivers::net::TelemetryPublisher::new(&net);
+            let forward = super::telemetry::forward_to_zenoh(events, publisher, self.id);
+            self.telemetry = Some(tokio::spawn(forward));
+            self.net = Some(net);
+        }
         let context = GraphContext {
             name_prefix: Some(format!("m{}/", self.id)),
             mission: self.id,
@@ -422,6 +430,7 @@ impl Actor for MissionActor {
             finished: false,
             timers: Vec::new(),
             net: None,
+            telemetry: None,
         })
     }
 
@@ -430,7 +439,15 @@ impl Actor for MissionActor {
         if let Some(graph) = state.graph.take() {
             graph.stop_now("mission stopped");
         }
-        // Members see the leader go (its liveliness tokens) and the port is free for the next.
+        // Followers get the mission's last state (the forwarder ends on it) before the session
+        // closes; members see the leader go (its liveliness tokens) and the port is free for the
+        // next.
+        if let Some(mut forward) = state.telemetry.take() {
+            let flushed = tokio::time::timeout(std::time::Duration::from_secs(1), &mut forward).await;
+            if flushed.is_err() {
+                forward.abort();
+            }
+        }
         if let Some(net) = state.net.take() {
             if let Err(e) = net.session.close().await {
                 tracing::warn!(error = %e, "closing the zenoh session");

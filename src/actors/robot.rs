@@ -162,6 +162,7 @@ impl Actor for RobotActor {
                         robot: state.id.clone(),
                         initialized: state.estimator.is_initialized(),
                         last_fix_age_s: c.last_fix_ns.map(|t| (now - t) as f64 * 1e-9),
+                        uncorrected: false,
                         fused: c.fused,
                         rejected: c.rejected.clone(),
                         last_nis: c.last_nis,

@@ -134,8 +134,8 @@ pub fn unix_ms() -> u64 {
 pub enum SupervisorMsg {
     StartMission(Box<MissionRequest>, RpcReplyPort<Result<u64, StartError>>),
     StopMission(u64, RpcReplyPort<Result<(), StopError>>),
-    /// Answered when mission `id` has finished (at once if it has), with its final record; `None`
-    /// for a mission the supervisor never had.
+    /// Answered when mission `id` has finished and its actor has stopped (at once if so), with
+    /// its final record; `None` for a mission the supervisor never had.
     AwaitMission(u64, RpcReplyPort<Option<MissionRecord>>),
     Missions(RpcReplyPort<Vec<MissionRecord>>),
     Mission(u64, RpcReplyPort<Option<MissionRecord>>),
@@ -229,8 +229,14 @@ impl SupervisorState {
     }
 
     /// Answers the callers waiting for mission `id` to finish.
+    /// Answers those waiting for mission `id` once it has finished and its actor has stopped
+    /// (its session closed, its last telemetry out): a process that exits on the answer loses
+    /// nothing of the mission.
     fn answer_waiting(&mut self, id: u64) {
         let record = self.missions.get(&id).cloned();
+        if record.as_ref().is_some_and(|m| !m.state.is_finished() || m.actor.is_some()) {
+            return;
+        }
         for reply in self.waiting.remove(&id).unwrap_or_default() {
             let _ = reply.send(record.clone());
         }
@@ -377,7 +383,9 @@ impl Actor for Supervisor {
                 let _ = reply.send(result);
             }
             SupervisorMsg::AwaitMission(id, reply) => match state.missions.get(&id) {
-                Some(m) if !m.state.is_finished() => state.waiting.entry(id).or_default().push(reply),
+                Some(m) if !m.state.is_finished() || m.actor.is_some() => {
+                    state.waiting.entry(id).or_default().push(reply)
+                }
                 m => {
                     let _ = reply.send(m.cloned());
                 }
@@ -510,6 +518,7 @@ impl Actor for Supervisor {
                         m.state = MissionState::Failed;
                         m.error = Some(err.to_string());
                         m.finished_unix_ms.get_or_insert_with(unix_ms);
+                        m.actor = None;
                     }
                     state.save(id);
                     state.stop_drivers(id).await;

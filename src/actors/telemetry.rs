@@ -35,7 +35,11 @@ pub struct PoseEvent {
 pub struct RobotStatus {
     pub robot: String,
     pub initialized: bool,
+    /// How old its estimate's last correction is (a fix, an observation fused).
     pub last_fix_age_s: Option<f64>,
+    /// A member's: no observation of it fused for 2 s (`actors::member::UNCORRECTED_AFTER_NS`),
+    /// so it dead-reckons on its own. Never set for the leader, which no one observes.
+    pub uncorrected: bool,
     pub fused: u64,
     pub rejected: BTreeMap<String, u64>,
     pub last_nis: Option<f64>,
@@ -157,6 +161,57 @@ pub enum TelemetryEvent {
     Health(HealthEvent),
     Mission(MissionEvent),
     Observation(ObservationEvent),
+}
+
+impl TelemetryEvent {
+    /// Its `type` as it is serialized.
+    pub fn type_name(&self) -> &'static str {
+        match self {
+            TelemetryEvent::Pose(_) => "pose",
+            TelemetryEvent::Status(_) => "status",
+            TelemetryEvent::Health(_) => "health",
+            TelemetryEvent::Mission(_) => "mission",
+            TelemetryEvent::Observation(_) => "observation",
+        }
+    }
+
+    /// The robot it is about (for health, the robot part of its source), if any.
+    pub fn robot(&self) -> Option<&str> {
+        match self {
+            TelemetryEvent::Pose(e) => Some(&e.robot),
+            TelemetryEvent::Status(e) => Some(&e.robot),
+            TelemetryEvent::Health(e) => Some(&e.source.robot),
+            TelemetryEvent::Mission(_) => None,
+            TelemetryEvent::Observation(e) => Some(&e.robot),
+        }
+    }
+}
+
+/// Publishes every event the hub broadcasts on the group's zenoh session, as the JSON the
+/// WebSocket streams, until mission `mission_id` has reached its last state (that event
+/// published) or the hub's channel closes. Events this falls behind on are dropped by the
+/// channel, and said so.
+pub async fn forward_to_zenoh(
+    mut events: broadcast::Receiver<Published>,
+    publisher: crate::drivers::net::TelemetryPublisher,
+    mission_id: u64,
+) {
+    loop {
+        match events.recv().await {
+            Ok(p) => {
+                let Ok(json) = serde_json::to_string(&p.event) else { continue };
+                publisher.publish(p.event.robot(), p.event.type_name(), json).await;
+                if matches!(&p.event, TelemetryEvent::Mission(m) if m.mission_id == mission_id && m.state.is_finished())
+                {
+                    break;
+                }
+            }
+            Err(broadcast::error::RecvError::Lagged(n)) => {
+                tracing::warn!("telemetry on zenoh fell behind: {n} events dropped");
+            }
+            Err(broadcast::error::RecvError::Closed) => break,
+        }
+    }
 }
 
 /// Health of one source as the hub has seen it.
@@ -326,5 +381,33 @@ pub fn pose_event(
         cov,
         dead_reckoning: dead_reckoning.map(|b| [b.mean.x, b.mean.y, b.mean.z]),
         truth: None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The type a zenoh key and a stream filter name is the one in the JSON.
+    #[test]
+    fn an_events_type_name_is_its_serialized_type() {
+        let mission = TelemetryEvent::Mission(MissionEvent {
+            mission_id: 3,
+            state: super::super::supervisor::MissionState::Running,
+            message: String::new(),
+        });
+        let health = TelemetryEvent::Health(HealthEvent {
+            source: SourceId::new("amigo-1", SourcePart::Proxy),
+            kind: HealthKind::Warning,
+            message: "x".into(),
+            rate_hz: None,
+            last_sample_age_s: None,
+            backlog: None,
+        });
+        for (event, robot) in [(mission, None), (health, Some("amigo-1"))] {
+            let json = serde_json::to_value(&event).unwrap();
+            assert_eq!(json["type"], event.type_name());
+            assert_eq!(event.robot(), robot);
+        }
     }
 }

@@ -31,7 +31,8 @@ pub const LOST_FIX_AGE_S: f64 = 10.0;
 pub enum Quality {
     Uninitialized,
     Good,
-    /// Uncertain, or its line of sight is blocked (relayed fixes only).
+    /// Uncertain, its line of sight blocked (relayed fixes only), or uncorrected (a member no
+    /// observation of which was fused for 2 s).
     Degraded,
     Lost,
 }
@@ -43,7 +44,7 @@ pub fn quality(ellipse: Option<&Ellipse>, status: Option<&RobotStatus>) -> Quali
     let fix_age = status.and_then(|s| s.last_fix_age_s);
     if !two_sigma.is_finite() || two_sigma > LOST_2SIGMA_M || fix_age.is_some_and(|a| a > LOST_FIX_AGE_S) {
         Quality::Lost
-    } else if two_sigma > GOOD_2SIGMA_M || status.is_some_and(|s| s.blocked) {
+    } else if two_sigma > GOOD_2SIGMA_M || status.is_some_and(|s| s.blocked || s.uncorrected) {
         Quality::Degraded
     } else {
         Quality::Good
@@ -536,7 +537,7 @@ mod tests {
     }
 
     #[test]
-    fn quality_follows_the_two_sigma_radius_the_fix_age_and_blockage() {
+    fn quality_follows_the_two_sigma_radius_the_fix_age_blockage_and_corrections() {
         assert_eq!(quality(None, None), Quality::Uninitialized);
         assert_eq!(quality(Some(&circle(0.02)), None), Quality::Good);
         assert_eq!(quality(Some(&circle(0.03)), None), Quality::Degraded);
@@ -544,6 +545,8 @@ mod tests {
         assert_eq!(quality(Some(&circle(f64::NAN)), None), Quality::Lost);
         let blocked = RobotStatus { blocked: true, ..Default::default() };
         assert_eq!(quality(Some(&circle(0.01)), Some(&blocked)), Quality::Degraded);
+        let uncorrected = RobotStatus { uncorrected: true, last_fix_age_s: Some(2.5), ..Default::default() };
+        assert_eq!(quality(Some(&circle(0.01)), Some(&uncorrected)), Quality::Degraded);
         let stale = RobotStatus { last_fix_age_s: Some(11.0), ..Default::default() };
         assert_eq!(quality(Some(&circle(0.01)), Some(&stale)), Quality::Lost);
     }

@@ -82,15 +82,9 @@ pub struct Frame {
 
 impl Frame {
     fn of(p: &Published) -> Option<Frame> {
-        let (kind, robot) = match &p.event {
-            TelemetryEvent::Pose(e) => (EventType::Pose, Some(e.robot.clone())),
-            TelemetryEvent::Status(e) => (EventType::Status, Some(e.robot.clone())),
-            TelemetryEvent::Health(e) => (EventType::Health, Some(e.source.robot.clone())),
-            TelemetryEvent::Mission(_) => (EventType::Mission, None),
-            TelemetryEvent::Observation(e) => (EventType::Observation, Some(e.robot.clone())),
-        };
+        let kind = EventType::parse(p.event.type_name())?;
         let json = serde_json::to_string(&p.event).ok()?;
-        Some(Frame { kind, robot, at: p.at, json: json.into() })
+        Some(Frame { kind, robot: p.event.robot().map(str::to_owned), at: p.at, json: json.into() })
     }
 }
 

@@ -1029,13 +1029,16 @@ impl Config {
         r.start.map(|p| p.pose()).unwrap_or_else(|| self.course.course().offset_pose(0.0, ahead_m, left_m))
     }
 
-    /// What in the scenario runs only in real time, if anything: robots on ARCOS, members on their
-    /// own computers.
+    /// What in the scenario runs only in real time, if anything: robots on ARCOS, and a group on
+    /// zenoh (its members on their own computers, and whoever follows its telemetry, keep real
+    /// clocks and leases).
     pub fn real_time_only(&self) -> Option<&'static str> {
         if self.robots.iter().any(|r| r.arcos.is_some()) {
             Some("robots on ARCOS")
         } else if self.robots.iter().any(|r| !r.link.is_sim()) {
             Some("members on their own computers (link = \"zenoh\")")
+        } else if self.zenoh.is_some() {
+            Some("groups on zenoh (a [zenoh] section)")
         } else {
             None
         }

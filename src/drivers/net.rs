@@ -9,6 +9,7 @@
 //! fleetloc/G/R/alive/leader     liveliness token of the member's proxy (the leader is there)
 //! fleetloc/G/R/alive/member     liveliness token of the member's agent
 //! fleetloc/G/R/sim/<device>     the leader's simulated world → a member's odometer, gyro, sonar
+//! fleetloc/G/telemetry/**       the leader's telemetry, as JSON (see [`telemetry`])
 //! ```
 //!
 //! Every payload is a 4-byte header — `F` `L` `W` and the wire version — then the message in
@@ -32,6 +33,9 @@ use super::provider::{AnyFactory, DriverFactory, DriverKind, DriverProvider, Pro
 use super::{DriverError, Source};
 use crate::config::{valid_id, RobotConfig};
 use crate::sync::lock;
+
+pub mod telemetry;
+pub use telemetry::{TelemetryFeed, TelemetryPublisher};
 
 /// The version of every message's layout; a peer with another one is refused.
 pub const WIRE_VERSION: u8 = 1;

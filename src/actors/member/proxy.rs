@@ -105,6 +105,8 @@ pub struct ProxyState {
     /// Messages refused, by reason: from an agent replaced or on another world, pose reports no
     /// estimator could have made.
     refused: BTreeMap<&'static str, u64>,
+    /// Whether its latest report said its estimate was uncorrected.
+    uncorrected: bool,
 }
 
 impl ProxyState {
@@ -187,6 +189,25 @@ impl ProxyState {
         }
     }
 
+    /// The member uncorrected (no observation fused for [`UNCORRECTED_AFTER_NS`]) or corrected
+    /// again: a health event when that changes.
+    fn note_corrections(&mut self, fix_age_ns: Option<i64>) {
+        let uncorrected = fix_age_ns.is_some_and(is_uncorrected);
+        if uncorrected == self.uncorrected {
+            return;
+        }
+        self.uncorrected = uncorrected;
+        let source = SourceId::new(&self.id, SourcePart::Proxy);
+        let age_s = fix_age_ns.unwrap_or_default() as f64 * 1e-9;
+        if uncorrected {
+            self.warn(format!("{} is uncorrected: no observation of it fused for {age_s:.1} s", self.id));
+        } else {
+            let message = format!("{} is corrected again", self.id);
+            tracing::info!(source = %source, "{message}");
+            health(&self.hub, &source, HealthKind::Sample, message);
+        }
+    }
+
     /// A pose report: to the dashboard, the board (a remote member's), the status, and to fusion
     /// and the resolver as the member's estimate.
     fn on_pose(&mut self, r: PoseReport) {
@@ -203,11 +224,16 @@ impl ProxyState {
             let sample = EstimateSample { stamp_ns: r.stamp_ns, ar: r.belief, br: r.dead_reckoning };
             board.post(&self.id, sample);
         }
-        let now = self.timebase.now_ns();
+        // How old its last correction is now: as old as at its report's stamp, and the report's
+        // age since (when the member's clock is known).
+        let report_age_ns = r.stamp_leader_ns.map_or(0, |t| self.timebase.now_ns() - t).max(0);
+        let fix_age_ns = r.counters.last_fix_ns.map(|f| r.stamp_ns.saturating_sub(f) + report_age_ns);
+        self.note_corrections(fix_age_ns);
         let status = RobotStatus {
             robot: self.id.clone(),
             initialized: true,
-            last_fix_age_s: r.stamp_leader_ns.map(|t| (now - t) as f64 * 1e-9),
+            last_fix_age_s: fix_age_ns.map(|a| a as f64 * 1e-9),
+            uncorrected: self.uncorrected,
             fused: r.counters.fused,
             rejected: r.counters.rejected.clone(),
             last_nis: r.counters.last_nis,
@@ -254,6 +280,7 @@ impl Actor for MemberProxy {
             agent_heard_ns: i64::MIN,
             world_unix_ns: args.world_unix_ns,
             refused: BTreeMap::new(),
+            uncorrected: false,
         })
     }
 

@@ -156,3 +156,41 @@ async fn a_closed_process_is_gone_for_its_peer_within_a_second_and_simulated_sam
     eventually("gone", || leader.peer() == Peer::Gone).await;
     assert!(t0.elapsed() < Duration::from_secs(2));
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn telemetry_goes_out_as_json_under_its_robot_and_type_and_a_follower_refuses_what_is_not() {
+    let (ln, mn) = pair("t3").await;
+    let feed = TelemetryFeed::open(&mn).await.unwrap();
+    let publisher = TelemetryPublisher::new(&ln);
+    let expected = [
+        "fleetloc/t3/telemetry/amigo-1/pose",
+        "fleetloc/t3/telemetry/mission",
+        // A source name that is no key chunk is no robot's.
+        "fleetloc/t3/telemetry/health",
+    ];
+    let mut heard = BTreeMap::new();
+    for _ in 0..100 {
+        publisher.publish(Some("amigo-1"), "pose", r#"{"type":"pose","robot":"amigo-1"}"#.into()).await;
+        publisher.publish(None, "mission", r#"{"type":"mission"}"#.into()).await;
+        publisher.publish(Some("a/*"), "health", r#"{"type":"health"}"#.into()).await;
+        heard.extend(feed.take());
+        if expected.iter().all(|k| heard.contains_key(*k)) {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(30)).await;
+    }
+    assert_eq!(heard.len(), 3, "{heard:?}");
+    assert!(expected.iter().all(|k| heard.contains_key(*k)), "{heard:?}");
+    assert_eq!(heard["fleetloc/t3/telemetry/amigo-1/pose"]["robot"], "amigo-1");
+
+    ln.session.put("fleetloc/t3/telemetry/mission", b"\xff\x00".to_vec()).await.unwrap();
+    eventually("a payload that is not JSON is refused", || {
+        let notices = feed.notices();
+        assert!(
+            notices.iter().all(|n| n.contains("malformed") && n.contains("telemetry/mission")),
+            "{notices:?}"
+        );
+        !notices.is_empty()
+    })
+    .await;
+}

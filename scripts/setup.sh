@@ -7,9 +7,10 @@ set -euo pipefail
 # through libclang at build time).
 PACKAGES=(pkg-config libopencv-dev clang libclang-dev)
 # The tests also drive a real browser (Debian's Chromium and its WebDriver) and fuzz the API with
-# schemathesis from PyPI in a virtual environment (scripts/test.sh sets this).
+# schemathesis from PyPI in a virtual environment (scripts/test.sh sets this), and run a group's
+# members in network namespaces of their own (iproute2's `ip netns`).
 if [ "${FLEETLOC_SETUP_TESTS:-0}" = 1 ]; then
-  PACKAGES+=(chromium chromium-driver python3 python3-venv)
+  PACKAGES+=(chromium chromium-driver python3 python3-venv iproute2)
 fi
 
 missing=()

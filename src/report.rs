@@ -29,6 +29,9 @@ pub struct TrackSample {
 #[derive(Debug, Clone, PartialEq)]
 pub struct EstimateSample {
     pub stamp_ns: i64,
+    /// The same instant in the leader's clock, for a member on a clock of its own once its clock
+    /// estimate is known (else `None`): how old the estimate is, wherever it was made.
+    pub stamp_leader_ns: Option<i64>,
     pub ar: Belief,
     pub br: Option<Belief>,
 }

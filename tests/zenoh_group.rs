@@ -2,8 +2,8 @@
 //! (`fleetloc member`) over zenoh, the paper's scenario at real time. Every robot meets its target;
 //! a member killed (SIGKILL) and restarted mid-run is known gone, rejoins, is initialized again
 //! from the leader's observation and is back under its target within 10 s; SIGTERM stops a
-//! member cleanly; a follower of the group on zenoh hears its telemetry. And a member that cannot
-//! run says why.
+//! member cleanly; a follower of the group on zenoh hears its telemetry; the group runs with each
+//! process in a network namespace of its own. And a member that cannot run says why.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
@@ -26,8 +26,13 @@ fn one_group() -> std::sync::MutexGuard<'static, ()> {
 const MEMBER_TARGET_M: f64 = 0.040;
 const LEADER_TARGET_M: f64 = 0.020;
 
-/// The paper's scenario with every member on zenoh, the leader on `port`.
+/// The paper's scenario with every member on zenoh, the leader on `port` of loopback.
 fn scenario(dir: &Path, port: u16, duration_s: f64) -> PathBuf {
+    scenario_at(dir, &format!("tcp/127.0.0.1:{port}"), duration_s)
+}
+
+/// The paper's scenario with every member on zenoh, the leader at `endpoint`.
+fn scenario_at(dir: &Path, endpoint: &str, duration_s: f64) -> PathBuf {
     let paper = fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml")).unwrap();
     assert!(paper.contains("duration_s = 120.0") && paper.contains("role = \"member\""));
     let text = paper
@@ -36,7 +41,7 @@ fn scenario(dir: &Path, port: u16, duration_s: f64) -> PathBuf {
         .replacen(
             "[[robots]]",
             &format!(
-                "[zenoh]\ngroup = \"test-{}\"\nleader = \"tcp/127.0.0.1:{port}\"\n\n[[robots]]",
+                "[zenoh]\ngroup = \"test-{}\"\nleader = \"{endpoint}\"\n\n[[robots]]",
                 std::process::id()
             ),
             1,
@@ -61,8 +66,18 @@ impl Drop for Proc {
 }
 
 fn spawn(dir: &Path, name: &str, args: &[&str]) -> Proc {
+    spawn_in(None, dir, name, args)
+}
+
+/// [`spawn`], in network namespace `ns` when one is named.
+fn spawn_in(ns: Option<&str>, dir: &Path, name: &str, args: &[&str]) -> Proc {
+    let bin = Path::new(env!("CARGO_BIN_EXE_fleetloc"));
+    let mut command = match ns {
+        Some(ns) => common::netns::NetGroup::command(ns, bin),
+        None => Command::new(bin),
+    };
     let log = fs::File::create(dir.join(format!("{name}.log"))).unwrap();
-    let child = Command::new(env!("CARGO_BIN_EXE_fleetloc"))
+    let child = command
         .args(args)
         .env("RUST_LOG", "info,zenoh=error")
         .stdout(log.try_clone().unwrap())
@@ -107,10 +122,15 @@ struct Leader {
 
 impl Leader {
     fn start(dir: &Path, config: &Path, name: &str) -> Leader {
+        Leader::start_in(None, dir, config, name)
+    }
+
+    /// [`Leader::start`], in network namespace `ns` when one is named.
+    fn start_in(ns: Option<&str>, dir: &Path, config: &Path, name: &str) -> Leader {
         let report = dir.join(format!("{name}.json"));
         let args =
             ["run", "--config", config.to_str().unwrap(), "--headless", "--report", report.to_str().unwrap()];
-        Leader { proc: spawn(dir, name, &args), dir: dir.to_owned(), name: name.to_owned() }
+        Leader { proc: spawn_in(ns, dir, name, &args), dir: dir.to_owned(), name: name.to_owned() }
     }
 
     /// Its report once the run has ended, the leader held to its target.
@@ -360,6 +380,72 @@ fn members_start_over_with_a_restarted_leader() {
         let out = log(id);
         assert_eq!(out.matches("this member starts over").count(), 1, "{id}:\n{out}");
         assert!(out.contains("the leader is gone"), "{id}:\n{out}");
+        sigterm(m);
+    }
+}
+
+/// The group with each process in a network namespace of its own (veth pairs to a bridge in the
+/// leader's namespace; addresses only inside them): the members reach their leader at its address
+/// on that network, as robots' own computers would, and the targets hold. One member's link goes
+/// down for 5 s (its simulated sensors with it): both ends find out by the lease, the member is
+/// stopped and flags itself uncorrected, and after the link is back it reconnects and is under
+/// its target again within 10 s.
+#[test]
+fn a_group_on_networks_of_its_own_meets_its_targets() {
+    let _one = one_group();
+    let net = match common::netns::NetGroup::create(&std::process::id().to_string(), 3) {
+        Ok(net) => net,
+        Err(e) => {
+            eprintln!("SKIPPED: this machine cannot create network namespaces ({e})");
+            return;
+        }
+    };
+    let dir = common::temp_dir("zenoh-netns");
+    let leader_at = format!("{}:7447", net.leader_ip());
+    let config = scenario_at(&dir, &format!("tcp/{leader_at}"), 40.0);
+    let c = config.to_str().unwrap();
+    let ids = ["amigo-1", "amigo-2", "amigo-3"];
+    let members: Vec<Proc> = ids
+        .iter()
+        .zip(&net.members)
+        .map(|(id, ns)| spawn_in(Some(ns), &dir, id, &["member", "--config", c, "--id", id]))
+        .collect();
+    std::thread::sleep(Duration::from_millis(500));
+    let leader = Leader::start_in(Some(&net.leader), &dir, &config, "leader");
+    let start = Instant::now();
+    // Mid-run, each member's namespace holds its connection to the leader's address: the group's
+    // traffic crosses the veth links.
+    std::thread::sleep(Duration::from_secs(10));
+    for (id, ns) in ids.iter().zip(&net.members) {
+        let connections = common::netns::NetGroup::connections(ns);
+        assert!(connections.contains(&leader_at), "{id}'s connections: {connections:?}");
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    net.cut(1, true);
+    std::thread::sleep(Duration::from_secs(5));
+    net.cut(1, false);
+    let healed_at_s = start.elapsed().as_secs_f64();
+
+    let report = leader.report();
+    for id in ["amigo-1", "amigo-3"] {
+        let rmse = robot(&report, id)["ar"]["rmse_m"].as_f64().unwrap_or(f64::INFINITY);
+        assert!(rmse <= MEMBER_TARGET_M, "{id}: AR RMSE {rmse} m on its own network\n{}", log(&dir, id));
+    }
+    for id in ids {
+        let init = robot(&report, id)["init_error_m"].as_f64().unwrap();
+        assert!(init <= 0.010, "{id}: initialized {init} m off");
+    }
+    let (leader_log, own) = (log(&dir, "leader"), log(&dir, "amigo-2"));
+    assert!(leader_log.contains("amigo-2's agent is gone"), "{leader_log}");
+    assert!(held_for(&leader_log, "amigo-2"), "the group held for amigo-2: {leader_log}");
+    let flagged = |l: &&str| {
+        l.contains("uncorrected: no observation fused for 2.") && l.contains("(the leader is gone)")
+    };
+    assert!(own.lines().any(|l| flagged(&l)), "amigo-2 flagged itself uncorrected: {own}");
+    let (worst, n) = worst_from(&report, "amigo-2", healed_at_s + 10.0);
+    assert!(n >= 5, "amigo-2 scored after its link came back: {n} points");
+    assert!(worst <= MEMBER_TARGET_M, "amigo-2 from 10 s after its link came back: worst {worst} m\n{own}");
+    for m in &members {
         sigterm(m);
     }
 }

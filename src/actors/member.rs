@@ -198,21 +198,21 @@ impl AgentState {
     }
 
     /// The member flags itself uncorrected, in its log, when its last correction is
-    /// [`UNCORRECTED_AFTER_NS`] older than its estimate (and its reports say how old it is), and
-    /// says when it is corrected again.
-    fn watch_corrections(&mut self, stamp_ns: i64) {
+    /// [`UNCORRECTED_AFTER_NS`] old at `now_ns` (its clock; its reports say how old), and says
+    /// when it is corrected again.
+    fn watch_corrections(&mut self, now_ns: i64) {
         let Some(fix_ns) = self.estimator.counters().last_fix_ns else { return };
         match self.uncorrected_since_fix_ns {
-            None if is_uncorrected(stamp_ns - fix_ns) => {
+            None if is_uncorrected(now_ns - fix_ns) => {
                 let why = if self.leader == Peer::Gone { "the leader is gone" } else { "not observed" };
                 tracing::warn!(
                     robot = %self.id,
                     "uncorrected: no observation fused for {:.1} s ({why}); dead-reckoning",
-                    (stamp_ns - fix_ns) as f64 * 1e-9
+                    (now_ns - fix_ns) as f64 * 1e-9
                 );
                 self.uncorrected_since_fix_ns = Some(fix_ns);
             }
-            Some(since_ns) if fix_ns > since_ns && !is_uncorrected(stamp_ns - fix_ns) => {
+            Some(since_ns) if fix_ns > since_ns && !is_uncorrected(now_ns - fix_ns) => {
                 tracing::info!(
                     robot = %self.id,
                     "corrected again after {:.1} s uncorrected",
@@ -361,10 +361,9 @@ impl Actor for MemberAgent {
                     let _ = state.estimator.on_odometer(s.stamp_ns, s.left_mps, s.right_mps);
                 }
                 if let (Some(board), Some((stamp_ns, ar))) = (&state.board, state.estimator.belief()) {
-                    board.post(
-                        &state.id,
-                        EstimateSample { stamp_ns, ar, br: state.estimator.dead_reckoning() },
-                    );
+                    let stamp_leader_ns = state.clock.estimate().map(|e| e.client_to_server_ns(stamp_ns));
+                    let br = state.estimator.dead_reckoning();
+                    board.post(&state.id, EstimateSample { stamp_ns, stamp_leader_ns, ar, br });
                 }
             }
             AgentMsg::Gyro(samples) => {
@@ -398,9 +397,11 @@ impl Actor for MemberAgent {
                 myself.send_after(state.timebase.real(next_ns), || AgentMsg::SyncTick);
             }
             AgentMsg::ReportTick => {
+                // By its clock, not its estimate's stamp: with its odometry cut off too, the
+                // estimate stands still while time goes on uncorrected.
+                state.watch_corrections(state.link.now_ns());
                 let est = state.clock.estimate();
                 if let Some((stamp_ns, belief)) = state.estimator.belief() {
-                    state.watch_corrections(stamp_ns);
                     let _ = state.link.send(ToLeader::Pose(PoseReport {
                         agent: state.start,
                         stamp_ns,

@@ -369,9 +369,13 @@ fn unlocalized(
         Some((stamp, _)) if stamp == estimate.stamp_ns => {}
         _ => e.estimate_seen = Some((estimate.stamp_ns, now_ns)),
     }
+    // Stale when it has not changed for the limit, or — where its instant in the pilot's clock
+    // is known (a member on its own computer) — when it is that old: an estimate that changed
+    // may still be from before an outage its robot has not caught up with.
     let unchanged_ns = e.estimate_seen.map_or(0, |(_, seen)| now_ns - seen);
-    if unchanged_ns > secs_to_ns(safety.estimate_stale_after_ms * 1e-3) {
-        return Some(StopReason::EstimateStale { age_ms: unchanged_ns / 1_000_000 });
+    let age_ns = estimate.stamp_leader_ns.map_or(unchanged_ns, |t| unchanged_ns.max(now_ns - t));
+    if age_ns > secs_to_ns(safety.estimate_stale_after_ms * 1e-3) {
+        return Some(StopReason::EstimateStale { age_ms: age_ns / 1_000_000 });
     }
     let sigma_m = estimate.ar.position_sigma_m();
     let max_m = safety.max_position_sigma_m;
@@ -486,11 +490,12 @@ mod tests {
             pilot.step(&sim, &hub, &timebase, &board);
             (pilot.stopped().get(&id).cloned(), sim.lock().paused())
         };
-        let post = |stamp_ns: i64, sigma_m: f64| {
+        let post_at = |stamp_ns: i64, stamp_leader_ns: Option<i64>, sigma_m: f64| {
             let cov = Matrix3::from_diagonal(&nalgebra::Vector3::new(sigma_m.powi(2), sigma_m.powi(2), 1e-4));
             let ar = Belief::new(Pose2::new(0.0, 0.0, 0.0), cov);
-            board.post(&id, EstimateSample { stamp_ns, ar, br: None });
+            board.post(&id, EstimateSample { stamp_ns, stamp_leader_ns, ar, br: None });
         };
+        let post = |stamp_ns: i64, sigma_m: f64| post_at(stamp_ns, None, sigma_m);
 
         assert_eq!(step(&mut pilot), (Some("not localized yet".into()), true));
         post(1, 0.01);
@@ -510,6 +515,16 @@ mod tests {
         let stopped_s = pilot.stopped_seconds(0, timebase.now_ns());
         // Stopped 0.5 s for the stale estimate; the stop for uncertainty has just begun.
         assert!((stopped_s[&id] - 0.5).abs() < 0.01, "{stopped_s:?}");
+        // A report that changed, but whose instant in the leader's clock (by the member's clock
+        // estimate) is older than the limit: made before an outage its robot has not caught up
+        // with yet (its odometry cut off with its link). Then one of now.
+        let now_ns = timebase.now_ns();
+        let old_ns = now_ns - (stale_ms as i64 + 500) * 1_000_000;
+        post_at(4, Some(old_ns), 0.01);
+        let (why, paused) = step(&mut pilot);
+        assert!(why.as_deref().is_some_and(|w| w.starts_with("its estimate is 1")) && paused, "{why:?}");
+        post_at(5, Some(now_ns), 0.01);
+        assert_eq!(step(&mut pilot), (None, false), "a report of now: it drives");
         hub.stop(None);
     }
 

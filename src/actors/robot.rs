@@ -61,7 +61,8 @@ pub struct RobotState {
 impl RobotState {
     fn post(&self) {
         if let Some((stamp_ns, ar)) = self.estimator.belief() {
-            self.board.post(&self.id, EstimateSample { stamp_ns, ar, br: self.estimator.dead_reckoning() });
+            let br = self.estimator.dead_reckoning();
+            self.board.post(&self.id, EstimateSample { stamp_ns, stamp_leader_ns: None, ar, br });
         }
     }
 }

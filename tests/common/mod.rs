@@ -5,6 +5,7 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
+pub mod netns;
 pub mod outage;
 pub mod relay;
 

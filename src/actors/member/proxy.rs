@@ -221,7 +221,12 @@ impl ProxyState {
         let pose = pose_event(&self.id, r.stamp_ns, &r.belief, r.dead_reckoning.as_ref());
         publish(&self.hub, TelemetryEvent::Pose(pose));
         if let Some(board) = &self.board {
-            let sample = EstimateSample { stamp_ns: r.stamp_ns, ar: r.belief, br: r.dead_reckoning };
+            let sample = EstimateSample {
+                stamp_ns: r.stamp_ns,
+                stamp_leader_ns: r.stamp_leader_ns,
+                ar: r.belief,
+                br: r.dead_reckoning,
+            };
             board.post(&self.id, sample);
         }
         // How old its last correction is now: as old as at its report's stamp, and the report's

@@ -541,14 +541,15 @@ async fn a_proxy_says_when_its_member_goes_uncorrected_and_when_it_is_corrected_
         world_unix_ns: None,
     };
     let (proxy, _) = Actor::spawn(None, MemberProxy, args).await.unwrap();
-    // Reports an estimate stamped `stamp_s` whose last correction was at `fix_s` (member clock);
+    // Reports an estimate stamped `stamp_s` whose last correction was at `fix_s` (member clock),
+    // made `made_ago_s` before now by the leader's clock when the member's clock is known;
     // returns the proxy's status then: (fix age, uncorrected).
-    let mut report = async |stamp_s: f64, fix_s: f64| {
+    let mut report = async |stamp_s: f64, fix_s: f64, made_ago_s: Option<f64>| {
         let counters = Counters { last_fix_ns: Some((fix_s * 1e9) as i64), ..Default::default() };
         let r = PoseReport {
             agent: AgentStart { started_unix_ns: 10, world_unix_ns: None },
             stamp_ns: (stamp_s * 1e9) as i64,
-            stamp_leader_ns: None,
+            stamp_leader_ns: made_ago_s.map(|a| tb.now_ns() - (a * 1e9) as i64),
             belief: Belief::new(Pose2::new(1.0, 2.0, 0.0), Matrix3::identity() * 1e-4),
             dead_reckoning: None,
             counters,
@@ -562,20 +563,30 @@ async fn a_proxy_says_when_its_member_goes_uncorrected_and_when_it_is_corrected_
     };
     let warnings = async || snapshot(&sup).await.health["amigo/proxy"].clone();
 
-    let (age, uncorrected) = report(10.0, 9.5).await;
+    let (age, uncorrected) = report(10.0, 9.5, None).await;
     assert!((age - 0.5).abs() < 1e-9 && !uncorrected, "{age} {uncorrected}");
-    assert!(!report(11.4, 9.5).await.1, "1.9 s: not over 2 s");
-    let (age, uncorrected) = report(12.0, 9.5).await;
+    assert!(!report(11.4, 9.5, None).await.1, "1.9 s: not over 2 s");
+    let (age, uncorrected) = report(12.0, 9.5, None).await;
     assert!((age - 2.5).abs() < 1e-9 && uncorrected, "{age} {uncorrected}");
     let h = warnings().await;
     assert_eq!(h.warnings, 1, "{h:?}");
     assert!(h.last_message.contains("amigo is uncorrected: no observation of it fused for 2.5 s"), "{h:?}");
-    assert!(report(14.0, 9.5).await.1, "4.5 s: still uncorrected");
+    assert!(report(14.0, 9.5, None).await.1, "4.5 s: still uncorrected");
     assert_eq!(warnings().await.warnings, 1, "said once");
-    let (age, uncorrected) = report(14.1, 14.0).await;
+    let (age, uncorrected) = report(14.1, 14.0, None).await;
     assert!((age - 0.1).abs() < 1e-6 && !uncorrected, "corrected again: {age} {uncorrected}");
     let h = warnings().await;
     assert_eq!((h.warnings, h.last_message.as_str()), (1, "amigo is corrected again"), "{h:?}");
+    // With the member's clock known, the report's own age counts: made 1 s ago, of an estimate
+    // corrected 0.2 s before it.
+    let (age, uncorrected) = report(14.2, 14.0, Some(1.0)).await;
+    assert!((age - 1.2).abs() < 0.01 && !uncorrected, "{age} {uncorrected}");
+    // Then not heard from for 3 s (a partition): it goes uncorrected all the same, said once.
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let s = ractor::call!(proxy, ProxyMsg::Status).unwrap().unwrap();
+    assert!(s.uncorrected && s.last_fix_age_s.is_some_and(|a| a > 2.0), "{s:?}");
+    let h = warnings().await;
+    assert_eq!(h.warnings, 2, "{h:?}");
     proxy.stop(None);
     sup.stop(None);
 }

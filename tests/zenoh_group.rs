@@ -393,10 +393,10 @@ fn members_start_over_with_a_restarted_leader() {
 #[test]
 fn a_group_on_networks_of_its_own_meets_its_targets() {
     let _one = one_group();
-    let net = match common::netns::NetGroup::create(&std::process::id().to_string(), 3) {
+    let net = match common::netns::NetGroup::create(3) {
         Ok(net) => net,
-        Err(e) => {
-            eprintln!("SKIPPED: this machine cannot create network namespaces ({e})");
+        Err(common::netns::Unavailable(why)) => {
+            eprintln!("SKIPPED: this machine cannot create network namespaces ({why})");
             return;
         }
     };
@@ -438,10 +438,13 @@ fn a_group_on_networks_of_its_own_meets_its_targets() {
     let (leader_log, own) = (log(&dir, "leader"), log(&dir, "amigo-2"));
     assert!(leader_log.contains("amigo-2's agent is gone"), "{leader_log}");
     assert!(held_for(&leader_log, "amigo-2"), "the group held for amigo-2: {leader_log}");
-    let flagged = |l: &&str| {
-        l.contains("uncorrected: no observation fused for 2.") && l.contains("(the leader is gone)")
-    };
-    assert!(own.lines().any(|l| flagged(&l)), "amigo-2 flagged itself uncorrected: {own}");
+    assert!(own.contains("uncorrected: no observation fused for 2."), "amigo-2 flagged itself: {own}");
+    // Its first estimates after the cut were made before it (its odometry crossed the cut link):
+    // the pilot does not let it drive on them — its next word on amigo-2 after the agent is back
+    // is a stop (for the σ the missed odometry gives), not "driving".
+    let back = leader_log.find("amigo-2's agent is back").unwrap();
+    let next = leader_log[back..].lines().find(|l| l.contains("safety robot=amigo-2"));
+    assert!(next.is_some_and(|l| l.contains("stopped:")), "after the cut: {next:?}\n{leader_log}");
     let (worst, n) = worst_from(&report, "amigo-2", healed_at_s + 10.0);
     assert!(n >= 5, "amigo-2 scored after its link came back: {n} points");
     assert!(worst <= MEMBER_TARGET_M, "amigo-2 from 10 s after its link came back: worst {worst} m\n{own}");

@@ -449,8 +449,11 @@ impl Actor for MissionActor {
             }
         }
         if let Some(net) = state.net.take() {
-            if let Err(e) = net.session.close().await {
-                tracing::warn!(error = %e, "closing the zenoh session");
+            // At most 2 s (zenoh's own limit is 10): those awaiting the mission wait on it.
+            match tokio::time::timeout(std::time::Duration::from_secs(2), net.session.close()).await {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => tracing::warn!(error = %e, "closing the zenoh session"),
+                Err(_) => tracing::warn!("the zenoh session did not close within 2 s; left to close"),
             }
         }
         Ok(())

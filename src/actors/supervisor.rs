@@ -318,8 +318,12 @@ impl Actor for Supervisor {
     ) -> ActorResult {
         match msg {
             SupervisorMsg::StartMission(request, reply) => {
-                if let Some(running) = state.missions.values().find(|m| !m.state.is_finished()) {
-                    let _ = reply.send(Err(StartError::Busy { id: running.id, state: running.state }));
+                // Busy until the last mission's actor has stopped (its session may hold the port).
+                let busy = |m: &&MissionRecord| !m.state.is_finished() || m.actor.is_some();
+                if let Some(running) = state.missions.values().find(busy) {
+                    let shown =
+                        if running.state.is_finished() { MissionState::Stopping } else { running.state };
+                    let _ = reply.send(Err(StartError::Busy { id: running.id, state: shown }));
                     return Ok(());
                 }
                 let id = NEXT_MISSION.fetch_add(1, Ordering::SeqCst);
@@ -520,6 +524,10 @@ impl Actor for Supervisor {
                         m.finished_unix_ms.get_or_insert_with(unix_ms);
                         m.actor = None;
                     }
+                    // Followers, and its telemetry forwarder, wait for its end.
+                    let message = err.to_string();
+                    let event = MissionEvent { mission_id: id, state: MissionState::Failed, message };
+                    publish(&state.hub, TelemetryEvent::Mission(event));
                     state.save(id);
                     state.stop_drivers(id).await;
                     state.answer_waiting(id);
@@ -530,8 +538,11 @@ impl Actor for Supervisor {
                     if let Some(m) = state.missions.get_mut(&id) {
                         if !m.state.is_finished() {
                             m.state = MissionState::Failed;
-                            m.error.get_or_insert_with(|| "mission stopped before finishing".into());
+                            let message = m.error.get_or_insert_with(|| "stopped before finishing".into());
+                            let message = message.clone();
                             m.finished_unix_ms.get_or_insert_with(unix_ms);
+                            let event = MissionEvent { mission_id: id, state: MissionState::Failed, message };
+                            publish(&state.hub, TelemetryEvent::Mission(event));
                         }
                         m.actor = None;
                     }

@@ -221,9 +221,10 @@ pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()
     for m in missions.iter().filter(|m| !m.state.is_finished()) {
         let _ = ractor::call!(sup, SupervisorMsg::StopMission, m.id);
     }
-    // A stopping mission writes its report before it is finished; the first one's is printed.
+    // A stopping mission writes its report before it is finished; the first one's is printed. It
+    // is answered once its actor has stopped (a zenoh session closes in up to 2 s of that).
     let first_record = match first {
-        Some(id) => ractor::call_t!(sup, SupervisorMsg::AwaitMission, 5_000, id).ok().flatten(),
+        Some(id) => ractor::call_t!(sup, SupervisorMsg::AwaitMission, 10_000, id).ok().flatten(),
         None => None,
     };
     let written = match first_record.as_ref().and_then(|m| m.report.as_ref()) {

@@ -79,7 +79,9 @@ pub struct Config {
 pub struct SafetyConfig {
     /// No SIP from the robot for this long: its data is stale.
     pub stale_after_ms: f64,
-    /// Its estimate not updated for this long: stale too.
+    /// Its estimate not updated for this long, or (a member on its own computer) this old by the
+    /// leader's clock: stale too. At least 300 ms: a member's estimate arrives as old as a report
+    /// period (100 ms) and its link's latency.
     pub estimate_stale_after_ms: f64,
     /// Its estimated position's worst-direction σ above this: uncertain.
     pub max_position_sigma_m: f64,

@@ -160,7 +160,7 @@ pub(super) fn check(config: &Config) -> Vec<Problem> {
     c.within("mission.record_period_ms", m.record_period_ms, 1.0, 1000.0);
     let s = &config.safety;
     c.within("safety.stale_after_ms", s.stale_after_ms, 150.0, 10_000.0);
-    c.within("safety.estimate_stale_after_ms", s.estimate_stale_after_ms, 100.0, 60_000.0);
+    c.within("safety.estimate_stale_after_ms", s.estimate_stale_after_ms, 300.0, 60_000.0);
     c.within("safety.max_position_sigma_m", s.max_position_sigma_m, 0.001, 10.0);
     c.within("safety.max_stopped_s", s.max_stopped_s, 1.0, 3600.0);
 

@@ -24,28 +24,42 @@ fn ip(args: &[&str]) -> Result<(), String> {
     }
 }
 
+/// Why this machine cannot make network namespaces (not root, no `ip`, a sandbox without
+/// them): the test that needs them is skipped, saying so. Any other failure fails it.
+#[derive(Debug)]
+pub struct Unavailable(pub String);
+
 impl NetGroup {
-    /// Namespaces `fl<tag>-leader` and `fl<tag>-m<i>` for `members` members, linked and up; an
-    /// error where this machine cannot create them (not root, no `ip`, a sandbox without them).
-    pub fn create(tag: &str, members: usize) -> Result<NetGroup, String> {
-        // Created one by one and noted as made, so that a failure part-way deletes what exists.
-        let mut made = NetGroup { leader: format!("fl{tag}-leader"), members: Vec::new() };
+    /// Namespaces `fl<tag>-leader` and `fl<tag>-m<i>` for `members` members, linked and up, the
+    /// tag this process's id and the time (so no two runs share a name, even with a pid reused).
+    pub fn create(members: usize) -> Result<NetGroup, Unavailable> {
+        let nanos =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos();
+        let tag = format!("{}-{nanos:x}", std::process::id());
+        let leader = format!("fl{tag}-leader");
+        if let Err(e) = ip(&["netns", "add", &leader]) {
+            let cannot = ["Operation not permitted", "Permission denied", "No such file"];
+            assert!(cannot.iter().any(|c| e.contains(c)), "creating a network namespace: {e}");
+            return Err(Unavailable(e));
+        }
+        // Noted as made as each is made, so that a failure part-way deletes just what exists.
+        let mut made = NetGroup { leader, members: Vec::new() };
         let l = made.leader.clone();
-        ip(&["netns", "add", &l])?;
-        ip(&["-n", &l, "link", "set", "lo", "up"])?;
-        ip(&["-n", &l, "link", "add", "br0", "type", "bridge"])?;
-        ip(&["-n", &l, "addr", "add", &format!("{SUBNET}.1/24"), "dev", "br0"])?;
-        ip(&["-n", &l, "link", "set", "br0", "up"])?;
+        let setup = |args: &[&str]| ip(args).unwrap_or_else(|e| panic!("setting up the namespaces: {e}"));
+        setup(&["-n", &l, "link", "set", "lo", "up"]);
+        setup(&["-n", &l, "link", "add", "br0", "type", "bridge"]);
+        setup(&["-n", &l, "addr", "add", &format!("{SUBNET}.1/24"), "dev", "br0"]);
+        setup(&["-n", &l, "link", "set", "br0", "up"]);
         for i in 0..members {
             let m = format!("fl{tag}-m{i}");
-            ip(&["netns", "add", &m])?;
+            setup(&["netns", "add", &m]);
             made.members.push(m.clone());
             let (port, peer) = (format!("to-m{i}"), format!("m{i}"));
-            ip(&["-n", &l, "link", "add", &port, "type", "veth", "peer", "name", &peer, "netns", &m])?;
-            ip(&["-n", &l, "link", "set", &port, "master", "br0", "up"])?;
-            ip(&["-n", &m, "link", "set", "lo", "up"])?;
-            ip(&["-n", &m, "addr", "add", &format!("{SUBNET}.{}/24", i + 2), "dev", &peer])?;
-            ip(&["-n", &m, "link", "set", &peer, "up"])?;
+            setup(&["-n", &l, "link", "add", &port, "type", "veth", "peer", "name", &peer, "netns", &m]);
+            setup(&["-n", &l, "link", "set", &port, "master", "br0", "up"]);
+            setup(&["-n", &m, "link", "set", "lo", "up"]);
+            setup(&["-n", &m, "addr", "add", &format!("{SUBNET}.{}/24", i + 2), "dev", &peer]);
+            setup(&["-n", &m, "link", "set", &peer, "up"]);
         }
         Ok(made)
     }

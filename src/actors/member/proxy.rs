@@ -105,8 +105,10 @@ pub struct ProxyState {
     /// Messages refused, by reason: from an agent replaced or on another world, pose reports no
     /// estimator could have made.
     refused: BTreeMap<&'static str, u64>,
-    /// Whether its latest report said its estimate was uncorrected.
+    /// Whether its estimate is uncorrected, and when (leader clock) its last correction was, as
+    /// its latest report said: while it is not heard from, the correction only grows older.
     uncorrected: bool,
+    last_fix_leader_ns: Option<i64>,
 }
 
 impl ProxyState {
@@ -208,6 +210,22 @@ impl ProxyState {
         }
     }
 
+    /// A member not heard from (a partition, its process gone) goes uncorrected all the same:
+    /// its status says so when its last correction is old enough.
+    fn age_corrections(&mut self) {
+        let Some(fix_ns) = self.last_fix_leader_ns else { return };
+        let age_ns = self.timebase.now_ns() - fix_ns;
+        if self.uncorrected || !is_uncorrected(age_ns) {
+            return;
+        }
+        self.note_corrections(Some(age_ns));
+        if let Some(status) = &mut self.status {
+            status.uncorrected = true;
+            status.last_fix_age_s = Some(age_ns as f64 * 1e-9);
+            publish(&self.hub, TelemetryEvent::Status(status.clone()));
+        }
+    }
+
     /// A pose report: to the dashboard, the board (a remote member's), the status, and to fusion
     /// and the resolver as the member's estimate.
     fn on_pose(&mut self, r: PoseReport) {
@@ -232,7 +250,10 @@ impl ProxyState {
         // How old its last correction is now: as old as at its report's stamp, and the report's
         // age since (when the member's clock is known).
         let report_age_ns = r.stamp_leader_ns.map_or(0, |t| self.timebase.now_ns() - t).max(0);
-        let fix_age_ns = r.counters.last_fix_ns.map(|f| r.stamp_ns.saturating_sub(f) + report_age_ns);
+        // (A lower bound before its clock is known. A fix may be stamped a little ahead of the
+        // odometry: no negative ages.)
+        let fix_age_ns = r.counters.last_fix_ns.map(|f| r.stamp_ns.saturating_sub(f).max(0) + report_age_ns);
+        self.last_fix_leader_ns = fix_age_ns.map(|a| self.timebase.now_ns() - a);
         self.note_corrections(fix_age_ns);
         let status = RobotStatus {
             robot: self.id.clone(),
@@ -286,6 +307,7 @@ impl Actor for MemberProxy {
             world_unix_ns: args.world_unix_ns,
             refused: BTreeMap::new(),
             uncorrected: false,
+            last_fix_leader_ns: None,
         })
     }
 
@@ -309,6 +331,7 @@ impl Actor for MemberProxy {
             ProxyMsg::Subscribe(s) => state.subscribers = Some(s),
             ProxyMsg::PollLink => {
                 state.watch_link();
+                state.age_corrections();
                 for m in state.link.poll() {
                     match m.msg {
                         ToLeader::SyncRequest { agent, t1_ns } => {

@@ -9,7 +9,8 @@
 //!
 //! The payload is the event's JSON, zenoh encoding `application/json`, with its `type` field as in
 //! the key. Telemetry yields to the group's own traffic: it is published at low priority and
-//! dropped, not queued, under congestion.
+//! dropped, not queued, under congestion — except a mission's states, few and each one a follower
+//! must see (its end above all), which wait for room at data priority.
 
 use zenoh::bytes::Encoding;
 use zenoh::qos::{CongestionControl, Priority};
@@ -47,13 +48,17 @@ impl TelemetryPublisher {
     /// logged (the first and at every doubling); it never stops the telemetry.
     pub async fn publish(&self, robot: Option<&str>, kind: &str, json: String) {
         let key = self.net.keys.telemetry(robot, kind);
+        let (priority, congestion) = match kind {
+            "mission" => (Priority::Data, CongestionControl::Block),
+            _ => (Priority::DataLow, CongestionControl::Drop),
+        };
         let put = self
             .net
             .session
             .put(key, json)
             .encoding(Encoding::APPLICATION_JSON)
-            .priority(Priority::DataLow)
-            .congestion_control(CongestionControl::Drop);
+            .priority(priority)
+            .congestion_control(congestion);
         if let Err(e) = put.await {
             let mut failures = lock(&self.failures);
             failures.count("send_failed", || format!("telemetry could not be published on zenoh: {e}"));

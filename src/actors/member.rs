@@ -237,6 +237,10 @@ impl AgentState {
         self.clock.estimate().map(|e| e.server_to_client_ns(stamp_leader_ns))
     }
 
+    fn local_to_leader(&self, stamp_ns: i64) -> Option<i64> {
+        self.clock.estimate().map(|e| e.client_to_server_ns(stamp_ns))
+    }
+
     fn handle_link(&mut self, msg: crate::drivers::link::Received<ToMember>) {
         match msg.msg {
             ToMember::SyncReply { t1_ns, t2_ns, t3_ns } => {
@@ -276,8 +280,7 @@ impl AgentState {
             ToMember::SonarRequest { id, bearing_rad } => {
                 let (stamp_ns, range_m) = self.sonar_range(bearing_rad).unzip();
                 let range_m = range_m.flatten();
-                let stamp_leader_ns =
-                    stamp_ns.and_then(|t| self.clock.estimate().map(|e| e.client_to_server_ns(t)));
+                let stamp_leader_ns = stamp_ns.and_then(|t| self.local_to_leader(t));
                 let _ = self.link.send(ToLeader::SonarReply { id, range_m, stamp_leader_ns });
             }
         }
@@ -361,7 +364,7 @@ impl Actor for MemberAgent {
                     let _ = state.estimator.on_odometer(s.stamp_ns, s.left_mps, s.right_mps);
                 }
                 if let (Some(board), Some((stamp_ns, ar))) = (&state.board, state.estimator.belief()) {
-                    let stamp_leader_ns = state.clock.estimate().map(|e| e.client_to_server_ns(stamp_ns));
+                    let stamp_leader_ns = state.local_to_leader(stamp_ns);
                     let br = state.estimator.dead_reckoning();
                     board.post(&state.id, EstimateSample { stamp_ns, stamp_leader_ns, ar, br });
                 }
@@ -405,7 +408,7 @@ impl Actor for MemberAgent {
                     let _ = state.link.send(ToLeader::Pose(PoseReport {
                         agent: state.start,
                         stamp_ns,
-                        stamp_leader_ns: est.map(|e| e.client_to_server_ns(stamp_ns)),
+                        stamp_leader_ns: state.local_to_leader(stamp_ns),
                         belief,
                         dead_reckoning: state.estimator.dead_reckoning(),
                         counters: state.counters(),

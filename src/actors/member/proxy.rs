@@ -248,12 +248,12 @@ impl ProxyState {
             board.post(&self.id, sample);
         }
         // How old its last correction is now: as old as at its report's stamp, and the report's
-        // age since (when the member's clock is known).
-        let report_age_ns = r.stamp_leader_ns.map_or(0, |t| self.timebase.now_ns() - t).max(0);
-        // (A lower bound before its clock is known. A fix may be stamped a little ahead of the
-        // odometry: no negative ages.)
+        // age since (when the member's clock is known; before, a lower bound). A fix may be
+        // stamped a little ahead of the odometry: no negative ages.
+        let now_ns = self.timebase.now_ns();
+        let report_age_ns = r.stamp_leader_ns.map_or(0, |t| now_ns - t).max(0);
         let fix_age_ns = r.counters.last_fix_ns.map(|f| r.stamp_ns.saturating_sub(f).max(0) + report_age_ns);
-        self.last_fix_leader_ns = fix_age_ns.map(|a| self.timebase.now_ns() - a);
+        self.last_fix_leader_ns = fix_age_ns.map(|a| now_ns - a);
         self.note_corrections(fix_age_ns);
         let status = RobotStatus {
             robot: self.id.clone(),

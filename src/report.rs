@@ -8,14 +8,16 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 mod localized;
+mod recording;
 
 pub use localized::{why_not_localized, CameraTallies};
+pub use recording::RecordingSummary;
 
 use crate::model::belief::Belief;
 use crate::model::pose::Pose2;
 
 /// One moment of one robot: where it really was, and what its estimators said.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TrackSample {
     pub t_ns: i64,
     pub path_m: f64,
@@ -207,6 +209,9 @@ pub struct Report {
     pub landmarks: BTreeMap<String, TargetTally>,
     /// What the camera pipeline did.
     pub detection: DetectionReport,
+    /// The MCAP file the mission was recorded to, if it was (`--record`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recording: Option<RecordingSummary>,
 }
 
 impl Report {
@@ -323,6 +328,7 @@ impl MissionOutcome {
             fusion_rejected: self.fusion_rejected.clone(),
             landmarks: self.camera.as_ref().map(|c| c.landmarks.clone()).unwrap_or_default(),
             detection: self.detection.clone(),
+            recording: None,
         }
     }
 }

@@ -428,6 +428,7 @@ async fn the_fleet_graph_runs_each_device_on_the_driver_its_provider_gives() {
         faults: Vec::new(),
         net: None,
         world_unix_ns: None,
+        recorder: None,
     };
     let graph = build(&spec, &providers, &context).await.unwrap();
     let members: Vec<String> = cfg.members().iter().map(|m| m.id.clone()).collect();

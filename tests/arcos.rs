@@ -343,7 +343,7 @@ async fn a_mission_with_a_member_on_arcos_drives_it_and_localizes_it() {
     let text = text.replace("tcp://127.0.0.1:8101", &emu.address());
     let mut config = fleetloc::config::Config::from_toml_str(&text, "arcos-example").unwrap();
     config.scenario.duration_s = 8.0;
-    let request = fleetloc::actors::mission::MissionRequest { config, time_factor: 1.0, faults: Vec::new() };
+    let request = fleetloc::actors::mission::MissionRequest::new(config, 1.0);
     let report = fleetloc::actors::supervisor::run_mission(request).await.unwrap();
     println!("{}", fleetloc::cli::summarize(&report));
     let r = report.robots.iter().find(|r| r.id == member.id).unwrap();
@@ -393,7 +393,7 @@ async fn a_stall_an_emergency_stop_a_low_battery_and_a_dropped_connection_in_a_m
     config.scenario.duration_s = 30.0;
     let sup = Supervisor::start().await.unwrap();
     let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
-    let request = fleetloc::actors::mission::MissionRequest { config, time_factor: 1.0, faults: Vec::new() };
+    let request = fleetloc::actors::mission::MissionRequest::new(config, 1.0);
     let id = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request)).unwrap().unwrap();
     let arcos_health = async || {
         let snap = ractor::call!(hub, HubMsg::Snapshot).unwrap();
@@ -613,7 +613,7 @@ async fn a_mission_whose_robot_cannot_be_reached_or_is_another_platform_fails_an
             a.address = format!("tcp://127.0.0.1:{port}");
         }
     }
-    let request = fleetloc::actors::mission::MissionRequest { config, time_factor: 1.0, faults: Vec::new() };
+    let request = fleetloc::actors::mission::MissionRequest::new(config, 1.0);
     let e = fleetloc::actors::supervisor::run_mission(request).await.unwrap_err().to_string();
     assert!(
         e.contains("amigo-1") && e.contains(&format!("127.0.0.1:{port}")) && e.contains("did not connect"),
@@ -626,11 +626,7 @@ async fn a_mission_whose_robot_cannot_be_reached_or_is_another_platform_fails_an
         ..EmulatorOptions::amigo()
     })
     .await;
-    let request = fleetloc::actors::mission::MissionRequest {
-        config: example_on(&pioneer, 5.0),
-        time_factor: 1.0,
-        faults: Vec::new(),
-    };
+    let request = fleetloc::actors::mission::MissionRequest::new(example_on(&pioneer, 5.0), 1.0);
     let e = fleetloc::actors::supervisor::run_mission(request).await.unwrap_err().to_string();
     assert!(e.contains("amigo-1") && e.contains("\"p3at\"") && e.contains("arcos.platform"), "{e}");
     assert_eq!(emu.state().connections, 0);
@@ -662,15 +658,9 @@ async fn outage_mission(simstat: bool, mirror_bound_m: f64) {
     .await;
     let sup = Supervisor::start().await.unwrap();
     let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
-    let request = fleetloc::actors::mission::MissionRequest {
-        config: {
-            let mut c = example_on(&emu, 26.0);
-            c.robots.iter_mut().filter_map(|r| r.arcos.as_mut()).for_each(|a| a.simstat = simstat);
-            c
-        },
-        time_factor: 1.0,
-        faults: Vec::new(),
-    };
+    let mut config = example_on(&emu, 26.0);
+    config.robots.iter_mut().filter_map(|r| r.arcos.as_mut()).for_each(|a| a.simstat = simstat);
+    let request = fleetloc::actors::mission::MissionRequest::new(config, 1.0);
     let id = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request)).unwrap().unwrap();
     // 10 s in (6 s into the run): a power cycle and 3 s out of reach.
     let watched = watch_outage(
@@ -824,7 +814,7 @@ async fn a_robot_stopped_longer_than_the_safety_limit_fails_the_mission_and_says
     let emu = emulator(EmulatorOptions::amigo()).await;
     let mut config = example_on(&emu, 40.0);
     config.safety.max_stopped_s = 3.0;
-    let request = fleetloc::actors::mission::MissionRequest { config, time_factor: 1.0, faults: Vec::new() };
+    let request = fleetloc::actors::mission::MissionRequest::new(config, 1.0);
     let drop = async {
         tokio::time::sleep(Duration::from_secs(6)).await;
         emu.outage(Duration::from_secs(120));

@@ -41,11 +41,7 @@ async fn the_paper_experiment_all_on_arcos_localizes_every_robot_and_rides_out_a
 
     let sup = Supervisor::start().await.unwrap();
     let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
-    let request = fleetloc::actors::mission::MissionRequest {
-        config: config.clone(),
-        time_factor: 1.0,
-        faults: Vec::new(),
-    };
+    let request = fleetloc::actors::mission::MissionRequest::new(config.clone(), 1.0);
     let id = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request)).unwrap().unwrap();
     let limit = Duration::from_secs_f64(duration_s + 40.0);
     let watched = watch_outage(&sup, &hub, id, OUT_OF_REACH, emu, (OUTAGE_AT, OUTAGE), limit).await;

@@ -54,8 +54,7 @@ fn check_paper_targets(r: &Report) {
 
 #[tokio::test(start_paused = true)]
 async fn the_paper_experiment_meets_its_error_bounds() {
-    let r =
-        run_mission(MissionRequest { config: paper(40.0), time_factor: 1.0, faults: vec![] }).await.unwrap();
+    let r = run_mission(MissionRequest::new(paper(40.0), 1.0)).await.unwrap();
     check_paper_targets(&r);
     // The AR course is closer than dead reckoning (BR) already after 40 s (the 1/5 target is for
     // the 120 s runs of the evaluation, when dead reckoning has drifted further).
@@ -78,7 +77,7 @@ async fn through_a_degraded_camera_the_paper_experiment_still_meets_its_error_bo
             && leader.camera.as_ref().unwrap().readout_ms > 0.0
     );
     config.scenario.duration_s = 40.0;
-    let r = run_mission(MissionRequest { config, time_factor: 1.0, faults: vec![] }).await.unwrap();
+    let r = run_mission(MissionRequest::new(config, 1.0)).await.unwrap();
     check_paper_targets(&r);
 }
 
@@ -87,8 +86,7 @@ async fn through_a_degraded_camera_the_paper_experiment_still_meets_its_error_bo
 /// limit), and each robot's NEES where it is.
 #[tokio::test(start_paused = true)]
 async fn over_the_papers_two_minutes_the_ar_error_does_not_grow_and_the_nees_is_where_measured() {
-    let r =
-        run_mission(MissionRequest { config: paper(120.0), time_factor: 1.0, faults: vec![] }).await.unwrap();
+    let r = run_mission(MissionRequest::new(paper(120.0), 1.0)).await.unwrap();
     check_paper_targets(&r);
     // Measured slopes: leader +0.012, amigo-1 +0.199, amigo-2 −0.005, amigo-3 +0.026 mm/m; on
     // shorter runs the convergence after the initialization weighs more (amigo-1: +0.24 mm/m over
@@ -151,7 +149,7 @@ fn nees_band(n: usize) -> (f64, f64) {
 #[tokio::test(start_paused = true)]
 async fn a_laser_that_panics_every_five_seconds_is_restarted_and_the_mission_holds() {
     let faults = vec![FaultInjection { robot: "leader".into(), kind: DriverKind::Laser, panic_every_s: 5.0 }];
-    let r = run_mission(MissionRequest { config: paper(30.0), time_factor: 1.0, faults }).await.unwrap();
+    let r = run_mission(MissionRequest { faults, ..MissionRequest::new(paper(30.0), 1.0) }).await.unwrap();
     let restarts = r.health.restarts.get("leader/laser").copied().unwrap_or(0);
     assert!(restarts >= 5, "laser restarted {restarts} times in 30 s: {:?}", r.health);
     check_paper_targets(&r);
@@ -170,7 +168,7 @@ fn laser_spending_its_budget(on_exhausted: Escalation) -> MissionRequest {
         ..config.supervision
     };
     let faults = vec![FaultInjection { robot: "leader".into(), kind: DriverKind::Laser, panic_every_s: 3.0 }];
-    MissionRequest { config, time_factor: 1.0, faults }
+    MissionRequest { faults, ..MissionRequest::new(config, 1.0) }
 }
 
 #[tokio::test(start_paused = true)]
@@ -208,8 +206,7 @@ async fn the_same_seed_gives_the_same_report_bit_for_bit() {
         let mut config = paper(4.0);
         config.scenario.seed = seed;
         async move {
-            let mut r =
-                run_mission(MissionRequest { config, time_factor: 1.0, faults: vec![] }).await.unwrap();
+            let mut r = run_mission(MissionRequest::new(config, 1.0)).await.unwrap();
             r.detection.stage1_mean_us = 0.0;
             r.detection.stage2_mean_us = 0.0;
             r.detection.max_deviation_deg = 0.0;
@@ -230,7 +227,7 @@ async fn the_same_seed_gives_the_same_report_bit_for_bit() {
 #[tokio::test(start_paused = true)]
 async fn start_stop_start_leaves_no_actor_behind() {
     let sup = Supervisor::start().await.unwrap();
-    let request = MissionRequest { config: paper(60.0), time_factor: 1.0, faults: vec![] };
+    let request = MissionRequest::new(paper(60.0), 1.0);
     let id = ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request.clone())).unwrap().unwrap();
     // A second mission while one runs is refused.
     assert!(ractor::call!(sup, SupervisorMsg::StartMission, Box::new(request.clone())).unwrap().is_err());
@@ -289,7 +286,7 @@ async fn members_estimate_the_leader_clock_within_a_millisecond_under_symmetric_
     c.clock_sync.interval_s = 0.1;
     c.clock_sync.window = 512;
     c.clock_sync.keep_fraction = 1.0;
-    let r = run_mission(MissionRequest { config: c, time_factor: 1.0, faults: vec![] }).await.unwrap();
+    let r = run_mission(MissionRequest::new(c, 1.0)).await.unwrap();
     let errors: Vec<(String, f64)> = r
         .robots
         .iter()
@@ -355,9 +352,8 @@ async fn blockage_case_2_keeps_the_hidden_member_bounded() {
 async fn with_and_without_relay(with_relay: Config) -> (Report, Report) {
     let mut without = with_relay.clone();
     without.mission.relay_after_s = 1e6;
-    let r1 =
-        run_mission(MissionRequest { config: with_relay, time_factor: 1.0, faults: vec![] }).await.unwrap();
-    let r0 = run_mission(MissionRequest { config: without, time_factor: 1.0, faults: vec![] }).await.unwrap();
+    let r1 = run_mission(MissionRequest::new(with_relay, 1.0)).await.unwrap();
+    let r0 = run_mission(MissionRequest::new(without, 1.0)).await.unwrap();
     describe("with the relay", &r1);
     describe("without", &r0);
     (r1, r0)

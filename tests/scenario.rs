@@ -133,7 +133,7 @@ async fn generated_scenarios_run_to_an_honest_report_and_the_leader_fixes_itself
         let mut config = generate(seed, &GenerateOptions { members: Some(2), noise_scale: None }).unwrap();
         config.scenario.duration_s = 15.0;
         let ids: Vec<String> = config.robots.iter().map(|r| r.id.clone()).collect();
-        let report = run_mission(MissionRequest { config, time_factor: 1.0, faults: vec![] }).await.unwrap();
+        let report = run_mission(MissionRequest::new(config, 1.0)).await.unwrap();
         eprintln!("{}", fleetloc::cli::summarize(&report));
         let mut reported: Vec<String> = report.robots.iter().map(|r| r.id.clone()).collect();
         reported.sort();

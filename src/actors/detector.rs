@@ -20,7 +20,7 @@ use crate::vision::detect::TargetId;
 use crate::vision::twin::{ColorTarget, FrameDetections, TwinDetector, TwinParams};
 
 /// A target seen in one frame, with its bearing in the robot frame.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Detection {
     pub target: TargetId,
     /// Bearing from the camera's optical centre, robot frame (course N = 0, counter-clockwise).
@@ -38,7 +38,7 @@ pub struct Detection {
 }
 
 /// All detections of one frame.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct DetectionBatch {
     /// Capture time of the frame (leader clock).
     pub stamp_ns: i64,

@@ -14,19 +14,24 @@ use super::fusion::{FusionMsg, Phase};
 use super::graph::{build, FaultInjection, FleetGraph, FleetSpec, GraphContext};
 use super::member::ProxyMsg;
 use super::pilot::{Pilot, PILOT_PERIOD_NS};
+use super::recorder::TelemetryRecording;
 use super::robot::RobotMsg;
 use super::supervisor::{MissionState, SupervisorMsg};
-use super::telemetry::{health, HealthKind, HubMsg, SourceId, SourcePart, TruthFn};
+use super::telemetry::{
+    health, HealthKind, HubMsg, MissionEvent, SourceId, SourcePart, TelemetryEvent, TruthFn,
+};
 use super::{tell, ActorResult, Timebase};
 use crate::config::{Config, Role};
 use crate::drivers::clock::{Clock, ScaledClock};
 use crate::drivers::net::{Net, NetConfig};
 use crate::drivers::provider::Providers;
+use crate::drivers::recorded::mcap::{schemas, RecordError, RecordOptions, Recorder};
 use crate::drivers::sim::drivers::SimHandle;
 use crate::drivers::sim::world::{SimWorld, Steering};
 use crate::model::time::secs_to_ns;
 use crate::report::{
-    CameraTallies, ClockOffsetEstimate, DetectionReport, MissionOutcome, Report, TrackSample,
+    CameraTallies, ClockOffsetEstimate, DetectionReport, MissionOutcome, RecordingSummary, Report,
+    TrackSample,
 };
 use crate::vision::detect::TargetId;
 
@@ -41,6 +46,15 @@ pub struct MissionRequest {
     /// Sim seconds per tokio second (under a paused tokio clock, any factor runs as fast as possible).
     pub time_factor: f64,
     pub faults: Vec<FaultInjection>,
+    /// Record the mission to this MCAP file (`--record`).
+    pub record: Option<RecordOptions>,
+}
+
+impl MissionRequest {
+    /// `config` at `time_factor`, without fault drills or a recording.
+    pub fn new(config: Config, time_factor: f64) -> Self {
+        MissionRequest { config, time_factor, faults: Vec::new(), record: None }
+    }
 }
 
 pub struct MissionArgs {
@@ -82,6 +96,9 @@ pub struct MissionRuntime {
     /// the task that publishes the telemetry there (it ends after the mission's last state).
     net: Option<Net>,
     telemetry: Option<tokio::task::JoinHandle<()>>,
+    /// What to record to, until `begin` opens it; then the open recording and its telemetry task.
+    record: Option<RecordOptions>,
+    recording: Option<(Recorder, TelemetryRecording)>,
 }
 
 impl MissionRuntime {
@@ -120,6 +137,13 @@ impl MissionRuntime {
         tell(&self.hub, HubMsg::SetTruth(Some(truth)));
 
         let providers = Providers::for_scenario(&cfg, &sim)?;
+        if let Some(options) = self.record.take() {
+            let recorder = super::recorder::open(&options, &cfg, self.id, &self.timebase)?;
+            let events = ractor::call!(self.hub, HubMsg::Subscribe)?;
+            let telemetry = TelemetryRecording::start(events, recorder.clone(), self.timebase.clone());
+            tracing::info!(path = %options.path.display(), frames = %options.frames.describe(), "recording the mission");
+            self.recording = Some((recorder, telemetry));
+        }
         // A group on zenoh: the leader listens on the group's endpoint for its members on their
         // own computers, and publishes its telemetry there for whoever follows the group.
         if let Some(z) = &cfg.zenoh {
@@ -146,6 +170,7 @@ impl MissionRuntime {
             faults: self.faults.clone(),
             net: self.net.clone(),
             world_unix_ns: None,
+            recorder: self.recording.as_ref().map(|(r, _)| r.clone()),
         };
         let graph = build(&FleetSpec::from_config(&cfg)?, &providers, &context).await;
         // Whatever was spawned before a failure is stopped with the mission (the linked actors).
@@ -203,13 +228,13 @@ impl MissionRuntime {
                 continue;
             }
             let Some(truth) = world.truth_at(i, t_ns) else { continue };
-            track.push(TrackSample {
-                t_ns,
-                path_m: world.path_length_m(i),
-                truth,
-                ar: entry.ar,
-                br: entry.br,
-            });
+            let sample =
+                TrackSample { t_ns, path_m: world.path_length_m(i), truth, ar: entry.ar, br: entry.br };
+            if let Some((recorder, _)) = &self.recording {
+                let topic = format!("/{}/track", r.id);
+                recorder.json(&topic, schemas::TRACK, self.timebase.now_ns(), entry.stamp_ns, &sample);
+            }
+            track.push(sample);
         }
     }
 
@@ -228,8 +253,46 @@ impl MissionRuntime {
         if let Some(graph) = self.graph.take() {
             graph.stop("mission finished").await;
         }
+        let mut failure = failure;
+        let state = if failure.is_some() { MissionState::Failed } else { MissionState::Done };
+        let mut report = report;
+        match self.close_recording(state, failure.as_deref()).await {
+            None => {}
+            Some(Ok(summary)) => {
+                if let Some(r) = report.as_mut() {
+                    r.recording = Some(summary);
+                }
+            }
+            // The mission was asked for with its recording: without it, it did not do its job.
+            Some(Err(e)) => failure = Some(failure.map_or(e.to_string(), |f| format!("{f}; {e}"))),
+        }
         let state = if failure.is_some() { MissionState::Failed } else { MissionState::Done };
         self.update(state, report, failure).await;
+    }
+
+    /// Ends the recording, if there is one: the telemetry the hub still holds, the mission's last
+    /// state, the file's summary and footer.
+    async fn close_recording(
+        &mut self,
+        state: MissionState,
+        failure: Option<&str>,
+    ) -> Option<Result<RecordingSummary, RecordError>> {
+        let (recorder, telemetry) = self.recording.take()?;
+        // Answered only once the hub has broadcast everything published before.
+        let _ = ractor::call!(self.hub, HubMsg::Snapshot);
+        telemetry.finish().await;
+        let now = self.timebase.now_ns();
+        let last =
+            MissionEvent { mission_id: self.id, state, message: failure.unwrap_or_default().to_owned() };
+        super::recorder::record_event(&recorder, now, &TelemetryEvent::Mission(last));
+        let summary = recorder.finish();
+        match &summary {
+            Ok(s) => {
+                tracing::info!(path = %s.path, bytes = s.bytes, messages = s.total_messages(), lost = s.lost, "recording written")
+            }
+            Err(e) => tracing::error!("{e}"),
+        }
+        Some(summary)
     }
 
     /// Writes every track as CSV (t, path, truth, AR, BR, σ) for plots and debugging, when
@@ -431,11 +494,17 @@ impl Actor for MissionActor {
             timers: Vec::new(),
             net: None,
             telemetry: None,
+            record: args.request.record,
+            recording: None,
         })
     }
 
     async fn post_stop(&self, _: ActorRef<MissionMsg>, state: &mut MissionRuntime) -> ActorResult {
         state.timers.iter().for_each(|t| t.abort());
+        // A mission that failed before it finished still leaves a complete file.
+        if state.recording.is_some() {
+            let _ = state.close_recording(MissionState::Failed, Some("the mission actor stopped")).await;
+        }
         if let Some(graph) = state.graph.take() {
             graph.stop_now("mission stopped");
         }

@@ -18,6 +18,7 @@ pub mod graph;
 pub mod member;
 pub mod mission;
 pub mod pilot;
+pub mod recorder;
 pub mod replay;
 pub mod robot;
 pub mod sensor;

@@ -165,6 +165,7 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
         faults: Vec::new(),
         net: None,
         world_unix_ns: None,
+        recorder: None,
     };
     let graph = build(&spec, &Providers::default(), &context).await?;
     let mut robots: Vec<ActorRef<RobotMsg>> = Vec::with_capacity(n);

@@ -383,7 +383,7 @@ pub async fn start_mission(
         allowed_devices(&state, &config).await?;
     }
     let time_scale = request.time_scale.unwrap_or(1.0);
-    let request = MissionRequest { config, time_factor: time_scale, faults: Vec::new() };
+    let request = MissionRequest::new(config, time_scale);
     let started = ractor::call_t!(state.supervisor(), SupervisorMsg::StartMission, 5_000, Box::new(request))
         .map_err(|e| ApiError::internal("starting a mission", e))?;
     let id = match started {

@@ -181,6 +181,7 @@ async fn start(
         faults: Vec::new(),
         net: Some(net.clone()),
         world_unix_ns: Some(epoch_unix_ns),
+        recorder: None,
     };
     Ok(build(&FleetSpec::member_process(cfg, id)?, &providers, &context).await?)
 }

@@ -25,6 +25,7 @@ use crate::actors::supervisor::{run_mission_until, RunError};
 use crate::config::overrides::{Overrides, TimeScale};
 use crate::config::{Config, EMBEDDED_DEFAULT_NAME};
 use crate::drivers::provider::DriverKind;
+use crate::drivers::recorded::mcap::{FrameFormat, RecordOptions};
 
 #[derive(Debug, Parser)]
 #[command(name = "fleetloc", version, about = "Precise leader–follower localization for a robot fleet")]
@@ -290,6 +291,14 @@ pub struct RunArgs {
     /// Write the mission report (JSON) here.
     #[arg(long)]
     pub report: Option<PathBuf>,
+    /// Record the mission to this MCAP file (every driver sample, detection, observation,
+    /// estimate, health and mission event; Foxglove opens it).
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
+    /// How a recording stores camera frames: `jpeg` (quality 90), `jpeg:QUALITY`, `png`
+    /// (lossless, several times larger) or `none`.
+    #[arg(long, value_name = "FORMAT", default_value = "jpeg", requires = "record")]
+    pub record_frames: String,
     /// Failure drill: make a driver panic periodically, e.g. `leader/laser:10` (every 10 s).
     #[arg(long, value_name = "DRIVER:SECONDS")]
     pub inject_panic: Vec<String>,
@@ -357,7 +366,10 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             f,
         ),
     };
-    let request = MissionRequest { config: cfg, time_factor: factor, faults };
+    let frames: FrameFormat =
+        args.record_frames.parse().map_err(|e: String| anyhow::anyhow!("--record-frames {e}"))?;
+    let record = args.record.clone().map(|path| RecordOptions { path, frames });
+    let request = MissionRequest { config: cfg, time_factor: factor, faults, record };
     if !args.headless {
         return runtime.block_on(serve(&args, request));
     }

@@ -190,7 +190,7 @@ pub fn run_generated(
         let what = format!("generated {seed} ({members} members)");
         let runtime = paused_runtime()?;
         let done = f64::from(k) * options.duration_s;
-        let request = MissionRequest { config, time_factor: 1.0, faults: Vec::new() };
+        let request = MissionRequest::new(config, 1.0);
         let outcome =
             runtime.block_on(run_mission_with_progress(request, |t| progress.show(done + t, &what)));
         // A failed mission is a result of this evaluation, not the end of it: what it measured

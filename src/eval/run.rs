@@ -97,7 +97,7 @@ pub fn run_eval(options: &EvalOptions, progress: &dyn Progress) -> Result<EvalRe
             let what = format!("{} seed {}", c.scenario.name, c.scenario.seed);
             let duration = c.scenario.duration_s;
             let runtime = paused_runtime()?;
-            let request = MissionRequest { config: c, time_factor: 1.0, faults: Vec::new() };
+            let request = MissionRequest::new(c, 1.0);
             let report = runtime
                 .block_on(run_mission_with_progress(request, |t| progress.show(done + t, &what)))
                 .map_err(|error| EvalError::Mission { what: what.clone(), error })?;

@@ -4,6 +4,7 @@
 use std::sync::Arc;
 
 use super::*;
+use crate::actors::recorder::{recorded, DeviceTopic, Recordable};
 
 /// Runs one device's driver, feeding the actor that consumes its kind of sample: a robot's own
 /// estimator (odometer, gyro), the fusion actor (laser), the detector (camera, PTZ), or a member's
@@ -27,7 +28,8 @@ pub(super) async fn wire_device(
     let backlog = |part| graph.backlogs.get(&SourceId::new(id, part)).cloned().unwrap_or_default();
     let (robot, agent) = (graph.robots.get(id), graph.agents.get(id));
     let remote = graph.remote_samples.get(&(id.to_owned(), device.kind));
-    let run = DriverRun { ctx, robot: id, kind: device.kind, rate_hz };
+    let topic = DeviceTopic::of(&device.robot, device.kind);
+    let run = DriverRun { ctx, robot: id, kind: device.kind, rate_hz, topic };
     match provided.factory {
         AnyFactory::Odometer(make) => {
             let sink = robot
@@ -86,18 +88,22 @@ struct DriverRun<'a> {
     robot: &'a str,
     kind: DriverKind,
     rate_hz: f64,
+    topic: DeviceTopic,
 }
 
 impl DriverRun<'_> {
-    /// Runs the driver feeding `sink`; without a consumer (a laser on a robot with no fusion, say)
-    /// the device is left off.
-    async fn feeding<T: Send + 'static>(
+    /// Runs the driver feeding `sink` (recording its samples first, if the mission is recorded);
+    /// without a consumer (a laser on a robot with no fusion, say) the device is left off.
+    async fn feeding<T: Recordable>(
         &self,
         make: DriverFactory<T>,
         sink: Option<Sink<T>>,
     ) -> Result<(), GraphError> {
         match sink {
-            Some(sink) => self.ctx.spawn_driver(self.robot, self.kind, self.rate_hz, make, sink).await,
+            Some(sink) => {
+                let sink = recorded(sink, self.ctx.recorder.as_ref(), self.topic.clone(), &self.ctx.timebase);
+                self.ctx.spawn_driver(self.robot, self.kind, self.rate_hz, make, sink).await
+            }
             None => Ok(()),
         }
     }

@@ -41,6 +41,7 @@ use crate::drivers::link::sim_link;
 use crate::drivers::mock::PanicEvery;
 use crate::drivers::net::{Net, SamplePublisher, Side, ZenohEndpoint};
 use crate::drivers::provider::{AnyFactory, DriverFactory, DriverKind, Providers};
+use crate::drivers::recorded::mcap::schemas;
 use crate::drivers::{CommandedPtz, DriverError, PanCommand, Source, VelocitySample};
 use crate::model::estimator::Counters;
 use crate::model::time::secs_to_ns;
@@ -89,6 +90,8 @@ pub struct GraphContext {
     pub net: Option<Net>,
     /// In a member's own process: the origin (Unix ns) of the leader's simulated world it follows.
     pub world_unix_ns: Option<i64>,
+    /// Where the mission is recorded (`--record`): every driver sample and detection is tapped.
+    pub recorder: Option<crate::drivers::recorded::mcap::Recorder>,
 }
 
 /// The spawned fleet.
@@ -455,6 +458,8 @@ pub async fn build(
         let detector_backlog =
             backlogs.entry(SourceId::new(&o.leader, SourcePart::Detector)).or_default().clone();
         let to_fusion = f.clone();
+        let recorder = ctx.recorder.clone();
+        let (detections_topic, tb_detections) = (format!("/{}/detections", o.leader), tb.clone());
         let d = ctx
             .spawn(
                 "detector",
@@ -466,6 +471,10 @@ pub async fn build(
                     targets: o.targets.clone(),
                     readout_s: o.readout_s,
                     sink: Arc::new(move |b| {
+                        if let Some(r) = &recorder {
+                            let now = tb_detections.now_ns();
+                            r.json(&detections_topic, schemas::DETECTIONS, now, b.stamp_ns, &b);
+                        }
                         fb.sent();
                         tell(&to_fusion, FusionMsg::Detections(b));
                     }),

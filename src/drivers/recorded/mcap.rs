@@ -1,0 +1,585 @@
+//! Recording to MCAP (mcap.dev), the container Foxglove and ROS 2 record to: one channel per topic,
+//! JSON messages described by JSON Schema. Foxglove's well-known schemas where one fits (poses,
+//! frame transforms, laser scans, compressed camera images, log lines), so that Foxglove's 3D, plot,
+//! image and log panels open a recording as it is; fleetloc's own types (`fleetloc.*`) otherwise,
+//! as the JSON the WebSocket streams.
+//!
+//! JSON rather than protobuf: the same text as the API's and zenoh's telemetry, readable by any
+//! MCAP reader without generated code (the Python `mcap` library and `json.loads`), and floats
+//! that read back bit for bit (serde_json's `float_roundtrip`), which a replay needs; its size is
+//! won back by zstd chunk compression (frames are JPEG or PNG bytes, base64 in the JSON).
+//!
+//! The writing is on a thread of its own, fed through a bounded queue: a caller only serializes
+//! (a frame is copied and encoded on the thread), and waits only when the thread is a whole
+//! queue behind, so that nothing is dropped. The thread closes a chunk at least once a second
+//! (wall clock) and flushes it to the file: a process killed mid-mission leaves a file that
+//! streaming readers read up to its last second.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use base64::Engine;
+use opencv::core::{Mat, Vector};
+use opencv::imgcodecs;
+use opencv::prelude::*;
+use serde::Serialize;
+
+use super::super::CameraFrame;
+use crate::report::RecordingSummary;
+
+/// How often the writer closes its chunk and flushes the file, at the latest.
+pub const FLUSH_EVERY: Duration = Duration::from_secs(1);
+/// Messages queued for the writer before callers wait for it.
+const QUEUE: usize = 4096;
+/// A chunk is closed when this big (before compression) even within the second.
+const CHUNK_BYTES: u64 = 4 << 20;
+
+/// How camera frames are stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FrameFormat {
+    /// Lossy, small; what Foxglove shows fastest. A replay re-detects on the decoded frames.
+    Jpeg { quality: u8 },
+    /// Lossless: a replay sees the very frames the mission saw.
+    Png,
+    /// Frames left out (a replay then has no camera).
+    Off,
+}
+
+impl FrameFormat {
+    pub fn describe(self) -> String {
+        match self {
+            FrameFormat::Jpeg { quality } => format!("jpeg (quality {quality})"),
+            FrameFormat::Png => "png".into(),
+            FrameFormat::Off => "none".into(),
+        }
+    }
+}
+
+impl std::str::FromStr for FrameFormat {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "jpeg" => Ok(FrameFormat::Jpeg { quality: 90 }),
+            "png" => Ok(FrameFormat::Png),
+            "none" => Ok(FrameFormat::Off),
+            _ => match s.strip_prefix("jpeg:").map(str::parse::<u8>) {
+                Some(Ok(quality)) if (1..=100).contains(&quality) => Ok(FrameFormat::Jpeg { quality }),
+                _ => Err(format!(
+                    "{s:?} is not a frame format: use jpeg, jpeg:QUALITY (1–100), png (lossless) or none"
+                )),
+            },
+        }
+    }
+}
+
+/// Where and how to record.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordOptions {
+    pub path: PathBuf,
+    pub frames: FrameFormat,
+}
+
+/// A message's schema: its name (Foxglove's `foxglove.*`, or `fleetloc.*`) and its JSON Schema.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Schema {
+    pub name: &'static str,
+    pub json_schema: &'static str,
+}
+
+macro_rules! own_schema {
+    ($name:literal) => {
+        Schema {
+            name: concat!("fleetloc.", $name),
+            json_schema: concat!(r#"{"title":"fleetloc."#, $name, r#"","type":"object"}"#),
+        }
+    };
+}
+
+/// The schemas a recording uses.
+pub mod schemas {
+    use super::Schema;
+
+    pub const ODOMETER: Schema = own_schema!("OdometerSample");
+    pub const GYRO: Schema = own_schema!("GyroSample");
+    pub const SONAR: Schema = own_schema!("SonarSample");
+    pub const PAN: Schema = own_schema!("PanSample");
+    pub const DETECTIONS: Schema = own_schema!("DetectionBatch");
+    pub const ESTIMATE: Schema = own_schema!("PoseEvent");
+    pub const STATUS: Schema = own_schema!("RobotStatus");
+    pub const HEALTH: Schema = own_schema!("HealthEvent");
+    pub const MISSION: Schema = own_schema!("MissionEvent");
+    pub const OBSERVATION: Schema = own_schema!("ObservationEvent");
+    pub const TRACK: Schema = own_schema!("TrackSample");
+
+    // Foxglove's (docs.foxglove.dev/docs/visualization/message-schemas), the fields we fill.
+    pub const POSE_IN_FRAME: Schema = Schema {
+        name: "foxglove.PoseInFrame",
+        json_schema: concat!(
+            r#"{"title":"foxglove.PoseInFrame","type":"object","properties":{"timestamp":"#,
+            r#"{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"#,
+            r#""frame_id":{"type":"string"},"pose":{"type":"object","properties":{"#,
+            r#""position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"#,
+            r#""orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}"#
+        ),
+    };
+    pub const FRAME_TRANSFORM: Schema = Schema {
+        name: "foxglove.FrameTransform",
+        json_schema: concat!(
+            r#"{"title":"foxglove.FrameTransform","type":"object","properties":{"timestamp":"#,
+            r#"{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"#,
+            r#""parent_frame_id":{"type":"string"},"child_frame_id":{"type":"string"},"#,
+            r#""translation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"#,
+            r#""rotation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}"#
+        ),
+    };
+    pub const LASER_SCAN: Schema = Schema {
+        name: "foxglove.LaserScan",
+        json_schema: concat!(
+            r#"{"title":"foxglove.LaserScan","type":"object","properties":{"timestamp":"#,
+            r#"{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"#,
+            r#""frame_id":{"type":"string"},"#,
+            r#""pose":{"type":"object","properties":{"position":{"type":"object"},"orientation":{"type":"object"}}},"#,
+            r#""start_angle":{"type":"number"},"end_angle":{"type":"number"},"#,
+            r#""ranges":{"type":"array","items":{"type":"number"}},"intensities":{"type":"array","items":{"type":"number"}},"#,
+            r#""stamp_ns":{"type":"integer"}}}"#
+        ),
+    };
+    pub const COMPRESSED_IMAGE: Schema = Schema {
+        name: "foxglove.CompressedImage",
+        json_schema: concat!(
+            r#"{"title":"foxglove.CompressedImage","type":"object","properties":{"timestamp":"#,
+            r#"{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"#,
+            r#""frame_id":{"type":"string"},"data":{"type":"string","contentEncoding":"base64"},"#,
+            r#""format":{"type":"string"},"stamp_ns":{"type":"integer"}}}"#
+        ),
+    };
+    pub const LOG: Schema = Schema {
+        name: "foxglove.Log",
+        json_schema: concat!(
+            r#"{"title":"foxglove.Log","type":"object","properties":{"timestamp":"#,
+            r#"{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"#,
+            r#""level":{"type":"integer","description":"1 debug, 2 info, 3 warning, 4 error, 5 fatal"},"#,
+            r#""message":{"type":"string"},"name":{"type":"string"},"file":{"type":"string"},"line":{"type":"integer"}}}"#
+        ),
+    };
+}
+
+/// A Foxglove time (`sec`, `nsec`), from a stamp in ns. Foxglove's times are unsigned: a stamp
+/// before zero (a member's clock behind the mission's) is shown at zero; the exact stamp is in
+/// the message's own `stamp_ns` where it matters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FoxgloveTime {
+    pub sec: u64,
+    pub nsec: u32,
+}
+
+impl FoxgloveTime {
+    pub fn from_ns(ns: i64) -> Self {
+        let ns = ns.max(0);
+        FoxgloveTime { sec: (ns / 1_000_000_000) as u64, nsec: (ns % 1_000_000_000) as u32 }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    #[error("recording to {path}: {why}")]
+    Create { path: String, why: String },
+    #[error("recording to {path}: writing failed: {why} ({lost} message(s) not recorded)")]
+    Write { path: String, why: String, lost: u64 },
+    #[error("recording to {path}: the writer thread panicked")]
+    Panicked { path: String },
+}
+
+enum Item {
+    Json { topic: String, schema: Schema, log_ns: i64, publish_ns: i64, data: Vec<u8> },
+    Frame { topic: String, frame_id: String, log_ns: i64, stamp_ns: i64, image: Mat },
+    Finish,
+}
+
+type WriterResult = Result<RecordingSummary, RecordError>;
+
+/// A recording being written; clones write to the same file. [`Recorder::finish`] closes it.
+#[derive(Clone)]
+pub struct Recorder {
+    tx: SyncSender<Item>,
+    thread: Arc<Mutex<Option<std::thread::JoinHandle<WriterResult>>>>,
+    /// Messages that could not be queued (the recording was finished, or its writer failed).
+    late: Arc<AtomicU64>,
+    path: PathBuf,
+}
+
+impl std::fmt::Debug for Recorder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Recorder").field("path", &self.path).finish()
+    }
+}
+
+impl Recorder {
+    /// Creates the file (its directory too) and starts the writer. `scenario_toml` is attached
+    /// (`scenario.toml`) so that the recording says what it is of; `metadata` is written as the
+    /// `fleetloc` metadata record.
+    pub fn create(
+        options: &RecordOptions,
+        scenario_toml: &str,
+        metadata: BTreeMap<String, String>,
+    ) -> Result<Recorder, RecordError> {
+        let path = options.path.clone();
+        let failed = |why: String| RecordError::Create { path: path.display().to_string(), why };
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|e| failed(format!("creating {}: {e}", dir.display())))?;
+        }
+        let file = File::create(&path).map_err(|e| failed(e.to_string()))?;
+        let mut writer = ::mcap::WriteOptions::new()
+            .compression(Some(::mcap::Compression::Zstd))
+            .chunk_size(Some(CHUNK_BYTES))
+            .profile("")
+            .library(concat!("fleetloc ", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::new(file))
+            .map_err(|e| failed(e.to_string()))?;
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
+        writer
+            .attach(&::mcap::Attachment {
+                log_time: 0,
+                create_time: now,
+                name: "scenario.toml".into(),
+                media_type: "application/toml".into(),
+                data: std::borrow::Cow::Borrowed(scenario_toml.as_bytes()),
+            })
+            .and_then(|()| {
+                writer.write_metadata(&::mcap::records::Metadata { name: "fleetloc".into(), metadata })
+            })
+            .map_err(|e| failed(e.to_string()))?;
+        let (tx, rx) = mpsc::sync_channel(QUEUE);
+        let state = WriterState::new(writer, path.clone(), options.frames);
+        let thread = std::thread::Builder::new()
+            .name("mcap-writer".into())
+            .spawn(move || state.run(rx))
+            .map_err(|e| failed(format!("starting its writer thread: {e}")))?;
+        Ok(Recorder {
+            tx,
+            thread: Arc::new(Mutex::new(Some(thread))),
+            late: Arc::new(AtomicU64::new(0)),
+            path,
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    fn send(&self, item: Item) {
+        // Waits while the writer is a whole queue behind; fails only once it has finished.
+        if self.tx.send(item).is_err() {
+            self.late.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Records `value` as JSON on `topic`, at `log_ns` (the mission's clock) and `publish_ns` (the
+    /// stamp of what it is about, in its robot's clock).
+    pub fn json<T: Serialize + ?Sized>(
+        &self,
+        topic: &str,
+        schema: Schema,
+        log_ns: i64,
+        publish_ns: i64,
+        value: &T,
+    ) {
+        match serde_json::to_vec(value) {
+            Ok(data) => self.send(Item::Json { topic: topic.to_owned(), schema, log_ns, publish_ns, data }),
+            Err(e) => {
+                tracing::warn!(topic, "not recorded: {e}");
+                self.late.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+
+    /// Records a camera frame on `topic` as a `foxglove.CompressedImage` (encoded on the writer's
+    /// thread).
+    pub fn frame(&self, topic: &str, frame_id: &str, log_ns: i64, frame: &CameraFrame) {
+        match frame.image.try_clone() {
+            Ok(image) => self.send(Item::Frame {
+                topic: topic.to_owned(),
+                frame_id: frame_id.to_owned(),
+                log_ns,
+                stamp_ns: frame.stamp_ns,
+                image,
+            }),
+            Err(e) => {
+                tracing::warn!(topic, "frame not recorded: {e}");
+                self.late.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+
+    /// Counts messages lost before they reached the recorder (a subscriber that fell behind).
+    pub fn lost(&self, n: u64) {
+        self.late.fetch_add(n, Ordering::Relaxed);
+    }
+
+    /// Writes what is queued, the summary and the footer, and closes the file. Later calls (and
+    /// messages recorded after it) find it closed: the first call's summary is the recording's.
+    pub fn finish(&self) -> Result<RecordingSummary, RecordError> {
+        let Some(thread) = crate::sync::lock(&self.thread).take() else {
+            return Err(RecordError::Write {
+                path: self.path.display().to_string(),
+                why: "already finished".into(),
+                lost: 0,
+            });
+        };
+        // (a writer that failed has gone: its error is the thread's result)
+        let _ = self.tx.send(Item::Finish);
+        let mut summary =
+            thread.join().map_err(|_| RecordError::Panicked { path: self.path.display().to_string() })??;
+        summary.lost += self.late.load(Ordering::Relaxed);
+        Ok(summary)
+    }
+}
+
+struct WriterState {
+    writer: ::mcap::Writer<BufWriter<File>>,
+    path: PathBuf,
+    frames: FrameFormat,
+    schemas: BTreeMap<&'static str, u16>,
+    channels: BTreeMap<String, (u16, u32)>,
+    messages: BTreeMap<String, u64>,
+    unflushed: bool,
+}
+
+impl WriterState {
+    fn new(writer: ::mcap::Writer<BufWriter<File>>, path: PathBuf, frames: FrameFormat) -> Self {
+        WriterState {
+            writer,
+            path,
+            frames,
+            schemas: BTreeMap::new(),
+            channels: BTreeMap::new(),
+            messages: BTreeMap::new(),
+            unflushed: false,
+        }
+    }
+
+    fn run(mut self, rx: Receiver<Item>) -> WriterResult {
+        let mut last_flush = Instant::now();
+        let result = loop {
+            let wait = FLUSH_EVERY.saturating_sub(last_flush.elapsed());
+            let step = match rx.recv_timeout(wait) {
+                Ok(Item::Finish) | Err(RecvTimeoutError::Disconnected) => break Ok(()),
+                Ok(item) => self.write(item),
+                Err(RecvTimeoutError::Timeout) => Ok(()),
+            };
+            if let Err(e) = step.and_then(|()| self.flush_if_due(&mut last_flush)) {
+                break Err(e);
+            }
+        };
+        let path = self.path.display().to_string();
+        if let Err(why) = result {
+            // Nothing more can be written: count what was still coming as lost.
+            let lost = rx.try_iter().filter(|i| !matches!(i, Item::Finish)).count() as u64;
+            return Err(RecordError::Write { path, why, lost });
+        }
+        self.writer.finish().map_err(|e| RecordError::Write {
+            path: path.clone(),
+            why: e.to_string(),
+            lost: 0,
+        })?;
+        drop(self.writer);
+        let bytes = std::fs::metadata(&self.path).map_or(0, |m| m.len());
+        Ok(RecordingSummary { path, bytes, messages: self.messages, frames: self.frames.describe(), lost: 0 })
+    }
+
+    fn flush_if_due(&mut self, last_flush: &mut Instant) -> Result<(), String> {
+        if last_flush.elapsed() >= FLUSH_EVERY {
+            if self.unflushed {
+                self.writer.flush().map_err(|e| e.to_string())?;
+                self.unflushed = false;
+            }
+            *last_flush = Instant::now();
+        }
+        Ok(())
+    }
+
+    fn write(&mut self, item: Item) -> Result<(), String> {
+        match item {
+            Item::Json { topic, schema, log_ns, publish_ns, data } => {
+                self.message(&topic, schema, log_ns, publish_ns, &data)
+            }
+            Item::Frame { topic, frame_id, log_ns, stamp_ns, image } => {
+                let (ext, params, format) = match self.frames {
+                    FrameFormat::Off => return Ok(()),
+                    FrameFormat::Jpeg { quality } => {
+                        (".jpg", vec![imgcodecs::IMWRITE_JPEG_QUALITY, i32::from(quality)], "jpeg")
+                    }
+                    // Fast rather than small: the frames' noise leaves little to squeeze.
+                    FrameFormat::Png => (".png", vec![imgcodecs::IMWRITE_PNG_COMPRESSION, 1], "png"),
+                };
+                let mut buf = Vector::<u8>::new();
+                if let Err(e) = imgcodecs::imencode(ext, &image, &mut buf, &Vector::from_slice(&params)) {
+                    // A frame the codec refuses is not the file's failure: say so, go on.
+                    tracing::warn!(topic, "frame not recorded: {e}");
+                    return Ok(());
+                }
+                let message = CompressedImage {
+                    timestamp: FoxgloveTime::from_ns(stamp_ns),
+                    frame_id: &frame_id,
+                    data: base64::engine::general_purpose::STANDARD.encode(buf.as_slice()),
+                    format,
+                    stamp_ns,
+                };
+                let data = serde_json::to_vec(&message).map_err(|e| e.to_string())?;
+                self.message(&topic, schemas::COMPRESSED_IMAGE, log_ns, stamp_ns, &data)
+            }
+            Item::Finish => Ok(()),
+        }
+    }
+
+    fn message(
+        &mut self,
+        topic: &str,
+        schema: Schema,
+        log_ns: i64,
+        publish_ns: i64,
+        data: &[u8],
+    ) -> Result<(), String> {
+        let schema_id = match self.schemas.get(schema.name) {
+            Some(id) => *id,
+            None => {
+                let id = self
+                    .writer
+                    .add_schema(schema.name, "jsonschema", schema.json_schema.as_bytes())
+                    .map_err(|e| e.to_string())?;
+                self.schemas.insert(schema.name, id);
+                id
+            }
+        };
+        if !self.channels.contains_key(topic) {
+            let id = self
+                .writer
+                .add_channel(schema_id, topic, "json", &BTreeMap::new())
+                .map_err(|e| e.to_string())?;
+            self.channels.insert(topic.to_owned(), (id, 0));
+        }
+        let Some((channel_id, sequence)) = self.channels.get_mut(topic) else { return Ok(()) };
+        *sequence += 1;
+        let header = ::mcap::records::MessageHeader {
+            channel_id: *channel_id,
+            sequence: *sequence,
+            log_time: log_ns.max(0) as u64,
+            publish_time: publish_ns.max(0) as u64,
+        };
+        self.writer.write_to_known_channel(&header, data).map_err(|e| e.to_string())?;
+        *self.messages.entry(topic.to_owned()).or_default() += 1;
+        self.unflushed = true;
+        Ok(())
+    }
+}
+
+#[derive(Serialize)]
+struct CompressedImage<'a> {
+    timestamp: FoxgloveTime,
+    frame_id: &'a str,
+    data: String,
+    format: &'static str,
+    /// The frame's exact stamp (the leader's clock), which `timestamp` shows unsigned.
+    stamp_ns: i64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn read_all(bytes: &[u8]) -> Vec<(String, u64, serde_json::Value)> {
+        ::mcap::MessageStream::new(bytes)
+            .unwrap()
+            .map(|m| {
+                let m = m.unwrap();
+                (m.channel.topic.clone(), m.log_time, serde_json::from_slice(&m.data).unwrap())
+            })
+            .collect()
+    }
+
+    fn options(name: &str, frames: FrameFormat) -> RecordOptions {
+        let dir = std::env::temp_dir().join(format!("fleetloc-mcap-{}-{name}", std::process::id()));
+        RecordOptions { path: dir.join("r.mcap"), frames }
+    }
+
+    #[test]
+    fn a_recording_reads_back_with_its_topics_schemas_and_exact_floats() {
+        let o = options("roundtrip", FrameFormat::Png);
+        let rec = Recorder::create(&o, "[scenario]\nname = \"t\"\n", BTreeMap::new()).unwrap();
+        let odo = crate::drivers::OdometerSample { stamp_ns: 5, left_mps: 0.1 + 0.2, right_mps: -1e-300 };
+        rec.json("/leader/odometer", schemas::ODOMETER, 10, 5, &odo);
+        let mut image = Mat::new_rows_cols_with_default(4, 6, opencv::core::CV_8UC3, 0.into()).unwrap();
+        *image.at_2d_mut::<opencv::core::Vec3b>(1, 2).unwrap() = [1, 2, 3].into();
+        rec.frame("/leader/camera", "leader/camera", 20, &CameraFrame { stamp_ns: -3, image: image.clone() });
+        let summary = rec.finish().unwrap();
+        assert_eq!(summary.total_messages(), 2);
+        assert_eq!(summary.lost, 0);
+        let bytes = std::fs::read(&o.path).unwrap();
+        assert_eq!(summary.bytes, bytes.len() as u64);
+        let messages = read_all(&bytes);
+        assert_eq!(messages[0].0, "/leader/odometer");
+        assert_eq!(messages[0].1, 10);
+        let back: crate::drivers::OdometerSample = serde_json::from_value(messages[0].2.clone()).unwrap();
+        assert_eq!(back, odo, "floats read back bit for bit");
+        let frame = &messages[1].2;
+        assert_eq!(frame["format"], "png");
+        assert_eq!(frame["stamp_ns"], -3);
+        assert_eq!(frame["timestamp"]["sec"], 0, "a stamp before zero shows at zero");
+        let png = base64::engine::general_purpose::STANDARD.decode(frame["data"].as_str().unwrap()).unwrap();
+        let decoded = imgcodecs::imdecode(&Vector::from_slice(&png), imgcodecs::IMREAD_COLOR).unwrap();
+        assert_eq!(*decoded.at_2d::<opencv::core::Vec3b>(1, 2).unwrap(), [1, 2, 3].into(), "png is lossless");
+        let summary_record = ::mcap::Summary::read(&bytes).unwrap().unwrap();
+        let schemas: Vec<&str> = summary_record.schemas.values().map(|s| s.name.as_str()).collect();
+        assert!(
+            schemas.contains(&"foxglove.CompressedImage") && schemas.contains(&"fleetloc.OdometerSample")
+        );
+        assert!(rec.finish().is_err(), "a second finish is refused");
+        rec.json("/late", schemas::ODOMETER, 30, 30, &odo);
+        assert_eq!(rec.late.load(Ordering::Relaxed), 1, "a message after the end is counted");
+    }
+
+    #[test]
+    fn an_unfinished_recording_reads_up_to_its_last_flush() {
+        let o = options("killed", FrameFormat::Off);
+        let rec = Recorder::create(&o, "", BTreeMap::new()).unwrap();
+        for i in 0..50 {
+            rec.json(
+                "/leader/gyro",
+                schemas::GYRO,
+                i,
+                i,
+                &crate::drivers::GyroSample { stamp_ns: i, yaw_rate_rad_s: 0.5 },
+            );
+        }
+        // The writer flushes within a second of the last write; the file is never finished.
+        std::thread::sleep(FLUSH_EVERY + Duration::from_millis(500));
+        let bytes = std::fs::read(&o.path).unwrap();
+        std::mem::forget(rec);
+        assert!(::mcap::Summary::read(&bytes).is_err() || ::mcap::Summary::read(&bytes).unwrap().is_none());
+        // A streaming read of what is there: every message written before the flush.
+        let n = ::mcap::MessageStream::new_with_options(&bytes, ::mcap::read::Options::IgnoreEndMagic.into())
+            .unwrap()
+            .take_while(|m| m.is_ok())
+            .count();
+        assert_eq!(n, 50);
+    }
+
+    #[test]
+    fn frame_formats_parse_and_say_what_is_wrong() {
+        assert_eq!("jpeg".parse(), Ok(FrameFormat::Jpeg { quality: 90 }));
+        assert_eq!("jpeg:75".parse(), Ok(FrameFormat::Jpeg { quality: 75 }));
+        assert_eq!("png".parse(), Ok(FrameFormat::Png));
+        assert_eq!("none".parse(), Ok(FrameFormat::Off));
+        let e = "jpeg:0".parse::<FrameFormat>().unwrap_err();
+        assert!(e.contains("jpeg:QUALITY (1–100)"), "{e}");
+        assert!("tiff".parse::<FrameFormat>().is_err());
+    }
+}

@@ -1,0 +1,158 @@
+//! `fleetloc run --record FILE.mcap`: the recording is read with the reference Python `mcap`
+//! library (PyPI, in the tests' virtual environment; `scripts/setup.sh` installs it) and checked
+//! against the mission report — channels, schemas, message counts; a recording killed mid-mission
+//! is read up to its last second; and recording a mission does not change what it estimates.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::temp_dir;
+
+/// The tests' Python with `mcap` installed.
+fn python() -> PathBuf {
+    let venv = std::env::var_os("FLEETLOC_VENV")
+        .map_or_else(|| PathBuf::from("/var/tmp/fleetloc-venv"), PathBuf::from);
+    let python = venv.join("bin/python");
+    let ok = Command::new(&python).args(["-c", "import mcap"]).output().is_ok_and(|o| o.status.success());
+    assert!(
+        ok,
+        "no Python with the mcap library at {}: run `FLEETLOC_SETUP_TESTS=1 source scripts/setup.sh` \
+         (or set FLEETLOC_VENV)",
+        python.display()
+    );
+    python
+}
+
+fn check_mcap(args: &[&Path]) -> serde_json::Value {
+    let out = Command::new(python())
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/python/check_mcap.py"))
+        .args(args)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "the Python reader refused the recording: {stderr}");
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+fn headless(duration_s: &str, extra: &[&str], report: &Path) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_fleetloc"))
+        .args(["run", "--headless", "--time-scale", "max", "--duration-s", duration_s, "--report"])
+        .arg(report)
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+#[test]
+fn a_recording_holds_what_the_report_says_it_wrote_and_does_not_change_the_mission() {
+    let dir = temp_dir("recording");
+    let (file, report) = (dir.join("paper.mcap"), dir.join("recorded.json"));
+    let run = headless("12", &["--record", file.to_str().unwrap()], &report);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let found = check_mcap(&[&file, &report]);
+    let report_json = json(&report);
+    let recording = &report_json["recording"];
+    assert_eq!(recording["lost"], 0, "{recording}");
+    assert_eq!(recording["bytes"], std::fs::metadata(&file).unwrap().len());
+
+    // Every driver of every robot, what the leader saw and what everyone estimated.
+    let topics: Vec<&str> = found["topics"].as_array().unwrap().iter().map(|t| t.as_str().unwrap()).collect();
+    for robot in ["leader", "amigo-1", "amigo-2", "amigo-3"] {
+        for part in ["odometer", "gyro", "estimate", "pose", "status", "track"] {
+            let topic = format!("/{robot}/{part}");
+            assert!(topics.contains(&topic.as_str()), "no {topic} in {topics:?}");
+        }
+    }
+    for topic in ["/leader/laser", "/leader/camera", "/leader/ptz", "/leader/detections", "/amigo-1/sonar"] {
+        assert!(topics.contains(&topic), "no {topic} in {topics:?}");
+    }
+    for topic in ["/observations", "/health", "/mission", "/log", "/tf"] {
+        assert!(topics.contains(&topic), "no {topic} in {topics:?}");
+    }
+    let schemas = found["schemas"].to_string();
+    for schema in [
+        "foxglove.PoseInFrame",
+        "foxglove.LaserScan",
+        "foxglove.CompressedImage",
+        "foxglove.Log",
+        "foxglove.FrameTransform",
+    ] {
+        assert!(schemas.contains(schema), "{schema} not in {schemas}");
+    }
+    assert_eq!(found["mission_states"], serde_json::json!(["initializing", "running", "stopping", "done"]));
+    assert_eq!(found["frame_formats"], serde_json::json!(["jpeg"]));
+    assert_eq!(found["attachments"], serde_json::json!(["scenario.toml"]));
+    assert_eq!(found["metadata"]["fleetloc"]["seed"], "7");
+    // The paper's ROD4: 529 beams a scan.
+    assert_eq!(found["laser_beams"], serde_json::json!([529]));
+
+    // The same mission without a recording estimates the same, bit for bit (the paused clock runs
+    // both alike; the recorder only reads).
+    let plain = dir.join("plain.json");
+    let run = headless("12", &[], &plain);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert_eq!(json(&plain)["robots"], report_json["robots"], "recording changed the estimates");
+}
+
+#[test]
+fn a_recording_killed_mid_mission_reads_up_to_its_last_second() {
+    let dir = temp_dir("recording-killed");
+    let file = dir.join("killed.mcap");
+    let started = Instant::now();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_fleetloc"))
+        .args([
+            "run",
+            "--headless",
+            "--time-scale",
+            "1",
+            "--duration-s",
+            "60",
+            "--record-frames",
+            "none",
+            "--record",
+        ])
+        .arg(&file)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Into the run phase (the initialization takes ~4 s of the mission's clock).
+    std::thread::sleep(Duration::from_secs(7));
+    child.kill().unwrap(); // SIGKILL: no summary, no footer
+    let alive_s = started.elapsed().as_secs_f64();
+    child.wait().unwrap();
+    let found = check_mcap(&[Path::new("--truncated"), &file]);
+    assert_eq!(found["complete"], false, "a killed recording has no footer: {found}");
+    let last_s = found["last_log_ns"].as_f64().unwrap() * 1e-9;
+    // The mission's clock started after the process did, and the writer flushes every second: what
+    // a reader gets ends at most a second, plus the process's start, before the kill.
+    assert!(
+        last_s > alive_s - 2.5,
+        "the readable part ends at {last_s:.2} s of a mission killed at {alive_s:.2} s"
+    );
+    assert!(found["messages"].as_u64().unwrap() > 1000, "{found}");
+}
+
+#[test]
+fn a_recording_that_cannot_be_created_fails_the_mission_before_it_starts() {
+    let dir = temp_dir("recording-refused");
+    let blocker = dir.join("a-file");
+    std::fs::write(&blocker, "").unwrap();
+    let report = dir.join("r.json");
+    let run = headless("3", &["--record", blocker.join("under-a-file.mcap").to_str().unwrap()], &report);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success());
+    assert!(stderr.contains("recording to") && stderr.contains("under-a-file.mcap"), "{stderr}");
+    let bad =
+        headless("3", &["--record", dir.join("x.mcap").to_str().unwrap(), "--record-frames", "gif"], &report);
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(stderr.contains("--record-frames") && stderr.contains("png (lossless)"), "{stderr}");
+}

@@ -94,6 +94,7 @@ fn main() {
             scenarios: Default::default(),
             devices: Default::default(),
             store: None,
+            recordings: None,
         };
         let state = ApiState::start(sup.clone(), options).await.unwrap();
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();

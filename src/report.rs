@@ -211,7 +211,7 @@ pub struct Report {
     pub detection: DetectionReport,
     /// The MCAP file the mission was recorded to, if it was (`--record`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub recording: Option<RecordingSummary>,
+    pub recording: Option<Box<RecordingSummary>>,
 }
 
 impl Report {

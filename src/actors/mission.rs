@@ -260,7 +260,7 @@ impl MissionRuntime {
             None => {}
             Some(Ok(summary)) => {
                 if let Some(r) = report.as_mut() {
-                    r.recording = Some(summary);
+                    r.recording = Some(Box::new(summary));
                 }
             }
             // The mission was asked for with its recording: without it, it did not do its job.

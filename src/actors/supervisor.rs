@@ -108,6 +108,8 @@ pub struct MissionRecord {
     pub elapsed_s: f64,
     pub stop_requested: bool,
     pub error: Option<String>,
+    /// The MCAP file it is recorded to (`GET /api/missions/{id}/recording` serves it).
+    pub recording: Option<String>,
     pub report: Option<Report>,
     /// The scenario it runs (for maps and views; the mission has its own copy). `None` for a
     /// stored mission whose scenario no longer reads with this version's schema.
@@ -327,6 +329,11 @@ impl Actor for Supervisor {
                     return Ok(());
                 }
                 let id = NEXT_MISSION.fetch_add(1, Ordering::SeqCst);
+                let mut request = request;
+                if let Some(record) = request.record.as_mut() {
+                    *record = record.for_mission(id);
+                }
+                let recording = request.record.as_ref().map(|r| r.path.display().to_string());
                 let cfg = &request.config;
                 let mut robots: Vec<RobotInfo> = cfg
                     .robots
@@ -347,6 +354,7 @@ impl Actor for Supervisor {
                     elapsed_s: 0.0,
                     stop_requested: false,
                     error: None,
+                    recording,
                     report: None,
                     config: Some(Arc::new(cfg.clone())),
                     actor: None,

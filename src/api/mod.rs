@@ -4,6 +4,7 @@
 //!
 //! ```text
 //! GET  /api/fleet  /api/robots/{id}  /api/missions  /api/missions/{id}  /api/missions/{id}/tracks
+//!      /api/missions/{id}/recording (MCAP)
 //!      /api/health  /api/scenarios
 //! POST /api/missions  /api/missions/{id}/stop          (Authorization: Bearer <operator token>)
 //! GET  /api/stream (WebSocket)  /api/openapi.json  /metrics  /  (dashboard)  /favicon.svg
@@ -21,6 +22,8 @@ pub mod web;
 
 #[cfg(test)]
 mod access_tests;
+#[cfg(test)]
+mod recording_tests;
 #[cfg(test)]
 mod stream_tests;
 #[cfg(test)]
@@ -66,6 +69,9 @@ pub struct ApiOptions {
     pub devices: devices::DevicePolicy,
     /// Missions of earlier processes (and this one's, as the supervisor saves them).
     pub store: Option<crate::store::Store>,
+    /// Where missions started with `"record": true` are recorded (`mission-<id>.mcap`); without
+    /// it such a start is refused.
+    pub recordings: Option<std::path::PathBuf>,
 }
 
 /// Shared by every handler.
@@ -164,6 +170,10 @@ impl ApiState {
         self.0.options.store.as_ref()
     }
 
+    pub fn recordings(&self) -> Option<&std::path::Path> {
+        self.0.options.recordings.as_deref()
+    }
+
     /// Every mission, of earlier processes (from the store) and of this one, oldest first; this
     /// process's as the supervisor has them now.
     pub async fn history(&self) -> Result<Vec<MissionRecord>, ApiError> {
@@ -228,6 +238,7 @@ fn routes() -> Router<ApiState> {
         .route("/api/missions/{id}", get(rest::mission))
         .route("/api/missions/{id}/stop", post(rest::stop_mission))
         .route("/api/missions/{id}/tracks", get(rest::mission_tracks))
+        .route("/api/missions/{id}/recording", get(rest::mission_recording))
         .route("/api/health", get(rest::health))
         .route("/api/scenarios", get(rest::scenarios))
         .route("/api/openapi.json", get(openapi::document))

@@ -17,6 +17,7 @@ use crate::actors::supervisor::{MissionRecord, MissionState, StartError, Supervi
 use crate::actors::telemetry::{FleetSnapshot, PoseEvent, RobotStatus, SourceHealth};
 use crate::config::overrides::{Overrides, TimeScale};
 use crate::config::{Config, Platform, Role};
+use crate::drivers::recorded::mcap::{FrameFormat, RecordOptions};
 use crate::model::belief::{position_ellipse, Ellipse};
 
 /// A 2σ position radius up to this is `good`.
@@ -322,6 +323,9 @@ pub struct StartRequest {
     pub seed: Option<u64>,
     /// Sim seconds per wall-clock second (default 1).
     pub time_scale: Option<f64>,
+    /// Record the mission to MCAP (`GET /api/missions/{id}/recording` then serves it).
+    #[serde(default)]
+    pub record: bool,
 }
 
 /// Turns a start request into the scenario to run, or says which field is wrong.
@@ -383,7 +387,17 @@ pub async fn start_mission(
         allowed_devices(&state, &config).await?;
     }
     let time_scale = request.time_scale.unwrap_or(1.0);
-    let request = MissionRequest::new(config, time_scale);
+    let record = match (request.record, state.recordings()) {
+        (false, _) => None,
+        (true, None) => {
+            return Err(ApiError::invalid(
+                "record",
+                "this server keeps no recordings (it has no mission store): start it without --headless, or leave \"record\" out",
+            ))
+        }
+        (true, Some(dir)) => Some(RecordOptions { path: dir.join("mission-{id}.mcap"), frames: FrameFormat::Jpeg { quality: 90 } }),
+    };
+    let request = MissionRequest { record, ..MissionRequest::new(config, time_scale) };
     let started = ractor::call_t!(state.supervisor(), SupervisorMsg::StartMission, 5_000, Box::new(request))
         .map_err(|e| ApiError::internal("starting a mission", e))?;
     let id = match started {
@@ -450,6 +464,38 @@ pub async fn mission_tracks(
     })?;
     let tracks = store.tracks(id).await.map_err(|e| ApiError::internal("reading a mission's tracks", e))?;
     tracks.map(Json).ok_or_else(|| ApiError::not_found(format!("no tracks of mission {id} in the store")))
+}
+
+/// `GET /api/missions/{id}/recording`: a finished mission's MCAP file.
+pub async fn mission_recording(
+    _: CanRead,
+    State(state): State<ApiState>,
+    Path(raw): Path<String>,
+) -> Result<Response, ApiError> {
+    let id = mission_id(&raw)?;
+    let record = find_mission(&state, id).await?;
+    let path = record.recording.ok_or_else(|| {
+        ApiError::not_found(format!("mission {id} was not recorded (start a mission with \"record\": true)"))
+    })?;
+    if !record.state.is_finished() {
+        return Err(ApiError::conflict(format!(
+            "mission {id} is still {:?}: its recording is served once it has ended",
+            record.state
+        )));
+    }
+    let unreadable = |e: std::io::Error| {
+        ApiError::not_found(format!("mission {id}'s recording {path} cannot be read: {e}"))
+    };
+    let file = tokio::fs::File::open(&path).await.map_err(unreadable)?;
+    let length = file.metadata().await.map_err(unreadable)?.len();
+    // Streamed: a recording is tens of megabytes a minute.
+    let body = axum::body::Body::from_stream(tokio_util::io::ReaderStream::new(file));
+    let headers = [
+        (header::CONTENT_TYPE, "application/octet-stream".to_owned()),
+        (header::CONTENT_LENGTH, length.to_string()),
+        (header::CONTENT_DISPOSITION, format!("attachment; filename=\"fleetloc-mission-{id}.mcap\"")),
+    ];
+    Ok((headers, body).into_response())
 }
 
 #[derive(Debug, Serialize)]

@@ -46,6 +46,7 @@ pub(super) fn options(open_reads: bool) -> ApiOptions {
         scenarios: Config::shipped().unwrap(),
         devices: Default::default(),
         store: None,
+        recordings: None,
     }
 }
 
@@ -497,6 +498,7 @@ async fn the_openapi_document_parses_and_names_every_route() {
         ("/api/missions/{id}", vec!["get"]),
         ("/api/missions/{id}/stop", vec!["post"]),
         ("/api/missions/{id}/tracks", vec!["get"]),
+        ("/api/missions/{id}/recording", vec!["get"]),
         ("/api/openapi.json", vec!["get"]),
         ("/api/robots/{id}", vec!["get"]),
         ("/api/scenarios", vec!["get"]),

@@ -171,6 +171,8 @@ pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()
         scenarios,
         devices,
         store: Some(store.clone()),
+        // Beside the store: `missions.db` and `recordings/mission-<id>.mcap`.
+        recordings: Some(store.path().parent().unwrap_or(std::path::Path::new(".")).join("recordings")),
     };
     let state = crate::api::ApiState::start(sup.clone(), options).await?;
     println!("dashboard and API on http://{addr}/  (Ctrl-C or SIGTERM to stop)");

@@ -37,8 +37,8 @@ pub fn save_record(conn: &Connection, m: &MissionRecord) -> rusqlite::Result<()>
     let report = m.report.as_ref().map(serde_json::to_string).transpose().map_err(json_error)?;
     conn.execute(
         "INSERT INTO missions (id, scenario, seed, duration_s, time_scale, state, robots, started_unix_ms,
-             finished_unix_ms, elapsed_s, stop_requested, error, scenario_json, report)
-         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14)
+             finished_unix_ms, elapsed_s, stop_requested, error, scenario_json, report, recording)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)
          ON CONFLICT (id) DO UPDATE SET state = excluded.state, finished_unix_ms = excluded.finished_unix_ms,
              elapsed_s = excluded.elapsed_s, stop_requested = excluded.stop_requested, error = excluded.error,
              report = COALESCE(excluded.report, missions.report)",
@@ -58,6 +58,7 @@ pub fn save_record(conn: &Connection, m: &MissionRecord) -> rusqlite::Result<()>
             m.error,
             scenario_json,
             report,
+            m.recording,
         ],
     )?;
     Ok(())
@@ -103,7 +104,7 @@ pub fn save_tracks(conn: &mut Connection, mission: u64, tracks: &Tracks) -> rusq
 }
 
 const COLUMNS: &str = "id, scenario, seed, duration_s, time_scale, state, robots, started_unix_ms, \
-                       finished_unix_ms, elapsed_s, stop_requested, error";
+                       finished_unix_ms, elapsed_s, stop_requested, error, recording";
 
 fn conversion(column: usize, e: serde_json::Error) -> rusqlite::Error {
     rusqlite::Error::FromSqlConversionFailure(column, rusqlite::types::Type::Text, Box::new(e))
@@ -128,6 +129,7 @@ fn record_of(row: &Row) -> rusqlite::Result<MissionRecord> {
         elapsed_s: row.get(9)?,
         stop_requested: row.get(10)?,
         error: row.get(11)?,
+        recording: row.get(12)?,
         report: None,
         config: None,
         actor: None,
@@ -150,13 +152,13 @@ pub fn mission(conn: &Connection, id: u64) -> rusqlite::Result<Option<MissionRec
             [id as i64],
             |row| {
                 let mut record = record_of(row)?;
-                let scenario: String = row.get(12)?;
+                let scenario: String = row.get(13)?;
                 record.config = serde_json::from_str::<Config>(&scenario).ok().map(Arc::new);
-                let report: Option<String> = row.get(13)?;
+                let report: Option<String> = row.get(14)?;
                 record.report = report
                     .map(|r| serde_json::from_str::<Report>(&r))
                     .transpose()
-                    .map_err(|e| conversion(13, e))?;
+                    .map_err(|e| conversion(14, e))?;
                 Ok(record)
             },
         )

@@ -43,6 +43,9 @@ pub const MIGRATIONS: &[&str] = &[
         br_x REAL, br_y REAL, br_heading REAL,
         PRIMARY KEY (mission, robot, t_ns)
     ) STRICT, WITHOUT ROWID;",
+    // 3: the MCAP file a mission was recorded to, known from its start (a mission its process
+    // died in keeps it: the file is readable up to its last second).
+    "ALTER TABLE missions ADD COLUMN recording TEXT;",
 ];
 
 /// The schema version this build writes.

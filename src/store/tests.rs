@@ -39,6 +39,7 @@ fn record(id: u64, state: MissionState) -> MissionRecord {
         elapsed_s: 12.5,
         stop_requested: false,
         error: None,
+        recording: Some("/var/lib/fleetloc/recordings/mission-1.mcap".into()),
         report: None,
         config: Some(Arc::new(config)),
         actor: None,
@@ -162,6 +163,7 @@ async fn a_store_of_the_previous_version_is_migrated_with_its_missions() {
     let m = store.mission(4).await.unwrap().unwrap();
     assert_eq!((m.state, m.seed), (MissionState::Done, 7));
     assert!(m.config.is_none(), "a scenario that does not read is left out, the mission is not");
+    assert_eq!(m.recording, None, "missions from before recordings were not recorded");
     assert!(store.tracks(4).await.unwrap().unwrap().robots.is_empty(), "the tracks table is there");
     store.close().await;
     let conn = rusqlite::Connection::open(&path).unwrap();

@@ -81,8 +81,21 @@ impl std::str::FromStr for FrameFormat {
 /// Where and how to record.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecordOptions {
+    /// The file; `{id}` in its name stands for the mission's id.
     pub path: PathBuf,
     pub frames: FrameFormat,
+}
+
+impl RecordOptions {
+    /// These options for mission `id`: `{id}` in the file's name replaced.
+    pub fn for_mission(&self, id: u64) -> RecordOptions {
+        let name = self.path.file_name().map(|n| n.to_string_lossy().replace("{id}", &id.to_string()));
+        let path = match name {
+            Some(name) => self.path.with_file_name(name),
+            None => self.path.clone(),
+        };
+        RecordOptions { path, frames: self.frames }
+    }
 }
 
 /// A message's schema: its name (Foxglove's `foxglove.*`, or `fleetloc.*`) and its JSON Schema.
@@ -570,6 +583,14 @@ mod tests {
             .take_while(|m| m.is_ok())
             .count();
         assert_eq!(n, 50);
+    }
+
+    #[test]
+    fn a_mission_s_id_names_its_file() {
+        let o = RecordOptions { path: "/data/{id}/mission-{id}.mcap".into(), frames: FrameFormat::Off };
+        assert_eq!(o.for_mission(12).path, PathBuf::from("/data/{id}/mission-12.mcap"), "the name only");
+        let plain = RecordOptions { path: "run.mcap".into(), frames: FrameFormat::Off };
+        assert_eq!(plain.for_mission(3), plain);
     }
 
     #[test]

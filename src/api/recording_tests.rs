@@ -1,0 +1,65 @@
+//! Missions recorded through the API: `"record": true` on a start, the file served by
+//! `GET /api/missions/{id}/recording` once the mission has ended, and what is refused.
+#![allow(clippy::unwrap_used)]
+
+use axum::http::{header, StatusCode};
+use serde_json::json;
+
+use super::tests::{app_with, get, options, post_json, wait_state, TOKEN};
+use super::ApiOptions;
+
+#[tokio::test(start_paused = true)]
+async fn a_recorded_mission_s_file_is_served_once_it_has_ended() {
+    let dir = std::env::temp_dir().join(format!("fleetloc-api-recordings-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let app = app_with(ApiOptions { recordings: Some(dir.clone()), ..options(true) }).await;
+    let start = json!({"scenario": "paper", "duration_s": 3, "record": true});
+    let r = post_json(&app, "/api/missions", Some(TOKEN), start).await;
+    assert_eq!(r.status, StatusCode::CREATED, "{}", r.text);
+    let id = r.json()["id"].as_u64().unwrap();
+    let file = dir.join(format!("mission-{id}.mcap"));
+    assert_eq!(r.json()["recording"], file.display().to_string());
+    let early = get(&app, &format!("/api/missions/{id}/recording")).await;
+    assert_eq!(early.status, StatusCode::CONFLICT, "{}", early.text);
+
+    let done = wait_state(&app, id, |s| s == "done").await;
+    let summary = &done["report"]["recording"];
+    assert_eq!(summary["lost"], 0, "{summary}");
+    let served = get(&app, &format!("/api/missions/{id}/recording")).await;
+    assert_eq!(served.status, StatusCode::OK, "{}", served.text);
+    assert_eq!(served.headers[header::CONTENT_TYPE], "application/octet-stream");
+    let length = std::fs::metadata(&file).unwrap().len();
+    assert_eq!(served.headers[header::CONTENT_LENGTH], length.to_string().as_str());
+    assert_eq!(summary["bytes"], length);
+    // MCAP's magic (its first byte, 0x89, is not UTF-8: the reply's text shows it replaced).
+    assert!(served.text.starts_with("\u{fffd}MCAP0\r\n"), "{:?}", &served.text[..12.min(served.text.len())]);
+    assert!(served.headers[header::CONTENT_DISPOSITION]
+        .to_str()
+        .unwrap()
+        .contains(&format!("mission-{id}.mcap")));
+
+    // A mission not recorded has none; a file that is gone is said to be.
+    let plain =
+        post_json(&app, "/api/missions", Some(TOKEN), json!({"scenario": "paper", "duration_s": 2})).await;
+    assert_eq!(plain.status, StatusCode::CREATED, "{}", plain.text);
+    let plain_id = plain.json()["id"].as_u64().unwrap();
+    wait_state(&app, plain_id, |s| s == "done").await;
+    let none = get(&app, &format!("/api/missions/{plain_id}/recording")).await;
+    assert_eq!(none.status, StatusCode::NOT_FOUND);
+    assert!(none.json()["error"].as_str().unwrap().contains("was not recorded"), "{}", none.text);
+    std::fs::remove_file(&file).unwrap();
+    let gone = get(&app, &format!("/api/missions/{id}/recording")).await;
+    assert_eq!(gone.status, StatusCode::NOT_FOUND);
+    assert!(gone.json()["error"].as_str().unwrap().contains("cannot be read"), "{}", gone.text);
+}
+
+#[tokio::test]
+async fn a_server_without_a_place_for_recordings_refuses_to_record() {
+    let app = app_with(options(true)).await;
+    let r = post_json(&app, "/api/missions", Some(TOKEN), json!({"scenario": "paper", "record": true})).await;
+    assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY, "{}", r.text);
+    assert_eq!(r.json()["field"], "record", "{}", r.text);
+    let bad =
+        post_json(&app, "/api/missions", Some(TOKEN), json!({"scenario": "paper", "record": "yes"})).await;
+    assert_eq!(bad.status, StatusCode::UNPROCESSABLE_ENTITY, "{}", bad.text);
+}

@@ -93,6 +93,23 @@ fn a_recording_holds_what_the_report_says_it_wrote_and_does_not_change_the_missi
     assert_eq!(found["metadata"]["fleetloc"]["seed"], "7");
     // The paper's ROD4: 529 beams a scan.
     assert_eq!(found["laser_beams"], serde_json::json!([529]));
+    // The Foxglove layout shipped with the repository shows topics a recording has.
+    let layout: serde_json::Value =
+        serde_json::from_str(include_str!("../web/foxglove/fleetloc-layout.json")).unwrap();
+    let panels = layout["configById"].as_object().unwrap();
+    let mut shown: Vec<String> = Vec::new();
+    for panel in panels.values() {
+        shown.extend(panel["topics"].as_object().into_iter().flat_map(|t| t.keys().cloned()));
+        shown.extend(panel["imageMode"]["imageTopic"].as_str().map(str::to_owned));
+        shown.extend(panel["topicToRender"].as_str().map(str::to_owned));
+        for path in panel["paths"].as_array().into_iter().flatten() {
+            shown.extend(path["value"].as_str().and_then(|v| v.split('.').next()).map(str::to_owned));
+        }
+    }
+    assert!(shown.len() >= 8, "{shown:?}");
+    for topic in &shown {
+        assert!(topics.contains(&topic.as_str()), "the layout shows {topic}, which no recording has");
+    }
 
     // The same mission without a recording estimates the same, bit for bit (the paused clock runs
     // both alike; the recorder only reads).

@@ -19,13 +19,16 @@ use serde::{Deserialize, Serialize};
 
 use super::mission::{MissionActor, MissionArgs, MissionMsg, MissionRequest};
 
+mod record;
 mod run;
+
 use super::telemetry::{
     health, publish, HealthKind, HubMsg, MissionEvent, SourceId, TelemetryEvent, TelemetryHub,
 };
 use super::{tell, ActorResult, Timebase};
-use crate::config::{Escalation, Platform, Role, SupervisionConfig};
+use crate::config::{Escalation, SupervisionConfig};
 use crate::report::Report;
+pub use record::{MissionRecord, RobotInfo};
 pub use run::{run_mission, run_mission_until, run_mission_with_progress, RunError};
 
 /// Spawns a driver actor linked to the given supervisor cell.
@@ -79,44 +82,6 @@ impl MissionState {
     pub fn is_finished(self) -> bool {
         matches!(self, MissionState::Done | MissionState::Failed | MissionState::Interrupted)
     }
-}
-
-/// A robot of a mission as listed to operators.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RobotInfo {
-    pub id: String,
-    pub role: Role,
-    pub platform: Platform,
-}
-
-/// What the supervisor knows of a mission.
-#[derive(Debug, Clone, Serialize)]
-pub struct MissionRecord {
-    pub id: u64,
-    pub scenario: String,
-    pub seed: u64,
-    pub duration_s: f64,
-    /// Sim seconds per wall-clock second.
-    pub time_scale: f64,
-    pub state: MissionState,
-    /// Robots sorted by id.
-    pub robots: Vec<RobotInfo>,
-    /// Wall-clock start and end, milliseconds since the Unix epoch.
-    pub started_unix_ms: u64,
-    pub finished_unix_ms: Option<u64>,
-    /// Simulated seconds since the mission began (initialization included).
-    pub elapsed_s: f64,
-    pub stop_requested: bool,
-    pub error: Option<String>,
-    /// The MCAP file it is recorded to (`GET /api/missions/{id}/recording` serves it).
-    pub recording: Option<String>,
-    pub report: Option<Report>,
-    /// The scenario it runs (for maps and views; the mission has its own copy). `None` for a
-    /// stored mission whose scenario no longer reads with this version's schema.
-    #[serde(skip)]
-    pub config: Option<Arc<crate::config::Config>>,
-    #[serde(skip)]
-    pub actor: Option<ActorRef<MissionMsg>>,
 }
 
 /// Why a mission did not start.
@@ -319,7 +284,7 @@ impl Actor for Supervisor {
         state: &mut SupervisorState,
     ) -> ActorResult {
         match msg {
-            SupervisorMsg::StartMission(request, reply) => {
+            SupervisorMsg::StartMission(mut request, reply) => {
                 // Busy until the last mission's actor has stopped (its session may hold the port).
                 let busy = |m: &&MissionRecord| !m.state.is_finished() || m.actor.is_some();
                 if let Some(running) = state.missions.values().find(busy) {
@@ -329,10 +294,7 @@ impl Actor for Supervisor {
                     return Ok(());
                 }
                 let id = NEXT_MISSION.fetch_add(1, Ordering::SeqCst);
-                let mut request = request;
-                if let Some(record) = request.record.as_mut() {
-                    *record = record.for_mission(id);
-                }
+                request.record = request.record.map(|r| r.for_mission(id));
                 let recording = request.record.as_ref().map(|r| r.path.display().to_string());
                 let cfg = &request.config;
                 let mut robots: Vec<RobotInfo> = cfg

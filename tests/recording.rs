@@ -123,7 +123,6 @@ fn a_recording_holds_what_the_report_says_it_wrote_and_does_not_change_the_missi
 fn a_recording_killed_mid_mission_reads_up_to_its_last_second() {
     let dir = temp_dir("recording-killed");
     let file = dir.join("killed.mcap");
-    let started = Instant::now();
     let mut child = Command::new(env!("CARGO_BIN_EXE_fleetloc"))
         .args([
             "run",
@@ -141,7 +140,14 @@ fn a_recording_killed_mid_mission_reads_up_to_its_last_second() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    // Into the run phase (the initialization takes ~4 s of the mission's clock).
+    // The file is made as the mission begins, its clock just started: from then on, into the run
+    // phase (the initialization takes ~4 s of the mission's clock).
+    let spawned = Instant::now();
+    while !file.exists() {
+        assert!(spawned.elapsed() < Duration::from_secs(30), "no recording within 30 s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let started = Instant::now();
     std::thread::sleep(Duration::from_secs(7));
     child.kill().unwrap(); // SIGKILL: no summary, no footer
     let alive_s = started.elapsed().as_secs_f64();
@@ -149,10 +155,10 @@ fn a_recording_killed_mid_mission_reads_up_to_its_last_second() {
     let found = check_mcap(&[Path::new("--truncated"), &file]);
     assert_eq!(found["complete"], false, "a killed recording has no footer: {found}");
     let last_s = found["last_log_ns"].as_f64().unwrap() * 1e-9;
-    // The mission's clock started after the process did, and the writer flushes every second: what
-    // a reader gets ends at most a second, plus the process's start, before the kill.
+    // The writer flushes every second: what a reader gets ends at most a second (and the little the
+    // mission took to create the file) before the kill.
     assert!(
-        last_s > alive_s - 2.5,
+        last_s > alive_s - 1.8,
         "the readable part ends at {last_s:.2} s of a mission killed at {alive_s:.2} s"
     );
     assert!(found["messages"].as_u64().unwrap() > 1000, "{found}");

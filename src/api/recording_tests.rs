@@ -45,7 +45,7 @@ async fn a_recorded_mission_s_file_is_served_once_it_has_ended() {
     let plain_id = plain.json()["id"].as_u64().unwrap();
     wait_state(&app, plain_id, |s| s == "done").await;
     let none = get(&app, &format!("/api/missions/{plain_id}/recording")).await;
-    assert_eq!(none.status, StatusCode::NOT_FOUND);
+    assert_eq!(none.status, StatusCode::CONFLICT);
     assert!(none.json()["error"].as_str().unwrap().contains("was not recorded"), "{}", none.text);
     std::fs::remove_file(&file).unwrap();
     let gone = get(&app, &format!("/api/missions/{id}/recording")).await;

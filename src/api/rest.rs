@@ -474,8 +474,9 @@ pub async fn mission_recording(
 ) -> Result<Response, ApiError> {
     let id = mission_id(&raw)?;
     let record = find_mission(&state, id).await?;
+    // 409, not 404: the mission is there, it was started without a recording.
     let path = record.recording.ok_or_else(|| {
-        ApiError::not_found(format!("mission {id} was not recorded (start a mission with \"record\": true)"))
+        ApiError::conflict(format!("mission {id} was not recorded (start a mission with \"record\": true)"))
     })?;
     if !record.state.is_finished() {
         return Err(ApiError::conflict(format!(

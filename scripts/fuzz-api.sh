@@ -3,18 +3,13 @@
 # operator, as a viewer and with no token, against `fleetloc run --idle` on loopback. Fails on any
 # 5xx, any response the document does not list, any schema-valid request refused and any request
 # the document forbids that is accepted. Called by scripts/test.sh; needs the fleetloc binary
-# built (FLEETLOC_BIN) and Python 3 with venv (scripts/setup.sh installs both).
+# built (FLEETLOC_BIN); scripts/setup.sh installs the rest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-SCHEMATHESIS_VERSION=4.32.5
-VENV="${FLEETLOC_VENV:-/var/tmp/fleetloc-venv}"
 BIN="${FLEETLOC_BIN:?set FLEETLOC_BIN to the fleetloc binary}"
-if ! "$VENV/bin/schemathesis" --version 2>/dev/null | grep -q "$SCHEMATHESIS_VERSION"; then
-  echo "fuzz-api: installing schemathesis $SCHEMATHESIS_VERSION into $VENV" >&2
-  python3 -m venv "$VENV"
-  "$VENV/bin/pip" install --quiet --disable-pip-version-check "schemathesis==$SCHEMATHESIS_VERSION"
-fi
+# The tests' setup pins schemathesis and installs it into $VENV (a no-op when it is there).
+FLEETLOC_SETUP_TESTS=1 source scripts/setup.sh
 
 work=$(mktemp -d)
 server=""

@@ -238,14 +238,14 @@ impl MissionRuntime {
         }
     }
 
-    async fn finish(&mut self, failure: Option<String>) {
+    async fn finish(&mut self, mut failure: Option<String>) {
         if self.finished {
             return;
         }
         self.finished = true;
         self.timers.iter().for_each(|t| t.abort());
         self.update(MissionState::Stopping, None, None).await;
-        let report = self.report().await;
+        let mut report = self.report().await;
         // (before the final update, which the supervisor's journal then writes after them)
         let tracks = std::mem::take(&mut self.tracks);
         tell(&self.supervisor, SupervisorMsg::MissionTracks { id: self.id, tracks });
@@ -253,10 +253,7 @@ impl MissionRuntime {
         if let Some(graph) = self.graph.take() {
             graph.stop("mission finished").await;
         }
-        let mut failure = failure;
-        let state = if failure.is_some() { MissionState::Failed } else { MissionState::Done };
-        let mut report = report;
-        match self.close_recording(state, failure.as_deref()).await {
+        match self.close_recording(failure.as_deref()).await {
             None => {}
             Some(Ok(summary)) => {
                 if let Some(r) = report.as_mut() {
@@ -271,13 +268,13 @@ impl MissionRuntime {
     }
 
     /// Ends the recording, if there is one: the telemetry the hub still holds, the mission's last
-    /// state, the file's summary and footer.
+    /// state (failed if `failure`, else done), the file's summary and footer.
     async fn close_recording(
         &mut self,
-        state: MissionState,
         failure: Option<&str>,
     ) -> Option<Result<RecordingSummary, RecordError>> {
         let (recorder, telemetry) = self.recording.take()?;
+        let state = if failure.is_some() { MissionState::Failed } else { MissionState::Done };
         // Answered only once the hub has broadcast everything published before.
         let _ = ractor::call!(self.hub, HubMsg::Snapshot);
         telemetry.finish().await;
@@ -285,7 +282,11 @@ impl MissionRuntime {
         let last =
             MissionEvent { mission_id: self.id, state, message: failure.unwrap_or_default().to_owned() };
         super::recorder::record_event(&recorder, now, &TelemetryEvent::Mission(last));
-        let summary = recorder.finish();
+        // The writer drains its queue and writes the footer: not on the actor's thread.
+        let path = recorder.path().display().to_string();
+        let summary = tokio::task::spawn_blocking(move || recorder.finish())
+            .await
+            .unwrap_or(Err(RecordError::Panicked { path }));
         match &summary {
             Ok(s) => {
                 tracing::info!(path = %s.path, bytes = s.bytes, messages = s.total_messages(), lost = s.lost, "recording written")
@@ -503,7 +504,7 @@ impl Actor for MissionActor {
         state.timers.iter().for_each(|t| t.abort());
         // A mission that failed before it finished still leaves a complete file.
         if state.recording.is_some() {
-            let _ = state.close_recording(MissionState::Failed, Some("the mission actor stopped")).await;
+            let _ = state.close_recording(Some("the mission actor stopped")).await;
         }
         if let Some(graph) = state.graph.take() {
             graph.stop_now("mission stopped");

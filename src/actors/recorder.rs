@@ -15,6 +15,7 @@ use serde::Serialize;
 use tokio::sync::{broadcast, oneshot};
 
 use super::sensor::Sink;
+use super::supervisor::MissionState;
 use super::telemetry::{HealthKind, Published, TelemetryEvent};
 use super::Timebase;
 use crate::config::{Config, RobotConfig};
@@ -213,7 +214,7 @@ fn lagged(recorder: &Recorder, n: u64) {
         "the recording fell {n} telemetry event(s) behind: they are not in {}",
         recorder.path().display()
     );
-    recorder.lost(n);
+    recorder.count_lost(n);
 }
 
 /// Writes one telemetry event on its topics.
@@ -246,11 +247,9 @@ pub fn record_event(r: &Recorder, log_ns: i64, event: &TelemetryEvent) {
                 HealthKind::Warning | HealthKind::Restarted => 3,
                 HealthKind::Failed | HealthKind::Stale | HealthKind::Escalated => 4,
             };
-            let kind = serde_json::to_value(h.kind)
-                .ok()
-                .and_then(|v| v.as_str().map(str::to_owned))
-                .unwrap_or_default();
-            let message = if h.message.is_empty() { kind } else { format!("{kind}: {}", h.message) };
+            let kind = h.kind.as_str();
+            let message =
+                if h.message.is_empty() { kind.to_owned() } else { format!("{kind}: {}", h.message) };
             r.json(
                 "/log",
                 schemas::LOG,
@@ -261,11 +260,8 @@ pub fn record_event(r: &Recorder, log_ns: i64, event: &TelemetryEvent) {
         }
         TelemetryEvent::Mission(m) => {
             r.json("/mission", schemas::MISSION, log_ns, log_ns, m);
-            let state = serde_json::to_value(m.state)
-                .ok()
-                .and_then(|v| v.as_str().map(str::to_owned))
-                .unwrap_or_default();
-            let level = if state == "failed" { 4 } else { 2 };
+            let state = m.state.as_str();
+            let level = if m.state == MissionState::Failed { 4 } else { 2 };
             let message = format!(
                 "mission {} {state}{}",
                 m.mission_id,
@@ -295,10 +291,9 @@ struct Quaternion {
 }
 
 impl Quaternion {
-    /// A turn of `heading_rad` about z.
-    fn yaw(heading_rad: f64) -> Self {
-        let half = 0.5 * heading_rad;
-        Quaternion { x: 0.0, y: 0.0, z: half.sin(), w: half.cos() }
+    fn of(pose: &Pose2) -> Self {
+        let [x, y, z, w] = pose.orientation_quaternion();
+        Quaternion { x, y, z, w }
     }
 }
 
@@ -310,10 +305,7 @@ struct FoxglovePose {
 
 impl FoxglovePose {
     fn of(p: &Pose2) -> Self {
-        FoxglovePose {
-            position: Vector3 { x: p.x_m, y: p.y_m, z: 0.0 },
-            orientation: Quaternion::yaw(p.heading_rad),
-        }
+        FoxglovePose { position: Vector3 { x: p.x_m, y: p.y_m, z: 0.0 }, orientation: Quaternion::of(p) }
     }
 }
 
@@ -339,7 +331,7 @@ fn transform<'a>(parent: &'a str, child: &'a str, stamp_ns: i64, pose: &Pose2) -
         parent_frame_id: parent,
         child_frame_id: child,
         translation: Vector3 { x: pose.x_m, y: pose.y_m, z: 0.0 },
-        rotation: Quaternion::yaw(pose.heading_rad),
+        rotation: Quaternion::of(pose),
     }
 }
 

@@ -79,8 +79,31 @@ pub enum MissionState {
 }
 
 impl MissionState {
+    pub const ALL: [MissionState; 7] = [
+        MissionState::Pending,
+        MissionState::Initializing,
+        MissionState::Running,
+        MissionState::Stopping,
+        MissionState::Done,
+        MissionState::Failed,
+        MissionState::Interrupted,
+    ];
+
     pub fn is_finished(self) -> bool {
         matches!(self, MissionState::Done | MissionState::Failed | MissionState::Interrupted)
+    }
+
+    /// Its name as serialized (the API's, the store's, a recording's log line).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            MissionState::Pending => "pending",
+            MissionState::Initializing => "initializing",
+            MissionState::Running => "running",
+            MissionState::Stopping => "stopping",
+            MissionState::Done => "done",
+            MissionState::Failed => "failed",
+            MissionState::Interrupted => "interrupted",
+        }
     }
 }
 

@@ -60,6 +60,29 @@ pub enum HealthKind {
     Warning,
 }
 
+impl HealthKind {
+    pub const ALL: [HealthKind; 6] = [
+        HealthKind::Failed,
+        HealthKind::Restarted,
+        HealthKind::Stale,
+        HealthKind::Escalated,
+        HealthKind::Sample,
+        HealthKind::Warning,
+    ];
+
+    /// Its name as serialized.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            HealthKind::Failed => "failed",
+            HealthKind::Restarted => "restarted",
+            HealthKind::Stale => "stale",
+            HealthKind::Escalated => "escalated",
+            HealthKind::Sample => "sample",
+            HealthKind::Warning => "warning",
+        }
+    }
+}
+
 /// What a health event is about: a device driver of a robot, one of the actors that stand for
 /// it, or its base's own report. Written `robot/part` (`leader/laser`, `amigo-1/agent`) wherever
 /// it is shown.
@@ -387,6 +410,18 @@ pub fn pose_event(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `as_str` is what serde writes, for every health kind and mission state (the store reads
+    /// states back through serde).
+    #[test]
+    fn names_are_the_serialized_names() {
+        for kind in HealthKind::ALL {
+            assert_eq!(serde_json::to_value(kind).unwrap(), kind.as_str());
+        }
+        for state in super::super::supervisor::MissionState::ALL {
+            assert_eq!(serde_json::to_value(state).unwrap(), state.as_str());
+        }
+    }
 
     /// The type a zenoh key and a stream filter name is the one in the JSON.
     #[test]

@@ -14,6 +14,7 @@ pub mod auth;
 pub mod devices;
 pub mod error;
 pub mod extract;
+pub mod history;
 pub mod metrics;
 pub mod openapi;
 pub mod rest;
@@ -237,8 +238,8 @@ fn routes() -> Router<ApiState> {
         .route("/api/missions", get(rest::missions).post(rest::start_mission))
         .route("/api/missions/{id}", get(rest::mission))
         .route("/api/missions/{id}/stop", post(rest::stop_mission))
-        .route("/api/missions/{id}/tracks", get(rest::mission_tracks))
-        .route("/api/missions/{id}/recording", get(rest::mission_recording))
+        .route("/api/missions/{id}/tracks", get(history::mission_tracks))
+        .route("/api/missions/{id}/recording", get(history::mission_recording))
         .route("/api/health", get(rest::health))
         .route("/api/scenarios", get(rest::scenarios))
         .route("/api/openapi.json", get(openapi::document))

@@ -293,11 +293,11 @@ pub async fn missions(_: CanRead, State(state): State<ApiState>) -> Result<Json<
     Ok(Json(missions.into_iter().map(|m| mission_view(m, &snap, false)).collect()))
 }
 
-fn mission_id(raw: &str) -> Result<u64, ApiError> {
+pub(super) fn mission_id(raw: &str) -> Result<u64, ApiError> {
     raw.parse().map_err(|_| ApiError::not_found(format!("no mission {raw:?}: mission ids are whole numbers")))
 }
 
-async fn find_mission(state: &ApiState, id: u64) -> Result<MissionRecord, ApiError> {
+pub(super) async fn find_mission(state: &ApiState, id: u64) -> Result<MissionRecord, ApiError> {
     state
         .mission(id)
         .await?
@@ -392,10 +392,12 @@ pub async fn start_mission(
         (true, None) => {
             return Err(ApiError::invalid(
                 "record",
-                "this server keeps no recordings (it has no mission store): start it without --headless, or leave \"record\" out",
+                "this server keeps no recordings (it has no mission store): leave \"record\" out",
             ))
         }
-        (true, Some(dir)) => Some(RecordOptions { path: dir.join("mission-{id}.mcap"), frames: FrameFormat::Jpeg { quality: 90 } }),
+        (true, Some(dir)) => {
+            Some(RecordOptions { path: dir.join("mission-{id}.mcap"), frames: FrameFormat::default() })
+        }
     };
     let request = MissionRequest { record, ..MissionRequest::new(config, time_scale) };
     let started = ractor::call_t!(state.supervisor(), SupervisorMsg::StartMission, 5_000, Box::new(request))
@@ -440,63 +442,6 @@ pub async fn stop_mission(
     }
     let view = mission_view(find_mission(&state, id).await?, &state.snapshot().await?, true);
     Ok((status, Json(view)).into_response())
-}
-
-/// `GET /api/missions/{id}/tracks`: a finished mission's tracks from the store (409 while it
-/// runs: they are kept when it ends).
-pub async fn mission_tracks(
-    _: CanRead,
-    State(state): State<ApiState>,
-    Path(raw): Path<String>,
-) -> Result<Json<crate::store::MissionTracks>, ApiError> {
-    let id = mission_id(&raw)?;
-    let record = find_mission(&state, id).await?;
-    if !record.state.is_finished() {
-        return Err(ApiError::conflict(format!(
-            "mission {id} is still {:?}: its tracks are served once it has ended",
-            record.state
-        )));
-    }
-    let store = state.store().ok_or_else(|| {
-        ApiError::not_found(format!(
-            "no tracks of mission {id}: this server keeps none (it has no mission store)"
-        ))
-    })?;
-    let tracks = store.tracks(id).await.map_err(|e| ApiError::internal("reading a mission's tracks", e))?;
-    tracks.map(Json).ok_or_else(|| ApiError::not_found(format!("no tracks of mission {id} in the store")))
-}
-
-/// `GET /api/missions/{id}/recording`: a finished mission's MCAP file.
-pub async fn mission_recording(
-    _: CanRead,
-    State(state): State<ApiState>,
-    Path(raw): Path<String>,
-) -> Result<Response, ApiError> {
-    let id = mission_id(&raw)?;
-    let record = find_mission(&state, id).await?;
-    // 409, not 404: the mission is there, it was started without a recording.
-    let path = record.recording.ok_or_else(|| {
-        ApiError::conflict(format!("mission {id} was not recorded (start a mission with \"record\": true)"))
-    })?;
-    if !record.state.is_finished() {
-        return Err(ApiError::conflict(format!(
-            "mission {id} is still {:?}: its recording is served once it has ended",
-            record.state
-        )));
-    }
-    let unreadable = |e: std::io::Error| {
-        ApiError::not_found(format!("mission {id}'s recording {path} cannot be read: {e}"))
-    };
-    let file = tokio::fs::File::open(&path).await.map_err(unreadable)?;
-    let length = file.metadata().await.map_err(unreadable)?.len();
-    // Streamed: a recording is tens of megabytes a minute.
-    let body = axum::body::Body::from_stream(tokio_util::io::ReaderStream::new(file));
-    let headers = [
-        (header::CONTENT_TYPE, "application/octet-stream".to_owned()),
-        (header::CONTENT_LENGTH, length.to_string()),
-        (header::CONTENT_DISPOSITION, format!("attachment; filename=\"fleetloc-mission-{id}.mcap\"")),
-    ];
-    Ok((headers, body).into_response())
 }
 
 #[derive(Debug, Serialize)]

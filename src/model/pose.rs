@@ -35,6 +35,13 @@ impl Pose2 {
         Self::new(v.x, v.y, v.z)
     }
 
+    /// Its heading as a unit quaternion `[x, y, z, w]` (a turn about z, the axis out of the
+    /// floor), as 3D tools and file formats give orientations.
+    pub fn orientation_quaternion(&self) -> [f64; 4] {
+        let half = 0.5 * self.heading_rad;
+        [0.0, 0.0, half.sin(), half.cos()]
+    }
+
     pub fn position(&self) -> Point2<f64> {
         Point2::new(self.x_m, self.y_m)
     }
@@ -141,6 +148,18 @@ impl LandmarkFrame {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_heading_as_a_quaternion() {
+        let q = |deg: f64| Pose2::new(1.0, 2.0, deg.to_radians()).orientation_quaternion();
+        assert_eq!(q(0.0), [0.0, 0.0, 0.0, 1.0]);
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let [x, y, z, w] = q(90.0);
+        assert!(x == 0.0 && y == 0.0 && (z - h).abs() < 1e-15 && (w - h).abs() < 1e-15, "{z} {w}");
+        // −90°: the other way round the same axis.
+        let [_, _, z, w] = q(-90.0);
+        assert!((z + h).abs() < 1e-15 && (w - h).abs() < 1e-15, "{z} {w}");
+    }
+
     use super::*;
     use approx::assert_abs_diff_eq;
     use proptest::prelude::*;

@@ -14,13 +14,6 @@ fn json_error(e: serde_json::Error) -> rusqlite::Error {
     rusqlite::Error::ToSqlConversionFailure(Box::new(e))
 }
 
-fn state_name(state: MissionState) -> rusqlite::Result<String> {
-    match serde_json::to_value(state).map_err(json_error)? {
-        serde_json::Value::String(s) => Ok(s),
-        other => Ok(other.to_string()),
-    }
-}
-
 /// Inserts a mission or updates its state, times, error and report (a report, once there, is
 /// kept: later updates without one do not erase it).
 pub fn save_record(conn: &Connection, m: &MissionRecord) -> rusqlite::Result<()> {
@@ -49,7 +42,7 @@ pub fn save_record(conn: &Connection, m: &MissionRecord) -> rusqlite::Result<()>
             m.seed as i64,
             m.duration_s,
             m.time_scale,
-            state_name(m.state)?,
+            m.state.as_str(),
             robots,
             m.started_unix_ms as i64,
             m.finished_unix_ms.map(|t| t as i64),

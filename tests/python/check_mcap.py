@@ -13,7 +13,7 @@ import sys
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
-from mcap.records import Channel, Chunk, Message, Schema
+from mcap.records import Message
 
 
 def fail(why):

@@ -43,12 +43,19 @@ const CHUNK_BYTES: u64 = 4 << 20;
 /// How camera frames are stored.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FrameFormat {
-    /// Lossy, small; what Foxglove shows fastest. A replay re-detects on the decoded frames.
+    /// Lossy, small; what Foxglove shows fastest. The frames read back are not the mission's.
     Jpeg { quality: u8 },
-    /// Lossless: a replay sees the very frames the mission saw.
+    /// Lossless: the frames read back are the very frames the mission saw.
     Png,
-    /// Frames left out (a replay then has no camera).
+    /// Frames left out.
     Off,
+}
+
+/// JPEG at quality 90: `--record-frames jpeg`, and the API's recordings.
+impl Default for FrameFormat {
+    fn default() -> Self {
+        FrameFormat::Jpeg { quality: 90 }
+    }
 }
 
 impl FrameFormat {
@@ -65,7 +72,7 @@ impl std::str::FromStr for FrameFormat {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
-            "jpeg" => Ok(FrameFormat::Jpeg { quality: 90 }),
+            "jpeg" => Ok(FrameFormat::default()),
             "png" => Ok(FrameFormat::Png),
             "none" => Ok(FrameFormat::Off),
             _ => match s.strip_prefix("jpeg:").map(str::parse::<u8>) {
@@ -105,83 +112,7 @@ pub struct Schema {
     pub json_schema: &'static str,
 }
 
-macro_rules! own_schema {
-    ($name:literal) => {
-        Schema {
-            name: concat!("fleetloc.", $name),
-            json_schema: concat!(r#"{"title":"fleetloc."#, $name, r#"","type":"object"}"#),
-        }
-    };
-}
-
-/// The schemas a recording uses.
-pub mod schemas {
-    use super::Schema;
-
-    pub const ODOMETER: Schema = own_schema!("OdometerSample");
-    pub const GYRO: Schema = own_schema!("GyroSample");
-    pub const SONAR: Schema = own_schema!("SonarSample");
-    pub const PAN: Schema = own_schema!("PanSample");
-    pub const DETECTIONS: Schema = own_schema!("DetectionBatch");
-    pub const ESTIMATE: Schema = own_schema!("PoseEvent");
-    pub const STATUS: Schema = own_schema!("RobotStatus");
-    pub const HEALTH: Schema = own_schema!("HealthEvent");
-    pub const MISSION: Schema = own_schema!("MissionEvent");
-    pub const OBSERVATION: Schema = own_schema!("ObservationEvent");
-    pub const TRACK: Schema = own_schema!("TrackSample");
-
-    // Foxglove's (docs.foxglove.dev/docs/visualization/message-schemas), the fields we fill.
-    pub const POSE_IN_FRAME: Schema = Schema {
-        name: "foxglove.PoseInFrame",
-        json_schema: concat!(
-            r#"{"title":"foxglove.PoseInFrame","type":"object","properties":{"timestamp":"#,
-            r#"{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"#,
-            r#""frame_id":{"type":"string"},"pose":{"type":"object","properties":{"#,
-            r#""position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"#,
-            r#""orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}"#
-        ),
-    };
-    pub const FRAME_TRANSFORM: Schema = Schema {
-        name: "foxglove.FrameTransform",
-        json_schema: concat!(
-            r#"{"title":"foxglove.FrameTransform","type":"object","properties":{"timestamp":"#,
-            r#"{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"#,
-            r#""parent_frame_id":{"type":"string"},"child_frame_id":{"type":"string"},"#,
-            r#""translation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"#,
-            r#""rotation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}"#
-        ),
-    };
-    pub const LASER_SCAN: Schema = Schema {
-        name: "foxglove.LaserScan",
-        json_schema: concat!(
-            r#"{"title":"foxglove.LaserScan","type":"object","properties":{"timestamp":"#,
-            r#"{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"#,
-            r#""frame_id":{"type":"string"},"#,
-            r#""pose":{"type":"object","properties":{"position":{"type":"object"},"orientation":{"type":"object"}}},"#,
-            r#""start_angle":{"type":"number"},"end_angle":{"type":"number"},"#,
-            r#""ranges":{"type":"array","items":{"type":"number"}},"intensities":{"type":"array","items":{"type":"number"}},"#,
-            r#""stamp_ns":{"type":"integer"}}}"#
-        ),
-    };
-    pub const COMPRESSED_IMAGE: Schema = Schema {
-        name: "foxglove.CompressedImage",
-        json_schema: concat!(
-            r#"{"title":"foxglove.CompressedImage","type":"object","properties":{"timestamp":"#,
-            r#"{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"#,
-            r#""frame_id":{"type":"string"},"data":{"type":"string","contentEncoding":"base64"},"#,
-            r#""format":{"type":"string"},"stamp_ns":{"type":"integer"}}}"#
-        ),
-    };
-    pub const LOG: Schema = Schema {
-        name: "foxglove.Log",
-        json_schema: concat!(
-            r#"{"title":"foxglove.Log","type":"object","properties":{"timestamp":"#,
-            r#"{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"#,
-            r#""level":{"type":"integer","description":"1 debug, 2 info, 3 warning, 4 error, 5 fatal"},"#,
-            r#""message":{"type":"string"},"name":{"type":"string"},"file":{"type":"string"},"line":{"type":"integer"}}}"#
-        ),
-    };
-}
+pub mod schemas;
 
 /// A Foxglove time (`sec`, `nsec`), from a stamp in ns. Foxglove's times are unsigned: a stamp
 /// before zero (a member's clock behind the mission's) is shown at zero; the exact stamp is in
@@ -210,9 +141,26 @@ pub enum RecordError {
 }
 
 enum Item {
-    Json { topic: String, schema: Schema, log_ns: i64, publish_ns: i64, data: Vec<u8> },
-    Frame { topic: String, frame_id: String, log_ns: i64, stamp_ns: i64, image: Mat },
+    Write(Message),
     Finish,
+}
+
+enum Message {
+    Json {
+        topic: String,
+        schema: Schema,
+        log_ns: i64,
+        publish_ns: i64,
+        data: Vec<u8>,
+    },
+    /// Encoded on the writer's thread.
+    Frame {
+        topic: String,
+        frame_id: String,
+        log_ns: i64,
+        stamp_ns: i64,
+        image: Mat,
+    },
 }
 
 type WriterResult = Result<RecordingSummary, RecordError>;
@@ -222,9 +170,11 @@ type WriterResult = Result<RecordingSummary, RecordError>;
 pub struct Recorder {
     tx: SyncSender<Item>,
     thread: Arc<Mutex<Option<std::thread::JoinHandle<WriterResult>>>>,
-    /// Messages that could not be queued (the recording was finished, or its writer failed).
-    late: Arc<AtomicU64>,
+    /// Messages that never reached the writer: recorded after the end (or after its writer
+    /// failed), not serializable, or lost before they reached the recorder ([`Recorder::lost`]).
+    lost: Arc<AtomicU64>,
     path: PathBuf,
+    frames: FrameFormat,
 }
 
 impl std::fmt::Debug for Recorder {
@@ -279,8 +229,9 @@ impl Recorder {
         Ok(Recorder {
             tx,
             thread: Arc::new(Mutex::new(Some(thread))),
-            late: Arc::new(AtomicU64::new(0)),
+            lost: Arc::new(AtomicU64::new(0)),
             path,
+            frames: options.frames,
         })
     }
 
@@ -291,7 +242,7 @@ impl Recorder {
     fn send(&self, item: Item) {
         // Waits while the writer is a whole queue behind; fails only once it has finished.
         if self.tx.send(item).is_err() {
-            self.late.fetch_add(1, Ordering::Relaxed);
+            self.lost.fetch_add(1, Ordering::Relaxed);
         }
     }
 
@@ -306,10 +257,16 @@ impl Recorder {
         value: &T,
     ) {
         match serde_json::to_vec(value) {
-            Ok(data) => self.send(Item::Json { topic: topic.to_owned(), schema, log_ns, publish_ns, data }),
+            Ok(data) => self.send(Item::Write(Message::Json {
+                topic: topic.to_owned(),
+                schema,
+                log_ns,
+                publish_ns,
+                data,
+            })),
             Err(e) => {
                 tracing::warn!(topic, "not recorded: {e}");
-                self.late.fetch_add(1, Ordering::Relaxed);
+                self.lost.fetch_add(1, Ordering::Relaxed);
             }
         }
     }
@@ -317,24 +274,27 @@ impl Recorder {
     /// Records a camera frame on `topic` as a `foxglove.CompressedImage` (encoded on the writer's
     /// thread).
     pub fn frame(&self, topic: &str, frame_id: &str, log_ns: i64, frame: &CameraFrame) {
+        if self.frames == FrameFormat::Off {
+            return;
+        }
         match frame.image.try_clone() {
-            Ok(image) => self.send(Item::Frame {
+            Ok(image) => self.send(Item::Write(Message::Frame {
                 topic: topic.to_owned(),
                 frame_id: frame_id.to_owned(),
                 log_ns,
                 stamp_ns: frame.stamp_ns,
                 image,
-            }),
+            })),
             Err(e) => {
                 tracing::warn!(topic, "frame not recorded: {e}");
-                self.late.fetch_add(1, Ordering::Relaxed);
+                self.lost.fetch_add(1, Ordering::Relaxed);
             }
         }
     }
 
     /// Counts messages lost before they reached the recorder (a subscriber that fell behind).
-    pub fn lost(&self, n: u64) {
-        self.late.fetch_add(n, Ordering::Relaxed);
+    pub fn count_lost(&self, n: u64) {
+        self.lost.fetch_add(n, Ordering::Relaxed);
     }
 
     /// Writes what is queued, the summary and the footer, and closes the file. Later calls (and
@@ -351,7 +311,7 @@ impl Recorder {
         let _ = self.tx.send(Item::Finish);
         let mut summary =
             thread.join().map_err(|_| RecordError::Panicked { path: self.path.display().to_string() })??;
-        summary.lost += self.late.load(Ordering::Relaxed);
+        summary.lost += self.lost.load(Ordering::Relaxed);
         Ok(summary)
     }
 }
@@ -360,23 +320,14 @@ struct WriterState {
     writer: ::mcap::Writer<BufWriter<File>>,
     path: PathBuf,
     frames: FrameFormat,
-    schemas: BTreeMap<&'static str, u16>,
+    /// Each topic's channel and the messages written on it (its last sequence number).
     channels: BTreeMap<String, (u16, u32)>,
-    messages: BTreeMap<String, u64>,
     unflushed: bool,
 }
 
 impl WriterState {
     fn new(writer: ::mcap::Writer<BufWriter<File>>, path: PathBuf, frames: FrameFormat) -> Self {
-        WriterState {
-            writer,
-            path,
-            frames,
-            schemas: BTreeMap::new(),
-            channels: BTreeMap::new(),
-            messages: BTreeMap::new(),
-            unflushed: false,
-        }
+        WriterState { writer, path, frames, channels: BTreeMap::new(), unflushed: false }
     }
 
     fn run(mut self, rx: Receiver<Item>) -> WriterResult {
@@ -385,7 +336,7 @@ impl WriterState {
             let wait = FLUSH_EVERY.saturating_sub(last_flush.elapsed());
             let step = match rx.recv_timeout(wait) {
                 Ok(Item::Finish) | Err(RecvTimeoutError::Disconnected) => break Ok(()),
-                Ok(item) => self.write(item),
+                Ok(Item::Write(message)) => self.write(message),
                 Err(RecvTimeoutError::Timeout) => Ok(()),
             };
             if let Err(e) = step.and_then(|()| self.flush_if_due(&mut last_flush)) {
@@ -395,7 +346,7 @@ impl WriterState {
         let path = self.path.display().to_string();
         if let Err(why) = result {
             // Nothing more can be written: count what was still coming as lost.
-            let lost = rx.try_iter().filter(|i| !matches!(i, Item::Finish)).count() as u64;
+            let lost = rx.try_iter().filter(|i| matches!(i, Item::Write(_))).count() as u64;
             return Err(RecordError::Write { path, why, lost });
         }
         self.writer.finish().map_err(|e| RecordError::Write {
@@ -405,7 +356,9 @@ impl WriterState {
         })?;
         drop(self.writer);
         let bytes = std::fs::metadata(&self.path).map_or(0, |m| m.len());
-        Ok(RecordingSummary { path, bytes, messages: self.messages, frames: self.frames.describe(), lost: 0 })
+        let messages =
+            self.channels.into_iter().map(|(topic, (_, written))| (topic, u64::from(written))).collect();
+        Ok(RecordingSummary { path, bytes, messages, frames: self.frames.describe(), lost: 0 })
     }
 
     fn flush_if_due(&mut self, last_flush: &mut Instant) -> Result<(), String> {
@@ -419,14 +372,14 @@ impl WriterState {
         Ok(())
     }
 
-    fn write(&mut self, item: Item) -> Result<(), String> {
-        match item {
-            Item::Json { topic, schema, log_ns, publish_ns, data } => {
+    fn write(&mut self, message: Message) -> Result<(), String> {
+        match message {
+            Message::Json { topic, schema, log_ns, publish_ns, data } => {
                 self.message(&topic, schema, log_ns, publish_ns, &data)
             }
-            Item::Frame { topic, frame_id, log_ns, stamp_ns, image } => {
+            Message::Frame { topic, frame_id, log_ns, stamp_ns, image } => {
                 let (ext, params, format) = match self.frames {
-                    FrameFormat::Off => return Ok(()),
+                    FrameFormat::Off => return Ok(()), // (not sent: see `Recorder::frame`)
                     FrameFormat::Jpeg { quality } => {
                         (".jpg", vec![imgcodecs::IMWRITE_JPEG_QUALITY, i32::from(quality)], "jpeg")
                     }
@@ -449,7 +402,6 @@ impl WriterState {
                 let data = serde_json::to_vec(&message).map_err(|e| e.to_string())?;
                 self.message(&topic, schemas::COMPRESSED_IMAGE, log_ns, stamp_ns, &data)
             }
-            Item::Finish => Ok(()),
         }
     }
 
@@ -461,34 +413,24 @@ impl WriterState {
         publish_ns: i64,
         data: &[u8],
     ) -> Result<(), String> {
-        let schema_id = match self.schemas.get(schema.name) {
-            Some(id) => *id,
-            None => {
-                let id = self
-                    .writer
-                    .add_schema(schema.name, "jsonschema", schema.json_schema.as_bytes())
-                    .map_err(|e| e.to_string())?;
-                self.schemas.insert(schema.name, id);
-                id
-            }
-        };
         if !self.channels.contains_key(topic) {
-            let id = self
+            // (the writer keeps one record of a schema however many channels add it)
+            let channel = self
                 .writer
-                .add_channel(schema_id, topic, "json", &BTreeMap::new())
+                .add_schema(schema.name, "jsonschema", schema.json_schema.as_bytes())
+                .and_then(|schema_id| self.writer.add_channel(schema_id, topic, "json", &BTreeMap::new()))
                 .map_err(|e| e.to_string())?;
-            self.channels.insert(topic.to_owned(), (id, 0));
+            self.channels.insert(topic.to_owned(), (channel, 0));
         }
-        let Some((channel_id, sequence)) = self.channels.get_mut(topic) else { return Ok(()) };
-        *sequence += 1;
+        let Some((channel_id, written)) = self.channels.get_mut(topic) else { return Ok(()) };
         let header = ::mcap::records::MessageHeader {
             channel_id: *channel_id,
-            sequence: *sequence,
+            sequence: *written + 1,
             log_time: log_ns.max(0) as u64,
             publish_time: publish_ns.max(0) as u64,
         };
         self.writer.write_to_known_channel(&header, data).map_err(|e| e.to_string())?;
-        *self.messages.entry(topic.to_owned()).or_default() += 1;
+        *written += 1;
         self.unflushed = true;
         Ok(())
     }
@@ -556,7 +498,7 @@ mod tests {
         );
         assert!(rec.finish().is_err(), "a second finish is refused");
         rec.json("/late", schemas::ODOMETER, 30, 30, &odo);
-        assert_eq!(rec.late.load(Ordering::Relaxed), 1, "a message after the end is counted");
+        assert_eq!(rec.lost.load(Ordering::Relaxed), 1, "a message after the end is counted");
     }
 
     #[test]
@@ -583,6 +525,49 @@ mod tests {
             .take_while(|m| m.is_ok())
             .count();
         assert_eq!(n, 50);
+    }
+
+    #[test]
+    fn every_schema_is_a_json_schema_named_by_its_title() {
+        use schemas::*;
+        let all = [
+            ODOMETER,
+            GYRO,
+            SONAR,
+            PAN,
+            DETECTIONS,
+            ESTIMATE,
+            STATUS,
+            HEALTH,
+            MISSION,
+            OBSERVATION,
+            TRACK,
+            POSE_IN_FRAME,
+            FRAME_TRANSFORM,
+            LASER_SCAN,
+            COMPRESSED_IMAGE,
+            LOG,
+        ];
+        for schema in all {
+            let parsed: serde_json::Value = serde_json::from_str(schema.json_schema)
+                .unwrap_or_else(|e| panic!("{}: {e}: {}", schema.name, schema.json_schema));
+            assert_eq!(parsed["title"], schema.name);
+            assert_eq!(parsed["type"], "object");
+            if schema.name.starts_with("foxglove.") {
+                assert_eq!(
+                    parsed["properties"]["timestamp"]["properties"]["nsec"]["type"], "integer",
+                    "{}",
+                    schema.name
+                );
+            }
+        }
+        let pose = serde_json::from_str::<serde_json::Value>(POSE_IN_FRAME.json_schema).unwrap();
+        assert_eq!(
+            pose["properties"]["pose"]["properties"]["orientation"]["properties"]["w"]["type"],
+            "number"
+        );
+        let scan = serde_json::from_str::<serde_json::Value>(LASER_SCAN.json_schema).unwrap();
+        assert_eq!(scan["properties"]["ranges"]["items"]["type"], "number");
     }
 
     #[test]

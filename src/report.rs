@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 mod localized;
 mod recording;
+pub mod replayed;
 
 pub use localized::{why_not_localized, CameraTallies};
 pub use recording::RecordingSummary;
@@ -17,7 +18,7 @@ use crate::model::belief::Belief;
 use crate::model::pose::Pose2;
 
 /// One moment of one robot: where it really was, and what its estimators said.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrackSample {
     pub t_ns: i64,
     pub path_m: f64,
@@ -212,6 +213,9 @@ pub struct Report {
     /// The MCAP file the mission was recorded to, if it was (`--record`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recording: Option<Box<RecordingSummary>>,
+    /// For a replay of a recording (`fleetloc replay mcap`): its estimates against the recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub replay: Option<Box<replayed::ReplayCheck>>,
 }
 
 impl Report {
@@ -329,6 +333,7 @@ impl MissionOutcome {
             landmarks: self.camera.as_ref().map(|c| c.landmarks.clone()).unwrap_or_default(),
             detection: self.detection.clone(),
             recording: None,
+            replay: None,
         }
     }
 }

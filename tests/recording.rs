@@ -2,6 +2,8 @@
 //! library (PyPI, in the tests' virtual environment; `scripts/setup.sh` installs it) and checked
 //! against the mission report — channels, schemas, message counts; a recording killed mid-mission
 //! is read up to its last second; and recording a mission does not change what it estimates.
+//! `fleetloc replay mcap` runs a recording through the fleet again: bit for bit with lossless
+//! frames, within a stated tolerance with JPEG ones, and what a cut-short file holds.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
@@ -46,6 +48,19 @@ fn headless(duration_s: &str, extra: &[&str], report: &Path) -> std::process::Ou
         .output()
         .unwrap()
 }
+
+/// `fleetloc replay mcap FILE --report REPORT` at `max`.
+fn replay(file: &Path, report: &Path) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_fleetloc"))
+        .args(["replay", "mcap"])
+        .arg(file)
+        .arg("--report")
+        .arg(report)
+        .output()
+        .unwrap()
+}
+
+const ROBOTS: [&str; 4] = ["leader", "amigo-1", "amigo-2", "amigo-3"];
 
 fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
@@ -117,6 +132,48 @@ fn a_recording_holds_what_the_report_says_it_wrote_and_does_not_change_the_missi
     let run = headless("12", &[], &plain);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     assert_eq!(json(&plain)["robots"], report_json["robots"], "recording changed the estimates");
+
+    // Replayed, the JPEG frames' loss moves the detections a little: every estimate stays
+    // within a millimetre of the recorded one over these 12 s (README, "Replaying a recording").
+    let replayed = dir.join("replayed.json");
+    let run = replay(&file, &replayed);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let check = &json(&replayed)["replay"];
+    assert_eq!(check["frames"], "jpeg (quality 90)");
+    for robot in ROBOTS {
+        let r = &check["robots"][robot];
+        let recorded = r["recorded"].as_u64().unwrap();
+        assert!(recorded > 100, "{robot}: {r}");
+        assert!(r["compared"].as_u64().unwrap() + 2 >= recorded, "{robot}: {r}");
+        let apart_m = r["max_position_m"].as_f64().unwrap();
+        assert!(apart_m > 0.0 && apart_m < 1e-3, "{robot}: {r}");
+    }
+}
+
+#[test]
+fn a_recording_with_lossless_frames_replays_to_the_same_estimates_bit_for_bit() {
+    let dir = temp_dir("replay-png");
+    let (file, recorded) = (dir.join("png.mcap"), dir.join("recorded.json"));
+    let run = headless("10", &["--record", file.to_str().unwrap(), "--record-frames", "png"], &recorded);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let replayed = dir.join("replayed.json");
+    let run = replay(&file, &replayed);
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(stdout.contains("every recorded estimate reproduced bit for bit"), "{stdout}");
+    let (live, again) = (json(&recorded), json(&replayed));
+    for robot in ROBOTS {
+        let r = &again["replay"]["robots"][robot];
+        assert!(r["recorded"].as_u64().unwrap() > 50, "{robot}: {r}");
+        assert_eq!(r["identical"], r["recorded"], "{robot}: {r}");
+        assert_eq!(r["replayed"], r["recorded"], "{robot}: {r}");
+    }
+    // Everything the mission measured, measured again (the detector's timings aside: wall time).
+    assert_eq!(again["robots"], live["robots"]);
+    assert_eq!(again["fusion_rejected"], live["fusion_rejected"]);
+    assert_eq!(again["landmarks"], live["landmarks"]);
+    assert_eq!(again["detection"]["detections"], live["detection"]["detections"]);
+    assert!(again["recording"].is_null() && !live["recording"].is_null());
 }
 
 #[test]
@@ -162,6 +219,32 @@ fn a_recording_killed_mid_mission_reads_up_to_its_last_second() {
         "the readable part ends at {last_s:.2} s of a mission killed at {alive_s:.2} s"
     );
     assert!(found["messages"].as_u64().unwrap() > 1000, "{found}");
+
+    // Replayed, it runs what it holds, and says it was cut short and that it has no camera (the
+    // leader then has no landmark fix: never localized, exit 4, the report written).
+    let report = dir.join("replayed.json");
+    let run = replay(&file, &report);
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(stdout.contains("ends early"), "{stdout}");
+    assert_eq!(run.status.code(), Some(4), "{stdout}{}", String::from_utf8_lossy(&run.stderr));
+    let check = &json(&report)["replay"];
+    assert!(check["truncated"].is_string(), "{check}");
+    assert_eq!(check["missing_devices"], serde_json::json!(["leader/camera"]));
+    assert!(json(&report)["duration_s"].as_f64().unwrap() < 6.0, "the replay ends with the recording");
+}
+
+#[test]
+fn what_is_not_a_recording_is_refused_saying_why() {
+    let dir = temp_dir("replay-refused");
+    let junk = dir.join("junk.mcap");
+    std::fs::write(&junk, "no mcap here").unwrap();
+    let run = replay(&junk, &dir.join("r.json"));
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("junk.mcap") && stderr.contains("not an MCAP file"), "{stderr}");
+    let run = replay(&dir.join("absent.mcap"), &dir.join("r.json"));
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(stderr.contains("absent.mcap") && stderr.contains("No such file"), "{stderr}");
 }
 
 #[test]

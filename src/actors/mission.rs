@@ -17,15 +17,15 @@ use super::pilot::{Pilot, PILOT_PERIOD_NS};
 use super::recorder::TelemetryRecording;
 use super::robot::RobotMsg;
 use super::supervisor::{MissionState, SupervisorMsg};
-use super::telemetry::{
-    health, HealthKind, HubMsg, MissionEvent, SourceId, SourcePart, TelemetryEvent, TruthFn,
-};
+use super::telemetry::{health, HealthKind, HubMsg, MissionEvent, SourceId, SourcePart, TelemetryEvent};
+use super::truth::GroundTruth;
 use super::{tell, ActorResult, Timebase};
 use crate::config::{Config, Role};
 use crate::drivers::clock::{Clock, ScaledClock};
 use crate::drivers::net::{Net, NetConfig};
-use crate::drivers::provider::Providers;
+use crate::drivers::provider::{DriverKind, Providers};
 use crate::drivers::recorded::mcap::{schemas, RecordError, RecordOptions, Recorder};
+use crate::drivers::recorded::playback::{Recording, TrackMessage};
 use crate::drivers::sim::drivers::SimHandle;
 use crate::drivers::sim::world::{SimWorld, Steering};
 use crate::model::time::secs_to_ns;
@@ -48,12 +48,23 @@ pub struct MissionRequest {
     pub faults: Vec<FaultInjection>,
     /// Record the mission to this MCAP file (`--record`).
     pub record: Option<RecordOptions>,
+    /// Replay this recording instead of simulating: its driver samples feed the fleet, its track
+    /// gives the truth (`config` is then the recording's scenario).
+    pub replay: Option<Arc<Recording>>,
 }
 
 impl MissionRequest {
     /// `config` at `time_factor`, without fault drills or a recording.
     pub fn new(config: Config, time_factor: f64) -> Self {
-        MissionRequest { config, time_factor, faults: Vec::new(), record: None }
+        MissionRequest { config, time_factor, faults: Vec::new(), record: None, replay: None }
+    }
+
+    /// A replay of `recording` at `time_factor`: its scenario, with the members it ran on
+    /// zenoh run in process (the recording has their samples; a replay needs no network).
+    pub fn replay(recording: Arc<Recording>, time_factor: f64) -> Self {
+        let mut config = recording.config.clone();
+        config.zenoh = None;
+        MissionRequest { replay: Some(recording), ..MissionRequest::new(config, time_factor) }
     }
 }
 
@@ -85,7 +96,8 @@ pub struct MissionRuntime {
     supervisor: ActorRef<SupervisorMsg>,
     hub: ActorRef<HubMsg>,
     timebase: Timebase,
-    sim: Option<SimHandle>,
+    replay: Option<Arc<Recording>>,
+    truth: Option<GroundTruth>,
     graph: Option<FleetGraph>,
     pilot: Option<Pilot>,
     tracks: BTreeMap<String, Vec<TrackSample>>,
@@ -119,24 +131,23 @@ impl MissionRuntime {
 
     async fn begin(&mut self, myself: &ActorRef<MissionMsg>) -> Result<(), ActorProcessingErr> {
         let cfg = self.config.clone();
-        if let (Some(who), true) = (cfg.real_time_only(), (self.timebase.factor - 1.0).abs() > 1e-9) {
-            return Err(format!("{who} run in real time: use a time scale of 1").into());
-        }
-        let mut world = SimWorld::new(&cfg)?;
         self.init_end_ns = secs_to_ns(cfg.mission.init_s);
-        world.hold_until(self.init_end_ns);
-        let sim = SimHandle::new(world, self.timebase.clock.clone());
-        self.sim = Some(sim.clone());
-        let truth_sim = sim.clone();
-        let truth: TruthFn = Arc::new(move |robot, stamp_ns| {
-            let world = truth_sim.lock();
-            let i = world.robots().iter().position(|r| r.id == robot)?;
-            let t = world.truth_at(i, world.robots()[i].clock_to_sim_ns(stamp_ns))?;
-            Some([t.x_m, t.y_m, t.heading_rad])
-        });
-        tell(&self.hub, HubMsg::SetTruth(Some(truth)));
-
-        let providers = Providers::for_scenario(&cfg, &sim)?;
+        let (providers, truth) = match &self.replay {
+            Some(recording) => {
+                (replayed_devices(recording, &cfg, &self.timebase), GroundTruth::Recorded(recording.clone()))
+            }
+            None => {
+                if let (Some(who), true) = (cfg.real_time_only(), (self.timebase.factor - 1.0).abs() > 1e-9) {
+                    return Err(format!("{who} run in real time: use a time scale of 1").into());
+                }
+                let mut world = SimWorld::new(&cfg)?;
+                world.hold_until(self.init_end_ns);
+                let sim = SimHandle::new(world, self.timebase.clock.clone());
+                (Providers::for_scenario(&cfg, &sim)?, GroundTruth::World(sim))
+            }
+        };
+        tell(&self.hub, HubMsg::SetTruth(Some(truth.truth_fn())));
+        self.truth = Some(truth.clone());
         if let Some(options) = self.record.take() {
             let recorder = super::recorder::open(&options, &cfg, self.id, &self.timebase)?;
             let events = ractor::call!(self.hub, HubMsg::Subscribe)?;
@@ -175,21 +186,22 @@ impl MissionRuntime {
         let graph = build(&FleetSpec::from_config(&cfg)?, &providers, &context).await;
         // Whatever was spawned before a failure is stopped with the mission (the linked actors).
         let graph = graph?;
-        // Each simulated robot follows its course on its own estimate, as a real one does.
         let board = graph.board.clone();
-        sim.lock().steer_on(Steering::Beliefs(Arc::new(move |robot| {
-            board.get(robot).map(|e| (e.stamp_ns, e.ar.pose()))
-        })));
         self.graph = Some(graph);
-        let pilot = Pilot::new(&cfg, &providers.arcos, &sim)?;
-        super::pilot::await_connections(&providers.arcos).await?;
-
         let tb = &self.timebase;
         self.timers.push(myself.send_interval(tb.real(1_000_000_000), || MissionMsg::HealthTick));
-        if !pilot.is_empty() {
-            self.timers.push(myself.send_interval(tb.real(PILOT_PERIOD_NS), || MissionMsg::Pilot));
+        if let Some(sim) = truth.world() {
+            // Each simulated robot follows its course on its own estimate, as a real one does.
+            sim.lock().steer_on(Steering::Beliefs(Arc::new(move |robot| {
+                board.get(robot).map(|e| (e.stamp_ns, e.ar.pose()))
+            })));
+            let pilot = Pilot::new(&cfg, &providers.arcos, sim)?;
+            super::pilot::await_connections(&providers.arcos).await?;
+            if !pilot.is_empty() {
+                self.timers.push(myself.send_interval(tb.real(PILOT_PERIOD_NS), || MissionMsg::Pilot));
+            }
+            self.pilot = Some(pilot);
         }
-        self.pilot = Some(pilot);
         let record_every = tb.real(secs_to_ns(cfg.mission.record_period_ms * 1e-3));
         self.timers.push(myself.send_interval(record_every, || MissionMsg::Record));
         // (The robots on ARCOS may have taken some of the initialization to connect.)
@@ -217,24 +229,20 @@ impl MissionRuntime {
 
     /// Samples every robot's estimate against the truth at the estimate's own time.
     fn record(&mut self) {
-        let (Some(sim), Some(graph)) = (&self.sim, &self.graph) else { return };
-        let board = graph.board.snapshot();
-        let world = sim.lock();
-        for (i, r) in world.robots().iter().enumerate() {
-            let Some(entry) = board.get(&r.id) else { continue };
-            let t_ns = r.clock_to_sim_ns(entry.stamp_ns);
-            let track = self.tracks.entry(r.id.clone()).or_default();
-            if track.last().is_some_and(|s| s.t_ns >= t_ns) {
+        let (Some(truth), Some(graph)) = (&self.truth, &self.graph) else { return };
+        for (robot, stamp_ns, sample) in truth.track_samples(&graph.board.snapshot()) {
+            let track = self.tracks.entry(robot.clone()).or_default();
+            if track.last().is_some_and(|s| s.t_ns >= sample.t_ns) {
                 continue;
             }
-            let Some(truth) = world.truth_at(i, t_ns) else { continue };
-            let sample =
-                TrackSample { t_ns, path_m: world.path_length_m(i), truth, ar: entry.ar, br: entry.br };
             if let Some((recorder, _)) = &self.recording {
-                let topic = format!("/{}/track", r.id);
-                recorder.json(&topic, schemas::TRACK, self.timebase.now_ns(), entry.stamp_ns, &sample);
+                let topic = format!("/{robot}/track");
+                let message = TrackMessage { stamp_ns, sample };
+                recorder.json(&topic, schemas::TRACK, self.timebase.now_ns(), stamp_ns, &message);
+                track.push(message.sample);
+            } else {
+                track.push(sample);
             }
-            track.push(sample);
         }
     }
 
@@ -296,125 +304,6 @@ impl MissionRuntime {
         Some(summary)
     }
 
-    /// Writes every track as CSV (t, path, truth, AR, BR, σ) for plots and debugging, when
-    /// `FLEETLOC_TRACKS_CSV` names a file.
-    fn dump_tracks(&self) {
-        let Ok(path) = std::env::var("FLEETLOC_TRACKS_CSV") else { return };
-        let named: Vec<(String, &[TrackSample])> =
-            self.tracks.iter().map(|(id, t)| (id.clone(), t.as_slice())).collect();
-        if let Err(e) = std::fs::write(&path, crate::report::tracks_csv(&named)) {
-            tracing::warn!(%path, %e, "could not write the tracks");
-        }
-    }
-
-    async fn report(&mut self) -> Option<Report> {
-        self.dump_tracks();
-        let g = self.graph.as_ref()?;
-        let counters = g.counters().await;
-        let (blocked_s, relayed_ranges) = match &g.resolver {
-            Some(r) => ractor::call!(r, ResolverMsg::BlockedSeconds).unwrap_or_default(),
-            None => Default::default(),
-        };
-        let fusion = match &g.fusion {
-            Some(f) => ractor::call!(f, FusionMsg::Stats).unwrap_or_default(),
-            None => Default::default(),
-        };
-        let detector = match &g.detector {
-            Some(d) => ractor::call!(d, DetectorMsg::Stats).unwrap_or_default(),
-            None => Default::default(),
-        };
-        let snapshot = ractor::call!(self.hub, HubMsg::Snapshot).unwrap_or_default();
-        // Members' clock estimates against the simulated clocks (leader − member = −(offset + drift·t)).
-        let (mut clock_offset_error_ms, mut clock_offsets) = (BTreeMap::new(), BTreeMap::new());
-        for (id, p) in &g.proxies {
-            let (Ok(Some(status)), Some(cfg)) =
-                (ractor::call!(p, ProxyMsg::Status), self.config.robots.iter().find(|r| &r.id == id))
-            else {
-                continue;
-            };
-            if let Some(est_ms) = status.clock_offset_ms {
-                let t_s = self.timebase.now_ns() as f64 * 1e-9;
-                let truth_ms = -(cfg.sim.clock_offset_ms + cfg.sim.clock_drift_ppm * 1e-3 * t_s);
-                clock_offset_error_ms.insert(id.clone(), (est_ms - truth_ms).abs());
-                let estimate = ClockOffsetEstimate { leader_minus_member_ms: est_ms, read_at_s: t_s };
-                clock_offsets.insert(id.clone(), estimate);
-            }
-        }
-        let outcome = MissionOutcome {
-            scenario: self.config.scenario.name.clone(),
-            seed: self.config.scenario.seed,
-            // A mission stopped early ran less than it was planned for (0 if stopped during
-            // initialization): per-second figures and the hidden share are of what it ran.
-            duration_s: ((self.timebase.now_ns() - self.init_end_ns) as f64 * 1e-9)
-                .clamp(0.0, self.config.scenario.duration_s),
-            robots: self
-                .config
-                .robots
-                .iter()
-                .map(|r| {
-                    let role = match r.role {
-                        Role::Leader => "leader",
-                        Role::Member => "member",
-                    };
-                    (r.id.clone(), role.to_owned())
-                })
-                .collect(),
-            tracks: self.tracks.clone(),
-            init_end_ns: self.init_end_ns,
-            counters,
-            blocked_s,
-            stopped_s: self
-                .pilot
-                .as_ref()
-                .map(|p| p.stopped_seconds(self.init_end_ns, self.timebase.now_ns()))
-                .unwrap_or_default(),
-            relayed_ranges,
-            clock_offset_error_ms,
-            clock_offsets,
-            restarts: snapshot
-                .health
-                .iter()
-                .filter(|(_, h)| h.restarts > 0)
-                .map(|(k, h)| (k.clone(), h.restarts))
-                .collect(),
-            fusion_rejected: fusion
-                .rejected
-                .iter()
-                .chain(&detector.rejected)
-                .map(|(k, v)| ((*k).to_owned(), *v))
-                .collect(),
-            camera: g.fusion.as_ref().map(|_| camera_tallies(&fusion)),
-            detection: DetectionReport {
-                frames: detector.frames,
-                stage1_frames: detector.stage1_frames,
-                detections: detector.detections,
-                tracked: detector.tracked,
-                occluded: detector.occluded,
-                stage1_mean_us: detector.stage1_us / detector.stage1_frames.max(1) as f64,
-                stage2_mean_us: detector.stage2_us / detector.detections.max(1) as f64,
-                deviation_exceeds_half_width: fusion.deviation_exceeds_half_width,
-                max_deviation_deg: fusion.max_deviation_rad.to_degrees(),
-            },
-        };
-        Some(outcome.report())
-    }
-
-    /// Why each robot without a pose has none, from what the leader's camera made of the
-    /// landmarks and of each member's column so far.
-    async fn why_uninitialized(&self, missing: &[String]) -> Vec<(String, String)> {
-        let camera = match self.graph.as_ref().and_then(|g| g.fusion.as_ref()) {
-            Some(f) => ractor::call!(f, FusionMsg::Stats).ok().map(|s| camera_tallies(&s)),
-            None => None,
-        };
-        missing
-            .iter()
-            .map(|id| {
-                let leader = self.config.robots.iter().any(|r| &r.id == id && r.role == Role::Leader);
-                (id.clone(), crate::report::why_not_localized(camera.as_ref(), id, leader))
-            })
-            .collect()
-    }
-
     /// The run starts once the leader and every member have a pose; the robots wait (up to three
     /// initialization periods) for the ones still missing.
     async fn end_init(&mut self, myself: &ActorRef<MissionMsg>) {
@@ -424,8 +313,8 @@ impl MissionRuntime {
         if !missing.is_empty() && waited_ns < 2 * init_ns {
             tracing::info!(?missing, "initialization not complete; robots wait another second");
             self.init_end_ns += 1_000_000_000;
-            if let Some(sim) = &self.sim {
-                sim.lock().hold_until(self.init_end_ns);
+            if let Some(truth) = &self.truth {
+                truth.hold_until(self.init_end_ns);
             }
             myself.send_after(self.timebase.real(1_000_000_000), || MissionMsg::EndInit);
             return;
@@ -440,7 +329,11 @@ impl MissionRuntime {
         if let Some(f) = self.graph.as_ref().and_then(|g| g.fusion.as_ref()) {
             tell(f, FusionMsg::SetPhase(Phase::Run));
         }
-        let finish_ns = self.init_end_ns + secs_to_ns(self.config.scenario.duration_s);
+        let mut finish_ns = self.init_end_ns + secs_to_ns(self.config.scenario.duration_s);
+        if let Some(recording) = &self.replay {
+            // (a recording cut short, or of a mission stopped early, ends the replay with it)
+            finish_ns = finish_ns.min(recording.end_ns.max(self.timebase.now_ns()));
+        }
         let delay = self.timebase.real(finish_ns - self.timebase.now_ns());
         myself.send_after(delay, || MissionMsg::Finish);
         self.update(MissionState::Running, None, None).await;
@@ -486,7 +379,8 @@ impl Actor for MissionActor {
             supervisor: args.supervisor,
             hub: args.hub,
             timebase: Timebase { clock, factor: args.request.time_factor },
-            sim: None,
+            replay: args.request.replay,
+            truth: None,
             graph: None,
             pilot: None,
             tracks: BTreeMap::new(),
@@ -546,7 +440,8 @@ impl Actor for MissionActor {
             MissionMsg::EndInit => state.end_init(&myself).await,
             MissionMsg::Record => state.record(),
             MissionMsg::Pilot => {
-                if let (Some(pilot), Some(sim), Some(graph)) = (&mut state.pilot, &state.sim, &state.graph) {
+                let sim = state.truth.as_ref().and_then(GroundTruth::world);
+                if let (Some(pilot), Some(sim), Some(graph)) = (&mut state.pilot, sim, &state.graph) {
                     pilot.step(sim, &state.hub, &state.timebase, &graph.board);
                 }
                 let (now_ns, run_ns) = (state.timebase.now_ns(), state.init_end_ns);
@@ -572,14 +467,22 @@ impl Actor for MissionActor {
     }
 }
 
-/// The fusion's tallies by landmark and by member id, with its failed landmark fixes.
-fn camera_tallies(stats: &super::fusion::FusionStats) -> CameraTallies {
-    let (mut landmarks, mut members) = (BTreeMap::new(), BTreeMap::new());
-    for (target, tally) in &stats.targets {
-        match target {
-            TargetId::Landmark(id) => landmarks.insert(id.clone(), tally.clone()),
-            TargetId::Member(id) => members.insert(id.clone(), tally.clone()),
-        };
+/// The recorded devices of `recording`, each served at the time it was recorded.
+fn replayed_devices(recording: &Arc<Recording>, config: &Config, timebase: &Timebase) -> Providers {
+    let provider: Arc<dyn crate::drivers::provider::DriverProvider> =
+        Arc::new(recording.provider(timebase.clock.clone()));
+    let mut providers = Providers::default();
+    for r in &config.robots {
+        for kind in DriverKind::of(r) {
+            if recording.samples(&r.id, kind) > 0 {
+                providers.set(&r.id, kind, provider.clone());
+            }
+        }
     }
-    CameraTallies::new(landmarks, members, stats.rejected.iter().map(|(k, v)| (*k, *v)))
+    for (robot, kind) in recording.missing_devices() {
+        tracing::warn!(%robot, device = %kind, "not in the recording: the replay runs without it");
+    }
+    providers
 }
+
+mod report;

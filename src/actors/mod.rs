@@ -26,6 +26,7 @@ pub mod supervisor;
 pub mod telemetry;
 #[cfg(test)]
 mod test_actors;
+pub mod truth;
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};

@@ -87,7 +87,7 @@ impl DeviceTopic {
             _ => None,
         };
         DeviceTopic {
-            topic: format!("/{}/{}", robot.id, kind),
+            topic: crate::drivers::recorded::device_topic(&robot.id, kind),
             frame_id: format!("{}/{}", robot.id, kind),
             beams_rad,
         }

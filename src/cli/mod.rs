@@ -6,6 +6,7 @@ pub mod emulate;
 mod eval;
 pub mod member;
 mod outcome;
+mod playback;
 pub mod scenario;
 pub mod service;
 
@@ -148,6 +149,9 @@ pub struct EvalArgs {
 pub enum ReplaySource {
     /// A UTIAS MRCLAM dataset directory (e.g. `../shared/data/mrclam/Dataset6`).
     Mrclam(ReplayMrclamArgs),
+    /// A mission's MCAP recording (`fleetloc run --record`): its driver samples through the same
+    /// fleet graph, its estimates compared with the recorded ones.
+    Mcap(playback::ReplayMcapArgs),
 }
 
 #[derive(Debug, Args)]
@@ -354,7 +358,22 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         anyhow::bail!("{who} run in real time: use --time-scale 1");
     }
     print!("{}", describe(&cfg));
-    let (runtime, factor) = match scale {
+    let (runtime, factor) = runtime_for(scale)?;
+    let frames: FrameFormat =
+        args.record_frames.parse().map_err(|e: String| anyhow::anyhow!("--record-frames {e}"))?;
+    let record = args.record.clone().map(|path| RecordOptions { path, frames });
+    let request = MissionRequest { faults, record, ..MissionRequest::new(cfg, factor) };
+    if !args.headless {
+        return runtime.block_on(serve(&args, request));
+    }
+    run_headless(&runtime, request, args.report.as_ref())
+}
+
+/// The runtime a mission at `scale` runs on, and the factor it runs at: at `max`, a single thread
+/// on a paused clock that jumps to the next timer whenever every task waits (as fast as the
+/// machine allows, and the same run each time); else the clock of the machine, scaled.
+fn runtime_for(scale: TimeScale) -> anyhow::Result<(tokio::runtime::Runtime, f64)> {
+    Ok(match scale {
         TimeScale::Max => {
             (tokio::runtime::Builder::new_current_thread().enable_all().start_paused(true).build()?, 1.0)
         }
@@ -365,14 +384,16 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
                 .build()?,
             f,
         ),
-    };
-    let frames: FrameFormat =
-        args.record_frames.parse().map_err(|e: String| anyhow::anyhow!("--record-frames {e}"))?;
-    let record = args.record.clone().map(|path| RecordOptions { path, frames });
-    let request = MissionRequest { config: cfg, time_factor: factor, faults, record };
-    if !args.headless {
-        return runtime.block_on(serve(&args, request));
-    }
+    })
+}
+
+/// Runs one mission without the API, until it ends or a signal stops it; prints its summary and
+/// writes its report.
+fn run_headless(
+    runtime: &tokio::runtime::Runtime,
+    request: MissionRequest,
+    report_path: Option<&PathBuf>,
+) -> anyhow::Result<()> {
     let (result, stopped_by) = runtime.block_on(async {
         // SIGINT and SIGTERM stop the mission as the API's stop does: it reports what it ran.
         let mut signals = StopSignals::new().context("catching SIGINT and SIGTERM")?;
@@ -393,7 +414,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         Err(e) => return Err(e.into()),
     };
     if let Some(report) = &report {
-        finish_report(report, args.report.as_ref())?;
+        finish_report(report, report_path)?;
     }
     match stopped_by {
         // A job cut short has not done its work, whatever the part it ran measured.
@@ -455,6 +476,7 @@ pub fn describe(config: &Config) -> String {
 pub fn run_cli(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Replay(ReplaySource::Mrclam(args)) => replay_command(&args),
+        Command::Replay(ReplaySource::Mcap(args)) => playback::replay_mcap(&args),
         Command::Eval(args) => {
             if let Some(count) = args.generated {
                 return eval_generated(&args, count);

@@ -60,6 +60,41 @@ pub fn summarize(r: &Report) -> String {
     if !r.health.restarts.is_empty() {
         out.push_str(&format!("  restarts: {:?}\n", r.health.restarts));
     }
+    if let Some(replay) = &r.replay {
+        out.push_str(&summarize_replay(replay));
+    }
+    out
+}
+
+/// How a replay compares with its recording, a line per robot.
+fn summarize_replay(c: &crate::report::replayed::ReplayCheck) -> String {
+    let mut out = format!("replay of {} (frames {}): ", c.recording, c.frames);
+    out.push_str(if c.reproduced() {
+        "every recorded estimate reproduced bit for bit\n"
+    } else {
+        "estimates apart from the recorded ones\n"
+    });
+    out.push_str("  robot      recorded  replayed  identical   Δ max mm   Δ rms mm   Δ heading max °\n");
+    for (id, r) in &c.robots {
+        out.push_str(&format!(
+            "  {id:<10} {:>8}  {:>8}  {:>9}   {:>8.3}   {:>8.3}   {:>15.4}\n",
+            r.recorded,
+            r.replayed,
+            r.identical,
+            r.max_position_m * 1e3,
+            r.rms_position_m * 1e3,
+            r.max_heading_deg
+        ));
+    }
+    if let Some(why) = &c.truncated {
+        out.push_str(&format!("  the recording ends early (read up to: {why})\n"));
+    }
+    if !c.missing_devices.is_empty() {
+        out.push_str(&format!(
+            "  not in the recording, replayed without: {}\n",
+            c.missing_devices.join(", ")
+        ));
+    }
     out
 }
 

@@ -1,0 +1,564 @@
+//! A mission's MCAP recording read back ([`super::mcap`] writes it), and its driver samples
+//! served as drivers again: `fleetloc replay mcap` runs them through the same fleet graph as a
+//! live mission. Each device's recorded samples come back in the batches its driver delivered
+//! them, at the mission time they were delivered (`log_time`): a recorded driver polled on the
+//! same clock as the live one returns exactly what the live one did. The recorded track samples
+//! (truth where simulated) are kept for scoring the replay; nothing of them reaches the drivers.
+//!
+//! The whole file is read into memory at open (frames stay compressed until polled): a paper
+//! mission recorded with JPEG frames is some 27 MB a minute.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, PoisonError};
+
+use base64::Engine;
+use opencv::core::Vector;
+use opencv::imgcodecs;
+use opencv::prelude::*;
+use serde::de::DeserializeOwned;
+use serde::Deserialize;
+
+use super::device_topic;
+use crate::config::{Config, DeviceDriver, RobotConfig};
+use crate::drivers::arcos::sip::SIP_RATE_HZ;
+use crate::drivers::clock::Clock;
+use crate::drivers::provider::{AnyFactory, DriverFactory, DriverKind, DriverProvider, Provided, PtzFactory};
+use crate::drivers::{
+    CameraFrame, DriverError, GyroSample, LaserSample, OdometerSample, PanSample, Ptz, SonarSample, Source,
+};
+use crate::model::laser::LaserScan;
+use crate::model::pose::Pose2;
+use crate::model::stamped::{fraction, lerp, lerp_angle};
+use crate::report::TrackSample;
+
+/// Recorded truth further apart than this is a gap: no truth is made up inside it.
+pub const MAX_TRUTH_GAP_NS: i64 = 250_000_000;
+
+#[derive(Debug, thiserror::Error)]
+pub enum PlaybackError {
+    #[error("reading {path}: {why}")]
+    Read { path: String, why: String },
+    #[error("{path} is not a fleetloc recording: {why}")]
+    NotFleetloc { path: String, why: String },
+    #[error("{path}: message {sequence} on {topic}: {why}")]
+    Message { path: String, topic: String, sequence: u32, why: String },
+}
+
+/// A device's recorded samples, each with the mission time it was delivered at (ns).
+type Timeline<T> = Arc<Vec<(i64, T)>>;
+
+/// A camera frame as recorded: compressed, decoded when polled.
+#[derive(Debug, Clone)]
+pub struct EncodedFrame {
+    pub stamp_ns: i64,
+    pub data: Vec<u8>,
+}
+
+#[derive(Debug, Clone)]
+enum Samples {
+    Odometer(Timeline<OdometerSample>),
+    Gyro(Timeline<GyroSample>),
+    Laser(Timeline<LaserSample>),
+    Camera(Timeline<EncodedFrame>),
+    Ptz(Timeline<PanSample>),
+    Sonar(Timeline<SonarSample>),
+}
+
+impl Samples {
+    fn len(&self) -> usize {
+        match self {
+            Samples::Odometer(t) => t.len(),
+            Samples::Gyro(t) => t.len(),
+            Samples::Laser(t) => t.len(),
+            Samples::Camera(t) => t.len(),
+            Samples::Ptz(t) => t.len(),
+            Samples::Sonar(t) => t.len(),
+        }
+    }
+}
+
+/// One track sample of a robot as recorded, with the estimate's stamp (the robot's clock) that
+/// it was taken at: how a replayed estimate finds its truth.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, Deserialize)]
+pub struct TrackMessage {
+    pub stamp_ns: i64,
+    #[serde(flatten)]
+    pub sample: TrackSample,
+}
+
+/// A recorded mission, read back.
+#[derive(Debug)]
+pub struct Recording {
+    pub path: PathBuf,
+    /// The scenario the mission ran (attached as `scenario.toml`).
+    pub config: Config,
+    /// The `fleetloc` metadata record (version, mission id, seed, time factor, frames).
+    pub metadata: BTreeMap<String, String>,
+    /// Why reading ended before the file's end (a file cut short by a crash), if it did.
+    pub truncated: Option<String>,
+    /// The last message's mission time.
+    pub end_ns: i64,
+    devices: BTreeMap<(String, DriverKind), Samples>,
+    /// Each robot's track samples, in stamp order.
+    tracks: BTreeMap<String, Vec<TrackMessage>>,
+}
+
+/// The laser scan's fields read back (Foxglove's `LaserScan`, a beam without a return as 0).
+#[derive(Deserialize)]
+struct LaserMessage {
+    stamp_ns: i64,
+    ranges: Vec<f64>,
+}
+
+#[derive(Deserialize)]
+struct ImageMessage {
+    stamp_ns: i64,
+    data: String,
+}
+
+impl Recording {
+    /// Reads `path`. A file cut short (the process killed mid-mission) is read up to its last
+    /// complete chunk, and says so in [`Recording::truncated`].
+    pub fn open(path: &Path) -> Result<Recording, PlaybackError> {
+        let shown = path.display().to_string();
+        let bytes = std::fs::read(path)
+            .map_err(|e| PlaybackError::Read { path: shown.clone(), why: e.to_string() })?;
+        Self::parse(path, &bytes)
+    }
+
+    fn parse(path: &Path, bytes: &[u8]) -> Result<Recording, PlaybackError> {
+        use ::mcap::records::Record;
+        let shown = path.display().to_string();
+        let not_ours = |why: &str| PlaybackError::NotFleetloc { path: shown.clone(), why: why.to_owned() };
+        let records = ::mcap::read::ChunkFlattener::new(bytes)
+            .map_err(|e| PlaybackError::Read { path: shown.clone(), why: e.to_string() })?;
+        let (mut topics, mut scenario, mut metadata) = (BTreeMap::new(), None, BTreeMap::new());
+        let mut raw: BTreeMap<u16, Vec<(i64, u32, Vec<u8>)>> = BTreeMap::new();
+        let (mut truncated, mut end_ns, mut header) = (None, 0, false);
+        for record in records {
+            match record {
+                Ok(Record::Header(_)) => header = true,
+                Ok(Record::Channel(c)) => {
+                    topics.insert(c.id, c.topic);
+                }
+                Ok(Record::Message { header, data }) => {
+                    let log_ns = i64::try_from(header.log_time).unwrap_or(i64::MAX);
+                    end_ns = end_ns.max(log_ns);
+                    raw.entry(header.channel_id).or_default().push((
+                        log_ns,
+                        header.sequence,
+                        data.into_owned(),
+                    ));
+                }
+                Ok(Record::Attachment { header, data, .. }) if header.name == "scenario.toml" => {
+                    scenario = Some(String::from_utf8_lossy(&data).into_owned());
+                }
+                Ok(Record::Metadata(m)) if m.name == "fleetloc" => metadata = m.metadata,
+                Ok(_) => {}
+                Err(e) if !header => {
+                    return Err(PlaybackError::Read { path: shown, why: format!("not an MCAP file ({e})") })
+                }
+                Err(e) => {
+                    truncated = Some(e.to_string());
+                    break;
+                }
+            }
+        }
+        let scenario = scenario.ok_or_else(|| not_ours("it has no scenario.toml attachment"))?;
+        let config = Config::from_toml_str(&scenario, &format!("{shown} (scenario.toml)"))
+            .map_err(|e| not_ours(&format!("its scenario does not load: {e}")))?;
+        let mut recording = Recording {
+            path: path.to_owned(),
+            config,
+            metadata,
+            truncated,
+            end_ns,
+            devices: BTreeMap::new(),
+            tracks: BTreeMap::new(),
+        };
+        let by_topic: BTreeMap<String, Vec<(i64, u32, Vec<u8>)>> =
+            raw.into_iter().filter_map(|(id, m)| Some((topics.get(&id)?.clone(), m))).collect();
+        for robot in &recording.config.robots {
+            for kind in DriverKind::ALL {
+                let topic = device_topic(&robot.id, kind);
+                if let Some(messages) = by_topic.get(&topic) {
+                    let samples = decode_device(kind, messages, &topic, &shown)?;
+                    recording.devices.insert((robot.id.clone(), kind), samples);
+                }
+            }
+            if let Some(messages) = by_topic.get(&format!("/{}/track", robot.id)) {
+                let topic = format!("/{}/track", robot.id);
+                let mut track: Vec<TrackMessage> =
+                    decode(messages, &topic, &shown, same)?.into_iter().map(|(_, m)| m).collect();
+                track.sort_by_key(|m| m.stamp_ns);
+                track.dedup_by_key(|m| m.stamp_ns);
+                recording.tracks.insert(robot.id.clone(), track);
+            }
+        }
+        Ok(recording)
+    }
+
+    /// How camera frames were stored (`jpeg (quality 90)`, `png`, `none`), as the file says.
+    pub fn frames(&self) -> &str {
+        self.metadata.get("frames").map_or("unknown", String::as_str)
+    }
+
+    /// How many samples of device `kind` of `robot` were recorded.
+    pub fn samples(&self, robot: &str, kind: DriverKind) -> usize {
+        self.devices.get(&(robot.to_owned(), kind)).map_or(0, Samples::len)
+    }
+
+    /// The devices whose configuration the recording has but whose samples it has not (a camera
+    /// recorded with `--record-frames none`, a device that never delivered).
+    pub fn missing_devices(&self) -> Vec<(String, DriverKind)> {
+        let mut missing = Vec::new();
+        for r in &self.config.robots {
+            for kind in DriverKind::of(r) {
+                if r.device(kind.as_str()).driver != DeviceDriver::None && self.samples(&r.id, kind) == 0 {
+                    missing.push((r.id.clone(), kind));
+                }
+            }
+        }
+        missing
+    }
+
+    /// Every robot's recorded track samples.
+    pub fn tracks(&self) -> BTreeMap<String, Vec<TrackSample>> {
+        self.tracks.iter().map(|(id, t)| (id.clone(), t.iter().map(|m| m.sample.clone()).collect())).collect()
+    }
+
+    /// Where `robot` was when its clock read `stamp_ns`, from the recorded track: the sample at
+    /// that stamp, or interpolated between the two around it (none across a gap longer than
+    /// [`MAX_TRUTH_GAP_NS`], nor outside the track). Its `ar`/`br` are the recorded estimate's.
+    pub fn truth_at(&self, robot: &str, stamp_ns: i64) -> Option<TrackSample> {
+        let track = self.tracks.get(robot)?;
+        let i = track.partition_point(|m| m.stamp_ns <= stamp_ns);
+        let a = track.get(i.checked_sub(1)?)?;
+        if a.stamp_ns == stamp_ns {
+            return Some(a.sample.clone());
+        }
+        let b = track.get(i)?;
+        if b.stamp_ns - a.stamp_ns > MAX_TRUTH_GAP_NS {
+            return None;
+        }
+        let f = fraction(stamp_ns, a.stamp_ns, b.stamp_ns);
+        let (p, q) = (&a.sample.truth, &b.sample.truth);
+        Some(TrackSample {
+            t_ns: a.sample.t_ns + ((b.sample.t_ns - a.sample.t_ns) as f64 * f).round() as i64,
+            path_m: lerp(a.sample.path_m, b.sample.path_m, f),
+            truth: Pose2::new(
+                lerp(p.x_m, q.x_m, f),
+                lerp(p.y_m, q.y_m, f),
+                lerp_angle(p.heading_rad, q.heading_rad, f),
+            ),
+            ar: a.sample.ar,
+            br: a.sample.br,
+        })
+    }
+
+    /// The recording as a driver provider: each recorded device served on `clock` (the replay
+    /// mission's, which starts at zero as the recorded one did).
+    pub fn provider(self: &Arc<Self>, clock: Arc<dyn Clock>) -> RecordedProvider {
+        RecordedProvider { recording: self.clone(), clock, cursors: Arc::default() }
+    }
+}
+
+fn decode<T: DeserializeOwned, U>(
+    messages: &[(i64, u32, Vec<u8>)],
+    topic: &str,
+    path: &str,
+    mut convert: impl FnMut(T) -> Result<U, String>,
+) -> Result<Vec<(i64, U)>, PlaybackError> {
+    messages
+        .iter()
+        .map(|(log_ns, sequence, data)| {
+            let failed = |why: String| PlaybackError::Message {
+                path: path.to_owned(),
+                topic: topic.to_owned(),
+                sequence: *sequence,
+                why,
+            };
+            let value: T = serde_json::from_slice(data).map_err(|e| failed(e.to_string()))?;
+            Ok((*log_ns, convert(value).map_err(failed)?))
+        })
+        .collect()
+}
+
+fn same<T>(value: T) -> Result<T, String> {
+    Ok(value)
+}
+
+fn decode_device(
+    kind: DriverKind,
+    messages: &[(i64, u32, Vec<u8>)],
+    topic: &str,
+    path: &str,
+) -> Result<Samples, PlaybackError> {
+    Ok(match kind {
+        DriverKind::Odometer => Samples::Odometer(Arc::new(decode(messages, topic, path, same)?)),
+        DriverKind::Gyro => Samples::Gyro(Arc::new(decode(messages, topic, path, same)?)),
+        DriverKind::Sonar => Samples::Sonar(Arc::new(decode(messages, topic, path, same)?)),
+        DriverKind::Ptz => Samples::Ptz(Arc::new(decode(messages, topic, path, same)?)),
+        DriverKind::Laser => Samples::Laser(Arc::new(decode(messages, topic, path, |m: LaserMessage| {
+            // (0 is below any scanner's minimum range: it is how a beam without a return was written)
+            let ranges_m = m.ranges.into_iter().map(|r| (r > 0.0).then_some(r)).collect();
+            Ok(LaserSample { stamp_ns: m.stamp_ns, scan: LaserScan { ranges_m } })
+        })?)),
+        DriverKind::Camera => Samples::Camera(Arc::new(decode(messages, topic, path, |m: ImageMessage| {
+            let data = base64::engine::general_purpose::STANDARD
+                .decode(m.data)
+                .map_err(|e| format!("the image is not base64: {e}"))?;
+            Ok(EncodedFrame { stamp_ns: m.stamp_ns, data })
+        })?)),
+    })
+}
+
+/// Serves a recording's devices. A device's position in its recording is kept across driver
+/// restarts: a restarted driver goes on from where the last one stopped.
+#[derive(Clone)]
+pub struct RecordedProvider {
+    recording: Arc<Recording>,
+    clock: Arc<dyn Clock>,
+    cursors: Arc<Mutex<BTreeMap<(String, DriverKind), Cursor>>>,
+}
+
+type Cursor = Arc<Mutex<usize>>;
+
+impl RecordedProvider {
+    fn cursor(&self, robot: &str, kind: DriverKind) -> Cursor {
+        let mut cursors = self.cursors.lock().unwrap_or_else(PoisonError::into_inner);
+        cursors.entry((robot.to_owned(), kind)).or_default().clone()
+    }
+}
+
+impl DriverProvider for RecordedProvider {
+    fn provide(&self, robot: &RobotConfig, kind: DriverKind) -> Result<Option<Provided>, DriverError> {
+        let Some(samples) = self.recording.devices.get(&(robot.id.clone(), kind)) else {
+            return Ok(None);
+        };
+        fn served<T: Clone + Send + Sync + 'static>(
+            timeline: &Timeline<T>,
+            cursor: Cursor,
+            clock: &Arc<dyn Clock>,
+        ) -> DriverFactory<T> {
+            let (timeline, clock) = (timeline.clone(), clock.clone());
+            Arc::new(move || {
+                let source =
+                    Played { timeline: timeline.clone(), cursor: cursor.clone(), clock: clock.clone() };
+                Ok(Box::new(source) as Box<dyn Source<T>>)
+            })
+        }
+        let (cursor, clock) = (self.cursor(&robot.id, kind), &self.clock);
+        let factory = match samples {
+            Samples::Odometer(t) => AnyFactory::Odometer(served(t, cursor, clock)),
+            Samples::Gyro(t) => AnyFactory::Gyro(served(t, cursor, clock)),
+            Samples::Laser(t) => AnyFactory::Laser(served(t, cursor, clock)),
+            Samples::Sonar(t) => AnyFactory::Sonar(served(t, cursor, clock)),
+            Samples::Camera(t) => {
+                let frames = served(t, cursor, clock);
+                AnyFactory::Camera(Arc::new(move || {
+                    Ok(Box::new(PlayedCamera { frames: frames()?, notices: Vec::new() })
+                        as Box<dyn Source<CameraFrame>>)
+                }))
+            }
+            Samples::Ptz(t) => {
+                let pans = served(t, cursor, clock);
+                let factory: PtzFactory =
+                    Arc::new(move || Ok(Box::new(PlayedPtz { pans: pans()? }) as Box<dyn Ptz>));
+                AnyFactory::Ptz(factory)
+            }
+        };
+        // The live driver's poll rate, so that polls fall where the live ones did (an ARCOS base
+        // reports at its SIP rate whatever the scenario says).
+        let rate_hz = (robot.device(kind.as_str()).driver == DeviceDriver::Arcos).then_some(SIP_RATE_HZ);
+        Ok(Some(Provided { factory, rate_hz }))
+    }
+}
+
+/// One device's recorded samples, delivered once the clock reaches the time they were recorded at.
+struct Played<T> {
+    timeline: Timeline<T>,
+    cursor: Cursor,
+    clock: Arc<dyn Clock>,
+}
+
+impl<T: Clone + Send + Sync> Source<T> for Played<T> {
+    fn poll(&mut self) -> Result<Vec<T>, DriverError> {
+        let now = self.clock.now_ns();
+        let mut at = self.cursor.lock().unwrap_or_else(PoisonError::into_inner);
+        let due = self.timeline[*at..].partition_point(|(log_ns, _)| *log_ns <= now);
+        let samples = self.timeline[*at..*at + due].iter().map(|(_, s)| s.clone()).collect();
+        *at += due;
+        Ok(samples)
+    }
+}
+
+/// Recorded frames, decoded as they are polled; one that does not decode is skipped, said in a
+/// notice (a health warning).
+struct PlayedCamera {
+    frames: Box<dyn Source<EncodedFrame>>,
+    notices: Vec<String>,
+}
+
+impl Source<CameraFrame> for PlayedCamera {
+    fn poll(&mut self) -> Result<Vec<CameraFrame>, DriverError> {
+        let mut frames = Vec::new();
+        for f in self.frames.poll()? {
+            match imgcodecs::imdecode(&Vector::from_slice(&f.data), imgcodecs::IMREAD_COLOR) {
+                Ok(image) if !image.empty() => frames.push(CameraFrame { stamp_ns: f.stamp_ns, image }),
+                Ok(_) => {
+                    self.notices.push(format!("the recorded frame at {} ns is not an image", f.stamp_ns))
+                }
+                Err(e) => {
+                    self.notices.push(format!("the recorded frame at {} ns does not decode: {e}", f.stamp_ns))
+                }
+            }
+        }
+        Ok(frames)
+    }
+
+    fn notices(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.notices)
+    }
+}
+
+/// A recorded pan unit: it reports the pans the live one did; the replay's commands are not
+/// the recording's to follow.
+struct PlayedPtz {
+    pans: Box<dyn Source<PanSample>>,
+}
+
+impl Source<PanSample> for PlayedPtz {
+    fn poll(&mut self) -> Result<Vec<PanSample>, DriverError> {
+        self.pans.poll()
+    }
+}
+
+impl Ptz for PlayedPtz {
+    fn command_pan(&mut self, _: f64) -> Result<(), DriverError> {
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::drivers::clock::ManualClock;
+    use crate::drivers::recorded::mcap::{schemas, FrameFormat, RecordOptions, Recorder};
+    use crate::model::belief::Belief;
+    use nalgebra::Matrix3;
+
+    fn recorder(name: &str) -> (Recorder, PathBuf) {
+        let dir = std::env::temp_dir().join(format!("fleetloc-playback-{}-{name}", std::process::id()));
+        let options = RecordOptions { path: dir.join("r.mcap"), frames: FrameFormat::Png };
+        let config = Config::embedded_default().unwrap();
+        let toml = crate::config::generate::to_toml(&config).unwrap();
+        (Recorder::create(&options, &toml, BTreeMap::new()).unwrap(), options.path)
+    }
+
+    fn odometer(stamp_ns: i64) -> OdometerSample {
+        OdometerSample { stamp_ns, left_mps: 0.1 + 0.2, right_mps: stamp_ns as f64 * 1e-9 }
+    }
+
+    fn track(stamp_ns: i64, t_ns: i64, x_m: f64) -> TrackMessage {
+        let pose = Pose2::new(x_m, 0.0, 3.1);
+        let ar = Belief::new(pose, Matrix3::identity());
+        TrackMessage { stamp_ns, sample: TrackSample { t_ns, path_m: x_m, truth: pose, ar, br: None } }
+    }
+
+    #[test]
+    fn recorded_samples_come_back_in_their_batches_at_their_times_across_restarts() {
+        let (rec, path) = recorder("batches");
+        // Two samples delivered at 100 ms, one at 200 ms, one at 300 ms.
+        for (log_ns, stamp_ns) in [(100, 90), (100, 95), (200, 190), (300, 290)] {
+            rec.json(
+                "/leader/odometer",
+                schemas::ODOMETER,
+                log_ns * 1_000_000,
+                stamp_ns,
+                &odometer(stamp_ns),
+            );
+        }
+        rec.finish().unwrap();
+        let recording = Arc::new(Recording::open(&path).unwrap());
+        assert_eq!(recording.samples("leader", DriverKind::Odometer), 4);
+        assert!(recording.truncated.is_none());
+        assert_eq!(recording.end_ns, 300_000_000);
+        let clock = Arc::new(ManualClock::new(0));
+        let provider = recording.provider(clock.clone());
+        let leader = recording.config.leader().unwrap().clone();
+        let Some(Provided { factory: AnyFactory::Odometer(make), .. }) =
+            provider.provide(&leader, DriverKind::Odometer).unwrap()
+        else {
+            panic!("no recorded odometer")
+        };
+        let mut driver = make().unwrap();
+        assert!(driver.poll().unwrap().is_empty(), "nothing before its time");
+        clock.set(150_000_000);
+        let first = driver.poll().unwrap();
+        assert_eq!(first, vec![odometer(90), odometer(95)], "floats exact, the batch whole");
+        // A restarted driver goes on from where the last stopped.
+        let mut restarted = make().unwrap();
+        clock.set(300_000_000);
+        assert_eq!(restarted.poll().unwrap(), vec![odometer(190), odometer(290)]);
+        assert!(driver.poll().unwrap().is_empty());
+        // A device the recording does not have is not provided.
+        assert!(provider.provide(&leader, DriverKind::Gyro).unwrap().is_none());
+        assert!(recording.missing_devices().contains(&("leader".to_owned(), DriverKind::Gyro)));
+    }
+
+    #[test]
+    fn the_recorded_truth_is_found_at_a_stamp_between_samples_but_not_across_a_gap() {
+        let (rec, path) = recorder("truth");
+        for m in [track(-50, 1_000, 0.0), track(50, 1_100, 1.0), track(50 + MAX_TRUTH_GAP_NS + 1, 2_000, 9.0)]
+        {
+            rec.json("/amigo-1/track", schemas::TRACK, m.sample.t_ns, m.stamp_ns, &m);
+        }
+        rec.finish().unwrap();
+        let recording = Recording::open(&path).unwrap();
+        let exact = recording.truth_at("amigo-1", -50).unwrap();
+        assert_eq!(exact, track(-50, 1_000, 0.0).sample, "a stamp before zero is found (not clamped)");
+        let between = recording.truth_at("amigo-1", 0).unwrap();
+        assert_eq!((between.t_ns, between.truth.x_m, between.path_m), (1_050, 0.5, 0.5));
+        assert!((between.truth.heading_rad - 3.1).abs() < 1e-12);
+        assert!(recording.truth_at("amigo-1", 1_000).is_none(), "inside a gap");
+        assert!(recording.truth_at("amigo-1", -51).is_none(), "before the track");
+        assert!(recording.truth_at("amigo-2", 0).is_none(), "no track");
+        assert_eq!(recording.tracks()["amigo-1"].len(), 3);
+    }
+
+    #[test]
+    fn a_file_cut_short_reads_up_to_its_last_chunk_and_says_so() {
+        let (rec, path) = recorder("cut");
+        for i in 0..2_000 {
+            rec.json("/leader/odometer", schemas::ODOMETER, i * 10_000_000, i, &odometer(i));
+        }
+        rec.finish().unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let cut = Recording::parse(&path, &bytes[..bytes.len() - 200]).unwrap();
+        assert!(cut.truncated.is_some());
+        assert_eq!(cut.config.scenario.name, "paper");
+        assert!(cut.samples("leader", DriverKind::Odometer) > 0);
+    }
+
+    #[test]
+    fn what_is_not_a_fleetloc_recording_is_refused_saying_why() {
+        let path = Path::new("x.mcap");
+        let err = Recording::parse(path, b"not an mcap file").unwrap_err().to_string();
+        assert!(err.starts_with("reading x.mcap"), "{err}");
+        // An MCAP without the scenario attached.
+        let mut buf = std::io::Cursor::new(Vec::new());
+        let mut writer = ::mcap::Writer::new(&mut buf).unwrap();
+        writer.finish().unwrap();
+        drop(writer);
+        let err = Recording::parse(path, buf.get_ref()).unwrap_err().to_string();
+        assert!(err.contains("not a fleetloc recording") && err.contains("scenario.toml"), "{err}");
+        // A message that is not what its topic holds.
+        let (rec, path) = recorder("bad-message");
+        rec.json("/leader/odometer", schemas::ODOMETER, 0, 0, &serde_json::json!({"stamp_ns": "soon"}));
+        rec.finish().unwrap();
+        let err = Recording::open(&path).unwrap_err().to_string();
+        assert!(err.contains("/leader/odometer") && err.contains("message 1"), "{err}");
+    }
+}

@@ -64,6 +64,11 @@ impl MissionRequest {
     pub fn replay(recording: Arc<Recording>, time_factor: f64) -> Self {
         let mut config = recording.config.clone();
         config.zenoh = None;
+        // (named so in the mission list and the report)
+        config.scenario.name = match recording.metadata.get("mission_id") {
+            Some(id) => format!("{} (replay of mission {id})", config.scenario.name),
+            None => format!("{} (replay)", config.scenario.name),
+        };
         MissionRequest { replay: Some(recording), ..MissionRequest::new(config, time_factor) }
     }
 }

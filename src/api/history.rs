@@ -1,16 +1,24 @@
 //! What a finished mission leaves: its tracks (from the mission store) and its recording (the
-//! MCAP file), each served once the mission has ended.
+//! MCAP file), each served once the mission has ended, and the recording replayed as a mission.
 
 use axum::extract::{Path, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 
-use super::auth::CanRead;
+use std::sync::Arc;
+
+use serde::Deserialize;
+
+use super::auth::{Authorized, CanRead};
 use super::error::ApiError;
-use super::rest::{find_mission, mission_id};
+use super::extract::StrictJson;
+use super::rest::{find_mission, launch, mission_id};
 use super::ApiState;
+use crate::actors::mission::MissionRequest;
 use crate::actors::supervisor::MissionRecord;
+use crate::config::overrides::{Overrides, TimeScale};
+use crate::drivers::recorded::playback::Recording;
 
 /// Mission `raw`, if it has ended; while it runs, 409 saying that its `what` comes when it has.
 async fn ended_mission(state: &ApiState, raw: &str, what: &str) -> Result<MissionRecord, ApiError> {
@@ -42,18 +50,55 @@ pub async fn mission_tracks(
     tracks.map(Json).ok_or_else(|| ApiError::not_found(format!("no tracks of mission {id} in the store")))
 }
 
+/// A finished mission's recording, or why there is none to be had: 409 while it runs or when it
+/// was not recorded (the mission is there), 404 when its file is gone.
+async fn recording_of(state: &ApiState, raw: &str, what: &str) -> Result<(u64, String), ApiError> {
+    let record = ended_mission(state, raw, what).await?;
+    let id = record.id;
+    let path = record.recording.ok_or_else(|| {
+        ApiError::conflict(format!("mission {id} was not recorded (start a mission with \"record\": true)"))
+    })?;
+    if !std::path::Path::new(&path).is_file() {
+        return Err(ApiError::not_found(format!("mission {id}'s recording {path} is gone")));
+    }
+    Ok((id, path))
+}
+
+/// `POST /api/missions/{id}/replay`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReplayRequest {
+    /// Sim seconds per wall-clock second (default 1).
+    pub time_scale: Option<f64>,
+}
+
+/// `POST /api/missions/{id}/replay`: a finished mission's recording run through the fleet again,
+/// as a new mission (streamed like any; its report compares its estimates with the recorded).
+pub async fn replay_mission(
+    _: Authorized,
+    State(state): State<ApiState>,
+    Path(raw): Path<String>,
+    StrictJson(request): StrictJson<ReplayRequest>,
+) -> Result<Response, ApiError> {
+    let overrides = Overrides { time_scale: request.time_scale.map(TimeScale::Factor), ..Default::default() };
+    overrides.check(true).map_err(|e| ApiError::invalid(e.field, e.message))?;
+    let (id, path) = recording_of(&state, &raw, "recording (to replay)").await?;
+    // Tens of megabytes to read and decode: off the async threads.
+    let read = tokio::task::spawn_blocking(move || Recording::open(std::path::Path::new(&path)))
+        .await
+        .map_err(|e| ApiError::internal("reading a recording", e))?;
+    let recording =
+        read.map_err(|e| ApiError::conflict(format!("mission {id}'s recording cannot be replayed: {e}")))?;
+    launch(&state, MissionRequest::replay(Arc::new(recording), request.time_scale.unwrap_or(1.0))).await
+}
+
 /// `GET /api/missions/{id}/recording`: a finished mission's MCAP file.
 pub async fn mission_recording(
     _: CanRead,
     State(state): State<ApiState>,
     Path(raw): Path<String>,
 ) -> Result<Response, ApiError> {
-    let record = ended_mission(&state, &raw, "recording").await?;
-    let id = record.id;
-    // 409, not 404: the mission is there, it was started without a recording.
-    let path = record.recording.ok_or_else(|| {
-        ApiError::conflict(format!("mission {id} was not recorded (start a mission with \"record\": true)"))
-    })?;
+    let (id, path) = recording_of(&state, &raw, "recording").await?;
     let unreadable = |e: std::io::Error| {
         ApiError::not_found(format!("mission {id}'s recording {path} cannot be read: {e}"))
     };

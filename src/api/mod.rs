@@ -240,6 +240,7 @@ fn routes() -> Router<ApiState> {
         .route("/api/missions/{id}/stop", post(rest::stop_mission))
         .route("/api/missions/{id}/tracks", get(history::mission_tracks))
         .route("/api/missions/{id}/recording", get(history::mission_recording))
+        .route("/api/missions/{id}/replay", post(history::replay_mission))
         .route("/api/health", get(rest::health))
         .route("/api/scenarios", get(rest::scenarios))
         .route("/api/openapi.json", get(openapi::document))

@@ -1,5 +1,6 @@
 //! Missions recorded through the API: `"record": true` on a start, the file served by
-//! `GET /api/missions/{id}/recording` once the mission has ended, and what is refused.
+//! `GET /api/missions/{id}/recording` once the mission has ended, replayed as a new mission by
+//! `POST /api/missions/{id}/replay`, and what is refused.
 #![allow(clippy::unwrap_used)]
 
 use axum::http::{header, StatusCode};
@@ -21,6 +22,9 @@ async fn a_recorded_mission_s_file_is_served_once_it_has_ended() {
     assert_eq!(r.json()["recording"], file.display().to_string());
     let early = get(&app, &format!("/api/missions/{id}/recording")).await;
     assert_eq!(early.status, StatusCode::CONFLICT, "{}", early.text);
+    let replay_path = format!("/api/missions/{id}/replay");
+    let early = post_json(&app, &replay_path, Some(TOKEN), json!({})).await;
+    assert_eq!(early.status, StatusCode::CONFLICT, "{}", early.text);
 
     let done = wait_state(&app, id, |s| s == "done").await;
     let summary = &done["report"]["recording"];
@@ -38,6 +42,28 @@ async fn a_recorded_mission_s_file_is_served_once_it_has_ended() {
         .unwrap()
         .contains(&format!("mission-{id}.mcap")));
 
+    // Replayed as a new mission, which compares its estimates with the recorded ones (JPEG frames:
+    // near, not bit for bit).
+    let replay = post_json(&app, &replay_path, Some(TOKEN), json!({})).await;
+    assert_eq!(replay.status, StatusCode::CREATED, "{}", replay.text);
+    let replay_id = replay.json()["id"].as_u64().unwrap();
+    assert_eq!(replay.json()["scenario"], format!("paper (replay of mission {id})"));
+    let replayed = wait_state(&app, replay_id, |s| s == "done").await;
+    let check = &replayed["report"]["replay"];
+    assert_eq!(check["recording"], file.display().to_string());
+    for (robot, r) in check["robots"].as_object().unwrap() {
+        assert!(r["compared"].as_u64().unwrap() > 10, "{robot}: {r}");
+        assert!(r["max_position_m"].as_f64().unwrap() < 0.01, "{robot}: {r}");
+    }
+    assert_eq!(check["robots"].as_object().unwrap().len(), 4, "{check}");
+    let bad = post_json(&app, &replay_path, Some(TOKEN), json!({"time_scale": 0})).await;
+    assert_eq!(bad.status, StatusCode::UNPROCESSABLE_ENTITY, "{}", bad.text);
+    assert_eq!(bad.json()["field"], "time_scale");
+    let unknown = post_json(&app, "/api/missions/999/replay", Some(TOKEN), json!({})).await;
+    assert_eq!(unknown.status, StatusCode::NOT_FOUND, "{}", unknown.text);
+    let anonymous = post_json(&app, &replay_path, None, json!({})).await;
+    assert_eq!(anonymous.status, StatusCode::UNAUTHORIZED, "{}", anonymous.text);
+
     // A mission not recorded has none; a file that is gone is said to be.
     let plain =
         post_json(&app, "/api/missions", Some(TOKEN), json!({"scenario": "paper", "duration_s": 2})).await;
@@ -47,10 +73,14 @@ async fn a_recorded_mission_s_file_is_served_once_it_has_ended() {
     let none = get(&app, &format!("/api/missions/{plain_id}/recording")).await;
     assert_eq!(none.status, StatusCode::CONFLICT);
     assert!(none.json()["error"].as_str().unwrap().contains("was not recorded"), "{}", none.text);
+    let none = post_json(&app, &format!("/api/missions/{plain_id}/replay"), Some(TOKEN), json!({})).await;
+    assert_eq!(none.status, StatusCode::CONFLICT, "{}", none.text);
     std::fs::remove_file(&file).unwrap();
     let gone = get(&app, &format!("/api/missions/{id}/recording")).await;
     assert_eq!(gone.status, StatusCode::NOT_FOUND);
-    assert!(gone.json()["error"].as_str().unwrap().contains("cannot be read"), "{}", gone.text);
+    assert!(gone.json()["error"].as_str().unwrap().contains("is gone"), "{}", gone.text);
+    let gone = post_json(&app, &replay_path, Some(TOKEN), json!({})).await;
+    assert_eq!(gone.status, StatusCode::NOT_FOUND, "{}", gone.text);
 }
 
 #[tokio::test]

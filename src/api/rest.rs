@@ -399,7 +399,11 @@ pub async fn start_mission(
             Some(RecordOptions { path: dir.join("mission-{id}.mcap"), frames: FrameFormat::default() })
         }
     };
-    let request = MissionRequest { record, ..MissionRequest::new(config, time_scale) };
+    launch(&state, MissionRequest { record, ..MissionRequest::new(config, time_scale) }).await
+}
+
+/// Has the supervisor start `request`: 201 with the new mission, 409 while another runs.
+pub(super) async fn launch(state: &ApiState, request: MissionRequest) -> Result<Response, ApiError> {
     let started = ractor::call_t!(state.supervisor(), SupervisorMsg::StartMission, 5_000, Box::new(request))
         .map_err(|e| ApiError::internal("starting a mission", e))?;
     let id = match started {
@@ -407,7 +411,7 @@ pub async fn start_mission(
         Err(e @ StartError::Busy { .. }) => return Err(ApiError::conflict(e.to_string())),
         Err(e @ StartError::Spawn(_)) => return Err(ApiError::internal("starting a mission", e)),
     };
-    let view = mission_view(find_mission(&state, id).await?, &state.snapshot().await?, true);
+    let view = mission_view(find_mission(state, id).await?, &state.snapshot().await?, true);
     Ok((StatusCode::CREATED, [(header::LOCATION, format!("/api/missions/{id}"))], Json(view)).into_response())
 }
 

@@ -90,6 +90,8 @@ pub enum MissionMsg {
     Finish,
     Stop,
     Fail(String),
+    /// Every robot's track so far (the dashboard's history of a running mission).
+    Tracks(ractor::RpcReplyPort<super::supervisor::Tracks>),
 }
 
 pub struct MissionActor;
@@ -458,6 +460,9 @@ impl Actor for MissionActor {
                 }
             }
             MissionMsg::HealthTick => state.health_tick(&myself),
+            MissionMsg::Tracks(reply) => {
+                let _ = reply.send(state.tracks.clone());
+            }
             MissionMsg::Finish | MissionMsg::Stop => {
                 state.finish(None).await;
                 myself.stop(None);

@@ -15,10 +15,11 @@ use super::error::ApiError;
 use super::extract::StrictJson;
 use super::rest::{find_mission, launch, mission_id};
 use super::ApiState;
-use crate::actors::mission::MissionRequest;
+use crate::actors::mission::{MissionMsg, MissionRequest};
 use crate::actors::supervisor::MissionRecord;
 use crate::config::overrides::{Overrides, TimeScale};
 use crate::drivers::recorded::playback::Recording;
+use crate::store::MissionTracks;
 
 /// Mission `raw`, if it has ended; while it runs, 409 saying that its `what` comes when it has.
 async fn ended_mission(state: &ApiState, raw: &str, what: &str) -> Result<MissionRecord, ApiError> {
@@ -33,14 +34,24 @@ async fn ended_mission(state: &ApiState, raw: &str, what: &str) -> Result<Missio
     Ok(record)
 }
 
-/// `GET /api/missions/{id}/tracks`: a finished mission's tracks from the store (409 while it
-/// runs: they are kept when it ends).
+/// `GET /api/missions/{id}/tracks`: a finished mission's tracks from the store, a running one's
+/// so far from the mission itself (409 in the moment it ends: they are on their way to the store).
 pub async fn mission_tracks(
     _: CanRead,
     State(state): State<ApiState>,
     Path(raw): Path<String>,
-) -> Result<Json<crate::store::MissionTracks>, ApiError> {
-    let id = ended_mission(&state, &raw, "tracks").await?.id;
+) -> Result<Json<MissionTracks>, ApiError> {
+    let id = mission_id(&raw)?;
+    let record = find_mission(&state, id).await?;
+    if !record.state.is_finished() {
+        let Some(actor) = record.actor else {
+            return Ok(Json(MissionTracks::from_samples(id, &Default::default())));
+        };
+        let tracks = ractor::call_t!(actor, MissionMsg::Tracks, 5_000).map_err(|_| {
+            ApiError::conflict(format!("mission {id} is ending: its tracks can be had once it has ended"))
+        })?;
+        return Ok(Json(MissionTracks::from_samples(id, &tracks)));
+    }
     let store = state.store().ok_or_else(|| {
         ApiError::not_found(format!(
             "no tracks of mission {id}: this server keeps none (it has no mission store)"

@@ -1,6 +1,6 @@
-//! Missions recorded through the API: `"record": true` on a start, the file served by
-//! `GET /api/missions/{id}/recording` once the mission has ended, replayed as a new mission by
-//! `POST /api/missions/{id}/replay`, and what is refused.
+//! What a mission leaves, through the API: its tracks while it runs, its recording
+//! (`"record": true` on a start) served by `GET /api/missions/{id}/recording` once it has ended
+//! and replayed as a new mission by `POST /api/missions/{id}/replay`, and what is refused.
 #![allow(clippy::unwrap_used)]
 
 use axum::http::{header, StatusCode};
@@ -92,4 +92,37 @@ async fn a_server_without_a_place_for_recordings_refuses_to_record() {
     let bad =
         post_json(&app, "/api/missions", Some(TOKEN), json!({"scenario": "paper", "record": "yes"})).await;
     assert_eq!(bad.status, StatusCode::UNPROCESSABLE_ENTITY, "{}", bad.text);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_running_mission_s_tracks_so_far_are_served_for_the_dashboard_s_history() {
+    let app = app_with(options(true)).await;
+    let start = json!({"scenario": "paper", "duration_s": 20});
+    let r = post_json(&app, "/api/missions", Some(TOKEN), start).await;
+    assert_eq!(r.status, StatusCode::CREATED, "{}", r.text);
+    let id = r.json()["id"].as_u64().unwrap();
+    wait_state(&app, id, |s| s == "running").await;
+    tokio::time::sleep(std::time::Duration::from_secs(3)).await;
+    let first = get(&app, &format!("/api/missions/{id}/tracks")).await;
+    assert_eq!(first.status, StatusCode::OK, "{}", first.text);
+    tokio::time::sleep(std::time::Duration::from_secs(2)).await;
+    let later = get(&app, &format!("/api/missions/{id}/tracks")).await.json();
+    let samples =
+        |v: &serde_json::Value, robot: usize| v["robots"][robot]["samples"].as_array().unwrap().len();
+    let first = first.json();
+    assert_eq!(first["mission_id"], id);
+    let ids: Vec<&str> =
+        first["robots"].as_array().unwrap().iter().map(|r| r["id"].as_str().unwrap()).collect();
+    assert_eq!(ids, ["amigo-1", "amigo-2", "amigo-3", "leader"]);
+    for robot in 0..4 {
+        assert!(samples(&first, robot) > 10, "{}", first["robots"][robot]);
+        assert!(samples(&later, robot) > samples(&first, robot), "the history grows as the mission runs");
+    }
+    // Oldest first, the truth with them (simulation).
+    let leader = first["robots"][3]["samples"].as_array().unwrap();
+    assert!(leader[0]["t_s"].as_f64() < leader[1]["t_s"].as_f64());
+    assert!(leader[0]["truth"].is_array(), "{}", leader[0]);
+    let stop = post_json(&app, &format!("/api/missions/{id}/stop"), Some(TOKEN), json!({})).await;
+    assert_eq!(stop.status, StatusCode::ACCEPTED, "{}", stop.text);
+    wait_state(&app, id, |s| s == "done").await;
 }

@@ -69,6 +69,35 @@ pub struct MissionTracks {
     pub robots: Vec<RobotTrack>,
 }
 
+impl MissionTracks {
+    /// A running mission's tracks so far, as the store would give them once saved (σ the square
+    /// roots of the covariance's diagonal; a value that is not a number is null when serialized).
+    pub fn from_samples(mission_id: u64, tracks: &Tracks) -> Self {
+        let robots = tracks
+            .iter()
+            .filter(|(_, samples)| !samples.is_empty())
+            .map(|(id, samples)| RobotTrack {
+                id: id.clone(),
+                samples: samples
+                    .iter()
+                    .map(|s| {
+                        let (ar, cov) = (&s.ar.mean, &s.ar.cov);
+                        TrackPoint {
+                            t_s: s.t_ns as f64 * 1e-9,
+                            path_m: s.path_m,
+                            truth: Some([s.truth.x_m, s.truth.y_m, s.truth.heading_rad]),
+                            ar: [ar.x, ar.y, ar.z],
+                            ar_sigma: [cov[(0, 0)].sqrt(), cov[(1, 1)].sqrt(), cov[(2, 2)].sqrt()],
+                            br: s.br.map(|b| [b.mean.x, b.mean.y, b.mean.z]),
+                        }
+                    })
+                    .collect(),
+            })
+            .collect();
+        MissionTracks { mission_id, robots }
+    }
+}
+
 type Reply<T> = tokio::sync::oneshot::Sender<Result<T, StoreError>>;
 
 enum Command {

@@ -72,7 +72,7 @@ async fn missions_reports_and_tracks_survive_a_restart_and_ids_go_on() {
         ("leader".to_owned(), vec![sample(1.0, true), sample(1.1, true)]),
         ("amigo-1".to_owned(), vec![sample(1.05, false)]),
     ]);
-    MissionJournal::tracks(&store, 1, tracks);
+    MissionJournal::tracks(&store, 1, tracks.clone());
     let report = crate::report::MissionOutcome {
         robots: vec![("leader".into(), "leader".into())],
         tracks: BTreeMap::from([(
@@ -118,6 +118,9 @@ async fn missions_reports_and_tracks_survive_a_restart_and_ids_go_on() {
     assert_eq!(t.robots[0].samples[0].br, None);
     let json = serde_json::to_value(&t).unwrap();
     assert!(json["robots"][1]["samples"][0]["ar_sigma"][2].is_null(), "{json}");
+    // A running mission's tracks, served from the mission itself, read as the stored ones do.
+    let live = serde_json::to_value(super::MissionTracks::from_samples(1, &tracks)).unwrap();
+    assert_eq!(live, json);
     assert!(store.tracks(7).await.unwrap().is_none());
     store.close().await;
 }

@@ -258,6 +258,21 @@ pub struct FleetSnapshot {
     pub poses: BTreeMap<String, PoseEvent>,
     pub status: BTreeMap<String, RobotStatus>,
     pub health: BTreeMap<String, SourceHealth>,
+    /// The mission's last [`MAX_ALERTS`] alerts, oldest first.
+    pub alerts: std::collections::VecDeque<Alert>,
+}
+
+/// Alerts kept for operators who open the dashboard mid-mission.
+pub const MAX_ALERTS: usize = 200;
+
+/// A health event worth an operator's attention (a warning, a failure, a restart), with when.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Alert {
+    /// Wall-clock time the hub got it, milliseconds since the Unix epoch.
+    pub unix_ms: u64,
+    pub source: String,
+    pub kind: HealthKind,
+    pub message: String,
 }
 
 /// An event as the hub broadcast it, with the moment it did (for latency measurements).
@@ -339,6 +354,16 @@ impl Actor for TelemetryHub {
                         }
                         if !h.message.is_empty() {
                             entry.last_message = h.message.clone();
+                        }
+                        if h.kind != HealthKind::Sample {
+                            if snap.alerts.len() == MAX_ALERTS {
+                                snap.alerts.pop_front();
+                            }
+                            let unix_ms = std::time::SystemTime::now()
+                                .duration_since(std::time::UNIX_EPOCH)
+                                .map_or(0, |d| d.as_millis() as u64);
+                            let (source, message) = (h.source.to_string(), h.message.clone());
+                            snap.alerts.push_back(Alert { unix_ms, source, kind: h.kind, message });
                         }
                     }
                     TelemetryEvent::Mission(_) | TelemetryEvent::Observation(_) => {}
@@ -444,5 +469,25 @@ mod tests {
             assert_eq!(json["type"], event.type_name());
             assert_eq!(event.robot(), robot);
         }
+    }
+
+    #[tokio::test]
+    async fn alerts_are_kept_for_late_viewers_samples_are_not_and_a_new_mission_clears_them() {
+        let (hub, _) = Actor::spawn(None, TelemetryHub, ()).await.unwrap();
+        let source = SourceId::new("leader", SourcePart::Robot);
+        health(&hub, &source, HealthKind::Sample, "");
+        health(&hub, &source, HealthKind::Restarted, "after a panic");
+        for i in 0..MAX_ALERTS {
+            health(&hub, &source, HealthKind::Warning, format!("warning {i}"));
+        }
+        let snap = ractor::call!(hub, HubMsg::Snapshot).unwrap();
+        assert_eq!(snap.alerts.len(), MAX_ALERTS, "bounded");
+        assert_eq!(snap.alerts[0].message, "warning 0", "the oldest dropped first: the restart");
+        assert_eq!(snap.alerts[MAX_ALERTS - 1].message, format!("warning {}", MAX_ALERTS - 1));
+        assert!(snap.alerts.iter().all(|a| a.kind == HealthKind::Warning && a.source == "leader/robot"));
+        assert!(snap.alerts[0].unix_ms > 1_700_000_000_000);
+        hub.cast(HubMsg::Clear).unwrap();
+        assert!(ractor::call!(hub, HubMsg::Snapshot).unwrap().alerts.is_empty());
+        hub.stop(None);
     }
 }

@@ -453,6 +453,8 @@ pub struct HealthView {
     pub mission: Option<MissionSummary>,
     /// Every actor and driver, by name (`<robot>/<name>`).
     pub sources: BTreeMap<String, SourceHealth>,
+    /// The mission's latest alerts (warnings, failures, restarts), oldest first.
+    pub alerts: std::collections::VecDeque<crate::actors::telemetry::Alert>,
     pub api: ApiHealth,
 }
 
@@ -471,6 +473,7 @@ pub async fn health(_: CanRead, State(state): State<ApiState>) -> Result<Json<He
             state: m.state,
         }),
         sources: snap.health,
+        alerts: snap.alerts,
         api: ApiHealth {
             uptime_s: state.uptime().as_secs_f64(),
             stream_clients: state.metrics().ws_clients.load(std::sync::atomic::Ordering::Relaxed),

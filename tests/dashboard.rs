@@ -158,6 +158,7 @@ async fn an_operator_starts_watches_and_stops_a_mission_in_chromium() {
     let scale = c.find(Locator::Id("time-scale")).await.unwrap();
     scale.clear().await.unwrap();
     scale.send_keys("3").await.unwrap();
+    c.find(Locator::Id("record")).await.unwrap().click().await.unwrap();
     c.find(Locator::Id("start")).await.unwrap().click().await.unwrap();
     wait_for(&c, "the mission to run", "return document.body.dataset.missionState", |v| v == "running").await;
 
@@ -213,6 +214,21 @@ async fn an_operator_starts_watches_and_stops_a_mission_in_chromium() {
     )
     .await;
 
+    // Opened mid-mission, the page loads what it missed: the error plot and trails from the start.
+    wait_for(&c, "15 s of mission", "return window.fleetloc.mission.elapsed_s", |v| v.as_f64() > Some(15.0))
+        .await;
+    c.refresh().await.unwrap();
+    wait_for(&c, "the stream again", "return document.body.dataset.connection", |v| v == "up").await;
+    let history = "const r = window.fleetloc.robots.get('leader'); \
+                   return r ? [r.errors.length, r.errors.length ? r.errors[0][0] : null, r.trail.length] : null";
+    let loaded = wait_for(&c, "the mission's history", history, |v| v[0].as_u64() > Some(40)).await;
+    assert!(loaded[1].as_f64().unwrap() < 10.0, "the error plot starts near the mission's start: {loaded}");
+    assert!(loaded[2].as_u64().unwrap() > 20, "the trail too: {loaded}");
+    // Alerts, as the API keeps them, newest first.
+    let alerts = "return fetch('/api/health').then(r => r.json()).then(h => \
+                  [Math.min(h.alerts.length, 100), document.querySelectorAll('#alerts li[data-kind]').length])";
+    wait_for(&c, "the alerts listed", alerts, |v| v[0] == v[1]).await;
+
     let png = c.screenshot().await.unwrap();
     assert!(png.starts_with(b"\x89PNG") && png.len() > 20_000, "a real screenshot ({} bytes)", png.len());
     let shot = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("dashboard.png");
@@ -226,6 +242,23 @@ async fn an_operator_starts_watches_and_stops_a_mission_in_chromium() {
         false,
         "a new mission can be started"
     );
+
+    // The mission was recorded: it is listed with a replay, which runs as a mission of its own.
+    let replay = "return document.querySelector('#missions button[data-replay=\"1\"]') !== null";
+    wait_for(&c, "the replay button", replay, |v| v == true).await;
+    c.find(Locator::Css("#missions button[data-replay=\"1\"]")).await.unwrap().click().await.unwrap();
+    wait_for(&c, "the replay to run", "return document.body.dataset.missionId", |v| v == "2").await;
+    wait_for(&c, "the replay to run", "return document.body.dataset.missionState", |v| v == "running").await;
+    let scenario = c.execute("return window.fleetloc.mission.scenario", vec![]).await.unwrap();
+    assert_eq!(scenario, "paper (replay of mission 1)");
+    // An ended mission is opened and shown until the operator follows the latest again.
+    c.find(Locator::Css("#missions button[data-open=\"1\"]")).await.unwrap().click().await.unwrap();
+    wait_for(&c, "mission 1 shown", "return document.body.dataset.missionId", |v| v == "1").await;
+    wait_for(&c, "its history", history, |v| v[0].as_u64() > Some(40)).await;
+    c.find(Locator::Id("follow")).await.unwrap().click().await.unwrap();
+    wait_for(&c, "the replay shown again", "return document.body.dataset.missionId", |v| v == "2").await;
+    // (it ends where the recording does: mission 1 was stopped)
+    wait_for(&c, "the replay to end", "return document.body.dataset.missionState", |v| v == "done").await;
     c.close().await.unwrap();
     let _ = std::fs::remove_dir_all(&profile);
 }

@@ -7,15 +7,19 @@ const COLORS = ["#2f5d9e", "#c05621", "#2f855a", "#805ad5", "#b83280", "#2c7a7b"
   "#4c51bf", "#9b2c2c", "#276749", "#6b46c1", "#c53030", "#2b6cb0"];
 const TRAIL_MIN_STEP_M = 0.01;     // a trail point every centimetre of motion
 const TRAIL_MAX_POINTS = 6000;
-const ERROR_SAMPLE_S = 0.2;        // error plot: one sample per robot every 200 ms
-const ERROR_WINDOW_S = 120;
+const ERROR_SAMPLE_S = 0.2;        // error plot: one sample per robot every 200 ms, the whole mission
+const ERROR_MAX_POINTS = 30000;    // (an hour and a half of them; older ones go first)
+const ALERTS_SHOWN = 100;
 
 const $ = (id) => document.getElementById(id);
 
 // Everything the page knows; `window.fleetloc` exposes it for tests and for curious operators.
 const state = {
   token: localStorage.getItem("fleetloc.token") || "",
-  mission: null,            // {id, state, scenario, ...}
+  mission: null,            // {id, state, scenario, ...}: the mission shown
+  pinned: null,             // the id of an ended mission the operator opened (null: follow the latest)
+  missions: [],             // GET /api/missions
+  alerts: [],               // the latest mission's alerts (GET /api/health), oldest first
   map: null,                // {landmarks, course, arena}
   robots: new Map(),        // id -> {pose, cov, dr, truth, status, trail, truthTrail, drTrail, errors}
   fleet: [],                // the latest GET /api/fleet robots
@@ -85,27 +89,100 @@ async function loadScenarios() {
 
 async function loadMission(id) {
   const m = await api("GET", "/api/missions/" + id);
-  if (!state.mission || state.mission.id !== m.id) resetTracks();
+  const changed = !state.mission || state.mission.id !== m.id;
+  if (changed) resetTracks();
   state.mission = m;
   if (m.map) {
     state.map = m.map;
     if (!state.view.fitted) fit();
   }
   showMission();
+  if (changed) await loadHistory(m.id);
+}
+
+// What the mission did before this page saw it (a running mission's tracks so far, an ended
+// one's from the store): the error plot and the trails from its start, the last poses.
+async function loadHistory(id) {
+  let tracks;
+  try {
+    tracks = await api("GET", "/api/missions/" + id + "/tracks");
+  } catch (_) {
+    return; // none kept (no store), or the mission is ending: the stream goes on from now
+  }
+  if (!state.mission || state.mission.id !== id) return;
+  for (const t of tracks.robots) {
+    const r = robot(t.id);
+    const errors = [], trail = [], truthTrail = [], drTrail = [];
+    let lastT = -Infinity;
+    for (const p of t.samples) {
+      if (!p.ar || p.ar[0] === null) continue;
+      pushTrail(trail, p.ar[0], p.ar[1]);
+      if (p.truth) pushTrail(truthTrail, p.truth[0], p.truth[1]);
+      if (p.br) pushTrail(drTrail, p.br[0], p.br[1]);
+      if (p.truth && p.t_s - lastT >= ERROR_SAMPLE_S) {
+        lastT = p.t_s;
+        const ar = Math.hypot(p.ar[0] - p.truth[0], p.ar[1] - p.truth[1]);
+        const br = p.br ? Math.hypot(p.br[0] - p.truth[0], p.br[1] - p.truth[1]) : null;
+        errors.push([p.t_s, ar, br]);
+      }
+    }
+    // The history first, then whatever the stream brought while it was asked for.
+    r.errors = errors.concat(r.errors.filter((e) => e[0] > lastT));
+    r.trail = trail.concat(r.trail).slice(-TRAIL_MAX_POINTS);
+    r.truthTrail = truthTrail.concat(r.truthTrail).slice(-TRAIL_MAX_POINTS);
+    r.drTrail = drTrail.concat(r.drTrail).slice(-TRAIL_MAX_POINTS);
+    r.lastErrorT = Math.max(r.lastErrorT, lastT);
+    const last = t.samples[t.samples.length - 1];
+    if (!r.pose && last && last.ar[0] !== null) {
+      r.pose = last.ar;
+      r.truth = last.truth;
+      r.dr = last.br;
+    }
+  }
+  state.historyLoaded = id;
+  dirty = true;
+  drawErrors();
 }
 
 async function refreshMissions() {
   try {
     const list = await api("GET", "/api/missions");
+    state.missions = list;
+    renderMissions();
     const latest = list[list.length - 1];
-    if (latest && (!state.mission || latest.id !== state.mission.id || !state.map)) {
-      await loadMission(latest.id);
-    } else if (latest) {
-      Object.assign(state.mission, latest);
+    const wanted = state.pinned !== null ? list.find((m) => m.id === state.pinned) || latest : latest;
+    if (wanted && (!state.mission || wanted.id !== state.mission.id || !state.map)) {
+      await loadMission(wanted.id);
+    } else if (wanted) {
+      Object.assign(state.mission, wanted);
       showMission();
     }
   } catch (e) {
     if (e.status === 401) say("enter the token to see the fleet", "error");
+  }
+}
+
+// Shows an ended mission (its tracks, map and report) until "follow latest" is pressed.
+async function openMission(id) {
+  const latest = state.missions[state.missions.length - 1];
+  state.pinned = latest && latest.id === id ? null : id;
+  try {
+    await loadMission(id);
+    renderMissions();
+  } catch (e) {
+    say("cannot open mission " + id + ": " + e.message, "error");
+  }
+}
+
+async function replayMission(id) {
+  try {
+    const m = await api("POST", "/api/missions/" + id + "/replay", { time_scale: Number($("time-scale").value) || 1 });
+    say("mission " + id + " replayed as mission " + m.id, "ok");
+    state.pinned = null;
+    await loadMission(m.id);
+    refreshMissions();
+  } catch (e) {
+    say("replay refused: " + e.message, "error");
   }
 }
 
@@ -138,8 +215,12 @@ function showMission() {
   badge.className = "badge " + s;
   $("mission-clock").textContent = m && m.elapsed_s ? "t = " + m.elapsed_s.toFixed(0) + " s (sim)" : "";
   const active = m && !["done", "failed", "interrupted"].includes(s);
-  $("start").disabled = !!active;
+  const latest = state.missions[state.missions.length - 1];
+  const latestState = latest && m && latest.id === m.id ? s : latest && latest.state;
+  const running = latest && !["done", "failed", "interrupted"].includes(latestState);
+  $("start").disabled = !!active || !!running;
   $("stop").disabled = !active;
+  $("follow").disabled = state.pinned === null;
 }
 
 async function startMission(ev) {
@@ -147,9 +228,11 @@ async function startMission(ev) {
   const body = { scenario: $("scenario").value, time_scale: Number($("time-scale").value) || 1 };
   if ($("duration").value) body.duration_s = Number($("duration").value);
   if ($("seed").value) body.seed = Number($("seed").value);
+  if ($("record").checked) body.record = true;
   try {
     const m = await api("POST", "/api/missions", body);
     say("mission " + m.id + " started", "ok");
+    state.pinned = null;
     resetTracks();
     await loadMission(m.id);
   } catch (e) {
@@ -207,6 +290,7 @@ function pushTrail(trail, x, y) {
 }
 
 function onPose(ev) {
+  if (state.pinned !== null) return; // an ended mission is shown, not the live one
   const r = robot(ev.robot);
   r.pose = [ev.x_m, ev.y_m, ev.heading_rad];
   r.cov = ev.cov;
@@ -216,19 +300,23 @@ function onPose(ev) {
   if (ev.truth) pushTrail(r.truthTrail, ev.truth[0], ev.truth[1]);
   if (ev.dead_reckoning) pushTrail(r.drTrail, ev.dead_reckoning[0], ev.dead_reckoning[1]);
   // Plotted against the pose's own stamp (the robot's clock: mission time within milliseconds).
+  // (a new mission's tracks were reset when it was loaded; an older stamp is history's)
   const t = ev.stamp_ns / 1e9;
-  if (t < r.lastErrorT) r.errors = [];   // a new mission restarted the clocks
   if (ev.truth && t - r.lastErrorT >= ERROR_SAMPLE_S) {
     r.lastErrorT = t;
     const ar = Math.hypot(ev.x_m - ev.truth[0], ev.y_m - ev.truth[1]);
     const br = ev.dead_reckoning ? Math.hypot(ev.dead_reckoning[0] - ev.truth[0], ev.dead_reckoning[1] - ev.truth[1]) : null;
     r.errors.push([t, ar, br]);
-    while (r.errors.length && r.errors[0][0] < t - ERROR_WINDOW_S) r.errors.shift();
+    if (r.errors.length > ERROR_MAX_POINTS) r.errors.splice(0, r.errors.length - ERROR_MAX_POINTS);
   }
   dirty = true;
 }
 
 function onMissionEvent(ev) {
+  if (state.pinned !== null) {  // an ended mission is shown: the list says what else happens
+    refreshMissions();
+    return;
+  }
   if (!state.mission || state.mission.id !== ev.mission_id) {
     loadMission(ev.mission_id).catch(() => {});
     return;
@@ -469,7 +557,7 @@ function drawErrors() {
     return;
   }
   const tMax = Math.max(...series.map(([, r]) => r.errors[r.errors.length - 1][0]));
-  const tMin = Math.max(0, tMax - ERROR_WINDOW_S);
+  const tMin = Math.max(0, Math.min(...series.map(([, r]) => r.errors[0][0])));
   let eMax = 0.01;
   for (const [, r] of series) for (const [t, ar, br] of r.errors) if (t >= tMin) eMax = Math.max(eMax, ar, br || 0);
   eMax = Math.min(eMax, 1.0) * 1.1;
@@ -534,7 +622,40 @@ function renderRobots() {
   renderLegend();
 }
 
+function renderMissions() {
+  const shown = state.mission ? state.mission.id : null;
+  const rows = state.missions.slice().reverse().map((m) => {
+    const ended = ["done", "failed", "interrupted"].includes(m.state);
+    const started = m.started_unix_ms ? new Date(m.started_unix_ms).toLocaleString() : "–";
+    const replay = ended && m.recording
+      ? `<button type="button" data-replay="${m.id}" title="Run its recording through the fleet again">replay</button>` : "";
+    return `<tr data-mission="${m.id}" class="${m.id === shown ? "shown" : ""}">
+      <td>${m.id}</td><td>${escapeHtml(m.scenario)}</td><td>${escapeHtml(m.state)}${m.recording ? " · rec" : ""}</td>
+      <td>${escapeHtml(started)}</td>
+      <td><button type="button" data-open="${m.id}">open</button>${replay}</td></tr>`;
+  });
+  $("missions").querySelector("tbody").innerHTML = rows.join("") ||
+    '<tr><td colspan="5" class="muted">no mission yet</td></tr>';
+}
+
+// Alerts of the latest mission, newest first, timed from its start.
+function renderAlerts(alerts) {
+  state.alerts = alerts || [];
+  const latest = state.missions[state.missions.length - 1];
+  const t0 = latest ? latest.started_unix_ms : null;
+  const items = state.alerts.slice(-ALERTS_SHOWN).reverse().map((a) => {
+    const clock = new Date(a.unix_ms).toLocaleTimeString();
+    const since = t0 ? " (+" + ((a.unix_ms - t0) / 1000).toFixed(1) + " s)" : "";
+    return `<li data-kind="${escapeHtml(a.kind)}"><span class="when">${escapeHtml(clock + since)}</span>` +
+      `<span class="kind kind-${escapeHtml(a.kind)}">${escapeHtml(a.kind)}</span>` +
+      `<b>${escapeHtml(a.source)}</b> ${escapeHtml(a.message)}</li>`;
+  });
+  $("alerts").innerHTML = items.join("") || '<li class="muted">none</li>';
+  $("alert-count").textContent = state.alerts.length ? "(" + state.alerts.length + ")" : "";
+}
+
 function renderHealth(h) {
+  renderAlerts(h.alerts);
   const rows = Object.entries(h.sources).map(([name, s]) => `<tr data-source="${escapeHtml(name)}">
     <td>${escapeHtml(name)}</td><td class="${s.alive ? "" : "down"}">${s.alive ? "alive" : "DOWN"}</td>
     <td>${s.restarts}</td><td>${s.warnings ?? 0}</td><td>${num(s.rate_hz, 1)}</td><td>${num(s.last_sample_age_s, 2)}</td>
@@ -556,6 +677,16 @@ $("token").addEventListener("change", () => {
 $("mission-form").addEventListener("submit", startMission);
 $("stop").addEventListener("click", stopMission);
 $("fit").addEventListener("click", fit);
+$("follow").addEventListener("click", () => {
+  state.pinned = null;
+  refreshMissions();
+});
+$("missions").addEventListener("click", (ev) => {
+  const b = ev.target.closest("button");
+  if (!b) return;
+  if (b.dataset.open) openMission(Number(b.dataset.open));
+  else if (b.dataset.replay) replayMission(Number(b.dataset.replay));
+});
 for (const id of ["show-truth", "show-br", "show-trails"]) $(id).addEventListener("change", () => { dirty = true; });
 window.addEventListener("resize", resize);
 

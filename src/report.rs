@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
+pub mod latency;
 mod localized;
 mod recording;
 pub mod replayed;
@@ -210,6 +211,12 @@ pub struct Report {
     pub landmarks: BTreeMap<String, TargetTally>,
     /// What the camera pipeline did.
     pub detection: DetectionReport,
+    /// How long the stages of a member observation's way took: p50, p99, mean, max (ms) of the
+    /// frame's capture to its detections, those to the observation handed to the member's proxy,
+    /// and the whole — the mission's clock (real time: what this machine took; `--time-scale max`:
+    /// the modelled delays only, computation taking no time on the paused clock).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub latency: BTreeMap<String, latency::StageLatency>,
     /// The MCAP file the mission was recorded to, if it was (`--record`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recording: Option<Box<RecordingSummary>>,
@@ -274,6 +281,8 @@ pub struct MissionOutcome {
     /// What the leader's camera made of the targets (`None`: no camera pipeline ran).
     pub camera: Option<CameraTallies>,
     pub detection: DetectionReport,
+    /// Per stage of a member observation's way (`capture_to_detection`, …), on the mission's clock.
+    pub latency: BTreeMap<String, latency::StageLatency>,
 }
 
 /// The paper's spacing of scored points along the path.
@@ -332,6 +341,7 @@ impl MissionOutcome {
             fusion_rejected: self.fusion_rejected.clone(),
             landmarks: self.camera.as_ref().map(|c| c.landmarks.clone()).unwrap_or_default(),
             detection: self.detection.clone(),
+            latency: self.latency.clone(),
             recording: None,
             replay: None,
         }

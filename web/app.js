@@ -9,7 +9,6 @@ const TRAIL_MIN_STEP_M = 0.01;     // a trail point every centimetre of motion
 const TRAIL_MAX_POINTS = 6000;
 const ERROR_SAMPLE_S = 0.2;        // error plot: one sample per robot every 200 ms, the whole mission
 const ERROR_MAX_POINTS = 30000;    // (an hour and a half of them; older ones go first)
-const ALERTS_SHOWN = 100;
 
 const $ = (id) => document.getElementById(id);
 
@@ -100,50 +99,6 @@ async function loadMission(id) {
   if (changed) await loadHistory(m.id);
 }
 
-// What the mission did before this page saw it (a running mission's tracks so far, an ended
-// one's from the store): the error plot and the trails from its start, the last poses.
-async function loadHistory(id) {
-  let tracks;
-  try {
-    tracks = await api("GET", "/api/missions/" + id + "/tracks");
-  } catch (_) {
-    return; // none kept (no store), or the mission is ending: the stream goes on from now
-  }
-  if (!state.mission || state.mission.id !== id) return;
-  for (const t of tracks.robots) {
-    const r = robot(t.id);
-    const errors = [], trail = [], truthTrail = [], drTrail = [];
-    let lastT = -Infinity;
-    for (const p of t.samples) {
-      if (!p.ar || p.ar[0] === null) continue;
-      pushTrail(trail, p.ar[0], p.ar[1]);
-      if (p.truth) pushTrail(truthTrail, p.truth[0], p.truth[1]);
-      if (p.br) pushTrail(drTrail, p.br[0], p.br[1]);
-      if (p.truth && p.t_s - lastT >= ERROR_SAMPLE_S) {
-        lastT = p.t_s;
-        const ar = Math.hypot(p.ar[0] - p.truth[0], p.ar[1] - p.truth[1]);
-        const br = p.br ? Math.hypot(p.br[0] - p.truth[0], p.br[1] - p.truth[1]) : null;
-        errors.push([p.t_s, ar, br]);
-      }
-    }
-    // The history first, then whatever the stream brought while it was asked for.
-    r.errors = errors.concat(r.errors.filter((e) => e[0] > lastT));
-    r.trail = trail.concat(r.trail).slice(-TRAIL_MAX_POINTS);
-    r.truthTrail = truthTrail.concat(r.truthTrail).slice(-TRAIL_MAX_POINTS);
-    r.drTrail = drTrail.concat(r.drTrail).slice(-TRAIL_MAX_POINTS);
-    r.lastErrorT = Math.max(r.lastErrorT, lastT);
-    const last = t.samples[t.samples.length - 1];
-    if (!r.pose && last && last.ar[0] !== null) {
-      r.pose = last.ar;
-      r.truth = last.truth;
-      r.dr = last.br;
-    }
-  }
-  state.historyLoaded = id;
-  dirty = true;
-  drawErrors();
-}
-
 async function refreshMissions() {
   try {
     const list = await api("GET", "/api/missions");
@@ -160,44 +115,6 @@ async function refreshMissions() {
   } catch (e) {
     if (e.status === 401) say("enter the token to see the fleet", "error");
   }
-}
-
-// Shows an ended mission (its tracks, map and report) until "follow latest" is pressed.
-async function openMission(id) {
-  const latest = state.missions[state.missions.length - 1];
-  state.pinned = latest && latest.id === id ? null : id;
-  try {
-    await loadMission(id);
-    renderMissions();
-  } catch (e) {
-    say("cannot open mission " + id + ": " + e.message, "error");
-  }
-}
-
-async function replayMission(id) {
-  try {
-    const m = await api("POST", "/api/missions/" + id + "/replay", { time_scale: Number($("time-scale").value) || 1 });
-    say("mission " + id + " replayed as mission " + m.id, "ok");
-    state.pinned = null;
-    await loadMission(m.id);
-    refreshMissions();
-  } catch (e) {
-    say("replay refused: " + e.message, "error");
-  }
-}
-
-async function refreshFleet() {
-  try {
-    const f = await api("GET", "/api/fleet");
-    state.fleet = f.robots;
-    renderRobots();
-  } catch (_) { /* shown by the other refreshers */ }
-}
-
-async function refreshHealth() {
-  try {
-    renderHealth(await api("GET", "/api/health"));
-  } catch (_) { /* idem */ }
 }
 
 function resetTracks() {
@@ -269,7 +186,7 @@ function connect() {
     let ev;
     try { ev = JSON.parse(msg.data); } catch (_) { return; }
     if (ev.type === "pose") onPose(ev);
-    else if (ev.type === "status") robot(ev.robot).status = ev;
+    else if (ev.type === "status") { if (state.pinned === null) robot(ev.robot).status = ev; }
     else if (ev.type === "mission") onMissionEvent(ev);
   };
 }
@@ -620,38 +537,6 @@ function renderRobots() {
   });
   $("robots").querySelector("tbody").innerHTML = rows.join("");
   renderLegend();
-}
-
-function renderMissions() {
-  const shown = state.mission ? state.mission.id : null;
-  const rows = state.missions.slice().reverse().map((m) => {
-    const ended = ["done", "failed", "interrupted"].includes(m.state);
-    const started = m.started_unix_ms ? new Date(m.started_unix_ms).toLocaleString() : "–";
-    const replay = ended && m.recording
-      ? `<button type="button" data-replay="${m.id}" title="Run its recording through the fleet again">replay</button>` : "";
-    return `<tr data-mission="${m.id}" class="${m.id === shown ? "shown" : ""}">
-      <td>${m.id}</td><td>${escapeHtml(m.scenario)}</td><td>${escapeHtml(m.state)}${m.recording ? " · rec" : ""}</td>
-      <td>${escapeHtml(started)}</td>
-      <td><button type="button" data-open="${m.id}">open</button>${replay}</td></tr>`;
-  });
-  $("missions").querySelector("tbody").innerHTML = rows.join("") ||
-    '<tr><td colspan="5" class="muted">no mission yet</td></tr>';
-}
-
-// Alerts of the latest mission, newest first, timed from its start.
-function renderAlerts(alerts) {
-  state.alerts = alerts || [];
-  const latest = state.missions[state.missions.length - 1];
-  const t0 = latest ? latest.started_unix_ms : null;
-  const items = state.alerts.slice(-ALERTS_SHOWN).reverse().map((a) => {
-    const clock = new Date(a.unix_ms).toLocaleTimeString();
-    const since = t0 ? " (+" + ((a.unix_ms - t0) / 1000).toFixed(1) + " s)" : "";
-    return `<li data-kind="${escapeHtml(a.kind)}"><span class="when">${escapeHtml(clock + since)}</span>` +
-      `<span class="kind kind-${escapeHtml(a.kind)}">${escapeHtml(a.kind)}</span>` +
-      `<b>${escapeHtml(a.source)}</b> ${escapeHtml(a.message)}</li>`;
-  });
-  $("alerts").innerHTML = items.join("") || '<li class="muted">none</li>';
-  $("alert-count").textContent = state.alerts.length ? "(" + state.alerts.length + ")" : "";
 }
 
 function renderHealth(h) {

@@ -48,6 +48,8 @@ pub struct DetectionBatch {
     /// How long the detection took: from the frame's arrival to its result (sim time), or its
     /// compute time (wall clock) if longer — for the §IV.A deviation check.
     pub detection_ns: i64,
+    /// When the detector gave the batch out (the mission's clock, which is the leader's).
+    pub detected_ns: i64,
 }
 
 pub type DetectionSink = Arc<dyn Fn(DetectionBatch) + Send + Sync>;
@@ -229,6 +231,7 @@ impl DetectorState {
                 detections,
                 occluded: found.occluded,
                 detection_ns: (now - started_ns).max(compute_ns),
+                detected_ns: now,
             });
         }
     }

@@ -64,6 +64,9 @@ impl MissionRequest {
     pub fn replay(recording: Arc<Recording>, time_factor: f64) -> Self {
         let mut config = recording.config.clone();
         config.zenoh = None;
+        for r in &mut config.robots {
+            r.link = crate::config::network::MemberLink::Sim;
+        }
         // (named so in the mission list and the report)
         config.scenario.name = match recording.metadata.get("mission_id") {
             Some(id) => format!("{} (replay of mission {id})", config.scenario.name),
@@ -278,6 +281,9 @@ impl MissionRuntime {
             // The mission was asked for with its recording: without it, it did not do its job.
             Some(Err(e)) => failure = Some(failure.map_or(e.to_string(), |f| format!("{f}; {e}"))),
         }
+        // (a replay's truth holds its whole recording)
+        tell(&self.hub, HubMsg::SetTruth(None));
+        self.truth = None;
         let state = if failure.is_some() { MissionState::Failed } else { MissionState::Done };
         self.update(state, report, failure).await;
     }
@@ -314,10 +320,18 @@ impl MissionRuntime {
     /// The run starts once the leader and every member have a pose; the robots wait (up to three
     /// initialization periods) for the ones still missing.
     async fn end_init(&mut self, myself: &ActorRef<MissionMsg>) {
+        // (asked in a replay too: the calls are part of the interleaving a replay reproduces)
         let missing = self.uninitialized().await;
+        // A replay starts its run when the recorded one did: the recorded robots moved then.
+        let recorded_start = self.replay.as_ref().and_then(|r| r.run_start_ns);
+        if let Some(start_ns) = recorded_start.filter(|t| *t > self.timebase.now_ns()) {
+            self.init_end_ns = start_ns;
+            myself.send_after(self.timebase.real(start_ns - self.timebase.now_ns()), || MissionMsg::EndInit);
+            return;
+        }
         let init_ns = secs_to_ns(self.config.mission.init_s);
         let waited_ns = self.init_end_ns - init_ns;
-        if !missing.is_empty() && waited_ns < 2 * init_ns {
+        if !missing.is_empty() && waited_ns < 2 * init_ns && recorded_start.is_none() {
             tracing::info!(?missing, "initialization not complete; robots wait another second");
             self.init_end_ns += 1_000_000_000;
             if let Some(truth) = &self.truth {
@@ -496,3 +510,33 @@ fn replayed_devices(recording: &Arc<Recording>, config: &Config, timebase: &Time
 }
 
 mod report;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::drivers::recorded::mcap::FrameFormat;
+
+    #[test]
+    fn a_group_recorded_on_zenoh_replays_in_one_process() {
+        let dir = std::env::temp_dir().join(format!("fleetloc-playback-{}-zenoh", std::process::id()));
+        let options = RecordOptions { path: dir.join("r.mcap"), frames: FrameFormat::Png };
+        let mut config = Config::embedded_default().unwrap();
+        config.zenoh = Some(crate::config::network::ZenohConfig {
+            group: "g".into(),
+            leader: "tcp/127.0.0.1:7447".into(),
+        });
+        for r in config.robots.iter_mut().filter(|r| r.id != "leader") {
+            r.link = crate::config::network::MemberLink::Zenoh;
+        }
+        let toml = crate::config::generate::to_toml(&config).unwrap();
+        Recorder::create(&options, &toml, BTreeMap::new()).unwrap().finish().unwrap();
+        let recording = Arc::new(Recording::open(&options.path).unwrap());
+        assert!(recording.config.zenoh.is_some(), "the recording says how it ran");
+        let request = MissionRequest::replay(recording, 1.0);
+        assert!(request.config.zenoh.is_none());
+        let spec = super::super::graph::FleetSpec::from_config(&request.config).unwrap();
+        assert_eq!(spec.members.len(), 3);
+        assert!(spec.members.iter().all(|m| m.halves == super::super::graph::MemberHalves::Both));
+        assert!(request.config.scenario.name.ends_with("(replay)"), "{}", request.config.scenario.name);
+    }
+}

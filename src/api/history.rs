@@ -48,7 +48,9 @@ pub async fn mission_tracks(
             return Ok(Json(MissionTracks::from_samples(id, &Default::default())));
         };
         let tracks = ractor::call_t!(actor, MissionMsg::Tracks, 5_000).map_err(|_| {
-            ApiError::conflict(format!("mission {id} is ending: its tracks can be had once it has ended"))
+            ApiError::conflict(format!(
+                "mission {id} did not answer within 5 s (it is busy starting, or ending): ask again"
+            ))
         })?;
         return Ok(Json(MissionTracks::from_samples(id, &tracks)));
     }
@@ -94,6 +96,13 @@ pub async fn replay_mission(
     let overrides = Overrides { time_scale: request.time_scale.map(TimeScale::Factor), ..Default::default() };
     overrides.check(true).map_err(|e| ApiError::invalid(e.field, e.message))?;
     let (id, path) = recording_of(&state, &raw, "recording (to replay)").await?;
+    // Refused now rather than after the file is read (the supervisor says so again at the start).
+    if let Some(busy) = state.missions().await?.iter().find(|m| !m.state.is_finished()) {
+        return Err(ApiError::conflict(format!(
+            "mission {} is still {:?}: stop it first",
+            busy.id, busy.state
+        )));
+    }
     // Tens of megabytes to read and decode: off the async threads.
     let read = tokio::task::spawn_blocking(move || Recording::open(std::path::Path::new(&path)))
         .await

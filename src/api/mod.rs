@@ -248,6 +248,7 @@ fn routes() -> Router<ApiState> {
         .route("/metrics", get(rest::metrics))
         .route("/", get(web::index))
         .route("/app.js", get(web::script))
+        .route("/history.js", get(web::history_script))
         .route("/style.css", get(web::style))
         .route("/favicon.svg", get(web::favicon))
         .fallback(not_found)

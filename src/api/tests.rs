@@ -141,7 +141,7 @@ async fn reads_before_any_mission() {
     assert_eq!(page.status, StatusCode::OK);
     assert!(page.headers[header::CONTENT_TYPE].to_str().unwrap().starts_with("text/html"));
     assert!(page.text.contains("app.js"));
-    for asset in ["/app.js", "/style.css"] {
+    for asset in ["/app.js", "/history.js", "/style.css"] {
         let r = get(&app, asset).await;
         assert_eq!(r.status, StatusCode::OK, "{asset}");
         assert!(!r.text.is_empty(), "{asset} is empty");
@@ -505,6 +505,7 @@ async fn the_openapi_document_parses_and_names_every_route() {
         ("/api/scenarios", vec!["get"]),
         ("/api/stream", vec!["get"]),
         ("/app.js", vec!["get"]),
+        ("/history.js", vec!["get"]),
         ("/favicon.svg", vec!["get"]),
         ("/metrics", vec!["get"]),
         ("/style.css", vec!["get"]),

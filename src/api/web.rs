@@ -5,6 +5,7 @@ use axum::response::IntoResponse;
 
 const INDEX_HTML: &str = include_str!("../../web/index.html");
 const APP_JS: &str = include_str!("../../web/app.js");
+const HISTORY_JS: &str = include_str!("../../web/history.js");
 const STYLE_CSS: &str = include_str!("../../web/style.css");
 const FAVICON_SVG: &str = include_str!("../../web/favicon.svg");
 
@@ -18,6 +19,10 @@ pub async fn index() -> impl IntoResponse {
 
 pub async fn script() -> impl IntoResponse {
     asset("text/javascript; charset=utf-8", APP_JS)
+}
+
+pub async fn history_script() -> impl IntoResponse {
+    asset("text/javascript; charset=utf-8", HISTORY_JS)
 }
 
 pub async fn style() -> impl IntoResponse {

@@ -60,6 +60,12 @@ pub fn summarize(r: &Report) -> String {
     if !r.health.restarts.is_empty() {
         out.push_str(&format!("  restarts: {:?}\n", r.health.restarts));
     }
+    if let Some(l) = r.latency.get("capture_to_observation") {
+        out.push_str(&format!(
+            "  frame capture to observation sent: p50 {:.1} ms, p99 {:.1} ms ({} observations; report `latency` per stage)\n",
+            l.p50_ms, l.p99_ms, l.count
+        ));
+    }
     if let Some(replay) = &r.replay {
         out.push_str(&summarize_replay(replay));
     }
@@ -88,6 +94,12 @@ fn summarize_replay(c: &crate::report::replayed::ReplayCheck) -> String {
     }
     if let Some(why) = &c.truncated {
         out.push_str(&format!("  the recording ends early (read up to: {why})\n"));
+    }
+    if !c.skipped_messages.is_empty() {
+        out.push_str(&format!(
+            "  recorded messages that did not decode, left out: {:?}\n",
+            c.skipped_messages
+        ));
     }
     if !c.missing_devices.is_empty() {
         out.push_str(&format!(

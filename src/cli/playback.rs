@@ -55,9 +55,13 @@ pub fn replay_mcap(args: &ReplayMcapArgs) -> anyhow::Result<()> {
     let (runtime, factor) = runtime_for(scale)?;
     let request = MissionRequest::replay(Arc::new(recording), factor);
     let outcome = run_headless(&runtime, request, report.as_ref());
+    // (a run that ended without a report has none to copy: its own error says why)
     if let (Some(path), Some(out)) = (&args.report, &args.out) {
-        std::fs::copy(out.join("report.json"), path)
-            .with_context(|| format!("writing the report to {}", path.display()))?;
+        let written = out.join("report.json");
+        if written.is_file() {
+            std::fs::copy(&written, path)
+                .with_context(|| format!("writing the report to {}", path.display()))?;
+        }
     }
     outcome
 }

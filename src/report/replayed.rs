@@ -22,6 +22,9 @@ pub struct ReplayCheck {
     pub truncated: Option<String>,
     /// Devices configured but not in the recording (the replay ran without them).
     pub missing_devices: Vec<String>,
+    /// Recorded messages that did not decode, by topic (left out of the replay).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub skipped_messages: BTreeMap<String, u64>,
     /// Every robot's replayed samples against the recording.
     pub robots: BTreeMap<String, TrackComparison>,
 }

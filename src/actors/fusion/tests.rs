@@ -41,6 +41,7 @@ fn detection(stamp_ns: i64, d: f64) -> DetectionBatch {
         }],
         occluded: Vec::new(),
         detection_ns: 40_000_000,
+        detected_ns: stamp_ns + 40_000_000,
     }
 }
 

@@ -106,6 +106,7 @@ impl MissionRuntime {
                 deviation_exceeds_half_width: fusion.deviation_exceeds_half_width,
                 max_deviation_deg: fusion.max_deviation_rad.to_degrees(),
             },
+            latency: fusion.latency.summary(),
         };
         let mut report = outcome.report();
         if let Some(recording) = &self.replay {
@@ -150,6 +151,7 @@ fn replay_check(recording: &Recording, tracks: &BTreeMap<String, Vec<TrackSample
         frames: recording.frames().to_owned(),
         truncated: recording.truncated.clone(),
         missing_devices: recording.missing_devices().iter().map(|(r, k)| format!("{r}/{k}")).collect(),
+        skipped_messages: recording.skipped.clone(),
         robots: crate::report::replayed::compare(&recording.tracks(), tracks),
     }
 }

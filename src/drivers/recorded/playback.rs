@@ -32,8 +32,13 @@ use crate::model::pose::Pose2;
 use crate::model::stamped::{fraction, lerp, lerp_angle};
 use crate::report::TrackSample;
 
-/// Recorded truth further apart than this is a gap: no truth is made up inside it.
+/// Recorded truth further apart than this (or than 2.5 recording periods, when those are longer)
+/// is a gap: no truth is made up inside it.
 pub const MAX_TRUTH_GAP_NS: i64 = 250_000_000;
+
+/// No record of a recording may claim more than this (a damaged or hostile file would have the
+/// reader allocate what it claims); fleetloc's own are at most a few megabytes (a PNG frame).
+pub const MAX_RECORD_BYTES: usize = 256 << 20;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PlaybackError {
@@ -41,8 +46,6 @@ pub enum PlaybackError {
     Read { path: String, why: String },
     #[error("{path} is not a fleetloc recording: {why}")]
     NotFleetloc { path: String, why: String },
-    #[error("{path}: message {sequence} on {topic}: {why}")]
-    Message { path: String, topic: String, sequence: u32, why: String },
 }
 
 /// A device's recorded samples, each with the mission time it was delivered at (ns).
@@ -99,6 +102,14 @@ pub struct Recording {
     pub truncated: Option<String>,
     /// The last message's mission time.
     pub end_ns: i64,
+    /// When the recorded mission's run began (its `running` state, the mission's clock).
+    pub run_start_ns: Option<i64>,
+    /// Messages of device and track topics that did not decode (a sample whose number was not
+    /// finite is written as null), by topic: left out of the replay, as the live mission's
+    /// consumers refused them.
+    pub skipped: BTreeMap<String, u64>,
+    /// Truth samples further apart than this are a gap.
+    truth_gap_ns: i64,
     devices: BTreeMap<(String, DriverKind), Samples>,
     /// Each robot's track samples, in stamp order.
     tracks: BTreeMap<String, Vec<TrackMessage>>,
@@ -109,6 +120,11 @@ pub struct Recording {
 struct LaserMessage {
     stamp_ns: i64,
     ranges: Vec<f64>,
+}
+
+#[derive(Deserialize)]
+struct MissionMessage {
+    state: String,
 }
 
 #[derive(Deserialize)]
@@ -131,12 +147,26 @@ impl Recording {
         use ::mcap::records::Record;
         let shown = path.display().to_string();
         let not_ours = |why: &str| PlaybackError::NotFleetloc { path: shown.clone(), why: why.to_owned() };
-        let records = ::mcap::read::ChunkFlattener::new(bytes)
-            .map_err(|e| PlaybackError::Read { path: shown.clone(), why: e.to_string() })?;
+        use ::mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+        let mut reader = LinearReader::new_with_options(
+            LinearReaderOptions::default().with_record_length_limit(MAX_RECORD_BYTES),
+        );
         let (mut topics, mut scenario, mut metadata) = (BTreeMap::new(), None, BTreeMap::new());
         let mut raw: BTreeMap<u16, Vec<(i64, u32, Vec<u8>)>> = BTreeMap::new();
         let (mut truncated, mut end_ns, mut header) = (None, 0, false);
-        for record in records {
+        let mut at = 0;
+        while let Some(event) = reader.next_event() {
+            let record = match event {
+                Ok(LinearReadEvent::ReadRequest(n)) => {
+                    let n = n.min(bytes.len() - at);
+                    reader.insert(n).copy_from_slice(&bytes[at..at + n]);
+                    reader.notify_read(n);
+                    at += n;
+                    continue;
+                }
+                Ok(LinearReadEvent::Record { data, opcode }) => ::mcap::parse_record(opcode, data),
+                Err(e) => Err(e),
+            };
             match record {
                 Ok(Record::Header(_)) => header = true,
                 Ok(Record::Channel(c)) => {
@@ -168,29 +198,42 @@ impl Recording {
         let scenario = scenario.ok_or_else(|| not_ours("it has no scenario.toml attachment"))?;
         let config = Config::from_toml_str(&scenario, &format!("{shown} (scenario.toml)"))
             .map_err(|e| not_ours(&format!("its scenario does not load: {e}")))?;
+        let period_ns = (config.mission.record_period_ms * 1e6) as i64;
         let mut recording = Recording {
             path: path.to_owned(),
             config,
             metadata,
             truncated,
             end_ns,
+            run_start_ns: None,
+            skipped: BTreeMap::new(),
+            truth_gap_ns: MAX_TRUTH_GAP_NS.max(period_ns.saturating_mul(5) / 2),
             devices: BTreeMap::new(),
             tracks: BTreeMap::new(),
         };
         let by_topic: BTreeMap<String, Vec<(i64, u32, Vec<u8>)>> =
             raw.into_iter().filter_map(|(id, m)| Some((topics.get(&id)?.clone(), m))).collect();
+        if let Some(states) = by_topic.get("/mission") {
+            let mut skipped = 0;
+            let states = decode::<MissionMessage, _>(states, "/mission", &mut skipped, same);
+            recording.run_start_ns = states.iter().find(|(_, m)| m.state == "running").map(|(t, _)| *t);
+        }
         for robot in &recording.config.robots {
             for kind in DriverKind::ALL {
                 let topic = device_topic(&robot.id, kind);
                 if let Some(messages) = by_topic.get(&topic) {
-                    let samples = decode_device(kind, messages, &topic, &shown)?;
+                    let mut skipped = 0;
+                    let samples = decode_device(kind, messages, &topic, &mut skipped);
+                    count_skipped(&mut recording.skipped, &topic, skipped);
                     recording.devices.insert((robot.id.clone(), kind), samples);
                 }
             }
             if let Some(messages) = by_topic.get(&format!("/{}/track", robot.id)) {
                 let topic = format!("/{}/track", robot.id);
+                let mut skipped = 0;
                 let mut track: Vec<TrackMessage> =
-                    decode(messages, &topic, &shown, same)?.into_iter().map(|(_, m)| m).collect();
+                    decode(messages, &topic, &mut skipped, same).into_iter().map(|(_, m)| m).collect();
+                count_skipped(&mut recording.skipped, &topic, skipped);
                 track.sort_by_key(|m| m.stamp_ns);
                 track.dedup_by_key(|m| m.stamp_ns);
                 recording.tracks.insert(robot.id.clone(), track);
@@ -230,7 +273,7 @@ impl Recording {
 
     /// Where `robot` was when its clock read `stamp_ns`, from the recorded track: the sample at
     /// that stamp, or interpolated between the two around it (none across a gap longer than
-    /// [`MAX_TRUTH_GAP_NS`], nor outside the track). Its `ar`/`br` are the recorded estimate's.
+    /// [`MAX_TRUTH_GAP_NS`] or 2.5 recording periods, nor outside the track). Its `ar`/`br` are the recorded estimate's.
     pub fn truth_at(&self, robot: &str, stamp_ns: i64) -> Option<TrackSample> {
         let track = self.tracks.get(robot)?;
         let i = track.partition_point(|m| m.stamp_ns <= stamp_ns);
@@ -239,13 +282,13 @@ impl Recording {
             return Some(a.sample.clone());
         }
         let b = track.get(i)?;
-        if b.stamp_ns - a.stamp_ns > MAX_TRUTH_GAP_NS {
+        if b.stamp_ns.checked_sub(a.stamp_ns).is_none_or(|gap| gap > self.truth_gap_ns) {
             return None;
         }
         let f = fraction(stamp_ns, a.stamp_ns, b.stamp_ns);
         let (p, q) = (&a.sample.truth, &b.sample.truth);
         Some(TrackSample {
-            t_ns: a.sample.t_ns + ((b.sample.t_ns - a.sample.t_ns) as f64 * f).round() as i64,
+            t_ns: lerp(a.sample.t_ns as f64, b.sample.t_ns as f64, f).round() as i64,
             path_m: lerp(a.sample.path_m, b.sample.path_m, f),
             truth: Pose2::new(
                 lerp(p.x_m, q.x_m, f),
@@ -264,25 +307,36 @@ impl Recording {
     }
 }
 
+/// A topic's messages decoded, in the order of their `log_time` (a writer keeps it; a file from
+/// elsewhere may not). A message that does not decode is left out, counted in `skipped` and
+/// logged (the first of each topic).
 fn decode<T: DeserializeOwned, U>(
     messages: &[(i64, u32, Vec<u8>)],
     topic: &str,
-    path: &str,
+    skipped: &mut u64,
     mut convert: impl FnMut(T) -> Result<U, String>,
-) -> Result<Vec<(i64, U)>, PlaybackError> {
-    messages
-        .iter()
-        .map(|(log_ns, sequence, data)| {
-            let failed = |why: String| PlaybackError::Message {
-                path: path.to_owned(),
-                topic: topic.to_owned(),
-                sequence: *sequence,
-                why,
-            };
-            let value: T = serde_json::from_slice(data).map_err(|e| failed(e.to_string()))?;
-            Ok((*log_ns, convert(value).map_err(failed)?))
-        })
-        .collect()
+) -> Vec<(i64, U)> {
+    let mut decoded = Vec::with_capacity(messages.len());
+    for (log_ns, sequence, data) in messages {
+        let value = serde_json::from_slice::<T>(data).map_err(|e| e.to_string()).and_then(&mut convert);
+        match value {
+            Ok(v) => decoded.push((*log_ns, v)),
+            Err(why) => {
+                if *skipped == 0 {
+                    tracing::warn!(topic, sequence, %why, "a recorded message does not decode: left out of the replay");
+                }
+                *skipped += 1;
+            }
+        }
+    }
+    decoded.sort_by_key(|(log_ns, _)| *log_ns);
+    decoded
+}
+
+fn count_skipped(skipped: &mut BTreeMap<String, u64>, topic: &str, n: u64) {
+    if n > 0 {
+        skipped.insert(topic.to_owned(), n);
+    }
 }
 
 fn same<T>(value: T) -> Result<T, String> {
@@ -293,25 +347,27 @@ fn decode_device(
     kind: DriverKind,
     messages: &[(i64, u32, Vec<u8>)],
     topic: &str,
-    path: &str,
-) -> Result<Samples, PlaybackError> {
-    Ok(match kind {
-        DriverKind::Odometer => Samples::Odometer(Arc::new(decode(messages, topic, path, same)?)),
-        DriverKind::Gyro => Samples::Gyro(Arc::new(decode(messages, topic, path, same)?)),
-        DriverKind::Sonar => Samples::Sonar(Arc::new(decode(messages, topic, path, same)?)),
-        DriverKind::Ptz => Samples::Ptz(Arc::new(decode(messages, topic, path, same)?)),
-        DriverKind::Laser => Samples::Laser(Arc::new(decode(messages, topic, path, |m: LaserMessage| {
+    skipped: &mut u64,
+) -> Samples {
+    match kind {
+        DriverKind::Odometer => Samples::Odometer(Arc::new(decode(messages, topic, skipped, same))),
+        DriverKind::Gyro => Samples::Gyro(Arc::new(decode(messages, topic, skipped, same))),
+        DriverKind::Sonar => Samples::Sonar(Arc::new(decode(messages, topic, skipped, same))),
+        DriverKind::Ptz => Samples::Ptz(Arc::new(decode(messages, topic, skipped, same))),
+        DriverKind::Laser => Samples::Laser(Arc::new(decode(messages, topic, skipped, |m: LaserMessage| {
             // (0 is below any scanner's minimum range: it is how a beam without a return was written)
             let ranges_m = m.ranges.into_iter().map(|r| (r > 0.0).then_some(r)).collect();
             Ok(LaserSample { stamp_ns: m.stamp_ns, scan: LaserScan { ranges_m } })
-        })?)),
-        DriverKind::Camera => Samples::Camera(Arc::new(decode(messages, topic, path, |m: ImageMessage| {
-            let data = base64::engine::general_purpose::STANDARD
-                .decode(m.data)
-                .map_err(|e| format!("the image is not base64: {e}"))?;
-            Ok(EncodedFrame { stamp_ns: m.stamp_ns, data })
-        })?)),
-    })
+        }))),
+        DriverKind::Camera => {
+            Samples::Camera(Arc::new(decode(messages, topic, skipped, |m: ImageMessage| {
+                let data = base64::engine::general_purpose::STANDARD
+                    .decode(m.data)
+                    .map_err(|e| format!("the image is not base64: {e}"))?;
+                Ok(EncodedFrame { stamp_ns: m.stamp_ns, data })
+            })))
+        }
+    }
 }
 
 /// Serves a recording's devices. A device's position in its recording is kept across driver
@@ -543,7 +599,7 @@ mod tests {
     }
 
     #[test]
-    fn what_is_not_a_fleetloc_recording_is_refused_saying_why() {
+    fn what_is_not_a_fleetloc_recording_is_refused_saying_why_and_a_bad_message_is_left_out() {
         let path = Path::new("x.mcap");
         let err = Recording::parse(path, b"not an mcap file").unwrap_err().to_string();
         assert!(err.starts_with("reading x.mcap"), "{err}");
@@ -558,7 +614,8 @@ mod tests {
         let (rec, path) = recorder("bad-message");
         rec.json("/leader/odometer", schemas::ODOMETER, 0, 0, &serde_json::json!({"stamp_ns": "soon"}));
         rec.finish().unwrap();
-        let err = Recording::open(&path).unwrap_err().to_string();
-        assert!(err.contains("/leader/odometer") && err.contains("message 1"), "{err}");
+        let recording = Recording::open(&path).unwrap();
+        assert_eq!(recording.skipped, BTreeMap::from([("/leader/odometer".to_owned(), 1)]));
+        assert_eq!(recording.samples("leader", DriverKind::Odometer), 0);
     }
 }

@@ -140,10 +140,10 @@ impl Recording {
         let shown = path.display().to_string();
         let bytes = std::fs::read(path)
             .map_err(|e| PlaybackError::Read { path: shown.clone(), why: e.to_string() })?;
-        Self::parse(path, &bytes)
+        Self::parse(path, bytes)
     }
 
-    fn parse(path: &Path, bytes: &[u8]) -> Result<Recording, PlaybackError> {
+    fn parse(path: &Path, bytes: Vec<u8>) -> Result<Recording, PlaybackError> {
         use ::mcap::records::Record;
         let shown = path.display().to_string();
         let not_ours = |why: &str| PlaybackError::NotFleetloc { path: shown.clone(), why: why.to_owned() };
@@ -198,6 +198,9 @@ impl Recording {
                 }
             }
         }
+        // (the file and the reader's buffers go before the messages are decoded: memory)
+        drop(reader);
+        drop(bytes);
         let scenario = scenario.ok_or_else(|| not_ours("it has no scenario.toml attachment"))?;
         let config = Config::from_toml_str(&scenario, &format!("{shown} (scenario.toml)"))
             .map_err(|e| not_ours(&format!("its scenario does not load: {e}")))?;
@@ -214,7 +217,7 @@ impl Recording {
             devices: BTreeMap::new(),
             tracks: BTreeMap::new(),
         };
-        let by_topic: BTreeMap<String, Vec<(i64, u32, Vec<u8>)>> =
+        let mut by_topic: BTreeMap<String, Vec<(i64, u32, Vec<u8>)>> =
             raw.into_iter().filter_map(|(id, m)| Some((topics.get(&id)?.clone(), m))).collect();
         if let Some(states) = by_topic.get("/mission") {
             let mut skipped = 0;
@@ -224,18 +227,18 @@ impl Recording {
         for robot in &recording.config.robots {
             for kind in DriverKind::ALL {
                 let topic = device_topic(&robot.id, kind);
-                if let Some(messages) = by_topic.get(&topic) {
+                if let Some(messages) = by_topic.remove(&topic) {
                     let mut skipped = 0;
-                    let samples = decode_device(kind, messages, &topic, &mut skipped);
+                    let samples = decode_device(kind, &messages, &topic, &mut skipped);
                     count_skipped(&mut recording.skipped, &topic, skipped);
                     recording.devices.insert((robot.id.clone(), kind), samples);
                 }
             }
-            if let Some(messages) = by_topic.get(&format!("/{}/track", robot.id)) {
+            if let Some(messages) = by_topic.remove(&format!("/{}/track", robot.id)) {
                 let topic = format!("/{}/track", robot.id);
                 let mut skipped = 0;
                 let mut track: Vec<TrackMessage> =
-                    decode(messages, &topic, &mut skipped, same).into_iter().map(|(_, m)| m).collect();
+                    decode(&messages, &topic, &mut skipped, same).into_iter().map(|(_, m)| m).collect();
                 count_skipped(&mut recording.skipped, &topic, skipped);
                 track.sort_by_key(|m| m.stamp_ns);
                 track.dedup_by_key(|m| m.stamp_ns);

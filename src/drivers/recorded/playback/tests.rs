@@ -97,7 +97,7 @@ fn a_file_cut_short_reads_up_to_its_last_chunk_and_says_so() {
     }
     rec.finish().unwrap();
     let bytes = std::fs::read(&path).unwrap();
-    let cut = Recording::parse(&path, &bytes[..bytes.len() - 200]).unwrap();
+    let cut = Recording::parse(&path, bytes[..bytes.len() - 200].to_vec()).unwrap();
     assert!(cut.truncated.is_some());
     assert_eq!(cut.config.scenario.name, "paper");
     assert!(cut.samples("leader", DriverKind::Odometer) > 0);
@@ -106,14 +106,14 @@ fn a_file_cut_short_reads_up_to_its_last_chunk_and_says_so() {
 #[test]
 fn what_is_not_a_fleetloc_recording_is_refused_saying_why_and_a_bad_message_is_left_out() {
     let path = Path::new("x.mcap");
-    let err = Recording::parse(path, b"not an mcap file").unwrap_err().to_string();
+    let err = Recording::parse(path, b"not an mcap file".to_vec()).unwrap_err().to_string();
     assert!(err.starts_with("reading x.mcap"), "{err}");
     // An MCAP without the scenario attached.
     let mut buf = std::io::Cursor::new(Vec::new());
     let mut writer = ::mcap::Writer::new(&mut buf).unwrap();
     writer.finish().unwrap();
     drop(writer);
-    let err = Recording::parse(path, buf.get_ref()).unwrap_err().to_string();
+    let err = Recording::parse(path, buf.get_ref().clone()).unwrap_err().to_string();
     assert!(err.contains("not a fleetloc recording") && err.contains("scenario.toml"), "{err}");
     // A message that is not what its topic holds.
     let (rec, path) = recorder("bad-message");

@@ -221,9 +221,7 @@ function onPose(ev) {
   const t = ev.stamp_ns / 1e9;
   if (ev.truth && t - r.lastErrorT >= ERROR_SAMPLE_S) {
     r.lastErrorT = t;
-    const ar = Math.hypot(ev.x_m - ev.truth[0], ev.y_m - ev.truth[1]);
-    const br = ev.dead_reckoning ? Math.hypot(ev.dead_reckoning[0] - ev.truth[0], ev.dead_reckoning[1] - ev.truth[1]) : null;
-    r.errors.push([t, ar, br]);
+    r.errors.push(errorSample(t, [ev.x_m, ev.y_m], ev.truth, ev.dead_reckoning));
     if (r.errors.length > ERROR_MAX_POINTS) r.errors.splice(0, r.errors.length - ERROR_MAX_POINTS);
   }
   dirty = true;

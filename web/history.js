@@ -5,6 +5,12 @@
 
 const ALERTS_SHOWN = 100;
 
+// One point of the error plot: AR's and (where kept) BR's distance from the truth at time t.
+function errorSample(t, ar, truth, br) {
+  const off = (p) => Math.hypot(p[0] - truth[0], p[1] - truth[1]);
+  return [t, off(ar), br ? off(br) : null];
+}
+
 // What the mission did before this page saw it (a running mission's tracks so far, an ended
 // one's from the store): the error plot and the trails from its start, the last poses.
 async function loadHistory(id) {
@@ -29,9 +35,7 @@ async function loadHistory(id) {
       if (p.br) pushTrail(drTrail, p.br[0], p.br[1]);
       if (p.truth && p.t_s - lastT >= ERROR_SAMPLE_S) {
         lastT = p.t_s;
-        const ar = Math.hypot(p.ar[0] - p.truth[0], p.ar[1] - p.truth[1]);
-        const br = p.br ? Math.hypot(p.br[0] - p.truth[0], p.br[1] - p.truth[1]) : null;
-        errors.push([p.t_s, ar, br]);
+        errors.push(errorSample(p.t_s, p.ar, p.truth, p.br));
       }
     }
     // The history first, then whatever the stream brought while it was asked for.

@@ -46,12 +46,7 @@ impl GroundTruth {
         if t1 - t0 > MAX_TRUTH_GAP_NS {
             return None;
         }
-        let f = (t_ns - t0) as f64 / (t1 - t0) as f64;
-        Some(Pose2::new(
-            a.x_m + f * (b.x_m - a.x_m),
-            a.y_m + f * (b.y_m - a.y_m),
-            wrap_angle(a.heading_rad + f * wrap_angle(b.heading_rad - a.heading_rad)),
-        ))
+        Some(a.lerp(&b, (t_ns - t0) as f64 / (t1 - t0) as f64))
     }
 
     /// Gaps longer than [`MAX_TRUTH_GAP_NS`] inside `[from, to]`: how many, and their total length.

@@ -35,6 +35,17 @@ impl Pose2 {
         Self::new(v.x, v.y, v.z)
     }
 
+    /// The pose a fraction `f` of the way from this one to `to`: position along the straight line,
+    /// heading along the shorter arc (so that 170° and −170° meet at 180°, not at 0°).
+    pub fn lerp(&self, to: &Pose2, f: f64) -> Pose2 {
+        use super::stamped::{lerp, lerp_angle};
+        Pose2::new(
+            lerp(self.x_m, to.x_m, f),
+            lerp(self.y_m, to.y_m, f),
+            lerp_angle(self.heading_rad, to.heading_rad, f),
+        )
+    }
+
     /// Its heading as a unit quaternion `[x, y, z, w]` (a turn about z, the axis out of the
     /// floor), as 3D tools and file formats give orientations.
     pub fn orientation_quaternion(&self) -> [f64; 4] {
@@ -148,6 +159,16 @@ impl LandmarkFrame {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn lerp_goes_straight_and_turns_the_short_way() {
+        let a = super::Pose2::new(0.0, 2.0, 170f64.to_radians());
+        let b = super::Pose2::new(1.0, 0.0, (-170f64).to_radians());
+        let q = a.lerp(&b, 0.25);
+        assert!((q.x_m - 0.25).abs() < 1e-12 && (q.y_m - 1.5).abs() < 1e-12, "{q:?}");
+        assert!((q.heading_rad - 175f64.to_radians()).abs() < 1e-12, "{q:?}");
+        assert_eq!(a.lerp(&b, 0.0), a);
+    }
+
     #[test]
     fn a_heading_as_a_quaternion() {
         let q = |deg: f64| Pose2::new(1.0, 2.0, deg.to_radians()).orientation_quaternion();

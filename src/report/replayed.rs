@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use super::TrackSample;
 use crate::model::angle::wrap_angle;
-use crate::model::stamped::{fraction, lerp, lerp_angle};
+use crate::model::stamped::fraction;
 
 /// The replay of one recording, against it.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -82,25 +82,22 @@ fn compare_track(recorded: &[TrackSample], replayed: &[TrackSample]) -> TrackCom
     for s in replayed {
         let i = recorded.partition_point(|r| r.t_ns <= s.t_ns);
         let Some(a) = i.checked_sub(1).and_then(|j| recorded.get(j)) else { continue };
-        let (x, y, h) = if a.t_ns == s.t_ns {
+        let there = if a.t_ns == s.t_ns {
             if a.ar == s.ar && a.br == s.br {
                 c.identical += 1;
             }
-            (a.ar.mean.x, a.ar.mean.y, a.ar.mean.z)
+            a.ar.pose()
         } else {
             let Some(b) = recorded.get(i) else { continue };
-            let f = fraction(s.t_ns, a.t_ns, b.t_ns);
-            (
-                lerp(a.ar.mean.x, b.ar.mean.x, f),
-                lerp(a.ar.mean.y, b.ar.mean.y, f),
-                lerp_angle(a.ar.mean.z, b.ar.mean.z, f),
-            )
+            a.ar.pose().lerp(&b.ar.pose(), fraction(s.t_ns, a.t_ns, b.t_ns))
         };
-        let d = (s.ar.mean.x - x).hypot(s.ar.mean.y - y);
+        let here = s.ar.pose();
+        let d = here.distance_to(&there);
         c.compared += 1;
         sum_sq += d * d;
         c.max_position_m = c.max_position_m.max(d);
-        c.max_heading_deg = c.max_heading_deg.max(wrap_angle(s.ar.mean.z - h).abs().to_degrees());
+        c.max_heading_deg =
+            c.max_heading_deg.max(wrap_angle(here.heading_rad - there.heading_rad).abs().to_degrees());
     }
     if c.compared > 0 {
         c.rms_position_m = (sum_sq / c.compared as f64).sqrt();

@@ -78,23 +78,26 @@ impl MissionTracks {
             .filter(|(_, samples)| !samples.is_empty())
             .map(|(id, samples)| RobotTrack {
                 id: id.clone(),
-                samples: samples
-                    .iter()
-                    .map(|s| {
-                        let (ar, cov) = (&s.ar.mean, &s.ar.cov);
-                        TrackPoint {
-                            t_s: s.t_ns as f64 * 1e-9,
-                            path_m: s.path_m,
-                            truth: Some([s.truth.x_m, s.truth.y_m, s.truth.heading_rad]),
-                            ar: [ar.x, ar.y, ar.z],
-                            ar_sigma: [cov[(0, 0)].sqrt(), cov[(1, 1)].sqrt(), cov[(2, 2)].sqrt()],
-                            br: s.br.map(|b| [b.mean.x, b.mean.y, b.mean.z]),
-                        }
-                    })
-                    .collect(),
+                samples: samples.iter().map(TrackPoint::of).collect(),
             })
             .collect();
         MissionTracks { mission_id, robots }
+    }
+}
+
+impl TrackPoint {
+    /// A mission's track sample as the store keeps it (σ the square roots of the covariance's
+    /// diagonal).
+    pub fn of(s: &crate::report::TrackSample) -> Self {
+        let (ar, cov) = (&s.ar.mean, &s.ar.cov);
+        TrackPoint {
+            t_s: s.t_ns as f64 * 1e-9,
+            path_m: s.path_m,
+            truth: Some([s.truth.x_m, s.truth.y_m, s.truth.heading_rad]),
+            ar: [ar.x, ar.y, ar.z],
+            ar_sigma: [cov[(0, 0)].sqrt(), cov[(1, 1)].sqrt(), cov[(2, 2)].sqrt()],
+            br: s.br.map(|b| [b.mean.x, b.mean.y, b.mean.z]),
+        }
     }
 }
 

@@ -68,25 +68,26 @@ pub fn save_tracks(conn: &mut Connection, mission: u64, tracks: &Tracks) -> rusq
         )?;
         for (robot, samples) in tracks {
             for s in samples {
-                let (ar, cov) = (&s.ar.mean, &s.ar.cov);
-                let br = s.br.as_ref().map(|b| b.mean);
+                // (the point as served; the stamp kept exact, in ns)
+                let p = TrackPoint::of(s);
+                let (truth, br) = (p.truth.unwrap_or([f64::NAN; 3]), p.br);
                 insert.execute(params![
                     mission as i64,
                     robot,
                     s.t_ns,
-                    s.path_m,
-                    s.truth.x_m,
-                    s.truth.y_m,
-                    s.truth.heading_rad,
-                    ar.x,
-                    ar.y,
-                    ar.z,
-                    cov[(0, 0)].sqrt(),
-                    cov[(1, 1)].sqrt(),
-                    cov[(2, 2)].sqrt(),
-                    br.map(|b| b.x),
-                    br.map(|b| b.y),
-                    br.map(|b| b.z),
+                    p.path_m,
+                    truth[0],
+                    truth[1],
+                    truth[2],
+                    p.ar[0],
+                    p.ar[1],
+                    p.ar[2],
+                    p.ar_sigma[0],
+                    p.ar_sigma[1],
+                    p.ar_sigma[2],
+                    br.map(|b| b[0]),
+                    br.map(|b| b[1]),
+                    br.map(|b| b[2]),
                 ])?;
                 rows += 1;
             }

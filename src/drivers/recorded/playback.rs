@@ -28,8 +28,7 @@ use crate::drivers::{
     CameraFrame, DriverError, GyroSample, LaserSample, OdometerSample, PanSample, Ptz, SonarSample, Source,
 };
 use crate::model::laser::LaserScan;
-use crate::model::pose::Pose2;
-use crate::model::stamped::{fraction, lerp, lerp_angle};
+use crate::model::stamped::{fraction, lerp};
 use crate::report::TrackSample;
 
 /// Recorded truth further apart than this (or than 2.5 recording periods, when those are longer)
@@ -292,15 +291,10 @@ impl Recording {
             return None;
         }
         let f = fraction(stamp_ns, a.stamp_ns, b.stamp_ns);
-        let (p, q) = (&a.sample.truth, &b.sample.truth);
         Some(TrackSample {
             t_ns: lerp(a.sample.t_ns as f64, b.sample.t_ns as f64, f).round() as i64,
             path_m: lerp(a.sample.path_m, b.sample.path_m, f),
-            truth: Pose2::new(
-                lerp(p.x_m, q.x_m, f),
-                lerp(p.y_m, q.y_m, f),
-                lerp_angle(p.heading_rad, q.heading_rad, f),
-            ),
+            truth: a.sample.truth.lerp(&b.sample.truth, f),
             ar: a.sample.ar,
             br: a.sample.br,
         })

@@ -5,6 +5,7 @@ use super::*;
 use crate::drivers::clock::ManualClock;
 use crate::drivers::recorded::mcap::{schemas, FrameFormat, RecordOptions, Recorder};
 use crate::model::belief::Belief;
+use crate::model::pose::Pose2;
 use nalgebra::Matrix3;
 
 fn recorder(name: &str) -> (Recorder, PathBuf) {

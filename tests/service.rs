@@ -253,6 +253,31 @@ fn a_mission_the_process_died_in_is_interrupted_and_a_store_in_use_is_refused() 
     assert!(stderr.contains("is not a fleetloc mission store") && stderr.contains("notes.db"), "{stderr}");
 }
 
+/// On a fresh machine (a home without `~/.local/share`), the default store's directory is made,
+/// private to the user, and the server serves.
+#[test]
+fn the_default_store_is_made_where_a_fresh_home_has_no_data_directory() {
+    let home = temp_dir("service-fresh-home");
+    let child = Command::new(env!("CARGO_BIN_EXE_fleetloc"))
+        .args(["run", "--idle", "--bind", "127.0.0.1:0"])
+        .env("HOME", &home)
+        .env_remove("XDG_DATA_HOME")
+        .env("FLEETLOC_TOKEN", TOKEN)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let server = Fleetloc::watch(child);
+    let url = server.url();
+    assert_eq!(get_json(&format!("{url}/api/missions")), serde_json::json!([]));
+    let dir = home.join(".local/share/fleetloc");
+    assert!(dir.join("missions.db").is_file(), "{}", dir.display());
+    use std::os::unix::fs::PermissionsExt;
+    assert_eq!(std::fs::metadata(&dir).unwrap().permissions().mode() & 0o777, 0o700);
+    server.signal("TERM");
+    assert_eq!(server.exit().0, Some(0));
+}
+
 #[test]
 fn a_headless_job_cut_short_by_sigterm_reports_and_exits_143() {
     let dir = temp_dir("service-headless");

@@ -104,12 +104,24 @@ impl StopSignals {
     }
 }
 
-/// The mission store's file: `--db`, else `api.db` of the scenario, else [`Store::default_path`].
+/// The mission store's file: `--db`, else `api.db` of the scenario, else [`Store::default_path`],
+/// whose directory is made when missing (as the XDG spec asks, private to the user: a fresh
+/// machine has no `~/.local/share`). A named file's directory must exist: a typo is not created.
 pub fn db_path(flag: Option<&PathBuf>, config: Option<&PathBuf>) -> anyhow::Result<PathBuf> {
-    match flag.or(config) {
-        Some(p) => Ok(p.clone()),
-        None => Store::default_path().map_err(anyhow::Error::from),
+    if let Some(p) = flag.or(config) {
+        return Ok(p.clone());
     }
+    let path = Store::default_path()?;
+    if let Some(dir) = path.parent() {
+        let mut builder = std::fs::DirBuilder::new();
+        builder.recursive(true);
+        #[cfg(unix)]
+        std::os::unix::fs::DirBuilderExt::mode(&mut builder, 0o700);
+        builder.create(dir).with_context(|| {
+            format!("creating {} for the mission store (or name another file with --db)", dir.display())
+        })?;
+    }
+    Ok(path)
 }
 
 /// Opens the mission store (off the async threads: it checks the whole file).

@@ -81,13 +81,16 @@ async fn latency(endpoint: &str, clock: Arc<Since>) {
         poll.tick().await;
         if Instant::now() >= next_send {
             // Stamped with the capture time: now (the agent replays its history from there).
-            proxy.send(ToMember::Observe { stamp_leader_ns: clock.now_ns(), obs: observation() }).unwrap();
+            let now_ns = clock.now_ns();
+            let observe =
+                ToMember::Observe { stamp_leader_ns: now_ns, sent_leader_ns: now_ns, obs: observation() };
+            proxy.send(observe).unwrap();
             sent += 1;
             next_send += period;
         }
         let _ = estimator.on_odometer(clock.now_ns(), 0.0, 0.0);
         for r in agent.poll() {
-            if let ToMember::Observe { stamp_leader_ns, obs } = r.msg {
+            if let ToMember::Observe { stamp_leader_ns, obs, .. } = r.msg {
                 let _ = estimator.apply_or_hold(stamp_leader_ns, obs);
                 latencies.push((clock.now_ns() - stamp_leader_ns) as f64 * 1e-6);
             }
@@ -149,7 +152,13 @@ async fn throughput(endpoint: &str, clock: Arc<Since>) {
             tick.tick().await;
             for _ in 0..per_ms {
                 let p = &mut proxies[(sent % MEMBERS as u64) as usize];
-                p.send(ToMember::Observe { stamp_leader_ns: clock.now_ns(), obs: observation() }).unwrap();
+                let now_ns = clock.now_ns();
+                p.send(ToMember::Observe {
+                    stamp_leader_ns: now_ns,
+                    sent_leader_ns: now_ns,
+                    obs: observation(),
+                })
+                .unwrap();
                 sent += 1;
             }
         }

@@ -360,7 +360,9 @@ async fn a_delayed_observation_is_fused_at_its_stamp_and_beats_the_uncompensated
             if k == 100 {
                 // Captured now, arrives 200 ms later; agent 1 is told the arrival time instead.
                 let stamp_leader_ns = if i == 0 { t } else { t + 200_000_000 };
-                leader.send(ToMember::Observe { stamp_leader_ns, obs: observation(t) }).unwrap();
+                leader
+                    .send(ToMember::Observe { stamp_leader_ns, sent_leader_ns: t, obs: observation(t) })
+                    .unwrap();
             }
         }
     }
@@ -495,6 +497,7 @@ async fn a_proxy_takes_its_members_latest_agent_and_refuses_other_worlds_and_lat
             counters: Default::default(),
             clock_offset_ms: None,
             rtt_ms: None,
+            taken: Vec::new(),
         };
         member_end.send(ToLeader::Pose(r)).unwrap();
         tokio::time::sleep(Duration::from_millis(50)).await;
@@ -556,6 +559,7 @@ async fn a_proxy_says_when_its_member_goes_uncorrected_and_when_it_is_corrected_
             counters,
             clock_offset_ms: None,
             rtt_ms: None,
+            taken: Vec::new(),
         };
         member_end.send(ToLeader::Pose(r)).unwrap();
         tokio::time::sleep(Duration::from_millis(50)).await;

@@ -228,6 +228,15 @@ async fn an_operator_starts_watches_and_stops_a_mission_in_chromium() {
     let alerts = "return fetch('/api/health').then(r => r.json()).then(h => \
                   [Math.min(h.alerts.length, 100), document.querySelectorAll('#alerts li[data-kind]').length])";
     wait_for(&c, "the alerts listed", alerts, |v| v[0] == v[1]).await;
+    // The latency of an observation's way, stage by stage, the member's and the stream's included
+    // (this page's stream has been written to for 15 s).
+    let latency = "return [...document.querySelectorAll('#latency tr[data-stage]')].map(tr => \
+                   [tr.dataset.stage, parseFloat(tr.cells[1].textContent), parseInt(tr.cells[4].textContent)])";
+    let stages =
+        wait_for(&c, "the latency table", latency, |v| v.as_array().is_some_and(|a| a.len() == 7)).await;
+    for row in stages.as_array().unwrap() {
+        assert!(row[1].as_f64().is_some_and(|p50| p50 >= 0.0) && row[2].as_u64() > Some(0), "{stages}");
+    }
 
     let png = c.screenshot().await.unwrap();
     assert!(png.starts_with(b"\x89PNG") && png.len() > 20_000, "a real screenshot ({} bytes)", png.len());

@@ -106,15 +106,28 @@ fn a_recording_holds_what_the_report_says_it_wrote_and_does_not_change_the_missi
     assert_eq!(found["frame_formats"], serde_json::json!(["jpeg"]));
     assert_eq!(found["attachments"], serde_json::json!(["scenario.toml"]));
     assert_eq!(found["metadata"]["fleetloc"]["seed"], "7");
-    // The leader's stages of an observation, timed (on the paused clock: the modelled waits only,
-    // the PTZ report after the capture among them).
+    // The stages of an observation, the leader's and the members', timed (on the paused clock:
+    // the modelled waits only, the PTZ report after the capture and the link among them).
     let latency = &report_json["latency"];
-    for stage in ["capture_to_detection", "detection_to_observation", "capture_to_observation"] {
+    for stage in [
+        "capture_to_detection",
+        "detection_to_observation",
+        "capture_to_observation",
+        "observation_to_member",
+        "member_to_published",
+        "observed_to_member",
+    ] {
         assert!(latency[stage]["count"].as_u64() > Some(50), "{stage}: {latency}");
     }
     let p50 = |stage: &str| latency[stage]["p50_ms"].as_f64().unwrap();
     assert!(p50("capture_to_detection") > 0.0 && p50("capture_to_detection") < 100.0, "{latency}");
     assert!(p50("capture_to_observation") >= p50("capture_to_detection"), "{latency}");
+    // The members' part is the link's modelled latency (the paper's 15 ± 8 ms) and the agent's
+    // polling; their reports come at 10 Hz.
+    eprintln!("{latency}");
+    assert!((10.0..40.0).contains(&p50("observation_to_member")), "{latency}");
+    assert!((10.0..150.0).contains(&p50("member_to_published")), "{latency}");
+    assert!(p50("observed_to_member") > p50("capture_to_observation"), "{latency}");
     // The paper's ROD4: 529 beams a scan.
     assert_eq!(found["laser_beams"], serde_json::json!([529]));
     // The Foxglove layout shipped with the repository shows topics a recording has.

@@ -240,6 +240,15 @@ fn a_group_of_four_processes_meets_its_targets_and_a_restarted_member_rejoins() 
         assert!(init <= 0.010, "{id}: initialized {init} m off");
     }
 
+    // The members' part of their observations' way, timed across processes: zenoh on loopback,
+    // the agent's polling, its clock estimate of the leader's (real clocks, synced over zenoh).
+    let latency = &report["latency"];
+    eprintln!("latency over zenoh: {latency}");
+    let taken = &latency["observation_to_member"];
+    assert!(taken["count"].as_u64() > Some(100), "{latency}");
+    assert!(taken["p50_ms"].as_f64().is_some_and(|p50| p50 > 0.0 && p50 < 50.0), "{latency}");
+    assert!(latency["member_to_published"]["count"].as_u64() > Some(100), "{latency}");
+
     // The leader knew amigo-2 was gone and back; back under target within 10 s of its restart.
     let leader_log = log("leader");
     assert!(leader_log.contains("amigo-2's agent is gone"), "{leader_log}");

@@ -539,6 +539,7 @@ function renderRobots() {
 
 function renderHealth(h) {
   renderAlerts(h.alerts);
+  renderLatency(h.latency);
   const rows = Object.entries(h.sources).map(([name, s]) => `<tr data-source="${escapeHtml(name)}">
     <td>${escapeHtml(name)}</td><td class="${s.alive ? "" : "down"}">${s.alive ? "alive" : "DOWN"}</td>
     <td>${s.restarts}</td><td>${s.warnings ?? 0}</td><td>${num(s.rate_hz, 1)}</td><td>${num(s.last_sample_age_s, 2)}</td>

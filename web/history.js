@@ -1,6 +1,7 @@
 // fleetloc dashboard: what a mission did before the page saw it (its tracks so far, or an ended
-// one's from the store), the missions list (open an ended mission, replay a recorded one) and the
-// alerts list. Loaded before app.js, whose state and helpers it uses.
+// one's from the store), the missions list (open an ended mission, replay a recorded one), the
+// alerts list and the latency of an observation's way by stage. Loaded before app.js, whose state
+// and helpers it uses.
 "use strict";
 
 const ALERTS_SHOWN = 100;
@@ -123,4 +124,25 @@ function renderAlerts(alerts) {
   });
   $("alerts").innerHTML = items.join("") || '<li class="muted">none</li>';
   $("alert-count").textContent = state.alerts.length ? "(" + state.alerts.length + ")" : "";
+}
+
+// An observation's way, stage by stage, then the end-to-end spans (as /api/health names them).
+const LATENCY_STAGES = [
+  ["capture_to_detection", "capture → detection"],
+  ["detection_to_observation", "detection → observation sent"],
+  ["observation_to_member", "sent → taken by the member"],
+  ["member_to_published", "taken → estimate published"],
+  ["published_to_streamed", "published → streamed (this server)"],
+  ["capture_to_observation", "capture → sent (the leader's part)"],
+  ["observed_to_member", "observed → taken by the member"],
+];
+
+function renderLatency(latency) {
+  const rows = LATENCY_STAGES.filter(([key]) => latency && latency[key]).map(([key, label]) => {
+    const l = latency[key];
+    return `<tr data-stage="${key}"><td>${escapeHtml(label)}</td><td>${num(l.p50_ms, 1)}</td>` +
+      `<td>${num(l.p99_ms, 1)}</td><td>${num(l.max_ms, 1)}</td><td>${l.count}</td></tr>`;
+  });
+  $("latency").querySelector("tbody").innerHTML = rows.join("") ||
+    '<tr><td colspan="5" class="muted">nothing timed yet</td></tr>';
 }

@@ -37,7 +37,7 @@ use crate::model::observation::{Observation, ObservationKind, ObservedBy, RangeB
 use crate::model::pose::Pose2;
 use crate::model::relation::{fix_from_landmarks, member_position, Sighting};
 use crate::model::stamped::StampedBuffer;
-use crate::report::latency::LatencyHistogram;
+use crate::report::latency::{Stage, StageLatencies};
 use crate::report::TargetTally;
 use crate::vision::detect::TargetId;
 
@@ -104,32 +104,10 @@ pub struct FusionStats {
     pub max_deviation_rad: f64,
     /// What became of each target's detections (for saying why a robot was never localized).
     pub targets: BTreeMap<TargetId, TargetTally>,
-    /// How long the stages of an observation's way took (the leader's part of it).
-    pub latency: FusionLatency,
-}
-
-/// The leader's stages of a member observation, on the mission's clock: the frame's capture to its
-/// detections, those to the observation handed to the member's proxy, and the whole way.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct FusionLatency {
-    pub capture_to_detection: LatencyHistogram,
-    pub detection_to_observation: LatencyHistogram,
-    pub capture_to_observation: LatencyHistogram,
-}
-
-impl FusionLatency {
-    /// The report's figures by stage name.
-    pub fn summary(&self) -> BTreeMap<String, crate::report::latency::StageLatency> {
-        [
-            ("capture_to_detection", &self.capture_to_detection),
-            ("detection_to_observation", &self.detection_to_observation),
-            ("capture_to_observation", &self.capture_to_observation),
-        ]
-        .into_iter()
-        .filter(|(_, h)| h.count() > 0)
-        .map(|(name, h)| (name.to_owned(), h.summary()))
-        .collect()
-    }
+    /// How long the leader's stages of a member observation took, on the mission's clock: the
+    /// frame's capture to its detections, those to the observation handed to the member's proxy,
+    /// and the whole way.
+    pub latency: StageLatencies,
 }
 
 pub enum FusionMsg {
@@ -364,7 +342,7 @@ impl FusionState {
                 }
             }
         }
-        self.stats.latency.capture_to_detection.record(batch.detected_ns - batch.stamp_ns);
+        self.stats.latency.record(Stage::CaptureToDetection, batch.detected_ns - batch.stamp_ns);
         let detection_s = batch.detection_ns as f64 * 1e-9;
         for d in &batch.detections {
             // A rolling shutter exposed this column's rows at their own time.
@@ -488,8 +466,8 @@ impl FusionState {
                     if sent {
                         let now = self.args.timebase.now_ns();
                         let latency = &mut self.stats.latency;
-                        latency.detection_to_observation.record(now - batch.detected_ns);
-                        latency.capture_to_observation.record(now - batch.stamp_ns);
+                        latency.record(Stage::DetectionToObservation, now - batch.detected_ns);
+                        latency.record(Stage::CaptureToObservation, now - batch.stamp_ns);
                         self.stats.observations += 1;
                         self.tally(&d.target).used += 1;
                     }

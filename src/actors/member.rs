@@ -46,8 +46,10 @@ pub enum ToMember {
         fix: PositionFix,
         heading_hint: Option<f64>,
     },
+    /// `sent_leader_ns`: when the proxy sent it, for timing its way to the member's estimator.
     Observe {
         stamp_leader_ns: i64,
+        sent_leader_ns: i64,
         obs: Observation,
     },
     /// Range of the nearest echo toward `bearing_rad` (member frame), for the blockage relay.
@@ -102,7 +104,24 @@ pub struct PoseReport {
     pub counters: Counters,
     pub clock_offset_ms: Option<f64>,
     pub rtt_ms: Option<f64>,
+    /// The observations its estimator took since the previous report (at most
+    /// [`MAX_TAKEN_PER_REPORT`], the latest), for the leader's latency stages.
+    pub taken: Vec<TakenObservation>,
 }
+
+/// When an observation the member's estimator took was of (its stamp: the frame's capture, or a
+/// relayed range's sonar reading), sent and taken, all in the leader's clock (the last by the
+/// member's clock estimate).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TakenObservation {
+    pub observed_leader_ns: i64,
+    pub sent_leader_ns: i64,
+    pub taken_leader_ns: i64,
+}
+
+/// Taken observations a report carries at most: the leader observes a member a few times between
+/// two reports; more would only be a backlog being worked off, whose latest say enough.
+pub const MAX_TAKEN_PER_REPORT: usize = 32;
 
 pub type AgentLink = Box<dyn LinkEndpoint<ToLeader, ToMember>>;
 pub type ProxyLink = Box<dyn LinkEndpoint<ToMember, ToLeader>>;
@@ -162,6 +181,8 @@ pub struct AgentState {
     start: AgentStart,
     /// While the estimate is uncorrected: the stamp of its last correction.
     uncorrected_since_fix_ns: Option<i64>,
+    /// Observations taken since the last report.
+    taken: Vec<TakenObservation>,
 }
 
 /// Observations gated in a row after which the agent takes its estimate for lost.
@@ -266,17 +287,25 @@ impl AgentState {
                         .initialize_split(t, crate::model::relation::placed_at(&fix, heading, sigma));
                 }
             }
-            ToMember::Observe { stamp_leader_ns, obs } => match self.leader_to_local(stamp_leader_ns) {
-                Some(t) => {
-                    let lost = self.estimator.counters().gated_in_a_row >= LOST_AFTER_GATED;
-                    if let (true, Observation::ObservedBy(o)) = (lost, &obs) {
-                        self.recover(t, o);
-                    } else {
-                        let _ = self.estimator.apply_or_hold(t, obs);
-                    }
+            ToMember::Observe { stamp_leader_ns, sent_leader_ns, obs } => {
+                let Some(t) = self.leader_to_local(stamp_leader_ns) else {
+                    self.no_clock += 1;
+                    return;
+                };
+                let lost = self.estimator.counters().gated_in_a_row >= LOST_AFTER_GATED;
+                let taken = if let (true, Observation::ObservedBy(o)) = (lost, &obs) {
+                    self.recover(t, o)
+                } else {
+                    self.estimator.apply_or_hold(t, obs).is_ok()
+                };
+                if let (true, Some(taken_leader_ns)) = (taken, self.local_to_leader(self.link.now_ns())) {
+                    self.note_taken(TakenObservation {
+                        observed_leader_ns: stamp_leader_ns,
+                        sent_leader_ns,
+                        taken_leader_ns,
+                    });
                 }
-                None => self.no_clock += 1,
-            },
+            }
             ToMember::SonarRequest { id, bearing_rad } => {
                 let (stamp_ns, range_m) = self.sonar_range(bearing_rad).unzip();
                 let range_m = range_m.flatten();
@@ -286,17 +315,26 @@ impl AgentState {
         }
     }
 
+    fn note_taken(&mut self, t: TakenObservation) {
+        if self.taken.len() == MAX_TAKEN_PER_REPORT {
+            self.taken.remove(0);
+        }
+        self.taken.push(t);
+    }
+
     /// The estimate has lost the robot (every observation gated): start again from where the
-    /// leader sees it, keeping the heading but no longer trusting it.
-    fn recover(&mut self, stamp_ns: i64, o: &crate::model::observation::ObservedBy) {
+    /// leader sees it, keeping the heading but no longer trusting it. `false` when the
+    /// observation gives no position.
+    fn recover(&mut self, stamp_ns: i64, o: &crate::model::observation::ObservedBy) -> bool {
         let Ok(fix) = crate::model::relation::member_position(&o.observer, o.range_m, o.bearing_rad, &o.cov)
         else {
-            return;
+            return false;
         };
         let heading = self.estimator.belief().map_or(self.heading_prior.0, |(_, b)| b.mean.z);
         let sigma = self.heading_prior.1.max(30f64.to_radians());
         tracing::warn!(robot = %self.id, "estimate lost (observations gated); re-initialized from the leader's fix");
         self.estimator.initialize_split(stamp_ns, crate::model::relation::placed_at(&fix, heading, sigma));
+        true
     }
 
     /// The latest reading of the sonar facing `bearing_rad`: when it was taken, and the distance
@@ -348,6 +386,7 @@ impl Actor for MemberAgent {
                 world_unix_ns: args.world_unix_ns,
             },
             uncorrected_since_fix_ns: None,
+            taken: Vec::new(),
         })
     }
 
@@ -414,6 +453,7 @@ impl Actor for MemberAgent {
                         counters: state.counters(),
                         clock_offset_ms: est.map(|e| e.offset_at(stamp_ns) * 1e-6),
                         rtt_ms: est.map(|e| e.min_delay_ns as f64 * 1e-6),
+                        taken: std::mem::take(&mut state.taken),
                     }));
                 }
             }

@@ -95,6 +95,8 @@ pub enum MissionMsg {
     Fail(String),
     /// Every robot's track so far (the dashboard's history of a running mission).
     Tracks(ractor::RpcReplyPort<super::supervisor::Tracks>),
+    /// The observations' stages timed so far (`/metrics`, the dashboard).
+    Latency(ractor::RpcReplyPort<crate::report::latency::StageLatencies>),
 }
 
 pub struct MissionActor;
@@ -476,6 +478,13 @@ impl Actor for MissionActor {
             MissionMsg::HealthTick => state.health_tick(&myself),
             MissionMsg::Tracks(reply) => {
                 let _ = reply.send(state.tracks.clone());
+            }
+            MissionMsg::Latency(reply) => {
+                let latency = match &state.graph {
+                    Some(g) => g.latency().await,
+                    None => Default::default(),
+                };
+                let _ = reply.send(latency);
             }
             MissionMsg::Finish | MissionMsg::Stop => {
                 state.finish(None).await;

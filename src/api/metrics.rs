@@ -5,43 +5,25 @@ use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
-use std::time::Duration;
 
 use crate::actors::supervisor::MissionRecord;
 use crate::actors::telemetry::FleetSnapshot;
+use crate::report::latency::{LatencyHistogram, Stage, StageLatencies};
 
-/// Upper bounds (seconds) of the stream-latency histogram buckets.
-const LATENCY_BUCKETS_S: [f64; 10] = [0.0005, 0.001, 0.002, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0];
+/// Upper bounds (seconds) of the latency histograms' Prometheus buckets.
+const LATENCY_BUCKETS_S: [f64; 12] = [0.0001, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 5.0];
 
-/// A cumulative histogram with fixed buckets.
-#[derive(Debug, Default)]
-pub struct Histogram {
-    counts: [AtomicU64; LATENCY_BUCKETS_S.len()],
-    count: AtomicU64,
-    sum_ns: AtomicU64,
-}
-
-impl Histogram {
-    pub fn observe(&self, d: Duration) {
-        let s = d.as_secs_f64();
-        if let Some(i) = LATENCY_BUCKETS_S.iter().position(|b| s <= *b) {
-            self.counts[i].fetch_add(1, Ordering::Relaxed);
-        }
-        self.count.fetch_add(1, Ordering::Relaxed);
-        self.sum_ns.fetch_add(d.as_nanos() as u64, Ordering::Relaxed);
+/// One stage's histogram in the Prometheus text format, its cumulative counts from the log-spaced
+/// buckets (exact at the powers of ten, else low by at most the durations within 6 % below).
+fn render_stage(out: &mut String, name: &str, stage: Stage, h: &LatencyHistogram) {
+    let stage = stage.name();
+    for b in LATENCY_BUCKETS_S {
+        let _ = writeln!(out, "{name}_bucket{{stage=\"{stage}\",le=\"{b}\"}} {}", h.count_at_most(b * 1e9));
     }
-
-    fn render(&self, out: &mut String, name: &str) {
-        let mut cumulative = 0;
-        for (b, c) in LATENCY_BUCKETS_S.iter().zip(&self.counts) {
-            cumulative += c.load(Ordering::Relaxed);
-            let _ = writeln!(out, "{name}_bucket{{le=\"{b}\"}} {cumulative}");
-        }
-        let count = self.count.load(Ordering::Relaxed);
-        let _ = writeln!(out, "{name}_bucket{{le=\"+Inf\"}} {count}");
-        let _ = writeln!(out, "{name}_sum {}", self.sum_ns.load(Ordering::Relaxed) as f64 * 1e-9);
-        let _ = writeln!(out, "{name}_count {count}");
-    }
+    let count = h.count();
+    let _ = writeln!(out, "{name}_bucket{{stage=\"{stage}\",le=\"+Inf\"}} {count}");
+    let _ = writeln!(out, "{name}_sum{{stage=\"{stage}\"}} {}", h.sum_ns() * 1e-9);
+    let _ = writeln!(out, "{name}_count{{stage=\"{stage}\"}} {count}");
 }
 
 /// What the API counts about itself.
@@ -55,8 +37,8 @@ pub struct ApiMetrics {
     pub ws_frames_superseded: AtomicU64,
     /// Frames lost because a client's queue of non-pose events was full, or the fan-out lagged.
     pub ws_frames_dropped: AtomicU64,
-    /// From the hub's broadcast to the frame written to a client's socket.
-    pub stream_latency: Histogram,
+    /// From the hub's broadcast to the frame written to a client's socket (wall time).
+    pub stream_latency: Mutex<LatencyHistogram>,
     /// Inline scenarios refused for a device the server does not allow, by kind of device.
     pub devices_refused: Mutex<BTreeMap<&'static str, u64>>,
 }
@@ -81,8 +63,14 @@ fn label(v: &str) -> String {
     v.replace('\\', "\\\\").replace('"', "\\\"").replace('\n', "\\n")
 }
 
-/// The whole `/metrics` page.
-pub fn render(api: &ApiMetrics, fleet: &FleetSnapshot, missions: &[MissionRecord]) -> String {
+/// The whole `/metrics` page; `pipeline`: the stages of the running mission's observations, and
+/// the stream's.
+pub fn render(
+    api: &ApiMetrics,
+    fleet: &FleetSnapshot,
+    missions: &[MissionRecord],
+    pipeline: &StageLatencies,
+) -> String {
     let mut out = String::new();
     family(&mut out, "fleetloc_http_responses_total", "counter", "HTTP responses by status code.");
     for (code, n) in crate::sync::lock(&api.responses).iter() {
@@ -113,11 +101,14 @@ pub fn render(api: &ApiMetrics, fleet: &FleetSnapshot, missions: &[MissionRecord
     }
     family(
         &mut out,
-        "fleetloc_stream_latency_seconds",
+        "fleetloc_pipeline_latency_seconds",
         "histogram",
-        "From a telemetry event's broadcast to its frame written to a stream client.",
+        "A member observation's way by stage, from the frame's capture to the estimate streamed (the \
+         running mission's, on its clock; published_to_streamed over the server's life, wall time).",
     );
-    api.stream_latency.render(&mut out, "fleetloc_stream_latency_seconds");
+    for (stage, h) in pipeline.iter() {
+        render_stage(&mut out, "fleetloc_pipeline_latency_seconds", stage, h);
+    }
 
     family(&mut out, "fleetloc_missions", "gauge", "Missions by state.");
     let mut by_state: BTreeMap<String, u64> = BTreeMap::new();
@@ -174,19 +165,19 @@ mod tests {
     use super::*;
 
     #[test]
-    fn histogram_buckets_are_cumulative() {
-        let h = Histogram::default();
-        for ms in [0.3, 0.8, 0.9, 7.0, 2000.0] {
-            h.observe(Duration::from_secs_f64(ms * 1e-3));
+    fn stage_histograms_are_cumulative_with_the_stage_as_label() {
+        let mut h = LatencyHistogram::default();
+        for ms in [0.05, 0.8, 0.9, 7.0, 2000.0, 9000.0] {
+            h.record((ms * 1e6) as i64);
         }
         let mut out = String::new();
-        h.render(&mut out, "x");
-        assert!(out.contains("x_bucket{le=\"0.0005\"} 1\n"), "{out}");
-        assert!(out.contains("x_bucket{le=\"0.001\"} 3\n"), "{out}");
-        assert!(out.contains("x_bucket{le=\"0.01\"} 4\n"), "{out}");
-        assert!(out.contains("x_bucket{le=\"1\"} 4\n"), "{out}");
-        assert!(out.contains("x_bucket{le=\"+Inf\"} 5\n"), "{out}");
-        assert!(out.contains("x_count 5\n"), "{out}");
+        render_stage(&mut out, "x", Stage::CaptureToDetection, &h);
+        let at = |le: &str| format!("x_bucket{{stage=\"capture_to_detection\",le=\"{le}\"}} ");
+        for (le, n) in [("0.0001", 1), ("0.001", 3), ("0.01", 4), ("1", 4), ("5", 5), ("+Inf", 6)] {
+            assert!(out.contains(&format!("{}{n}\n", at(le))), "le {le}: {out}");
+        }
+        assert!(out.contains("x_count{stage=\"capture_to_detection\"} 6\n"), "{out}");
+        assert!(out.contains("x_sum{stage=\"capture_to_detection\"} 11.00"), "{out}");
     }
 
     #[test]

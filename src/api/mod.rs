@@ -45,6 +45,7 @@ use tokio::sync::broadcast;
 use crate::actors::supervisor::{MissionRecord, SupervisorMsg};
 use crate::actors::telemetry::{FleetSnapshot, HubMsg};
 use crate::config::Config;
+use crate::report::latency::{Stage, StageLatencies};
 use error::ApiError;
 use metrics::ApiMetrics;
 use stream::Frame;
@@ -157,6 +158,21 @@ impl ApiState {
     pub async fn snapshot(&self) -> Result<FleetSnapshot, ApiError> {
         ractor::call_t!(self.0.hub, HubMsg::Snapshot, ACTOR_TIMEOUT_MS)
             .map_err(|e| ApiError::internal("reading the fleet state", e))
+    }
+
+    /// The running mission's observation stages timed so far (none when no mission runs, or when
+    /// it does not answer in time: it is starting or ending), and the stream's.
+    pub async fn pipeline_latency(&self, missions: &[MissionRecord]) -> StageLatencies {
+        let running = missions.last().filter(|m| !m.state.is_finished()).and_then(|m| m.actor.clone());
+        let mut out = match running {
+            Some(actor) => {
+                ractor::call_t!(actor, crate::actors::mission::MissionMsg::Latency, ACTOR_TIMEOUT_MS)
+                    .unwrap_or_default()
+            }
+            None => StageLatencies::default(),
+        };
+        out.add(Stage::PublishedToStreamed, &crate::sync::lock(&self.0.metrics.stream_latency));
+        out
     }
 
     /// Every mission of this process, oldest first.

@@ -19,6 +19,7 @@ use crate::config::overrides::{Overrides, TimeScale};
 use crate::config::{Config, Platform, Role};
 use crate::drivers::recorded::mcap::{FrameFormat, RecordOptions};
 use crate::model::belief::{position_ellipse, Ellipse};
+use crate::report::latency::StageLatency;
 
 /// A 2σ position radius up to this is `good`.
 pub const GOOD_2SIGMA_M: f64 = 0.05;
@@ -455,6 +456,9 @@ pub struct HealthView {
     pub sources: BTreeMap<String, SourceHealth>,
     /// The mission's latest alerts (warnings, failures, restarts), oldest first.
     pub alerts: std::collections::VecDeque<crate::actors::telemetry::Alert>,
+    /// A member observation's way by stage (`report/latency.rs`): the running mission's so far,
+    /// a finished one's from its report; `published_to_streamed` over the server's life.
+    pub latency: BTreeMap<String, StageLatency>,
     pub api: ApiHealth,
 }
 
@@ -466,6 +470,12 @@ pub struct ApiHealth {
 
 pub async fn health(_: CanRead, State(state): State<ApiState>) -> Result<Json<HealthView>, ApiError> {
     let (missions, snap) = (state.missions().await?, state.snapshot().await?);
+    let mut latency = state.pipeline_latency(&missions).await.summary();
+    if let Some(report) = missions.last().and_then(|m| m.report.as_ref()) {
+        for (stage, l) in &report.latency {
+            latency.entry(stage.clone()).or_insert_with(|| l.clone());
+        }
+    }
     Ok(Json(HealthView {
         mission: missions.last().map(|m| MissionSummary {
             id: m.id,
@@ -474,6 +484,7 @@ pub async fn health(_: CanRead, State(state): State<ApiState>) -> Result<Json<He
         }),
         sources: snap.health,
         alerts: snap.alerts,
+        latency,
         api: ApiHealth {
             uptime_s: state.uptime().as_secs_f64(),
             stream_clients: state.metrics().ws_clients.load(std::sync::atomic::Ordering::Relaxed),
@@ -508,7 +519,8 @@ pub async fn scenarios(_: CanRead, State(state): State<ApiState>) -> Json<Vec<Sc
 
 pub async fn metrics(_: CanRead, State(state): State<ApiState>) -> Result<Response, ApiError> {
     let (missions, snap) = (state.missions().await?, state.snapshot().await?);
-    let body = super::metrics::render(state.metrics(), &snap, &missions);
+    let pipeline = state.pipeline_latency(&missions).await;
+    let body = super::metrics::render(state.metrics(), &snap, &missions, &pipeline);
     Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], body).into_response())
 }
 

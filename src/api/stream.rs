@@ -376,8 +376,11 @@ async fn write(
         }
         let m = state.metrics();
         m.ws_frames_sent.fetch_add(n, Ordering::Relaxed);
-        for f in &batch {
-            m.stream_latency.observe(f.at.elapsed());
+        {
+            let mut latency = lock(&m.stream_latency);
+            for f in &batch {
+                latency.record(f.at.elapsed().as_nanos().try_into().unwrap_or(i64::MAX));
+            }
         }
         last_batch = Some(tokio::time::Instant::now());
         if closed {

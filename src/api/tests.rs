@@ -391,6 +391,9 @@ async fn a_mission_starts_runs_stops_and_reports() {
     assert_eq!((laser["restarts"].as_u64(), laser["failures"].as_u64()), (Some(0), Some(0)), "{laser}");
     let rate = laser["rate_hz"].as_f64().unwrap();
     assert!((rate - 10.0).abs() < 0.5, "the laser at {rate} Hz");
+    // The running mission's stages so far, the member's among them.
+    let taken = &health["latency"]["observation_to_member"];
+    assert!(taken["count"].as_u64() > Some(0) && taken["p50_ms"].as_f64() > Some(0.0), "{health}");
     let metrics = get(&app, "/metrics").await;
     assert!(metrics.headers[header::CONTENT_TYPE].to_str().unwrap().starts_with("text/plain"));
     for family in [
@@ -400,7 +403,8 @@ async fn a_mission_starts_runs_stops_and_reports() {
         "fleetloc_source_restarts_total{source=\"leader/laser\"} 0\n",
         "fleetloc_missions{state=\"running\"} 1\n",
         "fleetloc_http_responses_total{code=\"409\"} 1\n",
-        "fleetloc_stream_latency_seconds_count",
+        "fleetloc_pipeline_latency_seconds_bucket{stage=\"capture_to_detection\",le=\"0.1\"}",
+        "fleetloc_pipeline_latency_seconds_count{stage=\"observation_to_member\"}",
     ] {
         assert!(metrics.text.contains(family), "no {family} in\n{}", metrics.text);
     }

@@ -66,6 +66,12 @@ pub fn summarize(r: &Report) -> String {
             l.p50_ms, l.p99_ms, l.count
         ));
     }
+    if let Some(l) = r.latency.get("observed_to_member") {
+        out.push_str(&format!(
+            "  observed instant to observation taken by its member: p50 {:.1} ms, p99 {:.1} ms ({} observations)\n",
+            l.p50_ms, l.p99_ms, l.count
+        ));
+    }
     if let Some(replay) = &r.replay {
         out.push_str(&summarize_replay(replay));
     }

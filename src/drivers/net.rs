@@ -37,8 +37,9 @@ use crate::sync::lock;
 pub mod telemetry;
 pub use telemetry::{TelemetryFeed, TelemetryPublisher};
 
-/// The version of every message's layout; a peer with another one is refused.
-pub const WIRE_VERSION: u8 = 1;
+/// The version of every message's layout; a peer with another one is refused. 2: observations
+/// carry when they were sent, pose reports the observations taken (for the latency stages).
+pub const WIRE_VERSION: u8 = 2;
 const MAGIC: &[u8; 3] = b"FLW";
 /// Messages waiting for a poll, beyond which the oldest are dropped (and counted).
 const INBOX_LIMIT: usize = 10_000;

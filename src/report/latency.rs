@@ -1,8 +1,99 @@
-//! How long each stage of an observation's way took, from the frame's capture to the observation
-//! sent to its member: a latency distribution in log-spaced buckets (bounded memory, however long
-//! the mission; quantiles to within 3 % of the value) and the summary the report gives per stage.
+//! How long each stage of an observation's way took, from the frame's capture to the corrected
+//! estimate on an operator's screen: a latency distribution in log-spaced buckets (bounded memory,
+//! however long the mission; quantiles to within 3 % of the value), the stages by name, and the
+//! summary the report gives per stage.
+
+use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
+
+/// The stages of a member observation's way, in order, then the end-to-end spans. Each is timed
+/// where both its ends are known in one clock: the leader's, with the member's fusion moment
+/// converted by its clock estimate (so those stages carry its sync error, a few ms at most).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Stage {
+    /// The frame captured → its detections given out by the detector (its stage 1 and 2, and the
+    /// wait for the PTZ report that dates the frame's pan).
+    CaptureToDetection,
+    /// Detections → the observation handed to the member's proxy (association, the laser's range
+    /// at the bearing, the leader's pose at the capture).
+    DetectionToObservation,
+    /// The observation sent by the proxy → taken into the member's estimator (the link, the
+    /// agent's polling; an observation stamped ahead of the member's odometry is held until the
+    /// odometry gets there, at most one odometry period more).
+    ObservationToMember,
+    /// Taken by the member → its corrected estimate published by the leader (the wait for the
+    /// member's next pose report, the link back).
+    MemberToPublished,
+    /// Published → written to a dashboard's WebSocket (the server's, over all its missions; wall
+    /// time).
+    PublishedToStreamed,
+    /// The leader's whole part: capture → observation sent.
+    CaptureToObservation,
+    /// The instant observed (the frame's capture; for a range relayed round a blocked line of
+    /// sight, the sonar's reading) → taken by the member: the age its state history corrects for.
+    ObservedToMember,
+}
+
+impl Stage {
+    pub const ALL: [Stage; 7] = [
+        Stage::CaptureToDetection,
+        Stage::DetectionToObservation,
+        Stage::ObservationToMember,
+        Stage::MemberToPublished,
+        Stage::PublishedToStreamed,
+        Stage::CaptureToObservation,
+        Stage::ObservedToMember,
+    ];
+
+    /// Its name in reports, `/metrics` and the dashboard.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::CaptureToDetection => "capture_to_detection",
+            Stage::DetectionToObservation => "detection_to_observation",
+            Stage::ObservationToMember => "observation_to_member",
+            Stage::MemberToPublished => "member_to_published",
+            Stage::PublishedToStreamed => "published_to_streamed",
+            Stage::CaptureToObservation => "capture_to_observation",
+            Stage::ObservedToMember => "observed_to_member",
+        }
+    }
+}
+
+/// A histogram per stage (the stages one actor times, or a mission's merged).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StageLatencies(BTreeMap<Stage, LatencyHistogram>);
+
+impl StageLatencies {
+    pub fn record(&mut self, stage: Stage, ns: i64) {
+        self.0.entry(stage).or_default().record(ns);
+    }
+
+    /// Adds `h`'s durations to `stage`'s.
+    pub fn add(&mut self, stage: Stage, h: &LatencyHistogram) {
+        self.0.entry(stage).or_default().merge(h);
+    }
+
+    pub fn merge(&mut self, other: &StageLatencies) {
+        for (stage, h) in &other.0 {
+            self.add(*stage, h);
+        }
+    }
+
+    pub fn get(&self, stage: Stage) -> Option<&LatencyHistogram> {
+        self.0.get(&stage)
+    }
+
+    /// The stages timed at least once, in order.
+    pub fn iter(&self) -> impl Iterator<Item = (Stage, &LatencyHistogram)> {
+        self.0.iter().filter(|(_, h)| h.count() > 0).map(|(s, h)| (*s, h))
+    }
+
+    /// The report's figures by stage name.
+    pub fn summary(&self) -> BTreeMap<String, StageLatency> {
+        self.iter().map(|(stage, h)| (stage.name().to_owned(), h.summary())).collect()
+    }
+}
 
 /// Buckets per decade: neighbouring bucket bounds are 10^(1/40) ≈ 1.059 apart.
 const PER_DECADE: f64 = 40.0;
@@ -59,6 +150,46 @@ impl LatencyHistogram {
 
     pub fn count(&self) -> u64 {
         self.count
+    }
+
+    pub fn sum_ns(&self) -> f64 {
+        self.sum_ns
+    }
+
+    /// Adds `other`'s durations to these.
+    pub fn merge(&mut self, other: &LatencyHistogram) {
+        self.zero += other.zero;
+        self.below_floor += other.below_floor;
+        for (b, n) in self.buckets.iter_mut().zip(&other.buckets) {
+            *b += n;
+        }
+        self.above += other.above;
+        self.count += other.count;
+        self.sum_ns += other.sum_ns;
+        self.max_ns = self.max_ns.max(other.max_ns);
+    }
+
+    /// How many durations are known to be at most `bound_ns`: those in buckets that end at or
+    /// below it. A cumulative count for a Prometheus histogram at any bound, low by at most the
+    /// durations within one bucket (6 %) below the bound; exact where a bound is a bucket edge
+    /// (every power of ten from 1 µs).
+    pub fn count_at_most(&self, bound_ns: f64) -> u64 {
+        if bound_ns < 0.0 {
+            return 0;
+        }
+        let mut n = self.zero;
+        // Tolerance for the edges' floating-point rounding.
+        let bound = bound_ns * (1.0 + 1e-9);
+        if bound >= FLOOR_NS {
+            n += self.below_floor;
+        }
+        for (k, b) in self.buckets.iter().enumerate() {
+            if FLOOR_NS * 10f64.powf((k + 1) as f64 / PER_DECADE) > bound {
+                break;
+            }
+            n += b;
+        }
+        n
     }
 
     /// The `q`-quantile (0 ≤ q ≤ 1) in ns: the geometric middle of the bucket it falls in (never
@@ -143,5 +274,49 @@ mod tests {
         h.record(60_000_000_000); // a minute: past the last bucket
         assert_eq!(h.quantile_ns(1.0), Some(60e9));
         assert_eq!(h.count(), 5);
+    }
+
+    #[test]
+    fn cumulative_counts_are_exact_at_powers_of_ten_and_never_high_between() {
+        let mut h = LatencyHistogram::default();
+        for ns in [0, 500, 999_000, 1_000_000, 1_001_000, 5_000_000, 20_000_000_000] {
+            h.record(ns);
+        }
+        assert_eq!(h.count_at_most(-1.0), 0);
+        assert_eq!(h.count_at_most(0.0), 1, "only the zero");
+        assert_eq!(h.count_at_most(1_000.0), 2, "the zero and the sub-µs one");
+        assert_eq!(
+            h.count_at_most(1e6),
+            3,
+            "1 ms is a bucket edge: 0.999 ms in, 1 ms itself starts the next"
+        );
+        assert_eq!(h.count_at_most(1e7), 6);
+        assert_eq!(h.count_at_most(1e10), 6, "the 20 s one is past every bucket");
+        // Between edges: never more than the true count (5 ms itself sits in a bucket ending above).
+        assert!(h.count_at_most(5e6) <= 6 && h.count_at_most(5.5e6) == 6);
+        let bounds = [1e3, 1e4, 1e5, 1e6, 2e6, 5e6, 1e7, 1e9];
+        assert!(bounds.windows(2).all(|w| h.count_at_most(w[0]) <= h.count_at_most(w[1])), "cumulative");
+    }
+
+    #[test]
+    fn merged_histograms_are_the_histogram_of_both() {
+        let (mut a, mut b, mut both) =
+            (LatencyHistogram::default(), LatencyHistogram::default(), LatencyHistogram::default());
+        for (i, ns) in [3_000, 40_000, 7_000_000, 0, 90_000_000].into_iter().enumerate() {
+            let h: &mut LatencyHistogram = if i % 2 == 0 { &mut a } else { &mut b };
+            h.record(ns);
+            both.record(ns);
+        }
+        a.merge(&b);
+        assert_eq!(a, both);
+        let mut stages = StageLatencies::default();
+        stages.record(Stage::ObservationToMember, 5);
+        let mut group = StageLatencies::default();
+        group.record(Stage::CaptureToDetection, 7);
+        group.merge(&stages);
+        group.merge(&stages);
+        let names: Vec<_> = group.summary().into_keys().collect();
+        assert_eq!(names, ["capture_to_detection", "observation_to_member"]);
+        assert_eq!(group.get(Stage::ObservationToMember).map(LatencyHistogram::count), Some(2));
     }
 }

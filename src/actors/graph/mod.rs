@@ -141,6 +141,21 @@ impl FleetGraph {
     }
 
     /// Every actor's status and mailbox backlog as health events.
+    /// Every stage of the members' observations timed so far: the leader's (its fusion actor)
+    /// and the members' (their proxies), merged over the group.
+    pub async fn latency(&self) -> crate::report::latency::StageLatencies {
+        let mut out = match &self.fusion {
+            Some(f) => ractor::call!(f, FusionMsg::Stats).map(|s| s.latency).unwrap_or_default(),
+            None => Default::default(),
+        };
+        for p in self.proxies.values() {
+            if let Ok(l) = ractor::call!(p, ProxyMsg::Latency) {
+                out.merge(&l);
+            }
+        }
+        out
+    }
+
     pub fn publish_health(&self, hub: &ActorRef<HubMsg>) {
         for (name, cell, backlog) in &self.watched {
             publish(

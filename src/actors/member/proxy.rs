@@ -4,6 +4,7 @@
 use std::collections::BTreeMap;
 
 use super::*;
+use crate::report::latency::{Stage, StageLatencies};
 
 /// Stamps further than this from zero are no clock's (a century): refused before any arithmetic.
 const MAX_STAMP_NS: i64 = 100 * 365 * 86_400 * 1_000_000_000;
@@ -20,7 +21,8 @@ fn plausible(r: &PoseReport) -> Result<(), String> {
     if !beliefs.into_iter().all(|b| crate::model::belief::is_symmetric_psd(&b.cov)) {
         return Err("its covariance is not symmetric positive semi-definite".into());
     }
-    if std::iter::once(r.stamp_ns).chain(r.stamp_leader_ns).any(|t| t.abs() > MAX_STAMP_NS) {
+    let taken = r.taken.iter().flat_map(|t| [t.observed_leader_ns, t.sent_leader_ns, t.taken_leader_ns]);
+    if std::iter::once(r.stamp_ns).chain(r.stamp_leader_ns).chain(taken).any(|t| t.abs() > MAX_STAMP_NS) {
         return Err(format!("a stamp no clock gives ({} ns)", r.stamp_ns));
     }
     Ok(())
@@ -64,6 +66,8 @@ pub enum ProxyMsg {
     Status(ractor::RpcReplyPort<Option<RobotStatus>>),
     /// The agent's counters as it last reported them.
     Counters(ractor::RpcReplyPort<Option<Counters>>),
+    /// The member's part of its observations' way, as timed so far.
+    Latency(ractor::RpcReplyPort<StageLatencies>),
 }
 
 pub struct ProxyArgs {
@@ -109,6 +113,9 @@ pub struct ProxyState {
     /// its latest report said: while it is not heard from, the correction only grows older.
     uncorrected: bool,
     last_fix_leader_ns: Option<i64>,
+    /// The observations' way from this proxy through the member's estimator to its published
+    /// estimate (leader clock).
+    latency: StageLatencies,
 }
 
 impl ProxyState {
@@ -238,6 +245,12 @@ impl ProxyState {
         }
         let pose = pose_event(&self.id, r.stamp_ns, &r.belief, r.dead_reckoning.as_ref());
         publish(&self.hub, TelemetryEvent::Pose(pose));
+        let published_ns = self.timebase.now_ns();
+        for t in &r.taken {
+            self.latency.record(Stage::ObservationToMember, t.taken_leader_ns - t.sent_leader_ns);
+            self.latency.record(Stage::ObservedToMember, t.taken_leader_ns - t.observed_leader_ns);
+            self.latency.record(Stage::MemberToPublished, published_ns - t.taken_leader_ns);
+        }
         if let Some(board) = &self.board {
             let sample = EstimateSample {
                 stamp_ns: r.stamp_ns,
@@ -308,6 +321,7 @@ impl Actor for MemberProxy {
             refused: BTreeMap::new(),
             uncorrected: false,
             last_fix_leader_ns: None,
+            latency: StageLatencies::default(),
         })
     }
 
@@ -322,7 +336,8 @@ impl Actor for MemberProxy {
                 let _ = state.link.send(ToMember::Init { stamp_leader_ns: stamp_ns, fix, heading_hint });
             }
             ProxyMsg::Observe { stamp_ns, obs } => {
-                let _ = state.link.send(ToMember::Observe { stamp_leader_ns: stamp_ns, obs });
+                let sent_leader_ns = state.timebase.now_ns();
+                let _ = state.link.send(ToMember::Observe { stamp_leader_ns: stamp_ns, sent_leader_ns, obs });
             }
             ProxyMsg::SonarRequest { id, bearing_rad } => {
                 let _ = state.link.send(ToMember::SonarRequest { id, bearing_rad });
@@ -358,6 +373,9 @@ impl Actor for MemberProxy {
             }
             ProxyMsg::Counters(reply) => {
                 let _ = reply.send(state.counters.clone());
+            }
+            ProxyMsg::Latency(reply) => {
+                let _ = reply.send(state.latency.clone());
             }
         }
         Ok(())

@@ -30,6 +30,7 @@ impl MissionRuntime {
             Some(f) => ractor::call!(f, FusionMsg::Stats).unwrap_or_default(),
             None => Default::default(),
         };
+        let latency = g.latency().await;
         let detector = match &g.detector {
             Some(d) => ractor::call!(d, DetectorMsg::Stats).unwrap_or_default(),
             None => Default::default(),
@@ -106,7 +107,7 @@ impl MissionRuntime {
                 deviation_exceeds_half_width: fusion.deviation_exceeds_half_width,
                 max_deviation_deg: fusion.max_deviation_rad.to_degrees(),
             },
-            latency: fusion.latency.summary(),
+            latency: latency.summary(),
         };
         let mut report = outcome.report();
         if let Some(recording) = &self.replay {

@@ -18,16 +18,16 @@ fn msg() -> Msg {
 #[test]
 fn messages_round_trip_and_bad_ones_are_refused_by_reason() {
     let bytes = encode(&msg()).unwrap();
-    assert_eq!(&bytes[..4], b"FLW\x01");
+    assert_eq!(&bytes[..4], b"FLW\x02");
     assert_eq!(decode::<Msg>(&bytes), Ok(msg()));
 
     assert_eq!(decode::<Msg>(b"{\"id\":7}"), Err(WireError::Foreign));
     assert_eq!(decode::<Msg>(b""), Err(WireError::Foreign));
     let mut other = bytes.clone();
-    other[3] = 2;
+    other[3] = 1;
     let e = decode::<Msg>(&other).unwrap_err();
-    assert_eq!(e, WireError::Version(2));
-    assert!(e.to_string().contains("version 2") && e.to_string().contains("speaks 1"), "{e}");
+    assert_eq!(e, WireError::Version(1));
+    assert!(e.to_string().contains("version 1") && e.to_string().contains("speaks 2"), "{e}");
     assert!(matches!(decode::<Msg>(&bytes[..bytes.len() - 3]), Err(WireError::Malformed(_))));
     // Another message type under the right header: malformed, not misread.
     assert!(matches!(decode::<Vec<String>>(&bytes), Err(WireError::Malformed(_))));

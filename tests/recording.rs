@@ -106,6 +106,7 @@ fn a_recording_holds_what_the_report_says_it_wrote_and_does_not_change_the_missi
     assert_eq!(found["frame_formats"], serde_json::json!(["jpeg"]));
     assert_eq!(found["attachments"], serde_json::json!(["scenario.toml"]));
     assert_eq!(found["metadata"]["fleetloc"]["seed"], "7");
+    assert_eq!(found["metadata"]["fleetloc"]["time_scale"], "max", "recorded on the paused clock");
     // The stages of an observation, the leader's and the members', timed (on the paused clock:
     // the modelled waits only, the PTZ report after the capture and the link among them).
     let latency = &report_json["latency"];

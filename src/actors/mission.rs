@@ -45,6 +45,9 @@ pub struct MissionRequest {
     pub config: Config,
     /// Sim seconds per tokio second (under a paused tokio clock, any factor runs as fast as possible).
     pub time_factor: f64,
+    /// Whether it runs on tokio's paused clock (`--time-scale max`), for what it says of itself
+    /// (a recording's metadata).
+    pub paused_clock: bool,
     pub faults: Vec<FaultInjection>,
     /// Record the mission to this MCAP file (`--record`).
     pub record: Option<RecordOptions>,
@@ -56,7 +59,14 @@ pub struct MissionRequest {
 impl MissionRequest {
     /// `config` at `time_factor`, without fault drills or a recording.
     pub fn new(config: Config, time_factor: f64) -> Self {
-        MissionRequest { config, time_factor, faults: Vec::new(), record: None, replay: None }
+        MissionRequest {
+            config,
+            time_factor,
+            paused_clock: false,
+            faults: Vec::new(),
+            record: None,
+            replay: None,
+        }
     }
 
     /// A replay of `recording` at `time_factor`: its scenario, with the members it ran on
@@ -122,6 +132,8 @@ pub struct MissionRuntime {
     telemetry: Option<tokio::task::JoinHandle<()>>,
     /// What to record to, until `begin` opens it; then the open recording and its telemetry task.
     record: Option<RecordOptions>,
+    /// On tokio's paused clock (`--time-scale max`).
+    paused_clock: bool,
     recording: Option<(Recorder, TelemetryRecording)>,
 }
 
@@ -161,7 +173,9 @@ impl MissionRuntime {
         tell(&self.hub, HubMsg::SetTruth(Some(truth.truth_fn())));
         self.truth = Some(truth.clone());
         if let Some(options) = self.record.take() {
-            let recorder = super::recorder::open(&options, &cfg, self.id, &self.timebase)?;
+            let time_scale =
+                if self.paused_clock { "max".to_owned() } else { self.timebase.factor.to_string() };
+            let recorder = super::recorder::open(&options, &cfg, self.id, &time_scale)?;
             let events = ractor::call!(self.hub, HubMsg::Subscribe)?;
             let telemetry = TelemetryRecording::start(events, recorder.clone(), self.timebase.clone());
             tracing::info!(path = %options.path.display(), frames = %options.frames.describe(), "recording the mission");
@@ -413,6 +427,7 @@ impl Actor for MissionActor {
             net: None,
             telemetry: None,
             record: args.request.record,
+            paused_clock: args.request.paused_clock,
             recording: None,
         })
     }

@@ -27,13 +27,13 @@ use crate::model::pose::Pose2;
 /// The frame of the landmarks, in which every estimate is expressed.
 pub const WORLD_FRAME: &str = "world";
 
-/// Starts recording mission `mission_id` of `config`: the scenario attached, the devices' mounts
-/// as transforms at time zero.
+/// Starts recording mission `mission_id` of `config`, run at `time_scale` (a factor of real time,
+/// or `max`): the scenario attached, the devices' mounts as transforms at time zero.
 pub fn open(
     options: &RecordOptions,
     config: &Config,
     mission_id: u64,
-    timebase: &Timebase,
+    time_scale: &str,
 ) -> Result<Recorder, RecordError> {
     let toml =
         crate::config::generate::to_toml(config).unwrap_or_else(|e| format!("# not serializable: {e}\n"));
@@ -42,7 +42,7 @@ pub fn open(
         ("mission_id".to_owned(), mission_id.to_string()),
         ("scenario".to_owned(), config.scenario.name.clone()),
         ("seed".to_owned(), config.scenario.seed.to_string()),
-        ("time_factor".to_owned(), timebase.factor.to_string()),
+        ("time_scale".to_owned(), time_scale.to_owned()),
         ("frames".to_owned(), options.frames.describe()),
         ("log_time".to_owned(), "the mission's clock, ns from its start".to_owned()),
     ]);

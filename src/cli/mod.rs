@@ -362,7 +362,8 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let frames: FrameFormat =
         args.record_frames.parse().map_err(|e: String| anyhow::anyhow!("--record-frames {e}"))?;
     let record = args.record.clone().map(|path| RecordOptions { path, frames });
-    let request = MissionRequest { faults, record, ..MissionRequest::new(cfg, factor) };
+    let paused_clock = scale == TimeScale::Max;
+    let request = MissionRequest { faults, record, paused_clock, ..MissionRequest::new(cfg, factor) };
     if !args.headless {
         return runtime.block_on(serve(&args, request));
     }

@@ -264,8 +264,19 @@ async fn an_operator_starts_watches_and_stops_a_mission_in_chromium() {
     c.find(Locator::Css("#missions button[data-open=\"1\"]")).await.unwrap().click().await.unwrap();
     wait_for(&c, "mission 1 shown", "return document.body.dataset.missionId", |v| v == "1").await;
     wait_for(&c, "its history", history, |v| v[0].as_u64() > Some(40)).await;
+    // Its robots as it left them, not the replay's live ones.
+    let qualities =
+        "return [...document.querySelectorAll('#robots tbody td[class^=q-]')].map(td => td.textContent)";
+    wait_for(&c, "mission 1's robots, ended", qualities, |v| {
+        v.as_array().is_some_and(|a| a.len() == 4 && a.iter().all(|q| q == "ended"))
+    })
+    .await;
     c.find(Locator::Id("follow")).await.unwrap().click().await.unwrap();
     wait_for(&c, "the replay shown again", "return document.body.dataset.missionId", |v| v == "2").await;
+    wait_for(&c, "the live robots again", qualities, |v| {
+        v.as_array().is_some_and(|a| a.len() == 4 && a.iter().all(|q| q != "ended"))
+    })
+    .await;
     // (it ends where the recording does: mission 1 was stopped)
     wait_for(&c, "the replay to end", "return document.body.dataset.missionState", |v| v == "done").await;
     c.close().await.unwrap();

@@ -80,7 +80,25 @@ async function replayMission(id) {
   }
 }
 
+// An ended mission opened: its robots as it left them (the last tracked pose, the last error
+// against the truth, what each fused and rejected by its report), not the live fleet.
+function endedFleet() {
+  const report = state.mission && state.mission.report;
+  const reported = new Map(((report && report.robots) || []).map((r) => [r.id, r]));
+  return [...state.robots.keys()].sort().map((id) => {
+    const last = state.robots.get(id).errors.slice(-1)[0];
+    const r = reported.get(id);
+    const status = r ? { fused: r.observations.fused, rejected: r.observations.rejected } : {};
+    return { id, pose: null, ellipse_1sigma: null, quality: "ended", error_m: last ? last[1] : null, status, health: {} };
+  });
+}
+
 async function refreshFleet() {
+  if (state.pinned !== null) {
+    state.fleet = endedFleet();
+    renderRobots();
+    return;
+  }
   try {
     const f = await api("GET", "/api/fleet");
     state.fleet = f.robots;

@@ -199,8 +199,35 @@ fn sigterm_stops_the_mission_writes_the_report_and_the_next_process_serves_it() 
         }
     }
     assert_eq!(get(&format!("{url}/api/missions/3/tracks")).0, 404);
+    // Listed by page: the newest only; a limit that is no count is refused, saying what to send.
+    let newest = get_json(&format!("{url}/api/missions?limit=1"));
+    assert_eq!(
+        newest.as_array().map(|a| a.iter().map(|m| m["id"].clone()).collect::<Vec<_>>()),
+        Some(vec![2.into()])
+    );
+    let (status, body) = get(&format!("{url}/api/missions?limit=0"));
+    assert!(status == 422 && body.contains("from 1 to"), "{status} {body}");
     third.signal("INT");
     assert_eq!(third.exit().0, Some(0));
+
+    // A fourth told to keep one finished mission: the older one goes at its start.
+    let scenario = dir.join("keep-one.toml");
+    let paper = include_str!("../config/paper.toml");
+    std::fs::write(&scenario, paper.replace("[api]\n", "[api]\nkeep_missions = 1\n")).unwrap();
+    let fourth =
+        start(&["run", "--bind", "127.0.0.1:0", "--idle", "--config", scenario.to_str().unwrap()], &db);
+    assert!(fourth.line("  keeping the newest").contains("newest 1 finished missions"));
+    let url = fourth.url();
+    let ids: Vec<u64> = get_json(&format!("{url}/api/missions"))
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["id"].as_u64().unwrap())
+        .collect();
+    assert_eq!(ids, [2]);
+    assert_eq!(get(&format!("{url}/api/missions/1")).0, 404);
+    fourth.signal("INT");
+    assert_eq!(fourth.exit().0, Some(0));
 }
 
 /// `fleetloc run --idle` on the store `db`, expected to refuse it at its start (status 1): what it

@@ -101,7 +101,7 @@ async function loadMission(id) {
 
 async function refreshMissions() {
   try {
-    const list = await api("GET", "/api/missions");
+    const list = await api("GET", "/api/missions?limit=" + MISSIONS_LISTED);
     state.missions = list;
     renderMissions();
     const latest = list[list.length - 1];

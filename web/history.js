@@ -5,6 +5,7 @@
 "use strict";
 
 const ALERTS_SHOWN = 100;
+const MISSIONS_LISTED = 50; // the newest, in the missions list
 
 // One point of the error plot: AR's and (where kept) BR's distance from the truth at time t.
 function errorSample(t, ar, truth, br) {

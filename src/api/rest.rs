@@ -2,7 +2,7 @@
 
 use std::collections::BTreeMap;
 
-use axum::extract::{Path, State};
+use axum::extract::{Path, RawQuery, State};
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
@@ -289,9 +289,44 @@ fn mission_view(record: MissionRecord, snap: &FleetSnapshot, with_report: bool) 
 
 /// `GET /api/missions`: every mission (earlier processes' too), oldest first, without their
 /// reports (ask for one mission).
-pub async fn missions(_: CanRead, State(state): State<ApiState>) -> Result<Json<Vec<MissionView>>, ApiError> {
+/// `GET /api/missions[?limit=N]`: every mission, or the newest `N`, oldest first.
+pub async fn missions(
+    _: CanRead,
+    State(state): State<ApiState>,
+    RawQuery(query): RawQuery,
+) -> Result<Json<Vec<MissionView>>, ApiError> {
+    let limit = missions_limit(query.as_deref().unwrap_or(""))?;
     let (missions, snap) = (state.history().await?, state.snapshot().await?);
-    Ok(Json(missions.into_iter().map(|m| mission_view(m, &snap, false)).collect()))
+    let older = limit.map_or(0, |n| missions.len().saturating_sub(n));
+    Ok(Json(missions.into_iter().skip(older).map(|m| mission_view(m, &snap, false)).collect()))
+}
+
+/// The most missions one listing gives.
+pub const MAX_MISSIONS_LISTED: usize = 10_000;
+
+fn missions_limit(query: &str) -> Result<Option<usize>, ApiError> {
+    let mut limit = None;
+    for (k, v) in super::auth::form_pairs(query) {
+        match k.as_str() {
+            "limit" => {
+                let n = v.parse::<usize>().ok().filter(|n| (1..=MAX_MISSIONS_LISTED).contains(n));
+                limit = Some(n.ok_or_else(|| {
+                    ApiError::invalid(
+                        "limit",
+                        format!("must be a whole number from 1 to {MAX_MISSIONS_LISTED}"),
+                    )
+                })?);
+            }
+            "token" => {}
+            other => {
+                return Err(ApiError::invalid(
+                    other,
+                    "unknown parameter; GET /api/missions takes limit (the newest N)",
+                ))
+            }
+        }
+    }
+    Ok(limit)
 }
 
 pub(super) fn mission_id(raw: &str) -> Result<u64, ApiError> {

@@ -174,6 +174,17 @@ pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()
             store.interrupted()
         );
     }
+    // Beside the store: `missions.db` and `recordings/mission-<id>.mcap`.
+    let recordings = store.path().parent().unwrap_or(std::path::Path::new(".")).join("recordings");
+    store.retain(crate::store::Retention {
+        keep_missions: cfg.api.keep_missions,
+        keep_recordings: cfg.api.keep_recordings,
+        recordings_dir: recordings.clone(),
+    });
+    println!(
+        "  keeping the newest {} finished missions and {} of their recordings (api.keep_missions, api.keep_recordings)",
+        cfg.api.keep_missions, cfg.api.keep_recordings
+    );
     let sup = Supervisor::start_with(store.journal()).await?;
     let viewers = read_token.is_some();
     let options = crate::api::ApiOptions {
@@ -183,8 +194,7 @@ pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()
         scenarios,
         devices,
         store: Some(store.clone()),
-        // Beside the store: `missions.db` and `recordings/mission-<id>.mcap`.
-        recordings: Some(store.path().parent().unwrap_or(std::path::Path::new(".")).join("recordings")),
+        recordings: Some(recordings),
     };
     let state = crate::api::ApiState::start(sup.clone(), options).await?;
     println!("dashboard and API on http://{addr}/  (Ctrl-C or SIGTERM to stop)");

@@ -210,10 +210,35 @@ pub struct ApiConfig {
     /// `--db` overrides it. Without either, `$XDG_DATA_HOME/fleetloc/missions.db`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub db: Option<PathBuf>,
+    /// Finished missions the store keeps (the newest; older ones go with their tracks, and their
+    /// recordings when those are the store's own).
+    #[serde(default = "default_keep_missions", skip_serializing_if = "is_default_keep_missions")]
+    pub keep_missions: usize,
+    /// Recordings of finished missions the store keeps (the newest), of those in its own
+    /// `recordings/` directory: at ≈ 27 MB per minute of mission they fill a disk first. A file
+    /// named with `--record` is the user's, never deleted.
+    #[serde(default = "default_keep_recordings", skip_serializing_if = "is_default_keep_recordings")]
+    pub keep_recordings: usize,
 }
 
 fn yes() -> bool {
     true
+}
+
+fn default_keep_missions() -> usize {
+    1000
+}
+
+fn default_keep_recordings() -> usize {
+    20
+}
+
+fn is_default_keep_missions(n: &usize) -> bool {
+    *n == default_keep_missions()
+}
+
+fn is_default_keep_recordings(n: &usize) -> bool {
+    *n == default_keep_recordings()
 }
 
 impl Default for ApiConfig {
@@ -226,6 +251,8 @@ impl Default for ApiConfig {
             devices: Vec::new(),
             media_dirs: Vec::new(),
             db: None,
+            keep_missions: default_keep_missions(),
+            keep_recordings: default_keep_recordings(),
         }
     }
 }

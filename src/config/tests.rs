@@ -210,6 +210,10 @@ fn course_link_clock_and_api_are_checked() {
     c.api.token = Some("short".into());
     expect_problem(&c, "api.token", "16 characters");
     let mut c = paper();
+    (c.api.keep_missions, c.api.keep_recordings) = (0, 0);
+    expect_problem(&c, "api.keep_missions", "at least 1");
+    expect_problem(&c, "api.keep_recordings", "at least 1");
+    let mut c = paper();
     c.filter.gate_probability = 1.0;
     expect_problem(&c, "filter.gate_probability", "probability");
 }

@@ -278,6 +278,11 @@ fn check_api(c: &mut Checker, api: &super::ApiConfig) {
             );
         }
     }
+    for (key, n) in [("api.keep_missions", api.keep_missions), ("api.keep_recordings", api.keep_recordings)] {
+        if n == 0 {
+            c.report(key, "must be at least 1 (the mission just ended is kept)");
+        }
+    }
     for (i, dir) in api.media_dirs.iter().enumerate() {
         if dir.as_os_str().is_empty() || dir.components().any(|p| p == std::path::Component::ParentDir) {
             c.report(

@@ -103,7 +103,19 @@ impl TrackPoint {
 
 type Reply<T> = tokio::sync::oneshot::Sender<Result<T, StoreError>>;
 
+/// How much of its past the store keeps (`api.keep_missions`, `api.keep_recordings`), applied when
+/// a mission ends and when it is set.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Retention {
+    pub keep_missions: usize,
+    pub keep_recordings: usize,
+    /// The store's own recordings: only files in here are deleted (one named with `--record` is
+    /// the user's).
+    pub recordings_dir: PathBuf,
+}
+
 enum Command {
+    Retain(Retention),
     Record(Box<MissionRecord>),
     Tracks(u64, Tracks),
     List(Reply<Vec<MissionRecord>>),
@@ -197,6 +209,13 @@ impl Store {
         rx.await.map_err(|_| closed())?
     }
 
+    /// Keeps at most what `retention` says from now on, pruning at once.
+    pub fn retain(&self, retention: Retention) {
+        if !self.send(Command::Retain(retention)) {
+            tracing::warn!(path = %self.0.path.display(), "mission store closed: its retention was not set");
+        }
+    }
+
     /// Every stored mission, oldest first, without its report.
     pub async fn missions(&self) -> Result<Vec<MissionRecord>, StoreError> {
         self.ask(Command::List).await
@@ -239,12 +258,20 @@ impl MissionJournal for Store {
 /// The store's thread: every command in the order sent, until `Close` (or every handle is gone).
 fn worker(mut conn: rusqlite::Connection, path: &Path, commands: mpsc::Receiver<Command>) {
     let failed = |e: rusqlite::Error| StoreError::Sqlite { path: path.to_owned(), detail: e.to_string() };
+    let mut retention: Option<Retention> = None;
     for command in commands {
         match command {
+            Command::Retain(r) => {
+                prune(&mut conn, path, &r);
+                retention = Some(r);
+            }
             Command::Record(record) => {
                 if let Err(e) = rows::save_record(&conn, &record) {
                     // Data lost: the mission's state or report is not in the file.
                     tracing::error!(path = %path.display(), mission = record.id, %e, "could not save the mission");
+                }
+                if let (true, Some(r)) = (record.state.is_finished(), &retention) {
+                    prune(&mut conn, path, r);
                 }
             }
             Command::Tracks(id, tracks) => {
@@ -277,6 +304,36 @@ fn worker(mut conn: rusqlite::Connection, path: &Path, commands: mpsc::Receiver<
                 let _ = done.send(());
                 return;
             }
+        }
+    }
+}
+
+/// Applies `r`: the rows in one transaction, then the recordings' files that are the store's own
+/// (a file already gone is no error; one that cannot be deleted is logged and tried again at the
+/// next prune).
+fn prune(conn: &mut rusqlite::Connection, path: &Path, r: &Retention) {
+    let pruned = match rows::prune(conn, r.keep_missions, r.keep_recordings) {
+        Ok(p) => p,
+        Err(e) => {
+            tracing::error!(path = %path.display(), %e, "could not prune the mission store");
+            return;
+        }
+    };
+    if !pruned.missions.is_empty() {
+        tracing::info!(path = %path.display(), missions = ?pruned.missions, keep = r.keep_missions, "older missions deleted (api.keep_missions)");
+    }
+    let Ok(own) = r.recordings_dir.canonicalize() else { return };
+    for file in &pruned.recordings {
+        // (a path that does not resolve is a file already gone)
+        let Ok(resolved) = Path::new(file).canonicalize() else { continue };
+        if !resolved.starts_with(&own) {
+            continue;
+        }
+        match std::fs::remove_file(&resolved) {
+            Ok(()) => {
+                tracing::info!(file = %resolved.display(), keep = r.keep_recordings, "older recording deleted (api.keep_recordings)")
+            }
+            Err(e) => tracing::warn!(file = %resolved.display(), %e, "could not delete an older recording"),
         }
     }
 }

@@ -254,3 +254,49 @@ fn the_default_lives_in_the_xdg_data_directory() {
     let p = Store::default_path().unwrap();
     assert!(p.ends_with("fleetloc/missions.db"), "{}", p.display());
 }
+
+/// The newest finished missions are kept with their tracks, the older ones go; of the recordings,
+/// the newest are kept and the older ones deleted when they are the store's own. A running
+/// mission is never pruned, a file named by the user never deleted.
+#[tokio::test]
+async fn retention_keeps_the_newest_missions_and_deletes_only_its_own_older_recordings() {
+    use super::Retention;
+    let d = dir("retention");
+    let recordings = d.join("recordings");
+    std::fs::create_dir_all(&recordings).unwrap();
+    let users = d.join("my-run.mcap");
+    std::fs::write(&users, b"the user's").unwrap();
+    let store = open(&d.join("missions.db"));
+    let file = |id: u64| recordings.join(format!("mission-{id}.mcap"));
+    for id in 1..=6 {
+        let mut r = record(id, if id == 6 { MissionState::Running } else { MissionState::Done });
+        r.recording = match id {
+            2 => Some(users.display().to_string()),
+            4 => None,
+            _ => {
+                std::fs::write(file(id), b"mcap").unwrap();
+                Some(file(id).display().to_string())
+            }
+        };
+        store.record(&r);
+        MissionJournal::tracks(&store, id, BTreeMap::from([("leader".to_owned(), vec![sample(1.0, false)])]));
+    }
+    store.retain(Retention { keep_missions: 3, keep_recordings: 1, recordings_dir: recordings.clone() });
+    let ids: Vec<u64> = store.missions().await.unwrap().iter().map(|m| m.id).collect();
+    assert_eq!(ids, [3, 4, 5, 6], "the newest three finished, and the running one");
+    assert!(store.tracks(1).await.unwrap().is_none(), "mission 1 went with its tracks");
+    assert_eq!(store.tracks(3).await.unwrap().unwrap().robots.len(), 1);
+    assert!(file(5).exists(), "the newest recording is kept");
+    assert!(!file(3).exists() && !file(1).exists(), "older ones of the store's own go");
+    assert!(users.exists(), "a file the user named is never deleted");
+    assert!(file(6).exists(), "nor a running mission's");
+    // A mission ending prunes again: 7 ends, so 3 goes and 5's recording with it.
+    std::fs::write(file(7), b"mcap").unwrap();
+    let mut seventh = record(7, MissionState::Done);
+    seventh.recording = Some(file(7).display().to_string());
+    store.record(&seventh);
+    let ids: Vec<u64> = store.missions().await.unwrap().iter().map(|m| m.id).collect();
+    assert_eq!(ids, [4, 5, 6, 7]);
+    assert!(file(7).exists() && !file(5).exists());
+    store.close().await;
+}

@@ -271,6 +271,17 @@ async fn an_operator_starts_watches_and_stops_a_mission_in_chromium() {
         v.as_array().is_some_and(|a| a.len() == 4 && a.iter().all(|q| q == "ended"))
     })
     .await;
+    // What each fused, from its report, still there after the missions list's refreshes (2 s).
+    tokio::time::sleep(Duration::from_secs(5)).await;
+    let fused =
+        "return [...document.querySelectorAll('#robots tbody tr')].map(tr => tr.cells[8].textContent)";
+    let counts = c.execute(fused, vec![]).await.unwrap();
+    assert!(
+        counts.as_array().is_some_and(
+            |a| a.len() == 4 && a.iter().all(|n| n.as_str().is_some_and(|n| n.parse::<u64>().is_ok()))
+        ),
+        "{counts}"
+    );
     c.find(Locator::Id("follow")).await.unwrap().click().await.unwrap();
     wait_for(&c, "the replay shown again", "return document.body.dataset.missionId", |v| v == "2").await;
     wait_for(&c, "the live robots again", qualities, |v| {

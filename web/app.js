@@ -109,7 +109,8 @@ async function refreshMissions() {
     if (wanted && (!state.mission || wanted.id !== state.mission.id || !state.map)) {
       await loadMission(wanted.id);
     } else if (wanted) {
-      Object.assign(state.mission, wanted);
+      // (the list has no reports: keep the one loaded with the mission)
+      Object.assign(state.mission, wanted, { report: wanted.report || state.mission.report });
       showMission();
     }
   } catch (e) {

@@ -213,8 +213,10 @@ pub struct Report {
     pub detection: DetectionReport,
     /// How long the stages of a member observation's way took: p50, p99, mean, max (ms) of the
     /// frame's capture to its detections, those to the observation handed to the member's proxy,
-    /// and the whole — the mission's clock (real time: what this machine took; `--time-scale max`:
-    /// the modelled delays only, computation taking no time on the paused clock).
+    /// the member's part (sent → taken by its estimator, taken → its estimate published) and the
+    /// spans capture → sent and observed → taken (`report::latency::Stage`) — the mission's clock
+    /// (real time: what this machine took; `--time-scale max`: the modelled delays only,
+    /// computation taking no time on the paused clock).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub latency: BTreeMap<String, latency::StageLatency>,
     /// The MCAP file the mission was recorded to, if it was (`--record`).

@@ -431,6 +431,7 @@ async fn the_fleet_graph_runs_each_device_on_the_driver_its_provider_gives() {
         net: None,
         world_unix_ns: None,
         recorder: None,
+        latency: Default::default(),
     };
     let graph = build(&spec, &providers, &context).await.unwrap();
     let members: Vec<String> = cfg.members().iter().map(|m| m.id.clone()).collect();
@@ -479,6 +480,7 @@ async fn a_proxy_takes_its_members_latest_agent_and_refuses_other_worlds_and_lat
             poll_every_ns: 2_000_000,
             board: Some(board.clone()),
             world_unix_ns: Some(WORLD),
+            latency: Default::default(),
         },
     )
     .await
@@ -543,6 +545,7 @@ async fn a_proxy_says_when_its_member_goes_uncorrected_and_when_it_is_corrected_
         poll_every_ns: 2_000_000,
         board: None,
         world_unix_ns: None,
+        latency: Default::default(),
     };
     let (proxy, _) = Actor::spawn(None, MemberProxy, args).await.unwrap();
     // Reports an estimate stamped `stamp_s` whose last correction was at `fix_s` (member clock),

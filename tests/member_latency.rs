@@ -1,7 +1,9 @@
 //! The member's part of an observation's way, timed end to end through the real agent and proxy
 //! over a simulated link of known latency: sent → taken by the member's estimator, capture → taken,
 //! and taken → the corrected estimate published by the leader. On tokio's paused clock, so the
-//! figures are the modelled waits alone and can be worked out by hand.
+//! figures are the modelled waits alone and can be worked out by hand; the member's clock is a
+//! quarter of a second ahead of the leader's, so a stage timed across the two clocks without the
+//! member's clock estimate would be off by that much.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::sync::Arc;
@@ -28,6 +30,8 @@ const POLL_NS: i64 = 2_000_000;
 const REPORT_NS: i64 = 100_000_000;
 /// How long before it reaches the proxy each observation's frame was captured.
 const CAPTURED_AGO_NS: i64 = 40_000_000;
+/// The member's clock, ahead of the leader's.
+const MEMBER_AHEAD_NS: i64 = 250_000_000;
 
 #[tokio::test(start_paused = true)]
 async fn the_member_stages_are_the_link_the_polling_and_the_wait_for_a_report() {
@@ -38,6 +42,7 @@ async fn the_member_stages_are_the_link_the_polling_and_the_wait_for_a_report() 
     let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
     let link = LinkParams { latency_mean_ns: LINK_NS, jitter_ns: 0, loss: 0.0, reorder: 0.0 };
     let (leader_end, member_end) = sim_link::<ToMember, ToLeader>(link, tb.clock.clone(), 5);
+    let member_end = member_end.with_local_clock(MEMBER_AHEAD_NS, 0.0);
     let (agent, _) = Actor::spawn(
         None,
         MemberAgent,
@@ -58,6 +63,7 @@ async fn the_member_stages_are_the_link_the_polling_and_the_wait_for_a_report() 
     )
     .await
     .unwrap();
+    let latency = fleetloc::actors::LatencyBoard::default();
     let proxy_args = ProxyArgs {
         id: "m".into(),
         link: Box::new(leader_end),
@@ -66,6 +72,7 @@ async fn the_member_stages_are_the_link_the_polling_and_the_wait_for_a_report() 
         poll_every_ns: POLL_NS,
         board: None,
         world_unix_ns: None,
+        latency: latency.clone(),
     };
     let (proxy, _) = Actor::spawn(None, MemberProxy, proxy_args).await.unwrap();
     // The member stands at the origin; the leader sees it 1 m ahead of itself.
@@ -79,9 +86,11 @@ async fn the_member_stages_are_the_link_the_polling_and_the_wait_for_a_report() 
     for k in 1..=150 {
         tokio::time::sleep(Duration::from_millis(20)).await;
         let t = tb.now_ns();
-        agent.cast(AgentMsg::Gyro(vec![GyroSample { stamp_ns: t, yaw_rate_rad_s: 0.0 }])).unwrap();
+        // The member's sensors are stamped in its own clock.
+        let local = t + MEMBER_AHEAD_NS;
+        agent.cast(AgentMsg::Gyro(vec![GyroSample { stamp_ns: local, yaw_rate_rad_s: 0.0 }])).unwrap();
         agent
-            .cast(AgentMsg::Odometer(vec![OdometerSample { stamp_ns: t, left_mps: 0.0, right_mps: 0.0 }]))
+            .cast(AgentMsg::Odometer(vec![OdometerSample { stamp_ns: local, left_mps: 0.0, right_mps: 0.0 }]))
             .unwrap();
         if k == 25 {
             let fix = PositionFix::measured(Point2::origin(), Matrix2::identity() * 1e-4);
@@ -95,7 +104,7 @@ async fn the_member_stages_are_the_link_the_polling_and_the_wait_for_a_report() 
         }
     }
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let latency = ractor::call!(proxy, ProxyMsg::Latency).unwrap();
+    let latency = latency.snapshot();
     let summary = |stage: Stage| latency.get(stage).map(|h| h.summary()).unwrap();
     let ms = |ns: i64| ns as f64 * 1e-6;
     // Sent → taken: the link's 30 ms and at most one poll of the agent (the clocks agree, so the

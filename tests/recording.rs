@@ -125,7 +125,6 @@ fn a_recording_holds_what_the_report_says_it_wrote_and_does_not_change_the_missi
     assert!(p50("capture_to_observation") >= p50("capture_to_detection"), "{latency}");
     // The members' part is the link's modelled latency (the paper's 15 ± 8 ms) and the agent's
     // polling; their reports come at 10 Hz.
-    eprintln!("{latency}");
     assert!((10.0..40.0).contains(&p50("observation_to_member")), "{latency}");
     assert!((10.0..150.0).contains(&p50("member_to_published")), "{latency}");
     assert!(p50("observed_to_member") > p50("capture_to_observation"), "{latency}");

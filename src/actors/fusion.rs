@@ -37,7 +37,7 @@ use crate::model::observation::{Observation, ObservationKind, ObservedBy, RangeB
 use crate::model::pose::Pose2;
 use crate::model::relation::{fix_from_landmarks, member_position, Sighting};
 use crate::model::stamped::StampedBuffer;
-use crate::report::latency::{Stage, StageLatencies};
+use crate::report::latency::Stage;
 use crate::report::TargetTally;
 use crate::vision::detect::TargetId;
 
@@ -89,6 +89,10 @@ pub struct FusionArgs {
     pub gaze_every_ns: i64,
     /// Counted by the laser's sink and the detector as they cast here.
     pub backlog: super::Backlog,
+    /// Where it times the leader's stages of a member observation, on the mission's clock: the
+    /// frame's capture to its detections, those to the observation handed to the member's proxy,
+    /// and the whole way.
+    pub latency: super::LatencyBoard,
 }
 
 /// Counts of detections that did not become observations, by reason.
@@ -104,10 +108,6 @@ pub struct FusionStats {
     pub max_deviation_rad: f64,
     /// What became of each target's detections (for saying why a robot was never localized).
     pub targets: BTreeMap<TargetId, TargetTally>,
-    /// How long the leader's stages of a member observation took, on the mission's clock: the
-    /// frame's capture to its detections, those to the observation handed to the member's proxy,
-    /// and the whole way.
-    pub latency: StageLatencies,
 }
 
 pub enum FusionMsg {
@@ -342,7 +342,7 @@ impl FusionState {
                 }
             }
         }
-        self.stats.latency.record(Stage::CaptureToDetection, batch.detected_ns - batch.stamp_ns);
+        self.args.latency.record(Stage::CaptureToDetection, batch.detected_ns - batch.stamp_ns);
         let detection_s = batch.detection_ns as f64 * 1e-9;
         for d in &batch.detections {
             // A rolling shutter exposed this column's rows at their own time.
@@ -465,7 +465,7 @@ impl FusionState {
                     };
                     if sent {
                         let now = self.args.timebase.now_ns();
-                        let latency = &mut self.stats.latency;
+                        let latency = &self.args.latency;
                         latency.record(Stage::DetectionToObservation, now - batch.detected_ns);
                         latency.record(Stage::CaptureToObservation, now - batch.stamp_ns);
                         self.stats.observations += 1;

@@ -91,6 +91,8 @@ pub struct MissionArgs {
     pub request: MissionRequest,
     pub supervisor: ActorRef<SupervisorMsg>,
     pub hub: ActorRef<HubMsg>,
+    /// Where its observations' stages are timed (the supervisor's record reads it).
+    pub latency: super::LatencyBoard,
 }
 
 pub enum MissionMsg {
@@ -105,8 +107,6 @@ pub enum MissionMsg {
     Fail(String),
     /// Every robot's track so far (the dashboard's history of a running mission).
     Tracks(ractor::RpcReplyPort<super::supervisor::Tracks>),
-    /// The observations' stages timed so far (`/metrics`, the dashboard).
-    Latency(ractor::RpcReplyPort<crate::report::latency::StageLatencies>),
 }
 
 pub struct MissionActor;
@@ -134,6 +134,7 @@ pub struct MissionRuntime {
     record: Option<RecordOptions>,
     /// On tokio's paused clock (`--time-scale max`).
     paused_clock: bool,
+    latency: super::LatencyBoard,
     recording: Option<(Recorder, TelemetryRecording)>,
 }
 
@@ -208,6 +209,7 @@ impl MissionRuntime {
             net: self.net.clone(),
             world_unix_ns: None,
             recorder: self.recording.as_ref().map(|(r, _)| r.clone()),
+            latency: self.latency.clone(),
         };
         let graph = build(&FleetSpec::from_config(&cfg)?, &providers, &context).await;
         // Whatever was spawned before a failure is stopped with the mission (the linked actors).
@@ -428,6 +430,7 @@ impl Actor for MissionActor {
             telemetry: None,
             record: args.request.record,
             paused_clock: args.request.paused_clock,
+            latency: args.latency,
             recording: None,
         })
     }
@@ -493,13 +496,6 @@ impl Actor for MissionActor {
             MissionMsg::HealthTick => state.health_tick(&myself),
             MissionMsg::Tracks(reply) => {
                 let _ = reply.send(state.tracks.clone());
-            }
-            MissionMsg::Latency(reply) => {
-                let latency = match &state.graph {
-                    Some(g) => g.latency().await,
-                    None => Default::default(),
-                };
-                let _ = reply.send(latency);
             }
             MissionMsg::Finish | MissionMsg::Stop => {
                 state.finish(None).await;

@@ -80,6 +80,21 @@ impl EstimateBoard {
     }
 }
 
+/// The stages of a mission's member observations as timed so far: the fusion actor and the
+/// proxies record into it, the report and the API read it without asking a busy actor.
+#[derive(Debug, Clone, Default)]
+pub struct LatencyBoard(Arc<Mutex<crate::report::latency::StageLatencies>>);
+
+impl LatencyBoard {
+    pub fn record(&self, stage: crate::report::latency::Stage, ns: i64) {
+        crate::sync::lock(&self.0).record(stage, ns);
+    }
+
+    pub fn snapshot(&self) -> crate::report::latency::StageLatencies {
+        crate::sync::lock(&self.0).clone()
+    }
+}
+
 /// Messages sent to an actor and not yet handled (ractor keeps no queue length): senders count
 /// what they cast, the actor counts what it handles. Shown in health as the mailbox backlog.
 #[derive(Debug, Clone, Default)]

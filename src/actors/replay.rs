@@ -166,6 +166,7 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
         net: None,
         world_unix_ns: None,
         recorder: None,
+        latency: Default::default(),
     };
     let graph = build(&spec, &Providers::default(), &context).await?;
     let mut robots: Vec<ActorRef<RobotMsg>> = Vec::with_capacity(n);

@@ -89,8 +89,12 @@ impl MissionState {
         MissionState::Interrupted,
     ];
 
+    /// The states a mission ends in.
+    pub const FINISHED: [MissionState; 3] =
+        [MissionState::Done, MissionState::Failed, MissionState::Interrupted];
+
     pub fn is_finished(self) -> bool {
-        matches!(self, MissionState::Done | MissionState::Failed | MissionState::Interrupted)
+        Self::FINISHED.contains(&self)
     }
 
     /// Its name as serialized (the API's, the store's, a recording's log line).
@@ -181,6 +185,8 @@ pub trait MissionJournal: Send + Sync + 'static {
 pub struct Journal {
     pub journal: Arc<dyn MissionJournal>,
     pub first_id: u64,
+    /// The finished missions the journal keeps: the supervisor forgets older ones as it does.
+    pub keep_finished: usize,
 }
 
 pub struct SupervisorState {
@@ -191,6 +197,7 @@ pub struct SupervisorState {
     /// Callers of `AwaitMission` waiting for a mission to finish.
     waiting: BTreeMap<u64, Vec<RpcReplyPort<Option<MissionRecord>>>>,
     journal: Option<Arc<dyn MissionJournal>>,
+    keep_finished: usize,
 }
 
 /// Mission ids are unique in the process (actor names contain them).
@@ -285,6 +292,7 @@ impl Actor for Supervisor {
             next_slot: 1,
             missions: BTreeMap::new(),
             waiting: BTreeMap::new(),
+            keep_finished: journal.as_ref().map_or(usize::MAX, |j| j.keep_finished),
             journal: journal.map(|j| j.journal),
         })
     }
@@ -343,9 +351,16 @@ impl Actor for Supervisor {
                     report: None,
                     config: Some(Arc::new(cfg.clone())),
                     actor: None,
+                    latency: Some(Default::default()),
                 };
-                let args =
-                    MissionArgs { id, request: *request, supervisor: myself.clone(), hub: state.hub.clone() };
+                let (supervisor, hub, latency) = (myself.clone(), state.hub.clone(), record.latency.clone());
+                let args = MissionArgs {
+                    id,
+                    request: *request,
+                    supervisor,
+                    hub,
+                    latency: latency.unwrap_or_default(),
+                };
                 tell(&state.hub, HubMsg::Clear);
                 match Actor::spawn_linked(
                     Some(format!("m{id}/mission")),
@@ -418,6 +433,7 @@ impl Actor for Supervisor {
                 if new_state.is_finished() {
                     state.stop_drivers(id).await;
                     state.answer_waiting(id);
+                    record::forget_beyond(&mut state.missions, state.keep_finished);
                 }
                 if let Some(ack) = ack {
                     let _ = ack.send(());

@@ -63,7 +63,7 @@ fn label(v: &str) -> String {
     v.replace('\\', "\\\\").replace('"', "\\\"").replace('\n', "\\n")
 }
 
-/// The whole `/metrics` page; `pipeline`: the stages of the running mission's observations, and
+/// The whole `/metrics` page; `pipeline`: the stages of the latest mission's observations, and
 /// the stream's.
 pub fn render(
     api: &ApiMetrics,
@@ -104,7 +104,7 @@ pub fn render(
         "fleetloc_pipeline_latency_seconds",
         "histogram",
         "A member observation's way by stage, from the frame's capture to the estimate streamed (the \
-         running mission's, on its clock; published_to_streamed over the server's life, wall time).",
+         latest mission's, on its clock; published_to_streamed over the server's life, wall time).",
     );
     for (stage, h) in pipeline.iter() {
         render_stage(&mut out, "fleetloc_pipeline_latency_seconds", stage, h);

@@ -160,17 +160,11 @@ impl ApiState {
             .map_err(|e| ApiError::internal("reading the fleet state", e))
     }
 
-    /// The running mission's observation stages timed so far (none when no mission runs, or when
-    /// it does not answer in time: it is starting or ending), and the stream's.
-    pub async fn pipeline_latency(&self, missions: &[MissionRecord]) -> StageLatencies {
-        let running = missions.last().filter(|m| !m.state.is_finished()).and_then(|m| m.actor.clone());
-        let mut out = match running {
-            Some(actor) => {
-                ractor::call_t!(actor, crate::actors::mission::MissionMsg::Latency, ACTOR_TIMEOUT_MS)
-                    .unwrap_or_default()
-            }
-            None => StageLatencies::default(),
-        };
+    /// The latest mission's observation stages as timed so far (none for a mission of an earlier
+    /// process: its report has them), and the stream's.
+    pub fn pipeline_latency(&self, missions: &[MissionRecord]) -> StageLatencies {
+        let mut out =
+            missions.last().and_then(|m| m.latency.as_ref()).map(|l| l.snapshot()).unwrap_or_default();
         out.add(Stage::PublishedToStreamed, &crate::sync::lock(&self.0.metrics.stream_latency));
         out
     }

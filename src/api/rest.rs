@@ -287,9 +287,8 @@ fn mission_view(record: MissionRecord, snap: &FleetSnapshot, with_report: bool) 
     MissionView { record, live, map }
 }
 
-/// `GET /api/missions`: every mission (earlier processes' too), oldest first, without their
-/// reports (ask for one mission).
-/// `GET /api/missions[?limit=N]`: every mission, or the newest `N`, oldest first.
+/// `GET /api/missions[?limit=N]`: every mission (earlier processes' too), or the newest `N`,
+/// oldest first, without their reports (ask for one mission).
 pub async fn missions(
     _: CanRead,
     State(state): State<ApiState>,
@@ -431,9 +430,10 @@ pub async fn start_mission(
                 "this server keeps no recordings (it has no mission store): leave \"record\" out",
             ))
         }
-        (true, Some(dir)) => {
-            Some(RecordOptions { path: dir.join("mission-{id}.mcap"), frames: FrameFormat::default() })
-        }
+        (true, Some(dir)) => Some(RecordOptions {
+            path: dir.join(crate::store::RECORDING_NAME),
+            frames: FrameFormat::default(),
+        }),
     };
     launch(&state, MissionRequest { record, ..MissionRequest::new(config, time_scale) }).await
 }
@@ -491,8 +491,8 @@ pub struct HealthView {
     pub sources: BTreeMap<String, SourceHealth>,
     /// The mission's latest alerts (warnings, failures, restarts), oldest first.
     pub alerts: std::collections::VecDeque<crate::actors::telemetry::Alert>,
-    /// A member observation's way by stage (`report/latency.rs`): the running mission's so far,
-    /// a finished one's from its report; `published_to_streamed` over the server's life.
+    /// A member observation's way by stage (`report/latency.rs`): the latest mission's of this
+    /// process, so far; `published_to_streamed` over the server's life.
     pub latency: BTreeMap<String, StageLatency>,
     pub api: ApiHealth,
 }
@@ -505,12 +505,7 @@ pub struct ApiHealth {
 
 pub async fn health(_: CanRead, State(state): State<ApiState>) -> Result<Json<HealthView>, ApiError> {
     let (missions, snap) = (state.missions().await?, state.snapshot().await?);
-    let mut latency = state.pipeline_latency(&missions).await.summary();
-    if let Some(report) = missions.last().and_then(|m| m.report.as_ref()) {
-        for (stage, l) in &report.latency {
-            latency.entry(stage.clone()).or_insert_with(|| l.clone());
-        }
-    }
+    let latency = state.pipeline_latency(&missions).summary();
     Ok(Json(HealthView {
         mission: missions.last().map(|m| MissionSummary {
             id: m.id,
@@ -554,7 +549,7 @@ pub async fn scenarios(_: CanRead, State(state): State<ApiState>) -> Json<Vec<Sc
 
 pub async fn metrics(_: CanRead, State(state): State<ApiState>) -> Result<Response, ApiError> {
     let (missions, snap) = (state.missions().await?, state.snapshot().await?);
-    let pipeline = state.pipeline_latency(&missions).await;
+    let pipeline = state.pipeline_latency(&missions);
     let body = super::metrics::render(state.metrics(), &snap, &missions, &pipeline);
     Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], body).into_response())
 }

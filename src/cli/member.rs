@@ -182,6 +182,7 @@ async fn start(
         net: Some(net.clone()),
         world_unix_ns: Some(epoch_unix_ns),
         recorder: None,
+        latency: Default::default(),
     };
     Ok(build(&FleetSpec::member_process(cfg, id)?, &providers, &context).await?)
 }

@@ -18,9 +18,10 @@ pub enum Stage {
     /// Detections → the observation handed to the member's proxy (association, the laser's range
     /// at the bearing, the leader's pose at the capture).
     DetectionToObservation,
-    /// The observation sent by the proxy → taken into the member's estimator (the link, the
-    /// agent's polling; an observation stamped ahead of the member's odometry is held until the
-    /// odometry gets there, at most one odometry period more).
+    /// The observation sent by the proxy → taken by the member's estimator: the link and the
+    /// agent's polling. Taken means fused, or held (stamped ahead of the member's odometry) to be
+    /// fused when the odometry gets there, at most one odometry period later; that wait is not
+    /// in it, and a held observation later refused is still counted.
     ObservationToMember,
     /// Taken by the member → its corrected estimate published by the leader (the wait for the
     /// member's next pose report, the link back).
@@ -36,16 +37,6 @@ pub enum Stage {
 }
 
 impl Stage {
-    pub const ALL: [Stage; 7] = [
-        Stage::CaptureToDetection,
-        Stage::DetectionToObservation,
-        Stage::ObservationToMember,
-        Stage::MemberToPublished,
-        Stage::PublishedToStreamed,
-        Stage::CaptureToObservation,
-        Stage::ObservedToMember,
-    ];
-
     /// Its name in reports, `/metrics` and the dashboard.
     pub fn name(self) -> &'static str {
         match self {
@@ -95,9 +86,11 @@ impl StageLatencies {
     }
 }
 
-/// Buckets per decade: neighbouring bucket bounds are 10^(1/40) ≈ 1.059 apart.
+/// Buckets per decade: neighbouring bucket bounds are 10^(1/40) ≈ 1.059 apart. Each bucket holds
+/// the durations above its lower bound up to and including its upper one, so that a count "at
+/// most" a bucket bound is exact (a modelled wait on the paused clock often is one).
 const PER_DECADE: f64 = 40.0;
-/// The first bucket's lower bound (1 µs); everything above 0 and below it shares one bucket.
+/// The first bucket's lower bound (1 µs); everything above 0 up to it shares one bucket.
 const FLOOR_NS: f64 = 1_000.0;
 /// Seven decades: 1 µs to 10 s, then one bucket for anything longer.
 const BUCKETS: usize = 7 * PER_DECADE as usize;
@@ -137,10 +130,11 @@ impl LatencyHistogram {
         self.max_ns = self.max_ns.max(ns);
         if ns == 0 {
             self.zero += 1;
-        } else if (ns as f64) < FLOOR_NS {
+        } else if (ns as f64) <= FLOOR_NS {
             self.below_floor += 1;
         } else {
-            let k = ((ns as f64 / FLOOR_NS).log10() * PER_DECADE) as usize;
+            // (ns / floor in (10^(k/40), 10^((k+1)/40)]; an exact bound rounds into the lower)
+            let k = ((ns as f64 / FLOOR_NS).log10() * PER_DECADE - 1e-9).ceil() as usize - 1;
             match self.buckets.get_mut(k) {
                 Some(b) => *b += 1,
                 None => self.above += 1,
@@ -172,7 +166,7 @@ impl LatencyHistogram {
     /// How many durations are known to be at most `bound_ns`: those in buckets that end at or
     /// below it. A cumulative count for a Prometheus histogram at any bound, low by at most the
     /// durations within one bucket (6 %) below the bound; exact where a bound is a bucket edge
-    /// (every power of ten from 1 µs).
+    /// (every power of ten from 1 µs, and the durations equal to it included).
     pub fn count_at_most(&self, bound_ns: f64) -> u64 {
         if bound_ns < 0.0 {
             return 0;
@@ -285,15 +279,11 @@ mod tests {
         assert_eq!(h.count_at_most(-1.0), 0);
         assert_eq!(h.count_at_most(0.0), 1, "only the zero");
         assert_eq!(h.count_at_most(1_000.0), 2, "the zero and the sub-µs one");
-        assert_eq!(
-            h.count_at_most(1e6),
-            3,
-            "1 ms is a bucket edge: 0.999 ms in, 1 ms itself starts the next"
-        );
+        assert_eq!(h.count_at_most(1e6), 4, "1 ms is a bucket edge: 0.999 ms and 1 ms itself in");
         assert_eq!(h.count_at_most(1e7), 6);
         assert_eq!(h.count_at_most(1e10), 6, "the 20 s one is past every bucket");
-        // Between edges: never more than the true count (5 ms itself sits in a bucket ending above).
-        assert!(h.count_at_most(5e6) <= 6 && h.count_at_most(5.5e6) == 6);
+        // Between edges: never more than the true count (5 ms sits in a bucket ending above it).
+        assert_eq!((h.count_at_most(5e6), h.count_at_most(5.5e6)), (5, 6));
         let bounds = [1e3, 1e4, 1e5, 1e6, 2e6, 5e6, 1e7, 1e9];
         assert!(bounds.windows(2).all(|w| h.count_at_most(w[0]) <= h.count_at_most(w[1])), "cumulative");
     }

@@ -134,6 +134,8 @@ struct Inner {
     first_id: u64,
     earlier: u64,
     interrupted: u64,
+    /// The finished missions kept, as the retention last set says (all until one is set).
+    keep_missions: std::sync::atomic::AtomicUsize,
 }
 
 impl Store {
@@ -169,6 +171,7 @@ impl Store {
             first_id: opened.last_id + 1,
             earlier: opened.missions,
             interrupted: opened.interrupted,
+            keep_missions: std::sync::atomic::AtomicUsize::new(usize::MAX),
         })))
     }
 
@@ -193,7 +196,8 @@ impl Store {
 
     /// The supervisor's journal: it hands each change to the store's thread.
     pub fn journal(&self) -> Journal {
-        Journal { journal: Arc::new(self.clone()), first_id: self.first_id() }
+        let keep_finished = self.0.keep_missions.load(std::sync::atomic::Ordering::Relaxed);
+        Journal { journal: Arc::new(self.clone()), first_id: self.first_id(), keep_finished }
     }
 
     fn send(&self, command: Command) -> bool {
@@ -211,6 +215,7 @@ impl Store {
 
     /// Keeps at most what `retention` says from now on, pruning at once.
     pub fn retain(&self, retention: Retention) {
+        self.0.keep_missions.store(retention.keep_missions, std::sync::atomic::Ordering::Relaxed);
         if !self.send(Command::Retain(retention)) {
             tracing::warn!(path = %self.0.path.display(), "mission store closed: its retention was not set");
         }
@@ -308,32 +313,58 @@ fn worker(mut conn: rusqlite::Connection, path: &Path, commands: mpsc::Receiver<
     }
 }
 
-/// Applies `r`: the rows in one transaction, then the recordings' files that are the store's own
-/// (a file already gone is no error; one that cannot be deleted is logged and tried again at the
-/// next prune).
+/// The name of a mission's recording in the store's `recordings/` directory (`{id}`: its id).
+pub const RECORDING_NAME: &str = "mission-{id}.mcap";
+
+/// Mission `id`'s recording `file` if it is the store's own — `recordings/mission-<id>.mcap`, as
+/// the API names them — and still there; a file named with `--record` is the user's.
+fn own_recording(own_dir: &Path, id: u64, file: Option<&str>) -> Option<PathBuf> {
+    let resolved = Path::new(file?).canonicalize().ok()?;
+    let name = RECORDING_NAME.replace("{id}", &id.to_string());
+    (resolved.parent() == Some(own_dir) && resolved.file_name() == Some(std::ffi::OsStr::new(&name)))
+        .then_some(resolved)
+}
+
+/// Applies `r`: of the finished missions, newest first, those beyond `keep_missions` go with
+/// their tracks; of the store's own recordings, those beyond `keep_recordings` (and a deleted
+/// mission's) are deleted. Files go first: a mission whose file could not be deleted keeps its
+/// row, and both are tried again at the next prune.
 fn prune(conn: &mut rusqlite::Connection, path: &Path, r: &Retention) {
-    let pruned = match rows::prune(conn, r.keep_missions, r.keep_recordings) {
-        Ok(p) => p,
-        Err(e) => {
-            tracing::error!(path = %path.display(), %e, "could not prune the mission store");
-            return;
-        }
+    let failed =
+        |e: rusqlite::Error| tracing::error!(path = %path.display(), %e, "could not prune the mission store");
+    let finished = match rows::finished(conn) {
+        Ok(f) => f,
+        Err(e) => return failed(e),
     };
-    if !pruned.missions.is_empty() {
-        tracing::info!(path = %path.display(), missions = ?pruned.missions, keep = r.keep_missions, "older missions deleted (api.keep_missions)");
-    }
-    let Ok(own) = r.recordings_dir.canonicalize() else { return };
-    for file in &pruned.recordings {
-        // (a path that does not resolve is a file already gone)
-        let Ok(resolved) = Path::new(file).canonicalize() else { continue };
-        if !resolved.starts_with(&own) {
-            continue;
-        }
-        match std::fs::remove_file(&resolved) {
-            Ok(()) => {
-                tracing::info!(file = %resolved.display(), keep = r.keep_recordings, "older recording deleted (api.keep_recordings)")
+    let own_dir = r.recordings_dir.canonicalize().ok();
+    let (mut doomed, mut recorded) = (Vec::new(), 0);
+    for (i, (id, file)) in finished.iter().enumerate() {
+        let beyond = i >= r.keep_missions;
+        if let Some(own) = own_dir.as_deref().and_then(|d| own_recording(d, *id, file.as_deref())) {
+            recorded += 1;
+            if beyond || recorded > r.keep_recordings {
+                match std::fs::remove_file(&own) {
+                    Ok(()) => {
+                        tracing::info!(file = %own.display(), keep = r.keep_recordings, "older recording deleted (api.keep_recordings)")
+                    }
+                    Err(e) => {
+                        tracing::warn!(file = %own.display(), %e, "could not delete an older recording: tried again at the next prune");
+                        continue;
+                    }
+                }
             }
-            Err(e) => tracing::warn!(file = %resolved.display(), %e, "could not delete an older recording"),
         }
+        if beyond {
+            doomed.push(*id);
+        }
+    }
+    if doomed.is_empty() {
+        return;
+    }
+    match rows::delete_missions(conn, &doomed) {
+        Ok(()) => {
+            tracing::info!(path = %path.display(), missions = ?doomed, keep = r.keep_missions, "older missions deleted (api.keep_missions)")
+        }
+        Err(e) => failed(e),
     }
 }

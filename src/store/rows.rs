@@ -127,6 +127,7 @@ fn record_of(row: &Row) -> rusqlite::Result<MissionRecord> {
         report: None,
         config: None,
         actor: None,
+        latency: None,
     })
 }
 
@@ -197,51 +198,29 @@ pub fn tracks(conn: &Connection, id: u64) -> rusqlite::Result<Option<MissionTrac
     Ok(Some(MissionTracks { mission_id: id, robots }))
 }
 
-/// What a prune took away: the missions deleted (with their tracks), and the recordings whose files
-/// are now to go (their rows keep the path: the API says the file is gone).
-#[derive(Debug, Default, PartialEq)]
-pub struct Pruned {
-    pub missions: Vec<u64>,
-    pub recordings: Vec<String>,
+/// The states a mission ends in, as an SQL list: `('done', 'failed', 'interrupted')`.
+pub fn finished_states_sql() -> String {
+    let states: Vec<String> = MissionState::FINISHED.iter().map(|s| format!("'{}'", s.as_str())).collect();
+    format!("({})", states.join(", "))
 }
 
-/// Deletes the finished missions beyond the newest `keep_missions` with their tracks, in one
-/// transaction, and lists the recordings of finished missions beyond the newest `keep_recordings`
-/// recorded ones (the deleted missions' among them). Running missions are never touched.
-pub fn prune(
-    conn: &mut Connection,
-    keep_missions: usize,
-    keep_recordings: usize,
-) -> rusqlite::Result<Pruned> {
-    const FINISHED: &str = "state IN ('done', 'failed', 'interrupted')";
+/// The finished missions, newest first, with the recordings they name (running missions are
+/// never pruned).
+pub fn finished(conn: &Connection) -> rusqlite::Result<Vec<(u64, Option<String>)>> {
+    let mut stmt = conn.prepare(&format!(
+        "SELECT id, recording FROM missions WHERE state IN {} ORDER BY id DESC",
+        finished_states_sql()
+    ))?;
+    let rows = stmt.query_map([], |row| Ok((row.get::<_, i64>(0)? as u64, row.get(1)?)))?;
+    rows.collect()
+}
+
+/// Deletes missions with their tracks, in one transaction.
+pub fn delete_missions(conn: &mut Connection, ids: &[u64]) -> rusqlite::Result<()> {
     let tx = conn.transaction()?;
-    let beyond = |sql: &str, keep: usize| -> rusqlite::Result<Vec<(u64, Option<String>)>> {
-        let mut stmt = tx.prepare(sql)?;
-        let rows = stmt.query_map([keep as i64], |row| Ok((row.get::<_, i64>(0)? as u64, row.get(1)?)))?;
-        rows.collect()
-    };
-    let old_missions = beyond(
-        &format!("SELECT id, recording FROM missions WHERE {FINISHED} ORDER BY id DESC LIMIT -1 OFFSET ?1"),
-        keep_missions,
-    )?;
-    let old_recordings = beyond(
-        &format!(
-            "SELECT id, recording FROM missions WHERE {FINISHED} AND recording IS NOT NULL \
-             ORDER BY id DESC LIMIT -1 OFFSET ?1"
-        ),
-        keep_recordings,
-    )?;
-    let mut pruned = Pruned::default();
-    for (id, _) in &old_missions {
+    for id in ids {
         tx.execute("DELETE FROM tracks WHERE mission = ?1", [*id as i64])?;
         tx.execute("DELETE FROM missions WHERE id = ?1", [*id as i64])?;
-        pruned.missions.push(*id);
     }
-    tx.commit()?;
-    let mut files: Vec<String> =
-        old_missions.into_iter().chain(old_recordings).filter_map(|(_, recording)| recording).collect();
-    files.sort();
-    files.dedup();
-    pruned.recordings = files;
-    Ok(pruned)
+    tx.commit()
 }

@@ -108,9 +108,12 @@ pub fn open(path: &Path) -> Result<Opened, StoreError> {
     migrate(&conn, version, VERSION).map_err(|e| classify(path, e))?;
     let interrupted = conn
         .execute(
-            "UPDATE missions SET state = 'interrupted',
-                error = COALESCE(error, 'fleetloc stopped while the mission was ' || state)
-             WHERE state NOT IN ('done', 'failed', 'interrupted')",
+            &format!(
+                "UPDATE missions SET state = 'interrupted',
+                    error = COALESCE(error, 'fleetloc stopped while the mission was ' || state)
+                 WHERE state NOT IN {}",
+                super::rows::finished_states_sql()
+            ),
             [],
         )
         .map_err(|e| classify(path, e))? as u64;

@@ -43,6 +43,7 @@ fn record(id: u64, state: MissionState) -> MissionRecord {
         report: None,
         config: Some(Arc::new(config)),
         actor: None,
+        latency: None,
     }
 }
 
@@ -255,48 +256,54 @@ fn the_default_lives_in_the_xdg_data_directory() {
     assert!(p.ends_with("fleetloc/missions.db"), "{}", p.display());
 }
 
-/// The newest finished missions are kept with their tracks, the older ones go; of the recordings,
-/// the newest are kept and the older ones deleted when they are the store's own. A running
-/// mission is never pruned, a file named by the user never deleted.
+/// The newest finished missions are kept with their tracks, the older ones go; of the store's own
+/// recordings (`recordings/mission-<id>.mcap`) the newest are kept and the older ones deleted. A
+/// running mission is never pruned; a file the user named (elsewhere, or in `recordings/` under
+/// another name) is never deleted nor counted.
 #[tokio::test]
 async fn retention_keeps_the_newest_missions_and_deletes_only_its_own_older_recordings() {
     use super::Retention;
     let d = dir("retention");
     let recordings = d.join("recordings");
     std::fs::create_dir_all(&recordings).unwrap();
-    let users = d.join("my-run.mcap");
-    std::fs::write(&users, b"the user's").unwrap();
+    let (users, users_inside) = (d.join("my-run.mcap"), recordings.join("custom.mcap"));
+    for f in [&users, &users_inside] {
+        std::fs::write(f, b"the user's").unwrap();
+    }
     let store = open(&d.join("missions.db"));
     let file = |id: u64| recordings.join(format!("mission-{id}.mcap"));
+    let recorded = |id: u64, state: MissionState, path: Option<&Path>| {
+        let mut r = record(id, state);
+        r.recording = path.map(|p| p.display().to_string());
+        r
+    };
     for id in 1..=6 {
-        let mut r = record(id, if id == 6 { MissionState::Running } else { MissionState::Done });
-        r.recording = match id {
-            2 => Some(users.display().to_string()),
+        let path = match id {
+            2 => Some(users.clone()),
             4 => None,
+            5 => Some(users_inside.clone()),
             _ => {
                 std::fs::write(file(id), b"mcap").unwrap();
-                Some(file(id).display().to_string())
+                Some(file(id))
             }
         };
-        store.record(&r);
+        let state = if id == 6 { MissionState::Running } else { MissionState::Done };
+        store.record(&recorded(id, state, path.as_deref()));
         MissionJournal::tracks(&store, id, BTreeMap::from([("leader".to_owned(), vec![sample(1.0, false)])]));
     }
     store.retain(Retention { keep_missions: 3, keep_recordings: 1, recordings_dir: recordings.clone() });
-    let ids: Vec<u64> = store.missions().await.unwrap().iter().map(|m| m.id).collect();
-    assert_eq!(ids, [3, 4, 5, 6], "the newest three finished, and the running one");
+    let ids = async || store.missions().await.unwrap().iter().map(|m| m.id).collect::<Vec<u64>>();
+    assert_eq!(ids().await, [3, 4, 5, 6], "the newest three finished, and the running one");
     assert!(store.tracks(1).await.unwrap().is_none(), "mission 1 went with its tracks");
     assert_eq!(store.tracks(3).await.unwrap().unwrap().robots.len(), 1);
-    assert!(file(5).exists(), "the newest recording is kept");
-    assert!(!file(3).exists() && !file(1).exists(), "older ones of the store's own go");
-    assert!(users.exists(), "a file the user named is never deleted");
+    assert!(file(3).exists(), "the newest of its own recordings is kept (5's is the user's)");
+    assert!(!file(1).exists(), "an older one of its own goes");
+    assert!(users.exists() && users_inside.exists(), "a file the user named is never deleted");
     assert!(file(6).exists(), "nor a running mission's");
-    // A mission ending prunes again: 7 ends, so 3 goes and 5's recording with it.
+    // A mission ending prunes again: 7 ends, so 3 goes, and its recording with it.
     std::fs::write(file(7), b"mcap").unwrap();
-    let mut seventh = record(7, MissionState::Done);
-    seventh.recording = Some(file(7).display().to_string());
-    store.record(&seventh);
-    let ids: Vec<u64> = store.missions().await.unwrap().iter().map(|m| m.id).collect();
-    assert_eq!(ids, [4, 5, 6, 7]);
-    assert!(file(7).exists() && !file(5).exists());
+    store.record(&recorded(7, MissionState::Done, Some(&file(7))));
+    assert_eq!(ids().await, [4, 5, 6, 7]);
+    assert!(file(7).exists() && !file(3).exists());
     store.close().await;
 }

@@ -148,6 +148,7 @@ fn fusion_args(
         bearing_sigma_rad: 0.001,
         gaze_every_ns: 100_000_000,
         backlog: Default::default(),
+        latency: Default::default(),
     }
 }
 

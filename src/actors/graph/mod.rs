@@ -92,6 +92,8 @@ pub struct GraphContext {
     pub world_unix_ns: Option<i64>,
     /// Where the mission is recorded (`--record`): every driver sample and detection is tapped.
     pub recorder: Option<crate::drivers::recorded::mcap::Recorder>,
+    /// Where the fusion actor and the proxies time the members' observations.
+    pub latency: super::LatencyBoard,
 }
 
 /// The spawned fleet.
@@ -141,21 +143,6 @@ impl FleetGraph {
     }
 
     /// Every actor's status and mailbox backlog as health events.
-    /// Every stage of the members' observations timed so far: the leader's (its fusion actor)
-    /// and the members' (their proxies), merged over the group.
-    pub async fn latency(&self) -> crate::report::latency::StageLatencies {
-        let mut out = match &self.fusion {
-            Some(f) => ractor::call!(f, FusionMsg::Stats).map(|s| s.latency).unwrap_or_default(),
-            None => Default::default(),
-        };
-        for p in self.proxies.values() {
-            if let Ok(l) = ractor::call!(p, ProxyMsg::Latency) {
-                out.merge(&l);
-            }
-        }
-        out
-    }
-
     pub fn publish_health(&self, hub: &ActorRef<HubMsg>) {
         for (name, cell, backlog) in &self.watched {
             publish(
@@ -363,6 +350,7 @@ pub async fn build(
                         // A remote member's estimate reaches this process only in its reports.
                         board: remote(m).then(|| board.clone()),
                         world_unix_ns: remote(m).then_some(epoch_unix_ns),
+                        latency: ctx.latency.clone(),
                     },
                 )
                 .await?;
@@ -427,6 +415,7 @@ pub async fn build(
                     bearing_sigma_rad: o.bearing_sigma_rad,
                     gaze_every_ns: o.gaze_every_ns,
                     backlog: fusion_backlog,
+                    latency: ctx.latency.clone(),
                 },
             )
             .await?;

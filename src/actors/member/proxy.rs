@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 
 use super::*;
-use crate::report::latency::{Stage, StageLatencies};
+use crate::report::latency::Stage;
 
 /// Stamps further than this from zero are no clock's (a century): refused before any arithmetic.
 const MAX_STAMP_NS: i64 = 100 * 365 * 86_400 * 1_000_000_000;
@@ -22,8 +22,9 @@ fn plausible(r: &PoseReport) -> Result<(), String> {
         return Err("its covariance is not symmetric positive semi-definite".into());
     }
     let taken = r.taken.iter().flat_map(|t| [t.observed_leader_ns, t.sent_leader_ns, t.taken_leader_ns]);
-    if std::iter::once(r.stamp_ns).chain(r.stamp_leader_ns).chain(taken).any(|t| t.abs() > MAX_STAMP_NS) {
-        return Err(format!("a stamp no clock gives ({} ns)", r.stamp_ns));
+    let mut stamps = std::iter::once(r.stamp_ns).chain(r.stamp_leader_ns).chain(taken);
+    if let Some(t) = stamps.find(|t| t.abs() > MAX_STAMP_NS) {
+        return Err(format!("a stamp no clock gives ({t} ns)"));
     }
     Ok(())
 }
@@ -66,8 +67,6 @@ pub enum ProxyMsg {
     Status(ractor::RpcReplyPort<Option<RobotStatus>>),
     /// The agent's counters as it last reported them.
     Counters(ractor::RpcReplyPort<Option<Counters>>),
-    /// The member's part of its observations' way, as timed so far.
-    Latency(ractor::RpcReplyPort<StageLatencies>),
 }
 
 pub struct ProxyArgs {
@@ -81,6 +80,9 @@ pub struct ProxyArgs {
     pub board: Option<EstimateBoard>,
     /// For a member on its own computer: the origin of this process's simulated world (Unix ns).
     pub world_unix_ns: Option<i64>,
+    /// Where it times the member's part of its observations' way (leader clock): sent → taken by
+    /// the member's estimator, observed → taken, taken → its estimate published.
+    pub latency: super::super::LatencyBoard,
 }
 
 pub struct MemberProxy;
@@ -113,9 +115,7 @@ pub struct ProxyState {
     /// its latest report said: while it is not heard from, the correction only grows older.
     uncorrected: bool,
     last_fix_leader_ns: Option<i64>,
-    /// The observations' way from this proxy through the member's estimator to its published
-    /// estimate (leader clock).
-    latency: StageLatencies,
+    latency: super::super::LatencyBoard,
 }
 
 impl ProxyState {
@@ -246,7 +246,7 @@ impl ProxyState {
         let pose = pose_event(&self.id, r.stamp_ns, &r.belief, r.dead_reckoning.as_ref());
         publish(&self.hub, TelemetryEvent::Pose(pose));
         let published_ns = self.timebase.now_ns();
-        for t in &r.taken {
+        for t in r.taken.iter().take(super::MAX_TAKEN_PER_REPORT) {
             self.latency.record(Stage::ObservationToMember, t.taken_leader_ns - t.sent_leader_ns);
             self.latency.record(Stage::ObservedToMember, t.taken_leader_ns - t.observed_leader_ns);
             self.latency.record(Stage::MemberToPublished, published_ns - t.taken_leader_ns);
@@ -321,7 +321,7 @@ impl Actor for MemberProxy {
             refused: BTreeMap::new(),
             uncorrected: false,
             last_fix_leader_ns: None,
-            latency: StageLatencies::default(),
+            latency: args.latency,
         })
     }
 
@@ -373,9 +373,6 @@ impl Actor for MemberProxy {
             }
             ProxyMsg::Counters(reply) => {
                 let _ = reply.send(state.counters.clone());
-            }
-            ProxyMsg::Latency(reply) => {
-                let _ = reply.send(state.latency.clone());
             }
         }
         Ok(())

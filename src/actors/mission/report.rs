@@ -30,7 +30,7 @@ impl MissionRuntime {
             Some(f) => ractor::call!(f, FusionMsg::Stats).unwrap_or_default(),
             None => Default::default(),
         };
-        let latency = g.latency().await;
+        let latency = self.latency.snapshot();
         let detector = match &g.detector {
             Some(d) => ractor::call!(d, DetectorMsg::Stats).unwrap_or_default(),
             None => Default::default(),

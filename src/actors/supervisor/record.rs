@@ -46,4 +46,56 @@ pub struct MissionRecord {
     pub config: Option<Arc<crate::config::Config>>,
     #[serde(skip)]
     pub actor: Option<ActorRef<MissionMsg>>,
+    /// Its observations' stages as timed so far (this process's missions).
+    #[serde(skip)]
+    pub latency: Option<crate::actors::LatencyBoard>,
+}
+
+/// Forgets the oldest finished missions beyond the newest `keep` (as the mission store deletes
+/// them), so that a long-lived server's memory and listings stay bounded; running ones stay.
+pub fn forget_beyond(missions: &mut std::collections::BTreeMap<u64, MissionRecord>, keep: usize) {
+    let finished: Vec<u64> = missions.values().filter(|m| m.state.is_finished()).map(|m| m.id).collect();
+    for id in finished.iter().take(finished.len().saturating_sub(keep)) {
+        missions.remove(id);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn mission(id: u64, state: MissionState) -> MissionRecord {
+        MissionRecord {
+            id,
+            scenario: "paper".into(),
+            seed: 7,
+            duration_s: 60.0,
+            time_scale: 1.0,
+            state,
+            robots: Vec::new(),
+            started_unix_ms: 0,
+            finished_unix_ms: None,
+            elapsed_s: 0.0,
+            stop_requested: false,
+            error: None,
+            recording: None,
+            report: None,
+            config: None,
+            actor: None,
+            latency: None,
+        }
+    }
+
+    #[test]
+    fn the_oldest_finished_missions_are_forgotten_and_running_ones_kept() {
+        let states = [MissionState::Done, MissionState::Running, MissionState::Failed, MissionState::Done];
+        let mut missions: std::collections::BTreeMap<u64, MissionRecord> =
+            states.iter().enumerate().map(|(i, s)| (i as u64 + 1, mission(i as u64 + 1, *s))).collect();
+        forget_beyond(&mut missions, usize::MAX);
+        assert_eq!(missions.len(), 4, "no limit: all kept");
+        forget_beyond(&mut missions, 2);
+        assert_eq!(missions.keys().copied().collect::<Vec<_>>(), [2, 3, 4], "1 went; 2 runs");
+        forget_beyond(&mut missions, 1);
+        assert_eq!(missions.keys().copied().collect::<Vec<_>>(), [2, 4]);
+    }
 }

@@ -3,6 +3,8 @@
 //! start → stop → start, and the fleet graph running the drivers its providers inject. All on tokio's paused clock: time-dependent, but no fixed sleeps decide.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
+mod common;
+
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -284,15 +286,12 @@ async fn bad_samples_are_counted_by_reason_and_not_fused() {
 /// as valid on arrival (what a system without delay compensation does).
 #[tokio::test(start_paused = true)]
 async fn a_delayed_observation_is_fused_at_its_stamp_and_beats_the_uncompensated_one() {
-    use fleetloc::actors::member::{AgentArgs, AgentMsg, MemberAgent, ToLeader, ToMember};
-    use fleetloc::config::ClockSyncConfig;
+    use fleetloc::actors::member::{AgentMsg, ToLeader, ToMember};
     use fleetloc::drivers::link::{sim_link, LinkEndpoint, LinkParams};
     use fleetloc::drivers::GyroSample;
     use fleetloc::model::observation::{Observation, ObservedBy, PositionFix};
     use nalgebra::{Matrix2, Point2};
 
-    let config = Config::embedded_default().unwrap();
-    let member = &config.members()[0];
     let tb = timebase();
     let link = LinkParams { latency_mean_ns: 200_000_000, jitter_ns: 0, loss: 0.0, reorder: 0.0 };
     // Two agents: one told the capture time, one told the arrival time.
@@ -302,26 +301,7 @@ async fn a_delayed_observation_is_fused_at_its_stamp_and_beats_the_uncompensated
     for seed in [1, 2] {
         let (leader_end, member_end) = sim_link::<ToMember, ToLeader>(link, tb.clock.clone(), seed);
         let board: fleetloc::actors::EstimateBoard = Default::default();
-        let (agent, _) = Actor::spawn(
-            None,
-            MemberAgent,
-            AgentArgs {
-                id: "m".into(),
-                params: member.estimator_params(&config.filter),
-                link: Box::new(member_end),
-                sync: ClockSyncConfig { initial_burst: 10, interval_s: 0.5, window: 64, keep_fraction: 1.0 },
-                sonar: None,
-                heading_prior: (0.0, 0.01),
-                timebase: tb.clone(),
-                board: Some(board.clone()),
-                poll_every_ns: 2_000_000,
-                report_every_ns: 100_000_000,
-                backlog: Default::default(),
-                world_unix_ns: None,
-            },
-        )
-        .await
-        .unwrap();
+        let agent = common::member_agent(Box::new(member_end), &tb, Some(board.clone()), 100_000_000).await;
         leaders.push(leader_end);
         agents.push(agent);
         boards.push(board);

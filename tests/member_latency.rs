@@ -6,15 +6,14 @@
 //! member's clock estimate would be off by that much.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod common;
+
 use std::sync::Arc;
 use std::time::Duration;
 
-use fleetloc::actors::member::{
-    AgentArgs, AgentMsg, MemberAgent, MemberProxy, ProxyArgs, ProxyMsg, ToLeader, ToMember,
-};
+use fleetloc::actors::member::{AgentMsg, MemberProxy, ProxyArgs, ProxyMsg, ToLeader, ToMember};
 use fleetloc::actors::supervisor::{Supervisor, SupervisorMsg};
 use fleetloc::actors::Timebase;
-use fleetloc::config::{ClockSyncConfig, Config};
 use fleetloc::drivers::clock::ScaledClock;
 use fleetloc::drivers::link::{sim_link, LinkParams};
 use fleetloc::drivers::{GyroSample, OdometerSample};
@@ -26,6 +25,7 @@ use nalgebra::{Matrix2, Matrix3, Point2};
 use ractor::Actor;
 
 const LINK_NS: i64 = 30_000_000;
+/// How often the proxy and the agent (`common::member_agent`) poll the link.
 const POLL_NS: i64 = 2_000_000;
 const REPORT_NS: i64 = 100_000_000;
 /// How long before it reaches the proxy each observation's frame was captured.
@@ -35,34 +35,13 @@ const MEMBER_AHEAD_NS: i64 = 250_000_000;
 
 #[tokio::test(start_paused = true)]
 async fn the_member_stages_are_the_link_the_polling_and_the_wait_for_a_report() {
-    let config = Config::embedded_default().unwrap();
-    let member = &config.members()[0];
     let tb = Timebase { clock: Arc::new(ScaledClock::new(1.0)), factor: 1.0 };
     let sup = Supervisor::start().await.unwrap();
     let hub = ractor::call!(sup, SupervisorMsg::Hub).unwrap();
     let link = LinkParams { latency_mean_ns: LINK_NS, jitter_ns: 0, loss: 0.0, reorder: 0.0 };
     let (leader_end, member_end) = sim_link::<ToMember, ToLeader>(link, tb.clock.clone(), 5);
     let member_end = member_end.with_local_clock(MEMBER_AHEAD_NS, 0.0);
-    let (agent, _) = Actor::spawn(
-        None,
-        MemberAgent,
-        AgentArgs {
-            id: "m".into(),
-            params: member.estimator_params(&config.filter),
-            link: Box::new(member_end),
-            sync: ClockSyncConfig { initial_burst: 10, interval_s: 0.5, window: 64, keep_fraction: 1.0 },
-            sonar: None,
-            heading_prior: (0.0, 0.01),
-            timebase: tb.clone(),
-            board: None,
-            poll_every_ns: POLL_NS,
-            report_every_ns: REPORT_NS,
-            backlog: Default::default(),
-            world_unix_ns: None,
-        },
-    )
-    .await
-    .unwrap();
+    let agent = common::member_agent(Box::new(member_end), &tb, None, REPORT_NS).await;
     let latency = fleetloc::actors::LatencyBoard::default();
     let proxy_args = ProxyArgs {
         id: "m".into(),

@@ -15,7 +15,6 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use ractor::{Actor, ActorCell, ActorProcessingErr, ActorRef, RpcReplyPort, SupervisionEvent};
-use serde::{Deserialize, Serialize};
 
 use super::mission::{MissionActor, MissionArgs, MissionMsg, MissionRequest};
 
@@ -28,7 +27,7 @@ use super::telemetry::{
 use super::{tell, ActorResult, Timebase};
 use crate::config::{Escalation, SupervisionConfig};
 use crate::report::Report;
-pub use record::{MissionRecord, RobotInfo};
+pub use record::{MissionRecord, MissionState, RobotInfo};
 pub use run::{run_mission, run_mission_until, run_mission_with_progress, RunError};
 
 /// Spawns a driver actor linked to the given supervisor cell.
@@ -63,52 +62,6 @@ pub struct DriverSpec {
     pub spawn: SpawnFn,
     pub policy: SupervisionConfig,
     pub timebase: Timebase,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum MissionState {
-    Pending,
-    Initializing,
-    Running,
-    Stopping,
-    Done,
-    Failed,
-    /// Read back from the mission store: the process ended while the mission was not finished.
-    Interrupted,
-}
-
-impl MissionState {
-    pub const ALL: [MissionState; 7] = [
-        MissionState::Pending,
-        MissionState::Initializing,
-        MissionState::Running,
-        MissionState::Stopping,
-        MissionState::Done,
-        MissionState::Failed,
-        MissionState::Interrupted,
-    ];
-
-    /// The states a mission ends in.
-    pub const FINISHED: [MissionState; 3] =
-        [MissionState::Done, MissionState::Failed, MissionState::Interrupted];
-
-    pub fn is_finished(self) -> bool {
-        Self::FINISHED.contains(&self)
-    }
-
-    /// Its name as serialized (the API's, the store's, a recording's log line).
-    pub fn as_str(self) -> &'static str {
-        match self {
-            MissionState::Pending => "pending",
-            MissionState::Initializing => "initializing",
-            MissionState::Running => "running",
-            MissionState::Stopping => "stopping",
-            MissionState::Done => "done",
-            MissionState::Failed => "failed",
-            MissionState::Interrupted => "interrupted",
-        }
-    }
 }
 
 /// Why a mission did not start.

@@ -49,3 +49,36 @@ pub fn temp_dir(name: &str) -> PathBuf {
     fs::create_dir_all(&dir).unwrap();
     dir
 }
+
+/// The paper's first member's agent on `link` (polling it every 2 ms, syncing its clock quickly,
+/// reporting every `report_every_ns`), its estimates posted to `board` when given.
+pub async fn member_agent(
+    link: fleetloc::actors::member::AgentLink,
+    timebase: &fleetloc::actors::Timebase,
+    board: Option<fleetloc::actors::EstimateBoard>,
+    report_every_ns: i64,
+) -> ractor::ActorRef<fleetloc::actors::member::AgentMsg> {
+    use fleetloc::actors::member::{AgentArgs, MemberAgent};
+    let config = fleetloc::config::Config::embedded_default().unwrap();
+    let member = &config.members()[0];
+    let args = AgentArgs {
+        id: "m".into(),
+        params: member.estimator_params(&config.filter),
+        link,
+        sync: fleetloc::config::ClockSyncConfig {
+            initial_burst: 10,
+            interval_s: 0.5,
+            window: 64,
+            keep_fraction: 1.0,
+        },
+        sonar: None,
+        heading_prior: (0.0, 0.01),
+        timebase: timebase.clone(),
+        board,
+        poll_every_ns: 2_000_000,
+        report_every_ns,
+        backlog: Default::default(),
+        world_unix_ns: None,
+    };
+    ractor::Actor::spawn(None, MemberAgent, args).await.unwrap().0
+}

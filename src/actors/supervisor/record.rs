@@ -5,10 +5,56 @@ use std::sync::Arc;
 use ractor::ActorRef;
 use serde::{Deserialize, Serialize};
 
-use super::MissionState;
 use crate::actors::mission::MissionMsg;
 use crate::config::{Platform, Role};
 use crate::report::Report;
+
+/// Where a mission is in its life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MissionState {
+    Pending,
+    Initializing,
+    Running,
+    Stopping,
+    Done,
+    Failed,
+    /// Read back from the mission store: the process ended while the mission was not finished.
+    Interrupted,
+}
+
+impl MissionState {
+    pub const ALL: [MissionState; 7] = [
+        MissionState::Pending,
+        MissionState::Initializing,
+        MissionState::Running,
+        MissionState::Stopping,
+        MissionState::Done,
+        MissionState::Failed,
+        MissionState::Interrupted,
+    ];
+
+    /// The states a mission ends in.
+    pub const FINISHED: [MissionState; 3] =
+        [MissionState::Done, MissionState::Failed, MissionState::Interrupted];
+
+    pub fn is_finished(self) -> bool {
+        Self::FINISHED.contains(&self)
+    }
+
+    /// Its name as serialized (the API's, the store's, a recording's log line).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            MissionState::Pending => "pending",
+            MissionState::Initializing => "initializing",
+            MissionState::Running => "running",
+            MissionState::Stopping => "stopping",
+            MissionState::Done => "done",
+            MissionState::Failed => "failed",
+            MissionState::Interrupted => "interrupted",
+        }
+    }
+}
 
 /// A robot of a mission as listed to operators.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -20,6 +20,7 @@ use super::supervisor::{MissionState, SupervisorMsg};
 use super::telemetry::{health, HealthKind, HubMsg, MissionEvent, SourceId, SourcePart, TelemetryEvent};
 use super::truth::GroundTruth;
 use super::{tell, ActorResult, Timebase};
+use crate::config::overrides::TimeScale;
 use crate::config::{Config, Role};
 use crate::drivers::clock::{Clock, ScaledClock};
 use crate::drivers::net::{Net, NetConfig};
@@ -43,11 +44,8 @@ pub const MAX_BACKLOG: i64 = 5_000;
 pub struct MissionRequest {
     /// The scenario, overrides (seed, duration) already applied.
     pub config: Config,
-    /// Sim seconds per tokio second (under a paused tokio clock, any factor runs as fast as possible).
-    pub time_factor: f64,
-    /// Whether it runs on tokio's paused clock (`--time-scale max`), for what it says of itself
-    /// (a recording's metadata).
-    pub paused_clock: bool,
+    /// A factor of real time, or `max` (the caller's runtime then runs on tokio's paused clock).
+    pub time_scale: TimeScale,
     pub faults: Vec<FaultInjection>,
     /// Record the mission to this MCAP file (`--record`).
     pub record: Option<RecordOptions>,
@@ -57,21 +55,25 @@ pub struct MissionRequest {
 }
 
 impl MissionRequest {
-    /// `config` at `time_factor`, without fault drills or a recording.
-    pub fn new(config: Config, time_factor: f64) -> Self {
+    /// `config` at `time_scale`, without fault drills or a recording.
+    pub fn new(config: Config, time_scale: impl Into<TimeScale>) -> Self {
         MissionRequest {
             config,
-            time_factor,
-            paused_clock: false,
+            time_scale: time_scale.into(),
             faults: Vec::new(),
             record: None,
             replay: None,
         }
     }
 
-    /// A replay of `recording` at `time_factor`: its scenario, with the members it ran on
+    /// Sim seconds per tokio second.
+    pub fn time_factor(&self) -> f64 {
+        self.time_scale.factor()
+    }
+
+    /// A replay of `recording` at `time_scale`: its scenario, with the members it ran on
     /// zenoh run in process (the recording has their samples; a replay needs no network).
-    pub fn replay(recording: Arc<Recording>, time_factor: f64) -> Self {
+    pub fn replay(recording: Arc<Recording>, time_scale: impl Into<TimeScale>) -> Self {
         let mut config = recording.config.clone();
         config.zenoh = None;
         for r in &mut config.robots {
@@ -82,7 +84,7 @@ impl MissionRequest {
             Some(id) => format!("{} (replay of mission {id})", config.scenario.name),
             None => format!("{} (replay)", config.scenario.name),
         };
-        MissionRequest { replay: Some(recording), ..MissionRequest::new(config, time_factor) }
+        MissionRequest { replay: Some(recording), ..MissionRequest::new(config, time_scale) }
     }
 }
 
@@ -132,8 +134,7 @@ pub struct MissionRuntime {
     telemetry: Option<tokio::task::JoinHandle<()>>,
     /// What to record to, until `begin` opens it; then the open recording and its telemetry task.
     record: Option<RecordOptions>,
-    /// On tokio's paused clock (`--time-scale max`).
-    paused_clock: bool,
+    time_scale: TimeScale,
     latency: super::LatencyBoard,
     recording: Option<(Recorder, TelemetryRecording)>,
 }
@@ -174,9 +175,7 @@ impl MissionRuntime {
         tell(&self.hub, HubMsg::SetTruth(Some(truth.truth_fn())));
         self.truth = Some(truth.clone());
         if let Some(options) = self.record.take() {
-            let time_scale =
-                if self.paused_clock { "max".to_owned() } else { self.timebase.factor.to_string() };
-            let recorder = super::recorder::open(&options, &cfg, self.id, &time_scale)?;
+            let recorder = super::recorder::open(&options, &cfg, self.id, self.time_scale)?;
             let events = ractor::call!(self.hub, HubMsg::Subscribe)?;
             let telemetry = TelemetryRecording::start(events, recorder.clone(), self.timebase.clone());
             tracing::info!(path = %options.path.display(), frames = %options.frames.describe(), "recording the mission");
@@ -407,7 +406,7 @@ impl Actor for MissionActor {
         myself: ActorRef<MissionMsg>,
         args: MissionArgs,
     ) -> Result<MissionRuntime, ActorProcessingErr> {
-        let clock: Arc<dyn Clock> = Arc::new(ScaledClock::new(args.request.time_factor));
+        let clock: Arc<dyn Clock> = Arc::new(ScaledClock::new(args.request.time_factor()));
         // Everything else happens in `Begin`, after the supervisor has finished spawning us (it
         // cannot answer our driver requests while it waits for this function).
         myself.cast(MissionMsg::Begin)?;
@@ -417,7 +416,7 @@ impl Actor for MissionActor {
             faults: args.request.faults,
             supervisor: args.supervisor,
             hub: args.hub,
-            timebase: Timebase { clock, factor: args.request.time_factor },
+            timebase: Timebase { clock, factor: args.request.time_scale.factor() },
             replay: args.request.replay,
             truth: None,
             graph: None,
@@ -429,7 +428,7 @@ impl Actor for MissionActor {
             net: None,
             telemetry: None,
             record: args.request.record,
-            paused_clock: args.request.paused_clock,
+            time_scale: args.request.time_scale,
             latency: args.latency,
             recording: None,
         })

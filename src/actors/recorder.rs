@@ -33,7 +33,7 @@ pub fn open(
     options: &RecordOptions,
     config: &Config,
     mission_id: u64,
-    time_scale: &str,
+    time_scale: crate::config::overrides::TimeScale,
 ) -> Result<Recorder, RecordError> {
     let toml =
         crate::config::generate::to_toml(config).unwrap_or_else(|e| format!("# not serializable: {e}\n"));
@@ -42,7 +42,7 @@ pub fn open(
         ("mission_id".to_owned(), mission_id.to_string()),
         ("scenario".to_owned(), config.scenario.name.clone()),
         ("seed".to_owned(), config.scenario.seed.to_string()),
-        ("time_scale".to_owned(), time_scale.to_owned()),
+        ("time_scale".to_owned(), time_scale.to_string()),
         ("frames".to_owned(), options.frames.describe()),
         ("log_time".to_owned(), "the mission's clock, ns from its start".to_owned()),
     ]);

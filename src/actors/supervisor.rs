@@ -287,12 +287,13 @@ impl Actor for Supervisor {
                     .map(|r| RobotInfo { id: r.id.clone(), role: r.role, platform: r.platform })
                     .collect();
                 robots.sort_by(|a, b| a.id.cmp(&b.id));
+                let latency = crate::actors::LatencyBoard::default();
                 let record = MissionRecord {
                     id,
                     scenario: cfg.scenario.name.clone(),
                     seed: cfg.scenario.seed,
                     duration_s: cfg.scenario.duration_s,
-                    time_scale: request.time_factor,
+                    time_scale: request.time_factor(),
                     state: MissionState::Pending,
                     robots,
                     started_unix_ms: unix_ms(),
@@ -304,16 +305,10 @@ impl Actor for Supervisor {
                     report: None,
                     config: Some(Arc::new(cfg.clone())),
                     actor: None,
-                    latency: Some(Default::default()),
+                    latency: Some(latency.clone()),
                 };
-                let (supervisor, hub, latency) = (myself.clone(), state.hub.clone(), record.latency.clone());
-                let args = MissionArgs {
-                    id,
-                    request: *request,
-                    supervisor,
-                    hub,
-                    latency: latency.unwrap_or_default(),
-                };
+                let (supervisor, hub) = (myself.clone(), state.hub.clone());
+                let args = MissionArgs { id, request: *request, supervisor, hub, latency };
                 tell(&state.hub, HubMsg::Clear);
                 match Actor::spawn_linked(
                     Some(format!("m{id}/mission")),

@@ -358,33 +358,29 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         anyhow::bail!("{who} run in real time: use --time-scale 1");
     }
     print!("{}", describe(&cfg));
-    let (runtime, factor) = runtime_for(scale)?;
+    let runtime = runtime_for(scale)?;
     let frames: FrameFormat =
         args.record_frames.parse().map_err(|e: String| anyhow::anyhow!("--record-frames {e}"))?;
     let record = args.record.clone().map(|path| RecordOptions { path, frames });
-    let paused_clock = scale == TimeScale::Max;
-    let request = MissionRequest { faults, record, paused_clock, ..MissionRequest::new(cfg, factor) };
+    let request = MissionRequest { faults, record, ..MissionRequest::new(cfg, scale) };
     if !args.headless {
         return runtime.block_on(serve(&args, request));
     }
     run_headless(&runtime, request, args.report.as_ref())
 }
 
-/// The runtime a mission at `scale` runs on, and the factor it runs at: at `max`, a single thread
-/// on a paused clock that jumps to the next timer whenever every task waits (as fast as the
-/// machine allows, and the same run each time); else the clock of the machine, scaled.
-fn runtime_for(scale: TimeScale) -> anyhow::Result<(tokio::runtime::Runtime, f64)> {
+/// The runtime a mission at `scale` runs on: at `max`, a single thread on a paused clock that
+/// jumps to the next timer whenever every task waits (as fast as the machine allows, and the same
+/// run each time); else the clock of the machine (scaled by the mission's [`TimeScale::factor`]).
+fn runtime_for(scale: TimeScale) -> anyhow::Result<tokio::runtime::Runtime> {
     Ok(match scale {
         TimeScale::Max => {
-            (tokio::runtime::Builder::new_current_thread().enable_all().start_paused(true).build()?, 1.0)
+            tokio::runtime::Builder::new_current_thread().enable_all().start_paused(true).build()?
         }
-        TimeScale::Factor(f) => (
-            tokio::runtime::Builder::new_multi_thread()
-                .enable_all()
-                .max_blocking_threads(BLOCKING_THREADS)
-                .build()?,
-            f,
-        ),
+        TimeScale::Factor(_) => tokio::runtime::Builder::new_multi_thread()
+            .enable_all()
+            .max_blocking_threads(BLOCKING_THREADS)
+            .build()?,
     })
 }
 

@@ -52,8 +52,8 @@ pub fn replay_mcap(args: &ReplayMcapArgs) -> anyhow::Result<()> {
         }
         None => args.report.clone(),
     };
-    let (runtime, factor) = runtime_for(scale)?;
-    let request = MissionRequest::replay(Arc::new(recording), factor);
+    let runtime = runtime_for(scale)?;
+    let request = MissionRequest::replay(Arc::new(recording), scale);
     let outcome = run_headless(&runtime, request, report.as_ref());
     // (a run that ended without a report has none to copy: its own error says why)
     if let (Some(path), Some(out)) = (&args.report, &args.out) {

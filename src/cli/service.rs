@@ -176,16 +176,20 @@ pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()
     }
     // Beside the store: `missions.db` and `recordings/mission-<id>.mcap`.
     let recordings = store.path().parent().unwrap_or(std::path::Path::new(".")).join("recordings");
-    store.retain(crate::store::Retention {
+    let retention = crate::store::Retention {
         keep_missions: cfg.api.keep_missions,
         keep_recordings: cfg.api.keep_recordings,
         recordings_dir: recordings.clone(),
-    });
+    };
+    // The supervisor forgets what the store deletes.
+    let journal =
+        crate::actors::supervisor::Journal { keep_finished: retention.keep_missions, ..store.journal() };
+    store.retain(retention);
     println!(
         "  keeping the newest {} finished missions and {} of their recordings (api.keep_missions, api.keep_recordings)",
         cfg.api.keep_missions, cfg.api.keep_recordings
     );
-    let sup = Supervisor::start_with(store.journal()).await?;
+    let sup = Supervisor::start_with(journal).await?;
     let viewers = read_token.is_some();
     let options = crate::api::ApiOptions {
         token: token.clone(),
@@ -215,7 +219,7 @@ pub async fn serve(args: &RunArgs, request: MissionRequest) -> anyhow::Result<()
             .map_err(|e| anyhow::anyhow!("supervisor: {e}"))??;
         println!(
             "mission {id} started: {:?} at {}× real time",
-            request.config.scenario.name, request.time_factor
+            request.config.scenario.name, request.time_scale
         );
         Some(id)
     };

@@ -22,6 +22,33 @@ pub enum TimeScale {
     Max,
 }
 
+impl TimeScale {
+    /// Sim seconds per tokio second: at `max`, 1 of tokio's paused clock (which jumps ahead
+    /// whenever every task waits).
+    pub fn factor(self) -> f64 {
+        match self {
+            TimeScale::Factor(f) => f,
+            TimeScale::Max => 1.0,
+        }
+    }
+}
+
+impl From<f64> for TimeScale {
+    fn from(f: f64) -> Self {
+        TimeScale::Factor(f)
+    }
+}
+
+/// `max`, or the factor (what `--time-scale` takes).
+impl std::fmt::Display for TimeScale {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            TimeScale::Factor(x) => write!(f, "{x}"),
+            TimeScale::Max => f.write_str("max"),
+        }
+    }
+}
+
 impl std::str::FromStr for TimeScale {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {

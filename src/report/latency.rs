@@ -65,12 +65,6 @@ impl StageLatencies {
         self.0.entry(stage).or_default().merge(h);
     }
 
-    pub fn merge(&mut self, other: &StageLatencies) {
-        for (stage, h) in &other.0 {
-            self.add(*stage, h);
-        }
-    }
-
     pub fn get(&self, stage: Stage) -> Option<&LatencyHistogram> {
         self.0.get(&stage)
     }
@@ -303,8 +297,9 @@ mod tests {
         stages.record(Stage::ObservationToMember, 5);
         let mut group = StageLatencies::default();
         group.record(Stage::CaptureToDetection, 7);
-        group.merge(&stages);
-        group.merge(&stages);
+        for _ in 0..2 {
+            group.add(Stage::ObservationToMember, stages.get(Stage::ObservationToMember).unwrap());
+        }
         let names: Vec<_> = group.summary().into_keys().collect();
         assert_eq!(names, ["capture_to_detection", "observation_to_member"]);
         assert_eq!(group.get(Stage::ObservationToMember).map(LatencyHistogram::count), Some(2));

@@ -134,8 +134,6 @@ struct Inner {
     first_id: u64,
     earlier: u64,
     interrupted: u64,
-    /// The finished missions kept, as the retention last set says (all until one is set).
-    keep_missions: std::sync::atomic::AtomicUsize,
 }
 
 impl Store {
@@ -171,7 +169,6 @@ impl Store {
             first_id: opened.last_id + 1,
             earlier: opened.missions,
             interrupted: opened.interrupted,
-            keep_missions: std::sync::atomic::AtomicUsize::new(usize::MAX),
         })))
     }
 
@@ -194,10 +191,10 @@ impl Store {
         self.0.interrupted
     }
 
-    /// The supervisor's journal: it hands each change to the store's thread.
+    /// The supervisor's journal: it hands each change to the store's thread (keeping every
+    /// finished mission; a server sets `keep_finished` to its retention's).
     pub fn journal(&self) -> Journal {
-        let keep_finished = self.0.keep_missions.load(std::sync::atomic::Ordering::Relaxed);
-        Journal { journal: Arc::new(self.clone()), first_id: self.first_id(), keep_finished }
+        Journal { journal: Arc::new(self.clone()), first_id: self.first_id(), keep_finished: usize::MAX }
     }
 
     fn send(&self, command: Command) -> bool {
@@ -215,7 +212,6 @@ impl Store {
 
     /// Keeps at most what `retention` says from now on, pruning at once.
     pub fn retain(&self, retention: Retention) {
-        self.0.keep_missions.store(retention.keep_missions, std::sync::atomic::Ordering::Relaxed);
         if !self.send(Command::Retain(retention)) {
             tracing::warn!(path = %self.0.path.display(), "mission store closed: its retention was not set");
         }

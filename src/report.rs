@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
+pub mod dataset;
 pub mod latency;
 mod localized;
 mod recording;
@@ -225,6 +226,10 @@ pub struct Report {
     /// For a replay of a recording (`fleetloc replay mcap`): its estimates against the recorded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub replay: Option<Box<replayed::ReplayCheck>>,
+    /// For a replay of a recorded dataset (MRCLAM) run as a mission: its scores against the
+    /// dataset's ground truth, as `fleetloc replay mrclam --report` writes them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dataset: Option<Box<dataset::ReplayReport>>,
 }
 
 impl Report {
@@ -346,6 +351,7 @@ impl MissionOutcome {
             latency: self.latency.clone(),
             recording: None,
             replay: None,
+            dataset: None,
         }
     }
 }
@@ -393,6 +399,15 @@ pub fn tracks_csv(tracks: &[(String, &[TrackSample])]) -> String {
         }
     }
     out
+}
+
+/// The mean (0 for none).
+pub fn mean(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        0.0
+    } else {
+        v.iter().sum::<f64>() / v.len() as f64
+    }
 }
 
 /// Root mean square (0 for none).

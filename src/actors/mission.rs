@@ -113,6 +113,27 @@ pub enum MissionMsg {
 
 pub struct MissionActor;
 
+/// Tells the supervisor of mission `id`'s new state; the final one is a call, answered once
+/// recorded, so that it is in before the mission actor's termination is seen.
+pub(super) async fn report_state(
+    supervisor: &ActorRef<SupervisorMsg>,
+    id: u64,
+    state: MissionState,
+    report: Option<Report>,
+    error: Option<String>,
+) {
+    if state.is_finished() {
+        let _ = supervisor
+            .call(
+                |ack| SupervisorMsg::MissionUpdate { id, state, report, error, ack: Some(ack) },
+                Some(std::time::Duration::from_secs(10)),
+            )
+            .await;
+    } else {
+        tell(supervisor, SupervisorMsg::MissionUpdate { id, state, report, error, ack: None });
+    }
+}
+
 pub struct MissionRuntime {
     id: u64,
     config: Config,
@@ -141,18 +162,7 @@ pub struct MissionRuntime {
 
 impl MissionRuntime {
     async fn update(&self, state: MissionState, report: Option<Report>, error: Option<String>) {
-        let id = self.id;
-        if state.is_finished() {
-            let _ = self
-                .supervisor
-                .call(
-                    |ack| SupervisorMsg::MissionUpdate { id, state, report, error, ack: Some(ack) },
-                    Some(std::time::Duration::from_secs(10)),
-                )
-                .await;
-        } else {
-            tell(&self.supervisor, SupervisorMsg::MissionUpdate { id, state, report, error, ack: None });
-        }
+        report_state(&self.supervisor, self.id, state, report, error).await;
     }
 
     async fn begin(&mut self, myself: &ActorRef<MissionMsg>) -> Result<(), ActorProcessingErr> {

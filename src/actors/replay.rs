@@ -7,15 +7,20 @@
 //! the reference whose belief at the reading's stamp is asked of its actor — exactly the messages
 //! the live mission sends. The caller gives each robot's start pose; ground truth never reaches
 //! this module (scoring is `eval::replay`'s).
+//!
+//! The same replay runs on its own (`fleetloc replay mrclam`: as fast as the machine allows) or as
+//! a mission under the supervisor ([`mission`]: paced, its robots' poses published to the
+//! dashboard, stoppable), as [`ReplayDrive`] says.
 
-use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 
 use nalgebra::Point2;
 use ractor::{Actor, ActorRef};
 
 use super::graph::{build, EstimatorSpec, FleetSpec, GraphContext, GraphError};
 use super::robot::RobotMsg;
-use super::telemetry::TelemetryHub;
+use super::telemetry::{HubMsg, TelemetryHub};
 use super::Timebase;
 use crate::config::replay::{Protocol, ReplayConfig, RobotReadingUse};
 use crate::config::SupervisionConfig;
@@ -44,6 +49,33 @@ pub struct ReplayRequest {
     pub config: ReplayConfig,
 }
 
+pub mod mission;
+
+/// How a replay runs. The default: on its own, as fast as the machine allows, publishing nothing.
+#[derive(Clone, Default)]
+pub struct ReplayDrive {
+    /// The hub its robots publish to (a mission's); a hub of its own when `None`.
+    pub hub: Option<ActorRef<HubMsg>>,
+    pub mission: u64,
+    /// Prefix of its actors' names (e.g. `m3/`): unnamed when `None`.
+    pub name_prefix: Option<String>,
+    /// Data seconds per wall second; `None`: as fast as the machine allows.
+    pub pace: Option<f64>,
+    /// Every robot publishes its pose and status at most this often (wall clock); never when `None`.
+    pub publish_every: Option<std::time::Duration>,
+    /// Set, the replay ends at its next event: the outcome is what it replayed until then.
+    pub stop: Arc<AtomicBool>,
+    /// Where a running replay's estimates and the data time it reached are kept as it goes.
+    pub progress: Option<Arc<Mutex<ReplayProgress>>>,
+}
+
+/// A running replay's estimates so far, per robot, and the data time it reached.
+#[derive(Debug, Clone, Default)]
+pub struct ReplayProgress {
+    pub reached_ns: i64,
+    pub estimates: Vec<Vec<EstimateSample>>,
+}
+
 /// What a replay produced: per robot, its estimates (AR and BR) every `1/sample_hz`, the
 /// estimator's counters and the fate of its readings.
 #[derive(Debug, Clone)]
@@ -53,6 +85,8 @@ pub struct ReplayOutcome {
     pub readings: Vec<ReadingCounts>,
     /// Stamps of the corrections sent to each robot (observations of landmarks or by robots).
     pub corrections: Vec<Vec<i64>>,
+    /// Where it ended: the window's end, or earlier if it was stopped.
+    pub end_ns: i64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -135,8 +169,8 @@ fn events(d: &Dataset, start_ns: i64, end_ns: i64, sample_hz: f64) -> Vec<(i64, 
     ev
 }
 
-/// Runs the replay to the end of the window.
-pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
+/// Runs the replay to the end of the window (or until `drive.stop` is set).
+pub async fn replay(req: ReplayRequest, drive: ReplayDrive) -> Result<ReplayOutcome, ReplayError> {
     let d = &req.dataset;
     let n = d.robots.len();
     if req.start_poses.len() != n {
@@ -148,15 +182,22 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
     }
     let clock = Arc::new(ManualClock::new(req.start_ns));
     let timebase = Timebase { clock: clock.clone(), factor: 1.0 };
-    let (hub, hub_handle) = Actor::spawn(None, TelemetryHub, ()).await.map_err(actor_err)?;
+    let own_hub = match &drive.hub {
+        Some(_) => None,
+        None => Some(Actor::spawn(None, TelemetryHub, ()).await.map_err(actor_err)?),
+    };
+    let hub = match (&drive.hub, &own_hub) {
+        (Some(hub), _) | (None, Some((hub, _))) => hub.clone(),
+        (None, None) => return Err(ReplayError::Actor("no telemetry hub".into())),
+    };
     let params = estimator_params(&req.config);
     let ids: Vec<String> = (0..n).map(|r| format!("robot{}", r + 1)).collect();
     let spec = FleetSpec::recorded(
         ids.iter().map(|id| EstimatorSpec { id: id.clone(), params: params.clone() }).collect(),
     );
     let context = GraphContext {
-        name_prefix: None,
-        mission: 0,
+        name_prefix: drive.name_prefix.clone(),
+        mission: drive.mission,
         timebase,
         hub: hub.clone(),
         supervisor: None,
@@ -199,9 +240,20 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
         counters: Vec::new(),
         readings: vec![ReadingCounts::default(); n],
         corrections: vec![Vec::new(); n],
+        end_ns: req.end_ns,
     };
+    if let Some(p) = &drive.progress {
+        lock(p).estimates = vec![Vec::new(); n];
+    }
+    let began = tokio::time::Instant::now();
+    let mut published: Option<tokio::time::Instant> = None;
+    let mut reached = req.start_ns;
     let c = &req.config;
     for (t, _, e) in ev {
+        if drive.stop.load(Ordering::Relaxed) {
+            out.end_ns = reached;
+            break;
+        }
         match e {
             Event::Odometry(r, o) => pending[r].push(o),
             Event::Reading(r, m) => {
@@ -283,7 +335,13 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
                 }
             }
             Event::Sample => {
+                if let Some(pace) = drive.pace {
+                    let due =
+                        began + std::time::Duration::from_secs_f64((t - req.start_ns) as f64 * 1e-9 / pace);
+                    tokio::time::sleep_until(due).await;
+                }
                 clock.set(t);
+                reached = t;
                 for r in 0..n {
                     flush(&mut pending, r, t)?;
                 }
@@ -295,7 +353,22 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
                         continue;
                     };
                     if out.estimates[r].last().is_none_or(|e| e.stamp_ns < entry.stamp_ns) {
+                        if let Some(p) = &drive.progress {
+                            lock(p).estimates[r].push(entry.clone());
+                        }
                         out.estimates[r].push(entry);
+                    }
+                }
+                if let Some(p) = &drive.progress {
+                    lock(p).reached_ns = t;
+                }
+                if let Some(every) = drive.publish_every {
+                    let now = tokio::time::Instant::now();
+                    if published.is_none_or(|at| now - at >= every) {
+                        published = Some(now);
+                        for robot in &robots {
+                            robot.cast(RobotMsg::PublishTick).map_err(actor_err)?;
+                        }
                     }
                 }
             }
@@ -305,9 +378,16 @@ pub async fn replay(req: ReplayRequest) -> Result<ReplayOutcome, ReplayError> {
         out.counters.push(ractor::call!(robot, RobotMsg::Counters).map_err(actor_err)?);
     }
     graph.stop("replay finished").await;
-    hub.stop(None);
-    let _ = hub_handle.await;
+    if let Some((hub, handle)) = own_hub {
+        hub.stop(None);
+        let _ = handle.await;
+    }
     Ok(out)
+}
+
+/// The progress, even if a holder panicked (it holds plain data).
+fn lock(p: &Mutex<ReplayProgress>) -> std::sync::MutexGuard<'_, ReplayProgress> {
+    p.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 #[cfg(test)]
@@ -378,20 +458,23 @@ mod tests {
     #[tokio::test]
     async fn a_member_read_by_the_leader_is_held_while_its_dead_reckoning_drifts() {
         let seconds = 40;
-        let out = replay(ReplayRequest {
-            dataset: Arc::new(two_robots(seconds)),
-            protocol: Protocol::Leader,
-            start_ns: S,
-            end_ns: S + seconds * S,
-            start_poses: vec![Pose2::identity(), driving(S)],
-            // A precise camera (2 cm, 0.2°): the filter follows the readings, not the odometry.
-            config: ReplayConfig {
-                range_sigma_m: 0.02,
-                range_sigma_per_m: 0.0,
-                bearing_sigma_deg: 0.2,
-                ..ReplayConfig::shipped().unwrap()
+        let out = replay(
+            ReplayRequest {
+                dataset: Arc::new(two_robots(seconds)),
+                protocol: Protocol::Leader,
+                start_ns: S,
+                end_ns: S + seconds * S,
+                start_poses: vec![Pose2::identity(), driving(S)],
+                // A precise camera (2 cm, 0.2°): the filter follows the readings, not the odometry.
+                config: ReplayConfig {
+                    range_sigma_m: 0.02,
+                    range_sigma_per_m: 0.0,
+                    bearing_sigma_deg: 0.2,
+                    ..ReplayConfig::shipped().unwrap()
+                },
             },
-        })
+            ReplayDrive::default(),
+        )
         .await
         .unwrap();
         assert_eq!(out.readings[0].of_robots, seconds as u64 - 1);

@@ -17,6 +17,7 @@ use std::sync::Arc;
 use ractor::{Actor, ActorCell, ActorProcessingErr, ActorRef, RpcReplyPort, SupervisionEvent};
 
 use super::mission::{MissionActor, MissionArgs, MissionMsg, MissionRequest};
+use super::replay::mission::{DatasetMission, DatasetMissionActor, DatasetMissionArgs};
 
 mod record;
 mod run;
@@ -27,7 +28,7 @@ use super::telemetry::{
 use super::{tell, ActorResult, Timebase};
 use crate::config::{Escalation, SupervisionConfig};
 use crate::report::Report;
-pub use record::{MissionRecord, MissionState, RobotInfo};
+pub use record::{LandmarkView, MapView, MissionRecord, MissionState, RobotInfo};
 pub use run::{run_mission, run_mission_until, run_mission_with_progress, RunError};
 
 /// Spawns a driver actor linked to the given supervisor cell.
@@ -80,6 +81,8 @@ pub fn unix_ms() -> u64 {
 
 pub enum SupervisorMsg {
     StartMission(Box<MissionRequest>, RpcReplyPort<Result<u64, StartError>>),
+    /// A recorded dataset replayed as a mission.
+    StartDatasetMission(Box<DatasetMission>, RpcReplyPort<Result<u64, StartError>>),
     StopMission(u64, RpcReplyPort<Result<(), StopError>>),
     /// Answered when mission `id` has finished and its actor has stopped (at once if so), with
     /// its final record; `None` for a mission the supervisor never had.
@@ -178,7 +181,34 @@ impl SupervisorState {
             .map(|(k, _)| *k)
     }
 
-    /// Answers the callers waiting for mission `id` to finish.
+    /// Why no mission may start now: one is running, or the last one's actor has not stopped
+    /// (its session may hold the port).
+    fn busy(&self) -> Option<StartError> {
+        let running = self.missions.values().find(|m| !m.state.is_finished() || m.actor.is_some())?;
+        let shown = if running.state.is_finished() { MissionState::Stopping } else { running.state };
+        Some(StartError::Busy { id: running.id, state: shown })
+    }
+
+    /// Keeps a mission whose actor was spawned (or says why it was not) and answers its starter.
+    fn launched(
+        &mut self,
+        record: MissionRecord,
+        spawned: Result<ActorRef<MissionMsg>, ractor::SpawnErr>,
+        reply: RpcReplyPort<Result<u64, StartError>>,
+    ) {
+        match spawned {
+            Ok(actor) => {
+                let id = record.id;
+                self.missions.insert(id, MissionRecord { actor: Some(actor), ..record });
+                self.save(id);
+                let _ = reply.send(Ok(id));
+            }
+            Err(e) => {
+                let _ = reply.send(Err(StartError::Spawn(e.to_string())));
+            }
+        }
+    }
+
     /// Answers those waiting for mission `id` once it has finished and its actor has stopped
     /// (its session closed, its last telemetry out): a process that exits on the answer loses
     /// nothing of the mission.
@@ -269,64 +299,68 @@ impl Actor for Supervisor {
     ) -> ActorResult {
         match msg {
             SupervisorMsg::StartMission(mut request, reply) => {
-                // Busy until the last mission's actor has stopped (its session may hold the port).
-                let busy = |m: &&MissionRecord| !m.state.is_finished() || m.actor.is_some();
-                if let Some(running) = state.missions.values().find(busy) {
-                    let shown =
-                        if running.state.is_finished() { MissionState::Stopping } else { running.state };
-                    let _ = reply.send(Err(StartError::Busy { id: running.id, state: shown }));
+                if let Some(busy) = state.busy() {
+                    let _ = reply.send(Err(busy));
                     return Ok(());
                 }
                 let id = NEXT_MISSION.fetch_add(1, Ordering::SeqCst);
                 request.record = request.record.map(|r| r.for_mission(id));
-                let recording = request.record.as_ref().map(|r| r.path.display().to_string());
                 let cfg = &request.config;
-                let mut robots: Vec<RobotInfo> = cfg
+                let robots = cfg
                     .robots
                     .iter()
                     .map(|r| RobotInfo { id: r.id.clone(), role: r.role, platform: r.platform })
                     .collect();
-                robots.sort_by(|a, b| a.id.cmp(&b.id));
+                let (scenario, seed, duration_s) =
+                    (cfg.scenario.name.clone(), cfg.scenario.seed, cfg.scenario.duration_s);
                 let latency = crate::actors::LatencyBoard::default();
                 let record = MissionRecord {
-                    id,
-                    scenario: cfg.scenario.name.clone(),
-                    seed: cfg.scenario.seed,
-                    duration_s: cfg.scenario.duration_s,
-                    time_scale: request.time_factor(),
-                    state: MissionState::Pending,
-                    robots,
-                    started_unix_ms: unix_ms(),
-                    finished_unix_ms: None,
-                    elapsed_s: 0.0,
-                    stop_requested: false,
-                    error: None,
-                    recording,
-                    report: None,
+                    recording: request.record.as_ref().map(|r| r.path.display().to_string()),
                     config: Some(Arc::new(cfg.clone())),
-                    actor: None,
                     latency: Some(latency.clone()),
+                    ..MissionRecord::pending(id, scenario, seed, duration_s, request.time_factor(), robots)
                 };
                 let (supervisor, hub) = (myself.clone(), state.hub.clone());
                 let args = MissionArgs { id, request: *request, supervisor, hub, latency };
                 tell(&state.hub, HubMsg::Clear);
-                match Actor::spawn_linked(
+                let spawned = Actor::spawn_linked(
                     Some(format!("m{id}/mission")),
                     MissionActor,
                     args,
                     myself.get_cell(),
                 )
-                .await
-                {
-                    Ok((actor, _)) => {
-                        state.missions.insert(id, MissionRecord { actor: Some(actor), ..record });
-                        state.save(id);
-                        let _ = reply.send(Ok(id));
-                    }
-                    Err(e) => {
-                        let _ = reply.send(Err(StartError::Spawn(e.to_string())));
-                    }
+                .await;
+                state.launched(record, spawned.map(|(a, _)| a), reply);
+            }
+            SupervisorMsg::StartDatasetMission(mission, reply) => {
+                if let Some(busy) = state.busy() {
+                    let _ = reply.send(Err(busy));
+                    return Ok(());
                 }
+                let id = NEXT_MISSION.fetch_add(1, Ordering::SeqCst);
+                let (name, robots) = (mission.name.clone(), mission.robots.clone());
+                let record = MissionRecord {
+                    map: mission.map.clone().map(Arc::new),
+                    ..MissionRecord::pending(
+                        id,
+                        name,
+                        0,
+                        mission.duration_s(),
+                        mission.time_scale.factor(),
+                        robots,
+                    )
+                };
+                let (supervisor, hub) = (myself.clone(), state.hub.clone());
+                let args = DatasetMissionArgs { id, mission: *mission, supervisor, hub };
+                tell(&state.hub, HubMsg::Clear);
+                let spawned = Actor::spawn_linked(
+                    Some(format!("m{id}/mission")),
+                    DatasetMissionActor,
+                    args,
+                    myself.get_cell(),
+                )
+                .await;
+                state.launched(record, spawned.map(|(a, _)| a), reply);
             }
             SupervisorMsg::StopMission(id, reply) => {
                 let result = match state.missions.get_mut(&id) {

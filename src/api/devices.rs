@@ -92,26 +92,41 @@ impl DevicePolicy {
     /// A file or image sequence under a media directory, symlinks resolved. For a sequence
     /// (`frames/%04d.png`) its directory is checked, and every symlink in it.
     fn file_allowed(&self, path: &Path) -> Result<(), String> {
+        let pattern = path.to_string_lossy().contains('%');
+        let target = if pattern { path.parent().unwrap_or(Path::new(".")) } else { path };
+        self.resolve(target, pattern).map(|_| ())
+    }
+
+    /// A recorded dataset's directory (an MRCLAM dataset) under a media directory, resolved:
+    /// every symlink in it must stay inside too.
+    pub fn dataset_dir(&self, path: &Path) -> Result<PathBuf, String> {
+        let dir = self.resolve(path, true)?;
+        if !dir.is_dir() {
+            return Err("is not a directory".to_owned());
+        }
+        Ok(dir)
+    }
+
+    /// `target` resolved, if under a media directory (and, with `entries`, every symlink in it).
+    fn resolve(&self, target: &Path, entries: bool) -> Result<PathBuf, String> {
         if self.media_dirs.is_empty() {
-            return Err("is a file, and the server allows none: its operator can list directories in \
-                        `[api] media_dirs`"
+            return Err("is on the file system, and the server allows no files: its operator can list \
+                        directories in `[api] media_dirs`"
                 .to_owned());
         }
-        if path.components().any(|c| c == Component::ParentDir) {
+        if target.components().any(|c| c == Component::ParentDir) {
             return Err("must not contain `..`".to_owned());
         }
         let inside = |p: &Path| self.media_dirs.iter().any(|d| p.starts_with(d));
         let dirs = || self.media_dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ");
-        let pattern = path.to_string_lossy().contains('%');
-        let target = if pattern { path.parent().unwrap_or(Path::new(".")) } else { path };
         let target = if target.as_os_str().is_empty() { Path::new(".") } else { target };
         let resolved = std::fs::canonicalize(target).map_err(|e| format!("cannot be opened: {e}"))?;
         if !inside(&resolved) {
             return Err(format!("is outside the directories the server allows ({})", dirs()));
         }
-        if pattern {
-            let entries = std::fs::read_dir(&resolved).map_err(|e| format!("cannot be listed: {e}"))?;
-            for entry in entries.flatten() {
+        if entries {
+            let listed = std::fs::read_dir(&resolved).map_err(|e| format!("cannot be listed: {e}"))?;
+            for entry in listed.flatten() {
                 let is_link = entry.file_type().is_ok_and(|t| t.is_symlink());
                 if is_link && !std::fs::canonicalize(entry.path()).is_ok_and(|p| inside(&p)) {
                     return Err(format!(
@@ -121,7 +136,7 @@ impl DevicePolicy {
                 }
             }
         }
-        Ok(())
+        Ok(resolved)
     }
 }
 

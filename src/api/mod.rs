@@ -11,6 +11,7 @@
 //! ```
 
 pub mod auth;
+pub mod datasets;
 pub mod devices;
 pub mod error;
 pub mod extract;
@@ -23,6 +24,8 @@ pub mod web;
 
 #[cfg(test)]
 mod access_tests;
+#[cfg(test)]
+mod dataset_tests;
 #[cfg(test)]
 mod recording_tests;
 #[cfg(test)]
@@ -251,6 +254,7 @@ fn routes() -> Router<ApiState> {
         .route("/api/missions/{id}/tracks", get(history::mission_tracks))
         .route("/api/missions/{id}/recording", get(history::mission_recording))
         .route("/api/missions/{id}/replay", post(history::replay_mission))
+        .route("/api/replays/mrclam", post(datasets::replay_mrclam))
         .route("/api/health", get(rest::health))
         .route("/api/scenarios", get(rest::scenarios))
         .route("/api/openapi.json", get(openapi::document))

@@ -24,6 +24,8 @@ pub fn served<'a>(scenarios: impl Iterator<Item = &'a String>) -> anyhow::Result
     for (pointer, limit) in [
         ("/components/schemas/StartMission/properties/time_scale", MAX_SERVED_TIME_SCALE),
         ("/components/schemas/StartMission/properties/duration_s", MAX_DURATION_S),
+        ("/components/schemas/ReplayMission/properties/time_scale", MAX_SERVED_TIME_SCALE),
+        ("/components/schemas/ReplayDataset/properties/time_scale", MAX_SERVED_TIME_SCALE),
     ] {
         let field = doc
             .pointer_mut(pointer)

@@ -75,7 +75,7 @@ pub struct RobotView {
     pub quality: Quality,
     /// Dead reckoning (x, y, θ): the proprioceptive-only estimate.
     pub dead_reckoning: Option<[f64; 3]>,
-    /// Ground truth (x, y, θ) at the pose's stamp: simulation only.
+    /// Ground truth (x, y, θ) at the pose's stamp: simulation, or a recorded dataset's.
     pub truth: Option<[f64; 3]>,
     /// Distance of the estimate and of dead reckoning from the truth.
     pub error_m: Option<f64>,
@@ -178,23 +178,7 @@ pub async fn robot(
     }
 }
 
-/// What the dashboard draws under the robots, in the world (landmark) frame.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct MapView {
-    pub landmarks: Vec<LandmarkView>,
-    /// The leader's course, sampled every [`COURSE_STEP_M`] (one lap).
-    pub course: Vec<[f64; 2]>,
-    /// The arena: min x, min y, max x, max y.
-    pub arena: [f64; 4],
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct LandmarkView {
-    pub id: String,
-    pub x_m: f64,
-    pub y_m: f64,
-    pub radius_m: f64,
-}
+pub use crate::actors::supervisor::{LandmarkView, MapView};
 
 pub const COURSE_STEP_M: f64 = 0.05;
 
@@ -282,7 +266,11 @@ fn mission_view(record: MissionRecord, snap: &FleetSnapshot, with_report: bool) 
             })
             .collect()
     });
-    let map = if with_report { record.config.as_deref().and_then(map_of) } else { None };
+    let map = match (with_report, &record.map) {
+        (false, _) => None,
+        (true, Some(map)) => Some((**map).clone()),
+        (true, None) => record.config.as_deref().and_then(map_of),
+    };
     let record = if with_report { record } else { MissionRecord { report: None, ..record } };
     MissionView { record, live, map }
 }
@@ -440,8 +428,19 @@ pub async fn start_mission(
 
 /// Has the supervisor start `request`: 201 with the new mission, 409 while another runs.
 pub(super) async fn launch(state: &ApiState, request: MissionRequest) -> Result<Response, ApiError> {
-    let started = ractor::call_t!(state.supervisor(), SupervisorMsg::StartMission, 5_000, Box::new(request))
-        .map_err(|e| ApiError::internal("starting a mission", e))?;
+    started(state, |reply| SupervisorMsg::StartMission(Box::new(request), reply)).await
+}
+
+/// Has the supervisor start the mission `start` asks for: 201 with it, 409 while another runs.
+pub(super) async fn started(
+    state: &ApiState,
+    start: impl FnOnce(ractor::RpcReplyPort<Result<u64, StartError>>) -> SupervisorMsg,
+) -> Result<Response, ApiError> {
+    let started = match state.supervisor().call(start, Some(std::time::Duration::from_secs(5))).await {
+        Ok(ractor::rpc::CallResult::Success(started)) => started,
+        Ok(_) => return Err(ApiError::internal("starting a mission", "the supervisor did not answer")),
+        Err(e) => return Err(ApiError::internal("starting a mission", e)),
+    };
     let id = match started {
         Ok(id) => id,
         Err(e @ StartError::Busy { .. }) => return Err(ApiError::conflict(e.to_string())),

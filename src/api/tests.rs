@@ -504,6 +504,7 @@ async fn the_openapi_document_parses_and_names_every_route() {
         ("/api/missions/{id}/tracks", vec!["get"]),
         ("/api/missions/{id}/recording", vec!["get"]),
         ("/api/missions/{id}/replay", vec!["post"]),
+        ("/api/replays/mrclam", vec!["post"]),
         ("/api/openapi.json", vec!["get"]),
         ("/api/robots/{id}", vec!["get"]),
         ("/api/scenarios", vec!["get"]),

@@ -6,8 +6,6 @@
 
 use std::collections::BTreeMap;
 
-use serde::{Deserialize, Serialize};
-
 use crate::actors::replay::ReplayOutcome;
 use crate::config::replay::Protocol;
 use crate::drivers::recorded::mrclam::Dataset;
@@ -15,7 +13,8 @@ use crate::drivers::VelocitySample;
 use crate::model::angle::wrap_angle;
 use crate::model::motion::{arc_step, velocity_input, VelocityNoise};
 use crate::model::pose::Pose2;
-use crate::report::{rms, EstimateSample, ReadingCounts, TrackSample};
+pub use crate::report::dataset::{OverallScore, PoseErrors, ReplayReport, ReplayRobotReport, RobotScore};
+use crate::report::{mean, rms, EstimateSample, TrackSample};
 
 /// Ground-truth samples further apart than this are a gap: nothing is scored inside it.
 pub const MAX_TRUTH_GAP_NS: i64 = 250_000_000;
@@ -70,56 +69,6 @@ impl GroundTruth {
     pub fn last_ns(&self) -> Option<i64> {
         self.samples.last().map(|s| s.0)
     }
-}
-
-/// Errors of one estimate (the corrected one, or dead reckoning) over the scored window.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-pub struct PoseErrors {
-    pub position_rmse_m: f64,
-    /// Time-averaged position error (not an RMSE).
-    pub position_mean_m: f64,
-    pub position_max_m: f64,
-    pub heading_rmse_deg: f64,
-}
-
-impl PoseErrors {
-    fn of(position: &[f64], heading: &[f64]) -> Self {
-        PoseErrors {
-            position_rmse_m: rms(position),
-            position_mean_m: mean(position),
-            position_max_m: position.iter().copied().fold(0.0, f64::max),
-            heading_rmse_deg: rms(heading).to_degrees(),
-        }
-    }
-}
-
-fn mean(v: &[f64]) -> f64 {
-    if v.is_empty() {
-        0.0
-    } else {
-        v.iter().sum::<f64>() / v.len() as f64
-    }
-}
-
-/// One robot's scores over the window.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-pub struct RobotScore {
-    pub estimate: PoseErrors,
-    pub dead_reckoning: PoseErrors,
-    /// Estimate position RMSE over dead-reckoning position RMSE.
-    pub rmse_ratio_to_dead_reckoning: f64,
-    /// Mean NEES of the full pose (3 dof: 3 when the covariance is honest).
-    pub nees_mean: f64,
-    /// The 95 % band of `nees_mean` for a consistent filter over the samples, as if independent
-    /// (at 20 Hz they are not: a guide, not a test).
-    #[serde(default)]
-    pub nees_band: Option<(f64, f64)>,
-    /// Share of the samples whose true position lies inside the 2σ ellipse (86.5 % if consistent).
-    #[serde(default)]
-    pub within_2sigma: f64,
-    /// Samples scored, and seconds of the window without ground truth.
-    pub scored_samples: usize,
-    pub unscored_s: f64,
 }
 
 /// Scores one robot's track (samples whose truth exists).
@@ -214,32 +163,6 @@ pub fn binned_mean_position_error(tracks: &[&[TrackSample]], start_ns: i64, end_
     (mean(&means), means.len())
 }
 
-/// One robot in a replay report.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ReplayRobotReport {
-    pub id: String,
-    pub uses_landmarks: bool,
-    pub score: RobotScore,
-    /// Observations fused into this robot's estimate, and rejected by reason (the χ² gate: `gated`).
-    pub fused: u64,
-    pub rejected: BTreeMap<String, u64>,
-    /// Mean NIS per degree of freedom of the readings fused (1 if consistent).
-    #[serde(default)]
-    pub nis_per_dof: Option<f64>,
-    /// This robot's own readings and what became of them.
-    pub readings: ReadingCounts,
-    /// Ground-truth gaps inside the window (nothing is scored there).
-    pub truth_gaps: u64,
-    /// Observations sent to this robot's estimator, and the longest stretch of the window
-    /// without one (dead reckoning only).
-    pub corrections: u64,
-    pub longest_without_correction_s: f64,
-    /// Evaluation bound: the RMSE of dead reckoning restarted from the true pose at every
-    /// correction (see [`perfect_fix_rmse`]), and its ratio to plain dead reckoning's.
-    pub perfect_fix_rmse_m: Option<f64>,
-    pub perfect_fix_ratio_to_dead_reckoning: Option<f64>,
-}
-
 /// The longest interval of `[start, end]` that holds none of the sorted `stamps`.
 pub fn longest_gap_s(stamps: &[i64], start_ns: i64, end_ns: i64) -> f64 {
     let mut prev = start_ns;
@@ -249,40 +172,6 @@ pub fn longest_gap_s(stamps: &[i64], start_ns: i64, end_ns: i64) -> f64 {
         prev = prev.max(t);
     }
     longest as f64 * 1e-9
-}
-
-/// All robots together.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-pub struct OverallScore {
-    /// CoLo's metric: position error pooled over robots in 1 s bins, averaged over full bins.
-    pub mean_position_error_m: f64,
-    pub bins: usize,
-    /// RMSE over every scored sample of every robot.
-    pub position_rmse_m: f64,
-    pub heading_rmse_deg: f64,
-    pub dead_reckoning_position_rmse_m: f64,
-    pub dead_reckoning_mean_position_error_m: f64,
-}
-
-/// `fleetloc replay`'s report (`--report FILE`, and `report.json` under `--out`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ReplayReport {
-    pub dataset: String,
-    pub protocol: String,
-    pub window_start_unix_s: f64,
-    pub window_s: f64,
-    /// Wall-clock time of the replay itself (loading excluded), and data seconds per wall second.
-    pub wall_s: f64,
-    pub load_s: f64,
-    pub speedup: f64,
-    pub sample_hz: f64,
-    pub robots: Vec<ReplayRobotReport>,
-    pub overall: OverallScore,
-    pub quirks: crate::drivers::recorded::mrclam::Quirks,
-    /// The best published result for this replay, where one exists: Dataset 6, colo protocol,
-    /// the 600 s window (CoLo GS-CI, heading from ground truth).
-    #[serde(default)]
-    pub published_best_mean_position_error_m: Option<f64>,
 }
 
 /// CoLo GS-CI on Dataset 6 (Chen & Mehta, ICRA 2019, re-run from its public code).

@@ -9,16 +9,21 @@ use super::experiment::{
     course_lines, eval_markdown, eval_plots, scenario_summary, EvalReport, PlottedScenario,
 };
 use super::replay::{
-    replay_markdown, replay_plots, replay_report, replay_summary, GroundTruth, ReplayReport, ReplayWindow,
+    replay_markdown, replay_plots, replay_report, replay_summary, track_of, GroundTruth, ReplayReport,
+    ReplayWindow,
 };
 use crate::actors::mission::MissionRequest;
-use crate::actors::replay::{replay, ReplayError, ReplayRequest};
+use crate::actors::replay::mission::{DatasetMission, DatasetScoring};
+use crate::actors::replay::{replay, ReplayDrive, ReplayError, ReplayOutcome, ReplayRequest};
 use crate::actors::supervisor::{run_mission_with_progress, RunError};
+use crate::actors::supervisor::{LandmarkView, MapView, RobotInfo, Tracks};
+use crate::actors::telemetry::TruthFn;
+use crate::config::overrides::TimeScale;
 use crate::config::replay::{Protocol, ReplayConfig};
-use crate::config::Config;
+use crate::config::{Config, Platform, Role};
 use crate::drivers::recorded::mrclam::{DataError, Dataset};
 use crate::model::time::secs_to_ns;
-use crate::report::{tracks_csv, Report, TrackSample};
+use crate::report::{tracks_csv, EstimateSample, MissionOutcome, Report, TrackSample};
 
 /// Where a long evaluation tells how far it got (a terminal's progress bar, a log).
 pub trait Progress {
@@ -196,9 +201,15 @@ pub struct ReplayRun {
     pub landmarks: Vec<(f64, f64)>,
 }
 
-/// Loads an MRCLAM dataset and replays a window of it through the actors (on one core). Every
-/// robot starts at its ground-truth pose at the window start, as the published protocol does.
-pub fn run_mrclam(options: &MrclamOptions) -> Result<ReplayRun, EvalError> {
+/// A window of a loaded MRCLAM dataset, ready to replay: every robot starts at its ground-truth
+/// pose at the window start, as the published protocol does.
+struct PreparedMrclam {
+    dataset: Arc<Dataset>,
+    request: ReplayRequest,
+    load_s: f64,
+}
+
+fn prepare_mrclam(options: &MrclamOptions) -> Result<PreparedMrclam, EvalError> {
     if let WindowLength::Seconds(s) = options.window {
         if !(s.is_finite() && s > 0.0) {
             return Err(EvalError::Invalid(format!(
@@ -240,17 +251,26 @@ pub fn run_mrclam(options: &MrclamOptions) -> Result<ReplayRun, EvalError> {
             })
         })
         .collect::<Result<Vec<_>, _>>()?;
-    let runtime =
-        tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(EvalError::Runtime)?;
-    let began = std::time::Instant::now();
-    let outcome = runtime.block_on(replay(ReplayRequest {
+    let request = ReplayRequest {
         dataset: dataset.clone(),
         protocol: options.protocol,
         start_ns,
         end_ns,
         start_poses,
         config: options.config.clone(),
-    }))?;
+    };
+    Ok(PreparedMrclam { dataset, request, load_s })
+}
+
+/// Loads an MRCLAM dataset and replays a window of it through the actors (on one core), as fast
+/// as the machine allows.
+pub fn run_mrclam(options: &MrclamOptions) -> Result<ReplayRun, EvalError> {
+    let PreparedMrclam { dataset, request, load_s } = prepare_mrclam(options)?;
+    let (start_ns, end_ns) = (request.start_ns, request.end_ns);
+    let runtime =
+        tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(EvalError::Runtime)?;
+    let began = std::time::Instant::now();
+    let outcome = runtime.block_on(replay(request, ReplayDrive::default()))?;
     let window = ReplayWindow {
         protocol: options.protocol,
         start_ns,
@@ -262,6 +282,138 @@ pub fn run_mrclam(options: &MrclamOptions) -> Result<ReplayRun, EvalError> {
     let (report, tracks) = replay_report(&dataset, &outcome, &window);
     let landmarks = dataset.landmarks.values().map(|l| (l.x_m, l.y_m)).collect();
     Ok(ReplayRun { report, tracks, landmarks })
+}
+
+/// A window of an MRCLAM dataset to replay as a mission under a supervisor (the server's: its
+/// robots' poses stream to the dashboard) at `time_scale` of the recording's pace.
+pub fn mrclam_mission(options: &MrclamOptions, time_scale: TimeScale) -> Result<DatasetMission, EvalError> {
+    let PreparedMrclam { dataset, request, load_s } = prepare_mrclam(options)?;
+    let protocol = options.protocol;
+    let name = match dataset.dir.file_name() {
+        Some(dir) => format!("MRCLAM {} ({})", dir.to_string_lossy(), protocol.name()),
+        None => format!("MRCLAM ({})", protocol.name()),
+    };
+    let robots = (0..dataset.robots.len())
+        .map(|r| RobotInfo {
+            id: robot_id(r),
+            role: if protocol == Protocol::Leader && r == 0 { Role::Leader } else { Role::Member },
+            platform: Platform::Generic,
+        })
+        .collect();
+    let scoring = MrclamScoring {
+        truths: dataset.robots.iter().map(|log| Arc::new(GroundTruth::new(log.truth.clone()))).collect(),
+        name: name.clone(),
+        start_ns: request.start_ns,
+        sample_hz: options.config.sample_hz,
+        load_s,
+        protocol,
+        dataset: dataset.clone(),
+    };
+    Ok(DatasetMission {
+        name,
+        map: Some(dataset_map(&dataset)),
+        request,
+        time_scale,
+        robots,
+        scoring: Arc::new(scoring),
+    })
+}
+
+/// A replayed robot's id: `robot1` for the dataset's first.
+fn robot_id(r: usize) -> String {
+    format!("robot{}", r + 1)
+}
+
+/// Its landmarks, in an arena that holds them and every robot's true path (with 0.5 m to spare).
+fn dataset_map(dataset: &Dataset) -> MapView {
+    let points = dataset
+        .landmarks
+        .values()
+        .map(|l| (l.x_m, l.y_m))
+        .chain(dataset.robots.iter().flat_map(|log| log.truth.iter().map(|(_, p)| (p.x_m, p.y_m))));
+    let mut arena = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+    for (x, y) in points {
+        arena = [arena[0].min(x), arena[1].min(y), arena[2].max(x), arena[3].max(y)];
+    }
+    if !arena.iter().all(|v| v.is_finite()) {
+        arena = [0.0; 4];
+    }
+    MapView {
+        landmarks: dataset
+            .landmarks
+            .values()
+            .map(|l| LandmarkView {
+                id: format!("L{}", l.subject),
+                x_m: l.x_m,
+                y_m: l.y_m,
+                radius_m: MRCLAM_LANDMARK_RADIUS_M,
+            })
+            .collect(),
+        course: Vec::new(),
+        arena: [arena[0] - 0.5, arena[1] - 0.5, arena[2] + 0.5, arena[3] + 0.5],
+    }
+}
+
+/// As drawn: the dataset's landmarks are barcoded tubes about 10 cm across.
+const MRCLAM_LANDMARK_RADIUS_M: f64 = 0.05;
+
+/// An MRCLAM replay's ground truth, kept from the replay (see `DatasetScoring`).
+struct MrclamScoring {
+    dataset: Arc<Dataset>,
+    truths: Vec<Arc<GroundTruth>>,
+    name: String,
+    protocol: Protocol,
+    start_ns: i64,
+    sample_hz: f64,
+    load_s: f64,
+}
+
+impl DatasetScoring for MrclamScoring {
+    fn truth(&self) -> TruthFn {
+        let truths = self.truths.clone();
+        Arc::new(move |robot: &str, t_ns: i64| {
+            let r: usize = robot.strip_prefix("robot")?.parse().ok()?;
+            let p = truths.get(r.checked_sub(1)?)?.at(t_ns)?;
+            Some([p.x_m, p.y_m, p.heading_rad])
+        })
+    }
+
+    fn tracks(&self, estimates: &[Vec<EstimateSample>]) -> Tracks {
+        estimates
+            .iter()
+            .zip(&self.truths)
+            .enumerate()
+            .map(|(r, (e, truth))| (robot_id(r), track_of(e, truth)))
+            .collect()
+    }
+
+    fn report(&self, outcome: &ReplayOutcome, wall_s: f64) -> Report {
+        let window = ReplayWindow {
+            protocol: self.protocol,
+            start_ns: self.start_ns,
+            end_ns: outcome.end_ns,
+            sample_hz: self.sample_hz,
+            load_s: self.load_s,
+            wall_s,
+        };
+        let (scores, tracks) = replay_report(&self.dataset, outcome, &window);
+        let ids: Vec<String> = (0..tracks.len()).map(robot_id).collect();
+        let roles = ids.iter().enumerate().map(|(r, id)| {
+            let leads = self.protocol == Protocol::Leader && r == 0;
+            (id.clone(), if leads { "leader" } else { "member" }.to_owned())
+        });
+        let mission = MissionOutcome {
+            scenario: self.name.clone(),
+            seed: 0,
+            duration_s: (outcome.end_ns - self.start_ns) as f64 * 1e-9,
+            robots: roles.collect(),
+            tracks: ids.iter().cloned().zip(tracks).collect(),
+            init_end_ns: self.start_ns,
+            counters: ids.iter().cloned().zip(outcome.counters.iter().cloned()).collect(),
+            ..MissionOutcome::default()
+        };
+        Report { dataset: Some(Box::new(scores)), ..mission.report() }
+    }
 }
 
 impl ReplayRun {

@@ -126,6 +126,7 @@ fn record_of(row: &Row) -> rusqlite::Result<MissionRecord> {
         recording: row.get(12)?,
         report: None,
         config: None,
+        map: None,
         actor: None,
         latency: None,
     })

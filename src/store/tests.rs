@@ -42,6 +42,7 @@ fn record(id: u64, state: MissionState) -> MissionRecord {
         recording: Some("/var/lib/fleetloc/recordings/mission-1.mcap".into()),
         report: None,
         config: Some(Arc::new(config)),
+        map: None,
         actor: None,
         latency: None,
     }

@@ -64,6 +64,24 @@ pub struct RobotInfo {
     pub platform: Platform,
 }
 
+/// What the dashboard draws under the robots, in the world (landmark) frame.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MapView {
+    pub landmarks: Vec<LandmarkView>,
+    /// The leader's course, one lap sampled along its length (empty where there is none).
+    pub course: Vec<[f64; 2]>,
+    /// The arena: min x, min y, max x, max y.
+    pub arena: [f64; 4],
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LandmarkView {
+    pub id: String,
+    pub x_m: f64,
+    pub y_m: f64,
+    pub radius_m: f64,
+}
+
 /// What the supervisor knows of a mission.
 #[derive(Debug, Clone, Serialize)]
 pub struct MissionRecord {
@@ -90,11 +108,48 @@ pub struct MissionRecord {
     /// stored mission whose scenario no longer reads with this version's schema.
     #[serde(skip)]
     pub config: Option<Arc<crate::config::Config>>,
+    /// The map of a mission without a scenario (a dataset replay's landmarks).
+    #[serde(skip)]
+    pub map: Option<Arc<MapView>>,
     #[serde(skip)]
     pub actor: Option<ActorRef<MissionMsg>>,
     /// Its observations' stages as timed so far (this process's missions).
     #[serde(skip)]
     pub latency: Option<crate::actors::LatencyBoard>,
+}
+
+impl MissionRecord {
+    /// A mission about to start: listed by `scenario`, its `robots` sorted by id.
+    pub fn pending(
+        id: u64,
+        scenario: String,
+        seed: u64,
+        duration_s: f64,
+        time_scale: f64,
+        mut robots: Vec<RobotInfo>,
+    ) -> Self {
+        robots.sort_by(|a, b| a.id.cmp(&b.id));
+        MissionRecord {
+            id,
+            scenario,
+            seed,
+            duration_s,
+            time_scale,
+            state: MissionState::Pending,
+            robots,
+            started_unix_ms: super::unix_ms(),
+            finished_unix_ms: None,
+            elapsed_s: 0.0,
+            stop_requested: false,
+            error: None,
+            recording: None,
+            report: None,
+            config: None,
+            map: None,
+            actor: None,
+            latency: None,
+        }
+    }
 }
 
 /// Forgets the oldest finished missions beyond the newest `keep` (as the mission store deletes
@@ -111,25 +166,7 @@ mod tests {
     use super::*;
 
     fn mission(id: u64, state: MissionState) -> MissionRecord {
-        MissionRecord {
-            id,
-            scenario: "paper".into(),
-            seed: 7,
-            duration_s: 60.0,
-            time_scale: 1.0,
-            state,
-            robots: Vec::new(),
-            started_unix_ms: 0,
-            finished_unix_ms: None,
-            elapsed_s: 0.0,
-            stop_requested: false,
-            error: None,
-            recording: None,
-            report: None,
-            config: None,
-            actor: None,
-            latency: None,
-        }
+        MissionRecord { state, ..MissionRecord::pending(id, "paper".into(), 7, 60.0, 1.0, Vec::new()) }
     }
 
     #[test]

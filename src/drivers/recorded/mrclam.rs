@@ -68,18 +68,7 @@ pub struct RobotLog {
 }
 
 /// Irregularities of the recordings, by kind, as repaired while reading.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-pub struct Quirks {
-    /// Odometry rows sharing a stamp with the previous row (the last one is kept).
-    pub odometry_duplicate_stamps: u64,
-    /// Ground-truth rows sharing a stamp with the previous row (the last one is kept).
-    pub truth_duplicate_stamps: u64,
-    /// Rows stamped before the previous one (re-sorted).
-    pub rows_out_of_order: u64,
-    /// Odometry intervals longer than 0.1 s.
-    pub odometry_gaps: u64,
-    pub longest_odometry_gap_s: f64,
-}
+pub use crate::report::dataset::Quirks;
 
 /// A whole dataset in memory.
 #[derive(Debug, Clone)]

@@ -1,7 +1,8 @@
 //! End to end in a real browser: the `fleetloc` binary serves the dashboard on loopback; headless
 //! Chromium (Debian's `chromium`, driven through `chromedriver`, both installed by
 //! `scripts/setup.sh`) loads it, enters the token, starts a mission from the form, sees the robots
-//! move on the map, stops the mission, and saves a screenshot. And the binary's rule for reads:
+//! move on the map, stops the mission, replays its recording and a recorded dataset (MRCLAM), and
+//! saves a screenshot. And the binary's rule for reads:
 //! open on loopback, the token needed when it listens beyond this machine.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -33,8 +34,16 @@ fn free_port() -> u16 {
 }
 
 /// Starts the binary idle on a free port and returns it with its base URL.
-fn start_fleetloc() -> (Killed, String) {
-    start_fleetloc_on("127.0.0.1:0")
+/// The paper scenario with `media` as the server's one media directory (datasets may be replayed
+/// from it).
+fn config_with_media(media: &std::path::Path) -> std::path::PathBuf {
+    let paper = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml")).unwrap();
+    let with_media =
+        paper.replacen("[api]\n", &format!("[api]\nmedia_dirs = [{:?}]\n", media.display().to_string()), 1);
+    assert_ne!(with_media, paper, "config/paper.toml has an [api] table");
+    let path = std::env::temp_dir().join(format!("fleetloc-dashboard-{}.toml", std::process::id()));
+    std::fs::write(&path, with_media).unwrap();
+    path
 }
 
 /// A mission store of its own for each server a test starts (never the user's, nor another's).
@@ -48,9 +57,15 @@ fn fresh_db() -> std::path::PathBuf {
 
 /// Starts the binary idle on `bind` and returns it with the base URL it prints.
 fn start_fleetloc_on(bind: &str) -> (Killed, String) {
+    start_fleetloc_with(bind, &[])
+}
+
+/// [`start_fleetloc_on`], with more arguments to `fleetloc run`.
+fn start_fleetloc_with(bind: &str, more: &[&std::ffi::OsStr]) -> (Killed, String) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_fleetloc"))
         .args(["run", "--bind", bind, "--idle", "--db"])
         .arg(fresh_db())
+        .args(more)
         .env("FLEETLOC_TOKEN", TOKEN)
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -129,7 +144,13 @@ async fn wait_for(c: &Client, what: &str, script: &str, done: impl Fn(&Value) ->
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_operator_starts_watches_and_stops_a_mission_in_chromium() {
-    let (_server, url) = start_fleetloc();
+    let dataset = fleetloc::drivers::recorded::mrclam::locate_dataset6(std::path::Path::new(env!(
+        "CARGO_MANIFEST_DIR"
+    )))
+    .unwrap_or_else(|tried| panic!("MRCLAM Dataset 6 not found in {tried:?}: set FLEETLOC_MRCLAM_DIR"));
+    let dataset = std::fs::canonicalize(dataset).unwrap();
+    let config = config_with_media(dataset.parent().unwrap());
+    let (_server, url) = start_fleetloc_with("127.0.0.1:0", &["--config".as_ref(), config.as_os_str()]);
     let (_driver, driver_port) = start_chromedriver();
     let profile = std::env::temp_dir().join(format!("fleetloc-chromium-{}", std::process::id()));
     let c = browser(driver_port, &profile).await;
@@ -290,6 +311,36 @@ async fn an_operator_starts_watches_and_stops_a_mission_in_chromium() {
     .await;
     // (it ends where the recording does: mission 1 was stopped)
     wait_for(&c, "the replay to end", "return document.body.dataset.missionState", |v| v == "done").await;
+
+    // A recorded dataset replayed as a mission: 20 s of MRCLAM Dataset 6 at 20× its pace, its
+    // five robots on the map with the dataset's 15 landmarks and their errors against its truth.
+    let field = c.find(Locator::Id("dataset")).await.unwrap();
+    field.send_keys(&dataset.display().to_string()).await.unwrap();
+    c.find(Locator::Id("window")).await.unwrap().send_keys("20").await.unwrap();
+    let scale = c.find(Locator::Id("time-scale")).await.unwrap();
+    scale.clear().await.unwrap();
+    scale.send_keys("20").await.unwrap();
+    c.find(Locator::Id("replay-dataset")).await.unwrap().click().await.unwrap();
+    wait_for(&c, "the dataset replay", "return document.body.dataset.missionId", |v| v == "3").await;
+    let scenario =
+        "return document.querySelector('#missions tr[data-mission=\"3\"] td:nth-child(2)').textContent";
+    wait_for(&c, "the dataset replay listed", scenario, |v| v == "MRCLAM Dataset6 (colo)").await;
+    let landmarks = "return state.map ? state.map.landmarks.length : 0";
+    wait_for(&c, "the dataset's landmarks", landmarks, |v| v == 15).await;
+    let errors =
+        "return [...document.querySelectorAll('#robots tbody tr')].map(r => r.children[6].textContent)";
+    let shown = wait_for(&c, "the replayed robots' errors", errors, |v| {
+        v.as_array().is_some_and(|a| {
+            a.len() == 5 && a.iter().all(|e| e.as_str().is_some_and(|e| e.parse::<f64>().is_ok()))
+        })
+    })
+    .await;
+    for e in shown.as_array().unwrap() {
+        let mm: f64 = e.as_str().unwrap().parse().unwrap();
+        assert!(mm < 1000.0, "a replayed robot {mm} mm from the dataset's truth: {shown}");
+    }
+    wait_for(&c, "the dataset replay to end", "return document.body.dataset.missionState", |v| v == "done")
+        .await;
     c.close().await.unwrap();
     let _ = std::fs::remove_dir_all(&profile);
 }

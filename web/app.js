@@ -469,7 +469,7 @@ function drawErrors() {
   g.font = (11 * dpr) + "px system-ui";
   g.fillStyle = "#6b7385";
   if (!series.length) {
-    g.fillText("appears when ground truth is known (simulation)", pad.l, c.height / 2);
+    g.fillText("appears when ground truth is known (simulation, recorded data)", pad.l, c.height / 2);
     return;
   }
   const tMax = Math.max(...series.map(([, r]) => r.errors[r.errors.length - 1][0]));
@@ -486,7 +486,7 @@ function drawErrors() {
     g.beginPath(); g.moveTo(pad.l, Y(e)); g.lineTo(c.width - pad.r, Y(e)); g.stroke();
     g.fillText((e * 1000).toFixed(0) + " mm", 2, Y(e) + 4 * dpr);
   }
-  g.fillText("mission time " + tMin.toFixed(0) + "–" + tMax.toFixed(0) + " s", pad.l, c.height - 4 * dpr);
+  g.fillText(timeSpan(tMin, tMax), pad.l, c.height - 4 * dpr);
   for (const [id, r] of series) {
     for (const [k, dash] of [[1, []], [2, [5 * dpr, 4 * dpr]]]) {
       g.beginPath();

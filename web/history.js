@@ -1,6 +1,7 @@
 // fleetloc dashboard: what a mission did before the page saw it (its tracks so far, or an ended
-// one's from the store), the missions list (open an ended mission, replay a recorded one), the
-// alerts list and the latency of an observation's way by stage. Loaded before app.js, whose state
+// one's from the store), the missions list (open an ended mission, replay a recorded one), a
+// recorded dataset replayed as a mission, the alerts list and the latency of an observation's way
+// by stage. Loaded before app.js, whose state
 // and helpers it uses.
 "use strict";
 
@@ -69,16 +70,49 @@ async function openMission(id) {
   }
 }
 
+// A mission the server started for us: followed live.
+async function follow(m, text) {
+  say(text, "ok");
+  state.pinned = null;
+  await loadMission(m.id);
+  refreshMissions();
+}
+
 async function replayMission(id) {
   try {
     const m = await api("POST", "/api/missions/" + id + "/replay", { time_scale: Number($("time-scale").value) || 1 });
-    say("mission " + id + " replayed as mission " + m.id, "ok");
-    state.pinned = null;
-    await loadMission(m.id);
-    refreshMissions();
+    await follow(m, "mission " + id + " replayed as mission " + m.id);
   } catch (e) {
     say("replay refused: " + e.message, "error");
   }
+}
+
+// A recorded dataset (MRCLAM, a directory on the server under its media_dirs) as a mission.
+async function replayDataset(ev) {
+  ev.preventDefault();
+  const body = {
+    dataset: $("dataset").value.trim(),
+    protocol: $("protocol").value,
+    time_scale: Number($("time-scale").value) || 1,
+  };
+  if ($("window").value) body.window_s = Number($("window").value);
+  try {
+    const m = await api("POST", "/api/replays/mrclam", body);
+    await follow(m, "dataset replay started as mission " + m.id);
+  } catch (e) {
+    say("dataset replay refused: " + e.message, "error");
+  }
+}
+document.getElementById("dataset-form").addEventListener("submit", replayDataset);
+
+// Stamps from before 1973 are a mission's own clock; later ones a recording's (Unix time).
+const RECORDED_CLOCK_FROM_S = 1e8;
+
+// The error plot's time axis: mission seconds, or a recorded dataset's clock in UTC.
+function timeSpan(tMin, tMax) {
+  if (tMin < RECORDED_CLOCK_FROM_S) return "mission time " + tMin.toFixed(0) + "–" + tMax.toFixed(0) + " s";
+  const utc = (t) => new Date(t * 1000).toISOString().slice(11, 19);
+  return "recorded " + utc(tMin) + "–" + utc(tMax) + " UTC";
 }
 
 // An ended mission opened: its robots as it left them (the last tracked pose, the last error

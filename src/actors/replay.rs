@@ -12,7 +12,6 @@
 //! a mission under the supervisor ([`mission`]: paced, its robots' poses published to the
 //! dashboard, stoppable), as [`ReplayDrive`] says.
 
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
 use nalgebra::Point2;
@@ -63,8 +62,9 @@ pub struct ReplayDrive {
     pub pace: Option<f64>,
     /// Every robot publishes its pose and status at most this often (wall clock); never when `None`.
     pub publish_every: Option<std::time::Duration>,
-    /// Set, the replay ends at its next event: the outcome is what it replayed until then.
-    pub stop: Arc<AtomicBool>,
+    /// Cancelled, the replay ends at its next scoring sample (a paced wait is cut short): the
+    /// outcome is what it replayed until then.
+    pub stop: tokio_util::sync::CancellationToken,
     /// Where a running replay's estimates and the data time it reached are kept as it goes.
     pub progress: Option<Arc<Mutex<ReplayProgress>>>,
 }
@@ -169,7 +169,12 @@ fn events(d: &Dataset, start_ns: i64, end_ns: i64, sample_hz: f64) -> Vec<(i64, 
     ev
 }
 
-/// Runs the replay to the end of the window (or until `drive.stop` is set).
+/// A replayed robot's id: `robot1` for the dataset's first.
+pub fn robot_id(r: usize) -> String {
+    format!("robot{}", r + 1)
+}
+
+/// Runs the replay to the end of the window (or until `drive.stop` is cancelled).
 pub async fn replay(req: ReplayRequest, drive: ReplayDrive) -> Result<ReplayOutcome, ReplayError> {
     let d = &req.dataset;
     let n = d.robots.len();
@@ -191,7 +196,7 @@ pub async fn replay(req: ReplayRequest, drive: ReplayDrive) -> Result<ReplayOutc
         (None, None) => return Err(ReplayError::Actor("no telemetry hub".into())),
     };
     let params = estimator_params(&req.config);
-    let ids: Vec<String> = (0..n).map(|r| format!("robot{}", r + 1)).collect();
+    let ids: Vec<String> = (0..n).map(robot_id).collect();
     let spec = FleetSpec::recorded(
         ids.iter().map(|id| EstimatorSpec { id: id.clone(), params: params.clone() }).collect(),
     );
@@ -209,7 +214,32 @@ pub async fn replay(req: ReplayRequest, drive: ReplayDrive) -> Result<ReplayOutc
         recorder: None,
         latency: Default::default(),
     };
-    let graph = build(&spec, &Providers::default(), &context).await?;
+    // The graph and a hub of its own are stopped however the replay ends (a server runs many).
+    let result = match build(&spec, &Providers::default(), &context).await {
+        Ok(graph) => {
+            let played = play(&req, &drive, &graph, &ids, &clock, ev).await;
+            graph.stop("replay finished").await;
+            played
+        }
+        Err(e) => Err(e.into()),
+    };
+    if let Some((hub, handle)) = own_hub {
+        hub.stop(None);
+        let _ = handle.await;
+    }
+    result
+}
+
+/// Feeds the events to the graph's robots and samples their estimates.
+async fn play(
+    req: &ReplayRequest,
+    drive: &ReplayDrive,
+    graph: &super::graph::FleetGraph,
+    ids: &[String],
+    clock: &ManualClock,
+    ev: Vec<(i64, u8, Event)>,
+) -> Result<ReplayOutcome, ReplayError> {
+    let (d, n) = (&req.dataset, ids.len());
     let mut robots: Vec<ActorRef<RobotMsg>> = Vec::with_capacity(n);
     let mut odometry = Vec::with_capacity(n);
     for (id, start) in ids.iter().zip(&req.start_poses) {
@@ -247,13 +277,8 @@ pub async fn replay(req: ReplayRequest, drive: ReplayDrive) -> Result<ReplayOutc
     }
     let began = tokio::time::Instant::now();
     let mut published: Option<tokio::time::Instant> = None;
-    let mut reached = req.start_ns;
     let c = &req.config;
     for (t, _, e) in ev {
-        if drive.stop.load(Ordering::Relaxed) {
-            out.end_ns = reached;
-            break;
-        }
         match e {
             Event::Odometry(r, o) => pending[r].push(o),
             Event::Reading(r, m) => {
@@ -336,12 +361,20 @@ pub async fn replay(req: ReplayRequest, drive: ReplayDrive) -> Result<ReplayOutc
             }
             Event::Sample => {
                 if let Some(pace) = drive.pace {
-                    let due =
-                        began + std::time::Duration::from_secs_f64((t - req.start_ns) as f64 * 1e-9 / pace);
-                    tokio::time::sleep_until(due).await;
+                    // (a pace too slow for a Duration waits for the stop)
+                    let wait =
+                        std::time::Duration::try_from_secs_f64((t - req.start_ns) as f64 * 1e-9 / pace);
+                    tokio::select! {
+                        _ = async {
+                            match wait {
+                                Ok(wait) => tokio::time::sleep_until(began + wait).await,
+                                Err(_) => std::future::pending().await,
+                            }
+                        } => {}
+                        _ = drive.stop.cancelled() => {}
+                    }
                 }
                 clock.set(t);
-                reached = t;
                 for r in 0..n {
                     flush(&mut pending, r, t)?;
                 }
@@ -362,25 +395,30 @@ pub async fn replay(req: ReplayRequest, drive: ReplayDrive) -> Result<ReplayOutc
                 if let Some(p) = &drive.progress {
                     lock(p).reached_ns = t;
                 }
+                let stopping = drive.stop.is_cancelled();
                 if let Some(every) = drive.publish_every {
                     let now = tokio::time::Instant::now();
-                    if published.is_none_or(|at| now - at >= every) {
+                    if stopping || published.is_none_or(|at| now - at >= every) {
                         published = Some(now);
                         for robot in &robots {
                             robot.cast(RobotMsg::PublishTick).map_err(actor_err)?;
                         }
                     }
                 }
+                if stopping {
+                    // It ends here: everything up to this sample was replayed, nothing after it.
+                    out.end_ns = t;
+                    break;
+                }
             }
         }
     }
     for robot in &robots {
+        if drive.publish_every.is_some() {
+            // (its last estimate, however the replay ended)
+            robot.cast(RobotMsg::PublishTick).map_err(actor_err)?;
+        }
         out.counters.push(ractor::call!(robot, RobotMsg::Counters).map_err(actor_err)?);
-    }
-    graph.stop("replay finished").await;
-    if let Some((hub, handle)) = own_hub {
-        hub.stop(None);
-        let _ = handle.await;
     }
     Ok(out)
 }

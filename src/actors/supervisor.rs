@@ -88,6 +88,8 @@ pub enum SupervisorMsg {
     /// its final record; `None` for a mission the supervisor never had.
     AwaitMission(u64, RpcReplyPort<Option<MissionRecord>>),
     Missions(RpcReplyPort<Vec<MissionRecord>>),
+    /// Why no mission may start now, if one may not (asked before a costly start is prepared).
+    Busy(RpcReplyPort<Option<StartError>>),
     Mission(u64, RpcReplyPort<Option<MissionRecord>>),
     /// From a mission: its state changed. The final one is a call, answered once recorded, so
     /// that it is in before the mission actor's termination is seen.
@@ -384,6 +386,9 @@ impl Actor for Supervisor {
                     let _ = reply.send(m.cloned());
                 }
             },
+            SupervisorMsg::Busy(reply) => {
+                let _ = reply.send(state.busy());
+            }
             SupervisorMsg::Missions(reply) => {
                 let _ = reply.send(state.missions.values().cloned().collect());
             }
@@ -391,17 +396,9 @@ impl Actor for Supervisor {
                 let _ = reply.send(state.missions.get(&id).cloned());
             }
             SupervisorMsg::MissionUpdate { id, state: new_state, report, error, ack } => {
-                if let Some(m) = state.missions.get_mut(&id) {
-                    m.state = new_state;
-                    if new_state.is_finished() {
-                        m.finished_unix_ms = Some(unix_ms());
-                    }
-                    if report.is_some() {
-                        m.report = report;
-                    }
-                    if error.is_some() {
-                        m.error = error.clone();
-                    }
+                let updated =
+                    state.missions.get_mut(&id).is_some_and(|m| m.update(new_state, report, error.clone()));
+                if updated {
                     publish(
                         &state.hub,
                         TelemetryEvent::Mission(MissionEvent {
@@ -412,7 +409,7 @@ impl Actor for Supervisor {
                     );
                     state.save(id);
                 }
-                if new_state.is_finished() {
+                if updated && new_state.is_finished() {
                     state.stop_drivers(id).await;
                     state.answer_waiting(id);
                     record::forget_beyond(&mut state.missions, state.keep_finished);

@@ -54,7 +54,7 @@ async fn a_dataset_replay_is_a_mission_scored_as_the_command_line_scores_it() {
         let (x, y) = (l["x_m"].as_f64().unwrap(), l["y_m"].as_f64().unwrap());
         assert!(x > x0 && x < x1 && y > y0 && y < y1, "{l} outside {:?}", [x0, y0, x1, y1]);
     }
-    // Another start while it runs is refused before the dataset is read.
+    // Another start while it runs is refused.
     let again = json!({"dataset": dataset, "protocol": "colo"});
     assert_eq!(post_json(&app, REPLAYS, Some(TOKEN), again).await.status, StatusCode::CONFLICT);
 
@@ -93,11 +93,22 @@ async fn a_dataset_replay_is_a_mission_scored_as_the_command_line_scores_it() {
 async fn a_dataset_replay_stops_when_asked_with_the_report_of_what_it_replayed() {
     let dataset = dataset6();
     let app = app_serving(&dataset).await;
-    let start = json!({"dataset": dataset, "protocol": "colo", "time_scale": 1});
+    // The published window by default.
+    let r = post_json(&app, REPLAYS, Some(TOKEN), json!({"dataset": dataset, "protocol": "colo"})).await;
+    assert_eq!(r.status, StatusCode::CREATED, "{}", r.text);
+    assert_eq!(r.json()["duration_s"], 600.0);
+    let first = r.json()["id"].as_u64().unwrap();
+    let stop = post_json(&app, &format!("/api/missions/{first}/stop"), Some(TOKEN), json!({})).await;
+    assert_eq!(stop.status, StatusCode::ACCEPTED, "{}", stop.text);
+    wait_state(&app, first, |s| s == "done").await;
+
+    // A window longer than the recording is cut at its end (895 s after the window start).
+    let start = json!({"dataset": dataset, "protocol": "colo", "window_s": 1e10, "time_scale": 1});
     let r = post_json(&app, REPLAYS, Some(TOKEN), start).await;
     assert_eq!(r.status, StatusCode::CREATED, "{}", r.text);
     let id = r.json()["id"].as_u64().unwrap();
-    assert_eq!(r.json()["duration_s"], 600.0, "the published window by default");
+    let recorded_s = r.json()["duration_s"].as_f64().unwrap();
+    assert!((600.0..3000.0).contains(&recorded_s), "{recorded_s} s");
     tokio::time::sleep(std::time::Duration::from_secs(12)).await;
     let running = get(&app, &format!("/api/missions/{id}")).await.json();
     assert_eq!(running["state"], "running");
@@ -105,14 +116,19 @@ async fn a_dataset_replay_stops_when_asked_with_the_report_of_what_it_replayed()
     let stop = post_json(&app, &format!("/api/missions/{id}/stop"), Some(TOKEN), json!({})).await;
     assert_eq!(stop.status, StatusCode::ACCEPTED, "{}", stop.text);
     let done = wait_state(&app, id, |s| s == "done").await;
+    assert_eq!(done["stop_requested"], true);
     let scores = &done["report"]["dataset"];
     let window_s = scores["window_s"].as_f64().unwrap();
     assert!((10.0..20.0).contains(&window_s), "stopped after {window_s} s of data");
-    assert!(
-        scores["published_best_mean_position_error_m"].is_null(),
-        "a stopped replay is not the published window: {scores}"
-    );
     assert!((done["report"]["duration_s"].as_f64().unwrap() - window_s).abs() < 1e-6);
+    // Scored on what it replayed: a sample every 1/20 s, for each of the five robots.
+    let scored: u64 = scores["robots"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["score"]["scored_samples"].as_u64().unwrap())
+        .sum();
+    assert!(scored as f64 >= 5.0 * 20.0 * (window_s - 1.0), "{scored} samples scored in {window_s} s");
 }
 
 #[tokio::test(start_paused = true)]
@@ -134,10 +150,15 @@ async fn dataset_replays_that_cannot_run_are_refused_and_say_what_to_change() {
     let parent = dataset.parent().unwrap();
     refused(json!({"dataset": parent, "protocol": "colo"}), "dataset", "cannot be replayed").await;
     refused(json!({"dataset": dataset, "protocol": "both"}), "protocol", "colo and leader").await;
-    refused(json!({"dataset": dataset, "protocol": "colo", "time_scale": 0}), "time_scale", "must be in")
-        .await;
+    for slow_or_fast in [0.0, 0.001, 21.0] {
+        let body = json!({"dataset": dataset, "protocol": "colo", "time_scale": slow_or_fast});
+        refused(body, "time_scale", "must be in [0.01, 20]").await;
+    }
     refused(json!({"dataset": dataset, "protocol": "colo", "window_s": -1}), "window_s", "positive").await;
-    refused(json!({"dataset": dataset, "protocol": "colo", "start_s": 1e6}), "start_s", "past the end").await;
+    for late in [1e6, 1e10, 1e300] {
+        refused(json!({"dataset": dataset, "protocol": "colo", "start_s": late}), "start_s", "past the end")
+            .await;
+    }
     let r = post_json(&app, REPLAYS, Some(TOKEN), json!({"dataset": dataset})).await;
     assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY, "{}", r.text);
     let r = post_json(&app, REPLAYS, None, json!({"dataset": dataset, "protocol": "colo"})).await;

@@ -10,7 +10,7 @@ use serde::Deserialize;
 use super::auth::Authorized;
 use super::error::ApiError;
 use super::extract::StrictJson;
-use super::rest::started;
+use super::launch::{refuse_if_busy, started};
 use super::ApiState;
 use crate::actors::supervisor::SupervisorMsg;
 use crate::config::overrides::{Overrides, TimeScale};
@@ -60,13 +60,8 @@ pub async fn replay_mrclam(
             format!("must be zero or a positive number of seconds, got {start_s}"),
         ));
     }
-    // Refused now rather than after the dataset is read (the supervisor says so again at the start).
-    if let Some(busy) = state.missions().await?.iter().find(|m| !m.state.is_finished()) {
-        return Err(ApiError::conflict(format!(
-            "mission {} is still {:?}: stop it first",
-            busy.id, busy.state
-        )));
-    }
+    // Refused now rather than after the dataset is read.
+    refuse_if_busy(&state).await?;
     let policy = state.devices().clone();
     // The file system is read (the directory resolved, then the dataset's tens of megabytes
     // parsed): off the async threads.
@@ -80,7 +75,7 @@ pub async fn replay_mrclam(
             MrclamOptions { dir, protocol, start_s, window: WindowLength::Seconds(window_s), config };
         mrclam_mission(&options, time_scale).map_err(|e| match e {
             EvalError::Dataset(e) => ApiError::invalid("dataset", format!("cannot be replayed: {e}")),
-            EvalError::Invalid(why) => ApiError::invalid("start_s", why),
+            EvalError::Option { name, message } => ApiError::invalid(name, message),
             e => ApiError::internal("preparing a dataset replay", e),
         })
     })

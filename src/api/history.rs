@@ -13,7 +13,8 @@ use serde::Deserialize;
 use super::auth::{Authorized, CanRead};
 use super::error::ApiError;
 use super::extract::StrictJson;
-use super::rest::{find_mission, launch, mission_id};
+use super::launch::{launch, refuse_if_busy};
+use super::rest::{find_mission, mission_id};
 use super::ApiState;
 use crate::actors::mission::{MissionMsg, MissionRequest};
 use crate::actors::supervisor::MissionRecord;
@@ -96,13 +97,8 @@ pub async fn replay_mission(
     let overrides = Overrides { time_scale: request.time_scale.map(TimeScale::Factor), ..Default::default() };
     overrides.check(true).map_err(|e| ApiError::invalid(e.field, e.message))?;
     let (id, path) = recording_of(&state, &raw, "recording (to replay)").await?;
-    // Refused now rather than after the file is read (the supervisor says so again at the start).
-    if let Some(busy) = state.missions().await?.iter().find(|m| !m.state.is_finished()) {
-        return Err(ApiError::conflict(format!(
-            "mission {} is still {:?}: stop it first",
-            busy.id, busy.state
-        )));
-    }
+    // Refused now rather than after the file is read.
+    refuse_if_busy(&state).await?;
     // Tens of megabytes to read and decode: off the async threads.
     let read = tokio::task::spawn_blocking(move || Recording::open(std::path::Path::new(&path)))
         .await

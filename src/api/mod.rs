@@ -16,6 +16,7 @@ pub mod devices;
 pub mod error;
 pub mod extract;
 pub mod history;
+pub mod launch;
 pub mod metrics;
 pub mod openapi;
 pub mod rest;

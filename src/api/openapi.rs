@@ -7,7 +7,7 @@ use axum::http::header;
 use axum::response::IntoResponse;
 
 use super::ApiState;
-use crate::config::overrides::{MAX_DURATION_S, MAX_SERVED_TIME_SCALE};
+use crate::config::overrides::{MAX_DURATION_S, MAX_SERVED_TIME_SCALE, MIN_TIME_SCALE};
 
 pub const DOCUMENT: &str = include_str!("openapi.json");
 
@@ -32,6 +32,9 @@ pub fn served<'a>(scenarios: impl Iterator<Item = &'a String>) -> anyhow::Result
             .and_then(|v| v.as_object_mut())
             .ok_or_else(|| anyhow::anyhow!("openapi.json: no {pointer}"))?;
         field.insert("maximum".into(), limit.into());
+        if pointer.ends_with("/time_scale") {
+            field.insert("minimum".into(), MIN_TIME_SCALE.into());
+        }
     }
     let rate = doc
         .pointer_mut("/paths/~1api~1stream/get/parameters")

@@ -13,7 +13,7 @@ use super::error::ApiError;
 use super::extract::StrictJson;
 use super::ApiState;
 use crate::actors::mission::MissionRequest;
-use crate::actors::supervisor::{MissionRecord, MissionState, StartError, SupervisorMsg};
+use crate::actors::supervisor::{MissionRecord, MissionState, SupervisorMsg};
 use crate::actors::telemetry::{FleetSnapshot, PoseEvent, RobotStatus, SourceHealth};
 use crate::config::overrides::{Overrides, TimeScale};
 use crate::config::{Config, Platform, Role};
@@ -243,7 +243,7 @@ pub struct MissionView {
     pub map: Option<MapView>,
 }
 
-fn mission_view(record: MissionRecord, snap: &FleetSnapshot, with_report: bool) -> MissionView {
+pub(super) fn mission_view(record: MissionRecord, snap: &FleetSnapshot, with_report: bool) -> MissionView {
     let live = (!record.state.is_finished()).then(|| {
         record
             .robots
@@ -423,31 +423,7 @@ pub async fn start_mission(
             frames: FrameFormat::default(),
         }),
     };
-    launch(&state, MissionRequest { record, ..MissionRequest::new(config, time_scale) }).await
-}
-
-/// Has the supervisor start `request`: 201 with the new mission, 409 while another runs.
-pub(super) async fn launch(state: &ApiState, request: MissionRequest) -> Result<Response, ApiError> {
-    started(state, |reply| SupervisorMsg::StartMission(Box::new(request), reply)).await
-}
-
-/// Has the supervisor start the mission `start` asks for: 201 with it, 409 while another runs.
-pub(super) async fn started(
-    state: &ApiState,
-    start: impl FnOnce(ractor::RpcReplyPort<Result<u64, StartError>>) -> SupervisorMsg,
-) -> Result<Response, ApiError> {
-    let started = match state.supervisor().call(start, Some(std::time::Duration::from_secs(5))).await {
-        Ok(ractor::rpc::CallResult::Success(started)) => started,
-        Ok(_) => return Err(ApiError::internal("starting a mission", "the supervisor did not answer")),
-        Err(e) => return Err(ApiError::internal("starting a mission", e)),
-    };
-    let id = match started {
-        Ok(id) => id,
-        Err(e @ StartError::Busy { .. }) => return Err(ApiError::conflict(e.to_string())),
-        Err(e @ StartError::Spawn(_)) => return Err(ApiError::internal("starting a mission", e)),
-    };
-    let view = mission_view(find_mission(state, id).await?, &state.snapshot().await?, true);
-    Ok((StatusCode::CREATED, [(header::LOCATION, format!("/api/missions/{id}"))], Json(view)).into_response())
+    super::launch::launch(&state, MissionRequest { record, ..MissionRequest::new(config, time_scale) }).await
 }
 
 /// 422 for the first device of `config` the server does not allow, counted and logged. The check

@@ -289,7 +289,7 @@ pub struct RunArgs {
     /// Seed of the simulated world (overrides the scenario's).
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Simulation speed: a factor of real time, or `max` for as fast as possible.
+    /// Simulation speed: a factor of real time (0.01–10 000), or `max` for as fast as possible.
     #[arg(long, default_value = "1")]
     pub time_scale: String,
     /// Write the mission report (JSON) here.

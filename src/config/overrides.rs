@@ -12,6 +12,9 @@ pub const MAX_DURATION_S: f64 = 86_400.0;
 pub const MAX_SERVED_TIME_SCALE: f64 = 20.0;
 /// The fastest a headless mission may run at a fixed factor (beyond, use `max`).
 pub const MAX_TIME_SCALE: f64 = 10_000.0;
+/// The slowest any mission may run: a hundredth of real time (slower, a second of the mission's
+/// would take minutes, and a replay's wait overflows a timer).
+pub const MIN_TIME_SCALE: f64 = 0.01;
 
 /// How fast simulated time runs.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -92,9 +95,9 @@ impl Overrides {
         }
         let limit = if served { MAX_SERVED_TIME_SCALE } else { MAX_TIME_SCALE };
         match self.time_scale {
-            Some(TimeScale::Factor(f)) if !(f > 0.0 && f <= limit) => Err(OverrideError {
+            Some(TimeScale::Factor(f)) if !(f >= MIN_TIME_SCALE && f <= limit) => Err(OverrideError {
                 field: "time_scale",
-                message: format!("must be in (0, {limit}], got {f}"),
+                message: format!("must be in [{MIN_TIME_SCALE}, {limit}], got {f}"),
             }),
             Some(TimeScale::Max) if served => Err(OverrideError {
                 field: "time_scale",

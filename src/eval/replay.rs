@@ -6,7 +6,7 @@
 
 use std::collections::BTreeMap;
 
-use crate::actors::replay::ReplayOutcome;
+use crate::actors::replay::{robot_id, ReplayOutcome};
 use crate::config::replay::Protocol;
 use crate::drivers::recorded::mrclam::Dataset;
 use crate::drivers::VelocitySample;
@@ -250,7 +250,7 @@ pub fn replay_report(
         let perfect_fix_rmse_m = perfect_fix_rmse(&log.odometry, &truth, corrections, &track, w.start_ns);
         let c = &outcome.counters[r];
         robots.push(ReplayRobotReport {
-            id: format!("robot{}", r + 1),
+            id: robot_id(r),
             uses_landmarks: w.protocol.uses_landmarks(r),
             perfect_fix_ratio_to_dead_reckoning: perfect_fix_rmse_m
                 .filter(|_| score.dead_reckoning.position_rmse_m > 0.0)
@@ -405,7 +405,7 @@ pub fn replay_plots(
         Plot::new("Position error of dead reckoning (same odometry)", "time in window [s]", "error [m]");
     for (r, track) in tracks.iter().enumerate() {
         let c = PALETTE[r % PALETTE.len()];
-        let id = format!("robot{}", r + 1);
+        let id = robot_id(r);
         map.series.push(Series::new(
             format!("{id} true"),
             c,

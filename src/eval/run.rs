@@ -2,6 +2,7 @@
 //! window of an MRCLAM recording through the actors, each written as report.md, report.json and
 //! plots. The command line parses its flags into these options and calls them.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -14,7 +15,7 @@ use super::replay::{
 };
 use crate::actors::mission::MissionRequest;
 use crate::actors::replay::mission::{DatasetMission, DatasetScoring};
-use crate::actors::replay::{replay, ReplayDrive, ReplayError, ReplayOutcome, ReplayRequest};
+use crate::actors::replay::{replay, robot_id, ReplayDrive, ReplayError, ReplayOutcome, ReplayRequest};
 use crate::actors::supervisor::{run_mission_with_progress, RunError};
 use crate::actors::supervisor::{LandmarkView, MapView, RobotInfo, Tracks};
 use crate::actors::telemetry::TruthFn;
@@ -38,6 +39,10 @@ pub trait Progress {
 pub enum EvalError {
     #[error("{0}")]
     Invalid(String),
+    /// An option that cannot work: its name as the API spells it (`start_s`; `--start-s` on the
+    /// command line), and why.
+    #[error("--{} {message}", name.replace('_', "-"))]
+    Option { name: &'static str, message: String },
     #[error("mission {what}: {error}")]
     Mission { what: String, error: RunError },
     #[error("a runtime for the missions: {0}")]
@@ -210,33 +215,36 @@ struct PreparedMrclam {
 }
 
 fn prepare_mrclam(options: &MrclamOptions) -> Result<PreparedMrclam, EvalError> {
+    let refuse = |name, message| Err(EvalError::Option { name, message });
     if let WindowLength::Seconds(s) = options.window {
         if !(s.is_finite() && s > 0.0) {
-            return Err(EvalError::Invalid(format!(
-                "--window-s must be a positive number of seconds or `all`, got {s}"
-            )));
+            return refuse("window_s", format!("must be a positive number of seconds or `all`, got {s}"));
         }
     }
     if !(options.start_s.is_finite() && options.start_s >= 0.0) {
-        return Err(EvalError::Invalid(format!(
-            "--start-s must be zero or a positive number of seconds, got {}",
-            options.start_s
-        )));
+        return refuse(
+            "start_s",
+            format!("must be zero or a positive number of seconds, got {}", options.start_s),
+        );
     }
     let loading = std::time::Instant::now();
     let dataset = Arc::new(Dataset::load(&options.dir)?);
     let load_s = loading.elapsed().as_secs_f64();
-    let start_ns = dataset.window_start_ns() + secs_to_ns(options.start_s);
-    if start_ns >= dataset.end_ns() {
-        return Err(EvalError::Invalid(format!(
-            "--start-s {} is past the end of the recording ({:.0} s after the published window's start)",
-            options.start_s,
-            (dataset.end_ns() - dataset.window_start_ns()) as f64 * 1e-9
-        )));
+    // In seconds first: a start or window past the recording's end is no stamp to compute.
+    let recorded_s = (dataset.end_ns() - dataset.window_start_ns()) as f64 * 1e-9;
+    if options.start_s >= recorded_s {
+        return refuse(
+            "start_s",
+            format!(
+                "{} is past the end of the recording ({recorded_s:.0} s after the published window's start)",
+                options.start_s
+            ),
+        );
     }
+    let start_ns = dataset.window_start_ns() + secs_to_ns(options.start_s);
     let end_ns = match options.window {
-        WindowLength::Seconds(s) => (start_ns + secs_to_ns(s)).min(dataset.end_ns()),
-        WindowLength::All => dataset.end_ns(),
+        WindowLength::Seconds(s) if s < recorded_s - options.start_s => start_ns + secs_to_ns(s),
+        WindowLength::Seconds(_) | WindowLength::All => dataset.end_ns(),
     };
     let start_poses = dataset
         .robots
@@ -319,11 +327,6 @@ pub fn mrclam_mission(options: &MrclamOptions, time_scale: TimeScale) -> Result<
     })
 }
 
-/// A replayed robot's id: `robot1` for the dataset's first.
-fn robot_id(r: usize) -> String {
-    format!("robot{}", r + 1)
-}
-
 /// Its landmarks, in an arena that holds them and every robot's true path (with 0.5 m to spare).
 fn dataset_map(dataset: &Dataset) -> MapView {
     let points = dataset
@@ -370,10 +373,10 @@ struct MrclamScoring {
 
 impl DatasetScoring for MrclamScoring {
     fn truth(&self) -> TruthFn {
-        let truths = self.truths.clone();
+        let by_id: BTreeMap<String, Arc<GroundTruth>> =
+            self.truths.iter().enumerate().map(|(r, t)| (robot_id(r), t.clone())).collect();
         Arc::new(move |robot: &str, t_ns: i64| {
-            let r: usize = robot.strip_prefix("robot")?.parse().ok()?;
-            let p = truths.get(r.checked_sub(1)?)?.at(t_ns)?;
+            let p = by_id.get(robot)?.at(t_ns)?;
             Some([p.x_m, p.y_m, p.heading_rad])
         })
     }
@@ -412,7 +415,9 @@ impl DatasetScoring for MrclamScoring {
             counters: ids.iter().cloned().zip(outcome.counters.iter().cloned()).collect(),
             ..MissionOutcome::default()
         };
-        Report { dataset: Some(Box::new(scores)), ..mission.report() }
+        // Stopped before its first sample, it replayed nothing to score (not a perfect score).
+        let dataset = (outcome.end_ns > self.start_ns).then(|| Box::new(scores));
+        Report { dataset, ..mission.report() }
     }
 }
 
@@ -428,7 +433,7 @@ impl ReplayRun {
         let md = replay_markdown(&self.report, &plots);
         write_report_dir(dir, &md, &serde_json::to_string_pretty(&self.report)?, &plots)?;
         let named: Vec<(String, &[TrackSample])> =
-            self.tracks.iter().enumerate().map(|(r, t)| (format!("robot{}", r + 1), t.as_slice())).collect();
+            self.tracks.iter().enumerate().map(|(r, t)| (robot_id(r), t.as_slice())).collect();
         write_file(&dir.join("tracks.csv"), &tracks_csv(&named))
     }
 }
@@ -451,4 +456,49 @@ pub fn write_report_dir(
         write_file(&dir.join(name), svg)?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dataset6() -> PathBuf {
+        crate::drivers::recorded::mrclam::locate_dataset6(Path::new(env!("CARGO_MANIFEST_DIR")))
+            .unwrap_or_else(|tried| {
+                panic!("MRCLAM Dataset 6 not found in {tried:?}: set FLEETLOC_MRCLAM_DIR")
+            })
+    }
+
+    #[test]
+    fn a_dataset_mission_stopped_before_its_first_sample_claims_no_scores() {
+        let options = MrclamOptions {
+            dir: dataset6(),
+            protocol: Protocol::Colo,
+            start_s: 0.0,
+            window: WindowLength::Seconds(10.0),
+            config: ReplayConfig::shipped().unwrap(),
+        };
+        let m = mrclam_mission(&options, TimeScale::Factor(1.0)).unwrap();
+        let n = m.robots.len();
+        let nothing = ReplayOutcome {
+            estimates: vec![Vec::new(); n],
+            counters: vec![Default::default(); n],
+            readings: vec![Default::default(); n],
+            corrections: vec![Vec::new(); n],
+            end_ns: m.request.start_ns,
+        };
+        let report = m.scoring.report(&nothing, 0.0);
+        assert!(report.dataset.is_none(), "no scores of zero for nothing replayed");
+        assert!(report.robots.iter().all(|r| !r.localized && r.ar.is_none()), "{:?}", report.robots);
+        assert_eq!(report.duration_s, 0.0);
+        // The truth it shows beside the poses: each robot's own (the start poses are the truth
+        // at the window start), and none for a robot the dataset does not have.
+        let truth = m.scoring.truth();
+        for (r, p) in m.request.start_poses.iter().enumerate() {
+            let shown = truth(&robot_id(r), m.request.start_ns).unwrap();
+            assert_eq!(shown, [p.x_m, p.y_m, p.heading_rad]);
+        }
+        assert!(truth(&robot_id(n), m.request.start_ns).is_none());
+        assert!(truth("leader", m.request.start_ns).is_none());
+    }
 }

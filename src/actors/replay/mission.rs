@@ -6,7 +6,6 @@
 //! [`DatasetScoring`]: the hub attaches it to the published poses for display (as it does the
 //! simulator's), and it scores the outcome into the report. The estimators never receive it.
 
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
 use ractor::{Actor, ActorProcessingErr, ActorRef};
@@ -18,6 +17,7 @@ use crate::actors::telemetry::{HubMsg, TruthFn};
 use crate::actors::{tell, ActorResult};
 use crate::config::overrides::TimeScale;
 use crate::report::{EstimateSample, Report};
+use tokio_util::sync::CancellationToken;
 
 /// What only the layer above the replay knows of a dataset: its ground truth.
 pub trait DatasetScoring: Send + Sync + 'static {
@@ -64,7 +64,9 @@ pub struct DatasetMissionState {
     id: u64,
     start_ns: i64,
     supervisor: ActorRef<SupervisorMsg>,
-    stop: Arc<AtomicBool>,
+    stop: CancellationToken,
+    /// Why it was told to fail, if it was (it then ends as failed, with the report of what ran).
+    failure: Arc<Mutex<Option<String>>>,
     progress: Arc<Mutex<ReplayProgress>>,
     scoring: Arc<dyn DatasetScoring>,
     /// Taken by `Begin`.
@@ -87,7 +89,7 @@ impl Actor for DatasetMissionActor {
         args: DatasetMissionArgs,
     ) -> Result<DatasetMissionState, ActorProcessingErr> {
         let m = args.mission;
-        let stop = Arc::new(AtomicBool::new(false));
+        let stop = CancellationToken::new();
         let progress = Arc::new(Mutex::new(ReplayProgress::default()));
         let drive = ReplayDrive {
             hub: Some(args.hub.clone()),
@@ -109,6 +111,7 @@ impl Actor for DatasetMissionActor {
             start_ns: m.request.start_ns,
             supervisor: args.supervisor,
             stop,
+            failure: Arc::new(Mutex::new(None)),
             progress,
             scoring: m.scoring,
             pending: Some((m.request, drive)),
@@ -127,19 +130,29 @@ impl Actor for DatasetMissionActor {
                 let (id, supervisor, scoring) = (state.id, state.supervisor.clone(), state.scoring.clone());
                 report_state(&supervisor, id, MissionState::Running, None, None).await;
                 myself.send_interval(PROGRESS_EVERY, || MissionMsg::HealthTick);
-                let me = myself.clone();
+                let (me, failure) = (myself.clone(), state.failure.clone());
                 tokio::spawn(async move {
                     let began = std::time::Instant::now();
-                    match replay(request, drive).await {
-                        Ok(outcome) => {
+                    // In a task of its own, so that a panic in it is a failed mission, not a hung one.
+                    let replayed = tokio::spawn(replay(request, drive)).await;
+                    let failed = failure.lock().unwrap_or_else(std::sync::PoisonError::into_inner).take();
+                    match replayed {
+                        Ok(Ok(outcome)) => {
                             let tracks = scoring.tracks(&outcome.estimates);
                             tell(&supervisor, SupervisorMsg::MissionTracks { id, tracks });
                             let report = scoring.report(&outcome, began.elapsed().as_secs_f64());
-                            report_state(&supervisor, id, MissionState::Done, Some(report), None).await;
+                            let end =
+                                if failed.is_some() { MissionState::Failed } else { MissionState::Done };
+                            report_state(&supervisor, id, end, Some(report), failed).await;
                         }
-                        Err(e) => {
+                        Ok(Err(e)) => {
                             tracing::error!(mission = id, error = %e, "dataset replay failed");
                             let error = Some(format!("the replay failed: {e}"));
+                            report_state(&supervisor, id, MissionState::Failed, None, error).await;
+                        }
+                        Err(e) => {
+                            tracing::error!(mission = id, error = %e, "dataset replay panicked");
+                            let error = Some(format!("the replay stopped unexpectedly: {e}"));
                             report_state(&supervisor, id, MissionState::Failed, None, error).await;
                         }
                     }
@@ -152,14 +165,16 @@ impl Actor for DatasetMissionActor {
                 tell(&state.supervisor, SupervisorMsg::MissionProgress { id: state.id, elapsed_s });
             }
             MissionMsg::Stop | MissionMsg::Finish => {
-                if !state.stop.swap(true, Ordering::Relaxed) {
+                if !state.stop.is_cancelled() {
+                    state.stop.cancel();
                     report_state(&state.supervisor, state.id, MissionState::Stopping, None, None).await;
                 }
             }
             MissionMsg::Fail(reason) => {
-                // (it supervises no drivers, so nothing asks this of it; stopped all the same)
+                // (it supervises no drivers, so nothing asks this of it today)
                 tracing::error!(mission = state.id, %reason, "dataset replay told to fail");
-                state.stop.store(true, Ordering::Relaxed);
+                *state.failure.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = Some(reason);
+                state.stop.cancel();
             }
             MissionMsg::Tracks(reply) => {
                 let estimates = lock(&state.progress).estimates.clone();
@@ -172,7 +187,7 @@ impl Actor for DatasetMissionActor {
 
     async fn post_stop(&self, _: ActorRef<MissionMsg>, state: &mut DatasetMissionState) -> ActorResult {
         // A replay whose actor is stopped from outside (the supervisor stopping) ends with it.
-        state.stop.store(true, Ordering::Relaxed);
+        state.stop.cancel();
         Ok(())
     }
 }

@@ -119,6 +119,27 @@ pub struct MissionRecord {
 }
 
 impl MissionRecord {
+    /// Takes a mission's new state (and its report or error, if it says one), unless it has
+    /// already finished: its first end stands (a stop that crossed the end on its way is late).
+    /// Whether it took it.
+    pub fn update(&mut self, state: MissionState, report: Option<Report>, error: Option<String>) -> bool {
+        if self.state.is_finished() {
+            tracing::debug!(mission = self.id, ?state, "an update after the mission's end, ignored");
+            return false;
+        }
+        self.state = state;
+        if state.is_finished() {
+            self.finished_unix_ms = Some(super::unix_ms());
+        }
+        if report.is_some() {
+            self.report = report;
+        }
+        if error.is_some() {
+            self.error = error;
+        }
+        true
+    }
+
     /// A mission about to start: listed by `scenario`, its `robots` sorted by id.
     pub fn pending(
         id: u64,
@@ -167,6 +188,20 @@ mod tests {
 
     fn mission(id: u64, state: MissionState) -> MissionRecord {
         MissionRecord { state, ..MissionRecord::pending(id, "paper".into(), 7, 60.0, 1.0, Vec::new()) }
+    }
+
+    #[test]
+    fn a_mission_s_first_end_stands() {
+        let mut m = mission(1, MissionState::Running);
+        assert!(m.update(MissionState::Stopping, None, None));
+        let report =
+            crate::report::MissionOutcome { scenario: "paper".into(), ..Default::default() }.report();
+        assert!(m.update(MissionState::Done, Some(report.clone()), None));
+        assert!(m.finished_unix_ms.is_some());
+        // A stop that crossed the end, then a failure of the actor's last moments: both late.
+        assert!(!m.update(MissionState::Stopping, None, None));
+        assert!(!m.update(MissionState::Failed, None, Some("late".into())));
+        assert_eq!((m.state, m.error.as_deref(), m.report), (MissionState::Done, None, Some(report)));
     }
 
     #[test]

@@ -265,7 +265,22 @@ pub async fn upgrade(
         let status = if attempt { StatusCode::BAD_REQUEST } else { StatusCode::UPGRADE_REQUIRED };
         ApiError::new(status, format!("/api/stream is a WebSocket; connect with a WebSocket client ({e})"))
     })?;
+    // (axum takes any key; RFC 6455 §4.2.1 asks for 16 bytes in base64)
+    let key = headers.get(axum::http::header::SEC_WEBSOCKET_KEY).map(|k| k.as_bytes());
+    if !key.is_some_and(is_websocket_key) {
+        return Err(ApiError::new(
+            axum::http::StatusCode::BAD_REQUEST,
+            "Sec-WebSocket-Key must be 16 random bytes in base64 (RFC 6455 §4.1): 22 characters and ==",
+        ));
+    }
     Ok(ws.max_message_size(64 * 1024).on_upgrade(move |socket| client(socket, sub, state)))
+}
+
+/// 16 bytes in base64: 22 characters of its alphabet, then `==`.
+fn is_websocket_key(key: &[u8]) -> bool {
+    key.len() == 24
+        && key.ends_with(b"==")
+        && key[..22].iter().all(|c| c.is_ascii_alphanumeric() || *c == b'+' || *c == b'/')
 }
 
 /// Decrements the client gauge however the client ends.
@@ -420,6 +435,24 @@ mod tests {
         assert_eq!(ob.frames.len(), OUTBOX_CAPACITY);
         assert_eq!(ob.frames.front().map(|f| f.json.as_str()), Some("1"));
         assert_eq!(ob.frames.back().map(|f| f.json.as_str()), Some("new"));
+    }
+
+    #[test]
+    fn a_websocket_key_is_16_bytes_in_base64() {
+        assert!(is_websocket_key(b"dGhlIHNhbXBsZSBub25jZQ=="), "RFC 6455's example");
+        assert!(
+            is_websocket_key(b"AAAAAAAAAAAAAAAAAAAA+/==") && is_websocket_key(b"zzzzzzzzzzzzzzzzzzzz99==")
+        );
+        for bad in [
+            &b""[..],
+            b"dGhlIHNhbXBsZSBub25jZQ",
+            b"dGhlIHNhbXBsZSBub25jZQ=",
+            b"dGhlIHNhbXBsZSBub25jZQ===",
+            b"dGhlIHNhbXBsZSBub25j-Q==",
+            b"dGhlIHNhbXBsZSBub25jZQ=A",
+        ] {
+            assert!(!is_websocket_key(bad), "{:?}", String::from_utf8_lossy(bad));
+        }
     }
 
     #[test]

@@ -91,9 +91,9 @@ async function loadMission(id) {
   const changed = !state.mission || state.mission.id !== m.id;
   if (changed) resetTracks();
   state.mission = m;
-  if (m.map) {
-    state.map = m.map;
-    if (!state.view.fitted) fit();
+  if (changed || m.map) {
+    state.map = m.map || null; // (a mission without one shows none, not the last one's)
+    if (state.map && !state.view.fitted) fit();
   }
   showMission();
   if (changed) await loadHistory(m.id);

@@ -63,7 +63,7 @@ async fn a_dataset_replay_is_a_mission_scored_as_the_command_line_scores_it() {
     let scores = &report["dataset"];
     assert_eq!(scores["protocol"], "leader");
     assert!((scores["window_s"].as_f64().unwrap() - 40.0).abs() < 0.1, "{}", scores["window_s"]);
-    // The leader, fixed by the landmarks, is localized to decimetres (measured 0.05–0.1 m).
+    // The leader, fixed by the landmarks, is localized to decimetres.
     let leader = &scores["robots"][0]["score"]["estimate"]["position_rmse_m"];
     assert!(leader.as_f64().unwrap() < 0.3, "leader RMSE {leader} m");
     assert!(report["robots"].as_array().unwrap().iter().all(|r| r["localized"] == true), "{report}");

@@ -46,20 +46,8 @@ pub async fn replay_mrclam(
     let time_scale = TimeScale::Factor(request.time_scale.unwrap_or(1.0));
     let overrides = Overrides { time_scale: Some(time_scale), ..Default::default() };
     overrides.check(true).map_err(|e| ApiError::invalid(e.field, e.message))?;
-    let window_s = request.window_s.unwrap_or(DEFAULT_WINDOW_S);
-    if !(window_s.is_finite() && window_s > 0.0) {
-        return Err(ApiError::invalid(
-            "window_s",
-            format!("must be a positive number of seconds, got {window_s}"),
-        ));
-    }
-    let start_s = request.start_s.unwrap_or(0.0);
-    if !(start_s.is_finite() && start_s >= 0.0) {
-        return Err(ApiError::invalid(
-            "start_s",
-            format!("must be zero or a positive number of seconds, got {start_s}"),
-        ));
-    }
+    // (the window and its start are checked with the dataset's length, as the command line's are)
+    let (window_s, start_s) = (request.window_s.unwrap_or(DEFAULT_WINDOW_S), request.start_s.unwrap_or(0.0));
     // Refused now rather than after the dataset is read.
     refuse_if_busy(&state).await?;
     let policy = state.devices().clone();

@@ -426,6 +426,16 @@ pub enum Role {
     Member,
 }
 
+impl Role {
+    /// Its name as serialized (a scenario file's, a report's).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Role::Leader => "leader",
+            Role::Member => "member",
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Platform {
     #[serde(rename = "pioneer-3at")]

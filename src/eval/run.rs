@@ -301,7 +301,7 @@ pub fn mrclam_mission(options: &MrclamOptions, time_scale: TimeScale) -> Result<
         Some(dir) => format!("MRCLAM {} ({})", dir.to_string_lossy(), protocol.name()),
         None => format!("MRCLAM ({})", protocol.name()),
     };
-    let robots = (0..dataset.robots.len())
+    let robots: Vec<RobotInfo> = (0..dataset.robots.len())
         .map(|r| RobotInfo {
             id: robot_id(r),
             role: if protocol == Protocol::Leader && r == 0 { Role::Leader } else { Role::Member },
@@ -309,6 +309,7 @@ pub fn mrclam_mission(options: &MrclamOptions, time_scale: TimeScale) -> Result<
         })
         .collect();
     let scoring = MrclamScoring {
+        roles: robots.iter().map(|r| (r.id.clone(), r.role.as_str().to_owned())).collect(),
         truths: dataset.robots.iter().map(|log| Arc::new(GroundTruth::new(log.truth.clone()))).collect(),
         name: name.clone(),
         start_ns: request.start_ns,
@@ -364,6 +365,8 @@ const MRCLAM_LANDMARK_RADIUS_M: f64 = 0.05;
 struct MrclamScoring {
     dataset: Arc<Dataset>,
     truths: Vec<Arc<GroundTruth>>,
+    /// Each robot's id and role, as the mission lists them.
+    roles: Vec<(String, String)>,
     name: String,
     protocol: Protocol,
     start_ns: i64,
@@ -401,15 +404,11 @@ impl DatasetScoring for MrclamScoring {
         };
         let (scores, tracks) = replay_report(&self.dataset, outcome, &window);
         let ids: Vec<String> = (0..tracks.len()).map(robot_id).collect();
-        let roles = ids.iter().enumerate().map(|(r, id)| {
-            let leads = self.protocol == Protocol::Leader && r == 0;
-            (id.clone(), if leads { "leader" } else { "member" }.to_owned())
-        });
         let mission = MissionOutcome {
             scenario: self.name.clone(),
             seed: 0,
             duration_s: (outcome.end_ns - self.start_ns) as f64 * 1e-9,
-            robots: roles.collect(),
+            robots: self.roles.clone(),
             tracks: ids.iter().cloned().zip(tracks).collect(),
             init_end_ns: self.start_ns,
             counters: ids.iter().cloned().zip(outcome.counters.iter().cloned()).collect(),

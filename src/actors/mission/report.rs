@@ -59,18 +59,7 @@ impl MissionRuntime {
             // initialization): per-second figures and the hidden share are of what it ran.
             duration_s: ((self.timebase.now_ns() - self.init_end_ns) as f64 * 1e-9)
                 .clamp(0.0, self.config.scenario.duration_s),
-            robots: self
-                .config
-                .robots
-                .iter()
-                .map(|r| {
-                    let role = match r.role {
-                        Role::Leader => "leader",
-                        Role::Member => "member",
-                    };
-                    (r.id.clone(), role.to_owned())
-                })
-                .collect(),
+            robots: self.config.robots.iter().map(|r| (r.id.clone(), r.role.as_str().to_owned())).collect(),
             tracks: self.tracks.clone(),
             init_end_ns: self.init_end_ns,
             counters,
